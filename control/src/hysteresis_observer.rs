@@ -1,0 +1,204 @@
+//! Eq. (7)–(9): the Bouc-Wen hysteresis observer (HOB) in the force domain, without an algebraic
+//! loop (DESIGN §4.5), plus the current-domain advance the anti-windup needs (DESIGN §4.7).
+//!
+//! With Î = (F − K_h·ĥ)/K_l the observer state obeys dĥ/dF = f/(K_l + K_h·f), so ĥ is integrated
+//! over the commanded force with RK4 (F linear over the step, the branch s re-evaluated per stage,
+//! the denominator floored at `slope_floor_fraction`·K_l). This module owns no clock and never
+//! allocates.
+
+use crate::model::{BoucWenParams, sgn};
+
+/// The observer's state: ĥ with the force and current it corresponds to.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct HobState {
+    /// ĥ in A.
+    pub h_a: f64,
+    /// The force the state was last advanced to, in N.
+    pub force_n: f64,
+    /// The current the state was last advanced to, in A.
+    pub current_a: f64,
+}
+
+/// The inverse hysteresis model's output for one commanded force.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct HobOutput {
+    /// ĥ after integrating to the commanded force, in A.
+    pub h_a: f64,
+    /// Î = (F − K_h·ĥ)/K_l, in A.
+    pub current_a: f64,
+    /// dÎ/dt = dF/dt / max(K_l + K_h·f(ĥ, sgn(dF·ĥ)), floor), in A/s.
+    pub current_rate_a_per_s: f64,
+}
+
+/// Eq. (7)–(9) hysteresis observer.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct HysteresisObserver {
+    params: BoucWenParams,
+    substeps: u32,
+    slope_floor_n_per_a: f64,
+    state: HobState,
+}
+
+/// RK4 over `substeps` equal steps of an autonomous, branch-switching ODE dh/dq = g(h, s),
+/// s = sgn(Δq·h) re-evaluated at every stage.
+#[inline]
+fn rk4_branching(h0: f64, delta_q: f64, substeps: u32, g: impl Fn(f64, f64) -> f64) -> f64 {
+    if delta_q == 0.0 {
+        return h0;
+    }
+    let step = delta_q / substeps as f64;
+    let slope = |h: f64| g(h, sgn(delta_q * h));
+    let mut h = h0;
+    for _ in 0..substeps {
+        let k1 = slope(h);
+        let k2 = slope(h + 0.5 * step * k1);
+        let k3 = slope(h + 0.5 * step * k2);
+        let k4 = slope(h + step * k3);
+        h += step / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4);
+    }
+    h
+}
+
+impl HysteresisObserver {
+    /// `substeps` RK4 substeps per sample (DESIGN: 2), `slope_floor_fraction` the floor of
+    /// K_l + K_h·f as a fraction of K_l (DESIGN: 0.05).
+    pub fn new(params: BoucWenParams, substeps: u32, slope_floor_fraction: f64) -> Self {
+        Self {
+            params,
+            substeps: substeps.max(1),
+            slope_floor_n_per_a: slope_floor_fraction * params.k_l_n_per_a,
+            state: HobState::default(),
+        }
+    }
+
+    pub fn state(&self) -> HobState {
+        self.state
+    }
+
+    pub fn set_state(&mut self, state: HobState) {
+        self.state = state;
+    }
+
+    pub fn params(&self) -> &BoucWenParams {
+        &self.params
+    }
+
+    /// dF/dI on branch s at h, floored.
+    #[inline]
+    fn force_slope(&self, h_a: f64, s: f64) -> f64 {
+        (self.params.k_l_n_per_a + self.params.k_h_n_per_a * self.params.shape(h_a, s)).max(self.slope_floor_n_per_a)
+    }
+
+    /// Eq. (7)–(9): the current that produces force `force_n` rising at `force_rate_n_per_s`,
+    /// integrating ĥ from the state's force. Does not change the state; see [`Self::commit`].
+    #[inline]
+    pub fn invert(&self, force_n: f64, force_rate_n_per_s: f64) -> HobOutput {
+        let p = &self.params;
+        let h_a = rk4_branching(self.state.h_a, force_n - self.state.force_n, self.substeps, |h, s| {
+            p.shape(h, s) / self.force_slope(h, s)
+        });
+        let current_a = (force_n - p.k_h_n_per_a * h_a) / p.k_l_n_per_a;
+        let s = sgn(force_rate_n_per_s * h_a);
+        let current_rate_a_per_s = force_rate_n_per_s / self.force_slope(h_a, s);
+        HobOutput { h_a, current_a, current_rate_a_per_s }
+    }
+
+    /// DESIGN §4.7: advance h by dh/dI = f from the state's current to `current_a` (RK4, same
+    /// substeps) and return the state that current really produces.
+    #[inline]
+    pub fn advance_by_current(&self, current_a: f64) -> HobState {
+        let p = &self.params;
+        let h_a = rk4_branching(self.state.h_a, current_a - self.state.current_a, self.substeps, |h, s| p.shape(h, s));
+        HobState { h_a, force_n: p.force_n(current_a, h_a), current_a }
+    }
+
+    /// Make `state` the observer's state.
+    #[inline]
+    pub fn commit(&mut self, state: HobState) {
+        self.state = state;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    /// The forward Bouc-Wen model driven by current, integrated finely, as the ground truth.
+    fn forward_force(p: &BoucWenParams, currents: &[f64]) -> Vec<(f64, f64)> {
+        let mut h = 0.0;
+        let mut prev = 0.0;
+        currents
+            .iter()
+            .map(|&i| {
+                h = rk4_branching(h, i - prev, 64, |h, s| p.shape(h, s));
+                prev = i;
+                (p.force_n(i, h), h)
+            })
+            .collect()
+    }
+
+    #[test]
+    fn inverse_recovers_the_current_of_the_forward_model() {
+        let p = BoucWenParams::TABLE_1;
+        let currents: Vec<f64> = (0..4000).map(|k| 1.5 * (k as f64 * 2.0 * std::f64::consts::PI / 1000.0).sin()).collect();
+        let forces = forward_force(&p, &currents);
+        let mut hob = HysteresisObserver::new(p, 8, 0.05);
+        let mut worst: f64 = 0.0;
+        for (k, &(force, _)) in forces.iter().enumerate() {
+            let out = hob.invert(force, 0.0);
+            hob.commit(HobState { h_a: out.h_a, force_n: force, current_a: out.current_a });
+            worst = worst.max((out.current_a - currents[k]).abs());
+        }
+        assert!(worst < 1e-4, "worst current error {worst} A");
+    }
+
+    #[test]
+    fn advance_by_current_matches_forward_model() {
+        let p = BoucWenParams::TABLE_1;
+        let hob = HysteresisObserver::new(p, 2, 0.05);
+        let st = hob.advance_by_current(0.3);
+        let truth = forward_force(&p, &[0.3]);
+        // One 0.3 A step with 2 RK4 substeps against 64: within 0.1 % of the swing in h.
+        assert!((st.h_a - truth[0].1).abs() < 1e-3 * truth[0].1.abs(), "{} vs {}", st.h_a, truth[0].1);
+        assert!((st.force_n - truth[0].0).abs() < 1e-3 * truth[0].0.abs());
+        assert_eq!(st.current_a, 0.3);
+    }
+
+    proptest! {
+        /// DESIGN §2: h stays within h_sat = 1.0635 A whatever the current does.
+        #[test]
+        fn bouc_wen_state_is_bounded_by_saturation(steps in proptest::collection::vec(-3.0f64..3.0, 1..400)) {
+            let p = BoucWenParams::TABLE_1;
+            let h_sat = p.h_saturation_a().unwrap();
+            let mut hob = HysteresisObserver::new(p, 2, 0.05);
+            let mut current = 0.0;
+            for di in steps {
+                current = (current + di * 0.1f64).clamp(-20.0, 20.0);
+                let st = hob.advance_by_current(current);
+                prop_assert!(st.h_a.abs() <= h_sat * (1.0 + 1e-3), "h = {} beyond h_sat {}", st.h_a, h_sat);
+                hob.commit(st);
+            }
+        }
+
+        /// The inverse model's output current reproduces the commanded force through the forward
+        /// relation F = K_l·Î + K_h·ĥ exactly (the observer has no algebraic loop to leave open),
+        /// and ĥ stays within h_sat. Force increments up to 2 mN a sample: five times what a 2 µm,
+        /// 100 Hz reference asks of a 10 kHz loop (about 0.4 mN a sample).
+        #[test]
+        fn inverse_is_consistent_with_force_law(steps in proptest::collection::vec(-2e-3f64..2e-3, 1..2000)) {
+            let p = BoucWenParams::TABLE_1;
+            let h_sat = p.h_saturation_a().unwrap();
+            let mut hob = HysteresisObserver::new(p, 2, 0.05);
+            let mut f = 0.0;
+            for df in steps {
+                f = (f + df).clamp(-0.05, 0.05);
+                let out = hob.invert(f, 1.0);
+                prop_assert!((p.force_n(out.current_a, out.h_a) - f).abs() < 1e-12);
+                prop_assert!(out.current_rate_a_per_s > 0.0);
+                prop_assert!(out.h_a.abs() <= h_sat * (1.0 + 1e-3), "h = {}", out.h_a);
+                hob.commit(HobState { h_a: out.h_a, force_n: f, current_a: out.current_a });
+            }
+        }
+    }
+}

@@ -1,0 +1,20 @@
+//! The control law of a galfenol-actuated nanopositioning stage (DESIGN §3–§4): a Bouc-Wen
+//! hysteresis observer (HOB) used as feedforward, a disturbance observer (DOB), and the baselines
+//! they are compared against.
+//!
+//! This crate is pure math. It must never read files, spawn threads, read a clock, touch IPC or
+//! allocate inside `step()`: time enters as a tick index, measurements as plain `f64`s. Everything
+//! that discretizes a filter runs once, at construction.
+
+pub mod dob;
+pub mod filter;
+pub mod hysteresis_observer;
+pub mod law;
+pub mod model;
+pub mod pid;
+pub mod reference;
+pub mod tustin;
+
+pub use law::{ControlLaw, ControlLawParams, ControllerKind, DobParams, PidParams, QFilterKind, StepOutput};
+pub use model::{AmplifierParams, BoucWenParams, MechanicsParams, NominalModel};
+pub use reference::{Reference, ReferenceDerivatives, Sine, MAX_SINES};
