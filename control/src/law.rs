@@ -349,8 +349,8 @@ mod tests {
             let mut law = ControlLaw::new(params(kind), sine_100hz()).unwrap();
             law.step(0, 0.0);
             let out = law.step(1, f64::NAN);
-            if kind == ControllerKind::NoComp {
-                // Open loop: the measurement is not used at all.
+            if matches!(kind, ControllerKind::NoComp | ControllerKind::Hob) {
+                // Feedforward only: the measurement is not used at all.
                 assert!(out.command_v.is_finite() && out.command_v != 0.0);
             } else {
                 assert_eq!(out.command_v, 0.0, "{kind}");
