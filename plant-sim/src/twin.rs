@@ -1,0 +1,407 @@
+//! The digital twin (DESIGN §5): the "true" stage, which differs from the controller's nominal model.
+//!
+//! State (I, h, x, v, y, ẏ): İ = (K1·(u + d_u) − I)/τ; ḣ = f(h, sgn(İ·h))·İ; F = K_l·I + K_h·h;
+//! ẍ = b0·F − a1·v − a0·x; ÿ = ω_r²(x − y) − 2ζ_r·ω_r·ẏ (the structural mode, when present).
+//! The DAC clamps the command before the amplifier, the function-generator disturbance d_u is a
+//! voltage added after the DAC, u[k−1] acts for the transport delay and u[k] for the rest of the
+//! period; RK4 with substeps ≤ `max_substep_s`, split at the delay edge. The vibrometer adds seeded
+//! Gaussian noise. τ = 0 models an amplifier without dynamics (I = K1·u, for the Fig. 6 comparison).
+//! Every value is a parameter; the nominal twin is the nominal model with no mode, delay or noise.
+//! This module never reads a clock or does I/O, and `advance()` never allocates.
+
+use galfenol_control::model::{AmplifierParams, BoucWenParams, MechanicsParams, NominalModel, sgn};
+use galfenol_control::reference::Reference;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, Normal};
+use std::f64::consts::PI;
+
+/// A lightly damped structural mode in series with the output, unity DC gain.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StructuralMode {
+    /// f_r in Hz.
+    pub frequency_hz: f64,
+    /// ζ_r (dimensionless).
+    pub damping: f64,
+}
+
+/// Everything the twin is made of.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TwinParams {
+    /// The period between samples (the controller's T), in s.
+    pub sample_period_s: f64,
+    pub amplifier: AmplifierParams,
+    pub hysteresis: BoucWenParams,
+    pub mechanics: MechanicsParams,
+    pub structural_mode: Option<StructuralMode>,
+    /// How long u[k−1] still acts after t_k, in s (0 ≤ delay < T).
+    pub transport_delay_s: f64,
+    /// Longest RK4 substep, in s.
+    pub max_substep_s: f64,
+    /// DAC range ±limit, in V.
+    pub dac_limit_v: f64,
+    /// Voltage disturbance d_u(t) added after the DAC (a sum of sines, in V).
+    pub disturbance_v: Reference,
+    /// Vibrometer noise, rms in m (0 for a noise-free sensor).
+    pub sensor_noise_rms_m: f64,
+    /// Seed of the noise generator: the same seed gives the same run.
+    pub seed: u64,
+}
+
+impl TwinParams {
+    /// The nominal twin: exactly the controller's model, no mode, no delay, no noise, no disturbance.
+    pub fn nominal(model: &NominalModel, sample_period_s: f64, dac_limit_v: f64) -> Self {
+        Self {
+            sample_period_s,
+            amplifier: model.amplifier,
+            hysteresis: model.hysteresis,
+            mechanics: model.mechanics,
+            structural_mode: None,
+            transport_delay_s: 0.0,
+            max_substep_s: 25e-6,
+            dac_limit_v,
+            disturbance_v: Reference::zero(),
+            sensor_noise_rms_m: 0.0,
+            seed: 0,
+        }
+    }
+}
+
+/// Why a twin cannot be built.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum TwinError {
+    /// A parameter is out of its physical range; the message names it.
+    #[error("twin parameter `{name}` = {value} is invalid: {reason}")]
+    BadParameter { name: &'static str, value: f64, reason: &'static str },
+}
+
+/// One vibrometer sample at t_k, taken before u[k] acts.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Measurement {
+    /// k.
+    pub tick: u64,
+    /// y_meas[k] = y(t_k) + n[k], in m.
+    pub displacement_m: f64,
+    /// y(t_k) without sensor noise, in m.
+    pub true_displacement_m: f64,
+    /// The galfenol current I(t_k), in A.
+    pub current_a: f64,
+}
+
+const I: usize = 0;
+const H: usize = 1;
+const X: usize = 2;
+const V: usize = 3;
+const Y: usize = 4;
+const YD: usize = 5;
+
+type State = [f64; 6];
+
+/// The digital twin of DESIGN §5.
+#[derive(Debug, Clone)]
+pub struct Twin {
+    p: TwinParams,
+    state: State,
+    /// u[k−1] after the DAC clamp, acting during the transport delay.
+    held_v: f64,
+    tick: u64,
+    noise_m: f64,
+    rng: ChaCha8Rng,
+    normal: Option<Normal<f64>>,
+    /// (substeps, substep length) of the delay segment and of the rest of the period.
+    segments: [(u32, f64); 2],
+    mode_omega_rad_s: f64,
+}
+
+fn check(name: &'static str, value: f64, ok: bool, reason: &'static str) -> Result<(), TwinError> {
+    if ok && value.is_finite() { Ok(()) } else { Err(TwinError::BadParameter { name, value, reason }) }
+}
+
+impl Twin {
+    pub fn new(p: TwinParams) -> Result<Self, TwinError> {
+        let t = p.sample_period_s;
+        check("sample_period_s", t, t > 0.0, "must be > 0")?;
+        check("amplifier.time_constant_s", p.amplifier.time_constant_s, p.amplifier.time_constant_s >= 0.0, "must be >= 0")?;
+        check("hysteresis.n", p.hysteresis.n, p.hysteresis.n > 0.0, "must be > 0")?;
+        check("transport_delay_s", p.transport_delay_s, (0.0..t).contains(&p.transport_delay_s), "must be >= 0 and below the sample period")?;
+        check("max_substep_s", p.max_substep_s, p.max_substep_s > 0.0, "must be > 0")?;
+        check("dac_limit_v", p.dac_limit_v, p.dac_limit_v > 0.0, "must be > 0")?;
+        check("sensor_noise_rms_m", p.sensor_noise_rms_m, p.sensor_noise_rms_m >= 0.0, "must be >= 0")?;
+        if let Some(m) = p.structural_mode {
+            check("structural_mode.frequency_hz", m.frequency_hz, m.frequency_hz > 0.0, "must be > 0")?;
+            check("structural_mode.damping", m.damping, m.damping >= 0.0, "must be >= 0")?;
+        }
+        let split = |len: f64| {
+            if len <= 0.0 {
+                (0, 0.0)
+            } else {
+                let n = (len / p.max_substep_s).ceil().max(1.0) as u32;
+                (n, len / n as f64)
+            }
+        };
+        let segments = [split(p.transport_delay_s), split(t - p.transport_delay_s)];
+        let normal = (p.sensor_noise_rms_m > 0.0).then(|| Normal::new(0.0, p.sensor_noise_rms_m).expect("validated above"));
+        let mode_omega_rad_s = p.structural_mode.map_or(0.0, |m| 2.0 * PI * m.frequency_hz);
+        let mut twin = Self {
+            state: [0.0; 6],
+            held_v: 0.0,
+            tick: 0,
+            noise_m: 0.0,
+            rng: ChaCha8Rng::seed_from_u64(p.seed),
+            normal,
+            segments,
+            mode_omega_rad_s,
+            p,
+        };
+        twin.draw_noise();
+        Ok(twin)
+    }
+
+    pub fn params(&self) -> &TwinParams {
+        &self.p
+    }
+
+    fn draw_noise(&mut self) {
+        self.noise_m = match &self.normal {
+            Some(n) => n.sample(&mut self.rng),
+            None => 0.0,
+        };
+    }
+
+    /// The sample of tick k, taken before u[k] acts. Calling it again returns the same sample.
+    pub fn measurement(&self) -> Measurement {
+        let y = if self.p.structural_mode.is_some() { self.state[Y] } else { self.state[X] };
+        Measurement { tick: self.tick, displacement_m: y + self.noise_m, true_displacement_m: y, current_a: self.state[I] }
+    }
+
+    /// The tick the next measurement belongs to.
+    pub fn tick(&self) -> u64 {
+        self.tick
+    }
+
+    /// The true stage displacement x (before the structural mode) in m.
+    pub fn stage_displacement_m(&self) -> f64 {
+        self.state[X]
+    }
+
+    /// The true hysteresis state h in A.
+    pub fn hysteresis_state_a(&self) -> f64 {
+        self.state[H]
+    }
+
+    #[inline]
+    fn derivative(&self, s: &State, dac_v: f64, t_s: f64) -> State {
+        let p = &self.p;
+        let u = dac_v + p.disturbance_v.value(t_s);
+        let current_rate = (p.amplifier.gain_a_per_v * u - s[I]) / p.amplifier.time_constant_s;
+        self.mechanics_derivative(s, current_rate)
+    }
+
+    #[inline]
+    fn mechanics_derivative(&self, s: &State, current_rate: f64) -> State {
+        let p = &self.p;
+        let bw = &p.hysteresis;
+        let h_rate = bw.shape(s[H], sgn(current_rate * s[H])) * current_rate;
+        let force = bw.force_n(s[I], s[H]);
+        let m = &p.mechanics;
+        let mut d = [current_rate, h_rate, s[V], m.b0 * force - m.a1 * s[V] - m.a0 * s[X], 0.0, 0.0];
+        if p.structural_mode.is_some() {
+            let w = self.mode_omega_rad_s;
+            let zeta = p.structural_mode.map_or(0.0, |m| m.damping);
+            d[Y] = s[YD];
+            d[YD] = w * w * (s[X] - s[Y]) - 2.0 * zeta * w * s[YD];
+        }
+        d
+    }
+
+    fn rk4(&self, s: &State, dt: f64, f: impl Fn(&State, f64) -> State, t_s: f64) -> State {
+        let add = |a: &State, k: &State, c: f64| -> State { std::array::from_fn(|i| a[i] + c * k[i]) };
+        let k1 = f(s, t_s);
+        let k2 = f(&add(s, &k1, 0.5 * dt), t_s + 0.5 * dt);
+        let k3 = f(&add(s, &k2, 0.5 * dt), t_s + 0.5 * dt);
+        let k4 = f(&add(s, &k3, dt), t_s + dt);
+        std::array::from_fn(|i| s[i] + dt / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]))
+    }
+
+    /// Static amplifier (τ = 0): the current follows K1·(u + d_u) sampled at each substep start; h
+    /// crosses the current jump along dh/dI = f (RK4, 8 substeps), the rest is integrated with the
+    /// current held over the substep.
+    fn static_amplifier_substep(&self, s: &State, dac_v: f64, t_s: f64, dt: f64) -> State {
+        let p = &self.p;
+        let target = p.amplifier.gain_a_per_v * (dac_v + p.disturbance_v.value(t_s));
+        let mut s = *s;
+        let di = target - s[I];
+        if di != 0.0 {
+            let step = di / 8.0;
+            let g = |h: f64| p.hysteresis.shape(h, sgn(di * h));
+            for _ in 0..8 {
+                let h = s[H];
+                let k1 = g(h);
+                let k2 = g(h + 0.5 * step * k1);
+                let k3 = g(h + 0.5 * step * k2);
+                let k4 = g(h + step * k3);
+                s[H] = h + step / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4);
+            }
+            s[I] = target;
+        }
+        self.rk4(&s, dt, |st, _| self.mechanics_derivative(st, 0.0), t_s)
+    }
+
+    /// Integrate one period [t_k, t_k+1) with command u[k] (V, before the DAC clamp), then draw the
+    /// noise of sample k+1.
+    pub fn advance(&mut self, command_v: f64) {
+        let limit = self.p.dac_limit_v;
+        let dac_v = if command_v.is_finite() { command_v.clamp(-limit, limit) } else { 0.0 };
+        let mut t_s = self.tick as f64 * self.p.sample_period_s;
+        let mut s = self.state;
+        for (segment, (n, dt)) in self.segments.into_iter().enumerate() {
+            let held = if segment == 0 { self.held_v } else { dac_v };
+            for _ in 0..n {
+                s = if self.p.amplifier.time_constant_s > 0.0 {
+                    self.rk4(&s, dt, |st, t| self.derivative(st, held, t), t_s)
+                } else {
+                    self.static_amplifier_substep(&s, held, t_s, dt)
+                };
+                t_s += dt;
+            }
+        }
+        self.state = s;
+        self.held_v = dac_v;
+        self.tick += 1;
+        self.draw_noise();
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use galfenol_control::reference::Sine;
+
+    fn nominal() -> TwinParams {
+        TwinParams::nominal(&NominalModel::PAPER, 1e-4, 100.0)
+    }
+
+    #[test]
+    fn dc_gain_with_a_constant_command() {
+        // A constant 1 V: I → K1 = 0.2 A, x → G_s(0)·F. F includes the hysteresis state, which the
+        // forward model gives; check F against K_l·I + K_h·h and x against G_s(0)·F.
+        let mut twin = Twin::new(nominal()).unwrap();
+        for _ in 0..20_000 {
+            twin.advance(1.0);
+        }
+        let m = twin.measurement();
+        assert!((m.current_a - 0.2).abs() < 1e-9, "I = {}", m.current_a);
+        let force = BoucWenParams::TABLE_1.force_n(m.current_a, twin.hysteresis_state_a());
+        assert!((m.displacement_m - force * MechanicsParams::PAPER.dc_gain_m_per_n()).abs() < 1e-12);
+    }
+
+    #[test]
+    fn same_seed_same_noise_other_seed_other_noise() {
+        let mut p = nominal();
+        p.sensor_noise_rms_m = 2e-9;
+        p.seed = 7;
+        let run = |p: TwinParams| {
+            let mut t = Twin::new(p).unwrap();
+            (0..1000)
+                .map(|_| {
+                    let y = t.measurement().displacement_m;
+                    t.advance(0.0);
+                    y
+                })
+                .collect::<Vec<_>>()
+        };
+        let a = run(p.clone());
+        assert_eq!(a, run(p.clone()));
+        let rms = (a.iter().map(|v| v * v).sum::<f64>() / a.len() as f64).sqrt();
+        assert!((rms / 2e-9 - 1.0).abs() < 0.1, "rms {rms}");
+        p.seed = 8;
+        assert_ne!(a, run(p));
+    }
+
+    #[test]
+    fn dac_clamps_before_the_amplifier() {
+        let mut p = nominal();
+        p.dac_limit_v = 2.0;
+        let mut twin = Twin::new(p).unwrap();
+        for _ in 0..20_000 {
+            twin.advance(50.0);
+        }
+        assert!((twin.measurement().current_a - 0.4).abs() < 1e-9);
+    }
+
+    #[test]
+    fn transport_delay_holds_the_previous_command() {
+        // With a 20 µs delay the first period sees 0 V for 20 µs: less current than without.
+        let mut delayed = nominal();
+        delayed.transport_delay_s = 20e-6;
+        let mut a = Twin::new(delayed).unwrap();
+        let mut b = Twin::new(nominal()).unwrap();
+        a.advance(1.0);
+        b.advance(1.0);
+        let (ia, ib) = (a.measurement().current_a, b.measurement().current_a);
+        // İ ≈ K1·u/τ at the start: the delayed twin misses about 20 µs of it.
+        let expected = ib * (80e-6 / 100e-6);
+        assert!((ia - expected).abs() < 0.05 * ib, "{ia} vs {expected}");
+    }
+
+    /// |y/x| of the mode for a sine command at `f_hz`, sampled at 100 kHz, in steady state.
+    fn mode_gain(f_hz: f64) -> f64 {
+        let mut p = nominal();
+        p.structural_mode = Some(StructuralMode { frequency_hz: 1800.0, damping: 0.04 });
+        p.max_substep_s = 2.5e-6;
+        p.sample_period_s = 1e-5;
+        let mut twin = Twin::new(p).unwrap();
+        let (mut peak_x, mut peak_y) = (0.0f64, 0.0f64);
+        for k in 0..20_000 {
+            let t = k as f64 * 1e-5;
+            twin.advance(10.0 * (2.0 * PI * f_hz * t).sin());
+            if k > 10_000 {
+                // Remove the slow drift of the hysteretic mean by looking at the 1 ms differences.
+                peak_x = peak_x.max(twin.stage_displacement_m().abs());
+                peak_y = peak_y.max(twin.measurement().displacement_m.abs());
+            }
+        }
+        peak_y / peak_x
+    }
+
+    #[test]
+    fn structural_mode_resonates_at_its_frequency() {
+        // ω_r²/(s² + 2ζω_r s + ω_r²): |·| = 1/(2ζ) = 12.5 at f_r, 1/|1 − 0.25 + 0.04j| ≈ 1.33 at f_r/2.
+        let at_resonance = mode_gain(1800.0);
+        let below = mode_gain(900.0);
+        assert!((at_resonance / 12.5 - 1.0).abs() < 0.1, "gain at f_r {at_resonance}");
+        assert!((below / 1.333 - 1.0).abs() < 0.1, "gain at f_r/2 {below}");
+    }
+
+    #[test]
+    fn disturbance_voltage_moves_the_stage() {
+        let mut p = nominal();
+        p.disturbance_v = Reference::new(&[Sine { amplitude: 0.4, frequency_hz: 15.0, phase_rad: 0.0 }], 0.0).unwrap();
+        let mut twin = Twin::new(p).unwrap();
+        let mut peak: f64 = 0.0;
+        for _ in 0..5000 {
+            twin.advance(0.0);
+            peak = peak.max(twin.measurement().displacement_m.abs());
+        }
+        assert!(peak > 1e-8, "peak {peak}");
+    }
+
+    #[test]
+    fn rejects_bad_parameters() {
+        let mut p = nominal();
+        p.transport_delay_s = 2e-4;
+        assert!(matches!(Twin::new(p).unwrap_err(), TwinError::BadParameter { name: "transport_delay_s", .. }));
+        let mut p = nominal();
+        p.hysteresis.n = 0.0;
+        assert!(matches!(Twin::new(p).unwrap_err(), TwinError::BadParameter { name: "hysteresis.n", .. }));
+    }
+
+    #[test]
+    fn static_amplifier_tracks_the_command_instantly() {
+        let mut p = nominal();
+        p.amplifier.time_constant_s = 0.0;
+        let mut twin = Twin::new(p).unwrap();
+        twin.advance(1.0);
+        assert!((twin.measurement().current_a - 0.2).abs() < 1e-15);
+    }
+}

@@ -1,0 +1,30 @@
+//! Configuration of the galfenol stack: one TOML format for experiments, the daemon and the plant
+//! simulator.
+//!
+//! Two stages, as in DESIGN and the style guide: [`raw`] mirrors the file (serde, unknown keys
+//! rejected), [`validate`] checks every value and builds [`Config`], the only type the rest of the
+//! stack accepts. Every error names the file, the line, the key and the reason ([`ConfigError`]).
+//! This crate reads the one file it is given and nothing else; it never starts anything.
+
+pub mod error;
+pub mod location;
+pub mod raw;
+pub mod validate;
+
+pub use error::{ConfigError, Problem};
+pub use validate::{Config, Scenario};
+
+use std::path::Path;
+
+/// Read, parse and validate a configuration file.
+pub fn load(path: &Path) -> Result<Config, ConfigError> {
+    let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read { path: path.to_path_buf(), source })?;
+    parse(path, &text)
+}
+
+/// Parse and validate configuration text; `path` is only used in messages.
+pub fn parse(path: &Path, text: &str) -> Result<Config, ConfigError> {
+    let map = location::SourceMap::new(text);
+    let raw: raw::RawConfig = toml::from_str(text).map_err(|e| ConfigError::from_toml(path, &map, &e))?;
+    validate::validate(&raw).map_err(|problems| ConfigError::invalid(path, &map, problems))
+}

@@ -1,0 +1,250 @@
+//! The configuration file exactly as written: serde structs, one doc line per key with its unit.
+//!
+//! Unknown keys are errors everywhere (`deny_unknown_fields`). Nothing here checks a value's
+//! range; [`crate::validate`] does. `config/README.md` documents every key and its default.
+
+use serde::Deserialize;
+use std::collections::BTreeMap;
+
+/// The whole file.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawConfig {
+    /// Name of the scenario family, shown in tables and `summary.csv` (e.g. "lab", "paper").
+    pub family: String,
+    pub controller: RawController,
+    /// The nominal model the controller believes (DESIGN §3).
+    pub model: RawModel,
+    /// Named digital twins (DESIGN §5); scenarios pick one by name.
+    #[serde(default)]
+    pub twin: BTreeMap<String, RawTwin>,
+    /// Named voltage disturbances added after the DAC; scenarios pick one by name.
+    #[serde(default)]
+    pub disturbance: BTreeMap<String, RawDisturbance>,
+    /// The scenarios, run in file order (DESIGN §6).
+    #[serde(default)]
+    pub scenario: Vec<RawScenario>,
+}
+
+/// `[controller]`.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawController {
+    /// f_s in Hz (default 10000).
+    #[serde(default = "default_sample_rate_hz")]
+    pub sample_rate_hz: f64,
+    /// The controller the daemon runs: "nocomp", "pid", "hob" or "hobdob" (default "hobdob").
+    #[serde(default = "default_kind")]
+    pub kind: String,
+    /// ±U_lim in V: the DAC range the controller clamps to.
+    pub command_limit_v: f64,
+    /// DESIGN §4.7 observer anti-windup (default true).
+    #[serde(default = "yes")]
+    pub observer_anti_windup: bool,
+    /// RK4 substeps of the hysteresis observer per sample (default 2).
+    #[serde(default = "default_substeps")]
+    pub hob_substeps: u32,
+    /// Floor of K_l + K_h·f as a fraction of K_l (default 0.05).
+    #[serde(default = "default_slope_floor")]
+    pub slope_floor_fraction: f64,
+    pub dob: RawDob,
+    #[serde(default)]
+    pub pid: RawPid,
+}
+
+/// `[controller.dob]`.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawDob {
+    /// "fourth_order" (default) or "paper_second_order".
+    #[serde(default = "default_q_filter")]
+    pub q_filter: String,
+    /// f_b (4th order) or ω_Q/2π (2nd order) in Hz.
+    pub bandwidth_hz: f64,
+    /// ζ of Q (default 0.8).
+    #[serde(default = "default_damping")]
+    pub damping: f64,
+    /// Cut-off of the filtered differentiator, paper_second_order only, in Hz (default 2000).
+    pub derivative_cutoff_hz: Option<f64>,
+    /// DESIGN §4.7 DOB back-calculation d_app = F_app − F_ff (default false).
+    #[serde(default)]
+    pub back_calculation: bool,
+}
+
+/// `[controller.pid]`, the PID baseline (defaults: DESIGN §4.8).
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawPid {
+    /// K_c in V/m.
+    pub gain_v_per_m: f64,
+    /// First zero in rad/s.
+    pub zero1_rad_s: f64,
+    /// Second zero in rad/s.
+    pub zero2_rad_s: f64,
+    /// Roll-off pole in Hz.
+    pub rolloff_hz: f64,
+}
+
+impl Default for RawPid {
+    fn default() -> Self {
+        let d = galfenol_control::PidParams::DESIGN;
+        Self { gain_v_per_m: d.gain_v_per_m, zero1_rad_s: d.zero1_rad_s, zero2_rad_s: d.zero2_rad_s, rolloff_hz: d.rolloff_hz }
+    }
+}
+
+/// `[model]`: amplifier, hysteresis and mechanics, all required.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawModel {
+    pub amplifier: RawAmplifier,
+    pub hysteresis: RawHysteresis,
+    pub mechanics: RawMechanics,
+}
+
+/// Eq. (2) amplifier.
+#[derive(Debug, Clone, Copy, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawAmplifier {
+    /// K1 in A/V.
+    pub gain_a_per_v: f64,
+    /// τ in s.
+    pub time_constant_s: f64,
+}
+
+/// Eq. (5) Bouc-Wen hysteresis.
+#[derive(Debug, Clone, Copy, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawHysteresis {
+    /// K_l in N/A.
+    pub k_l_n_per_a: f64,
+    /// K_h in N/A.
+    pub k_h_n_per_a: f64,
+    pub alpha: f64,
+    pub beta: f64,
+    pub gamma: f64,
+    pub n: f64,
+}
+
+/// Eq. (13) mechanics b0/(s² + a1 s + a0).
+#[derive(Debug, Clone, Copy, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawMechanics {
+    pub b0: f64,
+    pub a1: f64,
+    pub a0: f64,
+}
+
+/// `[twin.NAME]`. Omitted physics tables equal the nominal model; omitted effects are absent.
+#[derive(Debug, Clone, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawTwin {
+    pub amplifier: Option<RawAmplifier>,
+    pub hysteresis: Option<RawHysteresis>,
+    pub mechanics: Option<RawMechanics>,
+    pub structural_mode: Option<RawStructuralMode>,
+    /// How long u[k−1] still acts after t_k, in s (default 0).
+    #[serde(default)]
+    pub transport_delay_s: f64,
+    /// Longest RK4 substep in s (default 25e-6).
+    #[serde(default = "default_max_substep")]
+    pub max_substep_s: f64,
+    /// DAC range in V (default: controller.command_limit_v).
+    pub dac_limit_v: Option<f64>,
+    /// Vibrometer noise rms in m (default 0).
+    #[serde(default)]
+    pub sensor_noise_rms_m: f64,
+    /// Noise seed (default 1).
+    #[serde(default = "default_seed")]
+    pub seed: u64,
+}
+
+/// The structural mode ω_r²/(s² + 2ζ_r ω_r s + ω_r²).
+#[derive(Debug, Clone, Copy, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawStructuralMode {
+    /// f_r in Hz.
+    pub frequency_hz: f64,
+    /// ζ_r.
+    pub damping: f64,
+}
+
+/// `[disturbance.NAME]`: a sum of voltage sines added after the DAC.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawDisturbance {
+    pub sine: Vec<RawVoltageSine>,
+}
+
+/// One disturbance sine.
+#[derive(Debug, Clone, Copy, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawVoltageSine {
+    /// Amplitude in V.
+    pub amplitude_v: f64,
+    /// Frequency in Hz.
+    pub frequency_hz: f64,
+    /// Phase in rad (default 0).
+    #[serde(default)]
+    pub phase_rad: f64,
+}
+
+/// `[[scenario]]`.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawScenario {
+    /// Unique name within the file.
+    pub name: String,
+    /// The twin this scenario runs against (a key of `[twin]`).
+    pub twin: String,
+    /// A key of `[disturbance]`, or absent for none.
+    pub disturbance: Option<String>,
+    /// T_r, the fade-in time in s.
+    pub fade_in_s: f64,
+    /// Run length in s.
+    pub duration_s: f64,
+    /// [start, end] of the error window in s.
+    pub error_window_s: [f64; 2],
+    /// The reference's sine components.
+    pub sine: Vec<RawPositionSine>,
+}
+
+/// One reference sine.
+#[derive(Debug, Clone, Copy, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawPositionSine {
+    /// Amplitude in µm.
+    pub amplitude_um: f64,
+    /// Frequency in Hz.
+    pub frequency_hz: f64,
+    /// Phase in rad (default 0).
+    #[serde(default)]
+    pub phase_rad: f64,
+}
+
+fn default_sample_rate_hz() -> f64 {
+    10_000.0
+}
+fn default_kind() -> String {
+    "hobdob".into()
+}
+fn yes() -> bool {
+    true
+}
+fn default_substeps() -> u32 {
+    2
+}
+fn default_slope_floor() -> f64 {
+    0.05
+}
+fn default_q_filter() -> String {
+    "fourth_order".into()
+}
+fn default_damping() -> f64 {
+    0.8
+}
+fn default_max_substep() -> f64 {
+    25e-6
+}
+fn default_seed() -> u64 {
+    1
+}

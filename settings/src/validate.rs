@@ -1,0 +1,356 @@
+//! Validation: every value of a [`RawConfig`] checked against its physical range and the others,
+//! producing the [`Config`] the rest of the stack runs on.
+//!
+//! All problems are collected, not just the first, each with its key path. Nothing here reads
+//! files, and a `Config` that exists is a config that can run.
+
+use crate::error::Problem;
+use crate::location::KeyPath;
+use crate::raw::*;
+use galfenol_control::reference::MAX_SINES;
+use galfenol_control::{
+    AmplifierParams, BoucWenParams, ControlLaw, ControlLawParams, ControllerKind, DobParams, MechanicsParams, NominalModel, PidParams,
+    QFilterKind, Reference, Sine,
+};
+use galfenol_plant_sim::{StructuralMode, Twin, TwinParams};
+use std::collections::BTreeSet;
+
+/// A validated configuration.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Config {
+    /// The scenario family ("lab", "paper", …).
+    pub family: String,
+    /// The control law; `kind` is the configured controller, experiments may override it.
+    pub controller: ControlLawParams,
+    /// Scenarios in file order, at least one.
+    pub scenarios: Vec<Scenario>,
+}
+
+/// A validated scenario (DESIGN §6).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Scenario {
+    pub name: String,
+    pub twin_name: String,
+    pub disturbance_name: Option<String>,
+    /// x_d(t) in m.
+    pub reference: Reference,
+    pub duration_s: f64,
+    /// Number of control ticks: round(duration · f_s).
+    pub ticks: u64,
+    /// [start, end] in s.
+    pub error_window_s: [f64; 2],
+    /// The twin, with this scenario's disturbance.
+    pub twin: TwinParams,
+}
+
+impl Config {
+    pub fn sample_period_s(&self) -> f64 {
+        self.controller.sample_period_s
+    }
+
+    pub fn scenario(&self, name: &str) -> Option<&Scenario> {
+        self.scenarios.iter().find(|s| s.name == name)
+    }
+}
+
+struct Checker {
+    problems: Vec<Problem>,
+}
+
+impl Checker {
+    fn fail(&mut self, key: KeyPath, message: impl Into<String>) {
+        self.problems.push(Problem { key, message: message.into() });
+    }
+
+    /// Finite and > 0.
+    fn positive(&mut self, key: KeyPath, v: f64) {
+        if !(v.is_finite() && v > 0.0) {
+            self.fail(key, format!("must be a finite number > 0, got {v}"));
+        }
+    }
+
+    /// Finite and >= 0.
+    fn non_negative(&mut self, key: KeyPath, v: f64) {
+        if !(v.is_finite() && v >= 0.0) {
+            self.fail(key, format!("must be a finite number >= 0, got {v}"));
+        }
+    }
+
+    fn finite(&mut self, key: KeyPath, v: f64) {
+        if !v.is_finite() {
+            self.fail(key, format!("must be a finite number, got {v}"));
+        }
+    }
+
+    fn amplifier(&mut self, key: &KeyPath, a: &RawAmplifier) -> AmplifierParams {
+        self.positive(key.key("gain_a_per_v"), a.gain_a_per_v);
+        self.positive(key.key("time_constant_s"), a.time_constant_s);
+        AmplifierParams { gain_a_per_v: a.gain_a_per_v, time_constant_s: a.time_constant_s }
+    }
+
+    fn hysteresis(&mut self, key: &KeyPath, h: &RawHysteresis) -> BoucWenParams {
+        self.positive(key.key("k_l_n_per_a"), h.k_l_n_per_a);
+        self.finite(key.key("k_h_n_per_a"), h.k_h_n_per_a);
+        self.finite(key.key("alpha"), h.alpha);
+        self.finite(key.key("beta"), h.beta);
+        self.finite(key.key("gamma"), h.gamma);
+        self.positive(key.key("n"), h.n);
+        // A bounded loop needs β − γ > 0 for α < 0 (DESIGN §2), β + γ > 0 for α > 0 (the mirror).
+        let margin = if h.alpha < 0.0 { h.beta - h.gamma } else { h.beta + h.gamma };
+        if h.alpha != 0.0 && margin.is_finite() && margin <= 0.0 {
+            self.fail(
+                key.key("beta"),
+                format!("the Bouc-Wen loop is unbounded: with alpha = {} need beta {} gamma > 0, got {}", h.alpha, if h.alpha < 0.0 { "-" } else { "+" }, margin),
+            );
+        }
+        BoucWenParams { k_l_n_per_a: h.k_l_n_per_a, k_h_n_per_a: h.k_h_n_per_a, alpha: h.alpha, beta: h.beta, gamma: h.gamma, n: h.n }
+    }
+
+    fn mechanics(&mut self, key: &KeyPath, m: &RawMechanics) -> MechanicsParams {
+        self.positive(key.key("b0"), m.b0);
+        self.positive(key.key("a1"), m.a1);
+        self.positive(key.key("a0"), m.a0);
+        MechanicsParams { b0: m.b0, a1: m.a1, a0: m.a0 }
+    }
+
+    fn frequency_below_nyquist(&mut self, key: KeyPath, f_hz: f64, fs_hz: f64, what: &str) {
+        if f_hz.is_finite() && fs_hz.is_finite() && fs_hz > 0.0 && f_hz >= fs_hz / 2.0 {
+            self.fail(key, format!("{what} {f_hz} Hz must be below half the sample rate ({} Hz): f_s must exceed 2·f", fs_hz / 2.0));
+        }
+    }
+}
+
+/// Validate a parsed file.
+pub fn validate(raw: &RawConfig) -> Result<Config, Vec<Problem>> {
+    let mut c = Checker { problems: Vec::new() };
+    let root = KeyPath::root();
+    if raw.family.trim().is_empty() {
+        c.fail(root.key("family"), "must not be empty");
+    }
+
+    // --- controller ---
+    let ck = root.key("controller");
+    let rc = &raw.controller;
+    c.positive(ck.key("sample_rate_hz"), rc.sample_rate_hz);
+    let fs = rc.sample_rate_hz;
+    let sample_period_s = 1.0 / fs;
+    let kind = ControllerKind::from_name(&rc.kind).unwrap_or_else(|| {
+        c.fail(ck.key("kind"), format!("unknown controller \"{}\"; expected one of nocomp, pid, hob, hobdob", rc.kind));
+        ControllerKind::HobDob
+    });
+    c.positive(ck.key("command_limit_v"), rc.command_limit_v);
+    if !(1..=64).contains(&rc.hob_substeps) {
+        c.fail(ck.key("hob_substeps"), format!("must be between 1 and 64, got {}", rc.hob_substeps));
+    }
+    if !(rc.slope_floor_fraction.is_finite() && rc.slope_floor_fraction > 0.0 && rc.slope_floor_fraction <= 1.0) {
+        c.fail(ck.key("slope_floor_fraction"), format!("must be in (0, 1], got {}", rc.slope_floor_fraction));
+    }
+
+    let dk = ck.key("dob");
+    let d = &rc.dob;
+    c.positive(dk.key("bandwidth_hz"), d.bandwidth_hz);
+    c.positive(dk.key("damping"), d.damping);
+    c.frequency_below_nyquist(dk.key("bandwidth_hz"), d.bandwidth_hz, fs, "the Q bandwidth");
+    let q = match d.q_filter.as_str() {
+        "fourth_order" => {
+            if d.derivative_cutoff_hz.is_some() {
+                c.fail(dk.key("derivative_cutoff_hz"), "only applies to q_filter = \"paper_second_order\" (the 4th-order Q has an exact derivative)");
+            }
+            QFilterKind::FourthOrder { bandwidth_hz: d.bandwidth_hz, damping: d.damping }
+        }
+        "paper_second_order" => {
+            let cutoff = d.derivative_cutoff_hz.unwrap_or(2000.0);
+            c.positive(dk.key("derivative_cutoff_hz"), cutoff);
+            c.frequency_below_nyquist(dk.key("derivative_cutoff_hz"), cutoff, fs, "the derivative cut-off");
+            QFilterKind::PaperSecondOrder { cutoff_hz: d.bandwidth_hz, damping: d.damping, derivative_cutoff_hz: cutoff }
+        }
+        other => {
+            c.fail(dk.key("q_filter"), format!("unknown Q filter \"{other}\"; expected \"fourth_order\" or \"paper_second_order\""));
+            QFilterKind::FourthOrder { bandwidth_hz: d.bandwidth_hz, damping: d.damping }
+        }
+    };
+
+    let pk = ck.key("pid");
+    let p = &rc.pid;
+    c.positive(pk.key("gain_v_per_m"), p.gain_v_per_m);
+    c.non_negative(pk.key("zero1_rad_s"), p.zero1_rad_s);
+    c.non_negative(pk.key("zero2_rad_s"), p.zero2_rad_s);
+    c.positive(pk.key("rolloff_hz"), p.rolloff_hz);
+    c.frequency_below_nyquist(pk.key("rolloff_hz"), p.rolloff_hz, fs, "the PID roll-off");
+
+    // --- nominal model ---
+    let mk = root.key("model");
+    let model = NominalModel {
+        amplifier: c.amplifier(&mk.key("amplifier"), &raw.model.amplifier),
+        hysteresis: c.hysteresis(&mk.key("hysteresis"), &raw.model.hysteresis),
+        mechanics: c.mechanics(&mk.key("mechanics"), &raw.model.mechanics),
+    };
+
+    let controller = ControlLawParams {
+        kind,
+        sample_period_s,
+        model,
+        command_limit_v: rc.command_limit_v,
+        dob: DobParams { q, back_calculation: d.back_calculation },
+        pid: PidParams { gain_v_per_m: p.gain_v_per_m, zero1_rad_s: p.zero1_rad_s, zero2_rad_s: p.zero2_rad_s, rolloff_hz: p.rolloff_hz },
+        observer_anti_windup: rc.observer_anti_windup,
+        hob_substeps: rc.hob_substeps,
+        slope_floor_fraction: rc.slope_floor_fraction,
+    };
+
+    // --- disturbances ---
+    let mut disturbances = std::collections::BTreeMap::new();
+    for (name, dist) in &raw.disturbance {
+        let key = root.key("disturbance").key(name);
+        if dist.sine.len() > MAX_SINES {
+            c.fail(key.key("sine"), format!("{} sines given, at most {MAX_SINES} are supported", dist.sine.len()));
+        }
+        let mut sines = Vec::new();
+        for (i, s) in dist.sine.iter().enumerate().take(MAX_SINES) {
+            let sk = key.key("sine").index(i);
+            c.finite(sk.key("amplitude_v"), s.amplitude_v);
+            c.non_negative(sk.key("frequency_hz"), s.frequency_hz);
+            c.finite(sk.key("phase_rad"), s.phase_rad);
+            sines.push(Sine { amplitude: s.amplitude_v, frequency_hz: s.frequency_hz, phase_rad: s.phase_rad });
+        }
+        disturbances.insert(name.clone(), Reference::new(&sines, 0.0).unwrap_or_else(|_| Reference::zero()));
+    }
+
+    // --- twins ---
+    let mut twins = std::collections::BTreeMap::new();
+    for (name, t) in &raw.twin {
+        let key = root.key("twin").key(name);
+        let amplifier = t.amplifier.as_ref().map_or(model.amplifier, |a| c.amplifier(&key.key("amplifier"), a));
+        let hysteresis = t.hysteresis.as_ref().map_or(model.hysteresis, |h| c.hysteresis(&key.key("hysteresis"), h));
+        let mechanics = t.mechanics.as_ref().map_or(model.mechanics, |m| c.mechanics(&key.key("mechanics"), m));
+        let structural_mode = t.structural_mode.map(|m| {
+            let mk = key.key("structural_mode");
+            c.positive(mk.key("frequency_hz"), m.frequency_hz);
+            c.non_negative(mk.key("damping"), m.damping);
+            StructuralMode { frequency_hz: m.frequency_hz, damping: m.damping }
+        });
+        c.non_negative(key.key("transport_delay_s"), t.transport_delay_s);
+        if t.transport_delay_s.is_finite() && t.transport_delay_s >= sample_period_s {
+            c.fail(key.key("transport_delay_s"), format!("must be shorter than the sample period ({sample_period_s} s), got {}", t.transport_delay_s));
+        }
+        c.positive(key.key("max_substep_s"), t.max_substep_s);
+        if t.max_substep_s.is_finite() && t.max_substep_s > sample_period_s {
+            c.fail(key.key("max_substep_s"), format!("must not exceed the sample period ({sample_period_s} s), got {}", t.max_substep_s));
+        }
+        if t.max_substep_s.is_finite() && t.max_substep_s > 0.0 && t.max_substep_s < sample_period_s / 1000.0 {
+            c.fail(key.key("max_substep_s"), format!("more than 1000 substeps per sample ({} s) is not supported", t.max_substep_s));
+        }
+        let dac_limit_v = t.dac_limit_v.unwrap_or(rc.command_limit_v);
+        if t.dac_limit_v.is_some() {
+            c.positive(key.key("dac_limit_v"), dac_limit_v);
+        }
+        c.non_negative(key.key("sensor_noise_rms_m"), t.sensor_noise_rms_m);
+        twins.insert(
+            name.clone(),
+            TwinParams {
+                sample_period_s,
+                amplifier,
+                hysteresis,
+                mechanics,
+                structural_mode,
+                transport_delay_s: t.transport_delay_s,
+                max_substep_s: t.max_substep_s,
+                dac_limit_v,
+                disturbance_v: Reference::zero(),
+                sensor_noise_rms_m: t.sensor_noise_rms_m,
+                seed: t.seed,
+            },
+        );
+    }
+
+    // --- scenarios ---
+    let sk = root.key("scenario");
+    if raw.scenario.is_empty() {
+        c.fail(sk.clone(), "the file defines no [[scenario]]; at least one is needed");
+    }
+    let mut names = BTreeSet::new();
+    let mut scenarios = Vec::new();
+    for (i, s) in raw.scenario.iter().enumerate() {
+        let key = sk.index(i);
+        if s.name.trim().is_empty() {
+            c.fail(key.key("name"), "must not be empty");
+        } else if !s.name.chars().all(|ch| ch.is_ascii_alphanumeric() || "-_+.".contains(ch)) {
+            c.fail(key.key("name"), format!("\"{}\" may only use letters, digits and - _ + . (it names output files)", s.name));
+        } else if !names.insert(s.name.clone()) {
+            c.fail(key.key("name"), format!("duplicate scenario name \"{}\"", s.name));
+        }
+        c.positive(key.key("duration_s"), s.duration_s);
+        c.non_negative(key.key("fade_in_s"), s.fade_in_s);
+        if s.fade_in_s.is_finite() && s.duration_s.is_finite() && s.fade_in_s > s.duration_s {
+            c.fail(key.key("fade_in_s"), format!("fade-in {} s is longer than the scenario ({} s)", s.fade_in_s, s.duration_s));
+        }
+        let [w0, w1] = s.error_window_s;
+        if !(w0.is_finite() && w1.is_finite() && 0.0 <= w0 && w0 < w1 && w1 <= s.duration_s) {
+            c.fail(key.key("error_window_s"), format!("window [{w0}, {w1}] s must satisfy 0 <= start < end <= duration_s ({} s)", s.duration_s));
+        }
+        if s.sine.is_empty() {
+            c.fail(key.key("sine"), "a reference needs at least one [[scenario.sine]]");
+        }
+        if s.sine.len() > MAX_SINES {
+            c.fail(key.key("sine"), format!("{} sines given, at most {MAX_SINES} are supported", s.sine.len()));
+        }
+        let mut sines = Vec::new();
+        for (j, sine) in s.sine.iter().enumerate().take(MAX_SINES) {
+            let k = key.key("sine").index(j);
+            c.finite(k.key("amplitude_um"), sine.amplitude_um);
+            c.non_negative(k.key("frequency_hz"), sine.frequency_hz);
+            c.frequency_below_nyquist(k.key("frequency_hz"), sine.frequency_hz, fs, "a reference frequency");
+            c.finite(k.key("phase_rad"), sine.phase_rad);
+            sines.push(Sine { amplitude: sine.amplitude_um * 1e-6, frequency_hz: sine.frequency_hz, phase_rad: sine.phase_rad });
+        }
+        let reference = Reference::new(&sines, if s.fade_in_s.is_finite() { s.fade_in_s.max(0.0) } else { 0.0 }).unwrap_or_else(|_| Reference::zero());
+        let mut twin = match twins.get(&s.twin) {
+            Some(t) => t.clone(),
+            None => {
+                let known: Vec<&str> = raw.twin.keys().map(String::as_str).collect();
+                c.fail(key.key("twin"), format!("no [twin.{}] in this file (defined: {})", s.twin, if known.is_empty() { "none".into() } else { known.join(", ") }));
+                continue;
+            }
+        };
+        if let Some(dn) = &s.disturbance {
+            match disturbances.get(dn) {
+                Some(d) => twin.disturbance_v = *d,
+                None => {
+                    let known: Vec<&str> = raw.disturbance.keys().map(String::as_str).collect();
+                    c.fail(key.key("disturbance"), format!("no [disturbance.{dn}] in this file (defined: {})", if known.is_empty() { "none".into() } else { known.join(", ") }));
+                }
+            }
+        }
+        let ticks = (s.duration_s * fs).round();
+        scenarios.push(Scenario {
+            name: s.name.clone(),
+            twin_name: s.twin.clone(),
+            disturbance_name: s.disturbance.clone(),
+            reference,
+            duration_s: s.duration_s,
+            ticks: if ticks.is_finite() && ticks > 0.0 { ticks as u64 } else { 0 },
+            error_window_s: s.error_window_s,
+            twin,
+        });
+    }
+
+    if !c.problems.is_empty() {
+        return Err(c.problems);
+    }
+    // Last line of defence: everything validated must also construct (a filter that cannot be
+    // discretized, a twin the simulator refuses).
+    for kind in ControllerKind::ALL {
+        if let Err(e) = ControlLaw::new(ControlLawParams { kind, ..controller }, Reference::zero()) {
+            c.fail(ck.clone(), format!("the {kind} controller cannot be built: {e}"));
+        }
+    }
+    for (i, s) in scenarios.iter().enumerate() {
+        if let Err(e) = Twin::new(s.twin.clone()) {
+            c.fail(sk.index(i).key("twin"), e.to_string());
+        }
+    }
+    if !c.problems.is_empty() {
+        return Err(c.problems);
+    }
+    Ok(Config { family: raw.family.clone(), controller, scenarios })
+}

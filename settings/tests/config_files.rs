@@ -1,0 +1,154 @@
+//! The shipped configuration files load, and bad files fail with file, line, key and reason.
+
+use galfenol_settings::{ConfigError, load, parse};
+use std::path::{Path, PathBuf};
+
+fn shipped(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../config").join(name)
+}
+
+fn text(name: &str) -> String {
+    std::fs::read_to_string(shipped(name)).unwrap()
+}
+
+#[test]
+fn shipped_lab_config_is_the_lab_family() {
+    let c = load(&shipped("default.toml")).unwrap();
+    assert_eq!(c.family, "lab");
+    assert_eq!(c.controller.command_limit_v, 10.0);
+    assert_eq!(c.controller.dob.q, galfenol_control::QFilterKind::FourthOrder { bandwidth_hz: 600.0, damping: 0.8 });
+    let names: Vec<_> = c.scenarios.iter().map(|s| s.name.as_str()).collect();
+    assert_eq!(names, ["1hz", "100hz", "nonperiodic", "nonperiodic+disturbance"]);
+    assert_eq!(c.scenarios[1].ticks, 2500);
+    assert_eq!(c.scenarios[0].twin.dac_limit_v, 10.0);
+    assert!(c.scenarios[3].twin.disturbance_v.sines().len() == 1);
+    assert!(c.scenarios[2].twin.disturbance_v.sines().is_empty());
+}
+
+#[test]
+fn shipped_paper_config_is_the_paper_family() {
+    let c = load(&shipped("paper.toml")).unwrap();
+    assert_eq!(c.family, "paper");
+    assert_eq!(c.controller.command_limit_v, 100.0);
+    assert_eq!(c.controller.dob.q, galfenol_control::QFilterKind::FourthOrder { bandwidth_hz: 800.0, damping: 0.8 });
+    let s = c.scenario("100hz").unwrap();
+    assert!((s.reference.sines()[0].amplitude - 2e-6).abs() < 1e-18);
+    assert_eq!(s.twin.transport_delay_s, 20e-6);
+    assert_eq!(s.twin.amplifier.gain_a_per_v, 0.198);
+}
+
+#[test]
+fn nominal_twin_is_one_word_away() {
+    let t = text("paper.toml").replace("twin = \"stage\"", "twin = \"nominal\"");
+    let c = parse(Path::new("nominal.toml"), &t).unwrap();
+    let twin = &c.scenarios[0].twin;
+    assert_eq!(twin.amplifier, c.controller.model.amplifier);
+    assert_eq!(twin.hysteresis, c.controller.model.hysteresis);
+    assert_eq!(twin.mechanics, c.controller.model.mechanics);
+    assert_eq!(twin.structural_mode, None);
+    assert_eq!(twin.transport_delay_s, 0.0);
+    assert_eq!(twin.sensor_noise_rms_m, 0.0);
+}
+
+/// Replace `from` by `to` in the lab config, parse it and return the error text.
+fn broken(from: &str, to: &str) -> (ConfigError, String) {
+    let original = text("default.toml");
+    assert!(original.contains(from), "test bug: `{from}` is not in default.toml");
+    let t = original.replacen(from, to, 1);
+    let err = parse(Path::new("config/broken.toml"), &t).unwrap_err();
+    let msg = err.to_string();
+    (err, msg)
+}
+
+fn line_of(needle: &str) -> usize {
+    text("default.toml").lines().position(|l| l.contains(needle)).unwrap() + 1
+}
+
+#[test]
+fn unknown_key_names_file_line_and_key() {
+    let (_, msg) = broken("hob_substeps = 2", "hob_substeps = 2\nhob_subteps = 3");
+    let line = line_of("hob_substeps = 2") + 1;
+    assert!(msg.starts_with(&format!("config/broken.toml:{line}:")), "{msg}");
+    assert!(msg.contains("hob_subteps"), "{msg}");
+    assert!(msg.contains("unknown field"), "{msg}");
+}
+
+#[test]
+fn wrong_type_names_the_key() {
+    let (_, msg) = broken("bandwidth_hz = 600.0", "bandwidth_hz = \"fast\"");
+    assert!(msg.contains(&format!(":{}:", line_of("bandwidth_hz = 600.0"))), "{msg}");
+    assert!(msg.contains("controller.dob.bandwidth_hz"), "{msg}");
+    assert!(msg.contains("invalid type"), "{msg}");
+}
+
+#[test]
+fn sample_rate_must_exceed_twice_the_q_bandwidth() {
+    let (_, msg) = broken("sample_rate_hz = 10000.0", "sample_rate_hz = 1000.0");
+    assert!(msg.contains("key `controller.dob.bandwidth_hz`"), "{msg}");
+    assert!(msg.contains("half the sample rate"), "{msg}");
+}
+
+#[test]
+fn non_positive_time_constant_and_exponent() {
+    let (err, msg) = broken("time_constant_s = 1.5e-3", "time_constant_s = 0.0");
+    assert!(msg.contains("key `model.amplifier.time_constant_s`: must be a finite number > 0, got 0"), "{msg}");
+    assert_eq!(err.problems()[0].line, Some(line_of("time_constant_s = 1.5e-3")));
+    let (_, msg) = broken("n = 1.12", "n = -1.0");
+    assert!(msg.contains("key `model.hysteresis.n`"), "{msg}");
+}
+
+#[test]
+fn window_outside_duration() {
+    let (_, msg) = broken("error_window_s = [1.0, 3.0]", "error_window_s = [1.0, 4.0]");
+    assert!(msg.contains("key `scenario[0].error_window_s`"), "{msg}");
+    assert!(msg.contains(&format!(":{}:", line_of("error_window_s = [1.0, 3.0]"))), "{msg}");
+}
+
+#[test]
+fn duplicate_scenario_names() {
+    let (_, msg) = broken("name = \"100hz\"", "name = \"1hz\"");
+    assert!(msg.contains("key `scenario[1].name`: duplicate scenario name \"1hz\""), "{msg}");
+}
+
+#[test]
+fn empty_scenario_list() {
+    let t = text("default.toml");
+    let cut = t.find("[[scenario]]").unwrap();
+    let err = parse(Path::new("x.toml"), &t[..cut]).unwrap_err().to_string();
+    assert!(err.contains("key `scenario`: the file defines no [[scenario]]"), "{err}");
+}
+
+#[test]
+fn unknown_twin_and_disturbance() {
+    let (_, msg) = broken("twin = \"stage\"", "twin = \"stag\"");
+    assert!(msg.contains("no [twin.stag] in this file (defined: nominal, stage)"), "{msg}");
+    let (_, msg) = broken("disturbance = \"function_generator\"", "disturbance = \"fg\"");
+    assert!(msg.contains("no [disturbance.fg]"), "{msg}");
+}
+
+#[test]
+fn all_problems_are_reported_at_once() {
+    let t = text("default.toml").replacen("command_limit_v = 10.0", "command_limit_v = -1.0", 1).replacen("damping = 0.8", "damping = 0.0", 1);
+    let err = parse(Path::new("x.toml"), &t).unwrap_err();
+    assert_eq!(err.problems().len(), 2, "{err}");
+}
+
+#[test]
+fn missing_file_is_a_read_error() {
+    let err = load(Path::new("/nonexistent/galfenol.toml")).unwrap_err();
+    assert!(matches!(err, ConfigError::Read { .. }));
+    assert!(err.to_string().contains("/nonexistent/galfenol.toml"), "{err}");
+}
+
+#[test]
+fn syntax_error_has_a_line() {
+    let (_, msg) = broken("family = \"lab\"", "family = \"lab");
+    assert!(msg.starts_with("config/broken.toml:2:"), "{msg}");
+}
+
+#[test]
+fn missing_required_key_is_named() {
+    let (_, msg) = broken("command_limit_v = 10.0\n", "");
+    assert!(msg.contains("command_limit_v"), "{msg}");
+    assert!(msg.contains("missing field"), "{msg}");
+}
