@@ -15,6 +15,6 @@ pub mod pid;
 pub mod reference;
 pub mod tustin;
 
-pub use law::{ControlLaw, ControlLawParams, ControllerKind, DobParams, PidParams, QFilterKind, StepOutput};
+pub use law::{ControlLaw, ControlLawError, ControlLawParams, ControllerKind, DobParams, PidParams, QFilterKind, StepOutput};
 pub use model::{AmplifierParams, BoucWenParams, MechanicsParams, NominalModel};
 pub use reference::{Reference, ReferenceDerivatives, Sine, MAX_SINES};

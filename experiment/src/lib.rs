@@ -1,0 +1,16 @@
+//! Experiments: the control law against the digital twin, in-process and in lockstep (DESIGN §6),
+//! with the metrics, traces and paper comparisons a lab reports.
+//!
+//! The library runs and measures; it never prints. Writing files happens only in [`output`], into
+//! the directory the caller names.
+
+pub mod lockstep;
+pub mod metrics;
+pub mod model_fit;
+pub mod output;
+pub mod paper;
+pub mod plan;
+
+pub use lockstep::{TraceRow, run_lockstep};
+pub use metrics::{Metrics, metrics};
+pub use plan::{Plan, RunResult, run_plan};

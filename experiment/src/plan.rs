@@ -1,0 +1,159 @@
+//! Which runs an experiment makes (scenarios × controllers, seed, noise) and running them, in
+//! parallel across the machine's cores, each run deterministic on its own.
+//!
+//! Knows nothing of terminals or files: progress goes to a callback.
+
+use crate::lockstep::{RunError, TraceRow, run_lockstep};
+use crate::metrics::{Metrics, metrics};
+use galfenol_control::{ControlLawParams, ControllerKind};
+use galfenol_settings::{Config, Scenario};
+use std::sync::Mutex;
+use std::sync::atomic::{AtomicUsize, Ordering};
+
+/// What to run.
+#[derive(Debug, Clone)]
+pub struct Plan {
+    pub family: String,
+    pub controller: ControlLawParams,
+    pub scenarios: Vec<Scenario>,
+    pub controllers: Vec<ControllerKind>,
+    /// Replace every twin's noise seed.
+    pub seed: Option<u64>,
+    /// Run without sensor noise (then there is no command-noise figure).
+    pub noise_free: bool,
+}
+
+/// Why a plan cannot be made.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum PlanError {
+    /// A scenario name is not in the configuration.
+    #[error("no scenario named \"{name}\" in the configuration (it has: {known})")]
+    UnknownScenario { name: String, known: String },
+    /// The controller list is empty.
+    #[error("the controller list is empty")]
+    NoControllers,
+}
+
+impl Plan {
+    /// All of `config`'s scenarios (or the named ones, in the given order) × `controllers`.
+    pub fn new(config: &Config, scenario_names: &[String], controllers: &[ControllerKind]) -> Result<Self, PlanError> {
+        let scenarios = if scenario_names.is_empty() {
+            config.scenarios.clone()
+        } else {
+            scenario_names
+                .iter()
+                .map(|n| {
+                    config.scenario(n).cloned().ok_or_else(|| PlanError::UnknownScenario {
+                        name: n.clone(),
+                        known: config.scenarios.iter().map(|s| s.name.as_str()).collect::<Vec<_>>().join(", "),
+                    })
+                })
+                .collect::<Result<_, _>>()?
+        };
+        if controllers.is_empty() {
+            return Err(PlanError::NoControllers);
+        }
+        Ok(Self {
+            family: config.family.clone(),
+            controller: config.controller,
+            scenarios,
+            controllers: controllers.to_vec(),
+            seed: None,
+            noise_free: false,
+        })
+    }
+
+    /// Number of runs (each noisy run also needs its clean twin run).
+    pub fn runs(&self) -> usize {
+        self.scenarios.len() * self.controllers.len()
+    }
+
+    /// Total simulated ticks over all runs, for progress bars.
+    pub fn total_ticks(&self) -> u64 {
+        let per_controller: u64 = self.scenarios.iter().map(|s| s.ticks * if self.has_noise(s) { 2 } else { 1 }).sum();
+        per_controller * self.controllers.len() as u64
+    }
+
+    fn has_noise(&self, s: &Scenario) -> bool {
+        !self.noise_free && s.twin.sensor_noise_rms_m > 0.0
+    }
+}
+
+/// One finished run.
+#[derive(Debug, Clone)]
+pub struct RunResult {
+    pub family: String,
+    pub scenario: String,
+    pub controller: ControllerKind,
+    pub metrics: Metrics,
+    /// The trace (the noisy run when there was noise).
+    pub trace: Vec<TraceRow>,
+}
+
+/// Run a plan on up to `threads` threads. `progress(ticks_done_delta)` may be called from any
+/// thread. Results come back in plan order (scenario-major), whatever order they finished in.
+pub fn run_plan(plan: &Plan, threads: usize, progress: &(dyn Fn(u64) + Sync)) -> Result<Vec<RunResult>, RunError> {
+    let jobs: Vec<(usize, &Scenario, ControllerKind)> = plan
+        .scenarios
+        .iter()
+        .flat_map(|s| plan.controllers.iter().map(move |&c| (s, c)))
+        .enumerate()
+        .map(|(i, (s, c))| (i, s, c))
+        .collect();
+    let next = AtomicUsize::new(0);
+    let results: Mutex<Vec<Option<Result<RunResult, RunError>>>> = Mutex::new((0..jobs.len()).map(|_| None).collect());
+    std::thread::scope(|scope| {
+        for _ in 0..threads.max(1).min(jobs.len().max(1)) {
+            scope.spawn(|| {
+                loop {
+                    let i = next.fetch_add(1, Ordering::Relaxed);
+                    let Some(&(index, scenario, kind)) = jobs.get(i) else { break };
+                    let result = run_one(plan, scenario, kind, progress);
+                    results.lock().unwrap_or_else(|e| e.into_inner())[index] = Some(result);
+                }
+            });
+        }
+    });
+    results
+        .into_inner()
+        .unwrap_or_else(|e| e.into_inner())
+        .into_iter()
+        .map(|r| r.expect("every job ran"))
+        .collect()
+}
+
+fn run_one(plan: &Plan, scenario: &Scenario, kind: ControllerKind, progress: &(dyn Fn(u64) + Sync)) -> Result<RunResult, RunError> {
+    let law = ControlLawParams { kind, ..plan.controller };
+    let mut twin = scenario.twin.clone();
+    if let Some(seed) = plan.seed {
+        twin.seed = seed;
+    }
+    if plan.noise_free {
+        twin.sensor_noise_rms_m = 0.0;
+    }
+    let mut last = 0;
+    let trace = run_lockstep(law, scenario, twin.clone(), |done| {
+        progress(done - last);
+        last = done;
+    })?;
+    progress(scenario.ticks - last);
+    let clean = if plan.has_noise(scenario) {
+        twin.sensor_noise_rms_m = 0.0;
+        let mut last = 0;
+        let clean = run_lockstep(law, scenario, twin, |done| {
+            progress(done - last);
+            last = done;
+        })?;
+        progress(scenario.ticks - last);
+        Some(clean)
+    } else {
+        None
+    };
+    Ok(RunResult {
+        family: plan.family.clone(),
+        scenario: scenario.name.clone(),
+        controller: kind,
+        metrics: metrics(&trace, clean.as_deref(), scenario.error_window_s),
+        trace,
+    })
+}
