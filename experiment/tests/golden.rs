@@ -1,6 +1,7 @@
 //! The four noise-free golden traces of the reference simulation (tests/golden, from DESIGN §7),
-//! sample by sample: y, u and ĥ must agree to 1e-3 of each signal's range at every tick, and the
-//! max error in the window [0.05, 0.25] s must match the golden file's to 1e-6 relative.
+//! sample by sample: y, u and ĥ must agree to 1e-6 of each signal's range at every tick, and the
+//! max error in the window [0.05, 0.25] s must match the golden file's to 1e-6 relative. (They agree
+//! to ~1e-14; the margin is for floating-point evaluation order only.)
 
 use galfenol_control::ControllerKind;
 use galfenol_experiment::{metrics, run_lockstep};
@@ -45,7 +46,7 @@ fn check(config: &str, twin: &str, kind: ControllerKind, file: &str, expected_ma
     let range = |v: &[f64]| v.iter().fold(0.0f64, |m, x| m.max(x.abs()));
     let (ry, ru, rh) = (range(&g.y), range(&g.u), range(&g.h));
     for (k, row) in trace.iter().enumerate() {
-        let ok = (row.measured_m - g.y[k]).abs() <= 1e-3 * ry && (row.command_v - g.u[k]).abs() <= 1e-3 * ru && (row.hysteresis_state_a - g.h[k]).abs() <= 1e-3 * rh;
+        let ok = (row.measured_m - g.y[k]).abs() <= 1e-6 * ry && (row.command_v - g.u[k]).abs() <= 1e-6 * ru && (row.hysteresis_state_a - g.h[k]).abs() <= 1e-6 * rh;
         assert!(ok, "{file}: first departure at k = {k}: y {} vs {}, u {} vs {}, h {} vs {}", row.measured_m, g.y[k], row.command_v, g.u[k], row.hysteresis_state_a, g.h[k]);
     }
     let m = metrics(&trace, None, scenario.error_window_s);

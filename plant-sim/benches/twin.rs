@@ -10,7 +10,7 @@ fn bench(c: &mut Criterion) {
         sample_period_s: 1e-4,
         amplifier: AmplifierParams { gain_a_per_v: 0.198, time_constant_s: 1.56e-3 },
         hysteresis: BoucWenParams { k_l_n_per_a: 0.006969, k_h_n_per_a: 0.008585, alpha: -0.4455, beta: 0.3193, gamma: -0.1067, n: 1.13 },
-        mechanics: MechanicsParams { b0: 33.609, a1: 840.0, a0: 94743.0 },
+        mechanics: MechanicsParams { b0: 33.609, a1: 840.02, a0: 94743.0 },
         structural_mode: Some(StructuralMode { frequency_hz: 1800.0, damping: 0.04 }),
         transport_delay_s: 20e-6,
         max_substep_s: 25e-6,
