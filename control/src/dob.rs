@@ -161,7 +161,8 @@ mod tests {
 
     #[test]
     fn coefficients_match_design_check_values_800hz() {
-        let dob = DisturbanceObserver::new(QFilter::FourthOrder { bandwidth_hz: 800.0, damping: 0.8 }, &MechanicsParams::PAPER, 1e-4).unwrap();
+        let dob =
+            DisturbanceObserver::new(QFilter::FourthOrder { bandwidth_hz: 800.0, damping: 0.8 }, &MechanicsParams::PAPER, 1e-4).unwrap();
         let (b_a, b_e) = dob.estimate_filter().numerators();
         let (c_a, c_e) = dob.derivative_filter().unwrap().numerators();
         close(dob.estimate_filter().denominator(), &[1.0, -2.55740491394, 2.53734766348, -1.15373191206, 0.203521746109], 1e-10);
@@ -173,7 +174,8 @@ mod tests {
 
     #[test]
     fn coefficients_match_design_check_values_600hz() {
-        let dob = DisturbanceObserver::new(QFilter::FourthOrder { bandwidth_hz: 600.0, damping: 0.8 }, &MechanicsParams::PAPER, 1e-4).unwrap();
+        let dob =
+            DisturbanceObserver::new(QFilter::FourthOrder { bandwidth_hz: 600.0, damping: 0.8 }, &MechanicsParams::PAPER, 1e-4).unwrap();
         close(dob.estimate_filter().denominator(), &[1.0, -2.8852067752, 3.17889048599, -1.58366973332, 0.301283499142], 1e-10);
         close(dob.estimate_filter().numerators().1, &[8944.88639466, 750.510743183, -17131.0589467, -734.104544221, 8202.57875096], 1e-10);
     }
@@ -248,7 +250,8 @@ mod tests {
 
     #[test]
     fn removes_a_constant_disturbance() {
-        let mut dob = DisturbanceObserver::new(QFilter::FourthOrder { bandwidth_hz: 600.0, damping: 0.8 }, &MechanicsParams::PAPER, 1e-4).unwrap();
+        let mut dob =
+            DisturbanceObserver::new(QFilter::FourthOrder { bandwidth_hz: 600.0, damping: 0.8 }, &MechanicsParams::PAPER, 1e-4).unwrap();
         let d = 0.01; // N: about 3.4 µm open loop
         let (worst, estimate) = run_loop(&mut dob, |_| d, 0.5);
         assert!(worst < 1e-6 * 3.4e-6, "residual {worst} m");
@@ -257,7 +260,8 @@ mod tests {
 
     #[test]
     fn attenuates_a_15hz_disturbance() {
-        let mut dob = DisturbanceObserver::new(QFilter::FourthOrder { bandwidth_hz: 600.0, damping: 0.8 }, &MechanicsParams::PAPER, 1e-4).unwrap();
+        let mut dob =
+            DisturbanceObserver::new(QFilter::FourthOrder { bandwidth_hz: 600.0, damping: 0.8 }, &MechanicsParams::PAPER, 1e-4).unwrap();
         let d = |t: f64| 0.01 * (2.0 * PI * 15.0 * t).sin();
         // Q-loop theory: y = G_s·(1 − Q)·d; with a 4th-order Q at 600 Hz |1 − Q| ≈ 0.08 at 15 Hz.
         let m = MechanicsParams::PAPER;

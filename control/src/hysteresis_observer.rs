@@ -94,9 +94,7 @@ impl HysteresisObserver {
     #[inline]
     pub fn invert(&self, force_n: f64, force_rate_n_per_s: f64) -> HobOutput {
         let p = &self.params;
-        let h_a = rk4_branching(self.state.h_a, force_n - self.state.force_n, self.substeps, |h, s| {
-            p.shape(h, s) / self.force_slope(h, s)
-        });
+        let h_a = rk4_branching(self.state.h_a, force_n - self.state.force_n, self.substeps, |h, s| p.shape(h, s) / self.force_slope(h, s));
         let current_a = (force_n - p.k_h_n_per_a * h_a) / p.k_l_n_per_a;
         let s = sgn(force_rate_n_per_s * h_a);
         let current_rate_a_per_s = force_rate_n_per_s / self.force_slope(h_a, s);

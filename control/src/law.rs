@@ -5,12 +5,12 @@
 //! `ControlLaw::new` discretizes everything; `step()` never allocates, never fails and never reads a
 //! clock (time is the tick index times the sample period).
 
-use crate::dob::{DisturbanceObserver, DobOutput};
 pub use crate::dob::QFilter as QFilterKind;
+use crate::dob::{DisturbanceObserver, DobOutput};
 use crate::hysteresis_observer::{HobState, HysteresisObserver};
 use crate::model::NominalModel;
-pub use crate::pid::PidParams;
 use crate::pid::Pid;
+pub use crate::pid::PidParams;
 use crate::reference::Reference;
 use crate::tustin::TustinError;
 

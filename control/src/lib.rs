@@ -17,4 +17,4 @@ pub mod tustin;
 
 pub use law::{ControlLaw, ControlLawError, ControlLawParams, ControllerKind, DobParams, PidParams, QFilterKind, StepOutput};
 pub use model::{AmplifierParams, BoucWenParams, MechanicsParams, NominalModel};
-pub use reference::{Reference, ReferenceDerivatives, Sine, MAX_SINES};
+pub use reference::{MAX_SINES, Reference, ReferenceDerivatives, Sine};

@@ -67,11 +67,8 @@ impl MechanicsParams {
 
 impl NominalModel {
     /// The paper's nominal model (Table 1, eqs. 2 and 13).
-    pub const PAPER: Self = Self {
-        amplifier: AmplifierParams::PAPER,
-        hysteresis: BoucWenParams::TABLE_1,
-        mechanics: MechanicsParams::PAPER,
-    };
+    pub const PAPER: Self =
+        Self { amplifier: AmplifierParams::PAPER, hysteresis: BoucWenParams::TABLE_1, mechanics: MechanicsParams::PAPER };
 }
 
 /// sgn with the convention sgn(0) := −1 (DESIGN §2; harmless because h = 0 zeroes |h|^n and
@@ -83,14 +80,7 @@ pub fn sgn(x: f64) -> f64 {
 
 impl BoucWenParams {
     /// Table 1 of the paper.
-    pub const TABLE_1: Self = Self {
-        k_l_n_per_a: 0.0069,
-        k_h_n_per_a: 0.0085,
-        alpha: -0.45,
-        beta: 0.31,
-        gamma: -0.11,
-        n: 1.12,
-    };
+    pub const TABLE_1: Self = Self { k_l_n_per_a: 0.0069, k_h_n_per_a: 0.0085, alpha: -0.45, beta: 0.31, gamma: -0.11, n: 1.12 };
 
     /// Eq. (5): f(h, s) = α − (β·s + γ)|h|^n, the slope dh/dI on the branch selected by s.
     #[inline]

@@ -41,7 +41,12 @@ pub enum RunError {
 }
 
 /// Run `scenario` with `law` against `twin`; `progress(done_ticks)` is called every 1000 ticks.
-pub fn run_lockstep(law: ControlLawParams, scenario: &Scenario, twin: TwinParams, mut progress: impl FnMut(u64)) -> Result<Vec<TraceRow>, RunError> {
+pub fn run_lockstep(
+    law: ControlLawParams,
+    scenario: &Scenario,
+    twin: TwinParams,
+    mut progress: impl FnMut(u64),
+) -> Result<Vec<TraceRow>, RunError> {
     let mut law = ControlLaw::new(law, scenario.reference)?;
     let mut twin = Twin::new(twin)?;
     let mut rows = Vec::with_capacity(scenario.ticks as usize);

@@ -114,12 +114,7 @@ pub fn run_plan(plan: &Plan, threads: usize, progress: &(dyn Fn(u64) + Sync)) ->
             });
         }
     });
-    results
-        .into_inner()
-        .unwrap_or_else(|e| e.into_inner())
-        .into_iter()
-        .map(|r| r.expect("every job ran"))
-        .collect()
+    results.into_inner().unwrap_or_else(|e| e.into_inner()).into_iter().map(|r| r.expect("every job ran")).collect()
 }
 
 fn run_one(plan: &Plan, scenario: &Scenario, kind: ControllerKind, progress: &(dyn Fn(u64) + Sync)) -> Result<RunResult, RunError> {

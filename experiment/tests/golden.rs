@@ -46,13 +46,22 @@ fn check(config: &str, twin: &str, kind: ControllerKind, file: &str, expected_ma
     let range = |v: &[f64]| v.iter().fold(0.0f64, |m, x| m.max(x.abs()));
     let (ry, ru, rh) = (range(&g.y), range(&g.u), range(&g.h));
     for (k, row) in trace.iter().enumerate() {
-        let ok = (row.measured_m - g.y[k]).abs() <= 1e-6 * ry && (row.command_v - g.u[k]).abs() <= 1e-6 * ru && (row.hysteresis_state_a - g.h[k]).abs() <= 1e-6 * rh;
-        assert!(ok, "{file}: first departure at k = {k}: y {} vs {}, u {} vs {}, h {} vs {}", row.measured_m, g.y[k], row.command_v, g.u[k], row.hysteresis_state_a, g.h[k]);
+        let ok = (row.measured_m - g.y[k]).abs() <= 1e-6 * ry
+            && (row.command_v - g.u[k]).abs() <= 1e-6 * ru
+            && (row.hysteresis_state_a - g.h[k]).abs() <= 1e-6 * rh;
+        assert!(
+            ok,
+            "{file}: first departure at k = {k}: y {} vs {}, u {} vs {}, h {} vs {}",
+            row.measured_m, g.y[k], row.command_v, g.u[k], row.hysteresis_state_a, g.h[k]
+        );
     }
     let m = metrics(&trace, None, scenario.error_window_s);
     // The golden file's own max error over the window (the README table rounds it).
     let golden_max_um = (500..g.y.len()).map(|k| (g.x_d[k] - g.y[k]).abs()).fold(0.0, f64::max) * 1e6;
-    assert!((golden_max_um / expected_max_error_um - 1.0).abs() < 5e-3, "test bug: table value {expected_max_error_um} vs file {golden_max_um}");
+    assert!(
+        (golden_max_um / expected_max_error_um - 1.0).abs() < 5e-3,
+        "test bug: table value {expected_max_error_um} vs file {golden_max_um}"
+    );
     assert!((m.max_error_um / golden_max_um - 1.0).abs() < 1e-6, "{file}: max error {} µm vs golden {golden_max_um}", m.max_error_um);
 }
 

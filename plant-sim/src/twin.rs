@@ -123,7 +123,12 @@ impl Twin {
         check("sample_period_s", t, t > 0.0, "must be > 0")?;
         check("amplifier.time_constant_s", p.amplifier.time_constant_s, p.amplifier.time_constant_s >= 0.0, "must be >= 0")?;
         check("hysteresis.n", p.hysteresis.n, p.hysteresis.n > 0.0, "must be > 0")?;
-        check("transport_delay_s", p.transport_delay_s, (0.0..t).contains(&p.transport_delay_s), "must be >= 0 and below the sample period")?;
+        check(
+            "transport_delay_s",
+            p.transport_delay_s,
+            (0.0..t).contains(&p.transport_delay_s),
+            "must be >= 0 and below the sample period",
+        )?;
         check("max_substep_s", p.max_substep_s, p.max_substep_s > 0.0, "must be > 0")?;
         check("dac_limit_v", p.dac_limit_v, p.dac_limit_v > 0.0, "must be > 0")?;
         check("sensor_noise_rms_m", p.sensor_noise_rms_m, p.sensor_noise_rms_m >= 0.0, "must be >= 0")?;

@@ -36,8 +36,8 @@ pub enum ConfigError {
     #[error("cannot read configuration file {}: {source}", path.display())]
     Read { path: PathBuf, source: std::io::Error },
     /// The text is not valid TOML, or does not have the expected keys and types.
-    #[error("{}", render(path, std::slice::from_ref(problem)))]
-    Parse { path: PathBuf, problem: Located },
+    #[error("{}", render(path, std::slice::from_ref(problem.as_ref())))]
+    Parse { path: PathBuf, problem: Box<Located> },
     /// Keys have values out of range or inconsistent with each other (all of them are listed).
     #[error("{}", render(path, problems))]
     Invalid { path: PathBuf, problems: Vec<Located> },
@@ -57,7 +57,7 @@ impl ConfigError {
             }
             None => (None, None, None, None),
         };
-        ConfigError::Parse { path: path.to_path_buf(), problem: Located { key, line, column, line_text, message } }
+        ConfigError::Parse { path: path.to_path_buf(), problem: Box::new(Located { key, line, column, line_text, message }) }
     }
 
     pub(crate) fn invalid(path: &Path, map: &SourceMap, problems: Vec<Problem>) -> Self {
@@ -82,7 +82,7 @@ impl ConfigError {
     pub fn problems(&self) -> &[Located] {
         match self {
             ConfigError::Read { .. } => &[],
-            ConfigError::Parse { problem, .. } => std::slice::from_ref(problem),
+            ConfigError::Parse { problem, .. } => std::slice::from_ref(problem.as_ref()),
             ConfigError::Invalid { problems, .. } => problems,
         }
     }

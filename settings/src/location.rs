@@ -206,7 +206,8 @@ impl SourceMap {
     /// before it.
     pub fn path_at(&self, offset: usize) -> Option<KeyPath> {
         let entries = self.entries();
-        let containing = entries.iter().filter(|(_, s)| s.start <= offset && offset < s.end.max(s.start + 1)).max_by_key(|(p, s)| (p.0.len(), s.start));
+        let containing =
+            entries.iter().filter(|(_, s)| s.start <= offset && offset < s.end.max(s.start + 1)).max_by_key(|(p, s)| (p.0.len(), s.start));
         containing
             .or_else(|| entries.iter().filter(|(_, s)| s.start <= offset).max_by_key(|(p, s)| (s.start, p.0.len())))
             .map(|(p, _)| p.clone())
@@ -220,11 +221,7 @@ mod tests {
     const TEXT: &str = "family = \"lab\"\n[controller]\nsample_rate_hz = 10000.0\n[controller.dob]\nbandwidth_hz = 600.0\n\n[[scenario]]\nname = \"a\"\nerror_window_s = [1.0, 3.0]\n[[scenario.sine]]\namplitude_um = 1.5\n\n[[scenario]]\nname = \"b\"\nmode = { frequency_hz = 1800.0 }\n";
 
     fn path(s: &[&str]) -> KeyPath {
-        KeyPath(
-            s.iter()
-                .map(|x| x.parse::<usize>().map(Segment::Index).unwrap_or_else(|_| Segment::Key(x.to_string())))
-                .collect(),
-        )
+        KeyPath(s.iter().map(|x| x.parse::<usize>().map(Segment::Index).unwrap_or_else(|_| Segment::Key(x.to_string()))).collect())
     }
 
     #[test]

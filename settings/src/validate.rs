@@ -100,7 +100,12 @@ impl Checker {
         if h.alpha != 0.0 && margin.is_finite() && margin <= 0.0 {
             self.fail(
                 key.key("beta"),
-                format!("the Bouc-Wen loop is unbounded: with alpha = {} need beta {} gamma > 0, got {}", h.alpha, if h.alpha < 0.0 { "-" } else { "+" }, margin),
+                format!(
+                    "the Bouc-Wen loop is unbounded: with alpha = {} need beta {} gamma > 0, got {}",
+                    h.alpha,
+                    if h.alpha < 0.0 { "-" } else { "+" },
+                    margin
+                ),
             );
         }
         BoucWenParams { k_l_n_per_a: h.k_l_n_per_a, k_h_n_per_a: h.k_h_n_per_a, alpha: h.alpha, beta: h.beta, gamma: h.gamma, n: h.n }
@@ -154,7 +159,10 @@ pub fn validate(raw: &RawConfig) -> Result<Config, Vec<Problem>> {
     let q = match d.q_filter.as_str() {
         "fourth_order" => {
             if d.derivative_cutoff_hz.is_some() {
-                c.fail(dk.key("derivative_cutoff_hz"), "only applies to q_filter = \"paper_second_order\" (the 4th-order Q has an exact derivative)");
+                c.fail(
+                    dk.key("derivative_cutoff_hz"),
+                    "only applies to q_filter = \"paper_second_order\" (the 4th-order Q has an exact derivative)",
+                );
             }
             QFilterKind::FourthOrder { bandwidth_hz: d.bandwidth_hz, damping: d.damping }
         }
@@ -231,7 +239,10 @@ pub fn validate(raw: &RawConfig) -> Result<Config, Vec<Problem>> {
         });
         c.non_negative(key.key("transport_delay_s"), t.transport_delay_s);
         if t.transport_delay_s.is_finite() && t.transport_delay_s >= sample_period_s {
-            c.fail(key.key("transport_delay_s"), format!("must be shorter than the sample period ({sample_period_s} s), got {}", t.transport_delay_s));
+            c.fail(
+                key.key("transport_delay_s"),
+                format!("must be shorter than the sample period ({sample_period_s} s), got {}", t.transport_delay_s),
+            );
         }
         c.positive(key.key("max_substep_s"), t.max_substep_s);
         if t.max_substep_s.is_finite() && t.max_substep_s > sample_period_s {
@@ -286,7 +297,10 @@ pub fn validate(raw: &RawConfig) -> Result<Config, Vec<Problem>> {
         }
         let [w0, w1] = s.error_window_s;
         if !(w0.is_finite() && w1.is_finite() && 0.0 <= w0 && w0 < w1 && w1 <= s.duration_s) {
-            c.fail(key.key("error_window_s"), format!("window [{w0}, {w1}] s must satisfy 0 <= start < end <= duration_s ({} s)", s.duration_s));
+            c.fail(
+                key.key("error_window_s"),
+                format!("window [{w0}, {w1}] s must satisfy 0 <= start < end <= duration_s ({} s)", s.duration_s),
+            );
         }
         if s.sine.is_empty() {
             c.fail(key.key("sine"), "a reference needs at least one [[scenario.sine]]");
@@ -303,12 +317,20 @@ pub fn validate(raw: &RawConfig) -> Result<Config, Vec<Problem>> {
             c.finite(k.key("phase_rad"), sine.phase_rad);
             sines.push(Sine { amplitude: sine.amplitude_um * 1e-6, frequency_hz: sine.frequency_hz, phase_rad: sine.phase_rad });
         }
-        let reference = Reference::new(&sines, if s.fade_in_s.is_finite() { s.fade_in_s.max(0.0) } else { 0.0 }).unwrap_or_else(|_| Reference::zero());
+        let reference =
+            Reference::new(&sines, if s.fade_in_s.is_finite() { s.fade_in_s.max(0.0) } else { 0.0 }).unwrap_or_else(|_| Reference::zero());
         let mut twin = match twins.get(&s.twin) {
             Some(t) => t.clone(),
             None => {
                 let known: Vec<&str> = raw.twin.keys().map(String::as_str).collect();
-                c.fail(key.key("twin"), format!("no [twin.{}] in this file (defined: {})", s.twin, if known.is_empty() { "none".into() } else { known.join(", ") }));
+                c.fail(
+                    key.key("twin"),
+                    format!(
+                        "no [twin.{}] in this file (defined: {})",
+                        s.twin,
+                        if known.is_empty() { "none".into() } else { known.join(", ") }
+                    ),
+                );
                 continue;
             }
         };
@@ -317,7 +339,13 @@ pub fn validate(raw: &RawConfig) -> Result<Config, Vec<Problem>> {
                 Some(d) => twin.disturbance_v = *d,
                 None => {
                     let known: Vec<&str> = raw.disturbance.keys().map(String::as_str).collect();
-                    c.fail(key.key("disturbance"), format!("no [disturbance.{dn}] in this file (defined: {})", if known.is_empty() { "none".into() } else { known.join(", ") }));
+                    c.fail(
+                        key.key("disturbance"),
+                        format!(
+                            "no [disturbance.{dn}] in this file (defined: {})",
+                            if known.is_empty() { "none".into() } else { known.join(", ") }
+                        ),
+                    );
                 }
             }
         }

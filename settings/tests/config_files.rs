@@ -128,7 +128,8 @@ fn unknown_twin_and_disturbance() {
 
 #[test]
 fn all_problems_are_reported_at_once() {
-    let t = text("default.toml").replacen("command_limit_v = 10.0", "command_limit_v = -1.0", 1).replacen("damping = 0.8", "damping = 0.0", 1);
+    let t =
+        text("default.toml").replacen("command_limit_v = 10.0", "command_limit_v = -1.0", 1).replacen("damping = 0.8", "damping = 0.0", 1);
     let err = parse(Path::new("x.toml"), &t).unwrap_err();
     assert_eq!(err.problems().len(), 2, "{err}");
 }

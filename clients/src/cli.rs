@@ -1,0 +1,63 @@
+//! The command-line grammar (clap). Only parsing; no behaviour.
+
+use clap::{Args, Parser, Subcommand};
+use std::path::PathBuf;
+
+#[derive(Debug, Parser)]
+#[command(name = "galfenol", version, about = "Experiments, model checks and tools for the galfenol nanopositioning stack", long_about = None)]
+pub struct Cli {
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Run scenarios × controllers in-process against the digital twin and print the results table
+    /// (DESIGN §6–7, the paper's Table 2).
+    Experiment(ExperimentArgs),
+    /// The Fig. 6 analogue: a 10 V open-loop sine at 1 Hz and 100 Hz into the twin against the
+    /// nominal model with and without amplifier dynamics.
+    Model(ModelArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct ExperimentArgs {
+    /// Configuration file (e.g. config/paper.toml or config/default.toml).
+    #[arg(long, value_name = "FILE")]
+    pub config: PathBuf,
+    /// Directory for the traces and summary.csv [default: out/<family>].
+    #[arg(long, value_name = "DIR")]
+    pub out: Option<PathBuf>,
+    /// Run only these scenarios (repeatable; default: all, in file order).
+    #[arg(long = "scenario", value_name = "NAME", num_args = 1..)]
+    pub scenarios: Vec<String>,
+    /// Controllers to run, comma-separated: nocomp, pid, hob, hobdob.
+    #[arg(long = "controller", value_name = "LIST", value_delimiter = ',', default_value = "nocomp,pid,hob,hobdob")]
+    pub controllers: Vec<String>,
+    /// Seed of the sensor noise, replacing each twin's configured seed.
+    #[arg(long, value_name = "N")]
+    pub seed: Option<u64>,
+    /// Run without sensor noise (deterministic twin; no command-noise figure).
+    #[arg(long)]
+    pub noise_free: bool,
+    /// Worker threads [default: the number of CPUs].
+    #[arg(long, value_name = "N")]
+    pub threads: Option<usize>,
+}
+
+#[derive(Debug, Args)]
+pub struct ModelArgs {
+    /// Configuration file holding the nominal model and the twin.
+    #[arg(long, value_name = "FILE")]
+    pub config: PathBuf,
+    /// Directory for the traces [default: out/<family>].
+    #[arg(long, value_name = "DIR")]
+    pub out: Option<PathBuf>,
+    /// Twin to compare against [default: the first scenario's twin].
+    #[arg(long, value_name = "NAME")]
+    pub twin: Option<String>,
+    /// Amplitude of the open-loop sine in V (faded in and timed like the paper scenario of the same
+    /// frequency, DESIGN §6).
+    #[arg(long, value_name = "V", default_value_t = 10.0)]
+    pub amplitude_v: f64,
+}

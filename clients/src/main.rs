@@ -1,0 +1,17 @@
+//! `galfenol`: the user's command line. Parses arguments and dispatches; the work lives in the
+//! libraries and in one module per subcommand under `command/`.
+
+mod cli;
+mod command;
+mod exit;
+
+use clap::Parser;
+use std::process::ExitCode;
+
+fn main() -> ExitCode {
+    let cli = cli::Cli::parse();
+    match command::run(cli) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(err) => exit::report(&err),
+    }
+}

@@ -1,0 +1,168 @@
+//! The `galfenol` binary as a user meets it: help, wrong arguments, broken configs, and the files
+//! an experiment writes.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn galfenol(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_galfenol")).args(args).current_dir(repo()).output().expect("run galfenol")
+}
+
+fn repo() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
+}
+
+fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+#[test]
+fn every_subcommand_has_help() {
+    for sub in [&["--help"][..], &["experiment", "--help"], &["model", "--help"]] {
+        let o = galfenol(sub);
+        assert!(o.status.success(), "{sub:?}");
+        let text = String::from_utf8_lossy(&o.stdout);
+        assert!(text.contains("Usage: galfenol"), "{sub:?}: {text}");
+    }
+    let o = galfenol(&["experiment", "--help"]);
+    let text = String::from_utf8_lossy(&o.stdout);
+    for flag in ["--config", "--out", "--scenario", "--controller", "--seed", "--noise-free"] {
+        assert!(text.contains(flag), "experiment --help lacks {flag}");
+    }
+}
+
+#[test]
+fn wrong_arguments_exit_2() {
+    let o = galfenol(&["experiment", "--config", "config/paper.toml", "--bogus"]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(stderr(&o).contains("--bogus"));
+    let o = galfenol(&["experiment"]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(stderr(&o).contains("--config"));
+}
+
+#[test]
+fn unknown_controller_and_scenario_are_bad_input() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("out");
+    let o = galfenol(&["experiment", "--config", "config/paper.toml", "--controller", "hob,lqr", "--out", out.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(stderr(&o).contains("unknown controller \"lqr\""), "{}", stderr(&o));
+    let o = galfenol(&["experiment", "--config", "config/paper.toml", "--scenario", "2hz", "--out", out.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(stderr(&o).contains("no scenario named \"2hz\""), "{}", stderr(&o));
+    assert!(!out.exists(), "nothing may be written for bad input");
+}
+
+#[test]
+fn missing_config_file_is_named() {
+    let o = galfenol(&["experiment", "--config", "config/nope.toml"]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(stderr(&o).contains("config/nope.toml"), "{}", stderr(&o));
+}
+
+#[test]
+fn broken_config_names_file_line_and_key_and_starts_nothing() {
+    let dir = tempfile::tempdir().unwrap();
+    let text = std::fs::read_to_string(repo().join("config/default.toml")).unwrap().replacen("duration_s = 3.0", "duration_s = -3.0", 1);
+    let line = text.lines().position(|l| l.contains("duration_s = -3.0")).unwrap() + 1;
+    let cfg = dir.path().join("broken.toml");
+    std::fs::write(&cfg, text).unwrap();
+    let out = dir.path().join("out");
+    let o = galfenol(&["experiment", "--config", cfg.to_str().unwrap(), "--out", out.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(2));
+    let err = stderr(&o);
+    assert!(err.contains(&format!("broken.toml:{line}:")), "{err}");
+    assert!(err.contains("key `scenario[0].duration_s`"), "{err}");
+    assert!(!err.contains("panicked"), "{err}");
+    assert!(!out.exists(), "a broken config must not create the output directory");
+}
+
+fn files(dir: &Path) -> Vec<(String, Vec<u8>)> {
+    let mut v: Vec<_> = std::fs::read_dir(dir)
+        .unwrap()
+        .map(|e| {
+            let e = e.unwrap();
+            (e.file_name().to_string_lossy().into_owned(), std::fs::read(e.path()).unwrap())
+        })
+        .collect();
+    v.sort();
+    v
+}
+
+#[test]
+fn same_seed_gives_byte_identical_files() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = |name: &str, seed: &str| {
+        let out = dir.path().join(name);
+        let o = galfenol(&[
+            "experiment",
+            "--config",
+            "config/default.toml",
+            "--scenario",
+            "100hz",
+            "nonperiodic+disturbance",
+            "--controller",
+            "pid,hobdob",
+            "--seed",
+            seed,
+            "--out",
+            out.to_str().unwrap(),
+        ]);
+        assert!(o.status.success(), "{}", stderr(&o));
+        files(&out)
+    };
+    let a = run("a", "42");
+    let b = run("b", "42");
+    let c = run("c", "43");
+    assert_eq!(a.len(), 5, "4 traces and summary.csv");
+    assert_eq!(a, b, "same seed, same bytes");
+    assert_ne!(a, c, "another seed, other noise");
+    let summary = String::from_utf8(a.iter().find(|(n, _)| n == "summary.csv").unwrap().1.clone()).unwrap();
+    assert_eq!(
+        summary.lines().next().unwrap(),
+        "family,scenario,controller,max_error_um,max_error_true_um,command_noise_v_rms,peak_command_v,clamped_samples"
+    );
+    assert_eq!(summary.lines().count(), 5);
+    let trace = String::from_utf8(a.iter().find(|(n, _)| n == "lab-100hz-hobdob.csv").unwrap().1.clone()).unwrap();
+    assert_eq!(trace.lines().next().unwrap(), "t_s,x_d_m,y_meas_m,y_true_m,u_v,d_hat_n,h_hat_a,i_hat_a");
+    assert_eq!(trace.lines().count(), 2501);
+}
+
+#[test]
+fn experiment_prints_the_table_with_table_2_beside_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("paper");
+    let o = galfenol(&[
+        "experiment",
+        "--config",
+        "config/paper.toml",
+        "--scenario",
+        "100hz",
+        "--controller",
+        "hob,hobdob",
+        "--noise-free",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let text = String::from_utf8_lossy(&o.stdout);
+    let row = text.lines().find(|l| l.contains("100hz") && l.contains("hobdob")).expect("hobdob row");
+    assert!(row.contains("0.04750"), "measured {row}");
+    assert!(row.contains("0.05600"), "Table 2 value beside it: {row}");
+}
+
+#[test]
+fn model_writes_traces_and_prints_errors() {
+    let dir = tempfile::tempdir().unwrap();
+    let o = galfenol(&["model", "--config", "config/paper.toml", "--out", dir.path().to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let text = String::from_utf8_lossy(&o.stdout);
+    assert!(text.contains("0.0955") && text.contains("0.0973"), "{text}");
+    for f in ["model-1hz.csv", "model-100hz.csv"] {
+        let csv = std::fs::read_to_string(dir.path().join(f)).unwrap();
+        assert!(csv.starts_with("t_s,u_v,x_twin_m,x_model_m,x_model_static_m"));
+    }
+    let o = galfenol(&["model", "--config", "config/paper.toml", "--amplitude-v", "-1"]);
+    assert_eq!(o.status.code(), Some(2));
+}

@@ -1,0 +1,74 @@
+//! `ControlLaw::step()` never touches the heap, for every controller, through clamping and
+//! anti-windup. A counting global allocator counts this thread's allocations around the loop.
+
+use galfenol_control::{ControlLaw, ControlLawParams, ControllerKind, DobParams, NominalModel, PidParams, QFilterKind, Reference, Sine};
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
+
+struct Counting;
+
+thread_local! {
+    static ALLOCATIONS: Cell<u64> = const { Cell::new(0) };
+}
+
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        ALLOCATIONS.with(|c| c.set(c.get() + 1));
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        unsafe { System.dealloc(ptr, layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        ALLOCATIONS.with(|c| c.set(c.get() + 1));
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+fn allocations() -> u64 {
+    ALLOCATIONS.with(|c| c.get())
+}
+
+#[test]
+fn step_never_allocates() {
+    let reference = Reference::new(
+        &[Sine { amplitude: 2e-6, frequency_hz: 100.0, phase_rad: 0.0 }, Sine { amplitude: 0.5e-6, frequency_hz: 47.0, phase_rad: 1.9 }],
+        0.02,
+    )
+    .unwrap();
+    for q in [
+        QFilterKind::FourthOrder { bandwidth_hz: 600.0, damping: 0.8 },
+        QFilterKind::PaperSecondOrder { cutoff_hz: 500.0, damping: 0.8, derivative_cutoff_hz: 2000.0 },
+    ] {
+        for kind in ControllerKind::ALL {
+            let params = ControlLawParams {
+                kind,
+                sample_period_s: 1e-4,
+                model: NominalModel::PAPER,
+                command_limit_v: 10.0, // binds: exercises the clamp and anti-windup paths
+                dob: DobParams { q, back_calculation: true },
+                pid: PidParams::DESIGN,
+                observer_anti_windup: true,
+                hob_substeps: 2,
+                slope_floor_fraction: 0.05,
+            };
+            let mut law = ControlLaw::new(params, reference).unwrap();
+            let before = allocations();
+            let mut clamped = 0;
+            for k in 0..20_000u64 {
+                // PID needs a large error to reach the clamp; the others clamp on the 2 µm / 100 Hz demand.
+                let gain = if kind == ControllerKind::Pid { -20.0 } else { 0.9 };
+                let y = law.reference_at_tick_m(k) * gain + 1e-9 * ((k % 7) as f64 - 3.0);
+                clamped += law.step(k, y).clamped as u32;
+            }
+            let during = allocations() - before;
+            assert_eq!(during, 0, "{kind} with {q:?}: {during} allocations in 20 000 steps");
+            if kind != ControllerKind::NoComp {
+                assert!(clamped > 0, "{kind}: the test must exercise the clamp");
+            }
+        }
+    }
+}
