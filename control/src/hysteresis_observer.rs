@@ -6,7 +6,7 @@
 //! the denominator floored at `slope_floor_fraction`·K_l). This module owns no clock and never
 //! allocates.
 
-use crate::model::{BoucWenParams, sgn};
+use crate::model::{BoucWenParams, abs_pow, sgn};
 
 /// The observer's state: ĥ with the force and current it corresponds to.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
@@ -28,6 +28,8 @@ pub struct HobOutput {
     pub current_a: f64,
     /// dÎ/dt = dF/dt / max(K_l + K_h·f(ĥ, sgn(dF·ĥ)), floor), in A/s.
     pub current_rate_a_per_s: f64,
+    /// |ĥ|^n (computed for dÎ; reused by the next step).
+    pub h_pow_n: f64,
 }
 
 /// Eq. (7)–(9) hysteresis observer.
@@ -37,23 +39,27 @@ pub struct HysteresisObserver {
     substeps: u32,
     slope_floor_n_per_a: f64,
     state: HobState,
+    /// |state.h_a|^n, kept so that each step's first RK4 stage needs no `powf`.
+    state_h_pow_n: f64,
 }
 
-/// RK4 over `substeps` equal steps of an autonomous, branch-switching ODE dh/dq = g(h, s),
-/// s = sgn(Δq·h) re-evaluated at every stage.
+/// RK4 over `substeps` equal steps of an autonomous, branch-switching ODE dh/dq = g(h, |h|^n, s),
+/// s = sgn(Δq·h) re-evaluated at every stage. `h0_pow_n` is |h0|^n, known from the previous step,
+/// so the first stage costs no `powf`.
 #[inline]
-fn rk4_branching(h0: f64, delta_q: f64, substeps: u32, g: impl Fn(f64, f64) -> f64) -> f64 {
+fn rk4_branching(h0: f64, h0_pow_n: f64, n: f64, delta_q: f64, substeps: u32, g: impl Fn(f64, f64) -> f64) -> f64 {
     if delta_q == 0.0 {
         return h0;
     }
     let step = delta_q / substeps as f64;
-    let slope = |h: f64| g(h, sgn(delta_q * h));
+    let slope = |h: f64, h_pow_n: f64| g(h_pow_n, sgn(delta_q * h));
+    let at = |h: f64| slope(h, abs_pow(h, n));
     let mut h = h0;
-    for _ in 0..substeps {
-        let k1 = slope(h);
-        let k2 = slope(h + 0.5 * step * k1);
-        let k3 = slope(h + 0.5 * step * k2);
-        let k4 = slope(h + step * k3);
+    for sub in 0..substeps {
+        let k1 = if sub == 0 { slope(h, h0_pow_n) } else { at(h) };
+        let k2 = at(h + 0.5 * step * k1);
+        let k3 = at(h + 0.5 * step * k2);
+        let k4 = at(h + step * k3);
         h += step / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4);
     }
     h
@@ -68,6 +74,7 @@ impl HysteresisObserver {
             substeps: substeps.max(1),
             slope_floor_n_per_a: slope_floor_fraction * params.k_l_n_per_a,
             state: HobState::default(),
+            state_h_pow_n: 0.0,
         }
     }
 
@@ -76,17 +83,17 @@ impl HysteresisObserver {
     }
 
     pub fn set_state(&mut self, state: HobState) {
-        self.state = state;
+        self.commit(state);
     }
 
     pub fn params(&self) -> &BoucWenParams {
         &self.params
     }
 
-    /// dF/dI on branch s at h, floored.
+    /// dF/dI = K_l + K_h·f, floored, for f(h, s) already computed.
     #[inline]
-    fn force_slope(&self, h_a: f64, s: f64) -> f64 {
-        (self.params.k_l_n_per_a + self.params.k_h_n_per_a * self.params.shape(h_a, s)).max(self.slope_floor_n_per_a)
+    fn force_slope(&self, shape: f64) -> f64 {
+        (self.params.k_l_n_per_a + self.params.k_h_n_per_a * shape).max(self.slope_floor_n_per_a)
     }
 
     /// Eq. (7)–(9): the current that produces force `force_n` rising at `force_rate_n_per_s`,
@@ -94,11 +101,15 @@ impl HysteresisObserver {
     #[inline]
     pub fn invert(&self, force_n: f64, force_rate_n_per_s: f64) -> HobOutput {
         let p = &self.params;
-        let h_a = rk4_branching(self.state.h_a, force_n - self.state.force_n, self.substeps, |h, s| p.shape(h, s) / self.force_slope(h, s));
+        let h_a = rk4_branching(self.state.h_a, self.state_h_pow_n, p.n, force_n - self.state.force_n, self.substeps, |h_pow_n, s| {
+            let f = p.shape_from_power(h_pow_n, s);
+            f / self.force_slope(f)
+        });
         let current_a = (force_n - p.k_h_n_per_a * h_a) / p.k_l_n_per_a;
-        let s = sgn(force_rate_n_per_s * h_a);
-        let current_rate_a_per_s = force_rate_n_per_s / self.force_slope(h_a, s);
-        HobOutput { h_a, current_a, current_rate_a_per_s }
+        let h_pow_n = abs_pow(h_a, p.n);
+        let shape = p.shape_from_power(h_pow_n, sgn(force_rate_n_per_s * h_a));
+        let current_rate_a_per_s = force_rate_n_per_s / self.force_slope(shape);
+        HobOutput { h_a, current_a, current_rate_a_per_s, h_pow_n }
     }
 
     /// DESIGN §4.7: advance h by dh/dI = f from the state's current to `current_a` (RK4, same
@@ -106,14 +117,25 @@ impl HysteresisObserver {
     #[inline]
     pub fn advance_by_current(&self, current_a: f64) -> HobState {
         let p = &self.params;
-        let h_a = rk4_branching(self.state.h_a, current_a - self.state.current_a, self.substeps, |h, s| p.shape(h, s));
+        let h_a = rk4_branching(self.state.h_a, self.state_h_pow_n, p.n, current_a - self.state.current_a, self.substeps, |h_pow_n, s| {
+            p.shape_from_power(h_pow_n, s)
+        });
         HobState { h_a, force_n: p.force_n(current_a, h_a), current_a }
     }
 
     /// Make `state` the observer's state.
     #[inline]
     pub fn commit(&mut self, state: HobState) {
+        self.state_h_pow_n = abs_pow(state.h_a, self.params.n);
         self.state = state;
+    }
+
+    /// Make the state produced by [`Self::invert`] (`output`, at force `force_n`) the observer's
+    /// state, reusing the |ĥ|^n it already computed.
+    #[inline]
+    pub fn commit_inverse(&mut self, output: &HobOutput, force_n: f64) {
+        self.state = HobState { h_a: output.h_a, force_n, current_a: output.current_a };
+        self.state_h_pow_n = output.h_pow_n;
     }
 }
 
@@ -129,7 +151,7 @@ mod tests {
         currents
             .iter()
             .map(|&i| {
-                h = rk4_branching(h, i - prev, 64, |h, s| p.shape(h, s));
+                h = rk4_branching(h, abs_pow(h, p.n), p.n, i - prev, 64, |h_pow_n, s| p.shape_from_power(h_pow_n, s));
                 prev = i;
                 (p.force_n(i, h), h)
             })
@@ -145,7 +167,7 @@ mod tests {
         let mut worst: f64 = 0.0;
         for (k, &(force, _)) in forces.iter().enumerate() {
             let out = hob.invert(force, 0.0);
-            hob.commit(HobState { h_a: out.h_a, force_n: force, current_a: out.current_a });
+            hob.commit_inverse(&out, force);
             worst = worst.max((out.current_a - currents[k]).abs());
         }
         assert!(worst < 1e-4, "worst current error {worst} A");
@@ -195,7 +217,7 @@ mod tests {
                 prop_assert!((p.force_n(out.current_a, out.h_a) - f).abs() < 1e-12);
                 prop_assert!(out.current_rate_a_per_s > 0.0);
                 prop_assert!(out.h_a.abs() <= h_sat * (1.0 + 1e-3), "h = {}", out.h_a);
-                hob.commit(HobState { h_a: out.h_a, force_n: f, current_a: out.current_a });
+                hob.commit_inverse(&out, f);
             }
         }
     }

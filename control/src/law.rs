@@ -11,7 +11,7 @@ use crate::hysteresis_observer::{HobState, HysteresisObserver};
 use crate::model::NominalModel;
 use crate::pid::Pid;
 pub use crate::pid::PidParams;
-use crate::reference::Reference;
+use crate::reference::{Lead, Reference};
 use crate::tustin::TustinError;
 
 /// Which controller runs (DESIGN §4.8).
@@ -117,6 +117,8 @@ pub enum ControlLawError {
 pub struct ControlLaw {
     params: ControlLawParams,
     reference: Reference,
+    /// The half-sample preview of the feedforward (DESIGN §4.2).
+    preview: Lead,
     dob: Option<DisturbanceObserver>,
     hob: HysteresisObserver,
     pid: Pid,
@@ -139,6 +141,7 @@ impl ControlLaw {
         };
         let tau = params.model.amplifier.time_constant_s;
         Ok(Self {
+            preview: reference.lead(0.5 * t),
             reference,
             dob,
             hob: HysteresisObserver::new(params.model.hysteresis, params.hob_substeps, params.slope_floor_fraction),
@@ -174,12 +177,13 @@ impl ControlLaw {
         self.reference.value(tick as f64 * self.params.sample_period_s)
     }
 
-    /// Feedforward G_s⁻¹ at the half-sample preview t_k + T/2 (DESIGN §4.2): (F_ff, dF_ff/dt).
+    /// x_d(t_k), and the feedforward G_s⁻¹ at the half-sample preview t_k + T/2 (DESIGN §4.2):
+    /// (x_d, F_ff, dF_ff/dt).
     #[inline]
-    fn feedforward(&self, t_s: f64) -> (f64, f64) {
+    fn reference_and_feedforward(&self, t_s: f64) -> (f64, f64, f64) {
         let m = &self.params.model.mechanics;
-        let r = self.reference.derivatives(t_s + 0.5 * self.params.sample_period_s);
-        ((r.ddx + m.a1 * r.dx + m.a0 * r.x) / m.b0, (r.dddx + m.a1 * r.ddx + m.a0 * r.dx) / m.b0)
+        let (now, r) = self.reference.value_and_lead_derivatives(t_s, &self.preview);
+        (now, (r.ddx + m.a1 * r.dx + m.a0 * r.x) / m.b0, (r.dddx + m.a1 * r.ddx + m.a0 * r.dx) / m.b0)
     }
 
     /// Clip to ±U_lim. A non-finite request (which only a non-finite measurement can cause) gives
@@ -193,77 +197,107 @@ impl ControlLaw {
     #[inline]
     pub fn step(&mut self, tick: u64, measured_m: f64) -> StepOutput {
         let t_s = tick as f64 * self.params.sample_period_s;
+        match self.params.kind {
+            ControllerKind::Pid => self.step_pid(t_s, measured_m),
+            ControllerKind::NoComp => self.step_nocomp(t_s, measured_m),
+            ControllerKind::Hob | ControllerKind::HobDob => self.step_observers(t_s, measured_m),
+        }
+    }
+
+    /// `pid`: feedback only.
+    #[inline]
+    fn step_pid(&mut self, t_s: f64, measured_m: f64) -> StepOutput {
         let reference_m = self.reference.value(t_s);
         let error_m = reference_m - measured_m;
+        let requested = self.pid.command(error_m);
+        let command = self.clamp(requested);
+        self.pid.commit(error_m, command);
+        StepOutput {
+            reference_m,
+            error_m,
+            command_v: command,
+            requested_command_v: requested,
+            clamped: command != requested,
+            ..StepOutput::default()
+        }
+    }
+
+    /// `nocomp`: G_s⁻¹, then the linear force law and G_p⁻¹, K_h ignored.
+    #[inline]
+    fn step_nocomp(&mut self, t_s: f64, measured_m: f64) -> StepOutput {
+        let (reference_m, force, force_rate) = self.reference_and_feedforward(t_s);
+        let (amp, bw) = (self.params.model.amplifier, self.params.model.hysteresis);
+        let current = force / bw.k_l_n_per_a;
+        let current_rate = force_rate / bw.k_l_n_per_a;
+        let requested = (current + amp.time_constant_s * current_rate) / amp.gain_a_per_v;
+        let command = self.clamp(requested);
+        StepOutput {
+            reference_m,
+            error_m: reference_m - measured_m,
+            command_v: command,
+            requested_command_v: requested,
+            clamped: command != requested,
+            current_estimate_a: current,
+            force_command_n: force,
+            ..StepOutput::default()
+        }
+    }
+
+    /// `hob` and `hobdob`: DESIGN §4.2–4.7.
+    #[inline]
+    fn step_observers(&mut self, t_s: f64, measured_m: f64) -> StepOutput {
+        let (reference_m, ff, ff_rate) = self.reference_and_feedforward(t_s);
+        let error_m = reference_m - measured_m;
         let amp = self.params.model.amplifier;
-        let bw = self.params.model.hysteresis;
-        let base = StepOutput { reference_m, error_m, ..StepOutput::default() };
+        let dist = match &self.dob {
+            Some(dob) => dob.estimate(error_m),
+            None => DobOutput::default(),
+        };
+        let force = ff + dist.force_n;
+        let force_rate = ff_rate + dist.force_rate_n_per_s;
+        // Eq. (7)–(9), then eq. (2) inverted: u = (Î + τ·dÎ)/K1.
+        let inverse = self.hob.invert(force, force_rate);
+        let requested = (inverse.current_a + amp.time_constant_s * inverse.current_rate_a_per_s) / amp.gain_a_per_v;
+        let command = self.clamp(requested);
 
-        match self.params.kind {
-            ControllerKind::Pid => {
-                let requested = self.pid.command(error_m);
-                let command = self.clamp(requested);
-                self.pid.commit(error_m, command);
-                StepOutput { command_v: command, requested_command_v: requested, clamped: command != requested, ..base }
+        // DESIGN §4.7: the observer follows the current the plant will really see.
+        let mut applied = None;
+        if self.params.observer_anti_windup {
+            let excess_v = command - requested;
+            let deviation = self.current_deviation_a;
+            if excess_v != 0.0 || deviation != 0.0 {
+                let k1 = amp.gain_a_per_v;
+                let applied_a = inverse.current_a + deviation * self.decay_half + k1 * excess_v * (1.0 - self.decay_half);
+                applied = Some(self.hob.advance_by_current(applied_a));
             }
-            ControllerKind::NoComp => {
-                let (force, force_rate) = self.feedforward(t_s);
-                let current = force / bw.k_l_n_per_a;
-                let current_rate = force_rate / bw.k_l_n_per_a;
-                let requested = (current + amp.time_constant_s * current_rate) / amp.gain_a_per_v;
-                let command = self.clamp(requested);
-                StepOutput {
-                    command_v: command,
-                    requested_command_v: requested,
-                    clamped: command != requested,
-                    current_estimate_a: current,
-                    force_command_n: force,
-                    ..base
-                }
-            }
-            ControllerKind::Hob | ControllerKind::HobDob => {
-                let (ff, ff_rate) = self.feedforward(t_s);
-                let dist = match &self.dob {
-                    Some(dob) => dob.estimate(error_m),
-                    None => DobOutput::default(),
-                };
-                let force = ff + dist.force_n;
-                let force_rate = ff_rate + dist.force_rate_n_per_s;
-                // Eq. (7)–(9), then eq. (2) inverted: u = (Î + τ·dÎ)/K1.
-                let inverse = self.hob.invert(force, force_rate);
-                let requested = (inverse.current_a + amp.time_constant_s * inverse.current_rate_a_per_s) / amp.gain_a_per_v;
-                let command = self.clamp(requested);
-
-                // DESIGN §4.7: the observer follows the current the plant will really see.
-                let mut state = HobState { h_a: inverse.h_a, force_n: force, current_a: inverse.current_a };
-                if self.params.observer_anti_windup {
-                    let excess_v = command - requested;
-                    let deviation = self.current_deviation_a;
-                    if excess_v != 0.0 || deviation != 0.0 {
-                        let k1 = amp.gain_a_per_v;
-                        let applied_a = inverse.current_a + deviation * self.decay_half + k1 * excess_v * (1.0 - self.decay_half);
-                        state = self.hob.advance_by_current(applied_a);
-                    }
-                    let next = deviation * self.decay_full + amp.gain_a_per_v * excess_v * (1.0 - self.decay_full);
-                    self.current_deviation_a = if next.abs() < DEVIATION_RESET_A { 0.0 } else { next };
-                }
+            let next = deviation * self.decay_full + amp.gain_a_per_v * excess_v * (1.0 - self.decay_full);
+            self.current_deviation_a = if next.abs() < DEVIATION_RESET_A { 0.0 } else { next };
+        }
+        let state = match applied {
+            Some(state) => {
                 self.hob.commit(state);
-
-                if let Some(dob) = &mut self.dob {
-                    let applied = if self.params.dob.back_calculation { state.force_n - ff } else { dist.force_n };
-                    dob.commit(error_m, dist.force_n, applied);
-                }
-                StepOutput {
-                    command_v: command,
-                    requested_command_v: requested,
-                    clamped: command != requested,
-                    disturbance_estimate_n: dist.force_n,
-                    hysteresis_state_a: state.h_a,
-                    current_estimate_a: inverse.current_a,
-                    force_command_n: force,
-                    ..base
-                }
+                state
             }
+            None => {
+                self.hob.commit_inverse(&inverse, force);
+                self.hob.state()
+            }
+        };
+
+        if let Some(dob) = &mut self.dob {
+            let applied = if self.params.dob.back_calculation { state.force_n - ff } else { dist.force_n };
+            dob.commit(error_m, dist.force_n, applied);
+        }
+        StepOutput {
+            reference_m,
+            error_m,
+            command_v: command,
+            requested_command_v: requested,
+            clamped: command != requested,
+            disturbance_estimate_n: dist.force_n,
+            hysteresis_state_a: state.h_a,
+            current_estimate_a: inverse.current_a,
+            force_command_n: force,
         }
     }
 }

@@ -71,6 +71,12 @@ impl NominalModel {
         Self { amplifier: AmplifierParams::PAPER, hysteresis: BoucWenParams::TABLE_1, mechanics: MechanicsParams::PAPER };
 }
 
+/// |x|^n.
+#[inline]
+pub fn abs_pow(x: f64, n: f64) -> f64 {
+    x.abs().powf(n)
+}
+
 /// sgn with the convention sgn(0) := −1 (DESIGN §2; harmless because h = 0 zeroes |h|^n and
 /// dI = 0 zeroes ḣ).
 #[inline]
@@ -85,7 +91,13 @@ impl BoucWenParams {
     /// Eq. (5): f(h, s) = α − (β·s + γ)|h|^n, the slope dh/dI on the branch selected by s.
     #[inline]
     pub fn shape(&self, h_a: f64, s: f64) -> f64 {
-        self.alpha - (self.beta * s + self.gamma) * h_a.abs().powf(self.n)
+        self.shape_from_power(abs_pow(h_a, self.n), s)
+    }
+
+    /// f(h, s) given |h|^n already computed (the expensive part).
+    #[inline]
+    pub fn shape_from_power(&self, h_pow_n: f64, s: f64) -> f64 {
+        self.alpha - (self.beta * s + self.gamma) * h_pow_n
     }
 
     /// Saturation of h: h_sat = (|α| / (β − γ))^(1/n) (DESIGN §2: 1.0635 A for Table 1).

@@ -36,6 +36,13 @@ pub struct ReferenceDerivatives {
     pub dddx: f64,
 }
 
+/// A fixed time lead with its per-component rotations (cos ω·lead, sin ω·lead).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Lead {
+    lead_s: f64,
+    rotations: [(f64, f64); MAX_SINES],
+}
+
 /// Why a reference cannot be built.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum ReferenceError {
@@ -112,6 +119,46 @@ impl Reference {
         [d[0], d[1] * inv, d[2] * inv * inv, d[3] * inv * inv * inv]
     }
 
+    /// The value at `t_s` and the derivatives at `t_s + lead_s`, from one `sin_cos` per component
+    /// (the value by the angle-difference identity, with cos/sin(ω·lead) from `lead`).
+    pub fn value_and_lead_derivatives(&self, t_s: f64, lead: &Lead) -> (f64, ReferenceDerivatives) {
+        let t_lead = t_s + lead.lead_s;
+        let s = self.fade_factors(t_lead);
+        let fade_now = self.fade_factors(t_s)[0];
+        let mut g = [0.0; 4];
+        let mut now = 0.0;
+        for (c, &(cos_lead, sin_lead)) in self.sines().iter().zip(&lead.rotations) {
+            let w = 2.0 * PI * c.frequency_hz;
+            let (sin, cos) = (w * t_lead + c.phase_rad).sin_cos();
+            let a = c.amplitude;
+            now += a * (sin * cos_lead - cos * sin_lead);
+            g[0] += a * sin;
+            g[1] += a * w * cos;
+            g[2] -= a * w * w * sin;
+            g[3] -= a * w * w * w * cos;
+        }
+        (fade_now * now, Self::leibniz(s, g))
+    }
+
+    /// Precompute the rotations for [`Self::value_and_lead_derivatives`].
+    pub fn lead(&self, lead_s: f64) -> Lead {
+        let mut rotations = [(1.0, 0.0); MAX_SINES];
+        for (r, c) in rotations.iter_mut().zip(self.sines()) {
+            let (sin, cos) = (2.0 * PI * c.frequency_hz * lead_s).sin_cos();
+            *r = (cos, sin);
+        }
+        Lead { lead_s, rotations }
+    }
+
+    fn leibniz(s: [f64; 4], g: [f64; 4]) -> ReferenceDerivatives {
+        ReferenceDerivatives {
+            x: s[0] * g[0],
+            dx: s[1] * g[0] + s[0] * g[1],
+            ddx: s[2] * g[0] + 2.0 * s[1] * g[1] + s[0] * g[2],
+            dddx: s[3] * g[0] + 3.0 * s[2] * g[1] + 3.0 * s[1] * g[2] + s[0] * g[3],
+        }
+    }
+
     /// x_d and its first three time derivatives at `t_s` (Leibniz rule on S·g).
     pub fn derivatives(&self, t_s: f64) -> ReferenceDerivatives {
         let s = self.fade_factors(t_s);
@@ -125,12 +172,7 @@ impl Reference {
             g[2] -= a * w * w * sin;
             g[3] -= a * w * w * w * cos;
         }
-        ReferenceDerivatives {
-            x: s[0] * g[0],
-            dx: s[1] * g[0] + s[0] * g[1],
-            ddx: s[2] * g[0] + 2.0 * s[1] * g[1] + s[0] * g[2],
-            dddx: s[3] * g[0] + 3.0 * s[2] * g[1] + 3.0 * s[1] * g[2] + s[0] * g[3],
-        }
+        Self::leibniz(s, g)
     }
 }
 
@@ -170,6 +212,20 @@ mod tests {
         for k in 0..2000 {
             let t = k as f64 * 1e-3;
             assert_eq!(r.value(t), r.derivatives(t).x);
+        }
+    }
+
+    #[test]
+    fn lead_evaluation_matches_two_evaluations() {
+        let r = nonperiodic();
+        let lead = r.lead(0.5e-4);
+        for k in 0..15_000 {
+            let t = k as f64 * 1e-4;
+            let (now, ahead) = r.value_and_lead_derivatives(t, &lead);
+            // sin of phases up to ~840 rad carries ~1e-13 absolute error either way.
+            assert!((now - r.value(t)).abs() <= 1e-12 * 2.5e-6, "k {k}: {now} vs {}", r.value(t));
+            let exact = r.derivatives(t + 0.5e-4);
+            assert!((ahead.x - exact.x).abs() <= 1e-21 && (ahead.dddx - exact.dddx).abs() <= 1e-12 * exact.dddx.abs().max(1.0));
         }
     }
 

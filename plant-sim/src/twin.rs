@@ -10,7 +10,7 @@
 //! This module never reads a clock or does I/O, and `advance()` never allocates.
 
 use galfenol_control::model::{AmplifierParams, BoucWenParams, MechanicsParams, NominalModel, sgn};
-use galfenol_control::reference::Reference;
+use galfenol_control::reference::{MAX_SINES, Reference};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
@@ -111,6 +111,11 @@ pub struct Twin {
     /// (substeps, substep length) of the delay segment and of the rest of the period.
     segments: [(u32, f64); 2],
     mode_omega_rad_s: f64,
+    /// Offsets from t_k of every RK4 stage time of one period (start, middle, end of each substep)
+    /// with the disturbance's rotations (cos ω·o, sin ω·o) per sine, fixed at construction.
+    stage_rotations: Vec<[(f64, f64); MAX_SINES]>,
+    /// d_u at those stage times for the period being integrated (filled by `advance`, no allocation).
+    stage_disturbance_v: Vec<f64>,
 }
 
 fn check(name: &'static str, value: f64, ok: bool, reason: &'static str) -> Result<(), TwinError> {
@@ -147,7 +152,29 @@ impl Twin {
         let segments = [split(p.transport_delay_s), split(t - p.transport_delay_s)];
         let normal = (p.sensor_noise_rms_m > 0.0).then(|| Normal::new(0.0, p.sensor_noise_rms_m).expect("validated above"));
         let mode_omega_rad_s = p.structural_mode.map_or(0.0, |m| 2.0 * PI * m.frequency_hz);
+        let mut offsets = Vec::new();
+        let mut start = 0.0;
+        for (n, dt) in segments {
+            for _ in 0..n {
+                offsets.extend([start, start + 0.5 * dt, start + dt]);
+                start += dt;
+            }
+        }
+        let stage_rotations: Vec<_> = offsets
+            .iter()
+            .map(|&o| {
+                let mut r = [(1.0, 0.0); MAX_SINES];
+                for (r, c) in r.iter_mut().zip(p.disturbance_v.sines()) {
+                    let (sin, cos) = (2.0 * PI * c.frequency_hz * o).sin_cos();
+                    *r = (cos, sin);
+                }
+                r
+            })
+            .collect();
+        let stage_disturbance_v = vec![0.0; offsets.len()];
         let mut twin = Self {
+            stage_rotations,
+            stage_disturbance_v,
             state: [0.0; 6],
             held_v: 0.0,
             tick: 0,
@@ -194,11 +221,10 @@ impl Twin {
         self.state[H]
     }
 
+    /// The state derivative with amplifier input `amplifier_v` (DAC output plus disturbance).
     #[inline]
-    fn derivative(&self, s: &State, dac_v: f64, t_s: f64) -> State {
-        let p = &self.p;
-        let u = dac_v + p.disturbance_v.value(t_s);
-        let current_rate = (p.amplifier.gain_a_per_v * u - s[I]) / p.amplifier.time_constant_s;
+    fn derivative(&self, s: &State, amplifier_v: f64) -> State {
+        let current_rate = (self.p.amplifier.gain_a_per_v * amplifier_v - s[I]) / self.p.amplifier.time_constant_s;
         self.mechanics_derivative(s, current_rate)
     }
 
@@ -210,30 +236,32 @@ impl Twin {
         let force = bw.force_n(s[I], s[H]);
         let m = &p.mechanics;
         let mut d = [current_rate, h_rate, s[V], m.b0 * force - m.a1 * s[V] - m.a0 * s[X], 0.0, 0.0];
-        if p.structural_mode.is_some() {
+        if let Some(mode) = p.structural_mode {
             let w = self.mode_omega_rad_s;
-            let zeta = p.structural_mode.map_or(0.0, |m| m.damping);
             d[Y] = s[YD];
-            d[YD] = w * w * (s[X] - s[Y]) - 2.0 * zeta * w * s[YD];
+            d[YD] = w * w * (s[X] - s[Y]) - 2.0 * mode.damping * w * s[YD];
         }
         d
     }
 
-    fn rk4(&self, s: &State, dt: f64, f: impl Fn(&State, f64) -> State, t_s: f64) -> State {
+    /// One RK4 step of length `dt` of ṡ = f(s, d) with the time-dependent input d at the start,
+    /// middle and end of the step.
+    #[inline]
+    fn rk4(s: &State, dt: f64, inputs: [f64; 3], f: impl Fn(&State, f64) -> State) -> State {
         let add = |a: &State, k: &State, c: f64| -> State { std::array::from_fn(|i| a[i] + c * k[i]) };
-        let k1 = f(s, t_s);
-        let k2 = f(&add(s, &k1, 0.5 * dt), t_s + 0.5 * dt);
-        let k3 = f(&add(s, &k2, 0.5 * dt), t_s + 0.5 * dt);
-        let k4 = f(&add(s, &k3, dt), t_s + dt);
+        let k1 = f(s, inputs[0]);
+        let k2 = f(&add(s, &k1, 0.5 * dt), inputs[1]);
+        let k3 = f(&add(s, &k2, 0.5 * dt), inputs[1]);
+        let k4 = f(&add(s, &k3, dt), inputs[2]);
         std::array::from_fn(|i| s[i] + dt / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]))
     }
 
     /// Static amplifier (τ = 0): the current follows K1·(u + d_u) sampled at each substep start; h
     /// crosses the current jump along dh/dI = f (RK4, 8 substeps), the rest is integrated with the
     /// current held over the substep.
-    fn static_amplifier_substep(&self, s: &State, dac_v: f64, t_s: f64, dt: f64) -> State {
+    fn static_amplifier_substep(&self, s: &State, amplifier_v: f64, dt: f64) -> State {
         let p = &self.p;
-        let target = p.amplifier.gain_a_per_v * (dac_v + p.disturbance_v.value(t_s));
+        let target = p.amplifier.gain_a_per_v * amplifier_v;
         let mut s = *s;
         let di = target - s[I];
         if di != 0.0 {
@@ -249,7 +277,23 @@ impl Twin {
             }
             s[I] = target;
         }
-        self.rk4(&s, dt, |st, _| self.mechanics_derivative(st, 0.0), t_s)
+        Self::rk4(&s, dt, [0.0; 3], |st, _| self.mechanics_derivative(st, 0.0))
+    }
+
+    /// Fill `stage_disturbance_v` for the period starting at `t_s`: one `sin_cos` per sine, the
+    /// stage times by rotation.
+    fn fill_disturbance(&mut self, t_s: f64) {
+        let sines = self.p.disturbance_v.sines();
+        if sines.is_empty() {
+            return;
+        }
+        let mut base = [(0.0, 0.0); MAX_SINES];
+        for (b, c) in base.iter_mut().zip(sines) {
+            *b = (2.0 * PI * c.frequency_hz * t_s + c.phase_rad).sin_cos();
+        }
+        for (value, rotation) in self.stage_disturbance_v.iter_mut().zip(&self.stage_rotations) {
+            *value = sines.iter().zip(&base).zip(rotation).map(|((c, &(sin, cos)), &(cr, sr))| c.amplitude * (sin * cr + cos * sr)).sum();
+        }
     }
 
     /// Integrate one period [t_k, t_k+1) with command u[k] (V, before the DAC clamp), then draw the
@@ -257,17 +301,20 @@ impl Twin {
     pub fn advance(&mut self, command_v: f64) {
         let limit = self.p.dac_limit_v;
         let dac_v = if command_v.is_finite() { command_v.clamp(-limit, limit) } else { 0.0 };
-        let mut t_s = self.tick as f64 * self.p.sample_period_s;
+        self.fill_disturbance(self.tick as f64 * self.p.sample_period_s);
         let mut s = self.state;
+        let mut stage = 0;
         for (segment, (n, dt)) in self.segments.into_iter().enumerate() {
             let held = if segment == 0 { self.held_v } else { dac_v };
             for _ in 0..n {
+                let d = &self.stage_disturbance_v[stage..stage + 3];
+                let inputs = [held + d[0], held + d[1], held + d[2]];
                 s = if self.p.amplifier.time_constant_s > 0.0 {
-                    self.rk4(&s, dt, |st, t| self.derivative(st, held, t), t_s)
+                    Self::rk4(&s, dt, inputs, |st, u| self.derivative(st, u))
                 } else {
-                    self.static_amplifier_substep(&s, held, t_s, dt)
+                    self.static_amplifier_substep(&s, inputs[0], dt)
                 };
-                t_s += dt;
+                stage += 3;
             }
         }
         self.state = s;
