@@ -224,6 +224,52 @@ mod tests {
         }
     }
 
+    #[test]
+    fn paper_second_order_filters_match_continuous() {
+        let t = 1e-4;
+        let m = MechanicsParams::PAPER;
+        let (fq, zeta, fd) = (500.0, 0.8, 2000.0);
+        let dob =
+            DisturbanceObserver::new(QFilter::PaperSecondOrder { cutoff_hz: fq, damping: zeta, derivative_cutoff_hz: fd }, &m, t).unwrap();
+        let w = 2.0 * PI * fq;
+        let den = [w * w, 2.0 * zeta * w, 1.0];
+        let q = ContinuousTf::new(&[w * w], &den);
+        let qg = ContinuousTf::new(&[m.a0 / m.b0 * w * w, m.a1 / m.b0 * w * w, w * w / m.b0], &den);
+        let (b_a, b_e) = dob.estimate_filter().numerators();
+        let a = dob.estimate_filter().denominator();
+        for f in [1.0, 10.0, 100.0, 1000.0] {
+            let omega = 2.0 * PI * f;
+            for (tf, b) in [(&q, b_a), (&qg, b_e)] {
+                let hd = discrete_response(b, a, omega, t);
+                let hc = tf.response(crate::tustin::warped_rad_s(omega, t));
+                assert!((hd - hc).norm() / hc.norm() < 1e-9, "f {f}");
+                if f <= 100.0 {
+                    assert!((hd - tf.response(omega)).norm() / tf.response(omega).norm() < 5e-3, "f {f}");
+                }
+            }
+        }
+    }
+
+    /// Prints how far each 4th-order filter is from its continuous response at 1000 Hz without the
+    /// warping correction (for the README); asserts the warping is the whole difference.
+    #[test]
+    fn warping_at_1000hz_is_the_only_difference() {
+        let t = 1e-4;
+        let m = MechanicsParams::PAPER;
+        let dob = DisturbanceObserver::new(QFilter::FourthOrder { bandwidth_hz: 800.0, damping: 0.8 }, &m, t).unwrap();
+        let w = 2.0 * PI * 800.0;
+        let quad = [w * w, 1.6 * w, 1.0];
+        let q = ContinuousTf::new(&[w.powi(4)], &poly_mul(quad, quad));
+        let omega = 2.0 * PI * 1000.0;
+        let (b_a, _) = dob.estimate_filter().numerators();
+        let hd = discrete_response(b_a, dob.estimate_filter().denominator(), omega, t);
+        let direct = (hd - q.response(omega)).norm() / q.response(omega).norm();
+        let warped = (hd - q.response(crate::tustin::warped_rad_s(omega, t))).norm() / hd.norm();
+        println!("Q(800 Hz) at 1000 Hz: {:.2} % from continuous, {warped:e} after warping", direct * 100.0);
+        assert!(warped < 1e-9);
+        assert!(direct > 5e-3, "if this fails the README's statement about warping is stale");
+    }
+
     fn run_loop(dob: &mut DisturbanceObserver, disturbance: impl Fn(f64) -> f64, seconds: f64) -> (f64, f64) {
         // Nominal plant G_s driven by d + d̂ (F = F_ff + d̂ with F_ff = 0): d̂ must converge to −d.
         let t = 1e-4;

@@ -153,3 +153,15 @@ fn missing_required_key_is_named() {
     assert!(msg.contains("command_limit_v"), "{msg}");
     assert!(msg.contains("missing field"), "{msg}");
 }
+
+#[test]
+fn readme_example_scenario_parses() {
+    let readme = std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/README.md")).unwrap();
+    let start = readme.find("```toml\n[[scenario]]").expect("example in config/README.md") + "```toml\n".len();
+    let end = start + readme[start..].find("```").unwrap();
+    let t = format!("{}\n{}", text("default.toml"), &readme[start..end]);
+    let c = parse(Path::new("readme.toml"), &t).unwrap();
+    let s = c.scenario("20hz-odd-harmonics").unwrap();
+    assert_eq!(s.reference.sines().len(), 3);
+    assert_eq!(s.ticks, 10_000);
+}
