@@ -18,6 +18,34 @@ pub enum Command {
     /// The Fig. 6 analogue: a 10 V open-loop sine at 1 Hz and 100 Hz into the twin against the
     /// nominal model with and without amplifier dynamics.
     Model(ModelArgs),
+    /// Start the plant simulator and the real-time daemon, run the scenarios one after the other and
+    /// print each run's tracking error and latencies; Ctrl-C stops both cleanly.
+    Run(RunArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct RunArgs {
+    /// Configuration file (both processes load it).
+    #[arg(long, value_name = "FILE")]
+    pub config: PathBuf,
+    /// Instance prefix of the bus services [default: bus.instance of the file].
+    #[arg(long, value_name = "NAME")]
+    pub instance: Option<String>,
+    /// "realtime" or "lockstep" [default: daemon.mode of the file].
+    #[arg(long, value_name = "MODE")]
+    pub mode: Option<String>,
+    /// Run only these scenarios (repeatable) [default: all].
+    #[arg(long = "scenario", value_name = "NAME", num_args = 1..)]
+    pub scenarios: Vec<String>,
+    /// Controller: nocomp, pid, hob or hobdob [default: controller.kind of the file].
+    #[arg(long, value_name = "NAME")]
+    pub controller: Option<String>,
+    /// Write the daemon's traces (experiment CSV format) here.
+    #[arg(long, value_name = "DIR")]
+    pub trace_dir: Option<PathBuf>,
+    /// Skip the real-time set-up in both processes (runs degraded, says so).
+    #[arg(long)]
+    pub no_rt: bool,
 }
 
 #[derive(Debug, Args)]

@@ -4,6 +4,7 @@
 mod cli;
 mod command;
 mod exit;
+mod launch;
 
 use clap::Parser;
 use std::process::ExitCode;

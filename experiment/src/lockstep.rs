@@ -5,8 +5,8 @@
 //! No clock, no I/O; the trace buffer is allocated once before the loop.
 
 use galfenol_control::{ControlLaw, ControlLawError, ControlLawParams};
-use galfenol_plant_sim::{Twin, TwinError, TwinParams};
 use galfenol_settings::Scenario;
+use galfenol_twin::{Twin, TwinError, TwinParams};
 
 /// One tick of a trace (the CSV row of DESIGN §6 / issue 2).
 #[derive(Debug, Clone, Copy, PartialEq, Default)]

@@ -8,7 +8,7 @@
 
 use galfenol_control::NominalModel;
 use galfenol_control::reference::{Reference, Sine};
-use galfenol_plant_sim::{Twin, TwinError, TwinParams};
+use galfenol_twin::{Twin, TwinError, TwinParams};
 
 /// One sample of the comparison.
 #[derive(Debug, Clone, Copy, PartialEq)]

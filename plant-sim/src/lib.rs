@@ -1,9 +1,9 @@
-//! The plant simulator: the digital twin of the galfenol stage (DESIGN §5), used in-process by the
-//! experiments and, as its own process, behind the same sample/actuation contract as real hardware.
+//! The plant simulator process: the digital twin behind the I/O contract (README "The I/O
+//! contract"), exactly as a hardware I/O process would sit behind it.
 //!
-//! The twin is pure simulation: no clock, no files, no IPC. Time advances one sample period per
-//! `advance()` call.
+//! It answers ARM with sample 0 of a fresh twin, each actuation k with sample k+1, and applies the
+//! safe state when actuation stops arriving. It never decides control and never blocks the daemon.
 
-pub mod twin;
+pub mod serve;
 
-pub use twin::{Measurement, StructuralMode, Twin, TwinError, TwinParams};
+pub use serve::{ServeOptions, ServeSummary, serve};

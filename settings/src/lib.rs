@@ -12,7 +12,8 @@ pub mod raw;
 pub mod validate;
 
 pub use error::{ConfigError, Problem};
-pub use validate::{Config, Scenario};
+pub use location::KeyPath;
+pub use validate::{Config, DaemonConfig, OverrunPolicy, PlantSimConfig, Scenario, TimingMode, WaitMode};
 
 use std::path::Path;
 
@@ -24,7 +25,20 @@ pub fn load(path: &Path) -> Result<Config, ConfigError> {
 
 /// Parse and validate configuration text; `path` is only used in messages.
 pub fn parse(path: &Path, text: &str) -> Result<Config, ConfigError> {
+    parse_with(path, text, |_| Vec::new())
+}
+
+/// [`load`], then `machine_check` (e.g. "does this CPU exist here?"), whose problems are reported
+/// with file, line and key like any other.
+pub fn load_with(path: &Path, machine_check: impl Fn(&Config) -> Vec<Problem>) -> Result<Config, ConfigError> {
+    let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read { path: path.to_path_buf(), source })?;
+    parse_with(path, &text, machine_check)
+}
+
+fn parse_with(path: &Path, text: &str, machine_check: impl Fn(&Config) -> Vec<Problem>) -> Result<Config, ConfigError> {
     let map = location::SourceMap::new(text);
     let raw: raw::RawConfig = toml::from_str(text).map_err(|e| ConfigError::from_toml(path, &map, &e))?;
-    validate::validate(&raw).map_err(|problems| ConfigError::invalid(path, &map, problems))
+    let config = validate::validate(&raw).map_err(|problems| ConfigError::invalid(path, &map, problems))?;
+    let problems = machine_check(&config);
+    if problems.is_empty() { Ok(config) } else { Err(ConfigError::invalid(path, &map, problems)) }
 }

@@ -24,6 +24,99 @@ pub struct RawConfig {
     /// The scenarios, run in file order (DESIGN §6).
     #[serde(default)]
     pub scenario: Vec<RawScenario>,
+    /// `[bus]`: where the processes meet.
+    #[serde(default)]
+    pub bus: RawBus,
+    /// `[daemon]`: the real-time daemon's timing and placement.
+    #[serde(default)]
+    pub daemon: RawDaemon,
+    /// `[plant_sim]`: the plant simulator's placement and duties.
+    #[serde(default)]
+    pub plant_sim: RawPlantSim,
+}
+
+/// `[bus]`.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawBus {
+    /// Instance prefix of every service name (default "galfenol").
+    #[serde(default = "default_instance")]
+    pub instance: String,
+}
+
+impl Default for RawBus {
+    fn default() -> Self {
+        Self { instance: default_instance() }
+    }
+}
+
+/// `[daemon]`.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawDaemon {
+    /// "realtime" (the daemon is the clock) or "lockstep" (simulated time) (default "realtime").
+    #[serde(default = "default_mode")]
+    pub mode: String,
+    /// CPU of the loop thread (default 1).
+    #[serde(default = "default_rt_cpu")]
+    pub cpu: usize,
+    /// CPUs of the helper threads (default [0]).
+    #[serde(default = "default_helper_cpus")]
+    pub helper_cpus: Vec<usize>,
+    /// SCHED_FIFO priority of the loop thread, 1..99 (default 80).
+    #[serde(default = "default_daemon_priority")]
+    pub priority: u8,
+    /// Refuse to run without SCHED_FIFO, mlockall and the CPU (default false: run degraded, warn).
+    #[serde(default)]
+    pub require_rt: bool,
+    /// "skip" (skip missed releases, re-phase) or "catch_up" (run missed ticks at once) (default "skip").
+    #[serde(default = "default_overrun_policy")]
+    pub overrun_policy: String,
+    /// Consecutive ticks without a fresh sample before the run is aborted (default 100).
+    #[serde(default = "default_max_misses")]
+    pub max_consecutive_misses: u32,
+    /// Time between start-up and the first release, in ms (default 20).
+    #[serde(default = "default_start_delay_ms")]
+    pub start_delay_ms: u32,
+    /// How the daemon waits for a sample in lockstep: "event" or "spin" (default "event").
+    #[serde(default = "default_wait")]
+    pub sample_wait: String,
+    /// Lockstep: how long to wait for the I/O process before giving up, in ms (default 2000).
+    #[serde(default = "default_sample_timeout_ms")]
+    pub sample_timeout_ms: u32,
+    /// Hold /dev/cpu_dma_latency at 0 µs while running (default true).
+    #[serde(default = "yes")]
+    pub cpu_dma_latency: bool,
+}
+
+impl Default for RawDaemon {
+    fn default() -> Self {
+        toml::from_str("").expect("all keys have defaults")
+    }
+}
+
+/// `[plant_sim]`.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawPlantSim {
+    /// CPU of the simulator (default 1, beside the daemon: same-core event wake-ups are fastest here).
+    #[serde(default = "default_rt_cpu")]
+    pub cpu: usize,
+    /// SCHED_FIFO priority, 1..99, below the daemon's; 0 for the normal scheduler (default 70).
+    #[serde(default = "default_sim_priority")]
+    pub priority: u8,
+    /// How it waits for actuation: "event" (sleep until notified) or "spin" (busy-poll) (default "event").
+    #[serde(default = "default_wait")]
+    pub wait: String,
+    /// Apply the safe state after this long without actuation during a run, in ms (default 10).
+    #[serde(default = "default_actuation_timeout_ms")]
+    pub actuation_timeout_ms: u32,
+}
+
+impl Default for RawPlantSim {
+    fn default() -> Self {
+        toml::from_str("").expect("all keys have defaults")
+    }
 }
 
 /// `[controller]`.
@@ -221,6 +314,42 @@ pub struct RawPositionSine {
     pub phase_rad: f64,
 }
 
+fn default_instance() -> String {
+    "galfenol".into()
+}
+fn default_mode() -> String {
+    "realtime".into()
+}
+fn default_rt_cpu() -> usize {
+    1
+}
+fn default_helper_cpus() -> Vec<usize> {
+    vec![0]
+}
+fn default_daemon_priority() -> u8 {
+    80
+}
+fn default_sim_priority() -> u8 {
+    70
+}
+fn default_overrun_policy() -> String {
+    "skip".into()
+}
+fn default_max_misses() -> u32 {
+    100
+}
+fn default_start_delay_ms() -> u32 {
+    20
+}
+fn default_wait() -> String {
+    "event".into()
+}
+fn default_sample_timeout_ms() -> u32 {
+    2000
+}
+fn default_actuation_timeout_ms() -> u32 {
+    10
+}
 fn default_sample_rate_hz() -> f64 {
     10_000.0
 }

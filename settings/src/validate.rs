@@ -12,7 +12,7 @@ use galfenol_control::{
     AmplifierParams, BoucWenParams, ControlLaw, ControlLawParams, ControllerKind, DobParams, MechanicsParams, NominalModel, PidParams,
     QFilterKind, Reference, Sine,
 };
-use galfenol_plant_sim::{StructuralMode, Twin, TwinParams};
+use galfenol_twin::{StructuralMode, Twin, TwinParams};
 use std::collections::BTreeSet;
 
 /// A validated configuration.
@@ -24,6 +24,63 @@ pub struct Config {
     pub controller: ControlLawParams,
     /// Scenarios in file order, at least one.
     pub scenarios: Vec<Scenario>,
+    /// Instance prefix of the bus services.
+    pub instance: String,
+    pub daemon: DaemonConfig,
+    pub plant_sim: PlantSimConfig,
+}
+
+/// Timing mode of the daemon.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum TimingMode {
+    /// The daemon is the clock: it wakes on absolute deadlines.
+    Realtime,
+    /// Simulated time: the daemon steps as soon as the expected sample arrives.
+    Lockstep,
+}
+
+/// What the loop does after missing a release.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum OverrunPolicy {
+    /// Drop the missed releases and re-phase the schedule from now.
+    Skip,
+    /// Keep the schedule: run the missed ticks back to back.
+    CatchUp,
+}
+
+/// How a process waits for its peer's message.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum WaitMode {
+    /// Sleep on an iceoryx2 event until notified.
+    Event,
+    /// Busy-poll the subscriber.
+    Spin,
+}
+
+/// `[daemon]`, validated.
+#[derive(Debug, Clone, PartialEq)]
+pub struct DaemonConfig {
+    pub mode: TimingMode,
+    pub cpu: usize,
+    pub helper_cpus: Vec<usize>,
+    pub priority: u8,
+    pub require_rt: bool,
+    pub overrun_policy: OverrunPolicy,
+    pub max_consecutive_misses: u32,
+    pub start_delay_ns: u64,
+    pub sample_wait: WaitMode,
+    pub sample_timeout_ns: u64,
+    pub cpu_dma_latency: bool,
+}
+
+/// `[plant_sim]`, validated.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PlantSimConfig {
+    pub cpu: usize,
+    /// 0: the normal scheduler.
+    pub priority: u8,
+    pub wait: WaitMode,
+    pub actuation_timeout_ns: u64,
 }
 
 /// A validated scenario (DESIGN §6).
@@ -362,6 +419,109 @@ pub fn validate(raw: &RawConfig) -> Result<Config, Vec<Problem>> {
         });
     }
 
+    // --- bus, daemon, plant simulator ---
+    if galfenol_bus_name_ok(&raw.bus.instance).is_err() {
+        c.fail(
+            root.key("bus").key("instance"),
+            format!("\"{}\" must be 1 to 64 characters of letters, digits, '-', '_' or '.'", raw.bus.instance),
+        );
+    }
+    let dk = root.key("daemon");
+    let rd = &raw.daemon;
+    let mode = match rd.mode.as_str() {
+        "realtime" => TimingMode::Realtime,
+        "lockstep" => TimingMode::Lockstep,
+        other => {
+            c.fail(dk.key("mode"), format!("unknown mode \"{other}\"; expected \"realtime\" or \"lockstep\""));
+            TimingMode::Realtime
+        }
+    };
+    let overrun_policy = match rd.overrun_policy.as_str() {
+        "skip" => OverrunPolicy::Skip,
+        "catch_up" => OverrunPolicy::CatchUp,
+        other => {
+            c.fail(dk.key("overrun_policy"), format!("unknown policy \"{other}\"; expected \"skip\" or \"catch_up\""));
+            OverrunPolicy::Skip
+        }
+    };
+    let wait = |c: &mut Checker, key: KeyPath, v: &str| match v {
+        "event" => WaitMode::Event,
+        "spin" => WaitMode::Spin,
+        other => {
+            c.fail(key, format!("unknown wait mode \"{other}\"; expected \"event\" or \"spin\""));
+            WaitMode::Event
+        }
+    };
+    let sample_wait = wait(&mut c, dk.key("sample_wait"), &rd.sample_wait);
+    if !(1..=99).contains(&rd.priority) {
+        c.fail(dk.key("priority"), format!("SCHED_FIFO priority must be 1 to 99, got {}", rd.priority));
+    }
+    if rd.cpu >= MAX_CPUS {
+        c.fail(dk.key("cpu"), format!("CPU {} is beyond the {MAX_CPUS} supported", rd.cpu));
+    }
+    if rd.helper_cpus.is_empty() {
+        c.fail(dk.key("helper_cpus"), "needs at least one CPU for the helper threads");
+    }
+    for (i, &cpu) in rd.helper_cpus.iter().enumerate() {
+        if cpu >= MAX_CPUS {
+            c.fail(dk.key("helper_cpus").index(i), format!("CPU {cpu} is beyond the {MAX_CPUS} supported"));
+        }
+    }
+    if rd.max_consecutive_misses == 0 {
+        c.fail(dk.key("max_consecutive_misses"), "must be at least 1");
+    }
+    if rd.sample_timeout_ms == 0 {
+        c.fail(dk.key("sample_timeout_ms"), "must be at least 1 ms");
+    }
+    let sk2 = root.key("plant_sim");
+    let rp = &raw.plant_sim;
+    let sim_wait = wait(&mut c, sk2.key("wait"), &rp.wait);
+    if rp.priority > 99 {
+        c.fail(sk2.key("priority"), format!("must be 0 (normal scheduler) or a SCHED_FIFO priority 1 to 99, got {}", rp.priority));
+    } else if rp.priority >= rd.priority && rp.cpu == rd.cpu && (1..=99).contains(&rd.priority) {
+        c.fail(
+            sk2.key("priority"),
+            format!(
+                "must be below the daemon's priority ({}) when both share CPU {}: the daemon must preempt the simulator",
+                rd.priority, rd.cpu
+            ),
+        );
+    }
+    if rp.cpu >= MAX_CPUS {
+        c.fail(sk2.key("cpu"), format!("CPU {} is beyond the {MAX_CPUS} supported", rp.cpu));
+    }
+    if rp.wait == "spin" && rp.priority > 0 && rp.cpu == rd.cpu {
+        c.fail(
+            sk2.key("wait"),
+            format!(
+                "a SCHED_FIFO spinner on the daemon's CPU {} starves or livelocks it; use wait = \"event\", another CPU, or priority = 0",
+                rd.cpu
+            ),
+        );
+    }
+    if rp.actuation_timeout_ms == 0 {
+        c.fail(sk2.key("actuation_timeout_ms"), "must be at least 1 ms");
+    }
+    let daemon = DaemonConfig {
+        mode,
+        cpu: rd.cpu,
+        helper_cpus: rd.helper_cpus.clone(),
+        priority: rd.priority,
+        require_rt: rd.require_rt,
+        overrun_policy,
+        max_consecutive_misses: rd.max_consecutive_misses,
+        start_delay_ns: rd.start_delay_ms as u64 * 1_000_000,
+        sample_wait,
+        sample_timeout_ns: rd.sample_timeout_ms as u64 * 1_000_000,
+        cpu_dma_latency: rd.cpu_dma_latency,
+    };
+    let plant_sim = PlantSimConfig {
+        cpu: rp.cpu,
+        priority: rp.priority,
+        wait: sim_wait,
+        actuation_timeout_ns: rp.actuation_timeout_ms as u64 * 1_000_000,
+    };
+
     if !c.problems.is_empty() {
         return Err(c.problems);
     }
@@ -380,5 +540,15 @@ pub fn validate(raw: &RawConfig) -> Result<Config, Vec<Problem>> {
     if !c.problems.is_empty() {
         return Err(c.problems);
     }
-    Ok(Config { family: raw.family.clone(), controller, scenarios })
+    Ok(Config { family: raw.family.clone(), controller, scenarios, instance: raw.bus.instance.clone(), daemon, plant_sim })
+}
+
+/// Highest CPU number accepted in a file (machine checks come later, see [`crate::load_with`]).
+pub const MAX_CPUS: usize = 1024;
+
+/// The same rule as `galfenol_bus::ServiceNames::new` (kept here so settings need not depend on
+/// the bus).
+fn galfenol_bus_name_ok(instance: &str) -> Result<(), ()> {
+    let ok = !instance.is_empty() && instance.len() <= 64 && instance.chars().all(|c| c.is_ascii_alphanumeric() || "-_.".contains(c));
+    if ok { Ok(()) } else { Err(()) }
 }

@@ -2,6 +2,7 @@
 
 mod experiment;
 mod model;
+mod run;
 
 use crate::cli::{Cli, Command};
 
@@ -9,6 +10,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Command::Experiment(args) => experiment::run(args),
         Command::Model(args) => model::run(args),
+        Command::Run(args) => run::run(args),
     }
 }
 

@@ -206,6 +206,17 @@ impl Twin {
         Measurement { tick: self.tick, displacement_m: y + self.noise_m, true_displacement_m: y, current_a: self.state[I] }
     }
 
+    /// The I/O process lost the actuation stream: the DAC now outputs 0 V (the next period's delay
+    /// segment sees 0 V instead of the last command).
+    pub fn apply_safe_state(&mut self) {
+        self.held_v = 0.0;
+    }
+
+    /// The sample period in ns.
+    pub fn period_ns(&self) -> u64 {
+        (self.p.sample_period_s * 1e9).round() as u64
+    }
+
     /// The tick the next measurement belongs to.
     pub fn tick(&self) -> u64 {
         self.tick

@@ -2,7 +2,7 @@
 use criterion::{Criterion, criterion_group, criterion_main};
 use galfenol_control::model::{AmplifierParams, BoucWenParams, MechanicsParams};
 use galfenol_control::reference::{Reference, Sine};
-use galfenol_plant_sim::{StructuralMode, Twin, TwinParams};
+use galfenol_twin::{StructuralMode, Twin, TwinParams};
 use std::hint::black_box;
 
 fn bench(c: &mut Criterion) {

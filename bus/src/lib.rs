@@ -1,0 +1,14 @@
+//! The bus of the galfenol stack: every message layout and every service name, defined once, shared
+//! by the daemon, the I/O process (plant simulator or hardware) and the clients.
+//!
+//! Messages are `#[repr(C)]`, `ZeroCopySend`, fixed-size, with an explicit type name and a protocol
+//! version; field names carry units. Service names live under an instance prefix so that several
+//! deployments (and parallel tests) never meet. This crate knows nothing of control or timing.
+
+pub mod messages;
+pub mod names;
+pub mod ports;
+
+pub use messages::{Actuation, ActuationFlags, PROTOCOL_VERSION, SampleFlags, SensorSample};
+pub use names::{InstanceError, ServiceNames};
+pub use ports::{BusError, IoServices, Ipc};

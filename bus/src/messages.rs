@@ -1,0 +1,134 @@
+//! Message layouts of the I/O contract (README "The I/O contract").
+//!
+//! Layouts only: no behaviour beyond constructors and flag helpers.
+
+use iceoryx2::prelude::*;
+
+/// Version of the message layouts and of the I/O contract. A receiver ignores (and counts) messages
+/// of another version.
+pub const PROTOCOL_VERSION: u32 = 1;
+
+/// Bits of [`Actuation::flags`].
+pub struct ActuationFlags;
+
+impl ActuationFlags {
+    /// Start run `run_id`: reset, take the first sample (sequence 0) and publish it; `command_v`
+    /// is the safe state and must be applied.
+    pub const ARM: u32 = 1 << 0;
+    /// The command is the safe state (the daemon is stopping or in fault).
+    pub const SAFE_STATE: u32 = 1 << 1;
+    /// The daemon had no fresh sample for this tick and reused the previous one.
+    pub const STALE_INPUT: u32 = 1 << 2;
+    /// The controller clamped the command to the DAC range.
+    pub const CLAMPED: u32 = 1 << 3;
+    /// The run is over: apply the safe state, publish nothing more for this run.
+    pub const END_OF_RUN: u32 = 1 << 4;
+}
+
+/// Bits of [`SensorSample::flags`].
+pub struct SampleFlags;
+
+impl SampleFlags {
+    /// `current_a` holds a measured current.
+    pub const HAS_CURRENT: u32 = 1 << 0;
+    /// `true_displacement_m` holds the noise-free position (simulators only).
+    pub const HAS_TRUE_DISPLACEMENT: u32 = 1 << 1;
+    /// The I/O process is applying its safe state (it lost the actuation stream).
+    pub const SAFE_STATE_APPLIED: u32 = 1 << 2;
+}
+
+/// Daemon → I/O process, once per tick: the command u_c[k] to hold from t_k (zero-order hold).
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("galfenol::bus::Actuation::v1")]
+pub struct Actuation {
+    /// [`PROTOCOL_VERSION`].
+    pub protocol_version: u32,
+    /// [`ActuationFlags`] bits.
+    pub flags: u32,
+    /// The run (scenario) this belongs to; a new run starts with an ARM message.
+    pub run_id: u32,
+    pub reserved: u32,
+    /// k, the tick; 0 for ARM, then 0, 1, 2, … within a run.
+    pub sequence: u64,
+    /// Scheduled release time of tick k, CLOCK_MONOTONIC in ns (simulated k·T in lockstep).
+    pub release_time_ns: u64,
+    /// u_c[k] in V, inside the DAC range.
+    pub command_v: f64,
+}
+
+/// I/O process → daemon: the measurement y[k] taken at t_k, before u[k] acts.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("galfenol::bus::SensorSample::v1")]
+pub struct SensorSample {
+    /// [`PROTOCOL_VERSION`].
+    pub protocol_version: u32,
+    /// [`SampleFlags`] bits.
+    pub flags: u32,
+    /// The run this sample belongs to (copied from the actuation that caused it).
+    pub run_id: u32,
+    pub reserved: u32,
+    /// k: sample 0 answers ARM, sample k+1 answers actuation k.
+    pub sequence: u64,
+    /// t_k, CLOCK_MONOTONIC in ns (simulated k·T in lockstep).
+    pub sample_time_ns: u64,
+    /// y_meas[k] in m.
+    pub displacement_m: f64,
+    /// Galfenol current in A, if `HAS_CURRENT`.
+    pub current_a: f64,
+    /// Noise-free y(t_k) in m, if `HAS_TRUE_DISPLACEMENT` (simulators only).
+    pub true_displacement_m: f64,
+}
+
+impl Actuation {
+    pub fn new(run_id: u32, sequence: u64, release_time_ns: u64, command_v: f64, flags: u32) -> Self {
+        Self { protocol_version: PROTOCOL_VERSION, flags, run_id, reserved: 0, sequence, release_time_ns, command_v }
+    }
+
+    pub fn has(&self, flag: u32) -> bool {
+        self.flags & flag != 0
+    }
+}
+
+impl SensorSample {
+    pub fn new(run_id: u32, sequence: u64, sample_time_ns: u64, displacement_m: f64) -> Self {
+        Self {
+            protocol_version: PROTOCOL_VERSION,
+            flags: 0,
+            run_id,
+            reserved: 0,
+            sequence,
+            sample_time_ns,
+            displacement_m,
+            current_a: f64::NAN,
+            true_displacement_m: f64::NAN,
+        }
+    }
+
+    pub fn has(&self, flag: u32) -> bool {
+        self.flags & flag != 0
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn layouts_are_fixed() {
+        // The wire layout is the contract with other I/O processes: it must not drift silently.
+        assert_eq!(std::mem::size_of::<Actuation>(), 40);
+        assert_eq!(std::mem::size_of::<SensorSample>(), 56);
+        assert_eq!(std::mem::align_of::<SensorSample>(), 8);
+        assert_eq!(unsafe { <Actuation as ZeroCopySend>::type_name() }, "galfenol::bus::Actuation::v1");
+        assert_eq!(unsafe { <SensorSample as ZeroCopySend>::type_name() }, "galfenol::bus::SensorSample::v1");
+    }
+
+    #[test]
+    fn flags() {
+        let a = Actuation::new(1, 0, 0, 0.0, ActuationFlags::ARM | ActuationFlags::SAFE_STATE);
+        assert!(a.has(ActuationFlags::ARM) && a.has(ActuationFlags::SAFE_STATE) && !a.has(ActuationFlags::CLAMPED));
+        assert_eq!(a.protocol_version, PROTOCOL_VERSION);
+    }
+}

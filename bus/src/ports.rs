@@ -1,0 +1,108 @@
+//! Opening the I/O services with the one set of QoS every process must agree on, and creating
+//! nodes with an explicit iceoryx2 configuration (never a file found by accident).
+//!
+//! Ports of `ipc::Service` are neither Send nor Sync: create them on the thread that uses them.
+//! This module never sends or receives.
+
+use crate::messages::{Actuation, SensorSample};
+use crate::names::ServiceNames;
+use iceoryx2::port::publisher::PublisherCreateError;
+use iceoryx2::prelude::*;
+use iceoryx2::service::port_factory::{event, publish_subscribe};
+
+/// The iceoryx2 service flavour used everywhere (inter-process, single-threaded ports).
+pub type Ipc = ipc::Service;
+
+/// Why a bus resource could not be set up.
+#[derive(Debug, thiserror::Error)]
+pub enum BusError {
+    /// The iceoryx2 node could not be created (shared memory unavailable, permissions).
+    #[error("cannot create the iceoryx2 node \"{node}\": {reason}")]
+    Node { node: String, reason: String },
+    /// A service could not be opened or created (typically another deployment with different
+    /// settings or protocol version under the same instance name, or stale resources of another user).
+    #[error("cannot open service {service}: {reason}")]
+    Service { service: String, reason: String },
+    /// A port could not be created.
+    #[error("cannot create a port on {service}: {reason}")]
+    Port { service: String, reason: String },
+    /// The only publisher slot is taken: another process already plays this role for the instance.
+    #[error("another {role} is already running for instance \"{instance}\" ({service} accepts one publisher); stop it first")]
+    AlreadyRunning { role: &'static str, instance: String, service: String },
+}
+
+/// Create a node with the built-in iceoryx2 configuration and no iceoryx2 signal handling (the
+/// processes handle SIGINT/SIGTERM themselves).
+pub fn node(name: &str) -> Result<Node<Ipc>, BusError> {
+    let err = |reason: String| BusError::Node { node: name.to_owned(), reason };
+    let node_name = NodeName::new(name).map_err(|e| err(format!("{e:?}")))?;
+    NodeBuilder::new()
+        .name(&node_name)
+        .config(&Config::default())
+        .signal_handling_mode(SignalHandlingMode::Disabled)
+        .create::<Ipc>()
+        .map_err(|e| err(format!("{e}")))
+}
+
+/// The I/O services of one instance.
+pub struct IoServices {
+    pub names: ServiceNames,
+    pub actuation: publish_subscribe::PortFactory<Ipc, Actuation, ()>,
+    pub sensor: publish_subscribe::PortFactory<Ipc, SensorSample, ()>,
+    pub actuation_event: event::PortFactory<Ipc>,
+    pub sensor_event: event::PortFactory<Ipc>,
+}
+
+/// Buffer of each subscriber: a reader that falls behind loses the oldest messages (never blocks
+/// the writer), and sequence numbers reveal the loss.
+pub const IO_BUFFER: usize = 16;
+
+impl IoServices {
+    /// Open (or create) the I/O services of `names` on `node`.
+    pub fn open(node: &Node<Ipc>, names: &ServiceNames) -> Result<Self, BusError> {
+        fn pubsub<T: std::fmt::Debug + ZeroCopySend>(
+            node: &Node<Ipc>,
+            name: &ServiceName,
+        ) -> Result<publish_subscribe::PortFactory<Ipc, T, ()>, BusError> {
+            node.service_builder(name)
+                .publish_subscribe::<T>()
+                .max_publishers(1)
+                .max_subscribers(8)
+                .subscriber_max_buffer_size(IO_BUFFER)
+                .history_size(0)
+                .enable_safe_overflow(true)
+                .open_or_create()
+                .map_err(|e| BusError::Service { service: name.to_string(), reason: format!("{e}") })
+        }
+        fn events(node: &Node<Ipc>, name: &ServiceName) -> Result<event::PortFactory<Ipc>, BusError> {
+            node.service_builder(name)
+                .event()
+                .max_notifiers(4)
+                .max_listeners(4)
+                .open_or_create()
+                .map_err(|e| BusError::Service { service: name.to_string(), reason: format!("{e}") })
+        }
+        Ok(Self {
+            actuation: pubsub(node, &names.actuation())?,
+            sensor: pubsub(node, &names.sensor())?,
+            actuation_event: events(node, &names.actuation_event())?,
+            sensor_event: events(node, &names.sensor_event())?,
+            names: names.clone(),
+        })
+    }
+
+    /// Map a publisher-creation error, recognising "the single publisher slot is taken".
+    pub fn publisher_error(&self, role: &'static str, service: &ServiceName, e: PublisherCreateError) -> BusError {
+        match e {
+            PublisherCreateError::ExceedsMaxSupportedPublishers => {
+                BusError::AlreadyRunning { role, instance: self.names.instance().to_owned(), service: service.to_string() }
+            }
+            other => BusError::Port { service: service.to_string(), reason: format!("{other}") },
+        }
+    }
+}
+
+/// A port-creation error with its service.
+pub fn port_error(service: &ServiceName, e: impl std::fmt::Display) -> BusError {
+    BusError::Port { service: service.to_string(), reason: e.to_string() }
+}

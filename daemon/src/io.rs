@@ -1,0 +1,146 @@
+//! The daemon's side of the I/O contract: publish actuation, take sensor samples.
+//!
+//! Ports are created on the loop thread (iceoryx2 ports are not Send). Taking a sample never
+//! blocks in real-time mode; waiting (lockstep only) is bounded by a deadline. Sending costs one
+//! iceoryx2 loan (one small heap allocation, DESIGN §8) and one event notification.
+
+use galfenol_bus::ports::{BusError, IoServices, Ipc, port_error};
+use galfenol_bus::{Actuation, PROTOCOL_VERSION, SensorSample, ServiceNames};
+use galfenol_rt::clock::monotonic_ns;
+use galfenol_settings::WaitMode;
+use iceoryx2::port::listener::{Listener, ListenerWaitError};
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::Node;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
+
+/// The daemon's ports.
+pub struct DaemonIo {
+    names: ServiceNames,
+    publisher: Publisher<Ipc, Actuation, ()>,
+    subscriber: Subscriber<Ipc, SensorSample, ()>,
+    notifier: Notifier<Ipc>,
+    listener: Option<Listener<Ipc>>,
+}
+
+/// What draining the subscriber found for the expected sample.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Take {
+    /// The sample with the expected run and sequence, if it was there.
+    pub fresh: Option<SensorSample>,
+    /// The newest other sample of this run (for holding the last measurement).
+    pub newest_other: Option<SensorSample>,
+    /// Samples discarded: earlier ticks, duplicates, other runs or protocol versions.
+    pub discarded: u64,
+}
+
+/// Why waiting for a sample failed.
+#[derive(Debug, thiserror::Error)]
+pub enum WaitError {
+    #[error(
+        "no sample {sequence} of run {run_id} within {timeout_ms} ms: is the I/O process (galfenol-plant-sim) running on this instance?"
+    )]
+    Timeout { run_id: u32, sequence: u64, timeout_ms: u64 },
+    /// SIGINT/SIGTERM arrived while waiting.
+    #[error("stopped by a signal while waiting for a sample")]
+    Stopped,
+    #[error(transparent)]
+    Bus(#[from] BusError),
+}
+
+impl DaemonIo {
+    /// Create the ports on `node`. `wait` chooses whether a sensor-event listener is created
+    /// (needed only to sleep while waiting in lockstep).
+    pub fn new(node: &Node<Ipc>, names: &ServiceNames, wait: WaitMode) -> Result<Self, BusError> {
+        let io = IoServices::open(node, names)?;
+        let publisher = io
+            .actuation
+            .publisher_builder()
+            .max_loaned_samples(2)
+            .create()
+            .map_err(|e| io.publisher_error("daemon (galfenold)", &names.actuation(), e))?;
+        let subscriber = io.sensor.subscriber_builder().create().map_err(|e| port_error(&names.sensor(), e))?;
+        let notifier = io.actuation_event.notifier_builder().create().map_err(|e| port_error(&names.actuation_event(), e))?;
+        let listener = match wait {
+            WaitMode::Event => Some(io.sensor_event.listener_builder().create().map_err(|e| port_error(&names.sensor_event(), e))?),
+            WaitMode::Spin => None,
+        };
+        Ok(Self { names: names.clone(), publisher, subscriber, notifier, listener })
+    }
+
+    /// Publish one actuation and wake an I/O process that waits by event.
+    #[inline]
+    pub fn send(&self, actuation: Actuation) -> Result<(), BusError> {
+        let loan = self.publisher.loan_uninit().map_err(|e| port_error(&self.names.actuation(), e))?;
+        loan.write_payload(actuation).send().map_err(|e| port_error(&self.names.actuation(), e))?;
+        self.notifier.notify().map_err(|e| port_error(&self.names.actuation_event(), e))?;
+        Ok(())
+    }
+
+    /// Drain every queued sample without blocking; keep the one for (`run_id`, `sequence`).
+    #[inline]
+    pub fn take(&self, run_id: u32, sequence: u64) -> Result<Take, BusError> {
+        let mut take = Take { fresh: None, newest_other: None, discarded: 0 };
+        while let Some(sample) = self.subscriber.receive().map_err(|e| port_error(&self.names.sensor(), e))? {
+            let s: SensorSample = *sample;
+            drop(sample);
+            if s.protocol_version != PROTOCOL_VERSION || s.run_id != run_id {
+                take.discarded += 1;
+            } else if s.sequence == sequence && take.fresh.is_none() {
+                take.fresh = Some(s);
+            } else {
+                take.discarded += 1;
+                if s.sequence < sequence && take.newest_other.is_none_or(|o| o.sequence < s.sequence) {
+                    take.newest_other = Some(s);
+                }
+            }
+        }
+        Ok(take)
+    }
+
+    /// Wait until sample (`run_id`, `sequence`) arrives, at most `timeout_ns`: sleeping on the event
+    /// (lockstep, `WaitMode::Event`), spinning (`WaitMode::Spin`), or, with `poll`, sleeping 50 µs
+    /// between looks (the real-time ARM handshake: a SCHED_FIFO thread must not spin on a CPU it
+    /// may share with the I/O process). Returns the sample and the samples discarded meanwhile.
+    #[inline]
+    pub fn wait_for(
+        &self,
+        run_id: u32,
+        sequence: u64,
+        timeout_ns: u64,
+        poll: bool,
+        stop: &AtomicBool,
+    ) -> Result<(SensorSample, u64), WaitError> {
+        let deadline = monotonic_ns() + timeout_ns;
+        let mut discarded = 0;
+        loop {
+            let take = self.take(run_id, sequence)?;
+            discarded += take.discarded;
+            if let Some(s) = take.fresh {
+                return Ok((s, discarded));
+            }
+            let now = monotonic_ns();
+            if stop.load(Ordering::Relaxed) {
+                return Err(WaitError::Stopped);
+            }
+            if now >= deadline {
+                return Err(WaitError::Timeout { run_id, sequence, timeout_ms: timeout_ns / 1_000_000 });
+            }
+            match &self.listener {
+                _ if poll => galfenol_rt::clock::sleep_until_ns(now + 50_000),
+                Some(l) => match l.timed_wait(|_| {}, Duration::from_nanos((deadline - now).min(50_000_000))) {
+                    // A signal ends the wait early; the caller checks its stop flag per tick.
+                    Ok(_) | Err(ListenerWaitError::InterruptSignal) => {}
+                    Err(e) => return Err(port_error(&self.names.sensor_event(), e).into()),
+                },
+                None => std::hint::spin_loop(),
+            }
+        }
+    }
+
+    pub fn names(&self) -> &ServiceNames {
+        &self.names
+    }
+}

@@ -1,0 +1,13 @@
+//! The real-time daemon: runs the control law at a fixed rate against an I/O process over the bus,
+//! and hands every tick to a non-real-time telemetry thread.
+//!
+//! The loop thread ([`control_loop`]) never allocates (beyond the one allocation iceoryx2 makes per
+//! loan), never blocks on a client, takes no lock another thread holds and does no I/O beyond its
+//! bus ports. Everything else (set-up, reports, files) happens elsewhere.
+
+pub mod control_loop;
+pub mod io;
+pub mod record;
+pub mod schedule;
+pub mod setup;
+pub mod telemetry;

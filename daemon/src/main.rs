@@ -1,0 +1,309 @@
+//! `galfenold`: the real-time daemon. Parses arguments and wires the library together: config,
+//! real-time set-up, telemetry thread, bus ports, then the scenarios one after the other.
+
+use anyhow::{Context, bail};
+use clap::Parser;
+use galfenol_bus::ServiceNames;
+use galfenol_control::{ControlLaw, ControlLawParams, ControllerKind};
+use galfenol_daemon::control_loop::{self, LoopParams};
+use galfenol_daemon::io::DaemonIo;
+use galfenol_daemon::record::{Record, RunEnd};
+use galfenol_daemon::setup::setup_realtime;
+use galfenol_daemon::telemetry::{self, RunReport, TelemetrySetup};
+use galfenol_settings::{KeyPath, Problem, TimingMode, WaitMode};
+use std::io::Write;
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+
+#[derive(Debug, Parser)]
+#[command(name = "galfenold", version, about = "The galfenol real-time control daemon (HOB+DOB over iceoryx2)")]
+struct Args {
+    /// Configuration file (the same format as the experiments).
+    #[arg(long, value_name = "FILE")]
+    config: PathBuf,
+    /// Instance prefix of the bus services [default: bus.instance of the file].
+    #[arg(long, value_name = "NAME")]
+    instance: Option<String>,
+    /// "realtime" or "lockstep" [default: daemon.mode of the file].
+    #[arg(long, value_name = "MODE")]
+    mode: Option<String>,
+    /// Run only these scenarios, in this order (repeatable) [default: all, in file order].
+    #[arg(long = "scenario", value_name = "NAME", num_args = 1..)]
+    scenarios: Vec<String>,
+    /// Controller: nocomp, pid, hob or hobdob [default: controller.kind of the file].
+    #[arg(long, value_name = "NAME")]
+    controller: Option<String>,
+    /// Write each run's trace (experiment CSV format) and runs.csv into this directory.
+    #[arg(long, value_name = "DIR")]
+    trace_dir: Option<PathBuf>,
+    /// Skip the real-time set-up (normal scheduler, no memory locking): runs degraded, says so.
+    #[arg(long)]
+    no_rt: bool,
+}
+
+fn main() -> ExitCode {
+    tracing_subscriber::fmt()
+        .with_writer(std::io::stderr)
+        .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()))
+        .init();
+    match run(Args::parse()) {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("galfenold: error: {e:#}");
+            ExitCode::from(if e.chain().any(|c| c.is::<galfenol_settings::ConfigError>() || c.is::<BadArgs>()) { 2 } else { 1 })
+        }
+    }
+}
+
+#[derive(Debug, thiserror::Error)]
+#[error("{0}")]
+struct BadArgs(String);
+
+fn machine_check(no_rt: bool) -> impl Fn(&galfenol_settings::Config) -> Vec<Problem> {
+    let cpus = galfenol_rt::system::available_cpus();
+    move |c| {
+        let mut problems = Vec::new();
+        if no_rt {
+            return problems;
+        }
+        let key = KeyPath::root().key("daemon");
+        if !cpus.contains(&c.daemon.cpu) {
+            problems.push(Problem {
+                key: key.key("cpu"),
+                message: format!("CPU {} does not exist on this machine (available: {cpus:?})", c.daemon.cpu),
+            });
+        }
+        for (i, cpu) in c.daemon.helper_cpus.iter().enumerate() {
+            if !cpus.contains(cpu) {
+                problems.push(Problem {
+                    key: key.key("helper_cpus").index(i),
+                    message: format!("CPU {cpu} does not exist on this machine (available: {cpus:?})"),
+                });
+            }
+        }
+        problems
+    }
+}
+
+fn run(args: Args) -> anyhow::Result<ExitCode> {
+    let config = galfenol_settings::load_with(&args.config, machine_check(args.no_rt))?;
+    let instance = args.instance.clone().unwrap_or_else(|| config.instance.clone());
+    let names = ServiceNames::new(&instance).map_err(|e| BadArgs(format!("--instance: {e}")))?;
+    let mode = match args.mode.as_deref() {
+        None => config.daemon.mode,
+        Some("realtime") => TimingMode::Realtime,
+        Some("lockstep") => TimingMode::Lockstep,
+        Some(other) => bail!(BadArgs(format!("--mode: unknown mode \"{other}\"; expected \"realtime\" or \"lockstep\""))),
+    };
+    let kind = match &args.controller {
+        None => config.controller.kind,
+        Some(name) => ControllerKind::from_name(name)
+            .ok_or_else(|| BadArgs(format!("--controller: unknown controller \"{name}\"; expected nocomp, pid, hob or hobdob")))?,
+    };
+    let runs: Vec<u32> = if args.scenarios.is_empty() {
+        (0..config.scenarios.len() as u32).collect()
+    } else {
+        args.scenarios
+            .iter()
+            .map(|n| {
+                config.scenarios.iter().position(|s| &s.name == n).map(|i| i as u32).ok_or_else(|| {
+                    BadArgs(format!(
+                        "--scenario: no scenario named \"{n}\" (the file has: {})",
+                        config.scenarios.iter().map(|s| s.name.as_str()).collect::<Vec<_>>().join(", ")
+                    ))
+                })
+            })
+            .collect::<Result<_, _>>()?
+    };
+    if let Some(dir) = &args.trace_dir {
+        std::fs::create_dir_all(dir).map_err(|e| BadArgs(format!("--trace-dir: cannot create {}: {e}", dir.display())))?;
+    }
+
+    // Signals first: every thread spawned later inherits the handlers' process-wide state.
+    let stop = Arc::new(AtomicBool::new(false));
+    for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        signal_hook::flag::register(signal, Arc::clone(&stop)).context("installing the signal handler")?;
+    }
+
+    // Every control law is built (and allocated) before the loop starts.
+    let mut laws: Vec<(u32, ControlLaw)> = Vec::new();
+    for &run_id in &runs {
+        let scenario = &config.scenarios[run_id as usize];
+        let law =
+            ControlLaw::new(ControlLawParams { kind, ..config.controller }, scenario.reference).context("building the control law")?;
+        laws.push((run_id, law));
+    }
+
+    // Helper thread before the loop thread is pinned and raised: it keeps the normal policy.
+    let (mut producer, consumer) = rtrb::RingBuffer::<Record>::new(1 << 16);
+    let done = Arc::new(AtomicBool::new(false));
+    let telemetry_setup = TelemetrySetup {
+        family: config.family.clone(),
+        controller: kind.name().to_owned(),
+        scenarios: config.scenarios.iter().map(|s| (s.name.clone(), s.error_window_s)).collect(),
+        trace_dir: args.trace_dir.clone(),
+        realtime: mode == TimingMode::Realtime,
+    };
+    let helper_cpus = config.daemon.helper_cpus.clone();
+    let no_rt = args.no_rt;
+    let (report_tx, report_rx) = std::sync::mpsc::channel::<RunReport>();
+    let telemetry_done = Arc::clone(&done);
+    let telemetry = std::thread::Builder::new()
+        .name("telemetry".into())
+        .spawn(move || {
+            if !no_rt && let Err(e) = galfenol_rt::setup::pin_current_thread_to_set(&helper_cpus) {
+                tracing::warn!(step = "helper CPU affinity", "{e}");
+            }
+            telemetry::run(telemetry_setup, consumer, telemetry_done, |r| {
+                let _ = report_tx.send(r);
+            })
+        })
+        .context("spawning the telemetry thread")?;
+
+    let rt = setup_realtime(&config.daemon, args.no_rt);
+    if rt.degraded() && config.daemon.require_rt {
+        done.store(true, Ordering::Release);
+        let _ = telemetry.join();
+        bail!("real-time set-up failed and daemon.require_rt = true, refusing to run:\n  {}", rt.problems.join("\n  "));
+    }
+    let status = rt.summary();
+    if rt.degraded() {
+        tracing::warn!("running degraded: {status}");
+    } else {
+        tracing::info!("real time: {status}");
+    }
+
+    let node = galfenol_bus::ports::node("galfenold")?;
+    let wait = if mode == TimingMode::Lockstep { config.daemon.sample_wait } else { WaitMode::Spin };
+    let io = DaemonIo::new(&node, &names, wait)?;
+    tracing::info!(instance = %instance, ?mode, controller = kind.name(), runs = runs.len(), "bus up");
+    println!(
+        "galfenold: {} mode, {} at {} Hz, {} run(s), instance \"{instance}\"; {status}",
+        if mode == TimingMode::Realtime { "realtime" } else { "lockstep" },
+        kind.name(),
+        (1.0 / config.sample_period_s()).round(),
+        runs.len()
+    );
+    let _ = std::io::stdout().flush();
+
+    let period_ns = (config.sample_period_s() * 1e9).round() as u64;
+    let mut failed = false;
+    let mut reports = Vec::new();
+    for (i, (run_id, law)) in laws.iter_mut().enumerate() {
+        let scenario = &config.scenarios[*run_id as usize];
+        let params = LoopParams {
+            run_id: *run_id,
+            ticks: scenario.ticks,
+            period_ns,
+            mode,
+            overrun_policy: config.daemon.overrun_policy,
+            start_delay_ns: config.daemon.start_delay_ns,
+            max_consecutive_misses: config.daemon.max_consecutive_misses,
+            sample_timeout_ns: config.daemon.sample_timeout_ns,
+        };
+        let (end, _) = control_loop::run(law, &io, &params, &mut producer, &stop)?;
+        // The loop is done with this run; the report comes from the telemetry thread.
+        let report = report_rx.recv().context("the telemetry thread stopped")?;
+        print_report(i + 1, runs.len(), &config.family, kind, scenario.error_window_s, &report, mode, rt.degraded());
+        reports.push(report);
+        match end {
+            RunEnd::Completed => {}
+            RunEnd::Interrupted => break,
+            RunEnd::LostSamples | RunEnd::IoTimeout => {
+                failed = true;
+                break;
+            }
+        }
+    }
+    done.store(true, Ordering::Release);
+    let _ = telemetry.join();
+    if let Some(dir) = &args.trace_dir {
+        write_runs_csv(&dir.join("runs.csv"), &config.family, kind, &reports)?;
+    }
+    if stop.load(Ordering::Relaxed) {
+        tracing::info!("stopped by signal; safe state (0 V) sent");
+    }
+    Ok(if failed { ExitCode::FAILURE } else { ExitCode::SUCCESS })
+}
+
+#[allow(clippy::too_many_arguments)]
+fn print_report(
+    n: usize,
+    of: usize,
+    family: &str,
+    kind: ControllerKind,
+    window: [f64; 2],
+    r: &RunReport,
+    mode: TimingMode,
+    degraded: bool,
+) {
+    let c = &r.counters;
+    let end = match r.end {
+        RunEnd::Completed => String::new(),
+        RunEnd::Interrupted => " [INTERRUPTED]".into(),
+        RunEnd::LostSamples => " [ABORTED: too many ticks without a fresh sample]".into(),
+        RunEnd::IoTimeout => " [ABORTED: the I/O process did not answer]".into(),
+    };
+    println!(
+        "[{n}/{of}] {family}/{} {}{}{end}\n    max |error| {:.5} µm (true {:.5} µm) over [{}, {}] s",
+        r.scenario,
+        kind.name(),
+        if degraded { " [DEGRADED real time]" } else { "" },
+        r.max_error_um,
+        r.max_error_true_um,
+        window[0],
+        window[1]
+    );
+    if mode == TimingMode::Realtime {
+        println!("    wake lateness {}\n    end-to-end     {}", r.wake_lateness, r.end_to_end);
+    }
+    println!("    compute        {}", r.compute);
+    println!(
+        "    ticks {}: {} on time, {} late, {} overruns, {} releases skipped; {} stale samples, {} discarded; {} clamped; {} records dropped",
+        c.ticks, c.on_time, c.late, c.overruns, c.skipped, c.stale_samples, c.discarded_samples, c.clamped, c.records_dropped
+    );
+    let _ = std::io::stdout().flush();
+}
+
+fn write_runs_csv(path: &std::path::Path, family: &str, kind: ControllerKind, reports: &[RunReport]) -> anyhow::Result<()> {
+    let mut w = csv::Writer::from_path(path).with_context(|| format!("writing {}", path.display()))?;
+    w.write_record([
+        "family",
+        "scenario",
+        "controller",
+        "end",
+        "ticks",
+        "on_time",
+        "late",
+        "overruns",
+        "skipped",
+        "stale_samples",
+        "discarded_samples",
+        "clamped",
+        "records_dropped",
+        "records",
+    ])?;
+    for r in reports {
+        let c = &r.counters;
+        w.write_record([
+            family.to_owned(),
+            r.scenario.clone(),
+            kind.name().to_owned(),
+            format!("{:?}", r.end),
+            c.ticks.to_string(),
+            c.on_time.to_string(),
+            c.late.to_string(),
+            c.overruns.to_string(),
+            c.skipped.to_string(),
+            c.stale_samples.to_string(),
+            c.discarded_samples.to_string(),
+            c.clamped.to_string(),
+            c.records_dropped.to_string(),
+            r.records.to_string(),
+        ])?;
+    }
+    w.flush()?;
+    Ok(())
+}

@@ -1,0 +1,117 @@
+//! `galfenol-plant-sim`: the digital twin as its own process. Parses arguments, sets up real time as
+//! configured, serves until SIGINT/SIGTERM; the work is in the library.
+
+use anyhow::Context;
+use clap::Parser;
+use galfenol_bus::ServiceNames;
+use galfenol_plant_sim::{ServeOptions, serve};
+use galfenol_rt::setup;
+use galfenol_settings::WaitMode;
+use std::io::Write;
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::sync::Arc;
+use std::sync::atomic::AtomicBool;
+
+#[derive(Debug, Parser)]
+#[command(name = "galfenol-plant-sim", version, about = "The galfenol stage's digital twin behind the I/O contract (see README)")]
+struct Args {
+    /// Configuration file (the same file the daemon loads).
+    #[arg(long, value_name = "FILE")]
+    config: PathBuf,
+    /// Instance prefix of the bus services [default: bus.instance of the file].
+    #[arg(long, value_name = "NAME")]
+    instance: Option<String>,
+    /// Replace every twin's noise seed.
+    #[arg(long, value_name = "N")]
+    seed: Option<u64>,
+    /// No sensor noise.
+    #[arg(long)]
+    noise_free: bool,
+    /// Wait for actuation by "event" or "spin" [default: plant_sim.wait of the file].
+    #[arg(long, value_name = "MODE")]
+    wait: Option<String>,
+    /// Do not touch scheduling, affinity or memory locking (for tests and laptops).
+    #[arg(long)]
+    no_rt: bool,
+    /// Exit after this many runs have ended.
+    #[arg(long, value_name = "N")]
+    max_runs: Option<u32>,
+}
+
+fn main() -> ExitCode {
+    tracing_subscriber::fmt()
+        .with_writer(std::io::stderr)
+        .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()))
+        .init();
+    match run(Args::parse()) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("galfenol-plant-sim: error: {e:#}");
+            ExitCode::from(if e.is::<galfenol_settings::ConfigError>() { 2 } else { 1 })
+        }
+    }
+}
+
+fn run(args: Args) -> anyhow::Result<()> {
+    let cpus = galfenol_rt::system::available_cpus();
+    let config = galfenol_settings::load_with(&args.config, |c| {
+        let mut problems = Vec::new();
+        if !args.no_rt && !cpus.contains(&c.plant_sim.cpu) {
+            problems.push(galfenol_settings::Problem {
+                key: galfenol_settings::location::KeyPath::root().key("plant_sim").key("cpu"),
+                message: format!("CPU {} does not exist on this machine (available: {cpus:?})", c.plant_sim.cpu),
+            });
+        }
+        problems
+    })?;
+    let instance = args.instance.clone().unwrap_or_else(|| config.instance.clone());
+    let names = ServiceNames::new(&instance).context("--instance")?;
+    let wait = match args.wait.as_deref() {
+        None => config.plant_sim.wait,
+        Some("event") => WaitMode::Event,
+        Some("spin") => WaitMode::Spin,
+        Some(other) => anyhow::bail!("--wait: unknown mode \"{other}\"; expected \"event\" or \"spin\""),
+    };
+    let stop = Arc::new(AtomicBool::new(false));
+    for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        signal_hook::flag::register(signal, Arc::clone(&stop)).context("installing the signal handler")?;
+    }
+    if !args.no_rt {
+        let steps: [(&str, Box<dyn Fn() -> Result<String, setup::RtError>>); 3] = [
+            ("mlockall", Box::new(setup::lock_memory)),
+            ("CPU affinity", Box::new(|| setup::pin_current_thread(config.plant_sim.cpu))),
+            (
+                "scheduling",
+                Box::new(|| {
+                    if config.plant_sim.priority == 0 {
+                        Ok("normal scheduler (plant_sim.priority = 0)".into())
+                    } else {
+                        setup::set_fifo(config.plant_sim.priority)
+                    }
+                }),
+            ),
+        ];
+        for (name, step) in steps {
+            match step() {
+                Ok(detail) => tracing::info!(step = name, "{detail}"),
+                Err(e) => tracing::warn!(step = name, "degraded: {e}"),
+            }
+        }
+    }
+    let opts = ServeOptions { config, seed: args.seed, noise_free: args.noise_free, wait, max_runs: args.max_runs };
+    let summary = serve(&opts, &names, &stop, || {
+        println!("galfenol-plant-sim: ready on instance \"{instance}\" (wait: {wait:?})");
+        let _ = std::io::stdout().flush();
+    })?;
+    tracing::info!(
+        runs = summary.runs,
+        periods = summary.periods,
+        duplicates = summary.duplicates,
+        gaps = summary.gaps,
+        foreign = summary.foreign,
+        safe_state_timeouts = summary.safe_state_timeouts,
+        "stopped"
+    );
+    Ok(())
+}

@@ -1,0 +1,203 @@
+//! The simulator's loop: wait for actuation (event or spin), integrate, publish.
+//!
+//! One twin per run, built from the scenario the ARM message names (its index in the configuration
+//! both processes load). Allocation happens only when a run starts (a new twin) and in iceoryx2's
+//! loan; the loop never does file I/O.
+
+use galfenol_bus::ports::{BusError, IoServices, node, port_error};
+use galfenol_bus::{Actuation, ActuationFlags, PROTOCOL_VERSION, SampleFlags, SensorSample, ServiceNames};
+use galfenol_rt::clock::monotonic_ns;
+use galfenol_settings::{Config, WaitMode};
+use galfenol_twin::{Twin, TwinParams};
+use iceoryx2::port::listener::ListenerWaitError;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
+
+/// How to run.
+#[derive(Debug, Clone)]
+pub struct ServeOptions {
+    pub config: Config,
+    /// Overrides every twin's noise seed.
+    pub seed: Option<u64>,
+    /// No sensor noise.
+    pub noise_free: bool,
+    /// Wait mode (from the config unless overridden).
+    pub wait: WaitMode,
+    /// Exit after this many runs have ended (None: serve until stopped).
+    pub max_runs: Option<u32>,
+}
+
+/// What happened, for the log at exit.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct ServeSummary {
+    pub runs: u32,
+    pub periods: u64,
+    /// Actuations repeated or out of order (ignored).
+    pub duplicates: u64,
+    /// Actuations missing in a sequence (the previous command was held over them).
+    pub gaps: u64,
+    /// Messages of another protocol version or run.
+    pub foreign: u64,
+    /// Times the safe state was applied because actuation stopped.
+    pub safe_state_timeouts: u64,
+}
+
+/// Why the simulator stopped with an error.
+#[derive(Debug, thiserror::Error)]
+pub enum ServeError {
+    #[error(transparent)]
+    Bus(#[from] BusError),
+    /// An ARM named a run the configuration does not have.
+    #[error("ARM for run {run_id}, but the configuration has only {scenarios} scenario(s): are both processes using the same file?")]
+    UnknownRun { run_id: u32, scenarios: usize },
+    /// A twin could not be built.
+    #[error("cannot build the twin of scenario {0}: {1}")]
+    Twin(String, String),
+}
+
+struct Run {
+    run_id: u32,
+    twin: Twin,
+    /// The sequence number of the next expected actuation.
+    expected: u64,
+    last_command_v: f64,
+    /// When the last actuation arrived; None until the first one after ARM (the ARM state is
+    /// already the safe state, and the daemon may wait before its first release).
+    last_actuation_ns: Option<u64>,
+    safe_state: bool,
+}
+
+fn twin_for(opts: &ServeOptions, run_id: u32) -> Result<Twin, ServeError> {
+    let scenario =
+        opts.config.scenarios.get(run_id as usize).ok_or(ServeError::UnknownRun { run_id, scenarios: opts.config.scenarios.len() })?;
+    let mut p: TwinParams = scenario.twin.clone();
+    if let Some(seed) = opts.seed {
+        p.seed = seed;
+    }
+    if opts.noise_free {
+        p.sensor_noise_rms_m = 0.0;
+    }
+    Twin::new(p).map_err(|e| ServeError::Twin(scenario.name.clone(), e.to_string()))
+}
+
+fn sample_of(run: &Run, sample_time_ns: u64) -> SensorSample {
+    let m = run.twin.measurement();
+    let mut s = SensorSample::new(run.run_id, m.tick, sample_time_ns, m.displacement_m);
+    s.current_a = m.current_a;
+    s.true_displacement_m = m.true_displacement_m;
+    s.flags =
+        SampleFlags::HAS_CURRENT | SampleFlags::HAS_TRUE_DISPLACEMENT | if run.safe_state { SampleFlags::SAFE_STATE_APPLIED } else { 0 };
+    s
+}
+
+/// Serve the I/O contract for `names` until `stop` is set (or `max_runs` runs have ended).
+/// `on_ready` is called once the ports exist (launchers wait for it).
+pub fn serve(opts: &ServeOptions, names: &ServiceNames, stop: &AtomicBool, on_ready: impl FnOnce()) -> Result<ServeSummary, ServeError> {
+    let node = node("galfenol-plant-sim")?;
+    let io = IoServices::open(&node, names)?;
+    let publisher = io
+        .sensor
+        .publisher_builder()
+        .create()
+        .map_err(|e| io.publisher_error("I/O process (plant simulator or hardware)", &names.sensor(), e))?;
+    let subscriber = io.actuation.subscriber_builder().create().map_err(|e| port_error(&names.actuation(), e))?;
+    let notifier = io.sensor_event.notifier_builder().create().map_err(|e| port_error(&names.sensor_event(), e))?;
+    let listener = match opts.wait {
+        WaitMode::Event => Some(io.actuation_event.listener_builder().create().map_err(|e| port_error(&names.actuation_event(), e))?),
+        WaitMode::Spin => None,
+    };
+    on_ready();
+
+    let timeout_ns = opts.config.plant_sim.actuation_timeout_ns;
+    let mut summary = ServeSummary::default();
+    let mut run: Option<Run> = None;
+    let publish = |sample: SensorSample| -> Result<(), ServeError> {
+        let loan = publisher.loan_uninit().map_err(|e| port_error(&names.sensor(), e))?;
+        loan.write_payload(sample).send().map_err(|e| port_error(&names.sensor(), e))?;
+        notifier.notify().map_err(|e| port_error(&names.sensor_event(), e))?;
+        Ok(())
+    };
+
+    while !stop.load(Ordering::Relaxed) {
+        if opts.max_runs.is_some_and(|m| summary.runs >= m) {
+            break;
+        }
+        let mut received_any = false;
+        while let Some(sample) = subscriber.receive().map_err(|e| port_error(&names.actuation(), e))? {
+            received_any = true;
+            let a: Actuation = *sample;
+            drop(sample);
+            if a.protocol_version != PROTOCOL_VERSION {
+                summary.foreign += 1;
+                continue;
+            }
+            if a.has(ActuationFlags::ARM) {
+                let twin = twin_for(opts, a.run_id)?;
+                let r = Run { run_id: a.run_id, twin, expected: 0, last_command_v: 0.0, last_actuation_ns: None, safe_state: false };
+                publish(sample_of(&r, a.release_time_ns))?;
+                run = Some(r);
+                continue;
+            }
+            let Some(r) = run.as_mut() else {
+                summary.foreign += 1;
+                continue;
+            };
+            if a.run_id != r.run_id {
+                summary.foreign += 1;
+                continue;
+            }
+            if a.has(ActuationFlags::END_OF_RUN) {
+                r.twin.apply_safe_state();
+                summary.runs += 1;
+                run = None;
+                continue;
+            }
+            if a.sequence < r.expected {
+                summary.duplicates += 1;
+                continue;
+            }
+            // Zero-order hold over missing actuations: the DAC kept the last command.
+            let period_ns = r.twin.period_ns();
+            while r.expected < a.sequence {
+                r.twin.advance(r.last_command_v);
+                r.expected += 1;
+                summary.gaps += 1;
+                summary.periods += 1;
+            }
+            let command = if a.command_v.is_finite() { a.command_v } else { 0.0 };
+            r.twin.advance(command);
+            r.expected += 1;
+            r.last_command_v = command;
+            r.last_actuation_ns = Some(monotonic_ns());
+            r.safe_state = false;
+            summary.periods += 1;
+            publish(sample_of(r, a.release_time_ns + period_ns))?;
+        }
+        if !received_any {
+            if let Some(r) = run.as_mut()
+                && !r.safe_state
+                && r.last_actuation_ns.is_some_and(|t| monotonic_ns().saturating_sub(t) > timeout_ns)
+            {
+                // The daemon went silent mid-run: the DAC must not keep a stale command.
+                r.twin.apply_safe_state();
+                r.last_command_v = 0.0;
+                r.safe_state = true;
+                summary.safe_state_timeouts += 1;
+                tracing::warn!(
+                    run = r.run_id,
+                    timeout_ms = timeout_ns / 1_000_000,
+                    "no actuation within the timeout: safe state (0 V) applied"
+                );
+            }
+            match &listener {
+                Some(l) => match l.timed_wait(|_| {}, Duration::from_millis(5)) {
+                    // A signal (SIGINT/SIGTERM) ends the wait; the loop condition sees `stop`.
+                    Ok(_) | Err(ListenerWaitError::InterruptSignal) => {}
+                    Err(e) => return Err(port_error(&names.actuation_event(), e).into()),
+                },
+                None => std::hint::spin_loop(),
+            }
+        }
+    }
+    Ok(summary)
+}

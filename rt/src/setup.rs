@@ -1,0 +1,176 @@
+//! The real-time set-up steps, one function each, each failing with the cause and the fix:
+//! mlockall, CPU affinity, SCHED_FIFO, /dev/cpu_dma_latency.
+//!
+//! Order matters and is the caller's: spawn helper threads *before* raising the loop thread's
+//! policy and pinning it, because threads inherit both. Never panics.
+
+use crate::system;
+use std::fs::File;
+use std::io::Write;
+use thread_priority::{RealtimeThreadSchedulePolicy, ThreadPriority, ThreadPriorityValue, ThreadSchedulePolicy};
+
+/// Why a step failed, and what to change.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("{step} failed: {cause}. Fix: {fix}")]
+pub struct RtError {
+    /// The step ("mlockall", "SCHED_FIFO", …).
+    pub step: &'static str,
+    /// What went wrong.
+    pub cause: String,
+    /// What to change.
+    pub fix: String,
+}
+
+fn errno() -> i32 {
+    std::io::Error::last_os_error().raw_os_error().unwrap_or(0)
+}
+
+/// Lock all current and future pages in RAM, so no page fault stalls the loop.
+pub fn lock_memory() -> Result<String, RtError> {
+    // SAFETY: mlockall has no memory-safety preconditions.
+    if unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) } == 0 {
+        return Ok("all current and future pages locked".into());
+    }
+    let e = errno();
+    let limit = system::memlock_limit_bytes().map_or("unlimited".into(), |b| format!("{} KiB", b / 1024));
+    Err(RtError {
+        step: "mlockall",
+        cause: format!("{} (RLIMIT_MEMLOCK {limit}, CAP_IPC_LOCK {})", std::io::Error::from_raw_os_error(e), if system::has_capability(system::CAP_IPC_LOCK) { "present" } else { "absent" }),
+        fix: "grant CAP_IPC_LOCK (systemd: AmbientCapabilities=CAP_IPC_LOCK) or raise the limit (LimitMEMLOCK=infinity, or 'memlock unlimited' in /etc/security/limits.conf)".into(),
+    })
+}
+
+/// Pin the calling thread to `cpu`.
+pub fn pin_current_thread(cpu: usize) -> Result<String, RtError> {
+    let cpus = system::available_cpus();
+    if !cpus.contains(&cpu) {
+        return Err(RtError {
+            step: "CPU affinity",
+            cause: format!("CPU {cpu} is not available to this process (available: {cpus:?})"),
+            fix: "choose one of the available CPUs in the configuration (daemon.cpu / plant_sim.cpu), or widen the process's CPU set (systemd CPUAffinity=, taskset)".into(),
+        });
+    }
+    if core_affinity::set_for_current(core_affinity::CoreId { id: cpu }) {
+        Ok(format!("pinned to CPU {cpu}"))
+    } else {
+        Err(RtError {
+            step: "CPU affinity",
+            cause: format!("sched_setaffinity to CPU {cpu} refused"),
+            fix: "check the process's cpuset (cgroup cpuset.cpus, systemd CPUAffinity=)".into(),
+        })
+    }
+}
+
+/// Pin the calling thread to a set of CPUs (for helper threads).
+pub fn pin_current_thread_to_set(cpus: &[usize]) -> Result<String, RtError> {
+    // SAFETY: a zeroed cpu_set_t is the empty set; CPU_SET and sched_setaffinity use it in bounds.
+    unsafe {
+        let mut set: libc::cpu_set_t = std::mem::zeroed();
+        for &c in cpus {
+            libc::CPU_SET(c, &mut set);
+        }
+        if libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set) == 0 {
+            Ok(format!("helper threads on CPUs {cpus:?}"))
+        } else {
+            Err(RtError {
+                step: "helper CPU affinity",
+                cause: format!("sched_setaffinity({cpus:?}): {}", std::io::Error::last_os_error()),
+                fix: "choose available CPUs in daemon.helper_cpus".into(),
+            })
+        }
+    }
+}
+
+/// Switch the calling thread to SCHED_FIFO at `priority` (1..99).
+pub fn set_fifo(priority: u8) -> Result<String, RtError> {
+    let value = ThreadPriorityValue::try_from(priority).map_err(|e| RtError {
+        step: "SCHED_FIFO",
+        cause: format!("priority {priority}: {e}"),
+        fix: "use a priority from 1 to 99".into(),
+    })?;
+    let policy = ThreadSchedulePolicy::Realtime(RealtimeThreadSchedulePolicy::Fifo);
+    match thread_priority::set_thread_priority_and_policy(thread_priority::thread_native_id(), ThreadPriority::Crossplatform(value), policy)
+    {
+        Ok(()) => Ok(format!("SCHED_FIFO priority {priority}")),
+        Err(thread_priority::Error::OS(code)) if code == libc::EPERM => Err(diagnose_eperm(priority)),
+        Err(e) => Err(RtError {
+            step: "SCHED_FIFO",
+            cause: e.to_string(),
+            fix: "check the priority range of SCHED_FIFO on this kernel (1..99)".into(),
+        }),
+    }
+}
+
+/// Why SCHED_FIFO was refused with EPERM: no privilege, or RT group scheduling with no runtime.
+fn diagnose_eperm(priority: u8) -> RtError {
+    let privileged =
+        system::euid() == 0 || system::has_capability(system::CAP_SYS_NICE) || system::rtprio_limit().is_none_or(|l| l >= priority as u64);
+    if !privileged {
+        return RtError {
+            step: "SCHED_FIFO",
+            cause: format!("permission denied: not root, no CAP_SYS_NICE, RLIMIT_RTPRIO = {}", system::rtprio_limit().unwrap_or(0)),
+            fix: format!(
+                "grant CAP_SYS_NICE (systemd: AmbientCapabilities=CAP_SYS_NICE) or LimitRTPRIO={priority} (limits.conf: rtprio {priority})"
+            ),
+        };
+    }
+    if let Some((file, 0)) = system::cgroup_rt_runtime_us() {
+        return RtError {
+            step: "SCHED_FIFO",
+            cause: format!("RT group scheduling: this process's cgroup grants no real-time runtime ({file} = 0)"),
+            fix: format!(
+                "give the cgroup RT runtime (echo 950000 > {file}, after its parents), run the service in the root cpu cgroup, or use a kernel without CONFIG_RT_GROUP_SCHED"
+            ),
+        };
+    }
+    RtError {
+        step: "SCHED_FIFO",
+        cause: "permission denied although the process looks privileged".into(),
+        fix: "check for a container or security module refusing sched_setscheduler, and systemd RestrictRealtime=".into(),
+    }
+}
+
+/// Open /dev/cpu_dma_latency and request 0 µs; the returned file must stay open for the request
+/// to hold (closing it restores the default).
+pub fn hold_cpu_dma_latency() -> Result<(File, String), RtError> {
+    let fail = |cause: String| RtError {
+        step: "cpu_dma_latency",
+        cause,
+        fix: "run with write access to /dev/cpu_dma_latency (root, or a udev rule), or set daemon.cpu_dma_latency = false".into(),
+    };
+    let mut f = std::fs::OpenOptions::new()
+        .write(true)
+        .open("/dev/cpu_dma_latency")
+        .map_err(|e| fail(format!("cannot open /dev/cpu_dma_latency: {e}")))?;
+    f.write_all(&0i32.to_ne_bytes()).map_err(|e| fail(format!("cannot write /dev/cpu_dma_latency: {e}")))?;
+    Ok((f, "deep C-states disabled (0 µs) while running".into()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn fifo_works_here_and_reports_it() {
+        // This machine runs the suite as root, where SCHED_FIFO works (DESIGN §8); elsewhere the
+        // error must carry a fix.
+        let handle = std::thread::spawn(|| set_fifo(10));
+        match handle.join().unwrap() {
+            Ok(msg) => assert_eq!(msg, "SCHED_FIFO priority 10"),
+            Err(e) => assert!(!e.fix.is_empty(), "{e}"),
+        }
+    }
+
+    #[test]
+    fn out_of_range_priority_is_refused_with_a_fix() {
+        let e = std::thread::spawn(|| set_fifo(0)).join().unwrap().unwrap_err();
+        assert_eq!(e.step, "SCHED_FIFO");
+        assert!(e.to_string().contains("Fix:"), "{e}");
+    }
+
+    #[test]
+    fn missing_cpu_is_named() {
+        let e = pin_current_thread(4096).unwrap_err();
+        assert!(e.cause.contains("CPU 4096"), "{e}");
+    }
+}
