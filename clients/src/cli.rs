@@ -71,6 +71,13 @@ pub struct ExperimentArgs {
     /// Worker threads [default: the number of CPUs].
     #[arg(long, value_name = "N")]
     pub threads: Option<usize>,
+    /// Run through the real processes (galfenol-plant-sim and galfenold in lockstep over
+    /// iceoryx2) instead of in-process; the results and files are the same.
+    #[arg(long)]
+    pub ipc: bool,
+    /// With --ipc: skip the real-time set-up of the processes.
+    #[arg(long, requires = "ipc")]
+    pub no_rt: bool,
 }
 
 #[derive(Debug, Args)]

@@ -34,21 +34,35 @@ pub fn run(args: ExperimentArgs) -> anyhow::Result<()> {
     };
 
     eprintln!(
-        "running {} run(s) of family \"{}\" from {} ({} scenario(s) × {} controller(s){}) on {threads} thread(s)",
+        "running {} run(s) of family \"{}\" from {} ({} scenario(s) × {} controller(s){}) {}",
         plan.runs(),
         config.family,
         args.config.display(),
         plan.scenarios.len(),
         plan.controllers.len(),
-        if plan.noise_free { ", noise-free" } else { "" }
+        if plan.noise_free { ", noise-free" } else { "" },
+        if args.ipc {
+            "through galfenol-plant-sim and galfenold (lockstep over iceoryx2)".to_owned()
+        } else {
+            format!("in-process on {threads} thread(s)")
+        }
     );
-    let bar = ProgressBar::new(plan.total_ticks());
-    bar.set_style(
-        ProgressStyle::with_template("{bar:40} {percent:>3}% {pos}/{len} ticks, {per_sec}, eta {eta}")
-            .unwrap_or_else(|_| ProgressStyle::default_bar()),
-    );
-    let results = run_plan(&plan, threads, &|ticks| bar.inc(ticks))?;
-    bar.finish_and_clear();
+    let results = if args.ipc {
+        let spinner = ProgressBar::new_spinner();
+        spinner.enable_steady_tick(std::time::Duration::from_millis(200));
+        let results = super::ipc::run_ipc(&plan, &args.config, args.no_rt, &|msg| spinner.set_message(msg.to_owned()))?;
+        spinner.finish_and_clear();
+        results
+    } else {
+        let bar = ProgressBar::new(plan.total_ticks());
+        bar.set_style(
+            ProgressStyle::with_template("{bar:40} {percent:>3}% {pos}/{len} ticks, {per_sec}, eta {eta}")
+                .unwrap_or_else(|_| ProgressStyle::default_bar()),
+        );
+        let results = run_plan(&plan, threads, &|ticks| bar.inc(ticks))?;
+        bar.finish_and_clear();
+        results
+    };
 
     let written = output::write_all(&out_dir, &results)?;
     println!("{}", table(&results, plan.noise_free));

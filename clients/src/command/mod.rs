@@ -1,6 +1,7 @@
 //! One module per subcommand; `run` dispatches.
 
 mod experiment;
+mod ipc;
 mod model;
 mod run;
 
