@@ -167,11 +167,13 @@ fn realtime(
     let mut last = first;
     let mut have_first = true;
     let mut misses = 0u32;
+    c.first_release_ns = schedule.release_ns();
     for k in 0..p.ticks {
         if stop.load(Ordering::Relaxed) {
             return Ok(RunEnd::Interrupted);
         }
         let release_ns = schedule.release_ns();
+        c.last_release_ns = release_ns;
         sleep_until_ns(release_ns);
         let wake_ns = monotonic_ns();
         let (sample, stale) = if have_first {
@@ -216,7 +218,10 @@ fn realtime(
         } else {
             c.on_time += 1;
         }
-        c.skipped += advance.skipped;
+        // Releases skipped after the last tick are outside the run.
+        if k + 1 < p.ticks {
+            c.skipped += advance.skipped;
+        }
         let mut rec = tick_record(k, release_ns, wake_ns, sample_ns, sent_ns, &out, sample.displacement_m, true_m, flags);
         rec.skipped = advance.skipped;
         hand_over(queue, Record::Tick(rec), false, stop, &mut c.records_dropped);

@@ -212,6 +212,18 @@ fn run(args: Args) -> anyhow::Result<ExitCode> {
             RunEnd::Completed => {}
             RunEnd::Interrupted => break,
             RunEnd::LostSamples | RunEnd::IoTimeout => {
+                eprintln!(
+                    "galfenold: run {} aborted: {}; safe state (0 V) sent",
+                    scenario.name,
+                    if end == RunEnd::IoTimeout {
+                        format!(
+                            "no sample from the I/O process within {} ms — is galfenol-plant-sim (or the hardware I/O process) running on instance \"{instance}\"?",
+                            config.daemon.sample_timeout_ns / 1_000_000
+                        )
+                    } else {
+                        format!("{} ticks in a row without a fresh sample", config.daemon.max_consecutive_misses)
+                    }
+                );
                 failed = true;
                 break;
             }
@@ -220,7 +232,7 @@ fn run(args: Args) -> anyhow::Result<ExitCode> {
     done.store(true, Ordering::Release);
     let _ = telemetry.join();
     if let Some(dir) = &args.trace_dir {
-        write_runs_csv(&dir.join("runs.csv"), &config.family, kind, &reports)?;
+        write_runs_csv(&dir.join("runs.csv"), &config.family, kind, period_ns, &reports)?;
     }
     if stop.load(Ordering::Relaxed) {
         tracing::info!("stopped by signal; safe state (0 V) sent");
@@ -267,7 +279,7 @@ fn print_report(
     let _ = std::io::stdout().flush();
 }
 
-fn write_runs_csv(path: &std::path::Path, family: &str, kind: ControllerKind, reports: &[RunReport]) -> anyhow::Result<()> {
+fn write_runs_csv(path: &std::path::Path, family: &str, kind: ControllerKind, period_ns: u64, reports: &[RunReport]) -> anyhow::Result<()> {
     let mut w = csv::Writer::from_path(path).with_context(|| format!("writing {}", path.display()))?;
     w.write_record([
         "family",
@@ -284,6 +296,9 @@ fn write_runs_csv(path: &std::path::Path, family: &str, kind: ControllerKind, re
         "clamped",
         "records_dropped",
         "records",
+        "first_release_ns",
+        "last_release_ns",
+        "period_ns",
     ])?;
     for r in reports {
         let c = &r.counters;
@@ -302,6 +317,9 @@ fn write_runs_csv(path: &std::path::Path, family: &str, kind: ControllerKind, re
             c.clamped.to_string(),
             c.records_dropped.to_string(),
             r.records.to_string(),
+            c.first_release_ns.to_string(),
+            c.last_release_ns.to_string(),
+            period_ns.to_string(),
         ])?;
     }
     w.flush()?;

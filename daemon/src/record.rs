@@ -61,6 +61,10 @@ pub struct RunCounters {
     pub records_dropped: u64,
     /// iceoryx2 loans made (one allocation each).
     pub loans: u64,
+    /// Release times of the first and last executed tick (real-time mode): with `skipped`,
+    /// (last − first)/T + 1 = ticks + skipped.
+    pub first_release_ns: u64,
+    pub last_release_ns: u64,
 }
 
 /// How a run ended.

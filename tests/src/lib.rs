@@ -1,8 +1,12 @@
-//! Shared helpers of the end-to-end tests: where the repository and its files are.
+//! Shared helpers of the end-to-end tests: where the repository and the built binaries are,
+//! unique instance names, child processes that never outlive a test, and what iceoryx2 services
+//! an instance still has.
 //!
 //! Test support only; never shipped.
 
 use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitStatus};
+use std::time::{Duration, Instant};
 
 /// The repository root.
 pub fn repo_root() -> PathBuf {
@@ -16,10 +20,144 @@ pub fn repo_file(relative: &str) -> PathBuf {
 
 /// Load a shipped config after replacing text in it (to derive variants, e.g. the nominal twin).
 pub fn config_variant(relative: &str, replacements: &[(&str, &str)]) -> galfenol_settings::Config {
+    let text = config_variant_text(relative, replacements);
+    galfenol_settings::parse(Path::new(relative), &text).expect("variant config is valid")
+}
+
+/// The text of a shipped config with replacements applied.
+pub fn config_variant_text(relative: &str, replacements: &[(&str, &str)]) -> String {
     let mut text = std::fs::read_to_string(repo_file(relative)).expect("shipped config");
     for (from, to) in replacements {
         assert!(text.contains(from), "test bug: `{from}` not in {relative}");
         text = text.replace(from, to);
     }
-    galfenol_settings::parse(Path::new(relative), &text).expect("variant config is valid")
+    text
+}
+
+/// A built binary of the workspace (beside this test executable's `deps/` directory).
+pub fn bin(name: &str) -> PathBuf {
+    let exe = std::env::current_exe().expect("test executable");
+    let dir = exe.parent().and_then(Path::parent).expect("target profile directory");
+    let path = dir.join(name);
+    assert!(path.exists(), "{} is not built: run `cargo build --release --bins` first (scripts/test does)", path.display());
+    path
+}
+
+/// An instance name no other test (or deployment) uses.
+pub fn unique_instance(tag: &str) -> String {
+    static NEXT: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+    format!("t-{tag}-{}-{}", std::process::id(), NEXT.fetch_add(1, std::sync::atomic::Ordering::Relaxed))
+}
+
+/// A child process killed when dropped (a failing test leaves nothing running).
+pub struct Proc {
+    child: Option<Child>,
+    pub name: String,
+}
+
+impl Proc {
+    pub fn spawn(name: &str, cmd: &mut Command) -> Self {
+        let child = cmd.spawn().unwrap_or_else(|e| panic!("spawning {name}: {e}"));
+        Self { child: Some(child), name: name.to_owned() }
+    }
+
+    pub fn pid(&self) -> i32 {
+        self.child.as_ref().expect("running").id() as i32
+    }
+
+    pub fn child(&mut self) -> &mut Child {
+        self.child.as_mut().expect("running")
+    }
+
+    pub fn signal(&self, signal: i32) {
+        // SAFETY: kill(2) on our own child.
+        unsafe { libc::kill(self.pid(), signal) };
+    }
+
+    /// Wait at most `timeout` (a watchdog, not a timing assertion); panics if it does not exit.
+    pub fn wait(mut self, timeout: Duration) -> ExitStatus {
+        let mut child = self.child.take().expect("running");
+        let deadline = Instant::now() + timeout;
+        loop {
+            if let Some(s) = child.try_wait().expect("try_wait") {
+                return s;
+            }
+            if Instant::now() > deadline {
+                let _ = child.kill();
+                panic!("{} did not exit within {timeout:?}", self.name);
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+    }
+
+    pub fn wait_with_output(mut self, timeout: Duration) -> std::process::Output {
+        let child = self.child.take().expect("running");
+        let (tx, rx) = std::sync::mpsc::channel();
+        let pid = child.id() as i32;
+        std::thread::spawn(move || {
+            let _ = tx.send(child.wait_with_output());
+        });
+        match rx.recv_timeout(timeout) {
+            Ok(out) => out.expect("wait_with_output"),
+            Err(_) => {
+                // SAFETY: kill(2) on our own child.
+                unsafe { libc::kill(pid, libc::SIGKILL) };
+                panic!("{} did not exit within {timeout:?}", self.name)
+            }
+        }
+    }
+}
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        if let Some(mut c) = self.child.take() {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+}
+
+/// The plant simulator on `instance` with extra arguments; returns once it printed "ready".
+pub fn start_plant_sim(config: &Path, instance: &str, extra: &[&str]) -> Proc {
+    use std::io::BufRead;
+    let mut p = Proc::spawn(
+        "galfenol-plant-sim",
+        Command::new(bin("galfenol-plant-sim"))
+            .args(["--config", config.to_str().unwrap(), "--instance", instance])
+            .args(extra)
+            .stdout(std::process::Stdio::piped()),
+    );
+    let stdout = p.child().stdout.take().unwrap();
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        let mut lines = std::io::BufReader::new(stdout).lines();
+        let _ = tx.send(lines.next().and_then(Result::ok).unwrap_or_default());
+        for _ in lines {}
+    });
+    let line = rx.recv_timeout(Duration::from_secs(20)).expect("plant simulator ready line");
+    assert!(line.contains("ready"), "unexpected first line: {line}");
+    p
+}
+
+/// Names of the iceoryx2 services that still exist for `instance`.
+pub fn services_of(instance: &str) -> Vec<String> {
+    use iceoryx2::prelude::*;
+    let prefix = format!("galfenol/{instance}/");
+    let mut names = Vec::new();
+    ipc::Service::list(&Config::default(), |s| {
+        let name = s.static_details.name().to_string();
+        if name.starts_with(&prefix) {
+            names.push(name);
+        }
+        CallbackProgression::Continue
+    })
+    .expect("listing iceoryx2 services");
+    names
+}
+
+/// Rows of a CSV file as header → value maps.
+pub fn csv_rows(path: &Path) -> Vec<std::collections::HashMap<String, String>> {
+    let mut r = csv::Reader::from_path(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let header: Vec<String> = r.headers().unwrap().iter().map(str::to_owned).collect();
+    r.records().map(|rec| header.iter().cloned().zip(rec.unwrap().iter().map(str::to_owned)).collect()).collect()
 }

@@ -1,0 +1,185 @@
+//! The real processes over iceoryx2: lockstep equals in-process byte for byte, a real-time run
+//! accounts for every tick, a second daemon is refused, a missing I/O process is reported, and
+//! Ctrl-C stops everything leaving no shared memory. Each test uses its own instance name.
+
+use galfenol_tests::{Proc, bin, csv_rows, repo_file, services_of, start_plant_sim, unique_instance};
+use std::process::{Command, Stdio};
+use std::time::Duration;
+
+fn files(dir: &std::path::Path) -> Vec<(String, Vec<u8>)> {
+    let mut v: Vec<_> = std::fs::read_dir(dir)
+        .unwrap()
+        .map(|e| {
+            let e = e.unwrap();
+            (e.file_name().to_string_lossy().into_owned(), std::fs::read(e.path()).unwrap())
+        })
+        .collect();
+    v.sort();
+    v
+}
+
+#[test]
+fn lockstep_over_ipc_is_byte_identical_to_in_process() {
+    let dir = tempfile::tempdir().unwrap();
+    let (ipc, local) = (dir.path().join("ipc"), dir.path().join("local"));
+    for (out, extra) in [(&ipc, &["--ipc", "--no-rt"][..]), (&local, &[][..])] {
+        let o = Command::new(bin("galfenol"))
+            .current_dir(galfenol_tests::repo_root())
+            .args([
+                "experiment",
+                "--config",
+                "config/default.toml",
+                "--scenario",
+                "100hz",
+                "nonperiodic+disturbance",
+                "--controller",
+                "pid,hobdob",
+                "--seed",
+                "7",
+            ])
+            .args(["--out", out.to_str().unwrap()])
+            .args(extra)
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    }
+    let (a, b) = (files(&ipc), files(&local));
+    assert_eq!(a.len(), 5);
+    for ((na, ba), (nb, bb)) in a.iter().zip(&b) {
+        assert_eq!(na, nb);
+        assert!(ba == bb, "{na} differs between --ipc and in-process");
+    }
+}
+
+#[test]
+fn realtime_run_accounts_for_every_tick() {
+    let instance = unique_instance("rt");
+    let config = repo_file("config/default.toml");
+    let dir = tempfile::tempdir().unwrap();
+    let sim = start_plant_sim(&config, &instance, &[]);
+    let out = Proc::spawn(
+        "galfenold",
+        Command::new(bin("galfenold"))
+            .args([
+                "--config",
+                config.to_str().unwrap(),
+                "--instance",
+                &instance,
+                "--scenario",
+                "1hz",
+                "--trace-dir",
+                dir.path().to_str().unwrap(),
+            ])
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped()),
+    )
+    .wait_with_output(Duration::from_secs(120));
+    sim.signal(libc::SIGTERM);
+    assert!(sim.wait(Duration::from_secs(10)).success());
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&out.stderr));
+    assert!(stdout.contains("wake lateness p50"), "{stdout}");
+    // Root here: real-time set-up must have worked (DESIGN §8); the log says each step.
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    for step in ["mlockall", "CPU affinity", "SCHED_FIFO"] {
+        assert!(stderr.contains(step), "no log line for {step}: {stderr}");
+    }
+    let runs = csv_rows(&dir.path().join("runs.csv"));
+    assert_eq!(runs.len(), 1);
+    let r = &runs[0];
+    let n = |k: &str| r[k].parse::<u64>().unwrap();
+    assert_eq!(r["end"], "Completed");
+    assert_eq!(n("ticks"), 30_000);
+    assert_eq!(n("on_time") + n("late") + n("overruns"), n("ticks"), "every tick is on time, late or an overrun");
+    let elapsed_periods = (n("last_release_ns") - n("first_release_ns")) / n("period_ns") + 1;
+    assert_eq!(n("ticks") + n("skipped"), elapsed_periods, "ticks run + releases skipped = periods elapsed");
+    assert_eq!(n("records"), n("ticks"));
+    assert_eq!(n("records_dropped"), 0);
+    assert!(services_of(&instance).is_empty(), "left behind: {:?}", services_of(&instance));
+}
+
+#[test]
+fn second_daemon_for_an_instance_is_refused() {
+    let instance = unique_instance("second");
+    let config = repo_file("config/default.toml");
+    let _sim = start_plant_sim(&config, &instance, &["--no-rt"]);
+    let first = Proc::spawn(
+        "first galfenold",
+        Command::new(bin("galfenold"))
+            .args(["--config", config.to_str().unwrap(), "--instance", &instance, "--no-rt", "--scenario", "1hz"])
+            .stdout(Stdio::null())
+            .stderr(Stdio::null()),
+    );
+    std::thread::sleep(Duration::from_millis(500));
+    let second = Proc::spawn(
+        "second galfenold",
+        Command::new(bin("galfenold"))
+            .args(["--config", config.to_str().unwrap(), "--instance", &instance, "--no-rt", "--scenario", "1hz"])
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped()),
+    )
+    .wait_with_output(Duration::from_secs(30));
+    let err = String::from_utf8_lossy(&second.stderr);
+    assert!(!second.status.success());
+    assert!(err.contains("another daemon (galfenold) is already running for instance"), "{err}");
+    first.signal(libc::SIGTERM);
+    assert!(first.wait(Duration::from_secs(10)).success(), "the first daemon stops cleanly");
+}
+
+#[test]
+fn daemon_without_io_process_says_what_is_missing() {
+    let instance = unique_instance("noio");
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = dir.path().join("c.toml");
+    std::fs::write(
+        &cfg,
+        galfenol_tests::config_variant_text(
+            "config/default.toml",
+            &[("family = \"lab\"", "family = \"lab\"\n[daemon]\nsample_timeout_ms = 300")],
+        ),
+    )
+    .unwrap();
+    let out = Proc::spawn(
+        "galfenold",
+        Command::new(bin("galfenold"))
+            .args(["--config", cfg.to_str().unwrap(), "--instance", &instance, "--no-rt", "--mode", "lockstep"])
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped()),
+    )
+    .wait_with_output(Duration::from_secs(30));
+    assert_eq!(out.status.code(), Some(1));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("is galfenol-plant-sim (or the hardware I/O process) running"), "{err}");
+    assert!(services_of(&instance).is_empty());
+}
+
+#[test]
+fn ctrl_c_stops_both_processes_and_leaves_no_shared_memory() {
+    use std::io::BufRead;
+    use std::os::unix::process::CommandExt;
+    let instance = unique_instance("sigint");
+    let mut run = Proc::spawn(
+        "galfenol run",
+        Command::new(bin("galfenol"))
+            .current_dir(galfenol_tests::repo_root())
+            .args(["run", "--config", "config/default.toml", "--instance", &instance])
+            .stdout(Stdio::piped())
+            .stderr(Stdio::null())
+            .process_group(0),
+    );
+    // Wait until the daemon has printed its start line: both processes are up.
+    let stdout = run.child().stdout.take().unwrap();
+    let mut lines = std::io::BufReader::new(stdout).lines();
+    let first = lines.next().unwrap().unwrap();
+    assert!(first.starts_with("galfenold: realtime mode"), "{first}");
+    assert!(!services_of(&instance).is_empty(), "services exist while running");
+    std::thread::sleep(Duration::from_millis(300));
+    // Ctrl-C: SIGINT to the whole process group, as a terminal does.
+    // SAFETY: kill(2) on the process group we created.
+    unsafe { libc::kill(-run.pid(), libc::SIGINT) };
+    let rest: Vec<String> = lines.map_while(Result::ok).collect();
+    let status = run.wait(Duration::from_secs(20));
+    assert!(status.success(), "galfenol run exits cleanly after Ctrl-C: {status}");
+    assert!(rest.iter().any(|l| l.contains("[INTERRUPTED]")), "{rest:?}");
+    assert!(services_of(&instance).is_empty(), "left behind: {:?}", services_of(&instance));
+}
