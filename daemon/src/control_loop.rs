@@ -90,10 +90,13 @@ pub fn run(
         Err(WaitError::Stopped) => RunEnd::Interrupted,
         Ok((first, discarded)) => {
             c.discarded_samples += discarded;
-            match params.mode {
+            let start = monotonic_ns();
+            let end = match params.mode {
                 TimingMode::Realtime => realtime(law, io, params, first, queue, stop, &mut c)?,
                 TimingMode::Lockstep => lockstep(law, io, params, first, queue, stop, &mut c)?,
-            }
+            };
+            c.elapsed_ns = monotonic_ns() - start;
+            end
         }
     };
     io.send(Actuation::new(run_id, c.ticks, 0, 0.0, ActuationFlags::END_OF_RUN | ActuationFlags::SAFE_STATE))?;

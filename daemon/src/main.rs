@@ -153,8 +153,14 @@ fn run(args: Args) -> anyhow::Result<ExitCode> {
     let telemetry = std::thread::Builder::new()
         .name("telemetry".into())
         .spawn(move || {
-            if !no_rt && let Err(e) = galfenol_rt::setup::pin_current_thread_to_set(&helper_cpus) {
-                tracing::warn!(step = "helper CPU affinity", "{e}");
+            if !no_rt {
+                if let Err(e) = galfenol_rt::setup::pin_current_thread_to_set(&helper_cpus) {
+                    tracing::warn!(step = "helper CPU affinity", "{e}");
+                }
+                // Yield to an I/O process spinning on the helper CPUs.
+                if let Err(e) = galfenol_rt::setup::set_nice(19) {
+                    tracing::warn!(step = "helper nice", "{e}");
+                }
             }
             telemetry::run(telemetry_setup, consumer, telemetry_done, |r| {
                 let _ = report_tx.send(r);
@@ -299,6 +305,17 @@ fn write_runs_csv(path: &std::path::Path, family: &str, kind: ControllerKind, pe
         "first_release_ns",
         "last_release_ns",
         "period_ns",
+        "elapsed_ns",
+        "lateness_p50_ns",
+        "lateness_p99_ns",
+        "lateness_p999_ns",
+        "lateness_max_ns",
+        "end_to_end_p50_ns",
+        "end_to_end_p99_ns",
+        "end_to_end_p999_ns",
+        "end_to_end_max_ns",
+        "compute_p50_ns",
+        "compute_p99_ns",
     ])?;
     for r in reports {
         let c = &r.counters;
@@ -320,6 +337,17 @@ fn write_runs_csv(path: &std::path::Path, family: &str, kind: ControllerKind, pe
             c.first_release_ns.to_string(),
             c.last_release_ns.to_string(),
             period_ns.to_string(),
+            c.elapsed_ns.to_string(),
+            r.wake_lateness.p50.to_string(),
+            r.wake_lateness.p99.to_string(),
+            r.wake_lateness.p999.to_string(),
+            r.wake_lateness.max.to_string(),
+            r.end_to_end.p50.to_string(),
+            r.end_to_end.p99.to_string(),
+            r.end_to_end.p999.to_string(),
+            r.end_to_end.max.to_string(),
+            r.compute.p50.to_string(),
+            r.compute.p99.to_string(),
         ])?;
     }
     w.flush()?;

@@ -65,6 +65,8 @@ pub struct RunCounters {
     /// (last − first)/T + 1 = ticks + skipped.
     pub first_release_ns: u64,
     pub last_release_ns: u64,
+    /// From the first tick's start to the last actuation sent, ns (ticks per second in lockstep).
+    pub elapsed_ns: u64,
 }
 
 /// How a run ended.

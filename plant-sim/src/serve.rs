@@ -109,6 +109,8 @@ pub fn serve(opts: &ServeOptions, names: &ServiceNames, stop: &AtomicBool, on_re
     on_ready();
 
     let timeout_ns = opts.config.plant_sim.actuation_timeout_ns;
+    let spin_budget_ns = opts.config.plant_sim.spin_budget_ns;
+    let mut last_activity_ns = monotonic_ns();
     let mut summary = ServeSummary::default();
     let mut run: Option<Run> = None;
     let publish = |sample: SensorSample| -> Result<(), ServeError> {
@@ -195,8 +197,12 @@ pub fn serve(opts: &ServeOptions, names: &ServiceNames, stop: &AtomicBool, on_re
                     Ok(_) | Err(ListenerWaitError::InterruptSignal) => {}
                     Err(e) => return Err(port_error(&names.actuation_event(), e).into()),
                 },
-                None => std::hint::spin_loop(),
+                // Bounded spin: busy while actuation flows, then poll gently.
+                None if monotonic_ns().saturating_sub(last_activity_ns) < spin_budget_ns => std::hint::spin_loop(),
+                None => galfenol_rt::clock::sleep_until_ns(monotonic_ns() + 50_000),
             }
+        } else {
+            last_activity_ns = monotonic_ns();
         }
     }
     Ok(summary)

@@ -81,6 +81,22 @@ pub fn pin_current_thread_to_set(cpus: &[usize]) -> Result<String, RtError> {
     }
 }
 
+/// Set the calling thread's nice value (normal scheduler): −20 for a spinning simulator that
+/// must not be preempted by helper threads, +19 for helpers that must yield to it.
+pub fn set_nice(nice: i32) -> Result<String, RtError> {
+    // SAFETY: gettid and setpriority on the calling thread.
+    let rc = unsafe { libc::setpriority(libc::PRIO_PROCESS, libc::gettid() as libc::id_t, nice) };
+    if rc == 0 {
+        Ok(format!("nice {nice}"))
+    } else {
+        Err(RtError {
+            step: "nice",
+            cause: format!("setpriority({nice}): {}", std::io::Error::last_os_error()),
+            fix: "grant CAP_SYS_NICE for negative nice values (systemd: AmbientCapabilities=CAP_SYS_NICE)".into(),
+        })
+    }
+}
+
 /// Switch the calling thread to SCHED_FIFO at `priority` (1..99).
 pub fn set_fifo(priority: u8) -> Result<String, RtError> {
     let value = ThreadPriorityValue::try_from(priority).map_err(|e| RtError {

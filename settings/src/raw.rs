@@ -99,15 +99,21 @@ impl Default for RawDaemon {
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct RawPlantSim {
-    /// CPU of the simulator (default 1, beside the daemon: same-core event wake-ups are fastest here).
-    #[serde(default = "default_rt_cpu")]
+    /// CPU of the simulator (default 0: the daemon's CPU stays free for the loop alone).
+    #[serde(default)]
     pub cpu: usize,
-    /// SCHED_FIFO priority, 1..99, below the daemon's; 0 for the normal scheduler (default 70).
-    #[serde(default = "default_sim_priority")]
+    /// SCHED_FIFO priority 1..99 (below the daemon's on a shared CPU); 0 for the normal scheduler
+    /// (default 0: a FIFO spinner would hit RT throttling).
+    #[serde(default)]
     pub priority: u8,
-    /// How it waits for actuation: "event" (sleep until notified) or "spin" (busy-poll) (default "event").
-    #[serde(default = "default_wait")]
+    /// How it waits for actuation: "spin" (busy-poll while actuation flows, bounded by
+    /// `spin_budget_us`) or "event" (sleep until notified) (default "spin").
+    #[serde(default = "default_sim_wait")]
     pub wait: String,
+    /// With wait = "spin": keep spinning this long after the last actuation, then poll every
+    /// 50 µs, in µs (default 1000).
+    #[serde(default = "default_spin_budget_us")]
+    pub spin_budget_us: u32,
     /// Apply the safe state after this long without actuation during a run, in ms (default 10).
     #[serde(default = "default_actuation_timeout_ms")]
     pub actuation_timeout_ms: u32,
@@ -329,8 +335,11 @@ fn default_helper_cpus() -> Vec<usize> {
 fn default_daemon_priority() -> u8 {
     80
 }
-fn default_sim_priority() -> u8 {
-    70
+fn default_sim_wait() -> String {
+    "spin".into()
+}
+fn default_spin_budget_us() -> u32 {
+    1000
 }
 fn default_overrun_policy() -> String {
     "skip".into()

@@ -80,6 +80,7 @@ pub struct PlantSimConfig {
     /// 0: the normal scheduler.
     pub priority: u8,
     pub wait: WaitMode,
+    pub spin_budget_ns: u64,
     pub actuation_timeout_ns: u64,
 }
 
@@ -519,6 +520,7 @@ pub fn validate(raw: &RawConfig) -> Result<Config, Vec<Problem>> {
         cpu: rp.cpu,
         priority: rp.priority,
         wait: sim_wait,
+        spin_budget_ns: rp.spin_budget_us as u64 * 1000,
         actuation_timeout_ns: rp.actuation_timeout_ms as u64 * 1_000_000,
     };
 

@@ -1,0 +1,290 @@
+//! The real-time benchmarks of issue 3, one binary, all baselines measured in the same run:
+//!
+//! 1. lockstep over IPC (daemon + plant simulator, event wake-ups, their configured placement):
+//!    mean tick time against a raw iceoryx2 ping-pong with the same messages, services, wait
+//!    mechanism, CPU and priorities, plus the in-process cost of one tick (controller + twin);
+//!    target: lockstep ≤ 1.25 × (round trip + in-process tick);
+//! 2. the daemon's wake lateness in real time against cyclictest at the same period (100 µs),
+//!    priority (80) and CPU (1); target: p50, p99, p99.9 each ≤ 1.05 × cyclictest's;
+//! 3. end-to-end tick (release → actuation sent) p99 against wake-lateness p99 + 5 µs, and the
+//!    share of late (stale) sensor samples; target ≤ 0.1 %.
+//!
+//! Run: `cargo bench -p galfenol-tests --bench realtime` (as root, or with CAP_SYS_NICE and
+//! CAP_IPC_LOCK; cyclictest from Debian's rt-tests). Prints figures; asserts nothing.
+
+use galfenol_bus::ports::{IoServices, node};
+use galfenol_bus::{Actuation, ActuationFlags, SensorSample, ServiceNames};
+use galfenol_rt::clock::monotonic_ns;
+use galfenol_tests::{Proc, bin, config_variant_text, csv_rows, repo_file, start_plant_sim, unique_instance};
+use hdrhistogram::Histogram;
+use std::process::{Command, Stdio};
+use std::time::Duration;
+
+const PING_PONGS: u64 = 30_000;
+
+fn main() {
+    let args: Vec<String> = std::env::args().collect();
+    if args.get(1).map(String::as_str) == Some("pong") {
+        pong(&args[2]);
+        return;
+    }
+    let config = galfenol_settings::load(&repo_file("config/default.toml")).expect("config");
+    println!(
+        "galfenol real-time benchmarks (placement from config/default.toml: daemon CPU {} FIFO {}, plant simulator CPU {} FIFO {}, {:?} wake-ups)\n",
+        config.daemon.cpu, config.daemon.priority, config.plant_sim.cpu, config.plant_sim.priority, config.plant_sim.wait
+    );
+
+    // 1a. In-process tick.
+    let scenario = config.scenario("1hz").unwrap();
+    let law = galfenol_control::ControlLawParams { kind: galfenol_control::ControllerKind::HobDob, ..config.controller };
+    let t0 = monotonic_ns();
+    let trace = galfenol_experiment::run_lockstep(law, scenario, scenario.twin.clone(), |_| {}).unwrap();
+    let in_process_ns = (monotonic_ns() - t0) as f64 / trace.len() as f64;
+
+    // 1b. Raw ping-pong.
+    let (rtt_mean_ns, rtt) = ping_pong(&config);
+
+    // 1c. Lockstep over IPC.
+    let dir = tempfile::tempdir().unwrap();
+    let instance = unique_instance("bench-lockstep");
+    let cfg = repo_file("config/default.toml");
+    let sim = start_plant_sim(&cfg, &instance, &[]);
+    run_daemon(&cfg, &instance, &["--mode", "lockstep", "--scenario", "1hz"], dir.path());
+    stop(sim);
+    let runs = csv_rows(&dir.path().join("runs.csv"));
+    let n = |k: &str| runs[0][k].parse::<f64>().unwrap();
+    let lockstep_ns = n("elapsed_ns") / n("ticks");
+    let budget = rtt_mean_ns + in_process_ns;
+    println!("1. lockstep tick over IPC (lab 1hz, hobdob, 30 000 ticks)");
+    println!("   in-process tick (controller + twin)     {:>8.2} µs", in_process_ns / 1e3);
+    println!(
+        "   raw iceoryx2 ping-pong round trip       {:>8.2} µs mean (p50 {:.2} µs, p99 {:.2} µs)",
+        rtt_mean_ns / 1e3,
+        rtt.value_at_quantile(0.5) as f64 / 1e3,
+        rtt.value_at_quantile(0.99) as f64 / 1e3
+    );
+    println!("   lockstep tick (daemon + simulator)      {:>8.2} µs mean = {:.0} ticks/s", lockstep_ns / 1e3, 1e9 / lockstep_ns);
+    println!(
+        "   ratio lockstep / (round trip + tick)    {:>8.3}   (target ≤ 1.25: {})\n",
+        lockstep_ns / budget,
+        verdict(lockstep_ns / budget <= 1.25)
+    );
+
+    // 2 + 3. Real time against cyclictest, same period, priority and CPU, one after the other.
+    let seconds = 10;
+    let text = config_variant_text(
+        "config/default.toml",
+        &[("duration_s = 3.0\nerror_window_s = [1.0, 3.0]", &format!("duration_s = {seconds}.0\nerror_window_s = [1.0, {seconds}.0]"))],
+    );
+    let long_cfg = dir.path().join("long.toml");
+    std::fs::write(&long_cfg, text).unwrap();
+    let instance = unique_instance("bench-rt");
+    let sim = start_plant_sim(&long_cfg, &instance, &[]);
+    run_daemon(&long_cfg, &instance, &["--scenario", "1hz"], dir.path());
+    stop(sim);
+    let runs = csv_rows(&dir.path().join("runs.csv"));
+    let n = |k: &str| runs[0][k].parse::<f64>().unwrap() / 1e3;
+    let ours = [n("lateness_p50_ns"), n("lateness_p99_ns"), n("lateness_p999_ns"), n("lateness_max_ns")];
+    let ticks = runs[0]["ticks"].parse::<f64>().unwrap();
+    let stale = runs[0]["stale_samples"].parse::<f64>().unwrap();
+    println!("2. wake lateness at 10 kHz, FIFO {} on CPU {}, {seconds} s each (µs)", config.daemon.priority, config.daemon.cpu);
+    println!("   {:<28} {:>8} {:>8} {:>8} {:>9}", "", "p50", "p99", "p99.9", "max");
+    println!("   {:<28} {:>8.1} {:>8.1} {:>8.1} {:>9.1}", "galfenold (with simulator)", ours[0], ours[1], ours[2], ours[3]);
+    let mut vm_floor = None;
+    match cyclictest(config.daemon.priority, config.daemon.cpu, seconds * 10_000) {
+        Some(ct) => {
+            vm_floor = Some(ct[4]);
+            println!("   {:<28} {:>8.1} {:>8.1} {:>8.1} {:>9.1}", "cyclictest", ct[0], ct[1], ct[2], ct[3]);
+            let ratios: Vec<f64> = (0..3).map(|i| ours[i] / ct[i].max(1.0)).collect();
+            println!(
+                "   {:<28} {:>8.2} {:>8.2} {:>8.2}   (target each ≤ 1.05: {})\n",
+                "ratio",
+                ratios[0],
+                ratios[1],
+                ratios[2],
+                verdict(ratios.iter().all(|r| *r <= 1.05))
+            );
+        }
+        None => println!("   cyclictest not found: install Debian's rt-tests (scripts/test does)\n"),
+    }
+    let e2e_p99 = n("end_to_end_p99_ns");
+    println!(
+        "3. end-to-end tick (release → actuation sent) p99 {:.1} µs vs wake p99 + 5 µs = {:.1} µs: {}",
+        e2e_p99,
+        ours[1] + 5.0,
+        verdict(e2e_p99 <= ours[1] + 5.0)
+    );
+    println!(
+        "   late sensor samples: {} of {} ticks = {:.3} % (target ≤ 0.1 %: {})",
+        stale,
+        ticks,
+        100.0 * stale / ticks,
+        verdict(stale / ticks <= 0.001)
+    );
+    if let Some(floor) = vm_floor {
+        println!(
+            "   baseline, same run: {:.3} % of cyclictest's cycles woke more than 80 µs late (a stall that long makes any I/O process miss the 100 µs period)",
+            100.0 * floor
+        );
+    }
+}
+
+fn verdict(ok: bool) -> &'static str {
+    if ok { "met" } else { "NOT met" }
+}
+
+fn run_daemon(cfg: &std::path::Path, instance: &str, extra: &[&str], trace_dir: &std::path::Path) {
+    let out = Proc::spawn(
+        "galfenold",
+        Command::new(bin("galfenold"))
+            .args(["--config", cfg.to_str().unwrap(), "--instance", instance, "--trace-dir", trace_dir.to_str().unwrap()])
+            .args(extra)
+            .stdout(Stdio::null())
+            .stderr(Stdio::null()),
+    )
+    .wait(Duration::from_secs(300));
+    assert!(out.success(), "galfenold failed: {out}");
+}
+
+fn stop(sim: Proc) {
+    sim.signal(libc::SIGTERM);
+    sim.wait(Duration::from_secs(10));
+}
+
+/// The daemon's side of a raw ping-pong: FIFO at the daemon's priority on its CPU, event wait.
+fn ping_pong(config: &galfenol_settings::Config) -> (f64, Histogram<u64>) {
+    let instance = unique_instance("bench-pingpong");
+    let me = std::env::current_exe().unwrap();
+    let partner = Proc::spawn("pong", Command::new(me).args(["pong", &instance]).stdout(Stdio::piped()));
+    let (cpu, priority) = (config.daemon.cpu, config.daemon.priority);
+    let config_wait_daemon = config.daemon.sample_wait;
+    let mut partner = partner;
+    {
+        use std::io::BufRead;
+        let out = partner.child().stdout.take().unwrap();
+        let mut l = String::new();
+        std::io::BufReader::new(out).read_line(&mut l).unwrap();
+    }
+    let result = std::thread::spawn(move || {
+        let _ = galfenol_rt::setup::pin_current_thread(cpu);
+        let _ = galfenol_rt::setup::set_fifo(priority);
+        let names = ServiceNames::new(&instance).unwrap();
+        let node = node("bench-ping").unwrap();
+        let io = IoServices::open(&node, &names).unwrap();
+        let publisher = io.actuation.publisher_builder().create().unwrap();
+        let subscriber = io.sensor.subscriber_builder().create().unwrap();
+        let notifier = io.actuation_event.notifier_builder().create().unwrap();
+        let event_wait = config_wait_daemon == galfenol_settings::WaitMode::Event;
+        let listener = event_wait.then(|| io.sensor_event.listener_builder().create().unwrap());
+        // Let the partner's subscriber connect.
+        std::thread::sleep(Duration::from_millis(100));
+        let mut h = Histogram::<u64>::new_with_bounds(1, 10_000_000_000, 3).unwrap();
+        let start = monotonic_ns();
+        for k in 0..PING_PONGS {
+            let t0 = monotonic_ns();
+            publisher.loan_uninit().unwrap().write_payload(Actuation::new(0, k, 0, 0.0, 0)).send().unwrap();
+            notifier.notify().unwrap();
+            'wait: loop {
+                while let Some(s) = subscriber.receive().unwrap() {
+                    if s.sequence == k + 1 {
+                        break 'wait;
+                    }
+                }
+                match &listener {
+                    Some(l) => {
+                        let _ = l.timed_wait(|_| {}, Duration::from_millis(100));
+                    }
+                    None => std::hint::spin_loop(),
+                }
+            }
+            let _ = h.record((monotonic_ns() - t0).max(1));
+        }
+        let mean = (monotonic_ns() - start) as f64 / PING_PONGS as f64;
+        publisher.loan_uninit().unwrap().write_payload(Actuation::new(0, PING_PONGS, 0, 0.0, ActuationFlags::END_OF_RUN)).send().unwrap();
+        notifier.notify().unwrap();
+        (mean, h)
+    })
+    .join()
+    .unwrap();
+    partner.wait(Duration::from_secs(10));
+    result
+}
+
+/// The simulator's side of the ping-pong, as its own process: its CPU and priority, event wait.
+fn pong(instance: &str) {
+    let config = galfenol_settings::load(&repo_file("config/default.toml")).unwrap();
+    let _ = galfenol_rt::setup::pin_current_thread(config.plant_sim.cpu);
+    if config.plant_sim.priority > 0 {
+        let _ = galfenol_rt::setup::set_fifo(config.plant_sim.priority);
+    } else {
+        let _ = galfenol_rt::setup::set_nice(-20);
+    }
+    let spin = config.plant_sim.wait == galfenol_settings::WaitMode::Spin;
+    let names = ServiceNames::new(instance).unwrap();
+    let node = node("bench-pong").unwrap();
+    let io = IoServices::open(&node, &names).unwrap();
+    let publisher = io.sensor.publisher_builder().create().unwrap();
+    let subscriber = io.actuation.subscriber_builder().create().unwrap();
+    let notifier = io.sensor_event.notifier_builder().create().unwrap();
+    let listener = (!spin).then(|| io.actuation_event.listener_builder().create().unwrap());
+    println!("ready");
+    use std::io::Write;
+    let _ = std::io::stdout().flush();
+    loop {
+        while let Some(a) = subscriber.receive().unwrap() {
+            if a.has(ActuationFlags::END_OF_RUN) {
+                return;
+            }
+            publisher.loan_uninit().unwrap().write_payload(SensorSample::new(0, a.sequence + 1, 0, 0.0)).send().unwrap();
+            notifier.notify().unwrap();
+        }
+        match &listener {
+            Some(l) => {
+                let _ = l.timed_wait(|_| {}, Duration::from_millis(100));
+            }
+            None => std::hint::spin_loop(),
+        }
+    }
+}
+
+/// cyclictest at 100 µs, `priority`, `cpu`, `loops` cycles: [p50, p99, p99.9, max, share of
+/// cycles later than 80 µs] in µs (the last as a fraction).
+fn cyclictest(priority: u8, cpu: usize, loops: u64) -> Option<[f64; 5]> {
+    let out = Command::new("cyclictest")
+        .args(["-m", "-q", "-p", &priority.to_string(), "-a", &cpu.to_string(), "-i", "100", "-l", &loops.to_string(), "-h", "20000"])
+        .output()
+        .ok()?;
+    let text = String::from_utf8_lossy(&out.stdout);
+    let mut buckets: Vec<(u64, u64)> = Vec::new();
+    let mut overflow = 0u64;
+    let mut max = 0.0;
+    for line in text.lines() {
+        if let Some(rest) = line.strip_prefix("# Histogram Overflows:") {
+            overflow = rest.split_whitespace().next().and_then(|v| v.parse().ok()).unwrap_or(0);
+        } else if let Some(rest) = line.strip_prefix("# Max Latencies:") {
+            max = rest.split_whitespace().next().and_then(|v| v.parse().ok()).unwrap_or(0.0);
+        } else if !line.starts_with('#') {
+            let mut it = line.split_whitespace();
+            if let (Some(a), Some(b)) = (it.next().and_then(|v| v.parse().ok()), it.next().and_then(|v| v.parse().ok())) {
+                buckets.push((a, b));
+            }
+        }
+    }
+    let total: u64 = buckets.iter().map(|b| b.1).sum::<u64>() + overflow;
+    if total == 0 {
+        return None;
+    }
+    let q = |p: f64| {
+        let target = (p * total as f64).ceil() as u64;
+        let mut seen = 0;
+        for &(us, count) in &buckets {
+            seen += count;
+            if seen >= target {
+                return us as f64;
+            }
+        }
+        max
+    };
+    let late: u64 = buckets.iter().filter(|b| b.0 > 80).map(|b| b.1).sum::<u64>() + overflow;
+    Some([q(0.5), q(0.99), q(0.999), max, late as f64 / total as f64])
+}
