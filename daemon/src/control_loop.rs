@@ -128,23 +128,23 @@ fn step_and_send(
     Ok((out, monotonic_ns()))
 }
 
-fn tick_record(
-    k: u64,
+/// When a tick happened, CLOCK_MONOTONIC ns.
+#[derive(Debug, Clone, Copy)]
+struct Stamps {
     release_ns: u64,
     wake_ns: u64,
     sample_ns: u64,
     sent_ns: u64,
-    out: &galfenol_control::StepOutput,
-    measured_m: f64,
-    true_m: f64,
-    flags: u32,
-) -> TickRecord {
+}
+
+#[inline]
+fn tick_record(k: u64, at: Stamps, out: &galfenol_control::StepOutput, measured_m: f64, true_m: f64, flags: u32) -> TickRecord {
     TickRecord {
         sequence: k,
-        release_ns,
-        wake_ns,
-        sample_ns,
-        sent_ns,
+        release_ns: at.release_ns,
+        wake_ns: at.wake_ns,
+        sample_ns: at.sample_ns,
+        sent_ns: at.sent_ns,
         skipped: 0,
         flags: flags | if out.clamped { TickFlags::CLAMPED } else { 0 } | if true_m.is_nan() { 0 } else { TickFlags::HAS_TRUE },
         reference_m: out.reference_m,
@@ -225,7 +225,7 @@ fn realtime(
         if k + 1 < p.ticks {
             c.skipped += advance.skipped;
         }
-        let mut rec = tick_record(k, release_ns, wake_ns, sample_ns, sent_ns, &out, sample.displacement_m, true_m, flags);
+        let mut rec = tick_record(k, Stamps { release_ns, wake_ns, sample_ns, sent_ns }, &out, sample.displacement_m, true_m, flags);
         rec.skipped = advance.skipped;
         hand_over(queue, Record::Tick(rec), false, stop, &mut c.records_dropped);
     }
@@ -264,7 +264,8 @@ fn lockstep(
         let (out, sent_ns) = step_and_send(law, io, p.run_id, k, release_ns, sample.displacement_m, false, c)?;
         c.ticks += 1;
         c.on_time += 1;
-        let rec = tick_record(k, release_ns, wake_ns, sample_ns, sent_ns, &out, sample.displacement_m, true_position(&sample), 0);
+        let rec =
+            tick_record(k, Stamps { release_ns, wake_ns, sample_ns, sent_ns }, &out, sample.displacement_m, true_position(&sample), 0);
         hand_over(queue, Record::Tick(rec), true, stop, &mut c.records_dropped);
     }
     Ok(RunEnd::Completed)

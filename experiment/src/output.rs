@@ -23,38 +23,6 @@ pub enum OutputError {
     Io { path: PathBuf, source: std::io::Error },
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn traces_round_trip_exactly() {
-        let dir = tempfile::tempdir().unwrap();
-        let rows: Vec<TraceRow> = (0..100)
-            .map(|k| TraceRow {
-                t_s: k as f64 * 1e-4,
-                reference_m: (k as f64 * 0.1).sin() * 1e-6,
-                measured_m: 1.0 / 3.0 * k as f64 * 1e-9,
-                true_m: f64::NAN,
-                command_v: -2.5e-300,
-                disturbance_estimate_n: 1e300,
-                hysteresis_state_a: -0.0,
-                current_estimate_a: 0.1 + 0.2,
-                clamped: false,
-            })
-            .collect();
-        let path = dir.path().join("t.csv");
-        write_trace(&path, &rows).unwrap();
-        let back = read_trace(&path).unwrap();
-        assert_eq!(back.len(), rows.len());
-        for (a, b) in rows.iter().zip(&back) {
-            assert_eq!(a.measured_m.to_bits(), b.measured_m.to_bits());
-            assert_eq!(a.current_estimate_a.to_bits(), b.current_estimate_a.to_bits());
-            assert!(b.true_m.is_nan());
-        }
-    }
-}
-
 /// `{family}-{scenario}-{controller}.csv`.
 pub fn trace_file_name(family: &str, scenario: &str, controller: &str) -> String {
     format!("{family}-{scenario}-{controller}.csv")
@@ -150,4 +118,36 @@ pub fn write_all(dir: &Path, results: &[RunResult]) -> Result<Vec<PathBuf>, Outp
     write_summary(&summary, results)?;
     written.push(summary);
     Ok(written)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn traces_round_trip_exactly() {
+        let dir = tempfile::tempdir().unwrap();
+        let rows: Vec<TraceRow> = (0..100)
+            .map(|k| TraceRow {
+                t_s: k as f64 * 1e-4,
+                reference_m: (k as f64 * 0.1).sin() * 1e-6,
+                measured_m: 1.0 / 3.0 * k as f64 * 1e-9,
+                true_m: f64::NAN,
+                command_v: -2.5e-300,
+                disturbance_estimate_n: 1e300,
+                hysteresis_state_a: -0.0,
+                current_estimate_a: 0.1 + 0.2,
+                clamped: false,
+            })
+            .collect();
+        let path = dir.path().join("t.csv");
+        write_trace(&path, &rows).unwrap();
+        let back = read_trace(&path).unwrap();
+        assert_eq!(back.len(), rows.len());
+        for (a, b) in rows.iter().zip(&back) {
+            assert_eq!(a.measured_m.to_bits(), b.measured_m.to_bits());
+            assert_eq!(a.current_estimate_a.to_bits(), b.current_estimate_a.to_bits());
+            assert!(b.true_m.is_nan());
+        }
+    }
 }

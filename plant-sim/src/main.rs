@@ -78,26 +78,21 @@ fn run(args: Args) -> anyhow::Result<()> {
         signal_hook::flag::register(signal, Arc::clone(&stop)).context("installing the signal handler")?;
     }
     if !args.no_rt {
-        let steps: [(&str, Box<dyn Fn() -> Result<String, setup::RtError>>); 3] = [
-            ("mlockall", Box::new(setup::lock_memory)),
-            ("CPU affinity", Box::new(|| setup::pin_current_thread(config.plant_sim.cpu))),
-            (
-                "scheduling",
-                Box::new(|| {
-                    if config.plant_sim.priority == 0 {
-                        Ok("normal scheduler (plant_sim.priority = 0)".into())
-                    } else {
-                        setup::set_fifo(config.plant_sim.priority)
-                    }
-                }),
-            ),
-        ];
-        for (name, step) in steps {
-            match step() {
-                Ok(detail) => tracing::info!(step = name, "{detail}"),
-                Err(e) => tracing::warn!(step = name, "degraded: {e}"),
-            }
-        }
+        let log = |step: &str, r: Result<String, setup::RtError>| match r {
+            Ok(detail) => tracing::info!(step, "{detail}"),
+            Err(e) => tracing::warn!(step, "degraded: {e}"),
+        };
+        log("mlockall", setup::lock_memory());
+        log("CPU affinity", setup::pin_current_thread(config.plant_sim.cpu));
+        log(
+            "scheduling",
+            if config.plant_sim.priority == 0 {
+                // Normal scheduler, but ahead of every helper thread sharing the CPU.
+                setup::set_nice(-20).map(|n| format!("normal scheduler (plant_sim.priority = 0), {n}"))
+            } else {
+                setup::set_fifo(config.plant_sim.priority)
+            },
+        );
     }
     let opts = ServeOptions { config, seed: args.seed, noise_free: args.noise_free, wait, max_runs: args.max_runs };
     let summary = serve(&opts, &names, &stop, || {

@@ -133,10 +133,7 @@ fn daemon_without_io_process_says_what_is_missing() {
     let cfg = dir.path().join("c.toml");
     std::fs::write(
         &cfg,
-        galfenol_tests::config_variant_text(
-            "config/default.toml",
-            &[("family = \"lab\"", "family = \"lab\"\n[daemon]\nsample_timeout_ms = 300")],
-        ),
+        galfenol_tests::config_variant_text("config/default.toml", &[("sample_timeout_ms = 2000", "sample_timeout_ms = 300")]),
     )
     .unwrap();
     let out = Proc::spawn(
