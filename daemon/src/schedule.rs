@@ -86,11 +86,12 @@ mod tests {
         let mut s = Schedule::new(0, 100, OverrunPolicy::CatchUp);
         assert_eq!(s.advance(250), Advance { overran: true, skipped: 0 });
         assert_eq!(s.release_ns(), 100); // already past: runs at once
+        // The missed tick runs at once (release 100, done 260): still past release 200.
         assert_eq!(s.advance(260), Advance { overran: true, skipped: 0 });
         assert_eq!(s.release_ns(), 200);
-        assert_eq!(s.advance(270), Advance { overran: true, skipped: 0 });
+        // Caught up: done at 270, before release 300.
+        assert_eq!(s.advance(270), Advance::default());
         assert_eq!(s.release_ns(), 300);
-        assert_eq!(s.advance(280), Advance::default());
     }
 
     #[test]
