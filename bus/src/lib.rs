@@ -8,7 +8,8 @@
 pub mod messages;
 pub mod names;
 pub mod ports;
+pub mod telemetry;
 
 pub use messages::{Actuation, ActuationFlags, PROTOCOL_VERSION, SampleFlags, SensorSample};
 pub use names::{InstanceError, ServiceNames};
-pub use ports::{BusError, IoServices, Ipc};
+pub use ports::{BusError, IoServices, Ipc, TelemetryServices};

@@ -23,6 +23,10 @@ impl ActuationFlags {
     pub const CLAMPED: u32 = 1 << 3;
     /// The run is over: apply the safe state, publish nothing more for this run.
     pub const END_OF_RUN: u32 = 1 << 4;
+    /// (With ARM) the run is in simulated time: no wall-clock duties (the simulator disables its
+    /// actuation timeout, which would otherwise make the run depend on scheduling); a hardware I/O
+    /// process must refuse such a run.
+    pub const LOCKSTEP: u32 = 1 << 5;
 }
 
 /// Bits of [`SensorSample::flags`].
@@ -79,6 +83,9 @@ pub struct SensorSample {
     pub current_a: f64,
     /// Noise-free y(t_k) in m, if `HAS_TRUE_DISPLACEMENT` (simulators only).
     pub true_displacement_m: f64,
+    /// When the I/O process published this sample, CLOCK_MONOTONIC ns (0 if unknown): the daemon
+    /// measures the I/O round trip from its own actuation to this.
+    pub io_published_ns: u64,
 }
 
 impl Actuation {
@@ -103,6 +110,7 @@ impl SensorSample {
             displacement_m,
             current_a: f64::NAN,
             true_displacement_m: f64::NAN,
+            io_published_ns: 0,
         }
     }
 
@@ -119,7 +127,7 @@ mod tests {
     fn layouts_are_fixed() {
         // The wire layout is the contract with other I/O processes: it must not drift silently.
         assert_eq!(std::mem::size_of::<Actuation>(), 40);
-        assert_eq!(std::mem::size_of::<SensorSample>(), 56);
+        assert_eq!(std::mem::size_of::<SensorSample>(), 64);
         assert_eq!(std::mem::align_of::<SensorSample>(), 8);
         assert_eq!(unsafe { <Actuation as ZeroCopySend>::type_name() }, "galfenol::bus::Actuation::v1");
         assert_eq!(unsafe { <SensorSample as ZeroCopySend>::type_name() }, "galfenol::bus::SensorSample::v1");

@@ -47,6 +47,16 @@ impl ServiceNames {
         self.name("io/sensor")
     }
 
+    /// Daemon → clients: [`crate::telemetry::TraceBatch`] (publish-subscribe).
+    pub fn trace(&self) -> ServiceName {
+        self.name("telemetry/trace")
+    }
+
+    /// Daemon → clients: [`crate::telemetry::StatusSnapshot`] (publish-subscribe).
+    pub fn status(&self) -> ServiceName {
+        self.name("telemetry/status")
+    }
+
     /// I/O → daemon: "a sample was published" (event), for a daemon that waits by event (lockstep).
     pub fn sensor_event(&self) -> ServiceName {
         self.name("io/sensor-ready")

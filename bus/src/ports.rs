@@ -106,3 +106,59 @@ impl IoServices {
 pub fn port_error(service: &ServiceName, e: impl std::fmt::Display) -> BusError {
     BusError::Port { service: service.to_string(), reason: e.to_string() }
 }
+
+/// Buffer of a trace subscriber, in batches (2.56 s at 10 kHz).
+pub const TRACE_BUFFER: usize = 256;
+/// Most telemetry clients at once.
+pub const MAX_CLIENTS: usize = 8;
+
+/// The telemetry services of one instance.
+pub struct TelemetryServices {
+    pub trace: publish_subscribe::PortFactory<Ipc, crate::telemetry::TraceBatch, ()>,
+    pub status: publish_subscribe::PortFactory<Ipc, crate::telemetry::StatusSnapshot, ()>,
+}
+
+impl TelemetryServices {
+    /// The daemon's side: open or create.
+    pub fn open_or_create(node: &Node<Ipc>, names: &ServiceNames) -> Result<Self, BusError> {
+        let err = |name: &ServiceName, e: &dyn std::fmt::Display| BusError::Service { service: name.to_string(), reason: e.to_string() };
+        Ok(Self {
+            trace: node
+                .service_builder(&names.trace())
+                .publish_subscribe::<crate::telemetry::TraceBatch>()
+                .max_publishers(1)
+                .max_subscribers(MAX_CLIENTS)
+                .subscriber_max_buffer_size(TRACE_BUFFER)
+                .history_size(0)
+                .enable_safe_overflow(true)
+                .open_or_create()
+                .map_err(|e| err(&names.trace(), &e))?,
+            status: node
+                .service_builder(&names.status())
+                .publish_subscribe::<crate::telemetry::StatusSnapshot>()
+                .max_publishers(1)
+                .max_subscribers(MAX_CLIENTS)
+                .subscriber_max_buffer_size(16)
+                .history_size(1)
+                .enable_safe_overflow(true)
+                .open_or_create()
+                .map_err(|e| err(&names.status(), &e))?,
+        })
+    }
+
+    /// A client's side: open only. `Ok(None)` when no daemon has created them (none is running).
+    pub fn open_existing(node: &Node<Ipc>, names: &ServiceNames) -> Result<Option<Self>, BusError> {
+        use iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenError;
+        let trace = match node.service_builder(&names.trace()).publish_subscribe::<crate::telemetry::TraceBatch>().open() {
+            Ok(t) => t,
+            Err(PublishSubscribeOpenError::DoesNotExist) => return Ok(None),
+            Err(e) => return Err(BusError::Service { service: names.trace().to_string(), reason: e.to_string() }),
+        };
+        let status = match node.service_builder(&names.status()).publish_subscribe::<crate::telemetry::StatusSnapshot>().open() {
+            Ok(s) => s,
+            Err(PublishSubscribeOpenError::DoesNotExist) => return Ok(None),
+            Err(e) => return Err(BusError::Service { service: names.status().to_string(), reason: e.to_string() }),
+        };
+        Ok(Some(Self { trace, status }))
+    }
+}

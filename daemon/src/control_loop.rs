@@ -82,7 +82,8 @@ pub fn run(
         &mut c.records_dropped,
     );
 
-    io.send(Actuation::new(run_id, 0, 0, 0.0, ActuationFlags::ARM | ActuationFlags::SAFE_STATE))?;
+    let lockstep_flag = if lossless { ActuationFlags::LOCKSTEP } else { 0 };
+    io.send(Actuation::new(run_id, 0, 0, 0.0, ActuationFlags::ARM | ActuationFlags::SAFE_STATE | lockstep_flag))?;
     c.loans += 1;
     let end = match io.wait_for(run_id, 0, params.sample_timeout_ns, params.mode == TimingMode::Realtime, stop) {
         Err(WaitError::Bus(e)) => return Err(e.into()),
@@ -146,6 +147,7 @@ fn tick_record(k: u64, at: Stamps, out: &galfenol_control::StepOutput, measured_
         sample_ns: at.sample_ns,
         sent_ns: at.sent_ns,
         skipped: 0,
+        io_round_trip_ns: 0,
         flags: flags | if out.clamped { TickFlags::CLAMPED } else { 0 } | if true_m.is_nan() { 0 } else { TickFlags::HAS_TRUE },
         reference_m: out.reference_m,
         measured_m,
@@ -170,6 +172,7 @@ fn realtime(
     let mut last = first;
     let mut have_first = true;
     let mut misses = 0u32;
+    let mut previous_sent_ns = 0u64;
     c.first_release_ns = schedule.release_ns();
     for k in 0..p.ticks {
         if stop.load(Ordering::Relaxed) {
@@ -227,6 +230,10 @@ fn realtime(
         }
         let mut rec = tick_record(k, Stamps { release_ns, wake_ns, sample_ns, sent_ns }, &out, sample.displacement_m, true_m, flags);
         rec.skipped = advance.skipped;
+        if !stale && previous_sent_ns > 0 {
+            rec.io_round_trip_ns = sample.io_published_ns.saturating_sub(previous_sent_ns);
+        }
+        previous_sent_ns = sent_ns;
         hand_over(queue, Record::Tick(rec), false, stop, &mut c.records_dropped);
     }
     Ok(RunEnd::Completed)
@@ -242,6 +249,7 @@ fn lockstep(
     c: &mut RunCounters,
 ) -> Result<RunEnd, LoopError> {
     let mut next = Some(first);
+    let mut previous_sent_ns = 0u64;
     for k in 0..p.ticks {
         if stop.load(Ordering::Relaxed) {
             return Ok(RunEnd::Interrupted);
@@ -264,8 +272,12 @@ fn lockstep(
         let (out, sent_ns) = step_and_send(law, io, p.run_id, k, release_ns, sample.displacement_m, false, c)?;
         c.ticks += 1;
         c.on_time += 1;
-        let rec =
+        let mut rec =
             tick_record(k, Stamps { release_ns, wake_ns, sample_ns, sent_ns }, &out, sample.displacement_m, true_position(&sample), 0);
+        if previous_sent_ns > 0 {
+            rec.io_round_trip_ns = sample.io_published_ns.saturating_sub(previous_sent_ns);
+        }
+        previous_sent_ns = sent_ns;
         hand_over(queue, Record::Tick(rec), true, stop, &mut c.records_dropped);
     }
     Ok(RunEnd::Completed)

@@ -9,7 +9,7 @@ use galfenol_daemon::control_loop::{self, LoopParams};
 use galfenol_daemon::io::DaemonIo;
 use galfenol_daemon::record::{Record, RunEnd};
 use galfenol_daemon::setup::setup_realtime;
-use galfenol_daemon::telemetry::{self, RunReport, TelemetrySetup};
+use galfenol_daemon::telemetry::{self, RtShared, RunReport, TelemetrySetup};
 use galfenol_settings::{KeyPath, Problem, TimingMode, WaitMode};
 use std::io::Write;
 use std::path::PathBuf;
@@ -138,6 +138,7 @@ fn run(args: Args) -> anyhow::Result<ExitCode> {
 
     // Helper thread before the loop thread is pinned and raised: it keeps the normal policy.
     let (mut producer, consumer) = rtrb::RingBuffer::<Record>::new(1 << 16);
+    let rt_shared = Arc::new(RtShared::default());
     let done = Arc::new(AtomicBool::new(false));
     let telemetry_setup = TelemetrySetup {
         family: config.family.clone(),
@@ -145,6 +146,9 @@ fn run(args: Args) -> anyhow::Result<ExitCode> {
         scenarios: config.scenarios.iter().map(|s| (s.name.clone(), s.error_window_s)).collect(),
         trace_dir: args.trace_dir.clone(),
         realtime: mode == TimingMode::Realtime,
+        publish_on: Some(names.clone()),
+        snapshot_period_ns: 100_000_000,
+        rt: Arc::clone(&rt_shared),
     };
     let helper_cpus = config.daemon.helper_cpus.clone();
     let no_rt = args.no_rt;
@@ -173,6 +177,17 @@ fn run(args: Args) -> anyhow::Result<ExitCode> {
         done.store(true, Ordering::Release);
         let _ = telemetry.join();
         bail!("real-time set-up failed and daemon.require_rt = true, refusing to run:\n  {}", rt.problems.join("\n  "));
+    }
+    {
+        use galfenol_bus::telemetry::StatusFlags;
+        let flags = (if rt.degraded() { StatusFlags::DEGRADED } else { 0 })
+            | (if rt.preempt_rt { StatusFlags::PREEMPT_RT } else { 0 })
+            | (if rt.fifo_priority.is_some() { StatusFlags::SCHED_FIFO } else { 0 })
+            | (if rt.memory_locked { StatusFlags::MEMORY_LOCKED } else { 0 })
+            | (if mode == TimingMode::Lockstep { StatusFlags::LOCKSTEP } else { 0 });
+        rt_shared.flags.store(flags, Ordering::Relaxed);
+        rt_shared.priority.store(rt.fifo_priority.unwrap_or(0) as u32, Ordering::Relaxed);
+        rt_shared.cpu.store(rt.cpu.map_or(-1, |c| c as i32), Ordering::Relaxed);
     }
     let status = rt.summary();
     if rt.degraded() {

@@ -31,6 +31,8 @@ pub struct TickRecord {
     pub sent_ns: u64,
     /// Releases skipped after this tick.
     pub skipped: u64,
+    /// Previous actuation sent → this sample published by the I/O process (0 if unknown).
+    pub io_round_trip_ns: u64,
     pub flags: u32,
     pub reference_m: f64,
     pub measured_m: f64,

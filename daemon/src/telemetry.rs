@@ -1,17 +1,28 @@
-//! The non-real-time telemetry thread: drains the loop's record queue, builds HdrHistograms of wake
-//! lateness, compute time and end-to-end tick time, the tracking-error figures of each run, and
-//! (if asked) writes each run's trace in the experiment's CSV format.
+//! The non-real-time telemetry thread: drains the loop's record queue; publishes trace batches and
+//! status snapshots (counters, real-time status, interval HdrHistograms of wake lateness, compute
+//! time, end-to-end tick time and I/O round trip) to any number of clients without ever waiting for
+//! them; builds each run's report; and, if asked, writes each run's trace in the experiment's CSV
+//! format.
 //!
 //! It may allocate, block and write files; the loop never waits for it (in real-time mode).
 
-use crate::record::{Record, RunCounters, RunEnd, TickFlags};
+use crate::record::{Record, RunCounters, RunEnd, TickFlags, TickRecord};
+use galfenol_bus::ServiceNames;
+use galfenol_bus::ports::{Ipc, TelemetryServices};
+use galfenol_bus::telemetry::{
+    Counters, EncodedHistogram, HISTOGRAM_BYTES, StatusFlags, StatusSnapshot, TRACE_BATCH, TraceBatch, TraceFlags, TraceSample, fixed,
+};
 use galfenol_experiment::TraceRow;
 use galfenol_experiment::metrics::metrics;
 use galfenol_experiment::output::{trace_file_name, write_trace};
+use galfenol_rt::clock::monotonic_ns;
 use hdrhistogram::Histogram;
+use hdrhistogram::serialization::{Serializer, V2DeflateSerializer};
+use iceoryx2::port::publisher::Publisher;
 use std::path::PathBuf;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicI32, AtomicU32};
 use std::time::Duration;
 
 /// What the telemetry thread needs to know about the runs.
@@ -25,6 +36,21 @@ pub struct TelemetrySetup {
     pub trace_dir: Option<PathBuf>,
     /// Real-time mode (lateness is meaningful).
     pub realtime: bool,
+    /// Publish telemetry on this instance (None: reports only).
+    pub publish_on: Option<ServiceNames>,
+    /// Period of the status snapshots, ns (default 100 ms: 10 Hz).
+    pub snapshot_period_ns: u64,
+    /// The real-time status, written by the main thread once set-up is done.
+    pub rt: Arc<RtShared>,
+}
+
+/// Real-time status shared with the telemetry thread (atomics: the loop thread takes no lock).
+#[derive(Debug, Default)]
+pub struct RtShared {
+    /// [`StatusFlags`] bits DEGRADED, PREEMPT_RT, SCHED_FIFO, MEMORY_LOCKED, LOCKSTEP.
+    pub flags: AtomicU32,
+    pub priority: AtomicU32,
+    pub cpu: AtomicI32,
 }
 
 /// Percentiles of one histogram, in ns.
@@ -91,14 +117,244 @@ struct Current {
     records: u64,
 }
 
+/// Publishers of the telemetry thread (created on it: iceoryx2 ports are not Send).
+struct Bus {
+    _node: iceoryx2::prelude::Node<Ipc>,
+    trace: Publisher<Ipc, TraceBatch, ()>,
+    status: Publisher<Ipc, StatusSnapshot, ()>,
+}
+
+fn open_bus(names: &ServiceNames) -> Result<Bus, String> {
+    let node = galfenol_bus::ports::node("galfenold-telemetry").map_err(|e| e.to_string())?;
+    let services = TelemetryServices::open_or_create(&node, names).map_err(|e| e.to_string())?;
+    let trace = services.trace.publisher_builder().create().map_err(|e| e.to_string())?;
+    let status = services.status.publisher_builder().create().map_err(|e| e.to_string())?;
+    Ok(Bus { _node: node, trace, status })
+}
+
+/// What is published, accumulated between snapshots.
+struct Live {
+    batch: Box<TraceBatch>,
+    batch_sequence: u64,
+    last_batch_ns: u64,
+    snapshot_sequence: u64,
+    interval_start_ns: u64,
+    interval_start_unix_ms: u64,
+    /// In the order of `HISTOGRAMS`.
+    interval: [Histogram<u64>; 4],
+    interval_ticks: u64,
+    interval_max_abs_error_m: f64,
+    interval_sum_sq_error_m2: f64,
+    counters: Counters,
+    run_id: u32,
+    running: bool,
+    next_sequence: u64,
+    period_ns: u32,
+}
+
+fn unix_ms() -> u64 {
+    std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_millis() as u64)
+}
+
+fn encode(h: &Histogram<u64>) -> EncodedHistogram {
+    let mut out = EncodedHistogram { len: 0, truncated: 0, bytes: [0; HISTOGRAM_BYTES] };
+    if h.is_empty() {
+        return out;
+    }
+    let mut buf = Vec::new();
+    match V2DeflateSerializer::new().serialize(h, &mut buf) {
+        Ok(_) if buf.len() <= HISTOGRAM_BYTES => {
+            out.bytes[..buf.len()].copy_from_slice(&buf);
+            out.len = buf.len() as u32;
+        }
+        _ => out.truncated = 1,
+    }
+    out
+}
+
+impl Live {
+    fn new() -> Self {
+        Self {
+            batch: Box::new(TraceBatch {
+                protocol_version: galfenol_bus::PROTOCOL_VERSION,
+                run_id: 0,
+                batch_sequence: 0,
+                records_dropped_total: 0,
+                count: 0,
+                period_ns: 0,
+                samples: [TraceSample::default(); TRACE_BATCH],
+            }),
+            batch_sequence: 0,
+            last_batch_ns: monotonic_ns(),
+            snapshot_sequence: 0,
+            interval_start_ns: monotonic_ns(),
+            interval_start_unix_ms: unix_ms(),
+            interval: [histogram(), histogram(), histogram(), histogram()],
+            interval_ticks: 0,
+            interval_max_abs_error_m: 0.0,
+            interval_sum_sq_error_m2: 0.0,
+            counters: Counters::default(),
+            run_id: 0,
+            running: false,
+            next_sequence: 0,
+            period_ns: 0,
+        }
+    }
+
+    fn tick(&mut self, t: &TickRecord, realtime: bool) {
+        // Ticks are consecutive within a run: a jump is records the loop's queue dropped.
+        if t.sequence > self.next_sequence {
+            self.counters.records_dropped += t.sequence - self.next_sequence;
+        }
+        self.next_sequence = t.sequence + 1;
+        let c = &mut self.counters;
+        c.ticks += 1;
+        c.skipped += t.skipped;
+        if t.flags & TickFlags::OVERRUN != 0 {
+            c.overruns += 1;
+        } else if t.flags & TickFlags::LATE != 0 {
+            c.late += 1;
+        } else {
+            c.on_time += 1;
+        }
+        if t.flags & TickFlags::STALE_SAMPLE != 0 {
+            c.stale_samples += 1;
+        }
+        if t.flags & TickFlags::CLAMPED != 0 {
+            c.clamped += 1;
+        }
+        let lateness = if realtime { t.wake_ns.saturating_sub(t.release_ns) } else { 0 };
+        let e2e = if realtime { t.sent_ns.saturating_sub(t.release_ns) } else { 0 };
+        let compute = t.sent_ns.saturating_sub(t.wake_ns);
+        if realtime {
+            let _ = self.interval[0].record(lateness.max(1));
+            let _ = self.interval[2].record(e2e.max(1));
+        }
+        let _ = self.interval[1].record(compute.max(1));
+        if t.io_round_trip_ns > 0 {
+            let _ = self.interval[3].record(t.io_round_trip_ns);
+        }
+        let error = t.reference_m - t.measured_m;
+        self.interval_ticks += 1;
+        self.interval_max_abs_error_m = self.interval_max_abs_error_m.max(error.abs());
+        self.interval_sum_sq_error_m2 += error * error;
+        let sat = |v: u64| v.min(u32::MAX as u64) as u32;
+        let flags = (if t.flags & TickFlags::STALE_SAMPLE != 0 { TraceFlags::STALE_SAMPLE } else { 0 })
+            | (if t.flags & TickFlags::CLAMPED != 0 { TraceFlags::CLAMPED } else { 0 })
+            | (if t.flags & TickFlags::OVERRUN != 0 { TraceFlags::OVERRUN } else { 0 })
+            | (if t.flags & TickFlags::LATE != 0 { TraceFlags::LATE } else { 0 })
+            | (if t.flags & TickFlags::HAS_TRUE != 0 { TraceFlags::HAS_TRUE } else { 0 });
+        let n = self.batch.count as usize;
+        self.batch.samples[n] = TraceSample {
+            sequence: t.sequence,
+            lateness_ns: sat(lateness),
+            compute_ns: sat(compute),
+            end_to_end_ns: sat(e2e),
+            io_round_trip_ns: sat(t.io_round_trip_ns),
+            flags,
+            reserved: 0,
+            reference_m: t.reference_m,
+            measured_m: t.measured_m,
+            error_m: error,
+            true_m: t.true_m,
+            command_v: t.command_v,
+            disturbance_estimate_n: t.disturbance_estimate_n,
+            hysteresis_state_a: t.hysteresis_state_a,
+            current_estimate_a: t.current_estimate_a,
+        };
+        self.batch.count += 1;
+    }
+
+    fn flush_batch(&mut self, bus: &Bus) {
+        self.last_batch_ns = monotonic_ns();
+        if self.batch.count == 0 {
+            return;
+        }
+        self.batch.run_id = self.run_id;
+        self.batch.batch_sequence = self.batch_sequence;
+        self.batch.records_dropped_total = self.counters.records_dropped;
+        self.batch.period_ns = self.period_ns;
+        if let Err(e) = bus.trace.send_copy(*self.batch) {
+            tracing::warn!("publishing a trace batch: {e}");
+        }
+        self.batch_sequence += 1;
+        self.batch.count = 0;
+    }
+
+    fn snapshot(&mut self, bus: &Bus, setup: &TelemetrySetup) {
+        let now = monotonic_ns();
+        let rt_flags = setup.rt.flags.load(Ordering::Relaxed);
+        let (scenario, _) = setup.scenarios.get(self.run_id as usize).cloned().unwrap_or_default();
+        let snapshot = Box::new(StatusSnapshot {
+            protocol_version: galfenol_bus::PROTOCOL_VERSION,
+            flags: rt_flags | if self.running { StatusFlags::RUNNING } else { 0 },
+            snapshot_sequence: self.snapshot_sequence,
+            run_id: self.run_id,
+            priority: setup.rt.priority.load(Ordering::Relaxed),
+            cpu: setup.rt.cpu.load(Ordering::Relaxed),
+            reserved: 0,
+            interval_start_unix_ms: self.interval_start_unix_ms,
+            interval_ns: now - self.interval_start_ns,
+            scenario: fixed(&scenario),
+            controller: fixed(&setup.controller),
+            family: fixed(&setup.family),
+            counters: self.counters,
+            interval_ticks: self.interval_ticks,
+            interval_max_abs_error_m: self.interval_max_abs_error_m,
+            interval_rms_error_m: if self.interval_ticks > 0 {
+                (self.interval_sum_sq_error_m2 / self.interval_ticks as f64).sqrt()
+            } else {
+                0.0
+            },
+            histograms: [encode(&self.interval[0]), encode(&self.interval[1]), encode(&self.interval[2]), encode(&self.interval[3])],
+        });
+        if let Err(e) = bus.status.send_copy(*snapshot) {
+            tracing::warn!("publishing a status snapshot: {e}");
+        }
+        self.snapshot_sequence += 1;
+        self.interval_start_ns = now;
+        self.interval_start_unix_ms = unix_ms();
+        for h in &mut self.interval {
+            h.reset();
+        }
+        self.interval_ticks = 0;
+        self.interval_max_abs_error_m = 0.0;
+        self.interval_sum_sq_error_m2 = 0.0;
+    }
+}
+
 /// Run the telemetry thread's loop until `done` is set and the queue is empty. `on_report` gets
 /// each finished run.
 pub fn run(setup: TelemetrySetup, mut queue: rtrb::Consumer<Record>, done: Arc<AtomicBool>, mut on_report: impl FnMut(RunReport)) {
+    let bus = setup.publish_on.as_ref().and_then(|names| match open_bus(names) {
+        Ok(b) => Some(b),
+        Err(e) => {
+            tracing::error!("telemetry will not be published: {e}");
+            None
+        }
+    });
+    let mut live = Live::new();
     let mut current: Option<Current> = None;
     loop {
+        if let Some(bus) = &bus {
+            let now = monotonic_ns();
+            if live.batch.count as usize == TRACE_BATCH || now - live.last_batch_ns >= 10_000_000 {
+                live.flush_batch(bus);
+            }
+            if now - live.interval_start_ns >= setup.snapshot_period_ns {
+                live.snapshot(bus, &setup);
+            }
+        }
         let record = match queue.pop() {
             Ok(r) => r,
-            Err(_) if done.load(Ordering::Acquire) && queue.is_empty() => return,
+            Err(_) if done.load(Ordering::Acquire) && queue.is_empty() => {
+                if let Some(bus) = &bus {
+                    live.flush_batch(bus);
+                    live.running = false;
+                    live.snapshot(bus, &setup);
+                }
+                return;
+            }
             Err(_) => {
                 std::thread::sleep(Duration::from_millis(1));
                 continue;
@@ -106,6 +362,14 @@ pub fn run(setup: TelemetrySetup, mut queue: rtrb::Consumer<Record>, done: Arc<A
         };
         match record {
             Record::RunStarted { run_id, ticks, period_ns } => {
+                if let Some(bus) = &bus {
+                    live.flush_batch(bus);
+                }
+                live.run_id = run_id;
+                live.running = true;
+                live.counters = Counters::default();
+                live.next_sequence = 0;
+                live.period_ns = period_ns as u32;
                 current = Some(Current {
                     run_id,
                     lateness: histogram(),
@@ -117,6 +381,14 @@ pub fn run(setup: TelemetrySetup, mut queue: rtrb::Consumer<Record>, done: Arc<A
                 });
             }
             Record::Tick(t) => {
+                if bus.is_some() {
+                    live.tick(&t, setup.realtime);
+                    if live.batch.count as usize == TRACE_BATCH
+                        && let Some(bus) = &bus
+                    {
+                        live.flush_batch(bus);
+                    }
+                }
                 let Some(cur) = current.as_mut() else { continue };
                 cur.records += 1;
                 if setup.realtime {
@@ -137,6 +409,11 @@ pub fn run(setup: TelemetrySetup, mut queue: rtrb::Consumer<Record>, done: Arc<A
                 });
             }
             Record::RunEnded { run_id, end, counters } => {
+                if let Some(bus) = &bus {
+                    live.flush_batch(bus);
+                    live.running = false;
+                    live.snapshot(bus, &setup);
+                }
                 let Some(cur) = current.take().filter(|c| c.run_id == run_id) else { continue };
                 let (name, window) =
                     setup.scenarios.get(run_id as usize).cloned().unwrap_or_else(|| (format!("run-{run_id}"), [0.0, f64::MAX]));

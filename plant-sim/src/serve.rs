@@ -65,6 +65,8 @@ struct Run {
     /// already the safe state, and the daemon may wait before its first release).
     last_actuation_ns: Option<u64>,
     safe_state: bool,
+    /// Simulated time (ARM with LOCKSTEP): no actuation timeout.
+    lockstep: bool,
 }
 
 fn twin_for(opts: &ServeOptions, run_id: u32) -> Result<Twin, ServeError> {
@@ -113,7 +115,8 @@ pub fn serve(opts: &ServeOptions, names: &ServiceNames, stop: &AtomicBool, on_re
     let mut last_activity_ns = monotonic_ns();
     let mut summary = ServeSummary::default();
     let mut run: Option<Run> = None;
-    let publish = |sample: SensorSample| -> Result<(), ServeError> {
+    let publish = |mut sample: SensorSample| -> Result<(), ServeError> {
+        sample.io_published_ns = monotonic_ns();
         let loan = publisher.loan_uninit().map_err(|e| port_error(&names.sensor(), e))?;
         loan.write_payload(sample).send().map_err(|e| port_error(&names.sensor(), e))?;
         notifier.notify().map_err(|e| port_error(&names.sensor_event(), e))?;
@@ -135,7 +138,15 @@ pub fn serve(opts: &ServeOptions, names: &ServiceNames, stop: &AtomicBool, on_re
             }
             if a.has(ActuationFlags::ARM) {
                 let twin = twin_for(opts, a.run_id)?;
-                let r = Run { run_id: a.run_id, twin, expected: 0, last_command_v: 0.0, last_actuation_ns: None, safe_state: false };
+                let r = Run {
+                    run_id: a.run_id,
+                    twin,
+                    expected: 0,
+                    last_command_v: 0.0,
+                    last_actuation_ns: None,
+                    safe_state: false,
+                    lockstep: a.has(ActuationFlags::LOCKSTEP),
+                };
                 publish(sample_of(&r, a.release_time_ns))?;
                 run = Some(r);
                 continue;
@@ -178,6 +189,7 @@ pub fn serve(opts: &ServeOptions, names: &ServiceNames, stop: &AtomicBool, on_re
         if !received_any {
             if let Some(r) = run.as_mut()
                 && !r.safe_state
+                && !r.lockstep
                 && r.last_actuation_ns.is_some_and(|t| monotonic_ns().saturating_sub(t) > timeout_ns)
             {
                 // The daemon went silent mid-run: the DAC must not keep a stale command.

@@ -6,6 +6,14 @@ use galfenol_tests::{Proc, bin, csv_rows, repo_file, services_of, start_plant_si
 use std::process::{Command, Stdio};
 use std::time::Duration;
 
+/// These tests start real-time processes and spinners: on a 2-core machine they would starve each
+/// other if run in parallel, so each holds this lock (instances stay unique regardless).
+static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn serial() -> std::sync::MutexGuard<'static, ()> {
+    SERIAL.lock().unwrap_or_else(|e| e.into_inner())
+}
+
 fn files(dir: &std::path::Path) -> Vec<(String, Vec<u8>)> {
     let mut v: Vec<_> = std::fs::read_dir(dir)
         .unwrap()
@@ -20,6 +28,7 @@ fn files(dir: &std::path::Path) -> Vec<(String, Vec<u8>)> {
 
 #[test]
 fn lockstep_over_ipc_is_byte_identical_to_in_process() {
+    let _serial = serial();
     let dir = tempfile::tempdir().unwrap();
     let (ipc, local) = (dir.path().join("ipc"), dir.path().join("local"));
     for (out, extra) in [(&ipc, &["--ipc", "--no-rt"][..]), (&local, &[][..])] {
@@ -53,6 +62,7 @@ fn lockstep_over_ipc_is_byte_identical_to_in_process() {
 
 #[test]
 fn realtime_run_accounts_for_every_tick() {
+    let _serial = serial();
     let instance = unique_instance("rt");
     let config = repo_file("config/default.toml");
     let dir = tempfile::tempdir().unwrap();
@@ -100,6 +110,7 @@ fn realtime_run_accounts_for_every_tick() {
 
 #[test]
 fn second_daemon_for_an_instance_is_refused() {
+    let _serial = serial();
     let instance = unique_instance("second");
     let config = repo_file("config/default.toml");
     let _sim = start_plant_sim(&config, &instance, &["--no-rt"]);
@@ -128,6 +139,7 @@ fn second_daemon_for_an_instance_is_refused() {
 
 #[test]
 fn daemon_without_io_process_says_what_is_missing() {
+    let _serial = serial();
     let instance = unique_instance("noio");
     let dir = tempfile::tempdir().unwrap();
     let cfg = dir.path().join("c.toml");
@@ -152,6 +164,7 @@ fn daemon_without_io_process_says_what_is_missing() {
 
 #[test]
 fn ctrl_c_stops_both_processes_and_leaves_no_shared_memory() {
+    let _serial = serial();
     use std::io::BufRead;
     use std::os::unix::process::CommandExt;
     let instance = unique_instance("sigint");

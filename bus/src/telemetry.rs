@@ -1,0 +1,185 @@
+//! Telemetry messages, daemon → any number of clients: per-tick trace records in batches, and
+//! status snapshots with interval HdrHistograms. Layouts only.
+//!
+//! The daemon publishes with safe overflow: a slow or stopped client loses its oldest messages and
+//! sees the gap in `batch_sequence` / `snapshot_sequence`; the daemon never waits.
+
+use iceoryx2::prelude::*;
+
+/// Records per trace batch (10 ms at 10 kHz).
+pub const TRACE_BATCH: usize = 100;
+
+/// Bits of [`TraceSample::flags`] (the loop's `TickFlags`).
+pub struct TraceFlags;
+
+impl TraceFlags {
+    pub const STALE_SAMPLE: u32 = 1 << 0;
+    pub const CLAMPED: u32 = 1 << 1;
+    pub const OVERRUN: u32 = 1 << 2;
+    pub const LATE: u32 = 1 << 3;
+    pub const HAS_TRUE: u32 = 1 << 4;
+}
+
+/// One tick as clients see it.
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[repr(C)]
+#[type_name("galfenol::bus::TraceSample::v1")]
+pub struct TraceSample {
+    /// k.
+    pub sequence: u64,
+    /// Wake time − scheduled release, ns (0 in lockstep).
+    pub lateness_ns: u32,
+    /// Wake → actuation sent, ns.
+    pub compute_ns: u32,
+    /// Release → actuation sent, ns (0 in lockstep).
+    pub end_to_end_ns: u32,
+    /// Previous actuation sent → this sample published by the I/O process, ns (0 if unknown).
+    pub io_round_trip_ns: u32,
+    /// [`TraceFlags`].
+    pub flags: u32,
+    pub reserved: u32,
+    /// x_d(t_k) in m.
+    pub reference_m: f64,
+    /// y_meas[k] in m.
+    pub measured_m: f64,
+    /// x_d − y_meas in m.
+    pub error_m: f64,
+    /// Noise-free y in m (NaN unless `HAS_TRUE`).
+    pub true_m: f64,
+    /// u_c[k] in V.
+    pub command_v: f64,
+    /// d̂ in N.
+    pub disturbance_estimate_n: f64,
+    /// ĥ in A.
+    pub hysteresis_state_a: f64,
+    /// Î in A.
+    pub current_estimate_a: f64,
+}
+
+/// A batch of consecutive ticks of one run.
+#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[repr(C)]
+#[type_name("galfenol::bus::TraceBatch::v1")]
+pub struct TraceBatch {
+    pub protocol_version: u32,
+    pub run_id: u32,
+    /// Consecutive over the daemon's lifetime: a jump is a gap (batches lost by this client).
+    pub batch_sequence: u64,
+    /// Records the daemon's internal queue dropped so far (never silent).
+    pub records_dropped_total: u64,
+    /// Valid entries in `samples`.
+    pub count: u32,
+    /// The sample period in ns.
+    pub period_ns: u32,
+    pub samples: [TraceSample; TRACE_BATCH],
+}
+
+/// Histogram slots of a snapshot.
+pub const HISTOGRAMS: [&str; 4] = ["wake_lateness", "compute", "end_to_end", "io_round_trip"];
+
+/// Bytes reserved for one encoded histogram.
+pub const HISTOGRAM_BYTES: usize = 6144;
+
+/// One HdrHistogram of the interval (ns), V2 + deflate encoded (the HdrHistogram log format).
+#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[repr(C)]
+pub struct EncodedHistogram {
+    /// Used bytes of `bytes` (0: empty interval or encoding did not fit, see `truncated`).
+    pub len: u32,
+    pub truncated: u32,
+    pub bytes: [u8; HISTOGRAM_BYTES],
+}
+
+/// Bits of [`StatusSnapshot::flags`].
+pub struct StatusFlags;
+
+impl StatusFlags {
+    /// A run is in progress.
+    pub const RUNNING: u32 = 1 << 0;
+    /// Real-time set-up is incomplete.
+    pub const DEGRADED: u32 = 1 << 1;
+    pub const PREEMPT_RT: u32 = 1 << 2;
+    pub const SCHED_FIFO: u32 = 1 << 3;
+    pub const MEMORY_LOCKED: u32 = 1 << 4;
+    /// The daemon is in lockstep mode.
+    pub const LOCKSTEP: u32 = 1 << 5;
+}
+
+/// Counters of the current run, cumulative.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend)]
+#[repr(C)]
+pub struct Counters {
+    pub ticks: u64,
+    pub on_time: u64,
+    pub late: u64,
+    pub overruns: u64,
+    pub skipped: u64,
+    pub stale_samples: u64,
+    pub clamped: u64,
+    /// Records the loop → telemetry queue dropped (real-time mode only).
+    pub records_dropped: u64,
+}
+
+/// The daemon's state at a fixed rate (default 10 Hz).
+#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[repr(C)]
+#[type_name("galfenol::bus::StatusSnapshot::v1")]
+pub struct StatusSnapshot {
+    pub protocol_version: u32,
+    /// [`StatusFlags`].
+    pub flags: u32,
+    pub snapshot_sequence: u64,
+    pub run_id: u32,
+    /// SCHED_FIFO priority of the loop (0: normal scheduler).
+    pub priority: u32,
+    /// CPU of the loop (−1: not pinned).
+    pub cpu: i32,
+    pub reserved: u32,
+    /// Unix time of the interval start, ms (for .hlog files).
+    pub interval_start_unix_ms: u64,
+    /// Interval length, ns.
+    pub interval_ns: u64,
+    /// Scenario, controller and family names, NUL-padded UTF-8.
+    pub scenario: [u8; 64],
+    pub controller: [u8; 16],
+    pub family: [u8; 16],
+    pub counters: Counters,
+    /// Over the interval: ticks, max |x_d − y_meas| and rms of it, in m.
+    pub interval_ticks: u64,
+    pub interval_max_abs_error_m: f64,
+    pub interval_rms_error_m: f64,
+    /// Interval histograms in the order of [`HISTOGRAMS`].
+    pub histograms: [EncodedHistogram; 4],
+}
+
+/// A fixed-size NUL-padded string field.
+pub fn fixed<const N: usize>(s: &str) -> [u8; N] {
+    let mut out = [0u8; N];
+    let bytes = s.as_bytes();
+    let n = bytes.len().min(N);
+    out[..n].copy_from_slice(&bytes[..n]);
+    out
+}
+
+/// Read a fixed-size NUL-padded string field.
+pub fn unfixed(b: &[u8]) -> String {
+    let end = b.iter().position(|&c| c == 0).unwrap_or(b.len());
+    String::from_utf8_lossy(&b[..end]).into_owned()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn fixed_strings_round_trip() {
+        assert_eq!(unfixed(&fixed::<16>("hobdob")), "hobdob");
+        assert_eq!(unfixed(&fixed::<4>("abcdef")), "abcd");
+    }
+
+    #[test]
+    fn sizes_are_stable() {
+        assert_eq!(std::mem::size_of::<TraceSample>(), 96);
+        assert!(std::mem::size_of::<StatusSnapshot>() < 32 * 1024);
+    }
+}
