@@ -21,6 +21,56 @@ pub enum Command {
     /// Start the plant simulator and the real-time daemon, run the scenarios one after the other and
     /// print each run's tracking error and latencies; Ctrl-C stops both cleanly.
     Run(RunArgs),
+    /// Watch a running daemon: tracking error, x_d and y, latency percentiles, counters and
+    /// real-time status (a TUI; --plain prints one line per second).
+    Monitor(MonitorArgs),
+    /// Record a running daemon's trace to CSV and its latency histograms to an HdrHistogram
+    /// interval log (.hlog), gapless or with every gap reported.
+    Record(RecordArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct MonitorArgs {
+    /// Instance of the daemon to watch.
+    #[arg(long, value_name = "NAME", default_value = "galfenol")]
+    pub instance: String,
+    /// One line per second on stdout instead of the TUI.
+    #[arg(long)]
+    pub plain: bool,
+    /// Window of the error figures, charts and latency percentiles, in s.
+    #[arg(long, value_name = "S", default_value_t = 2.0)]
+    pub window_s: f64,
+    /// With --plain: exit after this many lines.
+    #[arg(long, value_name = "N")]
+    pub lines: Option<u64>,
+}
+
+#[derive(Debug, Args)]
+pub struct RecordArgs {
+    /// Instance of the daemon to record.
+    #[arg(long, value_name = "NAME", default_value = "galfenol")]
+    pub instance: String,
+    /// Output prefix: writes PREFIX.csv and PREFIX.hlog.
+    #[arg(long, value_name = "PREFIX")]
+    pub out: std::path::PathBuf,
+    /// Stop after this many seconds [default: until Ctrl-C, `stop` on stdin, or the trigger's window].
+    #[arg(long, value_name = "S")]
+    pub duration_s: Option<f64>,
+    /// Start paused; type `start` / `stop` / `quit` on stdin to control the recording.
+    #[arg(long)]
+    pub paused: bool,
+    /// Capture only around a trigger: `error-um=X` (|error| above X µm), `overrun` or `clamped`.
+    #[arg(long, value_name = "WHAT")]
+    pub trigger: Option<String>,
+    /// With --trigger: seconds kept before the trigger.
+    #[arg(long, value_name = "S", default_value_t = 0.5)]
+    pub pre_s: f64,
+    /// With --trigger: seconds recorded after the trigger.
+    #[arg(long, value_name = "S", default_value_t = 0.5)]
+    pub post_s: f64,
+    /// Wait for the daemon (up to this many seconds) instead of failing when none is running.
+    #[arg(long, value_name = "S")]
+    pub wait_s: Option<f64>,
 }
 
 #[derive(Debug, Args)]

@@ -5,6 +5,8 @@ mod cli;
 mod command;
 mod exit;
 mod launch;
+mod telemetry;
+mod tui;
 
 use clap::Parser;
 use std::process::ExitCode;

@@ -161,10 +161,6 @@ fn run(args: Args) -> anyhow::Result<ExitCode> {
                 if let Err(e) = galfenol_rt::setup::pin_current_thread_to_set(&helper_cpus) {
                     tracing::warn!(step = "helper CPU affinity", "{e}");
                 }
-                // Yield to an I/O process spinning on the helper CPUs.
-                if let Err(e) = galfenol_rt::setup::set_nice(19) {
-                    tracing::warn!(step = "helper nice", "{e}");
-                }
             }
             telemetry::run(telemetry_setup, consumer, telemetry_done, |r| {
                 let _ = report_tx.send(r);

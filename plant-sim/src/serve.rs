@@ -209,8 +209,9 @@ pub fn serve(opts: &ServeOptions, names: &ServiceNames, stop: &AtomicBool, on_re
                     Ok(_) | Err(ListenerWaitError::InterruptSignal) => {}
                     Err(e) => return Err(port_error(&names.actuation_event(), e).into()),
                 },
-                // Bounded spin: busy while actuation flows, then poll gently.
-                None if monotonic_ns().saturating_sub(last_activity_ns) < spin_budget_ns => std::hint::spin_loop(),
+                // Bounded spin: busy while actuation flows, then poll gently. The spin yields, so any
+                // other runnable thread on this CPU (the daemon's telemetry) runs at once.
+                None if monotonic_ns().saturating_sub(last_activity_ns) < spin_budget_ns => std::thread::yield_now(),
                 None => galfenol_rt::clock::sleep_until_ns(monotonic_ns() + 50_000),
             }
         } else {

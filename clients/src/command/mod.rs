@@ -3,6 +3,8 @@
 mod experiment;
 mod ipc;
 mod model;
+pub mod monitor;
+mod record;
 mod run;
 
 use crate::cli::{Cli, Command};
@@ -12,6 +14,8 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Experiment(args) => experiment::run(args),
         Command::Model(args) => model::run(args),
         Command::Run(args) => run::run(args),
+        Command::Monitor(args) => monitor::run(args),
+        Command::Record(args) => record::run(args),
     }
 }
 

@@ -1,0 +1,107 @@
+//! A telemetry client: attach to a daemon's trace and status services, take what arrived, count
+//! gaps, decode the histograms. Shared by `monitor` and `record`.
+//!
+//! Attaching and detaching never affects the daemon (it publishes with safe overflow). Never
+//! blocks: `poll` takes what is queued.
+
+use anyhow::Context;
+use galfenol_bus::ServiceNames;
+use galfenol_bus::ports::{Ipc, TelemetryServices};
+use galfenol_bus::telemetry::{EncodedHistogram, StatusSnapshot, TraceBatch};
+use hdrhistogram::Histogram;
+use hdrhistogram::serialization::Deserializer;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::Node;
+
+/// Counts messages lost between consecutive sequence numbers.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct Gaps {
+    next: Option<u64>,
+    /// Times the sequence jumped.
+    pub gaps: u64,
+    /// Messages missing in those jumps.
+    pub missing: u64,
+}
+
+impl Gaps {
+    /// Note sequence number `s`; returns how many were missing before it.
+    pub fn see(&mut self, s: u64) -> u64 {
+        let missing = match self.next {
+            Some(n) if s > n => s - n,
+            _ => 0,
+        };
+        if missing > 0 {
+            self.gaps += 1;
+            self.missing += missing;
+        }
+        self.next = Some(s + 1);
+        missing
+    }
+}
+
+pub struct Client {
+    _node: Node<Ipc>,
+    trace: Subscriber<Ipc, TraceBatch, ()>,
+    status: Subscriber<Ipc, StatusSnapshot, ()>,
+    pub batch_gaps: Gaps,
+    pub snapshot_gaps: Gaps,
+}
+
+impl Client {
+    /// Attach to `instance`. `Ok(None)`: no daemon has ever published there (none is running).
+    pub fn attach(instance: &str, name: &str) -> anyhow::Result<Option<Self>> {
+        let names = ServiceNames::new(instance).context("--instance")?;
+        let node = galfenol_bus::ports::node(name)?;
+        let Some(services) = TelemetryServices::open_existing(&node, &names)? else { return Ok(None) };
+        let trace = services.trace.subscriber_builder().create().map_err(|e| anyhow::anyhow!("subscribing to {}: {e}", names.trace()))?;
+        let status =
+            services.status.subscriber_builder().create().map_err(|e| anyhow::anyhow!("subscribing to {}: {e}", names.status()))?;
+        Ok(Some(Self { _node: node, trace, status, batch_gaps: Gaps::default(), snapshot_gaps: Gaps::default() }))
+    }
+
+    /// Hand every queued snapshot and batch to the callbacks (with the number of messages lost just
+    /// before it).
+    pub fn poll(
+        &mut self,
+        mut on_status: impl FnMut(&StatusSnapshot, u64),
+        mut on_batch: impl FnMut(&TraceBatch, u64),
+    ) -> anyhow::Result<()> {
+        while let Some(s) = self.status.receive().map_err(|e| anyhow::anyhow!("receiving status: {e}"))? {
+            let lost = self.snapshot_gaps.see(s.snapshot_sequence);
+            on_status(&s, lost);
+        }
+        while let Some(b) = self.trace.receive().map_err(|e| anyhow::anyhow!("receiving trace: {e}"))? {
+            let lost = self.batch_gaps.see(b.batch_sequence);
+            on_batch(&b, lost);
+        }
+        Ok(())
+    }
+}
+
+/// Decode one histogram of a snapshot (None if empty or truncated).
+pub fn decode(h: &EncodedHistogram) -> Option<Histogram<u64>> {
+    if h.len == 0 || h.truncated != 0 {
+        return None;
+    }
+    Deserializer::new().deserialize(&mut &h.bytes[..h.len as usize]).ok()
+}
+
+/// An empty histogram with the daemon's bounds (1 ns to 60 s, 3 significant digits).
+pub fn empty_histogram() -> Histogram<u64> {
+    Histogram::new_with_bounds(1, 60_000_000_000, 3).expect("valid bounds")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn gaps_are_counted() {
+        let mut g = Gaps::default();
+        assert_eq!(g.see(5), 0);
+        assert_eq!(g.see(6), 0);
+        assert_eq!(g.see(9), 2);
+        assert_eq!(g.see(9), 0); // a repeat is not a gap
+        assert_eq!((g.gaps, g.missing), (1, 2));
+    }
+}
