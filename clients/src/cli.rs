@@ -27,6 +27,20 @@ pub enum Command {
     /// Record a running daemon's trace to CSV and its latency histograms to an HdrHistogram
     /// interval log (.hlog), gapless or with every gap reported.
     Record(RecordArgs),
+    /// Figures (PNG and SVG): tracking and hysteresis loops from an experiment's output directory,
+    /// tracking and latency percentiles from a recording.
+    Plot(PlotArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct PlotArgs {
+    /// An experiment's output directory (e.g. out/paper), or a recording's PREFIX (PREFIX.csv and
+    /// PREFIX.hlog).
+    #[arg(long, value_name = "PATH")]
+    pub input: PathBuf,
+    /// Directory for the figures.
+    #[arg(long, value_name = "DIR", default_value = "out/figures")]
+    pub out: PathBuf,
 }
 
 #[derive(Debug, Args)]

@@ -5,6 +5,7 @@ mod cli;
 mod command;
 mod exit;
 mod launch;
+mod plots;
 mod telemetry;
 mod tui;
 

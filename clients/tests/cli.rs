@@ -18,7 +18,15 @@ fn stderr(o: &Output) -> String {
 
 #[test]
 fn every_subcommand_has_help() {
-    for sub in [&["--help"][..], &["experiment", "--help"], &["model", "--help"]] {
+    for sub in [
+        &["--help"][..],
+        &["experiment", "--help"],
+        &["model", "--help"],
+        &["run", "--help"],
+        &["monitor", "--help"],
+        &["record", "--help"],
+        &["plot", "--help"],
+    ] {
         let o = galfenol(sub);
         assert!(o.status.success(), "{sub:?}");
         let text = String::from_utf8_lossy(&o.stdout);
@@ -165,4 +173,33 @@ fn model_writes_traces_and_prints_errors() {
     }
     let o = galfenol(&["model", "--config", "config/paper.toml", "--amplitude-v", "-1"]);
     assert_eq!(o.status.code(), Some(2));
+}
+
+#[test]
+fn plot_turns_an_experiment_into_figures() {
+    let dir = tempfile::tempdir().unwrap();
+    let exp = dir.path().join("exp");
+    let o = galfenol(&[
+        "experiment",
+        "--config",
+        "config/default.toml",
+        "--scenario",
+        "100hz",
+        "--controller",
+        "nocomp,hobdob",
+        "--noise-free",
+        "--out",
+        exp.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let figs = dir.path().join("figs");
+    let o = galfenol(&["plot", "--input", exp.to_str().unwrap(), "--out", figs.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    for f in ["lab-100hz-hobdob.png", "lab-100hz-hobdob.svg", "hysteresis-lab-100hz.png", "hysteresis-lab-100hz.svg"] {
+        let len = std::fs::metadata(figs.join(f)).map(|m| m.len()).unwrap_or(0);
+        assert!(len > 10_000, "{f}: {len} bytes");
+    }
+    let o = galfenol(&["plot", "--input", "/nonexistent/run", "--out", figs.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(stderr(&o).contains("/nonexistent/run"));
 }

@@ -157,10 +157,8 @@ fn run(args: Args) -> anyhow::Result<ExitCode> {
     let telemetry = std::thread::Builder::new()
         .name("telemetry".into())
         .spawn(move || {
-            if !no_rt {
-                if let Err(e) = galfenol_rt::setup::pin_current_thread_to_set(&helper_cpus) {
-                    tracing::warn!(step = "helper CPU affinity", "{e}");
-                }
+            if !no_rt && let Err(e) = galfenol_rt::setup::pin_current_thread_to_set(&helper_cpus) {
+                tracing::warn!(step = "helper CPU affinity", "{e}");
             }
             telemetry::run(telemetry_setup, consumer, telemetry_done, |r| {
                 let _ = report_tx.send(r);

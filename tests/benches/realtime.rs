@@ -9,6 +9,9 @@
 //! 3. end-to-end tick (release → actuation sent) p99 against wake-lateness p99 + 5 µs, and the
 //!    share of late (stale) sensor samples; target ≤ 0.1 %.
 //!
+//! 4. p99 wake lateness with 0 and with 4 attached monitors (`galfenol monitor --plain`), one run
+//!    after the other; target: < 5 % change.
+//!
 //! Run: `cargo bench -p galfenol-tests --bench realtime` (as root, or with CAP_SYS_NICE and
 //! CAP_IPC_LOCK; cyclictest from Debian's rt-tests). Prints figures; asserts nothing.
 

@@ -2,7 +2,7 @@
 //! disturbing the loop; the recorder is gapless over more than 100 000 ticks and its .hlog reads
 //! back through the hdrhistogram crate; a monitor with no daemon says so.
 
-use galfenol_tests::{Proc, bin, config_variant_text, csv_rows, repo_file, services_of, start_plant_sim, unique_instance};
+use galfenol_tests::{Proc, bin, config_variant_text, csv_rows, services_of, start_plant_sim, unique_instance};
 use hdrhistogram::serialization::Deserializer;
 use hdrhistogram::serialization::interval_log::{IntervalLogIterator, LogEntry};
 use std::process::{Command, Stdio};

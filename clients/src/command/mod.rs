@@ -4,7 +4,8 @@ mod experiment;
 mod ipc;
 mod model;
 pub mod monitor;
-mod record;
+mod plot;
+pub mod record;
 mod run;
 
 use crate::cli::{Cli, Command};
@@ -16,6 +17,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Run(args) => run::run(args),
         Command::Monitor(args) => monitor::run(args),
         Command::Record(args) => record::run(args),
+        Command::Plot(args) => plot::run(args),
     }
 }
 

@@ -1,0 +1,232 @@
+//! Figures for publication, PNG and SVG from one drawing: tracking (reference and output above,
+//! error below, as the paper's Fig. 9–11), the hysteresis loop (Fig. 8: displacement against
+//! current, and output against reference, with and without compensation), and a latency
+//! percentile plot. Drawing only: the data comes from `command::plot`.
+//!
+//! Text needs a TrueType font, loaded once from the usual system paths (no fontconfig).
+
+use anyhow::{Context, bail};
+use plotters::coord::Shift;
+use plotters::prelude::*;
+use std::path::{Path, PathBuf};
+use std::sync::OnceLock;
+
+/// Width and height of every figure, in pixels (PNG) or user units (SVG).
+pub const SIZE: (u32, u32) = (1200, 800);
+
+const FONT_PATHS: [&str; 5] = [
+    "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf",
+    "/usr/share/fonts/dejavu/DejaVuSans.ttf",
+    "/usr/share/fonts/TTF/DejaVuSans.ttf",
+    "/usr/share/fonts/truetype/liberation/LiberationSans-Regular.ttf",
+    "/usr/share/fonts/liberation-sans/LiberationSans-Regular.ttf",
+];
+
+/// Register a sans-serif font with plotters (once).
+pub fn ensure_font() -> anyhow::Result<()> {
+    static FONT: OnceLock<Result<(), String>> = OnceLock::new();
+    FONT.get_or_init(|| {
+        let path = std::env::var_os("GALFENOL_FONT")
+            .map(PathBuf::from)
+            .into_iter()
+            .chain(FONT_PATHS.iter().map(PathBuf::from))
+            .find(|p| p.exists());
+        let Some(path) = path else {
+            return Err(format!(
+                "no TrueType font found (tried {}); install Debian's fonts-dejavu-core or set GALFENOL_FONT to a .ttf file",
+                FONT_PATHS.join(", ")
+            ));
+        };
+        let bytes = std::fs::read(&path).map_err(|e| format!("reading {}: {e}", path.display()))?;
+        plotters::style::register_font("sans-serif", FontStyle::Normal, Box::leak(bytes.into_boxed_slice()))
+            .map_err(|_| format!("{} is not a usable font", path.display()))
+    })
+    .clone()
+    .map_err(anyhow::Error::msg)
+}
+
+/// One named line.
+pub struct Series {
+    pub name: String,
+    pub points: Vec<(f64, f64)>,
+}
+
+const COLORS: [RGBColor; 5] =
+    [RGBColor(31, 119, 180), RGBColor(214, 39, 40), RGBColor(44, 160, 44), RGBColor(148, 103, 189), RGBColor(255, 127, 14)];
+
+fn range(series: &[&Series], axis: impl Fn(&(f64, f64)) -> f64) -> std::ops::Range<f64> {
+    let (lo, hi) = series
+        .iter()
+        .flat_map(|s| s.points.iter())
+        .map(&axis)
+        .filter(|v| v.is_finite())
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| (lo.min(v), hi.max(v)));
+    if !lo.is_finite() {
+        return 0.0..1.0;
+    }
+    let pad = ((hi - lo) * 0.05).max(1e-12);
+    (lo - pad)..(hi + pad)
+}
+
+fn panel<DB: DrawingBackend>(
+    area: &DrawingArea<DB, Shift>,
+    title: &str,
+    x_label: &str,
+    y_label: &str,
+    series: &[&Series],
+) -> anyhow::Result<()> {
+    let xr = range(series, |p| p.0);
+    let yr = range(series, |p| p.1);
+    let mut builder = ChartBuilder::on(area);
+    builder.caption(title, ("sans-serif", 26)).margin(12).x_label_area_size(50).y_label_area_size(80);
+    let mut chart = builder.build_cartesian_2d(xr, yr).map_err(|e| anyhow::anyhow!("{e}"))?;
+    chart.configure_mesh().x_desc(x_label).y_desc(y_label).label_style(("sans-serif", 16)).draw().map_err(|e| anyhow::anyhow!("{e}"))?;
+    for (i, s) in series.iter().enumerate() {
+        let color = COLORS[i % COLORS.len()];
+        chart
+            .draw_series(LineSeries::new(s.points.iter().copied().filter(|p| p.0.is_finite() && p.1.is_finite()), color.stroke_width(2)))
+            .map_err(|e| anyhow::anyhow!("{e}"))?
+            .label(s.name.clone())
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(3)));
+    }
+    chart
+        .configure_series_labels()
+        .label_font(("sans-serif", 16))
+        .background_style(WHITE.mix(0.8))
+        .border_style(BLACK)
+        .draw()
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    Ok(())
+}
+
+/// Draw `f` into `<stem>.png` and `<stem>.svg`; returns both paths.
+fn both(
+    stem: &Path,
+    f: impl Fn(&DrawingArea<BitMapBackend<'_>, Shift>) -> anyhow::Result<()> + Copy,
+    g: impl Fn(&DrawingArea<SVGBackend<'_>, Shift>) -> anyhow::Result<()>,
+) -> anyhow::Result<Vec<PathBuf>> {
+    ensure_font()?;
+    let png = stem.with_extension("png");
+    let svg = stem.with_extension("svg");
+    {
+        let root = BitMapBackend::new(&png, SIZE).into_drawing_area();
+        root.fill(&WHITE).map_err(|e| anyhow::anyhow!("{e}"))?;
+        f(&root)?;
+        root.present().with_context(|| format!("writing {}", png.display()))?;
+    }
+    {
+        let root = SVGBackend::new(&svg, SIZE).into_drawing_area();
+        root.fill(&WHITE).map_err(|e| anyhow::anyhow!("{e}"))?;
+        g(&root)?;
+        root.present().with_context(|| format!("writing {}", svg.display()))?;
+    }
+    Ok(vec![png, svg])
+}
+
+/// Fig. 9–11: x_d and y (µm) against t above, the error (µm) below.
+pub fn tracking(stem: &Path, title: &str, reference: &Series, output: &Series, error: &Series) -> anyhow::Result<Vec<PathBuf>> {
+    if reference.points.is_empty() {
+        bail!("no samples to plot for {title}");
+    }
+    macro_rules! body {
+        ($root:expr) => {{
+            let (top, bottom) = $root.split_vertically(SIZE.1 * 3 / 5);
+            panel(&top, title, "t [s]", "displacement [µm]", &[reference, output])?;
+            panel(&bottom, "tracking error", "t [s]", "x_d − y [µm]", &[error])?;
+            Ok(())
+        }};
+    }
+    both(stem, |root| body!(root), |root| body!(root))
+}
+
+/// Fig. 8: displacement against current (left) and output against reference (right), one line per
+/// controller (with and without compensation).
+pub fn hysteresis(stem: &Path, current_loops: &[Series], io_loops: &[Series]) -> anyhow::Result<Vec<PathBuf>> {
+    if current_loops.is_empty() && io_loops.is_empty() {
+        bail!("no traces to draw the hysteresis loop from");
+    }
+    let a: Vec<&Series> = current_loops.iter().collect();
+    let b: Vec<&Series> = io_loops.iter().collect();
+    macro_rules! body {
+        ($root:expr) => {{
+            let (left, right) = $root.split_horizontally(SIZE.0 / 2);
+            panel(&left, "hysteresis: displacement vs current", "current Î [A]", "displacement y [µm]", &a)?;
+            panel(&right, "output vs reference", "reference x_d [µm]", "output y [µm]", &b)?;
+            Ok(())
+        }};
+    }
+    both(stem, |root| body!(root), |root| body!(root))
+}
+
+/// Latency percentile spectrum: latency (µs) against log10(1 / (1 − percentile)).
+pub fn latency(stem: &Path, title: &str, spectra: &[Series]) -> anyhow::Result<Vec<PathBuf>> {
+    if spectra.iter().all(|s| s.points.is_empty()) {
+        bail!("no latency samples to plot");
+    }
+    let s: Vec<&Series> = spectra.iter().collect();
+    both(
+        stem,
+        |root| panel(root, title, "percentile: log10(1/(1−p)), 1 = p90, 2 = p99, 3 = p99.9", "latency [µs]", &s),
+        |root| panel(root, title, "percentile: log10(1/(1−p)), 1 = p90, 2 = p99, 3 = p99.9", "latency [µs]", &s),
+    )
+}
+
+/// The percentile spectrum of a histogram (ns) as points (log10(1/(1−p)), µs).
+pub fn spectrum(h: &hdrhistogram::Histogram<u64>) -> Vec<(f64, f64)> {
+    let mut points = Vec::new();
+    let mut q: f64 = 0.0;
+    while q < 0.99999 {
+        points.push(((1.0 / (1.0 - q)).log10(), h.value_at_quantile(q) as f64 / 1e3));
+        q = 1.0 - (1.0 - q) * 0.9;
+    }
+    points.push((5.0, h.max() as f64 / 1e3));
+    points
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn sine(n: usize, a: f64, phase: f64) -> Series {
+        Series { name: format!("a{a}"), points: (0..n).map(|k| (k as f64 * 1e-3, a * (k as f64 * 0.01 + phase).sin())).collect() }
+    }
+
+    /// Decode a PNG: (width, height, number of distinct pixel values).
+    fn inspect_png(path: &Path) -> (u32, u32, usize) {
+        let decoder = png::Decoder::new(std::io::BufReader::new(std::fs::File::open(path).unwrap()));
+        let mut reader = decoder.read_info().unwrap();
+        let mut buf = vec![0; reader.output_buffer_size()];
+        let info = reader.next_frame(&mut buf).unwrap();
+        let px = info.color_type.samples();
+        let distinct: std::collections::HashSet<&[u8]> = buf[..info.buffer_size()].chunks(px).collect();
+        (info.width, info.height, distinct.len())
+    }
+
+    #[test]
+    fn figures_have_the_size_and_are_not_blank() {
+        if ensure_font().is_err() {
+            eprintln!("no font on this machine: scripts/test installs fonts-dejavu-core");
+            return;
+        }
+        let dir = tempfile::tempdir().unwrap();
+        let files = tracking(&dir.path().join("t"), "test", &sine(500, 2.0, 0.0), &sine(500, 1.9, 0.05), &sine(500, 0.1, 1.0)).unwrap();
+        assert_eq!(files.len(), 2);
+        let (w, h, colors) = inspect_png(&files[0]);
+        assert_eq!((w, h), SIZE);
+        assert!(colors > 4, "a blank figure has one or two colours, this has {colors}");
+        let svg = std::fs::read_to_string(&files[1]).unwrap();
+        assert!(svg.contains("<svg") && svg.contains("polyline") && svg.contains("tracking error"), "SVG has lines and text");
+        let files = hysteresis(&dir.path().join("h"), &[sine(300, 1.0, 0.0)], &[sine(300, 2.0, 0.3)]).unwrap();
+        assert_eq!(inspect_png(&files[0]).0, SIZE.0);
+    }
+
+    #[test]
+    fn spectrum_is_monotone() {
+        let mut h = hdrhistogram::Histogram::<u64>::new_with_bounds(1, 1_000_000_000, 3).unwrap();
+        for v in 1..10_000u64 {
+            h.record(v * 100).unwrap();
+        }
+        let s = spectrum(&h);
+        assert!(s.windows(2).all(|w| w[1].0 > w[0].0 && w[1].1 >= w[0].1));
+    }
+}
