@@ -111,8 +111,9 @@ fn run_counted(kind: ControllerKind, scenario: &str) {
     // ARM + one actuation per tick + END_OF_RUN: one iceoryx2 loan each, nothing else.
     assert_eq!(counters.loans, scenario.ticks + 2);
     assert_eq!(allocations, counters.loans, "{kind}: {allocations} allocations for {} loans", counters.loans);
-    stop.store(true, Ordering::Relaxed);
+    // The simulator serves one run (max_runs = 1): it exits once it has handled END_OF_RUN.
     let summary = sim.join().unwrap();
+    let _ = stop.load(Ordering::Relaxed);
     assert_eq!(summary.periods, scenario.ticks);
 }
 
