@@ -12,6 +12,9 @@
 //! 4. p99 wake lateness with 0 and with 4 attached monitors (`galfenol monitor --plain`), one run
 //!    after the other; target: < 5 % change.
 //!
+//! 4. p99 wake lateness with 0 and with 4 attached monitors (`galfenol monitor --plain`),
+//!    alternating runs; target: < 5 % change.
+//!
 //! Run: `cargo bench -p galfenol-tests --bench realtime` (as root, or with CAP_SYS_NICE and
 //! CAP_IPC_LOCK; cyclictest from Debian's rt-tests). Prints figures; asserts nothing.
 
@@ -130,6 +133,63 @@ fn main() {
             100.0 * floor
         );
     }
+
+    // 4. Monitors attached: alternate 0 and 4 monitors, three runs each, 5 s per run, and compare
+    // the medians of p99 (one pair of runs differs by more than 5 % on this VM by itself).
+    let text = config_variant_text(
+        "config/default.toml",
+        &[("duration_s = 3.0\nerror_window_s = [1.0, 3.0]", "duration_s = 5.0\nerror_window_s = [1.0, 5.0]")],
+    );
+    let five = dir.path().join("five.toml");
+    std::fs::write(&five, text).unwrap();
+    let mut p99: [Vec<f64>; 2] = [Vec::new(), Vec::new()];
+    for round in 0..6 {
+        let monitors = if round % 2 == 0 { 0 } else { 4 };
+        let instance = unique_instance("bench-monitors");
+        let sim = start_plant_sim(&five, &instance, &[]);
+        let daemon = Proc::spawn(
+            "galfenold",
+            Command::new(bin("galfenold"))
+                .args([
+                    "--config",
+                    five.to_str().unwrap(),
+                    "--instance",
+                    &instance,
+                    "--scenario",
+                    "1hz",
+                    "--trace-dir",
+                    dir.path().to_str().unwrap(),
+                ])
+                .stdout(Stdio::null())
+                .stderr(Stdio::null()),
+        );
+        std::thread::sleep(Duration::from_millis(300));
+        let clients: Vec<Proc> = (0..monitors)
+            .map(|_| {
+                Proc::spawn(
+                    "monitor",
+                    Command::new(bin("galfenol"))
+                        .args(["monitor", "--plain", "--instance", &instance, "--lines", "10"])
+                        .stdout(Stdio::null())
+                        .stderr(Stdio::null()),
+                )
+            })
+            .collect();
+        assert!(daemon.wait(Duration::from_secs(300)).success());
+        drop(clients);
+        stop(sim);
+        let runs = csv_rows(&dir.path().join("runs.csv"));
+        p99[usize::from(monitors > 0)].push(runs[0]["lateness_p99_ns"].parse::<f64>().unwrap() / 1e3);
+    }
+    let median = |v: &[f64]| {
+        let mut v = v.to_vec();
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    };
+    let (without, with) = (median(&p99[0]), median(&p99[1]));
+    let change = (with / without - 1.0) * 100.0;
+    println!("\n4. p99 wake lateness, 3 × 5 s each, alternating: no monitor {:?} µs, 4 monitors {:?} µs", p99[0], p99[1]);
+    println!("   medians {without:.1} µs vs {with:.1} µs: {change:+.1} % (target < 5 %: {})", verdict(change.abs() < 5.0));
 }
 
 fn verdict(ok: bool) -> &'static str {
