@@ -1,21 +1,8 @@
 //! What the loop hands to the telemetry thread: fixed-size, `Copy` records through a bounded
-//! lock-free queue (rtrb). Layouts only.
+//! lock-free queue (rtrb). Layouts only. Tick flags are the bus's [`TraceFlags`](galfenol_bus::telemetry::TraceFlags),
+//! so the telemetry thread passes them on unchanged.
 
-/// Flags of a [`TickRecord`].
-pub struct TickFlags;
-
-impl TickFlags {
-    /// No fresh sample for this tick; the previous measurement was reused.
-    pub const STALE_SAMPLE: u32 = 1 << 0;
-    /// The command was clamped.
-    pub const CLAMPED: u32 = 1 << 1;
-    /// The tick finished after the next release.
-    pub const OVERRUN: u32 = 1 << 2;
-    /// The tick woke more than half a period after its release.
-    pub const LATE: u32 = 1 << 3;
-    /// The sample carried the true (noise-free) position.
-    pub const HAS_TRUE: u32 = 1 << 4;
-}
+pub use galfenol_bus::telemetry::TraceFlags as TickFlags;
 
 /// One tick.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]

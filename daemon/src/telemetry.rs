@@ -10,7 +10,7 @@ use crate::record::{Record, RunCounters, RunEnd, TickFlags, TickRecord};
 use galfenol_bus::ServiceNames;
 use galfenol_bus::ports::{Ipc, TelemetryServices};
 use galfenol_bus::telemetry::{
-    Counters, EncodedHistogram, HISTOGRAM_BYTES, StatusFlags, StatusSnapshot, TRACE_BATCH, TraceBatch, TraceFlags, TraceSample, fixed,
+    Counters, EncodedHistogram, HISTOGRAM_BYTES, StatusFlags, StatusSnapshot, TRACE_BATCH, TraceBatch, TraceSample, fixed,
 };
 use galfenol_experiment::TraceRow;
 use galfenol_experiment::metrics::metrics;
@@ -239,11 +239,7 @@ impl Live {
         self.interval_max_abs_error_m = self.interval_max_abs_error_m.max(error.abs());
         self.interval_sum_sq_error_m2 += error * error;
         let sat = |v: u64| v.min(u32::MAX as u64) as u32;
-        let flags = (if t.flags & TickFlags::STALE_SAMPLE != 0 { TraceFlags::STALE_SAMPLE } else { 0 })
-            | (if t.flags & TickFlags::CLAMPED != 0 { TraceFlags::CLAMPED } else { 0 })
-            | (if t.flags & TickFlags::OVERRUN != 0 { TraceFlags::OVERRUN } else { 0 })
-            | (if t.flags & TickFlags::LATE != 0 { TraceFlags::LATE } else { 0 })
-            | (if t.flags & TickFlags::HAS_TRUE != 0 { TraceFlags::HAS_TRUE } else { 0 });
+        let flags = t.flags;
         let n = self.batch.count as usize;
         self.batch.samples[n] = TraceSample {
             sequence: t.sequence,

@@ -21,7 +21,7 @@
 use galfenol_bus::ports::{IoServices, node};
 use galfenol_bus::{Actuation, ActuationFlags, SensorSample, ServiceNames};
 use galfenol_rt::clock::monotonic_ns;
-use galfenol_tests::{Proc, bin, config_variant_text, csv_rows, repo_file, start_plant_sim, unique_instance};
+use galfenol_tests::{Proc, bin, config_variant_text, csv_rows, repo_file, start_daemon, start_plant_sim, unique_instance};
 use hdrhistogram::Histogram;
 use std::process::{Command, Stdio};
 use std::time::Duration;
@@ -197,15 +197,9 @@ fn verdict(ok: bool) -> &'static str {
 }
 
 fn run_daemon(cfg: &std::path::Path, instance: &str, extra: &[&str], trace_dir: &std::path::Path) {
-    let out = Proc::spawn(
-        "galfenold",
-        Command::new(bin("galfenold"))
-            .args(["--config", cfg.to_str().unwrap(), "--instance", instance, "--trace-dir", trace_dir.to_str().unwrap()])
-            .args(extra)
-            .stdout(Stdio::null())
-            .stderr(Stdio::null()),
-    )
-    .wait(Duration::from_secs(300));
+    let mut args = vec!["--trace-dir", trace_dir.to_str().unwrap()];
+    args.extend_from_slice(extra);
+    let out = start_daemon(cfg, instance, &args).wait(Duration::from_secs(300));
     assert!(out.success(), "galfenold failed: {out}");
 }
 

@@ -139,6 +139,18 @@ pub fn start_plant_sim(config: &Path, instance: &str, extra: &[&str]) -> Proc {
     p
 }
 
+/// `galfenold --config CONFIG --instance INSTANCE ARGS…`, output discarded.
+pub fn start_daemon(config: &Path, instance: &str, args: &[&str]) -> Proc {
+    Proc::spawn(
+        "galfenold",
+        Command::new(bin("galfenold"))
+            .args(["--config", config.to_str().unwrap(), "--instance", instance])
+            .args(args)
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::null()),
+    )
+}
+
 /// Names of the iceoryx2 services that still exist for `instance`.
 pub fn services_of(instance: &str) -> Vec<String> {
     use iceoryx2::prelude::*;

@@ -2,7 +2,8 @@
 //! disturbing the loop; the recorder is gapless over more than 100 000 ticks and its .hlog reads
 //! back through the hdrhistogram crate; a monitor with no daemon says so.
 
-use galfenol_tests::{Proc, bin, config_variant_text, csv_rows, services_of, start_plant_sim, unique_instance};
+use base64::Engine;
+use galfenol_tests::{Proc, bin, config_variant_text, csv_rows, services_of, start_daemon, start_plant_sim, unique_instance};
 use hdrhistogram::serialization::Deserializer;
 use hdrhistogram::serialization::interval_log::{IntervalLogIterator, LogEntry};
 use std::process::{Command, Stdio};
@@ -50,22 +51,7 @@ fn clients_attach_detach_and_stop_without_disturbing_the_loop() {
     )
     .unwrap();
     let sim = start_plant_sim(&config, &instance, &[]);
-    let daemon = Proc::spawn(
-        "galfenold",
-        Command::new(bin("galfenold"))
-            .args([
-                "--config",
-                config.to_str().unwrap(),
-                "--instance",
-                &instance,
-                "--scenario",
-                "1hz",
-                "--trace-dir",
-                dir.path().to_str().unwrap(),
-            ])
-            .stdout(Stdio::null())
-            .stderr(Stdio::null()),
-    );
+    let daemon = start_daemon(&config, &instance, &["--scenario", "1hz", "--trace-dir", dir.path().to_str().unwrap()]);
     // A recorder stopped (SIGSTOP) for longer than its buffer holds (2.56 s), then continued.
     let stopped = record(&instance, &dir.path().join("stopped"), &[]);
     std::thread::sleep(Duration::from_millis(400));
@@ -122,13 +108,7 @@ fn recorder_is_gapless_over_100k_ticks_and_its_hlog_reads_back() {
     let prefix = dir.path().join("rec");
     let recorder = record(&instance, &prefix, &[]);
     let sim = start_plant_sim(&cfg, &instance, &["--no-rt"]);
-    let daemon = Proc::spawn(
-        "galfenold",
-        Command::new(bin("galfenold"))
-            .args(["--config", cfg.to_str().unwrap(), "--instance", &instance, "--scenario", "1hz", "--mode", "lockstep", "--no-rt"])
-            .stdout(Stdio::null())
-            .stderr(Stdio::null()),
-    );
+    let daemon = start_daemon(&cfg, &instance, &["--scenario", "1hz", "--mode", "lockstep", "--no-rt"]);
     assert!(daemon.wait(Duration::from_secs(120)).success());
     std::thread::sleep(Duration::from_millis(500));
     recorder.signal(libc::SIGINT);
@@ -156,7 +136,7 @@ fn recorder_is_gapless_over_100k_ticks_and_its_hlog_reads_back() {
     for entry in IntervalLogIterator::new(&log) {
         if let LogEntry::Interval(h) = entry.expect("every .hlog line parses") {
             let tag = h.tag().expect("tagged").as_str().to_owned();
-            let bytes = base64_decode(h.encoded_histogram());
+            let bytes = base64::engine::general_purpose::STANDARD.decode(h.encoded_histogram()).expect("base64");
             let hist: hdrhistogram::Histogram<u64> = Deserializer::new().deserialize(&mut &bytes[..]).expect("histogram decodes");
             *counts.entry(tag.clone()).or_default() += hist.len();
             if tag == "compute" {
@@ -170,23 +150,6 @@ fn recorder_is_gapless_over_100k_ticks_and_its_hlog_reads_back() {
     let compute = counts["compute"];
     let csv_ticks = rows.len() as u64;
     assert!(compute >= csv_ticks && compute <= csv_ticks + max_interval, "compute histogram counts {compute} ticks, the CSV {csv_ticks}");
-}
-
-fn base64_decode(s: &str) -> Vec<u8> {
-    const ALPHABET: &[u8; 64] = b"ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789+/";
-    let mut out = Vec::new();
-    let mut buf = 0u32;
-    let mut bits = 0;
-    for c in s.bytes().filter(|&c| c != b'=') {
-        let v = ALPHABET.iter().position(|&a| a == c).expect("base64") as u32;
-        buf = (buf << 6) | v;
-        bits += 6;
-        if bits >= 8 {
-            bits -= 8;
-            out.push((buf >> bits) as u8);
-        }
-    }
-    out
 }
 
 #[test]

@@ -5,6 +5,7 @@ use crate::cli::PlotArgs;
 use crate::exit::BadInput;
 use crate::plots::{self, Series};
 use anyhow::Context;
+use base64::Engine;
 use galfenol_experiment::output::{TRACE_HEADER, read_trace};
 use hdrhistogram::serialization::Deserializer;
 use hdrhistogram::serialization::interval_log::{IntervalLogIterator, LogEntry};
@@ -123,7 +124,7 @@ fn recording(prefix: &Path, out: &Path) -> anyhow::Result<Vec<PathBuf>> {
         for entry in IntervalLogIterator::new(&bytes) {
             let Ok(LogEntry::Interval(h)) = entry else { continue };
             let tag = h.tag().map_or("untagged".into(), |t| t.as_str().to_owned());
-            let Ok(encoded) = base64_decode(h.encoded_histogram()) else { continue };
+            let Ok(encoded) = base64::engine::general_purpose::STANDARD.decode(h.encoded_histogram()) else { continue };
             let Ok(hist) = Deserializer::new().deserialize::<u64, _>(&mut &encoded[..]) else { continue };
             let _ = merged.entry(tag).or_insert_with(crate::telemetry::empty_histogram).add(&hist);
         }
@@ -134,19 +135,4 @@ fn recording(prefix: &Path, out: &Path) -> anyhow::Result<Vec<PathBuf>> {
         }
     }
     Ok(written)
-}
-
-fn base64_decode(s: &str) -> Result<Vec<u8>, ()> {
-    const ALPHABET: &[u8; 64] = b"ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789+/";
-    let mut out = Vec::with_capacity(s.len() * 3 / 4);
-    let (mut buf, mut bits) = (0u32, 0);
-    for c in s.bytes().filter(|&c| c != b'=') {
-        buf = (buf << 6) | ALPHABET.iter().position(|&a| a == c).ok_or(())? as u32;
-        bits += 6;
-        if bits >= 8 {
-            bits -= 8;
-            out.push((buf >> bits) as u8);
-        }
-    }
-    Ok(out)
 }
