@@ -30,6 +30,23 @@ pub enum Command {
     /// Figures (PNG and SVG): tracking and hysteresis loops from an experiment's output directory,
     /// tracking and latency percentiles from a recording.
     Plot(PlotArgs),
+    /// Report what is really in effect for real time (PREEMPT_RT, throttling, RT group scheduling,
+    /// isolcpus, nohz_full, IRQ affinity, governor, cpu_dma_latency, limits, capabilities, whether
+    /// SCHED_FIFO works) and what to change. Exit status: 0 ready, 1 degraded, 3 not ready.
+    Doctor(DoctorArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct DoctorArgs {
+    /// Take the loop's CPU and priority from this configuration file.
+    #[arg(long, value_name = "FILE")]
+    pub config: Option<PathBuf>,
+    /// The loop's CPU (without --config).
+    #[arg(long, value_name = "N", default_value_t = 1)]
+    pub cpu: usize,
+    /// The loop's SCHED_FIFO priority (without --config).
+    #[arg(long, value_name = "P", default_value_t = 80)]
+    pub priority: u8,
 }
 
 #[derive(Debug, Args)]

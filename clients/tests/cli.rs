@@ -203,3 +203,34 @@ fn plot_turns_an_experiment_into_figures() {
     assert_eq!(o.status.code(), Some(2));
     assert!(stderr(&o).contains("/nonexistent/run"));
 }
+
+#[test]
+fn doctor_reports_every_check_and_a_verdict() {
+    let o = galfenol(&["doctor", "--config", "config/default.toml"]);
+    let text = String::from_utf8_lossy(&o.stdout);
+    let code = o.status.code().unwrap();
+    assert!([0, 1, 3].contains(&code), "exit {code}: {text}");
+    for name in [
+        "PREEMPT_RT kernel",
+        "RT throttling",
+        "RT group scheduling",
+        "isolcpus",
+        "nohz_full",
+        "IRQ affinity",
+        "CPU frequency governor",
+        "cpu_dma_latency",
+        "memlock limit",
+        "rtprio limit",
+        "capabilities",
+        "SCHED_FIFO works",
+    ] {
+        assert!(text.contains(name), "doctor does not report {name}: {text}");
+    }
+    let uname = std::process::Command::new("uname").arg("-v").output().unwrap();
+    if !String::from_utf8_lossy(&uname.stdout).contains("PREEMPT_RT") {
+        assert_ne!(code, 0, "a kernel without PREEMPT_RT is not READY");
+        assert!(text.contains("verdict: DEGRADED") || text.contains("verdict: NOT READY"), "{text}");
+    }
+    let o = galfenol(&["doctor", "--config", "config/missing.toml"]);
+    assert_eq!(o.status.code(), Some(2));
+}

@@ -166,6 +166,12 @@ fn run(args: Args) -> anyhow::Result<ExitCode> {
         })
         .context("spawning the telemetry thread")?;
 
+    // What the machine offers (the same checks as `galfenol doctor`), before touching anything.
+    let checks = galfenol_rt::doctor::run_checks(config.daemon.cpu, config.daemon.priority);
+    for line in galfenol_rt::doctor::report_lines(&checks) {
+        tracing::info!(target: "galfenold::doctor", "{line}");
+    }
+    tracing::info!(target: "galfenold::doctor", "verdict: {:?}", galfenol_rt::doctor::Verdict::of(&checks));
     let rt = setup_realtime(&config.daemon, args.no_rt);
     if rt.degraded() && config.daemon.require_rt {
         done.store(true, Ordering::Release);

@@ -5,5 +5,6 @@
 //! Nothing here decides policy (refuse or degrade); callers do. Nothing here allocates after set-up.
 
 pub mod clock;
+pub mod doctor;
 pub mod setup;
 pub mod system;

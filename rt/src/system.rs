@@ -83,6 +83,7 @@ pub fn cgroup_rt_runtime_us() -> Option<(String, i64)> {
         let mut parts = line.splitn(3, ':');
         let (_, controllers, path) = (parts.next()?, parts.next()?, parts.next()?);
         if controllers.split(',').any(|c| c == "cpu") {
+            let path = path.trim_end_matches('/');
             for mount in ["/sys/fs/cgroup/cpu,cpuacct", "/sys/fs/cgroup/cpu"] {
                 let file = format!("{mount}{path}/cpu.rt_runtime_us");
                 if let Ok(v) = fs::read_to_string(&file) {
@@ -92,7 +93,7 @@ pub fn cgroup_rt_runtime_us() -> Option<(String, i64)> {
         }
     }
     // cgroup v2 with RT group scheduling exposes cpu.rt_runtime_us too on some kernels.
-    let path = cgroups.lines().find_map(|l| l.strip_prefix("0::"))?;
+    let path = cgroups.lines().find_map(|l| l.strip_prefix("0::"))?.trim_end_matches('/');
     let file = format!("/sys/fs/cgroup{path}/cpu.rt_runtime_us");
     let v = fs::read_to_string(&file).ok()?;
     v.trim().parse().ok().map(|v| (file, v))

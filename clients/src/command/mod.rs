@@ -1,5 +1,6 @@
 //! One module per subcommand; `run` dispatches.
 
+mod doctor;
 mod experiment;
 mod ipc;
 mod model;
@@ -10,14 +11,16 @@ mod run;
 
 use crate::cli::{Cli, Command};
 
-pub fn run(cli: Cli) -> anyhow::Result<()> {
+pub fn run(cli: Cli) -> anyhow::Result<std::process::ExitCode> {
+    let ok = |r: anyhow::Result<()>| r.map(|()| std::process::ExitCode::SUCCESS);
     match cli.command {
-        Command::Experiment(args) => experiment::run(args),
-        Command::Model(args) => model::run(args),
-        Command::Run(args) => run::run(args),
-        Command::Monitor(args) => monitor::run(args),
-        Command::Record(args) => record::run(args),
-        Command::Plot(args) => plot::run(args),
+        Command::Doctor(args) => doctor::run(args),
+        Command::Experiment(args) => ok(experiment::run(args)),
+        Command::Model(args) => ok(model::run(args)),
+        Command::Run(args) => ok(run::run(args)),
+        Command::Monitor(args) => ok(monitor::run(args)),
+        Command::Record(args) => ok(record::run(args)),
+        Command::Plot(args) => ok(plot::run(args)),
     }
 }
 
