@@ -13,7 +13,7 @@ use galfenol_bus::{Actuation, ActuationFlags, SampleFlags, SensorSample};
 use galfenol_control::ControlLaw;
 use galfenol_rt::clock::{monotonic_ns, sleep_until_ns};
 use galfenol_settings::{OverrunPolicy, TimingMode};
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 
 /// Everything one run needs besides the law and the ports.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -64,12 +64,14 @@ fn hand_over(queue: &mut rtrb::Producer<Record>, record: Record, lossless: bool,
 
 /// Run one scenario. Sends ARM (safe state), waits for sample 0, runs `params.ticks` ticks, then
 /// sends END_OF_RUN with the safe state (0 V), whatever ended the run.
+/// `heartbeat` is bumped once per tick: the supervisor pings systemd's watchdog only while it moves.
 pub fn run(
     law: &mut ControlLaw,
     io: &DaemonIo,
     params: &LoopParams,
     queue: &mut rtrb::Producer<Record>,
     stop: &AtomicBool,
+    heartbeat: &AtomicU64,
 ) -> Result<(RunEnd, RunCounters), LoopError> {
     let mut c = RunCounters::default();
     let lossless = params.mode == TimingMode::Lockstep;
@@ -93,8 +95,8 @@ pub fn run(
             c.discarded_samples += discarded;
             let start = monotonic_ns();
             let end = match params.mode {
-                TimingMode::Realtime => realtime(law, io, params, first, queue, stop, &mut c)?,
-                TimingMode::Lockstep => lockstep(law, io, params, first, queue, stop, &mut c)?,
+                TimingMode::Realtime => realtime(law, io, params, first, queue, stop, heartbeat, &mut c)?,
+                TimingMode::Lockstep => lockstep(law, io, params, first, queue, stop, heartbeat, &mut c)?,
             };
             c.elapsed_ns = monotonic_ns() - start;
             end
@@ -166,6 +168,7 @@ fn realtime(
     first: SensorSample,
     queue: &mut rtrb::Producer<Record>,
     stop: &AtomicBool,
+    heartbeat: &AtomicU64,
     c: &mut RunCounters,
 ) -> Result<RunEnd, LoopError> {
     let mut schedule = Schedule::new(monotonic_ns() + p.start_delay_ns, p.period_ns, p.overrun_policy);
@@ -215,6 +218,7 @@ fn realtime(
         let late = wake_ns.saturating_sub(release_ns) > p.period_ns / 2;
         let mut flags = if stale { TickFlags::STALE_SAMPLE } else { 0 };
         c.ticks += 1;
+        heartbeat.fetch_add(1, Ordering::Relaxed);
         if advance.overran {
             c.overruns += 1;
             flags |= TickFlags::OVERRUN;
@@ -246,6 +250,7 @@ fn lockstep(
     first: SensorSample,
     queue: &mut rtrb::Producer<Record>,
     stop: &AtomicBool,
+    heartbeat: &AtomicU64,
     c: &mut RunCounters,
 ) -> Result<RunEnd, LoopError> {
     let mut next = Some(first);
@@ -272,6 +277,7 @@ fn lockstep(
         let (out, sent_ns) = step_and_send(law, io, p.run_id, k, release_ns, sample.displacement_m, false, c)?;
         c.ticks += 1;
         c.on_time += 1;
+        heartbeat.fetch_add(1, Ordering::Relaxed);
         let mut rec =
             tick_record(k, Stamps { release_ns, wake_ns, sample_ns, sent_ns }, &out, sample.displacement_m, true_position(&sample), 0);
         if previous_sent_ns > 0 {

@@ -10,4 +10,5 @@ pub mod io;
 pub mod record;
 pub mod schedule;
 pub mod setup;
+pub mod supervisor;
 pub mod telemetry;

@@ -41,6 +41,9 @@ struct Args {
     /// Skip the real-time set-up (normal scheduler, no memory locking): runs degraded, says so.
     #[arg(long)]
     no_rt: bool,
+    /// Run the scenarios again and again until SIGTERM (service mode).
+    #[arg(long)]
+    forever: bool,
 }
 
 fn main() -> ExitCode {
@@ -160,6 +163,8 @@ fn run(args: Args) -> anyhow::Result<ExitCode> {
             if !no_rt && let Err(e) = galfenol_rt::setup::pin_current_thread_to_set(&helper_cpus) {
                 tracing::warn!(step = "helper CPU affinity", "{e}");
             }
+            // Started by systemd with CPUSchedulingPolicy=fifo, this thread would inherit FIFO.
+            let _ = galfenol_rt::setup::set_normal();
             telemetry::run(telemetry_setup, consumer, telemetry_done, |r| {
                 let _ = report_tx.send(r);
             })
@@ -172,6 +177,7 @@ fn run(args: Args) -> anyhow::Result<ExitCode> {
         tracing::info!(target: "galfenold::doctor", "{line}");
     }
     tracing::info!(target: "galfenold::doctor", "verdict: {:?}", galfenol_rt::doctor::Verdict::of(&checks));
+    let supervisor = galfenol_daemon::supervisor::Supervisor::spawn().context("spawning the supervisor thread")?;
     let rt = setup_realtime(&config.daemon, args.no_rt);
     if rt.degraded() && config.daemon.require_rt {
         done.store(true, Ordering::Release);
@@ -208,46 +214,67 @@ fn run(args: Args) -> anyhow::Result<ExitCode> {
         runs.len()
     );
     let _ = std::io::stdout().flush();
+    supervisor.ready();
 
     let period_ns = (config.sample_period_s() * 1e9).round() as u64;
     let mut failed = false;
     let mut reports = Vec::new();
-    for (i, (run_id, law)) in laws.iter_mut().enumerate() {
-        let scenario = &config.scenarios[*run_id as usize];
-        let params = LoopParams {
-            run_id: *run_id,
-            ticks: scenario.ticks,
-            period_ns,
-            mode,
-            overrun_policy: config.daemon.overrun_policy,
-            start_delay_ns: config.daemon.start_delay_ns,
-            max_consecutive_misses: config.daemon.max_consecutive_misses,
-            sample_timeout_ns: config.daemon.sample_timeout_ns,
-        };
-        let (end, _) = control_loop::run(law, &io, &params, &mut producer, &stop)?;
-        // The loop is done with this run; the report comes from the telemetry thread.
-        let report = report_rx.recv().context("the telemetry thread stopped")?;
-        print_report(i + 1, runs.len(), &config.family, kind, scenario.error_window_s, &report, mode, rt.degraded());
-        reports.push(report);
-        match end {
-            RunEnd::Completed => {}
-            RunEnd::Interrupted => break,
-            RunEnd::LostSamples | RunEnd::IoTimeout => {
-                eprintln!(
-                    "galfenold: run {} aborted: {}; safe state (0 V) sent",
-                    scenario.name,
-                    if end == RunEnd::IoTimeout {
-                        format!(
-                            "no sample from the I/O process within {} ms — is galfenol-plant-sim (or the hardware I/O process) running on instance \"{instance}\"?",
-                            config.daemon.sample_timeout_ns / 1_000_000
-                        )
-                    } else {
-                        format!("{} ticks in a row without a fresh sample", config.daemon.max_consecutive_misses)
-                    }
-                );
-                failed = true;
-                break;
+    let total = laws.len();
+    let mut pass = 0usize;
+    'passes: loop {
+        for (i, (run_id, law)) in laws.iter_mut().enumerate() {
+            law.reset();
+            let scenario = &config.scenarios[*run_id as usize];
+            let params = LoopParams {
+                run_id: *run_id,
+                ticks: scenario.ticks,
+                period_ns,
+                mode,
+                overrun_policy: config.daemon.overrun_policy,
+                start_delay_ns: config.daemon.start_delay_ns,
+                max_consecutive_misses: config.daemon.max_consecutive_misses,
+                sample_timeout_ns: config.daemon.sample_timeout_ns,
+            };
+            let (end, _) = control_loop::run(law, &io, &params, &mut producer, &stop, &supervisor.health.heartbeat)?;
+            // The loop is done with this run; the report comes from the telemetry thread.
+            let report = report_rx.recv().context("the telemetry thread stopped")?;
+            print_report(
+                pass * total + i + 1,
+                if args.forever { 0 } else { total },
+                &config.family,
+                kind,
+                scenario.error_window_s,
+                &report,
+                mode,
+                rt.degraded(),
+            );
+            if !args.forever {
+                reports.push(report);
             }
+            match end {
+                RunEnd::Completed => {}
+                RunEnd::Interrupted => break 'passes,
+                RunEnd::LostSamples | RunEnd::IoTimeout => {
+                    eprintln!(
+                        "galfenold: run {} aborted: {}; safe state (0 V) sent",
+                        scenario.name,
+                        if end == RunEnd::IoTimeout {
+                            format!(
+                                "no sample from the I/O process within {} ms — is galfenol-plant-sim (or the hardware I/O process) running on instance \"{instance}\"?",
+                                config.daemon.sample_timeout_ns / 1_000_000
+                            )
+                        } else {
+                            format!("{} ticks in a row without a fresh sample", config.daemon.max_consecutive_misses)
+                        }
+                    );
+                    failed = true;
+                    break 'passes;
+                }
+            }
+        }
+        pass += 1;
+        if !args.forever || stop.load(Ordering::Relaxed) {
+            break;
         }
     }
     done.store(true, Ordering::Release);
@@ -258,6 +285,8 @@ fn run(args: Args) -> anyhow::Result<ExitCode> {
     if stop.load(Ordering::Relaxed) {
         tracing::info!("stopped by signal; safe state (0 V) sent");
     }
+    // The safe state went out with the last run's END_OF_RUN: only now tell systemd we stop.
+    supervisor.stop();
     Ok(if failed { ExitCode::FAILURE } else { ExitCode::SUCCESS })
 }
 
@@ -279,6 +308,7 @@ fn print_report(
         RunEnd::LostSamples => " [ABORTED: too many ticks without a fresh sample]".into(),
         RunEnd::IoTimeout => " [ABORTED: the I/O process did not answer]".into(),
     };
+    let of = if of == 0 { "∞".to_owned() } else { of.to_string() };
     println!(
         "[{n}/{of}] {family}/{} {}{}{end}\n    max |error| {:.5} µm (true {:.5} µm) over [{}, {}] s",
         r.scenario,

@@ -100,11 +100,13 @@ fn run_counted(kind: ControllerKind, scenario: &str) {
 
     COUNTING.with(|c| c.set(true));
     let before = ALLOCATIONS.with(Cell::get);
-    let (end, counters) = control_loop::run(&mut law, &io, &params, &mut producer, &loop_stop).unwrap();
+    let heartbeat = std::sync::atomic::AtomicU64::new(0);
+    let (end, counters) = control_loop::run(&mut law, &io, &params, &mut producer, &loop_stop, &heartbeat).unwrap();
     let allocations = ALLOCATIONS.with(Cell::get) - before;
     COUNTING.with(|c| c.set(false));
 
     assert_eq!(end, RunEnd::Completed);
+    assert_eq!(heartbeat.load(Ordering::Relaxed), scenario.ticks, "one heartbeat per tick");
     assert_eq!(counters.ticks, scenario.ticks);
     assert!(counters.ticks >= 10_000);
     assert_eq!(drained.join().unwrap(), scenario.ticks, "every tick reached the telemetry queue");

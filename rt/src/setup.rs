@@ -97,6 +97,23 @@ pub fn set_nice(nice: i32) -> Result<String, RtError> {
     }
 }
 
+/// Put the calling thread back on the normal scheduler (helper threads of a process that systemd
+/// started with CPUSchedulingPolicy=fifo inherit FIFO and must not keep it).
+pub fn set_normal() -> Result<String, RtError> {
+    let policy = ThreadSchedulePolicy::Normal(thread_priority::NormalThreadSchedulePolicy::Other);
+    thread_priority::set_thread_priority_and_policy(
+        thread_priority::thread_native_id(),
+        ThreadPriority::Crossplatform(ThreadPriorityValue::try_from(0u8).expect("0 is valid")),
+        policy,
+    )
+    .map(|()| "normal scheduler".to_owned())
+    .map_err(|e| RtError {
+        step: "normal scheduler",
+        cause: e.to_string(),
+        fix: "none needed for correctness; the helper keeps the inherited policy".into(),
+    })
+}
+
 /// Switch the calling thread to SCHED_FIFO at `priority` (1..99).
 pub fn set_fifo(priority: u8) -> Result<String, RtError> {
     let value = ThreadPriorityValue::try_from(priority).map_err(|e| RtError {

@@ -1,0 +1,162 @@
+//! The systemd units verify clean, and the daemon speaks sd_notify as a service must: READY=1,
+//! WATCHDOG=1 at half the watchdog period only while the loop ticks, STOPPING=1 after the safe
+//! state. A fake NOTIFY_SOCKET listener stands in for systemd (PID 1 is not systemd here).
+
+use galfenol_bus::ports::{IoServices, node};
+use galfenol_bus::{ActuationFlags, ServiceNames};
+use galfenol_tests::{Proc, bin, config_variant_text, repo_file, start_plant_sim, unique_instance};
+use std::os::unix::net::UnixDatagram;
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+/// `systemd-analyze verify` on a unit with ExecStart pointing at the built binaries; its output.
+fn verify(unit: &str, edit: impl Fn(String) -> String) -> (bool, String) {
+    let dir = tempfile::tempdir().unwrap();
+    let release = bin("galfenold").parent().unwrap().to_path_buf();
+    let text = std::fs::read_to_string(repo_file(&format!("config/systemd/{unit}")))
+        .unwrap()
+        .replace("/usr/local/bin/", &format!("{}/", release.display()));
+    std::fs::write(dir.path().join(unit), edit(text)).unwrap();
+    std::fs::create_dir_all("/tmp/iceoryx2").unwrap();
+    let out = Command::new("systemd-analyze")
+        .arg("verify")
+        .arg(unit)
+        .current_dir(dir.path())
+        .output()
+        .expect("systemd-analyze (Debian package systemd; scripts/test installs it)");
+    (out.status.success(), format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr)))
+}
+
+#[test]
+fn units_verify_without_any_output() {
+    for unit in ["galfenold.service", "galfenol-plant-sim.service"] {
+        let (ok, output) = verify(unit, |t| t);
+        assert!(ok && output.trim().is_empty(), "{unit}: systemd-analyze verify said:\n{output}");
+    }
+}
+
+#[test]
+fn a_wrong_value_is_caught_by_the_output_check() {
+    // systemd-analyze exits 0 on wrong values (warnings only): the output is what counts.
+    let (_, output) = verify("galfenold.service", |t| t.replace("CPUSchedulingPolicy=fifo", "CPUSchedulingPolicy=fifoo"));
+    assert!(!output.trim().is_empty(), "a wrong CPUSchedulingPolicy must be reported");
+}
+
+fn messages(socket: &UnixDatagram, until: Instant, mut on: impl FnMut(&str, Instant) -> bool) {
+    let mut buf = [0u8; 4096];
+    while Instant::now() < until {
+        if let Ok(n) = socket.recv(&mut buf) {
+            let text = String::from_utf8_lossy(&buf[..n]).into_owned();
+            if on(&text, Instant::now()) {
+                return;
+            }
+        }
+    }
+}
+
+#[test]
+fn notify_ready_watchdog_and_stopping_after_the_safe_state() {
+    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let instance = unique_instance("notify");
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = dir.path().join("c.toml");
+    std::fs::write(&cfg, config_variant_text("config/default.toml", &[("sample_timeout_ms = 2000", "sample_timeout_ms = 60000")])).unwrap();
+    let socket_path = dir.path().join("notify.sock");
+    let socket = UnixDatagram::bind(&socket_path).unwrap();
+    socket.set_read_timeout(Some(Duration::from_millis(20))).unwrap();
+
+    let sim = start_plant_sim(&cfg, &instance, &["--no-rt"]);
+    // A tap on the actuation service, on its own thread, noting when the safe state goes out.
+    let (tap_ready_tx, tap_ready_rx) = std::sync::mpsc::channel();
+    let tap_instance = instance.clone();
+    let tap = std::thread::spawn(move || {
+        let names = ServiceNames::new(&tap_instance).unwrap();
+        let tap_node = node("test-tap").unwrap();
+        let io = IoServices::open(&tap_node, &names).unwrap();
+        let sub = io.actuation.subscriber_builder().create().unwrap();
+        tap_ready_tx.send(()).unwrap();
+        let deadline = Instant::now() + Duration::from_secs(60);
+        while Instant::now() < deadline {
+            while let Some(a) = sub.receive().unwrap() {
+                if a.has(ActuationFlags::END_OF_RUN) && a.has(ActuationFlags::SAFE_STATE) && a.command_v == 0.0 && a.sequence < 2500 {
+                    // END of an interrupted run (a completed 100hz run ends at 2500).
+                    return Some(Instant::now());
+                }
+            }
+            std::hint::spin_loop();
+        }
+        None
+    });
+    tap_ready_rx.recv().unwrap();
+
+    let daemon = Proc::spawn(
+        "galfenold",
+        Command::new(bin("galfenold"))
+            .args([
+                "--config",
+                cfg.to_str().unwrap(),
+                "--instance",
+                &instance,
+                "--mode",
+                "lockstep",
+                "--no-rt",
+                "--forever",
+                "--scenario",
+                "100hz",
+            ])
+            .env("NOTIFY_SOCKET", &socket_path)
+            .env("WATCHDOG_USEC", "200000")
+            .stdout(Stdio::null())
+            .stderr(Stdio::null()),
+    );
+    let mut ready = false;
+    messages(&socket, Instant::now() + Duration::from_secs(20), |m, _| {
+        ready = m.contains("READY=1");
+        ready
+    });
+    assert!(ready, "READY=1 once set-up and the bus are up");
+
+    // Running: pings at half of 200 ms.
+    let mut pings = 0;
+    messages(&socket, Instant::now() + Duration::from_secs(1), |m, _| {
+        pings += m.matches("WATCHDOG=1").count();
+        false
+    });
+    assert!((5..=15).contains(&pings), "{pings} watchdog pings in 1 s at a 100 ms cadence");
+
+    // Stall the loop (lockstep waits for the stopped simulator): pings must stop.
+    sim.signal(libc::SIGSTOP);
+    std::thread::sleep(Duration::from_millis(300));
+    while socket.recv(&mut [0u8; 256]).is_ok() {}
+    let mut stalled_pings = 0;
+    messages(&socket, Instant::now() + Duration::from_secs(1), |m, _| {
+        stalled_pings += m.matches("WATCHDOG=1").count();
+        false
+    });
+    assert_eq!(stalled_pings, 0, "no watchdog ping while the loop does not tick");
+
+    // Resume, then stop: the safe state (END_OF_RUN, SAFE_STATE, 0 V) before STOPPING=1.
+    sim.signal(libc::SIGCONT);
+    let mut resumed = 0;
+    messages(&socket, Instant::now() + Duration::from_secs(1), |m, _| {
+        resumed += m.matches("WATCHDOG=1").count();
+        false
+    });
+    assert!(resumed > 0, "pings resume with the loop");
+    daemon.signal(libc::SIGTERM);
+    let mut stopping_at = None;
+    messages(&socket, Instant::now() + Duration::from_secs(20), |m, at| {
+        if m.contains("STOPPING=1") {
+            stopping_at = Some(at);
+        }
+        stopping_at.is_some()
+    });
+    let stopping_at = stopping_at.expect("STOPPING=1 on SIGTERM");
+    let safe_at = tap.join().unwrap().expect("the safe state (END_OF_RUN, 0 V) was published on SIGTERM");
+    assert!(safe_at <= stopping_at, "the safe state must go out before STOPPING=1");
+    assert!(daemon.wait(Duration::from_secs(20)).success());
+    sim.signal(libc::SIGTERM);
+    sim.wait(Duration::from_secs(10));
+}
