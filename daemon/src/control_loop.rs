@@ -95,8 +95,8 @@ pub fn run(
             c.discarded_samples += discarded;
             let start = monotonic_ns();
             let end = match params.mode {
-                TimingMode::Realtime => realtime(law, io, params, first, queue, stop, heartbeat, &mut c)?,
-                TimingMode::Lockstep => lockstep(law, io, params, first, queue, stop, heartbeat, &mut c)?,
+                TimingMode::Realtime => realtime(law, io, params, first, queue, Flags { stop, heartbeat }, &mut c)?,
+                TimingMode::Lockstep => lockstep(law, io, params, first, queue, Flags { stop, heartbeat }, &mut c)?,
             };
             c.elapsed_ns = monotonic_ns() - start;
             end
@@ -129,6 +129,13 @@ fn step_and_send(
     io.send(Actuation::new(run_id, k, release_ns, out.command_v, flags))?;
     c.loans += 1;
     Ok((out, monotonic_ns()))
+}
+
+/// The loop's two shared atomics: the stop request it reads, the heartbeat it bumps.
+#[derive(Clone, Copy)]
+struct Flags<'a> {
+    stop: &'a AtomicBool,
+    heartbeat: &'a AtomicU64,
 }
 
 /// When a tick happened, CLOCK_MONOTONIC ns.
@@ -167,8 +174,7 @@ fn realtime(
     p: &LoopParams,
     first: SensorSample,
     queue: &mut rtrb::Producer<Record>,
-    stop: &AtomicBool,
-    heartbeat: &AtomicU64,
+    Flags { stop, heartbeat }: Flags<'_>,
     c: &mut RunCounters,
 ) -> Result<RunEnd, LoopError> {
     let mut schedule = Schedule::new(monotonic_ns() + p.start_delay_ns, p.period_ns, p.overrun_policy);
@@ -249,8 +255,7 @@ fn lockstep(
     p: &LoopParams,
     first: SensorSample,
     queue: &mut rtrb::Producer<Record>,
-    stop: &AtomicBool,
-    heartbeat: &AtomicU64,
+    Flags { stop, heartbeat }: Flags<'_>,
     c: &mut RunCounters,
 ) -> Result<RunEnd, LoopError> {
     let mut next = Some(first);
