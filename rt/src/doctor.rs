@@ -299,7 +299,7 @@ mod tests {
         let ok = check("a", Level::Ok, "", "");
         let warn = check("b", Level::Warn, "", "");
         let fail = check("c", Level::Fail, "", "");
-        assert_eq!(Verdict::of(&[ok.clone()]), Verdict::Ready);
+        assert_eq!(Verdict::of(std::slice::from_ref(&ok)), Verdict::Ready);
         assert_eq!(Verdict::of(&[ok.clone(), warn.clone()]), Verdict::Degraded);
         assert_eq!(Verdict::of(&[ok, warn, fail]), Verdict::NotReady);
         assert_eq!(Verdict::NotReady.exit_code(), 3);
