@@ -34,6 +34,25 @@ pub enum Command {
     /// isolcpus, nohz_full, IRQ affinity, governor, cpu_dma_latency, limits, capabilities, whether
     /// SCHED_FIFO works) and what to change. Exit status: 0 ready, 1 degraded, 3 not ready.
     Doctor(DoctorArgs),
+    /// Load-test the 2-core layout: galfenold (and cyclictest, same period, priority and CPU)
+    /// under idle, CPU, memory/IO and scheduler-storm load; table, .hlog files and a PNG.
+    Loadtest(LoadtestArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct LoadtestArgs {
+    /// Configuration (placement, priority and the 1hz scenario are taken from it).
+    #[arg(long, value_name = "FILE", default_value = "config/default.toml")]
+    pub config: PathBuf,
+    /// Seconds per profile and per tool.
+    #[arg(long, value_name = "S", default_value_t = 10)]
+    pub duration_s: u64,
+    /// Profiles, comma-separated: idle, cpu (stress-ng), memio (stress-ng), sched (hackbench).
+    #[arg(long, value_name = "LIST", value_delimiter = ',', default_value = "idle,cpu,memio,sched")]
+    pub profiles: Vec<String>,
+    /// Directory for the .hlog files and the PNG/SVG.
+    #[arg(long, value_name = "DIR", default_value = "out/loadtest")]
+    pub out: PathBuf,
 }
 
 #[derive(Debug, Args)]

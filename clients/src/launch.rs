@@ -26,12 +26,22 @@ pub fn sibling(name: &str) -> anyhow::Result<PathBuf> {
 pub struct Guarded {
     pub name: &'static str,
     child: Option<Child>,
+    /// The child leads its own process group, and the whole group is killed (tools that fork
+    /// workers, such as hackbench, would otherwise leave them running).
+    group: bool,
 }
 
 impl Guarded {
     pub fn spawn(name: &'static str, command: &mut Command) -> anyhow::Result<Self> {
         let child = command.spawn().with_context(|| format!("starting {name}"))?;
-        Ok(Self { name, child: Some(child) })
+        Ok(Self { name, child: Some(child), group: false })
+    }
+
+    /// Like [`Self::spawn`], in a new process group that is killed as a whole.
+    pub fn spawn_group(name: &'static str, command: &mut Command) -> anyhow::Result<Self> {
+        use std::os::unix::process::CommandExt;
+        let child = command.process_group(0).spawn().with_context(|| format!("starting {name}"))?;
+        Ok(Self { name, child: Some(child), group: true })
     }
 
     pub fn child(&mut self) -> &mut Child {
@@ -67,6 +77,10 @@ impl Guarded {
 impl Drop for Guarded {
     fn drop(&mut self) {
         if let Some(mut c) = self.child.take() {
+            if self.group {
+                // SAFETY: kill(2) on the process group our child leads.
+                unsafe { libc::kill(-(c.id() as i32), libc::SIGKILL) };
+            }
             let _ = c.kill();
             let _ = c.wait();
         }

@@ -165,6 +165,10 @@ fn run(args: Args) -> anyhow::Result<ExitCode> {
             }
             // Started by systemd with CPUSchedulingPolicy=fifo, this thread would inherit FIFO.
             let _ = galfenol_rt::setup::set_normal();
+            // Ahead of batch load on the helper CPUs, behind nothing real-time.
+            if !no_rt && let Err(e) = galfenol_rt::setup::set_nice(-5) {
+                tracing::warn!(step = "telemetry nice", "{e}");
+            }
             telemetry::run(telemetry_setup, consumer, telemetry_done, |r| {
                 let _ = report_tx.send(r);
             })
@@ -361,6 +365,8 @@ fn write_runs_csv(path: &std::path::Path, family: &str, kind: ControllerKind, pe
         "end_to_end_max_ns",
         "compute_p50_ns",
         "compute_p99_ns",
+        "max_error_um",
+        "max_error_true_um",
     ])?;
     for r in reports {
         let c = &r.counters;
@@ -393,6 +399,8 @@ fn write_runs_csv(path: &std::path::Path, family: &str, kind: ControllerKind, pe
             r.end_to_end.max.to_string(),
             r.compute.p50.to_string(),
             r.compute.p99.to_string(),
+            r.max_error_um.to_string(),
+            r.max_error_true_um.to_string(),
         ])?;
     }
     w.flush()?;

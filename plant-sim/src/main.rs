@@ -83,6 +83,7 @@ fn run(args: Args) -> anyhow::Result<()> {
             Err(e) => tracing::warn!(step, "degraded: {e}"),
         };
         log("mlockall", setup::lock_memory());
+        log("timer slack", setup::set_timer_slack_ns(1));
         log("CPU affinity", setup::pin_current_thread(config.plant_sim.cpu));
         log(
             "scheduling",

@@ -114,6 +114,17 @@ pub fn set_normal() -> Result<String, RtError> {
     })
 }
 
+/// Timer slack of the calling thread, ns: normal-scheduler threads default to 50 µs, which would
+/// make a precise sleep up to 50 µs late.
+pub fn set_timer_slack_ns(ns: u64) -> Result<String, RtError> {
+    // SAFETY: prctl(PR_SET_TIMERSLACK) with an integer argument.
+    if unsafe { libc::prctl(libc::PR_SET_TIMERSLACK, ns as libc::c_ulong, 0, 0, 0) } == 0 {
+        Ok(format!("timer slack {ns} ns"))
+    } else {
+        Err(RtError { step: "timer slack", cause: std::io::Error::last_os_error().to_string(), fix: "none needed for correctness".into() })
+    }
+}
+
 /// Switch the calling thread to SCHED_FIFO at `priority` (1..99).
 pub fn set_fifo(priority: u8) -> Result<String, RtError> {
     let value = ThreadPriorityValue::try_from(priority).map_err(|e| RtError {

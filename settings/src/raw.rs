@@ -99,15 +99,16 @@ impl Default for RawDaemon {
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct RawPlantSim {
-    /// CPU of the simulator (default 0: the daemon's CPU stays free for the loop alone).
-    #[serde(default)]
+    /// CPU of the simulator (default 1, the daemon's real-time CPU: load on the other CPU cannot
+    /// delay it).
+    #[serde(default = "default_rt_cpu")]
     pub cpu: usize,
     /// SCHED_FIFO priority 1..99 (below the daemon's on a shared CPU); 0 for the normal scheduler
-    /// (default 0: a FIFO spinner would hit RT throttling).
-    #[serde(default)]
+    /// (default 70).
+    #[serde(default = "default_sim_priority")]
     pub priority: u8,
-    /// How it waits for actuation: "spin" (busy-poll while actuation flows, bounded by
-    /// `spin_budget_us`) or "event" (sleep until notified) (default "spin").
+    /// How it waits for actuation: "event" (sleep until notified) or "spin" (busy-poll while
+    /// actuation flows, bounded by `spin_budget_us`) (default "event").
     #[serde(default = "default_sim_wait")]
     pub wait: String,
     /// With wait = "spin": keep spinning this long after the last actuation, then poll every
@@ -336,7 +337,10 @@ fn default_daemon_priority() -> u8 {
     80
 }
 fn default_sim_wait() -> String {
-    "spin".into()
+    "event".into()
+}
+fn default_sim_priority() -> u8 {
+    70
 }
 fn default_spin_budget_us() -> u32 {
     1000

@@ -14,7 +14,16 @@ fn install_reinstall_uninstall_purge() {
     let r = root.path().to_str().unwrap();
     let o = script("install", &["--root", r]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    for f in ["usr/local/bin/galfenold", "usr/local/bin/galfenol-plant-sim", "usr/local/bin/galfenol", "etc/systemd/system/galfenold.service", "etc/systemd/system/galfenol-plant-sim.service", "etc/tmpfiles.d/galfenol.conf", "etc/galfenol/galfenol.toml", "usr/local/share/doc/galfenol/README.md"] {
+    for f in [
+        "usr/local/bin/galfenold",
+        "usr/local/bin/galfenol-plant-sim",
+        "usr/local/bin/galfenol",
+        "etc/systemd/system/galfenold.service",
+        "etc/systemd/system/galfenol-plant-sim.service",
+        "etc/tmpfiles.d/galfenol.conf",
+        "etc/galfenol/galfenol.toml",
+        "usr/local/share/doc/galfenol/README.md",
+    ] {
         assert!(root.path().join(f).exists(), "{f} missing");
     }
     let config = root.path().join("etc/galfenol/galfenol.toml");

@@ -3,6 +3,7 @@
 mod doctor;
 mod experiment;
 mod ipc;
+mod loadtest;
 mod model;
 pub mod monitor;
 mod plot;
@@ -21,6 +22,7 @@ pub fn run(cli: Cli) -> anyhow::Result<std::process::ExitCode> {
         Command::Monitor(args) => ok(monitor::run(args)),
         Command::Record(args) => ok(record::run(args)),
         Command::Plot(args) => ok(plot::run(args)),
+        Command::Loadtest(args) => ok(loadtest::run(args)),
     }
 }
 
