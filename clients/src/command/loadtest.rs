@@ -138,6 +138,41 @@ fn write_hlog(path: &Path, tag: &str, h: &Histogram<u64>, seconds: u64) -> anyho
     Ok(())
 }
 
+/// IRQ affinities changed for the load test, restored on drop.
+struct IrqMove {
+    /// (smp_affinity_list path, original value).
+    changed: Vec<(PathBuf, String)>,
+    refused: usize,
+}
+
+impl IrqMove {
+    /// Move every IRQ that may run on `rt_cpu` to `other_cpu`, where the kernel allows it.
+    fn apply(rt_cpu: usize, other_cpu: usize) -> Self {
+        let mut m = IrqMove { changed: Vec::new(), refused: 0 };
+        let Ok(dir) = std::fs::read_dir("/proc/irq") else { return m };
+        for e in dir.filter_map(Result::ok) {
+            let path = e.path().join("smp_affinity_list");
+            let Ok(original) = std::fs::read_to_string(&path) else { continue };
+            if !galfenol_rt::doctor::parse_cpu_list(&original).contains(&rt_cpu) {
+                continue;
+            }
+            match std::fs::write(&path, other_cpu.to_string()) {
+                Ok(()) => m.changed.push((path, original.trim().to_owned())),
+                Err(_) => m.refused += 1,
+            }
+        }
+        m
+    }
+}
+
+impl Drop for IrqMove {
+    fn drop(&mut self) {
+        for (path, original) in &self.changed {
+            let _ = std::fs::write(path, original);
+        }
+    }
+}
+
 /// Overruns, stale samples and max |error| (µm) of a recording.
 fn recording_counts(csv_path: &Path) -> anyhow::Result<(u64, u64, f64)> {
     let mut r = csv::Reader::from_path(csv_path).with_context(|| format!("reading {}", csv_path.display()))?;
@@ -172,6 +207,12 @@ pub fn run(args: LoadtestArgs) -> anyhow::Result<()> {
     eprintln!(
         "load test: loop on CPU {rt_cpu} at SCHED_FIFO {priority}; simulator, load and clients on CPU {other_cpu}; {} s per profile",
         args.duration_s
+    );
+    let irqs = IrqMove::apply(rt_cpu, other_cpu);
+    eprintln!(
+        "IRQs: {} moved from CPU {rt_cpu} to CPU {other_cpu} for the test (restored afterwards), {} refused by the kernel",
+        irqs.changed.len(),
+        irqs.refused
     );
     let mut rows = Vec::new();
     for profile in &profiles {
