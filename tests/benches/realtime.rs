@@ -143,6 +143,8 @@ fn main() {
     let five = dir.path().join("five.toml");
     std::fs::write(&five, text).unwrap();
     let mut p99: [Vec<f64>; 2] = [Vec::new(), Vec::new()];
+    // Clients run where the layout puts them: on the helper CPU, not beside the loop.
+    let helper = config.daemon.helper_cpus[0];
     for round in 0..6 {
         let monitors = if round % 2 == 0 { 0 } else { 4 };
         let instance = unique_instance("bench-monitors");
@@ -168,7 +170,10 @@ fn main() {
             .map(|_| {
                 Proc::spawn(
                     "monitor",
-                    Command::new(bin("galfenol"))
+                    Command::new("taskset")
+                        .arg("-c")
+                        .arg(helper.to_string())
+                        .arg(bin("galfenol"))
                         .args(["monitor", "--plain", "--instance", &instance, "--lines", "10"])
                         .stdout(Stdio::null())
                         .stderr(Stdio::null()),

@@ -233,7 +233,11 @@ pub fn run(args: LoadtestArgs) -> anyhow::Result<()> {
         let prefix = args.out.join(format!("{profile}-galfenold"));
         let recorder = Guarded::spawn(
             "galfenol record",
-            Command::new(std::env::current_exe()?)
+            // Clients run on the other CPU, as the layout says.
+            Command::new("taskset")
+                .arg("-c")
+                .arg(other_cpu.to_string())
+                .arg(std::env::current_exe()?)
                 .args([
                     "record",
                     "--instance",
