@@ -149,22 +149,7 @@ fn main() {
         let monitors = if round % 2 == 0 { 0 } else { 4 };
         let instance = unique_instance("bench-monitors");
         let sim = start_plant_sim(&five, &instance, &[]);
-        let daemon = Proc::spawn(
-            "galfenold",
-            Command::new(bin("galfenold"))
-                .args([
-                    "--config",
-                    five.to_str().unwrap(),
-                    "--instance",
-                    &instance,
-                    "--scenario",
-                    "1hz",
-                    "--trace-dir",
-                    dir.path().to_str().unwrap(),
-                ])
-                .stdout(Stdio::null())
-                .stderr(Stdio::null()),
-        );
+        let daemon = start_daemon(&five, &instance, &["--scenario", "1hz", "--trace-dir", dir.path().to_str().unwrap()]);
         std::thread::sleep(Duration::from_millis(300));
         let clients: Vec<Proc> = (0..monitors)
             .map(|_| {
