@@ -181,6 +181,11 @@ fn run(args: Args) -> anyhow::Result<ExitCode> {
         tracing::info!(target: "galfenold::doctor", "{line}");
     }
     tracing::info!(target: "galfenold::doctor", "verdict: {:?}", galfenol_rt::doctor::Verdict::of(&checks));
+    if galfenol_rt::system::euid() == 0 {
+        tracing::warn!(
+            "running as root: it works, but the daemon needs only CAP_SYS_NICE and CAP_IPC_LOCK; run it as the service user (scripts/install creates `galfenol`; config/systemd/galfenold.service grants just those two)"
+        );
+    }
     let supervisor = galfenol_daemon::supervisor::Supervisor::spawn().context("spawning the supervisor thread")?;
     let rt = setup_realtime(&config.daemon, args.no_rt);
     if rt.degraded() && config.daemon.require_rt {

@@ -77,6 +77,11 @@ fn run(args: Args) -> anyhow::Result<()> {
     for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
         signal_hook::flag::register(signal, Arc::clone(&stop)).context("installing the signal handler")?;
     }
+    if galfenol_rt::system::euid() == 0 {
+        tracing::warn!(
+            "running as root: it works, but the simulator needs only CAP_SYS_NICE and CAP_IPC_LOCK; run it as the service user (see config/systemd/galfenol-plant-sim.service)"
+        );
+    }
     if !args.no_rt {
         let log = |step: &str, r: Result<String, setup::RtError>| match r {
             Ok(detail) => tracing::info!(step, "{detail}"),

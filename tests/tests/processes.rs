@@ -94,6 +94,9 @@ fn realtime_run_accounts_for_every_tick() {
     for step in ["mlockall", "CPU affinity", "SCHED_FIFO"] {
         assert!(stderr.contains(step), "no log line for {step}: {stderr}");
     }
+    if galfenol_rt::system::euid() == 0 {
+        assert!(stderr.contains("running as root") && stderr.contains("CAP_SYS_NICE"), "root must be warned: {stderr}");
+    }
     let runs = csv_rows(&dir.path().join("runs.csv"));
     assert_eq!(runs.len(), 1);
     let r = &runs[0];

@@ -233,10 +233,12 @@ pub fn run(args: LoadtestArgs) -> anyhow::Result<()> {
         let prefix = args.out.join(format!("{profile}-galfenold"));
         let recorder = Guarded::spawn(
             "galfenol record",
-            // Clients run on the other CPU, as the layout says.
+            // Clients run on the other CPU, as the layout says; the recorder is the measuring
+            // harness, so it runs ahead of the load there (nice -15) or a scheduler storm starves it.
             Command::new("taskset")
                 .arg("-c")
                 .arg(other_cpu.to_string())
+                .args(["nice", "-n", "-15"])
                 .arg(std::env::current_exe()?)
                 .args([
                     "record",
