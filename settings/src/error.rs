@@ -52,7 +52,15 @@ impl ConfigError {
         let (line, column, line_text, key) = match err.span() {
             Some(span) => {
                 let lc = map.line_col(span.start);
-                let key = map.path_at(span.start).map(|p| p.to_string()).filter(|k| !k.is_empty());
+                // A missing field is reported at the start of the table that lacks it: name that
+                // table (or the top level), not the first key that happens to start there.
+                let mut path = map.path_at(span.start);
+                if message.starts_with("missing field")
+                    && let Some(p) = path.as_mut()
+                {
+                    p.0.pop();
+                }
+                let key = path.map(|p| p.to_string()).map(|k| if k.is_empty() { "(top level)".to_owned() } else { k });
                 (Some(lc.line), Some(lc.column), map.line_text(lc.line).map(str::to_owned), key)
             }
             None => (None, None, None, None),

@@ -165,3 +165,12 @@ fn readme_example_scenario_parses() {
     assert_eq!(s.reference.sines().len(), 3);
     assert_eq!(s.ticks, 10_000);
 }
+
+#[test]
+fn missing_table_is_named_at_the_right_level() {
+    let err =
+        parse(Path::new("x.toml"), "family = \"lab\"\n[controller]\ncommand_limit_v = 10.0\n[controller.dob]\nbandwidth_hz = 600.0\n")
+            .unwrap_err()
+            .to_string();
+    assert!(err.contains("key `(top level)`: missing field `model`"), "{err}");
+}
