@@ -196,3 +196,45 @@ fn ctrl_c_stops_both_processes_and_leaves_no_shared_memory() {
     assert!(rest.iter().any(|l| l.contains("[INTERRUPTED]")), "{rest:?}");
     assert!(services_of(&instance).is_empty(), "left behind: {:?}", services_of(&instance));
 }
+
+/// Every file and socket under `dirs`.
+fn iceoryx_files(dirs: &[&str]) -> std::collections::BTreeSet<std::path::PathBuf> {
+    fn walk(dir: &std::path::Path, out: &mut std::collections::BTreeSet<std::path::PathBuf>) {
+        let Ok(entries) = std::fs::read_dir(dir) else { return };
+        for e in entries.filter_map(Result::ok) {
+            let path = e.path();
+            match e.file_type() {
+                Ok(t) if t.is_dir() => walk(&path, out),
+                Ok(_) => {
+                    out.insert(path);
+                }
+                Err(_) => {}
+            }
+        }
+    }
+    let mut out = std::collections::BTreeSet::new();
+    for d in dirs {
+        walk(std::path::Path::new(d), &mut out);
+    }
+    out
+}
+
+#[test]
+fn shared_memory_and_service_files_are_owner_only() {
+    use std::os::unix::fs::PermissionsExt;
+    let _serial = serial();
+    let dirs = ["/dev/shm", "/tmp/iceoryx2"];
+    let before = iceoryx_files(&dirs);
+    let instance = unique_instance("modes");
+    let sim = start_plant_sim(&repo_file("config/default.toml"), &instance, &["--no-rt"]);
+    let created: Vec<_> = iceoryx_files(&dirs).difference(&before).cloned().collect();
+    assert!(!created.is_empty(), "the simulator created no iceoryx2 resources?");
+    for path in &created {
+        if let Ok(meta) = std::fs::metadata(path) {
+            let mode = meta.permissions().mode() & 0o777;
+            assert_eq!(mode & 0o077, 0, "{} is mode {mode:o}: group or others could open it", path.display());
+        }
+    }
+    sim.signal(libc::SIGTERM);
+    sim.wait(Duration::from_secs(10));
+}
