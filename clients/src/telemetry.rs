@@ -86,6 +86,26 @@ pub fn decode(h: &EncodedHistogram) -> Option<Histogram<u64>> {
     Deserializer::new().deserialize(&mut &h.bytes[..h.len as usize]).ok()
 }
 
+/// Read an HdrHistogram interval log (.hlog) and merge its intervals per tag ("untagged" for
+/// lines without one).
+pub fn read_hlog(path: &std::path::Path) -> anyhow::Result<std::collections::BTreeMap<String, Histogram<u64>>> {
+    use base64::Engine;
+    use hdrhistogram::serialization::interval_log::{IntervalLogIterator, LogEntry};
+    let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
+    let mut merged = std::collections::BTreeMap::new();
+    for entry in IntervalLogIterator::new(&bytes) {
+        let LogEntry::Interval(i) = entry.map_err(|e| anyhow::anyhow!("{}: {e:?}", path.display()))? else { continue };
+        let tag = i.tag().map_or("untagged".to_owned(), |t| t.as_str().to_owned());
+        let raw = base64::engine::general_purpose::STANDARD
+            .decode(i.encoded_histogram())
+            .with_context(|| format!("{}: interval of {tag}", path.display()))?;
+        let part: Histogram<u64> =
+            Deserializer::new().deserialize(&mut &raw[..]).map_err(|e| anyhow::anyhow!("{}: decoding {tag}: {e:?}", path.display()))?;
+        merged.entry(tag).or_insert_with(empty_histogram).add(&part).map_err(|e| anyhow::anyhow!("{e:?}"))?;
+    }
+    Ok(merged)
+}
+
 /// An empty histogram with the daemon's bounds (1 ns to 60 s, 3 significant digits).
 pub fn empty_histogram() -> Histogram<u64> {
     Histogram::new_with_bounds(1, 60_000_000_000, 3).expect("valid bounds")

@@ -46,11 +46,6 @@ impl Tdf2 {
         y
     }
 
-    /// The direct feedthrough b[0].
-    pub fn feedthrough(&self) -> f64 {
-        self.b[0]
-    }
-
     /// Zero the state.
     pub fn reset(&mut self) {
         self.state = [0.0; MAX_ORDER];

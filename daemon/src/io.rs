@@ -139,8 +139,4 @@ impl DaemonIo {
             }
         }
     }
-
-    pub fn names(&self) -> &ServiceNames {
-        &self.names
-    }
 }

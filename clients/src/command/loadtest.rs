@@ -10,11 +10,10 @@ use crate::exit::BadInput;
 use crate::launch::{Guarded, sibling, start_plant_sim};
 use crate::plots::{self, Series};
 use anyhow::{Context, bail};
-use base64::Engine;
 use comfy_table::{Table, presets::UTF8_FULL_CONDENSED};
 use hdrhistogram::Histogram;
-use hdrhistogram::serialization::interval_log::{IntervalLogIterator, IntervalLogWriterBuilder, LogEntry, Tag};
-use hdrhistogram::serialization::{Deserializer, V2DeflateSerializer};
+use hdrhistogram::serialization::V2DeflateSerializer;
+use hdrhistogram::serialization::interval_log::{IntervalLogWriterBuilder, Tag};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::Duration;
@@ -76,22 +75,6 @@ fn load(profile: &str, cpu: usize, seconds: u64) -> anyhow::Result<Option<Guarde
     })?;
     std::thread::sleep(Duration::from_millis(500));
     Ok(Some(g))
-}
-
-fn merged_lateness(hlog: &Path) -> anyhow::Result<Histogram<u64>> {
-    let bytes = std::fs::read(hlog).with_context(|| format!("reading {}", hlog.display()))?;
-    let mut h = crate::telemetry::empty_histogram();
-    for entry in IntervalLogIterator::new(&bytes) {
-        let Ok(LogEntry::Interval(i)) = entry else { continue };
-        if i.tag().map(|t| t.as_str()) != Some("wake_lateness") {
-            continue;
-        }
-        let raw = base64::engine::general_purpose::STANDARD.decode(i.encoded_histogram())?;
-        let part: Histogram<u64> =
-            Deserializer::new().deserialize(&mut &raw[..]).map_err(|e| anyhow::anyhow!("decoding {}: {e:?}", hlog.display()))?;
-        h.add(&part).map_err(|e| anyhow::anyhow!("{e:?}"))?;
-    }
-    Ok(h)
 }
 
 /// cyclictest at 100 µs on `cpu` at `priority` for `loops` cycles, as an HdrHistogram in ns.
@@ -265,7 +248,9 @@ pub fn run(args: LoadtestArgs) -> anyhow::Result<()> {
         rows.push(Row {
             profile: profile.clone(),
             who: "galfenold",
-            lateness: merged_lateness(&prefix.with_extension("hlog"))?,
+            lateness: crate::telemetry::read_hlog(&prefix.with_extension("hlog"))?
+                .remove("wake_lateness")
+                .unwrap_or_else(crate::telemetry::empty_histogram),
             overruns: Some(overruns),
             late_samples: Some(stale),
             max_error_um: Some(max_error),

@@ -5,10 +5,7 @@ use crate::cli::PlotArgs;
 use crate::exit::BadInput;
 use crate::plots::{self, Series};
 use anyhow::Context;
-use base64::Engine;
 use galfenol_experiment::output::{TRACE_HEADER, read_trace};
-use hdrhistogram::serialization::Deserializer;
-use hdrhistogram::serialization::interval_log::{IntervalLogIterator, LogEntry};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
@@ -119,15 +116,7 @@ fn recording(prefix: &Path, out: &Path) -> anyhow::Result<Vec<PathBuf>> {
     }
     let hlog = prefix.with_extension("hlog");
     if hlog.exists() {
-        let bytes = std::fs::read(&hlog)?;
-        let mut merged: BTreeMap<String, hdrhistogram::Histogram<u64>> = BTreeMap::new();
-        for entry in IntervalLogIterator::new(&bytes) {
-            let Ok(LogEntry::Interval(h)) = entry else { continue };
-            let tag = h.tag().map_or("untagged".into(), |t| t.as_str().to_owned());
-            let Ok(encoded) = base64::engine::general_purpose::STANDARD.decode(h.encoded_histogram()) else { continue };
-            let Ok(hist) = Deserializer::new().deserialize::<u64, _>(&mut &encoded[..]) else { continue };
-            let _ = merged.entry(tag).or_insert_with(crate::telemetry::empty_histogram).add(&hist);
-        }
+        let merged = crate::telemetry::read_hlog(&hlog)?;
         let spectra: Vec<Series> =
             merged.iter().filter(|(_, h)| !h.is_empty()).map(|(tag, h)| Series { name: tag.clone(), points: plots::spectrum(h) }).collect();
         if !spectra.is_empty() {
