@@ -6,7 +6,7 @@ use iceoryx2::prelude::*;
 
 /// Version of the message layouts and of the I/O contract. A receiver ignores (and counts) messages
 /// of another version.
-pub const PROTOCOL_VERSION: u32 = 1;
+pub const PROTOCOL_VERSION: u32 = 2;
 
 /// Bits of [`Actuation::flags`].
 pub struct ActuationFlags;
@@ -15,7 +15,9 @@ impl ActuationFlags {
     /// Start run `run_id`: reset, take the first sample (sequence 0) and publish it; `command_v`
     /// is the safe state and must be applied.
     pub const ARM: u32 = 1 << 0;
-    /// The command is the safe state (the daemon is stopping or in fault).
+    /// The command is the safe state (the daemon is stopping or in fault). An I/O process that has
+    /// no run (it was restarted) joins the run named here: it applies the safe state and answers
+    /// with sample `sequence + 1`, so that a daemon in fault sees its I/O process come back.
     pub const SAFE_STATE: u32 = 1 << 1;
     /// The daemon had no fresh sample for this tick and reused the previous one.
     pub const STALE_INPUT: u32 = 1 << 2;
@@ -72,7 +74,9 @@ pub struct SensorSample {
     pub flags: u32,
     /// The run this sample belongs to (copied from the actuation that caused it).
     pub run_id: u32,
-    pub reserved: u32,
+    /// Process id of the I/O process (0: unknown, e.g. another PID namespace): the daemon watches
+    /// it to notice the process's death within a tick instead of waiting for missing samples.
+    pub io_pid: u32,
     /// k: sample 0 answers ARM, sample k+1 answers actuation k.
     pub sequence: u64,
     /// t_k, CLOCK_MONOTONIC in ns (simulated k·T in lockstep).
@@ -104,7 +108,7 @@ impl SensorSample {
             protocol_version: PROTOCOL_VERSION,
             flags: 0,
             run_id,
-            reserved: 0,
+            io_pid: 0,
             sequence,
             sample_time_ns,
             displacement_m,

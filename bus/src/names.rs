@@ -61,6 +61,11 @@ impl ServiceNames {
     pub fn sensor_event(&self) -> ServiceName {
         self.name("io/sensor-ready")
     }
+
+    /// Clients → daemon: operator requests (clear a held fault).
+    pub fn control(&self) -> ServiceName {
+        self.name("control/request")
+    }
 }
 
 #[cfg(test)]

@@ -162,3 +162,22 @@ impl TelemetryServices {
         Ok(Some(Self { trace, status }))
     }
 }
+
+/// Most clients that may hold a control publisher at once.
+pub const MAX_CONTROL_CLIENTS: usize = 4;
+
+/// The operator-request service of one instance (clients → daemon).
+pub fn control_service(
+    node: &Node<Ipc>,
+    names: &ServiceNames,
+) -> Result<publish_subscribe::PortFactory<Ipc, crate::telemetry::ControlRequest, ()>, BusError> {
+    node.service_builder(&names.control())
+        .publish_subscribe::<crate::telemetry::ControlRequest>()
+        .max_publishers(MAX_CONTROL_CLIENTS)
+        .max_subscribers(2)
+        .subscriber_max_buffer_size(16)
+        .history_size(0)
+        .enable_safe_overflow(true)
+        .open_or_create()
+        .map_err(|e| BusError::Service { service: names.control().to_string(), reason: e.to_string() })
+}

@@ -18,6 +18,79 @@ impl TraceFlags {
     pub const OVERRUN: u32 = 1 << 2;
     pub const LATE: u32 = 1 << 3;
     pub const HAS_TRUE: u32 = 1 << 4;
+    /// The tick's sample was rejected by validation (reason in [`TraceSample::events`]).
+    pub const REJECTED_SAMPLE: u32 = 1 << 5;
+    /// The daemon was in fault: the safe state was sent, the controller did not run.
+    pub const FAULT: u32 = 1 << 6;
+    /// Resuming after a fault: the command limit is ramping up from 0 V.
+    pub const RAMP: u32 = 1 << 7;
+    /// A sample of an earlier tick arrived again (counted, ignored).
+    pub const DUPLICATE_SAMPLE: u32 = 1 << 8;
+}
+
+/// Why a sample was rejected before the controller saw it (low byte of [`TraceSample::events`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+#[repr(u8)]
+pub enum RejectReason {
+    /// The displacement is NaN or infinite.
+    NonFinite = 1,
+    /// |displacement| exceeds `daemon.max_abs_displacement_um`.
+    OutOfRange = 2,
+    /// The sample time is not after the previous sample's.
+    TimeNotAdvancing = 3,
+    /// The sequence number is ahead of the tick (the I/O process skipped or invented samples).
+    SequenceAhead = 4,
+}
+
+impl RejectReason {
+    pub const ALL: [RejectReason; 4] = [Self::NonFinite, Self::OutOfRange, Self::TimeNotAdvancing, Self::SequenceAhead];
+
+    pub fn from_code(code: u8) -> Option<Self> {
+        Self::ALL.into_iter().find(|r| *r as u8 == code)
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::NonFinite => "non-finite displacement",
+            Self::OutOfRange => "displacement out of range",
+            Self::TimeNotAdvancing => "sample time not advancing",
+            Self::SequenceAhead => "sequence ahead of the tick",
+        }
+    }
+}
+
+/// Why the daemon is in fault (second byte of [`TraceSample::events`], and
+/// [`StatusSnapshot::fault_cause`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+#[repr(u8)]
+pub enum FaultCause {
+    /// The I/O process exited (its PID ended) or `daemon.io_loss_ticks` ticks passed without a sample.
+    IoLost = 1,
+    /// `daemon.max_consecutive_bad_samples` rejected samples in a row.
+    BadSamples = 2,
+}
+
+impl FaultCause {
+    pub fn from_code(code: u8) -> Option<Self> {
+        [Self::IoLost, Self::BadSamples].into_iter().find(|c| *c as u8 == code)
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::IoLost => "I/O process lost",
+            Self::BadSamples => "bad samples in a row",
+        }
+    }
+}
+
+/// `events` of a trace sample: reject reason (low byte) and fault cause (second byte), 0 for none.
+pub fn pack_events(reject: Option<RejectReason>, fault: Option<FaultCause>) -> u32 {
+    reject.map_or(0, |r| r as u32) | fault.map_or(0, |f| (f as u32) << 8)
+}
+
+/// The inverse of [`pack_events`].
+pub fn unpack_events(events: u32) -> (Option<RejectReason>, Option<FaultCause>) {
+    (RejectReason::from_code(events as u8), FaultCause::from_code((events >> 8) as u8))
 }
 
 /// One tick as clients see it.
@@ -37,7 +110,8 @@ pub struct TraceSample {
     pub io_round_trip_ns: u32,
     /// [`TraceFlags`].
     pub flags: u32,
-    pub reserved: u32,
+    /// Reject reason and fault cause: [`unpack_events`].
+    pub events: u32,
     /// x_d(t_k) in m.
     pub reference_m: f64,
     /// y_meas[k] in m.
@@ -103,6 +177,10 @@ impl StatusFlags {
     pub const MEMORY_LOCKED: u32 = 1 << 4;
     /// The daemon is in lockstep mode.
     pub const LOCKSTEP: u32 = 1 << 5;
+    /// The daemon is in fault (safe state sent every tick); the cause is in `fault_cause`.
+    pub const FAULT: u32 = 1 << 6;
+    /// In fault with `daemon.on_recovery = "hold"`: waiting for `galfenol clear-fault`.
+    pub const AWAITING_CLEAR: u32 = 1 << 7;
 }
 
 /// Counters of the current run, cumulative.
@@ -118,6 +196,13 @@ pub struct Counters {
     pub clamped: u64,
     /// Records the loop → telemetry queue dropped (real-time mode only).
     pub records_dropped: u64,
+    /// Samples rejected by validation, all reasons.
+    pub rejected_samples: u64,
+    /// Samples of an earlier tick received again.
+    pub duplicate_samples: u64,
+    /// Times the daemon entered fault, and ticks spent in it.
+    pub faults: u64,
+    pub fault_ticks: u64,
 }
 
 /// The daemon's state at a fixed rate (default 10 Hz).
@@ -134,7 +219,8 @@ pub struct StatusSnapshot {
     pub priority: u32,
     /// CPU of the loop (−1: not pinned).
     pub cpu: i32,
-    pub reserved: u32,
+    /// [`FaultCause`] code while `FAULT` is set, else 0.
+    pub fault_cause: u32,
     /// Unix time of the interval start, ms (for .hlog files).
     pub interval_start_unix_ms: u64,
     /// Interval length, ns.
@@ -150,6 +236,27 @@ pub struct StatusSnapshot {
     pub interval_rms_error_m: f64,
     /// Interval histograms in the order of [`HISTOGRAMS`].
     pub histograms: [EncodedHistogram; 4],
+}
+
+/// Bits of [`ControlRequest::kind`].
+pub struct ControlKind;
+
+impl ControlKind {
+    /// Acknowledge a fault held by `daemon.on_recovery = "hold"`: resume once the I/O is healthy.
+    pub const CLEAR_FAULT: u32 = 1;
+}
+
+/// Client → daemon: an operator request. Anyone who can open the instance's shared memory (its
+/// owner: the segments are owner-only) can send one.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("galfenol::bus::ControlRequest::v1")]
+pub struct ControlRequest {
+    pub protocol_version: u32,
+    /// [`ControlKind`].
+    pub kind: u32,
+    /// Unix time of the request, ms (for the daemon's log).
+    pub issued_unix_ms: u64,
 }
 
 /// A fixed-size NUL-padded string field.
@@ -175,6 +282,16 @@ mod tests {
     fn fixed_strings_round_trip() {
         assert_eq!(unfixed(&fixed::<16>("hobdob")), "hobdob");
         assert_eq!(unfixed(&fixed::<4>("abcdef")), "abcd");
+    }
+
+    #[test]
+    fn events_round_trip() {
+        for r in RejectReason::ALL {
+            for f in [None, Some(FaultCause::IoLost), Some(FaultCause::BadSamples)] {
+                assert_eq!(unpack_events(pack_events(Some(r), f)), (Some(r), f));
+            }
+        }
+        assert_eq!(unpack_events(0), (None, None));
     }
 
     #[test]

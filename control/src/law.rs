@@ -127,6 +127,8 @@ pub struct ControlLaw {
     /// e^(−T/2τ) and e^(−T/τ).
     decay_half: f64,
     decay_full: f64,
+    /// The clamp's bound now, V: `command_limit_v` unless a resume ramp lowered it.
+    ceiling_v: f64,
 }
 
 /// δI below this is reset to zero (DESIGN §4.7).
@@ -149,6 +151,7 @@ impl ControlLaw {
             current_deviation_a: 0.0,
             decay_half: (-t / (2.0 * tau)).exp(),
             decay_full: (-t / tau).exp(),
+            ceiling_v: params.command_limit_v,
             params,
         })
     }
@@ -169,6 +172,14 @@ impl ControlLaw {
         self.hob.set_state(HobState::default());
         self.pid.reset();
         self.current_deviation_a = 0.0;
+        self.ceiling_v = self.params.command_limit_v;
+    }
+
+    /// Lower the clamp's bound to `ceiling_v` (within 0..=`command_limit_v`): a bumpless resume
+    /// ramps it up from 0 V. The observers' anti-windup treats it like the DAC range, so they follow
+    /// the command really applied.
+    pub fn set_command_ceiling_v(&mut self, ceiling_v: f64) {
+        self.ceiling_v = if ceiling_v.is_finite() { ceiling_v.clamp(0.0, self.params.command_limit_v) } else { 0.0 };
     }
 
     /// x_d(t_k) for tick k (no preview).
@@ -190,7 +201,7 @@ impl ControlLaw {
     /// 0 V, never NaN: the DAC must always receive a number inside its range.
     #[inline]
     fn clamp(&self, requested_v: f64) -> f64 {
-        if requested_v.is_finite() { requested_v.clamp(-self.params.command_limit_v, self.params.command_limit_v) } else { 0.0 }
+        if requested_v.is_finite() { requested_v.clamp(-self.ceiling_v, self.ceiling_v) } else { 0.0 }
     }
 
     /// One sample: u_c[k] from the measured displacement y[k] (m) at tick k.
@@ -361,6 +372,32 @@ mod tests {
             }
         }
         assert!(clamped > 100, "a 2 µm 100 Hz sine needs ~44 V; {clamped} clamped samples");
+    }
+
+    #[test]
+    fn a_ramped_ceiling_bounds_the_command_and_reset_lifts_it() {
+        let mut law = ControlLaw::new(params(ControllerKind::HobDob), sine_100hz()).unwrap();
+        let ramp = 500u64;
+        let mut previous = 0.0f64;
+        for k in 0..ramp {
+            let ceiling = 100.0 * k as f64 / ramp as f64;
+            law.set_command_ceiling_v(ceiling);
+            let out = law.step(1000 + k, 0.0);
+            assert!(out.command_v.abs() <= ceiling + 1e-12, "tick {k}: {} V over {ceiling} V", out.command_v);
+            // The command can move by at most the ceiling's own step per tick while it is bounded.
+            if out.clamped {
+                assert!(
+                    (out.command_v.abs() - previous.abs()).abs() <= 100.0 / ramp as f64 + 1e-9
+                        || previous.signum() != out.command_v.signum()
+                );
+            }
+            previous = out.command_v;
+        }
+        law.set_command_ceiling_v(f64::NAN);
+        assert_eq!(law.step(2000, 0.0).command_v, 0.0, "a NaN ceiling is 0 V, never unbounded");
+        law.reset();
+        let out = law.step(1025, 0.0);
+        assert!(out.command_v.abs() > 10.0, "after reset the full range is back: {} V", out.command_v);
     }
 
     #[test]

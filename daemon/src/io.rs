@@ -26,14 +26,26 @@ pub struct DaemonIo {
 }
 
 /// What draining the subscriber found for the expected sample.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct Take {
-    /// The sample with the expected run and sequence, if it was there.
-    pub fresh: Option<SensorSample>,
-    /// The newest other sample of this run (for holding the last measurement).
-    pub newest_other: Option<SensorSample>,
-    /// Samples discarded: earlier ticks, duplicates, other runs or protocol versions.
-    pub discarded: u64,
+    /// The sample claiming to be the expected one: sequence equal to it, or (a protocol violation
+    /// that validation rejects) ahead of it.
+    pub candidate: Option<SensorSample>,
+    /// The newest sample of this run for an earlier tick that arrived late (not a duplicate).
+    pub newest_late: Option<SensorSample>,
+    /// Samples of an earlier tick that arrived after it (first arrivals).
+    pub late: u64,
+    /// Samples already received (same sequence again, or older than the last accepted one).
+    pub duplicates: u64,
+    /// Samples of another run or protocol version.
+    pub foreign: u64,
+}
+
+impl Take {
+    /// Everything that was received but not used.
+    pub fn discarded(&self) -> u64 {
+        self.late + self.duplicates + self.foreign
+    }
 }
 
 /// Why waiting for a sample failed.
@@ -79,21 +91,29 @@ impl DaemonIo {
         Ok(())
     }
 
-    /// Drain every queued sample without blocking; keep the one for (`run_id`, `sequence`).
+    /// Drain every queued sample without blocking; keep the one for (`run_id`, `expected`).
+    /// `is_duplicate` tells an already-accepted sequence from a late first arrival.
     #[inline]
-    pub fn take(&self, run_id: u32, sequence: u64) -> Result<Take, BusError> {
-        let mut take = Take { fresh: None, newest_other: None, discarded: 0 };
+    pub fn take(&self, run_id: u32, expected: u64, is_duplicate: impl Fn(u64) -> bool) -> Result<Take, BusError> {
+        let mut take = Take::default();
         while let Some(sample) = self.subscriber.receive().map_err(|e| port_error(&self.names.sensor(), e))? {
             let s: SensorSample = *sample;
             drop(sample);
             if s.protocol_version != PROTOCOL_VERSION || s.run_id != run_id {
-                take.discarded += 1;
-            } else if s.sequence == sequence && take.fresh.is_none() {
-                take.fresh = Some(s);
+                take.foreign += 1;
+            } else if s.sequence >= expected {
+                match take.candidate {
+                    None => take.candidate = Some(s),
+                    // The expected sample beats one that is ahead of it.
+                    Some(c) if c.sequence > expected && s.sequence == expected => take.candidate = Some(s),
+                    Some(_) => take.duplicates += 1,
+                }
+            } else if is_duplicate(s.sequence) {
+                take.duplicates += 1;
             } else {
-                take.discarded += 1;
-                if s.sequence < sequence && take.newest_other.is_none_or(|o| o.sequence < s.sequence) {
-                    take.newest_other = Some(s);
+                take.late += 1;
+                if take.newest_late.is_none_or(|o| o.sequence < s.sequence) {
+                    take.newest_late = Some(s);
                 }
             }
         }
@@ -116,11 +136,12 @@ impl DaemonIo {
         let deadline = monotonic_ns() + timeout_ns;
         let mut discarded = 0;
         loop {
-            let take = self.take(run_id, sequence)?;
-            discarded += take.discarded;
-            if let Some(s) = take.fresh {
+            let take = self.take(run_id, sequence, |q| q < sequence)?;
+            discarded += take.discarded();
+            if let Some(s) = take.candidate.filter(|s| s.sequence == sequence) {
                 return Ok((s, discarded));
             }
+            discarded += take.candidate.is_some() as u64;
             let now = monotonic_ns();
             if stop.load(Ordering::Relaxed) {
                 return Err(WaitError::Stopped);

@@ -7,7 +7,9 @@
 
 pub mod control_loop;
 pub mod io;
+pub mod io_watch;
 pub mod record;
+pub mod sample_check;
 pub mod schedule;
 pub mod setup;
 pub mod supervisor;

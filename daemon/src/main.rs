@@ -5,12 +5,14 @@ use anyhow::{Context, bail};
 use clap::Parser;
 use galfenol_bus::ServiceNames;
 use galfenol_control::{ControlLaw, ControlLawParams, ControllerKind};
-use galfenol_daemon::control_loop::{self, LoopParams};
+use galfenol_daemon::control_loop::{self, LoopParams, LoopShared};
 use galfenol_daemon::io::DaemonIo;
+use galfenol_daemon::io_watch::{self, IoWatch};
 use galfenol_daemon::record::{Record, RunEnd};
+use galfenol_daemon::sample_check::SampleLimits;
 use galfenol_daemon::setup::setup_realtime;
 use galfenol_daemon::telemetry::{self, RtShared, RunReport, TelemetrySetup};
-use galfenol_settings::{KeyPath, Problem, TimingMode, WaitMode};
+use galfenol_settings::{KeyPath, Problem, RecoveryPolicy, TimingMode, WaitMode};
 use std::io::Write;
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -152,6 +154,7 @@ fn run(args: Args) -> anyhow::Result<ExitCode> {
         publish_on: Some(names.clone()),
         snapshot_period_ns: 100_000_000,
         rt: Arc::clone(&rt_shared),
+        hold_faults: config.daemon.on_recovery == RecoveryPolicy::Hold,
     };
     let helper_cpus = config.daemon.helper_cpus.clone();
     let no_rt = args.no_rt;
@@ -187,10 +190,22 @@ fn run(args: Args) -> anyhow::Result<ExitCode> {
         );
     }
     let supervisor = galfenol_daemon::supervisor::Supervisor::spawn().context("spawning the supervisor thread")?;
+    let watch = Arc::new(IoWatch::default());
+    let watcher = if config.daemon.watch_io_pid {
+        Some(
+            io_watch::spawn(Arc::clone(&watch), Arc::clone(&done), if args.no_rt { Vec::new() } else { config.daemon.helper_cpus.clone() })
+                .context("spawning the I/O watcher thread")?,
+        )
+    } else {
+        None
+    };
     let rt = setup_realtime(&config.daemon, args.no_rt);
     if rt.degraded() && config.daemon.require_rt {
         done.store(true, Ordering::Release);
         let _ = telemetry.join();
+        if let Some(w) = watcher {
+            let _ = w.join();
+        }
         bail!("real-time set-up failed and daemon.require_rt = true, refusing to run:\n  {}", rt.problems.join("\n  "));
     }
     {
@@ -242,9 +257,21 @@ fn run(args: Args) -> anyhow::Result<ExitCode> {
                 overrun_policy: config.daemon.overrun_policy,
                 start_delay_ns: config.daemon.start_delay_ns,
                 max_consecutive_misses: config.daemon.max_consecutive_misses,
+                max_consecutive_bad_samples: config.daemon.max_consecutive_bad_samples,
+                limits: SampleLimits { max_abs_displacement_m: config.daemon.max_abs_displacement_m },
+                watch_io_pid: config.daemon.watch_io_pid,
+                on_recovery: config.daemon.on_recovery,
+                recovery_ticks: config.daemon.recovery_ticks,
+                resume_ramp_ticks: config.daemon.resume_ramp_ns.div_ceil(period_ns),
                 sample_timeout_ns: config.daemon.sample_timeout_ns,
             };
-            let (end, _) = control_loop::run(law, &io, &params, &mut producer, &stop, &supervisor.health.heartbeat)?;
+            let shared = LoopShared {
+                stop: &stop,
+                heartbeat: &supervisor.health.heartbeat,
+                watch: &watch,
+                clear_requests: &rt_shared.clear_requests,
+            };
+            let (end, _) = control_loop::run(law, &io, &params, &mut producer, &shared)?;
             // The loop is done with this run; the report comes from the telemetry thread.
             let report = report_rx.recv().context("the telemetry thread stopped")?;
             print_report(
@@ -260,25 +287,21 @@ fn run(args: Args) -> anyhow::Result<ExitCode> {
             if !args.forever {
                 reports.push(report);
             }
-            match end {
-                RunEnd::Completed => {}
+            let why = match end {
+                RunEnd::Completed => None,
                 RunEnd::Interrupted => break 'passes,
-                RunEnd::LostSamples | RunEnd::IoTimeout => {
-                    eprintln!(
-                        "galfenold: run {} aborted: {}; safe state (0 V) sent",
-                        scenario.name,
-                        if end == RunEnd::IoTimeout {
-                            format!(
-                                "no sample from the I/O process within {} ms — is galfenol-plant-sim (or the hardware I/O process) running on instance \"{instance}\"?",
-                                config.daemon.sample_timeout_ns / 1_000_000
-                            )
-                        } else {
-                            format!("{} ticks in a row without a fresh sample", config.daemon.max_consecutive_misses)
-                        }
-                    );
-                    failed = true;
-                    break 'passes;
+                RunEnd::IoTimeout => Some(format!(
+                    "no sample from the I/O process within {} ms — is galfenol-plant-sim (or the hardware I/O process) running on instance \"{instance}\"?",
+                    config.daemon.sample_timeout_ns / 1_000_000
+                )),
+                RunEnd::Faulted => {
+                    Some(format!("{} rejected samples in a row (lockstep has no recovery)", config.daemon.max_consecutive_bad_samples))
                 }
+            };
+            if let Some(why) = why {
+                eprintln!("galfenold: run {} aborted: {why}; safe state (0 V) sent", scenario.name);
+                failed = true;
+                break 'passes;
             }
         }
         pass += 1;
@@ -288,6 +311,9 @@ fn run(args: Args) -> anyhow::Result<ExitCode> {
     }
     done.store(true, Ordering::Release);
     let _ = telemetry.join();
+    if let Some(w) = watcher {
+        let _ = w.join();
+    }
     if let Some(dir) = &args.trace_dir {
         write_runs_csv(&dir.join("runs.csv"), &config.family, kind, period_ns, &reports)?;
     }
@@ -314,8 +340,8 @@ fn print_report(
     let end = match r.end {
         RunEnd::Completed => String::new(),
         RunEnd::Interrupted => " [INTERRUPTED]".into(),
-        RunEnd::LostSamples => " [ABORTED: too many ticks without a fresh sample]".into(),
         RunEnd::IoTimeout => " [ABORTED: the I/O process did not answer]".into(),
+        RunEnd::Faulted => " [ABORTED: bad samples in a row]".into(),
     };
     let of = if of == 0 { "∞".to_owned() } else { of.to_string() };
     println!(
@@ -336,6 +362,18 @@ fn print_report(
         "    ticks {}: {} on time, {} late, {} overruns, {} releases skipped; {} stale samples, {} discarded; {} clamped; {} records dropped",
         c.ticks, c.on_time, c.late, c.overruns, c.skipped, c.stale_samples, c.discarded_samples, c.clamped, c.records_dropped
     );
+    if c.rejected_total() > 0 || c.duplicate_samples > 0 || c.faults > 0 {
+        println!(
+            "    samples rejected: {} non-finite, {} out of range, {} time not advancing, {} sequence ahead; {} duplicates",
+            c.rejected[0], c.rejected[1], c.rejected[2], c.rejected[3], c.duplicate_samples
+        );
+    }
+    if c.faults > 0 {
+        println!(
+            "    FAULTS {}: first at tick {}, {} ticks in safe state (0 V), {} recoveries",
+            c.faults, c.first_fault_tick, c.fault_ticks, c.recoveries
+        );
+    }
     let _ = std::io::stdout().flush();
 }
 
@@ -353,6 +391,15 @@ fn write_runs_csv(path: &std::path::Path, family: &str, kind: ControllerKind, pe
         "skipped",
         "stale_samples",
         "discarded_samples",
+        "duplicate_samples",
+        "rejected_non_finite",
+        "rejected_out_of_range",
+        "rejected_time",
+        "rejected_sequence",
+        "faults",
+        "fault_ticks",
+        "recoveries",
+        "first_fault_tick",
         "clamped",
         "records_dropped",
         "records",
@@ -387,6 +434,15 @@ fn write_runs_csv(path: &std::path::Path, family: &str, kind: ControllerKind, pe
             c.skipped.to_string(),
             c.stale_samples.to_string(),
             c.discarded_samples.to_string(),
+            c.duplicate_samples.to_string(),
+            c.rejected[0].to_string(),
+            c.rejected[1].to_string(),
+            c.rejected[2].to_string(),
+            c.rejected[3].to_string(),
+            c.faults.to_string(),
+            c.fault_ticks.to_string(),
+            c.recoveries.to_string(),
+            if c.first_fault_tick == u64::MAX { String::new() } else { c.first_fault_tick.to_string() },
             c.clamped.to_string(),
             c.records_dropped.to_string(),
             r.records.to_string(),

@@ -21,6 +21,10 @@ pub struct TickRecord {
     /// Previous actuation sent → this sample published by the I/O process (0 if unknown).
     pub io_round_trip_ns: u64,
     pub flags: u32,
+    /// Reject reason and fault cause ([`galfenol_bus::telemetry::pack_events`]).
+    pub events: u32,
+    /// Samples of earlier ticks received again during this tick.
+    pub duplicates: u64,
     pub reference_m: f64,
     pub measured_m: f64,
     /// NaN unless `HAS_TRUE`.
@@ -32,7 +36,7 @@ pub struct TickRecord {
 }
 
 /// Counters of one run, as the loop saw them.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct RunCounters {
     /// Ticks executed.
     pub ticks: u64,
@@ -41,10 +45,22 @@ pub struct RunCounters {
     pub overruns: u64,
     /// Releases dropped by the skip policy.
     pub skipped: u64,
-    /// Ticks that had no fresh sample.
+    /// Ticks that had no sample for them (the last good measurement was held).
     pub stale_samples: u64,
-    /// Samples that arrived for an earlier tick, twice, or from another run.
+    /// Samples received but not used: late (after their tick), duplicates, other runs or versions.
     pub discarded_samples: u64,
+    /// Of those: samples received again.
+    pub duplicate_samples: u64,
+    /// Samples for the tick that validation rejected, by [`RejectReason`](galfenol_bus::telemetry::RejectReason)
+    /// code − 1: non-finite, out of range, time not advancing, sequence ahead.
+    pub rejected: [u64; 4],
+    /// Times the loop entered fault, ticks spent in it (safe state sent, controller idle), and
+    /// resumptions after one.
+    pub faults: u64,
+    pub fault_ticks: u64,
+    pub recoveries: u64,
+    /// The first tick in fault (u64::MAX: none).
+    pub first_fault_tick: u64,
     pub clamped: u64,
     /// Records the telemetry queue could not take (realtime mode only; never silent).
     pub records_dropped: u64,
@@ -58,6 +74,39 @@ pub struct RunCounters {
     pub elapsed_ns: u64,
 }
 
+impl Default for RunCounters {
+    fn default() -> Self {
+        Self {
+            ticks: 0,
+            on_time: 0,
+            late: 0,
+            overruns: 0,
+            skipped: 0,
+            stale_samples: 0,
+            discarded_samples: 0,
+            duplicate_samples: 0,
+            rejected: [0; 4],
+            faults: 0,
+            fault_ticks: 0,
+            recoveries: 0,
+            first_fault_tick: u64::MAX,
+            clamped: 0,
+            records_dropped: 0,
+            loans: 0,
+            first_release_ns: 0,
+            last_release_ns: 0,
+            elapsed_ns: 0,
+        }
+    }
+}
+
+impl RunCounters {
+    /// All rejected samples.
+    pub fn rejected_total(&self) -> u64 {
+        self.rejected.iter().sum()
+    }
+}
+
 /// How a run ended.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum RunEnd {
@@ -65,10 +114,10 @@ pub enum RunEnd {
     Completed,
     /// SIGINT/SIGTERM.
     Interrupted,
-    /// Too many ticks in a row without a fresh sample.
-    LostSamples,
     /// Lockstep: the I/O process did not answer within the timeout.
     IoTimeout,
+    /// Lockstep: too many rejected samples in a row (real time stays up in fault instead).
+    Faulted,
 }
 
 /// What goes through the queue.

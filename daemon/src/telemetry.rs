@@ -10,7 +10,8 @@ use crate::record::{Record, RunCounters, RunEnd, TickFlags, TickRecord};
 use galfenol_bus::ServiceNames;
 use galfenol_bus::ports::{Ipc, TelemetryServices};
 use galfenol_bus::telemetry::{
-    Counters, EncodedHistogram, HISTOGRAM_BYTES, StatusFlags, StatusSnapshot, TRACE_BATCH, TraceBatch, TraceSample, fixed,
+    ControlKind, ControlRequest, Counters, EncodedHistogram, HISTOGRAM_BYTES, StatusFlags, StatusSnapshot, TRACE_BATCH, TraceBatch,
+    TraceSample, fixed, unpack_events,
 };
 use galfenol_experiment::TraceRow;
 use galfenol_experiment::metrics::metrics;
@@ -19,10 +20,11 @@ use galfenol_rt::clock::monotonic_ns;
 use hdrhistogram::Histogram;
 use hdrhistogram::serialization::{Serializer, V2DeflateSerializer};
 use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
 use std::path::PathBuf;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::atomic::{AtomicI32, AtomicU32};
+use std::sync::atomic::{AtomicI32, AtomicU32, AtomicU64};
 use std::time::Duration;
 
 /// What the telemetry thread needs to know about the runs.
@@ -42,6 +44,8 @@ pub struct TelemetrySetup {
     pub snapshot_period_ns: u64,
     /// The real-time status, written by the main thread once set-up is done.
     pub rt: Arc<RtShared>,
+    /// `daemon.on_recovery = "hold"`: a fault waits for an operator's clear.
+    pub hold_faults: bool,
 }
 
 /// Real-time status shared with the telemetry thread (atomics: the loop thread takes no lock).
@@ -51,6 +55,8 @@ pub struct RtShared {
     pub flags: AtomicU32,
     pub priority: AtomicU32,
     pub cpu: AtomicI32,
+    /// Operator "clear fault" requests received (the loop compares it with its own count).
+    pub clear_requests: AtomicU64,
 }
 
 /// Percentiles of one histogram, in ns.
@@ -122,6 +128,7 @@ struct Bus {
     _node: iceoryx2::prelude::Node<Ipc>,
     trace: Publisher<Ipc, TraceBatch, ()>,
     status: Publisher<Ipc, StatusSnapshot, ()>,
+    control: Subscriber<Ipc, ControlRequest, ()>,
 }
 
 fn open_bus(names: &ServiceNames) -> Result<Bus, String> {
@@ -129,7 +136,12 @@ fn open_bus(names: &ServiceNames) -> Result<Bus, String> {
     let services = TelemetryServices::open_or_create(&node, names).map_err(|e| e.to_string())?;
     let trace = services.trace.publisher_builder().create().map_err(|e| e.to_string())?;
     let status = services.status.publisher_builder().create().map_err(|e| e.to_string())?;
-    Ok(Bus { _node: node, trace, status })
+    let control = galfenol_bus::ports::control_service(&node, names)
+        .map_err(|e| e.to_string())?
+        .subscriber_builder()
+        .create()
+        .map_err(|e| e.to_string())?;
+    Ok(Bus { _node: node, trace, status, control })
 }
 
 /// What is published, accumulated between snapshots.
@@ -150,6 +162,8 @@ struct Live {
     running: bool,
     next_sequence: u64,
     period_ns: u32,
+    /// The fault cause of the last tick (0: none).
+    fault_cause: u32,
 }
 
 fn unix_ms() -> u64 {
@@ -198,6 +212,7 @@ impl Live {
             running: false,
             next_sequence: 0,
             period_ns: 0,
+            fault_cause: 0,
         }
     }
 
@@ -223,6 +238,18 @@ impl Live {
         if t.flags & TickFlags::CLAMPED != 0 {
             c.clamped += 1;
         }
+        if t.flags & TickFlags::REJECTED_SAMPLE != 0 {
+            c.rejected_samples += 1;
+        }
+        c.duplicate_samples += t.duplicates;
+        let fault_cause = unpack_events(t.events).1.map_or(0, |f| f as u32);
+        if fault_cause != 0 {
+            if self.fault_cause == 0 {
+                c.faults += 1;
+            }
+            c.fault_ticks += 1;
+        }
+        self.fault_cause = fault_cause;
         let lateness = if realtime { t.wake_ns.saturating_sub(t.release_ns) } else { 0 };
         let e2e = if realtime { t.sent_ns.saturating_sub(t.release_ns) } else { 0 };
         let compute = t.sent_ns.saturating_sub(t.wake_ns);
@@ -248,7 +275,7 @@ impl Live {
             end_to_end_ns: sat(e2e),
             io_round_trip_ns: sat(t.io_round_trip_ns),
             flags,
-            reserved: 0,
+            events: t.events,
             reference_m: t.reference_m,
             measured_m: t.measured_m,
             error_m: error,
@@ -283,12 +310,15 @@ impl Live {
         let (scenario, _) = setup.scenarios.get(self.run_id as usize).cloned().unwrap_or_default();
         let snapshot = Box::new(StatusSnapshot {
             protocol_version: galfenol_bus::PROTOCOL_VERSION,
-            flags: rt_flags | if self.running { StatusFlags::RUNNING } else { 0 },
+            flags: rt_flags
+                | if self.running { StatusFlags::RUNNING } else { 0 }
+                | if self.fault_cause != 0 { StatusFlags::FAULT } else { 0 }
+                | if self.fault_cause != 0 && setup.hold_faults { StatusFlags::AWAITING_CLEAR } else { 0 },
             snapshot_sequence: self.snapshot_sequence,
             run_id: self.run_id,
             priority: setup.rt.priority.load(Ordering::Relaxed),
             cpu: setup.rt.cpu.load(Ordering::Relaxed),
-            reserved: 0,
+            fault_cause: self.fault_cause,
             interval_start_unix_ms: self.interval_start_unix_ms,
             interval_ns: now - self.interval_start_ns,
             scenario: fixed(&scenario),
@@ -319,6 +349,27 @@ impl Live {
     }
 }
 
+/// Pass operator requests on to the loop (through an atomic).
+fn take_requests(bus: &Bus, rt: &RtShared) {
+    loop {
+        match bus.control.receive() {
+            Ok(Some(request)) => {
+                if request.protocol_version == galfenol_bus::PROTOCOL_VERSION && request.kind == ControlKind::CLEAR_FAULT {
+                    rt.clear_requests.fetch_add(1, Ordering::AcqRel);
+                    tracing::warn!(issued_unix_ms = request.issued_unix_ms, "operator cleared the fault");
+                } else {
+                    tracing::warn!(kind = request.kind, version = request.protocol_version, "ignored an unknown control request");
+                }
+            }
+            Ok(None) => return,
+            Err(e) => {
+                tracing::warn!("reading control requests: {e}");
+                return;
+            }
+        }
+    }
+}
+
 /// Run the telemetry thread's loop until `done` is set and the queue is empty. `on_report` gets
 /// each finished run.
 pub fn run(setup: TelemetrySetup, mut queue: rtrb::Consumer<Record>, done: Arc<AtomicBool>, mut on_report: impl FnMut(RunReport)) {
@@ -333,6 +384,7 @@ pub fn run(setup: TelemetrySetup, mut queue: rtrb::Consumer<Record>, done: Arc<A
     let mut current: Option<Current> = None;
     loop {
         if let Some(bus) = &bus {
+            take_requests(bus, &setup.rt);
             let now = monotonic_ns();
             if live.batch.count as usize == TRACE_BATCH || now - live.last_batch_ns >= 10_000_000 {
                 live.flush_batch(bus);
@@ -365,6 +417,7 @@ pub fn run(setup: TelemetrySetup, mut queue: rtrb::Consumer<Record>, done: Arc<A
                 live.running = true;
                 live.counters = Counters::default();
                 live.next_sequence = 0;
+                live.fault_cause = 0;
                 live.period_ns = period_ns as u32;
                 current = Some(Current {
                     run_id,

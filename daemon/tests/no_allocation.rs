@@ -1,15 +1,19 @@
 //! The daemon's loop thread makes no heap allocation except the one iceoryx2 0.10 makes per loan
 //! (DESIGN §8). A counting global allocator counts this thread's allocations while the real loop
 //! (`control_loop::run`, lockstep, real iceoryx2 ports) runs 30 000 ticks against the plant
-//! simulator serving on another thread.
+//! simulator serving on another thread; and a real-time run through faults, recoveries and the
+//! resume ramp (samples corrupted by the simulator's fault injection) allocates no more.
 
 use galfenol_bus::ServiceNames;
 use galfenol_control::{ControlLaw, ControlLawParams, ControllerKind};
-use galfenol_daemon::control_loop::{self, LoopParams};
+use galfenol_daemon::control_loop::{self, LoopParams, LoopShared};
 use galfenol_daemon::io::DaemonIo;
+use galfenol_daemon::io_watch::IoWatch;
 use galfenol_daemon::record::{Record, RunEnd};
+use galfenol_daemon::sample_check::SampleLimits;
+use galfenol_plant_sim::inject::Injection;
 use galfenol_plant_sim::{ServeOptions, serve};
-use galfenol_settings::{OverrunPolicy, TimingMode, WaitMode};
+use galfenol_settings::{OverrunPolicy, RecoveryPolicy, TimingMode, WaitMode};
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
 use std::path::Path;
@@ -53,9 +57,9 @@ unsafe impl GlobalAlloc for Counting {
 #[global_allocator]
 static GLOBAL: Counting = Counting;
 
-fn run_counted(kind: ControllerKind, scenario: &str) {
+fn run_counted(kind: ControllerKind, scenario: &str, mode: TimingMode, inject: &[&str]) -> galfenol_daemon::record::RunCounters {
     let config = galfenol_settings::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/default.toml")).unwrap();
-    let instance = format!("noalloc-{}-{}", std::process::id(), kind.name());
+    let instance = format!("noalloc-{}-{}-{mode:?}", std::process::id(), kind.name());
     let names = ServiceNames::new(&instance).unwrap();
     let run_id = config.scenarios.iter().position(|s| s.name == scenario).unwrap() as u32;
 
@@ -63,8 +67,9 @@ fn run_counted(kind: ControllerKind, scenario: &str) {
     let (ready_tx, ready_rx) = std::sync::mpsc::channel();
     let sim = {
         let (config, names, stop) = (config.clone(), names.clone(), Arc::clone(&stop));
+        let inject: Vec<Injection> = inject.iter().map(|s| s.parse().unwrap()).collect();
         std::thread::spawn(move || {
-            let opts = ServeOptions { config, seed: None, noise_free: false, wait: WaitMode::Spin, max_runs: Some(1) };
+            let opts = ServeOptions { config, seed: None, noise_free: false, wait: WaitMode::Spin, max_runs: Some(1), inject };
             serve(&opts, &names, &stop, || ready_tx.send(()).unwrap()).unwrap()
         })
     };
@@ -90,10 +95,16 @@ fn run_counted(kind: ControllerKind, scenario: &str) {
         run_id,
         ticks: scenario.ticks,
         period_ns: 100_000,
-        mode: TimingMode::Lockstep,
+        mode,
         overrun_policy: OverrunPolicy::Skip,
-        start_delay_ns: 0,
-        max_consecutive_misses: 100,
+        start_delay_ns: 1_000_000,
+        max_consecutive_misses: 20,
+        max_consecutive_bad_samples: 10,
+        limits: SampleLimits { max_abs_displacement_m: 100e-6 },
+        watch_io_pid: true,
+        on_recovery: RecoveryPolicy::Resume,
+        recovery_ticks: 100,
+        resume_ramp_ticks: 500,
         sample_timeout_ns: 10_000_000_000,
     };
     let loop_stop = AtomicBool::new(false);
@@ -101,7 +112,9 @@ fn run_counted(kind: ControllerKind, scenario: &str) {
     COUNTING.with(|c| c.set(true));
     let before = ALLOCATIONS.with(Cell::get);
     let heartbeat = std::sync::atomic::AtomicU64::new(0);
-    let (end, counters) = control_loop::run(&mut law, &io, &params, &mut producer, &loop_stop, &heartbeat).unwrap();
+    let (watch, clears) = (IoWatch::default(), std::sync::atomic::AtomicU64::new(0));
+    let shared = LoopShared { stop: &loop_stop, heartbeat: &heartbeat, watch: &watch, clear_requests: &clears };
+    let (end, counters) = control_loop::run(&mut law, &io, &params, &mut producer, &shared).unwrap();
     let allocations = ALLOCATIONS.with(Cell::get) - before;
     COUNTING.with(|c| c.set(false));
 
@@ -117,14 +130,37 @@ fn run_counted(kind: ControllerKind, scenario: &str) {
     let summary = sim.join().unwrap();
     let _ = stop.load(Ordering::Relaxed);
     assert_eq!(summary.periods, scenario.ticks);
+    counters
 }
 
 #[test]
 fn hobdob_loop_allocates_only_per_loan() {
-    run_counted(ControllerKind::HobDob, "1hz");
+    run_counted(ControllerKind::HobDob, "1hz", TimingMode::Lockstep, &[]);
 }
 
 #[test]
 fn pid_loop_allocates_only_per_loan() {
-    run_counted(ControllerKind::Pid, "nonperiodic+disturbance");
+    run_counted(ControllerKind::Pid, "nonperiodic+disturbance", TimingMode::Lockstep, &[]);
+}
+
+#[test]
+fn realtime_faults_and_recoveries_allocate_only_per_loan() {
+    // 10 NaN in a row fault the loop (bad samples), 20 missing ones (I/O lost); each recovers after
+    // 100 good samples and ramps for 500 ticks; single bad samples of every other kind are rejected.
+    let c = run_counted(
+        ControllerKind::HobDob,
+        "1hz",
+        TimingMode::Realtime,
+        &[
+            "nan@2000x10",
+            "drop@6000x25",
+            "duplicate@9000",
+            "time-backwards@10000",
+            "sequence-ahead@11000",
+            "out-of-range@12000",
+            "inf@13000",
+        ],
+    );
+    assert!(c.faults >= 2 && c.recoveries >= 2, "{c:?}");
+    assert!(c.rejected.iter().all(|&n| n >= 1), "every kind of rejection happened: {c:?}");
 }

@@ -37,6 +37,10 @@ struct Args {
     /// Exit after this many runs have ended.
     #[arg(long, value_name = "N")]
     max_runs: Option<u32>,
+    /// Corrupt samples on purpose to try the daemon's fault handling: KIND@SEQ[xCOUNT] with KIND one
+    /// of nan, inf, out-of-range, time-backwards, duplicate, drop, sequence-ahead (repeatable).
+    #[arg(long = "inject", value_name = "KIND@SEQ[xN]")]
+    inject: Vec<galfenol_plant_sim::inject::Injection>,
 }
 
 fn main() -> ExitCode {
@@ -100,7 +104,11 @@ fn run(args: Args) -> anyhow::Result<()> {
             },
         );
     }
-    let opts = ServeOptions { config, seed: args.seed, noise_free: args.noise_free, wait, max_runs: args.max_runs };
+    let opts =
+        ServeOptions { config, seed: args.seed, noise_free: args.noise_free, wait, max_runs: args.max_runs, inject: args.inject.clone() };
+    if !opts.inject.is_empty() {
+        tracing::warn!(injections = ?opts.inject, "fault injection is on: these samples will be corrupted on purpose");
+    }
     let summary = serve(&opts, &names, &stop, || {
         println!("galfenol-plant-sim: ready on instance \"{instance}\" (wait: {wait:?})");
         let _ = std::io::stdout().flush();
@@ -112,6 +120,7 @@ fn run(args: Args) -> anyhow::Result<()> {
         gaps = summary.gaps,
         foreign = summary.foreign,
         safe_state_timeouts = summary.safe_state_timeouts,
+        joins = summary.joins,
         "stopped"
     );
     Ok(())

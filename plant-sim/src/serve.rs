@@ -4,6 +4,7 @@
 //! both processes load). Allocation happens only when a run starts (a new twin) and in iceoryx2's
 //! loan; the loop never does file I/O.
 
+use crate::inject::{self, Injection};
 use galfenol_bus::ports::{BusError, IoServices, node, port_error};
 use galfenol_bus::{Actuation, ActuationFlags, PROTOCOL_VERSION, SampleFlags, SensorSample, ServiceNames};
 use galfenol_rt::clock::monotonic_ns;
@@ -25,6 +26,8 @@ pub struct ServeOptions {
     pub wait: WaitMode,
     /// Exit after this many runs have ended (None: serve until stopped).
     pub max_runs: Option<u32>,
+    /// Samples to corrupt on purpose (`--inject`); empty in normal operation.
+    pub inject: Vec<Injection>,
 }
 
 /// What happened, for the log at exit.
@@ -40,6 +43,8 @@ pub struct ServeSummary {
     pub foreign: u64,
     /// Times the safe state was applied because actuation stopped.
     pub safe_state_timeouts: u64,
+    /// Runs joined mid-way (a restarted simulator picking up a daemon in fault).
+    pub joins: u32,
 }
 
 /// Why the simulator stopped with an error.
@@ -58,6 +63,8 @@ pub enum ServeError {
 struct Run {
     run_id: u32,
     twin: Twin,
+    /// Sequence number of the twin's tick 0 (0, or the tick at which the run was joined).
+    sequence_offset: u64,
     /// The sequence number of the next expected actuation.
     expected: u64,
     last_command_v: f64,
@@ -84,7 +91,8 @@ fn twin_for(opts: &ServeOptions, run_id: u32) -> Result<Twin, ServeError> {
 
 fn sample_of(run: &Run, sample_time_ns: u64) -> SensorSample {
     let m = run.twin.measurement();
-    let mut s = SensorSample::new(run.run_id, m.tick, sample_time_ns, m.displacement_m);
+    let mut s = SensorSample::new(run.run_id, run.sequence_offset + m.tick, sample_time_ns, m.displacement_m);
+    s.io_pid = std::process::id();
     s.current_a = m.current_a;
     s.true_displacement_m = m.true_displacement_m;
     s.flags =
@@ -115,11 +123,17 @@ pub fn serve(opts: &ServeOptions, names: &ServiceNames, stop: &AtomicBool, on_re
     let mut last_activity_ns = monotonic_ns();
     let mut summary = ServeSummary::default();
     let mut run: Option<Run> = None;
+    let period_ns = (opts.config.sample_period_s() * 1e9).round() as u64;
     let publish = |mut sample: SensorSample| -> Result<(), ServeError> {
-        sample.io_published_ns = monotonic_ns();
-        let loan = publisher.loan_uninit().map_err(|e| port_error(&names.sensor(), e))?;
-        loan.write_payload(sample).send().map_err(|e| port_error(&names.sensor(), e))?;
-        notifier.notify().map_err(|e| port_error(&names.sensor_event(), e))?;
+        let copies = if opts.inject.is_empty() { 1 } else { inject::apply(&opts.inject, &mut sample, period_ns) };
+        for _ in 0..copies {
+            sample.io_published_ns = monotonic_ns();
+            let loan = publisher.loan_uninit().map_err(|e| port_error(&names.sensor(), e))?;
+            loan.write_payload(sample).send().map_err(|e| port_error(&names.sensor(), e))?;
+        }
+        if copies > 0 {
+            notifier.notify().map_err(|e| port_error(&names.sensor_event(), e))?;
+        }
         Ok(())
     };
 
@@ -141,6 +155,7 @@ pub fn serve(opts: &ServeOptions, names: &ServiceNames, stop: &AtomicBool, on_re
                 let r = Run {
                     run_id: a.run_id,
                     twin,
+                    sequence_offset: 0,
                     expected: 0,
                     last_command_v: 0.0,
                     last_actuation_ns: None,
@@ -150,6 +165,25 @@ pub fn serve(opts: &ServeOptions, names: &ServiceNames, stop: &AtomicBool, on_re
                 publish(sample_of(&r, a.release_time_ns))?;
                 run = Some(r);
                 continue;
+            }
+            let joinable = a.has(ActuationFlags::SAFE_STATE) && !a.has(ActuationFlags::END_OF_RUN);
+            if joinable && run.as_ref().is_none_or(|r| r.run_id != a.run_id) {
+                // A daemon in fault (we were restarted, or it lost us): join its run at this tick
+                // in the safe state, so that it sees us answer again.
+                let mut twin = twin_for(opts, a.run_id)?;
+                twin.apply_safe_state();
+                run = Some(Run {
+                    run_id: a.run_id,
+                    twin,
+                    sequence_offset: a.sequence,
+                    expected: a.sequence,
+                    last_command_v: 0.0,
+                    last_actuation_ns: None,
+                    safe_state: false,
+                    lockstep: false,
+                });
+                summary.joins += 1;
+                tracing::warn!(run = a.run_id, sequence = a.sequence, "joined a running daemon in the safe state");
             }
             let Some(r) = run.as_mut() else {
                 summary.foreign += 1;
@@ -170,7 +204,6 @@ pub fn serve(opts: &ServeOptions, names: &ServiceNames, stop: &AtomicBool, on_re
                 continue;
             }
             // Zero-order hold over missing actuations: the DAC kept the last command.
-            let period_ns = r.twin.period_ns();
             while r.expected < a.sequence {
                 r.twin.advance(r.last_command_v);
                 r.expected += 1;

@@ -6,5 +6,6 @@
 
 pub mod clock;
 pub mod doctor;
+pub mod process;
 pub mod setup;
 pub mod system;

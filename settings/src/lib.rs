@@ -13,7 +13,7 @@ pub mod validate;
 
 pub use error::{ConfigError, Problem};
 pub use location::KeyPath;
-pub use validate::{Config, DaemonConfig, OverrunPolicy, PlantSimConfig, Scenario, TimingMode, WaitMode};
+pub use validate::{Config, DaemonConfig, OverrunPolicy, PlantSimConfig, RecoveryPolicy, Scenario, TimingMode, WaitMode};
 
 use std::path::Path;
 

@@ -72,9 +72,29 @@ pub struct RawDaemon {
     /// "skip" (skip missed releases, re-phase) or "catch_up" (run missed ticks at once) (default "skip").
     #[serde(default = "default_overrun_policy")]
     pub overrun_policy: String,
-    /// Consecutive ticks without a fresh sample before the run is aborted (default 100).
+    /// Consecutive ticks without a fresh sample before the daemon faults with "I/O lost" (default 20).
     #[serde(default = "default_max_misses")]
     pub max_consecutive_misses: u32,
+    /// Consecutive rejected samples before the daemon faults with "bad samples" (default 10).
+    #[serde(default = "default_max_bad")]
+    pub max_consecutive_bad_samples: u32,
+    /// A measured |displacement| above this, in µm, is rejected (default 100).
+    #[serde(default = "default_max_abs_displacement_um")]
+    pub max_abs_displacement_um: f64,
+    /// Watch the I/O process's PID (from its samples) and fault as soon as it exits (default true).
+    #[serde(default = "yes")]
+    pub watch_io_pid: bool,
+    /// After a fault: "resume" once the I/O is healthy again, or "hold" until `galfenol clear-fault`
+    /// (default "resume").
+    #[serde(default = "default_on_recovery")]
+    pub on_recovery: String,
+    /// Consecutive good samples that make the I/O healthy again (default 100).
+    #[serde(default = "default_recovery_ticks")]
+    pub recovery_ticks: u32,
+    /// After resuming, the command limit ramps from 0 V to the full range over this many ms
+    /// (default 50; 0: no ramp).
+    #[serde(default = "default_resume_ramp_ms")]
+    pub resume_ramp_ms: f64,
     /// Time between start-up and the first release, in ms (default 20).
     #[serde(default = "default_start_delay_ms")]
     pub start_delay_ms: u32,
@@ -349,7 +369,22 @@ fn default_overrun_policy() -> String {
     "skip".into()
 }
 fn default_max_misses() -> u32 {
+    20
+}
+fn default_max_bad() -> u32 {
+    10
+}
+fn default_max_abs_displacement_um() -> f64 {
+    100.0
+}
+fn default_on_recovery() -> String {
+    "resume".into()
+}
+fn default_recovery_ticks() -> u32 {
     100
+}
+fn default_resume_ramp_ms() -> f64 {
+    50.0
 }
 fn default_start_delay_ms() -> u32 {
     20

@@ -48,6 +48,15 @@ pub enum OverrunPolicy {
     CatchUp,
 }
 
+/// What the daemon does when the I/O is healthy again after a fault.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum RecoveryPolicy {
+    /// Re-initialize the observers and resume, the command limit ramping up from 0 V.
+    Resume,
+    /// Stay in fault (safe state) until an operator clears it (`galfenol clear-fault`).
+    Hold,
+}
+
 /// How a process waits for its peer's message.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum WaitMode {
@@ -67,6 +76,12 @@ pub struct DaemonConfig {
     pub require_rt: bool,
     pub overrun_policy: OverrunPolicy,
     pub max_consecutive_misses: u32,
+    pub max_consecutive_bad_samples: u32,
+    pub max_abs_displacement_m: f64,
+    pub watch_io_pid: bool,
+    pub on_recovery: RecoveryPolicy,
+    pub recovery_ticks: u32,
+    pub resume_ramp_ns: u64,
     pub start_delay_ns: u64,
     pub sample_wait: WaitMode,
     pub sample_timeout_ns: u64,
@@ -471,6 +486,26 @@ pub fn validate(raw: &RawConfig) -> Result<Config, Vec<Problem>> {
     if rd.max_consecutive_misses == 0 {
         c.fail(dk.key("max_consecutive_misses"), "must be at least 1");
     }
+    if rd.max_consecutive_bad_samples == 0 {
+        c.fail(dk.key("max_consecutive_bad_samples"), "must be at least 1");
+    }
+    if !(rd.max_abs_displacement_um.is_finite() && rd.max_abs_displacement_um > 0.0) {
+        c.fail(dk.key("max_abs_displacement_um"), format!("must be a positive number of µm, got {}", rd.max_abs_displacement_um));
+    }
+    let on_recovery = match rd.on_recovery.as_str() {
+        "resume" => RecoveryPolicy::Resume,
+        "hold" => RecoveryPolicy::Hold,
+        other => {
+            c.fail(dk.key("on_recovery"), format!("unknown policy \"{other}\"; expected \"resume\" or \"hold\""));
+            RecoveryPolicy::Resume
+        }
+    };
+    if rd.recovery_ticks == 0 {
+        c.fail(dk.key("recovery_ticks"), "must be at least 1");
+    }
+    if !(rd.resume_ramp_ms.is_finite() && (0.0..=60_000.0).contains(&rd.resume_ramp_ms)) {
+        c.fail(dk.key("resume_ramp_ms"), format!("must be 0 to 60000 ms, got {}", rd.resume_ramp_ms));
+    }
     if rd.sample_timeout_ms == 0 {
         c.fail(dk.key("sample_timeout_ms"), "must be at least 1 ms");
     }
@@ -511,6 +546,12 @@ pub fn validate(raw: &RawConfig) -> Result<Config, Vec<Problem>> {
         require_rt: rd.require_rt,
         overrun_policy,
         max_consecutive_misses: rd.max_consecutive_misses,
+        max_consecutive_bad_samples: rd.max_consecutive_bad_samples,
+        max_abs_displacement_m: rd.max_abs_displacement_um * 1e-6,
+        watch_io_pid: rd.watch_io_pid,
+        on_recovery,
+        recovery_ticks: rd.recovery_ticks,
+        resume_ramp_ns: (rd.resume_ramp_ms * 1e6).round() as u64,
         start_delay_ns: rd.start_delay_ms as u64 * 1_000_000,
         sample_wait,
         sample_timeout_ns: rd.sample_timeout_ms as u64 * 1_000_000,
