@@ -181,3 +181,16 @@ pub fn control_service(
         .open_or_create()
         .map_err(|e| BusError::Service { service: names.control().to_string(), reason: e.to_string() })
 }
+
+/// A client's side of [`control_service`]: open only. `Ok(None)` when no daemon created it.
+pub fn control_service_existing(
+    node: &Node<Ipc>,
+    names: &ServiceNames,
+) -> Result<Option<publish_subscribe::PortFactory<Ipc, crate::telemetry::ControlRequest, ()>>, BusError> {
+    use iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenError;
+    match node.service_builder(&names.control()).publish_subscribe::<crate::telemetry::ControlRequest>().open() {
+        Ok(f) => Ok(Some(f)),
+        Err(PublishSubscribeOpenError::DoesNotExist) => Ok(None),
+        Err(e) => Err(BusError::Service { service: names.control().to_string(), reason: e.to_string() }),
+    }
+}

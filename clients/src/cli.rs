@@ -37,6 +37,9 @@ pub enum Command {
     /// Load-test the 2-core layout: galfenold (and cyclictest, same period, priority and CPU)
     /// under idle, CPU, memory/IO and scheduler-storm load; table, .hlog files and a PNG.
     Loadtest(LoadtestArgs),
+    /// Acknowledge a fault that a daemon with `daemon.on_recovery = "hold"` keeps in the safe
+    /// state: it resumes (observers re-initialized, command ramped up) once its I/O is healthy.
+    ClearFault(ClearFaultArgs),
 }
 
 #[derive(Debug, Args)]
@@ -80,6 +83,16 @@ pub struct PlotArgs {
 }
 
 #[derive(Debug, Args)]
+pub struct ClearFaultArgs {
+    /// Instance of the daemon.
+    #[arg(long, value_name = "NAME", default_value = "galfenol")]
+    pub instance: String,
+    /// Wait up to this many seconds for the daemon to leave the fault.
+    #[arg(long, value_name = "S", default_value_t = 3.0)]
+    pub wait_s: f64,
+}
+
+#[derive(Debug, Args)]
 pub struct MonitorArgs {
     /// Instance of the daemon to watch.
     #[arg(long, value_name = "NAME", default_value = "galfenol")]
@@ -109,7 +122,7 @@ pub struct RecordArgs {
     /// Start paused; type `start` / `stop` / `quit` on stdin to control the recording.
     #[arg(long)]
     pub paused: bool,
-    /// Capture only around a trigger: `error-um=X` (|error| above X µm), `overrun` or `clamped`.
+    /// Capture only around a trigger: `error-um=X` (|error| above X µm), `overrun`, `clamped` or `fault`.
     #[arg(long, value_name = "WHAT")]
     pub trigger: Option<String>,
     /// With --trigger: seconds kept before the trigger.

@@ -50,8 +50,15 @@ fn draw(f: &mut ratatui::Frame, view: &View) {
         None => "  — waiting for the daemon".into(),
         _ => String::new(),
     };
+    let style = if view.fault_text().is_empty() {
+        ratatui::style::Style::default()
+    } else {
+        ratatui::style::Style::default().fg(ratatui::style::Color::Red).add_modifier(ratatui::style::Modifier::BOLD)
+    };
     f.render_widget(
-        Paragraph::new(format!("{}{stale}", view.status_line())).block(Block::bordered().title(" galfenol monitor (q quits) ")),
+        Paragraph::new(format!("{}{stale}", view.status_line()))
+            .style(style)
+            .block(Block::bordered().title(" galfenol monitor (q quits) ")),
         top,
     );
     let err = view
@@ -104,8 +111,20 @@ fn draw(f: &mut ratatui::Frame, view: &View) {
     );
     let c = view.last.map(|s| s.counters).unwrap_or_default();
     let text = format!(
-        "ticks {}   on time {}   late {}\noverruns {}   skipped {}\nstale samples {}   clamped {}\ndropped records {}   lost batches {}",
-        c.ticks, c.on_time, c.late, c.overruns, c.skipped, c.stale_samples, c.clamped, c.records_dropped, view.batches_lost
+        "ticks {}   on time {}   late {}\noverruns {}   skipped {}\nstale samples {}   rejected {}   duplicates {}\nfaults {}   fault ticks {}   clamped {}\ndropped records {}   lost batches {}",
+        c.ticks,
+        c.on_time,
+        c.late,
+        c.overruns,
+        c.skipped,
+        c.stale_samples,
+        c.rejected_samples,
+        c.duplicate_samples,
+        c.faults,
+        c.fault_ticks,
+        c.clamped,
+        c.records_dropped,
+        view.batches_lost
     );
     f.render_widget(Paragraph::new(text).block(Block::bordered().title(" counters ")), counts);
 }

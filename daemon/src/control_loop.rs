@@ -298,6 +298,10 @@ fn realtime(
             if let Some(cause) = cause {
                 phase = Phase::Fault { cause, clears: shared.clear_requests.load(Ordering::Acquire) };
                 c.faults += 1;
+                match cause {
+                    FaultCause::IoLost => c.faults_io_lost += 1,
+                    FaultCause::BadSamples => c.faults_bad_samples += 1,
+                }
                 c.first_fault_tick = c.first_fault_tick.min(k);
                 recovery.reset();
                 // A returning I/O process starts its own clock and sequence history.
@@ -416,8 +420,11 @@ fn lockstep(
         };
         if let Some(cause) = detector.observe(input) {
             c.faults += 1;
+            match cause {
+                FaultCause::IoLost => c.faults_io_lost += 1,
+                FaultCause::BadSamples => c.faults_bad_samples += 1,
+            }
             c.first_fault_tick = k;
-            let _ = cause;
             return Ok(RunEnd::Faulted);
         }
         let sample_ns = monotonic_ns();

@@ -120,7 +120,7 @@ impl DaemonIo {
         Ok(take)
     }
 
-    /// Wait until sample (`run_id`, `sequence`) arrives, at most `timeout_ns`: sleeping on the event
+    /// Wait until sample (`run_id`, `sequence`) (or one with a later sequence) arrives, at most `timeout_ns`: sleeping on the event
     /// (lockstep, `WaitMode::Event`), spinning (`WaitMode::Spin`), or, with `poll`, sleeping 50 µs
     /// between looks (the real-time ARM handshake: a SCHED_FIFO thread must not spin on a CPU it
     /// may share with the I/O process). Returns the sample and the samples discarded meanwhile.
@@ -138,10 +138,10 @@ impl DaemonIo {
         loop {
             let take = self.take(run_id, sequence, |q| q < sequence)?;
             discarded += take.discarded();
-            if let Some(s) = take.candidate.filter(|s| s.sequence == sequence) {
+            // The expected sample, or one claiming to be ahead of it (validation rejects that).
+            if let Some(s) = take.candidate {
                 return Ok((s, discarded));
             }
-            discarded += take.candidate.is_some() as u64;
             let now = monotonic_ns();
             if stop.load(Ordering::Relaxed) {
                 return Err(WaitError::Stopped);

@@ -370,8 +370,8 @@ fn print_report(
     }
     if c.faults > 0 {
         println!(
-            "    FAULTS {}: first at tick {}, {} ticks in safe state (0 V), {} recoveries",
-            c.faults, c.first_fault_tick, c.fault_ticks, c.recoveries
+            "    FAULTS {} ({} I/O lost, {} bad samples): first at tick {}, {} ticks in safe state (0 V), {} recoveries",
+            c.faults, c.faults_io_lost, c.faults_bad_samples, c.first_fault_tick, c.fault_ticks, c.recoveries
         );
     }
     let _ = std::io::stdout().flush();
@@ -397,6 +397,8 @@ fn write_runs_csv(path: &std::path::Path, family: &str, kind: ControllerKind, pe
         "rejected_time",
         "rejected_sequence",
         "faults",
+        "faults_io_lost",
+        "faults_bad_samples",
         "fault_ticks",
         "recoveries",
         "first_fault_tick",
@@ -440,6 +442,8 @@ fn write_runs_csv(path: &std::path::Path, family: &str, kind: ControllerKind, pe
             c.rejected[2].to_string(),
             c.rejected[3].to_string(),
             c.faults.to_string(),
+            c.faults_io_lost.to_string(),
+            c.faults_bad_samples.to_string(),
             c.fault_ticks.to_string(),
             c.recoveries.to_string(),
             if c.first_fault_tick == u64::MAX { String::new() } else { c.first_fault_tick.to_string() },

@@ -57,6 +57,9 @@ pub struct RunCounters {
     /// Times the loop entered fault, ticks spent in it (safe state sent, controller idle), and
     /// resumptions after one.
     pub faults: u64,
+    /// Of those: I/O lost, bad samples.
+    pub faults_io_lost: u64,
+    pub faults_bad_samples: u64,
     pub fault_ticks: u64,
     pub recoveries: u64,
     /// The first tick in fault (u64::MAX: none).
@@ -87,6 +90,8 @@ impl Default for RunCounters {
             duplicate_samples: 0,
             rejected: [0; 4],
             faults: 0,
+            faults_io_lost: 0,
+            faults_bad_samples: 0,
             fault_ticks: 0,
             recoveries: 0,
             first_fault_tick: u64::MAX,

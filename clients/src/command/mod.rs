@@ -1,5 +1,6 @@
 //! One module per subcommand; `run` dispatches.
 
+mod clear_fault;
 mod doctor;
 mod experiment;
 mod ipc;
@@ -23,6 +24,7 @@ pub fn run(cli: Cli) -> anyhow::Result<std::process::ExitCode> {
         Command::Record(args) => ok(record::run(args)),
         Command::Plot(args) => ok(plot::run(args)),
         Command::Loadtest(args) => ok(loadtest::run(args)),
+        Command::ClearFault(args) => clear_fault::run(args),
     }
 }
 

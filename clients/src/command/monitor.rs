@@ -110,7 +110,18 @@ impl View {
             if f & StatusFlags::MEMORY_LOCKED != 0 { "locked" } else { "not locked" },
             if f & StatusFlags::PREEMPT_RT != 0 { "PREEMPT_RT" } else { "not PREEMPT_RT" },
             if f & StatusFlags::DEGRADED != 0 { " | DEGRADED" } else { "" }
-        )
+        ) + &self.fault_text()
+    }
+
+    /// " | FAULT: <cause> (safe state 0 V)…", or "" when not in fault.
+    pub fn fault_text(&self) -> String {
+        let Some(s) = &self.last else { return String::new() };
+        if s.flags & StatusFlags::FAULT == 0 {
+            return String::new();
+        }
+        let cause = galfenol_bus::telemetry::FaultCause::from_code(s.fault_cause as u8).map_or("unknown cause", |c| c.name());
+        let hold = if s.flags & StatusFlags::AWAITING_CLEAR != 0 { ", held: run `galfenol clear-fault`" } else { "" };
+        format!(" | FAULT: {cause} (safe state 0 V{hold})")
     }
 
     pub fn stale_for(&self) -> Option<Duration> {
@@ -179,7 +190,7 @@ fn plain(client: &mut Client, view: &mut View, stop: &AtomicBool, lines: Option<
                     format!("error now {now:+.4} µm, max {max:.4} µm, rms {rms:.4} µm ({} s)", view.window_s)
                 });
                 format!(
-                    "{} | {err} | lateness {} | e2e {} | ticks {} late {} overruns {} skipped {} stale {} clamped {} dropped {} | lost batches {}",
+                    "{} | {err} | lateness {} | e2e {} | ticks {} late {} overruns {} skipped {} stale {} rejected {} duplicates {} faults {} fault ticks {} clamped {} dropped {} | lost batches {}",
                     view.status_line(),
                     percentiles(&view.merged(0)),
                     percentiles(&view.merged(2)),
@@ -188,6 +199,10 @@ fn plain(client: &mut Client, view: &mut View, stop: &AtomicBool, lines: Option<
                     c.overruns,
                     c.skipped,
                     c.stale_samples,
+                    c.rejected_samples,
+                    c.duplicate_samples,
+                    c.faults,
+                    c.fault_ticks,
                     c.clamped,
                     c.records_dropped,
                     view.batches_lost

@@ -8,7 +8,7 @@ use crate::cli::RecordArgs;
 use crate::exit::BadInput;
 use crate::telemetry::{Client, decode};
 use anyhow::Context;
-use galfenol_bus::telemetry::{HISTOGRAMS, TraceFlags, TraceSample};
+use galfenol_bus::telemetry::{HISTOGRAMS, TraceFlags, TraceSample, unpack_events};
 use hdrhistogram::serialization::V2DeflateSerializer;
 use hdrhistogram::serialization::interval_log::{IntervalLogWriterBuilder, Tag};
 use std::collections::VecDeque;
@@ -18,7 +18,7 @@ use std::sync::atomic::{AtomicBool, AtomicU8, Ordering};
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 /// The CSV header of a recording.
-pub const RECORD_HEADER: [&str; 16] = [
+pub const RECORD_HEADER: [&str; 18] = [
     "run_id",
     "k",
     "t_s",
@@ -35,6 +35,8 @@ pub const RECORD_HEADER: [&str; 16] = [
     "d_hat_n",
     "h_hat_a",
     "i_hat_a",
+    "rejected",
+    "fault",
 ];
 
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -42,6 +44,7 @@ enum Trigger {
     ErrorAbove { um: f64 },
     Overrun,
     Clamped,
+    Fault,
 }
 
 impl Trigger {
@@ -49,12 +52,13 @@ impl Trigger {
         match s {
             "overrun" => Ok(Self::Overrun),
             "clamped" => Ok(Self::Clamped),
+            "fault" => Ok(Self::Fault),
             _ => s
                 .strip_prefix("error-um=")
                 .and_then(|v| v.parse::<f64>().ok())
                 .filter(|v| v.is_finite() && *v > 0.0)
                 .map(|um| Self::ErrorAbove { um })
-                .ok_or_else(|| BadInput(format!("--trigger: \"{s}\" is not one of error-um=X (X > 0), overrun, clamped"))),
+                .ok_or_else(|| BadInput(format!("--trigger: \"{s}\" is not one of error-um=X (X > 0), overrun, clamped, fault"))),
         }
     }
 
@@ -63,6 +67,7 @@ impl Trigger {
             Self::ErrorAbove { um } => s.error_m.abs() * 1e6 > *um,
             Self::Overrun => s.flags & TraceFlags::OVERRUN != 0,
             Self::Clamped => s.flags & TraceFlags::CLAMPED != 0,
+            Self::Fault => s.flags & TraceFlags::FAULT != 0,
         }
     }
 }
@@ -71,7 +76,8 @@ const PAUSED: u8 = 0;
 const RECORDING: u8 = 1;
 const QUIT: u8 = 2;
 
-fn row(run_id: u32, period_s: f64, s: &TraceSample) -> [String; 16] {
+fn row(run_id: u32, period_s: f64, s: &TraceSample) -> [String; 18] {
+    let (reject, fault) = unpack_events(s.events);
     [
         run_id.to_string(),
         s.sequence.to_string(),
@@ -89,6 +95,8 @@ fn row(run_id: u32, period_s: f64, s: &TraceSample) -> [String; 16] {
         s.disturbance_estimate_n.to_string(),
         s.hysteresis_state_a.to_string(),
         s.current_estimate_a.to_string(),
+        reject.map_or(String::new(), |r| r.name().to_owned()),
+        fault.map_or(String::new(), |f| f.name().to_owned()),
     ]
 }
 
