@@ -31,17 +31,53 @@ pub enum BusError {
     AlreadyRunning { role: &'static str, instance: String, service: String },
 }
 
+/// Environment variable that moves iceoryx2's service and node files away from `/tmp/iceoryx2/`
+/// (an absolute directory path). Every process of a deployment must see the same value.
+pub const IPC_ROOT_ENV: &str = "GALFENOL_IPC_ROOT";
+
+/// The built-in iceoryx2 configuration, with the root directory from [`IPC_ROOT_ENV`] if set.
+pub fn iceoryx_config() -> Result<Config, BusError> {
+    let mut config = Config::default();
+    if let Some(root) = std::env::var_os(IPC_ROOT_ENV) {
+        let bad = |why: &str| BusError::Node { node: "(configuration)".into(), reason: format!("{IPC_ROOT_ENV}={root:?}: {why}") };
+        let text = root.to_str().ok_or_else(|| bad("not UTF-8"))?;
+        if !text.starts_with('/') {
+            return Err(bad("must be an absolute directory path"));
+        }
+        let text = if text.ends_with('/') { text.to_owned() } else { format!("{text}/") };
+        let path = iceoryx2::prelude::Path::new(text.as_bytes()).map_err(|e| bad(&format!("not a valid path ({e:?})")))?;
+        config.global.set_root_path(&path);
+    }
+    Ok(config)
+}
+
+/// Why iceoryx2's root directory may be unusable by this user (for error messages).
+fn root_hint(config: &Config) -> String {
+    use std::os::unix::fs::MetadataExt;
+    let root = config.global.root_path().to_string();
+    // SAFETY: geteuid has no preconditions.
+    let euid = unsafe { libc::geteuid() };
+    match std::fs::metadata(&root) {
+        Ok(m) if euid != 0 && m.uid() != euid => format!(
+            "; {root} belongs to uid {} and this process runs as uid {euid}: remove it (it holds only iceoryx2's bookkeeping), give it to this user, or set {IPC_ROOT_ENV} to a directory of this user's",
+            m.uid()
+        ),
+        _ => String::new(),
+    }
+}
+
 /// Create a node with the built-in iceoryx2 configuration and no iceoryx2 signal handling (the
 /// processes handle SIGINT/SIGTERM themselves).
 pub fn node(name: &str) -> Result<Node<Ipc>, BusError> {
     let err = |reason: String| BusError::Node { node: name.to_owned(), reason };
     let node_name = NodeName::new(name).map_err(|e| err(format!("{e:?}")))?;
+    let config = iceoryx_config()?;
     NodeBuilder::new()
         .name(&node_name)
-        .config(&Config::default())
+        .config(&config)
         .signal_handling_mode(SignalHandlingMode::Disabled)
         .create::<Ipc>()
-        .map_err(|e| err(format!("{e}")))
+        .map_err(|e| err(format!("{e}{}", root_hint(&config))))
 }
 
 /// The I/O services of one instance.

@@ -242,7 +242,10 @@ fn run(args: Args) -> anyhow::Result<ExitCode> {
 
     let period_ns = (config.sample_period_s() * 1e9).round() as u64;
     let mut failed = false;
-    let mut reports = Vec::new();
+    let mut runs_csv = match &args.trace_dir {
+        Some(dir) => Some(RunsCsv::create(&dir.join("runs.csv"), &config.family, kind, period_ns)?),
+        None => None,
+    };
     let total = laws.len();
     let mut pass = 0usize;
     'passes: loop {
@@ -284,8 +287,11 @@ fn run(args: Args) -> anyhow::Result<ExitCode> {
                 mode,
                 rt.degraded(),
             );
-            if !args.forever {
-                reports.push(report);
+            // One row per run as it ends (a service running --forever keeps appending).
+            if let Some(w) = &mut runs_csv
+                && let Err(e) = w.append(&report)
+            {
+                tracing::error!("{e:#}");
             }
             let why = match end {
                 RunEnd::Completed => None,
@@ -313,9 +319,6 @@ fn run(args: Args) -> anyhow::Result<ExitCode> {
     let _ = telemetry.join();
     if let Some(w) = watcher {
         let _ = w.join();
-    }
-    if let Some(dir) = &args.trace_dir {
-        write_runs_csv(&dir.join("runs.csv"), &config.family, kind, period_ns, &reports)?;
     }
     if stop.load(Ordering::Relaxed) {
         tracing::info!("stopped by signal; safe state (0 V) sent");
@@ -377,52 +380,25 @@ fn print_report(
     let _ = std::io::stdout().flush();
 }
 
-fn write_runs_csv(path: &std::path::Path, family: &str, kind: ControllerKind, period_ns: u64, reports: &[RunReport]) -> anyhow::Result<()> {
-    let mut w = csv::Writer::from_path(path).with_context(|| format!("writing {}", path.display()))?;
-    w.write_record([
-        "family",
-        "scenario",
-        "controller",
-        "end",
-        "ticks",
-        "on_time",
-        "late",
-        "overruns",
-        "skipped",
-        "stale_samples",
-        "discarded_samples",
-        "duplicate_samples",
-        "rejected_non_finite",
-        "rejected_out_of_range",
-        "rejected_time",
-        "rejected_sequence",
-        "faults",
-        "faults_io_lost",
-        "faults_bad_samples",
-        "fault_ticks",
-        "recoveries",
-        "first_fault_tick",
-        "clamped",
-        "records_dropped",
-        "records",
-        "first_release_ns",
-        "last_release_ns",
-        "period_ns",
-        "elapsed_ns",
-        "lateness_p50_ns",
-        "lateness_p99_ns",
-        "lateness_p999_ns",
-        "lateness_max_ns",
-        "end_to_end_p50_ns",
-        "end_to_end_p99_ns",
-        "end_to_end_p999_ns",
-        "end_to_end_max_ns",
-        "compute_p50_ns",
-        "compute_p99_ns",
-        "max_error_um",
-        "max_error_true_um",
-    ])?;
-    for r in reports {
+/// `runs.csv`: one row per finished run, flushed as each run ends.
+struct RunsCsv {
+    w: csv::Writer<std::fs::File>,
+    path: PathBuf,
+    family: String,
+    kind: ControllerKind,
+    period_ns: u64,
+}
+
+impl RunsCsv {
+    fn create(path: &std::path::Path, family: &str, kind: ControllerKind, period_ns: u64) -> anyhow::Result<Self> {
+        let mut w = csv::Writer::from_path(path).with_context(|| format!("writing {}", path.display()))?;
+        write_header(&mut w).with_context(|| format!("writing {}", path.display()))?;
+        Ok(Self { w, path: path.to_owned(), family: family.to_owned(), kind, period_ns })
+    }
+
+    fn append(&mut self, r: &RunReport) -> anyhow::Result<()> {
+        let (family, kind, period_ns) = (&self.family, self.kind, self.period_ns);
+        let w = &mut self.w;
         let c = &r.counters;
         w.write_record([
             family.to_owned(),
@@ -467,7 +443,55 @@ fn write_runs_csv(path: &std::path::Path, family: &str, kind: ControllerKind, pe
             r.max_error_um.to_string(),
             r.max_error_true_um.to_string(),
         ])?;
+        w.flush().with_context(|| format!("writing {}", self.path.display()))?;
+        Ok(())
     }
+}
+
+fn write_header(w: &mut csv::Writer<std::fs::File>) -> anyhow::Result<()> {
+    w.write_record([
+        "family",
+        "scenario",
+        "controller",
+        "end",
+        "ticks",
+        "on_time",
+        "late",
+        "overruns",
+        "skipped",
+        "stale_samples",
+        "discarded_samples",
+        "duplicate_samples",
+        "rejected_non_finite",
+        "rejected_out_of_range",
+        "rejected_time",
+        "rejected_sequence",
+        "faults",
+        "faults_io_lost",
+        "faults_bad_samples",
+        "fault_ticks",
+        "recoveries",
+        "first_fault_tick",
+        "clamped",
+        "records_dropped",
+        "records",
+        "first_release_ns",
+        "last_release_ns",
+        "period_ns",
+        "elapsed_ns",
+        "lateness_p50_ns",
+        "lateness_p99_ns",
+        "lateness_p999_ns",
+        "lateness_max_ns",
+        "end_to_end_p50_ns",
+        "end_to_end_p99_ns",
+        "end_to_end_p999_ns",
+        "end_to_end_max_ns",
+        "compute_p50_ns",
+        "compute_p99_ns",
+        "max_error_um",
+        "max_error_true_um",
+    ])?;
     w.flush()?;
     Ok(())
 }

@@ -91,7 +91,24 @@ const CASES: &[(&str, &str, &str, &str, &str)] = &[
         "plant_sim.wait",
         "livelocks",
     ),
-    ("zero misses ceiling", "max_consecutive_misses = 100", "max_consecutive_misses = 0", "daemon.max_consecutive_misses", "at least 1"),
+    ("zero misses ceiling", "max_consecutive_misses = 20", "max_consecutive_misses = 0", "daemon.max_consecutive_misses", "at least 1"),
+    (
+        "zero bad-sample ceiling",
+        "max_consecutive_bad_samples = 10",
+        "max_consecutive_bad_samples = 0",
+        "daemon.max_consecutive_bad_samples",
+        "at least 1",
+    ),
+    (
+        "negative displacement range",
+        "max_abs_displacement_um = 100.0",
+        "max_abs_displacement_um = -5.0",
+        "daemon.max_abs_displacement_um",
+        "positive",
+    ),
+    ("unknown recovery policy", "on_recovery = \"resume\"", "on_recovery = \"retry\"", "daemon.on_recovery", "unknown policy"),
+    ("zero recovery ticks", "recovery_ticks = 100", "recovery_ticks = 0", "daemon.recovery_ticks", "at least 1"),
+    ("ramp too long", "resume_ramp_ms = 50.0", "resume_ramp_ms = 1e9", "daemon.resume_ramp_ms", "0 to 60000"),
 ];
 
 #[test]

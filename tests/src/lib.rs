@@ -156,7 +156,7 @@ pub fn services_of(instance: &str) -> Vec<String> {
     use iceoryx2::prelude::*;
     let prefix = format!("galfenol/{instance}/");
     let mut names = Vec::new();
-    ipc::Service::list(&Config::default(), |s| {
+    ipc::Service::list(&galfenol_bus::ports::iceoryx_config().expect("iceoryx2 configuration"), |s| {
         let name = s.static_details.name().to_string();
         if name.starts_with(&prefix) {
             names.push(name);
