@@ -61,6 +61,11 @@ impl Proc {
         Self { child: Some(child), name: name.to_owned() }
     }
 
+    /// Take charge of an already spawned child.
+    pub fn from_child(name: &str, child: Child) -> Self {
+        Self { child: Some(child), name: name.to_owned() }
+    }
+
     pub fn pid(&self) -> i32 {
         self.child.as_ref().expect("running").id() as i32
     }

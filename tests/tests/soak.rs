@@ -1,0 +1,101 @@
+//! Soak: the real processes in real time, scenarios repeated (`galfenold --forever`) with a
+//! recorder attached, for `GALFENOL_SOAK_S` seconds (default 20; the README's 10-minute soak sets
+//! 600). Every tick of every pass the recorder saw whole is recorded or counted as missing,
+//! resident memory of both processes stays flat, and no fault happens.
+
+use galfenol_tests::{Proc, bin, csv_rows, repo_file, start_plant_sim, unique_instance};
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+fn rss_kib(pid: i32) -> u64 {
+    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).unwrap();
+    let line = status.lines().find(|l| l.starts_with("VmRSS:")).unwrap();
+    line.split_whitespace().nth(1).unwrap().parse().unwrap()
+}
+
+#[test]
+fn soak_realtime_with_a_recorder() {
+    let soak_s: u64 = std::env::var("GALFENOL_SOAK_S").ok().and_then(|v| v.parse().ok()).unwrap_or(20);
+    let config = repo_file("config/default.toml");
+    let instance = unique_instance("soak");
+    let dir = tempfile::tempdir().unwrap();
+    let sim = start_plant_sim(&config, &instance, &[]);
+    let daemon = Proc::spawn(
+        "galfenold --forever",
+        Command::new(bin("galfenold"))
+            .args(["--config", config.to_str().unwrap(), "--instance", &instance, "--scenario", "1hz", "--forever"])
+            .args(["--trace-dir", dir.path().to_str().unwrap()])
+            .stdout(Stdio::null())
+            .stderr(Stdio::null()),
+    );
+    let prefix = dir.path().join("soak");
+    let recorder = Proc::spawn(
+        "galfenol record",
+        Command::new(bin("galfenol"))
+            .args(["record", "--instance", &instance, "--out", prefix.to_str().unwrap(), "--wait-s", "20"])
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped()),
+    );
+    // Memory after the first pass has started (every buffer allocated and locked) …
+    std::thread::sleep(Duration::from_secs(4));
+    let (daemon_start, sim_start) = (rss_kib(daemon.pid()), rss_kib(sim.pid()));
+    let started = Instant::now();
+    let mut peak = (daemon_start, sim_start);
+    while started.elapsed() < Duration::from_secs(soak_s.saturating_sub(4).max(1)) {
+        std::thread::sleep(Duration::from_secs(1));
+        peak = (peak.0.max(rss_kib(daemon.pid())), peak.1.max(rss_kib(sim.pid())));
+    }
+    // … and at the end.
+    let (daemon_end, sim_end) = (rss_kib(daemon.pid()), rss_kib(sim.pid()));
+    recorder.signal(libc::SIGINT);
+    let rec = recorder.wait_with_output(Duration::from_secs(30));
+    daemon.signal(libc::SIGINT);
+    assert!(daemon.wait(Duration::from_secs(30)).success());
+    sim.signal(libc::SIGTERM);
+    assert!(sim.wait(Duration::from_secs(10)).success());
+    let said = String::from_utf8_lossy(&rec.stdout).into_owned();
+    assert!(rec.status.success(), "{said}{}", String::from_utf8_lossy(&rec.stderr));
+
+    // The daemon's own accounting: every pass ran all its ticks, and telemetry got each one.
+    let runs = csv_rows(&dir.path().join("runs.csv"));
+    let completed: Vec<_> = runs.iter().filter(|r| r["end"] == "Completed").collect();
+    let n = |r: &std::collections::HashMap<String, String>, k: &str| r[k].parse::<u64>().unwrap();
+    assert!(completed.len() as u64 >= soak_s / 4, "{} passes in {soak_s} s", completed.len());
+    for r in &completed {
+        assert_eq!(n(r, "ticks"), 30_000);
+        assert_eq!(n(r, "on_time") + n(r, "late") + n(r, "overruns"), 30_000);
+        assert_eq!(n(r, "records") + n(r, "records_dropped"), 30_000, "every tick reached telemetry or was counted dropped");
+        assert_eq!(n(r, "faults"), 0, "no fault in a soak: {r:?}");
+    }
+
+    // The recorder: passes it saw whole (k from 0 to 29 999) are complete, or their gaps were reported.
+    let rows = csv_rows(&prefix.with_extension("csv"));
+    let mut passes: Vec<Vec<u64>> = Vec::new();
+    for r in &rows {
+        let k: u64 = r["k"].parse().unwrap();
+        match passes.last_mut() {
+            Some(p) if p.last().is_some_and(|&last| k > last) => p.push(k),
+            _ => passes.push(vec![k]),
+        }
+    }
+    let whole: Vec<_> = passes.iter().filter(|p| p.first() == Some(&0) && p.last() == Some(&29_999)).collect();
+    assert!(whole.len() >= completed.len().saturating_sub(2), "{} whole passes recorded of {}", whole.len(), completed.len());
+    let missing: u64 = whole.iter().map(|p| 30_000 - p.len() as u64).sum();
+    if missing > 0 {
+        assert!(said.contains("GAPS"), "{missing} ticks missing but the recorder said: {said}");
+    } else {
+        assert!(said.contains("gapless"), "{said}");
+    }
+
+    let growth = (daemon_end as i64 - daemon_start as i64, sim_end as i64 - sim_start as i64);
+    eprintln!(
+        "soak {soak_s} s: {} passes, {} whole passes recorded, {missing} ticks missing; RSS daemon {daemon_start} → {daemon_end} KiB (peak {}), simulator {sim_start} → {sim_end} KiB (peak {})",
+        completed.len(),
+        whole.len(),
+        peak.0,
+        peak.1
+    );
+    // Flat: per-run buffers are freed and re-made each pass; nothing accumulates.
+    assert!(growth.0 <= 1024 && peak.0 <= daemon_start + 4096, "daemon RSS grew: {growth:?}, peak {peak:?}");
+    assert!(growth.1 <= 256, "simulator RSS grew: {growth:?}");
+}
