@@ -57,7 +57,11 @@ unsafe impl GlobalAlloc for Counting {
 #[global_allocator]
 static GLOBAL: Counting = Counting;
 
+/// One at a time: a real-time run beside two spinning lockstep runs would be late all the time.
+static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
 fn run_counted(kind: ControllerKind, scenario: &str, mode: TimingMode, inject: &[&str]) -> galfenol_daemon::record::RunCounters {
+    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let config = galfenol_settings::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/default.toml")).unwrap();
     let instance = format!("noalloc-{}-{}-{mode:?}", std::process::id(), kind.name());
     let names = ServiceNames::new(&instance).unwrap();
@@ -145,8 +149,9 @@ fn pid_loop_allocates_only_per_loan() {
 
 #[test]
 fn realtime_faults_and_recoveries_allocate_only_per_loan() {
-    // 10 NaN in a row fault the loop (bad samples), 20 missing ones (I/O lost); each recovers after
-    // 100 good samples and ramps for 500 ticks; single bad samples of every other kind are rejected.
+    // 40 NaN in a row fault the loop (bad samples: 10 rejected in a row, even if some arrive late),
+    // 25 missing ones (I/O lost: 20 in a row); each recovers after 100 good samples and ramps for
+    // 500 ticks; short bursts of every other kind are rejected (at least one of each on time).
     let c = run_counted(
         ControllerKind::HobDob,
         "1hz",
@@ -161,6 +166,6 @@ fn realtime_faults_and_recoveries_allocate_only_per_loan() {
             "inf@13000",
         ],
     );
-    assert!(c.faults >= 2 && c.recoveries >= 2, "{c:?}");
+    assert!(c.faults_bad_samples >= 1 && c.faults_io_lost >= 1 && c.recoveries >= 2, "{c:?}");
     assert!(c.rejected.iter().all(|&n| n >= 1), "every kind of rejection happened: {c:?}");
 }
