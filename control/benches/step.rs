@@ -60,6 +60,30 @@ fn bench(c: &mut Criterion) {
         });
     }
     group.finish();
+
+    // The Bouc-Wen power |h|^n in a dependent chain (as RK4 stages use it), `powf` against the
+    // tabulated FixedPower, in the same run: the latency that bounds the HOB's step.
+    let mut power = c.benchmark_group("power_chain_of_8");
+    let fixed = galfenol_control::power::FixedPower::new(1.12);
+    power.bench_function("powf", |b| {
+        b.iter(|| {
+            let mut h = black_box(0.731f64);
+            for _ in 0..8 {
+                h = 0.9 * h.abs().powf(1.12) + 0.05;
+            }
+            black_box(h)
+        })
+    });
+    power.bench_function("fixed_power", |b| {
+        b.iter(|| {
+            let mut h = black_box(0.731f64);
+            for _ in 0..8 {
+                h = 0.9 * fixed.of(h) + 0.05;
+            }
+            black_box(h)
+        })
+    });
+    power.finish();
 }
 
 criterion_group!(benches, bench);

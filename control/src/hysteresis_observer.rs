@@ -6,7 +6,8 @@
 //! the denominator floored at `slope_floor_fraction`·K_l). This module owns no clock and never
 //! allocates.
 
-use crate::model::{BoucWenParams, abs_pow, sgn};
+use crate::model::{BoucWenParams, sgn};
+use crate::power::FixedPower;
 
 /// The observer's state: ĥ with the force and current it corresponds to.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
@@ -33,9 +34,11 @@ pub struct HobOutput {
 }
 
 /// Eq. (7)–(9) hysteresis observer.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct HysteresisObserver {
     params: BoucWenParams,
+    /// |h|^n for this n (the dominant cost: one per RK4 stage, each depending on the last).
+    power: FixedPower,
     substeps: u32,
     slope_floor_n_per_a: f64,
     state: HobState,
@@ -47,13 +50,13 @@ pub struct HysteresisObserver {
 /// s = sgn(Δq·h) re-evaluated at every stage. `h0_pow_n` is |h0|^n, known from the previous step,
 /// so the first stage costs no `powf`.
 #[inline]
-fn rk4_branching(h0: f64, h0_pow_n: f64, n: f64, delta_q: f64, substeps: u32, g: impl Fn(f64, f64) -> f64) -> f64 {
+fn rk4_branching(h0: f64, h0_pow_n: f64, power: &FixedPower, delta_q: f64, substeps: u32, g: impl Fn(f64, f64) -> f64) -> f64 {
     if delta_q == 0.0 {
         return h0;
     }
     let step = delta_q / substeps as f64;
     let slope = |h: f64, h_pow_n: f64| g(h_pow_n, sgn(delta_q * h));
-    let at = |h: f64| slope(h, abs_pow(h, n));
+    let at = |h: f64| slope(h, power.of(h));
     let mut h = h0;
     for sub in 0..substeps {
         let k1 = if sub == 0 { slope(h, h0_pow_n) } else { at(h) };
@@ -71,6 +74,7 @@ impl HysteresisObserver {
     pub fn new(params: BoucWenParams, substeps: u32, slope_floor_fraction: f64) -> Self {
         Self {
             params,
+            power: FixedPower::new(params.n),
             substeps: substeps.max(1),
             slope_floor_n_per_a: slope_floor_fraction * params.k_l_n_per_a,
             state: HobState::default(),
@@ -101,12 +105,13 @@ impl HysteresisObserver {
     #[inline]
     pub fn invert(&self, force_n: f64, force_rate_n_per_s: f64) -> HobOutput {
         let p = &self.params;
-        let h_a = rk4_branching(self.state.h_a, self.state_h_pow_n, p.n, force_n - self.state.force_n, self.substeps, |h_pow_n, s| {
-            let f = p.shape_from_power(h_pow_n, s);
-            f / self.force_slope(f)
-        });
+        let h_a =
+            rk4_branching(self.state.h_a, self.state_h_pow_n, &self.power, force_n - self.state.force_n, self.substeps, |h_pow_n, s| {
+                let f = p.shape_from_power(h_pow_n, s);
+                f / self.force_slope(f)
+            });
         let current_a = (force_n - p.k_h_n_per_a * h_a) / p.k_l_n_per_a;
-        let h_pow_n = abs_pow(h_a, p.n);
+        let h_pow_n = self.power.of(h_a);
         let shape = p.shape_from_power(h_pow_n, sgn(force_rate_n_per_s * h_a));
         let current_rate_a_per_s = force_rate_n_per_s / self.force_slope(shape);
         HobOutput { h_a, current_a, current_rate_a_per_s, h_pow_n }
@@ -117,16 +122,21 @@ impl HysteresisObserver {
     #[inline]
     pub fn advance_by_current(&self, current_a: f64) -> HobState {
         let p = &self.params;
-        let h_a = rk4_branching(self.state.h_a, self.state_h_pow_n, p.n, current_a - self.state.current_a, self.substeps, |h_pow_n, s| {
-            p.shape_from_power(h_pow_n, s)
-        });
+        let h_a = rk4_branching(
+            self.state.h_a,
+            self.state_h_pow_n,
+            &self.power,
+            current_a - self.state.current_a,
+            self.substeps,
+            |h_pow_n, s| p.shape_from_power(h_pow_n, s),
+        );
         HobState { h_a, force_n: p.force_n(current_a, h_a), current_a }
     }
 
     /// Make `state` the observer's state.
     #[inline]
     pub fn commit(&mut self, state: HobState) {
-        self.state_h_pow_n = abs_pow(state.h_a, self.params.n);
+        self.state_h_pow_n = self.power.of(state.h_a);
         self.state = state;
     }
 
@@ -151,7 +161,8 @@ mod tests {
         currents
             .iter()
             .map(|&i| {
-                h = rk4_branching(h, abs_pow(h, p.n), p.n, i - prev, 64, |h_pow_n, s| p.shape_from_power(h_pow_n, s));
+                let power = FixedPower::new(p.n);
+                h = rk4_branching(h, power.of(h), &power, i - prev, 64, |h_pow_n, s| p.shape_from_power(h_pow_n, s));
                 prev = i;
                 (p.force_n(i, h), h)
             })

@@ -11,7 +11,7 @@ use crate::hysteresis_observer::{HobState, HysteresisObserver};
 use crate::model::NominalModel;
 use crate::pid::Pid;
 pub use crate::pid::PidParams;
-use crate::reference::{Lead, Reference};
+use crate::reference::{Lead, Reference, TickPhases};
 use crate::tustin::TustinError;
 
 /// Which controller runs (DESIGN §4.8).
@@ -119,6 +119,8 @@ pub struct ControlLaw {
     reference: Reference,
     /// The half-sample preview of the feedforward (DESIGN §4.2).
     preview: Lead,
+    /// The reference's phases at t_k + T/2, advanced tick by tick.
+    phases: TickPhases,
     dob: Option<DisturbanceObserver>,
     hob: HysteresisObserver,
     pid: Pid,
@@ -144,6 +146,7 @@ impl ControlLaw {
         let tau = params.model.amplifier.time_constant_s;
         Ok(Self {
             preview: reference.lead(0.5 * t),
+            phases: TickPhases::new(&reference, t, 0.5 * t),
             reference,
             dob,
             hob: HysteresisObserver::new(params.model.hysteresis, params.hob_substeps, params.slope_floor_fraction),
@@ -173,6 +176,7 @@ impl ControlLaw {
         self.pid.reset();
         self.current_deviation_a = 0.0;
         self.ceiling_v = self.params.command_limit_v;
+        self.phases.reset();
     }
 
     /// Lower the clamp's bound to `ceiling_v` (within 0..=`command_limit_v`): a bumpless resume
@@ -191,9 +195,11 @@ impl ControlLaw {
     /// x_d(t_k), and the feedforward G_s⁻¹ at the half-sample preview t_k + T/2 (DESIGN §4.2):
     /// (x_d, F_ff, dF_ff/dt).
     #[inline]
-    fn reference_and_feedforward(&self, t_s: f64) -> (f64, f64, f64) {
+    fn reference_and_feedforward(&mut self, tick: u64) -> (f64, f64, f64) {
         let m = &self.params.model.mechanics;
-        let (now, r) = self.reference.value_and_lead_derivatives(t_s, &self.preview);
+        let t_s = tick as f64 * self.params.sample_period_s;
+        let phases = self.phases.at(&self.reference, tick);
+        let (now, r) = self.reference.value_and_lead_derivatives_from(t_s, &self.preview, phases);
         (now, (r.ddx + m.a1 * r.dx + m.a0 * r.x) / m.b0, (r.dddx + m.a1 * r.ddx + m.a0 * r.dx) / m.b0)
     }
 
@@ -210,8 +216,8 @@ impl ControlLaw {
         let t_s = tick as f64 * self.params.sample_period_s;
         match self.params.kind {
             ControllerKind::Pid => self.step_pid(t_s, measured_m),
-            ControllerKind::NoComp => self.step_nocomp(t_s, measured_m),
-            ControllerKind::Hob | ControllerKind::HobDob => self.step_observers(t_s, measured_m),
+            ControllerKind::NoComp => self.step_nocomp(tick, measured_m),
+            ControllerKind::Hob | ControllerKind::HobDob => self.step_observers(tick, measured_m),
         }
     }
 
@@ -235,8 +241,8 @@ impl ControlLaw {
 
     /// `nocomp`: G_s⁻¹, then the linear force law and G_p⁻¹, K_h ignored.
     #[inline]
-    fn step_nocomp(&mut self, t_s: f64, measured_m: f64) -> StepOutput {
-        let (reference_m, force, force_rate) = self.reference_and_feedforward(t_s);
+    fn step_nocomp(&mut self, tick: u64, measured_m: f64) -> StepOutput {
+        let (reference_m, force, force_rate) = self.reference_and_feedforward(tick);
         let (amp, bw) = (self.params.model.amplifier, self.params.model.hysteresis);
         let current = force / bw.k_l_n_per_a;
         let current_rate = force_rate / bw.k_l_n_per_a;
@@ -256,8 +262,8 @@ impl ControlLaw {
 
     /// `hob` and `hobdob`: DESIGN §4.2–4.7.
     #[inline]
-    fn step_observers(&mut self, t_s: f64, measured_m: f64) -> StepOutput {
-        let (reference_m, ff, ff_rate) = self.reference_and_feedforward(t_s);
+    fn step_observers(&mut self, tick: u64, measured_m: f64) -> StepOutput {
+        let (reference_m, ff, ff_rate) = self.reference_and_feedforward(tick);
         let error_m = reference_m - measured_m;
         let amp = self.params.model.amplifier;
         let dist = match &self.dob {

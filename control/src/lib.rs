@@ -12,6 +12,7 @@ pub mod hysteresis_observer;
 pub mod law;
 pub mod model;
 pub mod pid;
+pub mod power;
 pub mod reference;
 pub mod tustin;
 

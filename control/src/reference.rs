@@ -110,9 +110,13 @@ impl Reference {
         s * g
     }
 
+    #[inline]
     fn fade_factors(&self, t_s: f64) -> [f64; 4] {
         if self.fade_in_s == 0.0 {
             return if t_s >= 0.0 { [1.0, 0.0, 0.0, 0.0] } else { [0.0; 4] };
+        }
+        if t_s >= self.fade_in_s {
+            return [1.0, 0.0, 0.0, 0.0];
         }
         let inv = 1.0 / self.fade_in_s;
         let d = fade(t_s * inv);
@@ -123,13 +127,24 @@ impl Reference {
     /// (the value by the angle-difference identity, with cos/sin(ω·lead) from `lead`).
     pub fn value_and_lead_derivatives(&self, t_s: f64, lead: &Lead) -> (f64, ReferenceDerivatives) {
         let t_lead = t_s + lead.lead_s;
+        let mut phases = [(0.0, 0.0); MAX_SINES];
+        for (p, c) in phases.iter_mut().zip(self.sines()) {
+            *p = (2.0 * PI * c.frequency_hz * t_lead + c.phase_rad).sin_cos();
+        }
+        self.value_and_lead_derivatives_from(t_s, lead, &phases)
+    }
+
+    /// [`Self::value_and_lead_derivatives`] with (sin, cos) of every component's phase at
+    /// `t_s + lead_s` already known (from [`TickPhases`]).
+    #[inline]
+    pub fn value_and_lead_derivatives_from(&self, t_s: f64, lead: &Lead, phases: &[(f64, f64); MAX_SINES]) -> (f64, ReferenceDerivatives) {
+        let t_lead = t_s + lead.lead_s;
         let s = self.fade_factors(t_lead);
         let fade_now = self.fade_factors(t_s)[0];
         let mut g = [0.0; 4];
         let mut now = 0.0;
-        for (c, &(cos_lead, sin_lead)) in self.sines().iter().zip(&lead.rotations) {
+        for ((c, &(cos_lead, sin_lead)), &(sin, cos)) in self.sines().iter().zip(&lead.rotations).zip(phases) {
             let w = 2.0 * PI * c.frequency_hz;
-            let (sin, cos) = (w * t_lead + c.phase_rad).sin_cos();
             let a = c.amplitude;
             now += a * (sin * cos_lead - cos * sin_lead);
             g[0] += a * sin;
@@ -173,6 +188,58 @@ impl Reference {
             g[3] -= a * w * w * w * cos;
         }
         Self::leibniz(s, g)
+    }
+}
+
+/// (sin, cos) of every component's phase ω·(k·T + lead) + φ for consecutive ticks k, advanced by
+/// one exact rotation by ω·T per tick instead of a `sin_cos` per component, and re-anchored with
+/// `sin_cos` every [`TickPhases::RESYNC`] ticks and on any tick that does not follow the last one
+/// (so rounding drift stays below ~1e-14 and any tick can be asked for).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TickPhases {
+    period_s: f64,
+    lead_s: f64,
+    /// (cos ω·T, sin ω·T).
+    step: [(f64, f64); MAX_SINES],
+    phases: [(f64, f64); MAX_SINES],
+    next_tick: Option<u64>,
+}
+
+impl TickPhases {
+    /// Ticks between exact re-anchorings.
+    pub const RESYNC: u64 = 256;
+
+    pub fn new(reference: &Reference, period_s: f64, lead_s: f64) -> Self {
+        let mut step = [(1.0, 0.0); MAX_SINES];
+        for (r, c) in step.iter_mut().zip(reference.sines()) {
+            let (sin, cos) = (2.0 * PI * c.frequency_hz * period_s).sin_cos();
+            *r = (cos, sin);
+        }
+        Self { period_s, lead_s, step, phases: [(0.0, 1.0); MAX_SINES], next_tick: None }
+    }
+
+    /// Forget the last tick (the next call re-anchors).
+    pub fn reset(&mut self) {
+        self.next_tick = None;
+    }
+
+    /// The phases at tick `tick`.
+    #[inline]
+    pub fn at(&mut self, reference: &Reference, tick: u64) -> &[(f64, f64); MAX_SINES] {
+        let n = reference.sines().len();
+        if self.next_tick == Some(tick) && !tick.is_multiple_of(Self::RESYNC) {
+            for (p, &(cos_d, sin_d)) in self.phases[..n].iter_mut().zip(&self.step) {
+                let (sin, cos) = *p;
+                *p = (sin.mul_add(cos_d, cos * sin_d), cos.mul_add(cos_d, -(sin * sin_d)));
+            }
+        } else {
+            let t = tick as f64 * self.period_s + self.lead_s;
+            for (p, c) in self.phases[..n].iter_mut().zip(reference.sines()) {
+                *p = (2.0 * PI * c.frequency_hz * t + c.phase_rad).sin_cos();
+            }
+        }
+        self.next_tick = tick.checked_add(1);
+        &self.phases
     }
 }
 
@@ -243,6 +310,30 @@ mod tests {
             prop_assert!(((p.dx - m.dx) / (2.0 * h) - d.ddx).abs() < 1e-5 * scales[1]);
             prop_assert!(((p.ddx - m.ddx) / (2.0 * h) - d.dddx).abs() < 1e-5 * scales[2]);
         }
+    }
+
+    #[test]
+    fn tick_phases_track_direct_evaluation() {
+        let r = nonperiodic();
+        let (period, lead) = (1e-4, 0.5e-4);
+        let mut phases = TickPhases::new(&r, period, lead);
+        let mut worst: f64 = 0.0;
+        // Consecutive ticks (rotation), a jump (re-anchor) and consecutive ticks again.
+        for tick in (0..40_000u64).chain(123_456..130_000) {
+            let got = *phases.at(&r, tick);
+            let t = tick as f64 * period + lead;
+            for (c, &(sin, cos)) in r.sines().iter().zip(&got) {
+                let (s2, c2) = (2.0 * PI * c.frequency_hz * t + c.phase_rad).sin_cos();
+                worst = worst.max((sin - s2).abs()).max((cos - c2).abs());
+            }
+        }
+        // At t = 13 s the 89 Hz phase is ~7300 rad: the direct argument ω·t + φ itself carries
+        // ~7300·ε ≈ 1.6e-12 of rounding, so that is the scale of agreement.
+        assert!(worst < 5e-12, "worst phase error {worst}");
+        let (t_s, lead_r) = (0.3, r.lead(lead));
+        let a = r.value_and_lead_derivatives(t_s, &lead_r);
+        let b = r.value_and_lead_derivatives_from(t_s, &lead_r, phases.at(&r, 3000));
+        assert!((a.0 - b.0).abs() < 1e-18 && (a.1.dddx - b.1.dddx).abs() < 1e-9 * a.1.dddx.abs().max(1.0));
     }
 
     #[test]

@@ -10,6 +10,7 @@
 //! This module never reads a clock or does I/O, and `advance()` never allocates.
 
 use galfenol_control::model::{AmplifierParams, BoucWenParams, MechanicsParams, NominalModel, sgn};
+use galfenol_control::power::FixedPower;
 use galfenol_control::reference::{MAX_SINES, Reference};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -116,6 +117,8 @@ pub struct Twin {
     stage_rotations: Vec<[(f64, f64); MAX_SINES]>,
     /// d_u at those stage times for the period being integrated (filled by `advance`, no allocation).
     stage_disturbance_v: Vec<f64>,
+    /// |h|^n of the true hysteresis (one per RK4 stage, the twin's dominant cost).
+    power: FixedPower,
 }
 
 fn check(name: &'static str, value: f64, ok: bool, reason: &'static str) -> Result<(), TwinError> {
@@ -183,6 +186,7 @@ impl Twin {
             normal,
             segments,
             mode_omega_rad_s,
+            power: FixedPower::new(p.hysteresis.n),
             p,
         };
         twin.draw_noise();
@@ -243,7 +247,7 @@ impl Twin {
     fn mechanics_derivative(&self, s: &State, current_rate: f64) -> State {
         let p = &self.p;
         let bw = &p.hysteresis;
-        let h_rate = bw.shape(s[H], sgn(current_rate * s[H])) * current_rate;
+        let h_rate = bw.shape_from_power(self.power.of(s[H]), sgn(current_rate * s[H])) * current_rate;
         let force = bw.force_n(s[I], s[H]);
         let m = &p.mechanics;
         let mut d = [current_rate, h_rate, s[V], m.b0 * force - m.a1 * s[V] - m.a0 * s[X], 0.0, 0.0];
@@ -277,7 +281,7 @@ impl Twin {
         let di = target - s[I];
         if di != 0.0 {
             let step = di / 8.0;
-            let g = |h: f64| p.hysteresis.shape(h, sgn(di * h));
+            let g = |h: f64| p.hysteresis.shape_from_power(self.power.of(h), sgn(di * h));
             for _ in 0..8 {
                 let h = s[H];
                 let k1 = g(h);
