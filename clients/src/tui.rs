@@ -110,21 +110,11 @@ fn draw(f: &mut ratatui::Frame, view: &View) {
         lat,
     );
     let c = view.last.map(|s| s.counters).unwrap_or_default();
-    let text = format!(
-        "ticks {}   on time {}   late {}\noverruns {}   skipped {}\nstale samples {}   rejected {}   duplicates {}\nfaults {}   fault ticks {}   clamped {}\ndropped records {}   lost batches {}",
-        c.ticks,
-        c.on_time,
-        c.late,
-        c.overruns,
-        c.skipped,
-        c.stale_samples,
-        c.rejected_samples,
-        c.duplicate_samples,
-        c.faults,
-        c.fault_ticks,
-        c.clamped,
-        c.records_dropped,
-        view.batches_lost
-    );
+    let fields = crate::command::monitor::counter_fields(&c, view.batches_lost);
+    let text = fields
+        .chunks(3)
+        .map(|row| row.iter().map(|(label, v)| format!("{label} {v}")).collect::<Vec<_>>().join("   "))
+        .collect::<Vec<_>>()
+        .join("\n");
     f.render_widget(Paragraph::new(text).block(Block::bordered().title(" counters ")), counts);
 }

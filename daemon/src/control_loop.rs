@@ -5,7 +5,7 @@
 //! fixed-size record to the telemetry queue. This module must never allocate (beyond iceoryx2's
 //! one allocation per loan), block on a client, take a lock or do I/O other than its bus ports.
 
-use crate::io::{DaemonIo, Take, WaitError};
+use crate::io::{Accept, DaemonIo, Take, WaitError};
 use crate::io_watch::IoWatch;
 use crate::record::{Record, RunCounters, RunEnd, TickFlags, TickRecord};
 use crate::sample_check::{FaultDetector, Input, Recovery, SampleCheck, SampleLimits};
@@ -112,7 +112,7 @@ pub fn run(
     let lockstep_flag = if lossless { ActuationFlags::LOCKSTEP } else { 0 };
     io.send(Actuation::new(run_id, 0, 0, 0.0, ActuationFlags::ARM | ActuationFlags::SAFE_STATE | lockstep_flag))?;
     c.loans += 1;
-    let end = match io.wait_for(run_id, 0, params.sample_timeout_ns, params.mode == TimingMode::Realtime, stop) {
+    let end = match io.wait_for(run_id, 0, Accept::Exactly, params.sample_timeout_ns, params.mode == TimingMode::Realtime, stop) {
         Err(WaitError::Bus(e)) => return Err(e.into()),
         Err(WaitError::Timeout { .. }) => RunEnd::IoTimeout,
         Err(WaitError::Stopped) => RunEnd::Interrupted,
@@ -398,7 +398,7 @@ fn lockstep(
         let wake_ns = monotonic_ns();
         let sample = match next.take() {
             Some(s) => s,
-            None => match io.wait_for(p.run_id, k, p.sample_timeout_ns, false, stop) {
+            None => match io.wait_for(p.run_id, k, Accept::OrAhead, p.sample_timeout_ns, false, stop) {
                 Ok((s, discarded)) => {
                     c.discarded_samples += discarded;
                     s

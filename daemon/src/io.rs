@@ -48,6 +48,15 @@ impl Take {
     }
 }
 
+/// Which sample ends a wait.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Accept {
+    /// Only the expected sequence (the ARM handshake: sample 0 of a new pass).
+    Exactly,
+    /// The expected sequence or one claiming to be ahead of it (lockstep ticks).
+    OrAhead,
+}
+
 /// Why waiting for a sample failed.
 #[derive(Debug, thiserror::Error)]
 pub enum WaitError {
@@ -120,15 +129,17 @@ impl DaemonIo {
         Ok(take)
     }
 
-    /// Wait until sample (`run_id`, `sequence`) (or one with a later sequence) arrives, at most `timeout_ns`: sleeping on the event
-    /// (lockstep, `WaitMode::Event`), spinning (`WaitMode::Spin`), or, with `poll`, sleeping 50 µs
-    /// between looks (the real-time ARM handshake: a SCHED_FIFO thread must not spin on a CPU it
-    /// may share with the I/O process). Returns the sample and the samples discarded meanwhile.
+    /// Wait until sample (`run_id`, `sequence`) arrives (with `Accept::OrAhead`, or one claiming
+    /// a later sequence, which validation then rejects), at most `timeout_ns`: sleeping on the
+    /// event (lockstep, `WaitMode::Event`), spinning (`WaitMode::Spin`), or, with `poll`, sleeping
+    /// 50 µs between looks (the real-time ARM handshake: a SCHED_FIFO thread must not spin on a CPU
+    /// it may share with the I/O process). Returns the sample and the samples discarded meanwhile.
     #[inline]
     pub fn wait_for(
         &self,
         run_id: u32,
         sequence: u64,
+        accept: Accept,
         timeout_ns: u64,
         poll: bool,
         stop: &AtomicBool,
@@ -138,9 +149,11 @@ impl DaemonIo {
         loop {
             let take = self.take(run_id, sequence, |q| q < sequence)?;
             discarded += take.discarded();
-            // The expected sample, or one claiming to be ahead of it (validation rejects that).
-            if let Some(s) = take.candidate {
-                return Ok((s, discarded));
+            match take.candidate {
+                Some(s) if s.sequence == sequence || accept == Accept::OrAhead => return Ok((s, discarded)),
+                // The ARM handshake: a later sequence of this run is a previous pass's leftover.
+                Some(_) => discarded += 1,
+                None => {}
             }
             let now = monotonic_ns();
             if stop.load(Ordering::Relaxed) {

@@ -349,6 +349,54 @@ impl Live {
     }
 }
 
+/// Logs each fault as it begins and ends, with what led to it (the loop itself cannot log).
+#[derive(Debug, Default)]
+struct FaultLog {
+    last_good_tick: Option<u64>,
+    /// Max wake lateness since the last good sample, ns.
+    lateness_since_good_ns: u64,
+    /// (cause, first tick) of the fault in progress.
+    current: Option<(galfenol_bus::telemetry::FaultCause, u64)>,
+}
+
+impl FaultLog {
+    fn tick(&mut self, t: &TickRecord, scenario: &str, period_ns: u64) {
+        let (reject, fault) = unpack_events(t.events);
+        match (self.current, fault) {
+            (None, Some(cause)) => {
+                // The loop itself woke more than T/2 late while the samples were missing: its CPU
+                // was taken away (a machine or hypervisor stall), and an I/O process sharing or
+                // waiting for it could not run either.
+                let loop_cpu_starved = self.lateness_since_good_ns > period_ns / 2;
+                tracing::warn!(
+                    scenario,
+                    tick = t.sequence,
+                    last_good_sample_tick = self.last_good_tick,
+                    max_wake_lateness_since_us = self.lateness_since_good_ns / 1000,
+                    loop_cpu_starved,
+                    reject = reject.map(|r| r.name()),
+                    "FAULT: {}; safe state (0 V) every tick{}",
+                    cause.name(),
+                    if loop_cpu_starved { " (the loop's own CPU was starved meanwhile: a machine stall)" } else { "" }
+                );
+                self.current = Some((cause, t.sequence));
+            }
+            (Some((cause, since)), None) => {
+                tracing::warn!(scenario, tick = t.sequence, ticks_in_fault = t.sequence - since, "fault ({}) over: resuming", cause.name());
+                self.current = None;
+            }
+            _ => {}
+        }
+        let lateness = t.wake_ns.saturating_sub(t.release_ns);
+        if t.flags & (TickFlags::STALE_SAMPLE | TickFlags::REJECTED_SAMPLE) == 0 {
+            self.last_good_tick = Some(t.sequence);
+            self.lateness_since_good_ns = lateness;
+        } else {
+            self.lateness_since_good_ns = self.lateness_since_good_ns.max(lateness);
+        }
+    }
+}
+
 /// Pass operator requests on to the loop (through an atomic).
 fn take_requests(bus: &Bus, rt: &RtShared) {
     loop {
@@ -382,6 +430,7 @@ pub fn run(setup: TelemetrySetup, mut queue: rtrb::Consumer<Record>, done: Arc<A
     });
     let mut live = Live::new();
     let mut current: Option<Current> = None;
+    let mut fault_log = FaultLog::default();
     loop {
         if let Some(bus) = &bus {
             take_requests(bus, &setup.rt);
@@ -418,6 +467,7 @@ pub fn run(setup: TelemetrySetup, mut queue: rtrb::Consumer<Record>, done: Arc<A
                 live.counters = Counters::default();
                 live.next_sequence = 0;
                 live.fault_cause = 0;
+                fault_log = FaultLog::default();
                 live.period_ns = period_ns as u32;
                 current = Some(Current {
                     run_id,
@@ -430,6 +480,10 @@ pub fn run(setup: TelemetrySetup, mut queue: rtrb::Consumer<Record>, done: Arc<A
                 });
             }
             Record::Tick(t) => {
+                if setup.realtime {
+                    let scenario = setup.scenarios.get(live.run_id as usize).map_or("?", |(n, _)| n.as_str());
+                    fault_log.tick(&t, scenario, u64::from(live.period_ns));
+                }
                 if bus.is_some() {
                     live.tick(&t, setup.realtime);
                     if live.batch.count as usize == TRACE_BATCH

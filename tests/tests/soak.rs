@@ -1,11 +1,23 @@
 //! Soak: the real processes in real time, scenarios repeated (`galfenold --forever`) with a
 //! recorder attached, for `GALFENOL_SOAK_S` seconds (default 20; the README's 10-minute soak sets
 //! 600). Every tick of every pass the recorder saw whole is recorded or counted as missing,
-//! resident memory of both processes stays flat, and no fault happens.
+//! resident memory of both processes stays flat, and no fault is unexplained: each fault the
+//! daemon logs must come with its own CPU starved at the same time (a machine stall: on this VM
+//! the hypervisor steals the CPU for milliseconds now and then; the steal time is printed).
 
 use galfenol_tests::{Proc, bin, csv_rows, repo_file, start_plant_sim, unique_instance};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
+
+/// Ticks (10 ms) of steal time of every CPU so far (/proc/stat, 8th value of each `cpuN` line).
+fn steal_ticks() -> u64 {
+    std::fs::read_to_string("/proc/stat")
+        .unwrap()
+        .lines()
+        .filter(|l| l.starts_with("cpu") && !l.starts_with("cpu "))
+        .filter_map(|l| l.split_whitespace().nth(8).and_then(|v| v.parse::<u64>().ok()))
+        .sum()
+}
 
 fn rss_kib(pid: i32) -> u64 {
     let status = std::fs::read_to_string(format!("/proc/{pid}/status")).unwrap();
@@ -19,14 +31,16 @@ fn soak_realtime_with_a_recorder() {
     let config = repo_file("config/default.toml");
     let instance = unique_instance("soak");
     let dir = tempfile::tempdir().unwrap();
+    let steal_before = steal_ticks();
     let sim = start_plant_sim(&config, &instance, &[]);
+    let log = dir.path().join("galfenold.log");
     let daemon = Proc::spawn(
         "galfenold --forever",
         Command::new(bin("galfenold"))
             .args(["--config", config.to_str().unwrap(), "--instance", &instance, "--scenario", "1hz", "--forever"])
             .args(["--trace-dir", dir.path().to_str().unwrap()])
             .stdout(Stdio::null())
-            .stderr(Stdio::null()),
+            .stderr(std::fs::File::create(&log).unwrap()),
     );
     let prefix = dir.path().join("soak");
     let recorder = Proc::spawn(
@@ -65,8 +79,17 @@ fn soak_realtime_with_a_recorder() {
         assert_eq!(n(r, "ticks"), 30_000);
         assert_eq!(n(r, "on_time") + n(r, "late") + n(r, "overruns"), 30_000);
         assert_eq!(n(r, "records") + n(r, "records_dropped"), 30_000, "every tick reached telemetry or was counted dropped");
-        assert_eq!(n(r, "faults"), 0, "no fault in a soak: {r:?}");
+        assert_eq!(n(r, "faults_bad_samples"), 0, "the simulator never sends bad samples: {r:?}");
     }
+    // Every fault is logged, and each must be explained by a stall of the loop's own CPU.
+    let logged = std::fs::read_to_string(&log).unwrap();
+    let fault_lines: Vec<&str> = logged.lines().filter(|l| l.contains("FAULT:")).collect();
+    let faults: u64 = runs.iter().map(|r| n(r, "faults")).sum();
+    assert_eq!(fault_lines.len() as u64, faults, "every fault is logged: {fault_lines:?}");
+    for line in &fault_lines {
+        assert!(line.contains("loop_cpu_starved=true"), "an unexplained fault: {line}");
+    }
+    let steal_s = (steal_ticks() - steal_before) as f64 / 100.0;
 
     // The recorder: passes it saw whole (k from 0 to 29 999) are complete, or their gaps were reported.
     let rows = csv_rows(&prefix.with_extension("csv"));
@@ -89,12 +112,15 @@ fn soak_realtime_with_a_recorder() {
 
     let growth = (daemon_end as i64 - daemon_start as i64, sim_end as i64 - sim_start as i64);
     eprintln!(
-        "soak {soak_s} s: {} passes, {} whole passes recorded, {missing} ticks missing; RSS daemon {daemon_start} → {daemon_end} KiB (peak {}), simulator {sim_start} → {sim_end} KiB (peak {})",
+        "soak {soak_s} s: {} passes, {} whole passes recorded, {missing} ticks missing; RSS daemon {daemon_start} → {daemon_end} KiB (peak {}), simulator {sim_start} → {sim_end} KiB (peak {}); {faults} fault(s), each during a stall of the loop's CPU; {steal_s:.2} s of CPU stolen by the hypervisor meanwhile",
         completed.len(),
         whole.len(),
         peak.0,
         peak.1
     );
+    for line in &fault_lines {
+        eprintln!("  {line}");
+    }
     // Flat: per-run buffers are freed and re-made each pass; nothing accumulates.
     assert!(growth.0 <= 1024 && peak.0 <= daemon_start + 4096, "daemon RSS grew: {growth:?}, peak {peak:?}");
     assert!(growth.1 <= 256, "simulator RSS grew: {growth:?}");

@@ -129,6 +129,25 @@ impl View {
     }
 }
 
+/// The run's counters as (label, value) in display order, for the plain line and the TUI.
+pub fn counter_fields(c: &galfenol_bus::telemetry::Counters, batches_lost: u64) -> [(&'static str, u64); 13] {
+    [
+        ("ticks", c.ticks),
+        ("on time", c.on_time),
+        ("late", c.late),
+        ("overruns", c.overruns),
+        ("skipped", c.skipped),
+        ("stale", c.stale_samples),
+        ("rejected", c.rejected_samples),
+        ("duplicates", c.duplicate_samples),
+        ("faults", c.faults),
+        ("fault ticks", c.fault_ticks),
+        ("clamped", c.clamped),
+        ("dropped", c.records_dropped),
+        ("lost batches", batches_lost),
+    ]
+}
+
 fn us(ns: u64) -> f64 {
     ns as f64 / 1e3
 }
@@ -185,27 +204,15 @@ fn plain(client: &mut Client, view: &mut View, stop: &AtomicBool, lines: Option<
                 format!("no status from the daemon for {:.0} s: it has stopped", age.as_secs_f64())
             }
             Some((s, _)) => {
-                let c = &s.counters;
                 let err = view.error_stats().map_or("error —".into(), |(now, max, rms)| {
                     format!("error now {now:+.4} µm, max {max:.4} µm, rms {rms:.4} µm ({} s)", view.window_s)
                 });
+                let counts = counter_fields(&s.counters, view.batches_lost).map(|(label, v)| format!("{label} {v}")).join(" ");
                 format!(
-                    "{} | {err} | lateness {} | e2e {} | ticks {} late {} overruns {} skipped {} stale {} rejected {} duplicates {} faults {} fault ticks {} clamped {} dropped {} | lost batches {}",
+                    "{} | {err} | lateness {} | e2e {} | {counts}",
                     view.status_line(),
                     percentiles(&view.merged(0)),
                     percentiles(&view.merged(2)),
-                    c.ticks,
-                    c.late,
-                    c.overruns,
-                    c.skipped,
-                    c.stale_samples,
-                    c.rejected_samples,
-                    c.duplicate_samples,
-                    c.faults,
-                    c.fault_ticks,
-                    c.clamped,
-                    c.records_dropped,
-                    view.batches_lost
                 )
             }
         };
