@@ -33,8 +33,9 @@ pub struct Located {
 #[derive(Debug, thiserror::Error)]
 pub enum ConfigError {
     /// The file is missing or unreadable.
-    #[error("cannot read configuration file {}: {source}", path.display())]
-    Read { path: PathBuf, source: std::io::Error },
+    /// (`cause` is not an error *source*: the message already says it, and chains would repeat it.)
+    #[error("cannot read configuration file {}: {cause}", path.display())]
+    Read { path: PathBuf, cause: std::io::Error },
     /// The text is not valid TOML, or does not have the expected keys and types.
     #[error("{}", render(path, std::slice::from_ref(problem.as_ref())))]
     Parse { path: PathBuf, problem: Box<Located> },

@@ -19,7 +19,7 @@ use std::path::Path;
 
 /// Read, parse and validate a configuration file.
 pub fn load(path: &Path) -> Result<Config, ConfigError> {
-    let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read { path: path.to_path_buf(), source })?;
+    let text = std::fs::read_to_string(path).map_err(|cause| ConfigError::Read { path: path.to_path_buf(), cause })?;
     parse(path, &text)
 }
 
@@ -31,7 +31,7 @@ pub fn parse(path: &Path, text: &str) -> Result<Config, ConfigError> {
 /// [`load`], then `machine_check` (e.g. "does this CPU exist here?"), whose problems are reported
 /// with file, line and key like any other.
 pub fn load_with(path: &Path, machine_check: impl Fn(&Config) -> Vec<Problem>) -> Result<Config, ConfigError> {
-    let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read { path: path.to_path_buf(), source })?;
+    let text = std::fs::read_to_string(path).map_err(|cause| ConfigError::Read { path: path.to_path_buf(), cause })?;
     parse_with(path, &text, machine_check)
 }
 
