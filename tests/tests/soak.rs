@@ -92,18 +92,23 @@ fn soak_realtime_with_a_recorder() {
     let steal_s = (steal_ticks() - steal_before) as f64 / 100.0;
 
     // The recorder: passes it saw whole (k from 0 to 29 999) are complete, or their gaps were reported.
-    let rows = csv_rows(&prefix.with_extension("csv"));
-    let mut passes: Vec<Vec<u64>> = Vec::new();
-    for r in &rows {
-        let k: u64 = r["k"].parse().unwrap();
+    // Streamed: a 10-minute recording has 6 million rows. Each pass is (first k, last k, rows).
+    let mut reader = csv::Reader::from_path(prefix.with_extension("csv")).unwrap();
+    let k_column = reader.headers().unwrap().iter().position(|h| h == "k").unwrap();
+    let mut passes: Vec<(u64, u64, u64)> = Vec::new();
+    for record in reader.records() {
+        let k: u64 = record.unwrap()[k_column].parse().unwrap();
         match passes.last_mut() {
-            Some(p) if p.last().is_some_and(|&last| k > last) => p.push(k),
-            _ => passes.push(vec![k]),
+            Some(p) if k > p.1 => {
+                p.1 = k;
+                p.2 += 1;
+            }
+            _ => passes.push((k, k, 1)),
         }
     }
-    let whole: Vec<_> = passes.iter().filter(|p| p.first() == Some(&0) && p.last() == Some(&29_999)).collect();
+    let whole: Vec<_> = passes.iter().filter(|p| p.0 == 0 && p.1 == 29_999).collect();
     assert!(whole.len() >= completed.len().saturating_sub(2), "{} whole passes recorded of {}", whole.len(), completed.len());
-    let missing: u64 = whole.iter().map(|p| 30_000 - p.len() as u64).sum();
+    let missing: u64 = whole.iter().map(|p| 30_000 - p.2).sum();
     if missing > 0 {
         assert!(said.contains("GAPS"), "{missing} ticks missing but the recorder said: {said}");
     } else {
