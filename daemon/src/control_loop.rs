@@ -297,12 +297,7 @@ fn realtime(
             let cause = if io_exited { Some(FaultCause::IoLost) } else { detector.observe(input) };
             if let Some(cause) = cause {
                 phase = Phase::Fault { cause, clears: shared.clear_requests.load(Ordering::Acquire) };
-                c.faults += 1;
-                match cause {
-                    FaultCause::IoLost => c.faults_io_lost += 1,
-                    FaultCause::BadSamples => c.faults_bad_samples += 1,
-                }
-                c.first_fault_tick = c.first_fault_tick.min(k);
+                c.note_fault(cause, k);
                 recovery.reset();
                 // A returning I/O process starts its own clock and sequence history.
                 check.restart();
@@ -419,12 +414,7 @@ fn lockstep(
             }
         };
         if let Some(cause) = detector.observe(input) {
-            c.faults += 1;
-            match cause {
-                FaultCause::IoLost => c.faults_io_lost += 1,
-                FaultCause::BadSamples => c.faults_bad_samples += 1,
-            }
-            c.first_fault_tick = k;
+            c.note_fault(cause, k);
             return Ok(RunEnd::Faulted);
         }
         let sample_ns = monotonic_ns();

@@ -106,6 +106,17 @@ impl Default for RunCounters {
 }
 
 impl RunCounters {
+    /// Count a fault that begins at tick `tick`.
+    pub fn note_fault(&mut self, cause: galfenol_bus::telemetry::FaultCause, tick: u64) {
+        use galfenol_bus::telemetry::FaultCause;
+        self.faults += 1;
+        match cause {
+            FaultCause::IoLost => self.faults_io_lost += 1,
+            FaultCause::BadSamples => self.faults_bad_samples += 1,
+        }
+        self.first_fault_tick = self.first_fault_tick.min(tick);
+    }
+
     /// All rejected samples.
     pub fn rejected_total(&self) -> u64 {
         self.rejected.iter().sum()
