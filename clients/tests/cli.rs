@@ -4,6 +4,8 @@
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
+use galfenol_tests::files;
+
 fn galfenol(args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_galfenol")).args(args).current_dir(repo()).output().expect("run galfenol")
 }
@@ -84,18 +86,6 @@ fn broken_config_names_file_line_and_key_and_starts_nothing() {
     assert!(err.contains("key `scenario[0].duration_s`"), "{err}");
     assert!(!err.contains("panicked"), "{err}");
     assert!(!out.exists(), "a broken config must not create the output directory");
-}
-
-fn files(dir: &Path) -> Vec<(String, Vec<u8>)> {
-    let mut v: Vec<_> = std::fs::read_dir(dir)
-        .unwrap()
-        .map(|e| {
-            let e = e.unwrap();
-            (e.file_name().to_string_lossy().into_owned(), std::fs::read(e.path()).unwrap())
-        })
-        .collect();
-    v.sort();
-    v
 }
 
 #[test]

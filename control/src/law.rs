@@ -183,7 +183,8 @@ impl ControlLaw {
     /// ramps it up from 0 V. The observers' anti-windup treats it like the DAC range, so they follow
     /// the command really applied.
     pub fn set_command_ceiling_v(&mut self, ceiling_v: f64) {
-        self.ceiling_v = if ceiling_v.is_finite() { ceiling_v.clamp(0.0, self.params.command_limit_v) } else { 0.0 };
+        // NaN is 0 V, never "unbounded"; +∞ is the full range.
+        self.ceiling_v = if ceiling_v.is_nan() { 0.0 } else { ceiling_v.clamp(0.0, self.params.command_limit_v) };
     }
 
     /// x_d(t_k) for tick k (no preview).

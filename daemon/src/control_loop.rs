@@ -129,7 +129,8 @@ pub fn run(
     };
     io.send(Actuation::new(run_id, c.ticks, 0, 0.0, ActuationFlags::END_OF_RUN | ActuationFlags::SAFE_STATE))?;
     c.loans += 1;
-    law.set_command_ceiling_v(f64::INFINITY);
+    // A run that ended mid-ramp leaves the full range for whatever uses the law next.
+    law.set_command_ceiling_v(law.params().command_limit_v);
     hand_over(queue, Record::RunEnded { run_id, end, counters: c }, lossless, stop, &mut c.records_dropped);
     Ok((end, c))
 }
@@ -321,20 +322,18 @@ fn realtime(
                 let (out, sent) = send_safe_state(law, io, p.run_id, k, release_ns, c)?;
                 (out, sent, Some(cause))
             }
-            Phase::Ramp { since } => {
-                let done = k - since + 1;
-                let limit = law.params().command_limit_v;
-                if done >= p.resume_ramp_ticks {
-                    law.set_command_ceiling_v(limit);
-                    phase = Phase::Normal;
-                } else {
-                    law.set_command_ceiling_v(limit * done as f64 / p.resume_ramp_ticks as f64);
-                    flags |= TickFlags::RAMP;
+            Phase::Ramp { .. } | Phase::Normal => {
+                if let Phase::Ramp { since } = phase {
+                    let done = k - since + 1;
+                    let limit = law.params().command_limit_v;
+                    if done >= p.resume_ramp_ticks {
+                        law.set_command_ceiling_v(limit);
+                        phase = Phase::Normal;
+                    } else {
+                        law.set_command_ceiling_v(limit * done as f64 / p.resume_ramp_ticks as f64);
+                        flags |= TickFlags::RAMP;
+                    }
                 }
-                let (out, sent) = step_and_send(law, io, p.run_id, k, release_ns, held_m, input != Input::Good, c)?;
-                (out, sent, None)
-            }
-            Phase::Normal => {
                 let (out, sent) = step_and_send(law, io, p.run_id, k, release_ns, held_m, input != Input::Good, c)?;
                 (out, sent, None)
             }

@@ -76,6 +76,22 @@ struct Run {
     lockstep: bool,
 }
 
+impl Run {
+    /// A run whose twin's tick 0 is sequence `first_sequence`, in the safe state, no actuation yet.
+    fn new(run_id: u32, twin: Twin, first_sequence: u64, lockstep: bool) -> Self {
+        Self {
+            run_id,
+            twin,
+            sequence_offset: first_sequence,
+            expected: first_sequence,
+            last_command_v: 0.0,
+            last_actuation_ns: None,
+            safe_state: false,
+            lockstep,
+        }
+    }
+}
+
 fn twin_for(opts: &ServeOptions, run_id: u32) -> Result<Twin, ServeError> {
     let scenario =
         opts.config.scenarios.get(run_id as usize).ok_or(ServeError::UnknownRun { run_id, scenarios: opts.config.scenarios.len() })?;
@@ -152,16 +168,7 @@ pub fn serve(opts: &ServeOptions, names: &ServiceNames, stop: &AtomicBool, on_re
             }
             if a.has(ActuationFlags::ARM) {
                 let twin = twin_for(opts, a.run_id)?;
-                let r = Run {
-                    run_id: a.run_id,
-                    twin,
-                    sequence_offset: 0,
-                    expected: 0,
-                    last_command_v: 0.0,
-                    last_actuation_ns: None,
-                    safe_state: false,
-                    lockstep: a.has(ActuationFlags::LOCKSTEP),
-                };
+                let r = Run::new(a.run_id, twin, 0, a.has(ActuationFlags::LOCKSTEP));
                 publish(sample_of(&r, a.release_time_ns))?;
                 run = Some(r);
                 continue;
@@ -172,16 +179,7 @@ pub fn serve(opts: &ServeOptions, names: &ServiceNames, stop: &AtomicBool, on_re
                 // in the safe state, so that it sees us answer again.
                 let mut twin = twin_for(opts, a.run_id)?;
                 twin.apply_safe_state();
-                run = Some(Run {
-                    run_id: a.run_id,
-                    twin,
-                    sequence_offset: a.sequence,
-                    expected: a.sequence,
-                    last_command_v: 0.0,
-                    last_actuation_ns: None,
-                    safe_state: false,
-                    lockstep: false,
-                });
+                run = Some(Run::new(a.run_id, twin, a.sequence, false));
                 summary.joins += 1;
                 tracing::warn!(run = a.run_id, sequence = a.sequence, "joined a running daemon in the safe state");
             }

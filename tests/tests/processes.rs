@@ -2,7 +2,7 @@
 //! accounts for every tick, a second daemon is refused, a missing I/O process is reported, and
 //! Ctrl-C stops everything leaving no shared memory. Each test uses its own instance name.
 
-use galfenol_tests::{Proc, bin, csv_rows, repo_file, services_of, start_plant_sim, unique_instance};
+use galfenol_tests::{Proc, bin, csv_rows, files, repo_file, services_of, start_plant_sim, unique_instance};
 use std::process::{Command, Stdio};
 use std::time::Duration;
 
@@ -12,18 +12,6 @@ static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
 
 fn serial() -> std::sync::MutexGuard<'static, ()> {
     SERIAL.lock().unwrap_or_else(|e| e.into_inner())
-}
-
-fn files(dir: &std::path::Path) -> Vec<(String, Vec<u8>)> {
-    let mut v: Vec<_> = std::fs::read_dir(dir)
-        .unwrap()
-        .map(|e| {
-            let e = e.unwrap();
-            (e.file_name().to_string_lossy().into_owned(), std::fs::read(e.path()).unwrap())
-        })
-        .collect();
-    v.sort();
-    v
 }
 
 #[test]
