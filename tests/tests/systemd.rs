@@ -68,26 +68,31 @@ fn notify_ready_watchdog_and_stopping_after_the_safe_state() {
     socket.set_read_timeout(Some(Duration::from_millis(20))).unwrap();
 
     let sim = start_plant_sim(&cfg, &instance, &["--no-rt"]);
-    // A tap on the actuation service, on its own thread, noting when the safe state goes out.
+    // A tap on the actuation service, on its own thread: the last actuation it saw and when.
+    // (With --forever a SIGTERM may land between passes, so the last END_OF_RUN can be a
+    // completed pass's; what matters is that the safe state is the last thing out.)
     let (tap_ready_tx, tap_ready_rx) = std::sync::mpsc::channel();
+    let tap_done = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
     let tap_instance = instance.clone();
+    let tap_stop = std::sync::Arc::clone(&tap_done);
     let tap = std::thread::spawn(move || {
         let names = ServiceNames::new(&tap_instance).unwrap();
         let tap_node = node("test-tap").unwrap();
         let io = IoServices::open(&tap_node, &names).unwrap();
         let sub = io.actuation.subscriber_builder().create().unwrap();
         tap_ready_tx.send(()).unwrap();
+        let mut last = None;
         let deadline = Instant::now() + Duration::from_secs(60);
-        while Instant::now() < deadline {
+        while Instant::now() < deadline && !tap_stop.load(std::sync::atomic::Ordering::Relaxed) {
             while let Some(a) = sub.receive().unwrap() {
-                if a.has(ActuationFlags::END_OF_RUN) && a.has(ActuationFlags::SAFE_STATE) && a.command_v == 0.0 && a.sequence < 2500 {
-                    // END of an interrupted run (a completed 100hz run ends at 2500).
-                    return Some(Instant::now());
-                }
+                last = Some((*a, Instant::now()));
             }
-            std::hint::spin_loop();
+            std::thread::yield_now();
         }
-        None
+        while let Some(a) = sub.receive().unwrap() {
+            last = Some((*a, Instant::now()));
+        }
+        last
     });
     tap_ready_rx.recv().unwrap();
 
@@ -154,9 +159,14 @@ fn notify_ready_watchdog_and_stopping_after_the_safe_state() {
         stopping_at.is_some()
     });
     let stopping_at = stopping_at.expect("STOPPING=1 on SIGTERM");
-    let safe_at = tap.join().unwrap().expect("the safe state (END_OF_RUN, 0 V) was published on SIGTERM");
-    assert!(safe_at <= stopping_at, "the safe state must go out before STOPPING=1");
     assert!(daemon.wait(Duration::from_secs(20)).success());
+    tap_done.store(true, std::sync::atomic::Ordering::Relaxed);
+    let (last, safe_at) = tap.join().unwrap().expect("the tap saw actuations");
+    assert!(
+        last.has(ActuationFlags::END_OF_RUN) && last.has(ActuationFlags::SAFE_STATE) && last.command_v == 0.0,
+        "the last actuation on SIGTERM is the safe state (END_OF_RUN, 0 V): {last:?}"
+    );
+    assert!(safe_at <= stopping_at, "the safe state must go out before STOPPING=1");
     sim.signal(libc::SIGTERM);
     sim.wait(Duration::from_secs(10));
 }
