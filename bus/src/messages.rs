@@ -41,6 +41,12 @@ impl SampleFlags {
     pub const HAS_TRUE_DISPLACEMENT: u32 = 1 << 1;
     /// The I/O process is applying its safe state (it lost the actuation stream).
     pub const SAFE_STATE_APPLIED: u32 = 1 << 2;
+    /// The I/O process runs on its own clock (a timer on the release grid, or a DAQ card's sample
+    /// clock) and does not wait on the actuation event: the daemon skips the event notification
+    /// (a syscall in its tick) while the samples it receives carry this bit. ARM, END_OF_RUN and
+    /// safe-state actuations are always notified. An I/O process that leaves it clear is notified
+    /// after every actuation, as before (the bit is a compatible extension of protocol 2).
+    pub const CLOCKED: u32 = 1 << 3;
 }
 
 /// Daemon → I/O process, once per tick: the command u_c[k] to hold from t_k (zero-order hold).

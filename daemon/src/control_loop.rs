@@ -110,8 +110,9 @@ pub fn run(
     );
 
     let lockstep_flag = if lossless { ActuationFlags::LOCKSTEP } else { 0 };
-    io.send(Actuation::new(run_id, 0, 0, 0.0, ActuationFlags::ARM | ActuationFlags::SAFE_STATE | lockstep_flag))?;
+    io.send(Actuation::new(run_id, 0, 0, 0.0, ActuationFlags::ARM | ActuationFlags::SAFE_STATE | lockstep_flag), true)?;
     c.loans += 1;
+    c.notifications += 1;
     let end = match io.wait_for(run_id, 0, Accept::Exactly, params.sample_timeout_ns, params.mode == TimingMode::Realtime, stop) {
         Err(WaitError::Bus(e)) => return Err(e.into()),
         Err(WaitError::Timeout { .. }) => RunEnd::IoTimeout,
@@ -127,8 +128,9 @@ pub fn run(
             end
         }
     };
-    io.send(Actuation::new(run_id, c.ticks, 0, 0.0, ActuationFlags::END_OF_RUN | ActuationFlags::SAFE_STATE))?;
+    io.send(Actuation::new(run_id, c.ticks, 0, 0.0, ActuationFlags::END_OF_RUN | ActuationFlags::SAFE_STATE), true)?;
     c.loans += 1;
+    c.notifications += 1;
     // A run that ended mid-ramp leaves the full range for whatever uses the law next.
     law.set_command_ceiling_v(law.params().command_limit_v);
     hand_over(queue, Record::RunEnded { run_id, end, counters: c }, lossless, stop, &mut c.records_dropped);
@@ -145,6 +147,7 @@ fn step_and_send(
     release_ns: u64,
     measured_m: f64,
     stale: bool,
+    notify: bool,
     c: &mut RunCounters,
 ) -> Result<(StepOutput, u64), BusError> {
     let out = law.step(k, measured_m);
@@ -153,12 +156,14 @@ fn step_and_send(
         flags |= ActuationFlags::CLAMPED;
         c.clamped += 1;
     }
-    io.send(Actuation::new(run_id, k, release_ns, out.command_v, flags))?;
+    io.send(Actuation::new(run_id, k, release_ns, out.command_v, flags), notify)?;
     c.loans += 1;
+    c.notifications += u64::from(notify);
     Ok((out, monotonic_ns()))
 }
 
-/// In fault: the safe state goes out, the controller does not run.
+/// In fault: the safe state goes out, the controller does not run. Always notified: an I/O
+/// process coming back may wait by event whatever the last one did.
 #[inline]
 fn send_safe_state(
     law: &ControlLaw,
@@ -168,8 +173,9 @@ fn send_safe_state(
     release_ns: u64,
     c: &mut RunCounters,
 ) -> Result<(StepOutput, u64), BusError> {
-    io.send(Actuation::new(run_id, k, release_ns, 0.0, ActuationFlags::SAFE_STATE))?;
+    io.send(Actuation::new(run_id, k, release_ns, 0.0, ActuationFlags::SAFE_STATE), true)?;
     c.loans += 1;
+    c.notifications += 1;
     let reference_m = law.reference_at_tick_m(k);
     Ok((StepOutput { reference_m, command_v: 0.0, ..StepOutput::default() }, monotonic_ns()))
 }
@@ -256,6 +262,8 @@ fn realtime(
     let mut held_m = 0.0;
     let mut pending_first = Some(first);
     let mut io_pid = 0u32;
+    // Whether the I/O process runs on its own clock (no event per tick), as its last sample says.
+    let mut io_clocked = first.has(SampleFlags::CLOCKED);
     let mut previous_sent_ns = 0u64;
     c.first_release_ns = schedule.release_ns();
     for k in 0..p.ticks {
@@ -273,6 +281,7 @@ fn realtime(
         let (input, sample) = classify(&take, &mut check, k, c);
         if let Some(s) = sample {
             io_pid = s.io_pid;
+            io_clocked = s.has(SampleFlags::CLOCKED);
             shared.watch.hear_from(io_pid);
         }
         let io_exited = p.watch_io_pid && shared.watch.exited(io_pid);
@@ -334,7 +343,7 @@ fn realtime(
                         flags |= TickFlags::RAMP;
                     }
                 }
-                let (out, sent) = step_and_send(law, io, p.run_id, k, release_ns, held_m, input != Input::Good, c)?;
+                let (out, sent) = step_and_send(law, io, p.run_id, k, release_ns, held_m, input != Input::Good, !io_clocked, c)?;
                 (out, sent, None)
             }
         };
@@ -418,7 +427,8 @@ fn lockstep(
         }
         let sample_ns = monotonic_ns();
         let release_ns = k * p.period_ns;
-        let (out, sent_ns) = step_and_send(law, io, p.run_id, k, release_ns, held_m, input != Input::Good, c)?;
+        // Simulated time has no release grid to be clocked by: always wake the I/O process.
+        let (out, sent_ns) = step_and_send(law, io, p.run_id, k, release_ns, held_m, input != Input::Good, true, c)?;
         c.ticks += 1;
         c.on_time += 1;
         shared.heartbeat.fetch_add(1, Ordering::Relaxed);

@@ -2,7 +2,8 @@
 //!
 //! Ports are created on the loop thread (iceoryx2 ports are not Send). Taking a sample never
 //! blocks in real-time mode; waiting (lockstep only) is bounded by a deadline. Sending costs one
-//! iceoryx2 loan (one small heap allocation, DESIGN §8) and one event notification.
+//! iceoryx2 loan (one small heap allocation, DESIGN §8) and, unless the I/O process is clocked
+//! (`SampleFlags::CLOCKED`), one event notification (a syscall).
 
 use galfenol_bus::ports::{BusError, IoServices, Ipc, port_error};
 use galfenol_bus::{Actuation, PROTOCOL_VERSION, SensorSample, ServiceNames};
@@ -86,17 +87,20 @@ impl DaemonIo {
         let notifier = io.actuation_event.notifier_builder().create().map_err(|e| port_error(&names.actuation_event(), e))?;
         let listener = match wait {
             WaitMode::Event => Some(io.sensor_event.listener_builder().create().map_err(|e| port_error(&names.sensor_event(), e))?),
-            WaitMode::Spin => None,
+            // The daemon's `sample_wait` is validated to event or spin; a clock has nothing to wait on here.
+            WaitMode::Spin | WaitMode::Clock => None,
         };
         Ok(Self { names: names.clone(), publisher, subscriber, notifier, listener })
     }
 
-    /// Publish one actuation and wake an I/O process that waits by event.
+    /// Publish one actuation and, with `notify`, wake an I/O process that waits by event.
     #[inline]
-    pub fn send(&self, actuation: Actuation) -> Result<(), BusError> {
+    pub fn send(&self, actuation: Actuation, notify: bool) -> Result<(), BusError> {
         let loan = self.publisher.loan_uninit().map_err(|e| port_error(&self.names.actuation(), e))?;
         loan.write_payload(actuation).send().map_err(|e| port_error(&self.names.actuation(), e))?;
-        self.notifier.notify().map_err(|e| port_error(&self.names.actuation_event(), e))?;
+        if notify {
+            self.notifier.notify().map_err(|e| port_error(&self.names.actuation_event(), e))?;
+        }
         Ok(())
     }
 

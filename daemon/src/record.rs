@@ -69,6 +69,9 @@ pub struct RunCounters {
     pub records_dropped: u64,
     /// iceoryx2 loans made (one allocation each).
     pub loans: u64,
+    /// Actuation events notified (a syscall each). A clocked I/O process gets only ARM, safe
+    /// state and END_OF_RUN.
+    pub notifications: u64,
     /// Release times of the first and last executed tick (real-time mode): with `skipped`,
     /// (last − first)/T + 1 = ticks + skipped.
     pub first_release_ns: u64,
@@ -98,6 +101,7 @@ impl Default for RunCounters {
             clamped: 0,
             records_dropped: 0,
             loans: 0,
+            notifications: 0,
             first_release_ns: 0,
             last_release_ns: 0,
             elapsed_ns: 0,

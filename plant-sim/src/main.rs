@@ -28,7 +28,7 @@ struct Args {
     /// No sensor noise.
     #[arg(long)]
     noise_free: bool,
-    /// Wait for actuation by "event" or "spin" [default: plant_sim.wait of the file].
+    /// Wait for actuation by "event", "spin" or "clock" (the release grid) [default: plant_sim.wait of the file].
     #[arg(long, value_name = "MODE")]
     wait: Option<String>,
     /// Do not touch scheduling, affinity or memory locking (for tests and laptops).
@@ -77,7 +77,8 @@ fn run(args: Args) -> anyhow::Result<()> {
         None => config.plant_sim.wait,
         Some("event") => WaitMode::Event,
         Some("spin") => WaitMode::Spin,
-        Some(other) => anyhow::bail!("--wait: unknown mode \"{other}\"; expected \"event\" or \"spin\""),
+        Some("clock") => WaitMode::Clock,
+        Some(other) => anyhow::bail!("--wait: unknown mode \"{other}\"; expected \"event\", \"spin\" or \"clock\""),
     };
     let stop = Arc::new(AtomicBool::new(false));
     for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {

@@ -1,4 +1,4 @@
-//! The simulator's loop: wait for actuation (event or spin), integrate, publish.
+//! The simulator's loop: wait for actuation (event, spin, or the release grid), integrate, publish.
 //!
 //! One twin per run, built from the scenario the ARM message names (its index in the configuration
 //! both processes load). Allocation happens only when a run starts (a new twin) and in iceoryx2's
@@ -74,11 +74,16 @@ struct Run {
     safe_state: bool,
     /// Simulated time (ARM with LOCKSTEP): no actuation timeout.
     lockstep: bool,
+    /// Woken by the release grid, not by events (`wait = "clock"`, real time): samples carry
+    /// `SampleFlags::CLOCKED` so that the daemon does not notify each actuation.
+    clocked: bool,
+    /// The release of the next expected actuation (the last one's release + T), CLOCK_MONOTONIC.
+    next_release_ns: Option<u64>,
 }
 
 impl Run {
     /// A run whose twin's tick 0 is sequence `first_sequence`, in the safe state, no actuation yet.
-    fn new(run_id: u32, twin: Twin, first_sequence: u64, lockstep: bool) -> Self {
+    fn new(run_id: u32, twin: Twin, first_sequence: u64, lockstep: bool, wait: WaitMode) -> Self {
         Self {
             run_id,
             twin,
@@ -88,6 +93,8 @@ impl Run {
             last_actuation_ns: None,
             safe_state: false,
             lockstep,
+            clocked: wait == WaitMode::Clock && !lockstep,
+            next_release_ns: None,
         }
     }
 }
@@ -111,8 +118,11 @@ fn sample_of(run: &Run, sample_time_ns: u64) -> SensorSample {
     s.io_pid = std::process::id();
     s.current_a = m.current_a;
     s.true_displacement_m = m.true_displacement_m;
-    s.flags =
-        SampleFlags::HAS_CURRENT | SampleFlags::HAS_TRUE_DISPLACEMENT | if run.safe_state { SampleFlags::SAFE_STATE_APPLIED } else { 0 };
+    s.flags = SampleFlags::HAS_CURRENT
+        | SampleFlags::HAS_TRUE_DISPLACEMENT
+        | if run.safe_state { SampleFlags::SAFE_STATE_APPLIED } else { 0 }
+        // On the grid only once an actuation has told us a release (the ARM answer is not).
+        | if run.clocked && run.next_release_ns.is_some() { SampleFlags::CLOCKED } else { 0 };
     s
 }
 
@@ -128,8 +138,9 @@ pub fn serve(opts: &ServeOptions, names: &ServiceNames, stop: &AtomicBool, on_re
         .map_err(|e| io.publisher_error("I/O process (plant simulator or hardware)", &names.sensor(), e))?;
     let subscriber = io.actuation.subscriber_builder().create().map_err(|e| port_error(&names.actuation(), e))?;
     let notifier = io.sensor_event.notifier_builder().create().map_err(|e| port_error(&names.sensor_event(), e))?;
+    // Clocked: events still wake it between runs (ARM) and in lockstep runs.
     let listener = match opts.wait {
-        WaitMode::Event => Some(io.actuation_event.listener_builder().create().map_err(|e| port_error(&names.actuation_event(), e))?),
+        WaitMode::Event | WaitMode::Clock => Some(io.actuation_event.listener_builder().create().map_err(|e| port_error(&names.actuation_event(), e))?),
         WaitMode::Spin => None,
     };
     on_ready();
@@ -168,7 +179,7 @@ pub fn serve(opts: &ServeOptions, names: &ServiceNames, stop: &AtomicBool, on_re
             }
             if a.has(ActuationFlags::ARM) {
                 let twin = twin_for(opts, a.run_id)?;
-                let r = Run::new(a.run_id, twin, 0, a.has(ActuationFlags::LOCKSTEP));
+                let r = Run::new(a.run_id, twin, 0, a.has(ActuationFlags::LOCKSTEP), opts.wait);
                 publish(sample_of(&r, a.release_time_ns))?;
                 run = Some(r);
                 continue;
@@ -179,7 +190,7 @@ pub fn serve(opts: &ServeOptions, names: &ServiceNames, stop: &AtomicBool, on_re
                 // in the safe state, so that it sees us answer again.
                 let mut twin = twin_for(opts, a.run_id)?;
                 twin.apply_safe_state();
-                run = Some(Run::new(a.run_id, twin, a.sequence, false));
+                run = Some(Run::new(a.run_id, twin, a.sequence, false, opts.wait));
                 summary.joins += 1;
                 tracing::warn!(run = a.run_id, sequence = a.sequence, "joined a running daemon in the safe state");
             }
@@ -213,6 +224,7 @@ pub fn serve(opts: &ServeOptions, names: &ServiceNames, stop: &AtomicBool, on_re
             r.expected += 1;
             r.last_command_v = command;
             r.last_actuation_ns = Some(monotonic_ns());
+            r.next_release_ns = Some(a.release_time_ns + period_ns);
             r.safe_state = false;
             summary.periods += 1;
             publish(sample_of(r, a.release_time_ns + period_ns))?;
@@ -234,16 +246,24 @@ pub fn serve(opts: &ServeOptions, names: &ServiceNames, stop: &AtomicBool, on_re
                     "no actuation within the timeout: safe state (0 V) applied"
                 );
             }
-            match &listener {
-                Some(l) => match l.timed_wait(|_| {}, Duration::from_millis(5)) {
+            // Clocked and actuation flowing: sleep to the next release, where the daemon (above us
+            // on its CPU) publishes the actuation before we run. Past it, the daemon is late or
+            // re-phased after an overrun: look again every T/10.
+            let grid = run.as_ref().filter(|r| r.clocked && !r.safe_state).and_then(|r| r.next_release_ns);
+            match (&listener, grid) {
+                (_, Some(release_ns)) => {
+                    let now = monotonic_ns();
+                    galfenol_rt::clock::sleep_until_ns(if now < release_ns { release_ns } else { now + period_ns / 10 });
+                }
+                (Some(l), None) => match l.timed_wait(|_| {}, Duration::from_millis(5)) {
                     // A signal (SIGINT/SIGTERM) ends the wait; the loop condition sees `stop`.
                     Ok(_) | Err(ListenerWaitError::InterruptSignal) => {}
                     Err(e) => return Err(port_error(&names.actuation_event(), e).into()),
                 },
                 // Bounded spin: busy while actuation flows, then poll gently. The spin yields, so any
                 // other runnable thread on this CPU (the daemon's telemetry) runs at once.
-                None if monotonic_ns().saturating_sub(last_activity_ns) < spin_budget_ns => std::thread::yield_now(),
-                None => galfenol_rt::clock::sleep_until_ns(monotonic_ns() + 50_000),
+                (None, None) if monotonic_ns().saturating_sub(last_activity_ns) < spin_budget_ns => std::thread::yield_now(),
+                (None, None) => galfenol_rt::clock::sleep_until_ns(monotonic_ns() + 50_000),
             }
         } else {
             last_activity_ns = monotonic_ns();

@@ -127,8 +127,9 @@ pub struct RawPlantSim {
     /// (default 70).
     #[serde(default = "default_sim_priority")]
     pub priority: u8,
-    /// How it waits for actuation: "event" (sleep until notified) or "spin" (busy-poll while
-    /// actuation flows, bounded by `spin_budget_us`) (default "event").
+    /// How it waits for actuation: "clock" (sleep on the release grid; events between runs and
+    /// in lockstep), "event" (sleep until notified) or "spin" (busy-poll while actuation flows,
+    /// bounded by `spin_budget_us`) (default "clock").
     #[serde(default = "default_sim_wait")]
     pub wait: String,
     /// With wait = "spin": keep spinning this long after the last actuation, then poll every
@@ -357,7 +358,7 @@ fn default_daemon_priority() -> u8 {
     80
 }
 fn default_sim_wait() -> String {
-    "event".into()
+    "clock".into()
 }
 fn default_sim_priority() -> u8 {
     70

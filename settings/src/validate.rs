@@ -64,6 +64,10 @@ pub enum WaitMode {
     Event,
     /// Busy-poll the subscriber.
     Spin,
+    /// (I/O process only) Sleep on the release grid: wake at the next tick's release, carried in
+    /// each actuation, and take the actuation the daemon published at it. No event per tick;
+    /// events still wake it between runs and in lockstep (simulated time has no grid).
+    Clock,
 }
 
 /// `[daemon]`, validated.
@@ -460,15 +464,17 @@ pub fn validate(raw: &RawConfig) -> Result<Config, Vec<Problem>> {
             OverrunPolicy::Skip
         }
     };
-    let wait = |c: &mut Checker, key: KeyPath, v: &str| match v {
+    let wait = |c: &mut Checker, key: KeyPath, v: &str, clock_allowed: bool| match v {
         "event" => WaitMode::Event,
         "spin" => WaitMode::Spin,
+        "clock" if clock_allowed => WaitMode::Clock,
         other => {
-            c.fail(key, format!("unknown wait mode \"{other}\"; expected \"event\" or \"spin\""));
+            let expected = if clock_allowed { "\"event\", \"spin\" or \"clock\"" } else { "\"event\" or \"spin\"" };
+            c.fail(key, format!("unknown wait mode \"{other}\"; expected {expected}"));
             WaitMode::Event
         }
     };
-    let sample_wait = wait(&mut c, dk.key("sample_wait"), &rd.sample_wait);
+    let sample_wait = wait(&mut c, dk.key("sample_wait"), &rd.sample_wait, false);
     if !(1..=99).contains(&rd.priority) {
         c.fail(dk.key("priority"), format!("SCHED_FIFO priority must be 1 to 99, got {}", rd.priority));
     }
@@ -511,7 +517,7 @@ pub fn validate(raw: &RawConfig) -> Result<Config, Vec<Problem>> {
     }
     let sk2 = root.key("plant_sim");
     let rp = &raw.plant_sim;
-    let sim_wait = wait(&mut c, sk2.key("wait"), &rp.wait);
+    let sim_wait = wait(&mut c, sk2.key("wait"), &rp.wait, true);
     if rp.priority > 99 {
         c.fail(sk2.key("priority"), format!("must be 0 (normal scheduler) or a SCHED_FIFO priority 1 to 99, got {}", rp.priority));
     } else if rp.priority >= rd.priority && rp.cpu == rd.cpu && (1..=99).contains(&rd.priority) {

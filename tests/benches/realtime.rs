@@ -5,12 +5,11 @@
 //!    mechanism, CPU and priorities, plus the in-process cost of one tick (controller + twin);
 //!    target: lockstep ≤ 1.25 × (round trip + in-process tick);
 //! 2. the daemon's wake lateness in real time against cyclictest at the same period (100 µs),
-//!    priority (80) and CPU (1); target: p50, p99, p99.9 each ≤ 1.05 × cyclictest's;
+//!    priority (80) and CPU (1), alternating in rounds, medians compared; target: p50, p99, p99.9
+//!    each ≤ 1.05 × cyclictest's. For the configured simulator wait and the other same-core one
+//!    (clock and event);
 //! 3. end-to-end tick (release → actuation sent) p99 against wake-lateness p99 + 5 µs, and the
 //!    share of late (stale) sensor samples; target ≤ 0.1 %.
-//!
-//! 4. p99 wake lateness with 0 and with 4 attached monitors (`galfenol monitor --plain`), one run
-//!    after the other; target: < 5 % change.
 //!
 //! 4. p99 wake lateness with 0 and with 4 attached monitors (`galfenol monitor --plain`),
 //!    alternating runs; target: < 5 % change.
@@ -76,61 +75,97 @@ fn main() {
         verdict(lockstep_ns / budget <= 1.25)
     );
 
-    // 2 + 3. Real time against cyclictest, same period, priority and CPU, one after the other.
-    let seconds = 10;
+    // 2 + 3. Real time against cyclictest, same period, priority and CPU, alternating in rounds
+    // (the VM's noise drifts over tens of seconds; alternating keeps it out of the ratios), for
+    // the configured simulator wait and for the other same-core layout.
+    let seconds = 5;
+    let rounds = 3;
     let text = config_variant_text(
         "config/default.toml",
         &[("duration_s = 3.0\nerror_window_s = [1.0, 3.0]", &format!("duration_s = {seconds}.0\nerror_window_s = [1.0, {seconds}.0]"))],
     );
     let long_cfg = dir.path().join("long.toml");
     std::fs::write(&long_cfg, text).unwrap();
-    let instance = unique_instance("bench-rt");
-    let sim = start_plant_sim(&long_cfg, &instance, &[]);
-    run_daemon(&long_cfg, &instance, &["--scenario", "1hz"], dir.path());
-    stop(sim);
-    let runs = csv_rows(&dir.path().join("runs.csv"));
-    let n = |k: &str| runs[0][k].parse::<f64>().unwrap() / 1e3;
-    let ours = [n("lateness_p50_ns"), n("lateness_p99_ns"), n("lateness_p999_ns"), n("lateness_max_ns")];
-    let ticks = runs[0]["ticks"].parse::<f64>().unwrap();
-    let stale = runs[0]["stale_samples"].parse::<f64>().unwrap();
-    println!("2. wake lateness at 10 kHz, FIFO {} on CPU {}, {seconds} s each (µs)", config.daemon.priority, config.daemon.cpu);
-    println!("   {:<28} {:>8} {:>8} {:>8} {:>9}", "", "p50", "p99", "p99.9", "max");
-    println!("   {:<28} {:>8.1} {:>8.1} {:>8.1} {:>9.1}", "galfenold (with simulator)", ours[0], ours[1], ours[2], ours[3]);
-    let mut vm_floor = None;
-    match cyclictest(config.daemon.priority, config.daemon.cpu, seconds * 10_000) {
-        Some(ct) => {
-            vm_floor = Some(ct[4]);
-            println!("   {:<28} {:>8.1} {:>8.1} {:>8.1} {:>9.1}", "cyclictest", ct[0], ct[1], ct[2], ct[3]);
-            let ratios: Vec<f64> = (0..3).map(|i| ours[i] / ct[i].max(1.0)).collect();
-            println!(
-                "   {:<28} {:>8.2} {:>8.2} {:>8.2}   (target each ≤ 1.05: {})\n",
-                "ratio",
-                ratios[0],
-                ratios[1],
-                ratios[2],
-                verdict(ratios.iter().all(|r| *r <= 1.05))
-            );
-        }
-        None => println!("   cyclictest not found: install Debian's rt-tests (scripts/test does)\n"),
-    }
-    let e2e_p99 = n("end_to_end_p99_ns");
+    let configured = wait_name(config.plant_sim.wait);
+    let other = if configured == "clock" { "event" } else { "clock" };
+    let (priority, cpu) = (config.daemon.priority, config.daemon.cpu);
     println!(
-        "3. end-to-end tick (release → actuation sent) p99 {:.1} µs vs wake p99 + 5 µs = {:.1} µs: {}",
-        e2e_p99,
-        ours[1] + 5.0,
-        verdict(e2e_p99 <= ours[1] + 5.0)
+        "2. wake lateness at 10 kHz, FIFO {priority} on CPU {cpu}: {rounds} rounds of {seconds} s galfenold (lab 1hz), then {seconds} s cyclictest (µs)"
     );
-    println!(
-        "   late sensor samples: {} of {} ticks = {:.3} % (target ≤ 0.1 %: {})",
-        stale,
-        ticks,
-        100.0 * stale / ticks,
-        verdict(stale / ticks <= 0.001)
-    );
-    if let Some(floor) = vm_floor {
+    for wait in [configured, other] {
+        let label = if wait == configured { "configured" } else { "for comparison" };
+        println!("\n   simulator wait = \"{wait}\" ({label})");
         println!(
-            "   baseline, same run: {:.3} % of cyclictest's cycles woke more than 80 µs late (a stall that long makes any I/O process miss the 100 µs period)",
-            100.0 * floor
+            "   {:<9} {:>7} {:>7} {:>7} {:>8} | {:>7} {:>7} {:>7} {:>8} | {:>8} {:>7}",
+            "round", "p50", "p99", "p99.9", "max", "ct p50", "ct p99", "ct p99.9", "ct max", "e2e p99", "stale"
+        );
+        let mut all: Vec<Round> = Vec::new();
+        for round in 1..=rounds {
+            let instance = unique_instance("bench-rt");
+            let sim = start_plant_sim(&long_cfg, &instance, &["--wait", wait]);
+            run_daemon(&long_cfg, &instance, &["--scenario", "1hz"], dir.path());
+            stop(sim);
+            let runs = csv_rows(&dir.path().join("runs.csv"));
+            let us = |k: &str| runs[0][k].parse::<f64>().unwrap() / 1e3;
+            let ct = galfenol_rt::cyclictest::run(priority, cpu, 100, seconds * 10_000)
+                .map_err(|e| println!("   {e}"))
+                .ok()
+                .map(|h| {
+                    let q = |p: f64| h.value_at_quantile(p) as f64 / 1e3;
+                    let late = h.count_between(80_001, h.max()) as f64 / h.len() as f64;
+                    [q(0.5), q(0.99), q(0.999), h.max() as f64 / 1e3, late]
+                });
+            let r = Round {
+                ours: [us("lateness_p50_ns"), us("lateness_p99_ns"), us("lateness_p999_ns"), us("lateness_max_ns")],
+                e2e_p99: us("end_to_end_p99_ns"),
+                stale: runs[0]["stale_samples"].parse().unwrap(),
+                ticks: runs[0]["ticks"].parse().unwrap(),
+                ct,
+            };
+            let c = r.ct.unwrap_or([f64::NAN; 5]);
+            println!(
+                "   {:<9} {:>7.1} {:>7.1} {:>7.1} {:>8.1} | {:>7.1} {:>7.1} {:>7.1} {:>8.1} | {:>8.1} {:>6.3}%",
+                round,
+                r.ours[0],
+                r.ours[1],
+                r.ours[2],
+                r.ours[3],
+                c[0],
+                c[1],
+                c[2],
+                c[3],
+                r.e2e_p99,
+                100.0 * r.stale / r.ticks
+            );
+            all.push(r);
+        }
+        let med = |f: &dyn Fn(&Round) -> f64| median(&all.iter().map(f).collect::<Vec<_>>());
+        let ours: Vec<f64> = (0..4).map(|i| med(&|r: &Round| r.ours[i])).collect();
+        let ct: Vec<f64> = (0..5).map(|i| med(&|r: &Round| r.ct.map_or(f64::NAN, |c| c[i]))).collect();
+        let e2e = med(&|r: &Round| r.e2e_p99);
+        let stale = all.iter().map(|r| r.stale).sum::<f64>() / all.iter().map(|r| r.ticks).sum::<f64>();
+        println!(
+            "   {:<9} {:>7.1} {:>7.1} {:>7.1} {:>8.1} | {:>7.1} {:>7.1} {:>7.1} {:>8.1} | {:>8.1} {:>6.3}%",
+            "median", ours[0], ours[1], ours[2], ours[3], ct[0], ct[1], ct[2], ct[3], e2e, 100.0 * stale
+        );
+        let ratios: Vec<f64> = (0..3).map(|i| ours[i] / ct[i]).collect();
+        println!(
+            "   ratio of medians p50 {:.2}, p99 {:.2}, p99.9 {:.2} (target each ≤ 1.05: {})",
+            ratios[0],
+            ratios[1],
+            ratios[2],
+            verdict(ratios.iter().all(|r| *r <= 1.05))
+        );
+        println!(
+            "3. end-to-end (release → actuation sent) p99 {e2e:.1} µs vs wake p99 + 5 µs = {:.1} µs: {}",
+            ours[1] + 5.0,
+            verdict(e2e <= ours[1] + 5.0)
+        );
+        println!(
+            "   late sensor samples {:.3} % (target ≤ 0.1 %: {}); baseline: {:.3} % of cyclictest's cycles woke > 80 µs late (a stall that long makes any I/O process miss the period)",
+            100.0 * stale,
+            verdict(stale <= 0.001),
+            100.0 * ct[4]
         );
     }
 
@@ -171,11 +206,6 @@ fn main() {
         let runs = csv_rows(&dir.path().join("runs.csv"));
         p99[usize::from(monitors > 0)].push(runs[0]["lateness_p99_ns"].parse::<f64>().unwrap() / 1e3);
     }
-    let median = |v: &[f64]| {
-        let mut v = v.to_vec();
-        v.sort_by(f64::total_cmp);
-        v[v.len() / 2]
-    };
     let (without, with) = (median(&p99[0]), median(&p99[1]));
     let change = (with / without - 1.0) * 100.0;
     println!("\n4. p99 wake lateness, 3 × 5 s each, alternating: no monitor {:?} µs, 4 monitors {:?} µs", p99[0], p99[1]);
@@ -294,44 +324,27 @@ fn pong(instance: &str) {
     }
 }
 
-/// cyclictest at 100 µs, `priority`, `cpu`, `loops` cycles: [p50, p99, p99.9, max, share of
-/// cycles later than 80 µs] in µs (the last as a fraction).
-fn cyclictest(priority: u8, cpu: usize, loops: u64) -> Option<[f64; 5]> {
-    let out = Command::new("cyclictest")
-        .args(["-m", "-q", "-p", &priority.to_string(), "-a", &cpu.to_string(), "-i", "100", "-l", &loops.to_string(), "-h", "20000"])
-        .output()
-        .ok()?;
-    let text = String::from_utf8_lossy(&out.stdout);
-    let mut buckets: Vec<(u64, u64)> = Vec::new();
-    let mut overflow = 0u64;
-    let mut max = 0.0;
-    for line in text.lines() {
-        if let Some(rest) = line.strip_prefix("# Histogram Overflows:") {
-            overflow = rest.split_whitespace().next().and_then(|v| v.parse().ok()).unwrap_or(0);
-        } else if let Some(rest) = line.strip_prefix("# Max Latencies:") {
-            max = rest.split_whitespace().next().and_then(|v| v.parse().ok()).unwrap_or(0.0);
-        } else if !line.starts_with('#') {
-            let mut it = line.split_whitespace();
-            if let (Some(a), Some(b)) = (it.next().and_then(|v| v.parse().ok()), it.next().and_then(|v| v.parse().ok())) {
-                buckets.push((a, b));
-            }
-        }
+/// One real-time round: the daemon's figures from runs.csv and cyclictest's right after.
+struct Round {
+    /// Wake lateness p50, p99, p99.9, max, µs.
+    ours: [f64; 4],
+    e2e_p99: f64,
+    stale: f64,
+    ticks: f64,
+    /// cyclictest p50, p99, p99.9, max (µs) and its share of cycles later than 80 µs.
+    ct: Option<[f64; 5]>,
+}
+
+fn wait_name(w: galfenol_settings::WaitMode) -> &'static str {
+    match w {
+        galfenol_settings::WaitMode::Event => "event",
+        galfenol_settings::WaitMode::Spin => "spin",
+        galfenol_settings::WaitMode::Clock => "clock",
     }
-    let total: u64 = buckets.iter().map(|b| b.1).sum::<u64>() + overflow;
-    if total == 0 {
-        return None;
-    }
-    let q = |p: f64| {
-        let target = (p * total as f64).ceil() as u64;
-        let mut seen = 0;
-        for &(us, count) in &buckets {
-            seen += count;
-            if seen >= target {
-                return us as f64;
-            }
-        }
-        max
-    };
-    let late: u64 = buckets.iter().filter(|b| b.0 > 80).map(|b| b.1).sum::<u64>() + overflow;
-    Some([q(0.5), q(0.99), q(0.999), max, late as f64 / total as f64])
+}
+
+fn median(v: &[f64]) -> f64 {
+    let mut v = v.to_vec();
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
 }

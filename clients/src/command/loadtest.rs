@@ -79,35 +79,7 @@ fn load(profile: &str, cpu: usize, seconds: u64) -> anyhow::Result<Option<Guarde
 
 /// cyclictest at 100 µs on `cpu` at `priority` for `loops` cycles, as an HdrHistogram in ns.
 fn cyclictest(priority: u8, cpu: usize, loops: u64) -> anyhow::Result<Histogram<u64>> {
-    let out = Command::new("cyclictest")
-        .args(["-m", "-q", "-p", &priority.to_string(), "-a", &cpu.to_string(), "-i", "100", "-l", &loops.to_string(), "-h", "20000"])
-        .output()
-        .context("running cyclictest (Debian package rt-tests; scripts/test installs it)")?;
-    if !out.status.success() {
-        bail!("cyclictest failed: {}", String::from_utf8_lossy(&out.stderr));
-    }
-    let mut h = crate::telemetry::empty_histogram();
-    let mut max_us = 0u64;
-    let mut overflow = 0u64;
-    for line in String::from_utf8_lossy(&out.stdout).lines() {
-        if let Some(rest) = line.strip_prefix("# Max Latencies:") {
-            max_us = rest.split_whitespace().next().and_then(|v| v.parse().ok()).unwrap_or(0);
-        } else if let Some(rest) = line.strip_prefix("# Histogram Overflows:") {
-            overflow = rest.split_whitespace().next().and_then(|v| v.parse().ok()).unwrap_or(0);
-        } else if !line.starts_with('#') {
-            let mut it = line.split_whitespace().map(|v| v.parse::<u64>());
-            if let (Some(Ok(us)), Some(Ok(count))) = (it.next(), it.next())
-                && count > 0
-            {
-                h.record_n((us * 1000).max(1), count).map_err(|e| anyhow::anyhow!("{e:?}"))?;
-            }
-        }
-    }
-    if overflow > 0 {
-        // Beyond the 20 ms histogram: counted at the maximum, so the tail is not hidden.
-        h.record_n((max_us * 1000).max(1), overflow).map_err(|e| anyhow::anyhow!("{e:?}"))?;
-    }
-    Ok(h)
+    Ok(galfenol_rt::cyclictest::run(priority, cpu, 100, loops)?)
 }
 
 fn write_hlog(path: &Path, tag: &str, h: &Histogram<u64>, seconds: u64) -> anyhow::Result<()> {
