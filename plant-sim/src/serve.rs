@@ -140,7 +140,9 @@ pub fn serve(opts: &ServeOptions, names: &ServiceNames, stop: &AtomicBool, on_re
     let notifier = io.sensor_event.notifier_builder().create().map_err(|e| port_error(&names.sensor_event(), e))?;
     // Clocked: events still wake it between runs (ARM) and in lockstep runs.
     let listener = match opts.wait {
-        WaitMode::Event | WaitMode::Clock => Some(io.actuation_event.listener_builder().create().map_err(|e| port_error(&names.actuation_event(), e))?),
+        WaitMode::Event | WaitMode::Clock => {
+            Some(io.actuation_event.listener_builder().create().map_err(|e| port_error(&names.actuation_event(), e))?)
+        }
         WaitMode::Spin => None,
     };
     on_ready();

@@ -20,7 +20,7 @@
 use galfenol_bus::ports::{IoServices, node};
 use galfenol_bus::{Actuation, ActuationFlags, SensorSample, ServiceNames};
 use galfenol_rt::clock::monotonic_ns;
-use galfenol_tests::{Proc, bin, config_variant_text, csv_rows, repo_file, start_daemon, start_plant_sim, unique_instance};
+use galfenol_tests::{Proc, bin, config_variant_text, csv_rows, repo_file, start_daemon, start_plant_sim_logging_to, unique_instance};
 use hdrhistogram::Histogram;
 use std::process::{Command, Stdio};
 use std::time::Duration;
@@ -53,7 +53,7 @@ fn main() {
     let dir = tempfile::tempdir().unwrap();
     let instance = unique_instance("bench-lockstep");
     let cfg = repo_file("config/default.toml");
-    let sim = start_plant_sim(&cfg, &instance, &[]);
+    let sim = start_plant_sim_logging_to(&cfg, &instance, &[], Stdio::null());
     run_daemon(&cfg, &instance, &["--mode", "lockstep", "--scenario", "1hz"], dir.path());
     stop(sim);
     let runs = csv_rows(&dir.path().join("runs.csv"));
@@ -79,7 +79,7 @@ fn main() {
     // (the VM's noise drifts over tens of seconds; alternating keeps it out of the ratios), for
     // the configured simulator wait and for the other same-core layout.
     let seconds = 5;
-    let rounds = 3;
+    let rounds = 5;
     let text = config_variant_text(
         "config/default.toml",
         &[("duration_s = 3.0\nerror_window_s = [1.0, 3.0]", &format!("duration_s = {seconds}.0\nerror_window_s = [1.0, {seconds}.0]"))],
@@ -90,64 +90,48 @@ fn main() {
     let other = if configured == "clock" { "event" } else { "clock" };
     let (priority, cpu) = (config.daemon.priority, config.daemon.cpu);
     println!(
-        "2. wake lateness at 10 kHz, FIFO {priority} on CPU {cpu}: {rounds} rounds of {seconds} s galfenold (lab 1hz), then {seconds} s cyclictest (µs)"
+        "2. wake lateness at 10 kHz, FIFO {priority} on CPU {cpu}: {rounds} rounds, each {seconds} s of galfenold (lab 1hz) with the simulator's configured wait (\"{configured}\"), then with \"{other}\", each run followed by {seconds} s of cyclictest (µs)"
     );
-    for wait in [configured, other] {
-        let label = if wait == configured { "configured" } else { "for comparison" };
+    let waits = [configured, other];
+    let mut all: [Vec<Round>; 2] = [Vec::new(), Vec::new()];
+    for _ in 0..rounds {
+        for (w, wait) in waits.iter().enumerate() {
+            all[w].push(rt_round(&long_cfg, wait, dir.path(), priority, cpu, seconds));
+        }
+    }
+    for (w, wait) in waits.iter().enumerate() {
+        let label = if *wait == configured { "configured" } else { "for comparison" };
         println!("\n   simulator wait = \"{wait}\" ({label})");
         println!(
-            "   {:<9} {:>7} {:>7} {:>7} {:>8} | {:>7} {:>7} {:>7} {:>8} | {:>8} {:>7}",
+            "   {:<9} {:>7} {:>7} {:>7} {:>8} | {:>7} {:>7} {:>8} {:>8} | {:>8} {:>7}",
             "round", "p50", "p99", "p99.9", "max", "ct p50", "ct p99", "ct p99.9", "ct max", "e2e p99", "stale"
         );
-        let mut all: Vec<Round> = Vec::new();
-        for round in 1..=rounds {
-            let instance = unique_instance("bench-rt");
-            let sim = start_plant_sim(&long_cfg, &instance, &["--wait", wait]);
-            run_daemon(&long_cfg, &instance, &["--scenario", "1hz"], dir.path());
-            stop(sim);
-            let runs = csv_rows(&dir.path().join("runs.csv"));
-            let us = |k: &str| runs[0][k].parse::<f64>().unwrap() / 1e3;
-            let ct = galfenol_rt::cyclictest::run(priority, cpu, 100, seconds * 10_000)
-                .map_err(|e| println!("   {e}"))
-                .ok()
-                .map(|h| {
-                    let q = |p: f64| h.value_at_quantile(p) as f64 / 1e3;
-                    let late = h.count_between(80_001, h.max()) as f64 / h.len() as f64;
-                    [q(0.5), q(0.99), q(0.999), h.max() as f64 / 1e3, late]
-                });
-            let r = Round {
-                ours: [us("lateness_p50_ns"), us("lateness_p99_ns"), us("lateness_p999_ns"), us("lateness_max_ns")],
-                e2e_p99: us("end_to_end_p99_ns"),
-                stale: runs[0]["stale_samples"].parse().unwrap(),
-                ticks: runs[0]["ticks"].parse().unwrap(),
-                ct,
-            };
-            let c = r.ct.unwrap_or([f64::NAN; 5]);
+        let row = |label: &str, ours: &[f64], ct: &[f64], e2e: f64, stale: f64| {
             println!(
-                "   {:<9} {:>7.1} {:>7.1} {:>7.1} {:>8.1} | {:>7.1} {:>7.1} {:>7.1} {:>8.1} | {:>8.1} {:>6.3}%",
-                round,
-                r.ours[0],
-                r.ours[1],
-                r.ours[2],
-                r.ours[3],
-                c[0],
-                c[1],
-                c[2],
-                c[3],
-                r.e2e_p99,
-                100.0 * r.stale / r.ticks
-            );
-            all.push(r);
+                "   {:<9} {:>7.1} {:>7.1} {:>7.1} {:>8.1} | {:>7.1} {:>7.1} {:>8.1} {:>8.1} | {:>8.1} {:>6.3}%",
+                label,
+                ours[0],
+                ours[1],
+                ours[2],
+                ours[3],
+                ct[0],
+                ct[1],
+                ct[2],
+                ct[3],
+                e2e,
+                100.0 * stale
+            )
+        };
+        let rs = &all[w];
+        for (i, r) in rs.iter().enumerate() {
+            row(&(i + 1).to_string(), &r.ours, &r.ct.unwrap_or([f64::NAN; 5]), r.e2e_p99, r.stale / r.ticks);
         }
-        let med = |f: &dyn Fn(&Round) -> f64| median(&all.iter().map(f).collect::<Vec<_>>());
+        let med = |f: &dyn Fn(&Round) -> f64| median(&rs.iter().map(f).collect::<Vec<_>>());
         let ours: Vec<f64> = (0..4).map(|i| med(&|r: &Round| r.ours[i])).collect();
         let ct: Vec<f64> = (0..5).map(|i| med(&|r: &Round| r.ct.map_or(f64::NAN, |c| c[i]))).collect();
         let e2e = med(&|r: &Round| r.e2e_p99);
-        let stale = all.iter().map(|r| r.stale).sum::<f64>() / all.iter().map(|r| r.ticks).sum::<f64>();
-        println!(
-            "   {:<9} {:>7.1} {:>7.1} {:>7.1} {:>8.1} | {:>7.1} {:>7.1} {:>7.1} {:>8.1} | {:>8.1} {:>6.3}%",
-            "median", ours[0], ours[1], ours[2], ours[3], ct[0], ct[1], ct[2], ct[3], e2e, 100.0 * stale
-        );
+        let stale = rs.iter().map(|r| r.stale).sum::<f64>() / rs.iter().map(|r| r.ticks).sum::<f64>();
+        row("median", &ours, &ct, e2e, stale);
         let ratios: Vec<f64> = (0..3).map(|i| ours[i] / ct[i]).collect();
         println!(
             "   ratio of medians p50 {:.2}, p99 {:.2}, p99.9 {:.2} (target each ≤ 1.05: {})",
@@ -183,7 +167,7 @@ fn main() {
     for round in 0..6 {
         let monitors = if round % 2 == 0 { 0 } else { 4 };
         let instance = unique_instance("bench-monitors");
-        let sim = start_plant_sim(&five, &instance, &[]);
+        let sim = start_plant_sim_logging_to(&five, &instance, &[], Stdio::null());
         let daemon = start_daemon(&five, &instance, &["--scenario", "1hz", "--trace-dir", dir.path().to_str().unwrap()]);
         std::thread::sleep(Duration::from_millis(300));
         let clients: Vec<Proc> = (0..monitors)
@@ -321,6 +305,28 @@ fn pong(instance: &str) {
             }
             None => std::hint::spin_loop(),
         }
+    }
+}
+
+/// One round: the daemon in real time with the simulator waiting by `wait`, then cyclictest.
+fn rt_round(cfg: &std::path::Path, wait: &str, dir: &std::path::Path, priority: u8, cpu: usize, seconds: u64) -> Round {
+    let instance = unique_instance("bench-rt");
+    let sim = start_plant_sim_logging_to(cfg, &instance, &["--wait", wait], Stdio::null());
+    run_daemon(cfg, &instance, &["--scenario", "1hz"], dir);
+    stop(sim);
+    let runs = csv_rows(&dir.join("runs.csv"));
+    let us = |k: &str| runs[0][k].parse::<f64>().unwrap() / 1e3;
+    let ct = galfenol_rt::cyclictest::run(priority, cpu, 100, seconds * 10_000).map_err(|e| println!("   {e}")).ok().map(|h| {
+        let q = |p: f64| h.value_at_quantile(p) as f64 / 1e3;
+        let late = h.count_between(80_001, h.max()) as f64 / h.len() as f64;
+        [q(0.5), q(0.99), q(0.999), h.max() as f64 / 1e3, late]
+    });
+    Round {
+        ours: [us("lateness_p50_ns"), us("lateness_p99_ns"), us("lateness_p999_ns"), us("lateness_max_ns")],
+        e2e_p99: us("end_to_end_p99_ns"),
+        stale: runs[0]["stale_samples"].parse().unwrap(),
+        ticks: runs[0]["ticks"].parse().unwrap(),
+        ct,
     }
 }
 

@@ -122,15 +122,22 @@ impl Drop for Proc {
     }
 }
 
-/// The plant simulator on `instance` with extra arguments; returns once it printed "ready".
+/// The plant simulator on `instance` with extra arguments; returns once it printed "ready". Its
+/// log goes to this process's stderr.
 pub fn start_plant_sim(config: &Path, instance: &str, extra: &[&str]) -> Proc {
+    start_plant_sim_logging_to(config, instance, extra, std::process::Stdio::inherit())
+}
+
+/// [`start_plant_sim`] with its log (stderr) sent to `log`.
+pub fn start_plant_sim_logging_to(config: &Path, instance: &str, extra: &[&str], log: std::process::Stdio) -> Proc {
     use std::io::BufRead;
     let mut p = Proc::spawn(
         "galfenol-plant-sim",
         Command::new(bin("galfenol-plant-sim"))
             .args(["--config", config.to_str().unwrap(), "--instance", instance])
             .args(extra)
-            .stdout(std::process::Stdio::piped()),
+            .stdout(std::process::Stdio::piped())
+            .stderr(log),
     );
     let stdout = p.child().stdout.take().unwrap();
     let (tx, rx) = std::sync::mpsc::channel();

@@ -48,13 +48,13 @@ fn lockstep_over_ipc_is_byte_identical_to_in_process() {
     }
 }
 
-#[test]
-fn realtime_run_accounts_for_every_tick() {
+/// A 3 s real-time run of lab 1hz with the simulator waiting by `wait`; returns its runs.csv row.
+fn realtime_run(wait: &str) -> std::collections::HashMap<String, String> {
     let _serial = serial();
     let instance = unique_instance("rt");
     let config = repo_file("config/default.toml");
     let dir = tempfile::tempdir().unwrap();
-    let sim = start_plant_sim(&config, &instance, &[]);
+    let sim = start_plant_sim(&config, &instance, &["--wait", wait]);
     let out = Proc::spawn(
         "galfenold",
         Command::new(bin("galfenold"))
@@ -97,6 +97,32 @@ fn realtime_run_accounts_for_every_tick() {
     assert_eq!(n("records"), n("ticks"));
     assert_eq!(n("records_dropped"), 0);
     assert!(services_of(&instance).is_empty(), "left behind: {:?}", services_of(&instance));
+    r.clone()
+}
+
+#[test]
+fn realtime_run_accounts_for_every_tick() {
+    // The default: the simulator is clocked by the release grid, so the daemon notifies only
+    // the ARM, tick 0 (before the simulator knows the grid), END_OF_RUN, ticks in fault and
+    // ticks whose sample had not come while the simulator was not yet on the grid.
+    let r = realtime_run("clock");
+    let n = |k: &str| r[k].parse::<u64>().unwrap();
+    // A simulator that missed the grid would wait for events that do not come (it looks every
+    // 5 ms): nearly every sample would be stale.
+    assert!(n("stale_samples") * 20 < n("ticks"), "{} of {} samples stale", n("stale_samples"), n("ticks"));
+    assert!(
+        n("notifications") >= 3 && n("notifications") <= 3 + n("stale_samples") + n("fault_ticks"),
+        "a clocked simulator is not notified per tick: {} notifications in {} ticks",
+        n("notifications"),
+        n("ticks")
+    );
+}
+
+#[test]
+fn realtime_run_with_event_wakeups_notifies_every_actuation() {
+    let r = realtime_run("event");
+    let n = |k: &str| r[k].parse::<u64>().unwrap();
+    assert_eq!(n("notifications"), n("ticks") + 2, "ARM, every tick and END_OF_RUN");
 }
 
 #[test]
