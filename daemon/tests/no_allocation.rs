@@ -2,7 +2,8 @@
 //! (DESIGN §8). A counting global allocator counts this thread's allocations while the real loop
 //! (`control_loop::run`, lockstep, real iceoryx2 ports) runs 30 000 ticks against the plant
 //! simulator serving on another thread; and a real-time run through faults, recoveries and the
-//! resume ramp (samples corrupted by the simulator's fault injection) allocates no more.
+//! resume ramp (samples corrupted by the simulator's fault injection), against a simulator clocked
+//! by the release grid (so both the notified and the un-notified send run), allocates no more.
 
 use galfenol_bus::ServiceNames;
 use galfenol_control::{ControlLaw, ControlLawParams, ControllerKind};
@@ -60,7 +61,13 @@ static GLOBAL: Counting = Counting;
 /// One at a time: a real-time run beside two spinning lockstep runs would be late all the time.
 static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
 
-fn run_counted(kind: ControllerKind, scenario: &str, mode: TimingMode, inject: &[&str]) -> galfenol_daemon::record::RunCounters {
+fn run_counted(
+    kind: ControllerKind,
+    scenario: &str,
+    mode: TimingMode,
+    sim_wait: WaitMode,
+    inject: &[&str],
+) -> galfenol_daemon::record::RunCounters {
     let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let config = galfenol_settings::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/default.toml")).unwrap();
     let instance = format!("noalloc-{}-{}-{mode:?}", std::process::id(), kind.name());
@@ -73,7 +80,9 @@ fn run_counted(kind: ControllerKind, scenario: &str, mode: TimingMode, inject: &
         let (config, names, stop) = (config.clone(), names.clone(), Arc::clone(&stop));
         let inject: Vec<Injection> = inject.iter().map(|s| s.parse().unwrap()).collect();
         std::thread::spawn(move || {
-            let opts = ServeOptions { config, seed: None, noise_free: false, wait: WaitMode::Spin, max_runs: Some(1), inject };
+            // As galfenol-plant-sim does: a clocked simulator must wake on the grid, not 50 µs after.
+            galfenol_rt::setup::set_timer_slack_ns(1).unwrap();
+            let opts = ServeOptions { config, seed: None, noise_free: false, wait: sim_wait, max_runs: Some(1), inject };
             serve(&opts, &names, &stop, || ready_tx.send(()).unwrap()).unwrap()
         })
     };
@@ -139,12 +148,12 @@ fn run_counted(kind: ControllerKind, scenario: &str, mode: TimingMode, inject: &
 
 #[test]
 fn hobdob_loop_allocates_only_per_loan() {
-    run_counted(ControllerKind::HobDob, "1hz", TimingMode::Lockstep, &[]);
+    run_counted(ControllerKind::HobDob, "1hz", TimingMode::Lockstep, WaitMode::Spin, &[]);
 }
 
 #[test]
 fn pid_loop_allocates_only_per_loan() {
-    run_counted(ControllerKind::Pid, "nonperiodic+disturbance", TimingMode::Lockstep, &[]);
+    run_counted(ControllerKind::Pid, "nonperiodic+disturbance", TimingMode::Lockstep, WaitMode::Spin, &[]);
 }
 
 #[test]
@@ -156,6 +165,7 @@ fn realtime_faults_and_recoveries_allocate_only_per_loan() {
         ControllerKind::HobDob,
         "1hz",
         TimingMode::Realtime,
+        WaitMode::Clock,
         &[
             "nan@2000x10",
             "drop@6000x25",
@@ -168,4 +178,6 @@ fn realtime_faults_and_recoveries_allocate_only_per_loan() {
     );
     assert!(c.faults_bad_samples >= 1 && c.faults_io_lost >= 1 && c.recoveries >= 2, "{c:?}");
     assert!(c.rejected.iter().all(|&n| n >= 1), "every kind of rejection happened: {c:?}");
+    // Clocked: notified are the ARM, tick 0, the ticks in fault and END_OF_RUN, not every tick.
+    assert!(c.notifications >= 3 + c.fault_ticks && c.notifications < c.ticks / 2, "{c:?}");
 }

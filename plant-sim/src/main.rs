@@ -28,9 +28,9 @@ struct Args {
     /// No sensor noise.
     #[arg(long)]
     noise_free: bool,
-    /// Wait for actuation by "event", "spin" or "clock" (the release grid) [default: plant_sim.wait of the file].
+    /// Wait for actuation on the release grid ("clock"), by "event", or "spin" [default: plant_sim.wait of the file].
     #[arg(long, value_name = "MODE")]
-    wait: Option<String>,
+    wait: Option<WaitArg>,
     /// Do not touch scheduling, affinity or memory locking (for tests and laptops).
     #[arg(long)]
     no_rt: bool,
@@ -43,6 +43,19 @@ struct Args {
     inject: Vec<galfenol_plant_sim::inject::Injection>,
 }
 
+/// `--wait` values.
+#[derive(Debug, Clone, Copy, clap::ValueEnum)]
+enum WaitArg {
+    Clock,
+    Event,
+    Spin,
+}
+
+/// A command-line value the configuration forbids (exit 2, like clap's own usage errors).
+#[derive(Debug, thiserror::Error)]
+#[error("{0}")]
+struct Usage(String);
+
 fn main() -> ExitCode {
     tracing_subscriber::fmt()
         .with_writer(std::io::stderr)
@@ -54,7 +67,7 @@ fn main() -> ExitCode {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("galfenol-plant-sim: error: {e:#}");
-            ExitCode::from(if e.is::<galfenol_settings::ConfigError>() { 2 } else { 1 })
+            ExitCode::from(if e.is::<galfenol_settings::ConfigError>() || e.is::<Usage>() { 2 } else { 1 })
         }
     }
 }
@@ -73,13 +86,21 @@ fn run(args: Args) -> anyhow::Result<()> {
     })?;
     let instance = args.instance.clone().unwrap_or_else(|| config.instance.clone());
     let names = ServiceNames::new(&instance).context("--instance")?;
-    let wait = match args.wait.as_deref() {
+    let wait = match args.wait {
         None => config.plant_sim.wait,
-        Some("event") => WaitMode::Event,
-        Some("spin") => WaitMode::Spin,
-        Some("clock") => WaitMode::Clock,
-        Some(other) => anyhow::bail!("--wait: unknown mode \"{other}\"; expected \"event\", \"spin\" or \"clock\""),
+        Some(WaitArg::Event) => WaitMode::Event,
+        Some(WaitArg::Spin) => WaitMode::Spin,
+        Some(WaitArg::Clock) => WaitMode::Clock,
     };
+    // The file's own wait is validated with the rest of it; an override must pass the same rule.
+    let sim = &config.plant_sim;
+    if wait == WaitMode::Spin && !args.no_rt && sim.priority > 0 && sim.cpu == config.daemon.cpu {
+        return Err(Usage(format!(
+            "--wait spin: a SCHED_FIFO spinner (plant_sim.priority = {}) on the daemon's CPU {} starves or livelocks it; use another CPU, priority = 0, --no-rt, or wait \"clock\" or \"event\"",
+            sim.priority, sim.cpu
+        ))
+        .into());
+    }
     let stop = Arc::new(AtomicBool::new(false));
     for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
         signal_hook::flag::register(signal, Arc::clone(&stop)).context("installing the signal handler")?;

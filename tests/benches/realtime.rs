@@ -35,8 +35,12 @@ fn main() {
     }
     let config = galfenol_settings::load(&repo_file("config/default.toml")).expect("config");
     println!(
-        "galfenol real-time benchmarks (placement from config/default.toml: daemon CPU {} FIFO {}, plant simulator CPU {} FIFO {}, {:?} wake-ups)\n",
-        config.daemon.cpu, config.daemon.priority, config.plant_sim.cpu, config.plant_sim.priority, config.plant_sim.wait
+        "galfenol real-time benchmarks (placement from config/default.toml: daemon CPU {} FIFO {}, plant simulator CPU {} FIFO {}, wait \"{}\")\n",
+        config.daemon.cpu,
+        config.daemon.priority,
+        config.plant_sim.cpu,
+        config.plant_sim.priority,
+        wait_name(config.plant_sim.wait)
     );
 
     // 1a. In-process tick.

@@ -80,3 +80,28 @@ fn machine_checks_missing_and_unreadable_files() {
     std::fs::create_dir(&not_a_file).unwrap();
     check("unreadable file", &not_a_file, None, "a-directory.toml");
 }
+
+#[test]
+fn simulator_wait_override_obeys_the_file_rules() {
+    let config = repo_file("config/default.toml");
+    let instance = unique_instance("badwait");
+    let run_with = |wait: &str| {
+        let out = Command::new(bin("galfenol-plant-sim"))
+            .args(["--config", config.to_str().unwrap(), "--instance", &instance, "--wait", wait])
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .unwrap();
+        let out = galfenol_tests::Proc::from_child("galfenol-plant-sim", out).wait_with_output(Duration::from_secs(20));
+        (out.status.code(), String::from_utf8_lossy(&out.stderr).into_owned())
+    };
+    // The shipped layout puts the simulator at FIFO 70 on the daemon's CPU: a spinner there is
+    // refused from the command line as it is from the file.
+    let (code, err) = run_with("spin");
+    assert_eq!(code, Some(2), "{err}");
+    assert!(err.contains("--wait spin") && err.contains("livelocks"), "{err}");
+    let (code, err) = run_with("sleepy");
+    assert_eq!(code, Some(2), "{err}");
+    assert!(err.contains("possible values: clock, event, spin"), "{err}");
+    assert!(services_of(&instance).is_empty(), "{:?}", services_of(&instance));
+}
