@@ -42,6 +42,9 @@ pub struct LoopParams {
     pub resume_ramp_ticks: u64,
     /// How long to wait for the I/O process (handshake, and every sample in lockstep).
     pub sample_timeout_ns: u64,
+    /// Real time: yield the CPU once after each actuation is sent, so that an I/O process at this
+    /// thread's priority on its CPU answers before the loop sleeps (a no-op for any other layout).
+    pub yield_to_io: bool,
 }
 
 /// Why a run could not go on.
@@ -347,6 +350,13 @@ fn realtime(
                 (out, sent, None)
             }
         };
+        if p.yield_to_io {
+            // The hand-over: a clocked I/O process at our priority was woken by the same release
+            // and runs now, before this thread sleeps. On a VM the sleep's timer write is where
+            // the host tends to take the vCPU away, which would leave the sample for the next
+            // release unanswered (README "Benchmarks").
+            std::thread::yield_now();
+        }
         let advance = schedule.advance(sent_ns);
         let late = wake_ns.saturating_sub(release_ns) > p.period_ns / 2;
         c.ticks += 1;

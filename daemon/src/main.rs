@@ -269,6 +269,7 @@ fn run(args: Args) -> anyhow::Result<ExitCode> {
                 recovery_ticks: config.daemon.recovery_ticks,
                 resume_ramp_ticks: config.daemon.resume_ramp_ns.div_ceil(period_ns),
                 sample_timeout_ns: config.daemon.sample_timeout_ns,
+                yield_to_io: config.daemon.yield_to_io,
             };
             let shared = LoopShared {
                 stop: &stop,

@@ -119,6 +119,7 @@ fn run_counted(
         recovery_ticks: 100,
         resume_ramp_ticks: 500,
         sample_timeout_ns: 10_000_000_000,
+        yield_to_io: true,
     };
     let loop_stop = AtomicBool::new(false);
 

@@ -94,10 +94,20 @@ fn run(args: Args) -> anyhow::Result<()> {
     };
     // The file's own wait is validated with the rest of it; an override must pass the same rule.
     let sim = &config.plant_sim;
-    if wait == WaitMode::Spin && !args.no_rt && sim.priority > 0 && sim.cpu == config.daemon.cpu {
+    let shares_fifo_cpu = !args.no_rt && sim.priority > 0 && sim.cpu == config.daemon.cpu;
+    if wait == WaitMode::Spin && shares_fifo_cpu {
         return Err(Usage(format!(
             "--wait spin: a SCHED_FIFO spinner (plant_sim.priority = {}) on the daemon's CPU {} starves or livelocks it; use another CPU, priority = 0, --no-rt, or wait \"clock\" or \"event\"",
             sim.priority, sim.cpu
+        ))
+        .into());
+    }
+    if wait != WaitMode::Clock && shares_fifo_cpu && sim.priority == config.daemon.priority {
+        return Err(Usage(format!(
+            "--wait {}: at the daemon's priority ({}) on its CPU {} the simulator must be clocked (wait \"clock\"); lower plant_sim.priority for another wait",
+            if wait == WaitMode::Event { "event" } else { "spin" },
+            sim.priority,
+            sim.cpu
         ))
         .into());
     }

@@ -14,6 +14,11 @@ use iceoryx2::port::listener::ListenerWaitError;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
+/// A clocked simulator wakes this long after each release: at the daemon's priority (the hand-over
+/// layout) the daemon, woken at the release itself, is then first in line, and one timer
+/// interrupt still serves both.
+const CLOCK_WAKE_AFTER_RELEASE_NS: u64 = 1_000;
+
 /// How to run.
 #[derive(Debug, Clone)]
 pub struct ServeOptions {
@@ -248,14 +253,16 @@ pub fn serve(opts: &ServeOptions, names: &ServiceNames, stop: &AtomicBool, on_re
                     "no actuation within the timeout: safe state (0 V) applied"
                 );
             }
-            // Clocked and actuation flowing: sleep to the next release, where the daemon (above us
-            // on its CPU) publishes the actuation before we run. Past it, the daemon is late or
+            // Clocked and actuation flowing: sleep to just after the next release. The daemon (at
+            // or above our priority on our CPU, woken first) publishes the actuation before we run;
+            // at its priority it hands the CPU over right after. Past it, the daemon is late or
             // re-phased after an overrun: look again every T/10.
             let grid = run.as_ref().filter(|r| r.clocked && !r.safe_state).and_then(|r| r.next_release_ns);
             match (&listener, grid) {
                 (_, Some(release_ns)) => {
                     let now = monotonic_ns();
-                    galfenol_rt::clock::sleep_until_ns(if now < release_ns { release_ns } else { now + period_ns / 10 });
+                    let wake_ns = release_ns + CLOCK_WAKE_AFTER_RELEASE_NS;
+                    galfenol_rt::clock::sleep_until_ns(if now < wake_ns { wake_ns } else { now + period_ns / 10 });
                 }
                 (Some(l), None) => match l.timed_wait(|_| {}, Duration::from_millis(5)) {
                     // A signal (SIGINT/SIGTERM) ends the wait; the loop condition sees `stop`.

@@ -107,6 +107,10 @@ pub struct RawDaemon {
     /// Hold /dev/cpu_dma_latency at 0 µs while running (default true).
     #[serde(default = "yes")]
     pub cpu_dma_latency: bool,
+    /// Real time: yield the CPU once after publishing each actuation, so that an I/O process at
+    /// the daemon's priority on its CPU answers before the loop sleeps (default true).
+    #[serde(default = "yes")]
+    pub yield_to_io: bool,
 }
 
 impl Default for RawDaemon {
@@ -123,8 +127,8 @@ pub struct RawPlantSim {
     /// delay it).
     #[serde(default = "default_rt_cpu")]
     pub cpu: usize,
-    /// SCHED_FIFO priority 1..99 (below the daemon's on a shared CPU); 0 for the normal scheduler
-    /// (default 70).
+    /// SCHED_FIFO priority 1..99 (at most the daemon's on a shared CPU, equal only when clocked);
+    /// 0 for the normal scheduler (default 80, the daemon's default).
     #[serde(default = "default_sim_priority")]
     pub priority: u8,
     /// How it waits for actuation: "clock" (sleep on the release grid; events between runs and
@@ -361,7 +365,7 @@ fn default_sim_wait() -> String {
     "clock".into()
 }
 fn default_sim_priority() -> u8 {
-    70
+    80
 }
 fn default_spin_budget_us() -> u32 {
     1000

@@ -90,6 +90,8 @@ pub struct DaemonConfig {
     pub sample_wait: WaitMode,
     pub sample_timeout_ns: u64,
     pub cpu_dma_latency: bool,
+    /// Yield once after each actuation (real time), for an I/O process at the daemon's priority.
+    pub yield_to_io: bool,
 }
 
 /// `[plant_sim]`, validated.
@@ -520,12 +522,17 @@ pub fn validate(raw: &RawConfig) -> Result<Config, Vec<Problem>> {
     let sim_wait = wait(&mut c, sk2.key("wait"), &rp.wait, true);
     if rp.priority > 99 {
         c.fail(sk2.key("priority"), format!("must be 0 (normal scheduler) or a SCHED_FIFO priority 1 to 99, got {}", rp.priority));
-    } else if rp.priority >= rd.priority && rp.cpu == rd.cpu && (1..=99).contains(&rd.priority) {
+    } else if rp.cpu == rd.cpu && (1..=99).contains(&rd.priority) && rp.priority > rd.priority {
+        c.fail(
+            sk2.key("priority"),
+            format!("must not be above the daemon's priority ({}) when both share CPU {}: the daemon must run first", rd.priority, rd.cpu),
+        );
+    } else if rp.cpu == rd.cpu && rp.priority == rd.priority && sim_wait != WaitMode::Clock {
         c.fail(
             sk2.key("priority"),
             format!(
-                "must be below the daemon's priority ({}) when both share CPU {}: the daemon must preempt the simulator",
-                rd.priority, rd.cpu
+                "equal to the daemon's priority ({}) on its CPU {} works only with wait = \"clock\" (the daemon hands the CPU over after each actuation); use a lower priority for \"{}\"",
+                rd.priority, rd.cpu, rp.wait
             ),
         );
     }
@@ -562,6 +569,7 @@ pub fn validate(raw: &RawConfig) -> Result<Config, Vec<Problem>> {
         sample_wait,
         sample_timeout_ns: rd.sample_timeout_ms as u64 * 1_000_000,
         cpu_dma_latency: rd.cpu_dma_latency,
+        yield_to_io: rd.yield_to_io,
     };
     let plant_sim = PlantSimConfig {
         cpu: rp.cpu,

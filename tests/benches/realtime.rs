@@ -6,8 +6,8 @@
 //!    target: lockstep ≤ 1.25 × (round trip + in-process tick);
 //! 2. the daemon's wake lateness in real time against cyclictest at the same period (100 µs),
 //!    priority (80) and CPU (1), alternating in rounds, medians compared; target: p50, p99, p99.9
-//!    each ≤ 1.05 × cyclictest's. For the configured simulator wait and the other same-core one
-//!    (clock and event);
+//!    each ≤ 1.05 × cyclictest's. For the configured layout and the two earlier same-core ones
+//!    (clocked below the daemon without hand-over; woken by events);
 //! 3. end-to-end tick (release → actuation sent) p99 against wake-lateness p99 + 5 µs, and the
 //!    share of late (stale) sensor samples; target ≤ 0.1 %.
 //!
@@ -81,31 +81,47 @@ fn main() {
 
     // 2 + 3. Real time against cyclictest, same period, priority and CPU, alternating in rounds
     // (the VM's noise drifts over tens of seconds; alternating keeps it out of the ratios), for
-    // the configured simulator wait and for the other same-core layout.
+    // the configured layout and the two earlier same-core ones.
     let seconds = 5;
     let rounds = 5;
-    let text = config_variant_text(
-        "config/default.toml",
-        &[("duration_s = 3.0\nerror_window_s = [1.0, 3.0]", &format!("duration_s = {seconds}.0\nerror_window_s = [1.0, {seconds}.0]"))],
-    );
-    let long_cfg = dir.path().join("long.toml");
-    std::fs::write(&long_cfg, text).unwrap();
-    let configured = wait_name(config.plant_sim.wait);
-    let other = if configured == "clock" { "event" } else { "clock" };
+    let duration =
+        ("duration_s = 3.0\nerror_window_s = [1.0, 3.0]", format!("duration_s = {seconds}.0\nerror_window_s = [1.0, {seconds}.0]"));
+    let below =
+        [("[plant_sim]\ncpu = 1\npriority = 80", "[plant_sim]\ncpu = 1\npriority = 70"), ("yield_to_io = true", "yield_to_io = false")];
+    let layouts: [(&str, Vec<(&str, &str)>); 3] = [
+        ("configured: simulator clocked at the daemon's priority, hand-over after each actuation", vec![(duration.0, duration.1.as_str())]),
+        ("simulator clocked at FIFO 70, no hand-over", vec![(duration.0, duration.1.as_str()), below[0], below[1]]),
+        (
+            "simulator woken by events at FIFO 70 (the layout before the clocked one)",
+            vec![
+                (duration.0, duration.1.as_str()),
+                below[0],
+                below[1],
+                ("priority = 70\nwait = \"clock\"", "priority = 70\nwait = \"event\""),
+            ],
+        ),
+    ];
+    let configs: Vec<std::path::PathBuf> = layouts
+        .iter()
+        .enumerate()
+        .map(|(i, (_, replacements))| {
+            let path = dir.path().join(format!("layout-{i}.toml"));
+            std::fs::write(&path, config_variant_text("config/default.toml", replacements)).unwrap();
+            path
+        })
+        .collect();
     let (priority, cpu) = (config.daemon.priority, config.daemon.cpu);
     println!(
-        "2. wake lateness at 10 kHz, FIFO {priority} on CPU {cpu}: {rounds} rounds, each {seconds} s of galfenold (lab 1hz) with the simulator's configured wait (\"{configured}\"), then with \"{other}\", each run followed by {seconds} s of cyclictest (µs)"
+        "2. wake lateness at 10 kHz, FIFO {priority} on CPU {cpu}: {rounds} rounds; each round runs galfenold (lab 1hz) for {seconds} s in each layout below, each run followed by {seconds} s of cyclictest (µs)"
     );
-    let waits = [configured, other];
-    let mut all: [Vec<Round>; 2] = [Vec::new(), Vec::new()];
+    let mut all: Vec<Vec<Round>> = layouts.iter().map(|_| Vec::new()).collect();
     for _ in 0..rounds {
-        for (w, wait) in waits.iter().enumerate() {
-            all[w].push(rt_round(&long_cfg, wait, dir.path(), priority, cpu, seconds));
+        for (l, cfg) in configs.iter().enumerate() {
+            all[l].push(rt_round(cfg, dir.path(), priority, cpu, seconds));
         }
     }
-    for (w, wait) in waits.iter().enumerate() {
-        let label = if *wait == configured { "configured" } else { "for comparison" };
-        println!("\n   simulator wait = \"{wait}\" ({label})");
+    for (l, (label, _)) in layouts.iter().enumerate() {
+        println!("\n   {label}");
         println!(
             "   {:<9} {:>7} {:>7} {:>7} {:>8} | {:>7} {:>7} {:>8} {:>8} | {:>8} {:>7}",
             "round", "p50", "p99", "p99.9", "max", "ct p50", "ct p99", "ct p99.9", "ct max", "e2e p99", "stale"
@@ -126,7 +142,7 @@ fn main() {
                 100.0 * stale
             )
         };
-        let rs = &all[w];
+        let rs = &all[l];
         for (i, r) in rs.iter().enumerate() {
             row(&(i + 1).to_string(), &r.ours, &r.ct.unwrap_or([f64::NAN; 5]), r.e2e_p99, r.stale / r.ticks);
         }
@@ -312,10 +328,10 @@ fn pong(instance: &str) {
     }
 }
 
-/// One round: the daemon in real time with the simulator waiting by `wait`, then cyclictest.
-fn rt_round(cfg: &std::path::Path, wait: &str, dir: &std::path::Path, priority: u8, cpu: usize, seconds: u64) -> Round {
+/// One round: the daemon in real time in the layout of `cfg`, then cyclictest.
+fn rt_round(cfg: &std::path::Path, dir: &std::path::Path, priority: u8, cpu: usize, seconds: u64) -> Round {
     let instance = unique_instance("bench-rt");
-    let sim = start_plant_sim_logging_to(cfg, &instance, &["--wait", wait], Stdio::null());
+    let sim = start_plant_sim_logging_to(cfg, &instance, &[], Stdio::null());
     run_daemon(cfg, &instance, &["--scenario", "1hz"], dir);
     stop(sim);
     let runs = csv_rows(&dir.join("runs.csv"));

@@ -48,13 +48,15 @@ fn lockstep_over_ipc_is_byte_identical_to_in_process() {
     }
 }
 
-/// A 3 s real-time run of lab 1hz with the simulator waiting by `wait`; returns its runs.csv row.
-fn realtime_run(wait: &str) -> std::collections::HashMap<String, String> {
+/// A 3 s real-time run of lab 1hz in the shipped layout with `replacements` made to
+/// config/default.toml; returns its runs.csv row.
+fn realtime_run(replacements: &[(&str, &str)]) -> std::collections::HashMap<String, String> {
     let _serial = serial();
     let instance = unique_instance("rt");
-    let config = repo_file("config/default.toml");
     let dir = tempfile::tempdir().unwrap();
-    let sim = start_plant_sim(&config, &instance, &["--wait", wait]);
+    let config = dir.path().join("config.toml");
+    std::fs::write(&config, galfenol_tests::config_variant_text("config/default.toml", replacements)).unwrap();
+    let sim = start_plant_sim(&config, &instance, &[]);
     let out = Proc::spawn(
         "galfenold",
         Command::new(bin("galfenold"))
@@ -105,7 +107,7 @@ fn realtime_run_accounts_for_every_tick() {
     // The default: the simulator is clocked by the release grid, so the daemon notifies only
     // the ARM, tick 0 (before the simulator knows the grid), END_OF_RUN, ticks in fault and
     // ticks whose sample had not come while the simulator was not yet on the grid.
-    let r = realtime_run("clock");
+    let r = realtime_run(&[]);
     let n = |k: &str| r[k].parse::<u64>().unwrap();
     // A simulator that missed the grid would wait for events that do not come (it looks every
     // 5 ms): nearly every sample would be stale.
@@ -120,7 +122,11 @@ fn realtime_run_accounts_for_every_tick() {
 
 #[test]
 fn realtime_run_with_event_wakeups_notifies_every_actuation() {
-    let r = realtime_run("event");
+    // The layout before the clocked simulator: woken by events, below the daemon's priority.
+    let r = realtime_run(&[
+        ("priority = 80\nwait = \"clock\"", "priority = 70\nwait = \"event\""),
+        ("yield_to_io = true", "yield_to_io = false"),
+    ]);
     let n = |k: &str| r[k].parse::<u64>().unwrap();
     assert_eq!(n("notifications"), n("ticks") + 2, "ARM, every tick and END_OF_RUN");
 }
