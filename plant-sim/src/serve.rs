@@ -7,7 +7,7 @@
 use crate::inject::{self, Injection};
 use galfenol_bus::ports::{BusError, IoServices, node, port_error};
 use galfenol_bus::{Actuation, ActuationFlags, PROTOCOL_VERSION, SampleFlags, SensorSample, ServiceNames};
-use galfenol_rt::clock::monotonic_ns;
+use galfenol_rt::clock::{GridTimer, monotonic_ns};
 use galfenol_settings::{Config, WaitMode};
 use galfenol_twin::{Twin, TwinParams};
 use iceoryx2::port::listener::ListenerWaitError;
@@ -63,6 +63,17 @@ pub enum ServeError {
     /// A twin could not be built.
     #[error("cannot build the twin of scenario {0}: {1}")]
     Twin(String, String),
+    /// The release-grid timer (`wait = "clock"`) failed.
+    #[error("the release-grid timer (timerfd): {0}")]
+    Timer(#[from] std::io::Error),
+}
+
+/// A clocked run ended or was abandoned: its grid no longer applies.
+fn leave_grid(timer: &mut Option<GridTimer>) -> Result<(), ServeError> {
+    match timer {
+        Some(t) if t.is_armed() => Ok(t.disarm()?),
+        _ => Ok(()),
+    }
 }
 
 struct Run {
@@ -158,6 +169,9 @@ pub fn serve(opts: &ServeOptions, names: &ServiceNames, stop: &AtomicBool, on_re
     let mut summary = ServeSummary::default();
     let mut run: Option<Run> = None;
     let period_ns = (opts.config.sample_period_s() * 1e9).round() as u64;
+    // Clocked: one periodic timer per run on the daemon's release grid. It re-arms itself in the
+    // kernel, so waiting on it costs no timer write per period (a trapped one on a VM).
+    let mut grid_timer = if opts.wait == WaitMode::Clock { Some(GridTimer::new()?) } else { None };
     let publish = |mut sample: SensorSample| -> Result<(), ServeError> {
         let copies = if opts.inject.is_empty() { 1 } else { inject::apply(&opts.inject, &mut sample, period_ns) };
         for _ in 0..copies {
@@ -187,6 +201,7 @@ pub fn serve(opts: &ServeOptions, names: &ServiceNames, stop: &AtomicBool, on_re
             if a.has(ActuationFlags::ARM) {
                 let twin = twin_for(opts, a.run_id)?;
                 let r = Run::new(a.run_id, twin, 0, a.has(ActuationFlags::LOCKSTEP), opts.wait);
+                leave_grid(&mut grid_timer)?;
                 publish(sample_of(&r, a.release_time_ns))?;
                 run = Some(r);
                 continue;
@@ -198,6 +213,7 @@ pub fn serve(opts: &ServeOptions, names: &ServiceNames, stop: &AtomicBool, on_re
                 let mut twin = twin_for(opts, a.run_id)?;
                 twin.apply_safe_state();
                 run = Some(Run::new(a.run_id, twin, a.sequence, false, opts.wait));
+                leave_grid(&mut grid_timer)?;
                 summary.joins += 1;
                 tracing::warn!(run = a.run_id, sequence = a.sequence, "joined a running daemon in the safe state");
             }
@@ -213,6 +229,7 @@ pub fn serve(opts: &ServeOptions, names: &ServiceNames, stop: &AtomicBool, on_re
                 r.twin.apply_safe_state();
                 summary.runs += 1;
                 run = None;
+                leave_grid(&mut grid_timer)?;
                 continue;
             }
             if a.sequence < r.expected {
@@ -232,6 +249,14 @@ pub fn serve(opts: &ServeOptions, names: &ServiceNames, stop: &AtomicBool, on_re
             r.last_command_v = command;
             r.last_actuation_ns = Some(monotonic_ns());
             r.next_release_ns = Some(a.release_time_ns + period_ns);
+            if let Some(t) = grid_timer.as_mut()
+                && r.clocked
+                && !t.is_armed()
+            {
+                // The daemon's releases stay on one grid for the run (skip and catch-up move by
+                // whole periods): anchor it at the next release.
+                t.arm(a.release_time_ns + period_ns + CLOCK_WAKE_AFTER_RELEASE_NS, period_ns)?;
+            }
             r.safe_state = false;
             summary.periods += 1;
             publish(sample_of(r, a.release_time_ns + period_ns))?;
@@ -247,22 +272,27 @@ pub fn serve(opts: &ServeOptions, names: &ServiceNames, stop: &AtomicBool, on_re
                 r.last_command_v = 0.0;
                 r.safe_state = true;
                 summary.safe_state_timeouts += 1;
+                leave_grid(&mut grid_timer)?;
                 tracing::warn!(
                     run = r.run_id,
                     timeout_ms = timeout_ns / 1_000_000,
                     "no actuation within the timeout: safe state (0 V) applied"
                 );
             }
-            // Clocked and actuation flowing: sleep to just after the next release. The daemon (at
-            // or above our priority on our CPU, woken first) publishes the actuation before we run;
-            // at its priority it hands the CPU over right after. Past it, the daemon is late or
-            // re-phased after an overrun: look again every T/10.
+            // Clocked and actuation flowing: sleep to just after the next release (the grid timer).
+            // The daemon (at or above our priority on our CPU, woken first) publishes the actuation
+            // before we run; at its priority it hands the CPU over right after. Past it, the daemon
+            // is late or re-phased after an overrun: look again every T/10.
             let grid = run.as_ref().filter(|r| r.clocked && !r.safe_state).and_then(|r| r.next_release_ns);
             match (&listener, grid) {
                 (_, Some(release_ns)) => {
                     let now = monotonic_ns();
-                    let wake_ns = release_ns + CLOCK_WAKE_AFTER_RELEASE_NS;
-                    galfenol_rt::clock::sleep_until_ns(if now < wake_ns { wake_ns } else { now + period_ns / 10 });
+                    match grid_timer.as_ref() {
+                        Some(t) if t.is_armed() && now < release_ns + CLOCK_WAKE_AFTER_RELEASE_NS => {
+                            t.wait()?;
+                        }
+                        _ => galfenol_rt::clock::sleep_until_ns(now + period_ns / 10),
+                    }
                 }
                 (Some(l), None) => match l.timed_wait(|_| {}, Duration::from_millis(5)) {
                     // A signal (SIGINT/SIGTERM) ends the wait; the loop condition sees `stop`.

@@ -1,8 +1,10 @@
-//! CLOCK_MONOTONIC in nanoseconds, and sleeping until an absolute deadline.
+//! CLOCK_MONOTONIC in nanoseconds, sleeping until an absolute deadline, and a periodic timer on a
+//! release grid.
 //!
 //! Absolute deadlines (`clock_nanosleep(TIMER_ABSTIME)`, `next += period`) keep the schedule from
 //! drifting: a relative sleep would add each tick's computation and wake-up latency to the period.
-//! Never allocates.
+//! The [`GridTimer`] re-arms itself in the kernel at every expiry, so waiting on it arms no timer
+//! (no syscall that reprograms the clock event device, which a hypervisor traps). Never allocates.
 
 /// CLOCK_MONOTONIC now, in ns.
 #[inline]
@@ -28,9 +30,82 @@ pub fn sleep_until_ns(deadline_ns: u64) {
     }
 }
 
+fn timespec_of(ns: u64) -> rustix::time::Timespec {
+    rustix::time::Timespec { tv_sec: (ns / 1_000_000_000) as i64, tv_nsec: (ns % 1_000_000_000) as _ }
+}
+
+/// A periodic CLOCK_MONOTONIC timer (a timerfd): expiries at `first_ns + n · period_ns`.
+#[derive(Debug)]
+pub struct GridTimer {
+    fd: std::os::fd::OwnedFd,
+    armed: bool,
+}
+
+impl GridTimer {
+    /// A disarmed timer.
+    pub fn new() -> std::io::Result<Self> {
+        use rustix::time::{TimerfdClockId, TimerfdFlags, timerfd_create};
+        let fd = timerfd_create(TimerfdClockId::Monotonic, TimerfdFlags::CLOEXEC)?;
+        Ok(Self { fd, armed: false })
+    }
+
+    /// Expire at `first_ns` (CLOCK_MONOTONIC) and every `period_ns` after it.
+    pub fn arm(&mut self, first_ns: u64, period_ns: u64) -> std::io::Result<()> {
+        use rustix::time::{Itimerspec, TimerfdTimerFlags, timerfd_settime};
+        let spec = Itimerspec { it_interval: timespec_of(period_ns), it_value: timespec_of(first_ns.max(1)) };
+        timerfd_settime(&self.fd, TimerfdTimerFlags::ABSTIME, &spec)?;
+        self.armed = true;
+        Ok(())
+    }
+
+    /// Stop expiring.
+    pub fn disarm(&mut self) -> std::io::Result<()> {
+        use rustix::time::{Itimerspec, TimerfdTimerFlags, timerfd_settime};
+        let zero = Itimerspec { it_interval: timespec_of(0), it_value: timespec_of(0) };
+        timerfd_settime(&self.fd, TimerfdTimerFlags::empty(), &zero)?;
+        self.armed = false;
+        Ok(())
+    }
+
+    pub fn is_armed(&self) -> bool {
+        self.armed
+    }
+
+    /// Block until the next expiry (at once if one passed unread); returns the expiries since
+    /// the last wait. Retries after signals. Must be armed.
+    pub fn wait(&self) -> std::io::Result<u64> {
+        let mut buf = [0u8; 8];
+        loop {
+            match rustix::io::read(&self.fd, &mut buf) {
+                Ok(8) => return Ok(u64::from_ne_bytes(buf)),
+                Ok(n) => return Err(std::io::Error::other(format!("timerfd read {n} bytes"))),
+                Err(rustix::io::Errno::INTR) => continue,
+                Err(e) => return Err(e.into()),
+            }
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn grid_timer_expires_on_the_grid_never_before() {
+        let mut t = GridTimer::new().unwrap();
+        assert!(!t.is_armed());
+        let first = monotonic_ns() + 1_000_000;
+        let period = 250_000;
+        t.arm(first, period).unwrap();
+        let mut expiries = 0;
+        while expiries < 8 {
+            expiries += t.wait().unwrap();
+            // The n-th expiry is at first + (n − 1)·period: never earlier.
+            assert!(monotonic_ns() >= first + (expiries - 1) * period);
+        }
+        t.disarm().unwrap();
+        assert!(!t.is_armed());
+    }
 
     #[test]
     fn sleeps_until_the_deadline_never_before() {
