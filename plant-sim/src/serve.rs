@@ -260,6 +260,12 @@ pub fn serve(opts: &ServeOptions, names: &ServiceNames, stop: &AtomicBool, on_re
             r.safe_state = false;
             summary.periods += 1;
             publish(sample_of(r, a.release_time_ns + period_ns))?;
+            if r.lockstep {
+                // At the daemon's priority its wake-up does not preempt us: hand it the CPU now,
+                // so that its next actuation is already there when we look again (no blocking
+                // wait per tick, as when the daemon preempts from above).
+                std::thread::yield_now();
+            }
         }
         if !received_any {
             if let Some(r) = run.as_mut()

@@ -318,6 +318,8 @@ fn pong(instance: &str) {
             }
             publisher.loan_uninit().unwrap().write_payload(SensorSample::new(0, a.sequence + 1, 0, 0.0)).send().unwrap();
             notifier.notify().unwrap();
+            // As the simulator does in lockstep: at the daemon's priority, hand it the CPU.
+            std::thread::yield_now();
         }
         match &listener {
             Some(l) => {
