@@ -92,24 +92,13 @@ fn run(args: Args) -> anyhow::Result<()> {
         Some(WaitArg::Spin) => WaitMode::Spin,
         Some(WaitArg::Clock) => WaitMode::Clock,
     };
-    // The file's own wait is validated with the rest of it; an override must pass the same rule.
+    // The file's own wait is validated with the rest of it; an override must pass the same rules
+    // (with --no-rt the simulator stays at the normal scheduler, where any wait is fine).
     let sim = &config.plant_sim;
-    let shares_fifo_cpu = !args.no_rt && sim.priority > 0 && sim.cpu == config.daemon.cpu;
-    if wait == WaitMode::Spin && shares_fifo_cpu {
-        return Err(Usage(format!(
-            "--wait spin: a SCHED_FIFO spinner (plant_sim.priority = {}) on the daemon's CPU {} starves or livelocks it; use another CPU, priority = 0, --no-rt, or wait \"clock\" or \"event\"",
-            sim.priority, sim.cpu
-        ))
-        .into());
-    }
-    if wait != WaitMode::Clock && shares_fifo_cpu && sim.priority == config.daemon.priority {
-        return Err(Usage(format!(
-            "--wait {}: at the daemon's priority ({}) on its CPU {} the simulator must be clocked (wait \"clock\"); lower plant_sim.priority for another wait",
-            if wait == WaitMode::Event { "event" } else { "spin" },
-            sim.priority,
-            sim.cpu
-        ))
-        .into());
+    let priority = if args.no_rt { 0 } else { sim.priority };
+    if let Some(problem) = galfenol_settings::placement_problems(wait, sim.cpu, priority, config.daemon.cpu, config.daemon.priority).first()
+    {
+        return Err(Usage(format!("--wait {} (plant_sim.priority = {}): {problem}", wait.name(), sim.priority)).into());
     }
     let stop = Arc::new(AtomicBool::new(false));
     for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
@@ -144,7 +133,7 @@ fn run(args: Args) -> anyhow::Result<()> {
         tracing::warn!(injections = ?opts.inject, "fault injection is on: these samples will be corrupted on purpose");
     }
     let summary = serve(&opts, &names, &stop, || {
-        println!("galfenol-plant-sim: ready on instance \"{instance}\" (wait: {wait:?})");
+        println!("galfenol-plant-sim: ready on instance \"{instance}\" (wait: {})", wait.name());
         let _ = std::io::stdout().flush();
     })?;
     tracing::info!(

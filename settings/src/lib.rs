@@ -13,7 +13,10 @@ pub mod validate;
 
 pub use error::{ConfigError, Problem};
 pub use location::KeyPath;
-pub use validate::{Config, DaemonConfig, OverrunPolicy, PlantSimConfig, RecoveryPolicy, Scenario, TimingMode, WaitMode};
+pub use validate::{
+    Config, DaemonConfig, OverrunPolicy, PlacementProblem, PlantSimConfig, RecoveryPolicy, Scenario, TimingMode, WaitMode,
+    placement_problems,
+};
 
 use std::path::Path;
 

@@ -70,6 +70,74 @@ pub enum WaitMode {
     Clock,
 }
 
+impl WaitMode {
+    /// The name used in configuration files and on command lines.
+    pub fn name(self) -> &'static str {
+        match self {
+            WaitMode::Event => "event",
+            WaitMode::Spin => "spin",
+            WaitMode::Clock => "clock",
+        }
+    }
+}
+
+/// A simulator placement that cannot work beside the daemon on its CPU.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum PlacementProblem {
+    /// A SCHED_FIFO spinner on the daemon's CPU (a problem of `plant_sim.wait`).
+    FifoSpinner { cpu: usize },
+    /// Above the daemon's priority on its CPU (a problem of `plant_sim.priority`).
+    AboveDaemon { daemon_priority: u8, cpu: usize },
+    /// At the daemon's priority without the clocked wait (a problem of `plant_sim.priority`).
+    EqualNotClocked { daemon_priority: u8, cpu: usize, wait: WaitMode },
+}
+
+impl std::fmt::Display for PlacementProblem {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match *self {
+            PlacementProblem::FifoSpinner { cpu } => write!(
+                f,
+                "a SCHED_FIFO spinner on the daemon's CPU {cpu} starves or livelocks it; use wait = \"clock\" or \"event\", another CPU, or priority = 0"
+            ),
+            PlacementProblem::AboveDaemon { daemon_priority, cpu } => write!(
+                f,
+                "must not be above the daemon's priority ({daemon_priority}) when both share CPU {cpu}: the daemon must run first"
+            ),
+            PlacementProblem::EqualNotClocked { daemon_priority, cpu, wait } => write!(
+                f,
+                "equal to the daemon's priority ({daemon_priority}) on its CPU {cpu} works only with wait = \"clock\" (the daemon hands the CPU over after each actuation); use a lower priority for \"{}\"",
+                wait.name()
+            ),
+        }
+    }
+}
+
+/// What is wrong with running the simulator (`sim_priority` 0: the normal scheduler) by `wait`
+/// beside a daemon at `daemon_priority`, on the CPUs given. The configuration and the
+/// simulator's `--wait` override both ask this.
+pub fn placement_problems(
+    wait: WaitMode,
+    sim_cpu: usize,
+    sim_priority: u8,
+    daemon_cpu: usize,
+    daemon_priority: u8,
+) -> Vec<PlacementProblem> {
+    let mut problems = Vec::new();
+    if sim_cpu != daemon_cpu || sim_priority == 0 {
+        return problems;
+    }
+    // The worst first: a spinner livelocks the daemon at any priority.
+    if wait == WaitMode::Spin {
+        problems.push(PlacementProblem::FifoSpinner { cpu: daemon_cpu });
+    }
+    if (1..=99).contains(&daemon_priority) && sim_priority > daemon_priority {
+        problems.push(PlacementProblem::AboveDaemon { daemon_priority, cpu: daemon_cpu });
+    } else if sim_priority == daemon_priority && wait != WaitMode::Clock {
+        problems.push(PlacementProblem::EqualNotClocked { daemon_priority, cpu: daemon_cpu, wait });
+    }
+    problems
+}
+
 /// `[daemon]`, validated.
 #[derive(Debug, Clone, PartialEq)]
 pub struct DaemonConfig {
@@ -522,31 +590,14 @@ pub fn validate(raw: &RawConfig) -> Result<Config, Vec<Problem>> {
     let sim_wait = wait(&mut c, sk2.key("wait"), &rp.wait, true);
     if rp.priority > 99 {
         c.fail(sk2.key("priority"), format!("must be 0 (normal scheduler) or a SCHED_FIFO priority 1 to 99, got {}", rp.priority));
-    } else if rp.cpu == rd.cpu && (1..=99).contains(&rd.priority) && rp.priority > rd.priority {
-        c.fail(
-            sk2.key("priority"),
-            format!("must not be above the daemon's priority ({}) when both share CPU {}: the daemon must run first", rd.priority, rd.cpu),
-        );
-    } else if rp.cpu == rd.cpu && rp.priority == rd.priority && sim_wait != WaitMode::Clock {
-        c.fail(
-            sk2.key("priority"),
-            format!(
-                "equal to the daemon's priority ({}) on its CPU {} works only with wait = \"clock\" (the daemon hands the CPU over after each actuation); use a lower priority for \"{}\"",
-                rd.priority, rd.cpu, rp.wait
-            ),
-        );
+    } else {
+        for problem in placement_problems(sim_wait, rp.cpu, rp.priority, rd.cpu, rd.priority) {
+            let key = if let PlacementProblem::FifoSpinner { .. } = problem { "wait" } else { "priority" };
+            c.fail(sk2.key(key), problem.to_string());
+        }
     }
     if rp.cpu >= MAX_CPUS {
         c.fail(sk2.key("cpu"), format!("CPU {} is beyond the {MAX_CPUS} supported", rp.cpu));
-    }
-    if rp.wait == "spin" && rp.priority > 0 && rp.cpu == rd.cpu {
-        c.fail(
-            sk2.key("wait"),
-            format!(
-                "a SCHED_FIFO spinner on the daemon's CPU {} starves or livelocks it; use wait = \"event\", another CPU, or priority = 0",
-                rd.cpu
-            ),
-        );
     }
     if rp.actuation_timeout_ms == 0 {
         c.fail(sk2.key("actuation_timeout_ms"), "must be at least 1 ms");

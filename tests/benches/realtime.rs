@@ -40,7 +40,7 @@ fn main() {
         config.daemon.priority,
         config.plant_sim.cpu,
         config.plant_sim.priority,
-        wait_name(config.plant_sim.wait)
+        config.plant_sim.wait.name()
     );
 
     // 1a. In-process tick.
@@ -361,14 +361,6 @@ struct Round {
     ticks: f64,
     /// cyclictest p50, p99, p99.9, max (µs) and its share of cycles later than 80 µs.
     ct: Option<[f64; 5]>,
-}
-
-fn wait_name(w: galfenol_settings::WaitMode) -> &'static str {
-    match w {
-        galfenol_settings::WaitMode::Event => "event",
-        galfenol_settings::WaitMode::Spin => "spin",
-        galfenol_settings::WaitMode::Clock => "clock",
-    }
 }
 
 fn median(v: &[f64]) -> f64 {
