@@ -209,6 +209,22 @@ impl Checker {
         self.problems.push(Problem { key, message: message.into() });
     }
 
+    /// The option named `value` (the first one if none is: the problem is recorded as
+    /// "unknown `what` "value"; expected "a", "b" or "c"").
+    fn choice<T: Copy>(&mut self, key: KeyPath, what: &str, value: &str, options: &[(&str, T)]) -> T {
+        if let Some(&(_, v)) = options.iter().find(|(name, _)| *name == value) {
+            return v;
+        }
+        let names: Vec<String> = options.iter().map(|(name, _)| format!("\"{name}\"")).collect();
+        let expected = match names.split_last() {
+            Some((last, [])) => last.clone(),
+            Some((last, rest)) => format!("{} or {last}", rest.join(", ")),
+            None => String::new(),
+        };
+        self.fail(key, format!("unknown {what} \"{value}\"; expected {expected}"));
+        options[0].1
+    }
+
     /// Finite and > 0.
     fn positive(&mut self, key: KeyPath, v: f64) {
         if !(v.is_finite() && v > 0.0) {
@@ -518,33 +534,16 @@ pub fn validate(raw: &RawConfig) -> Result<Config, Vec<Problem>> {
     }
     let dk = root.key("daemon");
     let rd = &raw.daemon;
-    let mode = match rd.mode.as_str() {
-        "realtime" => TimingMode::Realtime,
-        "lockstep" => TimingMode::Lockstep,
-        other => {
-            c.fail(dk.key("mode"), format!("unknown mode \"{other}\"; expected \"realtime\" or \"lockstep\""));
-            TimingMode::Realtime
-        }
-    };
-    let overrun_policy = match rd.overrun_policy.as_str() {
-        "skip" => OverrunPolicy::Skip,
-        "catch_up" => OverrunPolicy::CatchUp,
-        other => {
-            c.fail(dk.key("overrun_policy"), format!("unknown policy \"{other}\"; expected \"skip\" or \"catch_up\""));
-            OverrunPolicy::Skip
-        }
-    };
-    let wait = |c: &mut Checker, key: KeyPath, v: &str, clock_allowed: bool| match v {
-        "event" => WaitMode::Event,
-        "spin" => WaitMode::Spin,
-        "clock" if clock_allowed => WaitMode::Clock,
-        other => {
-            let expected = if clock_allowed { "\"event\", \"spin\" or \"clock\"" } else { "\"event\" or \"spin\"" };
-            c.fail(key, format!("unknown wait mode \"{other}\"; expected {expected}"));
-            WaitMode::Event
-        }
-    };
-    let sample_wait = wait(&mut c, dk.key("sample_wait"), &rd.sample_wait, false);
+    let mode = c.choice(dk.key("mode"), "mode", &rd.mode, &[("realtime", TimingMode::Realtime), ("lockstep", TimingMode::Lockstep)]);
+    let overrun_policy = c.choice(
+        dk.key("overrun_policy"),
+        "policy",
+        &rd.overrun_policy,
+        &[("skip", OverrunPolicy::Skip), ("catch_up", OverrunPolicy::CatchUp)],
+    );
+    let waits = [WaitMode::Event, WaitMode::Spin, WaitMode::Clock].map(|w| (w.name(), w));
+    // The daemon has no clock to wait on: only the I/O process may be clocked.
+    let sample_wait = c.choice(dk.key("sample_wait"), "wait mode", &rd.sample_wait, &waits[..2]);
     if !(1..=99).contains(&rd.priority) {
         c.fail(dk.key("priority"), format!("SCHED_FIFO priority must be 1 to 99, got {}", rd.priority));
     }
@@ -568,14 +567,8 @@ pub fn validate(raw: &RawConfig) -> Result<Config, Vec<Problem>> {
     if !(rd.max_abs_displacement_um.is_finite() && rd.max_abs_displacement_um > 0.0) {
         c.fail(dk.key("max_abs_displacement_um"), format!("must be a positive number of µm, got {}", rd.max_abs_displacement_um));
     }
-    let on_recovery = match rd.on_recovery.as_str() {
-        "resume" => RecoveryPolicy::Resume,
-        "hold" => RecoveryPolicy::Hold,
-        other => {
-            c.fail(dk.key("on_recovery"), format!("unknown policy \"{other}\"; expected \"resume\" or \"hold\""));
-            RecoveryPolicy::Resume
-        }
-    };
+    let on_recovery =
+        c.choice(dk.key("on_recovery"), "policy", &rd.on_recovery, &[("resume", RecoveryPolicy::Resume), ("hold", RecoveryPolicy::Hold)]);
     if rd.recovery_ticks == 0 {
         c.fail(dk.key("recovery_ticks"), "must be at least 1");
     }
@@ -587,7 +580,7 @@ pub fn validate(raw: &RawConfig) -> Result<Config, Vec<Problem>> {
     }
     let sk2 = root.key("plant_sim");
     let rp = &raw.plant_sim;
-    let sim_wait = wait(&mut c, sk2.key("wait"), &rp.wait, true);
+    let sim_wait = c.choice(sk2.key("wait"), "wait mode", &rp.wait, &waits);
     if rp.priority > 99 {
         c.fail(sk2.key("priority"), format!("must be 0 (normal scheduler) or a SCHED_FIFO priority 1 to 99, got {}", rp.priority));
     } else {
