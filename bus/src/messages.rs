@@ -6,7 +6,7 @@ use iceoryx2::prelude::*;
 
 /// Version of the message layouts and of the I/O contract. A receiver ignores (and counts) messages
 /// of another version.
-pub const PROTOCOL_VERSION: u32 = 2;
+pub const PROTOCOL_VERSION: u32 = 3;
 
 /// Bits of [`Actuation::flags`].
 pub struct ActuationFlags;
@@ -47,12 +47,15 @@ impl SampleFlags {
     /// safe-state actuations are always notified. An I/O process that leaves it clear is notified
     /// after every actuation, as before (the bit is a compatible extension of protocol 2).
     pub const CLOCKED: u32 = 1 << 3;
+    /// `applied_command_v` holds the command the DAC was outputting at the sample instant (a
+    /// read-back): `galfenol io-check` needs it to see which command the I/O process applied.
+    pub const HAS_APPLIED_COMMAND: u32 = 1 << 4;
 }
 
 /// Daemon → I/O process, once per tick: the command u_c[k] to hold from t_k (zero-order hold).
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("galfenol::bus::Actuation::v1")]
+#[type_name("galfenol::bus::Actuation::v3")]
 pub struct Actuation {
     /// [`PROTOCOL_VERSION`].
     pub protocol_version: u32,
@@ -67,12 +70,15 @@ pub struct Actuation {
     pub release_time_ns: u64,
     /// u_c[k] in V, inside the DAC range.
     pub command_v: f64,
+    /// When the daemon published this actuation, CLOCK_MONOTONIC ns: a wall-clock I/O process
+    /// applies the command from this instant on (plus its own delays). Lockstep runs ignore it.
+    pub published_ns: u64,
 }
 
 /// I/O process → daemon: the measurement y[k] taken at t_k, before u[k] acts.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("galfenol::bus::SensorSample::v1")]
+#[type_name("galfenol::bus::SensorSample::v3")]
 pub struct SensorSample {
     /// [`PROTOCOL_VERSION`].
     pub protocol_version: u32,
@@ -96,11 +102,13 @@ pub struct SensorSample {
     /// When the I/O process published this sample, CLOCK_MONOTONIC ns (0 if unknown): the daemon
     /// measures the I/O round trip from its own actuation to this.
     pub io_published_ns: u64,
+    /// The command the DAC was outputting at `sample_time_ns` in V, if `HAS_APPLIED_COMMAND`.
+    pub applied_command_v: f64,
 }
 
 impl Actuation {
     pub fn new(run_id: u32, sequence: u64, release_time_ns: u64, command_v: f64, flags: u32) -> Self {
-        Self { protocol_version: PROTOCOL_VERSION, flags, run_id, reserved: 0, sequence, release_time_ns, command_v }
+        Self { protocol_version: PROTOCOL_VERSION, flags, run_id, reserved: 0, sequence, release_time_ns, command_v, published_ns: 0 }
     }
 
     pub fn has(&self, flag: u32) -> bool {
@@ -121,6 +129,7 @@ impl SensorSample {
             current_a: f64::NAN,
             true_displacement_m: f64::NAN,
             io_published_ns: 0,
+            applied_command_v: f64::NAN,
         }
     }
 
@@ -136,11 +145,13 @@ mod tests {
     #[test]
     fn layouts_are_fixed() {
         // The wire layout is the contract with other I/O processes: it must not drift silently.
-        assert_eq!(std::mem::size_of::<Actuation>(), 40);
-        assert_eq!(std::mem::size_of::<SensorSample>(), 64);
+        assert_eq!(std::mem::size_of::<Actuation>(), 48);
+        assert_eq!(std::mem::size_of::<SensorSample>(), 72);
         assert_eq!(std::mem::align_of::<SensorSample>(), 8);
-        assert_eq!(unsafe { <Actuation as ZeroCopySend>::type_name() }, "galfenol::bus::Actuation::v1");
-        assert_eq!(unsafe { <SensorSample as ZeroCopySend>::type_name() }, "galfenol::bus::SensorSample::v1");
+        // The type names carry the protocol version: a process of another version is refused
+        // when it opens the service, instead of reading a layout it does not know.
+        assert_eq!(unsafe { <Actuation as ZeroCopySend>::type_name() }, "galfenol::bus::Actuation::v3");
+        assert_eq!(unsafe { <SensorSample as ZeroCopySend>::type_name() }, "galfenol::bus::SensorSample::v3");
     }
 
     #[test]

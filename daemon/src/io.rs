@@ -24,6 +24,9 @@ pub struct DaemonIo {
     subscriber: Subscriber<Ipc, SensorSample, ()>,
     notifier: Notifier<Ipc>,
     listener: Option<Listener<Ipc>>,
+    /// Test-only: hold every actuation this long before publishing it (an injected actuation
+    /// delay, `galfenold --test-actuation-delay-us`); 0 in operation.
+    delay_ns: u64,
 }
 
 /// What draining the subscriber found for the expected sample.
@@ -90,12 +93,27 @@ impl DaemonIo {
             // The daemon's `sample_wait` is validated to event or spin; a clock has nothing to wait on here.
             WaitMode::Spin | WaitMode::Clock => None,
         };
-        Ok(Self { names: names.clone(), publisher, subscriber, notifier, listener })
+        Ok(Self { names: names.clone(), publisher, subscriber, notifier, listener, delay_ns: 0 })
     }
 
-    /// Publish one actuation and, with `notify`, wake an I/O process that waits by event.
+    /// Test-only: delay every actuation by `delay_ns` (busy-waited, so that the delay is exact;
+    /// never set in operation).
+    pub fn with_actuation_delay_ns(mut self, delay_ns: u64) -> Self {
+        self.delay_ns = delay_ns;
+        self
+    }
+
+    /// Publish one actuation, stamped with its publish time, and, with `notify`, wake an I/O
+    /// process that waits by event.
     #[inline]
-    pub fn send(&self, actuation: Actuation, notify: bool) -> Result<(), BusError> {
+    pub fn send(&self, mut actuation: Actuation, notify: bool) -> Result<(), BusError> {
+        if self.delay_ns > 0 {
+            let until = monotonic_ns() + self.delay_ns;
+            while monotonic_ns() < until {
+                std::hint::spin_loop();
+            }
+        }
+        actuation.published_ns = monotonic_ns();
         let loan = self.publisher.loan_uninit().map_err(|e| port_error(&self.names.actuation(), e))?;
         loan.write_payload(actuation).send().map_err(|e| port_error(&self.names.actuation(), e))?;
         if notify {

@@ -46,6 +46,9 @@ struct Args {
     /// Run the scenarios again and again until SIGTERM (service mode).
     #[arg(long)]
     forever: bool,
+    /// Test only: hold every actuation this many µs before publishing it (an injected delay).
+    #[arg(long, value_name = "US", default_value_t = 0, hide = true)]
+    test_actuation_delay_us: u64,
 }
 
 fn main() -> ExitCode {
@@ -230,7 +233,10 @@ fn run(args: Args) -> anyhow::Result<ExitCode> {
 
     let node = galfenol_bus::ports::node("galfenold")?;
     let wait = if mode == TimingMode::Lockstep { config.daemon.sample_wait } else { WaitMode::Spin };
-    let io = DaemonIo::new(&node, &names, wait)?;
+    let io = DaemonIo::new(&node, &names, wait)?.with_actuation_delay_ns(args.test_actuation_delay_us * 1_000);
+    if args.test_actuation_delay_us > 0 {
+        tracing::warn!(delay_us = args.test_actuation_delay_us, "test knob: every actuation is delayed on purpose");
+    }
     tracing::info!(instance = %instance, ?mode, controller = kind.name(), runs = runs.len(), "bus up");
     println!(
         "galfenold: {} mode, {} at {} Hz, {} run(s), instance \"{instance}\"; {status}",

@@ -58,9 +58,6 @@ unsafe impl GlobalAlloc for Counting {
 #[global_allocator]
 static GLOBAL: Counting = Counting;
 
-/// One at a time: a real-time run beside two spinning lockstep runs would be late all the time.
-static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
-
 fn run_counted(
     kind: ControllerKind,
     scenario: &str,
@@ -68,7 +65,8 @@ fn run_counted(
     sim_wait: WaitMode,
     inject: &[&str],
 ) -> galfenol_daemon::record::RunCounters {
-    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    // One at a time, machine-wide: a real-time run beside spinning lockstep runs would be late all the time.
+    let _serial = galfenol_tests::realtime_lock();
     let config = galfenol_settings::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/default.toml")).unwrap();
     let instance = format!("noalloc-{}-{}-{mode:?}", std::process::id(), kind.name());
     let names = ServiceNames::new(&instance).unwrap();

@@ -198,3 +198,30 @@ pub fn csv_rows(path: &Path) -> Vec<std::collections::HashMap<String, String>> {
     let header: Vec<String> = r.headers().unwrap().iter().map(str::to_owned).collect();
     r.records().map(|rec| header.iter().cloned().zip(rec.unwrap().iter().map(str::to_owned)).collect()).collect()
 }
+
+/// Held by every test that runs real-time (SCHED_FIFO) processes or spinners: one machine-wide
+/// lock (`flock` on a file in the temp directory), so that no two such runs share the loop's CPU,
+/// whichever test binary, thread or checkout they come from. Dropping it releases the lock.
+pub struct RealtimeLock {
+    _file: std::fs::File,
+}
+
+/// Take the machine-wide real-time lock, waiting for whoever holds it.
+pub fn realtime_lock() -> RealtimeLock {
+    use std::os::fd::AsRawFd;
+    let path = std::env::temp_dir().join("galfenol-tests-realtime.lock");
+    let file = std::fs::OpenOptions::new()
+        .create(true)
+        .truncate(false)
+        .write(true)
+        .open(&path)
+        .unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    loop {
+        // SAFETY: flock(2) on a descriptor we own; it blocks until the lock is ours.
+        if unsafe { libc::flock(file.as_raw_fd(), libc::LOCK_EX) } == 0 {
+            return RealtimeLock { _file: file };
+        }
+        let e = std::io::Error::last_os_error();
+        assert_eq!(e.kind(), std::io::ErrorKind::Interrupted, "flock {}: {e}", path.display());
+    }
+}

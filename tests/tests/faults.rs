@@ -10,10 +10,9 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::Duration;
 
-static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
-
-fn serial() -> std::sync::MutexGuard<'static, ()> {
-    SERIAL.lock().unwrap_or_else(|e| e.into_inner())
+/// Real-time processes: one test at a time on this machine (see `realtime_lock`).
+fn serial() -> galfenol_tests::RealtimeLock {
+    galfenol_tests::realtime_lock()
 }
 
 /// A variant of the lab config written into `dir`.

@@ -6,12 +6,9 @@ use galfenol_tests::{Proc, bin, csv_rows, files, repo_file, services_of, start_p
 use std::process::{Command, Stdio};
 use std::time::Duration;
 
-/// These tests start real-time processes and spinners: on a 2-core machine they would starve each
-/// other if run in parallel, so each holds this lock (instances stay unique regardless).
-static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
-
-fn serial() -> std::sync::MutexGuard<'static, ()> {
-    SERIAL.lock().unwrap_or_else(|e| e.into_inner())
+/// Real-time processes: one test at a time on this machine (see `realtime_lock`).
+fn serial() -> galfenol_tests::RealtimeLock {
+    galfenol_tests::realtime_lock()
 }
 
 #[test]

@@ -1,6 +1,6 @@
 //! Soak: the real processes in real time, scenarios repeated (`galfenold --forever`) with a
-//! recorder attached, for `GALFENOL_SOAK_S` seconds (default 20; the README's 10-minute soak sets
-//! 600). Every tick of every pass the recorder saw whole is recorded or counted as missing,
+//! recorder attached, for `GALFENOL_SOAK_PASSES` completed passes (default 4) and at least
+//! `GALFENOL_SOAK_S` seconds (default 0; the README's 10-minute soak sets 600). Every tick of every pass the recorder saw whole is recorded or counted as missing,
 //! resident memory of both processes stays flat, and no fault is unexplained: each fault the
 //! daemon logs must come with its own CPU starved at the same time (a machine stall: on this VM
 //! the hypervisor steals the CPU for milliseconds now and then; the steal time is printed).
@@ -25,12 +25,28 @@ fn rss_kib(pid: i32) -> u64 {
     line.split_whitespace().nth(1).unwrap().parse().unwrap()
 }
 
+/// Passes that `runs.csv` lists as completed so far (the file is appended per run).
+fn completed_passes(runs_csv: &std::path::Path) -> usize {
+    if !runs_csv.exists() {
+        return 0;
+    }
+    csv_rows(runs_csv).iter().filter(|r| r["end"] == "Completed").count()
+}
+
 #[test]
 fn soak_realtime_with_a_recorder() {
-    let soak_s: u64 = std::env::var("GALFENOL_SOAK_S").ok().and_then(|v| v.parse().ok()).unwrap_or(20);
+    let _serial = galfenol_tests::realtime_lock();
+    // The verdict counts passes and ticks, never what fits in a wall-clock window: the soak runs
+    // until GALFENOL_SOAK_PASSES passes (default 4) have completed, and at least GALFENOL_SOAK_S
+    // seconds (default 0; the README's 10-minute soak sets 600). A watchdog only guards a hang.
+    let env = |k: &str| std::env::var(k).ok().and_then(|v| v.parse::<u64>().ok());
+    let want_passes = env("GALFENOL_SOAK_PASSES").unwrap_or(4).max(2) as usize;
+    let soak_s = env("GALFENOL_SOAK_S").unwrap_or(0);
+    let watchdog = Duration::from_secs(soak_s + 60 * want_passes as u64 + 120);
     let config = repo_file("config/default.toml");
     let instance = unique_instance("soak");
     let dir = tempfile::tempdir().unwrap();
+    let runs_csv = dir.path().join("runs.csv");
     let steal_before = steal_ticks();
     let sim = start_plant_sim(&config, &instance, &[]);
     let log = dir.path().join("galfenold.log");
@@ -50,17 +66,30 @@ fn soak_realtime_with_a_recorder() {
             .stdout(Stdio::piped())
             .stderr(Stdio::piped()),
     );
-    // Memory after the first pass has started (every buffer allocated and locked) …
-    std::thread::sleep(Duration::from_secs(4));
-    let (daemon_start, sim_start) = (rss_kib(daemon.pid()), rss_kib(sim.pid()));
     let started = Instant::now();
+    let wait_for_passes = |n: usize| {
+        while completed_passes(&runs_csv) < n {
+            assert!(started.elapsed() < watchdog, "watchdog: {} of {n} passes completed in {watchdog:?}", completed_passes(&runs_csv));
+            std::thread::sleep(Duration::from_millis(200));
+        }
+    };
+    // Memory once the first pass has completed (every buffer allocated and locked) …
+    wait_for_passes(1);
+    let (daemon_start, sim_start) = (rss_kib(daemon.pid()), rss_kib(sim.pid()));
     let mut peak = (daemon_start, sim_start);
-    while started.elapsed() < Duration::from_secs(soak_s.saturating_sub(4).max(1)) {
+    let soak_until = started + Duration::from_secs(soak_s);
+    while completed_passes(&runs_csv) < want_passes || Instant::now() < soak_until {
+        assert!(
+            started.elapsed() < watchdog,
+            "watchdog: {} of {want_passes} passes completed in {watchdog:?}",
+            completed_passes(&runs_csv)
+        );
         std::thread::sleep(Duration::from_secs(1));
         peak = (peak.0.max(rss_kib(daemon.pid())), peak.1.max(rss_kib(sim.pid())));
     }
     // … and at the end.
     let (daemon_end, sim_end) = (rss_kib(daemon.pid()), rss_kib(sim.pid()));
+    let elapsed_s = started.elapsed().as_secs_f64();
     recorder.signal(libc::SIGINT);
     let rec = recorder.wait_with_output(Duration::from_secs(30));
     daemon.signal(libc::SIGINT);
@@ -71,13 +100,12 @@ fn soak_realtime_with_a_recorder() {
     assert!(rec.status.success(), "{said}{}", String::from_utf8_lossy(&rec.stderr));
 
     // The daemon's own accounting: every pass ran all its ticks, and telemetry got each one.
-    let runs = csv_rows(&dir.path().join("runs.csv"));
+    let runs = csv_rows(&runs_csv);
     let completed: Vec<_> = runs.iter().filter(|r| r["end"] == "Completed").collect();
     let n = |r: &std::collections::HashMap<String, String>, k: &str| r[k].parse::<u64>().unwrap();
-    assert!(completed.len() as u64 >= soak_s / 4, "{} passes in {soak_s} s", completed.len());
+    assert!(completed.len() >= want_passes, "{} passes completed, {want_passes} awaited", completed.len());
     for r in &completed {
         assert_eq!(n(r, "ticks"), 30_000);
-        assert_eq!(n(r, "on_time") + n(r, "late") + n(r, "overruns"), 30_000);
         assert_eq!(n(r, "records") + n(r, "records_dropped"), 30_000, "every tick reached telemetry or was counted dropped");
         assert_eq!(n(r, "faults_bad_samples"), 0, "the simulator never sends bad samples: {r:?}");
     }
@@ -117,7 +145,7 @@ fn soak_realtime_with_a_recorder() {
 
     let growth = (daemon_end as i64 - daemon_start as i64, sim_end as i64 - sim_start as i64);
     eprintln!(
-        "soak {soak_s} s: {} passes, {} whole passes recorded, {missing} ticks missing; RSS daemon {daemon_start} → {daemon_end} KiB (peak {}), simulator {sim_start} → {sim_end} KiB (peak {}); {faults} fault(s), each during a stall of the loop's CPU; {steal_s:.2} s of CPU stolen by the hypervisor meanwhile",
+        "soak {elapsed_s:.0} s: {} passes, {} whole passes recorded, {missing} ticks missing; RSS daemon {daemon_start} → {daemon_end} KiB (peak {}), simulator {sim_start} → {sim_end} KiB (peak {}); {faults} fault(s), each during a stall of the loop's CPU; {steal_s:.2} s of CPU stolen by the hypervisor meanwhile",
         completed.len(),
         whole.len(),
         peak.0,

@@ -9,8 +9,6 @@ use std::os::unix::net::UnixDatagram;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
-
 /// `systemd-analyze verify` on a unit with ExecStart pointing at the built binaries; its output.
 fn verify(unit: &str, edit: impl Fn(String) -> String) -> (bool, String) {
     let dir = tempfile::tempdir().unwrap();
@@ -58,7 +56,7 @@ fn messages(socket: &UnixDatagram, until: Instant, mut on: impl FnMut(&str, Inst
 
 #[test]
 fn notify_ready_watchdog_and_stopping_after_the_safe_state() {
-    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let _serial = galfenol_tests::realtime_lock();
     let instance = unique_instance("notify");
     let dir = tempfile::tempdir().unwrap();
     let cfg = dir.path().join("c.toml");

@@ -9,10 +9,9 @@ use hdrhistogram::serialization::interval_log::{IntervalLogIterator, LogEntry};
 use std::process::{Command, Stdio};
 use std::time::Duration;
 
-static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
-
-fn serial() -> std::sync::MutexGuard<'static, ()> {
-    SERIAL.lock().unwrap_or_else(|e| e.into_inner())
+/// Real-time processes: one test at a time on this machine (see `realtime_lock`).
+fn serial() -> galfenol_tests::RealtimeLock {
+    galfenol_tests::realtime_lock()
 }
 
 fn monitor(instance: &str, lines: u32) -> Proc {

@@ -40,9 +40,12 @@ fn walk(dir: &std::path::Path, out: &mut Vec<std::path::PathBuf>) {
 #[test]
 fn daemon_and_simulator_run_with_only_cap_sys_nice_and_cap_ipc_lock() {
     if galfenol_rt::system::euid() != 0 {
+        // CI runs as root: there a skip would hide a broken test.
+        assert!(std::env::var_os("CI").is_none(), "CI=true but not root: this test needs root to drop to uid {NOBODY}");
         eprintln!("skipped: needs root to drop to uid {NOBODY} with setpriv");
         return;
     }
+    let _serial = galfenol_tests::realtime_lock();
     let dir = tempfile::tempdir().unwrap();
     std::fs::set_permissions(dir.path(), std::fs::Permissions::from_mode(0o755)).unwrap();
     let (ipc_root, out) = (dir.path().join("ipc"), dir.path().join("out"));

@@ -6,4 +6,4 @@
 
 pub mod twin;
 
-pub use twin::{Measurement, StructuralMode, Twin, TwinError, TwinParams};
+pub use twin::{Measurement, PeriodRecord, RECORD_OUTPUTS, StructuralMode, Switch, Twin, TwinError, TwinParams};

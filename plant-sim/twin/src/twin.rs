@@ -89,6 +89,53 @@ pub struct Measurement {
     pub current_a: f64,
 }
 
+/// A command taking effect within a period (see [`Twin::advance_switching`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Switch {
+    /// When it takes effect, in s after the period's start t_k.
+    pub offset_s: f64,
+    /// The command in V, before the DAC clamp.
+    pub command_v: f64,
+}
+
+/// Most distinct outputs one [`PeriodRecord`] keeps (more are merged into the last slot).
+pub const RECORD_OUTPUTS: usize = 4;
+
+/// How long each DAC output was applied within one period: the twin's per-period record.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct PeriodRecord {
+    /// (DAC output in V, time applied in s), in the order applied.
+    pub outputs: [(f64, f64); RECORD_OUTPUTS],
+    pub count: usize,
+}
+
+impl PeriodRecord {
+    fn add(&mut self, output_v: f64, duration_s: f64) {
+        match self.count {
+            n if n > 0 && self.outputs[n - 1].0 == output_v => self.outputs[n - 1].1 += duration_s,
+            n if n < RECORD_OUTPUTS => {
+                self.outputs[n] = (output_v, duration_s);
+                self.count += 1;
+            }
+            n => {
+                // Beyond the slots: the last slot's output becomes the newest one.
+                self.outputs[n - 1].0 = output_v;
+                self.outputs[n - 1].1 += duration_s;
+            }
+        }
+    }
+
+    /// The outputs applied, in order.
+    pub fn outputs(&self) -> &[(f64, f64)] {
+        &self.outputs[..self.count]
+    }
+
+    /// How long `output_v` was applied within the period, in s.
+    pub fn applied_s(&self, output_v: f64) -> f64 {
+        self.outputs().iter().filter(|o| o.0 == output_v).map(|o| o.1).sum()
+    }
+}
+
 const I: usize = 0;
 const H: usize = 1;
 const X: usize = 2;
@@ -311,11 +358,74 @@ impl Twin {
         }
     }
 
+    /// The DAC output for a command: clamped to the range, 0 V for a non-finite one.
+    fn dac_v(&self, command_v: f64) -> f64 {
+        let limit = self.p.dac_limit_v;
+        if command_v.is_finite() { command_v.clamp(-limit, limit) } else { 0.0 }
+    }
+
+    /// d_u at `t_s` (one `sin` per sine; the wall-clock path, whose stage times vary per period).
+    fn disturbance_at_v(&self, t_s: f64) -> f64 {
+        self.p.disturbance_v.sines().iter().map(|c| c.amplitude * (2.0 * PI * c.frequency_hz * t_s + c.phase_rad).sin()).sum()
+    }
+
+    /// Integrate one period [t_k, t_k+1) with the command changing at given instants: the DAC
+    /// holds the previous period's last output until the first switch, then each switch's
+    /// command (V, before the DAC clamp) from its offset (s from t_k, ascending, within [0, T])
+    /// until the next. The twin's own transport delay is not applied here: the caller (a
+    /// wall-clock I/O device) has put every delay into the offsets. Draws the noise of sample
+    /// k+1 and says how long each output was applied. `advance(u)` is the special case of one
+    /// switch at the transport delay (and is what lockstep uses, bit for bit).
+    pub fn advance_switching(&mut self, switches: &[Switch]) -> PeriodRecord {
+        let t = self.p.sample_period_s;
+        let t0 = self.tick as f64 * t;
+        let mut record = PeriodRecord::default();
+        let mut s = self.state;
+        let mut output_v = self.held_v;
+        let mut from_s = 0.0;
+        let last = switches.len();
+        for i in 0..=last {
+            let (until_s, next_v) = match switches.get(i) {
+                Some(w) => (w.offset_s.clamp(from_s, t), Some(self.dac_v(w.command_v))),
+                None => (t, None),
+            };
+            let len = until_s - from_s;
+            if len > 0.0 {
+                let n = (len / self.p.max_substep_s).ceil().max(1.0) as u32;
+                let dt = len / n as f64;
+                for j in 0..n {
+                    let start = t0 + from_s + j as f64 * dt;
+                    let d = [self.disturbance_at_v(start), self.disturbance_at_v(start + 0.5 * dt), self.disturbance_at_v(start + dt)];
+                    let inputs = [output_v + d[0], output_v + d[1], output_v + d[2]];
+                    s = if self.p.amplifier.time_constant_s > 0.0 {
+                        Self::rk4(&s, dt, inputs, |st, u| self.derivative(st, u))
+                    } else {
+                        self.static_amplifier_substep(&s, inputs[0], dt)
+                    };
+                }
+                record.add(output_v, len);
+            }
+            from_s = until_s;
+            if let Some(v) = next_v {
+                output_v = v;
+            }
+        }
+        self.state = s;
+        self.held_v = output_v;
+        self.tick += 1;
+        self.draw_noise();
+        record
+    }
+
+    /// The DAC output the next period starts with, in V.
+    pub fn held_output_v(&self) -> f64 {
+        self.held_v
+    }
+
     /// Integrate one period [t_k, t_k+1) with command u[k] (V, before the DAC clamp), then draw the
     /// noise of sample k+1.
     pub fn advance(&mut self, command_v: f64) {
-        let limit = self.p.dac_limit_v;
-        let dac_v = if command_v.is_finite() { command_v.clamp(-limit, limit) } else { 0.0 };
+        let dac_v = self.dac_v(command_v);
         self.fill_disturbance(self.tick as f64 * self.p.sample_period_s);
         let mut s = self.state;
         let mut stage = 0;
@@ -461,6 +571,53 @@ mod tests {
         let mut p = nominal();
         p.hysteresis.n = 0.0;
         assert!(matches!(Twin::new(p).unwrap_err(), TwinError::BadParameter { name: "hysteresis.n", .. }));
+    }
+
+    #[test]
+    fn switching_at_the_transport_delay_is_advance() {
+        // One switch at the delay edge is the fixed-period model: same substeps, same state.
+        let mut p = nominal();
+        p.transport_delay_s = 20e-6;
+        p.structural_mode = Some(StructuralMode { frequency_hz: 1800.0, damping: 0.04 });
+        let (mut a, mut b) = (Twin::new(p.clone()).unwrap(), Twin::new(p).unwrap());
+        for k in 0..2000 {
+            let u = 5.0 * (k as f64 * 0.01).sin();
+            a.advance(u);
+            let r = b.advance_switching(&[Switch { offset_s: 20e-6, command_v: u }]);
+            assert!((r.outputs().iter().map(|o| o.1).sum::<f64>() - 1e-4).abs() < 1e-15);
+        }
+        let (ma, mb) = (a.measurement(), b.measurement());
+        assert!((ma.displacement_m - mb.displacement_m).abs() <= 1e-12 * ma.displacement_m.abs().max(1e-12), "{ma:?} {mb:?}");
+        assert_eq!(ma.current_a, mb.current_a);
+    }
+
+    #[test]
+    fn a_later_switch_applies_the_old_command_longer() {
+        // u steps 0 → 1 V: switching at 60 µs instead of 20 µs gives less current, by the
+        // charge missed in those 40 µs (İ ≈ K1·u/τ at the start).
+        let mut p = nominal();
+        p.transport_delay_s = 20e-6;
+        let (mut early, mut late) = (Twin::new(p.clone()).unwrap(), Twin::new(p).unwrap());
+        let r_early = early.advance_switching(&[Switch { offset_s: 20e-6, command_v: 1.0 }]);
+        let r_late = late.advance_switching(&[Switch { offset_s: 60e-6, command_v: 1.0 }]);
+        assert!((r_early.applied_s(1.0) - 80e-6).abs() < 1e-15 && (r_late.applied_s(1.0) - 40e-6).abs() < 1e-15);
+        assert!((r_late.applied_s(0.0) - 60e-6).abs() < 1e-15);
+        let (ie, il) = (early.measurement().current_a, late.measurement().current_a);
+        assert!((il / ie - 0.5).abs() < 0.02, "{il} vs {ie}");
+        // No switch: the DAC holds its output for the whole period.
+        let r = late.advance_switching(&[]);
+        assert_eq!(r.outputs(), &[(1.0, 1e-4)]);
+    }
+
+    #[test]
+    fn record_merges_beyond_its_slots() {
+        let mut twin = Twin::new(nominal()).unwrap();
+        let switches: Vec<Switch> = (1..=6).map(|i| Switch { offset_s: i as f64 * 10e-6, command_v: i as f64 }).collect();
+        let r = twin.advance_switching(&switches);
+        assert_eq!(r.count, RECORD_OUTPUTS);
+        assert!((r.outputs().iter().map(|o| o.1).sum::<f64>() - 1e-4).abs() < 1e-15);
+        assert_eq!(r.outputs()[RECORD_OUTPUTS - 1].0, 6.0);
+        assert_eq!(twin.held_output_v(), 6.0);
     }
 
     #[test]
