@@ -140,6 +140,8 @@ pub fn run(
     Ok((end, c))
 }
 
+/// Step the law at tick `k` and send the command as actuation `slot` (the release index: `k`
+/// plus the releases skipped so far).
 #[allow(clippy::too_many_arguments)]
 #[inline]
 fn step_and_send(
@@ -147,6 +149,7 @@ fn step_and_send(
     io: &DaemonIo,
     run_id: u32,
     k: u64,
+    slot: u64,
     release_ns: u64,
     measured_m: f64,
     stale: bool,
@@ -159,7 +162,7 @@ fn step_and_send(
         flags |= ActuationFlags::CLAMPED;
         c.clamped += 1;
     }
-    io.send(Actuation::new(run_id, k, release_ns, out.command_v, flags), notify)?;
+    io.send(Actuation::new(run_id, slot, release_ns, out.command_v, flags), notify)?;
     c.loans += 1;
     c.notifications += u64::from(notify);
     Ok((out, monotonic_ns()))
@@ -173,10 +176,11 @@ fn send_safe_state(
     io: &DaemonIo,
     run_id: u32,
     k: u64,
+    slot: u64,
     release_ns: u64,
     c: &mut RunCounters,
 ) -> Result<(StepOutput, u64), BusError> {
-    io.send(Actuation::new(run_id, k, release_ns, 0.0, ActuationFlags::SAFE_STATE), true)?;
+    io.send(Actuation::new(run_id, slot, release_ns, 0.0, ActuationFlags::SAFE_STATE), true)?;
     c.loans += 1;
     c.notifications += 1;
     let reference_m = law.reference_at_tick_m(k);
@@ -274,14 +278,17 @@ fn realtime(
             return Ok(RunEnd::Interrupted);
         }
         let release_ns = schedule.release_ns();
+        // Samples and actuations are numbered by release (a skipped release is a gap to the
+        // I/O process, whose sample clock kept running).
+        let slot = schedule.release_index();
         c.last_release_ns = release_ns;
         sleep_until_ns(release_ns);
         let wake_ns = monotonic_ns();
         let take = match pending_first.take() {
             Some(s) => Take { candidate: Some(s), ..Take::default() },
-            None => io.take(p.run_id, k, |q| check.is_duplicate(q))?,
+            None => io.take(p.run_id, slot, |q| check.is_duplicate(q))?,
         };
-        let (input, sample) = classify(&take, &mut check, k, c);
+        let (input, sample) = classify(&take, &mut check, slot, c);
         if let Some(s) = sample {
             io_pid = s.io_pid;
             io_clocked = s.has(SampleFlags::CLOCKED);
@@ -331,7 +338,7 @@ fn realtime(
             Phase::Fault { cause, .. } => {
                 c.fault_ticks += 1;
                 flags |= TickFlags::FAULT;
-                let (out, sent) = send_safe_state(law, io, p.run_id, k, release_ns, c)?;
+                let (out, sent) = send_safe_state(law, io, p.run_id, k, slot, release_ns, c)?;
                 (out, sent, Some(cause))
             }
             Phase::Ramp { .. } | Phase::Normal => {
@@ -346,7 +353,7 @@ fn realtime(
                         flags |= TickFlags::RAMP;
                     }
                 }
-                let (out, sent) = step_and_send(law, io, p.run_id, k, release_ns, held_m, input != Input::Good, !io_clocked, c)?;
+                let (out, sent) = step_and_send(law, io, p.run_id, k, slot, release_ns, held_m, input != Input::Good, !io_clocked, c)?;
                 (out, sent, None)
             }
         };
@@ -438,7 +445,7 @@ fn lockstep(
         let sample_ns = monotonic_ns();
         let release_ns = k * p.period_ns;
         // Simulated time has no release grid to be clocked by: always wake the I/O process.
-        let (out, sent_ns) = step_and_send(law, io, p.run_id, k, release_ns, held_m, input != Input::Good, true, c)?;
+        let (out, sent_ns) = step_and_send(law, io, p.run_id, k, k, release_ns, held_m, input != Input::Good, true, c)?;
         c.ticks += 1;
         c.on_time += 1;
         shared.heartbeat.fetch_add(1, Ordering::Relaxed);

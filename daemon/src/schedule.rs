@@ -10,6 +10,7 @@ use galfenol_settings::OverrunPolicy;
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Schedule {
     period_ns: u64,
+    first_release_ns: u64,
     next_release_ns: u64,
     policy: OverrunPolicy,
 }
@@ -25,7 +26,15 @@ pub struct Advance {
 
 impl Schedule {
     pub fn new(first_release_ns: u64, period_ns: u64, policy: OverrunPolicy) -> Self {
-        Self { period_ns, next_release_ns: first_release_ns, policy }
+        Self { period_ns, first_release_ns, next_release_ns: first_release_ns, policy }
+    }
+
+    /// The index of the release about to run on the grid: n of t_0 + n·T. It equals the tick
+    /// count until a release is skipped; the I/O contract numbers samples and actuations by it,
+    /// as a DAQ's sample clock counts periods whatever the controller does.
+    #[inline]
+    pub fn release_index(&self) -> u64 {
+        (self.next_release_ns - self.first_release_ns) / self.period_ns
     }
 
     /// The release time of the tick about to run.

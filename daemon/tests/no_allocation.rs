@@ -80,7 +80,8 @@ fn run_counted(
         std::thread::spawn(move || {
             // As galfenol-plant-sim does: a clocked simulator must wake on the grid, not 50 µs after.
             galfenol_rt::setup::set_timer_slack_ns(1).unwrap();
-            let opts = ServeOptions { config, seed: None, noise_free: false, wait: sim_wait, max_runs: Some(1), inject };
+            let opts =
+                ServeOptions { config, seed: None, noise_free: false, wait: sim_wait, max_runs: Some(1), inject, breaks: Vec::new() };
             serve(&opts, &names, &stop, || ready_tx.send(()).unwrap()).unwrap()
         })
     };
@@ -141,7 +142,12 @@ fn run_counted(
     // The simulator serves one run (max_runs = 1): it exits once it has handled END_OF_RUN.
     let summary = sim.join().unwrap();
     let _ = stop.load(Ordering::Relaxed);
-    assert_eq!(summary.periods, scenario.ticks);
+    match mode {
+        // The ARM answer, then one sample per actuation.
+        TimingMode::Lockstep => assert_eq!(summary.samples, scenario.ticks + 1),
+        // The ARM answer, then one per release of the grid until END_OF_RUN (skipped ones too).
+        TimingMode::Realtime => assert!(summary.samples >= counters.ticks, "{summary:?} {counters:?}"),
+    }
     counters
 }
 

@@ -41,6 +41,11 @@ struct Args {
     /// of nan, inf, out-of-range, time-backwards, duplicate, drop, sequence-ahead (repeatable).
     #[arg(long = "inject", value_name = "KIND@SEQ[xN]")]
     inject: Vec<galfenol_plant_sim::inject::Injection>,
+    /// For tests only: violate one rule of the I/O contract on purpose (the negative controls of
+    /// `galfenol io-check`): grid, duplicates, gap, non-finite, foreign, safe-state, join,
+    /// end-of-run, lockstep (repeatable).
+    #[arg(long = "break", value_name = "RULE")]
+    breaks: Vec<galfenol_io::Break>,
 }
 
 /// `--wait` values.
@@ -127,18 +132,35 @@ fn run(args: Args) -> anyhow::Result<()> {
             },
         );
     }
-    let opts =
-        ServeOptions { config, seed: args.seed, noise_free: args.noise_free, wait, max_runs: args.max_runs, inject: args.inject.clone() };
+    let opts = ServeOptions {
+        config,
+        seed: args.seed,
+        noise_free: args.noise_free,
+        wait,
+        max_runs: args.max_runs,
+        inject: args.inject.clone(),
+        breaks: args.breaks.clone(),
+    };
     if !opts.inject.is_empty() {
         tracing::warn!(injections = ?opts.inject, "fault injection is on: these samples will be corrupted on purpose");
     }
+    if !opts.breaks.is_empty() {
+        tracing::warn!(rules = ?opts.breaks, "contract violations are on (--break): this simulator is for io-check's negative controls only");
+    }
+    let sim_offset_us = opts.config.plant_sim.adc_offset_ns as f64 / 1e3;
     let summary = serve(&opts, &names, &stop, || {
-        println!("galfenol-plant-sim: ready on instance \"{instance}\" (wait: {})", wait.name());
+        println!(
+            "galfenol-plant-sim: ready on instance \"{instance}\" (wait: {}, ADC {:+} µs from each release)",
+            wait.name(),
+            sim_offset_us
+        );
         let _ = std::io::stdout().flush();
     })?;
     tracing::info!(
         runs = summary.runs,
-        periods = summary.periods,
+        samples = summary.samples,
+        late_samples = summary.late_samples,
+        refused_lockstep = summary.refused_lockstep,
         duplicates = summary.duplicates,
         gaps = summary.gaps,
         foreign = summary.foreign,

@@ -143,6 +143,11 @@ pub struct RawPlantSim {
     /// Apply the safe state after this long without actuation during a run, in ms (default 10).
     #[serde(default = "default_actuation_timeout_ms")]
     pub actuation_timeout_ms: u32,
+    /// When the ADC samples relative to the daemon's release t_k, in µs: 0 to −T/2 (default
+    /// −20: the sample is taken 20 µs before the release, so that it is published by the time
+    /// the daemon wakes; it is that much older when the controller uses it).
+    #[serde(default = "default_adc_offset_us")]
+    pub adc_offset_us: f64,
 }
 
 impl Default for RawPlantSim {
@@ -402,6 +407,9 @@ fn default_sample_timeout_ms() -> u32 {
 }
 fn default_actuation_timeout_ms() -> u32 {
     10
+}
+fn default_adc_offset_us() -> f64 {
+    -20.0
 }
 fn default_sample_rate_hz() -> f64 {
     10_000.0

@@ -171,6 +171,8 @@ pub struct PlantSimConfig {
     pub wait: WaitMode,
     pub spin_budget_ns: u64,
     pub actuation_timeout_ns: u64,
+    /// When sample k is taken relative to the release t_k, in ns (≤ 0).
+    pub adc_offset_ns: i64,
 }
 
 /// A validated scenario (DESIGN §6).
@@ -595,6 +597,13 @@ pub fn validate(raw: &RawConfig) -> Result<Config, Vec<Problem>> {
     if rp.actuation_timeout_ms == 0 {
         c.fail(sk2.key("actuation_timeout_ms"), "must be at least 1 ms");
     }
+    let half_period_us = controller.sample_period_s * 0.5e6;
+    if !(rp.adc_offset_us.is_finite() && (-half_period_us..=0.0).contains(&rp.adc_offset_us)) {
+        c.fail(
+            sk2.key("adc_offset_us"),
+            format!("must be between -{half_period_us} µs (half a period before the release) and 0, got {}", rp.adc_offset_us),
+        );
+    }
     let daemon = DaemonConfig {
         mode,
         cpu: rd.cpu,
@@ -621,6 +630,7 @@ pub fn validate(raw: &RawConfig) -> Result<Config, Vec<Problem>> {
         wait: sim_wait,
         spin_budget_ns: rp.spin_budget_us as u64 * 1000,
         actuation_timeout_ns: rp.actuation_timeout_ms as u64 * 1_000_000,
+        adc_offset_ns: (rp.adc_offset_us * 1e3).round() as i64,
     };
 
     if !c.problems.is_empty() {

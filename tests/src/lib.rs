@@ -225,3 +225,53 @@ pub fn realtime_lock() -> RealtimeLock {
         assert_eq!(e.kind(), std::io::ErrorKind::Interrupted, "flock {}: {e}", path.display());
     }
 }
+
+/// A scenario with the wall-clock I/O side (the `galfenol-io` contract and the simulator's twin
+/// device) in simulated time: every release exactly on the grid, each actuation published
+/// `publish_after_ns` after its release, samples taken at the configured ADC offset. What the
+/// real-time processes do on a machine with no jitter; the trace has the experiment's rows.
+pub fn wall_clock_run(
+    config: &galfenol_settings::Config,
+    scenario: &galfenol_settings::Scenario,
+    law: galfenol_control::ControlLawParams,
+    publish_after_ns: u64,
+) -> Vec<galfenol_experiment::lockstep::TraceRow> {
+    use galfenol_bus::{Actuation, ActuationFlags, SensorSample};
+    use galfenol_io::{Contract, Device};
+    let run_id = config.scenarios.iter().position(|s| s.name == scenario.name).expect("scenario of this config") as u32;
+    let opts = galfenol_io::ServeOptions::from_config(config, "test");
+    let period_ns = opts.timing.period_ns;
+    let mut device = galfenol_plant_sim::TwinDevice::new(config.clone(), None, false);
+    let mut contract = Contract::new(opts.timing, &[]);
+    let mut law = galfenol_control::ControlLaw::new(law, scenario.reference).expect("law");
+    let mut samples: Vec<SensorSample> = Vec::new();
+    let arm = Actuation::new(run_id, 0, 0, 0.0, ActuationFlags::ARM | ActuationFlags::SAFE_STATE);
+    let first_release_ns = 1_000_000;
+    contract.on_actuation(&arm, first_release_ns - period_ns, &mut device, &mut |s| samples.push(s)).expect("ARM");
+    let mut rows = Vec::with_capacity(scenario.ticks as usize);
+    for k in 0..scenario.ticks {
+        let release_ns = first_release_ns + k * period_ns;
+        contract.on_time(release_ns, &mut device, &mut |s| samples.push(s));
+        let s = *samples.iter().rev().find(|s| s.sequence == k).expect("the sample of each tick is there at its release");
+        let out = law.step(k, s.displacement_m);
+        let mut a = Actuation::new(run_id, k, release_ns, out.command_v, 0);
+        a.published_ns = release_ns + publish_after_ns;
+        contract.on_actuation(&a, a.published_ns, &mut device, &mut |s| samples.push(s)).expect("actuation");
+        rows.push(galfenol_experiment::lockstep::TraceRow {
+            t_s: k as f64 * law.params().sample_period_s,
+            reference_m: out.reference_m,
+            measured_m: s.displacement_m,
+            true_m: s.true_displacement_m,
+            command_v: out.command_v,
+            disturbance_estimate_n: out.disturbance_estimate_n,
+            hysteresis_state_a: out.hysteresis_state_a,
+            current_estimate_a: out.current_estimate_a,
+            clamped: out.clamped,
+        });
+        if samples.len() > 64 {
+            samples.drain(..32);
+        }
+    }
+    let _ = device.sample_flags();
+    rows
+}

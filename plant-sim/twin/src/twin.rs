@@ -89,7 +89,7 @@ pub struct Measurement {
     pub current_a: f64,
 }
 
-/// A command taking effect within a period (see [`Twin::advance_switching`]).
+/// A command taking effect within a period (see [`Twin::advance_span`]).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Switch {
     /// When it takes effect, in s after the period's start t_k.
@@ -166,6 +166,8 @@ pub struct Twin {
     stage_disturbance_v: Vec<f64>,
     /// |h|^n of the true hysteresis (one per RK4 stage, the twin's dominant cost).
     power: FixedPower,
+    /// Time integrated by `advance_span` so far, in s (the disturbance's clock on that path).
+    span_clock_s: f64,
 }
 
 fn check(name: &'static str, value: f64, ok: bool, reason: &'static str) -> Result<(), TwinError> {
@@ -234,6 +236,7 @@ impl Twin {
             segments,
             mode_omega_rad_s,
             power: FixedPower::new(p.hysteresis.n),
+            span_clock_s: 0.0,
             p,
         };
         twin.draw_noise();
@@ -369,32 +372,30 @@ impl Twin {
         self.p.disturbance_v.sines().iter().map(|c| c.amplitude * (2.0 * PI * c.frequency_hz * t_s + c.phase_rad).sin()).sum()
     }
 
-    /// Integrate one period [t_k, t_k+1) with the command changing at given instants: the DAC
-    /// holds the previous period's last output until the first switch, then each switch's
-    /// command (V, before the DAC clamp) from its offset (s from t_k, ascending, within [0, T])
-    /// until the next. The twin's own transport delay is not applied here: the caller (a
-    /// wall-clock I/O device) has put every delay into the offsets. Draws the noise of sample
-    /// k+1 and says how long each output was applied. `advance(u)` is the special case of one
-    /// switch at the transport delay (and is what lockstep uses, bit for bit).
-    pub fn advance_switching(&mut self, switches: &[Switch]) -> PeriodRecord {
-        let t = self.p.sample_period_s;
-        let t0 = self.tick as f64 * t;
+    /// Integrate a span of `duration_s` from the twin's span clock (wall-clock I/O: the span
+    /// between two sample instants) with the command changing at given instants: the DAC holds
+    /// its last output until the first switch, then each switch's command (V, before the DAC
+    /// clamp) from its offset (s from the span's start, ascending, within [0, duration]) until
+    /// the next. The twin's own transport delay is not applied here: the caller (a wall-clock
+    /// I/O device) has put every delay into the offsets. Draws the noise of the next sample and
+    /// says how long each output was applied. Lockstep uses `advance` (bit for bit the
+    /// reference model); a twin is driven by one of the two, never both.
+    pub fn advance_span(&mut self, duration_s: f64, switches: &[Switch]) -> PeriodRecord {
         let mut record = PeriodRecord::default();
         let mut s = self.state;
         let mut output_v = self.held_v;
         let mut from_s = 0.0;
-        let last = switches.len();
-        for i in 0..=last {
+        for i in 0..=switches.len() {
             let (until_s, next_v) = match switches.get(i) {
-                Some(w) => (w.offset_s.clamp(from_s, t), Some(self.dac_v(w.command_v))),
-                None => (t, None),
+                Some(w) => (w.offset_s.clamp(from_s, duration_s), Some(self.dac_v(w.command_v))),
+                None => (duration_s, None),
             };
             let len = until_s - from_s;
             if len > 0.0 {
                 let n = (len / self.p.max_substep_s).ceil().max(1.0) as u32;
                 let dt = len / n as f64;
                 for j in 0..n {
-                    let start = t0 + from_s + j as f64 * dt;
+                    let start = self.span_clock_s + from_s + j as f64 * dt;
                     let d = [self.disturbance_at_v(start), self.disturbance_at_v(start + 0.5 * dt), self.disturbance_at_v(start + dt)];
                     let inputs = [output_v + d[0], output_v + d[1], output_v + d[2]];
                     s = if self.p.amplifier.time_constant_s > 0.0 {
@@ -412,6 +413,7 @@ impl Twin {
         }
         self.state = s;
         self.held_v = output_v;
+        self.span_clock_s += duration_s.max(0.0);
         self.tick += 1;
         self.draw_noise();
         record
@@ -574,7 +576,7 @@ mod tests {
     }
 
     #[test]
-    fn switching_at_the_transport_delay_is_advance() {
+    fn a_span_switching_at_the_transport_delay_is_advance() {
         // One switch at the delay edge is the fixed-period model: same substeps, same state.
         let mut p = nominal();
         p.transport_delay_s = 20e-6;
@@ -583,7 +585,7 @@ mod tests {
         for k in 0..2000 {
             let u = 5.0 * (k as f64 * 0.01).sin();
             a.advance(u);
-            let r = b.advance_switching(&[Switch { offset_s: 20e-6, command_v: u }]);
+            let r = b.advance_span(1e-4, &[Switch { offset_s: 20e-6, command_v: u }]);
             assert!((r.outputs().iter().map(|o| o.1).sum::<f64>() - 1e-4).abs() < 1e-15);
         }
         let (ma, mb) = (a.measurement(), b.measurement());
@@ -598,14 +600,14 @@ mod tests {
         let mut p = nominal();
         p.transport_delay_s = 20e-6;
         let (mut early, mut late) = (Twin::new(p.clone()).unwrap(), Twin::new(p).unwrap());
-        let r_early = early.advance_switching(&[Switch { offset_s: 20e-6, command_v: 1.0 }]);
-        let r_late = late.advance_switching(&[Switch { offset_s: 60e-6, command_v: 1.0 }]);
+        let r_early = early.advance_span(1e-4, &[Switch { offset_s: 20e-6, command_v: 1.0 }]);
+        let r_late = late.advance_span(1e-4, &[Switch { offset_s: 60e-6, command_v: 1.0 }]);
         assert!((r_early.applied_s(1.0) - 80e-6).abs() < 1e-15 && (r_late.applied_s(1.0) - 40e-6).abs() < 1e-15);
         assert!((r_late.applied_s(0.0) - 60e-6).abs() < 1e-15);
         let (ie, il) = (early.measurement().current_a, late.measurement().current_a);
         assert!((il / ie - 0.5).abs() < 0.02, "{il} vs {ie}");
         // No switch: the DAC holds its output for the whole period.
-        let r = late.advance_switching(&[]);
+        let r = late.advance_span(1e-4, &[]);
         assert_eq!(r.outputs(), &[(1.0, 1e-4)]);
     }
 
@@ -613,11 +615,27 @@ mod tests {
     fn record_merges_beyond_its_slots() {
         let mut twin = Twin::new(nominal()).unwrap();
         let switches: Vec<Switch> = (1..=6).map(|i| Switch { offset_s: i as f64 * 10e-6, command_v: i as f64 }).collect();
-        let r = twin.advance_switching(&switches);
+        let r = twin.advance_span(1e-4, &switches);
         assert_eq!(r.count, RECORD_OUTPUTS);
         assert!((r.outputs().iter().map(|o| o.1).sum::<f64>() - 1e-4).abs() < 1e-15);
         assert_eq!(r.outputs()[RECORD_OUTPUTS - 1].0, 6.0);
         assert_eq!(twin.held_output_v(), 6.0);
+    }
+
+    #[test]
+    fn spans_of_any_length_add_up() {
+        // Two half periods with the same command are one period (the integrator is exact to
+        // rounding for a constant input); the disturbance follows the span clock.
+        let mut p = nominal();
+        p.disturbance_v = Reference::new(&[Sine { amplitude: 0.4, frequency_hz: 15.0, phase_rad: 0.0 }], 0.0).unwrap();
+        let (mut whole, mut halves) = (Twin::new(p.clone()).unwrap(), Twin::new(p).unwrap());
+        for _ in 0..500 {
+            whole.advance_span(1e-4, &[Switch { offset_s: 0.0, command_v: 2.0 }]);
+            halves.advance_span(0.5e-4, &[Switch { offset_s: 0.0, command_v: 2.0 }]);
+            halves.advance_span(0.5e-4, &[]);
+        }
+        let (a, b) = (whole.stage_displacement_m(), halves.stage_displacement_m());
+        assert!((a - b).abs() < 1e-6 * a.abs(), "{a} vs {b}");
     }
 
     #[test]

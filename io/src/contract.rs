@@ -1,0 +1,541 @@
+//! The I/O contract as one state machine (README "The I/O contract"): ARM, run and sequence
+//! tracking, zero-order hold over gaps, duplicates and foreign messages ignored, non-finite
+//! commands made 0 V, the actuation timeout's safe state, joining a daemon in fault, END_OF_RUN,
+//! the wall-clock timing rules, CLOCKED, and LOCKSTEP refused for hardware.
+//!
+//! Pure: actuations and the time come in, calls on the [`Device`] and samples to publish go out.
+//! It never reads a clock, never touches the bus and never allocates, so that every rule can be
+//! tested with a simulated clock.
+
+use crate::device::{Device, DeviceError, RunClock};
+use galfenol_bus::{Actuation, ActuationFlags, PROTOCOL_VERSION, SampleFlags, SensorSample};
+
+/// Timing of the I/O side.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Timing {
+    /// T in ns.
+    pub period_ns: u64,
+    /// When sample k is taken relative to the release t_k, in ns (negative: before it, so that
+    /// the sample is published by the time the daemon wakes).
+    pub aperture_offset_ns: i64,
+    /// Safe state after this long without an actuation during a wall-clock run, in ns.
+    pub actuation_timeout_ns: u64,
+    /// Samples carry `SampleFlags::CLOCKED` (the I/O process does not wait on the actuation
+    /// event, so the daemon need not notify it).
+    pub clocked: bool,
+}
+
+/// Deliberate contract violations, for the negative controls of `galfenol io-check` only (the
+/// simulator's `--break RULE`). Never set in operation.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Break {
+    /// Every other sample is taken 10 µs after its grid instant.
+    Grid,
+    /// A repeated (older) actuation is applied instead of ignored.
+    Duplicates,
+    /// A tick without an actuation outputs 0 V instead of holding the last command.
+    Gap,
+    /// A non-finite command holds the previous one instead of 0 V.
+    NonFinite,
+    /// Actuations of another run or protocol version are applied.
+    Foreign,
+    /// The actuation timeout never applies the safe state.
+    SafeState,
+    /// Safe-state actuations of an unknown run are not joined.
+    Join,
+    /// END_OF_RUN is ignored (the run goes on sampling).
+    EndOfRun,
+    /// LOCKSTEP is accepted even by hardware.
+    Lockstep,
+}
+
+impl Break {
+    pub const ALL: [(&'static str, Break); 9] = [
+        ("grid", Break::Grid),
+        ("duplicates", Break::Duplicates),
+        ("gap", Break::Gap),
+        ("non-finite", Break::NonFinite),
+        ("foreign", Break::Foreign),
+        ("safe-state", Break::SafeState),
+        ("join", Break::Join),
+        ("end-of-run", Break::EndOfRun),
+        ("lockstep", Break::Lockstep),
+    ];
+
+    fn bit(self) -> u32 {
+        1 << self as u32
+    }
+}
+
+impl std::str::FromStr for Break {
+    type Err = String;
+    fn from_str(name: &str) -> Result<Self, String> {
+        Break::ALL.iter().find(|(n, _)| *n == name).map(|(_, b)| *b).ok_or_else(|| {
+            format!("unknown rule \"{name}\" (rules: {})", Break::ALL.iter().map(|(n, _)| *n).collect::<Vec<_>>().join(", "))
+        })
+    }
+}
+
+/// What happened, for the log at exit.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct Summary {
+    pub runs: u32,
+    /// Samples published (late ones included).
+    pub samples: u64,
+    /// Samples published more than one period after their instant (the I/O process ran late
+    /// and published what it owed).
+    pub late_samples: u64,
+    /// Actuations repeated or out of order (ignored).
+    pub duplicates: u64,
+    /// Actuations missing in a sequence (the previous command was held over them).
+    pub gaps: u64,
+    /// Messages of another protocol version or run.
+    pub foreign: u64,
+    /// Times the safe state was applied because actuation stopped.
+    pub safe_state_timeouts: u64,
+    /// Runs joined mid-way (a restarted I/O process picking up a daemon in fault).
+    pub joins: u32,
+    /// LOCKSTEP runs refused (hardware).
+    pub refused_lockstep: u32,
+}
+
+/// A fault of the contract's device.
+#[derive(Debug, thiserror::Error)]
+pub enum ContractError {
+    #[error(transparent)]
+    Device(#[from] DeviceError),
+}
+
+#[derive(Debug, Clone, Copy)]
+struct Run {
+    run_id: u32,
+    clock: RunClock,
+    /// Sequence of the next expected actuation.
+    expected: u64,
+    /// The wall-clock grid: t_k = anchor_ns + k·T (known from the first actuation).
+    anchor_ns: Option<u64>,
+    /// Sequence of the next sample to take (wall clock).
+    next_sample: u64,
+    /// When the newest accepted actuation was published (the actuation timeout counts from it).
+    last_actuation_ns: Option<u64>,
+    last_command_v: f64,
+    /// Since when the safe state is applied (None: not in the safe state).
+    safe_since_ns: Option<u64>,
+}
+
+/// The state machine. One per I/O process.
+#[derive(Debug, Clone)]
+pub struct Contract {
+    timing: Timing,
+    breaks: u32,
+    run: Option<Run>,
+    summary: Summary,
+}
+
+impl Contract {
+    pub fn new(timing: Timing, breaks: &[Break]) -> Self {
+        Self { timing, breaks: breaks.iter().fold(0, |b, r| b | r.bit()), run: None, summary: Summary::default() }
+    }
+
+    pub fn summary(&self) -> &Summary {
+        &self.summary
+    }
+
+    pub fn timing(&self) -> &Timing {
+        &self.timing
+    }
+
+    fn broken(&self, rule: Break) -> bool {
+        self.breaks & rule.bit() != 0
+    }
+
+    /// The run in progress, if any.
+    pub fn run_id(&self) -> Option<u32> {
+        self.run.map(|r| r.run_id)
+    }
+
+    /// A simulated-time (LOCKSTEP) run is in progress.
+    pub fn is_simulated(&self) -> bool {
+        self.run.is_some_and(|r| r.clock == RunClock::Simulated)
+    }
+
+    /// The instant of sample `k` on the grid starting at `anchor_ns`.
+    fn instant_ns(&self, anchor_ns: u64, k: u64) -> u64 {
+        let t = anchor_ns + k * self.timing.period_ns;
+        let jitter = if self.broken(Break::Grid) && k % 2 == 1 { 10_000 } else { 0 };
+        t.saturating_add_signed(self.timing.aperture_offset_ns) + jitter
+    }
+
+    /// When the next sample is owed (wall-clock run with a known grid); None: nothing to do
+    /// until an actuation arrives.
+    pub fn next_sample_ns(&self) -> Option<u64> {
+        let r = self.run?;
+        let anchor = r.anchor_ns.filter(|_| r.clock == RunClock::Wall)?;
+        Some(self.instant_ns(anchor, r.next_sample))
+    }
+
+    /// The first instant and period of the sample grid (for a periodic timer), if known.
+    pub fn grid_ns(&self) -> Option<(u64, u64)> {
+        let r = self.run?;
+        let anchor = r.anchor_ns.filter(|_| r.clock == RunClock::Wall)?;
+        Some((anchor.saturating_add_signed(self.timing.aperture_offset_ns), self.timing.period_ns))
+    }
+
+    fn sample(&mut self, device: &mut impl Device, sequence: u64, at_ns: u64) -> SensorSample {
+        let r = self.run.expect("sampling inside a run");
+        let reading = device.sample_at(at_ns);
+        let mut s = SensorSample::new(r.run_id, sequence, at_ns, reading.displacement_m);
+        s.current_a = reading.current_a;
+        s.true_displacement_m = reading.true_displacement_m;
+        s.applied_command_v = reading.applied_command_v;
+        let safe = r.safe_since_ns.is_some_and(|t| t <= at_ns);
+        s.flags = device.sample_flags()
+            | if safe { SampleFlags::SAFE_STATE_APPLIED } else { 0 }
+            | if self.timing.clocked && r.clock == RunClock::Wall && r.anchor_ns.is_some() { SampleFlags::CLOCKED } else { 0 };
+        self.summary.samples += 1;
+        s
+    }
+
+    fn start(
+        &mut self,
+        device: &mut impl Device,
+        run_id: u32,
+        clock: RunClock,
+        first_sequence: u64,
+        at_ns: u64,
+    ) -> Result<(), ContractError> {
+        device.start_run(run_id, clock, at_ns)?;
+        self.run = Some(Run {
+            run_id,
+            clock,
+            expected: first_sequence,
+            anchor_ns: None,
+            next_sample: first_sequence,
+            last_actuation_ns: None,
+            last_command_v: 0.0,
+            safe_since_ns: None,
+        });
+        Ok(())
+    }
+
+    /// One actuation, received at `now_ns` (wall clock). Samples to publish go to `publish`.
+    pub fn on_actuation(
+        &mut self,
+        a: &Actuation,
+        now_ns: u64,
+        device: &mut impl Device,
+        publish: &mut impl FnMut(SensorSample),
+    ) -> Result<(), ContractError> {
+        let foreign_version = a.protocol_version != PROTOCOL_VERSION;
+        if foreign_version && !self.broken(Break::Foreign) {
+            self.summary.foreign += 1;
+            return Ok(());
+        }
+        if a.has(ActuationFlags::ARM) {
+            let clock = if a.has(ActuationFlags::LOCKSTEP) { RunClock::Simulated } else { RunClock::Wall };
+            if clock == RunClock::Simulated && device.is_hardware() && !self.broken(Break::Lockstep) {
+                // Hardware cannot run in simulated time: no answer, and the daemon's handshake
+                // times out with its own message.
+                self.summary.refused_lockstep += 1;
+                self.run = None;
+                tracing::error!(run = a.run_id, "refused a LOCKSTEP run: hardware cannot run in simulated time");
+                return Ok(());
+            }
+            let at_ns = if clock == RunClock::Simulated { a.release_time_ns } else { now_ns };
+            self.start(device, a.run_id, clock, 0, at_ns)?;
+            let s = self.sample(device, 0, at_ns);
+            publish(s);
+            if let Some(r) = self.run.as_mut() {
+                r.next_sample = 1;
+            }
+            return Ok(());
+        }
+        let joinable = a.has(ActuationFlags::SAFE_STATE) && !a.has(ActuationFlags::END_OF_RUN) && !self.broken(Break::Join);
+        if joinable && self.run.is_none_or(|r| r.run_id != a.run_id) {
+            // A daemon in fault (we were restarted, or it lost us): join its run at this tick in
+            // the safe state, so that it sees us answer again.
+            self.start(device, a.run_id, RunClock::Wall, a.sequence, now_ns)?;
+            self.summary.joins += 1;
+            tracing::warn!(run = a.run_id, sequence = a.sequence, "joined a running daemon in the safe state");
+        }
+        let Some(mut r) = self.run else {
+            self.summary.foreign += 1;
+            return Ok(());
+        };
+        if a.run_id != r.run_id && !self.broken(Break::Foreign) {
+            self.summary.foreign += 1;
+            return Ok(());
+        }
+        if a.has(ActuationFlags::END_OF_RUN) && !self.broken(Break::EndOfRun) {
+            device.apply_safe_state(if r.clock == RunClock::Simulated { a.release_time_ns } else { now_ns });
+            self.summary.runs += 1;
+            self.run = None;
+            return Ok(());
+        }
+        let duplicate = a.sequence < r.expected;
+        if duplicate {
+            self.summary.duplicates += 1;
+            if !self.broken(Break::Duplicates) {
+                return Ok(());
+            }
+        } else {
+            self.summary.gaps += a.sequence - r.expected;
+            r.expected = a.sequence + 1;
+        }
+        let command_v = if a.command_v.is_finite() {
+            a.command_v
+        } else if self.broken(Break::NonFinite) {
+            r.last_command_v
+        } else {
+            0.0
+        };
+        r.last_command_v = command_v;
+        r.safe_since_ns = None;
+        match r.clock {
+            RunClock::Simulated => {
+                // Simulated time: the command acts from its release, and the sample of the
+                // next release is taken and published at once (gaps are held by the device).
+                device.apply_at(a.release_time_ns, command_v);
+                self.run = Some(r);
+                let s = self.sample(device, a.sequence + 1, a.release_time_ns + self.timing.period_ns);
+                publish(s);
+            }
+            RunClock::Wall => {
+                if r.anchor_ns.is_none() {
+                    // The daemon's releases stay on one grid for the run (skip and catch-up move
+                    // by whole periods): anchor the sample grid on it.
+                    r.anchor_ns = Some(a.release_time_ns.saturating_sub(a.sequence * self.timing.period_ns));
+                    r.next_sample = r.next_sample.max(a.sequence + 1);
+                }
+                // The command acts from when it was published (the daemon's stamp; a process
+                // that ran late still knows the true history), never before what is integrated.
+                let at_ns = if a.published_ns > 0 { a.published_ns } else { now_ns };
+                r.last_actuation_ns = Some(r.last_actuation_ns.map_or(at_ns, |t| t.max(at_ns)));
+                device.apply_at(at_ns, command_v);
+                self.run = Some(r);
+            }
+        }
+        Ok(())
+    }
+
+    /// The time is `now_ns`: apply the safe state if actuation stopped, and take and publish
+    /// every sample owed up to now (late ones too, as a DAQ's FIFO would deliver them).
+    pub fn on_time(&mut self, now_ns: u64, device: &mut impl Device, publish: &mut impl FnMut(SensorSample)) {
+        let Some(mut r) = self.run else { return };
+        if r.clock != RunClock::Wall {
+            return;
+        }
+        let Some(anchor) = r.anchor_ns else { return };
+        loop {
+            let at_ns = self.instant_ns(anchor, r.next_sample);
+            // The safe state takes effect at the timeout's instant, even if noticed late.
+            if r.safe_since_ns.is_none()
+                && !self.broken(Break::SafeState)
+                && let Some(last) = r.last_actuation_ns
+            {
+                let timeout_at = last + self.timing.actuation_timeout_ns;
+                if timeout_at <= now_ns.min(at_ns) {
+                    device.apply_safe_state(timeout_at);
+                    r.safe_since_ns = Some(timeout_at);
+                    r.last_command_v = 0.0;
+                    self.summary.safe_state_timeouts += 1;
+                    tracing::warn!(
+                        run = r.run_id,
+                        timeout_ms = self.timing.actuation_timeout_ns / 1_000_000,
+                        "no actuation within the timeout: safe state (0 V) applied"
+                    );
+                }
+            }
+            if at_ns > now_ns {
+                break;
+            }
+            if self.broken(Break::Gap) && r.expected < r.next_sample && r.safe_since_ns.is_none() {
+                // Deliberately wrong: a tick without its actuation drops to 0 V.
+                device.apply_at(at_ns.saturating_sub(1), 0.0);
+            }
+            self.run = Some(r);
+            let s = self.sample(device, r.next_sample, at_ns);
+            if now_ns > at_ns + self.timing.period_ns {
+                self.summary.late_samples += 1;
+            }
+            publish(s);
+            r.next_sample += 1;
+        }
+        self.run = Some(r);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::device::Reading;
+
+    /// A device that logs what it was asked, and reads back its output.
+    #[derive(Default)]
+    struct Log {
+        hardware: bool,
+        output_v: f64,
+        calls: Vec<String>,
+    }
+
+    impl Device for Log {
+        fn sample_flags(&self) -> u32 {
+            SampleFlags::HAS_APPLIED_COMMAND
+        }
+        fn is_hardware(&self) -> bool {
+            self.hardware
+        }
+        fn start_run(&mut self, run_id: u32, clock: RunClock, at_ns: u64) -> Result<(), DeviceError> {
+            self.output_v = 0.0;
+            self.calls.push(format!("start {run_id} {clock:?} @{at_ns}"));
+            Ok(())
+        }
+        fn sample_at(&mut self, at_ns: u64) -> Reading {
+            self.calls.push(format!("sample @{at_ns}"));
+            Reading { displacement_m: 0.0, current_a: f64::NAN, true_displacement_m: f64::NAN, applied_command_v: self.output_v }
+        }
+        fn apply_at(&mut self, at_ns: u64, command_v: f64) {
+            self.output_v = command_v;
+            self.calls.push(format!("apply {command_v} @{at_ns}"));
+        }
+        fn apply_safe_state(&mut self, at_ns: u64) {
+            self.output_v = 0.0;
+            self.calls.push(format!("safe @{at_ns}"));
+        }
+    }
+
+    const T: u64 = 100_000;
+
+    fn timing() -> Timing {
+        Timing { period_ns: T, aperture_offset_ns: -20_000, actuation_timeout_ns: 10_000_000, clocked: true }
+    }
+
+    fn actuation(run_id: u32, k: u64, release_ns: u64, command_v: f64, flags: u32) -> Actuation {
+        let mut a = Actuation::new(run_id, k, release_ns, command_v, flags);
+        a.published_ns = release_ns + 15_000;
+        a
+    }
+
+    fn arm(c: &mut Contract, d: &mut Log, out: &mut Vec<SensorSample>, flags: u32) {
+        c.on_actuation(&Actuation::new(1, 0, 0, 0.0, ActuationFlags::ARM | ActuationFlags::SAFE_STATE | flags), 500_000, d, &mut |s| {
+            out.push(s)
+        })
+        .unwrap();
+    }
+
+    #[test]
+    fn wall_clock_samples_on_the_grid_whatever_the_actuations_do() {
+        let (mut c, mut d, mut out) = (Contract::new(timing(), &[]), Log::default(), Vec::new());
+        arm(&mut c, &mut d, &mut out, 0);
+        assert_eq!(out.len(), 1);
+        assert_eq!((out[0].sequence, out[0].sample_time_ns), (0, 500_000));
+        assert_eq!(c.next_sample_ns(), None, "no grid before the first actuation");
+        let t0 = 1_000_000;
+        c.on_actuation(&actuation(1, 0, t0, 1.5, 0), t0 + 15_000, &mut d, &mut |s| out.push(s)).unwrap();
+        assert_eq!(c.next_sample_ns(), Some(t0 + T - 20_000));
+        // The next actuation never comes: the samples still come on the grid, holding 1.5 V.
+        c.on_time(t0 + 5 * T, &mut d, &mut |s| out.push(s));
+        let got: Vec<_> = out[1..].iter().map(|s| (s.sequence, s.sample_time_ns, s.applied_command_v)).collect();
+        assert_eq!(got, (1..=5).map(|k| (k, t0 + k * T - 20_000, 1.5)).collect::<Vec<_>>());
+        assert!(out[1..].iter().all(|s| s.has(SampleFlags::CLOCKED)));
+        assert_eq!(c.summary().late_samples, 4, "samples 1-4 were published more than T after their instant");
+    }
+
+    #[test]
+    fn commands_act_from_their_publish_time_even_when_read_late() {
+        let (mut c, mut d, mut out) = (Contract::new(timing(), &[]), Log::default(), Vec::new());
+        arm(&mut c, &mut d, &mut out, 0);
+        let mut a = actuation(1, 0, 1_000_000, 2.0, 0);
+        a.published_ns = 1_080_000;
+        // Read 3 periods later: the device still gets the true instant.
+        c.on_actuation(&a, 1_300_000, &mut d, &mut |s| out.push(s)).unwrap();
+        assert!(d.calls.contains(&"apply 2 @1080000".to_owned()), "{:?}", d.calls);
+    }
+
+    #[test]
+    fn duplicates_foreign_and_non_finite() {
+        let (mut c, mut d, mut out) = (Contract::new(timing(), &[]), Log::default(), Vec::new());
+        arm(&mut c, &mut d, &mut out, 0);
+        let mut p = |s| out.push(s);
+        c.on_actuation(&actuation(1, 0, 1_000_000, 1.0, 0), 0, &mut d, &mut p).unwrap();
+        c.on_actuation(&actuation(1, 1, 1_100_000, 2.0, 0), 0, &mut d, &mut p).unwrap();
+        c.on_actuation(&actuation(1, 0, 1_000_000, 9.0, 0), 0, &mut d, &mut p).unwrap();
+        c.on_actuation(&actuation(7, 2, 1_200_000, 9.0, 0), 0, &mut d, &mut p).unwrap();
+        let mut old = actuation(1, 2, 1_200_000, 9.0, 0);
+        old.protocol_version = 99;
+        c.on_actuation(&old, 0, &mut d, &mut p).unwrap();
+        assert_eq!(d.output_v, 2.0);
+        c.on_actuation(&actuation(1, 5, 1_500_000, f64::NAN, 0), 0, &mut d, &mut p).unwrap();
+        assert_eq!(d.output_v, 0.0, "non-finite → 0 V");
+        let s = c.summary();
+        assert_eq!((s.duplicates, s.foreign, s.gaps), (1, 2, 3));
+    }
+
+    #[test]
+    fn timeout_applies_the_safe_state_at_its_instant_and_flags_samples() {
+        let (mut c, mut d, mut out) = (Contract::new(timing(), &[]), Log::default(), Vec::new());
+        arm(&mut c, &mut d, &mut out, 0);
+        let t0 = 1_000_000;
+        c.on_actuation(&actuation(1, 0, t0, 3.0, 0), 0, &mut d, &mut |s| out.push(s)).unwrap();
+        c.on_time(t0 + 200 * T, &mut d, &mut |s| out.push(s));
+        let timeout_at = t0 + 15_000 + 10_000_000;
+        assert!(d.calls.contains(&format!("safe @{timeout_at}")), "{:?}", d.calls);
+        for s in &out[1..] {
+            assert_eq!(s.has(SampleFlags::SAFE_STATE_APPLIED), s.sample_time_ns >= timeout_at, "{s:?}");
+        }
+        assert_eq!(c.summary().safe_state_timeouts, 1);
+        // An actuation ends the safe state.
+        c.on_actuation(&actuation(1, 201, t0 + 201 * T, 1.0, 0), 0, &mut d, &mut |s| out.push(s)).unwrap();
+        out.clear();
+        c.on_time(t0 + 203 * T, &mut d, &mut |s| out.push(s));
+        assert!(out.iter().all(|s| !s.has(SampleFlags::SAFE_STATE_APPLIED)));
+    }
+
+    #[test]
+    fn join_end_of_run_and_lockstep() {
+        let (mut c, mut d, mut out) = (Contract::new(timing(), &[]), Log::default(), Vec::new());
+        // A safe-state actuation of an unknown run: join at its tick, answer from k+1.
+        c.on_actuation(&actuation(4, 70, 7_000_000, 0.0, ActuationFlags::SAFE_STATE), 0, &mut d, &mut |s| out.push(s)).unwrap();
+        c.on_time(7_000_000 + 2 * T, &mut d, &mut |s| out.push(s));
+        assert_eq!(out.iter().map(|s| (s.run_id, s.sequence)).collect::<Vec<_>>(), vec![(4, 71), (4, 72)]);
+        assert_eq!(c.summary().joins, 1);
+        c.on_actuation(&actuation(4, 73, 0, 0.0, ActuationFlags::END_OF_RUN | ActuationFlags::SAFE_STATE), 0, &mut d, &mut |s| out.push(s))
+            .unwrap();
+        assert_eq!(c.run_id(), None);
+        out.clear();
+        c.on_time(9_000_000, &mut d, &mut |s| out.push(s));
+        assert!(out.is_empty());
+        // Lockstep: answered at once, in simulated time.
+        arm(&mut c, &mut d, &mut out, ActuationFlags::LOCKSTEP);
+        c.on_actuation(&Actuation::new(1, 0, 0, 1.0, 0), 0, &mut d, &mut |s| out.push(s)).unwrap();
+        assert_eq!(out.iter().map(|s| (s.sequence, s.sample_time_ns)).collect::<Vec<_>>(), vec![(0, 0), (1, T)]);
+        // Hardware refuses it.
+        let mut hw = Log { hardware: true, ..Log::default() };
+        out.clear();
+        arm(&mut c, &mut hw, &mut out, ActuationFlags::LOCKSTEP);
+        assert!(out.is_empty());
+        assert_eq!(c.summary().refused_lockstep, 1);
+    }
+
+    #[test]
+    fn each_break_changes_its_rule() {
+        let run = |breaks: &[Break]| {
+            let (mut c, mut d, mut out) = (Contract::new(timing(), breaks), Log::default(), Vec::new());
+            arm(&mut c, &mut d, &mut out, 0);
+            let t0 = 1_000_000;
+            c.on_actuation(&actuation(1, 0, t0, 1.0, 0), 0, &mut d, &mut |s| out.push(s)).unwrap();
+            c.on_actuation(&actuation(1, 1, t0 + T, f64::INFINITY, 0), 0, &mut d, &mut |s| out.push(s)).unwrap();
+            let non_finite_v = d.output_v;
+            c.on_time(t0 + 3 * T, &mut d, &mut |s| out.push(s));
+            (non_finite_v, out.iter().map(|s| s.sample_time_ns).collect::<Vec<_>>(), d.output_v)
+        };
+        let (ok_v, ok_times, ok_gap_v) = run(&[]);
+        assert_eq!(ok_v, 0.0);
+        assert_eq!(run(&[Break::NonFinite]).0, 1.0);
+        assert_ne!(run(&[Break::Grid]).1, ok_times);
+        // No actuation 2: normally 0 V from the non-finite command is held; the gap break
+        // re-applies 0 V, which the log shows as extra calls.
+        assert_eq!(ok_gap_v, 0.0);
+        assert!("grid".parse::<Break>().is_ok() && "nope".parse::<Break>().unwrap_err().contains("rules: grid"));
+    }
+}

@@ -1,0 +1,18 @@
+//! The I/O side of the galfenol I/O contract (README "The I/O contract"), for the plant
+//! simulator and for a lab's own hardware I/O process alike.
+//!
+//! - [`device`]: the small trait a device implements (sample at an instant, apply a command at
+//!   an instant, apply the safe state);
+//! - [`contract`]: every rule of the contract as one pure state machine;
+//! - [`serve`]: the loop over the bus that drives the two.
+//!
+//! A hardware I/O process is a [`Device`] implementation and one call to [`serve()`] (see
+//! `examples/loopback_io.rs`). This crate decides no control and knows nothing of the twin.
+
+pub mod contract;
+pub mod device;
+pub mod serve;
+
+pub use contract::{Break, Contract, Summary, Timing};
+pub use device::{Device, DeviceError, Reading, RunClock};
+pub use serve::{ServeError, ServeOptions, serve};

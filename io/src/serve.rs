@@ -1,0 +1,189 @@
+//! The I/O process's loop over the bus: take actuations, let the contract decide, wait for the
+//! next sample instant (a periodic timer on the release grid, an event, or a bounded spin),
+//! publish samples.
+//!
+//! Ports are created on the calling thread (iceoryx2 ports are not Send). The loop allocates
+//! only in iceoryx2's loan; it never does file I/O, and never blocks longer than until the next
+//! sample instant while a run is on the grid.
+
+use crate::contract::{Break, Contract, ContractError, Summary, Timing};
+use crate::device::Device;
+use galfenol_bus::ports::{BusError, IoServices, node, port_error};
+use galfenol_bus::{Actuation, SensorSample, ServiceNames};
+use galfenol_rt::clock::{GridTimer, monotonic_ns};
+use galfenol_settings::{Config, WaitMode};
+use iceoryx2::port::listener::ListenerWaitError;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
+
+/// How to serve.
+#[derive(Debug, Clone)]
+pub struct ServeOptions {
+    /// Who this is, for the bus's error messages ("plant simulator", "DAQ I/O process").
+    pub role: &'static str,
+    pub timing: Timing,
+    pub wait: WaitMode,
+    /// With `WaitMode::Spin`: keep spinning this long after the last activity, then poll every
+    /// 50 µs (between runs).
+    pub spin_budget_ns: u64,
+    /// Exit after this many runs have ended (None: serve until stopped).
+    pub max_runs: Option<u32>,
+    /// Deliberate violations (negative controls of `galfenol io-check`); empty in operation.
+    pub breaks: Vec<Break>,
+}
+
+impl ServeOptions {
+    /// The options a configuration file gives (`[plant_sim]` and the sample rate), for `role`.
+    pub fn from_config(config: &Config, role: &'static str) -> Self {
+        let period_ns = (config.sample_period_s() * 1e9).round() as u64;
+        let sim = &config.plant_sim;
+        Self {
+            role,
+            timing: Timing {
+                period_ns,
+                aperture_offset_ns: sim.adc_offset_ns,
+                actuation_timeout_ns: sim.actuation_timeout_ns,
+                clocked: sim.wait != WaitMode::Event,
+            },
+            wait: sim.wait,
+            spin_budget_ns: sim.spin_budget_ns,
+            max_runs: None,
+            breaks: Vec::new(),
+        }
+    }
+}
+
+/// Why serving stopped with an error.
+#[derive(Debug, thiserror::Error)]
+pub enum ServeError {
+    #[error(transparent)]
+    Bus(#[from] BusError),
+    #[error(transparent)]
+    Contract(#[from] ContractError),
+    /// The sample-grid timer (`wait = "clock"`) failed.
+    #[error("the sample-grid timer (timerfd): {0}")]
+    Timer(#[from] std::io::Error),
+}
+
+/// Serve the I/O contract for `names` with `device` until `stop` is set (or `max_runs` runs have
+/// ended). `on_ready` is called once the ports exist (launchers wait for it). `rewrite` sees
+/// every sample before it is published and returns how many copies to publish (1 in operation;
+/// the simulator's fault injection corrupts, repeats or drops samples there).
+pub fn serve(
+    device: &mut impl Device,
+    opts: &ServeOptions,
+    names: &ServiceNames,
+    stop: &AtomicBool,
+    on_ready: impl FnOnce(),
+    mut rewrite: impl FnMut(&mut SensorSample) -> u32,
+) -> Result<Summary, ServeError> {
+    let node = node("galfenol-io")?;
+    let io = IoServices::open(&node, names)?;
+    let publisher = io.sensor.publisher_builder().create().map_err(|e| io.publisher_error(opts.role, &names.sensor(), e))?;
+    let subscriber = io.actuation.subscriber_builder().create().map_err(|e| port_error(&names.actuation(), e))?;
+    let notifier = io.sensor_event.notifier_builder().create().map_err(|e| port_error(&names.sensor_event(), e))?;
+    // Events wake it between runs, in lockstep, and (wait = "event") during wall-clock runs.
+    let listener = match opts.wait {
+        WaitMode::Event | WaitMode::Clock => {
+            Some(io.actuation_event.listener_builder().create().map_err(|e| port_error(&names.actuation_event(), e))?)
+        }
+        WaitMode::Spin => None,
+    };
+    on_ready();
+
+    let mut contract = Contract::new(opts.timing, &opts.breaks);
+    let mut timer = if opts.wait == WaitMode::Clock { Some(GridTimer::new()?) } else { None };
+    // The grid the timer is armed on, to re-arm when a new run brings another.
+    let mut timer_grid: Option<(u64, u64)> = None;
+    let mut last_activity_ns = monotonic_ns();
+    // The first failed send; the loop returns it after the contract's call (no allocation).
+    let failure: std::cell::RefCell<Option<BusError>> = std::cell::RefCell::new(None);
+    let mut publish = |mut sample: SensorSample| {
+        if failure.borrow().is_some() {
+            return;
+        }
+        let copies = rewrite(&mut sample);
+        let mut send = || -> Result<(), BusError> {
+            for _ in 0..copies {
+                sample.io_published_ns = monotonic_ns();
+                let loan = publisher.loan_uninit().map_err(|e| port_error(&names.sensor(), e))?;
+                loan.write_payload(sample).send().map_err(|e| port_error(&names.sensor(), e))?;
+            }
+            if copies > 0 {
+                notifier.notify().map_err(|e| port_error(&names.sensor_event(), e))?;
+            }
+            Ok(())
+        };
+        if let Err(e) = send() {
+            *failure.borrow_mut() = Some(e);
+        }
+    };
+
+    while !stop.load(Ordering::Relaxed) {
+        if opts.max_runs.is_some_and(|m| contract.summary().runs >= m) {
+            break;
+        }
+        let mut received_any = false;
+        while let Some(sample) = subscriber.receive().map_err(|e| port_error(&names.actuation(), e))? {
+            received_any = true;
+            let a: Actuation = *sample;
+            drop(sample);
+            contract.on_actuation(&a, monotonic_ns(), device, &mut publish)?;
+            if contract.is_simulated() {
+                // Simulated time at the daemon's priority: its wake-up does not preempt us, so
+                // hand it the CPU now; its next actuation is there when we look again.
+                std::thread::yield_now();
+            }
+        }
+        let now = monotonic_ns();
+        contract.on_time(now, device, &mut publish);
+        if let Some(e) = failure.borrow_mut().take() {
+            return Err(e.into());
+        }
+        if received_any {
+            last_activity_ns = now;
+        }
+
+        // Wait for the next sample instant, or for an actuation when there is no grid.
+        let grid = contract.grid_ns();
+        if let Some(t) = timer.as_mut()
+            && grid != timer_grid
+        {
+            match grid {
+                Some((first_ns, period_ns)) => t.arm(first_ns, period_ns)?,
+                None => t.disarm()?,
+            }
+            timer_grid = grid;
+        }
+        match (contract.next_sample_ns(), opts.wait) {
+            (Some(at_ns), _) if at_ns <= monotonic_ns() => {}
+            (Some(_), WaitMode::Clock) => {
+                if let Some(t) = timer.as_ref() {
+                    t.wait()?;
+                }
+            }
+            (Some(at_ns), WaitMode::Event) => {
+                if let Some(l) = &listener {
+                    let wait = Duration::from_nanos(at_ns.saturating_sub(monotonic_ns()));
+                    match l.timed_wait(|_| {}, wait) {
+                        Ok(_) | Err(ListenerWaitError::InterruptSignal) => {}
+                        Err(e) => return Err(port_error(&names.actuation_event(), e).into()),
+                    }
+                }
+            }
+            // Spin (only on a CPU of its own, the configuration makes sure): yield, so any other
+            // runnable thread of this CPU runs at once.
+            (Some(_), WaitMode::Spin) => std::thread::yield_now(),
+            (None, _) => match &listener {
+                Some(l) => match l.timed_wait(|_| {}, Duration::from_millis(5)) {
+                    // A signal (SIGINT/SIGTERM) ends the wait; the loop condition sees `stop`.
+                    Ok(_) | Err(ListenerWaitError::InterruptSignal) => {}
+                    Err(e) => return Err(port_error(&names.actuation_event(), e).into()),
+                },
+                None if monotonic_ns().saturating_sub(last_activity_ns) < opts.spin_budget_ns => std::thread::yield_now(),
+                None => galfenol_rt::clock::sleep_until_ns(monotonic_ns() + 50_000),
+            },
+        }
+    }
+    Ok(contract.summary().clone())
+}
