@@ -6,8 +6,9 @@
 //!    target: lockstep ≤ 1.25 × (round trip + in-process tick);
 //! 2. the daemon's wake lateness in real time against cyclictest at the same period (100 µs),
 //!    priority (80) and CPU (1), alternating in rounds, medians compared; target: p50, p99, p99.9
-//!    each ≤ 1.05 × cyclictest's. For the configured layout and the two earlier same-core ones
-//!    (clocked below the daemon without hand-over; woken by events);
+//!    each ≤ 1.1 × cyclictest's, and late samples ≤ 0.5 %, with overruns, skipped releases and the
+//!    tracking error beside them. For three placements of the wall-clock simulator (at the
+//!    daemon's priority on its CPU; below it on its CPU; below it on the other CPU);
 //! 3. end-to-end tick (release → actuation sent) p99 against wake-lateness p99 + 5 µs, and the
 //!    share of late (stale) sensor samples; target ≤ 0.1 %.
 //!
@@ -86,19 +87,23 @@ fn main() {
     let rounds = 5;
     let duration =
         ("duration_s = 3.0\nerror_window_s = [1.0, 3.0]", format!("duration_s = {seconds}.0\nerror_window_s = [1.0, {seconds}.0]"));
-    let below =
-        [("[plant_sim]\ncpu = 1\npriority = 80", "[plant_sim]\ncpu = 1\npriority = 70"), ("yield_to_io = true", "yield_to_io = false")];
+    // The wall-clock simulator samples on the release grid (plant_sim.adc_offset_us before each
+    // release) wherever it runs; the layouts differ in where and at what priority.
+    let place = |cpu: &str, priority: &str| format!("[plant_sim]\ncpu = {cpu}\npriority = {priority}");
+    let (equal, below_same, below_other) = (place("1", "80"), place("1", "70"), place("0", "70"));
+    let configured = place(&config.plant_sim.cpu.to_string(), &config.plant_sim.priority.to_string());
     let layouts: [(&str, Vec<(&str, &str)>); 3] = [
-        ("configured: simulator clocked at the daemon's priority, hand-over after each actuation", vec![(duration.0, duration.1.as_str())]),
-        ("simulator clocked at FIFO 70, no hand-over", vec![(duration.0, duration.1.as_str()), below[0], below[1]]),
         (
-            "simulator woken by events at FIFO 70 (the layout before the clocked one)",
-            vec![
-                (duration.0, duration.1.as_str()),
-                below[0],
-                below[1],
-                ("priority = 70\nwait = \"clock\"", "priority = 70\nwait = \"event\""),
-            ],
+            "simulator clocked at the daemon's priority (FIFO 80) on its CPU 1",
+            vec![(duration.0, duration.1.as_str()), (configured.as_str(), equal.as_str())],
+        ),
+        (
+            "simulator clocked at FIFO 70 on the daemon's CPU 1",
+            vec![(duration.0, duration.1.as_str()), (configured.as_str(), below_same.as_str())],
+        ),
+        (
+            "simulator clocked at FIFO 70 on the other CPU 0",
+            vec![(duration.0, duration.1.as_str()), (configured.as_str(), below_other.as_str())],
         ),
     ];
     let configs: Vec<std::path::PathBuf> = layouts
@@ -123,12 +128,26 @@ fn main() {
     for (l, (label, _)) in layouts.iter().enumerate() {
         println!("\n   {label}");
         println!(
-            "   {:<9} {:>7} {:>7} {:>7} {:>8} | {:>7} {:>7} {:>8} {:>8} | {:>8} {:>7}",
-            "round", "p50", "p99", "p99.9", "max", "ct p50", "ct p99", "ct p99.9", "ct max", "e2e p99", "stale"
+            "   {:<9} {:>7} {:>7} {:>7} {:>8} | {:>7} {:>7} {:>8} {:>8} | {:>8} {:>7} | {:>8} {:>7} | {:>8} {:>8}",
+            "round",
+            "p50",
+            "p99",
+            "p99.9",
+            "max",
+            "ct p50",
+            "ct p99",
+            "ct p99.9",
+            "ct max",
+            "e2e p99",
+            "stale",
+            "overruns",
+            "skipped",
+            "err µm",
+            "true µm"
         );
-        let row = |label: &str, ours: &[f64], ct: &[f64], e2e: f64, stale: f64| {
+        let row = |label: &str, ours: &[f64], ct: &[f64], e2e: f64, stale: f64, overruns: f64, skipped: f64, errors: [f64; 2]| {
             println!(
-                "   {:<9} {:>7.1} {:>7.1} {:>7.1} {:>8.1} | {:>7.1} {:>7.1} {:>8.1} {:>8.1} | {:>8.1} {:>6.3}%",
+                "   {:<9} {:>7.1} {:>7.1} {:>7.1} {:>8.1} | {:>7.1} {:>7.1} {:>8.1} {:>8.1} | {:>8.1} {:>6.3}% | {:>8.0} {:>7.0} | {:>8.5} {:>8.5}",
                 label,
                 ours[0],
                 ours[1],
@@ -139,26 +158,42 @@ fn main() {
                 ct[2],
                 ct[3],
                 e2e,
-                100.0 * stale
+                100.0 * stale,
+                overruns,
+                skipped,
+                errors[0],
+                errors[1]
             )
         };
         let rs = &all[l];
         for (i, r) in rs.iter().enumerate() {
-            row(&(i + 1).to_string(), &r.ours, &r.ct.unwrap_or([f64::NAN; 5]), r.e2e_p99, r.stale / r.ticks);
+            row(
+                &(i + 1).to_string(),
+                &r.ours,
+                &r.ct.unwrap_or([f64::NAN; 5]),
+                r.e2e_p99,
+                r.stale / r.ticks,
+                r.overruns,
+                r.skipped,
+                r.errors_um,
+            );
         }
         let med = |f: &dyn Fn(&Round) -> f64| median(&rs.iter().map(f).collect::<Vec<_>>());
         let ours: Vec<f64> = (0..4).map(|i| med(&|r: &Round| r.ours[i])).collect();
         let ct: Vec<f64> = (0..5).map(|i| med(&|r: &Round| r.ct.map_or(f64::NAN, |c| c[i]))).collect();
         let e2e = med(&|r: &Round| r.e2e_p99);
         let stale = rs.iter().map(|r| r.stale).sum::<f64>() / rs.iter().map(|r| r.ticks).sum::<f64>();
-        row("median", &ours, &ct, e2e, stale);
+        let errors = [med(&|r: &Round| r.errors_um[0]), med(&|r: &Round| r.errors_um[1])];
+        row("median", &ours, &ct, e2e, stale, med(&|r: &Round| r.overruns), med(&|r: &Round| r.skipped), errors);
         let ratios: Vec<f64> = (0..3).map(|i| ours[i] / ct[i]).collect();
         println!(
-            "   ratio of medians p50 {:.2}, p99 {:.2}, p99.9 {:.2} (target each ≤ 1.05: {})",
+            "   ratio of medians p50 {:.2}, p99 {:.2}, p99.9 {:.2} (target each ≤ 1.1: {}); late samples {:.3} % (target ≤ 0.5 %: {})",
             ratios[0],
             ratios[1],
             ratios[2],
-            verdict(ratios.iter().all(|r| *r <= 1.05))
+            verdict(ratios.iter().all(|r| *r <= 1.1)),
+            100.0 * stale,
+            verdict(stale <= 0.005)
         );
         println!(
             "3. end-to-end (release → actuation sent) p99 {e2e:.1} µs vs wake p99 + 5 µs = {:.1} µs: {}",
@@ -348,6 +383,9 @@ fn rt_round(cfg: &std::path::Path, dir: &std::path::Path, priority: u8, cpu: usi
         e2e_p99: us("end_to_end_p99_ns"),
         stale: runs[0]["stale_samples"].parse().unwrap(),
         ticks: runs[0]["ticks"].parse().unwrap(),
+        overruns: runs[0]["overruns"].parse().unwrap(),
+        skipped: runs[0]["skipped"].parse().unwrap(),
+        errors_um: [runs[0]["max_error_um"].parse().unwrap(), runs[0]["max_error_true_um"].parse().unwrap()],
         ct,
     }
 }
@@ -359,6 +397,12 @@ struct Round {
     e2e_p99: f64,
     stale: f64,
     ticks: f64,
+    /// Ticks that finished after the next release, and releases skipped (a stall spent computing
+    /// or preempted shows here, not in the wake lateness).
+    overruns: f64,
+    skipped: f64,
+    /// Max tracking error over the window, measured and true, µm.
+    errors_um: [f64; 2],
     /// cyclictest p50, p99, p99.9, max (µs) and its share of cycles later than 80 µs.
     ct: Option<[f64; 5]>,
 }

@@ -1,0 +1,83 @@
+//! `galfenol-loopback-io`: a complete I/O process for a DAQ, in one call. The device is an analog
+//! loopback (see `loopback.rs`); replace it with your card's driver and keep the rest.
+//!
+//! Run it where the simulator would run: `galfenol-loopback-io --config config/default.toml`,
+//! then `galfenol io-check --instance galfenol --hardware` or the daemon.
+
+mod loopback;
+
+use anyhow::Context;
+use clap::Parser;
+use galfenol_bus::ServiceNames;
+use std::process::ExitCode;
+use std::sync::Arc;
+use std::sync::atomic::AtomicBool;
+
+#[derive(Debug, Parser)]
+#[command(name = "galfenol-loopback-io", version, about = "Example I/O process: an analog loopback (RC low-pass) behind the I/O contract")]
+struct Args {
+    /// Configuration file (the daemon's): sample rate, [plant_sim] timing and placement.
+    #[arg(long, value_name = "FILE")]
+    config: std::path::PathBuf,
+    /// Instance prefix of the bus services [default: bus.instance of the file].
+    #[arg(long, value_name = "NAME")]
+    instance: Option<String>,
+    /// Loopback filter time constant in ms.
+    #[arg(long, value_name = "MS", default_value_t = 1.0)]
+    time_constant_ms: f64,
+    /// Do not touch scheduling, affinity or memory locking.
+    #[arg(long)]
+    no_rt: bool,
+}
+
+fn main() -> ExitCode {
+    tracing_subscriber::fmt().with_writer(std::io::stderr).with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr())).init();
+    let args = Args::parse();
+    match run(&args) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("galfenol-loopback-io: error: {e:#}");
+            ExitCode::from(if e.chain().any(|c| c.is::<galfenol_settings::ConfigError>()) { 2 } else { 1 })
+        }
+    }
+}
+
+fn run(args: &Args) -> anyhow::Result<()> {
+    let config = galfenol_settings::load(&args.config)?;
+    let instance = args.instance.clone().unwrap_or_else(|| config.instance.clone());
+    let names = ServiceNames::new(&instance).context("--instance")?;
+    if !(args.time_constant_ms.is_finite() && args.time_constant_ms > 0.0) {
+        anyhow::bail!("--time-constant-ms must be > 0, got {}", args.time_constant_ms);
+    }
+    let stop = Arc::new(AtomicBool::new(false));
+    for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        signal_hook::flag::register(signal, Arc::clone(&stop))?;
+    }
+    if !args.no_rt {
+        // The same placement as the simulator's ([plant_sim]); each step degrades with a message.
+        use galfenol_rt::setup;
+        for (step, r) in [
+            ("mlockall", setup::lock_memory()),
+            ("CPU affinity", setup::pin_current_thread(config.plant_sim.cpu)),
+            ("SCHED_FIFO", setup::set_fifo(config.plant_sim.priority.max(1))),
+        ] {
+            match r {
+                Ok(detail) => tracing::info!(step, "{detail}"),
+                Err(e) => tracing::warn!(step, "degraded: {e}"),
+            }
+        }
+    }
+    let mut device = loopback::Loopback::new(args.time_constant_ms * 1e-3, 1e-6);
+    let opts = galfenol_io::ServeOptions::from_config(&config, "loopback I/O example (galfenol-loopback-io)");
+    // The one call: the contract's rules and timing are the library's; the device is ours.
+    let summary = galfenol_io::serve(
+        &mut device,
+        &opts,
+        &names,
+        &stop,
+        || println!("galfenol-loopback-io: ready on instance \"{instance}\""),
+        |_| 1,
+    )?;
+    tracing::info!(?summary, "stopped");
+    Ok(())
+}
