@@ -1,7 +1,8 @@
 //! Figures for publication, PNG and SVG from one drawing: tracking (reference and output above,
 //! error below, as the paper's Fig. 9–11), the hysteresis loop (Fig. 8: displacement against
-//! current, and output against reference, with and without compensation), and a latency
-//! percentile plot. Drawing only: the data comes from `command::plot`.
+//! current, and output against reference, with and without compensation), a latency
+//! percentile plot, and per-tick tracking error against latency (the load test; PNG only). Drawing only:
+//! the data comes from `command::plot` and `command::loadtest`.
 //!
 //! Text needs a TrueType font, loaded once from the usual system paths (no fontconfig).
 
@@ -171,6 +172,58 @@ pub fn latency(stem: &Path, title: &str, spectra: &[Series]) -> anyhow::Result<V
     )
 }
 
+/// A scatter of per-tick |tracking error| (µm, linear) against end-to-end latency (µs, log
+/// scale), one colour per series, into `png` only: a run has tens of thousands of ticks per
+/// series, too many elements for a useful SVG. Returns the path written.
+pub fn error_vs_latency(png: &Path, title: &str, error_label: &str, series: &[Series]) -> anyhow::Result<PathBuf> {
+    let usable = |p: &&(f64, f64)| p.0.is_finite() && p.0 > 0.0 && p.1.is_finite();
+    if series.iter().all(|s| s.points.iter().filter(usable).count() == 0) {
+        bail!("no ticks with both a latency and an error to plot in {}", png.display());
+    }
+    ensure_font()?;
+    let (lo_us, hi_us) = series
+        .iter()
+        .flat_map(|s| s.points.iter().filter(usable))
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), p| (lo.min(p.0), hi.max(p.0)));
+    let top_um = series.iter().flat_map(|s| s.points.iter().filter(usable)).map(|p| p.1.abs()).fold(0.0, f64::max);
+    // A decade's tenth either side on the log axis; 5 % head-room on the error axis.
+    let x_range = (lo_us / 1.25)..(hi_us * 1.25);
+    let y_range = 0.0..(top_um * 1.05).max(1e-12);
+    {
+        let root = BitMapBackend::new(png, SIZE).into_drawing_area();
+        root.fill(&WHITE).map_err(|e| anyhow::anyhow!("{e}"))?;
+        let mut builder = ChartBuilder::on(&root);
+        builder.caption(title, ("sans-serif", 26)).margin(12).x_label_area_size(50).y_label_area_size(80);
+        let mut chart = builder.build_cartesian_2d(x_range.log_scale(), y_range).map_err(|e| anyhow::anyhow!("{e}"))?;
+        chart
+            .configure_mesh()
+            .x_desc("end-to-end latency, sent − release [µs] (log scale)")
+            .y_desc(error_label)
+            .label_style(("sans-serif", 16))
+            .draw()
+            .map_err(|e| anyhow::anyhow!("{e}"))?;
+        // The last series is drawn first, so the first (the load test's idle profile, the
+        // smallest errors) stays visible on top; colours follow the series order.
+        for (i, s) in series.iter().enumerate().rev() {
+            let color = COLORS[i % COLORS.len()];
+            chart
+                .draw_series(s.points.iter().filter(usable).map(|&(x, y)| Circle::new((x, y.abs()), 2, color.filled())))
+                .map_err(|e| anyhow::anyhow!("{e}"))?
+                .label(s.name.clone())
+                .legend(move |(x, y)| Circle::new((x + 10, y), 5, color.filled()));
+        }
+        chart
+            .configure_series_labels()
+            .label_font(("sans-serif", 16))
+            .background_style(WHITE.mix(0.8))
+            .border_style(BLACK)
+            .draw()
+            .map_err(|e| anyhow::anyhow!("{e}"))?;
+        root.present().with_context(|| format!("writing {}", png.display()))?;
+    }
+    Ok(png.to_path_buf())
+}
+
 /// The percentile spectrum of a histogram (ns) as points (log10(1/(1−p)), µs).
 pub fn spectrum(h: &hdrhistogram::Histogram<u64>) -> Vec<(f64, f64)> {
     let mut points = Vec::new();
@@ -218,6 +271,51 @@ mod tests {
         assert!(svg.contains("<svg") && svg.contains("polyline") && svg.contains("tracking error"), "SVG has lines and text");
         let files = hysteresis(&dir.path().join("h"), &[sine(300, 1.0, 0.0)], &[sine(300, 2.0, 0.3)]).unwrap();
         assert_eq!(inspect_png(&files[0]).0, SIZE.0);
+    }
+
+    /// Does the decoded PNG at `path` hold a pixel of exactly `c`?
+    fn has_colour(path: &Path, c: RGBColor) -> bool {
+        let decoder = png::Decoder::new(std::io::BufReader::new(std::fs::File::open(path).unwrap()));
+        let mut reader = decoder.read_info().unwrap();
+        let mut buf = vec![0; reader.output_buffer_size()];
+        let info = reader.next_frame(&mut buf).unwrap();
+        let px = info.color_type.samples();
+        buf[..info.buffer_size()].chunks(px).any(|p| p[..3] == [c.0, c.1, c.2])
+    }
+
+    #[test]
+    fn error_vs_latency_png_has_the_size_and_one_colour_per_series() {
+        if ensure_font().is_err() {
+            eprintln!("no font on this machine: scripts/test installs fonts-dejavu-core");
+            return;
+        }
+        let dir = tempfile::tempdir().unwrap();
+        let cloud = |n: usize, base_us: f64, error_um: f64| {
+            (0..n).map(|k| (base_us + (k % 97) as f64, error_um * (1.0 + (k % 13) as f64 / 13.0))).collect::<Vec<_>>()
+        };
+        let series = [
+            Series { name: "idle".into(), points: cloud(2000, 12.0, 0.004) },
+            // Unusable points (no latency, non-finite error) are left out, not drawn at the edge.
+            Series { name: "cpu".into(), points: [cloud(2000, 40.0, 0.008), vec![(0.0, 1.0), (f64::NAN, 1.0), (50.0, f64::NAN)]].concat() },
+        ];
+        let png_path = dir.path().join("e.png");
+        let written = error_vs_latency(&png_path, "test", "|x_d − y_true| [µm]", &series).unwrap();
+        assert_eq!(written, png_path);
+        let (w, h, colours) = inspect_png(&png_path);
+        assert_eq!((w, h), SIZE);
+        assert!(colours > 4, "a blank figure has one or two colours, this has {colours}");
+        assert!(has_colour(&png_path, COLORS[0]) && has_colour(&png_path, COLORS[1]), "both series are drawn in their colours");
+        assert!(!has_colour(&png_path, COLORS[2]), "no third series");
+        assert!(!dir.path().join("e.svg").exists(), "PNG only");
+    }
+
+    #[test]
+    fn error_vs_latency_refuses_an_empty_plot_naming_the_file() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("empty.png");
+        let e = error_vs_latency(&path, "t", "e", &[Series { name: "idle".into(), points: vec![(0.0, 1.0)] }]).unwrap_err();
+        assert!(e.to_string().contains("empty.png"), "{e}");
+        assert!(!path.exists());
     }
 
     #[test]
