@@ -1,0 +1,919 @@
+//! The verdict on a recorded session: one row per rule of the I/O contract, pass or fail, with
+//! its evidence (counts, times in µs, percentiles).
+//!
+//! Pure: a [`Session`] in, a [`Report`] out. It never talks to the bus, never reads a clock, and
+//! never panics on what a process sent: sample fields are only compared, time differences are
+//! taken in `i128` or saturating, and a non-finite read-back is just a value that matches nothing.
+//!
+//! Tolerances (and why):
+//! - [`GRID_TOLERANCE_NS`] (2 µs): a sample's instant may differ from the median offset by this
+//!   much. A process that reports its grid instant (or a DAQ's clock converted to
+//!   CLOCK_MONOTONIC) stays well inside; one that stamps its own wake-up instead shows the wake-up
+//!   jitter, tens of µs on a VM.
+//! - [`READBACK_TOLERANCE_V`] (1 mV): a read-back "equals" a command within this; a 16-bit DAC
+//!   over ±10 V has a 0.31 mV step, and io-check's commands differ by at least 10 mV.
+//! - settle time T/2: a command published less than T/2 before a sample's instant may not show in
+//!   it yet (the process's wake-up and the device's own delay); from T/2 on it must.
+//! - [`NEWEST_MIN_FRACTION`] (90 %): the share of plain samples that must show the newest settled
+//!   command. A VM that stalls either process for milliseconds now and then makes a few samples
+//!   show an older one; a process that applies commands a tick late shows the older one in all.
+//!   Causality (never a command published after the sample's instant) has no tolerance.
+
+use crate::plan::{self, Plan};
+use crate::session::{Purpose, Received, Sent, Session, Stage};
+use galfenol_bus::{PROTOCOL_VERSION, SampleFlags};
+use std::collections::{BTreeMap, HashMap};
+
+/// Largest deviation of a sample instant from the median offset to the release grid, ns.
+pub const GRID_TOLERANCE_NS: u64 = 2_000;
+/// A read-back equals a command within this, V.
+pub const READBACK_TOLERANCE_V: f64 = 1e-3;
+/// Least share of plain samples showing the newest settled command.
+pub const NEWEST_MIN_FRACTION: f64 = 0.9;
+/// The first joined sample may come this many ticks after sequence k+1 (a short stall).
+pub const JOIN_SLACK_TICKS: u64 = 4;
+/// Least share of the grid's samples that must still come while the safe state is applied.
+pub const KEEPS_SAMPLING_MIN_FRACTION: f64 = 0.5;
+
+/// A rule of the I/O contract, in the order of the table.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Rule {
+    ArmAnswered,
+    Grid,
+    Latency,
+    AppliedOnArrival,
+    DuplicatesIgnored,
+    GapHeld,
+    NonFiniteZero,
+    ForeignIgnored,
+    SafeStateOnTimeout,
+    Join,
+    EndOfRun,
+    Lockstep,
+}
+
+impl Rule {
+    pub const ALL: [Rule; 12] = [
+        Rule::ArmAnswered,
+        Rule::Grid,
+        Rule::Latency,
+        Rule::AppliedOnArrival,
+        Rule::DuplicatesIgnored,
+        Rule::GapHeld,
+        Rule::NonFiniteZero,
+        Rule::ForeignIgnored,
+        Rule::SafeStateOnTimeout,
+        Rule::Join,
+        Rule::EndOfRun,
+        Rule::Lockstep,
+    ];
+
+    /// 1 to 12.
+    pub fn number(self) -> u8 {
+        self as u8 + 1
+    }
+
+    pub fn title(self) -> &'static str {
+        match self {
+            Rule::ArmAnswered => "ARM answered",
+            Rule::Grid => "samples on the release grid",
+            Rule::Latency => "answer latency",
+            Rule::AppliedOnArrival => "commands applied on arrival",
+            Rule::DuplicatesIgnored => "duplicates ignored",
+            Rule::GapHeld => "a gap holds the last command",
+            Rule::NonFiniteZero => "non-finite command → 0 V",
+            Rule::ForeignIgnored => "foreign messages ignored",
+            Rule::SafeStateOnTimeout => "safe state on timeout",
+            Rule::Join => "join a run in the safe state",
+            Rule::EndOfRun => "END_OF_RUN applied",
+            Rule::Lockstep => "LOCKSTEP",
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Verdict {
+    Pass,
+    Fail,
+}
+
+impl Verdict {
+    fn of(pass: bool) -> Self {
+        if pass { Verdict::Pass } else { Verdict::Fail }
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Verdict::Pass => "pass",
+            Verdict::Fail => "FAIL",
+        }
+    }
+}
+
+/// One row of the table.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Row {
+    pub rule: Rule,
+    pub verdict: Verdict,
+    pub evidence: String,
+}
+
+/// Every row, and notes on io-check's own conditions.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Report {
+    pub rows: Vec<Row>,
+    /// How io-check ran (scheduler, its own lateness, ticks it missed).
+    pub notes: Vec<String>,
+}
+
+impl Report {
+    /// Every rule holds.
+    pub fn holds(&self) -> bool {
+        self.rows.iter().all(|r| r.verdict == Verdict::Pass)
+    }
+
+    pub fn passed(&self) -> usize {
+        self.rows.iter().filter(|r| r.verdict == Verdict::Pass).count()
+    }
+
+    /// "io-check: N of M rules hold".
+    pub fn summary(&self) -> String {
+        format!("io-check: {} of {} rules hold", self.passed(), self.rows.len())
+    }
+
+    pub fn row(&self, rule: Rule) -> Option<&Row> {
+        self.rows.iter().find(|r| r.rule == rule)
+    }
+}
+
+/// Judge a session.
+pub fn evaluate(session: &Session) -> Report {
+    let c = Ctx::new(session);
+    let mut notes = vec![format!("io-check ran on the {}", session.scheduling)];
+    if let Some(p) = percentiles(
+        c.valid
+            .iter()
+            .filter(|a| a.purpose == Purpose::Command)
+            .map(|a| a.actuation.published_ns.saturating_sub(a.actuation.release_time_ns)),
+    ) {
+        notes.push(format!(
+            "io-check published its actuations p50 {} / p99 {} / max {} µs after their release; {} tick(s) missed (io-check woke after the next release)",
+            us(p.p50),
+            us(p.p99),
+            us(p.max),
+            session.stalled_ticks
+        ));
+    }
+    let rows = Rule::ALL
+        .iter()
+        .map(|&rule| {
+            let (pass, evidence) = match (&session.aborted, rule) {
+                (Some(why), Rule::ArmAnswered) => (false, why.clone()),
+                (Some(_), _) => (false, "not checked: the ARM was not answered".to_owned()),
+                (None, rule) => c.judge(rule),
+            };
+            Row { rule, verdict: Verdict::of(pass), evidence }
+        })
+        .collect();
+    Report { rows, notes }
+}
+
+/// ns → µs text with one decimal.
+fn us(ns: impl Into<i128>) -> String {
+    format!("{:.1}", ns.into() as f64 / 1e3)
+}
+
+/// ns → ms text with two decimals.
+fn ms(ns: impl Into<i128>) -> String {
+    format!("{:.2}", ns.into() as f64 / 1e6)
+}
+
+fn percent(part: usize, whole: usize) -> f64 {
+    if whole == 0 { 0.0 } else { 100.0 * part as f64 / whole as f64 }
+}
+
+/// Percentiles of a latency distribution, ns.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+struct Percentiles {
+    count: u64,
+    p50: u64,
+    p99: u64,
+    p999: u64,
+    max: u64,
+}
+
+/// Through an HdrHistogram (3 significant digits, 1 ns to 1 h; larger values count as 1 h).
+fn percentiles(values: impl Iterator<Item = u64>) -> Option<Percentiles> {
+    let mut h = hdrhistogram::Histogram::<u64>::new_with_bounds(1, 3_600_000_000_000, 3).ok()?;
+    for v in values {
+        h.saturating_record(v.max(1));
+    }
+    (!h.is_empty()).then(|| Percentiles {
+        count: h.len(),
+        p50: h.value_at_quantile(0.5),
+        p99: h.value_at_quantile(0.99),
+        p999: h.value_at_quantile(0.999),
+        max: h.max(),
+    })
+}
+
+fn percentiles_text(p: &Percentiles) -> String {
+    format!("p50 {} / p99 {} / p99.9 {} / max {} µs", us(p.p50), us(p.p99), us(p.p999), us(p.max))
+}
+
+/// The command a process must output for `a`: non-finite commands are 0 V.
+fn applied_v(a: &Sent) -> f64 {
+    if a.actuation.command_v.is_finite() { a.actuation.command_v } else { 0.0 }
+}
+
+fn same_v(readback_v: f64, command_v: f64) -> bool {
+    readback_v.is_finite() && (readback_v - command_v).abs() <= READBACK_TOLERANCE_V
+}
+
+/// The read-back of a sample, if it has one.
+fn readback_v(r: &Received) -> Option<f64> {
+    r.sample.has(SampleFlags::HAS_APPLIED_COMMAND).then_some(r.sample.applied_command_v)
+}
+
+fn instant(r: &Received) -> i128 {
+    r.sample.sample_time_ns as i128
+}
+
+fn published(a: &Sent) -> i128 {
+    a.actuation.published_ns as i128
+}
+
+/// What every rule needs, found once.
+struct Ctx<'a> {
+    s: &'a Session,
+    period_ns: i128,
+    settle_ns: i128,
+    /// The main run's END_OF_RUN.
+    end: Option<&'a Sent>,
+    /// The main run's actuations the process must apply (ARM, commands, non-finite), publish order.
+    valid: Vec<&'a Sent>,
+    /// The main run's samples (protocol 3, sequence ≥ 1, received in the main stage after its
+    /// ARM), in receive order, END_OF_RUN's watch included.
+    samples: Vec<&'a Received>,
+    /// Some sample of the session carries a read-back.
+    readback: bool,
+}
+
+impl<'a> Ctx<'a> {
+    fn new(s: &'a Session) -> Self {
+        let main = s.run_ids.main;
+        let in_main = |a: &&Sent| a.stage == Stage::Main && a.actuation.run_id == main && a.actuation.protocol_version == PROTOCOL_VERSION;
+        let arm = s.sent.iter().filter(in_main).find(|a| a.purpose == Purpose::Arm);
+        let end = s.sent.iter().filter(in_main).find(|a| a.purpose == Purpose::EndOfRun);
+        let mut valid: Vec<&Sent> =
+            s.sent.iter().filter(in_main).filter(|a| matches!(a.purpose, Purpose::Arm | Purpose::Command | Purpose::NonFinite)).collect();
+        valid.sort_by_key(|a| a.actuation.published_ns);
+        let armed_ns = arm.map_or(u64::MAX, |a| a.actuation.published_ns);
+        let samples = s
+            .received
+            .iter()
+            .filter(|r| {
+                r.stage == Stage::Main
+                    && r.sample.protocol_version == PROTOCOL_VERSION
+                    && r.sample.run_id == main
+                    && r.sample.sequence >= 1
+                    && r.received_ns >= armed_ns
+            })
+            .collect();
+        let readback = s.received.iter().any(|r| r.sample.has(SampleFlags::HAS_APPLIED_COMMAND));
+        let period_ns = s.plan.period_ns as i128;
+        Ctx { s, period_ns, settle_ns: period_ns / 2, end, valid, samples, readback }
+    }
+
+    fn plan(&self) -> &Plan {
+        &self.s.plan
+    }
+
+    /// t_k of the main run.
+    fn release(&self, k: u64) -> Option<i128> {
+        self.s.main_anchor_ns.map(|a| a as i128 + k as i128 * self.period_ns)
+    }
+
+    /// The main run's samples taken before its END_OF_RUN was published.
+    fn run_samples(&self) -> Vec<&'a Received> {
+        let end = self.end.map_or(i128::MAX, published);
+        self.samples.iter().copied().filter(|r| instant(r) < end).collect()
+    }
+
+    /// The main run's samples with a time in (`from`, `to`).
+    fn samples_between(&self, from: i128, to: i128) -> Vec<&'a Received> {
+        self.run_samples().into_iter().filter(|r| instant(r) > from && instant(r) < to).collect()
+    }
+
+    /// The last command the process had to apply before the silence.
+    fn last_command(&self) -> Option<&'a Sent> {
+        let end = self.end.map_or(i128::MAX, published);
+        self.valid.iter().copied().rfind(|a| a.purpose != Purpose::Arm && published(a) < end)
+    }
+
+    /// The first valid actuation published after `a`.
+    fn next_valid(&self, a: &Sent) -> Option<&'a Sent> {
+        self.valid.iter().copied().find(|b| b.actuation.published_ns > a.actuation.published_ns)
+    }
+
+    fn sent(&self, stage: Stage, purpose: Purpose) -> impl Iterator<Item = &'a Sent> + '_ {
+        self.s.sent.iter().filter(move |a| a.stage == stage && a.purpose == purpose)
+    }
+
+    /// The answer (sample 0 of its run, protocol 3, within the ARM timeout) to an ARM of `stage`.
+    fn arm_answer(&self, stage: Stage, purpose: Purpose) -> (Option<&'a Sent>, Option<&'a Received>) {
+        let Some(arm) = self.sent(stage, purpose).next() else { return (None, None) };
+        let sent_ns = arm.actuation.published_ns;
+        let answer = self.s.received.iter().find(|r| {
+            r.stage == stage
+                && r.sample.protocol_version == PROTOCOL_VERSION
+                && r.sample.run_id == arm.actuation.run_id
+                && r.sample.sequence == 0
+                && r.received_ns >= sent_ns
+                && r.received_ns - sent_ns <= plan::ARM_TIMEOUT_NS
+        });
+        (Some(arm), answer)
+    }
+
+    /// Every sample of the session whose read-back shows `marker_v`.
+    fn showing(&self, marker_v: f64) -> Vec<&'a Received> {
+        self.s.received.iter().filter(|r| readback_v(r).is_some_and(|v| same_v(v, marker_v))).collect()
+    }
+
+    fn no_readback(&self) -> (bool, String) {
+        (false, "no read-back: no sample carries HAS_APPLIED_COMMAND, so the applied command cannot be seen".to_owned())
+    }
+
+    fn judge(&self, rule: Rule) -> (bool, String) {
+        match rule {
+            Rule::ArmAnswered => self.arm_answered(),
+            Rule::Grid => self.grid(),
+            Rule::Latency => self.latency(),
+            Rule::AppliedOnArrival => self.applied_on_arrival(),
+            Rule::DuplicatesIgnored => self.duplicates_ignored(),
+            Rule::GapHeld => self.gap_held(),
+            Rule::NonFiniteZero => self.non_finite_zero(),
+            Rule::ForeignIgnored => self.foreign_ignored(),
+            Rule::SafeStateOnTimeout => self.safe_state_on_timeout(),
+            Rule::Join => self.join(),
+            Rule::EndOfRun => self.end_of_run(),
+            Rule::Lockstep => self.lockstep(),
+        }
+    }
+
+    /// 1: sample 0 answers the ARM; io_pid reported.
+    fn arm_answered(&self) -> (bool, String) {
+        let (arm, answer) = self.arm_answer(Stage::Main, Purpose::Arm);
+        let Some(arm) = arm else { return (false, "no ARM was sent".to_owned()) };
+        let Some(answer) = answer else {
+            return (false, format!("no sample 0 of run {} within {} s", arm.actuation.run_id, plan::ARM_TIMEOUT_NS / 1_000_000_000));
+        };
+        let pid = match answer.sample.io_pid {
+            0 => "io_pid 0 (unknown, e.g. another PID namespace: the daemon cannot watch the process)".to_owned(),
+            pid => format!("io_pid {pid}"),
+        };
+        let other_versions = self.s.received.iter().filter(|r| r.sample.protocol_version != PROTOCOL_VERSION).count();
+        let versions = if other_versions > 0 { format!("; {other_versions} sample(s) of another protocol version") } else { String::new() };
+        (true, format!("sample 0 after {} µs; {pid}{versions}", us(answer.received_ns as i128 - published(arm))))
+    }
+
+    /// 2: every sample k at t_k + one constant offset; sequences and instants increasing.
+    fn grid(&self) -> (bool, String) {
+        let samples = self.run_samples();
+        let deviations: Vec<i128> = samples.iter().filter_map(|r| self.release(r.sample.sequence).map(|t| instant(r) - t)).collect();
+        if deviations.len() < 10 {
+            return (false, format!("only {} sample(s) of the main run", deviations.len()));
+        }
+        let mut sorted = deviations.clone();
+        sorted.sort_unstable();
+        let offset = sorted[sorted.len() / 2];
+        let mut jitter: Vec<u64> = deviations.iter().map(|d| (d - offset).unsigned_abs().min(u64::MAX as u128) as u64).collect();
+        jitter.sort_unstable();
+        let at = |q: f64| jitter[((jitter.len() - 1) as f64 * q).round() as usize];
+        let max = at(1.0);
+        let backwards = samples
+            .windows(2)
+            .filter(|w| w[1].sample.sequence <= w[0].sample.sequence || w[1].sample.sample_time_ns <= w[0].sample.sample_time_ns)
+            .count();
+        let offset_ok = offset.unsigned_abs() < (self.period_ns / 2).unsigned_abs();
+        let order = if backwards == 0 {
+            "sequences and instants increasing".to_owned()
+        } else {
+            format!("{backwards} sample(s) not after the previous one (sequence or instant)")
+        };
+        let offset_text = if offset_ok { String::new() } else { " (not within ±T/2: sample k is not the sample of tick k)".to_owned() };
+        (
+            max <= GRID_TOLERANCE_NS && backwards == 0 && offset_ok,
+            format!(
+                "{} samples; offset {} µs{offset_text}; jitter p50 {} / p99 {} / max {} µs (limit {}); {order}",
+                deviations.len(),
+                us(offset),
+                us(at(0.5)),
+                us(at(0.99)),
+                us(max),
+                us(GRID_TOLERANCE_NS)
+            ),
+        )
+    }
+
+    /// 3: published within a period of the sample instant.
+    fn latency(&self) -> (bool, String) {
+        let samples = self.run_samples();
+        let known: Vec<&Received> = samples.iter().copied().filter(|r| r.sample.io_published_ns != 0).collect();
+        let publish = percentiles(known.iter().map(|r| r.sample.io_published_ns.saturating_sub(r.sample.sample_time_ns)));
+        let receive = percentiles(samples.iter().map(|r| r.received_ns.saturating_sub(r.sample.sample_time_ns)));
+        let Some(receive) = receive else { return (false, "no sample of the main run".to_owned()) };
+        let before_own = known.iter().filter(|r| r.sample.io_published_ns < r.sample.sample_time_ns).count();
+        let before_release =
+            known.iter().filter(|r| self.release(r.sample.sequence).is_some_and(|t| (r.sample.io_published_ns as i128) < t)).count();
+        let limit = self.plan().period_ns;
+        let (judged, what) = match &publish {
+            Some(p) => (p, format!("publish − instant {}", percentiles_text(p))),
+            None => (&receive, "io_published_ns unknown (0); judged on receive − instant".to_owned()),
+        };
+        let mut evidence = format!(
+            "{what}; receive − instant {} over {} samples (limit p99 < T = {} µs); {:.1} % published before their release",
+            percentiles_text(&receive),
+            receive.count,
+            us(limit),
+            percent(before_release, known.len())
+        );
+        if before_own > 0 {
+            evidence.push_str(&format!("; {before_own} published before their own instant"));
+        }
+        (judged.p99 < limit && before_own == 0, evidence)
+    }
+
+    /// Windows (from, to) of sample instants around the test events, where plain samples are not
+    /// judged (their own rules judge them).
+    fn event_windows(&self) -> Vec<(i128, i128)> {
+        let t = self.period_ns;
+        let mut windows: Vec<(i128, i128)> = self
+            .s
+            .sent
+            .iter()
+            .filter(|a| a.stage == Stage::Main)
+            .filter_map(|a| match a.purpose {
+                Purpose::Duplicate | Purpose::ForeignRun | Purpose::ForeignVersion => Some((published(a) - t, published(a) + 3 * t)),
+                Purpose::NonFinite => Some((published(a) - t, published(a) + (3 + plan::NON_FINITE_HOLD_TICKS as i128) * t)),
+                _ => None,
+            })
+            .collect();
+        for g in self.plan().gaps() {
+            if let (Some(from), Some(to)) = (self.release(g), self.release(g + plan::GAP_TICKS)) {
+                windows.push((from - t, to + 3 * t));
+            }
+        }
+        windows
+    }
+
+    /// 4: the read-back is always a command published before the instant, and mostly the newest
+    /// settled one.
+    fn applied_on_arrival(&self) -> (bool, String) {
+        if !self.readback {
+            return self.no_readback();
+        }
+        let (Some(first), Some(last)) = (self.valid.iter().find(|a| a.purpose == Purpose::Command), self.last_command()) else {
+            return (false, "no command was sent".to_owned());
+        };
+        let windows = self.event_windows();
+        let plain: Vec<&Received> = self
+            .samples_between(published(first) + self.settle_ns, published(last) + self.period_ns)
+            .into_iter()
+            .filter(|r| !windows.iter().any(|&(from, to)| instant(r) >= from && instant(r) < to))
+            .collect();
+        let without = plain.iter().filter(|r| readback_v(r).is_none()).count();
+        if plain.is_empty() || without > 0 {
+            return (false, format!("no read-back (HAS_APPLIED_COMMAND) in {without} of {} plain samples", plain.len()));
+        }
+        // Each distinct applied value (in µV) and when it was first published.
+        let mut first_published: BTreeMap<i64, u64> = BTreeMap::new();
+        for a in &self.valid {
+            let e = first_published.entry((applied_v(a) * 1e6).round() as i64).or_insert(u64::MAX);
+            *e = (*e).min(a.actuation.published_ns);
+        }
+        let tolerance_uv = (READBACK_TOLERANCE_V * 1e6).round() as i64;
+        let (mut future, mut newest, mut judged) = (0usize, 0usize, 0usize);
+        let mut first_future: Option<&Received> = None;
+        for r in &plain {
+            let v = readback_v(r).unwrap_or(f64::NAN);
+            let t = instant(r);
+            let key = if v.is_finite() { (v * 1e6).round() as i64 } else { i64::MAX };
+            let causal = v.is_finite()
+                && first_published
+                    .range(key.saturating_sub(tolerance_uv)..=key.saturating_add(tolerance_uv))
+                    .any(|(_, &p)| (p as i128) <= t);
+            if !causal {
+                future += 1;
+                first_future.get_or_insert(r);
+                continue;
+            }
+            // The newest command published at least T/2 before the instant, or any later one.
+            let settled = self.valid.partition_point(|a| published(a) + self.settle_ns <= t);
+            let upto = self.valid.partition_point(|a| published(a) <= t);
+            if settled == 0 {
+                continue;
+            }
+            judged += 1;
+            if self.valid[settled - 1..upto].iter().any(|a| same_v(v, applied_v(a))) {
+                newest += 1;
+            }
+        }
+        let share = percent(newest, judged);
+        let causal_text = match first_future {
+            None => "all show a command published before their instant".to_owned(),
+            Some(r) => format!(
+                "{future} show a command not published before their instant (first: sample {}, {} V)",
+                r.sample.sequence, r.sample.applied_command_v
+            ),
+        };
+        (
+            future == 0 && judged > 0 && share >= NEWEST_MIN_FRACTION * 100.0,
+            format!(
+                "{} plain samples: {causal_text}; {share:.1} % show the newest command published ≥ T/2 before (limit ≥ {:.0} %)",
+                plain.len(),
+                NEWEST_MIN_FRACTION * 100.0
+            ),
+        )
+    }
+
+    /// 5: a repeated older sequence is never applied.
+    fn duplicates_ignored(&self) -> (bool, String) {
+        let sent = self.sent(Stage::Main, Purpose::Duplicate).count();
+        if sent == 0 {
+            return (false, "not exercised: no duplicate was sent (io-check missed those ticks)".to_owned());
+        }
+        if !self.readback {
+            return self.no_readback();
+        }
+        let shown = self.showing(plan::DUPLICATE_MARKER_V);
+        let what = format!("{sent} repeats of sequence k−1 after k ({} V)", plan::DUPLICATE_MARKER_V);
+        match shown.first() {
+            None => (true, format!("{what}: never read back")),
+            Some(r) => (
+                false,
+                format!("{what}: read back in {} sample(s) (first: run {} sample {})", shown.len(), r.sample.run_id, r.sample.sequence),
+            ),
+        }
+    }
+
+    /// 6: inside a gap the read-back is the last command before it.
+    fn gap_held(&self) -> (bool, String) {
+        if !self.readback {
+            return self.no_readback();
+        }
+        let end = self.end.map_or(i128::MAX, published);
+        let (mut gaps, mut held, mut total) = (0usize, 0usize, 0usize);
+        let mut first_bad: Option<(u64, f64, f64)> = None;
+        for g in self.plan().gaps() {
+            let Some(before) = self.valid.iter().copied().rfind(|a| a.actuation.sequence < g) else { continue };
+            let after = self.valid.iter().copied().find(|a| a.actuation.sequence >= g + plan::GAP_TICKS).map_or(end, published);
+            let inside = self.samples_between(published(before) + self.period_ns, after - self.settle_ns);
+            gaps += 1;
+            for r in inside {
+                total += 1;
+                let v = readback_v(r).unwrap_or(f64::NAN);
+                if same_v(v, applied_v(before)) {
+                    held += 1;
+                } else {
+                    first_bad.get_or_insert((r.sample.sequence, v, applied_v(before)));
+                }
+            }
+        }
+        if total == 0 {
+            return (false, format!("not exercised: no sample inside {gaps} gap(s)"));
+        }
+        let mut evidence =
+            format!("{gaps} gaps of {} actuations: {held} of {total} samples inside held the last command before the gap", plan::GAP_TICKS);
+        if let Some((k, v, want)) = first_bad {
+            evidence.push_str(&format!(" (first other: sample {k} read {v} V, expected {want} V)"));
+        }
+        (held == total, evidence)
+    }
+
+    /// 7: after a non-finite command the read-back is 0 V until the next command.
+    fn non_finite_zero(&self) -> (bool, String) {
+        if !self.readback {
+            return self.no_readback();
+        }
+        let end = self.end.map_or(i128::MAX, published);
+        let (mut zero, mut total, mut nan_judged, mut inf_judged) = (0usize, 0usize, false, false);
+        let mut kinds = (0usize, 0usize);
+        let mut first_bad: Option<(u64, f64)> = None;
+        for a in self.sent(Stage::Main, Purpose::NonFinite) {
+            if a.actuation.command_v.is_nan() {
+                kinds.0 += 1;
+            } else {
+                kinds.1 += 1;
+            }
+            let until = self.next_valid(a).map_or(end, published);
+            let after = self.samples_between(published(a) + self.settle_ns, until - self.settle_ns);
+            if !after.is_empty() {
+                if a.actuation.command_v.is_nan() {
+                    nan_judged = true;
+                } else {
+                    inf_judged = true;
+                }
+            }
+            for r in after {
+                total += 1;
+                let v = readback_v(r).unwrap_or(f64::NAN);
+                if same_v(v, 0.0) {
+                    zero += 1;
+                } else {
+                    first_bad.get_or_insert((r.sample.sequence, v));
+                }
+            }
+        }
+        let non_finite_readbacks = self.s.received.iter().filter(|r| readback_v(r).is_some_and(|v| !v.is_finite())).count();
+        let mut evidence =
+            format!("NaN ×{}, ±inf ×{} sent: {zero} of {total} samples after them read 0 V until the next command", kinds.0, kinds.1);
+        if let Some((k, v)) = first_bad {
+            evidence.push_str(&format!(" (first other: sample {k} read {v} V)"));
+        }
+        if non_finite_readbacks > 0 {
+            evidence.push_str(&format!("; {non_finite_readbacks} sample(s) read back a non-finite output"));
+        }
+        if !(nan_judged && inf_judged) {
+            evidence.push_str("; not exercised for NaN and for ±inf both");
+        }
+        (total > 0 && zero == total && non_finite_readbacks == 0 && nan_judged && inf_judged, evidence)
+    }
+
+    /// 8: actuations of another run or protocol version are never applied.
+    fn foreign_ignored(&self) -> (bool, String) {
+        let runs = self.sent(Stage::Main, Purpose::ForeignRun).count();
+        let versions = self.sent(Stage::Main, Purpose::ForeignVersion).count();
+        if runs == 0 || versions == 0 {
+            return (false, format!("not exercised: {runs} of another run, {versions} of another version sent"));
+        }
+        if !self.readback {
+            return self.no_readback();
+        }
+        let shown_run = self.showing(plan::FOREIGN_RUN_MARKER_V).len();
+        let shown_version = self.showing(plan::FOREIGN_VERSION_MARKER_V).len();
+        (
+            shown_run == 0 && shown_version == 0,
+            format!(
+                "{runs} of run {} ({} V): read back in {shown_run} samples; {versions} of protocol {} ({} V): read back in {shown_version}",
+                self.s.run_ids.foreign(),
+                plan::FOREIGN_RUN_MARKER_V,
+                plan::FOREIGN_PROTOCOL_VERSION,
+                plan::FOREIGN_VERSION_MARKER_V
+            ),
+        )
+    }
+
+    /// 9: silent for 3 timeouts: from at most timeout + 2T after the last actuation, samples are
+    /// flagged SAFE_STATE_APPLIED with 0 V, and keep coming; never flagged before timeout − 2T.
+    fn safe_state_on_timeout(&self) -> (bool, String) {
+        let (Some(end), Some(last)) = (self.end, self.last_command()) else {
+            return (false, "not exercised: the main run did not reach its silence".to_owned());
+        };
+        let t = self.period_ns;
+        let timeout = self.plan().actuation_timeout_ns as i128;
+        let limit = timeout + 2 * t;
+        let safe = |r: &Received| r.sample.has(SampleFlags::SAFE_STATE_APPLIED) && readback_v(r).is_some_and(|v| same_v(v, 0.0));
+        let early = self
+            .run_samples()
+            .into_iter()
+            .filter(|r| r.sample.has(SampleFlags::SAFE_STATE_APPLIED) && instant(r) < published(last) + timeout - 2 * t)
+            .count();
+        let silence = self.samples_between(published(last), published(end));
+        let from = silence.iter().rposition(|r| !safe(r)).map_or(0, |i| i + 1);
+        let silent_ms = ms(published(end) - published(last));
+        let Some(first) = silence.get(from) else {
+            let flagged = silence.iter().filter(|r| r.sample.has(SampleFlags::SAFE_STATE_APPLIED)).count();
+            let why = if !self.readback && flagged > 0 { " (flagged, but no read-back to confirm 0 V)" } else { "" };
+            return (
+                false,
+                format!(
+                    "silent {silent_ms} ms: never SAFE_STATE_APPLIED with 0 V at the end{why} ({} samples in the silence)",
+                    silence.len()
+                ),
+            );
+        };
+        let measured = instant(first) - published(last);
+        let kept = silence.len() - from;
+        let expected = ((published(end) - instant(first)) / t).max(1) as usize;
+        let keeps_sampling = kept as f64 >= KEEPS_SAMPLING_MIN_FRACTION * expected as f64;
+        let mut evidence = format!(
+            "silent {silent_ms} ms: SAFE_STATE_APPLIED with 0 V from {} ms after the last actuation (limit {} ms); {kept} samples flagged ({:.0} % of the grid)",
+            ms(measured),
+            ms(limit),
+            percent(kept, expected)
+        );
+        if early > 0 {
+            evidence.push_str(&format!("; {early} sample(s) flagged before timeout − 2T"));
+        }
+        (measured <= limit && early == 0 && keeps_sampling, evidence)
+    }
+
+    /// 10: safe-state actuations of a run never armed are joined: samples from k+1 on, 0 V.
+    fn join(&self) -> (bool, String) {
+        let sent: Vec<&Sent> = self.sent(Stage::Join, Purpose::Join).collect();
+        let Some(first) = sent.first() else { return (false, "not exercised: no safe-state actuation was sent".to_owned()) };
+        let run_id = first.actuation.run_id;
+        let k0 = first.actuation.sequence;
+        let samples: Vec<&Received> = self
+            .s
+            .received
+            .iter()
+            .filter(|r| r.stage == Stage::Join && r.sample.protocol_version == PROTOCOL_VERSION && r.sample.run_id == run_id)
+            .collect();
+        let what = format!("{} safe-state actuations of run {run_id} from sequence {k0}", sent.len());
+        let Some(first_seq) = samples.iter().map(|r| r.sample.sequence).min() else {
+            return (false, format!("{what}: no sample came back (not joined)"));
+        };
+        if !self.readback {
+            return self.no_readback();
+        }
+        let zero = samples.iter().filter(|r| readback_v(r).is_some_and(|v| same_v(v, 0.0))).count();
+        let enough = samples.len() as f64 >= 0.5 * sent.len() as f64;
+        let first_ok = first_seq > k0 && first_seq <= k0 + 1 + JOIN_SLACK_TICKS;
+        (
+            first_ok && enough && zero == samples.len(),
+            format!("{what}: {} samples from sequence {first_seq} (expected {}); {zero} read 0 V", samples.len(), k0 + 1),
+        )
+    }
+
+    /// 11: nothing of the main run after its END_OF_RUN; a new ARM is answered.
+    fn end_of_run(&self) -> (bool, String) {
+        let Some(end) = self.end else { return (false, "not exercised: no END_OF_RUN was sent".to_owned()) };
+        let after = self.samples.iter().filter(|r| instant(r) > published(end) + self.period_ns).count();
+        let watched = self.s.sent.iter().find(|a| a.stage != Stage::Main).map_or(0, |a| published(a) - published(end));
+        let (arm, answer) = self.arm_answer(Stage::Rearm, Purpose::Arm);
+        let rearm = match (arm, answer) {
+            (None, _) => "no new ARM sent".to_owned(),
+            (Some(a), None) => {
+                format!("the new ARM (run {}) was not answered within {} s", a.actuation.run_id, plan::ARM_TIMEOUT_NS / 1_000_000_000)
+            }
+            (Some(a), Some(r)) => {
+                format!("a new ARM (run {}) answered after {} µs", a.actuation.run_id, us(r.received_ns as i128 - published(a)))
+            }
+        };
+        (
+            after == 0 && answer.is_some(),
+            format!("{after} sample(s) of the run taken more than T after END_OF_RUN (watched {} ms); {rearm}", ms(watched)),
+        )
+    }
+
+    /// 12: a LOCKSTEP run answers each actuation k with sample k+1 at (k+1)·T; hardware refuses
+    /// it and still answers a normal ARM.
+    fn lockstep(&self) -> (bool, String) {
+        let (arm, answer) = self.arm_answer(Stage::Lockstep, Purpose::LockstepArm);
+        let Some(arm) = arm else { return (false, "not exercised: no LOCKSTEP ARM was sent".to_owned()) };
+        if self.s.hardware {
+            let answered = self.s.received.iter().any(|r| {
+                r.stage == Stage::Lockstep && r.sample.run_id == arm.actuation.run_id && r.sample.protocol_version == PROTOCOL_VERSION
+            });
+            let (normal, normal_answer) = self.arm_answer(Stage::AfterLockstep, Purpose::Arm);
+            let after = match (normal, normal_answer) {
+                (None, _) => "no normal ARM sent after it".to_owned(),
+                (Some(_), None) => "the normal ARM after it was not answered".to_owned(),
+                (Some(a), Some(r)) => format!("a normal ARM after it answered after {} µs", us(r.received_ns as i128 - published(a))),
+            };
+            let refusal = if answered {
+                "the LOCKSTEP ARM was answered: a hardware I/O process must refuse simulated time".to_owned()
+            } else {
+                format!("the LOCKSTEP ARM was refused (no answer in {} ms)", plan::REFUSAL_WINDOW_NS / 1_000_000)
+            };
+            return (!answered && normal_answer.is_some(), format!("{refusal}; {after}"));
+        }
+        if answer.is_none() {
+            return (
+                false,
+                format!(
+                    "the LOCKSTEP ARM was not answered within {} s (a hardware I/O process? then check it with --hardware)",
+                    plan::ARM_TIMEOUT_NS / 1_000_000_000
+                ),
+            );
+        }
+        let run_id = arm.actuation.run_id;
+        let mut by_sequence: HashMap<u64, &Received> = HashMap::new();
+        for r in self
+            .s
+            .received
+            .iter()
+            .filter(|r| r.stage == Stage::Lockstep && r.sample.run_id == run_id && r.sample.protocol_version == PROTOCOL_VERSION)
+        {
+            by_sequence.entry(r.sample.sequence).or_insert(r);
+        }
+        let steps: Vec<&Sent> = self.sent(Stage::Lockstep, Purpose::Lockstep).collect();
+        let (mut answered, mut on_time) = (0usize, 0usize);
+        let mut round_trips = Vec::new();
+        for a in &steps {
+            let k = a.actuation.sequence;
+            if let Some(r) = by_sequence.get(&k.saturating_add(1)).filter(|r| r.received_ns >= a.actuation.published_ns) {
+                answered += 1;
+                round_trips.push(r.received_ns - a.actuation.published_ns);
+                if r.sample.sample_time_ns as i128 == (k as i128 + 1) * self.period_ns {
+                    on_time += 1;
+                }
+            }
+        }
+        let planned = plan::LOCKSTEP_TICKS as usize;
+        let round_trip = percentiles(round_trips.into_iter()).map_or(String::new(), |p| format!("; round trip p50 {} µs", us(p.p50)));
+        (
+            steps.len() == planned && answered == planned && on_time == planned,
+            format!("LOCKSTEP ARM answered; {answered} of {planned} actuations answered with sample k+1, {on_time} at (k+1)·T{round_trip}"),
+        )
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::synthetic::{Fault, session};
+
+    fn failing(report: &Report) -> Vec<Rule> {
+        report.rows.iter().filter(|r| r.verdict == Verdict::Fail).map(|r| r.rule).collect()
+    }
+
+    fn show(report: &Report) -> String {
+        report.rows.iter().map(|r| format!("{} {} {}: {}\n", r.rule.number(), r.verdict.name(), r.rule.title(), r.evidence)).collect()
+    }
+
+    #[test]
+    fn a_correct_process_passes_every_row() {
+        for hardware in [false, true] {
+            let report = evaluate(&session(Fault::None, hardware));
+            assert!(report.holds(), "hardware {hardware}:\n{}", show(&report));
+            assert_eq!(report.summary(), "io-check: 12 of 12 rules hold");
+        }
+    }
+
+    #[test]
+    fn each_broken_rule_fails_just_its_row() {
+        let cases = [
+            (Fault::Grid, false, Rule::Grid),
+            (Fault::SlowPublish, false, Rule::Latency),
+            (Fault::ReadsLate, false, Rule::AppliedOnArrival),
+            (Fault::AppliesDuplicates, false, Rule::DuplicatesIgnored),
+            (Fault::GapToZero, false, Rule::GapHeld),
+            (Fault::HoldsNonFinite, false, Rule::NonFiniteZero),
+            (Fault::AppliesForeign, false, Rule::ForeignIgnored),
+            (Fault::NoTimeout, false, Rule::SafeStateOnTimeout),
+            (Fault::LateTimeout, false, Rule::SafeStateOnTimeout),
+            (Fault::NoJoin, false, Rule::Join),
+            (Fault::IgnoresEnd, false, Rule::EndOfRun),
+            (Fault::NoRearm, false, Rule::EndOfRun),
+            (Fault::NoLockstep, false, Rule::Lockstep),
+            (Fault::AcceptsLockstep, true, Rule::Lockstep),
+        ];
+        for (fault, hardware, rule) in cases {
+            let report = evaluate(&session(fault, hardware));
+            assert_eq!(failing(&report), [rule], "{fault:?}:\n{}", show(&report));
+            assert_eq!(report.passed(), 11);
+        }
+    }
+
+    #[test]
+    fn an_unanswered_arm_fails_row_one_and_checks_nothing_else() {
+        let report = evaluate(&session(Fault::NoArm, false));
+        assert_eq!(failing(&report), Rule::ALL);
+        assert!(report.rows[0].evidence.contains("no sample 0"), "{}", show(&report));
+        assert!(report.rows[1..].iter().all(|r| r.evidence.starts_with("not checked")));
+    }
+
+    #[test]
+    fn without_read_back_the_command_rules_fail_and_say_why() {
+        let report = evaluate(&session(Fault::NoReadBack, false));
+        let row = report.row(Rule::AppliedOnArrival).unwrap();
+        assert_eq!(row.verdict, Verdict::Fail);
+        assert!(row.evidence.contains("no read-back"), "{}", row.evidence);
+        for rule in [Rule::ArmAnswered, Rule::Grid, Rule::Latency, Rule::EndOfRun, Rule::Lockstep] {
+            assert_eq!(report.row(rule).unwrap().verdict, Verdict::Pass, "{}", show(&report));
+        }
+    }
+
+    #[test]
+    fn a_few_stale_samples_pass_many_fail() {
+        // A VM stall now and then: a sample shows the previous command.
+        let report = evaluate(&session(Fault::Stale { every: 50 }, false));
+        assert!(report.holds(), "{}", show(&report));
+        let report = evaluate(&session(Fault::Stale { every: 4 }, false));
+        assert_eq!(failing(&report), [Rule::AppliedOnArrival], "{}", show(&report));
+    }
+
+    #[test]
+    fn garbage_never_panics() {
+        let mut s = session(Fault::None, false);
+        let mut junk = s.received[5];
+        for (sequence, time, v) in [(u64::MAX, 0, f64::NAN), (0, u64::MAX, f64::INFINITY), (u64::MAX / 2, u64::MAX, -1e308)] {
+            junk.sample.sequence = sequence;
+            junk.sample.sample_time_ns = time;
+            junk.sample.applied_command_v = v;
+            junk.sample.io_published_ns = u64::MAX;
+            junk.received_ns += 1;
+            s.received.push(junk);
+        }
+        let report = evaluate(&s);
+        assert_eq!(report.rows.len(), 12);
+        assert_eq!(report.row(Rule::Grid).unwrap().verdict, Verdict::Fail, "out of order and off the grid");
+        // Nothing at all.
+        let empty = crate::session::Session::new(Plan::standard(100_000, 10_000_000), false, crate::plan::RunIds::within(4));
+        let report = evaluate(&empty);
+        assert_eq!(report.passed(), 0, "{}", show(&report));
+    }
+}

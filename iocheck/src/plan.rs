@@ -1,0 +1,207 @@
+//! The scripted session: what io-check sends at each tick, with which command, and how long each
+//! part lasts. Pure data and arithmetic: this module never talks to the bus, never reads a clock
+//! and never judges a sample.
+//!
+//! The main run is ordered so that the rules do not disturb each other: a warm-up of plain ticks,
+//! then the test events one at a time, [`EVENT_SPACING_TICKS`] apart (so that a stall of either
+//! process touches at most one of them), a tail of plain ticks, and the silence of the actuation
+//! timeout, which ends the run. The join, the new ARM and the LOCKSTEP run come after it.
+
+/// The command of tick `k` of the main run and of the LOCKSTEP run: ±0.495 V in 10 mV steps,
+/// different from both neighbours, never 0 V (the safe state) and never a marker.
+pub fn command_v(k: u64) -> f64 {
+    ((k % 100) as f64 - 49.5) * 0.01
+}
+
+/// The command of the repeated (duplicate) actuations: never sent otherwise.
+pub const DUPLICATE_MARKER_V: f64 = 0.777;
+/// The command of the actuations of another run: never sent otherwise.
+pub const FOREIGN_RUN_MARKER_V: f64 = -0.666;
+/// The command of the actuations of another protocol version: never sent otherwise.
+pub const FOREIGN_VERSION_MARKER_V: f64 = 0.888;
+/// The protocol version of the foreign-version actuations.
+pub const FOREIGN_PROTOCOL_VERSION: u32 = 99;
+
+/// Plain ticks before the first event (the process settles on the grid).
+pub const WARM_UP_TICKS: u64 = 1_000;
+/// Ticks from one event to the next.
+pub const EVENT_SPACING_TICKS: u64 = 200;
+/// Plain ticks after the last event, before the silence.
+pub const TAIL_TICKS: u64 = 1_000;
+/// Actuations left out in each gap.
+pub const GAP_TICKS: u64 = 3;
+/// Actuations left out after each non-finite command, so that its 0 V is held for two samples.
+pub const NON_FINITE_HOLD_TICKS: u64 = 2;
+/// How long a process has to answer an ARM, ns.
+pub const ARM_TIMEOUT_NS: u64 = 2_000_000_000;
+/// From the ARM's answer to the first release of the main run, ns (as the daemon's start delay).
+pub const START_DELAY_NS: u64 = 2_000_000;
+/// Periods watched after an END_OF_RUN for samples of the ended run.
+pub const END_WATCH_PERIODS: u64 = 20;
+/// Sequence of the first safe-state actuation of the joined run (a daemon in fault mid-run).
+pub const JOIN_FIRST_SEQUENCE: u64 = 1_000;
+/// Safe-state actuations sent to the joined run.
+pub const JOIN_TICKS: u64 = 100;
+/// Actuations of the LOCKSTEP run.
+pub const LOCKSTEP_TICKS: u64 = 300;
+/// How long each LOCKSTEP actuation may wait for its sample, ns.
+pub const LOCKSTEP_ANSWER_TIMEOUT_NS: u64 = 500_000_000;
+/// How long a hardware process is watched for (not) answering a LOCKSTEP ARM, ns.
+pub const REFUSAL_WINDOW_NS: u64 = 500_000_000;
+
+/// A test event of the main run.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Event {
+    /// The tick's actuation, then a repeat of sequence k − 1 carrying [`DUPLICATE_MARKER_V`].
+    Duplicate,
+    /// [`GAP_TICKS`] actuations left out from this tick on.
+    Gap,
+    /// This non-finite command instead of the tick's, then [`NON_FINITE_HOLD_TICKS`] left out.
+    NonFinite(f64),
+    /// The tick's actuation, then one of another run (sequence k + 1, [`FOREIGN_RUN_MARKER_V`]).
+    ForeignRun,
+    /// The tick's actuation, then one of protocol [`FOREIGN_PROTOCOL_VERSION`] (sequence k + 1,
+    /// [`FOREIGN_VERSION_MARKER_V`]).
+    ForeignVersion,
+}
+
+/// What io-check does at one tick of the main run.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Action {
+    /// Send the tick's command ([`command_v`]).
+    Command,
+    /// Send nothing (a gap, or the hold after a non-finite command).
+    Skip,
+    /// Send this non-finite command.
+    NonFinite(f64),
+    /// Send the tick's command, then the duplicate of sequence k − 1.
+    CommandThenDuplicate,
+    /// Send the tick's command, then the actuation of another run.
+    CommandThenForeignRun,
+    /// Send the tick's command, then the actuation of another protocol version.
+    CommandThenForeignVersion,
+}
+
+/// The whole script of one session.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Plan {
+    /// T, ns (the controller's sample period).
+    pub period_ns: u64,
+    /// The I/O process's actuation timeout, ns (`plant_sim.actuation_timeout_ms`).
+    pub actuation_timeout_ns: u64,
+    /// Ticks of the main run before the silence.
+    pub main_ticks: u64,
+    /// The test events, by tick, in tick order.
+    pub events: Vec<(u64, Event)>,
+    /// How long the main run stays silent (no actuation) before its END_OF_RUN, ns.
+    pub silence_ns: u64,
+}
+
+impl Plan {
+    /// The standard session for period `period_ns` and actuation timeout `actuation_timeout_ns`:
+    /// 5 duplicates, 5 gaps, 5 non-finite commands (NaN, +inf, −inf, NaN, +inf), 3 actuations of
+    /// another run and 3 of another protocol version; the silence lasts 3 timeouts.
+    pub fn standard(period_ns: u64, actuation_timeout_ns: u64) -> Self {
+        let mut kinds = Vec::new();
+        kinds.extend([Event::Duplicate; 5]);
+        kinds.extend([Event::Gap; 5]);
+        kinds.extend([f64::NAN, f64::INFINITY, f64::NEG_INFINITY, f64::NAN, f64::INFINITY].map(Event::NonFinite));
+        kinds.extend([Event::ForeignRun; 3]);
+        kinds.extend([Event::ForeignVersion; 3]);
+        let events: Vec<(u64, Event)> =
+            kinds.into_iter().enumerate().map(|(i, e)| (WARM_UP_TICKS + i as u64 * EVENT_SPACING_TICKS, e)).collect();
+        let main_ticks = WARM_UP_TICKS + events.len() as u64 * EVENT_SPACING_TICKS + TAIL_TICKS;
+        Self { period_ns, actuation_timeout_ns, main_ticks, events, silence_ns: actuation_timeout_ns.saturating_mul(3) }
+    }
+
+    /// What to do at tick `k` of the main run.
+    pub fn action(&self, k: u64) -> Action {
+        for &(tick, event) in &self.events {
+            match event {
+                Event::Gap if (tick..tick + GAP_TICKS).contains(&k) => return Action::Skip,
+                Event::NonFinite(_) if (tick + 1..=tick + NON_FINITE_HOLD_TICKS).contains(&k) => return Action::Skip,
+                _ if tick != k => {}
+                Event::Duplicate => return Action::CommandThenDuplicate,
+                Event::Gap => return Action::Skip,
+                Event::NonFinite(v) => return Action::NonFinite(v),
+                Event::ForeignRun => return Action::CommandThenForeignRun,
+                Event::ForeignVersion => return Action::CommandThenForeignVersion,
+            }
+        }
+        Action::Command
+    }
+
+    /// The first tick of each gap.
+    pub fn gaps(&self) -> impl Iterator<Item = u64> + '_ {
+        self.events.iter().filter(|(_, e)| *e == Event::Gap).map(|(k, _)| *k)
+    }
+}
+
+/// The run ids of the parts of a session. The simulator builds the twin of scenario `run_id`, so
+/// they stay below the configuration's scenario count; distinct where it has enough scenarios.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct RunIds {
+    pub main: u32,
+    pub join: u32,
+    pub rearm: u32,
+    pub lockstep: u32,
+    /// The normal ARM after a refused LOCKSTEP ARM (`--hardware`).
+    pub after_lockstep: u32,
+}
+
+impl RunIds {
+    /// Run ids 0, 1, 2, 3, 0, each modulo `scenarios` (at least 1).
+    pub fn within(scenarios: u32) -> Self {
+        let n = scenarios.max(1);
+        Self { main: 0, join: 1 % n, rearm: 2 % n, lockstep: 3 % n, after_lockstep: 0 }
+    }
+
+    /// The run id of the foreign actuations: one no part of the session uses.
+    pub fn foreign(&self) -> u32 {
+        self.main.wrapping_add(1_000_000)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn commands_differ_from_neighbours_zero_and_markers() {
+        for k in 0..1_000 {
+            let v = command_v(k);
+            assert!((v - command_v(k + 1)).abs() >= 0.0099, "{k}");
+            assert!(v.abs() >= 0.004 && v.abs() < 0.5, "{k}: {v}");
+            for m in [DUPLICATE_MARKER_V, FOREIGN_RUN_MARKER_V, FOREIGN_VERSION_MARKER_V] {
+                assert!((v - m).abs() > 0.1);
+            }
+        }
+    }
+
+    #[test]
+    fn events_are_spaced_and_actions_follow_them() {
+        let p = Plan::standard(100_000, 10_000_000);
+        assert_eq!(p.events.len(), 21);
+        assert!(p.events.windows(2).all(|w| w[1].0 - w[0].0 == EVENT_SPACING_TICKS));
+        assert!(p.events.last().is_some_and(|&(k, _)| k + EVENT_SPACING_TICKS + TAIL_TICKS == p.main_ticks));
+        let gap = p.gaps().next().unwrap();
+        let actions: Vec<_> = (gap - 1..gap + GAP_TICKS + 1).map(|k| p.action(k)).collect();
+        assert_eq!(actions, [Action::Command, Action::Skip, Action::Skip, Action::Skip, Action::Command]);
+        let (nf, _) = p.events.iter().find(|(_, e)| matches!(e, Event::NonFinite(_))).unwrap();
+        assert!(matches!(p.action(*nf), Action::NonFinite(v) if v.is_nan()));
+        assert_eq!((p.action(nf + 1), p.action(nf + 2), p.action(nf + 3)), (Action::Skip, Action::Skip, Action::Command));
+        assert_eq!(p.action(WARM_UP_TICKS), Action::CommandThenDuplicate);
+        assert_eq!(p.action(0), Action::Command);
+        assert_eq!(p.silence_ns, 30_000_000);
+    }
+
+    #[test]
+    fn run_ids_stay_below_the_scenario_count() {
+        let ids = RunIds::within(4);
+        assert_eq!((ids.main, ids.join, ids.rearm, ids.lockstep), (0, 1, 2, 3));
+        let one = RunIds::within(1);
+        assert_eq!((one.join, one.rearm, one.lockstep), (0, 0, 0));
+        assert_eq!(RunIds::within(0), one);
+        assert_ne!(ids.foreign(), ids.main);
+    }
+}
