@@ -140,15 +140,15 @@ pub fn run(
     Ok((end, c))
 }
 
-/// Step the law at tick `k` and send the command as actuation `slot` (the release index: `k`
-/// plus the releases skipped so far).
+/// Step the law at release `slot` (the release index: the tick count plus the releases skipped
+/// so far, so that the reference follows the stage's time) and send the command as actuation
+/// `slot`.
 #[allow(clippy::too_many_arguments)]
 #[inline]
 fn step_and_send(
     law: &mut ControlLaw,
     io: &DaemonIo,
     run_id: u32,
-    k: u64,
     slot: u64,
     release_ns: u64,
     measured_m: f64,
@@ -156,7 +156,7 @@ fn step_and_send(
     notify: bool,
     c: &mut RunCounters,
 ) -> Result<(StepOutput, u64), BusError> {
-    let out = law.step(k, measured_m);
+    let out = law.step(slot, measured_m);
     let mut flags = if stale { ActuationFlags::STALE_INPUT } else { 0 };
     if out.clamped {
         flags |= ActuationFlags::CLAMPED;
@@ -175,7 +175,6 @@ fn send_safe_state(
     law: &ControlLaw,
     io: &DaemonIo,
     run_id: u32,
-    k: u64,
     slot: u64,
     release_ns: u64,
     c: &mut RunCounters,
@@ -183,7 +182,7 @@ fn send_safe_state(
     io.send(Actuation::new(run_id, slot, release_ns, 0.0, ActuationFlags::SAFE_STATE), true)?;
     c.loans += 1;
     c.notifications += 1;
-    let reference_m = law.reference_at_tick_m(k);
+    let reference_m = law.reference_at_tick_m(slot);
     Ok((StepOutput { reference_m, command_v: 0.0, ..StepOutput::default() }, monotonic_ns()))
 }
 
@@ -338,7 +337,7 @@ fn realtime(
             Phase::Fault { cause, .. } => {
                 c.fault_ticks += 1;
                 flags |= TickFlags::FAULT;
-                let (out, sent) = send_safe_state(law, io, p.run_id, k, slot, release_ns, c)?;
+                let (out, sent) = send_safe_state(law, io, p.run_id, slot, release_ns, c)?;
                 (out, sent, Some(cause))
             }
             Phase::Ramp { .. } | Phase::Normal => {
@@ -353,7 +352,7 @@ fn realtime(
                         flags |= TickFlags::RAMP;
                     }
                 }
-                let (out, sent) = step_and_send(law, io, p.run_id, k, slot, release_ns, held_m, input != Input::Good, !io_clocked, c)?;
+                let (out, sent) = step_and_send(law, io, p.run_id, slot, release_ns, held_m, input != Input::Good, !io_clocked, c)?;
                 (out, sent, None)
             }
         };
@@ -445,7 +444,7 @@ fn lockstep(
         let sample_ns = monotonic_ns();
         let release_ns = k * p.period_ns;
         // Simulated time has no release grid to be clocked by: always wake the I/O process.
-        let (out, sent_ns) = step_and_send(law, io, p.run_id, k, k, release_ns, held_m, input != Input::Good, true, c)?;
+        let (out, sent_ns) = step_and_send(law, io, p.run_id, k, release_ns, held_m, input != Input::Good, true, c)?;
         c.ticks += 1;
         c.on_time += 1;
         shared.heartbeat.fetch_add(1, Ordering::Relaxed);

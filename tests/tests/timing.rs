@@ -1,0 +1,85 @@
+//! What jitter costs, with the real processes in real time: an actuation delay injected in the
+//! daemon (`--test-actuation-delay-us`, a test-only knob) raises the tracking error as the
+//! wall-clock twin predicts in-process for commands that much later.
+//!
+//! The verdict uses the median of |x_d − y_true| over the error window (noise-free twin), which
+//! a few ticks spoiled by a machine stall cannot move, never a time.
+
+use galfenol_experiment::lockstep::TraceRow;
+use galfenol_experiment::output::read_trace;
+use galfenol_tests::{Proc, bin, config_variant, csv_rows, repo_file, start_plant_sim, unique_instance, wall_clock_run};
+use std::process::{Command, Stdio};
+use std::time::Duration;
+
+fn median_error_um(rows: &[TraceRow], window_s: [f64; 2]) -> f64 {
+    let mut e: Vec<f64> = rows
+        .iter()
+        .filter(|r| r.t_s >= window_s[0] - 1e-9 && r.t_s <= window_s[1] + 1e-9)
+        .map(|r| (r.reference_m - r.true_m).abs() * 1e6)
+        .collect();
+    e.sort_by(f64::total_cmp);
+    e[e.len() / 2]
+}
+
+/// One real-time run of `scenario` with every actuation delayed by `delay_us`; (median true
+/// error µm, end-to-end p50 µs, overruns).
+fn run(scenario: &str, delay_us: u64) -> (f64, f64, u64) {
+    let cfg = repo_file("config/default.toml");
+    let instance = unique_instance("timing");
+    let dir = tempfile::tempdir().unwrap();
+    let sim = start_plant_sim(&cfg, &instance, &["--noise-free"]);
+    let daemon = Proc::spawn(
+        "galfenold",
+        Command::new(bin("galfenold"))
+            .args(["--config", cfg.to_str().unwrap(), "--instance", &instance, "--scenario", scenario])
+            .args(["--trace-dir", dir.path().to_str().unwrap(), "--test-actuation-delay-us", &delay_us.to_string()])
+            .stdout(Stdio::null())
+            .stderr(Stdio::null()),
+    );
+    assert!(daemon.wait(Duration::from_secs(120)).success());
+    sim.signal(libc::SIGTERM);
+    sim.wait(Duration::from_secs(10));
+    let runs = csv_rows(&dir.path().join("runs.csv"));
+    let config = config_variant("config/default.toml", &[]);
+    let s = config.scenario(scenario).unwrap();
+    let trace = read_trace(&dir.path().join(format!("lab-{scenario}-hobdob.csv"))).unwrap();
+    let e2e_us = runs[0]["end_to_end_p50_ns"].parse::<f64>().unwrap() / 1e3;
+    (median_error_um(&trace, s.error_window_s), e2e_us, runs[0]["overruns"].parse().unwrap())
+}
+
+#[test]
+fn an_injected_actuation_delay_costs_what_the_twin_predicts() {
+    let _serial = galfenol_tests::realtime_lock();
+    let mut config = config_variant("config/default.toml", &[]);
+    for s in &mut config.scenarios {
+        s.twin.sensor_noise_rms_m = 0.0;
+    }
+    let scenario = "100hz";
+    let s = config.scenario(scenario).unwrap();
+    let delay_us = 30;
+    // Alternate, twice each: the machine's noise drifts.
+    let mut base = Vec::new();
+    let mut delayed = Vec::new();
+    for _ in 0..2 {
+        base.push(run(scenario, 0));
+        delayed.push(run(scenario, delay_us));
+    }
+    let mid = |v: &[(f64, f64, u64)], i: usize| {
+        let mut x: Vec<f64> = v.iter().map(|r| if i == 0 { r.0 } else { r.1 }).collect();
+        x.sort_by(f64::total_cmp);
+        0.5 * (x[0] + x[1])
+    };
+    let (got_base, got_delayed) = (mid(&base, 0), mid(&delayed, 0));
+    let e2e_us = mid(&base, 1);
+    // The prediction: the same twin in-process, commands published e2e (and e2e + delay) after
+    // each release.
+    let predict =
+        |after_us: f64| median_error_um(&wall_clock_run(&config, s, config.controller, (after_us * 1e3) as u64), s.error_window_s);
+    let (want_base, want_delayed) = (predict(e2e_us), predict(e2e_us + delay_us as f64));
+    eprintln!(
+        "lab {scenario}, median |error| (true): real time {got_base:.5} → {got_delayed:.5} µm with {delay_us} µs injected (end-to-end p50 {e2e_us:.1} µs); twin predicts {want_base:.5} → {want_delayed:.5} µm; runs {base:?} / {delayed:?}"
+    );
+    let (got, want) = (got_delayed - got_base, want_delayed - want_base);
+    assert!(want > 0.0);
+    assert!(got > 0.5 * want && got < 2.0 * want, "the delay cost {got:.5} µm where the twin predicts {want:.5} µm");
+}
