@@ -174,11 +174,17 @@ impl Contract {
         Some(self.instant_ns(anchor, r.next_sample))
     }
 
-    /// The first instant and period of the sample grid (for a periodic timer), if known.
-    pub fn grid_ns(&self) -> Option<(u64, u64)> {
+    /// The release grid (t_0, T) of the wall-clock run, if known.
+    pub fn release_grid_ns(&self) -> Option<(u64, u64)> {
         let r = self.run?;
-        let anchor = r.anchor_ns.filter(|_| r.clock == RunClock::Wall)?;
-        Some((anchor.saturating_add_signed(self.timing.aperture_offset_ns), self.timing.period_ns))
+        Some((r.anchor_ns.filter(|_| r.clock == RunClock::Wall)?, self.timing.period_ns))
+    }
+
+    /// The next sample may be taken now, before its instant: the device can sample ahead and
+    /// the actuation of the release before it has arrived (see `Device::can_sample_ahead`).
+    pub fn next_sample_final(&self, device: &impl Device) -> bool {
+        self.run.is_some_and(|r| r.clock == RunClock::Wall && r.anchor_ns.is_some() && r.expected >= r.next_sample)
+            && device.can_sample_ahead()
     }
 
     fn sample(&mut self, device: &mut impl Device, sequence: u64, at_ns: u64) -> SensorSample {
@@ -346,7 +352,7 @@ impl Contract {
                     );
                 }
             }
-            if at_ns > now_ns {
+            if at_ns > now_ns && !(device.can_sample_ahead() && r.expected >= r.next_sample) {
                 break;
             }
             if self.broken(Break::Gap) && r.expected < r.next_sample && r.safe_since_ns.is_none() {
@@ -355,7 +361,7 @@ impl Contract {
             }
             self.run = Some(r);
             let s = self.sample(device, r.next_sample, at_ns);
-            if now_ns > at_ns + self.timing.period_ns {
+            if now_ns > at_ns.saturating_add(self.timing.period_ns) {
                 self.summary.late_samples += 1;
             }
             publish(s);
@@ -515,6 +521,51 @@ mod tests {
         arm(&mut c, &mut hw, &mut out, ActuationFlags::LOCKSTEP);
         assert!(out.is_empty());
         assert_eq!(c.summary().refused_lockstep, 1);
+    }
+
+    #[test]
+    fn a_simulator_samples_ahead_once_the_actuation_is_in() {
+        // A device that can sample ahead gets sample n+1 (for its instant) as soon as actuation
+        // n has arrived; without actuation n it waits for the instant and holds the old command.
+        let mut sim = Log::default();
+        struct Ahead<'a>(&'a mut Log);
+        impl Device for Ahead<'_> {
+            fn sample_flags(&self) -> u32 {
+                self.0.sample_flags()
+            }
+            fn is_hardware(&self) -> bool {
+                false
+            }
+            fn can_sample_ahead(&self) -> bool {
+                true
+            }
+            fn start_run(&mut self, run_id: u32, clock: RunClock, at_ns: u64) -> Result<(), DeviceError> {
+                self.0.start_run(run_id, clock, at_ns)
+            }
+            fn sample_at(&mut self, at_ns: u64) -> Reading {
+                self.0.sample_at(at_ns)
+            }
+            fn apply_at(&mut self, at_ns: u64, command_v: f64) {
+                self.0.apply_at(at_ns, command_v)
+            }
+            fn apply_safe_state(&mut self, at_ns: u64) {
+                self.0.apply_safe_state(at_ns)
+            }
+        }
+        let mut d = Ahead(&mut sim);
+        let (mut c, mut out) = (Contract::new(timing(), &[]), Vec::new());
+        c.on_actuation(&Actuation::new(1, 0, 0, 0.0, ActuationFlags::ARM | ActuationFlags::SAFE_STATE), 0, &mut d, &mut |s| out.push(s)).unwrap();
+        let t0 = 1_000_000;
+        c.on_actuation(&actuation(1, 0, t0, 1.0, 0), t0 + 15_000, &mut d, &mut |s| out.push(s)).unwrap();
+        assert!(c.next_sample_final(&d));
+        c.on_time(t0 + 16_000, &mut d, &mut |s| out.push(s));
+        assert_eq!(out.iter().map(|s| (s.sequence, s.sample_time_ns)).collect::<Vec<_>>(), vec![(0, 0), (1, t0 + T - 20_000)]);
+        // Actuation 1 is late: sample 2 waits for its instant.
+        assert!(!c.next_sample_final(&d));
+        c.on_time(t0 + 2 * T - 21_000, &mut d, &mut |s| out.push(s));
+        assert_eq!(out.len(), 2);
+        c.on_time(t0 + 2 * T - 20_000, &mut d, &mut |s| out.push(s));
+        assert_eq!(out.last().map(|s| (s.sequence, s.applied_command_v)), Some((2, 1.0)));
     }
 
     #[test]

@@ -50,6 +50,16 @@ pub trait Device {
     /// True for real hardware: simulated-time (LOCKSTEP) runs are refused.
     fn is_hardware(&self) -> bool;
 
+    /// True for a model (a simulator) whose reading at an instant is final as soon as every
+    /// command that can act before it is known: the sample of release n+1 may then be taken,
+    /// for its instant, as soon as actuation n has arrived, since the daemon publishes nothing
+    /// else before that release. The value is exactly the instant's; only the publish comes
+    /// earlier, so a software model need not wake at each instant precisely. A DAQ card samples
+    /// at the instant: false (the default).
+    fn can_sample_ahead(&self) -> bool {
+        false
+    }
+
     /// A run starts at `at_ns` (an ARM, or joining a daemon in fault): reset what a run resets
     /// and output the safe state (0 V).
     fn start_run(&mut self, run_id: u32, clock: RunClock, at_ns: u64) -> Result<(), DeviceError>;

@@ -16,6 +16,10 @@ use iceoryx2::port::listener::ListenerWaitError;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
+/// A device that samples ahead is woken this long after each release: the daemon, woken at the
+/// release by the same timer interrupt, is first in line and publishes the actuation.
+const WAKE_AFTER_RELEASE_NS: u64 = 1_000;
+
 /// How to serve.
 #[derive(Debug, Clone)]
 pub struct ServeOptions {
@@ -144,44 +148,59 @@ pub fn serve(
             last_activity_ns = now;
         }
 
-        // Wait for the next sample instant, or for an actuation when there is no grid.
-        let grid = contract.grid_ns();
+        // Wait for the next sample, or for an actuation when there is no grid. A device that
+        // samples on its instants is woken at them; one that can sample ahead (a simulator) is
+        // woken just after each release, to take the actuation and publish the next sample at
+        // once, and at the sample's instant only if the actuation is late.
+        let ahead = device.can_sample_ahead();
+        let timer_wanted = contract.release_grid_ns().map(|(t0_ns, period_ns)| {
+            let first_ns = if ahead { t0_ns + WAKE_AFTER_RELEASE_NS } else { t0_ns.saturating_add_signed(opts.timing.aperture_offset_ns) };
+            (first_ns, period_ns)
+        });
         if let Some(t) = timer.as_mut()
-            && grid != timer_grid
+            && timer_wanted != timer_grid
         {
-            match grid {
+            match timer_wanted {
                 Some((first_ns, period_ns)) => t.arm(first_ns, period_ns)?,
                 None => t.disarm()?,
             }
-            timer_grid = grid;
+            timer_grid = timer_wanted;
         }
-        match (contract.next_sample_ns(), opts.wait) {
-            (Some(at_ns), _) if at_ns <= monotonic_ns() => {}
-            (Some(_), WaitMode::Clock) => {
-                if let Some(t) = timer.as_ref() {
-                    t.wait()?;
-                }
-            }
-            (Some(at_ns), WaitMode::Event) => {
-                if let Some(l) = &listener {
-                    let wait = Duration::from_nanos(at_ns.saturating_sub(monotonic_ns()));
-                    match l.timed_wait(|_| {}, wait) {
-                        Ok(_) | Err(ListenerWaitError::InterruptSignal) => {}
-                        Err(e) => return Err(port_error(&names.actuation_event(), e).into()),
+        let now = monotonic_ns();
+        match contract.next_sample_ns() {
+            Some(at_ns) if at_ns <= now || contract.next_sample_final(device) => {}
+            Some(at_ns) => match opts.wait {
+                WaitMode::Clock => {
+                    // The release before this sample: its actuation is what we wait for.
+                    let release_wake_ns = at_ns.saturating_add_signed(-opts.timing.aperture_offset_ns) - opts.timing.period_ns
+                        + WAKE_AFTER_RELEASE_NS;
+                    match timer.as_ref() {
+                        Some(t) if !ahead || now < release_wake_ns => {
+                            t.wait()?;
+                        }
+                        _ => galfenol_rt::clock::sleep_until_ns(at_ns),
                     }
                 }
-            }
-            // Spin (only on a CPU of its own, the configuration makes sure): yield, so any other
-            // runnable thread of this CPU runs at once.
-            (Some(_), WaitMode::Spin) => std::thread::yield_now(),
-            (None, _) => match &listener {
+                WaitMode::Event => {
+                    if let Some(l) = &listener {
+                        match l.timed_wait(|_| {}, Duration::from_nanos(at_ns - now)) {
+                            Ok(_) | Err(ListenerWaitError::InterruptSignal) => {}
+                            Err(e) => return Err(port_error(&names.actuation_event(), e).into()),
+                        }
+                    }
+                }
+                // Spin (only on a CPU of its own, the configuration makes sure): yield, so any
+                // other runnable thread of this CPU runs at once.
+                WaitMode::Spin => std::thread::yield_now(),
+            },
+            None => match &listener {
                 Some(l) => match l.timed_wait(|_| {}, Duration::from_millis(5)) {
                     // A signal (SIGINT/SIGTERM) ends the wait; the loop condition sees `stop`.
                     Ok(_) | Err(ListenerWaitError::InterruptSignal) => {}
                     Err(e) => return Err(port_error(&names.actuation_event(), e).into()),
                 },
-                None if monotonic_ns().saturating_sub(last_activity_ns) < opts.spin_budget_ns => std::thread::yield_now(),
-                None => galfenol_rt::clock::sleep_until_ns(monotonic_ns() + 50_000),
+                None if now.saturating_sub(last_activity_ns) < opts.spin_budget_ns => std::thread::yield_now(),
+                None => galfenol_rt::clock::sleep_until_ns(now + 50_000),
             },
         }
     }

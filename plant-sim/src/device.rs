@@ -137,6 +137,11 @@ impl Device for TwinDevice {
         false
     }
 
+    /// The twin's reading at an instant is final once the commands that act before it are known.
+    fn can_sample_ahead(&self) -> bool {
+        true
+    }
+
     fn start_run(&mut self, run_id: u32, clock: RunClock, at_ns: u64) -> Result<(), DeviceError> {
         let twin = self.twin_for(run_id)?;
         let delay_ns = (twin.params().transport_delay_s * 1e9).round() as u64;

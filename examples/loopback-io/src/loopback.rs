@@ -78,6 +78,12 @@ impl Device for Loopback {
         true
     }
 
+    /// A model of the wires, so its reading is final once the commands are known (a real card
+    /// converts at the instant: leave this at its default, false).
+    fn can_sample_ahead(&self) -> bool {
+        true
+    }
+
     fn start_run(&mut self, _run_id: u32, _clock: RunClock, _at_ns: u64) -> Result<(), DeviceError> {
         // The wires do not reset; the DAC goes to 0 V and the filter discharges from there.
         self.output_v = 0.0;
