@@ -40,6 +40,28 @@ pub enum Command {
     /// Acknowledge a fault that a daemon with `daemon.on_recovery = "hold"` keeps in the safe
     /// state: it resumes (observers re-initialized, command ramped up) once its I/O is healthy.
     ClearFault(ClearFaultArgs),
+    /// Play the daemon's side of the I/O contract against a running I/O process (the simulator
+    /// or a lab's hardware I/O process) and check every rule: a table of pass / fail with the
+    /// evidence. Exit status: 0 every rule holds, 1 one fails, 2 bad input.
+    IoCheck(IoCheckArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct IoCheckArgs {
+    /// Instance of the I/O process to check (no daemon may be running on it).
+    #[arg(long, value_name = "NAME")]
+    pub instance: String,
+    /// Configuration: the sample rate (controller.sample_rate_hz), the actuation timeout
+    /// (plant_sim.actuation_timeout_ms) and the scenario count (run ids) are taken from it.
+    #[arg(long, value_name = "FILE", default_value = "config/default.toml")]
+    pub config: PathBuf,
+    /// The process drives hardware: a LOCKSTEP (simulated-time) ARM must be refused.
+    #[arg(long)]
+    pub hardware: bool,
+    /// SCHED_FIFO priority of io-check's session thread (0: the normal scheduler; refused
+    /// privileges leave it on the normal scheduler, said in the output).
+    #[arg(long, value_name = "N", default_value_t = 0, value_parser = clap::value_parser!(u8).range(0..=99))]
+    pub priority: u8,
 }
 
 #[derive(Debug, Args)]

@@ -28,6 +28,7 @@ fn every_subcommand_has_help() {
         &["monitor", "--help"],
         &["record", "--help"],
         &["plot", "--help"],
+        &["io-check", "--help"],
     ] {
         let o = galfenol(sub);
         assert!(o.status.success(), "{sub:?}");

@@ -11,13 +11,14 @@ use crate::plan::{self, Action, Plan, RunIds};
 use crate::session::{Purpose, Received, Sent, Session, Stage};
 use galfenol_bus::ports::{BusError, IoServices, Ipc, node, port_error};
 use galfenol_bus::{Actuation, ActuationFlags, PROTOCOL_VERSION, SensorSample, ServiceNames};
-use galfenol_rt::clock::{monotonic_ns, sleep_until_ns};
-use iceoryx2::port::listener::{Listener, ListenerWaitError};
+use galfenol_rt::clock::monotonic_ns;
+use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
+use rustix::event::{PollFd, PollFlags, Timespec};
+use std::os::fd::BorrowedFd;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::time::Duration;
 
 /// What to run against which instance.
 #[derive(Debug, Clone)]
@@ -49,9 +50,9 @@ pub enum DriverError {
     Panicked,
 }
 
-/// Sleep on the sample event at most this close to a deadline, then sleep on the clock (the
-/// event wait's own timeout is not meant to be precise).
-const EVENT_WAIT_MARGIN_NS: u64 = 20_000;
+/// Samples recorded at most (a session normally has about 7 000): a process that floods the
+/// bus cannot exhaust memory; the rest are only counted.
+const MAX_RECORDED_SAMPLES: usize = 500_000;
 
 /// Run the session on a thread of its own (its scheduling changes never reach the caller's).
 pub fn run_session(opts: &DriverOptions, stop: &AtomicBool) -> Result<Session, DriverError> {
@@ -113,28 +114,32 @@ impl Recorder<'_> {
         Ok(a.published_ns)
     }
 
-    /// Take every queued sample, stamping each with its receive time.
-    fn drain(&mut self) -> Result<(), BusError> {
+    /// Take every queued sample, stamping each with its receive time; returns whether one
+    /// satisfied `wanted` (recorded or not).
+    fn drain(&mut self, wanted: &impl Fn(&SensorSample) -> bool) -> Result<bool, BusError> {
+        let mut found = false;
         while let Some(sample) = self.ports.subscriber.receive().map_err(|e| port_error(&self.ports.names.sensor(), e))? {
             let received_ns = monotonic_ns();
             let s: SensorSample = *sample;
             drop(sample);
-            self.session.received.push(Received { stage: self.stage, received_ns, sample: s });
+            found |= wanted(&s);
+            if self.session.received.len() < MAX_RECORDED_SAMPLES {
+                self.session.received.push(Received { stage: self.stage, received_ns, sample: s });
+            } else {
+                self.session.unrecorded_samples += 1;
+            }
         }
-        Ok(())
+        Ok(found)
     }
 
     /// Receive until `deadline_ns` (sleeping on the sample event, so that receive times are
     /// close to the publish), or until a sample received meanwhile satisfies `wanted`. Returns
     /// whether one did. Ends the open run and fails with `Stopped` on a signal.
     fn pump_until(&mut self, deadline_ns: u64, wanted: impl Fn(&SensorSample) -> bool) -> Result<bool, DriverError> {
-        let mut seen = self.session.received.len();
         loop {
-            self.drain()?;
-            if self.session.received[seen..].iter().any(|r| wanted(&r.sample)) {
+            if self.drain(&wanted)? {
                 return Ok(true);
             }
-            seen = self.session.received.len();
             if self.stop.load(Ordering::Relaxed) {
                 if let Some((run_id, sequence)) = self.open_run.take() {
                     self.end_run(run_id, sequence)?;
@@ -145,18 +150,30 @@ impl Recorder<'_> {
             if now >= deadline_ns {
                 return Ok(false);
             }
-            let remaining_ns = deadline_ns - now;
-            if remaining_ns <= EVENT_WAIT_MARGIN_NS {
-                sleep_until_ns(deadline_ns);
-                continue;
-            }
             // At most 50 ms per wait, so that a signal is seen soon.
-            let wait = Duration::from_nanos((remaining_ns - EVENT_WAIT_MARGIN_NS).min(50_000_000));
-            match self.ports.listener.timed_wait(|_| {}, wait) {
-                Ok(_) | Err(ListenerWaitError::InterruptSignal) => {}
-                Err(e) => return Err(port_error(&self.ports.names.sensor_event(), e).into()),
-            }
+            self.wait_for_event((deadline_ns - now).min(50_000_000))?;
         }
+    }
+
+    /// Sleep until the sample event fires or `timeout_ns` passes, then consume the event.
+    ///
+    /// The listener's own `timed_wait` is a socket receive timeout, which the kernel rounds up to
+    /// whole jiffies (milliseconds): far too coarse for a tick. Its file descriptor is polled
+    /// instead, with a timeout in ns (an hrtimer).
+    fn wait_for_event(&self, timeout_ns: u64) -> Result<(), BusError> {
+        use iceoryx2::prelude::FileDescriptorBased;
+        let failed = |e: &dyn std::fmt::Display| port_error(&self.ports.names.sensor_event(), e);
+        // SAFETY: the descriptor belongs to the listener, which outlives this borrow (the
+        // listener is not moved or dropped while the poll runs).
+        let fd = unsafe { BorrowedFd::borrow_raw(self.ports.listener.file_descriptor().native_handle()) };
+        let timeout = Timespec { tv_sec: (timeout_ns / 1_000_000_000) as i64, tv_nsec: (timeout_ns % 1_000_000_000) as _ };
+        match rustix::event::poll(&mut [PollFd::new(&fd, PollFlags::IN)], Some(&timeout)) {
+            Ok(_) | Err(rustix::io::Errno::INTR) => {}
+            Err(e) => return Err(failed(&e)),
+        }
+        // Consume after a timeout too: a notifier skips the wake-up while the listener's state
+        // says "notified", so that state must never outlive a wait.
+        self.ports.listener.try_wait(|_| {}).map(|_| ()).map_err(|e| failed(&e))
     }
 
     /// Receive until `deadline_ns`.

@@ -164,6 +164,13 @@ pub fn evaluate(session: &Session) -> Report {
             session.stalled_ticks
         ));
     }
+    if session.unrecorded_samples > 0 {
+        notes.push(format!(
+            "{} samples were received but not recorded (beyond {} in all: the process floods the bus)",
+            session.unrecorded_samples,
+            session.received.len()
+        ));
+    }
     let rows = Rule::ALL
         .iter()
         .map(|&rule| {
@@ -281,7 +288,7 @@ impl<'a> Ctx<'a> {
             })
             .collect();
         let readback = s.received.iter().any(|r| r.sample.has(SampleFlags::HAS_APPLIED_COMMAND));
-        let period_ns = s.plan.period_ns as i128;
+        let period_ns = s.plan.period_ns.max(1) as i128;
         Ctx { s, period_ns, settle_ns: period_ns / 2, end, valid, samples, readback }
     }
 
@@ -368,13 +375,18 @@ impl<'a> Ctx<'a> {
         let Some(answer) = answer else {
             return (false, format!("no sample 0 of run {} within {} s", arm.actuation.run_id, plan::ARM_TIMEOUT_NS / 1_000_000_000));
         };
-        let pid = match answer.sample.io_pid {
-            0 => "io_pid 0 (unknown, e.g. another PID namespace: the daemon cannot watch the process)".to_owned(),
-            pid => format!("io_pid {pid}"),
-        };
         let other_versions = self.s.received.iter().filter(|r| r.sample.protocol_version != PROTOCOL_VERSION).count();
         let versions = if other_versions > 0 { format!("; {other_versions} sample(s) of another protocol version") } else { String::new() };
-        (true, format!("sample 0 after {} µs; {pid}{versions}", us(answer.received_ns as i128 - published(arm))))
+        let after = us(answer.received_ns as i128 - published(arm));
+        match answer.sample.io_pid {
+            0 => (
+                false,
+                format!(
+                    "sample 0 after {after} µs, but io_pid 0: the daemon cannot watch the process (set it to the process id; 0 only from another PID namespace){versions}"
+                ),
+            ),
+            pid => (true, format!("sample 0 after {after} µs; io_pid {pid}{versions}")),
+        }
     }
 
     /// 2: every sample k at t_k + one constant offset; sequences and instants increasing.
@@ -846,6 +858,7 @@ mod tests {
     #[test]
     fn each_broken_rule_fails_just_its_row() {
         let cases = [
+            (Fault::NoPid, false, Rule::ArmAnswered),
             (Fault::Grid, false, Rule::Grid),
             (Fault::SlowPublish, false, Rule::Latency),
             (Fault::ReadsLate, false, Rule::AppliedOnArrival),

@@ -78,6 +78,8 @@ pub struct Session {
     /// Main-run ticks io-check itself missed (it woke after the next release): never sent, so
     /// the process held the previous command over them.
     pub stalled_ticks: u64,
+    /// Samples received beyond the recording limit (a flooding process), counted only.
+    pub unrecorded_samples: u64,
     /// Why the session stopped early (the main ARM was not answered).
     pub aborted: Option<String>,
     /// How io-check's own thread was scheduled ("SCHED_FIFO priority 80", "normal scheduler").
@@ -95,6 +97,7 @@ impl Session {
             received: Vec::new(),
             main_anchor_ns: None,
             stalled_ticks: 0,
+            unrecorded_samples: 0,
             aborted: None,
             scheduling: String::new(),
         }

@@ -14,6 +14,8 @@ pub enum Fault {
     None,
     /// The main ARM is never answered (the driver stops there).
     NoArm,
+    /// Samples carry io_pid 0.
+    NoPid,
     /// Every other sample 10 µs off its grid instant.
     Grid,
     /// Samples published 150 µs after their instant.
@@ -68,7 +70,7 @@ impl Model {
     #[allow(clippy::too_many_arguments)]
     fn sample(&mut self, stage: Stage, run_id: u32, sequence: u64, instant_ns: u64, published_ns: u64, readback_v: f64, flags: u32) {
         let mut s = SensorSample::new(run_id, sequence, instant_ns, 1e-6);
-        s.io_pid = 4242;
+        s.io_pid = if self.fault == Fault::NoPid { 0 } else { 4242 };
         s.io_published_ns = published_ns;
         s.applied_command_v = readback_v;
         s.flags = flags | if self.fault == Fault::NoReadBack { 0 } else { SampleFlags::HAS_APPLIED_COMMAND };

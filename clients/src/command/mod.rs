@@ -3,6 +3,7 @@
 mod clear_fault;
 mod doctor;
 mod experiment;
+mod io_check;
 mod ipc;
 mod loadtest;
 mod model;
@@ -25,6 +26,7 @@ pub fn run(cli: Cli) -> anyhow::Result<std::process::ExitCode> {
         Command::Plot(args) => ok(plot::run(args)),
         Command::Loadtest(args) => ok(loadtest::run(args)),
         Command::ClearFault(args) => clear_fault::run(args),
+        Command::IoCheck(args) => io_check::run(args),
     }
 }
 
