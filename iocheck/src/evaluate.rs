@@ -428,7 +428,7 @@ impl<'a> Ctx<'a> {
         )
     }
 
-    /// 3: published within a period of the sample instant.
+    /// 3: published within a period of the sample instant (hardware: never before it).
     fn latency(&self) -> (bool, String) {
         let samples = self.run_samples();
         let known: Vec<&Received> = samples.iter().copied().filter(|r| r.sample.io_published_ns != 0).collect();
@@ -450,10 +450,14 @@ impl<'a> Ctx<'a> {
             us(limit),
             percent(before_release, known.len())
         );
+        // A simulator may compute a sample ahead of its instant once the command before it is in
+        // (the result is exact); hardware cannot, so its instant would be wrong.
+        let ahead_ok = !self.s.hardware || before_own == 0;
         if before_own > 0 {
-            evidence.push_str(&format!("; {before_own} published before their own instant"));
+            let why = if self.s.hardware { " (impossible for hardware: wrong sample_time_ns?)" } else { " (computed ahead)" };
+            evidence.push_str(&format!("; {before_own} published before their own instant{why}"));
         }
-        (judged.p99 < limit && before_own == 0, evidence)
+        (judged.p99 < limit && ahead_ok, evidence)
     }
 
     /// Windows (from, to) of sample instants around the test events, where plain samples are not
@@ -879,6 +883,14 @@ mod tests {
             assert_eq!(failing(&report), [rule], "{fault:?}:\n{}", show(&report));
             assert_eq!(report.passed(), 11);
         }
+    }
+
+    #[test]
+    fn sampling_ahead_is_for_simulators_only() {
+        let report = evaluate(&session(Fault::SamplesAhead, false));
+        assert!(report.holds(), "{}", show(&report));
+        let report = evaluate(&session(Fault::SamplesAhead, true));
+        assert_eq!(failing(&report), [Rule::Latency], "{}", show(&report));
     }
 
     #[test]

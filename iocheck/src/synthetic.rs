@@ -20,6 +20,8 @@ pub enum Fault {
     Grid,
     /// Samples published 150 µs after their instant.
     SlowPublish,
+    /// Samples published 60 µs before their instant (a simulator computing ahead).
+    SamplesAhead,
     /// The read-back is taken 30 µs after the sample instant (it can show a later command).
     ReadsLate,
     AppliesDuplicates,
@@ -180,7 +182,11 @@ pub fn session(fault: Fault, hardware: bool) -> Session {
         {
             v = output_at(read_ns - T);
         }
-        let published_ns = instant + if fault == Fault::SlowPublish { 150_000 } else { PUBLISH_NS };
+        let published_ns = match fault {
+            Fault::SlowPublish => instant + 150_000,
+            Fault::SamplesAhead => instant - 60_000,
+            _ => instant + PUBLISH_NS,
+        };
         m.sample(Stage::Main, ids.main, k, instant, published_ns, v, if safe { SampleFlags::SAFE_STATE_APPLIED } else { 0 });
     }
 
