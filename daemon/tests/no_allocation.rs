@@ -80,6 +80,11 @@ fn run_counted(
         std::thread::spawn(move || {
             // As galfenol-plant-sim does: a clocked simulator must wake on the grid, not 50 µs after.
             galfenol_rt::setup::set_timer_slack_ns(1).unwrap();
+            if mode == TimingMode::Realtime {
+                // The shipped layout: below the loop on its CPU (degrades quietly without privilege).
+                let _ = galfenol_rt::setup::pin_current_thread(1);
+                let _ = galfenol_rt::setup::set_fifo(70);
+            }
             let opts =
                 ServeOptions { config, seed: None, noise_free: false, wait: sim_wait, max_runs: Some(1), inject, breaks: Vec::new() };
             serve(&opts, &names, &stop, || ready_tx.send(()).unwrap()).unwrap()
@@ -121,6 +126,11 @@ fn run_counted(
         yield_to_io: true,
     };
     let loop_stop = AtomicBool::new(false);
+    if mode == TimingMode::Realtime {
+        // The loop as the daemon runs it: FIFO 80 on CPU 1 (this test's own thread).
+        let _ = galfenol_rt::setup::pin_current_thread(1);
+        let _ = galfenol_rt::setup::set_fifo(80);
+    }
 
     COUNTING.with(|c| c.set(true));
     let before = ALLOCATIONS.with(Cell::get);
@@ -164,7 +174,7 @@ fn pid_loop_allocates_only_per_loan() {
 #[test]
 fn realtime_faults_and_recoveries_allocate_only_per_loan() {
     // 40 NaN in a row fault the loop (bad samples: 10 rejected in a row, even if some arrive late),
-    // 25 missing ones (I/O lost: 20 in a row); each recovers after 100 good samples and ramps for
+    // 60 missing ones (I/O lost: 20 in a row); each recovers after 100 good samples and ramps for
     // 500 ticks; short bursts of every other kind are rejected (at least one of each on time).
     let c = run_counted(
         ControllerKind::HobDob,
@@ -172,8 +182,8 @@ fn realtime_faults_and_recoveries_allocate_only_per_loan() {
         TimingMode::Realtime,
         WaitMode::Clock,
         &[
-            "nan@2000x10",
-            "drop@6000x25",
+            "nan@2000x40",
+            "drop@20000x60",
             "duplicate@9000",
             "time-backwards@10000",
             "sequence-ahead@11000",

@@ -554,7 +554,8 @@ mod tests {
         }
         let mut d = Ahead(&mut sim);
         let (mut c, mut out) = (Contract::new(timing(), &[]), Vec::new());
-        c.on_actuation(&Actuation::new(1, 0, 0, 0.0, ActuationFlags::ARM | ActuationFlags::SAFE_STATE), 0, &mut d, &mut |s| out.push(s)).unwrap();
+        c.on_actuation(&Actuation::new(1, 0, 0, 0.0, ActuationFlags::ARM | ActuationFlags::SAFE_STATE), 0, &mut d, &mut |s| out.push(s))
+            .unwrap();
         let t0 = 1_000_000;
         c.on_actuation(&actuation(1, 0, t0, 1.0, 0), t0 + 15_000, &mut d, &mut |s| out.push(s)).unwrap();
         assert!(c.next_sample_final(&d));

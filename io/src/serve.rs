@@ -16,9 +16,9 @@ use iceoryx2::port::listener::ListenerWaitError;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
-/// A device that samples ahead is woken this long after each release: the daemon, woken at the
-/// release by the same timer interrupt, is first in line and publishes the actuation.
-const WAKE_AFTER_RELEASE_NS: u64 = 1_000;
+/// A device that samples ahead is woken at each release, by the same timer interrupt as the
+/// daemon (on a VM each timer interrupt is a trapped exit: one per period, not two).
+const WAKE_AFTER_RELEASE_NS: u64 = 0;
 
 /// How to serve.
 #[derive(Debug, Clone)]
@@ -172,12 +172,16 @@ pub fn serve(
             Some(at_ns) => match opts.wait {
                 WaitMode::Clock => {
                     // The release before this sample: its actuation is what we wait for.
-                    let release_wake_ns = at_ns.saturating_add_signed(-opts.timing.aperture_offset_ns) - opts.timing.period_ns
-                        + WAKE_AFTER_RELEASE_NS;
+                    let release_wake_ns =
+                        at_ns.saturating_add_signed(-opts.timing.aperture_offset_ns) - opts.timing.period_ns + WAKE_AFTER_RELEASE_NS;
                     match timer.as_ref() {
                         Some(t) if !ahead || now < release_wake_ns => {
                             t.wait()?;
                         }
+                        // Woken with the daemon and its actuation not there yet: yield (the
+                        // daemon, at or above our priority, runs and publishes it), for at most
+                        // half a period; then sleep until the sample's instant.
+                        Some(_) if now < release_wake_ns + opts.timing.period_ns / 2 => std::thread::yield_now(),
                         _ => galfenol_rt::clock::sleep_until_ns(at_ns),
                     }
                 }

@@ -108,8 +108,9 @@ pub struct RawDaemon {
     #[serde(default = "yes")]
     pub cpu_dma_latency: bool,
     /// Real time: yield the CPU once after publishing each actuation, so that an I/O process at
-    /// the daemon's priority on its CPU answers before the loop sleeps (default true).
-    #[serde(default = "yes")]
+    /// the daemon's priority on its CPU answers before the loop sleeps (default false: the
+    /// shipped simulator runs below the daemon).
+    #[serde(default)]
     pub yield_to_io: bool,
 }
 
@@ -128,7 +129,7 @@ pub struct RawPlantSim {
     #[serde(default = "default_rt_cpu")]
     pub cpu: usize,
     /// SCHED_FIFO priority 1..99 (at most the daemon's on a shared CPU, equal only when clocked);
-    /// 0 for the normal scheduler (default 80, the daemon's default).
+    /// 0 for the normal scheduler (default 70, below the daemon's 80: the daemon preempts it).
     #[serde(default = "default_sim_priority")]
     pub priority: u8,
     /// How it waits for actuation: "clock" (sleep on the release grid; events between runs and
@@ -370,7 +371,7 @@ fn default_sim_wait() -> String {
     "clock".into()
 }
 fn default_sim_priority() -> u8 {
-    80
+    70
 }
 fn default_spin_budget_us() -> u32 {
     1000

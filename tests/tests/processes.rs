@@ -120,10 +120,7 @@ fn realtime_run_accounts_for_every_tick() {
 #[test]
 fn realtime_run_with_event_wakeups_notifies_every_actuation() {
     // The layout before the clocked simulator: woken by events, below the daemon's priority.
-    let r = realtime_run(&[
-        ("priority = 80\nwait = \"clock\"", "priority = 70\nwait = \"event\""),
-        ("yield_to_io = true", "yield_to_io = false"),
-    ]);
+    let r = realtime_run(&[("priority = 70\nwait = \"clock\"", "priority = 70\nwait = \"event\"")]);
     let n = |k: &str| r[k].parse::<u64>().unwrap();
     assert_eq!(n("notifications"), n("ticks") + 2, "ARM, every tick and END_OF_RUN");
 }

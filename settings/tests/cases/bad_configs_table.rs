@@ -71,10 +71,10 @@ const CASES: &[(&str, &str, &str, &str, &str)] = &[
         "at least one",
     ),
     ("priority out of range", "priority = 80", "priority = 0", "daemon.priority", "1 to 99"),
-    ("simulator priority above the daemon's on its CPU", "cpu = 1\npriority = 80\nwait", "cpu = 1\npriority = 90\nwait", "plant_sim.priority", "above the daemon's"),
+    ("simulator priority above the daemon's on its CPU", "cpu = 1\npriority = 70\nwait", "cpu = 1\npriority = 90\nwait", "plant_sim.priority", "above the daemon's"),
     (
         "simulator at the daemon's priority, not clocked",
-        "priority = 80\nwait = \"clock\"",
+        "priority = 70\nwait = \"clock\"",
         "priority = 80\nwait = \"event\"",
         "plant_sim.priority",
         "only with wait = \"clock\"",
