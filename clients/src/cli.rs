@@ -35,7 +35,11 @@ pub enum Command {
     /// SCHED_FIFO works) and what to change. Exit status: 0 ready, 1 degraded, 3 not ready.
     Doctor(DoctorArgs),
     /// Load-test the 2-core layout: galfenold (and cyclictest, same period, priority and CPU)
-    /// under idle, CPU, memory/IO and scheduler-storm load; table, .hlog files and a PNG.
+    /// under idle, CPU, memory/IO and scheduler-storm load. Per profile: wake lateness beside
+    /// cyclictest's, overruns, late samples, and what the jitter costs in tracking: max |x_d −
+    /// y_meas| ("measured") and max |x_d − y_true| ("true") over the 1hz error window, from the
+    /// daemon's trace. Writes loadtest.csv, the .hlog files, a lateness PNG and
+    /// loadtest-error-vs-latency.png (per-tick |error| against end-to-end latency).
     Loadtest(LoadtestArgs),
     /// Acknowledge a fault that a daemon with `daemon.on_recovery = "hold"` keeps in the safe
     /// state: it resumes (observers re-initialized, command ramped up) once its I/O is healthy.
@@ -69,7 +73,7 @@ pub struct LoadtestArgs {
     /// Configuration (placement, priority and the 1hz scenario are taken from it).
     #[arg(long, value_name = "FILE", default_value = "config/default.toml")]
     pub config: PathBuf,
-    /// Seconds per profile and per tool.
+    /// Seconds per profile and per tool (the daemon runs whole 3 s 1hz runs: rounded up).
     #[arg(long, value_name = "S", default_value_t = 10)]
     pub duration_s: u64,
     /// Profiles, comma-separated: idle, cpu (stress-ng), memio (stress-ng), sched (hackbench).
