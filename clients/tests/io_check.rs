@@ -10,6 +10,14 @@ use galfenol_tests::{Proc, bin, repo_file, start_plant_sim_logging_to, unique_in
 use std::process::{Command, Output, Stdio};
 use std::time::Duration;
 
+/// One session at a time: the simulator without real time busy-yields while it waits, and
+/// several sessions at once on a 2-CPU machine stall every process for milliseconds.
+static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn one_at_a_time() -> std::sync::MutexGuard<'static, ()> {
+    ONE_AT_A_TIME.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
+}
+
 /// Rows whose verdict does not depend on this machine's latencies.
 const CONTRACT_ROWS: [u8; 10] = [2, 4, 5, 6, 7, 8, 9, 10, 11, 12];
 
@@ -42,6 +50,7 @@ fn simulator(instance: &str, extra: &[&str]) -> Proc {
 
 #[test]
 fn the_simulator_holds_every_contract_row() {
+    let _serial = one_at_a_time();
     let instance = unique_instance("iocheck-sim");
     let _sim = simulator(&instance, &[]);
     let out = io_check(&instance, &[]);
@@ -54,6 +63,7 @@ fn the_simulator_holds_every_contract_row() {
 
 #[test]
 fn each_break_of_the_simulator_fails_its_row() {
+    let _serial = one_at_a_time();
     for (rule, row) in
         [("grid", 2), ("duplicates", 5), ("gap", 6), ("non-finite", 7), ("foreign", 8), ("safe-state", 9), ("join", 10), ("end-of-run", 11)]
     {
@@ -67,6 +77,7 @@ fn each_break_of_the_simulator_fails_its_row() {
 
 #[test]
 fn the_loopback_example_passes_as_hardware_and_refuses_lockstep() {
+    let _serial = one_at_a_time();
     let instance = unique_instance("iocheck-loopback");
     let mut io = Proc::spawn(
         "galfenol-loopback-io",
@@ -96,6 +107,7 @@ fn the_loopback_example_passes_as_hardware_and_refuses_lockstep() {
 
 #[test]
 fn no_io_process_is_a_failed_row_not_a_crash() {
+    let _serial = one_at_a_time();
     let out = io_check(&unique_instance("iocheck-nobody"), &[]);
     assert_eq!(out.status.code(), Some(1));
     assert_eq!(verdict(&out, 1), "FAIL");

@@ -278,7 +278,7 @@ fn main_run(r: &mut Recorder<'_>, run_id: u32) -> Result<(), DriverError> {
         if monotonic_ns() >= release_ns + period_ns {
             // Woke after the next release: leave this tick out (the process holds the last
             // command, a gap); the grid itself never moves.
-            r.session.stalled_ticks += 1;
+            r.session.stalled_ticks.push(k);
             continue;
         }
         let command = |v: f64| Actuation::new(run_id, k, release_ns, v, 0);

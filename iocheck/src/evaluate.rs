@@ -18,6 +18,11 @@
 //!   command. A VM that stalls either process for milliseconds now and then makes a few samples
 //!   show an older one; a process that applies commands a tick late shows the older one in all.
 //!   Causality (never a command published after the sample's instant) has no tolerance.
+//! - Gaps and non-finite holds: a sample inside may show the held value or, if the process had
+//!   not received that command yet (stalled), a command of the 3 periods before it; never any
+//!   other value. [`MOSTLY_FRACTION`] (80 %) of them must end on the held value.
+//! - Rules are judged on the samples that came: a sample lost to a stall (the subscriber keeps
+//!   16) is no violation; the safe state is judged on every sample after timeout + 2T.
 
 use crate::plan::{self, Plan};
 use crate::session::{Purpose, Received, Sent, Session, Stage};
@@ -32,6 +37,9 @@ pub const READBACK_TOLERANCE_V: f64 = 1e-3;
 pub const NEWEST_MIN_FRACTION: f64 = 0.9;
 /// The first joined sample may come this many ticks after sequence k+1 (a short stall).
 pub const JOIN_SLACK_TICKS: u64 = 4;
+/// Least share of the gaps (non-finite holds) that must end on the held command (0 V): a
+/// process that stalled may show the previous command for a while, never another one.
+pub const MOSTLY_FRACTION: f64 = 0.8;
 /// Least share of the grid's samples that must still come while the safe state is applied.
 pub const KEEPS_SAMPLING_MIN_FRACTION: f64 = 0.5;
 
@@ -156,12 +164,14 @@ pub fn evaluate(session: &Session) -> Report {
             .filter(|a| a.purpose == Purpose::Command)
             .map(|a| a.actuation.published_ns.saturating_sub(a.actuation.release_time_ns)),
     ) {
+        let events: Vec<u64> = session.plan.events.iter().map(|(k, _)| *k).filter(|k| session.stalled_ticks.contains(k)).collect();
+        let events = if events.is_empty() { String::new() } else { format!(", among them the test events of ticks {events:?}") };
         notes.push(format!(
-            "io-check published its actuations p50 {} / p99 {} / max {} µs after their release; {} tick(s) missed (io-check woke after the next release)",
+            "io-check published its actuations p50 {} / p99 {} / max {} µs after their release; {} tick(s) missed (io-check woke after the next release){events}",
             us(p.p50),
             us(p.p99),
             us(p.max),
-            session.stalled_ticks
+            session.stalled_ticks.len()
         ));
     }
     if session.unrecorded_samples > 0 {
@@ -573,79 +583,114 @@ impl<'a> Ctx<'a> {
         }
     }
 
-    /// 6: inside a gap the read-back is the last command before it.
+    /// The applied values of the valid commands published in the 3 periods before `a`: what a
+    /// sample may still show if `a` reached the process late (it stalled).
+    fn recent_before(&self, a: &Sent) -> Vec<f64> {
+        let from = published(a) - 3 * self.period_ns;
+        self.valid
+            .iter()
+            .filter(|b| b.purpose != Purpose::Arm && published(b) >= from && published(b) < published(a))
+            .map(|b| applied_v(b))
+            .collect()
+    }
+
+    /// 6: inside a gap the read-back is the last command before it (or, while that command has
+    /// not reached a stalled process yet, the one before); each gap ends on it.
     fn gap_held(&self) -> (bool, String) {
         if !self.readback {
             return self.no_readback();
         }
         let end = self.end.map_or(i128::MAX, published);
-        let (mut gaps, mut held, mut total) = (0usize, 0usize, 0usize);
+        let (mut judged, mut ended_held, mut held, mut stale, mut total) = (0usize, 0usize, 0usize, 0usize, 0usize);
         let mut first_bad: Option<(u64, f64, f64)> = None;
         for g in self.plan().gaps() {
             let Some(before) = self.valid.iter().copied().rfind(|a| a.actuation.sequence < g) else { continue };
             let after = self.valid.iter().copied().find(|a| a.actuation.sequence >= g + plan::GAP_TICKS).map_or(end, published);
             let inside = self.samples_between(published(before) + self.period_ns, after - self.settle_ns);
-            gaps += 1;
-            for r in inside {
+            let recent = self.recent_before(before);
+            let want = applied_v(before);
+            let mut last_held = false;
+            for r in &inside {
                 total += 1;
                 let v = readback_v(r).unwrap_or(f64::NAN);
-                if same_v(v, applied_v(before)) {
+                last_held = same_v(v, want);
+                if last_held {
                     held += 1;
+                } else if recent.iter().any(|&u| same_v(v, u)) {
+                    stale += 1;
                 } else {
-                    first_bad.get_or_insert((r.sample.sequence, v, applied_v(before)));
+                    first_bad.get_or_insert((r.sample.sequence, v, want));
                 }
+            }
+            if !inside.is_empty() {
+                judged += 1;
+                ended_held += usize::from(last_held);
             }
         }
         if total == 0 {
-            return (false, format!("not exercised: no sample inside {gaps} gap(s)"));
+            return (false, "not exercised: no sample inside the gaps".to_owned());
         }
-        let mut evidence =
-            format!("{gaps} gaps of {} actuations: {held} of {total} samples inside held the last command before the gap", plan::GAP_TICKS);
+        let mut evidence = format!(
+            "{judged} gaps of {} actuations: {held} of {total} samples inside held the last command before the gap, {stale} the one before it (late arrival); {ended_held} of {judged} gaps end on it (limit ≥ {:.0} %)",
+            plan::GAP_TICKS,
+            MOSTLY_FRACTION * 100.0
+        );
         if let Some((k, v, want)) = first_bad {
-            evidence.push_str(&format!(" (first other: sample {k} read {v} V, expected {want} V)"));
+            evidence.push_str(&format!("; sample {k} read {v} V, expected {want} V"));
         }
-        (held == total, evidence)
+        (first_bad.is_none() && ended_held as f64 >= MOSTLY_FRACTION * judged as f64, evidence)
     }
 
-    /// 7: after a non-finite command the read-back is 0 V until the next command.
+    /// 7: after a non-finite command the read-back is 0 V until the next command (or, while the
+    /// command has not reached a stalled process yet, the one before); each hold ends on 0 V.
     fn non_finite_zero(&self) -> (bool, String) {
         if !self.readback {
             return self.no_readback();
         }
         let end = self.end.map_or(i128::MAX, published);
-        let (mut zero, mut total, mut nan_judged, mut inf_judged) = (0usize, 0usize, false, false);
+        let (mut zero, mut stale, mut total, mut judged, mut ended_zero) = (0usize, 0usize, 0usize, 0usize, 0usize);
+        let (mut nan_judged, mut inf_judged) = (false, false);
         let mut kinds = (0usize, 0usize);
         let mut first_bad: Option<(u64, f64)> = None;
         for a in self.sent(Stage::Main, Purpose::NonFinite) {
-            if a.actuation.command_v.is_nan() {
+            let nan = a.actuation.command_v.is_nan();
+            if nan {
                 kinds.0 += 1;
             } else {
                 kinds.1 += 1;
             }
             let until = self.next_valid(a).map_or(end, published);
             let after = self.samples_between(published(a) + self.settle_ns, until - self.settle_ns);
-            if !after.is_empty() {
-                if a.actuation.command_v.is_nan() {
-                    nan_judged = true;
-                } else {
-                    inf_judged = true;
-                }
-            }
-            for r in after {
+            let recent = self.recent_before(a);
+            let mut last_zero = false;
+            for r in &after {
                 total += 1;
                 let v = readback_v(r).unwrap_or(f64::NAN);
-                if same_v(v, 0.0) {
+                last_zero = same_v(v, 0.0);
+                if last_zero {
                     zero += 1;
+                } else if recent.iter().any(|&u| same_v(v, u)) {
+                    stale += 1;
                 } else {
                     first_bad.get_or_insert((r.sample.sequence, v));
                 }
             }
+            if !after.is_empty() {
+                judged += 1;
+                ended_zero += usize::from(last_zero);
+                nan_judged |= nan;
+                inf_judged |= !nan;
+            }
         }
         let non_finite_readbacks = self.s.received.iter().filter(|r| readback_v(r).is_some_and(|v| !v.is_finite())).count();
-        let mut evidence =
-            format!("NaN ×{}, ±inf ×{} sent: {zero} of {total} samples after them read 0 V until the next command", kinds.0, kinds.1);
+        let mut evidence = format!(
+            "NaN ×{}, ±inf ×{} sent: {zero} of {total} samples after them read 0 V, {stale} the command before (late arrival); {ended_zero} of {judged} end on 0 V (limit ≥ {:.0} %)",
+            kinds.0,
+            kinds.1,
+            MOSTLY_FRACTION * 100.0
+        );
         if let Some((k, v)) = first_bad {
-            evidence.push_str(&format!(" (first other: sample {k} read {v} V)"));
+            evidence.push_str(&format!("; sample {k} read {v} V"));
         }
         if non_finite_readbacks > 0 {
             evidence.push_str(&format!("; {non_finite_readbacks} sample(s) read back a non-finite output"));
@@ -653,7 +698,15 @@ impl<'a> Ctx<'a> {
         if !(nan_judged && inf_judged) {
             evidence.push_str("; not exercised for NaN and for ±inf both");
         }
-        (total > 0 && zero == total && non_finite_readbacks == 0 && nan_judged && inf_judged, evidence)
+        (
+            total > 0
+                && first_bad.is_none()
+                && ended_zero as f64 >= MOSTLY_FRACTION * judged as f64
+                && non_finite_readbacks == 0
+                && nan_judged
+                && inf_judged,
+            evidence,
+        )
     }
 
     /// 8: actuations of another run or protocol version are never applied.
@@ -680,15 +733,19 @@ impl<'a> Ctx<'a> {
         )
     }
 
-    /// 9: silent for 3 timeouts: from at most timeout + 2T after the last actuation, samples are
-    /// flagged SAFE_STATE_APPLIED with 0 V, and keep coming; never flagged before timeout − 2T.
+    /// 9: silent for 3 timeouts: every sample from timeout + 2T after the last actuation on is
+    /// flagged SAFE_STATE_APPLIED with 0 V, and samples keep coming; none is flagged before
+    /// timeout − 2T. (Judged on the samples that came: one lost to a stall changes nothing.)
     fn safe_state_on_timeout(&self) -> (bool, String) {
         let (Some(end), Some(last)) = (self.end, self.last_command()) else {
             return (false, "not exercised: the main run did not reach its silence".to_owned());
         };
+        if !self.readback {
+            return self.no_readback();
+        }
         let t = self.period_ns;
         let timeout = self.plan().actuation_timeout_ns as i128;
-        let limit = timeout + 2 * t;
+        let limit = published(last) + timeout + 2 * t;
         let safe = |r: &Received| r.sample.has(SampleFlags::SAFE_STATE_APPLIED) && readback_v(r).is_some_and(|v| same_v(v, 0.0));
         let early = self
             .run_samples()
@@ -696,33 +753,23 @@ impl<'a> Ctx<'a> {
             .filter(|r| r.sample.has(SampleFlags::SAFE_STATE_APPLIED) && instant(r) < published(last) + timeout - 2 * t)
             .count();
         let silence = self.samples_between(published(last), published(end));
-        let from = silence.iter().rposition(|r| !safe(r)).map_or(0, |i| i + 1);
-        let silent_ms = ms(published(end) - published(last));
-        let Some(first) = silence.get(from) else {
-            let flagged = silence.iter().filter(|r| r.sample.has(SampleFlags::SAFE_STATE_APPLIED)).count();
-            let why = if !self.readback && flagged > 0 { " (flagged, but no read-back to confirm 0 V)" } else { "" };
-            return (
-                false,
-                format!(
-                    "silent {silent_ms} ms: never SAFE_STATE_APPLIED with 0 V at the end{why} ({} samples in the silence)",
-                    silence.len()
-                ),
-            );
-        };
-        let measured = instant(first) - published(last);
-        let kept = silence.len() - from;
-        let expected = ((published(end) - instant(first)) / t).max(1) as usize;
-        let keeps_sampling = kept as f64 >= KEEPS_SAMPLING_MIN_FRACTION * expected as f64;
+        let after_limit: Vec<&Received> = silence.iter().copied().filter(|r| instant(r) >= limit).collect();
+        let unsafe_after = after_limit.iter().filter(|r| !safe(r)).count();
+        let expected = ((published(end) - limit) / t).max(1) as usize;
+        let keeps_sampling = after_limit.len() as f64 >= KEEPS_SAMPLING_MIN_FRACTION * expected as f64;
+        let first = silence.iter().find(|r| safe(r)).map_or("never".to_owned(), |r| format!("{} ms", ms(instant(r) - published(last))));
         let mut evidence = format!(
-            "silent {silent_ms} ms: SAFE_STATE_APPLIED with 0 V from {} ms after the last actuation (limit {} ms); {kept} samples flagged ({:.0} % of the grid)",
-            ms(measured),
-            ms(limit),
-            percent(kept, expected)
+            "silent {} ms: SAFE_STATE_APPLIED with 0 V from {first} after the last actuation (limit {} ms); {} of {} samples after the limit flagged with 0 V ({:.0} % of the grid)",
+            ms(published(end) - published(last)),
+            ms(limit - published(last)),
+            after_limit.len() - unsafe_after,
+            after_limit.len(),
+            percent(after_limit.len(), expected)
         );
         if early > 0 {
             evidence.push_str(&format!("; {early} sample(s) flagged before timeout − 2T"));
         }
-        (measured <= limit && early == 0 && keeps_sampling, evidence)
+        (unsafe_after == 0 && early == 0 && keeps_sampling, evidence)
     }
 
     /// 10: safe-state actuations of a run never armed are joined: samples from k+1 on, 0 V.
@@ -909,6 +956,14 @@ mod tests {
         assert!(row.evidence.contains("no read-back"), "{}", row.evidence);
         for rule in [Rule::ArmAnswered, Rule::Grid, Rule::Latency, Rule::EndOfRun, Rule::Lockstep] {
             assert_eq!(report.row(rule).unwrap().verdict, Verdict::Pass, "{}", show(&report));
+        }
+    }
+
+    #[test]
+    fn late_arrivals_and_lost_samples_are_no_violation() {
+        for fault in [Fault::LateArrivals, Fault::LostSamples] {
+            let report = evaluate(&session(fault, false));
+            assert!(report.holds(), "{fault:?}:\n{}", show(&report));
         }
     }
 

@@ -24,8 +24,9 @@ pub const FOREIGN_PROTOCOL_VERSION: u32 = 99;
 
 /// Plain ticks before the first event (the process settles on the grid).
 pub const WARM_UP_TICKS: u64 = 1_000;
-/// Ticks from one event to the next.
-pub const EVENT_SPACING_TICKS: u64 = 200;
+/// Ticks from one event to the next: a prime, so that a periodic disturbance (a 10 ms or 4 ms
+/// kernel tick that stalls io-check at a fixed phase, seen on VMs) cannot hit every event.
+pub const EVENT_SPACING_TICKS: u64 = 211;
 /// Plain ticks after the last event, before the silence.
 pub const TAIL_TICKS: u64 = 1_000;
 /// Actuations left out in each gap.

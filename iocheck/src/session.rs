@@ -75,9 +75,9 @@ pub struct Session {
     pub received: Vec<Received>,
     /// The main run's release grid: t_k = main_anchor_ns + k·T (None: the run never started).
     pub main_anchor_ns: Option<u64>,
-    /// Main-run ticks io-check itself missed (it woke after the next release): never sent, so
-    /// the process held the previous command over them.
-    pub stalled_ticks: u64,
+    /// Main-run ticks io-check itself missed (it woke after the next release), in order: never
+    /// sent, so the process held the previous command over them.
+    pub stalled_ticks: Vec<u64>,
     /// Samples received beyond the recording limit (a flooding process), counted only.
     pub unrecorded_samples: u64,
     /// Why the session stopped early (the main ARM was not answered).
@@ -96,7 +96,7 @@ impl Session {
             sent: Vec::new(),
             received: Vec::new(),
             main_anchor_ns: None,
-            stalled_ticks: 0,
+            stalled_ticks: Vec::new(),
             unrecorded_samples: 0,
             aborted: None,
             scheduling: String::new(),

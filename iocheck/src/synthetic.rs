@@ -48,6 +48,11 @@ pub enum Fault {
     Stale {
         every: u64,
     },
+    /// A stalled process: the commands of every 29th tick, of the tick before the first gap and
+    /// of the first non-finite command take effect 250 µs after their publish.
+    LateArrivals,
+    /// A third of the main run's samples never reach io-check (its subscriber overflowed).
+    LostSamples,
 }
 
 const T: u64 = 100_000;
@@ -142,8 +147,14 @@ pub fn session(fault: Fault, hardware: bool) -> Session {
     // The process's output: (from, V), in time order.
     let mut outputs: Vec<(u64, f64)> = vec![(arm_ns, 0.0)];
     let mut valid_ns: Vec<u64> = vec![arm_ns];
+    let first_gap = plan.gaps().next().unwrap_or(0);
+    let first_non_finite = plan.events.iter().find(|(_, e)| matches!(e, crate::plan::Event::NonFinite(_))).map_or(0, |(k, _)| *k);
     for a in m.s.sent.clone().iter().filter(|a| a.stage == Stage::Main) {
-        let at = a.actuation.published_ns + DEVICE_NS;
+        let k = a.actuation.sequence;
+        let late = fault == Fault::LateArrivals
+            && matches!(a.purpose, Purpose::Command | Purpose::NonFinite)
+            && (k % 29 == 0 || k + 1 == first_gap || k == first_non_finite);
+        let at = a.actuation.published_ns + if late { 250_000 } else { DEVICE_NS };
         let v = a.actuation.command_v;
         match a.purpose {
             Purpose::Command => outputs.push((at, v)),
@@ -155,6 +166,10 @@ pub fn session(fault: Fault, hardware: bool) -> Session {
         if matches!(a.purpose, Purpose::Command | Purpose::NonFinite) {
             valid_ns.push(a.actuation.published_ns);
         }
+    }
+    // The process takes actuations in publish order: a late one delays those queued behind it.
+    for i in 1..outputs.len() {
+        outputs[i].0 = outputs[i].0.max(outputs[i - 1].0);
     }
     let output_at = |t: u64| outputs.iter().rev().find(|o| o.0 <= t).map_or(0.0, |o| o.1);
     let near_event = |k: u64| plan.events.iter().any(|&(e, _)| k.abs_diff(e) <= 6);
@@ -181,6 +196,9 @@ pub fn session(fault: Fault, hardware: bool) -> Session {
             && !safe
         {
             v = output_at(read_ns - T);
+        }
+        if fault == Fault::LostSamples && k % 3 == 1 {
+            continue;
         }
         let published_ns = match fault {
             Fault::SlowPublish => instant + 150_000,
