@@ -1,32 +1,26 @@
-//! `galfenol io-check` against the real I/O processes: the simulator passes the contract's rows,
-//! each of its deliberate violations (`--break RULE`, the negative controls) fails that rule's
-//! row, the loopback example passes as hardware (LOCKSTEP refused), and no I/O process at all
-//! is a failed row with exit status 1.
+//! `galfenol io-check` against the real I/O processes: the simulator passes every row in every
+//! wait mode, each of its deliberate violations (`--break RULE`, the negative controls) fails
+//! exactly that rule's row and no other, the loopback example passes as hardware (LOCKSTEP
+//! refused), and no I/O process at all is a failed row with exit status 1.
 //!
-//! Rows 1 (io_pid) and 3 (answer latency, p99 < T) are not asserted here: the latter measures
-//! this machine's scheduling (the processes run with --no-rt), and is checked by hand.
+//! The processes run as deployed: the I/O process at FIFO 70 on CPU 1 (its configured place),
+//! io-check at FIFO 80 on CPU 1 (the daemon's), one session at a time on the machine.
 
-use galfenol_tests::{Proc, bin, repo_file, start_plant_sim_logging_to, unique_instance};
+use galfenol_tests::{Proc, bin, realtime_lock, repo_file, start_plant_sim_logging_to, unique_instance};
 use std::process::{Command, Output, Stdio};
 use std::time::Duration;
 
-/// One session at a time: the simulator without real time busy-yields while it waits, and
-/// several sessions at once on a 2-CPU machine stall every process for milliseconds.
-static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
+const ROWS: u8 = 12;
 
-fn one_at_a_time() -> std::sync::MutexGuard<'static, ()> {
-    ONE_AT_A_TIME.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
-}
-
-/// Rows whose verdict does not depend on this machine's latencies.
-const CONTRACT_ROWS: [u8; 10] = [2, 4, 5, 6, 7, 8, 9, 10, 11, 12];
-
+/// io-check as the daemon would sit: FIFO 80 pinned to CPU 1.
 fn io_check(instance: &str, extra: &[&str]) -> Output {
     let config = repo_file("config/default.toml");
     Proc::spawn(
         "galfenol io-check",
-        Command::new(env!("CARGO_BIN_EXE_galfenol"))
-            .args(["io-check", "--instance", instance, "--config", config.to_str().unwrap()])
+        Command::new("taskset")
+            .args(["-c", "1"])
+            .arg(env!("CARGO_BIN_EXE_galfenol"))
+            .args(["io-check", "--instance", instance, "--config", config.to_str().unwrap(), "--priority", "80"])
             .args(extra)
             .stdout(Stdio::piped())
             .stderr(Stdio::piped()),
@@ -42,47 +36,41 @@ fn verdict(out: &Output, n: u8) -> String {
     line.split('┆').nth(1).map(|v| v.trim().to_owned()).unwrap_or_default()
 }
 
+/// The rows that failed.
+fn failed(out: &Output) -> Vec<u8> {
+    (1..=ROWS).filter(|&n| verdict(out, n) != "pass").collect()
+}
+
+/// io-check against a fresh I/O process from `start` until the failed rows are `want`, at most
+/// twice: a host stall of this VM (milliseconds, now and then) can spoil one row of a session, so
+/// a session that fails other rows is repeated once, and the second must match. Returns the
+/// last session's output.
+fn session_failing(want: &[u8], start: impl Fn(&str) -> Proc, extra: &[&str]) -> Output {
+    let mut last = None;
+    for attempt in 1..=2 {
+        let instance = unique_instance("iocheck");
+        let _io = start(&instance);
+        let out = io_check(&instance, extra);
+        if failed(&out) == want {
+            return out;
+        }
+        eprintln!("attempt {attempt}: rows {:?} failed, {want:?} expected:\n{}", failed(&out), String::from_utf8_lossy(&out.stdout));
+        last = Some(out);
+    }
+    let out = last.expect("two attempts");
+    panic!("rows {:?} failed, {want:?} expected:\n{}", failed(&out), String::from_utf8_lossy(&out.stdout));
+}
+
 fn simulator(instance: &str, extra: &[&str]) -> Proc {
-    let mut args = vec!["--no-rt"];
-    args.extend_from_slice(extra);
-    start_plant_sim_logging_to(&repo_file("config/default.toml"), instance, &args, Stdio::null())
+    start_plant_sim_logging_to(&repo_file("config/default.toml"), instance, extra, Stdio::null())
 }
 
-#[test]
-fn the_simulator_holds_every_contract_row() {
-    let _serial = one_at_a_time();
-    let instance = unique_instance("iocheck-sim");
-    let _sim = simulator(&instance, &[]);
-    let out = io_check(&instance, &[]);
-    let text = String::from_utf8_lossy(&out.stdout);
-    for n in CONTRACT_ROWS {
-        assert_eq!(verdict(&out, n), "pass", "row {n}:\n{text}");
-    }
-    assert!(text.contains("rules hold"), "{text}");
-}
-
-#[test]
-fn each_break_of_the_simulator_fails_its_row() {
-    let _serial = one_at_a_time();
-    for (rule, row) in
-        [("grid", 2), ("duplicates", 5), ("gap", 6), ("non-finite", 7), ("foreign", 8), ("safe-state", 9), ("join", 10), ("end-of-run", 11)]
-    {
-        let instance = unique_instance("iocheck-break");
-        let _sim = simulator(&instance, &["--break", rule]);
-        let out = io_check(&instance, &[]);
-        assert_eq!(out.status.code(), Some(1), "--break {rule}");
-        assert_eq!(verdict(&out, row), "FAIL", "--break {rule}:\n{}", String::from_utf8_lossy(&out.stdout));
-    }
-}
-
-#[test]
-fn the_loopback_example_passes_as_hardware_and_refuses_lockstep() {
-    let _serial = one_at_a_time();
-    let instance = unique_instance("iocheck-loopback");
+fn loopback(instance: &str, extra: &[&str]) -> Proc {
     let mut io = Proc::spawn(
         "galfenol-loopback-io",
         Command::new(bin("galfenol-loopback-io"))
-            .args(["--config", repo_file("config/default.toml").to_str().unwrap(), "--instance", &instance, "--no-rt"])
+            .args(["--config", repo_file("config/default.toml").to_str().unwrap(), "--instance", instance])
+            .args(extra)
             .stdout(Stdio::piped())
             .stderr(Stdio::null()),
     );
@@ -96,18 +84,47 @@ fn the_loopback_example_passes_as_hardware_and_refuses_lockstep() {
     });
     let line = rx.recv_timeout(Duration::from_secs(20)).expect("loopback ready line");
     assert!(line.contains("ready"), "unexpected first line: {line}");
-    let out = io_check(&instance, &["--hardware"]);
-    for n in CONTRACT_ROWS {
-        assert_eq!(verdict(&out, n), "pass", "row {n}:\n{}", String::from_utf8_lossy(&out.stdout));
+    io
+}
+
+#[test]
+fn the_simulator_passes_io_check_in_every_wait_mode() {
+    let _serial = realtime_lock();
+    // A SCHED_FIFO spinner on the loop's CPU is refused by the configuration: spin runs at the
+    // normal scheduler (--no-rt), as a spinning simulator must.
+    for wait in [&["--wait", "clock"][..], &["--wait", "event"], &["--wait", "spin", "--no-rt"]] {
+        let out = session_failing(&[], |instance| simulator(instance, wait), &[]);
+        let text = String::from_utf8_lossy(&out.stdout);
+        assert_eq!(out.status.code(), Some(0), "{wait:?}:\n{text}");
+        assert!(text.contains(&format!("io-check: {ROWS} of {ROWS} rules hold")), "{text}");
     }
-    // Checked as a simulator, the refused LOCKSTEP ARM is a failure.
-    let out = io_check(&instance, &[]);
-    assert_eq!(verdict(&out, 12), "FAIL", "{}", String::from_utf8_lossy(&out.stdout));
+}
+
+#[test]
+fn each_break_of_the_simulator_fails_exactly_its_row() {
+    let _serial = realtime_lock();
+    for (rule, row) in
+        [("grid", 2), ("duplicates", 5), ("gap", 6), ("non-finite", 7), ("foreign", 8), ("safe-state", 9), ("join", 10), ("end-of-run", 11)]
+    {
+        let out = session_failing(&[row], |instance| simulator(instance, &["--break", rule]), &[]);
+        assert_eq!(out.status.code(), Some(1), "--break {rule}");
+    }
+    // Hardware that accepts a LOCKSTEP run: the loopback example broken on purpose.
+    session_failing(&[12], |instance| loopback(instance, &["--break", "lockstep"]), &["--hardware"]);
+}
+
+#[test]
+fn the_loopback_example_passes_as_hardware_and_refuses_lockstep() {
+    let _serial = realtime_lock();
+    let out = session_failing(&[], |instance| loopback(instance, &[]), &["--hardware"]);
+    assert_eq!(out.status.code(), Some(0));
+    // Checked as a simulator, the refused LOCKSTEP ARM is the one failure.
+    session_failing(&[12], |instance| loopback(instance, &[]), &[]);
 }
 
 #[test]
 fn no_io_process_is_a_failed_row_not_a_crash() {
-    let _serial = one_at_a_time();
+    let _serial = realtime_lock();
     let out = io_check(&unique_instance("iocheck-nobody"), &[]);
     assert_eq!(out.status.code(), Some(1));
     assert_eq!(verdict(&out, 1), "FAIL");

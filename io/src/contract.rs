@@ -85,6 +85,9 @@ pub struct Summary {
     /// Samples published more than one period after their instant (the I/O process ran late
     /// and published what it owed).
     pub late_samples: u64,
+    /// Samples never published: owed for longer than the actuation timeout (the I/O process
+    /// stalled that long; a DAQ's FIFO would have overflowed).
+    pub overflowed_samples: u64,
     /// Actuations repeated or out of order (ignored).
     pub duplicates: u64,
     /// Actuations missing in a sequence (the previous command was held over them).
@@ -180,11 +183,16 @@ impl Contract {
         Some((r.anchor_ns.filter(|_| r.clock == RunClock::Wall)?, self.timing.period_ns))
     }
 
-    /// The next sample may be taken now, before its instant: the device can sample ahead and
-    /// the actuation of the release before it has arrived (see `Device::can_sample_ahead`).
-    pub fn next_sample_final(&self, device: &impl Device) -> bool {
-        self.run.is_some_and(|r| r.clock == RunClock::Wall && r.anchor_ns.is_some() && r.expected >= r.next_sample)
-            && device.can_sample_ahead()
+    /// The next sample may be taken at `now_ns`, before its instant (see
+    /// `Device::sample_ahead_ns`): the actuation of the release before it has arrived, or
+    /// nothing published from now on can act before its instant.
+    pub fn next_sample_final(&self, device: &impl Device, now_ns: u64) -> bool {
+        let (Some(r), Some(at_ns)) = (self.run, self.next_sample_ns()) else { return false };
+        Self::final_at(&r, at_ns, device, now_ns)
+    }
+
+    fn final_at(r: &Run, at_ns: u64, device: &impl Device, now_ns: u64) -> bool {
+        device.sample_ahead_ns().is_some_and(|lead_ns| r.expected >= r.next_sample || now_ns.saturating_add(lead_ns) >= at_ns)
     }
 
     fn sample(&mut self, device: &mut impl Device, sequence: u64, at_ns: u64) -> SensorSample {
@@ -278,6 +286,14 @@ impl Contract {
             self.run = None;
             return Ok(());
         }
+        if r.clock == RunClock::Wall && r.anchor_ns.is_some() {
+            // A process that ran late reads a backlog of actuations: take the samples owed
+            // before this one acts with the history before it, so that the device never holds
+            // more than a period's commands and every sample sees exactly what had arrived.
+            let acts_at_ns = if a.published_ns > 0 { a.published_ns.min(now_ns) } else { now_ns };
+            self.take_samples(acts_at_ns, now_ns, device, publish);
+            r = self.run.expect("taking samples keeps the run");
+        }
         let duplicate = a.sequence < r.expected;
         if duplicate {
             self.summary.duplicates += 1;
@@ -307,7 +323,7 @@ impl Contract {
                 publish(s);
             }
             RunClock::Wall => {
-                if r.anchor_ns.is_none() {
+                if r.anchor_ns.is_none() && !a.has(ActuationFlags::END_OF_RUN) {
                     // The daemon's releases stay on one grid for the run (skip and catch-up move
                     // by whole periods): anchor the sample grid on it.
                     r.anchor_ns = Some(a.release_time_ns.saturating_sub(a.sequence * self.timing.period_ns));
@@ -327,6 +343,12 @@ impl Contract {
     /// The time is `now_ns`: apply the safe state if actuation stopped, and take and publish
     /// every sample owed up to now (late ones too, as a DAQ's FIFO would deliver them).
     pub fn on_time(&mut self, now_ns: u64, device: &mut impl Device, publish: &mut impl FnMut(SensorSample)) {
+        self.take_samples(now_ns, now_ns, device, publish);
+    }
+
+    /// Take and publish every sample owed with an instant up to `until_ns` (and the next one if
+    /// it is final, see [`Contract::next_sample_final`], when `until_ns` is now).
+    fn take_samples(&mut self, until_ns: u64, now_ns: u64, device: &mut impl Device, publish: &mut impl FnMut(SensorSample)) {
         let Some(mut r) = self.run else { return };
         if r.clock != RunClock::Wall {
             return;
@@ -340,7 +362,7 @@ impl Contract {
                 && let Some(last) = r.last_actuation_ns
             {
                 let timeout_at = last + self.timing.actuation_timeout_ns;
-                if timeout_at <= now_ns.min(at_ns) {
+                if timeout_at <= until_ns.min(at_ns) {
                     device.apply_safe_state(timeout_at);
                     r.safe_since_ns = Some(timeout_at);
                     r.last_command_v = 0.0;
@@ -352,8 +374,18 @@ impl Contract {
                     );
                 }
             }
-            if at_ns > now_ns && !(device.can_sample_ahead() && r.expected >= r.next_sample) {
+            let ahead = until_ns == now_ns && Self::final_at(&r, at_ns, device, now_ns);
+            if at_ns > until_ns && !ahead {
                 break;
+            }
+            let depth_ns = self.timing.actuation_timeout_ns.max(self.timing.period_ns);
+            if now_ns.saturating_sub(at_ns) > depth_ns {
+                // Owed for longer than the actuation timeout: a DAQ's FIFO would have overflowed,
+                // and nobody waits for these any more. Keep the newest timeout's worth.
+                let behind = (now_ns - at_ns - depth_ns).div_ceil(self.timing.period_ns);
+                self.summary.overflowed_samples += behind;
+                r.next_sample += behind;
+                continue;
             }
             if self.broken(Break::Gap) && r.expected < r.next_sample && r.safe_since_ns.is_none() {
                 // Deliberately wrong: a tick without its actuation drops to 0 V.
@@ -459,6 +491,36 @@ mod tests {
     }
 
     #[test]
+    fn a_backlog_read_late_gives_each_sample_the_history_before_its_instant() {
+        // The process stalled for 6 periods and reads 6 actuations at once: sample k still
+        // shows command k − 1, as it would have on time (the true command history).
+        let (mut c, mut d, mut out) = (Contract::new(timing(), &[]), Log::default(), Vec::new());
+        arm(&mut c, &mut d, &mut out, 0);
+        let t0 = 1_000_000;
+        let late_ns = t0 + 6 * T;
+        for k in 0..6u64 {
+            c.on_actuation(&actuation(1, k, t0 + k * T, k as f64 + 1.0, 0), late_ns, &mut d, &mut |s| out.push(s)).unwrap();
+        }
+        c.on_time(late_ns, &mut d, &mut |s| out.push(s));
+        let got: Vec<_> = out[1..].iter().map(|s| (s.sequence, s.applied_command_v)).collect();
+        assert_eq!(got, (1..=6).map(|k| (k, k as f64)).collect::<Vec<_>>());
+    }
+
+    #[test]
+    fn a_long_stall_skips_what_a_fifo_could_not_hold() {
+        let (mut c, mut d, mut out) = (Contract::new(timing(), &[]), Log::default(), Vec::new());
+        arm(&mut c, &mut d, &mut out, 0);
+        let t0 = 1_000_000;
+        c.on_actuation(&actuation(1, 0, t0, 1.0, 0), 0, &mut d, &mut |s| out.push(s)).unwrap();
+        // Woken 1 s later: the last 10 ms of samples (the timeout's worth) are published, no more.
+        c.on_time(t0 + 10_000 * T, &mut d, &mut |s| out.push(s));
+        let published = out.len() as u64 - 1;
+        assert!((100..=102).contains(&published), "{published}");
+        assert_eq!(c.summary().overflowed_samples + published, 10_000);
+        assert_eq!(out.last().unwrap().sequence, 10_000);
+    }
+
+    #[test]
     fn duplicates_foreign_and_non_finite() {
         let (mut c, mut d, mut out) = (Contract::new(timing(), &[]), Log::default(), Vec::new());
         arm(&mut c, &mut d, &mut out, 0);
@@ -536,8 +598,8 @@ mod tests {
             fn is_hardware(&self) -> bool {
                 false
             }
-            fn can_sample_ahead(&self) -> bool {
-                true
+            fn sample_ahead_ns(&self) -> Option<u64> {
+                Some(20_000)
             }
             fn start_run(&mut self, run_id: u32, clock: RunClock, at_ns: u64) -> Result<(), DeviceError> {
                 self.0.start_run(run_id, clock, at_ns)
@@ -558,15 +620,17 @@ mod tests {
             .unwrap();
         let t0 = 1_000_000;
         c.on_actuation(&actuation(1, 0, t0, 1.0, 0), t0 + 15_000, &mut d, &mut |s| out.push(s)).unwrap();
-        assert!(c.next_sample_final(&d));
+        assert!(c.next_sample_final(&d, t0 + 16_000));
         c.on_time(t0 + 16_000, &mut d, &mut |s| out.push(s));
         assert_eq!(out.iter().map(|s| (s.sequence, s.sample_time_ns)).collect::<Vec<_>>(), vec![(0, 0), (1, t0 + T - 20_000)]);
-        // Actuation 1 is late: sample 2 waits for its instant.
-        assert!(!c.next_sample_final(&d));
-        c.on_time(t0 + 2 * T - 21_000, &mut d, &mut |s| out.push(s));
+        // Actuation 1 is late: sample 2 (instant t0 + 2T − 20 µs) waits until nothing published
+        // later can act before its instant (the device's 20 µs lead).
+        assert!(!c.next_sample_final(&d, t0 + 2 * T - 41_000));
+        c.on_time(t0 + 2 * T - 41_000, &mut d, &mut |s| out.push(s));
         assert_eq!(out.len(), 2);
-        c.on_time(t0 + 2 * T - 20_000, &mut d, &mut |s| out.push(s));
-        assert_eq!(out.last().map(|s| (s.sequence, s.applied_command_v)), Some((2, 1.0)));
+        assert!(c.next_sample_final(&d, t0 + 2 * T - 40_000));
+        c.on_time(t0 + 2 * T - 40_000, &mut d, &mut |s| out.push(s));
+        assert_eq!(out.last().map(|s| (s.sequence, s.sample_time_ns, s.applied_command_v)), Some((2, t0 + 2 * T - 20_000, 1.0)));
     }
 
     #[test]

@@ -50,14 +50,14 @@ pub trait Device {
     /// True for real hardware: simulated-time (LOCKSTEP) runs are refused.
     fn is_hardware(&self) -> bool;
 
-    /// True for a model (a simulator) whose reading at an instant is final as soon as every
-    /// command that can act before it is known: the sample of release n+1 may then be taken,
-    /// for its instant, as soon as actuation n has arrived, since the daemon publishes nothing
-    /// else before that release. The value is exactly the instant's; only the publish comes
-    /// earlier, so a software model need not wake at each instant precisely. A DAQ card samples
-    /// at the instant: false (the default).
-    fn can_sample_ahead(&self) -> bool {
-        false
+    /// For a model (a simulator): Some(d) if every command acts at least d ns after it was
+    /// published (its transport delay). Its reading at an instant I is then final, and may be
+    /// taken and published for I, as soon as the actuation of the release before I has arrived,
+    /// or at I − d whatever arrives (nothing published later can act before I). The value is
+    /// exactly the instant's; only the publish comes earlier, so a software model need not wake
+    /// at each instant precisely. A DAQ card converts at the instant: None (the default).
+    fn sample_ahead_ns(&self) -> Option<u64> {
+        None
     }
 
     /// A run starts at `at_ns` (an ARM, or joining a daemon in fault): reset what a run resets

@@ -16,10 +16,6 @@ use iceoryx2::port::listener::ListenerWaitError;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
-/// A device that samples ahead is woken at each release, by the same timer interrupt as the
-/// daemon (on a VM each timer interrupt is a trapped exit: one per period, not two).
-const WAKE_AFTER_RELEASE_NS: u64 = 0;
-
 /// How to serve.
 #[derive(Debug, Clone)]
 pub struct ServeOptions {
@@ -102,10 +98,13 @@ pub fn serve(
     let mut last_activity_ns = monotonic_ns();
     // The first failed send; the loop returns it after the contract's call (no allocation).
     let failure: std::cell::RefCell<Option<BusError>> = std::cell::RefCell::new(None);
+    let io_pid = std::process::id();
     let mut publish = |mut sample: SensorSample| {
         if failure.borrow().is_some() {
             return;
         }
+        // The daemon watches this process through it (a pidfd) and faults as soon as it exits.
+        sample.io_pid = io_pid;
         let copies = rewrite(&mut sample);
         let mut send = || -> Result<(), BusError> {
             for _ in 0..copies {
@@ -150,11 +149,12 @@ pub fn serve(
 
         // Wait for the next sample, or for an actuation when there is no grid. A device that
         // samples on its instants is woken at them; one that can sample ahead (a simulator) is
-        // woken just after each release, to take the actuation and publish the next sample at
-        // once, and at the sample's instant only if the actuation is late.
-        let ahead = device.can_sample_ahead();
+        // woken at each release, by the same timer expiry as the daemon (on a VM each timer
+        // interrupt is a trapped exit: one per period, not two), to take the actuation and
+        // publish the next sample at once, and when the sample is due if the actuation is late.
+        let ahead_ns = device.sample_ahead_ns();
         let timer_wanted = contract.release_grid_ns().map(|(t0_ns, period_ns)| {
-            let first_ns = if ahead { t0_ns + WAKE_AFTER_RELEASE_NS } else { t0_ns.saturating_add_signed(opts.timing.aperture_offset_ns) };
+            let first_ns = if ahead_ns.is_some() { t0_ns } else { t0_ns.saturating_add_signed(opts.timing.aperture_offset_ns) };
             (first_ns, period_ns)
         });
         if let Some(t) = timer.as_mut()
@@ -168,35 +168,38 @@ pub fn serve(
         }
         let now = monotonic_ns();
         match contract.next_sample_ns() {
-            Some(at_ns) if at_ns <= now || contract.next_sample_final(device) => {}
-            Some(at_ns) => match opts.wait {
-                WaitMode::Clock => {
-                    // The release before this sample: its actuation is what we wait for.
-                    let release_wake_ns =
-                        at_ns.saturating_add_signed(-opts.timing.aperture_offset_ns) - opts.timing.period_ns + WAKE_AFTER_RELEASE_NS;
-                    match timer.as_ref() {
-                        Some(t) if !ahead || now < release_wake_ns => {
-                            t.wait()?;
-                        }
-                        // Woken with the daemon and its actuation not there yet: yield (the
-                        // daemon, at or above our priority, runs and publishes it), for at most
-                        // half a period; then sleep until the sample's instant.
-                        Some(_) if now < release_wake_ns + opts.timing.period_ns / 2 => std::thread::yield_now(),
-                        _ => galfenol_rt::clock::sleep_until_ns(at_ns),
-                    }
-                }
-                WaitMode::Event => {
-                    if let Some(l) = &listener {
-                        match l.timed_wait(|_| {}, Duration::from_nanos(at_ns - now)) {
-                            Ok(_) | Err(ListenerWaitError::InterruptSignal) => {}
-                            Err(e) => return Err(port_error(&names.actuation_event(), e).into()),
+            Some(at_ns) if at_ns <= now || contract.next_sample_final(device, now) => {}
+            Some(at_ns) => {
+                // The latest moment to take the sample: its instant, or, for a model, the
+                // instant less its lead (then nothing that arrives later can change it).
+                let due_ns = at_ns.saturating_sub(ahead_ns.unwrap_or(0));
+                match opts.wait {
+                    WaitMode::Clock => {
+                        // The release before this sample, whose actuation a model waits for.
+                        let release_ns = at_ns.saturating_add_signed(-opts.timing.aperture_offset_ns) - opts.timing.period_ns;
+                        match timer.as_ref() {
+                            Some(t) if ahead_ns.is_none() || now < release_ns => {
+                                t.wait()?;
+                            }
+                            // Woken with the daemon and its actuation not in yet: once it is
+                            // published the daemon (at or above our priority) runs on, so look
+                            // again when the sample is due; no polling.
+                            _ => galfenol_rt::clock::sleep_until_ns(due_ns),
                         }
                     }
+                    WaitMode::Event => {
+                        if let Some(l) = &listener {
+                            match l.timed_wait(|_| {}, Duration::from_nanos(due_ns.saturating_sub(now))) {
+                                Ok(_) | Err(ListenerWaitError::InterruptSignal) => {}
+                                Err(e) => return Err(port_error(&names.actuation_event(), e).into()),
+                            }
+                        }
+                    }
+                    // Spin (only on a CPU of its own, the configuration makes sure): yield, so
+                    // any other runnable thread of this CPU runs at once.
+                    WaitMode::Spin => std::thread::yield_now(),
                 }
-                // Spin (only on a CPU of its own, the configuration makes sure): yield, so any
-                // other runnable thread of this CPU runs at once.
-                WaitMode::Spin => std::thread::yield_now(),
-            },
+            }
             None => match &listener {
                 Some(l) => match l.timed_wait(|_| {}, Duration::from_millis(5)) {
                     // A signal (SIGINT/SIGTERM) ends the wait; the loop condition sees `stop`.

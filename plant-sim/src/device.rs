@@ -137,9 +137,10 @@ impl Device for TwinDevice {
         false
     }
 
-    /// The twin's reading at an instant is final once the commands that act before it are known.
-    fn can_sample_ahead(&self) -> bool {
-        true
+    /// The twin's commands act its transport delay after they are published: its reading at an
+    /// instant is final once the commands that act before it are known.
+    fn sample_ahead_ns(&self) -> Option<u64> {
+        Some(self.run.as_ref().map_or(0, |r| r.delay_ns))
     }
 
     fn start_run(&mut self, run_id: u32, clock: RunClock, at_ns: u64) -> Result<(), DeviceError> {

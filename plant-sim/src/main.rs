@@ -160,6 +160,7 @@ fn run(args: Args) -> anyhow::Result<()> {
         runs = summary.runs,
         samples = summary.samples,
         late_samples = summary.late_samples,
+        overflowed_samples = summary.overflowed_samples,
         refused_lockstep = summary.refused_lockstep,
         duplicates = summary.duplicates,
         gaps = summary.gaps,

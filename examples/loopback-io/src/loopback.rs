@@ -79,9 +79,9 @@ impl Device for Loopback {
     }
 
     /// A model of the wires, so its reading is final once the commands are known (a real card
-    /// converts at the instant: leave this at its default, false).
-    fn can_sample_ahead(&self) -> bool {
-        true
+    /// converts at the instant: leave this at its default, None). Commands act on arrival.
+    fn sample_ahead_ns(&self) -> Option<u64> {
+        Some(0)
     }
 
     fn start_run(&mut self, _run_id: u32, _clock: RunClock, _at_ns: u64) -> Result<(), DeviceError> {

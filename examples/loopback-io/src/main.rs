@@ -28,6 +28,9 @@ struct Args {
     /// Do not touch scheduling, affinity or memory locking.
     #[arg(long)]
     no_rt: bool,
+    /// For tests only: violate a rule of the contract on purpose (io-check's negative controls).
+    #[arg(long = "break", value_name = "RULE", hide = true)]
+    breaks: Vec<galfenol_io::Break>,
 }
 
 fn main() -> ExitCode {
@@ -68,7 +71,8 @@ fn run(args: &Args) -> anyhow::Result<()> {
         }
     }
     let mut device = loopback::Loopback::new(args.time_constant_ms * 1e-3, 1e-6);
-    let opts = galfenol_io::ServeOptions::from_config(&config, "loopback I/O example (galfenol-loopback-io)");
+    let mut opts = galfenol_io::ServeOptions::from_config(&config, "loopback I/O example (galfenol-loopback-io)");
+    opts.breaks = args.breaks.clone();
     // The one call: the contract's rules and timing are the library's; the device is ours.
     let summary = galfenol_io::serve(
         &mut device,
