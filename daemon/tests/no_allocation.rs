@@ -184,11 +184,11 @@ fn realtime_faults_and_recoveries_allocate_only_per_loan() {
         &[
             "nan@2000x40",
             "drop@20000x60",
-            "duplicate@9000",
-            "time-backwards@10000",
-            "sequence-ahead@11000",
-            "out-of-range@12000",
-            "inf@13000",
+            "duplicate@9000x5",
+            "time-backwards@10000x5",
+            "sequence-ahead@11000x5",
+            "out-of-range@12000x5",
+            "inf@13000x5",
         ],
     );
     assert!(c.faults_bad_samples >= 1 && c.faults_io_lost >= 1 && c.recoveries >= 2, "{c:?}");

@@ -962,11 +962,15 @@ mod tests {
     }
 
     #[test]
-    fn sampling_ahead_is_for_simulators_only() {
+    fn sampling_ahead_is_reported_not_judged() {
+        // A model (the simulator, or a model of hardware) may publish for an instant before it;
+        // the evidence says so, for hardware with the hint that its sample_time_ns may be wrong.
         let report = evaluate(&session(Fault::SamplesAhead, false));
         assert!(report.holds(), "{}", show(&report));
+        assert!(report.row(Rule::Latency).unwrap().evidence.contains("computed ahead"), "{}", show(&report));
         let report = evaluate(&session(Fault::SamplesAhead, true));
-        assert_eq!(failing(&report), [Rule::Latency], "{}", show(&report));
+        assert!(report.holds(), "{}", show(&report));
+        assert!(report.row(Rule::Latency).unwrap().evidence.contains("wrong sample_time_ns"), "{}", show(&report));
     }
 
     #[test]
