@@ -95,7 +95,7 @@ fn simulator_wait_override_obeys_the_file_rules() {
         let out = galfenol_tests::Proc::from_child("galfenol-plant-sim", out).wait_with_output(Duration::from_secs(20));
         (out.status.code(), String::from_utf8_lossy(&out.stderr).into_owned())
     };
-    // The shipped layout puts the simulator at FIFO 80 on the daemon's CPU: a spinner there is
+    // The shipped layout puts the simulator at FIFO 70 on the daemon's CPU: a spinner there is
     // refused from the command line as it is from the file.
     let (code, err) = run_with("spin");
     assert_eq!(code, Some(2), "{err}");

@@ -103,6 +103,6 @@ fn daemon_and_simulator_run_with_only_cap_sys_nice_and_cap_ipc_lock() {
     sim.signal(libc::SIGTERM);
     assert!(sim.wait(Duration::from_secs(10)).success());
     let log = sim_log.join().unwrap();
-    assert!(log.contains("all current and future pages locked") && log.contains("SCHED_FIFO priority 80"), "{log}");
+    assert!(log.contains("all current and future pages locked") && log.contains("SCHED_FIFO priority 70"), "{log}");
     assert!(!log.contains("running as root"), "{log}");
 }
