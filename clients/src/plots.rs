@@ -90,14 +90,18 @@ fn panel<DB: DrawingBackend>(
             .label(s.name.clone())
             .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(3)));
     }
+    legend(&mut chart)
+}
+
+/// The series labels of every figure: one style.
+fn legend<'a, DB: DrawingBackend + 'a, CT: plotters::coord::CoordTranslate>(chart: &mut ChartContext<'a, DB, CT>) -> anyhow::Result<()> {
     chart
         .configure_series_labels()
         .label_font(("sans-serif", 16))
         .background_style(WHITE.mix(0.8))
         .border_style(BLACK)
         .draw()
-        .map_err(|e| anyhow::anyhow!("{e}"))?;
-    Ok(())
+        .map_err(|e| anyhow::anyhow!("{e}"))
 }
 
 /// Draw `f` into `<stem>.png` and `<stem>.svg`; returns both paths.
@@ -212,13 +216,7 @@ pub fn error_vs_latency(png: &Path, title: &str, error_label: &str, series: &[Se
                 .label(s.name.clone())
                 .legend(move |(x, y)| Circle::new((x + 10, y), 5, color.filled()));
         }
-        chart
-            .configure_series_labels()
-            .label_font(("sans-serif", 16))
-            .background_style(WHITE.mix(0.8))
-            .border_style(BLACK)
-            .draw()
-            .map_err(|e| anyhow::anyhow!("{e}"))?;
+        legend(&mut chart)?;
         root.present().with_context(|| format!("writing {}", png.display()))?;
     }
     Ok(png.to_path_buf())

@@ -7,7 +7,7 @@
 //! io-check at FIFO 80 on CPU 1 (the daemon's), one session at a time on the machine. Row 3, the
 //! timing row, is printed and not asserted (see `TIMING_ROW`).
 
-use galfenol_tests::{Proc, bin, realtime_lock, repo_file, start_plant_sim_logging_to, unique_instance};
+use galfenol_tests::{Proc, bin, realtime_lock, repo_file, start_plant_sim_logging_to, start_until_ready, unique_instance};
 use std::process::{Command, Output, Stdio};
 use std::time::Duration;
 
@@ -72,25 +72,13 @@ fn simulator(instance: &str, extra: &[&str]) -> Proc {
 }
 
 fn loopback(instance: &str, extra: &[&str]) -> Proc {
-    let mut io = Proc::spawn(
+    start_until_ready(
         "galfenol-loopback-io",
         Command::new(bin("galfenol-loopback-io"))
             .args(["--config", repo_file("config/default.toml").to_str().unwrap(), "--instance", instance])
             .args(extra)
-            .stdout(Stdio::piped())
             .stderr(Stdio::null()),
-    );
-    let stdout = io.child().stdout.take().unwrap();
-    let (tx, rx) = std::sync::mpsc::channel();
-    std::thread::spawn(move || {
-        use std::io::BufRead;
-        let mut lines = std::io::BufReader::new(stdout).lines();
-        let _ = tx.send(lines.next().and_then(Result::ok).unwrap_or_default());
-        for _ in lines {}
-    });
-    let line = rx.recv_timeout(Duration::from_secs(20)).expect("loopback ready line");
-    assert!(line.contains("ready"), "unexpected first line: {line}");
-    io
+    )
 }
 
 #[test]

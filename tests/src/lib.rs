@@ -130,15 +130,19 @@ pub fn start_plant_sim(config: &Path, instance: &str, extra: &[&str]) -> Proc {
 
 /// [`start_plant_sim`] with its log (stderr) sent to `log`.
 pub fn start_plant_sim_logging_to(config: &Path, instance: &str, extra: &[&str], log: std::process::Stdio) -> Proc {
-    use std::io::BufRead;
-    let mut p = Proc::spawn(
+    start_until_ready(
         "galfenol-plant-sim",
         Command::new(bin("galfenol-plant-sim"))
             .args(["--config", config.to_str().unwrap(), "--instance", instance])
             .args(extra)
-            .stdout(std::process::Stdio::piped())
             .stderr(log),
-    );
+    )
+}
+
+/// Spawn an I/O process (its stdout is taken) and return once its first line says "ready".
+pub fn start_until_ready(name: &str, cmd: &mut Command) -> Proc {
+    use std::io::BufRead;
+    let mut p = Proc::spawn(name, cmd.stdout(std::process::Stdio::piped()));
     let stdout = p.child().stdout.take().unwrap();
     let (tx, rx) = std::sync::mpsc::channel();
     std::thread::spawn(move || {
@@ -146,8 +150,8 @@ pub fn start_plant_sim_logging_to(config: &Path, instance: &str, extra: &[&str],
         let _ = tx.send(lines.next().and_then(Result::ok).unwrap_or_default());
         for _ in lines {}
     });
-    let line = rx.recv_timeout(Duration::from_secs(20)).expect("plant simulator ready line");
-    assert!(line.contains("ready"), "unexpected first line: {line}");
+    let line = rx.recv_timeout(Duration::from_secs(20)).unwrap_or_else(|_| panic!("{name}: no ready line"));
+    assert!(line.contains("ready"), "{name}: unexpected first line: {line}");
     p
 }
 
