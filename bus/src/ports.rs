@@ -90,8 +90,10 @@ pub struct IoServices {
 }
 
 /// Buffer of each subscriber: a reader that falls behind loses the oldest messages (never blocks
-/// the writer), and sequence numbers reveal the loss.
-pub const IO_BUFFER: usize = 16;
+/// the writer), and sequence numbers reveal the loss. 128 periods (12.8 ms at 10 kHz) cover the
+/// actuation timeout (10 ms): an I/O process that stalls for less than that still reads every
+/// actuation, with its publish time, and integrates the true command history.
+pub const IO_BUFFER: usize = 128;
 
 impl IoServices {
     /// Open (or create) the I/O services of `names` on `node`.

@@ -126,6 +126,10 @@ pub fn serve(
         if opts.max_runs.is_some_and(|m| contract.summary().runs >= m) {
             break;
         }
+        // The time is read before the actuations are: every actuation published before it is
+        // in the drain below, so the samples taken up to it see the whole history (read after
+        // the drain, a stall between the two would let samples miss commands published meanwhile).
+        let looked_ns = monotonic_ns();
         let mut received_any = false;
         while let Some(sample) = subscriber.receive().map_err(|e| port_error(&names.actuation(), e))? {
             received_any = true;
@@ -138,13 +142,12 @@ pub fn serve(
                 std::thread::yield_now();
             }
         }
-        let now = monotonic_ns();
-        contract.on_time(now, device, &mut publish);
+        contract.on_time(looked_ns, device, &mut publish);
         if let Some(e) = failure.borrow_mut().take() {
             return Err(e.into());
         }
         if received_any {
-            last_activity_ns = now;
+            last_activity_ns = looked_ns;
         }
 
         // Wait for the next sample, or for an actuation when there is no grid. A device that
