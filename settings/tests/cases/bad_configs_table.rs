@@ -80,6 +80,8 @@ const CASES: &[(&str, &str, &str, &str, &str)] = &[
         "only with wait = \"clock\"",
     ),
     ("unknown timing mode", "mode = \"realtime\"", "mode = \"fast\"", "daemon.mode", "unknown mode"),
+    ("ADC offset beyond half a period", "adc_offset_us = -20", "adc_offset_us = -70", "plant_sim.adc_offset_us", "half a period"),
+    ("ADC offset after the release", "adc_offset_us = -20", "adc_offset_us = 5", "plant_sim.adc_offset_us", "and 0"),
     ("unknown simulator wait", "wait = \"clock\"", "wait = \"timer\"", "plant_sim.wait", "expected \"event\", \"spin\" or \"clock\""),
     ("the daemon has no clock wait", "sample_wait = \"event\"", "sample_wait = \"clock\"", "daemon.sample_wait", "expected \"event\" or \"spin\""),
     ("unknown overrun policy", "overrun_policy = \"skip\"", "overrun_policy = \"drop\"", "daemon.overrun_policy", "unknown policy"),
