@@ -36,6 +36,9 @@ pub enum ConfigError {
     /// (`cause` is not an error *source*: the message already says it, and chains would repeat it.)
     #[error("cannot read configuration file {}: {cause}", path.display())]
     Read { path: PathBuf, cause: std::io::Error },
+    /// The file is not UTF-8 text (TOML must be): where the first bad byte is.
+    #[error("{}:{line}:{column}: the configuration file is not valid UTF-8 (byte 0x{byte:02x}); save it as UTF-8", path.display())]
+    NotUtf8 { path: PathBuf, line: usize, column: usize, byte: u8 },
     /// The text is not valid TOML, or does not have the expected keys and types.
     #[error("{}", render(path, std::slice::from_ref(problem.as_ref())))]
     Parse { path: PathBuf, problem: Box<Located> },
@@ -90,7 +93,7 @@ impl ConfigError {
     /// Every located problem (empty for a read error).
     pub fn problems(&self) -> &[Located] {
         match self {
-            ConfigError::Read { .. } => &[],
+            ConfigError::Read { .. } | ConfigError::NotUtf8 { .. } => &[],
             ConfigError::Parse { problem, .. } => std::slice::from_ref(problem.as_ref()),
             ConfigError::Invalid { problems, .. } => problems,
         }

@@ -22,8 +22,20 @@ use std::path::Path;
 
 /// Read, parse and validate a configuration file.
 pub fn load(path: &Path) -> Result<Config, ConfigError> {
-    let text = std::fs::read_to_string(path).map_err(|cause| ConfigError::Read { path: path.to_path_buf(), cause })?;
-    parse(path, &text)
+    parse(path, &read(path)?)
+}
+
+/// The file's text; a byte that is not UTF-8 is reported with its line and column.
+fn read(path: &Path) -> Result<String, ConfigError> {
+    let bytes = std::fs::read(path).map_err(|cause| ConfigError::Read { path: path.to_path_buf(), cause })?;
+    String::from_utf8(bytes).map_err(|e| {
+        let at = e.utf8_error().valid_up_to();
+        let bytes = e.as_bytes();
+        let valid = std::str::from_utf8(&bytes[..at]).expect("valid up to here");
+        let line = valid.matches('\n').count() + 1;
+        let column = valid.rsplit('\n').next().map_or(0, |l| l.chars().count()) + 1;
+        ConfigError::NotUtf8 { path: path.to_path_buf(), line, column, byte: bytes[at] }
+    })
 }
 
 /// Parse and validate configuration text; `path` is only used in messages.
@@ -34,8 +46,7 @@ pub fn parse(path: &Path, text: &str) -> Result<Config, ConfigError> {
 /// [`load`], then `machine_check` (e.g. "does this CPU exist here?"), whose problems are reported
 /// with file, line and key like any other.
 pub fn load_with(path: &Path, machine_check: impl Fn(&Config) -> Vec<Problem>) -> Result<Config, ConfigError> {
-    let text = std::fs::read_to_string(path).map_err(|cause| ConfigError::Read { path: path.to_path_buf(), cause })?;
-    parse_with(path, &text, machine_check)
+    parse_with(path, &read(path)?, machine_check)
 }
 
 fn parse_with(path: &Path, text: &str, machine_check: impl Fn(&Config) -> Vec<Problem>) -> Result<Config, ConfigError> {

@@ -142,6 +142,21 @@ fn missing_file_is_a_read_error() {
 }
 
 #[test]
+fn a_file_that_is_not_utf8_names_the_line_and_column_of_the_first_bad_byte() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("latin1.toml");
+    let mut text = std::fs::read(concat!(env!("CARGO_MANIFEST_DIR"), "/../config/default.toml")).unwrap();
+    // A Latin-1 "µ" (0xB5) in a comment on line 3, after "# x ".
+    let line3 = text.iter().enumerate().filter(|(_, b)| **b == b'\n').nth(1).map(|(i, _)| i + 1).unwrap();
+    text.splice(line3..line3, b"# x \xb5s\n".iter().copied());
+    std::fs::write(&path, &text).unwrap();
+    let err = load(&path).unwrap_err();
+    assert!(matches!(err, ConfigError::NotUtf8 { line: 3, column: 5, byte: 0xb5, .. }), "{err:?}");
+    let msg = err.to_string();
+    assert!(msg.starts_with(&format!("{}:3:5: ", path.display())) && msg.contains("not valid UTF-8"), "{msg}");
+}
+
+#[test]
 fn syntax_error_has_a_line() {
     let (_, msg) = broken("family = \"lab\"", "family = \"lab");
     assert!(msg.starts_with("config/broken.toml:2:"), "{msg}");

@@ -38,7 +38,7 @@ fn parse_checked(text: &str) -> Result<(), TestCaseError> {
             let located = match &e {
                 ConfigError::Parse { problem, .. } => vec![problem.line],
                 ConfigError::Invalid { problems, .. } => problems.iter().map(|p| p.line).collect(),
-                ConfigError::Read { .. } => return Err(TestCaseError::fail("a read error from text")),
+                ConfigError::Read { .. } | ConfigError::NotUtf8 { .. } => return Err(TestCaseError::fail("a read error from text")),
             };
             for line in located.into_iter().flatten() {
                 prop_assert!(line >= 1 && line <= lines + 1, "line {line} of a {lines}-line file: {shown}");
