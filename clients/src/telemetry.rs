@@ -5,9 +5,10 @@
 //! blocks: `poll` takes what is queued.
 
 use anyhow::Context;
+use galfenol_bus::PROTOCOL_VERSION;
 use galfenol_bus::ServiceNames;
 use galfenol_bus::ports::{Ipc, TelemetryServices};
-use galfenol_bus::telemetry::{EncodedHistogram, StatusSnapshot, TraceBatch};
+use galfenol_bus::telemetry::{EncodedHistogram, StatusSnapshot, TRACE_BATCH, TraceBatch};
 use hdrhistogram::Histogram;
 use hdrhistogram::serialization::Deserializer;
 use iceoryx2::port::subscriber::Subscriber;
@@ -45,6 +46,18 @@ pub struct Client {
     status: Subscriber<Ipc, StatusSnapshot, ()>,
     pub batch_gaps: Gaps,
     pub snapshot_gaps: Gaps,
+    /// Messages skipped, never handed on: another protocol version, or a batch whose `count`
+    /// exceeds its capacity (another process's bytes are never trusted).
+    pub rejected: u64,
+}
+
+/// Whether a message from another process may be used.
+fn usable_snapshot(s: &StatusSnapshot) -> bool {
+    s.protocol_version == PROTOCOL_VERSION
+}
+
+fn usable_batch(b: &TraceBatch) -> bool {
+    b.protocol_version == PROTOCOL_VERSION && b.count as usize <= TRACE_BATCH
 }
 
 impl Client {
@@ -56,7 +69,7 @@ impl Client {
         let trace = services.trace.subscriber_builder().create().map_err(|e| anyhow::anyhow!("subscribing to {}: {e}", names.trace()))?;
         let status =
             services.status.subscriber_builder().create().map_err(|e| anyhow::anyhow!("subscribing to {}: {e}", names.status()))?;
-        Ok(Some(Self { _node: node, trace, status, batch_gaps: Gaps::default(), snapshot_gaps: Gaps::default() }))
+        Ok(Some(Self { _node: node, trace, status, batch_gaps: Gaps::default(), snapshot_gaps: Gaps::default(), rejected: 0 }))
     }
 
     /// Hand every queued snapshot and batch to the callbacks (with the number of messages lost just
@@ -67,10 +80,18 @@ impl Client {
         mut on_batch: impl FnMut(&TraceBatch, u64),
     ) -> anyhow::Result<()> {
         while let Some(s) = self.status.receive().map_err(|e| anyhow::anyhow!("receiving status: {e}"))? {
+            if !usable_snapshot(&s) {
+                self.rejected += 1;
+                continue;
+            }
             let lost = self.snapshot_gaps.see(s.snapshot_sequence);
             on_status(&s, lost);
         }
         while let Some(b) = self.trace.receive().map_err(|e| anyhow::anyhow!("receiving trace: {e}"))? {
+            if !usable_batch(&b) {
+                self.rejected += 1;
+                continue;
+            }
             let lost = self.batch_gaps.see(b.batch_sequence);
             on_batch(&b, lost);
         }
@@ -78,12 +99,13 @@ impl Client {
     }
 }
 
-/// Decode one histogram of a snapshot (None if empty or truncated).
+/// Decode one histogram of a snapshot (None if empty, truncated, or its length is beyond its
+/// buffer).
 pub fn decode(h: &EncodedHistogram) -> Option<Histogram<u64>> {
     if h.len == 0 || h.truncated != 0 {
         return None;
     }
-    Deserializer::new().deserialize(&mut &h.bytes[..h.len as usize]).ok()
+    Deserializer::new().deserialize(&mut h.bytes.get(..h.len as usize)?).ok()
 }
 
 /// Read an HdrHistogram interval log (.hlog) and merge its intervals per tag ("untagged" for
@@ -114,6 +136,30 @@ pub fn empty_histogram() -> Histogram<u64> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn another_processs_bytes_are_checked_before_use() {
+        // SAFETY (all three zeroed below): plain-old-data message types (integers, floats, byte
+        // arrays), for which all-zero bytes are a valid value.
+        // A histogram whose length runs past its buffer: not decoded (no panic).
+        let mut h: Box<EncodedHistogram> = Box::new(unsafe { std::mem::zeroed() });
+        h.len = (h.bytes.len() + 1) as u32;
+        assert!(decode(&h).is_none());
+        // A batch claiming more samples than it holds, or of another protocol: skipped.
+        let mut b: Box<TraceBatch> = Box::new(unsafe { std::mem::zeroed() });
+        b.protocol_version = PROTOCOL_VERSION;
+        b.count = TRACE_BATCH as u32;
+        assert!(usable_batch(&b));
+        b.count = TRACE_BATCH as u32 + 1;
+        assert!(!usable_batch(&b));
+        b.count = 1;
+        b.protocol_version = PROTOCOL_VERSION - 1;
+        assert!(!usable_batch(&b));
+        let mut s: Box<StatusSnapshot> = Box::new(unsafe { std::mem::zeroed() });
+        assert!(!usable_snapshot(&s));
+        s.protocol_version = PROTOCOL_VERSION;
+        assert!(usable_snapshot(&s));
+    }
 
     #[test]
     fn gaps_are_counted() {

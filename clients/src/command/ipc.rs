@@ -77,11 +77,15 @@ pub fn run_ipc(plan: &Plan, config_path: &Path, no_rt: bool, progress: &dyn Fn(&
 fn clamped(runs_csv: &Path, scenario: &str) -> anyhow::Result<u64> {
     let mut r = csv::Reader::from_path(runs_csv).with_context(|| format!("reading {}", runs_csv.display()))?;
     let header: HashMap<String, usize> = r.headers()?.iter().enumerate().map(|(i, h)| (h.to_owned(), i)).collect();
-    let (si, ci) = (header["scenario"], header["clamped"]);
-    for rec in r.records() {
+    let column = |name: &str| header.get(name).copied().ok_or_else(|| anyhow::anyhow!("{}: no column \"{name}\"", runs_csv.display()));
+    let (si, ci) = (column("scenario")?, column("clamped")?);
+    for (line, rec) in r.records().enumerate() {
         let rec = rec?;
-        if &rec[si] == scenario {
-            return Ok(rec[ci].parse()?);
+        let field =
+            |i: usize, name: &str| rec.get(i).ok_or_else(|| anyhow::anyhow!("{}: row {} has no \"{name}\"", runs_csv.display(), line + 2));
+        if field(si, "scenario")? == scenario {
+            let value = field(ci, "clamped")?;
+            return value.parse().with_context(|| format!("{}: row {}: clamped = \"{value}\"", runs_csv.display(), line + 2));
         }
     }
     bail!("{} has no run of scenario {scenario}", runs_csv.display())
@@ -101,4 +105,26 @@ fn tempdir() -> anyhow::Result<TempDir> {
     let path = std::env::temp_dir().join(format!("galfenol-ipc-{}", std::process::id()));
     std::fs::create_dir_all(&path).with_context(|| format!("creating {}", path.display()))?;
     Ok(TempDir { path })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_runs_csv_without_the_column_or_with_a_short_row_is_an_error_that_names_it() {
+        let dir = tempdir().unwrap();
+        let path = dir.path.join("runs.csv");
+        std::fs::write(&path, "family,scenario\nlab,1hz\n").unwrap();
+        let e = clamped(&path, "1hz").unwrap_err().to_string();
+        assert!(e.contains("no column \"clamped\""), "{e}");
+        std::fs::write(&path, "scenario,clamped\n1hz,3\n100hz\n").unwrap();
+        assert_eq!(clamped(&path, "1hz").unwrap(), 3);
+        // A ragged row: the csv reader's own error names the line.
+        let e = format!("{:#}", clamped(&path, "100hz").unwrap_err());
+        assert!(e.contains("line: 3"), "{e}");
+        std::fs::write(&path, "scenario,clamped\n1hz,lots\n").unwrap();
+        let e = format!("{:#}", clamped(&path, "1hz").unwrap_err());
+        assert!(e.contains("clamped = \"lots\""), "{e}");
+    }
 }

@@ -220,7 +220,12 @@ pub fn run(args: RecordArgs) -> anyhow::Result<()> {
                     if let Some(t) = &trigger {
                         if post_until.is_none() {
                             pre.push_back((b.run_id, period_s, *s));
-                            while pre.front().is_some_and(|p| (s.sequence - p.2.sequence) as f64 * period_s > args.pre_s) {
+                            // The window holds this run's last `pre_s`: a previous run's samples go
+                            // first (their sequence numbers are not this run's).
+                            while pre
+                                .front()
+                                .is_some_and(|p| p.0 != b.run_id || s.sequence.saturating_sub(p.2.sequence) as f64 * period_s > args.pre_s)
+                            {
                                 pre.pop_front();
                             }
                             if t.fires(s) {
@@ -285,11 +290,16 @@ pub fn run(args: RecordArgs) -> anyhow::Result<()> {
         format!("GAPS: {batches_lost} trace batch(es) lost by this recorder, {tick_gaps} gap(s) with {ticks_missing} tick(s) missing")
     };
     println!(
-        "recorded {ticks} tick(s) of {} run(s) to {} and {}: {gaps}; the daemon's own queue dropped {daemon_dropped} record(s){}",
+        "recorded {ticks} tick(s) of {} run(s) to {} and {}: {gaps}; the daemon's own queue dropped {daemon_dropped} record(s){}{}",
         runs_seen.len().max(usize::from(ticks > 0)),
         csv_path.display(),
         hlog_path.display(),
-        triggered_at.map_or(String::new(), |(run, k)| format!("; triggered at run {run} tick {k}"))
+        triggered_at.map_or(String::new(), |(run, k)| format!("; triggered at run {run} tick {k}")),
+        if client.rejected > 0 {
+            format!("; {} message(s) of another protocol version or malformed skipped", client.rejected)
+        } else {
+            String::new()
+        }
     );
     Ok(())
 }
