@@ -64,7 +64,7 @@ impl RejectReason {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 #[repr(u8)]
 pub enum FaultCause {
-    /// The I/O process exited (its PID ended) or `daemon.io_loss_ticks` ticks passed without a sample.
+    /// The I/O process exited (its PID ended) or `daemon.max_consecutive_misses` ticks passed without a sample.
     IoLost = 1,
     /// `daemon.max_consecutive_bad_samples` rejected samples in a row.
     BadSamples = 2,

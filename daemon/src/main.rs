@@ -194,7 +194,9 @@ fn run(args: Args) -> anyhow::Result<ExitCode> {
             "running as root: it works, but the daemon needs only CAP_SYS_NICE and CAP_IPC_LOCK; run it as the service user (scripts/install creates `galfenol`; config/systemd/galfenold.service grants just those two)"
         );
     }
-    let supervisor = galfenol_daemon::supervisor::Supervisor::spawn().context("spawning the supervisor thread")?;
+    let supervisor =
+        galfenol_daemon::supervisor::Supervisor::spawn(if args.no_rt { Vec::new() } else { config.daemon.helper_cpus.clone() })
+            .context("spawning the supervisor thread")?;
     let watch = Arc::new(IoWatch::default());
     let watcher = if config.daemon.watch_io_pid {
         Some(

@@ -22,10 +22,18 @@ pub struct Supervisor {
 
 impl Supervisor {
     /// Spawn the supervisor thread (before the loop thread is raised to SCHED_FIFO).
-    pub fn spawn() -> std::io::Result<Self> {
+    /// Spawn the supervisor pinned to `cpus` (the daemon's helper CPUs; empty: not pinned).
+    pub fn spawn(cpus: Vec<usize>) -> std::io::Result<Self> {
         let health = Arc::new(Health::default());
         let h = Arc::clone(&health);
-        let handle = std::thread::Builder::new().name("supervisor".into()).spawn(move || supervise(&h))?;
+        let handle = std::thread::Builder::new().name("supervisor".into()).spawn(move || {
+            if !cpus.is_empty()
+                && let Err(e) = galfenol_rt::setup::pin_current_thread_to_set(&cpus)
+            {
+                tracing::warn!("supervisor thread not pinned to {cpus:?}: {e}");
+            }
+            supervise(&h)
+        })?;
         Ok(Self { health, handle: Some(handle) })
     }
 

@@ -101,7 +101,8 @@ pub struct RawDaemon {
     /// How the daemon waits for a sample in lockstep: "event" or "spin" (default "event").
     #[serde(default = "default_wait")]
     pub sample_wait: String,
-    /// Lockstep: how long to wait for the I/O process before giving up, in ms (default 2000).
+    /// How long to wait for the I/O process before giving up, in ms: the start handshake (ARM)
+    /// of every run, and every sample in lockstep (default 2000).
     #[serde(default = "default_sample_timeout_ms")]
     pub sample_timeout_ms: u32,
     /// Hold /dev/cpu_dma_latency at 0 µs while running (default true).
