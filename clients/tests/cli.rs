@@ -147,8 +147,10 @@ fn experiment_prints_the_table_with_table_2_beside_it() {
     assert!(o.status.success(), "{}", stderr(&o));
     let text = String::from_utf8_lossy(&o.stdout);
     let row = text.lines().find(|l| l.contains("100hz") && l.contains("hobdob")).expect("hobdob row");
-    assert!(row.contains("0.04750"), "measured {row}");
-    assert!(row.contains("0.05600"), "Table 2 value beside it: {row}");
+    // Column by column: the design column prints the same figure, so a bare "contains" would
+    // pass with a wrong measured value.
+    let cells: Vec<&str> = row.split(['│', '┆']).map(str::trim).filter(|c| !c.is_empty()).collect();
+    assert_eq!(cells[..7], ["paper", "100hz", "hobdob", "0.04750", "0.04750", "0.05600", "0.04750"], "{row}");
 }
 
 #[test]

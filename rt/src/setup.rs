@@ -201,7 +201,11 @@ mod tests {
         let handle = std::thread::spawn(|| set_fifo(10));
         match handle.join().unwrap() {
             Ok(msg) => assert_eq!(msg, "SCHED_FIFO priority 10"),
-            Err(e) => assert!(!e.fix.is_empty(), "{e}"),
+            // CI runs as root, where SCHED_FIFO works: a failure there is a failure, not a skip.
+            Err(e) => {
+                assert!(std::env::var_os("CI").is_none() && crate::system::euid() != 0, "SCHED_FIFO refused as root: {e}");
+                assert!(!e.fix.is_empty(), "{e}");
+            }
         }
     }
 

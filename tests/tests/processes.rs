@@ -76,11 +76,13 @@ fn realtime_run(replacements: &[(&str, &str)]) -> std::collections::HashMap<Stri
     let stdout = String::from_utf8_lossy(&out.stdout);
     assert!(out.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&out.stderr));
     assert!(stdout.contains("wake lateness p50"), "{stdout}");
-    // Root here: real-time set-up must have worked (DESIGN §8); the log says each step.
+    // Root here: real-time set-up must have worked (DESIGN §8). The step names are logged on
+    // failure too, so look for each step's success: its outcome, and no degraded set-up.
     let stderr = String::from_utf8_lossy(&out.stderr);
-    for step in ["mlockall", "CPU affinity", "SCHED_FIFO"] {
-        assert!(stderr.contains(step), "no log line for {step}: {stderr}");
+    for outcome in ["all current and future pages locked", "pinned to CPU 1", "SCHED_FIFO priority 80"] {
+        assert!(stderr.contains(outcome), "no \"{outcome}\" in the log: {stderr}");
     }
+    assert!(!stdout.contains("DEGRADED") && !stderr.contains("running degraded"), "{stdout}\n{stderr}");
     if galfenol_rt::system::euid() == 0 {
         assert!(stderr.contains("running as root") && stderr.contains("CAP_SYS_NICE"), "root must be warned: {stderr}");
     }
