@@ -86,7 +86,7 @@ fn hob_cancels_the_nominal_twin() {
 }
 
 #[test]
-fn lab_family_dob_helps_everywhere_and_commands_stay_in_range() {
+fn lab_family_dob_helps_everywhere_and_rarely_touches_the_dac_limit() {
     let config = config_variant("config/default.toml", &[]);
     let results = run(&config, &[Hob, HobDob], false, None);
     for pair in results.chunks(2) {
@@ -99,9 +99,10 @@ fn lab_family_dob_helps_everywhere_and_commands_stay_in_range() {
             hobdob.metrics.max_error_um,
             hob.metrics.max_error_um
         );
-        for r in pair {
-            assert!(r.trace.iter().all(|row| row.command_v.abs() <= 10.0), "{} {}", r.scenario, r.controller);
-        }
+        // The commands are clamped to ±10 V by construction; what can break is how often the
+        // clamp acts: never for HOB, only through sensor noise for HOB+DOB (0, 8, 3, 3 samples).
+        assert_eq!(hob.metrics.clamped_samples, 0, "{}: HOB clamped", hob.scenario);
+        assert!(hobdob.metrics.clamped_samples <= 20, "{}: HOB+DOB clamped {} samples", hob.scenario, hobdob.metrics.clamped_samples);
     }
 }
 
