@@ -55,19 +55,21 @@ fn paper_family_with_noise_against_table_2() {
 
 #[test]
 fn paper_family_with_noise_within_seed_spread_of_the_reference_simulation() {
-    // DESIGN §7: with noise, ±5 % seed-to-seed. Check three seeds; each row must be within ±15 %
-    // (three spreads) and the mean of the three within ±7 %.
+    // DESIGN §7: with noise, ±5 % seed-to-seed. Check three seeds; each row must be within ±5 %
+    // of DESIGN's figure plus that figure's own rounding (printed to 0.001 µm: ±0.0005 µm, which
+    // alone is ±5.6 % of the 0.009 µm it lists for 1hz HOB+DOB); the mean of the three too.
     let config = config_variant("config/paper.toml", &[]);
     let runs: Vec<Vec<RunResult>> = [1, 2, 3].into_iter().map(|seed| run(&config, &[Hob, HobDob], false, Some(seed))).collect();
     for i in 0..runs[0].len() {
         let r = &runs[0][i];
         let listed = paper::reference_simulation_noisy_um("paper", &r.scenario, r.controller).unwrap();
         let values: Vec<f64> = runs.iter().map(|run| run[i].metrics.max_error_um).collect();
+        let tolerance_um = 0.05 * listed + 0.0005;
         for v in &values {
-            assert!((v / listed - 1.0).abs() <= 0.15, "{} {}: {v} µm vs DESIGN {listed} µm", r.scenario, r.controller);
+            assert!((v - listed).abs() <= tolerance_um, "{} {}: {v} µm vs DESIGN {listed} ± {tolerance_um} µm", r.scenario, r.controller);
         }
         let mean = values.iter().sum::<f64>() / 3.0;
-        assert!((mean / listed - 1.0).abs() <= 0.07, "{} {}: mean {mean} µm vs DESIGN {listed} µm", r.scenario, r.controller);
+        assert!((mean - listed).abs() <= tolerance_um, "{} {}: mean {mean} µm vs DESIGN {listed} µm", r.scenario, r.controller);
     }
 }
 
