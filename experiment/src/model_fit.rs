@@ -1,13 +1,14 @@
 //! The Fig. 6 analogue (DESIGN §7): a 10 V open-loop sine into the twin against the nominal model
 //! with and without amplifier dynamics; the modeling error is max |x_twin − x_model| of the stage
 //! displacement over a window, with the sine faded in and timed like the paper scenario of the same
-//! frequency (DESIGN §6: [`Protocol::paper`]).
+//! frequency (DESIGN §6: [`Protocol::for_frequency`]).
 //!
 //! Uses the twin and the nominal model as they are; only noise and disturbance are removed so the
 //! comparison sees the models alone. No I/O.
 
 use galfenol_control::NominalModel;
 use galfenol_control::reference::{Reference, Sine};
+use galfenol_settings::Scenario;
 use galfenol_twin::{Twin, TwinError, TwinParams};
 
 /// One sample of the comparison.
@@ -48,16 +49,17 @@ pub struct Protocol {
 }
 
 impl Protocol {
-    /// The timing of the paper scenario at this frequency (DESIGN §6), or 3 periods with a
-    /// one-period fade-in, measured over the last two.
-    pub fn paper(frequency_hz: f64) -> Self {
-        if frequency_hz == 1.0 {
-            Self { frequency_hz, fade_in_s: 0.5, duration_s: 3.0, window_s: [1.0, 3.0] }
-        } else if frequency_hz == 100.0 {
-            Self { frequency_hz, fade_in_s: 0.02, duration_s: 0.25, window_s: [0.05, 0.25] }
-        } else {
-            let p = 1.0 / frequency_hz;
-            Self { frequency_hz, fade_in_s: p, duration_s: 3.0 * p, window_s: [p, 3.0 * p] }
+    /// The timing of the configuration's scenario that is a single sine at this frequency (its
+    /// fade-in, duration and error window: scenarios are data, DESIGN §6), or, if it has none,
+    /// three periods with a one-period fade-in, measured over the last two.
+    pub fn for_frequency(scenarios: &[Scenario], frequency_hz: f64) -> Self {
+        let single = scenarios.iter().find(|s| matches!(s.reference.sines(), [only] if only.frequency_hz == frequency_hz));
+        match single {
+            Some(s) => Self { frequency_hz, fade_in_s: s.reference.fade_in_s(), duration_s: s.duration_s, window_s: s.error_window_s },
+            None => {
+                let p = 1.0 / frequency_hz;
+                Self { frequency_hz, fade_in_s: p, duration_s: 3.0 * p, window_s: [p, 3.0 * p] }
+            }
         }
     }
 }

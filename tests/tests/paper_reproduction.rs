@@ -116,10 +116,10 @@ fn model_comparison_shows_the_amplifier_matters_at_100hz() {
     // the 1 Hz values within 5 % and the 100 Hz conclusion: dynamics cut the error more than 10×.
     let config = config_variant("config/paper.toml", &[]);
     let twin = &config.scenarios[0].twin;
-    let one = model_fit(&config.controller.model, twin, Protocol::paper(1.0), 10.0).unwrap();
+    let one = model_fit(&config.controller.model, twin, Protocol::for_frequency(&config.scenarios, 1.0), 10.0).unwrap();
     assert!((one.with_amplifier_um / 0.096 - 1.0).abs() < 0.05, "1 Hz with: {}", one.with_amplifier_um);
     assert!((one.without_amplifier_um / 0.097 - 1.0).abs() < 0.05, "1 Hz without: {}", one.without_amplifier_um);
-    let hundred = model_fit(&config.controller.model, twin, Protocol::paper(100.0), 10.0).unwrap();
+    let hundred = model_fit(&config.controller.model, twin, Protocol::for_frequency(&config.scenarios, 100.0), 10.0).unwrap();
     assert!(
         hundred.without_amplifier_um > 10.0 * hundred.with_amplifier_um,
         "100 Hz: {} vs {}",

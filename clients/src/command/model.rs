@@ -35,7 +35,7 @@ pub fn run(args: ModelArgs) -> anyhow::Result<()> {
     table.load_preset(UTF8_FULL_CONDENSED);
     table.set_header(["sine", "max |x_twin − x_model| µm, with amplifier", "without amplifier", "DESIGN §7 (with / without)"]);
     for frequency_hz in [1.0, 100.0] {
-        let protocol = Protocol::paper(frequency_hz);
+        let protocol = Protocol::for_frequency(&config.scenarios, frequency_hz);
         let fit = model_fit(&config.controller.model, &twin, protocol, args.amplitude_v)?;
         let file = out_dir.join(format!("model-{}hz.csv", frequency_hz as u32));
         write(&file, &fit)?;
