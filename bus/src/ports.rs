@@ -145,6 +145,28 @@ pub fn port_error(service: &ServiceName, e: impl std::fmt::Display) -> BusError 
     BusError::Port { service: service.to_string(), reason: e.to_string() }
 }
 
+/// Sleep until `listener`'s event fires or `timeout_ns` passes (or a signal arrives), then
+/// consume the event.
+///
+/// The listener's own `timed_wait` is a socket receive timeout, which the kernel rounds up to
+/// whole jiffies (milliseconds): far too coarse for a tick. Its file descriptor is polled
+/// instead, with a timeout in ns (an hrtimer).
+pub fn wait_event(listener: &iceoryx2::port::listener::Listener<Ipc>, service: &ServiceName, timeout_ns: u64) -> Result<(), BusError> {
+    use rustix::event::{PollFd, PollFlags, Timespec};
+    use std::os::fd::BorrowedFd;
+    // SAFETY: the descriptor belongs to the listener, which outlives this borrow (the listener
+    // is borrowed for the whole call).
+    let fd = unsafe { BorrowedFd::borrow_raw(listener.file_descriptor().native_handle()) };
+    let timeout = Timespec { tv_sec: (timeout_ns / 1_000_000_000) as i64, tv_nsec: (timeout_ns % 1_000_000_000) as _ };
+    match rustix::event::poll(&mut [PollFd::new(&fd, PollFlags::IN)], Some(&timeout)) {
+        Ok(_) | Err(rustix::io::Errno::INTR) => {}
+        Err(e) => return Err(port_error(service, e)),
+    }
+    // Consume after a timeout too: a notifier skips the wake-up while the listener's state says
+    // "notified", so that state must never outlive a wait.
+    listener.try_wait(|_| {}).map(|_| ()).map_err(|e| port_error(service, e))
+}
+
 /// Buffer of a trace subscriber, in batches (2.56 s at 10 kHz).
 pub const TRACE_BUFFER: usize = 256;
 /// Most telemetry clients at once.

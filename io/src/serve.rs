@@ -192,10 +192,8 @@ pub fn serve(
                     }
                     WaitMode::Event => {
                         if let Some(l) = &listener {
-                            match l.timed_wait(|_| {}, Duration::from_nanos(due_ns.saturating_sub(now))) {
-                                Ok(_) | Err(ListenerWaitError::InterruptSignal) => {}
-                                Err(e) => return Err(port_error(&names.actuation_event(), e).into()),
-                            }
+                            // Polled with an ns timeout (`timed_wait` rounds up to milliseconds).
+                            galfenol_bus::ports::wait_event(l, &names.actuation_event(), due_ns.saturating_sub(now))?;
                         }
                     }
                     // Spin (only on a CPU of its own, the configuration makes sure): yield, so

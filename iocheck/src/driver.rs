@@ -16,8 +16,6 @@ use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
-use rustix::event::{PollFd, PollFlags, Timespec};
-use std::os::fd::BorrowedFd;
 use std::sync::atomic::{AtomicBool, Ordering};
 
 /// What to run against which instance.
@@ -156,24 +154,8 @@ impl Recorder<'_> {
     }
 
     /// Sleep until the sample event fires or `timeout_ns` passes, then consume the event.
-    ///
-    /// The listener's own `timed_wait` is a socket receive timeout, which the kernel rounds up to
-    /// whole jiffies (milliseconds): far too coarse for a tick. Its file descriptor is polled
-    /// instead, with a timeout in ns (an hrtimer).
     fn wait_for_event(&self, timeout_ns: u64) -> Result<(), BusError> {
-        use iceoryx2::prelude::FileDescriptorBased;
-        let failed = |e: &dyn std::fmt::Display| port_error(&self.ports.names.sensor_event(), e);
-        // SAFETY: the descriptor belongs to the listener, which outlives this borrow (the
-        // listener is not moved or dropped while the poll runs).
-        let fd = unsafe { BorrowedFd::borrow_raw(self.ports.listener.file_descriptor().native_handle()) };
-        let timeout = Timespec { tv_sec: (timeout_ns / 1_000_000_000) as i64, tv_nsec: (timeout_ns % 1_000_000_000) as _ };
-        match rustix::event::poll(&mut [PollFd::new(&fd, PollFlags::IN)], Some(&timeout)) {
-            Ok(_) | Err(rustix::io::Errno::INTR) => {}
-            Err(e) => return Err(failed(&e)),
-        }
-        // Consume after a timeout too: a notifier skips the wake-up while the listener's state
-        // says "notified", so that state must never outlive a wait.
-        self.ports.listener.try_wait(|_| {}).map(|_| ()).map_err(|e| failed(&e))
+        galfenol_bus::ports::wait_event(&self.ports.listener, &self.ports.names.sensor_event(), timeout_ns)
     }
 
     /// Receive until `deadline_ns`.
