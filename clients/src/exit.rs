@@ -20,6 +20,7 @@ pub fn report(err: &anyhow::Error) -> ExitCode {
     for cause in err.chain().skip(1) {
         eprintln!("  caused by: {cause}");
     }
-    let bad_input = err.chain().any(|c| c.is::<BadInput>() || c.is::<galfenol_settings::ConfigError>());
+    let bad_input =
+        err.chain().any(|c| c.is::<BadInput>() || c.is::<galfenol_settings::ConfigError>() || c.is::<galfenol_bus::names::InstanceError>());
     ExitCode::from(if bad_input { 2 } else { 1 })
 }

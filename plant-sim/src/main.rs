@@ -72,7 +72,10 @@ fn main() -> ExitCode {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("galfenol-plant-sim: error: {e:#}");
-            ExitCode::from(if e.is::<galfenol_settings::ConfigError>() || e.is::<Usage>() { 2 } else { 1 })
+            let bad_input = e
+                .chain()
+                .any(|c| c.is::<galfenol_settings::ConfigError>() || c.is::<Usage>() || c.is::<galfenol_bus::names::InstanceError>());
+            ExitCode::from(if bad_input { 2 } else { 1 })
         }
     }
 }

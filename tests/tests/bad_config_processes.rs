@@ -105,3 +105,29 @@ fn simulator_wait_override_obeys_the_file_rules() {
     assert!(err.contains("possible values: clock, event, spin"), "{err}");
     assert!(services_of(&instance).is_empty(), "{:?}", services_of(&instance));
 }
+
+#[test]
+fn a_bad_instance_name_is_bad_input_for_every_binary() {
+    // The same mistake gets the same answer everywhere: the message names --instance, exit 2.
+    let config = repo_file("config/default.toml");
+    let cfg = config.to_str().unwrap();
+    let cases: [(&str, Vec<&str>); 7] = [
+        ("galfenold", vec!["--config", cfg, "--instance", "a/b", "--no-rt"]),
+        ("galfenol-plant-sim", vec!["--config", cfg, "--instance", "a/b", "--no-rt"]),
+        ("galfenol-loopback-io", vec!["--config", cfg, "--instance", "a/b", "--no-rt"]),
+        ("galfenol", vec!["monitor", "--instance", "a/b", "--plain"]),
+        ("galfenol", vec!["record", "--instance", "a/b", "--out", "/nonexistent/never-written"]),
+        ("galfenol", vec!["clear-fault", "--instance", "a/b"]),
+        ("galfenol", vec!["io-check", "--instance", "a/b"]),
+    ];
+    for (program, args) in cases {
+        let out = galfenol_tests::Proc::spawn(
+            program,
+            std::process::Command::new(bin(program)).args(&args).stdout(std::process::Stdio::null()).stderr(std::process::Stdio::piped()),
+        )
+        .wait_with_output(Duration::from_secs(20));
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{program} {args:?}: {err}");
+        assert!(err.contains("--instance") && err.contains("a/b"), "{program} {args:?}: {err}");
+    }
+}

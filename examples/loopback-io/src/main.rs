@@ -22,8 +22,8 @@ struct Args {
     /// Instance prefix of the bus services [default: bus.instance of the file].
     #[arg(long, value_name = "NAME")]
     instance: Option<String>,
-    /// Loopback filter time constant in ms.
-    #[arg(long, value_name = "MS", default_value_t = 1.0)]
+    /// Loopback filter time constant in ms (> 0).
+    #[arg(long, value_name = "MS", default_value_t = 1.0, value_parser = positive_ms)]
     time_constant_ms: f64,
     /// Do not touch scheduling, affinity or memory locking.
     #[arg(long)]
@@ -33,6 +33,14 @@ struct Args {
     breaks: Vec<galfenol_io::Break>,
 }
 
+/// A finite time constant above 0 ms (clap reports anything else as a usage error, exit 2).
+fn positive_ms(text: &str) -> Result<f64, String> {
+    match text.parse::<f64>() {
+        Ok(ms) if ms.is_finite() && ms > 0.0 => Ok(ms),
+        _ => Err(format!("\"{text}\" is not a time constant above 0 ms")),
+    }
+}
+
 fn main() -> ExitCode {
     tracing_subscriber::fmt().with_writer(std::io::stderr).with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr())).init();
     let args = Args::parse();
@@ -40,7 +48,8 @@ fn main() -> ExitCode {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("galfenol-loopback-io: error: {e:#}");
-            ExitCode::from(if e.chain().any(|c| c.is::<galfenol_settings::ConfigError>()) { 2 } else { 1 })
+            let bad_input = e.chain().any(|c| c.is::<galfenol_settings::ConfigError>() || c.is::<galfenol_bus::names::InstanceError>());
+            ExitCode::from(if bad_input { 2 } else { 1 })
         }
     }
 }
@@ -49,9 +58,6 @@ fn run(args: &Args) -> anyhow::Result<()> {
     let config = galfenol_settings::load(&args.config)?;
     let instance = args.instance.clone().unwrap_or_else(|| config.instance.clone());
     let names = ServiceNames::new(&instance).context("--instance")?;
-    if !(args.time_constant_ms.is_finite() && args.time_constant_ms > 0.0) {
-        anyhow::bail!("--time-constant-ms must be > 0, got {}", args.time_constant_ms);
-    }
     let stop = Arc::new(AtomicBool::new(false));
     for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
         signal_hook::flag::register(signal, Arc::clone(&stop))?;
