@@ -10,7 +10,16 @@ use hdrhistogram::Histogram;
 use std::process::Command;
 
 /// cyclictest's histogram covers 0 to this many ns; later cycles are counted at the maximum.
-const HISTOGRAM_NS: u64 = 1_000_000;
+/// Percentiles beyond it are not cyclictest's own: compare any other histogram with it over this
+/// range only ([`within_range_ns`]).
+pub const HISTOGRAM_NS: u64 = 1_000_000;
+
+/// A percentile (ns) as it compares with cyclictest's: values beyond its histogram's range count
+/// as the range's end, on both sides of a comparison (clipping is monotonic, so the percentile of
+/// the clipped histogram is the clipped percentile).
+pub fn within_range_ns(percentile_ns: u64) -> u64 {
+    percentile_ns.min(HISTOGRAM_NS)
+}
 
 /// Why cyclictest gave no histogram.
 #[derive(Debug, thiserror::Error)]
@@ -73,6 +82,12 @@ pub fn parse(text: &str) -> Result<Histogram<u64>, CyclictestError> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn percentiles_compare_within_the_histogram_range() {
+        assert_eq!(within_range_ns(250_000), 250_000);
+        assert_eq!(within_range_ns(8_700_000), HISTOGRAM_NS);
+    }
 
     #[test]
     fn reads_nanosecond_buckets_and_counts_overflows_at_the_maximum() {

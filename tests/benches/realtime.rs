@@ -21,6 +21,7 @@
 use galfenol_bus::ports::{IoServices, node};
 use galfenol_bus::{Actuation, ActuationFlags, SensorSample, ServiceNames};
 use galfenol_rt::clock::monotonic_ns;
+use galfenol_rt::cyclictest::within_range_ns;
 use galfenol_tests::{Proc, bin, config_variant_text, csv_rows, repo_file, start_daemon, start_plant_sim_logging_to, unique_instance};
 use hdrhistogram::Histogram;
 use std::process::{Command, Stdio};
@@ -373,13 +374,16 @@ fn rt_round(cfg: &std::path::Path, dir: &std::path::Path, priority: u8, cpu: usi
     stop(sim);
     let runs = csv_rows(&dir.join("runs.csv"));
     let us = |k: &str| runs[0][k].parse::<f64>().unwrap() / 1e3;
+    let in_range = |k: &str| within_range_ns(runs[0][k].parse::<u64>().unwrap()) as f64 / 1e3;
     let ct = galfenol_rt::cyclictest::run(priority, cpu, 100, seconds * 10_000).map_err(|e| println!("   {e}")).ok().map(|h| {
-        let q = |p: f64| h.value_at_quantile(p) as f64 / 1e3;
+        // Percentiles over cyclictest's histogram range (its overflows are counted at its max).
+        let q = |p: f64| within_range_ns(h.value_at_quantile(p)) as f64 / 1e3;
         let late = h.count_between(80_001, h.max()) as f64 / h.len() as f64;
         [q(0.5), q(0.99), q(0.999), h.max() as f64 / 1e3, late]
     });
     Round {
-        ours: [us("lateness_p50_ns"), us("lateness_p99_ns"), us("lateness_p999_ns"), us("lateness_max_ns")],
+        // The daemon's percentiles over the same range as cyclictest's; its max as measured.
+        ours: [in_range("lateness_p50_ns"), in_range("lateness_p99_ns"), in_range("lateness_p999_ns"), us("lateness_max_ns")],
         e2e_p99: us("end_to_end_p99_ns"),
         stale: runs[0]["stale_samples"].parse().unwrap(),
         ticks: runs[0]["ticks"].parse().unwrap(),
