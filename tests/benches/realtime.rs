@@ -45,31 +45,55 @@ fn main() {
         config.plant_sim.wait.name()
     );
 
-    // 1a. In-process tick.
-    let scenario = config.scenario("1hz").unwrap();
+    // 1. Alternated rounds (the VM's noise drifts), each: the in-process tick pinned to the
+    // loop's CPU at its priority and warmed up, the raw ping-pong, the lockstep run; medians.
+    let scenario = config.scenario("1hz").unwrap().clone();
     let law = galfenol_control::ControlLawParams { kind: galfenol_control::ControllerKind::HobDob, ..config.controller };
-    let t0 = monotonic_ns();
-    let trace = galfenol_experiment::run_lockstep(law, scenario, scenario.twin.clone(), |_| {}).unwrap();
-    let in_process_ns = (monotonic_ns() - t0) as f64 / trace.len() as f64;
-
-    // 1b. Raw ping-pong.
-    let (rtt_mean_ns, rtt) = ping_pong(&config);
-
-    // 1c. Lockstep over IPC.
     let dir = tempfile::tempdir().unwrap();
-    let instance = unique_instance("bench-lockstep");
     let cfg = repo_file("config/default.toml");
-    let sim = start_plant_sim_logging_to(&cfg, &instance, &[], Stdio::null());
-    run_daemon(&cfg, &instance, &["--mode", "lockstep", "--scenario", "1hz"], dir.path());
-    stop(sim);
-    let runs = csv_rows(&dir.path().join("runs.csv"));
-    let n = |k: &str| runs[0][k].parse::<f64>().unwrap();
-    let lockstep_ns = n("elapsed_ns") / n("ticks");
+    let (mut in_process, mut round_trips, mut locksteps) = (Vec::new(), Vec::new(), Vec::new());
+    let mut rtt_last = None;
+    let mut setup_failures: Vec<String> = Vec::new();
+    for _ in 0..3 {
+        let (cpu, priority) = (config.daemon.cpu, config.daemon.priority);
+        let scenario = scenario.clone();
+        let (tick_ns, failures) = std::thread::spawn(move || {
+            let failures: Vec<String> = [galfenol_rt::setup::pin_current_thread(cpu), galfenol_rt::setup::set_fifo(priority)]
+                .into_iter()
+                .filter_map(|r| r.err().map(|e| e.to_string()))
+                .collect();
+            // Warm: one run first, then the measured one.
+            let _ = galfenol_experiment::run_lockstep(law, &scenario, scenario.twin.clone(), |_| {}).unwrap();
+            let t0 = monotonic_ns();
+            let trace = galfenol_experiment::run_lockstep(law, &scenario, scenario.twin.clone(), |_| {}).unwrap();
+            ((monotonic_ns() - t0) as f64 / trace.len() as f64, failures)
+        })
+        .join()
+        .unwrap();
+        setup_failures.extend(failures);
+        in_process.push(tick_ns);
+        let (rtt_mean_ns, rtt, failures) = ping_pong(&config);
+        setup_failures.extend(failures);
+        round_trips.push(rtt_mean_ns);
+        rtt_last = Some(rtt);
+        let instance = unique_instance("bench-lockstep");
+        let sim = start_plant_sim_logging_to(&cfg, &instance, &[], Stdio::null());
+        let stdout = run_daemon(&cfg, &instance, &["--mode", "lockstep", "--scenario", "1hz"], dir.path());
+        stop(sim);
+        if stdout.contains("DEGRADED") {
+            setup_failures.push(format!("galfenold: {}", stdout.lines().next().unwrap_or_default()));
+        }
+        let runs = csv_rows(&dir.path().join("runs.csv"));
+        let n = |k: &str| runs[0][k].parse::<f64>().unwrap();
+        locksteps.push(n("elapsed_ns") / n("ticks"));
+    }
+    let (in_process_ns, rtt_mean_ns, lockstep_ns) = (median(&in_process), median(&round_trips), median(&locksteps));
+    let rtt = rtt_last.expect("three rounds");
     let budget = rtt_mean_ns + in_process_ns;
-    println!("1. lockstep tick over IPC (lab 1hz, hobdob, 30 000 ticks)");
-    println!("   in-process tick (controller + twin)     {:>8.2} µs", in_process_ns / 1e3);
+    println!("1. lockstep tick over IPC (lab 1hz, hobdob, 30 000 ticks), medians of 3 alternated rounds");
+    println!("   in-process tick (controller + twin)     {:>8.2} µs (pinned, FIFO, warm)", in_process_ns / 1e3);
     println!(
-        "   raw iceoryx2 ping-pong round trip       {:>8.2} µs mean (p50 {:.2} µs, p99 {:.2} µs)",
+        "   raw iceoryx2 ping-pong round trip       {:>8.2} µs mean (last round: p50 {:.2} µs, p99 {:.2} µs)",
         rtt_mean_ns / 1e3,
         rtt.value_at_quantile(0.5) as f64 / 1e3,
         rtt.value_at_quantile(0.99) as f64 / 1e3
@@ -78,7 +102,7 @@ fn main() {
     println!(
         "   ratio lockstep / (round trip + tick)    {:>8.3}   (target ≤ 1.25: {})\n",
         lockstep_ns / budget,
-        verdict(lockstep_ns / budget <= 1.25)
+        judged(&setup_failures, lockstep_ns / budget <= 1.25)
     );
 
     // 2 + 3. Real time against cyclictest, same period, priority and CPU, alternating in rounds
@@ -192,7 +216,7 @@ fn main() {
             ratios[0],
             ratios[1],
             ratios[2],
-            verdict(ratios.iter().all(|r| *r <= 1.1)),
+            judged(&rs.iter().filter_map(|r| r.setup_failure.clone()).collect::<Vec<_>>(), ratios.iter().all(|r| *r <= 1.1)),
             100.0 * stale,
             verdict(stale <= 0.005)
         );
@@ -256,11 +280,29 @@ fn verdict(ok: bool) -> &'static str {
     if ok { "met" } else { "NOT met" }
 }
 
-fn run_daemon(cfg: &std::path::Path, instance: &str, extra: &[&str], trace_dir: &std::path::Path) {
-    let mut args = vec!["--trace-dir", trace_dir.to_str().unwrap()];
-    args.extend_from_slice(extra);
-    let out = start_daemon(cfg, instance, &args).wait(Duration::from_secs(300));
-    assert!(out.success(), "galfenold failed: {out}");
+/// A verdict only from runs whose real-time set-up worked; otherwise why there is none.
+fn judged(setup_failures: &[String], ok: bool) -> String {
+    if setup_failures.is_empty() {
+        verdict(ok).to_owned()
+    } else {
+        format!("no verdict: the real-time set-up failed ({})", setup_failures.join("; "))
+    }
+}
+
+/// Run galfenold to completion; its stdout (the start line says DEGRADED if real-time set-up
+/// failed).
+fn run_daemon(cfg: &std::path::Path, instance: &str, extra: &[&str], trace_dir: &std::path::Path) -> String {
+    let out = Proc::spawn(
+        "galfenold",
+        Command::new(bin("galfenold"))
+            .args(["--config", cfg.to_str().unwrap(), "--instance", instance, "--trace-dir", trace_dir.to_str().unwrap()])
+            .args(extra)
+            .stdout(Stdio::piped())
+            .stderr(Stdio::null()),
+    )
+    .wait_with_output(Duration::from_secs(300));
+    assert!(out.status.success(), "galfenold failed: {}", out.status);
+    String::from_utf8_lossy(&out.stdout).into_owned()
 }
 
 fn stop(sim: Proc) {
@@ -269,7 +311,7 @@ fn stop(sim: Proc) {
 }
 
 /// The daemon's side of a raw ping-pong: FIFO at the daemon's priority on its CPU, event wait.
-fn ping_pong(config: &galfenol_settings::Config) -> (f64, Histogram<u64>) {
+fn ping_pong(config: &galfenol_settings::Config) -> (f64, Histogram<u64>, Vec<String>) {
     let instance = unique_instance("bench-pingpong");
     let me = std::env::current_exe().unwrap();
     let partner = Proc::spawn("pong", Command::new(me).args(["pong", &instance]).stdout(Stdio::piped()));
@@ -283,8 +325,10 @@ fn ping_pong(config: &galfenol_settings::Config) -> (f64, Histogram<u64>) {
         std::io::BufReader::new(out).read_line(&mut l).unwrap();
     }
     let result = std::thread::spawn(move || {
-        let _ = galfenol_rt::setup::pin_current_thread(cpu);
-        let _ = galfenol_rt::setup::set_fifo(priority);
+        let failures: Vec<String> = [galfenol_rt::setup::pin_current_thread(cpu), galfenol_rt::setup::set_fifo(priority)]
+            .into_iter()
+            .filter_map(|r| r.err().map(|e| e.to_string()))
+            .collect();
         let names = ServiceNames::new(&instance).unwrap();
         let node = node("bench-ping").unwrap();
         let io = IoServices::open(&node, &names).unwrap();
@@ -319,7 +363,7 @@ fn ping_pong(config: &galfenol_settings::Config) -> (f64, Histogram<u64>) {
         let mean = (monotonic_ns() - start) as f64 / PING_PONGS as f64;
         publisher.loan_uninit().unwrap().write_payload(Actuation::new(0, PING_PONGS, 0, 0.0, ActuationFlags::END_OF_RUN)).send().unwrap();
         notifier.notify().unwrap();
-        (mean, h)
+        (mean, h, failures)
     })
     .join()
     .unwrap();
@@ -370,7 +414,7 @@ fn pong(instance: &str) {
 fn rt_round(cfg: &std::path::Path, dir: &std::path::Path, priority: u8, cpu: usize, seconds: u64) -> Round {
     let instance = unique_instance("bench-rt");
     let sim = start_plant_sim_logging_to(cfg, &instance, &[], Stdio::null());
-    run_daemon(cfg, &instance, &["--scenario", "1hz"], dir);
+    let stdout = run_daemon(cfg, &instance, &["--scenario", "1hz"], dir);
     stop(sim);
     let runs = csv_rows(&dir.join("runs.csv"));
     let us = |k: &str| runs[0][k].parse::<f64>().unwrap() / 1e3;
@@ -390,6 +434,7 @@ fn rt_round(cfg: &std::path::Path, dir: &std::path::Path, priority: u8, cpu: usi
         overruns: runs[0]["overruns"].parse().unwrap(),
         skipped: runs[0]["skipped"].parse().unwrap(),
         errors_um: [runs[0]["max_error_um"].parse().unwrap(), runs[0]["max_error_true_um"].parse().unwrap()],
+        setup_failure: stdout.contains("DEGRADED").then(|| stdout.lines().next().unwrap_or_default().to_owned()),
         ct,
     }
 }
@@ -407,6 +452,8 @@ struct Round {
     skipped: f64,
     /// Max tracking error over the window, measured and true, µm.
     errors_um: [f64; 2],
+    /// The daemon's start line if its real-time set-up failed (no verdict from such a round).
+    setup_failure: Option<String>,
     /// cyclictest p50, p99, p99.9, max (µs) and its share of cycles later than 80 µs.
     ct: Option<[f64; 5]>,
 }
