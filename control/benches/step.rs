@@ -1,8 +1,10 @@
 //! One `step()` of each controller, including the reference generator, at 10 kHz, under realistic
-//! conditions: the measurements replayed are those of a closed-loop run of the lab nonperiodic
-//! scenario on a simple nominal plant model (no clamping, small errors), so the DOB and the
-//! anti-windup take the paths they take in operation.
+//! conditions: the measurements replayed are those of a closed-loop HOB+DOB run of the lab
+//! nonperiodic scenario on a simple nominal plant model (`closed_loop_measurements`: no clamping,
+//! small errors), so the DOB and the anti-windup take the paths they take in operation.
 use criterion::{Criterion, criterion_group, criterion_main};
+use galfenol_control::filter::Tdf2;
+use galfenol_control::tustin::ContinuousTf;
 use galfenol_control::{ControlLaw, ControlLawParams, ControllerKind, DobParams, NominalModel, PidParams, QFilterKind, Reference, Sine};
 use std::hint::black_box;
 
@@ -20,6 +22,42 @@ fn params(kind: ControllerKind) -> ControlLawParams {
     }
 }
 
+/// The measurements of a closed-loop HOB+DOB run of `reference` on a simple nominal plant: the
+/// amplifier, a linear force law at a slope between the Bouc-Wen branches (0.004 N/A, between
+/// 0.00125 just after a reversal and 0.0069 saturated, DESIGN §2) and the mechanics, Tustin at
+/// 10 kHz, one period from command to measurement, with 2 nm of pseudo-random sensor noise.
+fn closed_loop_measurements(reference: &Reference, ticks: u64) -> Vec<f64> {
+    let m = NominalModel::PAPER;
+    let (tau, a1, a0) = (m.amplifier.time_constant_s, m.mechanics.a1, m.mechanics.a0);
+    let slope_n_per_a = 0.004;
+    // K1·k·b0 / ((1 + τs)(s² + a1·s + a0)), ascending powers of s.
+    let plant = ContinuousTf::new(&[m.amplifier.gain_a_per_v * slope_n_per_a * m.mechanics.b0], &[a0, a1 + tau * a0, 1.0 + tau * a1, tau]);
+    let mut plant = Tdf2::new(plant.tustin(1e-4).expect("the plant discretizes"));
+    let mut law = ControlLaw::new(params(ControllerKind::HobDob), *reference).unwrap();
+    let mut state = 0x2545_f491_4f6c_dd1d_u64;
+    let mut position_m = 0.0;
+    let mut worst_m: f64 = 0.0;
+    let measured: Vec<f64> = (0..ticks)
+        .map(|k| {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            // Uniform with 2 nm rms: width 2·√3·2 nm.
+            let noise_m = ((state >> 11) as f64 / (1u64 << 53) as f64 - 0.5) * 6.93e-9;
+            let y = position_m + noise_m;
+            let out = law.step(k, y);
+            if k as f64 * 1e-4 > reference.fade_in_s() {
+                worst_m = worst_m.max((out.reference_m - position_m).abs());
+            }
+            position_m = plant.step(out.command_v);
+            y
+        })
+        .collect();
+    // A realistic loop tracks within a fraction of its 0.5 µm reference; a broken one would not.
+    assert!(worst_m < 0.1e-6, "the closed loop does not track: {worst_m} m");
+    measured
+}
+
 fn bench(c: &mut Criterion) {
     let reference = Reference::new(
         &[
@@ -32,18 +70,7 @@ fn bench(c: &mut Criterion) {
     )
     .unwrap();
     const TICKS: u64 = 15_000;
-    // Measurements: the reference plus a 2 nm pseudo-random sensor noise and a 1 % gain error,
-    // the size of what the twin returns under HOB+DOB.
-    let mut state = 0x2545_f491_4f6c_dd1d_u64;
-    let measured: Vec<f64> = (0..TICKS)
-        .map(|k| {
-            state ^= state << 13;
-            state ^= state >> 7;
-            state ^= state << 17;
-            let noise = ((state >> 11) as f64 / (1u64 << 53) as f64 - 0.5) * 7e-9;
-            reference.value(k as f64 * 1e-4) * 0.99 + noise
-        })
-        .collect();
+    let measured = closed_loop_measurements(&reference, TICKS);
     let mut group = c.benchmark_group("step");
     for kind in ControllerKind::ALL {
         let mut law = ControlLaw::new(params(kind), reference).unwrap();
