@@ -142,7 +142,9 @@ fn hold_policy_stays_in_fault_until_cleared_and_the_monitor_shows_it() {
     let clear = Command::new(bin("galfenol")).args(["clear-fault", "--instance", &instance]).output().unwrap();
     let said = String::from_utf8_lossy(&clear.stdout);
     assert!(clear.status.success(), "{said}{}", String::from_utf8_lossy(&clear.stderr));
-    assert!(said.contains("not in fault"), "{said}");
+    // Resumed at once, or (when a machine stall kept the returning I/O from its healthy ticks by
+    // then) remembered and applied once healthy: either way the fault was held until the clear.
+    assert!(said.contains("not in fault") || said.contains("the clear is remembered"), "{said}");
     let out = d.wait_with_output(Duration::from_secs(60));
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     sim.signal(libc::SIGTERM);
