@@ -144,10 +144,6 @@ impl Contract {
         &self.summary
     }
 
-    pub fn timing(&self) -> &Timing {
-        &self.timing
-    }
-
     fn broken(&self, rule: Break) -> bool {
         self.breaks & rule.bit() != 0
     }

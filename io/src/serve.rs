@@ -91,7 +91,8 @@ pub fn serve(
     };
     on_ready();
 
-    let mut contract = Contract::new(opts.timing, &opts.breaks);
+    // CLOCKED follows from the wait: only a process that waits on the actuation event needs it.
+    let mut contract = Contract::new(Timing { clocked: opts.wait != WaitMode::Event, ..opts.timing }, &opts.breaks);
     let mut timer = if opts.wait == WaitMode::Clock { Some(GridTimer::new()?) } else { None };
     // The grid the timer is armed on, to re-arm when a new run brings another.
     let mut timer_grid: Option<(u64, u64)> = None;

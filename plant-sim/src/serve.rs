@@ -38,7 +38,6 @@ pub struct ServeOptions {
 pub fn serve(opts: &ServeOptions, names: &ServiceNames, stop: &AtomicBool, on_ready: impl FnOnce()) -> Result<ServeSummary, ServeError> {
     let mut io = galfenol_io::ServeOptions::from_config(&opts.config, "plant simulator (galfenol-plant-sim)");
     io.wait = opts.wait;
-    io.timing.clocked = opts.wait != WaitMode::Event;
     io.max_runs = opts.max_runs;
     io.breaks = opts.breaks.clone();
     let period_ns = io.timing.period_ns;

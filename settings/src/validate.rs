@@ -64,9 +64,10 @@ pub enum WaitMode {
     Event,
     /// Busy-poll the subscriber.
     Spin,
-    /// (I/O process only) Sleep on the release grid: wake at the next tick's release, carried in
-    /// each actuation, and take the actuation the daemon published at it. No event per tick;
-    /// events still wake it between runs and in lockstep (simulated time has no grid).
+    /// (I/O process only) Sleep on a periodic timer on the release grid (carried in each
+    /// actuation): a simulator wakes at each release and publishes the next sample once the
+    /// actuation is in; a DAQ device wakes at each sample instant. No event per tick; events
+    /// still wake it between runs and in lockstep (simulated time has no grid).
     Clock,
 }
 
