@@ -26,6 +26,9 @@ pub enum BusError {
     /// A port could not be created.
     #[error("cannot create a port on {service}: {reason}")]
     Port { service: String, reason: String },
+    /// A port failed while in use: a loan, send, receive, notification or wait.
+    #[error("cannot {operation} on {service}: {reason}")]
+    Transfer { service: String, operation: &'static str, reason: String },
     /// The only publisher slot is taken: another process already plays this role for the instance.
     #[error("another {role} is already running for instance \"{instance}\" ({service} accepts one publisher); stop it first")]
     AlreadyRunning { role: &'static str, instance: String, service: String },
@@ -145,6 +148,12 @@ pub fn port_error(service: &ServiceName, e: impl std::fmt::Display) -> BusError 
     BusError::Port { service: service.to_string(), reason: e.to_string() }
 }
 
+/// An error of a port in use (`operation`: "loan a sample", "send", "receive", "notify", "wait")
+/// with its service.
+pub fn transfer_error(service: &ServiceName, operation: &'static str, e: impl std::fmt::Display) -> BusError {
+    BusError::Transfer { service: service.to_string(), operation, reason: e.to_string() }
+}
+
 /// Sleep until `listener`'s event fires or `timeout_ns` passes (or a signal arrives), then
 /// consume the event.
 ///
@@ -160,15 +169,19 @@ pub fn wait_event(listener: &iceoryx2::port::listener::Listener<Ipc>, service: &
     let timeout = Timespec { tv_sec: (timeout_ns / 1_000_000_000) as i64, tv_nsec: (timeout_ns % 1_000_000_000) as _ };
     match rustix::event::poll(&mut [PollFd::new(&fd, PollFlags::IN)], Some(&timeout)) {
         Ok(_) | Err(rustix::io::Errno::INTR) => {}
-        Err(e) => return Err(port_error(service, e)),
+        Err(e) => return Err(transfer_error(service, "wait", e)),
     }
     // Consume after a timeout too: a notifier skips the wake-up while the listener's state says
     // "notified", so that state must never outlive a wait.
-    listener.try_wait(|_| {}).map(|_| ()).map_err(|e| port_error(service, e))
+    listener.try_wait(|_| {}).map(|_| ()).map_err(|e| transfer_error(service, "wait", e))
 }
 
-/// Buffer of a trace subscriber, in batches (2.56 s at 10 kHz).
-pub const TRACE_BUFFER: usize = 256;
+/// Buffer of a trace subscriber, in batches: how long a client may stop reading without a gap
+/// (1 s at 10 kHz). The trace service's shared memory is about
+/// `MAX_CLIENTS × TRACE_BUFFER × size_of::<TraceBatch>()` (7 MB), locked in the daemon.
+pub const TRACE_BUFFER: usize = 100;
+/// Buffer of a status subscriber, in snapshots (1.6 s at 10 Hz).
+pub const STATUS_BUFFER: usize = 16;
 /// Most telemetry clients at once.
 pub const MAX_CLIENTS: usize = 8;
 
@@ -198,7 +211,7 @@ impl TelemetryServices {
                 .publish_subscribe::<crate::telemetry::StatusSnapshot>()
                 .max_publishers(1)
                 .max_subscribers(MAX_CLIENTS)
-                .subscriber_max_buffer_size(16)
+                .subscriber_max_buffer_size(STATUS_BUFFER)
                 .history_size(1)
                 .enable_safe_overflow(true)
                 .open_or_create()
@@ -230,9 +243,9 @@ pub const MAX_CONTROL_CLIENTS: usize = 4;
 pub fn control_service(
     node: &Node<Ipc>,
     names: &ServiceNames,
-) -> Result<publish_subscribe::PortFactory<Ipc, crate::telemetry::ControlRequest, ()>, BusError> {
+) -> Result<publish_subscribe::PortFactory<Ipc, crate::control::ControlRequest, ()>, BusError> {
     node.service_builder(&names.control())
-        .publish_subscribe::<crate::telemetry::ControlRequest>()
+        .publish_subscribe::<crate::control::ControlRequest>()
         .max_publishers(MAX_CONTROL_CLIENTS)
         .max_subscribers(2)
         .subscriber_max_buffer_size(16)
@@ -246,9 +259,9 @@ pub fn control_service(
 pub fn control_service_existing(
     node: &Node<Ipc>,
     names: &ServiceNames,
-) -> Result<Option<publish_subscribe::PortFactory<Ipc, crate::telemetry::ControlRequest, ()>>, BusError> {
+) -> Result<Option<publish_subscribe::PortFactory<Ipc, crate::control::ControlRequest, ()>>, BusError> {
     use iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenError;
-    match node.service_builder(&names.control()).publish_subscribe::<crate::telemetry::ControlRequest>().open() {
+    match node.service_builder(&names.control()).publish_subscribe::<crate::control::ControlRequest>().open() {
         Ok(f) => Ok(Some(f)),
         Err(PublishSubscribeOpenError::DoesNotExist) => Ok(None),
         Err(e) => Err(BusError::Service { service: names.control().to_string(), reason: e.to_string() }),

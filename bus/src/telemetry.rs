@@ -93,10 +93,44 @@ pub fn unpack_events(events: u32) -> (Option<RejectReason>, Option<FaultCause>) 
     (RejectReason::from_code(events as u8), FaultCause::from_code((events >> 8) as u8))
 }
 
+/// The signals of one tick: the one definition shared by the loop's record, the bus's trace
+/// sample and the CSV row (`galfenol-trace`), so a signal is named and converted in one place.
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[repr(C)]
+#[type_name("galfenol::bus::TickSignals::v1")]
+pub struct TickSignals {
+    /// x_d(t_k) in m.
+    pub reference_m: f64,
+    /// y_meas[k] in m (the last good measurement, held, when the tick had none).
+    pub measured_m: f64,
+    /// Noise-free y in m (NaN when the I/O process does not know it, or the tick had no good sample).
+    pub true_m: f64,
+    /// u_c[k] in V.
+    pub command_v: f64,
+    /// d̂ in N.
+    pub disturbance_estimate_n: f64,
+    /// ĥ in A.
+    pub hysteresis_state_a: f64,
+    /// Î in A.
+    pub current_estimate_a: f64,
+}
+
+impl TickSignals {
+    /// x_d − y_meas in m.
+    pub fn error_m(&self) -> f64 {
+        self.reference_m - self.measured_m
+    }
+
+    /// x_d − y_true in m (NaN without a true position).
+    pub fn true_error_m(&self) -> f64 {
+        self.reference_m - self.true_m
+    }
+}
+
 /// One tick as clients see it.
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
 #[repr(C)]
-#[type_name("galfenol::bus::TraceSample::v1")]
+#[type_name("galfenol::bus::TraceSample::v2")]
 pub struct TraceSample {
     /// k.
     pub sequence: u64,
@@ -112,28 +146,13 @@ pub struct TraceSample {
     pub flags: u32,
     /// Reject reason and fault cause: [`unpack_events`].
     pub events: u32,
-    /// x_d(t_k) in m.
-    pub reference_m: f64,
-    /// y_meas[k] in m.
-    pub measured_m: f64,
-    /// x_d − y_meas in m.
-    pub error_m: f64,
-    /// Noise-free y in m (NaN unless `HAS_TRUE`).
-    pub true_m: f64,
-    /// u_c[k] in V.
-    pub command_v: f64,
-    /// d̂ in N.
-    pub disturbance_estimate_n: f64,
-    /// ĥ in A.
-    pub hysteresis_state_a: f64,
-    /// Î in A.
-    pub current_estimate_a: f64,
+    pub signals: TickSignals,
 }
 
 /// A batch of consecutive ticks of one run.
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
 #[repr(C)]
-#[type_name("galfenol::bus::TraceBatch::v1")]
+#[type_name("galfenol::bus::TraceBatch::v2")]
 pub struct TraceBatch {
     pub protocol_version: u32,
     pub run_id: u32,
@@ -183,32 +202,110 @@ impl StatusFlags {
     pub const AWAITING_CLEAR: u32 = 1 << 7;
 }
 
-/// Counters of the current run, cumulative.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend)]
+/// The counters of one run: produced by the loop, shipped as they are to the telemetry thread, the
+/// run report, `runs.csv` and every client's status snapshot (one set, never rebuilt elsewhere).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
 #[repr(C)]
+#[type_name("galfenol::bus::Counters::v2")]
 pub struct Counters {
+    /// Ticks executed.
     pub ticks: u64,
     pub on_time: u64,
+    /// Woke more than T/2 after the release (but finished before the next).
     pub late: u64,
     pub overruns: u64,
+    /// Releases dropped by the skip policy.
     pub skipped: u64,
+    /// Ticks that had no sample for them (the last good measurement was held).
     pub stale_samples: u64,
-    pub clamped: u64,
-    /// Records the loop → telemetry queue dropped (real-time mode only).
-    pub records_dropped: u64,
-    /// Samples rejected by validation, all reasons.
-    pub rejected_samples: u64,
-    /// Samples of an earlier tick received again.
+    /// Samples received but not used: late (after their tick), duplicates, other runs or versions.
+    pub discarded_samples: u64,
+    /// Of those: samples received again.
     pub duplicate_samples: u64,
-    /// Times the daemon entered fault, and ticks spent in it.
+    /// Samples for the tick that validation rejected, by [`RejectReason`] code − 1: non-finite,
+    /// out of range, time not advancing, sequence ahead.
+    pub rejected: [u64; 4],
+    /// Times the loop entered fault.
     pub faults: u64,
+    /// Of those: I/O lost, bad samples.
+    pub faults_io_lost: u64,
+    pub faults_bad_samples: u64,
+    /// Ticks in fault (safe state sent, controller idle), and resumptions after one.
     pub fault_ticks: u64,
+    pub recoveries: u64,
+    /// The first tick in fault (u64::MAX: none).
+    pub first_fault_tick: u64,
+    pub clamped: u64,
+    /// Records the loop → telemetry queue could not take (real-time mode only; never silent).
+    pub records_dropped: u64,
+    /// iceoryx2 loans made (one allocation each).
+    pub loans: u64,
+    /// Actuation events notified (a syscall each). A clocked I/O process gets only ARM, safe
+    /// state and END_OF_RUN.
+    pub notifications: u64,
+    /// Release times of the first and last executed tick (real-time mode): with `skipped`,
+    /// (last − first)/T + 1 = ticks + skipped.
+    pub first_release_ns: u64,
+    pub last_release_ns: u64,
+    /// From the first tick's start to the last actuation sent, ns (ticks per second in lockstep).
+    pub elapsed_ns: u64,
+}
+
+impl Default for Counters {
+    fn default() -> Self {
+        Self {
+            ticks: 0,
+            on_time: 0,
+            late: 0,
+            overruns: 0,
+            skipped: 0,
+            stale_samples: 0,
+            discarded_samples: 0,
+            duplicate_samples: 0,
+            rejected: [0; 4],
+            faults: 0,
+            faults_io_lost: 0,
+            faults_bad_samples: 0,
+            fault_ticks: 0,
+            recoveries: 0,
+            first_fault_tick: u64::MAX,
+            clamped: 0,
+            records_dropped: 0,
+            loans: 0,
+            notifications: 0,
+            first_release_ns: 0,
+            last_release_ns: 0,
+            elapsed_ns: 0,
+        }
+    }
+}
+
+impl Counters {
+    /// Count a fault that begins at tick `tick`.
+    pub fn note_fault(&mut self, cause: FaultCause, tick: u64) {
+        self.faults += 1;
+        match cause {
+            FaultCause::IoLost => self.faults_io_lost += 1,
+            FaultCause::BadSamples => self.faults_bad_samples += 1,
+        }
+        self.first_fault_tick = self.first_fault_tick.min(tick);
+    }
+
+    /// Count a sample rejected for `reason`.
+    pub fn note_rejected(&mut self, reason: RejectReason) {
+        self.rejected[reason as usize - 1] += 1;
+    }
+
+    /// All rejected samples.
+    pub fn rejected_total(&self) -> u64 {
+        self.rejected.iter().sum()
+    }
 }
 
 /// The daemon's state at a fixed rate (default 10 Hz).
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
 #[repr(C)]
-#[type_name("galfenol::bus::StatusSnapshot::v1")]
+#[type_name("galfenol::bus::StatusSnapshot::v2")]
 pub struct StatusSnapshot {
     pub protocol_version: u32,
     /// [`StatusFlags`].
@@ -236,27 +333,6 @@ pub struct StatusSnapshot {
     pub interval_rms_error_m: f64,
     /// Interval histograms in the order of [`HISTOGRAMS`].
     pub histograms: [EncodedHistogram; 4],
-}
-
-/// Bits of [`ControlRequest::kind`].
-pub struct ControlKind;
-
-impl ControlKind {
-    /// Acknowledge a fault held by `daemon.on_recovery = "hold"`: resume once the I/O is healthy.
-    pub const CLEAR_FAULT: u32 = 1;
-}
-
-/// Client → daemon: an operator request. Anyone who can open the instance's shared memory (its
-/// owner: the segments are owner-only) can send one.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
-#[repr(C)]
-#[type_name("galfenol::bus::ControlRequest::v1")]
-pub struct ControlRequest {
-    pub protocol_version: u32,
-    /// [`ControlKind`].
-    pub kind: u32,
-    /// Unix time of the request, ms (for the daemon's log).
-    pub issued_unix_ms: u64,
 }
 
 /// A fixed-size NUL-padded string field.
@@ -296,7 +372,7 @@ mod tests {
 
     #[test]
     fn sizes_are_stable() {
-        assert_eq!(std::mem::size_of::<TraceSample>(), 96);
+        assert_eq!(std::mem::size_of::<TraceSample>(), 88);
         assert!(std::mem::size_of::<StatusSnapshot>() < 32 * 1024);
     }
 }

@@ -13,9 +13,10 @@ use clap::Parser;
 use std::process::ExitCode;
 
 fn main() -> ExitCode {
+    galfenol_edge::init_logging("warn");
     let cli = cli::Cli::parse();
     match command::run(cli) {
         Ok(code) => code,
-        Err(err) => exit::report(&err),
+        Err(err) => galfenol_edge::report_anyhow("galfenol", &err),
     }
 }

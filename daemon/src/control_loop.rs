@@ -1,21 +1,26 @@
 //! The real-time loop: one run (scenario) of the control law against the I/O process.
 //!
 //! Per tick: wake on the absolute release (real-time) or on the expected sample (lockstep), take
-//! the sample and check it is the one expected, step the controller, publish the actuation, hand a
-//! fixed-size record to the telemetry queue. This module must never allocate (beyond iceoryx2's
-//! one allocation per loan), block on a client, take a lock or do I/O other than its bus ports.
+//! what arrived and classify it ([`intake`](crate::intake)), let the fault supervisor decide
+//! ([`fault_state`](crate::fault_state)), step the controller or send the safe state, publish
+//! the actuation, hand a fixed-size record to the telemetry queue. Both modes share the intake,
+//! the supervisor and the end-of-tick bookkeeping. This module must never allocate (beyond
+//! iceoryx2's one allocation per loan), block on a client, take a lock or do I/O other than its
+//! bus ports.
 
-use crate::io::{Accept, DaemonIo, Take, WaitError};
+use crate::fault_state::{Action, FaultRules, FaultSupervisor, TickInput};
+use crate::intake::{Arrivals, Input, SampleCheck, SampleLimits, classify};
+use crate::io::{Accept, DaemonIo, WaitError};
 use crate::io_watch::IoWatch;
-use crate::record::{Record, RunCounters, RunEnd, TickFlags, TickRecord};
-use crate::sample_check::{FaultDetector, Input, Recovery, SampleCheck, SampleLimits};
+use crate::record::{COUNTERS_EVERY_NS, Counters, Feed, Record, RunEnd, TickFlags, TickRecord};
 use crate::schedule::Schedule;
 use galfenol_bus::ports::BusError;
 use galfenol_bus::telemetry::{FaultCause, RejectReason, pack_events};
 use galfenol_bus::{Actuation, ActuationFlags, SampleFlags, SensorSample};
 use galfenol_control::{ControlLaw, StepOutput};
 use galfenol_rt::clock::{monotonic_ns, sleep_until_ns};
-use galfenol_settings::{OverrunPolicy, RecoveryPolicy, TimingMode};
+use galfenol_settings::{Config, OverrunPolicy, TimingMode};
+use galfenol_trace::signals_of;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 
 /// Everything one run needs besides the law and the ports.
@@ -28,18 +33,11 @@ pub struct LoopParams {
     pub overrun_policy: OverrunPolicy,
     /// Real-time: delay from the handshake to the first release.
     pub start_delay_ns: u64,
-    /// Fault (I/O lost) after this many ticks in a row without a sample.
-    pub max_consecutive_misses: u32,
-    /// Fault (bad samples) after this many rejected samples in a row.
-    pub max_consecutive_bad_samples: u32,
+    /// When to fault and how to come back.
+    pub rules: FaultRules,
     pub limits: SampleLimits,
     /// Fault as soon as the watcher sees the I/O process's PID exit.
     pub watch_io_pid: bool,
-    pub on_recovery: RecoveryPolicy,
-    /// Good samples in a row that end a fault's I/O problem.
-    pub recovery_ticks: u32,
-    /// Ticks over which the command limit ramps back up after a fault (0: none).
-    pub resume_ramp_ticks: u64,
     /// How long to wait for the I/O process (handshake, and every sample in lockstep).
     pub sample_timeout_ns: u64,
     /// Real time: yield the CPU once after each actuation is sent, so that an I/O process at this
@@ -47,35 +45,38 @@ pub struct LoopParams {
     pub yield_to_io: bool,
 }
 
+impl LoopParams {
+    /// The parameters of scenario `run_id` of `config`, run in `mode`.
+    pub fn from_config(config: &Config, run_id: u32, mode: TimingMode) -> Self {
+        let d = &config.daemon;
+        let period_ns = config.sample_period_ns();
+        Self {
+            run_id,
+            ticks: config.scenarios[run_id as usize].ticks,
+            period_ns,
+            mode,
+            overrun_policy: d.overrun_policy,
+            start_delay_ns: d.start_delay_ns,
+            rules: FaultRules {
+                max_consecutive_misses: d.max_consecutive_misses,
+                max_consecutive_bad_samples: d.max_consecutive_bad_samples,
+                recovery_ticks: d.recovery_ticks,
+                on_recovery: d.on_recovery,
+                resume_ramp_ticks: d.resume_ramp_ns.div_ceil(period_ns),
+            },
+            limits: SampleLimits { max_abs_displacement_m: d.max_abs_displacement_m },
+            watch_io_pid: d.watch_io_pid,
+            sample_timeout_ns: d.sample_timeout_ns,
+            yield_to_io: d.yield_to_io,
+        }
+    }
+}
+
 /// Why a run could not go on.
 #[derive(Debug, thiserror::Error)]
 pub enum LoopError {
     #[error(transparent)]
     Bus(#[from] BusError),
-}
-
-fn true_position(s: &SensorSample) -> f64 {
-    if s.has(SampleFlags::HAS_TRUE_DISPLACEMENT) { s.true_displacement_m } else { f64::NAN }
-}
-
-/// Hand a record to the telemetry thread. Lockstep is lossless (waits for room, the loop is not
-/// real-time there); real-time never waits and counts what was dropped.
-#[inline]
-fn hand_over(queue: &mut rtrb::Producer<Record>, record: Record, lossless: bool, stop: &AtomicBool, dropped: &mut u64) {
-    let mut record = record;
-    loop {
-        match queue.push(record) {
-            Ok(()) => return,
-            Err(rtrb::PushError::Full(r)) if lossless && !stop.load(Ordering::Relaxed) => {
-                record = r;
-                std::thread::yield_now();
-            }
-            Err(_) => {
-                *dropped += 1;
-                return;
-            }
-        }
-    }
 }
 
 /// What the loop shares with other threads: atomics only.
@@ -91,187 +92,263 @@ pub struct LoopShared<'a> {
     pub clear_requests: &'a AtomicU64,
 }
 
+/// One run's bookkeeping: its counters, the ports it sends on, the queues it feeds.
+struct Run<'a> {
+    io: &'a DaemonIo,
+    run_id: u32,
+    feed: &'a mut Feed,
+    shared: LoopShared<'a>,
+    c: Counters,
+    /// Lockstep: wait for room in the queues (lossless); real time never waits.
+    lossless: bool,
+    /// Ship the counters every this many ticks.
+    counters_every: u64,
+    previous_sent_ns: u64,
+}
+
+/// How a tick's timing went.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Timing {
+    OnTime,
+    Late,
+    Overrun,
+}
+
+impl Run<'_> {
+    /// Publish one actuation; returns when it was sent.
+    #[inline]
+    fn send(&mut self, slot: u64, release_ns: u64, command_v: f64, flags: u32, notify: bool) -> Result<u64, BusError> {
+        self.io.send(Actuation::new(self.run_id, slot, release_ns, command_v, flags), notify)?;
+        self.c.loans += 1;
+        self.c.notifications += u64::from(notify);
+        Ok(monotonic_ns())
+    }
+
+    /// Hand a record to the telemetry thread (dropped and counted if the queue is full in real time).
+    #[inline]
+    fn push(&mut self, record: Record) {
+        let mut record = record;
+        loop {
+            match self.feed.records.push(record) {
+                Ok(()) => return,
+                Err(rtrb::PushError::Full(r)) if self.lossless && !self.shared.stop.load(Ordering::Relaxed) => {
+                    record = r;
+                    std::thread::yield_now();
+                }
+                Err(_) => {
+                    self.c.records_dropped += 1;
+                    return;
+                }
+            }
+        }
+    }
+
+    /// Ship the counters as they are; `wait`: make room if needed (the run's end).
+    #[inline]
+    fn ship_counters(&mut self, wait: bool) {
+        while self.feed.counters.push(self.c).is_err() {
+            if !wait || self.shared.stop.load(Ordering::Relaxed) {
+                return;
+            }
+            std::thread::yield_now();
+        }
+    }
+
+    /// The end of every tick, both modes: count it, beat, record it.
+    #[inline]
+    fn end_tick(&mut self, timing: Timing, mut rec: TickRecord, used: Option<&SensorSample>) {
+        self.c.ticks += 1;
+        self.shared.heartbeat.fetch_add(1, Ordering::Relaxed);
+        match timing {
+            Timing::OnTime => self.c.on_time += 1,
+            Timing::Late => {
+                self.c.late += 1;
+                rec.flags |= TickFlags::LATE;
+            }
+            Timing::Overrun => {
+                self.c.overruns += 1;
+                rec.flags |= TickFlags::OVERRUN;
+            }
+        }
+        if let Some(s) = used
+            && self.previous_sent_ns > 0
+        {
+            rec.io_round_trip_ns = s.io_published_ns.saturating_sub(self.previous_sent_ns);
+        }
+        self.previous_sent_ns = rec.sent_ns;
+        self.push(Record::Tick(rec));
+        if self.c.ticks.is_multiple_of(self.counters_every) {
+            self.ship_counters(false);
+        }
+    }
+}
+
 /// Run one scenario. Sends ARM (safe state), waits for sample 0, runs `params.ticks` ticks, then
-/// sends END_OF_RUN with the safe state (0 V), whatever ended the run.
+/// sends END_OF_RUN with the safe state (0 V), whatever ended the run. The final counters go to
+/// the counter queue before `RunEnded` goes to the record queue.
 pub fn run(
     law: &mut ControlLaw,
     io: &DaemonIo,
     params: &LoopParams,
-    queue: &mut rtrb::Producer<Record>,
+    feed: &mut Feed,
     shared: &LoopShared<'_>,
-) -> Result<(RunEnd, RunCounters), LoopError> {
-    let stop = shared.stop;
-    let mut c = RunCounters::default();
+) -> Result<(RunEnd, Counters), LoopError> {
     let lossless = params.mode == TimingMode::Lockstep;
-    let run_id = params.run_id;
-    hand_over(
-        queue,
-        Record::RunStarted { run_id, ticks: params.ticks, period_ns: params.period_ns },
+    let mut run = Run {
+        io,
+        run_id: params.run_id,
+        feed,
+        shared: *shared,
+        c: Counters::default(),
         lossless,
-        stop,
-        &mut c.records_dropped,
-    );
+        counters_every: (COUNTERS_EVERY_NS / params.period_ns.max(1)).max(1),
+        previous_sent_ns: 0,
+    };
+    run.push(Record::RunStarted { run_id: params.run_id, ticks: params.ticks, period_ns: params.period_ns });
 
     let lockstep_flag = if lossless { ActuationFlags::LOCKSTEP } else { 0 };
-    io.send(Actuation::new(run_id, 0, 0, 0.0, ActuationFlags::ARM | ActuationFlags::SAFE_STATE | lockstep_flag), true)?;
-    c.loans += 1;
-    c.notifications += 1;
-    let end = match io.wait_for(run_id, 0, Accept::Exactly, params.sample_timeout_ns, params.mode == TimingMode::Realtime, stop) {
+    run.send(0, 0, 0.0, ActuationFlags::ARM | ActuationFlags::SAFE_STATE | lockstep_flag, true)?;
+    let end = match io.wait_for(params.run_id, 0, Accept::Exactly, params.sample_timeout_ns, !lossless, shared.stop) {
         Err(WaitError::Bus(e)) => return Err(e.into()),
         Err(WaitError::Timeout { .. }) => RunEnd::IoTimeout,
         Err(WaitError::Stopped) => RunEnd::Interrupted,
-        Ok((first, discarded)) => {
-            c.discarded_samples += discarded;
+        Ok(first) => {
             let start = monotonic_ns();
             let end = match params.mode {
-                TimingMode::Realtime => realtime(law, io, params, first, queue, shared, &mut c)?,
-                TimingMode::Lockstep => lockstep(law, io, params, first, queue, shared, &mut c)?,
+                TimingMode::Realtime => realtime(law, params, first, &mut run)?,
+                TimingMode::Lockstep => lockstep(law, params, first, &mut run)?,
             };
-            c.elapsed_ns = monotonic_ns() - start;
+            run.c.elapsed_ns = monotonic_ns() - start;
             end
         }
     };
-    io.send(Actuation::new(run_id, c.ticks, 0, 0.0, ActuationFlags::END_OF_RUN | ActuationFlags::SAFE_STATE), true)?;
-    c.loans += 1;
-    c.notifications += 1;
+    let ticks = run.c.ticks;
+    run.send(ticks, 0, 0.0, ActuationFlags::END_OF_RUN | ActuationFlags::SAFE_STATE, true)?;
     // A run that ended mid-ramp leaves the full range for whatever uses the law next.
     law.set_command_ceiling_v(law.params().command_limit_v);
-    hand_over(queue, Record::RunEnded { run_id, end, counters: c }, lossless, stop, &mut c.records_dropped);
-    Ok((end, c))
+    run.ship_counters(true);
+    run.push(Record::RunEnded { run_id: params.run_id, end });
+    Ok((end, run.c))
+}
+
+/// What a tick did with what arrived.
+struct TickIn {
+    input: Input,
+    /// The sample the tick used (a good one).
+    good: Option<SensorSample>,
+    flags: u32,
+    reject: Option<RejectReason>,
+    duplicates: u64,
+}
+
+/// Classify `arrivals` for the tick and derive its flags; the last good measurement is held in
+/// `held_m`.
+#[inline]
+fn take_input(arrivals: &Arrivals, check: &mut SampleCheck, held_m: &mut f64, c: &mut Counters) -> (TickIn, Option<SensorSample>) {
+    let (input, sample) = classify(arrivals, check, c);
+    let good = sample.filter(|_| input == Input::Good);
+    if let Some(s) = good {
+        *held_m = s.displacement_m;
+    }
+    let (flags, reject) = match input {
+        Input::Good => (0, None),
+        Input::Missing => (TickFlags::STALE_SAMPLE, None),
+        Input::Rejected(r) => (TickFlags::REJECTED_SAMPLE, Some(r)),
+    };
+    let flags = flags | if arrivals.duplicates > 0 { TickFlags::DUPLICATE_SAMPLE } else { 0 };
+    (TickIn { input, good, flags, reject, duplicates: arrivals.duplicates }, sample)
 }
 
 /// Step the law at release `slot` (the release index: the tick count plus the releases skipped
-/// so far, so that the reference follows the stage's time) and send the command as actuation
-/// `slot`.
+/// so far, so that the reference follows the stage's time) or, in fault, send the safe state
+/// (always notified: an I/O process coming back may wait by event whatever the last one did).
+/// Returns the record of the tick, without its timing flags.
 #[allow(clippy::too_many_arguments)]
 #[inline]
-fn step_and_send(
+fn act(
+    run: &mut Run<'_>,
     law: &mut ControlLaw,
-    io: &DaemonIo,
-    run_id: u32,
+    action: Action,
+    k: u64,
     slot: u64,
-    release_ns: u64,
-    measured_m: f64,
-    stale: bool,
+    stamps: [u64; 3],
+    tick: &TickIn,
+    held_m: f64,
     notify: bool,
-    c: &mut RunCounters,
-) -> Result<(StepOutput, u64), BusError> {
-    let out = law.step(slot, measured_m);
-    let mut flags = if stale { ActuationFlags::STALE_INPUT } else { 0 };
-    if out.clamped {
-        flags |= ActuationFlags::CLAMPED;
-        c.clamped += 1;
+) -> Result<TickRecord, BusError> {
+    let [release_ns, wake_ns, sample_ns] = stamps;
+    let mut flags = tick.flags;
+    let (out, sent_ns, fault): (StepOutput, u64, Option<FaultCause>) = match action {
+        Action::SafeState { cause } => {
+            run.c.fault_ticks += 1;
+            flags |= TickFlags::FAULT;
+            let sent = run.send(slot, release_ns, 0.0, ActuationFlags::SAFE_STATE, true)?;
+            (StepOutput { reference_m: law.reference_at_tick_m(slot), command_v: 0.0, ..StepOutput::default() }, sent, Some(cause))
+        }
+        Action::Control { ceiling, ramping } => {
+            if let Some(fraction) = ceiling {
+                law.set_command_ceiling_v(law.params().command_limit_v * fraction);
+            }
+            if ramping {
+                flags |= TickFlags::RAMP;
+            }
+            let out = law.step(slot, held_m);
+            let mut actuation_flags = if tick.input != Input::Good { ActuationFlags::STALE_INPUT } else { 0 };
+            if out.clamped {
+                actuation_flags |= ActuationFlags::CLAMPED;
+                flags |= TickFlags::CLAMPED;
+                run.c.clamped += 1;
+            }
+            let sent = run.send(slot, release_ns, out.command_v, actuation_flags, notify)?;
+            (out, sent, None)
+        }
+    };
+    let true_m = tick.good.map_or(f64::NAN, |s| if s.has(SampleFlags::HAS_TRUE_DISPLACEMENT) { s.true_displacement_m } else { f64::NAN });
+    if !true_m.is_nan() {
+        flags |= TickFlags::HAS_TRUE;
     }
-    io.send(Actuation::new(run_id, slot, release_ns, out.command_v, flags), notify)?;
-    c.loans += 1;
-    c.notifications += u64::from(notify);
-    Ok((out, monotonic_ns()))
-}
-
-/// In fault: the safe state goes out, the controller does not run. Always notified: an I/O
-/// process coming back may wait by event whatever the last one did.
-#[inline]
-fn send_safe_state(
-    law: &ControlLaw,
-    io: &DaemonIo,
-    run_id: u32,
-    slot: u64,
-    release_ns: u64,
-    c: &mut RunCounters,
-) -> Result<(StepOutput, u64), BusError> {
-    io.send(Actuation::new(run_id, slot, release_ns, 0.0, ActuationFlags::SAFE_STATE), true)?;
-    c.loans += 1;
-    c.notifications += 1;
-    let reference_m = law.reference_at_tick_m(slot);
-    Ok((StepOutput { reference_m, command_v: 0.0, ..StepOutput::default() }, monotonic_ns()))
-}
-
-/// When a tick happened, CLOCK_MONOTONIC ns.
-#[derive(Debug, Clone, Copy)]
-struct Stamps {
-    release_ns: u64,
-    wake_ns: u64,
-    sample_ns: u64,
-    sent_ns: u64,
-}
-
-#[inline]
-fn tick_record(k: u64, at: Stamps, out: &StepOutput, measured_m: f64, true_m: f64, flags: u32) -> TickRecord {
-    TickRecord {
+    Ok(TickRecord {
         sequence: k,
-        release_ns: at.release_ns,
-        wake_ns: at.wake_ns,
-        sample_ns: at.sample_ns,
-        sent_ns: at.sent_ns,
+        release_ns,
+        wake_ns,
+        sample_ns,
+        sent_ns,
         skipped: 0,
         io_round_trip_ns: 0,
-        flags: flags | if out.clamped { TickFlags::CLAMPED } else { 0 } | if true_m.is_nan() { 0 } else { TickFlags::HAS_TRUE },
-        events: 0,
-        duplicates: 0,
-        reference_m: out.reference_m,
-        measured_m,
-        true_m,
-        command_v: out.command_v,
-        disturbance_estimate_n: out.disturbance_estimate_n,
-        hysteresis_state_a: out.hysteresis_state_a,
-        current_estimate_a: out.current_estimate_a,
-    }
+        flags,
+        events: pack_events(tick.reject, fault),
+        duplicates: tick.duplicates,
+        signals: signals_of(&out, held_m, true_m),
+    })
 }
 
-/// Where the real-time loop is.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum Phase {
-    /// The controller runs.
-    Normal,
-    /// Resuming after a fault: the command limit ramps up; `since` is the first resumed tick.
-    Ramp { since: u64 },
-    /// Safe state every tick. `clears` is the operator clear count when it began.
-    Fault { cause: FaultCause, clears: u64 },
-}
-
-/// Classify what `take` found for tick `k` and count it.
+/// Apply a supervisor decision's transitions to the law, the validator and the counters.
 #[inline]
-fn classify(take: &Take, check: &mut SampleCheck, k: u64, c: &mut RunCounters) -> (Input, Option<SensorSample>) {
-    c.discarded_samples += take.discarded();
-    c.duplicate_samples += take.duplicates;
-    match take.candidate {
-        None => {
-            c.stale_samples += 1;
-            (Input::Missing, None)
-        }
-        Some(s) => match check.check(&s, k) {
-            Ok(()) => (Input::Good, Some(s)),
-            Err(reason) => {
-                c.rejected[reason as usize - 1] += 1;
-                (Input::Rejected(reason), Some(s))
-            }
-        },
+fn transitions(d: &crate::fault_state::Decision, k: u64, law: &mut ControlLaw, check: &mut SampleCheck, c: &mut Counters) {
+    if let Some(cause) = d.fault_began {
+        c.note_fault(cause, k);
+        // A returning I/O process starts its own clock and sequence history.
+        check.restart();
+    }
+    if d.recovered {
+        // Bumpless: observers and DOB start afresh, the limit ramps up from 0 V.
+        law.reset();
+        c.recoveries += 1;
     }
 }
 
-fn realtime(
-    law: &mut ControlLaw,
-    io: &DaemonIo,
-    p: &LoopParams,
-    first: SensorSample,
-    queue: &mut rtrb::Producer<Record>,
-    shared: &LoopShared<'_>,
-    c: &mut RunCounters,
-) -> Result<RunEnd, LoopError> {
-    let stop = shared.stop;
+fn realtime(law: &mut ControlLaw, p: &LoopParams, first: Arrivals, run: &mut Run<'_>) -> Result<RunEnd, LoopError> {
+    let stop = run.shared.stop;
     let mut schedule = Schedule::new(monotonic_ns() + p.start_delay_ns, p.period_ns, p.overrun_policy);
     let mut check = SampleCheck::new(p.limits);
-    let mut detector = FaultDetector::new(p.max_consecutive_misses, p.max_consecutive_bad_samples);
-    let mut recovery = Recovery::new(p.recovery_ticks);
-    let mut phase = Phase::Normal;
+    let mut supervisor = FaultSupervisor::new(p.rules);
     // Sample 0 (the ARM answer) passes the same checks; a bad one leaves 0 m held.
     let mut held_m = 0.0;
     let mut pending_first = Some(first);
     let mut io_pid = 0u32;
     // Whether the I/O process runs on its own clock (no event per tick), as its last sample says.
-    let mut io_clocked = first.has(SampleFlags::CLOCKED);
-    let mut previous_sent_ns = 0u64;
-    c.first_release_ns = schedule.release_ns();
+    let mut io_clocked = first.candidate.is_some_and(|s| s.has(SampleFlags::CLOCKED));
+    run.c.first_release_ns = schedule.release_ns();
     for k in 0..p.ticks {
         if stop.load(Ordering::Relaxed) {
             return Ok(RunEnd::Interrupted);
@@ -280,82 +357,29 @@ fn realtime(
         // Samples and actuations are numbered by release (a skipped release is a gap to the
         // I/O process, whose sample clock kept running).
         let slot = schedule.release_index();
-        c.last_release_ns = release_ns;
+        run.c.last_release_ns = release_ns;
         sleep_until_ns(release_ns);
         let wake_ns = monotonic_ns();
-        let take = match pending_first.take() {
-            Some(s) => Take { candidate: Some(s), ..Take::default() },
-            None => io.take(p.run_id, slot, |q| check.is_duplicate(q))?,
+        let arrivals = match pending_first.take() {
+            Some(a) => a,
+            None => {
+                let mut a = Arrivals::new(p.run_id, slot, check.last_accepted());
+                run.io.drain(&mut a)?;
+                a
+            }
         };
-        let (input, sample) = classify(&take, &mut check, slot, c);
+        let (tick, sample) = take_input(&arrivals, &mut check, &mut held_m, &mut run.c);
         if let Some(s) = sample {
             io_pid = s.io_pid;
             io_clocked = s.has(SampleFlags::CLOCKED);
-            shared.watch.hear_from(io_pid);
+            run.shared.watch.hear_from(io_pid);
         }
-        let io_exited = p.watch_io_pid && shared.watch.exited(io_pid);
+        let io_exited = p.watch_io_pid && run.shared.watch.exited(io_pid);
         let sample_ns = monotonic_ns();
-        let good = sample.filter(|_| input == Input::Good);
-        if let Some(s) = good {
-            held_m = s.displacement_m;
-        }
-        let true_m = good.map_or(f64::NAN, |s| true_position(&s));
-        let mut flags = match input {
-            Input::Good => 0,
-            Input::Missing => TickFlags::STALE_SAMPLE,
-            Input::Rejected(_) => TickFlags::REJECTED_SAMPLE,
-        };
-        flags |= if take.duplicates > 0 { TickFlags::DUPLICATE_SAMPLE } else { 0 };
-        let reject = match input {
-            Input::Rejected(r) => Some(r),
-            _ => None,
-        };
-
-        // Fault transitions.
-        if let Phase::Normal | Phase::Ramp { .. } = phase {
-            let cause = if io_exited { Some(FaultCause::IoLost) } else { detector.observe(input) };
-            if let Some(cause) = cause {
-                phase = Phase::Fault { cause, clears: shared.clear_requests.load(Ordering::Acquire) };
-                c.note_fault(cause, k);
-                recovery.reset();
-                // A returning I/O process starts its own clock and sequence history.
-                check.restart();
-            }
-        } else if let Phase::Fault { clears, .. } = phase {
-            let healthy = recovery.observe(input) && !io_exited;
-            let cleared = p.on_recovery == RecoveryPolicy::Resume || shared.clear_requests.load(Ordering::Acquire) > clears;
-            if healthy && cleared {
-                // Bumpless: observers and DOB start afresh, the limit ramps up from 0 V.
-                law.reset();
-                detector.reset();
-                c.recoveries += 1;
-                phase = if p.resume_ramp_ticks > 0 { Phase::Ramp { since: k } } else { Phase::Normal };
-            }
-        }
-
-        let (out, sent_ns, fault) = match phase {
-            Phase::Fault { cause, .. } => {
-                c.fault_ticks += 1;
-                flags |= TickFlags::FAULT;
-                let (out, sent) = send_safe_state(law, io, p.run_id, slot, release_ns, c)?;
-                (out, sent, Some(cause))
-            }
-            Phase::Ramp { .. } | Phase::Normal => {
-                if let Phase::Ramp { since } = phase {
-                    let done = k - since + 1;
-                    let limit = law.params().command_limit_v;
-                    if done >= p.resume_ramp_ticks {
-                        law.set_command_ceiling_v(limit);
-                        phase = Phase::Normal;
-                    } else {
-                        law.set_command_ceiling_v(limit * done as f64 / p.resume_ramp_ticks as f64);
-                        flags |= TickFlags::RAMP;
-                    }
-                }
-                let (out, sent) = step_and_send(law, io, p.run_id, slot, release_ns, held_m, input != Input::Good, !io_clocked, c)?;
-                (out, sent, None)
-            }
-        };
+        let clear_requests = run.shared.clear_requests.load(Ordering::Acquire);
+        let d = supervisor.on_tick(k, TickInput { input: tick.input, io_exited, clear_requests });
+        transitions(&d, k, law, &mut check, &mut run.c);
+        let mut rec = act(run, law, d.action, k, slot, [release_ns, wake_ns, sample_ns], &tick, held_m, !io_clocked)?;
         if p.yield_to_io {
             // The hand-over: a clocked I/O process at our priority was woken by the same release
             // and runs now, before this thread sleeps. On a VM the sleep's timer write is where
@@ -363,100 +387,56 @@ fn realtime(
             // release unanswered (README "Benchmarks").
             std::thread::yield_now();
         }
-        let advance = schedule.advance(sent_ns);
-        let late = wake_ns.saturating_sub(release_ns) > p.period_ns / 2;
-        c.ticks += 1;
-        shared.heartbeat.fetch_add(1, Ordering::Relaxed);
-        if advance.overran {
-            c.overruns += 1;
-            flags |= TickFlags::OVERRUN;
-        } else if late {
-            c.late += 1;
-            flags |= TickFlags::LATE;
+        let advance = schedule.advance(rec.sent_ns);
+        let timing = if advance.overran {
+            Timing::Overrun
+        } else if wake_ns.saturating_sub(release_ns) > p.period_ns / 2 {
+            Timing::Late
         } else {
-            c.on_time += 1;
-        }
+            Timing::OnTime
+        };
         // Releases skipped after the last tick are outside the run.
         if k + 1 < p.ticks {
-            c.skipped += advance.skipped;
+            run.c.skipped += advance.skipped;
         }
-        let mut rec = tick_record(k, Stamps { release_ns, wake_ns, sample_ns, sent_ns }, &out, held_m, true_m, flags);
         rec.skipped = advance.skipped;
-        rec.events = pack_events(reject, fault);
-        rec.duplicates = take.duplicates;
-        if let Some(s) = good
-            && previous_sent_ns > 0
-        {
-            rec.io_round_trip_ns = s.io_published_ns.saturating_sub(previous_sent_ns);
-        }
-        previous_sent_ns = sent_ns;
-        hand_over(queue, Record::Tick(rec), false, stop, &mut c.records_dropped);
+        run.end_tick(timing, rec, tick.good.as_ref());
     }
     Ok(RunEnd::Completed)
 }
 
-fn lockstep(
-    law: &mut ControlLaw,
-    io: &DaemonIo,
-    p: &LoopParams,
-    first: SensorSample,
-    queue: &mut rtrb::Producer<Record>,
-    shared: &LoopShared<'_>,
-    c: &mut RunCounters,
-) -> Result<RunEnd, LoopError> {
-    let stop = shared.stop;
+fn lockstep(law: &mut ControlLaw, p: &LoopParams, first: Arrivals, run: &mut Run<'_>) -> Result<RunEnd, LoopError> {
+    let stop = run.shared.stop;
     let mut check = SampleCheck::new(p.limits);
-    let mut detector = FaultDetector::new(p.max_consecutive_misses, p.max_consecutive_bad_samples);
+    let mut supervisor = FaultSupervisor::new(p.rules);
     let mut next = Some(first);
     let mut held_m = 0.0;
-    let mut previous_sent_ns = 0u64;
     for k in 0..p.ticks {
         if stop.load(Ordering::Relaxed) {
             return Ok(RunEnd::Interrupted);
         }
         let wake_ns = monotonic_ns();
-        let sample = match next.take() {
-            Some(s) => s,
-            None => match io.wait_for(p.run_id, k, Accept::OrAhead, p.sample_timeout_ns, false, stop) {
-                Ok((s, discarded)) => {
-                    c.discarded_samples += discarded;
-                    s
-                }
+        let arrivals = match next.take() {
+            Some(a) => a,
+            None => match run.io.wait_for(p.run_id, k, Accept::OrAhead, p.sample_timeout_ns, false, stop) {
+                Ok(a) => a,
                 Err(WaitError::Timeout { .. }) => return Ok(RunEnd::IoTimeout),
                 Err(WaitError::Stopped) => return Ok(RunEnd::Interrupted),
                 Err(WaitError::Bus(e)) => return Err(e.into()),
             },
         };
-        let (input, reject): (Input, Option<RejectReason>) = match check.check(&sample, k) {
-            Ok(()) => {
-                held_m = sample.displacement_m;
-                (Input::Good, None)
-            }
-            Err(r) => {
-                c.rejected[r as usize - 1] += 1;
-                (Input::Rejected(r), Some(r))
-            }
-        };
-        if let Some(cause) = detector.observe(input) {
-            c.note_fault(cause, k);
+        let (tick, _) = take_input(&arrivals, &mut check, &mut held_m, &mut run.c);
+        // Simulated time: the I/O process is the clock; its exit shows as a timeout.
+        let d = supervisor.on_tick(k, TickInput { input: tick.input, io_exited: false, clear_requests: 0 });
+        if let Some(cause) = d.fault_began {
+            // Lockstep has no recovery: the run ends.
+            run.c.note_fault(cause, k);
             return Ok(RunEnd::Faulted);
         }
         let sample_ns = monotonic_ns();
-        let release_ns = k * p.period_ns;
         // Simulated time has no release grid to be clocked by: always wake the I/O process.
-        let (out, sent_ns) = step_and_send(law, io, p.run_id, k, release_ns, held_m, input != Input::Good, true, c)?;
-        c.ticks += 1;
-        c.on_time += 1;
-        shared.heartbeat.fetch_add(1, Ordering::Relaxed);
-        let true_m = if input == Input::Good { true_position(&sample) } else { f64::NAN };
-        let flags = if reject.is_some() { TickFlags::REJECTED_SAMPLE } else { 0 };
-        let mut rec = tick_record(k, Stamps { release_ns, wake_ns, sample_ns, sent_ns }, &out, held_m, true_m, flags);
-        rec.events = pack_events(reject, None);
-        if previous_sent_ns > 0 {
-            rec.io_round_trip_ns = sample.io_published_ns.saturating_sub(previous_sent_ns);
-        }
-        previous_sent_ns = sent_ns;
-        hand_over(queue, Record::Tick(rec), true, stop, &mut c.records_dropped);
+        let rec = act(run, law, d.action, k, k, [k * p.period_ns, wake_ns, sample_ns], &tick, held_m, true)?;
+        run.end_tick(Timing::OnTime, rec, tick.good.as_ref());
     }
     Ok(RunEnd::Completed)
 }

@@ -5,8 +5,9 @@
 //! iceoryx2 loan (one small heap allocation, DESIGN §8) and, unless the I/O process is clocked
 //! (`SampleFlags::CLOCKED`), one event notification (a syscall).
 
-use galfenol_bus::ports::{BusError, IoServices, Ipc, port_error};
-use galfenol_bus::{Actuation, PROTOCOL_VERSION, SensorSample, ServiceNames};
+use crate::intake::Arrivals;
+use galfenol_bus::ports::{BusError, IoServices, Ipc, port_error, transfer_error};
+use galfenol_bus::{Actuation, SensorSample, ServiceNames};
 use galfenol_rt::clock::monotonic_ns;
 use galfenol_settings::WaitMode;
 use iceoryx2::port::listener::{Listener, ListenerWaitError};
@@ -27,29 +28,6 @@ pub struct DaemonIo {
     /// Test-only: hold every actuation this long before publishing it (an injected actuation
     /// delay, `galfenold --test-actuation-delay-us`); 0 in operation.
     delay_ns: u64,
-}
-
-/// What draining the subscriber found for the expected sample.
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
-pub struct Take {
-    /// The sample claiming to be the expected one: sequence equal to it, or (a protocol violation
-    /// that validation rejects) ahead of it.
-    pub candidate: Option<SensorSample>,
-    /// The newest sample of this run for an earlier tick that arrived late (not a duplicate).
-    pub newest_late: Option<SensorSample>,
-    /// Samples of an earlier tick that arrived after it (first arrivals).
-    pub late: u64,
-    /// Samples already received (same sequence again, or older than the last accepted one).
-    pub duplicates: u64,
-    /// Samples of another run or protocol version.
-    pub foreign: u64,
-}
-
-impl Take {
-    /// Everything that was received but not used.
-    pub fn discarded(&self) -> u64 {
-        self.late + self.duplicates + self.foreign
-    }
 }
 
 /// Which sample ends a wait.
@@ -114,48 +92,30 @@ impl DaemonIo {
             }
         }
         actuation.published_ns = monotonic_ns();
-        let loan = self.publisher.loan_uninit().map_err(|e| port_error(&self.names.actuation(), e))?;
-        loan.write_payload(actuation).send().map_err(|e| port_error(&self.names.actuation(), e))?;
+        let loan = self.publisher.loan_uninit().map_err(|e| transfer_error(&self.names.actuation(), "loan a sample", e))?;
+        loan.write_payload(actuation).send().map_err(|e| transfer_error(&self.names.actuation(), "send", e))?;
         if notify {
-            self.notifier.notify().map_err(|e| port_error(&self.names.actuation_event(), e))?;
+            self.notifier.notify().map_err(|e| transfer_error(&self.names.actuation_event(), "notify", e))?;
         }
         Ok(())
     }
 
-    /// Drain every queued sample without blocking; keep the one for (`run_id`, `expected`).
-    /// `is_duplicate` tells an already-accepted sequence from a late first arrival.
+    /// Drain every queued sample without blocking into `arrivals` (which sorts them).
     #[inline]
-    pub fn take(&self, run_id: u32, expected: u64, is_duplicate: impl Fn(u64) -> bool) -> Result<Take, BusError> {
-        let mut take = Take::default();
-        while let Some(sample) = self.subscriber.receive().map_err(|e| port_error(&self.names.sensor(), e))? {
+    pub fn drain(&self, arrivals: &mut Arrivals) -> Result<(), BusError> {
+        while let Some(sample) = self.subscriber.receive().map_err(|e| transfer_error(&self.names.sensor(), "receive", e))? {
             let s: SensorSample = *sample;
             drop(sample);
-            if s.protocol_version != PROTOCOL_VERSION || s.run_id != run_id {
-                take.foreign += 1;
-            } else if s.sequence >= expected {
-                match take.candidate {
-                    None => take.candidate = Some(s),
-                    // The expected sample beats one that is ahead of it.
-                    Some(c) if c.sequence > expected && s.sequence == expected => take.candidate = Some(s),
-                    Some(_) => take.duplicates += 1,
-                }
-            } else if is_duplicate(s.sequence) {
-                take.duplicates += 1;
-            } else {
-                take.late += 1;
-                if take.newest_late.is_none_or(|o| o.sequence < s.sequence) {
-                    take.newest_late = Some(s);
-                }
-            }
+            arrivals.sort(s);
         }
-        Ok(take)
+        Ok(())
     }
 
     /// Wait until sample (`run_id`, `sequence`) arrives (with `Accept::OrAhead`, or one claiming
     /// a later sequence, which validation then rejects), at most `timeout_ns`: sleeping on the
     /// event (lockstep, `WaitMode::Event`), spinning (`WaitMode::Spin`), or, with `poll`, sleeping
     /// 50 µs between looks (the real-time ARM handshake: a SCHED_FIFO thread must not spin on a CPU
-    /// it may share with the I/O process). Returns the sample and the samples discarded meanwhile.
+    /// it may share with the I/O process). Returns what arrived, its candidate set.
     #[inline]
     pub fn wait_for(
         &self,
@@ -165,17 +125,18 @@ impl DaemonIo {
         timeout_ns: u64,
         poll: bool,
         stop: &AtomicBool,
-    ) -> Result<(SensorSample, u64), WaitError> {
+    ) -> Result<Arrivals, WaitError> {
         let deadline = monotonic_ns() + timeout_ns;
-        let mut discarded = 0;
+        let mut all = Arrivals::new(run_id, sequence, sequence.checked_sub(1));
         loop {
-            let take = self.take(run_id, sequence, |q| q < sequence)?;
-            discarded += take.discarded();
-            match take.candidate {
-                Some(s) if s.sequence == sequence || accept == Accept::OrAhead => return Ok((s, discarded)),
-                // The ARM handshake: a later sequence of this run is a previous pass's leftover.
-                Some(_) => discarded += 1,
-                None => {}
+            let mut arrivals = Arrivals::new(run_id, sequence, sequence.checked_sub(1));
+            self.drain(&mut arrivals)?;
+            if accept == Accept::Exactly {
+                arrivals.discard_ahead();
+            }
+            all.merge(arrivals);
+            if all.candidate.is_some() {
+                return Ok(all);
             }
             let now = monotonic_ns();
             if stop.load(Ordering::Relaxed) {
@@ -189,7 +150,7 @@ impl DaemonIo {
                 Some(l) => match l.timed_wait(|_| {}, Duration::from_nanos((deadline - now).min(50_000_000))) {
                     // A signal ends the wait early; the caller checks its stop flag per tick.
                     Ok(_) | Err(ListenerWaitError::InterruptSignal) => {}
-                    Err(e) => return Err(port_error(&self.names.sensor_event(), e).into()),
+                    Err(e) => return Err(transfer_error(&self.names.sensor_event(), "wait", e).into()),
                 },
                 None => std::hint::spin_loop(),
             }

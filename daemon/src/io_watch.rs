@@ -4,6 +4,7 @@
 //!
 //! The loop only stores and loads atomics here; it never waits for this thread.
 
+use crate::helpers::{HelperPlacement, SMALL_STACK_BYTES, spawn_helper};
 use galfenol_rt::process::{ProcessHandle, WatchError};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU32, Ordering};
@@ -34,15 +35,12 @@ impl IoWatch {
     }
 }
 
-/// Spawn the watcher; it ends when `done` is set.
-pub fn spawn(watch: Arc<IoWatch>, done: Arc<AtomicBool>, helper_cpus: Vec<usize>) -> std::io::Result<std::thread::JoinHandle<()>> {
-    std::thread::Builder::new().name("io-watch".into()).spawn(move || {
-        if !helper_cpus.is_empty() {
-            let _ = galfenol_rt::setup::pin_current_thread_to_set(&helper_cpus);
-        }
-        let _ = galfenol_rt::setup::set_normal();
-        // Woken within microseconds by the exit; nice −10 keeps batch load on the helper CPU from delaying it.
-        let _ = galfenol_rt::setup::set_nice(-10);
+/// Woken within microseconds by the exit; nice −10 keeps batch load on the helper CPU from delaying it.
+pub const NICE: i32 = -10;
+
+/// Spawn the watcher (placed with nice [`NICE`]); it ends when `done` is set.
+pub fn spawn(watch: Arc<IoWatch>, done: Arc<AtomicBool>, placement: &HelperPlacement) -> std::io::Result<std::thread::JoinHandle<()>> {
+    spawn_helper("io-watch", placement, SMALL_STACK_BYTES, move || {
         let mut handle: Option<ProcessHandle> = None;
         let mut unwatchable = 0u32;
         while !done.load(Ordering::Relaxed) {

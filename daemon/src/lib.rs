@@ -6,11 +6,19 @@
 //! bus ports. Everything else (set-up, reports, files) happens elsewhere.
 
 pub mod control_loop;
+pub mod fault_log;
+pub mod fault_state;
+pub mod helpers;
+pub mod intake;
 pub mod io;
 pub mod io_watch;
+pub mod live;
 pub mod record;
-pub mod sample_check;
+pub mod report;
 pub mod schedule;
+pub mod service;
 pub mod setup;
 pub mod supervisor;
 pub mod telemetry;
+
+pub use service::{Daemon, DaemonError, Options, Outcome};

@@ -1,8 +1,11 @@
 //! What the loop hands to the telemetry thread: fixed-size, `Copy` records through a bounded
-//! lock-free queue (rtrb). Layouts only. Tick flags are the bus's [`TraceFlags`](galfenol_bus::telemetry::TraceFlags),
-//! so the telemetry thread passes them on unchanged.
+//! lock-free queue (rtrb), and the run's counters through a second one. Layouts only, plus the
+//! one place a tick's times are derived from its stamps.
+//!
+//! Tick flags are the bus's [`TraceFlags`](galfenol_bus::telemetry::TraceFlags), the signals the
+//! bus's [`TickSignals`], so the telemetry thread passes both on unchanged.
 
-pub use galfenol_bus::telemetry::TraceFlags as TickFlags;
+pub use galfenol_bus::telemetry::{Counters, TickSignals, TraceFlags as TickFlags};
 
 /// One tick.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
@@ -25,105 +28,29 @@ pub struct TickRecord {
     pub events: u32,
     /// Samples of earlier ticks received again during this tick.
     pub duplicates: u64,
-    pub reference_m: f64,
-    pub measured_m: f64,
-    /// NaN unless `HAS_TRUE`.
-    pub true_m: f64,
-    pub command_v: f64,
-    pub disturbance_estimate_n: f64,
-    pub hysteresis_state_a: f64,
-    pub current_estimate_a: f64,
+    pub signals: TickSignals,
 }
 
-/// Counters of one run, as the loop saw them.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct RunCounters {
-    /// Ticks executed.
-    pub ticks: u64,
-    pub on_time: u64,
-    pub late: u64,
-    pub overruns: u64,
-    /// Releases dropped by the skip policy.
-    pub skipped: u64,
-    /// Ticks that had no sample for them (the last good measurement was held).
-    pub stale_samples: u64,
-    /// Samples received but not used: late (after their tick), duplicates, other runs or versions.
-    pub discarded_samples: u64,
-    /// Of those: samples received again.
-    pub duplicate_samples: u64,
-    /// Samples for the tick that validation rejected, by [`RejectReason`](galfenol_bus::telemetry::RejectReason)
-    /// code − 1: non-finite, out of range, time not advancing, sequence ahead.
-    pub rejected: [u64; 4],
-    /// Times the loop entered fault, ticks spent in it (safe state sent, controller idle), and
-    /// resumptions after one.
-    pub faults: u64,
-    /// Of those: I/O lost, bad samples.
-    pub faults_io_lost: u64,
-    pub faults_bad_samples: u64,
-    pub fault_ticks: u64,
-    pub recoveries: u64,
-    /// The first tick in fault (u64::MAX: none).
-    pub first_fault_tick: u64,
-    pub clamped: u64,
-    /// Records the telemetry queue could not take (realtime mode only; never silent).
-    pub records_dropped: u64,
-    /// iceoryx2 loans made (one allocation each).
-    pub loans: u64,
-    /// Actuation events notified (a syscall each). A clocked I/O process gets only ARM, safe
-    /// state and END_OF_RUN.
-    pub notifications: u64,
-    /// Release times of the first and last executed tick (real-time mode): with `skipped`,
-    /// (last − first)/T + 1 = ticks + skipped.
-    pub first_release_ns: u64,
-    pub last_release_ns: u64,
-    /// From the first tick's start to the last actuation sent, ns (ticks per second in lockstep).
-    pub elapsed_ns: u64,
+/// A tick's times, ns.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct TickTimes {
+    /// Wake − release (0 in lockstep, where there is no release grid).
+    pub lateness_ns: u64,
+    /// Wake → actuation sent.
+    pub compute_ns: u64,
+    /// Release → actuation sent (0 in lockstep).
+    pub end_to_end_ns: u64,
 }
 
-impl Default for RunCounters {
-    fn default() -> Self {
-        Self {
-            ticks: 0,
-            on_time: 0,
-            late: 0,
-            overruns: 0,
-            skipped: 0,
-            stale_samples: 0,
-            discarded_samples: 0,
-            duplicate_samples: 0,
-            rejected: [0; 4],
-            faults: 0,
-            faults_io_lost: 0,
-            faults_bad_samples: 0,
-            fault_ticks: 0,
-            recoveries: 0,
-            first_fault_tick: u64::MAX,
-            clamped: 0,
-            records_dropped: 0,
-            loans: 0,
-            notifications: 0,
-            first_release_ns: 0,
-            last_release_ns: 0,
-            elapsed_ns: 0,
+impl TickRecord {
+    /// The tick's times; `realtime`: the release times are a real grid.
+    #[inline]
+    pub fn times(&self, realtime: bool) -> TickTimes {
+        TickTimes {
+            lateness_ns: if realtime { self.wake_ns.saturating_sub(self.release_ns) } else { 0 },
+            compute_ns: self.sent_ns.saturating_sub(self.wake_ns),
+            end_to_end_ns: if realtime { self.sent_ns.saturating_sub(self.release_ns) } else { 0 },
         }
-    }
-}
-
-impl RunCounters {
-    /// Count a fault that begins at tick `tick`.
-    pub fn note_fault(&mut self, cause: galfenol_bus::telemetry::FaultCause, tick: u64) {
-        use galfenol_bus::telemetry::FaultCause;
-        self.faults += 1;
-        match cause {
-            FaultCause::IoLost => self.faults_io_lost += 1,
-            FaultCause::BadSamples => self.faults_bad_samples += 1,
-        }
-        self.first_fault_tick = self.first_fault_tick.min(tick);
-    }
-
-    /// All rejected samples.
-    pub fn rejected_total(&self) -> u64 {
-        self.rejected.iter().sum()
     }
 }
 
@@ -134,13 +61,25 @@ pub enum RunEnd {
     Completed,
     /// SIGINT/SIGTERM.
     Interrupted,
-    /// Lockstep: the I/O process did not answer within the timeout.
+    /// The I/O process did not answer within the timeout (the ARM handshake, or a lockstep tick).
     IoTimeout,
     /// Lockstep: too many rejected samples in a row (real time stays up in fault instead).
     Faulted,
 }
 
-/// What goes through the queue.
+impl RunEnd {
+    /// The name `runs.csv` and logs use.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Completed => "Completed",
+            Self::Interrupted => "Interrupted",
+            Self::IoTimeout => "IoTimeout",
+            Self::Faulted => "Faulted",
+        }
+    }
+}
+
+/// What goes through the record queue.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Record {
     /// A run begins: its index in the configuration and its length.
@@ -150,10 +89,40 @@ pub enum Record {
         period_ns: u64,
     },
     Tick(TickRecord),
-    /// A run ended.
+    /// A run ended; its final counters were pushed to the counter queue just before.
     RunEnded {
         run_id: u32,
         end: RunEnd,
-        counters: RunCounters,
     },
+}
+
+/// Depth of the record queue: how long the telemetry thread may fall behind the loop before
+/// records are dropped (counted, never silent) in real time: 8192 ticks, 0.82 s at 10 kHz.
+/// Lockstep waits for room instead.
+pub const RECORD_QUEUE_DEPTH: usize = 8192;
+
+/// Depth of the counter queue (one entry per [`COUNTERS_EVERY_NS`]: 2.5 s of lag at 40 ms).
+pub const COUNTER_QUEUE_DEPTH: usize = 64;
+
+/// The loop ships its counters this often (and at every run's end), ns of run time: the status
+/// snapshots (10 Hz) show counters at most this old.
+pub const COUNTERS_EVERY_NS: u64 = 40_000_000;
+
+/// The loop's ends of the two queues.
+pub struct Feed {
+    pub records: rtrb::Producer<Record>,
+    pub counters: rtrb::Producer<Counters>,
+}
+
+/// The telemetry thread's ends.
+pub struct FeedReceiver {
+    pub records: rtrb::Consumer<Record>,
+    pub counters: rtrb::Consumer<Counters>,
+}
+
+/// Both queues, allocated once (before the loop runs).
+pub fn feed() -> (Feed, FeedReceiver) {
+    let (records, records_rx) = rtrb::RingBuffer::new(RECORD_QUEUE_DEPTH);
+    let (counters, counters_rx) = rtrb::RingBuffer::new(COUNTER_QUEUE_DEPTH);
+    (Feed { records, counters }, FeedReceiver { records: records_rx, counters: counters_rx })
 }

@@ -26,6 +26,17 @@ impl RtStatus {
         !self.problems.is_empty()
     }
 
+    /// The real-time bits of the status snapshots' [`StatusFlags`](galfenol_bus::telemetry::StatusFlags).
+    pub fn status_flags(&self, lockstep: bool) -> u32 {
+        use galfenol_bus::telemetry::StatusFlags;
+        let bit = |on: bool, flag: u32| if on { flag } else { 0 };
+        bit(self.degraded(), StatusFlags::DEGRADED)
+            | bit(self.preempt_rt, StatusFlags::PREEMPT_RT)
+            | bit(self.fifo_priority.is_some(), StatusFlags::SCHED_FIFO)
+            | bit(self.memory_locked, StatusFlags::MEMORY_LOCKED)
+            | bit(lockstep, StatusFlags::LOCKSTEP)
+    }
+
     /// One line for logs and run summaries.
     pub fn summary(&self) -> String {
         let fifo = self.fifo_priority.map_or("normal scheduler".into(), |p| format!("SCHED_FIFO {p}"));

@@ -2,6 +2,7 @@
 //! and the bus are up, WATCHDOG=1 only while the loop's heartbeat advances (loop health, not thread
 //! liveness), STOPPING=1 after the safe state was sent. Without NOTIFY_SOCKET it does nothing.
 
+use crate::helpers::{HelperPlacement, SMALL_STACK_BYTES, spawn_helper};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::thread::JoinHandle;
@@ -21,19 +22,12 @@ pub struct Supervisor {
 }
 
 impl Supervisor {
-    /// Spawn the supervisor thread (before the loop thread is raised to SCHED_FIFO).
-    /// Spawn the supervisor pinned to `cpus` (the daemon's helper CPUs; empty: not pinned).
-    pub fn spawn(cpus: Vec<usize>) -> std::io::Result<Self> {
+    /// Spawn the supervisor thread (before the loop thread is raised to SCHED_FIFO), placed on
+    /// the helper CPUs.
+    pub fn spawn(placement: &HelperPlacement) -> std::io::Result<Self> {
         let health = Arc::new(Health::default());
         let h = Arc::clone(&health);
-        let handle = std::thread::Builder::new().name("supervisor".into()).spawn(move || {
-            if !cpus.is_empty()
-                && let Err(e) = galfenol_rt::setup::pin_current_thread_to_set(&cpus)
-            {
-                tracing::warn!("supervisor thread not pinned to {cpus:?}: {e}");
-            }
-            supervise(&h)
-        })?;
+        let handle = spawn_helper("supervisor", placement, SMALL_STACK_BYTES, move || supervise(&h))?;
         Ok(Self { health, handle: Some(handle) })
     }
 
@@ -58,7 +52,6 @@ fn notify(state: &[sd_notify::NotifyState]) {
 }
 
 fn supervise(health: &Health) {
-    let _ = galfenol_rt::setup::set_normal();
     while !health.ready.load(Ordering::Acquire) {
         if health.stopping.load(Ordering::Acquire) {
             notify(&[sd_notify::NotifyState::Stopping]);

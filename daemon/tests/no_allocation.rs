@@ -10,11 +10,10 @@ use galfenol_control::{ControlLaw, ControlLawParams, ControllerKind};
 use galfenol_daemon::control_loop::{self, LoopParams, LoopShared};
 use galfenol_daemon::io::DaemonIo;
 use galfenol_daemon::io_watch::IoWatch;
-use galfenol_daemon::record::{Record, RunEnd};
-use galfenol_daemon::sample_check::SampleLimits;
+use galfenol_daemon::record::{self, Counters, Record, RunEnd};
 use galfenol_plant_sim::inject::Injection;
 use galfenol_plant_sim::{ServeOptions, serve};
-use galfenol_settings::{OverrunPolicy, RecoveryPolicy, TimingMode, WaitMode};
+use galfenol_settings::{TimingMode, WaitMode};
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
 use std::path::Path;
@@ -58,13 +57,7 @@ unsafe impl GlobalAlloc for Counting {
 #[global_allocator]
 static GLOBAL: Counting = Counting;
 
-fn run_counted(
-    kind: ControllerKind,
-    scenario: &str,
-    mode: TimingMode,
-    sim_wait: WaitMode,
-    inject: &[&str],
-) -> galfenol_daemon::record::RunCounters {
+fn run_counted(kind: ControllerKind, scenario: &str, mode: TimingMode, sim_wait: WaitMode, inject: &[&str]) -> Counters {
     // One at a time, machine-wide: a real-time run beside spinning lockstep runs would be late all the time.
     let _serial = galfenol_tests::realtime_lock();
     let config = galfenol_settings::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/default.toml")).unwrap();
@@ -96,11 +89,12 @@ fn run_counted(
     let io = DaemonIo::new(&node, &names, WaitMode::Spin).unwrap();
     let scenario = &config.scenarios[run_id as usize];
     let mut law = ControlLaw::new(ControlLawParams { kind, ..config.controller }, scenario.reference).unwrap();
-    let (mut producer, mut consumer) = rtrb::RingBuffer::<Record>::new(1 << 16);
+    let (mut feed, mut receiver) = record::feed();
     let drained = std::thread::spawn(move || {
         let mut ticks = 0u64;
         loop {
-            match consumer.pop() {
+            while receiver.counters.pop().is_ok() {}
+            match receiver.records.pop() {
                 Ok(Record::Tick(_)) => ticks += 1,
                 Ok(Record::RunEnded { .. }) => return ticks,
                 Ok(_) => {}
@@ -108,23 +102,14 @@ fn run_counted(
             }
         }
     });
-    let params = LoopParams {
-        run_id,
-        ticks: scenario.ticks,
-        period_ns: 100_000,
-        mode,
-        overrun_policy: OverrunPolicy::Skip,
-        start_delay_ns: 1_000_000,
-        max_consecutive_misses: 20,
-        max_consecutive_bad_samples: 10,
-        limits: SampleLimits { max_abs_displacement_m: 100e-6 },
-        watch_io_pid: true,
-        on_recovery: RecoveryPolicy::Resume,
-        recovery_ticks: 100,
-        resume_ramp_ticks: 500,
-        sample_timeout_ns: 10_000_000_000,
-        yield_to_io: true,
-    };
+    // The configuration's parameters (50 ms resume ramp, 100 recovery ticks, skip), with a start
+    // delay that is not needed here, a timeout long enough for a cold machine, and the hand-over
+    // yield on (so that the test covers it).
+    let mut params = LoopParams::from_config(&config, run_id, mode);
+    params.start_delay_ns = 1_000_000;
+    params.sample_timeout_ns = 10_000_000_000;
+    params.yield_to_io = true;
+    assert_eq!((params.rules.recovery_ticks, params.rules.resume_ramp_ticks), (100, 500));
     let loop_stop = AtomicBool::new(false);
     if mode == TimingMode::Realtime {
         // The loop as the daemon runs it: FIFO 80 on CPU 1 (this test's own thread).
@@ -137,7 +122,7 @@ fn run_counted(
     let heartbeat = std::sync::atomic::AtomicU64::new(0);
     let (watch, clears) = (IoWatch::default(), std::sync::atomic::AtomicU64::new(0));
     let shared = LoopShared { stop: &loop_stop, heartbeat: &heartbeat, watch: &watch, clear_requests: &clears };
-    let (end, counters) = control_loop::run(&mut law, &io, &params, &mut producer, &shared).unwrap();
+    let (end, counters) = control_loop::run(&mut law, &io, &params, &mut feed, &shared).unwrap();
     let allocations = ALLOCATIONS.with(Cell::get) - before;
     COUNTING.with(|c| c.set(false));
 

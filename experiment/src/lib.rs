@@ -5,12 +5,11 @@
 //! the directory the caller names.
 
 pub mod lockstep;
-pub mod metrics;
 pub mod model_fit;
 pub mod output;
 pub mod paper;
 pub mod plan;
 
-pub use lockstep::{TraceRow, run_lockstep};
-pub use metrics::{Metrics, metrics};
+pub use galfenol_trace::{Metrics, TraceRow, metrics};
+pub use lockstep::run_lockstep;
 pub use plan::{Plan, RunResult, run_plan};

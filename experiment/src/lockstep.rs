@@ -6,30 +6,8 @@
 
 use galfenol_control::{ControlLaw, ControlLawError, ControlLawParams};
 use galfenol_settings::Scenario;
+use galfenol_trace::{TraceRow, signals_of};
 use galfenol_twin::{Twin, TwinError, TwinParams};
-
-/// One tick of a trace (the CSV row of DESIGN §6 / issue 2).
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
-pub struct TraceRow {
-    /// t_k in s.
-    pub t_s: f64,
-    /// x_d(t_k) in m.
-    pub reference_m: f64,
-    /// y_meas[k] in m.
-    pub measured_m: f64,
-    /// y(t_k), noise-free, in m.
-    pub true_m: f64,
-    /// u_c[k] in V.
-    pub command_v: f64,
-    /// d̂ in N.
-    pub disturbance_estimate_n: f64,
-    /// ĥ in A.
-    pub hysteresis_state_a: f64,
-    /// Î in A.
-    pub current_estimate_a: f64,
-    /// The clamp changed u[k].
-    pub clamped: bool,
-}
 
 /// Why a run could not start.
 #[derive(Debug, thiserror::Error)]
@@ -57,13 +35,7 @@ pub fn run_lockstep(
         twin.advance(out.command_v);
         rows.push(TraceRow {
             t_s: tick as f64 * period_s,
-            reference_m: out.reference_m,
-            measured_m: m.displacement_m,
-            true_m: m.true_displacement_m,
-            command_v: out.command_v,
-            disturbance_estimate_n: out.disturbance_estimate_n,
-            hysteresis_state_a: out.hysteresis_state_a,
-            current_estimate_a: out.current_estimate_a,
+            signals: signals_of(&out, m.displacement_m, m.true_displacement_m),
             clamped: out.clamped,
         });
         if tick % 1000 == 999 {

@@ -3,10 +3,10 @@
 //!
 //! Knows nothing of terminals or files: progress goes to a callback.
 
-use crate::lockstep::{RunError, TraceRow, run_lockstep};
-use crate::metrics::{Metrics, metrics};
+use crate::lockstep::{RunError, run_lockstep};
 use galfenol_control::{ControlLawParams, ControllerKind};
 use galfenol_settings::{Config, Scenario};
+use galfenol_trace::{Metrics, TraceRow, metrics};
 use std::sync::Mutex;
 use std::sync::atomic::{AtomicUsize, Ordering};
 

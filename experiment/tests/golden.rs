@@ -46,19 +46,19 @@ fn check(config: &str, twin: &str, kind: ControllerKind, file: &str, expected_ma
     let range = |v: &[f64]| v.iter().fold(0.0f64, |m, x| m.max(x.abs()));
     let (ry, ru, rh) = (range(&g.y), range(&g.u), range(&g.h));
     let worst = trace.iter().enumerate().fold(0.0f64, |w, (k, row)| {
-        w.max((row.measured_m - g.y[k]).abs() / ry)
-            .max((row.command_v - g.u[k]).abs() / ru)
-            .max((row.hysteresis_state_a - g.h[k]).abs() / rh)
+        w.max((row.signals.measured_m - g.y[k]).abs() / ry)
+            .max((row.signals.command_v - g.u[k]).abs() / ru)
+            .max((row.signals.hysteresis_state_a - g.h[k]).abs() / rh)
     });
     eprintln!("{file}: worst departure {worst:.1e} of each signal's range");
     for (k, row) in trace.iter().enumerate() {
-        let ok = (row.measured_m - g.y[k]).abs() <= 1e-6 * ry
-            && (row.command_v - g.u[k]).abs() <= 1e-6 * ru
-            && (row.hysteresis_state_a - g.h[k]).abs() <= 1e-6 * rh;
+        let ok = (row.signals.measured_m - g.y[k]).abs() <= 1e-6 * ry
+            && (row.signals.command_v - g.u[k]).abs() <= 1e-6 * ru
+            && (row.signals.hysteresis_state_a - g.h[k]).abs() <= 1e-6 * rh;
         assert!(
             ok,
             "{file}: first departure at k = {k}: y {} vs {}, u {} vs {}, h {} vs {}",
-            row.measured_m, g.y[k], row.command_v, g.u[k], row.hysteresis_state_a, g.h[k]
+            row.signals.measured_m, g.y[k], row.signals.command_v, g.u[k], row.signals.hysteresis_state_a, g.h[k]
         );
     }
     let m = metrics(&trace, None, scenario.error_window_s);

@@ -8,7 +8,7 @@
 
 use crate::contract::{Break, Contract, ContractError, Summary, Timing};
 use crate::device::Device;
-use galfenol_bus::ports::{BusError, IoServices, node, port_error};
+use galfenol_bus::ports::{BusError, IoServices, node, port_error, transfer_error};
 use galfenol_bus::{Actuation, SensorSample, ServiceNames};
 use galfenol_rt::clock::{GridTimer, monotonic_ns};
 use galfenol_settings::{Config, WaitMode};
@@ -110,11 +110,11 @@ pub fn serve(
         let mut send = || -> Result<(), BusError> {
             for _ in 0..copies {
                 sample.io_published_ns = monotonic_ns();
-                let loan = publisher.loan_uninit().map_err(|e| port_error(&names.sensor(), e))?;
-                loan.write_payload(sample).send().map_err(|e| port_error(&names.sensor(), e))?;
+                let loan = publisher.loan_uninit().map_err(|e| transfer_error(&names.sensor(), "loan a sample", e))?;
+                loan.write_payload(sample).send().map_err(|e| transfer_error(&names.sensor(), "send", e))?;
             }
             if copies > 0 {
-                notifier.notify().map_err(|e| port_error(&names.sensor_event(), e))?;
+                notifier.notify().map_err(|e| transfer_error(&names.sensor_event(), "notify", e))?;
             }
             Ok(())
         };
@@ -132,7 +132,7 @@ pub fn serve(
         // the drain, a stall between the two would let samples miss commands published meanwhile).
         let looked_ns = monotonic_ns();
         let mut received_any = false;
-        while let Some(sample) = subscriber.receive().map_err(|e| port_error(&names.actuation(), e))? {
+        while let Some(sample) = subscriber.receive().map_err(|e| transfer_error(&names.actuation(), "receive", e))? {
             received_any = true;
             let a: Actuation = *sample;
             drop(sample);
@@ -206,7 +206,7 @@ pub fn serve(
                 Some(l) => match l.timed_wait(|_| {}, Duration::from_millis(5)) {
                     // A signal (SIGINT/SIGTERM) ends the wait; the loop condition sees `stop`.
                     Ok(_) | Err(ListenerWaitError::InterruptSignal) => {}
-                    Err(e) => return Err(port_error(&names.actuation_event(), e).into()),
+                    Err(e) => return Err(transfer_error(&names.actuation_event(), "wait", e).into()),
                 },
                 None if now.saturating_sub(last_activity_ns) < opts.spin_budget_ns => std::thread::yield_now(),
                 None => galfenol_rt::clock::sleep_until_ns(now + 50_000),

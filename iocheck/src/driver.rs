@@ -9,7 +9,7 @@
 
 use crate::plan::{self, Action, Plan, RunIds};
 use crate::session::{Purpose, Received, Sent, Session, Stage};
-use galfenol_bus::ports::{BusError, IoServices, Ipc, node, port_error};
+use galfenol_bus::ports::{BusError, IoServices, Ipc, node, port_error, transfer_error};
 use galfenol_bus::{Actuation, ActuationFlags, PROTOCOL_VERSION, SensorSample, ServiceNames};
 use galfenol_rt::clock::monotonic_ns;
 use iceoryx2::port::listener::Listener;
@@ -104,10 +104,10 @@ impl Recorder<'_> {
     /// Publish `a` stamped with its publish time, notify, and record it.
     fn send(&mut self, purpose: Purpose, mut a: Actuation) -> Result<u64, BusError> {
         let names = &self.ports.names;
-        let loan = self.ports.publisher.loan_uninit().map_err(|e| port_error(&names.actuation(), e))?;
+        let loan = self.ports.publisher.loan_uninit().map_err(|e| transfer_error(&names.actuation(), "loan a sample", e))?;
         a.published_ns = monotonic_ns();
-        loan.write_payload(a).send().map_err(|e| port_error(&names.actuation(), e))?;
-        self.ports.notifier.notify().map_err(|e| port_error(&names.actuation_event(), e))?;
+        loan.write_payload(a).send().map_err(|e| transfer_error(&names.actuation(), "send", e))?;
+        self.ports.notifier.notify().map_err(|e| transfer_error(&names.actuation_event(), "notify", e))?;
         self.session.sent.push(Sent { stage: self.stage, purpose, actuation: a });
         Ok(a.published_ns)
     }
@@ -116,7 +116,7 @@ impl Recorder<'_> {
     /// satisfied `wanted` (recorded or not).
     fn drain(&mut self, wanted: &impl Fn(&SensorSample) -> bool) -> Result<bool, BusError> {
         let mut found = false;
-        while let Some(sample) = self.ports.subscriber.receive().map_err(|e| port_error(&self.ports.names.sensor(), e))? {
+        while let Some(sample) = self.ports.subscriber.receive().map_err(|e| transfer_error(&self.ports.names.sensor(), "receive", e))? {
             let received_ns = monotonic_ns();
             let s: SensorSample = *sample;
             drop(sample);

@@ -10,6 +10,7 @@
 pub mod device;
 pub mod inject;
 pub mod serve;
+pub mod startup;
 
 pub use device::TwinDevice;
 pub use serve::{ServeOptions, ServeSummary, serve};

@@ -4,8 +4,8 @@
 use anyhow::Context;
 use clap::Parser;
 use galfenol_bus::ServiceNames;
-use galfenol_plant_sim::{ServeOptions, serve};
-use galfenol_rt::setup;
+use galfenol_edge::BadInput;
+use galfenol_plant_sim::{ServeOptions, serve, startup};
 use galfenol_settings::WaitMode;
 use std::io::Write;
 use std::path::PathBuf;
@@ -56,84 +56,38 @@ enum WaitArg {
     Spin,
 }
 
-/// A command-line value the configuration forbids (exit 2, like clap's own usage errors).
-#[derive(Debug, thiserror::Error)]
-#[error("{0}")]
-struct Usage(String);
+impl From<WaitArg> for WaitMode {
+    fn from(w: WaitArg) -> Self {
+        match w {
+            WaitArg::Clock => WaitMode::Clock,
+            WaitArg::Event => WaitMode::Event,
+            WaitArg::Spin => WaitMode::Spin,
+        }
+    }
+}
 
 fn main() -> ExitCode {
-    tracing_subscriber::fmt()
-        .with_writer(std::io::stderr)
-        // Colour codes only on a terminal: journals and log files get plain text.
-        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
-        .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()))
-        .init();
+    galfenol_edge::init_logging("info");
     match run(Args::parse()) {
         Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("galfenol-plant-sim: error: {e:#}");
-            let bad_input = e
-                .chain()
-                .any(|c| c.is::<galfenol_settings::ConfigError>() || c.is::<Usage>() || c.is::<galfenol_bus::names::InstanceError>());
-            ExitCode::from(if bad_input { 2 } else { 1 })
-        }
+        Err(e) => galfenol_edge::report_anyhow("galfenol-plant-sim", &e),
     }
 }
 
 fn run(args: Args) -> anyhow::Result<()> {
     let cpus = galfenol_rt::system::available_cpus();
     let config = galfenol_settings::load_with(&args.config, |c| {
-        let mut problems = Vec::new();
-        if !args.no_rt && !cpus.contains(&c.plant_sim.cpu) {
-            problems.push(galfenol_settings::Problem {
-                key: galfenol_settings::location::KeyPath::root().key("plant_sim").key("cpu"),
-                message: format!("CPU {} does not exist on this machine (available: {cpus:?})", c.plant_sim.cpu),
-            });
-        }
-        problems
+        if args.no_rt { Vec::new() } else { galfenol_settings::machine::plant_sim_cpu_problems(c, &cpus) }
     })?;
     let instance = args.instance.clone().unwrap_or_else(|| config.instance.clone());
     let names = ServiceNames::new(&instance).context("--instance")?;
-    let wait = match args.wait {
-        None => config.plant_sim.wait,
-        Some(WaitArg::Event) => WaitMode::Event,
-        Some(WaitArg::Spin) => WaitMode::Spin,
-        Some(WaitArg::Clock) => WaitMode::Clock,
-    };
-    // The file's own wait is validated with the rest of it; an override must pass the same rules
-    // (with --no-rt the simulator stays at the normal scheduler, where any wait is fine).
-    let sim = &config.plant_sim;
-    let priority = if args.no_rt { 0 } else { sim.priority };
-    if let Some(problem) = galfenol_settings::placement_problems(wait, sim.cpu, priority, config.daemon.cpu, config.daemon.priority).first()
-    {
-        return Err(Usage(format!("--wait {} (plant_sim.priority = {}): {problem}", wait.name(), sim.priority)).into());
-    }
+    let wait = startup::resolve_wait(&config, args.wait.map(WaitMode::from), args.no_rt).map_err(|e| BadInput(e.0))?;
     let stop = Arc::new(AtomicBool::new(false));
     for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
         signal_hook::flag::register(signal, Arc::clone(&stop)).context("installing the signal handler")?;
     }
-    if galfenol_rt::system::euid() == 0 {
-        tracing::warn!(
-            "running as root: it works, but the simulator needs only CAP_SYS_NICE and CAP_IPC_LOCK; run it as the service user (see config/systemd/galfenol-plant-sim.service)"
-        );
-    }
     if !args.no_rt {
-        let log = |step: &str, r: Result<String, setup::RtError>| match r {
-            Ok(detail) => tracing::info!(step, "{detail}"),
-            Err(e) => tracing::warn!(step, "degraded: {e}"),
-        };
-        log("mlockall", setup::lock_memory());
-        log("timer slack", setup::set_timer_slack_ns(1));
-        log("CPU affinity", setup::pin_current_thread(config.plant_sim.cpu));
-        log(
-            "scheduling",
-            if config.plant_sim.priority == 0 {
-                // Normal scheduler, but ahead of every helper thread sharing the CPU.
-                setup::set_nice(-20).map(|n| format!("normal scheduler (plant_sim.priority = 0), {n}"))
-            } else {
-                setup::set_fifo(config.plant_sim.priority)
-            },
-        );
+        startup::setup_realtime(&config);
     }
     let opts = ServeOptions {
         config,
@@ -144,12 +98,7 @@ fn run(args: Args) -> anyhow::Result<()> {
         inject: args.inject.clone(),
         breaks: args.breaks.clone(),
     };
-    if !opts.inject.is_empty() {
-        tracing::warn!(injections = ?opts.inject, "fault injection is on: these samples will be corrupted on purpose");
-    }
-    if !opts.breaks.is_empty() {
-        tracing::warn!(rules = ?opts.breaks, "contract violations are on (--break): this simulator is for io-check's negative controls only");
-    }
+    startup::warn_about(&opts);
     let sim_offset_us = opts.config.plant_sim.adc_offset_ns as f64 / 1e3;
     let summary = serve(&opts, &names, &stop, || {
         println!(
@@ -159,18 +108,6 @@ fn run(args: Args) -> anyhow::Result<()> {
         );
         let _ = std::io::stdout().flush();
     })?;
-    tracing::info!(
-        runs = summary.runs,
-        samples = summary.samples,
-        late_samples = summary.late_samples,
-        overflowed_samples = summary.overflowed_samples,
-        refused_lockstep = summary.refused_lockstep,
-        duplicates = summary.duplicates,
-        gaps = summary.gaps,
-        foreign = summary.foreign,
-        safe_state_timeouts = summary.safe_state_timeouts,
-        joins = summary.joins,
-        "stopped"
-    );
+    startup::log_summary(&summary);
     Ok(())
 }

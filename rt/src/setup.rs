@@ -40,6 +40,43 @@ pub fn lock_memory() -> Result<String, RtError> {
     })
 }
 
+/// One malloc arena for the whole process (glibc `M_ARENA_MAX` = 1). Call before any thread is
+/// spawned: with `mlockall(MCL_FUTURE)`, every per-thread arena glibc would reserve (64 MiB of
+/// address space each) would be locked too.
+pub fn single_malloc_arena() -> Result<String, RtError> {
+    // SAFETY: mallopt takes two integers and changes allocator tuning only.
+    if unsafe { libc::mallopt(libc::M_ARENA_MAX, 1) } == 1 {
+        Ok("one malloc arena (M_ARENA_MAX = 1)".into())
+    } else {
+        Err(RtError {
+            step: "malloc arenas",
+            cause: "mallopt(M_ARENA_MAX, 1) refused".into(),
+            fix: "none needed for correctness; locked memory will be larger".into(),
+        })
+    }
+}
+
+/// Touch `bytes` of the calling thread's stack now, so that with memory locked the loop's deepest
+/// calls never fault a stack page in.
+#[inline(never)]
+pub fn prefault_stack(bytes: usize) -> String {
+    const CHUNK: usize = 16 * 1024;
+    fn touch(left: usize) {
+        let mut page = [0u8; CHUNK];
+        for i in (0..CHUNK).step_by(4096) {
+            // Volatile: the compiler must not drop the writes (or the frame).
+            // SAFETY: a write inside a local array.
+            unsafe { std::ptr::write_volatile(page.as_mut_ptr().add(i), 1) };
+        }
+        std::hint::black_box(&mut page);
+        if left > CHUNK {
+            touch(left - CHUNK);
+        }
+    }
+    touch(bytes);
+    format!("{} KiB of the loop's stack pre-faulted", bytes / 1024)
+}
+
 /// Pin the calling thread to `cpu`.
 pub fn pin_current_thread(cpu: usize) -> Result<String, RtError> {
     let cpus = system::available_cpus();

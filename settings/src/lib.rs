@@ -8,6 +8,7 @@
 
 pub mod error;
 pub mod location;
+pub mod machine;
 pub mod raw;
 pub mod validate;
 

@@ -239,7 +239,7 @@ pub fn wall_clock_run(
     scenario: &galfenol_settings::Scenario,
     law: galfenol_control::ControlLawParams,
     publish_after_ns: u64,
-) -> Vec<galfenol_experiment::lockstep::TraceRow> {
+) -> Vec<galfenol_trace::TraceRow> {
     use galfenol_bus::{Actuation, ActuationFlags, SensorSample};
     use galfenol_io::{Contract, Device};
     let run_id = config.scenarios.iter().position(|s| s.name == scenario.name).expect("scenario of this config") as u32;
@@ -261,15 +261,9 @@ pub fn wall_clock_run(
         let mut a = Actuation::new(run_id, k, release_ns, out.command_v, 0);
         a.published_ns = release_ns + publish_after_ns;
         contract.on_actuation(&a, a.published_ns, &mut device, &mut |s| samples.push(s)).expect("actuation");
-        rows.push(galfenol_experiment::lockstep::TraceRow {
+        rows.push(galfenol_trace::TraceRow {
             t_s: k as f64 * law.params().sample_period_s,
-            reference_m: out.reference_m,
-            measured_m: s.displacement_m,
-            true_m: s.true_displacement_m,
-            command_v: out.command_v,
-            disturbance_estimate_n: out.disturbance_estimate_n,
-            hysteresis_state_a: out.hysteresis_state_a,
-            current_estimate_a: out.current_estimate_a,
+            signals: galfenol_trace::signals_of(&out, s.displacement_m, s.true_displacement_m),
             clamped: out.clamped,
         });
         if samples.len() > 64 {

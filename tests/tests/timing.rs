@@ -5,9 +5,9 @@
 //! The verdict uses the median of |x_d − y_true| over the error window (noise-free twin), which
 //! a few ticks spoiled by a machine stall cannot move, never a time.
 
-use galfenol_experiment::lockstep::TraceRow;
-use galfenol_experiment::output::read_trace;
 use galfenol_tests::{Proc, bin, config_variant, csv_rows, repo_file, start_plant_sim, unique_instance, wall_clock_run};
+use galfenol_trace::TraceRow;
+use galfenol_trace::read_trace;
 use std::process::{Command, Stdio};
 use std::time::Duration;
 
@@ -15,7 +15,7 @@ fn median_error_um(rows: &[TraceRow], window_s: [f64; 2]) -> f64 {
     let mut e: Vec<f64> = rows
         .iter()
         .filter(|r| r.t_s >= window_s[0] - 1e-9 && r.t_s <= window_s[1] + 1e-9)
-        .map(|r| (r.reference_m - r.true_m).abs() * 1e6)
+        .map(|r| (r.signals.reference_m - r.signals.true_m).abs() * 1e6)
         .collect();
     e.sort_by(f64::total_cmp);
     e[e.len() / 2]

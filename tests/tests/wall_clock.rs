@@ -6,10 +6,11 @@
 //! - Commands published at once and sampled at the release reproduce the lockstep experiment.
 //! - The later the commands, the larger the error (monotonic over 0–60 µs at 100 Hz).
 
-use galfenol_experiment::lockstep::{TraceRow, run_lockstep};
-use galfenol_experiment::metrics::metrics;
+use galfenol_experiment::run_lockstep;
 use galfenol_settings::Config;
 use galfenol_tests::{config_variant, wall_clock_run};
+use galfenol_trace::TraceRow;
+use galfenol_trace::metrics;
 
 fn lab(replacements: &[(&str, &str)]) -> Config {
     config_variant("config/default.toml", replacements)

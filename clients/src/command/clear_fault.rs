@@ -7,7 +7,8 @@ use crate::exit::BadInput;
 use crate::telemetry::Client;
 use anyhow::Context;
 use galfenol_bus::ServiceNames;
-use galfenol_bus::telemetry::{ControlKind, ControlRequest, FaultCause, StatusFlags};
+use galfenol_bus::control::{ControlKind, ControlRequest};
+use galfenol_bus::telemetry::{FaultCause, StatusFlags};
 use std::process::ExitCode;
 use std::time::{Duration, Instant};
 

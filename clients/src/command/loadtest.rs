@@ -16,7 +16,7 @@ use crate::launch::{Guarded, sibling, start_plant_sim};
 use crate::plots::{self, Series};
 use anyhow::{Context, bail};
 use comfy_table::{Table, presets::UTF8_FULL_CONDENSED};
-use galfenol_experiment::TraceRow;
+use galfenol_trace::{TraceRow, WINDOW_EPS_S, in_window};
 use hdrhistogram::Histogram;
 use hdrhistogram::serialization::V2DeflateSerializer;
 use hdrhistogram::serialization::interval_log::{IntervalLogWriterBuilder, Tag};
@@ -106,13 +106,6 @@ struct WindowError {
     ticks_missing: u64,
 }
 
-/// Tick times are k·T: allow for rounding at both edges (the rule of `galfenol_experiment::metrics`).
-const WINDOW_EPS_S: f64 = 1e-9;
-
-fn in_window(t_s: f64, window_s: [f64; 2]) -> bool {
-    t_s >= window_s[0] - WINDOW_EPS_S && t_s <= window_s[1] + WINDOW_EPS_S
-}
-
 /// The error window of a run of `ticks` ticks at `period_s` from its trace `rows` (read from
 /// `path`, named in every error). A trace that stops before the window's last tick is refused.
 fn window_error(rows: &[TraceRow], path: &Path, period_s: f64, ticks: u64, window_s: [f64; 2]) -> anyhow::Result<WindowError> {
@@ -138,10 +131,10 @@ fn window_error(rows: &[TraceRow], path: &Path, period_s: f64, ticks: u64, windo
         .filter(|r| in_window(r.t_s, window_s))
         .map(|r| WindowTick {
             k: k_of(r.t_s),
-            reference_m: r.reference_m,
-            measured_m: r.measured_m,
-            error_m: r.reference_m - r.measured_m,
-            error_true_m: r.reference_m - r.true_m,
+            reference_m: r.signals.reference_m,
+            measured_m: r.signals.measured_m,
+            error_m: r.signals.error_m(),
+            error_true_m: r.signals.true_error_m(),
         })
         .collect();
     let m = galfenol_experiment::metrics(rows, None, window_s);
@@ -610,12 +603,17 @@ pub fn run(args: LoadtestArgs) -> anyhow::Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use galfenol_trace::TickSignals;
 
     const T: f64 = 1e-4;
 
     /// A trace row as the daemon writes it: t = k·T, x_d, y_meas, y_true.
     fn row(k: u64, x_d_m: f64, y_meas_m: f64, y_true_m: f64) -> TraceRow {
-        TraceRow { t_s: k as f64 * T, reference_m: x_d_m, measured_m: y_meas_m, true_m: y_true_m, ..Default::default() }
+        TraceRow {
+            t_s: k as f64 * T,
+            signals: TickSignals { reference_m: x_d_m, measured_m: y_meas_m, true_m: y_true_m, ..Default::default() },
+            clamped: false,
+        }
     }
 
     /// A 3 s run at 10 kHz (the lab 1hz scenario: 30 000 ticks) with error 1 nm measured and
@@ -653,7 +651,13 @@ mod tests {
 
     #[test]
     fn window_error_without_true_position_has_none_and_counts_dropped_ticks() {
-        let mut rows: Vec<TraceRow> = run_1hz(&[]).into_iter().map(|r| TraceRow { true_m: f64::NAN, ..r }).collect();
+        let mut rows: Vec<TraceRow> = run_1hz(&[])
+            .into_iter()
+            .map(|mut r| {
+                r.signals.true_m = f64::NAN;
+                r
+            })
+            .collect();
         rows.retain(|r| ![15_000, 15_001].contains(&((r.t_s / T).round() as u64)));
         let w = window_error(&rows, Path::new("t.csv"), T, 30_000, [1.0, 3.0]).unwrap();
         assert_eq!(w.max_error_true_um, None);

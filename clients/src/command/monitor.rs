@@ -68,7 +68,12 @@ impl View {
                 }
                 let period_s = b.period_ns as f64 * 1e-9;
                 for s in &b.samples[..b.count as usize] {
-                    self.samples.push_back((s.sequence as f64 * period_s, s.reference_m * 1e6, s.measured_m * 1e6, s.error_m * 1e6));
+                    self.samples.push_back((
+                        s.sequence as f64 * period_s,
+                        s.signals.reference_m * 1e6,
+                        s.signals.measured_m * 1e6,
+                        s.signals.error_m() * 1e6,
+                    ));
                 }
                 if let Some(&(t_last, ..)) = self.samples.back() {
                     while self.samples.front().is_some_and(|&(t, ..)| t < t_last - window) {
@@ -138,7 +143,7 @@ pub fn counter_fields(c: &galfenol_bus::telemetry::Counters, batches_lost: u64) 
         ("overruns", c.overruns),
         ("skipped", c.skipped),
         ("stale", c.stale_samples),
-        ("rejected", c.rejected_samples),
+        ("rejected", c.rejected_total()),
         ("duplicates", c.duplicate_samples),
         ("faults", c.faults),
         ("fault ticks", c.fault_ticks),

@@ -49,9 +49,9 @@ fn experiment(dir: &Path, out: &Path) -> anyhow::Result<Vec<PathBuf>> {
         written.extend(plots::tracking(
             &out.join(&stem),
             &stem,
-            &Series { name: "reference x_d".into(), points: um(|r| r.reference_m) },
-            &Series { name: "output y".into(), points: um(|r| r.measured_m) },
-            &Series { name: "error".into(), points: um(|r| r.reference_m - r.measured_m) },
+            &Series { name: "reference x_d".into(), points: um(|r| r.signals.reference_m) },
+            &Series { name: "output y".into(), points: um(|r| r.signals.measured_m) },
+            &Series { name: "error".into(), points: um(|r| r.signals.reference_m - r.signals.measured_m) },
         )?);
         let (group, controller) = stem.rsplit_once('-').map(|(g, c)| (g.to_owned(), c.to_owned())).unwrap_or((stem.clone(), String::new()));
         groups.entry(group).or_default().push((controller, rows));
@@ -64,14 +64,14 @@ fn experiment(dir: &Path, out: &Path) -> anyhow::Result<Vec<PathBuf>> {
             .filter(|(c, _)| c != "pid")
             .map(|(c, rows)| Series {
                 name: c.clone(),
-                points: rows[tail(rows)..].iter().map(|r| (r.current_estimate_a, r.measured_m * 1e6)).collect(),
+                points: rows[tail(rows)..].iter().map(|r| (r.signals.current_estimate_a, r.signals.measured_m * 1e6)).collect(),
             })
             .collect();
         let io: Vec<Series> = runs
             .iter()
             .map(|(c, rows)| Series {
                 name: c.clone(),
-                points: rows[tail(rows)..].iter().map(|r| (r.reference_m * 1e6, r.measured_m * 1e6)).collect(),
+                points: rows[tail(rows)..].iter().map(|r| (r.signals.reference_m * 1e6, r.signals.measured_m * 1e6)).collect(),
             })
             .collect();
         written.extend(plots::hysteresis(&out.join(format!("hysteresis-{group}")), &current, &io)?);

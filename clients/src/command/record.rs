@@ -64,7 +64,7 @@ impl Trigger {
 
     fn fires(&self, s: &TraceSample) -> bool {
         match self {
-            Self::ErrorAbove { um } => s.error_m.abs() * 1e6 > *um,
+            Self::ErrorAbove { um } => s.signals.error_m().abs() * 1e6 > *um,
             Self::Overrun => s.flags & TraceFlags::OVERRUN != 0,
             Self::Clamped => s.flags & TraceFlags::CLAMPED != 0,
             Self::Fault => s.flags & TraceFlags::FAULT != 0,
@@ -87,14 +87,14 @@ fn row(run_id: u32, period_s: f64, s: &TraceSample) -> [String; 18] {
         s.end_to_end_ns.to_string(),
         s.io_round_trip_ns.to_string(),
         s.flags.to_string(),
-        s.reference_m.to_string(),
-        s.measured_m.to_string(),
-        s.error_m.to_string(),
-        s.true_m.to_string(),
-        s.command_v.to_string(),
-        s.disturbance_estimate_n.to_string(),
-        s.hysteresis_state_a.to_string(),
-        s.current_estimate_a.to_string(),
+        s.signals.reference_m.to_string(),
+        s.signals.measured_m.to_string(),
+        s.signals.error_m().to_string(),
+        s.signals.true_m.to_string(),
+        s.signals.command_v.to_string(),
+        s.signals.disturbance_estimate_n.to_string(),
+        s.signals.hysteresis_state_a.to_string(),
+        s.signals.current_estimate_a.to_string(),
         reject.map_or(String::new(), |r| r.name().to_owned()),
         fault.map_or(String::new(), |f| f.name().to_owned()),
     ]

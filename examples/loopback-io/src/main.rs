@@ -42,15 +42,11 @@ fn positive_ms(text: &str) -> Result<f64, String> {
 }
 
 fn main() -> ExitCode {
-    tracing_subscriber::fmt().with_writer(std::io::stderr).with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr())).init();
+    galfenol_edge::init_logging("info");
     let args = Args::parse();
     match run(&args) {
         Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("galfenol-loopback-io: error: {e:#}");
-            let bad_input = e.chain().any(|c| c.is::<galfenol_settings::ConfigError>() || c.is::<galfenol_bus::names::InstanceError>());
-            ExitCode::from(if bad_input { 2 } else { 1 })
-        }
+        Err(e) => galfenol_edge::report_anyhow("galfenol-loopback-io", &e),
     }
 }
 

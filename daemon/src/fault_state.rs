@@ -1,0 +1,372 @@
+//! The fault supervisor of the real-time loop, as a pure state machine: fed one tick's input
+//! (what arrived, whether the I/O process exited, the operator's clear count), it says what the
+//! tick does (run the controller, under which command ceiling, or send the safe state) and which
+//! transition happened (a fault began, the run recovered).
+//!
+//! No clock, no ports, no allocation, no panics: the loop applies the decision; the rules live
+//! here and are property-tested below.
+
+use crate::intake::Input;
+use galfenol_bus::telemetry::FaultCause;
+use galfenol_settings::RecoveryPolicy;
+
+/// Counts bad ticks in a row and says when to fault.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct FaultDetector {
+    max_misses: u32,
+    max_bad: u32,
+    misses_in_a_row: u32,
+    bad_in_a_row: u32,
+}
+
+impl FaultDetector {
+    /// `max_misses` ticks in a row without a sample → I/O lost; `max_bad` rejected samples in a
+    /// row → bad samples. A missing tick does not end a run of rejected ones (and vice versa).
+    pub fn new(max_misses: u32, max_bad: u32) -> Self {
+        Self { max_misses: max_misses.max(1), max_bad: max_bad.max(1), misses_in_a_row: 0, bad_in_a_row: 0 }
+    }
+
+    pub fn reset(&mut self) {
+        self.misses_in_a_row = 0;
+        self.bad_in_a_row = 0;
+    }
+
+    /// Feed one tick; `Some(cause)` when the daemon must fault now.
+    pub fn observe(&mut self, input: Input) -> Option<FaultCause> {
+        match input {
+            Input::Good => {
+                self.reset();
+                None
+            }
+            Input::Missing => {
+                self.misses_in_a_row += 1;
+                (self.misses_in_a_row >= self.max_misses).then_some(FaultCause::IoLost)
+            }
+            Input::Rejected(_) => {
+                self.bad_in_a_row += 1;
+                (self.bad_in_a_row >= self.max_bad).then_some(FaultCause::BadSamples)
+            }
+        }
+    }
+}
+
+/// Counts good ticks after a fault until the I/O is healthy again.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Recovery {
+    needed: u32,
+    good_in_a_row: u32,
+}
+
+impl Recovery {
+    pub fn new(needed: u32) -> Self {
+        Self { needed: needed.max(1), good_in_a_row: 0 }
+    }
+
+    /// Feed one tick in fault; true once `needed` good ticks came in a row.
+    pub fn observe(&mut self, input: Input) -> bool {
+        self.good_in_a_row = if input == Input::Good { self.good_in_a_row.saturating_add(1) } else { 0 };
+        self.good_in_a_row >= self.needed
+    }
+
+    pub fn reset(&mut self) {
+        self.good_in_a_row = 0;
+    }
+}
+
+/// The rules of one run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct FaultRules {
+    /// Fault (I/O lost) after this many ticks in a row without a sample.
+    pub max_consecutive_misses: u32,
+    /// Fault (bad samples) after this many rejected samples in a row.
+    pub max_consecutive_bad_samples: u32,
+    /// Good samples in a row that end a fault's I/O problem.
+    pub recovery_ticks: u32,
+    /// Resume by itself, or hold until an operator's clear.
+    pub on_recovery: RecoveryPolicy,
+    /// Ticks over which the command ceiling ramps back up after a fault (0: none).
+    pub resume_ramp_ticks: u64,
+}
+
+/// One tick, as the supervisor sees it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct TickInput {
+    pub input: Input,
+    /// The I/O watcher saw the process we hear from exit.
+    pub io_exited: bool,
+    /// Operator clear requests received so far (monotonic).
+    pub clear_requests: u64,
+}
+
+/// What this tick does.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Action {
+    /// Run the controller. `ceiling`: set the command ceiling to this fraction of the limit
+    /// first (None: leave it); `ramping`: the tick is part of the resume ramp.
+    Control { ceiling: Option<f64>, ramping: bool },
+    /// Send the safe state (0 V); the controller does not run.
+    SafeState { cause: FaultCause },
+}
+
+/// The decision for one tick.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Decision {
+    pub action: Action,
+    /// A fault began on this tick (count it; a returning I/O process starts a new history).
+    pub fault_began: Option<FaultCause>,
+    /// The run resumed on this tick (reset the law: observers and DOB start afresh).
+    pub recovered: bool,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Phase {
+    Normal,
+    /// Resuming after a fault; `since` is the first resumed tick.
+    Ramp {
+        since: u64,
+    },
+    /// Safe state every tick; `clears` is the operator's clear count when it began.
+    Fault {
+        cause: FaultCause,
+        clears: u64,
+    },
+}
+
+/// The fault/recovery/ramp state machine of one run.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FaultSupervisor {
+    rules: FaultRules,
+    detector: FaultDetector,
+    recovery: Recovery,
+    phase: Phase,
+}
+
+impl FaultSupervisor {
+    pub fn new(rules: FaultRules) -> Self {
+        Self {
+            rules,
+            detector: FaultDetector::new(rules.max_consecutive_misses, rules.max_consecutive_bad_samples),
+            recovery: Recovery::new(rules.recovery_ticks),
+            phase: Phase::Normal,
+        }
+    }
+
+    /// The cause of the fault in progress.
+    pub fn fault(&self) -> Option<FaultCause> {
+        match self.phase {
+            Phase::Fault { cause, .. } => Some(cause),
+            _ => None,
+        }
+    }
+
+    /// Decide tick `k`.
+    pub fn on_tick(&mut self, k: u64, t: TickInput) -> Decision {
+        let mut fault_began = None;
+        let mut recovered = false;
+        match self.phase {
+            Phase::Normal | Phase::Ramp { .. } => {
+                let cause = if t.io_exited { Some(FaultCause::IoLost) } else { self.detector.observe(t.input) };
+                if let Some(cause) = cause {
+                    self.phase = Phase::Fault { cause, clears: t.clear_requests };
+                    self.recovery.reset();
+                    fault_began = Some(cause);
+                }
+            }
+            Phase::Fault { clears, .. } => {
+                let healthy = self.recovery.observe(t.input) && !t.io_exited;
+                let cleared = self.rules.on_recovery == RecoveryPolicy::Resume || t.clear_requests > clears;
+                if healthy && cleared {
+                    self.detector.reset();
+                    recovered = true;
+                    self.phase = if self.rules.resume_ramp_ticks > 0 { Phase::Ramp { since: k } } else { Phase::Normal };
+                }
+            }
+        }
+        let action = match self.phase {
+            Phase::Fault { cause, .. } => Action::SafeState { cause },
+            Phase::Normal => Action::Control { ceiling: None, ramping: false },
+            Phase::Ramp { since } => {
+                let done = k.saturating_sub(since) + 1;
+                if done >= self.rules.resume_ramp_ticks {
+                    self.phase = Phase::Normal;
+                    Action::Control { ceiling: Some(1.0), ramping: false }
+                } else {
+                    Action::Control { ceiling: Some(done as f64 / self.rules.resume_ramp_ticks as f64), ramping: true }
+                }
+            }
+        };
+        Decision { action, fault_began, recovered }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use galfenol_bus::telemetry::RejectReason;
+    use proptest::prelude::*;
+
+    fn rules(on_recovery: RecoveryPolicy) -> FaultRules {
+        FaultRules { max_consecutive_misses: 3, max_consecutive_bad_samples: 2, recovery_ticks: 4, on_recovery, resume_ramp_ticks: 5 }
+    }
+
+    fn tick(input: Input) -> TickInput {
+        TickInput { input, io_exited: false, clear_requests: 0 }
+    }
+
+    #[test]
+    fn faults_after_the_configured_run_of_bad_ticks() {
+        let mut d = FaultDetector::new(2, 3);
+        assert_eq!(d.observe(Input::Missing), None);
+        assert_eq!(d.observe(Input::Good), None);
+        assert_eq!(d.observe(Input::Missing), None);
+        assert_eq!(d.observe(Input::Missing), Some(FaultCause::IoLost), "two misses in a row");
+        d.reset();
+        let bad = Input::Rejected(RejectReason::NonFinite);
+        assert_eq!(d.observe(bad), None);
+        assert_eq!(d.observe(Input::Missing), None);
+        assert_eq!(d.observe(bad), None);
+        assert_eq!(d.observe(bad), Some(FaultCause::BadSamples), "three rejected, a miss between them does not reset");
+    }
+
+    #[test]
+    fn recovery_needs_good_ticks_in_a_row() {
+        let mut r = Recovery::new(3);
+        assert!(!r.observe(Input::Good));
+        assert!(!r.observe(Input::Good));
+        assert!(!r.observe(Input::Missing));
+        assert!(!r.observe(Input::Good));
+        assert!(!r.observe(Input::Good));
+        assert!(r.observe(Input::Good));
+    }
+
+    #[test]
+    fn a_fault_its_recovery_and_the_ramp() {
+        let mut s = FaultSupervisor::new(rules(RecoveryPolicy::Resume));
+        let mut k = 0;
+        let mut step = |s: &mut FaultSupervisor, input| {
+            let d = s.on_tick(k, tick(input));
+            k += 1;
+            d
+        };
+        for _ in 0..2 {
+            assert_eq!(step(&mut s, Input::Missing).action, Action::Control { ceiling: None, ramping: false });
+        }
+        let d = step(&mut s, Input::Missing);
+        assert_eq!(d.fault_began, Some(FaultCause::IoLost));
+        assert_eq!(d.action, Action::SafeState { cause: FaultCause::IoLost });
+        for _ in 0..3 {
+            assert!(matches!(step(&mut s, Input::Good).action, Action::SafeState { .. }));
+        }
+        let d = step(&mut s, Input::Good);
+        assert!(d.recovered);
+        assert_eq!(d.action, Action::Control { ceiling: Some(0.2), ramping: true });
+        for i in 2..5 {
+            assert_eq!(step(&mut s, Input::Good).action, Action::Control { ceiling: Some(i as f64 / 5.0), ramping: true });
+        }
+        assert_eq!(step(&mut s, Input::Good).action, Action::Control { ceiling: Some(1.0), ramping: false });
+        assert_eq!(step(&mut s, Input::Good).action, Action::Control { ceiling: None, ramping: false });
+    }
+
+    #[test]
+    fn hold_waits_for_a_clear_newer_than_the_fault() {
+        let mut s = FaultSupervisor::new(rules(RecoveryPolicy::Hold));
+        let t = |input, clear_requests| TickInput { input, io_exited: false, clear_requests };
+        // A clear that came before the fault does not count.
+        let d = s.on_tick(0, TickInput { io_exited: true, ..t(Input::Good, 7) });
+        assert_eq!(d.fault_began, Some(FaultCause::IoLost), "the watcher's word faults at once");
+        for k in 1..20 {
+            assert!(!s.on_tick(k, t(Input::Good, 7)).recovered);
+        }
+        // Cleared while the I/O is unhealthy: remembered, applied once it is healthy.
+        assert!(!s.on_tick(20, t(Input::Missing, 8)).recovered);
+        for k in 21..24 {
+            assert!(!s.on_tick(k, t(Input::Good, 8)).recovered);
+        }
+        assert!(s.on_tick(24, t(Input::Good, 8)).recovered);
+    }
+
+    fn any_input() -> impl Strategy<Value = (Input, bool, bool)> {
+        (
+            prop_oneof![
+                6 => Just(Input::Good),
+                2 => Just(Input::Missing),
+                1 => Just(Input::Rejected(RejectReason::NonFinite)),
+            ],
+            proptest::bool::weighted(0.01),
+            proptest::bool::weighted(0.02),
+        )
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(
+            std::env::var("PROPTEST_CASES").ok().and_then(|v| v.parse().ok()).unwrap_or(2048)
+        ))]
+
+        /// Whatever the inputs: the controller never runs in fault; a fault begins exactly when
+        /// the detector's run of bad ticks reaches its limit or the process exits; a recovery
+        /// needs `recovery_ticks` good ticks in a row (and, holding, a clear newer than the
+        /// fault); the ceiling after a recovery rises strictly to 1 over `resume_ramp_ticks`.
+        #[test]
+        fn supervisor_invariants(
+            ticks in proptest::collection::vec(any_input(), 1..400),
+            hold in any::<bool>(),
+            max_misses in 1u32..5,
+            max_bad in 1u32..5,
+            recovery_ticks in 1u32..6,
+            ramp in 0u64..8,
+        ) {
+            let rules = FaultRules {
+                max_consecutive_misses: max_misses,
+                max_consecutive_bad_samples: max_bad,
+                recovery_ticks,
+                on_recovery: if hold { RecoveryPolicy::Hold } else { RecoveryPolicy::Resume },
+                resume_ramp_ticks: ramp,
+            };
+            let mut s = FaultSupervisor::new(rules);
+            let mut reference = FaultDetector::new(max_misses, max_bad);
+            let (mut in_fault, mut good_in_a_row, mut clears, mut clears_at_fault) = (false, 0u32, 0u64, 0u64);
+            let mut last_ceiling: Option<f64> = None;
+            for (k, &(input, exited, clear)) in ticks.iter().enumerate() {
+                clears += u64::from(clear);
+                let d = s.on_tick(k as u64, TickInput { input, io_exited: exited, clear_requests: clears });
+                if !in_fault {
+                    let expected = if exited { Some(FaultCause::IoLost) } else { reference.observe(input) };
+                    prop_assert_eq!(d.fault_began, expected);
+                    prop_assert!(!d.recovered);
+                    if expected.is_some() {
+                        in_fault = true;
+                        good_in_a_row = 0;
+                        clears_at_fault = clears;
+                        last_ceiling = None;
+                    }
+                } else {
+                    prop_assert_eq!(d.fault_began, None);
+                    good_in_a_row = if input == Input::Good { good_in_a_row + 1 } else { 0 };
+                    let may = good_in_a_row >= recovery_ticks && !exited && (!hold || clears > clears_at_fault);
+                    prop_assert_eq!(d.recovered, may);
+                    if may {
+                        in_fault = false;
+                        reference.reset();
+                    }
+                }
+                match d.action {
+                    Action::SafeState { .. } => prop_assert!(in_fault, "safe state only in fault"),
+                    Action::Control { ceiling, ramping } => {
+                        prop_assert!(!in_fault, "the controller never runs in fault");
+                        if let Some(c) = ceiling {
+                            prop_assert!(c > 0.0 && c <= 1.0);
+                            if let Some(last) = last_ceiling {
+                                prop_assert!(c > last, "the ramp rises");
+                            }
+                            prop_assert_eq!(ramping, c < 1.0);
+                            last_ceiling = if c < 1.0 { Some(c) } else { None };
+                        } else {
+                            prop_assert!(!ramping);
+                        }
+                    }
+                }
+                prop_assert_eq!(s.fault().is_some(), in_fault);
+            }
+        }
+    }
+}

@@ -1,0 +1,183 @@
+//! What the telemetry thread publishes while a run goes: trace batches (every tick, in batches of
+//! [`TRACE_BATCH`]) and status snapshots (the loop's counters as shipped, interval histograms,
+//! the interval's error). Publishing never waits for a client (safe overflow).
+//!
+//! Runs on the telemetry thread only; it may allocate (a histogram's encoding), never the loop.
+
+use crate::record::{Counters, TickRecord, TickTimes};
+use crate::telemetry::{RtShared, TelemetrySetup};
+use galfenol_bus::histogram::{encode, latency_histogram};
+use galfenol_bus::ports::Ipc;
+use galfenol_bus::telemetry::{StatusFlags, StatusSnapshot, TRACE_BATCH, TraceBatch, TraceSample, fixed, unpack_events};
+use galfenol_rt::clock::monotonic_ns;
+use hdrhistogram::Histogram;
+use iceoryx2::port::publisher::Publisher;
+use std::sync::atomic::Ordering;
+
+/// The telemetry publishers (created on the telemetry thread: iceoryx2 ports are not Send).
+pub struct Publishers {
+    pub trace: Publisher<Ipc, TraceBatch, ()>,
+    pub status: Publisher<Ipc, StatusSnapshot, ()>,
+}
+
+/// What is published, accumulated between snapshots.
+pub struct Live {
+    batch: Box<TraceBatch>,
+    batch_sequence: u64,
+    pub last_batch_ns: u64,
+    snapshot_sequence: u64,
+    pub interval_start_ns: u64,
+    interval_start_unix_ms: u64,
+    /// In the order of `HISTOGRAMS`.
+    interval: [Histogram<u64>; 4],
+    interval_ticks: u64,
+    interval_max_abs_error_m: f64,
+    interval_sum_sq_error_m2: f64,
+    /// The loop's counters, as last shipped.
+    pub counters: Counters,
+    pub run_id: u32,
+    pub running: bool,
+    pub period_ns: u32,
+    /// The fault cause of the last tick (0: none).
+    fault_cause: u32,
+}
+
+fn unix_ms() -> u64 {
+    std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_millis() as u64)
+}
+
+impl Default for Live {
+    fn default() -> Self {
+        Self {
+            batch: Box::new(TraceBatch {
+                protocol_version: galfenol_bus::PROTOCOL_VERSION,
+                run_id: 0,
+                batch_sequence: 0,
+                records_dropped_total: 0,
+                count: 0,
+                period_ns: 0,
+                samples: [TraceSample::default(); TRACE_BATCH],
+            }),
+            batch_sequence: 0,
+            last_batch_ns: monotonic_ns(),
+            snapshot_sequence: 0,
+            interval_start_ns: monotonic_ns(),
+            interval_start_unix_ms: unix_ms(),
+            interval: [latency_histogram(), latency_histogram(), latency_histogram(), latency_histogram()],
+            interval_ticks: 0,
+            interval_max_abs_error_m: 0.0,
+            interval_sum_sq_error_m2: 0.0,
+            counters: Counters::default(),
+            run_id: 0,
+            running: false,
+            period_ns: 0,
+            fault_cause: 0,
+        }
+    }
+}
+
+impl Live {
+    /// A run begins.
+    pub fn start_run(&mut self, run_id: u32, period_ns: u64) {
+        self.run_id = run_id;
+        self.running = true;
+        self.counters = Counters::default();
+        self.fault_cause = 0;
+        self.period_ns = period_ns as u32;
+    }
+
+    /// Whether the batch is full.
+    pub fn batch_full(&self) -> bool {
+        self.batch.count as usize == TRACE_BATCH
+    }
+
+    /// Add one tick (its times computed once by the caller).
+    pub fn tick(&mut self, t: &TickRecord, times: &TickTimes, realtime: bool) {
+        self.fault_cause = unpack_events(t.events).1.map_or(0, |f| f as u32);
+        if realtime {
+            let _ = self.interval[0].record(times.lateness_ns.max(1));
+            let _ = self.interval[2].record(times.end_to_end_ns.max(1));
+        }
+        let _ = self.interval[1].record(times.compute_ns.max(1));
+        if t.io_round_trip_ns > 0 {
+            let _ = self.interval[3].record(t.io_round_trip_ns);
+        }
+        let error = t.signals.error_m();
+        self.interval_ticks += 1;
+        self.interval_max_abs_error_m = self.interval_max_abs_error_m.max(error.abs());
+        self.interval_sum_sq_error_m2 += error * error;
+        let sat = |v: u64| v.min(u32::MAX as u64) as u32;
+        let n = self.batch.count as usize;
+        self.batch.samples[n] = TraceSample {
+            sequence: t.sequence,
+            lateness_ns: sat(times.lateness_ns),
+            compute_ns: sat(times.compute_ns),
+            end_to_end_ns: sat(times.end_to_end_ns),
+            io_round_trip_ns: sat(t.io_round_trip_ns),
+            flags: t.flags,
+            events: t.events,
+            signals: t.signals,
+        };
+        self.batch.count += 1;
+    }
+
+    pub fn flush_batch(&mut self, bus: &Publishers) {
+        self.last_batch_ns = monotonic_ns();
+        if self.batch.count == 0 {
+            return;
+        }
+        self.batch.run_id = self.run_id;
+        self.batch.batch_sequence = self.batch_sequence;
+        self.batch.records_dropped_total = self.counters.records_dropped;
+        self.batch.period_ns = self.period_ns;
+        if let Err(e) = bus.trace.send_copy(*self.batch) {
+            tracing::warn!("publishing a trace batch: {e}");
+        }
+        self.batch_sequence += 1;
+        self.batch.count = 0;
+    }
+
+    pub fn snapshot(&mut self, bus: &Publishers, setup: &TelemetrySetup, rt: &RtShared) {
+        let now = monotonic_ns();
+        let rt_flags = rt.flags.load(Ordering::Relaxed);
+        let scenario = setup.scenarios.get(self.run_id as usize).map_or("", |(name, _)| name.as_str());
+        let snapshot = Box::new(StatusSnapshot {
+            protocol_version: galfenol_bus::PROTOCOL_VERSION,
+            flags: rt_flags
+                | if self.running { StatusFlags::RUNNING } else { 0 }
+                | if self.fault_cause != 0 { StatusFlags::FAULT } else { 0 }
+                | if self.fault_cause != 0 && setup.hold_faults { StatusFlags::AWAITING_CLEAR } else { 0 },
+            snapshot_sequence: self.snapshot_sequence,
+            run_id: self.run_id,
+            priority: rt.priority.load(Ordering::Relaxed),
+            cpu: rt.cpu.load(Ordering::Relaxed),
+            fault_cause: self.fault_cause,
+            interval_start_unix_ms: self.interval_start_unix_ms,
+            interval_ns: now - self.interval_start_ns,
+            scenario: fixed(scenario),
+            controller: fixed(&setup.controller),
+            family: fixed(&setup.family),
+            counters: self.counters,
+            interval_ticks: self.interval_ticks,
+            interval_max_abs_error_m: self.interval_max_abs_error_m,
+            interval_rms_error_m: if self.interval_ticks > 0 {
+                (self.interval_sum_sq_error_m2 / self.interval_ticks as f64).sqrt()
+            } else {
+                0.0
+            },
+            histograms: [encode(&self.interval[0]), encode(&self.interval[1]), encode(&self.interval[2]), encode(&self.interval[3])],
+        });
+        if let Err(e) = bus.status.send_copy(*snapshot) {
+            tracing::warn!("publishing a status snapshot: {e}");
+        }
+        self.snapshot_sequence += 1;
+        self.interval_start_ns = now;
+        self.interval_start_unix_ms = unix_ms();
+        for h in &mut self.interval {
+            h.reset();
+        }
+        self.interval_ticks = 0;
+        self.interval_max_abs_error_m = 0.0;
+        self.interval_sum_sq_error_m2 = 0.0;
+    }
+}

@@ -1,0 +1,273 @@
+//! A finished run as the daemon reports it: the text it prints, and its row of `runs.csv`.
+//!
+//! `runs.csv` is written from one table of (column, value) pairs ([`RUNS_COLUMNS`]): the header
+//! and every row come from the same list, in the same order. Never on the real-time thread.
+
+use crate::record::{Counters, RunEnd};
+use hdrhistogram::Histogram;
+use std::path::{Path, PathBuf};
+
+/// Percentiles of one histogram, in ns.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct Percentiles {
+    pub p50: u64,
+    pub p99: u64,
+    pub p999: u64,
+    pub max: u64,
+    pub count: u64,
+}
+
+impl Percentiles {
+    pub fn of(h: &Histogram<u64>) -> Self {
+        Self {
+            p50: h.value_at_quantile(0.5),
+            p99: h.value_at_quantile(0.99),
+            p999: h.value_at_quantile(0.999),
+            max: h.max(),
+            count: h.len(),
+        }
+    }
+}
+
+impl std::fmt::Display for Percentiles {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let us = |ns: u64| ns as f64 / 1000.0;
+        write!(f, "p50 {:.1} µs, p99 {:.1} µs, p99.9 {:.1} µs, max {:.1} µs", us(self.p50), us(self.p99), us(self.p999), us(self.max))
+    }
+}
+
+/// One finished run as the telemetry thread saw it.
+#[derive(Debug, Clone)]
+pub struct RunReport {
+    pub run_id: u32,
+    pub family: String,
+    pub scenario: String,
+    pub controller: String,
+    /// The scenario's error window, s.
+    pub error_window_s: [f64; 2],
+    pub period_ns: u64,
+    /// Real-time mode (lateness and end-to-end times are meaningful).
+    pub realtime: bool,
+    /// The real-time set-up was incomplete.
+    pub degraded: bool,
+    pub end: RunEnd,
+    /// The loop's counters at the run's end.
+    pub counters: Counters,
+    /// Records received for this run's ticks (equals `counters.ticks` unless dropped).
+    pub records: u64,
+    pub wake_lateness: Percentiles,
+    pub compute: Percentiles,
+    pub end_to_end: Percentiles,
+    /// Full histograms (for benchmarks and logs).
+    pub wake_lateness_hist: Histogram<u64>,
+    pub end_to_end_hist: Histogram<u64>,
+    /// max |x_d − y_meas| and max |x_d − y_true| over the window, µm (NaN if no true position).
+    pub max_error_um: f64,
+    pub max_error_true_um: f64,
+    pub trace_file: Option<PathBuf>,
+}
+
+impl std::fmt::Display for RunReport {
+    /// The run's summary as galfenold prints it (several lines, no trailing newline).
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let c = &self.counters;
+        let end = match self.end {
+            RunEnd::Completed => "",
+            RunEnd::Interrupted => " [INTERRUPTED]",
+            RunEnd::IoTimeout => " [ABORTED: the I/O process did not answer]",
+            RunEnd::Faulted => " [ABORTED: bad samples in a row]",
+        };
+        write!(
+            f,
+            "{}/{} {}{}{end}\n    max |error| {:.5} µm (true {:.5} µm) over [{}, {}] s",
+            self.family,
+            self.scenario,
+            self.controller,
+            if self.degraded { " [DEGRADED real time]" } else { "" },
+            self.max_error_um,
+            self.max_error_true_um,
+            self.error_window_s[0],
+            self.error_window_s[1]
+        )?;
+        if self.realtime {
+            write!(f, "\n    wake lateness {}\n    end-to-end     {}", self.wake_lateness, self.end_to_end)?;
+        }
+        write!(f, "\n    compute        {}", self.compute)?;
+        write!(
+            f,
+            "\n    ticks {}: {} on time, {} late, {} overruns, {} releases skipped; {} stale samples, {} discarded; {} clamped; {} records dropped",
+            c.ticks, c.on_time, c.late, c.overruns, c.skipped, c.stale_samples, c.discarded_samples, c.clamped, c.records_dropped
+        )?;
+        if c.rejected_total() > 0 || c.duplicate_samples > 0 || c.faults > 0 {
+            write!(
+                f,
+                "\n    samples rejected: {} non-finite, {} out of range, {} time not advancing, {} sequence ahead; {} duplicates",
+                c.rejected[0], c.rejected[1], c.rejected[2], c.rejected[3], c.duplicate_samples
+            )?;
+        }
+        if c.faults > 0 {
+            write!(
+                f,
+                "\n    FAULTS {} ({} I/O lost, {} bad samples): first at tick {}, {} ticks in safe state (0 V), {} recoveries",
+                c.faults, c.faults_io_lost, c.faults_bad_samples, c.first_fault_tick, c.fault_ticks, c.recoveries
+            )?;
+        }
+        Ok(())
+    }
+}
+
+/// One column of `runs.csv`: its name and how a report fills it.
+pub type RunsColumn = (&'static str, fn(&RunReport) -> String);
+
+fn n(v: u64) -> String {
+    v.to_string()
+}
+
+/// The columns of `runs.csv`, in order: the header is their names, each row their values.
+pub const RUNS_COLUMNS: &[RunsColumn] = &[
+    ("family", |r| r.family.clone()),
+    ("scenario", |r| r.scenario.clone()),
+    ("controller", |r| r.controller.clone()),
+    ("end", |r| r.end.name().to_owned()),
+    ("ticks", |r| n(r.counters.ticks)),
+    ("on_time", |r| n(r.counters.on_time)),
+    ("late", |r| n(r.counters.late)),
+    ("overruns", |r| n(r.counters.overruns)),
+    ("skipped", |r| n(r.counters.skipped)),
+    ("stale_samples", |r| n(r.counters.stale_samples)),
+    ("discarded_samples", |r| n(r.counters.discarded_samples)),
+    ("duplicate_samples", |r| n(r.counters.duplicate_samples)),
+    ("rejected_non_finite", |r| n(r.counters.rejected[0])),
+    ("rejected_out_of_range", |r| n(r.counters.rejected[1])),
+    ("rejected_time", |r| n(r.counters.rejected[2])),
+    ("rejected_sequence", |r| n(r.counters.rejected[3])),
+    ("faults", |r| n(r.counters.faults)),
+    ("faults_io_lost", |r| n(r.counters.faults_io_lost)),
+    ("faults_bad_samples", |r| n(r.counters.faults_bad_samples)),
+    ("fault_ticks", |r| n(r.counters.fault_ticks)),
+    ("recoveries", |r| n(r.counters.recoveries)),
+    ("first_fault_tick", |r| if r.counters.first_fault_tick == u64::MAX { String::new() } else { n(r.counters.first_fault_tick) }),
+    ("clamped", |r| n(r.counters.clamped)),
+    ("records_dropped", |r| n(r.counters.records_dropped)),
+    ("notifications", |r| n(r.counters.notifications)),
+    ("records", |r| n(r.records)),
+    ("first_release_ns", |r| n(r.counters.first_release_ns)),
+    ("last_release_ns", |r| n(r.counters.last_release_ns)),
+    ("period_ns", |r| n(r.period_ns)),
+    ("elapsed_ns", |r| n(r.counters.elapsed_ns)),
+    ("lateness_p50_ns", |r| n(r.wake_lateness.p50)),
+    ("lateness_p99_ns", |r| n(r.wake_lateness.p99)),
+    ("lateness_p999_ns", |r| n(r.wake_lateness.p999)),
+    ("lateness_max_ns", |r| n(r.wake_lateness.max)),
+    ("end_to_end_p50_ns", |r| n(r.end_to_end.p50)),
+    ("end_to_end_p99_ns", |r| n(r.end_to_end.p99)),
+    ("end_to_end_p999_ns", |r| n(r.end_to_end.p999)),
+    ("end_to_end_max_ns", |r| n(r.end_to_end.max)),
+    ("compute_p50_ns", |r| n(r.compute.p50)),
+    ("compute_p99_ns", |r| n(r.compute.p99)),
+    ("max_error_um", |r| r.max_error_um.to_string()),
+    ("max_error_true_um", |r| r.max_error_true_um.to_string()),
+];
+
+/// Why `runs.csv` could not be written.
+#[derive(Debug, thiserror::Error)]
+#[error("cannot write {}: {source}", path.display())]
+pub struct RunsCsvError {
+    pub path: PathBuf,
+    pub source: csv::Error,
+}
+
+/// `runs.csv`: one row per finished run, flushed as each run ends.
+pub struct RunsCsv {
+    w: csv::Writer<std::fs::File>,
+    path: PathBuf,
+}
+
+impl RunsCsv {
+    /// Create the file and write the header.
+    pub fn create(path: &Path) -> Result<Self, RunsCsvError> {
+        let err = |source| RunsCsvError { path: path.to_owned(), source };
+        let mut w = csv::Writer::from_path(path).map_err(err)?;
+        w.write_record(RUNS_COLUMNS.iter().map(|(name, _)| *name)).map_err(err)?;
+        w.flush().map_err(|e| err(e.into()))?;
+        Ok(Self { w, path: path.to_owned() })
+    }
+
+    /// Append `r`'s row and flush it.
+    pub fn append(&mut self, r: &RunReport) -> Result<(), RunsCsvError> {
+        let err = |source| RunsCsvError { path: self.path.clone(), source };
+        self.w.write_record(RUNS_COLUMNS.iter().map(|(_, value)| value(r))).map_err(err)?;
+        self.w.flush().map_err(|e| RunsCsvError { path: self.path.clone(), source: e.into() })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use galfenol_bus::histogram::latency_histogram;
+
+    fn report() -> RunReport {
+        let mut counters =
+            Counters { ticks: 10, on_time: 9, late: 1, faults: 1, faults_io_lost: 1, first_fault_tick: 4, ..Counters::default() };
+        counters.rejected[2] = 3;
+        RunReport {
+            run_id: 0,
+            family: "lab".into(),
+            scenario: "1hz".into(),
+            controller: "hobdob".into(),
+            error_window_s: [0.5, 1.0],
+            period_ns: 100_000,
+            realtime: true,
+            degraded: false,
+            end: RunEnd::Completed,
+            counters,
+            records: 10,
+            wake_lateness: Percentiles { p50: 1500, ..Default::default() },
+            compute: Percentiles::default(),
+            end_to_end: Percentiles::default(),
+            wake_lateness_hist: latency_histogram(),
+            end_to_end_hist: latency_histogram(),
+            max_error_um: 0.0125,
+            max_error_true_um: f64::NAN,
+            trace_file: None,
+        }
+    }
+
+    #[test]
+    fn runs_csv_header_and_row_come_from_one_table() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("runs.csv");
+        let mut w = RunsCsv::create(&path).unwrap();
+        w.append(&report()).unwrap();
+        let mut r = csv::Reader::from_path(&path).unwrap();
+        let header = r.headers().unwrap().clone();
+        let row = r.records().next().unwrap().unwrap();
+        assert_eq!(header.len(), RUNS_COLUMNS.len());
+        assert_eq!(row.len(), header.len());
+        let get = |name: &str| row.get(header.iter().position(|h| h == name).unwrap()).unwrap().to_owned();
+        assert_eq!(get("rejected_time"), "3");
+        assert_eq!(get("first_fault_tick"), "4");
+        assert_eq!(get("lateness_p50_ns"), "1500");
+        assert_eq!(get("end"), "Completed");
+        assert_eq!(get("max_error_true_um"), "NaN");
+        let mut names: Vec<_> = RUNS_COLUMNS.iter().map(|(n, _)| *n).collect();
+        names.sort_unstable();
+        names.dedup();
+        assert_eq!(names.len(), RUNS_COLUMNS.len(), "column names are unique");
+    }
+
+    #[test]
+    fn the_report_text_says_what_happened() {
+        let text = report().to_string();
+        assert!(text.starts_with("lab/1hz hobdob\n    max |error| 0.01250 µm"), "{text}");
+        assert!(text.contains("wake lateness p50 1.5 µs"), "{text}");
+        assert!(text.contains("ticks 10: 9 on time, 1 late"), "{text}");
+        assert!(text.contains("3 time not advancing"), "{text}");
+        assert!(text.contains("FAULTS 1 (1 I/O lost, 0 bad samples): first at tick 4"), "{text}");
+        let mut lockstep = report();
+        lockstep.realtime = false;
+        lockstep.counters = Counters::default();
+        let text = lockstep.to_string();
+        assert!(!text.contains("wake lateness") && !text.contains("FAULTS") && !text.contains("rejected"), "{text}");
+    }
+}

@@ -1,0 +1,418 @@
+//! The daemon as a library: [`Daemon::start`] loads the configuration, spawns the helper threads,
+//! sets up real time and the bus; [`Daemon::run`] runs the scenarios and reports each run;
+//! shutdown always runs, on success, on error and on drop: it sends the safe state, sets `done`,
+//! joins every thread and tells systemd STOPPING.
+//!
+//! It runs on the thread that becomes the loop thread (iceoryx2 ports are not Send). It prints
+//! the start line and each run's report; everything real-time is in [`control_loop`].
+
+use crate::control_loop::{self, LoopParams, LoopShared};
+use crate::helpers::{HelperPlacement, TELEMETRY_STACK_BYTES, spawn_helper};
+use crate::io::DaemonIo;
+use crate::io_watch::{self, IoWatch};
+use crate::record::{self, RunEnd};
+use crate::report::{RunReport, RunsCsv, RunsCsvError};
+use crate::setup::{RtStatus, setup_realtime};
+use crate::supervisor::Supervisor;
+use crate::telemetry::{self, RtShared, TelemetrySetup};
+use galfenol_bus::ports::BusError;
+use galfenol_bus::{Actuation, ActuationFlags, ServiceNames};
+use galfenol_control::{ControlLaw, ControlLawError, ControlLawParams, ControllerKind};
+use galfenol_settings::{Config, ConfigError, RecoveryPolicy, TimingMode, WaitMode};
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::thread::JoinHandle;
+
+/// How the command line changes what the configuration says.
+#[derive(Debug, Clone, Default)]
+pub struct Options {
+    /// Instance prefix of the bus services (default: `bus.instance`).
+    pub instance: Option<String>,
+    /// "realtime" or "lockstep" (default: `daemon.mode`).
+    pub mode: Option<String>,
+    /// Run only these scenarios, in this order (default: all, in file order).
+    pub scenarios: Vec<String>,
+    /// Controller name (default: `controller.kind`).
+    pub controller: Option<String>,
+    /// Write each run's trace and `runs.csv` here.
+    pub trace_dir: Option<PathBuf>,
+    /// Skip the real-time set-up: runs degraded, says so.
+    pub no_rt: bool,
+    /// Run the scenarios again and again until SIGTERM.
+    pub forever: bool,
+    /// Test only: hold every actuation this many µs before publishing it.
+    pub test_actuation_delay_us: u64,
+}
+
+/// Why the daemon could not start or go on.
+#[derive(Debug, thiserror::Error)]
+pub enum DaemonError {
+    /// A command-line value is wrong: `option` names it.
+    #[error("{option}: {message}")]
+    BadOption { option: &'static str, message: String },
+    #[error(transparent)]
+    Config(#[from] ConfigError),
+    #[error("--instance: {0}")]
+    Instance(#[from] galfenol_bus::names::InstanceError),
+    #[error(transparent)]
+    Bus(#[from] BusError),
+    #[error("building the control law: {0}")]
+    Law(#[from] ControlLawError),
+    #[error("spawning the {thread} thread: {source}")]
+    Spawn { thread: &'static str, source: std::io::Error },
+    #[error("installing the signal handler: {0}")]
+    Signal(std::io::Error),
+    #[error("real-time set-up failed and daemon.require_rt = true, refusing to run:\n  {0}")]
+    RealTimeRequired(String),
+    #[error(transparent)]
+    RunsCsv(#[from] RunsCsvError),
+    #[error("the telemetry thread stopped before reporting run {0}")]
+    TelemetryGone(String),
+}
+
+impl DaemonError {
+    /// Bad input the user must fix (exit status 2), as opposed to a failure while running.
+    pub fn is_bad_input(&self) -> bool {
+        matches!(self, Self::BadOption { .. } | Self::Config(_) | Self::Instance(_))
+    }
+}
+
+/// How the runs went.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Outcome {
+    /// Every run completed, or a signal stopped the daemon.
+    Done,
+    /// A run was aborted (the I/O process did not answer; lockstep faulted).
+    Aborted,
+}
+
+/// The threads and the shutdown that always runs.
+struct Threads {
+    done: Arc<AtomicBool>,
+    telemetry: Option<JoinHandle<()>>,
+    watcher: Option<JoinHandle<()>>,
+    supervisor: Option<Supervisor>,
+}
+
+impl Threads {
+    /// Set done, join every helper, then tell systemd STOPPING (the safe state went out before).
+    fn shut_down(&mut self) {
+        self.done.store(true, Ordering::Release);
+        for handle in [self.telemetry.take(), self.watcher.take()].into_iter().flatten() {
+            let _ = handle.join();
+        }
+        if let Some(s) = self.supervisor.take() {
+            s.stop();
+        }
+    }
+}
+
+impl Drop for Threads {
+    fn drop(&mut self) {
+        self.shut_down();
+    }
+}
+
+/// A started daemon, ready to run its scenarios.
+pub struct Daemon {
+    config: Config,
+    instance: String,
+    mode: TimingMode,
+    kind: ControllerKind,
+    laws: Vec<(u32, ControlLaw)>,
+    trace_dir: Option<PathBuf>,
+    forever: bool,
+    stop: Arc<AtomicBool>,
+    rt: RtStatus,
+    rt_shared: Arc<RtShared>,
+    watch: Arc<IoWatch>,
+    feed: record::Feed,
+    reports: std::sync::mpsc::Receiver<RunReport>,
+    // Declared before `threads`: the ports are dropped after the safe state is sent and before
+    // the threads are joined (fields drop in order).
+    io: DaemonIo,
+    _node: iceoryx2::prelude::Node<galfenol_bus::ports::Ipc>,
+    threads: Threads,
+}
+
+fn bad(option: &'static str, message: String) -> DaemonError {
+    DaemonError::BadOption { option, message }
+}
+
+/// Which scenarios to run, by index.
+fn select_scenarios(config: &Config, names: &[String]) -> Result<Vec<u32>, DaemonError> {
+    if names.is_empty() {
+        return Ok((0..config.scenarios.len() as u32).collect());
+    }
+    names
+        .iter()
+        .map(|n| {
+            config.scenarios.iter().position(|s| &s.name == n).map(|i| i as u32).ok_or_else(|| {
+                bad(
+                    "--scenario",
+                    format!(
+                        "no scenario named \"{n}\" (the file has: {})",
+                        config.scenarios.iter().map(|s| s.name.as_str()).collect::<Vec<_>>().join(", ")
+                    ),
+                )
+            })
+        })
+        .collect()
+}
+
+impl Daemon {
+    /// Load `config_path`, apply `options`, and bring everything up in the README's order:
+    /// helper threads, then memory locking, pinning and SCHED_FIFO on this thread, then the bus.
+    pub fn start(config_path: &Path, options: Options) -> Result<Self, DaemonError> {
+        let available = galfenol_rt::system::available_cpus();
+        let no_rt = options.no_rt;
+        let config = galfenol_settings::load_with(config_path, |c| {
+            if no_rt { Vec::new() } else { galfenol_settings::machine::daemon_cpu_problems(c, &available) }
+        })?;
+        let instance = options.instance.clone().unwrap_or_else(|| config.instance.clone());
+        let names = ServiceNames::new(&instance)?;
+        let mode = match options.mode.as_deref() {
+            None => config.daemon.mode,
+            Some(m) => TimingMode::from_name(m)
+                .ok_or_else(|| bad("--mode", format!("unknown mode \"{m}\"; expected {}", TimingMode::choice_list())))?,
+        };
+        let kind = match options.controller.as_deref() {
+            None => config.controller.kind,
+            Some(name) => ControllerKind::from_name(name)
+                .ok_or_else(|| bad("--controller", format!("unknown controller \"{name}\"; expected nocomp, pid, hob or hobdob")))?,
+        };
+        let runs = select_scenarios(&config, &options.scenarios)?;
+        if let Some(dir) = &options.trace_dir {
+            std::fs::create_dir_all(dir).map_err(|e| bad("--trace-dir", format!("cannot create {}: {e}", dir.display())))?;
+        }
+
+        // Signals first: every thread spawned later inherits the handlers' process-wide state.
+        let stop = Arc::new(AtomicBool::new(false));
+        for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+            signal_hook::flag::register(signal, Arc::clone(&stop)).map_err(DaemonError::Signal)?;
+        }
+        // Every control law is built (and allocated) before the loop starts.
+        let laws = runs
+            .iter()
+            .map(|&run_id| {
+                let scenario = &config.scenarios[run_id as usize];
+                ControlLaw::new(ControlLawParams { kind, ..config.controller }, scenario.reference).map(|law| (run_id, law))
+            })
+            .collect::<Result<Vec<_>, _>>()?;
+
+        // Before any thread exists: one malloc arena (every arena would be locked by mlockall).
+        if !no_rt && let Err(e) = galfenol_rt::setup::single_malloc_arena() {
+            tracing::warn!(step = "malloc arenas", "{e}");
+        }
+        // Helper threads before this thread is pinned and raised: they keep the normal policy.
+        let placement = |nice| HelperPlacement {
+            cpus: if no_rt { Vec::new() } else { config.daemon.helper_cpus.clone() },
+            nice: if no_rt { None } else { nice },
+        };
+        let (feed, feed_rx) = record::feed();
+        let rt_shared = Arc::new(RtShared::default());
+        let done = Arc::new(AtomicBool::new(false));
+        let mut threads = Threads { done: Arc::clone(&done), telemetry: None, watcher: None, supervisor: None };
+        let setup = TelemetrySetup {
+            family: config.family.clone(),
+            controller: kind.name().to_owned(),
+            scenarios: config.scenarios.iter().map(|s| (s.name.clone(), s.error_window_s)).collect(),
+            trace_dir: options.trace_dir.clone(),
+            realtime: mode == TimingMode::Realtime,
+            publish_on: Some(names.clone()),
+            snapshot_period_ns: 100_000_000,
+            hold_faults: config.daemon.on_recovery == RecoveryPolicy::Hold,
+        };
+        let (report_tx, reports) = std::sync::mpsc::channel::<RunReport>();
+        let (rt_for_telemetry, done_for_telemetry) = (Arc::clone(&rt_shared), Arc::clone(&done));
+        // Ahead of batch load on the helper CPUs, behind nothing real-time.
+        threads.telemetry = Some(
+            spawn_helper("telemetry", &placement(Some(-5)), TELEMETRY_STACK_BYTES, move || {
+                telemetry::run(setup, rt_for_telemetry, feed_rx, done_for_telemetry, |r| {
+                    let _ = report_tx.send(r);
+                })
+            })
+            .map_err(|source| DaemonError::Spawn { thread: "telemetry", source })?,
+        );
+        // What the machine offers (the same checks as `galfenol doctor`), before touching anything.
+        let checks = galfenol_rt::doctor::run_checks(config.daemon.cpu, config.daemon.priority);
+        for line in galfenol_rt::doctor::report_lines(&checks) {
+            tracing::info!(target: "galfenold::doctor", "{line}");
+        }
+        tracing::info!(target: "galfenold::doctor", "verdict: {:?}", galfenol_rt::doctor::Verdict::of(&checks));
+        if galfenol_rt::system::euid() == 0 {
+            tracing::warn!(
+                "running as root: it works, but the daemon needs only CAP_SYS_NICE and CAP_IPC_LOCK; run it as the service user (scripts/install creates `galfenol`; config/systemd/galfenold.service grants just those two)"
+            );
+        }
+        threads.supervisor =
+            Some(Supervisor::spawn(&placement(None)).map_err(|source| DaemonError::Spawn { thread: "supervisor", source })?);
+        let watch = Arc::new(IoWatch::default());
+        if config.daemon.watch_io_pid {
+            threads.watcher = Some(
+                io_watch::spawn(Arc::clone(&watch), Arc::clone(&done), &placement(Some(io_watch::NICE)))
+                    .map_err(|source| DaemonError::Spawn { thread: "I/O watcher", source })?,
+            );
+        }
+        let rt = setup_realtime(&config.daemon, no_rt);
+        if rt.degraded() && config.daemon.require_rt {
+            return Err(DaemonError::RealTimeRequired(rt.problems.join("\n  ")));
+        }
+        if rt.memory_locked {
+            tracing::info!(step = "stack", "{}", galfenol_rt::setup::prefault_stack(LOOP_STACK_PREFAULT_BYTES));
+        }
+        rt_shared.flags.store(rt.status_flags(mode == TimingMode::Lockstep), Ordering::Relaxed);
+        rt_shared.priority.store(rt.fifo_priority.unwrap_or(0) as u32, Ordering::Relaxed);
+        rt_shared.cpu.store(rt.cpu.map_or(-1, |c| c as i32), Ordering::Relaxed);
+        let status = rt.summary();
+        if rt.degraded() {
+            tracing::warn!("running degraded: {status}");
+        } else {
+            tracing::info!("real time: {status}");
+        }
+
+        let node = galfenol_bus::ports::node("galfenold")?;
+        let wait = if mode == TimingMode::Lockstep { config.daemon.sample_wait } else { WaitMode::Spin };
+        let io = DaemonIo::new(&node, &names, wait)?.with_actuation_delay_ns(options.test_actuation_delay_us * 1_000);
+        if options.test_actuation_delay_us > 0 {
+            tracing::warn!(delay_us = options.test_actuation_delay_us, "test knob: every actuation is delayed on purpose");
+        }
+        tracing::info!(instance = %instance, ?mode, controller = kind.name(), runs = runs.len(), "bus up");
+        tracing::info!("{}", buffer_depths(&config));
+        println!(
+            "galfenold: {} mode, {} at {} Hz, {} run(s), instance \"{instance}\"; {status}",
+            mode.name(),
+            kind.name(),
+            (1.0 / config.sample_period_s()).round(),
+            runs.len()
+        );
+        let _ = std::io::stdout().flush();
+        if let Some(s) = &threads.supervisor {
+            s.ready();
+        }
+        Ok(Self {
+            config,
+            instance,
+            mode,
+            kind,
+            laws,
+            trace_dir: options.trace_dir,
+            forever: options.forever,
+            stop,
+            rt,
+            rt_shared,
+            watch,
+            feed,
+            reports,
+            io,
+            _node: node,
+            threads,
+        })
+    }
+
+    /// Run the scenarios (again and again with `forever`), print each run's report and append it
+    /// to `runs.csv`; then shut down (whatever happened).
+    pub fn run(mut self) -> Result<Outcome, DaemonError> {
+        let result = self.run_passes();
+        if result.is_err() {
+            // The loop may have stopped mid-run: the stage must not keep the last command.
+            let _ = self.io.send(Actuation::new(0, 0, 0, 0.0, ActuationFlags::END_OF_RUN | ActuationFlags::SAFE_STATE), true);
+        }
+        if self.stop.load(Ordering::Relaxed) {
+            tracing::info!("stopped by signal; safe state (0 V) sent");
+        }
+        // The safe state went out with the last run's END_OF_RUN: only now tell systemd we stop.
+        self.threads.shut_down();
+        result
+    }
+
+    fn run_passes(&mut self) -> Result<Outcome, DaemonError> {
+        let mut runs_csv = match &self.trace_dir {
+            Some(dir) => Some(RunsCsv::create(&dir.join("runs.csv"))?),
+            None => None,
+        };
+        let total = self.laws.len();
+        let mut pass = 0usize;
+        let heartbeat = self.threads.supervisor.as_ref().map(|s| Arc::clone(&s.health));
+        let no_heartbeat = std::sync::atomic::AtomicU64::new(0);
+        loop {
+            for i in 0..total {
+                let (run_id, law) = &mut self.laws[i];
+                law.reset();
+                let params = LoopParams::from_config(&self.config, *run_id, self.mode);
+                let shared = LoopShared {
+                    stop: &self.stop,
+                    heartbeat: heartbeat.as_ref().map_or(&no_heartbeat, |h| &h.heartbeat),
+                    watch: &self.watch,
+                    clear_requests: &self.rt_shared.clear_requests,
+                };
+                let (end, _) = control_loop::run(law, &self.io, &params, &mut self.feed, &shared).map_err(|e| match e {
+                    control_loop::LoopError::Bus(b) => DaemonError::Bus(b),
+                })?;
+                let scenario = &self.config.scenarios[*run_id as usize];
+                // The loop is done with this run; the report comes from the telemetry thread.
+                let report = self.reports.recv().map_err(|_| DaemonError::TelemetryGone(scenario.name.clone()))?;
+                let of = if self.forever { "∞".to_owned() } else { total.to_string() };
+                println!("[{}/{of}] {report}", pass * total + i + 1);
+                let _ = std::io::stdout().flush();
+                // One row per run as it ends (a service running --forever keeps appending).
+                if let Some(w) = &mut runs_csv
+                    && let Err(e) = w.append(&report)
+                {
+                    tracing::error!("{e}");
+                }
+                let why = match end {
+                    RunEnd::Completed => None,
+                    RunEnd::Interrupted => return Ok(Outcome::Done),
+                    RunEnd::IoTimeout => Some(format!(
+                        "no sample from the I/O process within {} ms — is galfenol-plant-sim (or the hardware I/O process) running on instance \"{}\"?",
+                        self.config.daemon.sample_timeout_ns / 1_000_000,
+                        self.instance
+                    )),
+                    RunEnd::Faulted => Some(format!(
+                        "{} rejected samples in a row (lockstep has no recovery)",
+                        self.config.daemon.max_consecutive_bad_samples
+                    )),
+                };
+                if let Some(why) = why {
+                    eprintln!("galfenold: run {} aborted: {why}; safe state (0 V) sent", scenario.name);
+                    return Ok(Outcome::Aborted);
+                }
+            }
+            pass += 1;
+            if !self.forever || self.stop.load(Ordering::Relaxed) {
+                return Ok(Outcome::Done);
+            }
+        }
+    }
+
+    /// The controller the runs use.
+    pub fn controller(&self) -> ControllerKind {
+        self.kind
+    }
+
+    /// The real-time status after set-up.
+    pub fn realtime_status(&self) -> &RtStatus {
+        &self.rt
+    }
+}
+
+/// Stack pre-faulted on the loop thread once memory is locked (the loop's deepest call chain,
+/// a control-law step inside an iceoryx2 send, uses far less).
+pub const LOOP_STACK_PREFAULT_BYTES: usize = 256 * 1024;
+
+/// How long each consumer may fall behind before it loses data, for the start-up log.
+pub fn buffer_depths(config: &Config) -> String {
+    let period_s = config.sample_period_s();
+    let trace_s = galfenol_bus::ports::TRACE_BUFFER as f64 * galfenol_bus::telemetry::TRACE_BATCH as f64 * period_s;
+    format!(
+        "buffers: a telemetry client may stop for {trace_s:.2} s (trace: {} batches) and {:.1} s (status: {} snapshots) without a gap; the telemetry thread may lag the loop {:.2} s ({} records)",
+        galfenol_bus::ports::TRACE_BUFFER,
+        galfenol_bus::ports::STATUS_BUFFER as f64 * 0.1,
+        galfenol_bus::ports::STATUS_BUFFER,
+        record::RECORD_QUEUE_DEPTH as f64 * period_s,
+        record::RECORD_QUEUE_DEPTH
+    )
+}
