@@ -26,6 +26,8 @@ impl TraceFlags {
     pub const RAMP: u32 = 1 << 7;
     /// A sample of an earlier tick arrived again (counted, ignored).
     pub const DUPLICATE_SAMPLE: u32 = 1 << 8;
+    /// The fault that began on this tick was raised by the I/O watcher: the process exited.
+    pub const IO_EXITED: u32 = 1 << 9;
 }
 
 /// Why a sample was rejected before the controller saw it (low byte of [`TraceSample::events`]).

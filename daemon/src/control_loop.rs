@@ -239,6 +239,7 @@ struct TickIn {
     flags: u32,
     reject: Option<RejectReason>,
     duplicates: u64,
+    io_lateness_ns: u64,
 }
 
 /// Classify `arrivals` for the tick and derive its flags; the last good measurement is held in
@@ -256,7 +257,7 @@ fn take_input(arrivals: &Arrivals, check: &mut SampleCheck, held_m: &mut f64, c:
         Input::Rejected(r) => (TickFlags::REJECTED_SAMPLE, Some(r)),
     };
     let flags = flags | if arrivals.duplicates > 0 { TickFlags::DUPLICATE_SAMPLE } else { 0 };
-    (TickIn { input, good, flags, reject, duplicates: arrivals.duplicates }, sample)
+    (TickIn { input, good, flags, reject, duplicates: arrivals.duplicates, io_lateness_ns: arrivals.io_lateness_ns }, sample)
 }
 
 /// Step the law at release `slot` (the release index: the tick count plus the releases skipped
@@ -318,6 +319,7 @@ fn act(
         flags,
         events: pack_events(tick.reject, fault),
         duplicates: tick.duplicates,
+        io_lateness_ns: tick.io_lateness_ns,
         signals: signals_of(&out, held_m, true_m),
     })
 }
@@ -380,6 +382,9 @@ fn realtime(law: &mut ControlLaw, p: &LoopParams, first: Arrivals, run: &mut Run
         let d = supervisor.on_tick(k, TickInput { input: tick.input, io_exited, clear_requests });
         transitions(&d, k, law, &mut check, &mut run.c);
         let mut rec = act(run, law, d.action, k, slot, [release_ns, wake_ns, sample_ns], &tick, held_m, !io_clocked)?;
+        if d.fault_began.is_some() && io_exited {
+            rec.flags |= TickFlags::IO_EXITED;
+        }
         if p.yield_to_io {
             // The hand-over: a clocked I/O process at our priority was woken by the same release
             // and runs now, before this thread sleeps. On a VM the sleep's timer write is where

@@ -1,55 +1,233 @@
-//! The fault log of the telemetry thread: each fault as it begins and ends, with what led to it.
-//! The loop itself cannot log; this reads its records.
+//! The fault log of the telemetry thread: each fault as it begins and ends, and, at its end, what
+//! explains it. An I/O loss is explained only by evidence that the I/O side could not run: the
+//! watcher saw the process exit, the process's own samples of the window were published late
+//! (its own wake lateness, `published − sample instant`), or the hypervisor stole CPU time over
+//! the window. The loop's own lateness is logged but explains nothing. A fault with no evidence
+//! is logged as unexplained (at error level) and counted.
 //!
-//! Never on the real-time thread.
+//! Never on the real-time thread; reads `/proc/stat` (through the injected `steal_ns`) only when
+//! a window of bad ticks starts and when a fault ends.
 
 use crate::record::{TickFlags, TickRecord, TickTimes};
-use galfenol_bus::telemetry::unpack_events;
+use galfenol_bus::telemetry::{FaultCause, unpack_events};
 
-/// Logs each fault as it begins and ends, with what led to it (the loop itself cannot log).
+/// What explains a fault.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Explanation {
+    /// The I/O watcher saw the I/O process exit.
+    IoExited,
+    /// The samples were there but rejected.
+    BadSamples,
+    /// The I/O process published its samples of the window this late (ns): it could not run.
+    IoStalled(u64),
+    /// The hypervisor stole this much CPU time (ns) over the window.
+    Steal(u64),
+    /// No evidence.
+    Unexplained,
+}
+
+impl Explanation {
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::IoExited => "io_exited",
+            Self::BadSamples => "bad_samples",
+            Self::IoStalled(_) => "io_stalled",
+            Self::Steal(_) => "steal",
+            Self::Unexplained => "unexplained",
+        }
+    }
+}
+
+/// The fault in progress and the evidence gathered for it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+struct Open {
+    cause: FaultCause,
+    since: u64,
+    io_exited: bool,
+}
+
+/// Logs each fault as it begins and ends, with its explanation (the loop itself cannot log).
 #[derive(Debug, Default)]
 pub struct FaultLog {
     last_good_tick: Option<u64>,
-    /// Max wake lateness since the last good sample, ns.
-    lateness_since_good_ns: u64,
-    /// (cause, first tick) of the fault in progress.
-    current: Option<(galfenol_bus::telemetry::FaultCause, u64)>,
+    /// Since the last good sample: the loop's longest wake lateness, the I/O process's longest
+    /// publish lateness, and the steal counter when the window began.
+    loop_lateness_ns: u64,
+    io_lateness_ns: u64,
+    steal_at_window_ns: Option<u64>,
+    current: Option<Open>,
+    /// Faults that ended without evidence.
+    pub unexplained: u64,
 }
 
 impl FaultLog {
-    pub fn tick(&mut self, t: &TickRecord, times: &TickTimes, scenario: &str, period_ns: u64) {
+    /// Feed one tick; `steal_ns` reads the steal counter (`galfenol_rt::system::steal_ns`);
+    /// returns the explanation when a fault ends on this tick.
+    pub fn tick(
+        &mut self,
+        t: &TickRecord,
+        times: &TickTimes,
+        scenario: &str,
+        period_ns: u64,
+        steal_ns: impl Fn() -> u64,
+    ) -> Option<Explanation> {
         let (reject, fault) = unpack_events(t.events);
+        let good = t.flags & (TickFlags::STALE_SAMPLE | TickFlags::REJECTED_SAMPLE) == 0;
+        // Evidence of this tick counts for the window it belongs to (the backlog of a stalled
+        // I/O process arrives, late, once it runs again).
+        self.io_lateness_ns = self.io_lateness_ns.max(t.io_lateness_ns);
+        self.loop_lateness_ns = self.loop_lateness_ns.max(times.lateness_ns);
+        if !good && self.steal_at_window_ns.is_none() {
+            self.steal_at_window_ns = Some(steal_ns());
+        }
+        let mut ended = None;
         match (self.current, fault) {
             (None, Some(cause)) => {
-                // The loop itself woke more than T/2 late while the samples were missing: its CPU
-                // was taken away (a machine or hypervisor stall), and an I/O process sharing or
-                // waiting for it could not run either.
-                let loop_cpu_starved = self.lateness_since_good_ns > period_ns / 2;
+                let io_exited = t.flags & TickFlags::IO_EXITED != 0;
                 tracing::warn!(
                     scenario,
                     tick = t.sequence,
                     last_good_sample_tick = self.last_good_tick,
-                    max_wake_lateness_since_us = self.lateness_since_good_ns / 1000,
-                    loop_cpu_starved,
+                    io_exited,
                     reject = reject.map(|r| r.name()),
-                    "FAULT: {}; safe state (0 V) every tick{}",
-                    cause.name(),
-                    if loop_cpu_starved { " (the loop's own CPU was starved meanwhile: a machine stall)" } else { "" }
+                    "FAULT: {}; safe state (0 V) every tick (explained when it ends)",
+                    cause.name()
                 );
-                self.current = Some((cause, t.sequence));
+                self.current = Some(Open { cause, since: t.sequence, io_exited });
             }
-            (Some((cause, since)), None) => {
-                tracing::warn!(scenario, tick = t.sequence, ticks_in_fault = t.sequence - since, "fault ({}) over: resuming", cause.name());
-                self.current = None;
+            (Some(open), None) => {
+                ended = Some(self.close(open, t.sequence, "fault over: resuming", scenario, period_ns, &steal_ns));
             }
             _ => {}
         }
-        let lateness = times.lateness_ns;
-        if t.flags & (TickFlags::STALE_SAMPLE | TickFlags::REJECTED_SAMPLE) == 0 {
+        if good && self.current.is_none() {
             self.last_good_tick = Some(t.sequence);
-            self.lateness_since_good_ns = lateness;
-        } else {
-            self.lateness_since_good_ns = self.lateness_since_good_ns.max(lateness);
+            self.loop_lateness_ns = 0;
+            self.io_lateness_ns = 0;
+            self.steal_at_window_ns = None;
         }
+        ended
+    }
+
+    /// The run ended: a fault still open is closed and explained now.
+    pub fn end_of_run(&mut self, last_tick: u64, scenario: &str, period_ns: u64, steal_ns: impl Fn() -> u64) -> Option<Explanation> {
+        let open = self.current?;
+        Some(self.close(open, last_tick, "fault lasted to the run's end", scenario, period_ns, &steal_ns))
+    }
+
+    fn close(&mut self, open: Open, tick: u64, what: &str, scenario: &str, period_ns: u64, steal_ns: &impl Fn() -> u64) -> Explanation {
+        let stolen_ns = self.steal_at_window_ns.map_or(0, |at| steal_ns().saturating_sub(at));
+        let explanation = if open.io_exited {
+            Explanation::IoExited
+        } else if open.cause == FaultCause::BadSamples {
+            Explanation::BadSamples
+        } else if self.io_lateness_ns > period_ns / 2 {
+            Explanation::IoStalled(self.io_lateness_ns)
+        } else if stolen_ns > 0 {
+            Explanation::Steal(stolen_ns)
+        } else {
+            Explanation::Unexplained
+        };
+        let fields = (tick - open.since, self.io_lateness_ns / 1000, stolen_ns / 1_000_000, self.loop_lateness_ns / 1000);
+        if explanation == Explanation::Unexplained {
+            self.unexplained += 1;
+            tracing::error!(
+                scenario,
+                tick,
+                ticks_in_fault = fields.0,
+                max_io_lateness_us = fields.1,
+                steal_ms = fields.2,
+                max_loop_lateness_us = fields.3,
+                explained = explanation.name(),
+                "{what} ({}): no evidence that the I/O side could not run",
+                open.cause.name()
+            );
+        } else {
+            tracing::warn!(
+                scenario,
+                tick,
+                ticks_in_fault = fields.0,
+                max_io_lateness_us = fields.1,
+                steal_ms = fields.2,
+                max_loop_lateness_us = fields.3,
+                explained = explanation.name(),
+                "{what} ({})",
+                open.cause.name()
+            );
+        }
+        self.current = None;
+        self.loop_lateness_ns = 0;
+        self.io_lateness_ns = 0;
+        self.steal_at_window_ns = None;
+        explanation
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use galfenol_bus::telemetry::pack_events;
+
+    const T: u64 = 100_000;
+
+    fn tick(k: u64, good: bool, fault: Option<FaultCause>, io_lateness_ns: u64) -> TickRecord {
+        TickRecord {
+            sequence: k,
+            flags: if good { 0 } else { TickFlags::STALE_SAMPLE },
+            events: pack_events(None, fault),
+            io_lateness_ns,
+            ..TickRecord::default()
+        }
+    }
+
+    /// Ten good ticks, three missing ones, a fault of five ticks (the backlog of the missing
+    /// samples arriving during it with `backlog_lateness_ns`), then good ticks again.
+    fn episode(log: &mut FaultLog, backlog_lateness_ns: u64, steal: &std::cell::Cell<u64>, stolen_ns: u64) -> Vec<Explanation> {
+        let times = TickTimes::default();
+        let mut out = Vec::new();
+        let mut feed = |t: TickRecord| out.extend(log.tick(&t, &times, "s", T, || steal.get()));
+        for k in 0..10 {
+            feed(tick(k, true, None, 20_000));
+        }
+        for k in 10..13 {
+            feed(tick(k, false, None, 0));
+        }
+        steal.set(steal.get() + stolen_ns);
+        for k in 13..18 {
+            feed(tick(k, k >= 15, Some(FaultCause::IoLost), if k == 15 { backlog_lateness_ns } else { 20_000 }));
+        }
+        for k in 18..20 {
+            feed(tick(k, true, None, 20_000));
+        }
+        out
+    }
+
+    #[test]
+    fn a_loss_is_explained_only_by_evidence_from_the_io_side() {
+        let steal = std::cell::Cell::new(0);
+        let mut log = FaultLog::default();
+        assert_eq!(episode(&mut log, 3_000_000, &steal, 0), vec![Explanation::IoStalled(3_000_000)]);
+        assert_eq!(episode(&mut log, 20_000, &steal, 10_000_000), vec![Explanation::Steal(10_000_000)]);
+        assert_eq!(log.unexplained, 0);
+        // The loop's own lateness is no evidence: on time samples, no steal → unexplained.
+        assert_eq!(episode(&mut log, 20_000, &steal, 0), vec![Explanation::Unexplained]);
+        assert_eq!(log.unexplained, 1);
+    }
+
+    #[test]
+    fn an_exit_and_bad_samples_explain_themselves_and_an_open_fault_closes_at_the_run_end() {
+        let steal = || 0;
+        let times = TickTimes::default();
+        let mut log = FaultLog::default();
+        let mut exited = tick(0, false, Some(FaultCause::IoLost), 0);
+        exited.flags |= TickFlags::IO_EXITED;
+        assert_eq!(log.tick(&exited, &times, "s", T, steal), None);
+        assert_eq!(log.end_of_run(5, "s", T, steal), Some(Explanation::IoExited));
+        let mut bad = tick(0, false, Some(FaultCause::BadSamples), 0);
+        bad.flags = TickFlags::REJECTED_SAMPLE;
+        log.tick(&bad, &times, "s", T, steal);
+        assert_eq!(log.tick(&tick(1, true, None, 0), &times, "s", T, steal), Some(Explanation::BadSamples));
+        assert_eq!(log.end_of_run(2, "s", T, steal), None, "nothing open");
+        assert_eq!(log.unexplained, 0);
     }
 }

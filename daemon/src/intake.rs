@@ -87,13 +87,16 @@ pub struct Arrivals {
     /// Samples of another run or protocol version (or, in the ARM handshake, of a previous pass;
     /// or claiming a later sequence and displaced by the expected one).
     pub foreign: u64,
+    /// The I/O process's own lateness: the longest publish − sample instant of this run's
+    /// samples drained (the evidence that it could not run), ns; 0 if none told.
+    pub io_lateness_ns: u64,
 }
 
 impl Arrivals {
     /// Expect sample `expected` of run `run_id`; `last_accepted` is the last sequence accepted
     /// (a sequence at or before it is a duplicate, not a late first arrival).
     pub fn new(run_id: u32, expected: u64, last_accepted: Option<u64>) -> Self {
-        Self { run_id, expected, last_accepted, candidate: None, late: 0, duplicates: 0, foreign: 0 }
+        Self { run_id, expected, last_accepted, candidate: None, late: 0, duplicates: 0, foreign: 0, io_lateness_ns: 0 }
     }
 
     /// Sort one received sample.
@@ -101,7 +104,12 @@ impl Arrivals {
     pub fn sort(&mut self, s: SensorSample) {
         if s.protocol_version != PROTOCOL_VERSION || s.run_id != self.run_id {
             self.foreign += 1;
-        } else if s.sequence >= self.expected {
+            return;
+        }
+        if s.io_published_ns > 0 {
+            self.io_lateness_ns = self.io_lateness_ns.max(s.io_published_ns.saturating_sub(s.sample_time_ns));
+        }
+        if s.sequence >= self.expected {
             match self.candidate {
                 None => self.candidate = Some(s),
                 // The expected sample beats one that is ahead of it (that one is counted as foreign).
@@ -137,6 +145,7 @@ impl Arrivals {
         self.late += later.late;
         self.duplicates += later.duplicates;
         self.foreign += later.foreign;
+        self.io_lateness_ns = self.io_lateness_ns.max(later.io_lateness_ns);
         if self.candidate.is_none() {
             self.candidate = later.candidate;
         }

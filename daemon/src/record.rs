@@ -28,6 +28,9 @@ pub struct TickRecord {
     pub events: u32,
     /// Samples of earlier ticks received again during this tick.
     pub duplicates: u64,
+    /// The I/O process's own lateness over the samples drained this tick (publish − sample
+    /// instant, max), ns; 0 if none told.
+    pub io_lateness_ns: u64,
     pub signals: TickSignals,
 }
 

@@ -114,8 +114,10 @@ impl RunInProgress {
             let _ = self.end_to_end.record(times.end_to_end_ns.max(1));
         }
         let _ = self.compute.record(times.compute_ns.max(1));
+        // t_k = k·T with T in s computed first (the experiment's rounding: identical files).
+        let period_s = self.period_ns as f64 * 1e-9;
         let row = TraceRow {
-            t_s: t.sequence as f64 * self.period_ns as f64 * 1e-9,
+            t_s: t.sequence as f64 * period_s,
             signals: t.signals,
             clamped: t.flags & TickFlags::CLAMPED != 0,
         };
@@ -238,7 +240,7 @@ pub fn run(setup: TelemetrySetup, rt: Arc<RtShared>, mut feed: FeedReceiver, don
                 let times = t.times(setup.realtime);
                 if setup.realtime {
                     let name = setup.scenarios.get(live.run_id as usize).map_or("?", |(n, _)| n.as_str());
-                    fault_log.tick(&t, &times, name, u64::from(live.period_ns));
+                    fault_log.tick(&t, &times, name, u64::from(live.period_ns), galfenol_rt::system::steal_ns);
                 }
                 if let Some(bus) = &bus {
                     live.tick(&t, &times, setup.realtime);
@@ -259,6 +261,10 @@ pub fn run(setup: TelemetrySetup, rt: Arc<RtShared>, mut feed: FeedReceiver, don
                     live.flush_batch(&bus.publishers);
                     live.running = false;
                     live.snapshot(&bus.publishers, &setup, &rt);
+                }
+                if setup.realtime {
+                    let name = setup.scenarios.get(run_id as usize).map_or("?", |(n, _)| n.as_str());
+                    fault_log.end_of_run(live.counters.ticks, name, u64::from(live.period_ns), galfenol_rt::system::steal_ns);
                 }
                 let Some(run) = current.take().filter(|c| c.run_id == run_id) else { continue };
                 on_report(run.finish(&setup, &rt, end, live.counters));

@@ -114,3 +114,26 @@ mod tests {
         }
     }
 }
+
+/// CPU time the hypervisor stole from this VM so far, over all CPUs, ns (`/proc/stat`, the 8th
+/// value of each `cpuN` line, in USER_HZ = 100 ticks: 10 ms resolution). 0 where unknown.
+pub fn steal_ns() -> u64 {
+    std::fs::read_to_string("/proc/stat").map_or(0, |text| parse_steal_ticks(&text) * 10_000_000)
+}
+
+/// The summed steal ticks of the `cpuN` lines of `/proc/stat` text.
+pub fn parse_steal_ticks(text: &str) -> u64 {
+    text.lines()
+        .filter(|l| l.starts_with("cpu") && !l.starts_with("cpu "))
+        .filter_map(|l| l.split_whitespace().nth(8).and_then(|v| v.parse::<u64>().ok()))
+        .sum()
+}
+
+#[cfg(test)]
+mod steal_tests {
+    #[test]
+    fn steal_is_summed_over_the_cpus() {
+        let text = "cpu  1 2 3 4 5 6 7 99 0 0\ncpu0 1 2 3 4 5 6 7 8 0 0\ncpu1 1 2 3 4 5 6 7 30 0 0\nintr 5\n";
+        assert_eq!(super::parse_steal_ticks(text), 38);
+    }
+}

@@ -273,3 +273,17 @@ pub fn wall_clock_run(
     let _ = device.sample_flags();
     rows
 }
+
+/// Check a daemon's log against its `faults` count: every fault is logged as it begins
+/// ("FAULT:") and explained as it ends (`explained=…`), and no explanation is `unexplained`
+/// (a fault without evidence that the I/O side could not run fails the test). Returns the
+/// explanation lines.
+pub fn assert_faults_explained(log: &str, faults: u64) -> Vec<String> {
+    let begun = log.lines().filter(|l| l.contains("FAULT:")).count() as u64;
+    let ended: Vec<String> = log.lines().filter(|l| l.contains(" explained=")).map(str::to_owned).collect();
+    assert_eq!(begun, faults, "every fault is logged as it begins:\n{log}");
+    assert_eq!(ended.len() as u64, faults, "every fault is explained as it ends:\n{}", ended.join("\n"));
+    let unexplained: Vec<&String> = ended.iter().filter(|l| l.contains("explained=unexplained")).collect();
+    assert!(unexplained.is_empty(), "faults without evidence that the I/O side could not run: {unexplained:?}");
+    ended
+}

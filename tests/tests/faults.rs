@@ -193,11 +193,10 @@ fn daemon_killed_the_simulator_goes_safe_and_a_new_daemon_starts_cleanly() {
     assert!(second.status.success(), "{}", String::from_utf8_lossy(&second.stderr));
     let r = &csv_rows(&dir.path().join("runs.csv"))[0];
     assert_eq!(r["end"], "Completed");
-    // No fault, unless the daemon's log shows its own CPU stalled at the time (this VM's hypervisor).
+    // No fault, unless the log explains it with evidence from the I/O side (this VM's hypervisor
+    // stalls the simulator now and then: its samples then arrive late, or steal time shows).
     let log = String::from_utf8_lossy(&second.stderr);
-    let faults: Vec<&str> = log.lines().filter(|l| l.contains("FAULT:")).collect();
-    assert_eq!(faults.len() as u64, num(r, "faults"), "{log}");
-    assert!(faults.iter().all(|l| l.contains("loop_cpu_starved=true")), "{faults:?}");
+    galfenol_tests::assert_faults_explained(&log, num(r, "faults"));
     sim.signal(libc::SIGTERM);
     assert!(sim.wait(Duration::from_secs(10)).success());
     assert!(services_of(&instance).is_empty(), "the killed daemon's resources were cleaned: {:?}", services_of(&instance));

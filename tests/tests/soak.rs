@@ -9,21 +9,20 @@ use galfenol_tests::{Proc, bin, csv_rows, repo_file, start_plant_sim, unique_ins
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-/// Ticks (10 ms) of steal time of every CPU so far (/proc/stat, 8th value of each `cpuN` line).
-fn steal_ticks() -> u64 {
-    std::fs::read_to_string("/proc/stat")
-        .unwrap()
-        .lines()
-        .filter(|l| l.starts_with("cpu") && !l.starts_with("cpu "))
-        .filter_map(|l| l.split_whitespace().nth(8).and_then(|v| v.parse::<u64>().ok()))
-        .sum()
+/// A field of `/proc/<pid>/status` in KiB ("VmRSS", "RssAnon", "VmLck").
+fn status_kib(pid: i32, field: &str) -> u64 {
+    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).unwrap();
+    let line = status.lines().find(|l| l.starts_with(&format!("{field}:"))).unwrap_or_else(|| panic!("no {field} in {status}"));
+    line.split_whitespace().nth(1).unwrap().parse().unwrap()
 }
 
 fn rss_kib(pid: i32) -> u64 {
-    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).unwrap();
-    let line = status.lines().find(|l| l.starts_with("VmRSS:")).unwrap();
-    line.split_whitespace().nth(1).unwrap().parse().unwrap()
+    status_kib(pid, "VmRSS")
 }
+
+/// The daemon's memory targets (README "Memory"), KiB: private resident memory and locked memory.
+const DAEMON_RSS_ANON_MAX_KIB: u64 = 8 * 1024;
+const DAEMON_VM_LCK_MAX_KIB: u64 = 64 * 1024;
 
 /// Passes that `runs.csv` lists as completed so far (the file is appended per run).
 fn completed_passes(runs_csv: &std::path::Path) -> usize {
@@ -47,7 +46,7 @@ fn soak_realtime_with_a_recorder() {
     let instance = unique_instance("soak");
     let dir = tempfile::tempdir().unwrap();
     let runs_csv = dir.path().join("runs.csv");
-    let steal_before = steal_ticks();
+    let steal_before = galfenol_rt::system::steal_ns();
     let sim = start_plant_sim(&config, &instance, &[]);
     let log = dir.path().join("galfenold.log");
     let daemon = Proc::spawn(
@@ -77,6 +76,9 @@ fn soak_realtime_with_a_recorder() {
     wait_for_passes(1);
     let (daemon_start, sim_start) = (rss_kib(daemon.pid()), rss_kib(sim.pid()));
     let mut peak = (daemon_start, sim_start);
+    let locked = |pid| (status_kib(pid, "RssAnon"), status_kib(pid, "VmLck"));
+    let (anon_start, lck_start) = locked(daemon.pid());
+    let mut peak_locked = (anon_start, lck_start);
     let soak_until = started + Duration::from_secs(soak_s);
     while completed_passes(&runs_csv) < want_passes || Instant::now() < soak_until {
         assert!(
@@ -86,9 +88,12 @@ fn soak_realtime_with_a_recorder() {
         );
         std::thread::sleep(Duration::from_secs(1));
         peak = (peak.0.max(rss_kib(daemon.pid())), peak.1.max(rss_kib(sim.pid())));
+        let (anon, lck) = locked(daemon.pid());
+        peak_locked = (peak_locked.0.max(anon), peak_locked.1.max(lck));
     }
     // … and at the end.
     let (daemon_end, sim_end) = (rss_kib(daemon.pid()), rss_kib(sim.pid()));
+    let (anon_end, lck_end) = locked(daemon.pid());
     let elapsed_s = started.elapsed().as_secs_f64();
     recorder.signal(libc::SIGINT);
     let rec = recorder.wait_with_output(Duration::from_secs(30));
@@ -109,15 +114,12 @@ fn soak_realtime_with_a_recorder() {
         assert_eq!(n(r, "records") + n(r, "records_dropped"), 30_000, "every tick reached telemetry or was counted dropped");
         assert_eq!(n(r, "faults_bad_samples"), 0, "the simulator never sends bad samples: {r:?}");
     }
-    // Every fault is logged, and each must be explained by a stall of the loop's own CPU.
+    // Every fault is logged, and each must be explained by evidence that the I/O side could not
+    // run (its samples published late, or steal time over the window).
     let logged = std::fs::read_to_string(&log).unwrap();
-    let fault_lines: Vec<&str> = logged.lines().filter(|l| l.contains("FAULT:")).collect();
     let faults: u64 = runs.iter().map(|r| n(r, "faults")).sum();
-    assert_eq!(fault_lines.len() as u64, faults, "every fault is logged: {fault_lines:?}");
-    for line in &fault_lines {
-        assert!(line.contains("loop_cpu_starved=true"), "an unexplained fault: {line}");
-    }
-    let steal_s = (steal_ticks() - steal_before) as f64 / 100.0;
+    let fault_lines = galfenol_tests::assert_faults_explained(&logged, faults);
+    let steal_s = (galfenol_rt::system::steal_ns() - steal_before) as f64 / 1e9;
 
     // The recorder: passes it saw whole (k from 0 to 29 999) are complete, or their gaps were reported.
     // Streamed: a 10-minute recording has 6 million rows. Each pass is (first k, last k, rows).
@@ -145,7 +147,11 @@ fn soak_realtime_with_a_recorder() {
 
     let growth = (daemon_end as i64 - daemon_start as i64, sim_end as i64 - sim_start as i64);
     eprintln!(
-        "soak {elapsed_s:.0} s: {} passes, {} whole passes recorded, {missing} ticks missing; RSS daemon {daemon_start} → {daemon_end} KiB (peak {}), simulator {sim_start} → {sim_end} KiB (peak {}); {faults} fault(s), each during a stall of the loop's CPU; {steal_s:.2} s of CPU stolen by the hypervisor meanwhile",
+        "soak daemon memory: RssAnon {anon_start} → {anon_end} KiB (peak {}), VmLck {lck_start} → {lck_end} KiB (peak {}); targets {DAEMON_RSS_ANON_MAX_KIB} and {DAEMON_VM_LCK_MAX_KIB} KiB",
+        peak_locked.0, peak_locked.1
+    );
+    eprintln!(
+        "soak {elapsed_s:.0} s: {} passes, {} whole passes recorded, {missing} ticks missing; RSS daemon {daemon_start} → {daemon_end} KiB (peak {}), simulator {sim_start} → {sim_end} KiB (peak {}); {faults} fault(s), each explained from the I/O side; {steal_s:.2} s of CPU stolen by the hypervisor meanwhile",
         completed.len(),
         whole.len(),
         peak.0,
@@ -157,4 +163,16 @@ fn soak_realtime_with_a_recorder() {
     // Flat: per-run buffers are freed and re-made each pass; nothing accumulates.
     assert!(growth.0 <= 1024 && peak.0 <= daemon_start + 4096, "daemon RSS grew: {growth:?}, peak {peak:?}");
     assert!(growth.1 <= 256, "simulator RSS grew: {growth:?}");
+    // Small and locked: what the loop and its helpers need, nothing reserved and locked besides.
+    // Skipped only where memory could not be locked (the daemon says so; CI runs as root).
+    if lck_start > 0 {
+        assert!(peak_locked.0 <= DAEMON_RSS_ANON_MAX_KIB, "daemon RssAnon peaked at {} KiB", peak_locked.0);
+        assert!(peak_locked.1 <= DAEMON_VM_LCK_MAX_KIB, "daemon VmLck peaked at {} KiB", peak_locked.1);
+        assert!(
+            anon_end <= anon_start + 512 && lck_end <= lck_start + 512,
+            "locked memory grew: RssAnon {anon_start} → {anon_end}, VmLck {lck_start} → {lck_end} KiB"
+        );
+    } else {
+        assert!(std::env::var_os("CI").is_none(), "under CI the daemon must lock its memory (VmLck 0)");
+    }
 }
