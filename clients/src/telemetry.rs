@@ -8,7 +8,7 @@ use anyhow::Context;
 use galfenol_bus::PROTOCOL_VERSION;
 use galfenol_bus::ServiceNames;
 use galfenol_bus::ports::{Ipc, TelemetryServices};
-use galfenol_bus::telemetry::{EncodedHistogram, StatusSnapshot, TRACE_BATCH, TraceBatch};
+use galfenol_bus::telemetry::{StatusSnapshot, TRACE_BATCH, TraceBatch};
 use hdrhistogram::Histogram;
 use hdrhistogram::serialization::Deserializer;
 use iceoryx2::port::subscriber::Subscriber;
@@ -99,14 +99,8 @@ impl Client {
     }
 }
 
-/// Decode one histogram of a snapshot (None if empty, truncated, or its length is beyond its
-/// buffer).
-pub fn decode(h: &EncodedHistogram) -> Option<Histogram<u64>> {
-    if h.len == 0 || h.truncated != 0 {
-        return None;
-    }
-    Deserializer::new().deserialize(&mut h.bytes.get(..h.len as usize)?).ok()
-}
+/// The stack's histogram codec and bounds (one definition, in `galfenol-bus`).
+pub use galfenol_bus::histogram::{decode, latency_histogram as empty_histogram};
 
 /// Read an HdrHistogram interval log (.hlog) and merge its intervals per tag ("untagged" for
 /// lines without one).
@@ -128,14 +122,10 @@ pub fn read_hlog(path: &std::path::Path) -> anyhow::Result<std::collections::BTr
     Ok(merged)
 }
 
-/// An empty histogram with the daemon's bounds (1 ns to 60 s, 3 significant digits).
-pub fn empty_histogram() -> Histogram<u64> {
-    Histogram::new_with_bounds(1, 60_000_000_000, 3).expect("valid bounds")
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
+    use galfenol_bus::telemetry::EncodedHistogram;
 
     #[test]
     fn another_processs_bytes_are_checked_before_use() {

@@ -52,7 +52,8 @@ pub fn run(priority: u8, cpu: usize, period_us: u64, loops: u64) -> Result<Histo
 
 /// Read the output of `cyclictest -N -h …` (one thread).
 pub fn parse(text: &str) -> Result<Histogram<u64>, CyclictestError> {
-    let mut h = Histogram::new_with_bounds(1, 60_000_000_000, 3).expect("valid bounds");
+    // The daemon's bounds, so that the two can be compared percentile for percentile.
+    let mut h = galfenol_bus::histogram::latency_histogram();
     let mut max_ns = 0u64;
     let mut overflow = 0u64;
     for line in text.lines() {
