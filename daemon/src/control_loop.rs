@@ -124,14 +124,34 @@ impl Run<'_> {
         Ok(monotonic_ns())
     }
 
-    /// Hand a record to the telemetry thread (dropped and counted if the queue is full in real time).
+    /// Hand a tick's record to the telemetry thread (dropped and counted if the queue is full in
+    /// real time).
     #[inline]
     fn push(&mut self, record: Record) {
+        self.push_or_wait(record, self.lossless);
+    }
+
+    /// Hand a run's start or end to the telemetry thread: never dropped (the run's report waits
+    /// for it, also after a signal), so the loop waits for room, outside the run's ticks, for as
+    /// long as the telemetry thread lives.
+    fn push_marker(&mut self, record: Record) {
+        let mut record = record;
+        while let Err(rtrb::PushError::Full(r)) = self.feed.records.push(record) {
+            if self.feed.records.is_abandoned() {
+                return;
+            }
+            record = r;
+            std::thread::yield_now();
+        }
+    }
+
+    #[inline]
+    fn push_or_wait(&mut self, record: Record, wait: bool) {
         let mut record = record;
         loop {
             match self.feed.records.push(record) {
                 Ok(()) => return,
-                Err(rtrb::PushError::Full(r)) if self.lossless && !self.shared.stop.load(Ordering::Relaxed) => {
+                Err(rtrb::PushError::Full(r)) if wait && !self.shared.stop.load(Ordering::Relaxed) => {
                     record = r;
                     std::thread::yield_now();
                 }
@@ -143,11 +163,12 @@ impl Run<'_> {
         }
     }
 
-    /// Ship the counters as they are; `wait`: make room if needed (the run's end).
+    /// Ship the counters as they are; `wait`: make room if needed, for as long as the telemetry
+    /// thread lives (the run's end: its report carries them).
     #[inline]
     fn ship_counters(&mut self, wait: bool) {
         while self.feed.counters.push(self.c).is_err() {
-            if !wait || self.shared.stop.load(Ordering::Relaxed) {
+            if !wait || self.feed.counters.is_abandoned() {
                 return;
             }
             std::thread::yield_now();
@@ -204,7 +225,7 @@ pub fn run(
         counters_every: (COUNTERS_EVERY_NS / params.period_ns.max(1)).max(1),
         previous_sent_ns: 0,
     };
-    run.push(Record::RunStarted { run_id: params.run_id, ticks: params.ticks, period_ns: params.period_ns });
+    run.push_marker(Record::RunStarted { run_id: params.run_id, ticks: params.ticks, period_ns: params.period_ns });
 
     let lockstep_flag = if lossless { ActuationFlags::LOCKSTEP } else { 0 };
     run.send(0, 0, 0.0, ActuationFlags::ARM | ActuationFlags::SAFE_STATE | lockstep_flag, true)?;
@@ -227,7 +248,7 @@ pub fn run(
     // A run that ended mid-ramp leaves the full range for whatever uses the law next.
     law.set_command_ceiling_v(law.params().command_limit_v);
     run.ship_counters(true);
-    run.push(Record::RunEnded { run_id: params.run_id, end });
+    run.push_marker(Record::RunEnded { run_id: params.run_id, end });
     Ok((end, run.c))
 }
 

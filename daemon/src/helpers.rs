@@ -6,12 +6,11 @@
 
 use std::thread::JoinHandle;
 
-/// Stack of the telemetry thread: CSV formatting, hdrhistogram's deflate encoder (its
-/// compressor state is on the heap) and tracing's formatting. Measured use: under 100 KiB
-/// (README "Memory").
+/// Stack of the telemetry thread: CSV formatting, hdrhistogram's deflate encoder and tracing's
+/// formatting. Measured use: 208 KiB touched (README "Memory": smaps of a run without mlockall).
 pub const TELEMETRY_STACK_BYTES: usize = 512 * 1024;
 /// Stack of the small helpers (supervisor, I/O watcher): a loop around one syscall and a log
-/// line. Measured use: under 32 KiB.
+/// line. Measured use: 4 KiB touched.
 pub const SMALL_STACK_BYTES: usize = 128 * 1024;
 
 /// Where and how a helper runs.

@@ -116,11 +116,7 @@ impl RunInProgress {
         let _ = self.compute.record(times.compute_ns.max(1));
         // t_k = k·T with T in s computed first (the experiment's rounding: identical files).
         let period_s = self.period_ns as f64 * 1e-9;
-        let row = TraceRow {
-            t_s: t.sequence as f64 * period_s,
-            signals: t.signals,
-            clamped: t.flags & TickFlags::CLAMPED != 0,
-        };
+        let row = TraceRow { t_s: t.sequence as f64 * period_s, signals: t.signals, clamped: t.flags & TickFlags::CLAMPED != 0 };
         self.metrics.add(&row, None);
         if let Some(w) = &mut self.trace
             && let Err(e) = w.push(&row)

@@ -246,10 +246,15 @@ pub fn run_checks(cpu: usize, priority: u8) -> Vec<Check> {
         ),
     });
 
-    // Try it for real, on a scratch thread.
-    let fifo = std::thread::spawn(move || setup::set_fifo(priority))
-        .join()
-        .unwrap_or_else(|_| Err(setup::RtError { step: "SCHED_FIFO", cause: "probe thread panicked".into(), fix: String::new() }));
+    // Try it for real, on a scratch thread with a small stack: glibc keeps an exited thread's
+    // stack for reuse, and a daemon that locks its memory would keep a default 2 MiB one locked.
+    let probe = std::thread::Builder::new().name("fifo-probe".into()).stack_size(64 * 1024).spawn(move || setup::set_fifo(priority));
+    let fifo = match probe {
+        Ok(handle) => handle
+            .join()
+            .unwrap_or_else(|_| Err(setup::RtError { step: "SCHED_FIFO", cause: "probe thread panicked".into(), fix: String::new() })),
+        Err(e) => Err(setup::RtError { step: "SCHED_FIFO", cause: format!("cannot spawn the probe thread: {e}"), fix: String::new() }),
+    };
     out.push(match fifo {
         Ok(msg) => check("SCHED_FIFO works", Level::Ok, format!("{msg} granted to a test thread"), ""),
         Err(e) => check("SCHED_FIFO works", Level::Fail, e.cause, e.fix),
