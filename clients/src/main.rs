@@ -7,7 +7,6 @@ mod exit;
 mod launch;
 mod plots;
 mod telemetry;
-mod tui;
 
 use clap::Parser;
 use std::process::ExitCode;

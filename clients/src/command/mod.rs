@@ -7,7 +7,7 @@ mod io_check;
 mod ipc;
 mod loadtest;
 mod model;
-pub mod monitor;
+mod monitor;
 mod plot;
 pub mod record;
 mod run;
