@@ -189,3 +189,42 @@ fn missing_table_is_named_at_the_right_level() {
             .to_string();
     assert!(err.contains("key `(top level)`: missing field `model`"), "{err}");
 }
+
+#[test]
+fn problems_are_listed_table_by_table_in_a_fixed_order() {
+    // One problem (or a few) in each top-level table. Validation runs table by table in one
+    // order (not the file's): family, controller, model, disturbance, twin, scenario, bus,
+    // daemon, plant_sim; within a table, key by key. Splitting `validate` must not change it.
+    let mut t = text("default.toml");
+    for (from, to) in [
+        ("family = \"lab\"", "family = \"\""),
+        ("kind = \"hobdob\"", "kind = \"lqr\""),
+        ("gain_a_per_v = 0.2\n", "gain_a_per_v = -0.2\n"),
+        ("amplitude_v = 0.4", "amplitude_v = inf"),
+        ("transport_delay_s = 20e-6", "transport_delay_s = -1.0"),
+        ("duration_s = 3.0", "duration_s = -3.0"),
+        ("instance = \"galfenol\"", "instance = \"a/b\""),
+        ("mode = \"realtime\"", "mode = \"fast\""),
+        ("wait = \"clock\"", "wait = \"sleep\""),
+    ] {
+        assert!(t.contains(from), "test bug: `{from}` is not in default.toml");
+        t = t.replacen(from, to, 1);
+    }
+    let err = parse(Path::new("x.toml"), &t).unwrap_err();
+    let got: Vec<(String, String)> = err.problems().iter().map(|p| (p.key.clone().unwrap_or_default(), p.message.clone())).collect();
+    let want = [
+        ("family", "must not be empty"),
+        ("controller.kind", "unknown controller \"lqr\"; expected one of nocomp, pid, hob, hobdob"),
+        ("model.amplifier.gain_a_per_v", "must be a finite number > 0, got -0.2"),
+        ("disturbance.function_generator.sine[0].amplitude_v", "must be a finite number, got inf"),
+        ("twin.stage.transport_delay_s", "must be a finite number >= 0, got -1"),
+        ("scenario[0].duration_s", "must be a finite number > 0, got -3"),
+        ("scenario[0].fade_in_s", "fade-in 0.5 s is longer than the scenario (-3 s)"),
+        ("scenario[0].error_window_s", "window [1, 3] s must satisfy 0 <= start < end <= duration_s (-3 s)"),
+        ("bus.instance", "\"a/b\" must be 1 to 64 characters of letters, digits, '-', '_' or '.'"),
+        ("daemon.mode", "unknown mode \"fast\"; expected \"realtime\" or \"lockstep\""),
+        ("plant_sim.wait", "unknown wait mode \"sleep\"; expected \"event\", \"spin\" or \"clock\""),
+    ];
+    let want: Vec<(String, String)> = want.iter().map(|(k, m)| (k.to_string(), m.to_string())).collect();
+    assert_eq!(got, want, "{err}");
+}

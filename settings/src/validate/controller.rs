@@ -1,0 +1,109 @@
+//! `[controller]` with `[controller.dob]` and `[controller.pid]`: the rate, the law and its
+//! limits, the disturbance observer's Q filter (DESIGN §4.3) and the PID baseline (DESIGN §4.8).
+//!
+//! Checks values and their relation to the sample rate; the nominal model is `[model]`'s
+//! ([`Law::with_model`]), and whether the law discretizes is the last step of
+//! [`validate`](super::validate).
+
+use super::checker::Checker;
+use crate::location::KeyPath;
+use crate::raw::{RawController, RawDob, RawPid};
+use galfenol_control::{ControlLawParams, ControllerKind, DobParams, NominalModel, PidParams, QFilterKind};
+
+/// Everything the control law takes from `[controller]`.
+#[derive(Debug, Clone, Copy)]
+pub(super) struct Law {
+    pub(super) kind: ControllerKind,
+    pub(super) sample_period_s: f64,
+    pub(super) command_limit_v: f64,
+    pub(super) dob: DobParams,
+    pub(super) pid: PidParams,
+    pub(super) observer_anti_windup: bool,
+    pub(super) hob_substeps: u32,
+    pub(super) slope_floor_fraction: f64,
+}
+
+impl Law {
+    /// The control law's parameters with the nominal `model`.
+    pub(super) fn with_model(self, model: NominalModel) -> ControlLawParams {
+        ControlLawParams {
+            kind: self.kind,
+            sample_period_s: self.sample_period_s,
+            model,
+            command_limit_v: self.command_limit_v,
+            dob: self.dob,
+            pid: self.pid,
+            observer_anti_windup: self.observer_anti_windup,
+            hob_substeps: self.hob_substeps,
+            slope_floor_fraction: self.slope_floor_fraction,
+        }
+    }
+}
+
+pub(super) fn check(c: &mut Checker, key: &KeyPath, rc: &RawController) -> Law {
+    c.positive(key.key("sample_rate_hz"), rc.sample_rate_hz);
+    let fs = rc.sample_rate_hz;
+    let kind = ControllerKind::from_name(&rc.kind).unwrap_or_else(|| {
+        c.fail(key.key("kind"), format!("unknown controller \"{}\"; expected one of nocomp, pid, hob, hobdob", rc.kind));
+        ControllerKind::HobDob
+    });
+    c.positive(key.key("command_limit_v"), rc.command_limit_v);
+    if !(1..=64).contains(&rc.hob_substeps) {
+        c.fail(key.key("hob_substeps"), format!("must be between 1 and 64, got {}", rc.hob_substeps));
+    }
+    if !(rc.slope_floor_fraction.is_finite() && rc.slope_floor_fraction > 0.0 && rc.slope_floor_fraction <= 1.0) {
+        c.fail(key.key("slope_floor_fraction"), format!("must be in (0, 1], got {}", rc.slope_floor_fraction));
+    }
+    let dob = dob(c, &key.key("dob"), &rc.dob, fs);
+    let pid = pid(c, &key.key("pid"), &rc.pid, fs);
+    Law {
+        kind,
+        sample_period_s: 1.0 / fs,
+        command_limit_v: rc.command_limit_v,
+        dob,
+        pid,
+        observer_anti_windup: rc.observer_anti_windup,
+        hob_substeps: rc.hob_substeps,
+        slope_floor_fraction: rc.slope_floor_fraction,
+    }
+}
+
+/// `[controller.dob]` at sample rate `fs_hz`: the Q filter, its bandwidth below Nyquist, and a
+/// derivative cut-off only where it applies.
+fn dob(c: &mut Checker, key: &KeyPath, d: &RawDob, fs_hz: f64) -> DobParams {
+    c.positive(key.key("bandwidth_hz"), d.bandwidth_hz);
+    c.positive(key.key("damping"), d.damping);
+    c.frequency_below_nyquist(key.key("bandwidth_hz"), d.bandwidth_hz, fs_hz, "the Q bandwidth");
+    let q = match d.q_filter.as_str() {
+        "fourth_order" => {
+            if d.derivative_cutoff_hz.is_some() {
+                c.fail(
+                    key.key("derivative_cutoff_hz"),
+                    "only applies to q_filter = \"paper_second_order\" (the 4th-order Q has an exact derivative)",
+                );
+            }
+            QFilterKind::FourthOrder { bandwidth_hz: d.bandwidth_hz, damping: d.damping }
+        }
+        "paper_second_order" => {
+            let cutoff = d.derivative_cutoff_hz.unwrap_or(2000.0);
+            c.positive(key.key("derivative_cutoff_hz"), cutoff);
+            c.frequency_below_nyquist(key.key("derivative_cutoff_hz"), cutoff, fs_hz, "the derivative cut-off");
+            QFilterKind::PaperSecondOrder { cutoff_hz: d.bandwidth_hz, damping: d.damping, derivative_cutoff_hz: cutoff }
+        }
+        other => {
+            c.fail(key.key("q_filter"), format!("unknown Q filter \"{other}\"; expected \"fourth_order\" or \"paper_second_order\""));
+            QFilterKind::FourthOrder { bandwidth_hz: d.bandwidth_hz, damping: d.damping }
+        }
+    };
+    DobParams { q, back_calculation: d.back_calculation }
+}
+
+/// `[controller.pid]` at sample rate `fs_hz`: gain > 0, zeros >= 0, roll-off below Nyquist.
+fn pid(c: &mut Checker, key: &KeyPath, p: &RawPid, fs_hz: f64) -> PidParams {
+    c.positive(key.key("gain_v_per_m"), p.gain_v_per_m);
+    c.non_negative(key.key("zero1_rad_s"), p.zero1_rad_s);
+    c.non_negative(key.key("zero2_rad_s"), p.zero2_rad_s);
+    c.positive(key.key("rolloff_hz"), p.rolloff_hz);
+    c.frequency_below_nyquist(key.key("rolloff_hz"), p.rolloff_hz, fs_hz, "the PID roll-off");
+    PidParams { gain_v_per_m: p.gain_v_per_m, zero1_rad_s: p.zero1_rad_s, zero2_rad_s: p.zero2_rad_s, rolloff_hz: p.rolloff_hz }
+}

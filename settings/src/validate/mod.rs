@@ -1,0 +1,73 @@
+//! Validation: every value of a [`RawConfig`] checked against its physical range and the others,
+//! producing the [`Config`] the rest of the stack runs on.
+//!
+//! All problems are collected, not just the first, each with its key path, in the order of the
+//! steps of [`validate`]: one module per top-level table of the file, then a last check that
+//! everything validated also builds. Nothing here reads files, and a `Config` that exists is a
+//! config that can run.
+
+mod bus;
+mod checker;
+mod config;
+mod controller;
+mod daemon;
+mod disturbance;
+mod model;
+mod plant_sim;
+mod scenario;
+mod twin;
+
+pub use config::{Config, DaemonConfig, OverrunPolicy, PlantSimConfig, RecoveryPolicy, Scenario, TimingMode, WaitMode};
+pub use plant_sim::{PlacementProblem, placement_problems};
+
+use crate::error::Problem;
+use crate::location::KeyPath;
+use crate::raw::RawConfig;
+use checker::Checker;
+use galfenol_control::{ControlLaw, ControlLawParams, ControllerKind, Reference};
+use galfenol_twin::Twin;
+
+/// Highest CPU number accepted in a file (machine checks come later, see [`crate::load_with`]).
+pub const MAX_CPUS: usize = 1024;
+
+/// Validate a parsed file.
+pub fn validate(raw: &RawConfig) -> Result<Config, Vec<Problem>> {
+    let mut c = Checker::new();
+    let root = KeyPath::root();
+    family(&mut c, &root, &raw.family);
+    let law = controller::check(&mut c, &root.key("controller"), &raw.controller);
+    let model = model::check(&mut c, &root.key("model"), &raw.model);
+    let controller = law.with_model(model);
+    let disturbances = disturbance::check(&mut c, &root.key("disturbance"), &raw.disturbance);
+    let twins = twin::check(&mut c, &root.key("twin"), &raw.twin, &controller);
+    let scenarios = scenario::check(&mut c, &root.key("scenario"), &raw.scenario, raw.controller.sample_rate_hz, &twins, &disturbances);
+    let instance = bus::check(&mut c, &root.key("bus"), &raw.bus);
+    let daemon = daemon::check(&mut c, &root.key("daemon"), &raw.daemon);
+    let plant_sim = plant_sim::check(&mut c, &root.key("plant_sim"), &raw.plant_sim, &daemon, controller.sample_period_s);
+    c.stop_if_any()?;
+    builds(&mut c, &root, &controller, &scenarios);
+    c.stop_if_any()?;
+    Ok(Config { family: raw.family.clone(), controller, scenarios, instance, daemon, plant_sim })
+}
+
+/// `family`, not empty.
+fn family(c: &mut Checker, root: &KeyPath, family: &str) {
+    if family.trim().is_empty() {
+        c.fail(root.key("family"), "must not be empty");
+    }
+}
+
+/// Last line of defence: everything validated must also construct (a filter that cannot be
+/// discretized, a twin the simulator refuses): every controller kind, every scenario's twin.
+fn builds(c: &mut Checker, root: &KeyPath, controller: &ControlLawParams, scenarios: &[Scenario]) {
+    for kind in ControllerKind::ALL {
+        if let Err(e) = ControlLaw::new(ControlLawParams { kind, ..*controller }, Reference::zero()) {
+            c.fail(root.key("controller"), format!("the {kind} controller cannot be built: {e}"));
+        }
+    }
+    for (i, s) in scenarios.iter().enumerate() {
+        if let Err(e) = Twin::new(s.twin.clone()) {
+            c.fail(root.key("scenario").index(i).key("twin"), e.to_string());
+        }
+    }
+}
