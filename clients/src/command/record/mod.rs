@@ -1,0 +1,297 @@
+//! `galfenol record`: a running daemon's trace to CSV and its latency histograms to an
+//! HdrHistogram interval log (.hlog, V2 deflate, one tag per histogram), readable by the
+//! HdrHistogram log processors. Gapless, or every gap counted and reported at exit; never silent.
+//! Both files are flushed every second, so a recorder killed mid-run leaves readable files up to
+//! its last flush.
+//!
+//! This module is the command: its arguments, attaching, the output files, the stdin control and
+//! the poll loop, wiring the pure parts together: [`trigger`] says which ticks a triggered
+//! recording writes, [`tally`] counts what was written and missed. It never affects the daemon.
+
+mod tally;
+mod trigger;
+
+use crate::cli::RecordArgs;
+use crate::exit::BadInput;
+use crate::telemetry::{Client, decode};
+use anyhow::Context;
+use galfenol_bus::telemetry::{HISTOGRAMS, StatusSnapshot, TraceBatch, TraceSample, unpack_events};
+use hdrhistogram::serialization::interval_log::{IntervalLogWriter, IntervalLogWriterBuilder, IntervalLogWriterError, Tag};
+use hdrhistogram::serialization::{Serializer, V2DeflateSerializer};
+use std::io::{BufRead, LineWriter, Write};
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicU8, Ordering};
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+use tally::Tally;
+use trigger::{Take, Trigger, TriggerWindow};
+
+/// The CSV header of a recording.
+pub const RECORD_HEADER: [&str; 18] = [
+    "run_id",
+    "k",
+    "t_s",
+    "lateness_ns",
+    "compute_ns",
+    "end_to_end_ns",
+    "io_round_trip_ns",
+    "flags",
+    "x_d_m",
+    "y_meas_m",
+    "error_m",
+    "y_true_m",
+    "u_v",
+    "d_hat_n",
+    "h_hat_a",
+    "i_hat_a",
+    "rejected",
+    "fault",
+];
+
+const PAUSED: u8 = 0;
+const RECORDING: u8 = 1;
+const QUIT: u8 = 2;
+
+fn row(run_id: u32, period_s: f64, s: &TraceSample) -> [String; 18] {
+    let (reject, fault) = unpack_events(s.events);
+    [
+        run_id.to_string(),
+        s.sequence.to_string(),
+        (s.sequence as f64 * period_s).to_string(),
+        s.lateness_ns.to_string(),
+        s.compute_ns.to_string(),
+        s.end_to_end_ns.to_string(),
+        s.io_round_trip_ns.to_string(),
+        s.flags.to_string(),
+        s.reference_m.to_string(),
+        s.measured_m.to_string(),
+        s.error_m.to_string(),
+        s.true_m.to_string(),
+        s.command_v.to_string(),
+        s.disturbance_estimate_n.to_string(),
+        s.hysteresis_state_a.to_string(),
+        s.current_estimate_a.to_string(),
+        reject.map_or(String::new(), |r| r.name().to_owned()),
+        fault.map_or(String::new(), |f| f.name().to_owned()),
+    ]
+}
+
+pub fn run(args: RecordArgs) -> anyhow::Result<()> {
+    let trigger = checked(&args)?;
+    let mut client = attach(&args.instance, args.wait_s)?;
+    let (csv_path, hlog_path) = output_paths(&args.out)?;
+    let mut csv = csv::Writer::from_path(&csv_path).with_context(|| format!("creating {}", csv_path.display()))?;
+    csv.write_record(RECORD_HEADER)?;
+    csv.flush()?;
+    let mut hlog_file = LineWriter::new(std::fs::File::create(&hlog_path).with_context(|| format!("creating {}", hlog_path.display()))?);
+    let mut serializer = V2DeflateSerializer::new();
+    let log_start = SystemTime::now();
+    let log_start_ms = log_start.duration_since(UNIX_EPOCH).map_or(0, |d| d.as_millis() as u64);
+    let mut hlog = IntervalLogWriterBuilder::new()
+        .add_comment(
+            "galfenol record: interval histograms of the daemon, values in ns; tags: wake_lateness, compute, end_to_end, io_round_trip",
+        )
+        .with_start_time(log_start)
+        .with_base_time(log_start)
+        .begin_log_with(&mut hlog_file, &mut serializer)
+        .with_context(|| format!("writing {}", hlog_path.display()))?;
+    let state = control(args.paused, trigger.is_some());
+    let interrupted = Arc::new(AtomicBool::new(false));
+    for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        signal_hook::flag::register(signal, Arc::clone(&interrupted))?;
+    }
+
+    let started = Instant::now();
+    let mut last_flush = Instant::now();
+    let mut window = trigger.map(|t| TriggerWindow::new(t, args.pre_s, args.post_s));
+    let mut tally = Tally::default();
+    let mut error: Option<anyhow::Error> = None;
+    let mut hlog_error: Option<anyhow::Error> = None;
+    loop {
+        if interrupted.load(Ordering::Relaxed)
+            || state.load(Ordering::Relaxed) == QUIT
+            || args.duration_s.is_some_and(|d| started.elapsed().as_secs_f64() >= d)
+        {
+            break;
+        }
+        let recording = state.load(Ordering::Relaxed) == RECORDING;
+        let mut done = false;
+        let result = client.poll(
+            |s, _| {
+                if state_recording(&state)
+                    && let Err(e) = write_intervals(&mut hlog, s, log_start_ms)
+                {
+                    hlog_error.get_or_insert(anyhow::anyhow!("writing {}: {e}", hlog_path.display()));
+                }
+            },
+            |b, lost| {
+                if recording || window.is_some() {
+                    tally.batches_lost += lost;
+                }
+                tally.daemon_dropped = b.records_dropped_total;
+                if let Err(e) = write_batch(b, window.as_mut(), &state, &mut csv, &mut tally, &mut done) {
+                    error.get_or_insert(anyhow::anyhow!("writing {}: {e}", csv_path.display()));
+                }
+            },
+        );
+        if let Err(e) = result {
+            error.get_or_insert(e);
+        }
+        if let Some(e) = hlog_error.take() {
+            error.get_or_insert(e);
+        }
+        if error.is_some() || done {
+            break;
+        }
+        if last_flush.elapsed() >= Duration::from_secs(1) {
+            csv.flush().with_context(|| format!("flushing {}", csv_path.display()))?;
+            last_flush = Instant::now();
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    csv.flush()?;
+    drop(hlog);
+    hlog_file.flush()?;
+    if let Some(e) = error {
+        return Err(e);
+    }
+    println!("{}", tally.summary(&csv_path, &hlog_path, window.as_ref().and_then(TriggerWindow::fired_at), client.rejected));
+    Ok(())
+}
+
+/// The arguments the parser cannot check: the trigger, the windows, the duration.
+fn checked(args: &RecordArgs) -> anyhow::Result<Option<Trigger>> {
+    let trigger = args.trigger.as_deref().map(Trigger::parse).transpose()?;
+    for (name, v) in [("--pre-s", args.pre_s), ("--post-s", args.post_s)] {
+        if !(v.is_finite() && v >= 0.0) {
+            return Err(BadInput(format!("{name} must be a number of seconds >= 0, got {v}")).into());
+        }
+    }
+    if let Some(d) = args.duration_s
+        && !(d.is_finite() && d > 0.0)
+    {
+        return Err(BadInput(format!("--duration-s must be a positive number of seconds, got {d}")).into());
+    }
+    Ok(trigger)
+}
+
+/// Attach to `instance`, waiting up to `wait_s` for its daemon to appear.
+fn attach(instance: &str, wait_s: Option<f64>) -> anyhow::Result<Client> {
+    let deadline = Instant::now() + Duration::from_secs_f64(wait_s.unwrap_or(0.0).max(0.0));
+    loop {
+        match Client::attach(instance, "galfenol-record")? {
+            Some(c) => return Ok(c),
+            None if Instant::now() < deadline => std::thread::sleep(Duration::from_millis(50)),
+            None => {
+                return Err(BadInput(format!(
+                    "no daemon is running for instance \"{instance}\" (it has no telemetry services); start one first, or pass --wait-s"
+                ))
+                .into());
+            }
+        }
+    }
+}
+
+/// PREFIX.csv and PREFIX.hlog, their directory created.
+fn output_paths(out: &Path) -> anyhow::Result<(PathBuf, PathBuf)> {
+    if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).map_err(|e| BadInput(format!("--out: cannot create {}: {e}", dir.display())))?;
+    }
+    Ok((out.with_extension("csv"), out.with_extension("hlog")))
+}
+
+/// Whether the recording runs (RECORDING), waits (PAUSED: `--paused`, or a trigger that has not
+/// fired) or ends (QUIT). With `--paused`, a thread takes `start`, `stop` and `quit` from stdin.
+fn control(paused: bool, triggered: bool) -> Arc<AtomicU8> {
+    let state = Arc::new(AtomicU8::new(if paused || triggered { PAUSED } else { RECORDING }));
+    if paused {
+        let state = Arc::clone(&state);
+        std::thread::spawn(move || {
+            for line in std::io::stdin().lock().lines().map_while(Result::ok) {
+                match line.trim() {
+                    "start" => state.store(RECORDING, Ordering::Relaxed),
+                    "stop" => state.store(PAUSED, Ordering::Relaxed),
+                    "quit" => {
+                        state.store(QUIT, Ordering::Relaxed);
+                        return;
+                    }
+                    other => eprintln!("galfenol record: unknown command \"{other}\" (start, stop, quit)"),
+                }
+            }
+            state.store(QUIT, Ordering::Relaxed);
+        });
+        eprintln!("galfenol record: paused; type start, stop or quit");
+    }
+    state
+}
+
+fn state_recording(state: &AtomicU8) -> bool {
+    state.load(Ordering::Relaxed) == RECORDING
+}
+
+/// Each histogram of snapshot `s` as one interval of its tag (all are tried; the first error is
+/// returned).
+fn write_intervals<W: Write, S: Serializer>(
+    hlog: &mut IntervalLogWriter<'_, '_, W, S>,
+    s: &StatusSnapshot,
+    log_start_ms: u64,
+) -> Result<(), IntervalLogWriterError<S::SerializeError>> {
+    let start = Duration::from_millis(s.interval_start_unix_ms.saturating_sub(log_start_ms));
+    let duration = Duration::from_nanos(s.interval_ns);
+    let mut first_error = Ok(());
+    for (i, tag) in HISTOGRAMS.iter().enumerate() {
+        if let Some(h) = decode(&s.histograms[i])
+            && let Err(e) = hlog.write_histogram(&h, start, duration, Tag::new(tag))
+            && first_error.is_ok()
+        {
+            first_error = Err(e);
+        }
+    }
+    first_error
+}
+
+/// The rows of batch `b` that the recording takes: all of them while recording, or what the
+/// trigger's `window` says (once it fires, the recording runs; `done` once it is complete). Every
+/// row is tried; the first write error is returned.
+fn write_batch<W: Write>(
+    b: &TraceBatch,
+    mut window: Option<&mut TriggerWindow>,
+    state: &AtomicU8,
+    csv: &mut csv::Writer<W>,
+    tally: &mut Tally,
+    done: &mut bool,
+) -> Result<(), csv::Error> {
+    let period_s = b.period_ns as f64 * 1e-9;
+    let mut first_error = Ok(());
+    // `take`, not `[..count]`: a count beyond the batch never panics here (the client has
+    // already skipped such a batch).
+    for s in b.samples.iter().take(b.count as usize) {
+        match window.as_deref_mut().map(|w| w.take(b.run_id, period_s, s)) {
+            Some(Take::Hold) => continue,
+            Some(Take::Fired(held)) => {
+                state.store(RECORDING, Ordering::Relaxed);
+                for h in held {
+                    // As before the split: the pre-trigger rows are neither gap-checked nor
+                    // their write errors reported.
+                    let _ = csv.write_record(row(h.run_id, h.period_s, &h.sample));
+                    tally.written_unchecked();
+                }
+                continue;
+            }
+            Some(Take::Done) => {
+                *done = true;
+                break;
+            }
+            Some(Take::Write) => {}
+            None if !state_recording(state) => continue,
+            None => {}
+        }
+        tally.written(b.run_id, s.sequence);
+        if let Err(e) = csv.write_record(row(b.run_id, period_s, s))
+            && first_error.is_ok()
+        {
+            first_error = Err(e);
+        }
+    }
+    first_error
+}
