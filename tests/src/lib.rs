@@ -239,7 +239,7 @@ pub fn wall_clock_run(
     scenario: &galfenol_settings::Scenario,
     law: galfenol_control::ControlLawParams,
     publish_after_ns: u64,
-) -> Vec<galfenol_experiment::lockstep::TraceRow> {
+) -> Vec<galfenol_trace::TraceRow> {
     use galfenol_bus::{Actuation, ActuationFlags, SensorSample};
     use galfenol_io::{Contract, Device};
     let run_id = config.scenarios.iter().position(|s| s.name == scenario.name).expect("scenario of this config") as u32;
@@ -261,15 +261,9 @@ pub fn wall_clock_run(
         let mut a = Actuation::new(run_id, k, release_ns, out.command_v, 0);
         a.published_ns = release_ns + publish_after_ns;
         contract.on_actuation(&a, a.published_ns, &mut device, &mut |s| samples.push(s)).expect("actuation");
-        rows.push(galfenol_experiment::lockstep::TraceRow {
+        rows.push(galfenol_trace::TraceRow {
             t_s: k as f64 * law.params().sample_period_s,
-            reference_m: out.reference_m,
-            measured_m: s.displacement_m,
-            true_m: s.true_displacement_m,
-            command_v: out.command_v,
-            disturbance_estimate_n: out.disturbance_estimate_n,
-            hysteresis_state_a: out.hysteresis_state_a,
-            current_estimate_a: out.current_estimate_a,
+            signals: galfenol_trace::signals_of(&out, s.displacement_m, s.true_displacement_m),
             clamped: out.clamped,
         });
         if samples.len() > 64 {
@@ -278,4 +272,18 @@ pub fn wall_clock_run(
     }
     let _ = device.sample_flags();
     rows
+}
+
+/// Check a daemon's log against its `faults` count: every fault is logged as it begins
+/// ("FAULT:") and explained as it ends (`explained=…`), and no explanation is `unexplained`
+/// (a fault without evidence that the I/O side could not run fails the test). Returns the
+/// explanation lines.
+pub fn assert_faults_explained(log: &str, faults: u64) -> Vec<String> {
+    let begun = log.lines().filter(|l| l.contains("FAULT:")).count() as u64;
+    let ended: Vec<String> = log.lines().filter(|l| l.contains(" explained=")).map(str::to_owned).collect();
+    assert_eq!(begun, faults, "every fault is logged as it begins:\n{log}");
+    assert_eq!(ended.len() as u64, faults, "every fault is explained as it ends:\n{}", ended.join("\n"));
+    let unexplained: Vec<&String> = ended.iter().filter(|l| l.contains("explained=unexplained")).collect();
+    assert!(unexplained.is_empty(), "faults without evidence that the I/O side could not run: {unexplained:?}");
+    ended
 }

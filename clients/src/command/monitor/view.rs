@@ -84,9 +84,9 @@ impl TraceWindow {
         for s in b.samples.iter().take(b.count as usize) {
             self.points.push_back(ChartPoint {
                 t_s: s.sequence as f64 * period_s,
-                reference_um: s.reference_m * 1e6,
-                measured_um: s.measured_m * 1e6,
-                error_um: s.error_m * 1e6,
+                reference_um: s.signals.reference_m * 1e6,
+                measured_um: s.signals.measured_m * 1e6,
+                error_um: s.signals.error_m() * 1e6,
             });
         }
         if let Some(t_last) = self.points.back().map(|p| p.t_s) {
@@ -222,7 +222,7 @@ pub fn counter_fields(c: &Counters, batches_lost: u64) -> [(&'static str, u64); 
         ("overruns", c.overruns),
         ("skipped", c.skipped),
         ("stale", c.stale_samples),
-        ("rejected", c.rejected_samples),
+        ("rejected", c.rejected_total()),
         ("duplicates", c.duplicate_samples),
         ("faults", c.faults),
         ("fault ticks", c.fault_ticks),
@@ -278,9 +278,8 @@ mod tests {
         b.count = n as u32;
         for (i, s) in b.samples.iter_mut().take(n).enumerate() {
             s.sequence = first + i as u64;
-            s.reference_m = 1e-6;
-            s.measured_m = 1e-6 - s.sequence as f64 * 1e-9;
-            s.error_m = s.sequence as f64 * 1e-9;
+            s.signals.reference_m = 1e-6;
+            s.signals.measured_m = 1e-6 - s.sequence as f64 * 1e-9;
         }
         b
     }
@@ -331,7 +330,8 @@ mod tests {
         assert_eq!(view.error_figures(), "—");
         let mut b = batch(1, 0, 4);
         for (s, e) in b.samples.iter_mut().zip([1e-9, -3e-9, 2e-9, -1e-9]) {
-            s.error_m = e;
+            s.signals.reference_m = 0.0;
+            s.signals.measured_m = -e;
         }
         view.trace.push(&b, 0);
         let (now, max, rms) = view.error_stats().unwrap();

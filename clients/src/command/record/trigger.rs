@@ -41,7 +41,7 @@ impl Trigger {
 
     pub fn fires(&self, s: &TraceSample) -> bool {
         match self {
-            Self::ErrorAbove { um } => s.error_m.abs() * 1e6 > *um,
+            Self::ErrorAbove { um } => s.signals.error_m().abs() * 1e6 > *um,
             Self::Overrun => s.flags & TraceFlags::OVERRUN != 0,
             Self::Clamped => s.flags & TraceFlags::CLAMPED != 0,
             Self::Fault => s.flags & TraceFlags::FAULT != 0,
@@ -129,6 +129,7 @@ impl TriggerWindow {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use galfenol_bus::telemetry::TickSignals;
 
     /// Periods and windows in exact binary fractions, so "within the window" has no rounding.
     const PERIOD_S: f64 = 0.25;
@@ -160,7 +161,7 @@ mod tests {
             let e = Trigger::parse(bad).unwrap_err();
             assert!(e.0.contains("is not one of error-um=X (X > 0), overrun, clamped, fault"), "{bad}: {e}");
         }
-        let error = |m| TraceSample { error_m: m, ..TraceSample::default() };
+        let error = |m| TraceSample { signals: TickSignals { reference_m: m, ..TickSignals::default() }, ..TraceSample::default() };
         assert!(Trigger::ErrorAbove { um: 0.05 }.fires(&error(-0.06e-6)));
         assert!(!Trigger::ErrorAbove { um: 0.05 }.fires(&error(0.04e-6)));
         let flagged = |f| TraceSample { flags: f, ..TraceSample::default() };
