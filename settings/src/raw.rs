@@ -60,7 +60,7 @@ pub struct RawDaemon {
     /// CPU of the loop thread (default 1).
     #[serde(default = "default_rt_cpu")]
     pub cpu: usize,
-    /// CPUs of the helper threads (default [0]).
+    /// CPUs of the helper threads (default `[0]`).
     #[serde(default = "default_helper_cpus")]
     pub helper_cpus: Vec<usize>,
     /// SCHED_FIFO priority of the loop thread, 1..99 (default 80).

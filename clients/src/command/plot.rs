@@ -83,7 +83,7 @@ fn recording(prefix: &Path, out: &Path) -> anyhow::Result<Vec<PathBuf>> {
     let csv_path = prefix.with_extension("csv");
     let mut reader = csv::Reader::from_path(&csv_path).with_context(|| format!("reading {}", csv_path.display()))?;
     let header: Vec<String> = reader.headers()?.iter().map(str::to_owned).collect();
-    if header != crate::command::record::RECORD_HEADER {
+    if header != crate::command::record::record_header() {
         return Err(BadInput(format!("{} is not a galfenol recording (header {:?})", csv_path.display(), header)).into());
     }
     /// Per run: reference, output and error against time, µm.

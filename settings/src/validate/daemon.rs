@@ -11,7 +11,7 @@ use crate::location::KeyPath;
 use crate::raw::RawDaemon;
 
 pub(super) fn check(c: &mut Checker, key: &KeyPath, rd: &RawDaemon) -> DaemonConfig {
-    let mode = c.choice(key.key("mode"), "mode", &rd.mode, &[("realtime", TimingMode::Realtime), ("lockstep", TimingMode::Lockstep)]);
+    let mode = c.choice(key.key("mode"), "mode", &rd.mode, &TimingMode::CHOICES);
     let overrun_policy = c.choice(
         key.key("overrun_policy"),
         "policy",

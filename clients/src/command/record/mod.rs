@@ -26,54 +26,50 @@ use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 use tally::Tally;
 use trigger::{Take, Trigger, TriggerWindow};
 
-/// The CSV header of a recording.
-pub const RECORD_HEADER: [&str; 18] = [
-    "run_id",
-    "k",
-    "t_s",
-    "lateness_ns",
-    "compute_ns",
-    "end_to_end_ns",
-    "io_round_trip_ns",
-    "flags",
-    "x_d_m",
-    "y_meas_m",
-    "error_m",
-    "y_true_m",
-    "u_v",
-    "d_hat_n",
-    "h_hat_a",
-    "i_hat_a",
-    "rejected",
-    "fault",
+/// One tick as a recording row is made from it.
+pub struct RowIn<'a> {
+    pub run_id: u32,
+    pub period_s: f64,
+    pub s: &'a TraceSample,
+}
+
+/// A column of a recording: its name and how a tick fills it.
+pub type RecordColumn = (&'static str, fn(&RowIn<'_>) -> String);
+
+/// The columns of a recording, in order: the header is their names, each row their values.
+pub const RECORD_COLUMNS: &[RecordColumn] = &[
+    ("run_id", |r| r.run_id.to_string()),
+    ("k", |r| r.s.sequence.to_string()),
+    ("t_s", |r| (r.s.sequence as f64 * r.period_s).to_string()),
+    ("lateness_ns", |r| r.s.lateness_ns.to_string()),
+    ("compute_ns", |r| r.s.compute_ns.to_string()),
+    ("end_to_end_ns", |r| r.s.end_to_end_ns.to_string()),
+    ("io_round_trip_ns", |r| r.s.io_round_trip_ns.to_string()),
+    ("flags", |r| r.s.flags.to_string()),
+    ("x_d_m", |r| r.s.signals.reference_m.to_string()),
+    ("y_meas_m", |r| r.s.signals.measured_m.to_string()),
+    ("error_m", |r| r.s.signals.error_m().to_string()),
+    ("y_true_m", |r| r.s.signals.true_m.to_string()),
+    ("u_v", |r| r.s.signals.command_v.to_string()),
+    ("d_hat_n", |r| r.s.signals.disturbance_estimate_n.to_string()),
+    ("h_hat_a", |r| r.s.signals.hysteresis_state_a.to_string()),
+    ("i_hat_a", |r| r.s.signals.current_estimate_a.to_string()),
+    ("rejected", |r| unpack_events(r.s.events).0.map_or(String::new(), |x| x.name().to_owned())),
+    ("fault", |r| unpack_events(r.s.events).1.map_or(String::new(), |f| f.name().to_owned())),
 ];
+
+/// The CSV header of a recording.
+pub fn record_header() -> Vec<&'static str> {
+    RECORD_COLUMNS.iter().map(|(name, _)| *name).collect()
+}
 
 const PAUSED: u8 = 0;
 const RECORDING: u8 = 1;
 const QUIT: u8 = 2;
 
-fn row(run_id: u32, period_s: f64, s: &TraceSample) -> [String; 18] {
-    let (reject, fault) = unpack_events(s.events);
-    [
-        run_id.to_string(),
-        s.sequence.to_string(),
-        (s.sequence as f64 * period_s).to_string(),
-        s.lateness_ns.to_string(),
-        s.compute_ns.to_string(),
-        s.end_to_end_ns.to_string(),
-        s.io_round_trip_ns.to_string(),
-        s.flags.to_string(),
-        s.signals.reference_m.to_string(),
-        s.signals.measured_m.to_string(),
-        s.signals.error_m().to_string(),
-        s.signals.true_m.to_string(),
-        s.signals.command_v.to_string(),
-        s.signals.disturbance_estimate_n.to_string(),
-        s.signals.hysteresis_state_a.to_string(),
-        s.signals.current_estimate_a.to_string(),
-        reject.map_or(String::new(), |r| r.name().to_owned()),
-        fault.map_or(String::new(), |f| f.name().to_owned()),
-    ]
+fn row(run_id: u32, period_s: f64, s: &TraceSample) -> impl Iterator<Item = String> + '_ {
+    let input = RowIn { run_id, period_s, s };
+    RECORD_COLUMNS.iter().map(move |(_, value)| value(&input))
 }
 
 pub fn run(args: RecordArgs) -> anyhow::Result<()> {
@@ -81,7 +77,7 @@ pub fn run(args: RecordArgs) -> anyhow::Result<()> {
     let mut client = attach(&args.instance, args.wait_s)?;
     let (csv_path, hlog_path) = output_paths(&args.out)?;
     let mut csv = csv::Writer::from_path(&csv_path).with_context(|| format!("creating {}", csv_path.display()))?;
-    csv.write_record(RECORD_HEADER)?;
+    csv.write_record(record_header())?;
     csv.flush()?;
     let mut hlog_file = LineWriter::new(std::fs::File::create(&hlog_path).with_context(|| format!("creating {}", hlog_path.display()))?);
     let mut serializer = V2DeflateSerializer::new();
@@ -270,11 +266,15 @@ fn write_batch<W: Write>(
             Some(Take::Hold) => continue,
             Some(Take::Fired(held)) => {
                 state.store(RECORDING, Ordering::Relaxed);
+                // The pre-trigger rows are gap-checked and their write errors reported like
+                // every other row.
                 for h in held {
-                    // As before the split: the pre-trigger rows are neither gap-checked nor
-                    // their write errors reported.
-                    let _ = csv.write_record(row(h.run_id, h.period_s, &h.sample));
-                    tally.written_unchecked();
+                    tally.written(h.run_id, h.sample.sequence);
+                    if let Err(e) = csv.write_record(row(h.run_id, h.period_s, &h.sample))
+                        && first_error.is_ok()
+                    {
+                        first_error = Err(e);
+                    }
                 }
                 continue;
             }

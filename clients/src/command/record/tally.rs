@@ -40,11 +40,6 @@ impl Tally {
         self.ticks += 1;
     }
 
-    /// A tick is written without a check (the pre-trigger window, written when the trigger fires).
-    pub fn written_unchecked(&mut self) {
-        self.ticks += 1;
-    }
-
     /// The exit line: what was recorded to `csv` and `hlog`, gapless or the gaps, the daemon's
     /// drops, where the trigger fired, and how many messages were skipped (`rejected`).
     pub fn summary(&self, csv: &Path, hlog: &Path, triggered_at: Option<(u32, u64)>, rejected: u64) -> String {
@@ -109,10 +104,10 @@ mod tests {
     }
 
     #[test]
-    fn unchecked_ticks_count_as_one_run_and_the_trigger_and_skips_are_said() {
+    fn the_trigger_and_skips_are_said() {
         let mut t = Tally::default();
-        t.written_unchecked();
-        t.written_unchecked();
+        t.written(3, 1199);
+        t.written(3, 1200);
         assert_eq!(
             t.summary(Path::new("r.csv"), Path::new("r.hlog"), Some((3, 1200)), 2),
             "recorded 2 tick(s) of 1 run(s) to r.csv and r.hlog: gapless; the daemon's own queue dropped 0 record(s); triggered at \

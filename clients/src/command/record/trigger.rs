@@ -69,7 +69,7 @@ pub enum Take {
     Fired(VecDeque<Held>),
     /// After the trigger, within the post-trigger window: write it.
     Write,
-    /// Past the post-trigger window: the recording is complete.
+    /// Past the post-trigger window, or a new run began: the recording is complete.
     Done,
 }
 
@@ -96,7 +96,10 @@ impl TriggerWindow {
     /// Take tick `s` of run `run_id` (control period `period_s`).
     pub fn take(&mut self, run_id: u32, period_s: f64, s: &TraceSample) -> Take {
         if let Some(until_s) = self.post_until_s {
-            return if s.sequence as f64 * period_s > until_s { Take::Done } else { Take::Write };
+            // The post window is the fired run's time: a new run ends it (its sequence numbers
+            // start again and would keep the recording going into it).
+            let other_run = self.fired_at.is_some_and(|(fired_run, _)| fired_run != run_id);
+            return if other_run || s.sequence as f64 * period_s > until_s { Take::Done } else { Take::Write };
         }
         // A new run: the previous run's ticks go (their sequence numbers are not this run's).
         if self.pre.back().is_some_and(|p| p.run_id != run_id) {
@@ -251,5 +254,15 @@ mod tests {
         let mut w = TriggerWindow::new(Trigger::Overrun, 1.0, 0.5);
         w.take(1, PERIOD_S, &tick(50));
         assert_eq!(fired(w.take(1, PERIOD_S, &firing(3))), [(1, 50), (1, 3)]);
+    }
+
+    #[test]
+    fn a_new_run_after_the_trigger_ends_the_post_window() {
+        let mut w = TriggerWindow::new(Trigger::Fault, 0.0, 10.0);
+        let fault = TraceSample { sequence: 100, flags: TraceFlags::FAULT, ..TraceSample::default() };
+        assert!(matches!(w.take(0, 1e-4, &fault), Take::Fired(_)));
+        assert_eq!(w.take(0, 1e-4, &TraceSample { sequence: 101, ..TraceSample::default() }), Take::Write);
+        // Run 1 starts at tick 0, well inside run 0's post window by time: still the end.
+        assert_eq!(w.take(1, 1e-4, &TraceSample { sequence: 0, ..TraceSample::default() }), Take::Done);
     }
 }
