@@ -128,32 +128,30 @@ impl FaultLog {
         } else {
             Explanation::Unexplained
         };
-        let fields = (tick - open.since, self.io_lateness_ns / 1000, stolen_ns / 1_000_000, self.loop_lateness_ns / 1000);
-        if explanation == Explanation::Unexplained {
-            self.unexplained += 1;
-            tracing::error!(
-                scenario,
-                tick,
-                ticks_in_fault = fields.0,
-                max_io_lateness_us = fields.1,
-                steal_ms = fields.2,
-                max_loop_lateness_us = fields.3,
-                explained = explanation.name(),
-                "{what} ({}): no evidence that the I/O side could not run",
-                open.cause.name()
-            );
+        let unexplained = explanation == Explanation::Unexplained;
+        self.unexplained += u64::from(unexplained);
+        // One line, at error level when nothing explains the fault (tracing's levels are static).
+        macro_rules! end_line {
+            ($level:expr) => {
+                tracing::event!(
+                    $level,
+                    scenario,
+                    tick,
+                    ticks_in_fault = tick - open.since,
+                    max_io_lateness_us = self.io_lateness_ns / 1000,
+                    steal_ms = stolen_ns / 1_000_000,
+                    max_loop_lateness_us = self.loop_lateness_ns / 1000,
+                    explained = explanation.name(),
+                    "{what} ({}){}",
+                    open.cause.name(),
+                    if unexplained { ": no evidence that the I/O side could not run" } else { "" }
+                )
+            };
+        }
+        if unexplained {
+            end_line!(tracing::Level::ERROR);
         } else {
-            tracing::warn!(
-                scenario,
-                tick,
-                ticks_in_fault = fields.0,
-                max_io_lateness_us = fields.1,
-                steal_ms = fields.2,
-                max_loop_lateness_us = fields.3,
-                explained = explanation.name(),
-                "{what} ({})",
-                open.cause.name()
-            );
+            end_line!(tracing::Level::WARN);
         }
         self.current = None;
         self.loop_lateness_ns = 0;

@@ -1,6 +1,7 @@
 //! Helper threads: every non-real-time thread of the daemon (telemetry, supervisor, I/O watcher)
 //! is spawned here, with an explicit stack size, on the helper CPUs, on the normal scheduler at
-//! a chosen nice value, so that none inherits the loop's policy or CPU.
+//! a chosen nice value (the telemetry thread at the lowest SCHED_FIFO priority), so that none
+//! inherits the loop's policy or CPU.
 //!
 //! Spawning happens before the loop thread is pinned and raised; never from the loop.
 
@@ -13,13 +14,21 @@ pub const TELEMETRY_STACK_BYTES: usize = 512 * 1024;
 /// line. Measured use: 4 KiB touched.
 pub const SMALL_STACK_BYTES: usize = 128 * 1024;
 
+/// SCHED_FIFO priority of the telemetry thread on the helper CPUs: the lowest real-time
+/// priority, far below the loop (and the simulator), but above every normal task, so that batch
+/// load on the helper CPUs (the load test's `sched` profile: hackbench) cannot starve it while the
+/// loop fills its queue. It sleeps whenever the queue is empty.
+pub const TELEMETRY_FIFO_PRIORITY: u8 = 1;
+
 /// Where and how a helper runs.
 #[derive(Debug, Clone)]
 pub struct HelperPlacement {
     /// CPUs to pin to (empty: not pinned, e.g. with `--no-rt`).
     pub cpus: Vec<usize>,
-    /// Nice value on the normal scheduler (None: leave it).
+    /// Nice value on the normal scheduler (None: leave it); the fallback when `fifo` fails.
     pub nice: Option<i32>,
+    /// SCHED_FIFO at this priority instead of the normal scheduler (None: normal).
+    pub fifo: Option<u8>,
 }
 
 /// Spawn helper `name` with `stack_bytes` of stack, placed as `placement` says, running `f`.
@@ -38,11 +47,20 @@ pub fn spawn_helper<T: Send + 'static>(
         {
             tracing::warn!(thread, step = "helper CPU affinity", "{e}");
         }
+        // Its own FIFO priority first, if it has one (no moment on the normal scheduler, where
+        // load could starve it before it gets there).
+        let fifo = placement.fifo.map(galfenol_rt::setup::set_fifo);
         // Started by systemd with CPUSchedulingPolicy=fifo, a helper would inherit FIFO.
-        if let Err(e) = galfenol_rt::setup::set_normal() {
+        if !matches!(fifo, Some(Ok(_)))
+            && let Err(e) = galfenol_rt::setup::set_normal()
+        {
             tracing::warn!(thread, step = "normal scheduler", "{e}");
         }
-        if let Some(nice) = placement.nice
+        if let Some(Err(e)) = &fifo {
+            tracing::warn!(thread, step = "SCHED_FIFO", "{e}; on the normal scheduler instead");
+        }
+        if !matches!(fifo, Some(Ok(_)))
+            && let Some(nice) = placement.nice
             && let Err(e) = galfenol_rt::setup::set_nice(nice)
         {
             tracing::warn!(thread, step = "nice", "{e}");
@@ -67,7 +85,7 @@ mod tests {
     #[test]
     fn a_helper_runs_named_pinned_and_normal() {
         let cpu = *affinity().first().unwrap();
-        let placement = HelperPlacement { cpus: vec![cpu], nice: None };
+        let placement = HelperPlacement { cpus: vec![cpu], nice: None, fifo: None };
         let (name, cpus, policy) = spawn_helper("test-helper", &placement, SMALL_STACK_BYTES, move || {
             // SAFETY: sched_getscheduler(0) asks about the calling thread.
             let policy = unsafe { libc::sched_getscheduler(0) };

@@ -7,7 +7,7 @@
 //! the start line and each run's report; everything real-time is in [`control_loop`].
 
 use crate::control_loop::{self, LoopParams, LoopShared};
-use crate::helpers::{HelperPlacement, TELEMETRY_STACK_BYTES, spawn_helper};
+use crate::helpers::{HelperPlacement, TELEMETRY_FIFO_PRIORITY, TELEMETRY_STACK_BYTES, spawn_helper};
 use crate::io::DaemonIo;
 use crate::io_watch::{self, IoWatch};
 use crate::record::{self, RunEnd};
@@ -54,14 +54,15 @@ pub enum DaemonError {
     BadOption { option: &'static str, message: String },
     #[error(transparent)]
     Config(#[from] ConfigError),
+    /// (Its message says the cause; not a `source`, so it is not printed twice.)
     #[error("--instance: {0}")]
-    Instance(#[from] galfenol_bus::names::InstanceError),
+    Instance(galfenol_bus::names::InstanceError),
     #[error(transparent)]
     Bus(#[from] BusError),
     #[error("building the control law: {0}")]
-    Law(#[from] ControlLawError),
-    #[error("spawning the {thread} thread: {source}")]
-    Spawn { thread: &'static str, source: std::io::Error },
+    Law(ControlLawError),
+    #[error("spawning the {thread} thread: {cause}")]
+    Spawn { thread: &'static str, cause: std::io::Error },
     #[error("installing the signal handler: {0}")]
     Signal(std::io::Error),
     #[error("real-time set-up failed and daemon.require_rt = true, refusing to run:\n  {0}")]
@@ -172,7 +173,7 @@ impl Daemon {
             if no_rt { Vec::new() } else { galfenol_settings::machine::daemon_cpu_problems(c, &available) }
         })?;
         let instance = options.instance.clone().unwrap_or_else(|| config.instance.clone());
-        let names = ServiceNames::new(&instance)?;
+        let names = ServiceNames::new(&instance).map_err(DaemonError::Instance)?;
         let mode = match options.mode.as_deref() {
             None => config.daemon.mode,
             Some(m) => TimingMode::from_name(m)
@@ -200,16 +201,18 @@ impl Daemon {
                 let scenario = &config.scenarios[run_id as usize];
                 ControlLaw::new(ControlLawParams { kind, ..config.controller }, scenario.reference).map(|law| (run_id, law))
             })
-            .collect::<Result<Vec<_>, _>>()?;
+            .collect::<Result<Vec<_>, _>>()
+            .map_err(DaemonError::Law)?;
 
         // Before any thread exists: one malloc arena (every arena would be locked by mlockall).
         if !no_rt && let Err(e) = galfenol_rt::setup::single_malloc_arena() {
             tracing::warn!(step = "malloc arenas", "{e}");
         }
         // Helper threads before this thread is pinned and raised: they keep the normal policy.
-        let placement = |nice| HelperPlacement {
+        let placement = |nice, fifo| HelperPlacement {
             cpus: if no_rt { Vec::new() } else { config.daemon.helper_cpus.clone() },
             nice: if no_rt { None } else { nice },
+            fifo: if no_rt { None } else { fifo },
         };
         let (feed, feed_rx) = record::feed();
         let rt_shared = Arc::new(RtShared::default());
@@ -227,14 +230,15 @@ impl Daemon {
         };
         let (report_tx, reports) = std::sync::mpsc::channel::<RunReport>();
         let (rt_for_telemetry, done_for_telemetry) = (Arc::clone(&rt_shared), Arc::clone(&done));
-        // Ahead of batch load on the helper CPUs, behind nothing real-time.
+        // Ahead of batch load on the helper CPUs (FIFO 1; nice −5 where FIFO is refused), behind
+        // everything else real-time.
         threads.telemetry = Some(
-            spawn_helper("telemetry", &placement(Some(-5)), TELEMETRY_STACK_BYTES, move || {
+            spawn_helper("telemetry", &placement(Some(-5), Some(TELEMETRY_FIFO_PRIORITY)), TELEMETRY_STACK_BYTES, move || {
                 telemetry::run(setup, rt_for_telemetry, feed_rx, done_for_telemetry, |r| {
                     let _ = report_tx.send(r);
                 })
             })
-            .map_err(|source| DaemonError::Spawn { thread: "telemetry", source })?,
+            .map_err(|cause| DaemonError::Spawn { thread: "telemetry", cause })?,
         );
         // What the machine offers (the same checks as `galfenol doctor`), before touching anything.
         let checks = galfenol_rt::doctor::run_checks(config.daemon.cpu, config.daemon.priority);
@@ -248,12 +252,12 @@ impl Daemon {
             );
         }
         threads.supervisor =
-            Some(Supervisor::spawn(&placement(None)).map_err(|source| DaemonError::Spawn { thread: "supervisor", source })?);
+            Some(Supervisor::spawn(&placement(None, None)).map_err(|cause| DaemonError::Spawn { thread: "supervisor", cause })?);
         let watch = Arc::new(IoWatch::default());
         if config.daemon.watch_io_pid {
             threads.watcher = Some(
-                io_watch::spawn(Arc::clone(&watch), Arc::clone(&done), &placement(Some(io_watch::NICE)))
-                    .map_err(|source| DaemonError::Spawn { thread: "I/O watcher", source })?,
+                io_watch::spawn(Arc::clone(&watch), Arc::clone(&done), &placement(Some(io_watch::NICE), None))
+                    .map_err(|cause| DaemonError::Spawn { thread: "I/O watcher", cause })?,
             );
         }
         let rt = setup_realtime(&config.daemon, no_rt);

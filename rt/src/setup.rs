@@ -137,18 +137,20 @@ pub fn set_nice(nice: i32) -> Result<String, RtError> {
 /// Put the calling thread back on the normal scheduler (helper threads of a process that systemd
 /// started with CPUSchedulingPolicy=fifo inherit FIFO and must not keep it).
 pub fn set_normal() -> Result<String, RtError> {
-    let policy = ThreadSchedulePolicy::Normal(thread_priority::NormalThreadSchedulePolicy::Other);
-    thread_priority::set_thread_priority_and_policy(
-        thread_priority::thread_native_id(),
-        ThreadPriority::Crossplatform(ThreadPriorityValue::try_from(0u8).expect("0 is valid")),
-        policy,
-    )
-    .map(|()| "normal scheduler".to_owned())
-    .map_err(|e| RtError {
-        step: "normal scheduler",
-        cause: e.to_string(),
-        fix: "none needed for correctness; the helper keeps the inherited policy".into(),
-    })
+    // sched_setscheduler directly: thread_priority maps its priority 0 to nice 19 for SCHED_OTHER,
+    // which would leave a helper at the bottom of the normal scheduler (starved by any load until
+    // it gets to set its own nice value). This keeps the nice value as it is.
+    let param = libc::sched_param { sched_priority: 0 };
+    // SAFETY: sched_setscheduler on the calling thread (0) with a valid parameter.
+    if unsafe { libc::sched_setscheduler(0, libc::SCHED_OTHER, &param) } == 0 {
+        Ok("normal scheduler".to_owned())
+    } else {
+        Err(RtError {
+            step: "normal scheduler",
+            cause: std::io::Error::last_os_error().to_string(),
+            fix: "none needed for correctness; the helper keeps the inherited policy".into(),
+        })
+    }
 }
 
 /// Timer slack of the calling thread, ns: normal-scheduler threads default to 50 µs, which would
