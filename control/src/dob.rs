@@ -137,6 +137,28 @@ impl DisturbanceObserver {
         }
     }
 
+    /// A bumpless start (a new observer taking over from another): the filters preset so that,
+    /// for error `error_m`, this observer's next d̂ and dd̂ are `last`'s (the old observer's last
+    /// output, with d_app = d̂).
+    pub fn preset(&mut self, error_m: f64, last: DobOutput) {
+        self.estimate.preset(last.force_n, error_m, last.force_n);
+        match &mut self.derivative {
+            Derivative::Exact(f) => f.preset(last.force_n, error_m, last.force_rate_n_per_s),
+            Derivative::Filtered(f) => f.preset(last.force_n, last.force_rate_n_per_s),
+        }
+    }
+
+    /// A new observer taking over: its filters put where they would be had they produced the old
+    /// observer's outputs — d̂ (`estimates_n`) and dd̂ (`rates_n_per_s`) — from the same inputs,
+    /// d_app (`applied_n`) and e (`errors_m`); most recent first. d̂ and its derivatives continue.
+    pub fn preset_from_history(&mut self, applied_n: &[f64], errors_m: &[f64], estimates_n: &[f64], rates_n_per_s: &[f64]) {
+        self.estimate.preset_from_history(applied_n, errors_m, estimates_n);
+        match &mut self.derivative {
+            Derivative::Exact(f) => f.preset_from_history(applied_n, errors_m, rates_n_per_s),
+            Derivative::Filtered(f) => f.preset_from_history(estimates_n, rates_n_per_s),
+        }
+    }
+
     /// Zero every filter state.
     pub fn reset(&mut self) {
         self.estimate.reset();

@@ -50,6 +50,32 @@ impl Tdf2 {
     pub fn reset(&mut self) {
         self.state = [0.0; MAX_ORDER];
     }
+
+    /// A bumpless start: the state the filter would have after input `x0` and output `y0` held
+    /// for ever, with its free response corrected so that the next output for `x0` is exactly
+    /// `y0` (for a filter with an integrator, or inputs that were not constant, the steady state
+    /// is only approximate; the first output is exact either way).
+    pub fn preset(&mut self, x0: f64, y0: f64) {
+        let n = self.order;
+        for i in (0..n).rev() {
+            let next = if i + 1 < n { self.state[i + 1] } else { 0.0 };
+            self.state[i] = self.b[i + 1] * x0 - self.a[i + 1] * y0 + next;
+        }
+        if n > 0 {
+            self.state[0] = y0 - self.b[0] * x0;
+        }
+    }
+
+    /// The state this filter would have after inputs `xs` and outputs `ys` (most recent first;
+    /// missing ones count as 0): a new filter taking over continues as if it had produced the old
+    /// one's outputs (exact for `order` samples of history).
+    pub fn preset_from_history(&mut self, xs: &[f64], ys: &[f64]) {
+        let n = self.order;
+        let at = |v: &[f64], m: usize| v.get(m).copied().unwrap_or(0.0);
+        for i in 0..n {
+            self.state[i] = (0..n - i).map(|m| self.b[i + 1 + m] * at(xs, m) - self.a[i + 1 + m] * at(ys, m)).sum();
+        }
+    }
 }
 
 /// Two-input TDF-II filter y = [B_u(z⁻¹)·u + B_v(z⁻¹)·v] / A(z⁻¹), a[0] = 1.
@@ -98,6 +124,29 @@ impl TwoInputTdf2 {
     /// Zero the state.
     pub fn reset(&mut self) {
         self.state = [0.0; MAX_ORDER];
+    }
+
+    /// A bumpless start, as [`Tdf2::preset`]: inputs (`u0`, `v0`) and output `y0` held, the next
+    /// output for (`u0`, `v0`) exactly `y0`.
+    pub fn preset(&mut self, u0: f64, v0: f64, y0: f64) {
+        let n = self.order;
+        for i in (0..n).rev() {
+            let next = if i + 1 < n { self.state[i + 1] } else { 0.0 };
+            self.state[i] = self.b_u[i + 1] * u0 + self.b_v[i + 1] * v0 - self.a[i + 1] * y0 + next;
+        }
+        if n > 0 {
+            self.state[0] = y0 - self.b_u[0] * u0 - self.b_v[0] * v0;
+        }
+    }
+
+    /// As [`Tdf2::preset_from_history`], with the two inputs' histories `us`, `vs`.
+    pub fn preset_from_history(&mut self, us: &[f64], vs: &[f64], ys: &[f64]) {
+        let n = self.order;
+        let at = |v: &[f64], m: usize| v.get(m).copied().unwrap_or(0.0);
+        for i in 0..n {
+            self.state[i] =
+                (0..n - i).map(|m| self.b_u[i + 1 + m] * at(us, m) + self.b_v[i + 1 + m] * at(vs, m) - self.a[i + 1 + m] * at(ys, m)).sum();
+        }
     }
 
     pub fn numerators(&self) -> (&[f64; MAX_ORDER + 1], &[f64; MAX_ORDER + 1]) {
@@ -161,6 +210,64 @@ mod tests {
             two.commit(u, v, y);
             let expected = fu.step(u) + fv.step(v);
             assert!((y - expected).abs() < 1e-12, "k={k}: {y} vs {expected}");
+        }
+    }
+
+    #[test]
+    fn a_preset_filter_starts_where_it_is_told_and_stays_in_steady_state() {
+        // A low-pass (DC gain 1): preset at (x0, y0 = x0) it outputs x0 for ever.
+        let tf = ContinuousTf::new(&[1.0], &[1.0, 2.0 * 0.7 / 500.0, 1.0 / (500.0 * 500.0)]).tustin(1e-4).unwrap();
+        let mut f = Tdf2::new(tf);
+        f.preset(2.5, 2.5);
+        for _ in 0..1000 {
+            assert!((f.step(2.5) - 2.5).abs() < 1e-9);
+        }
+        // Any (x0, y0): the first output is y0 exactly.
+        f.preset(1.0, -3.0);
+        assert_eq!(f.output(1.0), -3.0);
+        let mut g = TwoInputTdf2::new(tf.b, tf.b, tf.a, tf.order);
+        g.preset(1.0, 2.0, 7.0);
+        assert_eq!(g.output(1.0, 2.0), 7.0);
+        g.preset(1.0, 0.5, 1.5);
+        for _ in 0..1000 {
+            let y = g.output(1.0, 0.5);
+            assert!((y - 1.5).abs() < 1e-9, "{y}");
+            g.commit(1.0, 0.5, y);
+        }
+    }
+
+    #[test]
+    fn a_filter_preset_from_history_continues_the_original() {
+        let tf = ContinuousTf::new(&[1.0, 3.0e3], &[1.0, 2.0 * 0.5 / 800.0, 1.0 / (800.0 * 800.0)]).tustin(1e-4).unwrap();
+        let x = |k: usize| ((k as f64) * 0.37).sin() + 0.3 * ((k as f64) * 1.7).cos();
+        let mut a = Tdf2::new(tf);
+        let ys: Vec<f64> = (0..200).map(|k| a.step(x(k))).collect();
+        let xs_hist: Vec<f64> = (0..tf.order).map(|m| x(199 - m)).collect();
+        let ys_hist: Vec<f64> = (0..tf.order).map(|m| ys[199 - m]).collect();
+        let mut b = Tdf2::new(tf);
+        b.preset_from_history(&xs_hist, &ys_hist);
+        for k in 200..400 {
+            let (ya, yb) = (a.step(x(k)), b.step(x(k)));
+            assert!((ya - yb).abs() <= 1e-12 * ya.abs().max(1.0), "tick {k}: {ya} vs {yb}");
+        }
+        let mut c = TwoInputTdf2::new(tf.b, tf.a, tf.a, tf.order);
+        let v = |k: usize| (k as f64 * 0.05).cos();
+        let mut y2 = Vec::new();
+        for k in 0..200 {
+            let y = c.output(x(k), v(k));
+            c.commit(x(k), v(k), y);
+            y2.push(y);
+        }
+        let us: Vec<f64> = (0..tf.order).map(|m| x(199 - m)).collect();
+        let vs: Vec<f64> = (0..tf.order).map(|m| v(199 - m)).collect();
+        let yh: Vec<f64> = (0..tf.order).map(|m| y2[199 - m]).collect();
+        let mut d = TwoInputTdf2::new(tf.b, tf.a, tf.a, tf.order);
+        d.preset_from_history(&us, &vs, &yh);
+        for k in 200..300 {
+            let (yc, yd) = (c.output(x(k), v(k)), d.output(x(k), v(k)));
+            assert!((yc - yd).abs() <= 1e-12 * yc.abs().max(1.0), "tick {k}: {yc} vs {yd}");
+            c.commit(x(k), v(k), yc);
+            d.commit(x(k), v(k), yd);
         }
     }
 }

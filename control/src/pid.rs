@@ -61,6 +61,19 @@ impl Pid {
     pub fn reset(&mut self) {
         self.filter.reset();
     }
+
+    /// A bumpless start (PLC bumpless transfer): the integrator initialized so that the next
+    /// command for `error_m` is `command_v`, the command the stage has now.
+    pub fn preset(&mut self, error_m: f64, command_v: f64) {
+        self.filter.preset(error_m, command_v);
+    }
+
+    /// A bumpless start from what happened: the filter put where it would be had it seen the
+    /// errors `errors_m` and commanded `commands_v` (most recent first), the integrator holding
+    /// the command the stage has now.
+    pub fn preset_from_history(&mut self, errors_m: &[f64], commands_v: &[f64]) {
+        self.filter.preset_from_history(errors_m, commands_v);
+    }
 }
 
 #[cfg(test)]

@@ -11,5 +11,5 @@ pub mod paper;
 pub mod plan;
 
 pub use galfenol_trace::{Metrics, TraceRow, metrics};
-pub use lockstep::run_lockstep;
+pub use lockstep::{Switch, run_lockstep, run_lockstep_switching};
 pub use plan::{Plan, RunResult, run_plan};

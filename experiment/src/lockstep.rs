@@ -18,20 +18,55 @@ pub enum RunError {
     Twin(#[from] TwinError),
 }
 
+/// A change of the control law during a run: from tick `tick` on, the law built from `law`, taken
+/// over bumplessly from the running one (`ControlLaw::switch_from`, the daemon's code path) with a
+/// fade of `fade_ticks`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Switch {
+    pub tick: u64,
+    pub law: ControlLawParams,
+    pub fade_ticks: u64,
+}
+
 /// Run `scenario` with `law` against `twin`; `progress(done_ticks)` is called every 1000 ticks.
 pub fn run_lockstep(
     law: ControlLawParams,
     scenario: &Scenario,
     twin: TwinParams,
+    progress: impl FnMut(u64),
+) -> Result<Vec<TraceRow>, RunError> {
+    run_lockstep_switching(law, &[], scenario, twin, progress)
+}
+
+/// [`run_lockstep`] with the law switched as `switches` say (in tick order; each law is built
+/// before the run starts, as the daemon builds it off its loop).
+pub fn run_lockstep_switching(
+    law: ControlLawParams,
+    switches: &[Switch],
+    scenario: &Scenario,
+    twin: TwinParams,
     mut progress: impl FnMut(u64),
 ) -> Result<Vec<TraceRow>, RunError> {
     let mut law = ControlLaw::new(law, scenario.reference)?;
+    let mut pending = switches
+        .iter()
+        .map(|s| Ok((s.tick, ControlLaw::new(s.law, scenario.reference)?, s.fade_ticks)))
+        .collect::<Result<Vec<_>, RunError>>()?
+        .into_iter()
+        .peekable();
     let mut twin = Twin::new(twin)?;
     let mut rows = Vec::with_capacity(scenario.ticks as usize);
     let period_s = law.params().sample_period_s;
     for tick in 0..scenario.ticks {
         let m = twin.measurement();
-        let out = law.step(tick, m.displacement_m);
+        let out = match pending.next_if(|(at, _, _)| *at == tick) {
+            Some((_, mut next, fade_ticks)) => {
+                let out = next.switch_from(&mut law, tick, m.displacement_m, fade_ticks);
+                law = next;
+                out
+            }
+            None => law.step(tick, m.displacement_m),
+        };
         twin.advance(out.command_v);
         rows.push(TraceRow {
             t_s: tick as f64 * period_s,
