@@ -28,6 +28,8 @@ impl TraceFlags {
     pub const DUPLICATE_SAMPLE: u32 = 1 << 8;
     /// The fault that began on this tick was raised by the I/O watcher: the process exited.
     pub const IO_EXITED: u32 = 1 << 9;
+    /// A new parameter set (control law) took effect on this tick.
+    pub const PARAMS_APPLIED: u32 = 1 << 10;
 }
 
 /// Why a sample was rejected before the controller saw it (low byte of [`TraceSample::events`]).
@@ -251,6 +253,9 @@ pub struct Counters {
     pub last_release_ns: u64,
     /// From the first tick's start to the last actuation sent, ns (ticks per second in lockstep).
     pub elapsed_ns: u64,
+    /// The parameter generation in effect (0: the configuration's), and the switches this run.
+    pub parameter_generation: u64,
+    pub parameter_changes: u64,
 }
 
 impl Default for Counters {
@@ -278,6 +283,8 @@ impl Default for Counters {
             first_release_ns: 0,
             last_release_ns: 0,
             elapsed_ns: 0,
+            parameter_generation: 0,
+            parameter_changes: 0,
         }
     }
 }

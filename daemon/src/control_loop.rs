@@ -314,7 +314,25 @@ fn act(
             if ramping {
                 flags |= TickFlags::RAMP;
             }
-            let out = law.step(slot, held_m);
+            // A new law waiting: switched to at the start of this tick's step, bumplessly, the
+            // old one handed back in the same box (nothing allocated or freed here).
+            let out = match run.feed.laws.take() {
+                Some(mut change) if change.run_id == run.run_id => {
+                    let out = change.law.switch_from(law, slot, held_m, change.fade_ticks);
+                    std::mem::swap(law, &mut change.law);
+                    change.applied_at = Some(slot);
+                    run.c.parameter_generation = change.generation;
+                    run.c.parameter_changes += 1;
+                    flags |= TickFlags::PARAMS_APPLIED;
+                    run.feed.laws.hand_back(change);
+                    out
+                }
+                Some(change) => {
+                    run.feed.laws.hand_back(change);
+                    law.step(slot, held_m)
+                }
+                None => law.step(slot, held_m),
+            };
             let mut actuation_flags = if tick.input != Input::Good { ActuationFlags::STALE_INPUT } else { 0 };
             if out.clamped {
                 actuation_flags |= ActuationFlags::CLAMPED;

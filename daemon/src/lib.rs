@@ -12,6 +12,7 @@ pub mod helpers;
 pub mod intake;
 pub mod io;
 pub mod io_watch;
+pub mod law_slot;
 pub mod live;
 pub mod record;
 pub mod report;

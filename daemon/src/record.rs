@@ -111,10 +111,12 @@ pub const COUNTER_QUEUE_DEPTH: usize = 64;
 /// snapshots (10 Hz) show counters at most this old.
 pub const COUNTERS_EVERY_NS: u64 = 40_000_000;
 
-/// The loop's ends of the two queues.
+/// The loop's ends of the two queues, and of the law slot.
 pub struct Feed {
     pub records: rtrb::Producer<Record>,
     pub counters: rtrb::Producer<Counters>,
+    /// New laws to switch to (live tuning), and the old ones handed back.
+    pub laws: crate::law_slot::LoopSlot,
 }
 
 /// The telemetry thread's ends.
@@ -123,9 +125,11 @@ pub struct FeedReceiver {
     pub counters: rtrb::Consumer<Counters>,
 }
 
-/// Both queues, allocated once (before the loop runs).
-pub fn feed() -> (Feed, FeedReceiver) {
+/// Both queues and the law slot, allocated once (before the loop runs); the slot's tuning end is
+/// the third.
+pub fn feed() -> (Feed, FeedReceiver, crate::law_slot::TunerSlot) {
     let (records, records_rx) = rtrb::RingBuffer::new(RECORD_QUEUE_DEPTH);
     let (counters, counters_rx) = rtrb::RingBuffer::new(COUNTER_QUEUE_DEPTH);
-    (Feed { records, counters }, FeedReceiver { records: records_rx, counters: counters_rx })
+    let (tuner, laws) = crate::law_slot::slot();
+    (Feed { records, counters, laws }, FeedReceiver { records: records_rx, counters: counters_rx }, tuner)
 }

@@ -130,6 +130,8 @@ pub struct Daemon {
     rt_shared: Arc<RtShared>,
     watch: Arc<IoWatch>,
     feed: record::Feed,
+    /// The tuning end of the law slot (the parameter service, issue 13, is not built yet).
+    _tuner: crate::law_slot::TunerSlot,
     reports: std::sync::mpsc::Receiver<RunReport>,
     // Declared before `threads`: the ports are dropped after the safe state is sent and before
     // the threads are joined (fields drop in order).
@@ -214,7 +216,7 @@ impl Daemon {
             nice: if no_rt { None } else { nice },
             fifo: if no_rt { None } else { fifo },
         };
-        let (feed, feed_rx) = record::feed();
+        let (feed, feed_rx, tuner) = record::feed();
         let rt_shared = Arc::new(RtShared::default());
         let done = Arc::new(AtomicBool::new(false));
         let mut threads = Threads { done: Arc::clone(&done), telemetry: None, watcher: None, supervisor: None };
@@ -309,6 +311,7 @@ impl Daemon {
             rt_shared,
             watch,
             feed,
+            _tuner: tuner,
             reports,
             io,
             _node: node,

@@ -10,6 +10,7 @@ use galfenol_control::{ControlLaw, ControlLawParams, ControllerKind};
 use galfenol_daemon::control_loop::{self, LoopParams, LoopShared};
 use galfenol_daemon::io::DaemonIo;
 use galfenol_daemon::io_watch::IoWatch;
+use galfenol_daemon::law_slot::LawChange;
 use galfenol_daemon::record::{self, Counters, Record, RunEnd};
 use galfenol_plant_sim::inject::Injection;
 use galfenol_plant_sim::{ServeOptions, serve};
@@ -58,6 +59,20 @@ unsafe impl GlobalAlloc for Counting {
 static GLOBAL: Counting = Counting;
 
 fn run_counted(kind: ControllerKind, scenario: &str, mode: TimingMode, sim_wait: WaitMode, inject: &[&str]) -> Counters {
+    run_counted_with_applies(kind, scenario, mode, sim_wait, inject, 0)
+}
+
+/// [`run_counted`] while `applies` new laws are offered to the running loop, one after the
+/// other, from another thread (hobdob at f_b 450 and 600 Hz and hob in turn), as the parameter
+/// service will.
+fn run_counted_with_applies(
+    kind: ControllerKind,
+    scenario: &str,
+    mode: TimingMode,
+    sim_wait: WaitMode,
+    inject: &[&str],
+    applies: u64,
+) -> Counters {
     // One at a time, machine-wide: a real-time run beside spinning lockstep runs would be late all the time.
     let _serial = galfenol_tests::realtime_lock();
     let config = galfenol_settings::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/default.toml")).unwrap();
@@ -89,7 +104,42 @@ fn run_counted(kind: ControllerKind, scenario: &str, mode: TimingMode, sim_wait:
     let io = DaemonIo::new(&node, &names, WaitMode::Spin).unwrap();
     let scenario = &config.scenarios[run_id as usize];
     let mut law = ControlLaw::new(ControlLawParams { kind, ..config.controller }, scenario.reference).unwrap();
-    let (mut feed, mut receiver) = record::feed();
+    let (mut feed, mut receiver, mut tuner) = record::feed();
+    let tuning = {
+        let (controller, reference) = (config.controller, config.scenarios[run_id as usize].reference);
+        std::thread::spawn(move || {
+            let mut applied = 0u64;
+            let mut offered = 0u64;
+            while applied < applies {
+                if let Some(back) = tuner.collect() {
+                    applied += u64::from(back.applied_at.is_some());
+                    drop(back); // the old law is freed here, off the loop
+                }
+                if offered == applied && offered < applies {
+                    let mut p = ControlLawParams {
+                        kind: if offered % 3 == 2 { ControllerKind::Hob } else { ControllerKind::HobDob },
+                        ..controller
+                    };
+                    if let galfenol_control::QFilterKind::FourthOrder { damping, .. } = p.dob.q {
+                        let bandwidth_hz = if offered.is_multiple_of(2) { 450.0 } else { 600.0 };
+                        p.dob.q = galfenol_control::QFilterKind::FourthOrder { bandwidth_hz, damping };
+                    }
+                    let law = Box::new(LawChange {
+                        run_id,
+                        generation: offered + 1,
+                        fade_ticks: 200,
+                        law: ControlLaw::new(p, reference).unwrap(),
+                        applied_at: None,
+                    });
+                    if tuner.offer(law).is_ok() {
+                        offered += 1;
+                    }
+                }
+                std::thread::sleep(std::time::Duration::from_micros(200));
+            }
+            applied
+        })
+    };
     let drained = std::thread::spawn(move || {
         let mut ticks = 0u64;
         loop {
@@ -127,6 +177,9 @@ fn run_counted(kind: ControllerKind, scenario: &str, mode: TimingMode, sim_wait:
     COUNTING.with(|c| c.set(false));
 
     assert_eq!(end, RunEnd::Completed);
+    assert_eq!(tuning.join().unwrap(), applies, "every offered law was applied");
+    assert_eq!(counters.parameter_changes, applies);
+    assert_eq!(counters.parameter_generation, applies);
     assert_eq!(heartbeat.load(Ordering::Relaxed), scenario.ticks, "one heartbeat per tick");
     assert_eq!(counters.ticks, scenario.ticks);
     assert!(counters.ticks >= 10_000);
@@ -180,4 +233,12 @@ fn realtime_faults_and_recoveries_allocate_only_per_loan() {
     assert!(c.rejected.iter().all(|&n| n >= 1), "every kind of rejection happened: {c:?}");
     // Clocked: notified are the ARM, tick 0, the ticks in fault and END_OF_RUN, not every tick.
     assert!(c.notifications >= 3 + c.fault_ticks && c.notifications < c.ticks / 2, "{c:?}");
+}
+
+#[test]
+fn a_realtime_run_with_100_law_switches_allocates_only_per_loan() {
+    // Live tuning's path (issue 13): 100 new laws, built on another thread, taken by the loop at
+    // the start of a tick, switched to bumplessly, the old one handed back to be freed there.
+    let c = run_counted_with_applies(ControllerKind::HobDob, "1hz", TimingMode::Realtime, WaitMode::Clock, &[], 100);
+    assert_eq!(c.parameter_changes, 100);
 }

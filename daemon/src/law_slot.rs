@@ -1,0 +1,144 @@
+//! The hand-over of a new control law to the running loop (DESIGN §11): a wait-free single slot.
+//! The tuning side builds the whole law off the real-time thread and offers it; the loop takes it
+//! at the start of a tick (never mid-step), switches to it bumplessly and hands the old law back in
+//! the same box, to be dropped off the loop.
+//!
+//! The loop side never allocates, frees or waits: both directions are rtrb queues allocated once,
+//! and a law offered while the previous one is still in flight is refused on the tuning side.
+
+use galfenol_control::ControlLaw;
+
+/// A law on its way to the loop, and (after the swap) the old law on its way back.
+#[derive(Debug)]
+pub struct LawChange {
+    /// The run the law was built for (its reference): another run's loop hands it back unused.
+    pub run_id: u32,
+    /// The parameter generation it carries.
+    pub generation: u64,
+    /// Fade of the switch offset (and of d̂ for hobdob → hob), ticks.
+    pub fade_ticks: u64,
+    /// Going: the new law. Coming back: the old one if applied, the new one if not.
+    pub law: ControlLaw,
+    /// Set by the loop: the tick (release index) it took effect at, or None if not applied.
+    pub applied_at: Option<u64>,
+}
+
+/// The loop's end.
+pub struct LoopSlot {
+    incoming: rtrb::Consumer<Box<LawChange>>,
+    outgoing: rtrb::Producer<Box<LawChange>>,
+    /// Boxes that could not be handed back (never expected): leaked rather than freed here.
+    pub leaked: u64,
+}
+
+/// The tuning side's end.
+pub struct TunerSlot {
+    incoming: rtrb::Producer<Box<LawChange>>,
+    outgoing: rtrb::Consumer<Box<LawChange>>,
+    in_flight: bool,
+}
+
+/// Why a law could not be offered.
+#[derive(Debug, thiserror::Error, PartialEq, Eq)]
+pub enum OfferError {
+    #[error("the previous parameter set has not been taken up by the loop yet")]
+    Busy,
+}
+
+/// A connected pair of ends.
+pub fn slot() -> (TunerSlot, LoopSlot) {
+    let (to_loop, from_tuner) = rtrb::RingBuffer::new(1);
+    let (to_tuner, from_loop) = rtrb::RingBuffer::new(1);
+    (
+        TunerSlot { incoming: to_loop, outgoing: from_loop, in_flight: false },
+        LoopSlot { incoming: from_tuner, outgoing: to_tuner, leaked: 0 },
+    )
+}
+
+impl LoopSlot {
+    /// A law waiting to be switched to, if any (wait-free).
+    #[inline]
+    pub fn take(&mut self) -> Option<Box<LawChange>> {
+        self.incoming.pop().ok()
+    }
+
+    /// Hand a change back (the old law to drop, or an unused new one). Never frees on this thread:
+    /// with at most one change in flight the queue always has room.
+    #[inline]
+    pub fn hand_back(&mut self, change: Box<LawChange>) {
+        if let Err(rtrb::PushError::Full(change)) = self.outgoing.push(change) {
+            self.leaked += 1;
+            std::mem::forget(change);
+        }
+    }
+}
+
+impl TunerSlot {
+    /// Offer a new law; refused while the previous one is still in flight.
+    pub fn offer(&mut self, change: Box<LawChange>) -> Result<(), (OfferError, Box<LawChange>)> {
+        if self.in_flight {
+            return Err((OfferError::Busy, change));
+        }
+        match self.incoming.push(change) {
+            Ok(()) => {
+                self.in_flight = true;
+                Ok(())
+            }
+            Err(rtrb::PushError::Full(change)) => Err((OfferError::Busy, change)),
+        }
+    }
+
+    /// The change the loop handed back, if it has (its `applied_at` says whether it was applied;
+    /// dropping it frees the old law here).
+    pub fn collect(&mut self) -> Option<Box<LawChange>> {
+        let back = self.outgoing.pop().ok()?;
+        self.in_flight = false;
+        Some(back)
+    }
+
+    /// Whether a change is still with the loop.
+    pub fn in_flight(&self) -> bool {
+        self.in_flight
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use galfenol_control::{ControlLawParams, ControllerKind, DobParams, NominalModel, PidParams, QFilterKind, Reference, Sine};
+
+    fn law(kind: ControllerKind) -> ControlLaw {
+        let p = ControlLawParams {
+            kind,
+            sample_period_s: 1e-4,
+            model: NominalModel::PAPER,
+            command_limit_v: 10.0,
+            dob: DobParams { q: QFilterKind::FourthOrder { bandwidth_hz: 600.0, damping: 0.8 }, back_calculation: false },
+            pid: PidParams::DESIGN,
+            observer_anti_windup: true,
+            hob_substeps: 2,
+            slope_floor_fraction: 0.05,
+        };
+        ControlLaw::new(p, Reference::new(&[Sine { amplitude: 1e-6, frequency_hz: 1.0, phase_rad: 0.0 }], 0.1).unwrap()).unwrap()
+    }
+
+    #[test]
+    fn one_change_in_flight_at_a_time_and_the_old_law_comes_back() {
+        let (mut tuner, mut lp) = slot();
+        let change =
+            |generation| Box::new(LawChange { run_id: 0, generation, fade_ticks: 0, law: law(ControllerKind::Hob), applied_at: None });
+        tuner.offer(change(1)).unwrap();
+        assert_eq!(tuner.offer(change(2)).unwrap_err().0, OfferError::Busy);
+        let mut running = law(ControllerKind::HobDob);
+        let mut got = lp.take().expect("offered");
+        std::mem::swap(&mut running, &mut got.law);
+        got.applied_at = Some(7);
+        lp.hand_back(got);
+        assert_eq!(running.params().kind, ControllerKind::Hob);
+        let back = tuner.collect().expect("handed back");
+        assert_eq!((back.generation, back.applied_at, back.law.params().kind), (1, Some(7), ControllerKind::HobDob));
+        assert!(!tuner.in_flight());
+        tuner.offer(change(2)).unwrap();
+        assert_eq!(lp.leaked, 0);
+    }
+}
