@@ -7,6 +7,7 @@
 //! This crate reads the one file it is given and nothing else; it never starts anything.
 
 pub mod error;
+pub mod live;
 pub mod location;
 pub mod machine;
 pub mod raw;
