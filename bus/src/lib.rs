@@ -9,6 +9,7 @@ pub mod control;
 pub mod histogram;
 pub mod messages;
 pub mod names;
+pub mod params;
 pub mod ports;
 pub mod telemetry;
 

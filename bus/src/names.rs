@@ -66,6 +66,16 @@ impl ServiceNames {
     pub fn control(&self) -> ServiceName {
         self.name("control/request")
     }
+
+    /// Clients → daemon: [`crate::params::ParamRequest`] (live tuning).
+    pub fn params_request(&self) -> ServiceName {
+        self.name("params/request")
+    }
+
+    /// Daemon → clients: [`crate::params::ParamReply`].
+    pub fn params_reply(&self) -> ServiceName {
+        self.name("params/reply")
+    }
 }
 
 #[cfg(test)]

@@ -44,6 +44,17 @@ pub enum Command {
     /// Acknowledge a fault that a daemon with `daemon.on_recovery = "hold"` keeps in the safe
     /// state: it resumes (observers re-initialized, command ramped up) once its I/O is healthy.
     ClearFault(ClearFaultArgs),
+    /// Show the daemon's live parameter set (TOML), its generation and who applied each one;
+    /// or save it to a file, or compare it with one.
+    Params(ParamsArgs),
+    /// Change live parameters while the daemon runs: KEY=VALUE… (e.g. controller.dob.bandwidth_hz=450
+    /// controller.kind=hob), all applied together at a tick boundary, bumplessly, or none (exit 2
+    /// with the key and the reason).
+    Set(SetArgs),
+    /// Apply a parameter-set file ([controller] and/or [model] tables, the configuration's format).
+    Apply(ApplyArgs),
+    /// Switch the running controller (nocomp, pid, hob, hobdob) bumplessly.
+    Switch(SwitchArgs),
     /// Play the daemon's side of the I/O contract against a running I/O process (the simulator
     /// or a lab's hardware I/O process) and check every rule: a table of pass / fail with the
     /// evidence. Exit status: 0 every rule holds, 1 one fails, 2 bad input.
@@ -234,4 +245,60 @@ pub struct ModelArgs {
     /// frequency, DESIGN §6).
     #[arg(long, value_name = "V", default_value_t = 10.0)]
     pub amplitude_v: f64,
+}
+
+/// What every tuning command shares.
+#[derive(Debug, clap::Args)]
+pub struct TuneArgs {
+    /// Instance of the daemon.
+    #[arg(long, value_name = "NAME", default_value = "galfenol")]
+    pub instance: String,
+    /// Fade of the switch in ms [default: the daemon's, 20].
+    #[arg(long, value_name = "MS")]
+    pub fade_ms: Option<f64>,
+    /// Take effect at this tick of the run in progress (lockstep experiments), not at once.
+    #[arg(long, value_name = "TICK")]
+    pub at_tick: Option<u64>,
+    /// How long to wait for the daemon's reply.
+    #[arg(long, value_name = "S", default_value_t = 5.0)]
+    pub wait_s: f64,
+}
+
+#[derive(Debug, clap::Args)]
+pub struct ParamsArgs {
+    #[command(flatten)]
+    pub tune: TuneArgs,
+    /// Write the live parameter set to this file (`galfenol apply` takes it back).
+    #[arg(long, value_name = "FILE", conflicts_with = "diff")]
+    pub save: Option<std::path::PathBuf>,
+    /// Show how this file differs from the live parameter set.
+    #[arg(long, value_name = "FILE")]
+    pub diff: Option<std::path::PathBuf>,
+}
+
+#[derive(Debug, clap::Args)]
+pub struct SetArgs {
+    /// KEY=VALUE, one or more (keys of [controller] and [model]).
+    #[arg(value_name = "KEY=VALUE")]
+    pub assignments: Vec<String>,
+    #[command(flatten)]
+    pub tune: TuneArgs,
+}
+
+#[derive(Debug, clap::Args)]
+pub struct ApplyArgs {
+    /// A TOML file with [controller] and/or [model] tables.
+    #[arg(value_name = "FILE")]
+    pub file: std::path::PathBuf,
+    #[command(flatten)]
+    pub tune: TuneArgs,
+}
+
+#[derive(Debug, clap::Args)]
+pub struct SwitchArgs {
+    /// nocomp, pid, hob or hobdob.
+    #[arg(value_name = "CONTROLLER")]
+    pub controller: String,
+    #[command(flatten)]
+    pub tune: TuneArgs,
 }

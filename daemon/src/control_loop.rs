@@ -316,7 +316,7 @@ fn act(
             }
             // A new law waiting: switched to at the start of this tick's step, bumplessly, the
             // old one handed back in the same box (nothing allocated or freed here).
-            let out = match run.feed.laws.take() {
+            let out = match run.feed.laws.take(run.run_id, slot) {
                 Some(mut change) if change.run_id == run.run_id => {
                     let out = change.law.switch_from(law, slot, held_m, change.fade_ticks);
                     std::mem::swap(law, &mut change.law);

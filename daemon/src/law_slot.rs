@@ -21,6 +21,8 @@ pub struct LawChange {
     pub law: ControlLaw,
     /// Set by the loop: the tick (release index) it took effect at, or None if not applied.
     pub applied_at: Option<u64>,
+    /// Take effect at this tick of the run, not before (None: at the next tick).
+    pub at_tick: Option<u64>,
 }
 
 /// The loop's end.
@@ -56,10 +58,12 @@ pub fn slot() -> (TunerSlot, LoopSlot) {
 }
 
 impl LoopSlot {
-    /// A law waiting to be switched to, if any (wait-free).
+    /// A law waiting to be switched to at tick `tick`, if any (wait-free): one scheduled for a
+    /// later tick of this run stays in the slot.
     #[inline]
-    pub fn take(&mut self) -> Option<Box<LawChange>> {
-        self.incoming.pop().ok()
+    pub fn take(&mut self, run_id: u32, tick: u64) -> Option<Box<LawChange>> {
+        let later = self.incoming.peek().ok().is_some_and(|c| c.run_id == run_id && c.at_tick.is_some_and(|at| tick < at));
+        if later { None } else { self.incoming.pop().ok() }
     }
 
     /// Hand a change back (the old law to drop, or an unused new one). Never frees on this thread:
@@ -125,12 +129,13 @@ mod tests {
     #[test]
     fn one_change_in_flight_at_a_time_and_the_old_law_comes_back() {
         let (mut tuner, mut lp) = slot();
-        let change =
-            |generation| Box::new(LawChange { run_id: 0, generation, fade_ticks: 0, law: law(ControllerKind::Hob), applied_at: None });
+        let change = |generation| {
+            Box::new(LawChange { run_id: 0, generation, fade_ticks: 0, law: law(ControllerKind::Hob), applied_at: None, at_tick: None })
+        };
         tuner.offer(change(1)).unwrap();
         assert_eq!(tuner.offer(change(2)).unwrap_err().0, OfferError::Busy);
         let mut running = law(ControllerKind::HobDob);
-        let mut got = lp.take().expect("offered");
+        let mut got = lp.take(0, 3).expect("offered");
         std::mem::swap(&mut running, &mut got.law);
         got.applied_at = Some(7);
         lp.hand_back(got);
@@ -138,7 +143,11 @@ mod tests {
         let back = tuner.collect().expect("handed back");
         assert_eq!((back.generation, back.applied_at, back.law.params().kind), (1, Some(7), ControllerKind::HobDob));
         assert!(!tuner.in_flight());
-        tuner.offer(change(2)).unwrap();
+        let mut scheduled = change(2);
+        scheduled.at_tick = Some(10);
+        tuner.offer(scheduled).unwrap();
+        assert!(lp.take(0, 9).is_none(), "not before its tick");
+        assert_eq!(lp.take(0, 10).map(|c| c.generation), Some(2));
         assert_eq!(lp.leaked, 0);
     }
 }

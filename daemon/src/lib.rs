@@ -21,5 +21,6 @@ pub mod service;
 pub mod setup;
 pub mod supervisor;
 pub mod telemetry;
+pub mod tuning;
 
 pub use service::{Daemon, DaemonError, Options, Outcome};

@@ -50,6 +50,7 @@ fn main() -> ExitCode {
         no_rt: args.no_rt,
         forever: args.forever,
         test_actuation_delay_us: args.test_actuation_delay_us,
+        ..Options::default()
     };
     match Daemon::start(&args.config, options).and_then(Daemon::run) {
         Ok(Outcome::Done) => ExitCode::SUCCESS,

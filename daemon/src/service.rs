@@ -15,9 +15,11 @@ use crate::report::{RunReport, RunsCsv, RunsCsvError};
 use crate::setup::{RtStatus, setup_realtime};
 use crate::supervisor::Supervisor;
 use crate::telemetry::{self, RtShared, TelemetrySetup};
+use crate::tuning::{self, TuningSetup};
 use galfenol_bus::ports::BusError;
 use galfenol_bus::{Actuation, ActuationFlags, ServiceNames};
 use galfenol_control::{ControlLaw, ControlLawError, ControlLawParams, ControllerKind};
+use galfenol_settings::live::LiveConfig;
 use galfenol_settings::{Config, ConfigError, RecoveryPolicy, TimingMode, WaitMode};
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -26,7 +28,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::thread::JoinHandle;
 
 /// How the command line changes what the configuration says.
-#[derive(Debug, Clone, Default)]
+#[derive(Debug, Clone)]
 pub struct Options {
     /// Instance prefix of the bus services (default: `bus.instance`).
     pub instance: Option<String>,
@@ -44,7 +46,28 @@ pub struct Options {
     pub forever: bool,
     /// Test only: hold every actuation this many µs before publishing it.
     pub test_actuation_delay_us: u64,
+    /// Default fade of a live switch, ms (the requests may say otherwise).
+    pub fade_ms: f64,
 }
+
+impl Default for Options {
+    fn default() -> Self {
+        Self {
+            instance: None,
+            mode: None,
+            scenarios: Vec::new(),
+            controller: None,
+            trace_dir: None,
+            no_rt: false,
+            forever: false,
+            test_actuation_delay_us: 0,
+            fade_ms: DEFAULT_FADE_MS,
+        }
+    }
+}
+
+/// Default fade of a live switch (DESIGN §11), ms.
+pub const DEFAULT_FADE_MS: f64 = 20.0;
 
 /// Why the daemon could not start or go on.
 #[derive(Debug, thiserror::Error)]
@@ -93,6 +116,7 @@ pub enum Outcome {
 struct Threads {
     done: Arc<AtomicBool>,
     telemetry: Option<JoinHandle<()>>,
+    tuning: Option<JoinHandle<()>>,
     watcher: Option<JoinHandle<()>>,
     supervisor: Option<Supervisor>,
 }
@@ -101,7 +125,7 @@ impl Threads {
     /// Set done, join every helper, then tell systemd STOPPING (the safe state went out before).
     fn shut_down(&mut self) {
         self.done.store(true, Ordering::Release);
-        for handle in [self.telemetry.take(), self.watcher.take()].into_iter().flatten() {
+        for handle in [self.telemetry.take(), self.tuning.take(), self.watcher.take()].into_iter().flatten() {
             let _ = handle.join();
         }
         if let Some(s) = self.supervisor.take() {
@@ -130,8 +154,10 @@ pub struct Daemon {
     rt_shared: Arc<RtShared>,
     watch: Arc<IoWatch>,
     feed: record::Feed,
-    /// The tuning end of the law slot (the parameter service, issue 13, is not built yet).
-    _tuner: crate::law_slot::TunerSlot,
+    /// Parameter sets accepted by the tuning thread, for the runs that start later.
+    next_runs: rtrb::Consumer<(u64, ControlLawParams)>,
+    /// The generation the laws of the next runs were built with.
+    generation: u64,
     reports: std::sync::mpsc::Receiver<RunReport>,
     // Declared before `threads`: the ports are dropped after the safe state is sent and before
     // the threads are joined (fields drop in order).
@@ -219,7 +245,7 @@ impl Daemon {
         let (feed, feed_rx, tuner) = record::feed();
         let rt_shared = Arc::new(RtShared::default());
         let done = Arc::new(AtomicBool::new(false));
-        let mut threads = Threads { done: Arc::clone(&done), telemetry: None, watcher: None, supervisor: None };
+        let mut threads = Threads { done: Arc::clone(&done), telemetry: None, tuning: None, watcher: None, supervisor: None };
         let setup = TelemetrySetup {
             family: config.family.clone(),
             controller: kind.name().to_owned(),
@@ -262,6 +288,21 @@ impl Daemon {
                     .map_err(|cause| DaemonError::Spawn { thread: "I/O watcher", cause })?,
             );
         }
+        // Live tuning: the configuration's text with the command line's controller applied.
+        let text =
+            std::fs::read_to_string(config_path).map_err(|e| bad("--config", format!("cannot read {}: {e}", config_path.display())))?;
+        let live = LiveConfig::new(text, config.clone())
+            .set(&[format!("controller.kind=\"{}\"", kind.name())])
+            .map_err(|e| bad("--controller", e.iter().map(ToString::to_string).collect::<Vec<_>>().join("; ")))?;
+        let (next_runs_tx, next_runs) = rtrb::RingBuffer::new(64);
+        let tuning_setup = TuningSetup { names: names.clone(), live, default_fade_ms: options.fade_ms };
+        let (tuning_config, tuning_rt, tuning_done) = (config.clone(), Arc::clone(&rt_shared), Arc::clone(&done));
+        threads.tuning = Some(
+            spawn_helper("tuning", &placement(None, None), TELEMETRY_STACK_BYTES, move || {
+                tuning::run(tuning_setup, tuning_config, tuning_rt, tuner, next_runs_tx, tuning_done)
+            })
+            .map_err(|cause| DaemonError::Spawn { thread: "tuning", cause })?,
+        );
         let rt = setup_realtime(&config.daemon, no_rt);
         if rt.degraded() && config.daemon.require_rt {
             return Err(DaemonError::RealTimeRequired(rt.problems.join("\n  ")));
@@ -311,7 +352,8 @@ impl Daemon {
             rt_shared,
             watch,
             feed,
-            _tuner: tuner,
+            next_runs,
+            generation: 0,
             reports,
             io,
             _node: node,
@@ -346,6 +388,7 @@ impl Daemon {
         let no_heartbeat = std::sync::atomic::AtomicU64::new(0);
         loop {
             for i in 0..total {
+                self.take_new_parameters()?;
                 let (run_id, law) = &mut self.laws[i];
                 law.reset();
                 let params = LoopParams::from_config(&self.config, *run_id, self.mode);
@@ -393,6 +436,25 @@ impl Daemon {
                 return Ok(Outcome::Done);
             }
         }
+    }
+
+    /// Between runs: rebuild the laws if the tuning thread accepted new parameters (allocates,
+    /// so never during a run).
+    fn take_new_parameters(&mut self) -> Result<(), DaemonError> {
+        let mut latest = None;
+        while let Ok(p) = self.next_runs.pop() {
+            latest = Some(p);
+        }
+        if let Some((generation, params)) = latest
+            && generation != self.generation
+        {
+            for (run_id, law) in &mut self.laws {
+                *law = ControlLaw::new(params, self.config.scenarios[*run_id as usize].reference).map_err(DaemonError::Law)?;
+            }
+            self.generation = generation;
+            self.kind = params.kind;
+        }
+        Ok(())
     }
 
     /// The controller the runs use.

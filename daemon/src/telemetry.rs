@@ -23,7 +23,7 @@ use iceoryx2::port::subscriber::Subscriber;
 use std::path::PathBuf;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::atomic::{AtomicI32, AtomicU32, AtomicU64};
+use std::sync::atomic::{AtomicI32, AtomicI64, AtomicU32, AtomicU64};
 use std::time::Duration;
 
 /// What the telemetry thread needs to know about the runs.
@@ -46,7 +46,7 @@ pub struct TelemetrySetup {
 }
 
 /// Real-time status shared with the telemetry thread (atomics: the loop thread takes no lock).
-#[derive(Debug, Default)]
+#[derive(Debug)]
 pub struct RtShared {
     /// [`StatusFlags`] bits DEGRADED, PREEMPT_RT, SCHED_FIFO, MEMORY_LOCKED, LOCKSTEP.
     pub flags: AtomicU32,
@@ -54,6 +54,23 @@ pub struct RtShared {
     pub cpu: AtomicI32,
     /// Operator "clear fault" requests received (the loop compares it with its own count).
     pub clear_requests: AtomicU64,
+    /// The run in progress as the telemetry thread last saw it (−1: none), and whether its last
+    /// tick was in fault: what the tuning thread needs to build and allow a new law.
+    pub current_run: AtomicI64,
+    pub in_fault: AtomicBool,
+}
+
+impl Default for RtShared {
+    fn default() -> Self {
+        Self {
+            flags: AtomicU32::new(0),
+            priority: AtomicU32::new(0),
+            cpu: AtomicI32::new(0),
+            clear_requests: AtomicU64::new(0),
+            current_run: AtomicI64::new(-1),
+            in_fault: AtomicBool::new(false),
+        }
+    }
 }
 
 /// Ports of the telemetry thread.
@@ -225,6 +242,7 @@ pub fn run(setup: TelemetrySetup, rt: Arc<RtShared>, mut feed: FeedReceiver, don
         };
         match record {
             Record::RunStarted { run_id, period_ns, .. } => {
+                rt.current_run.store(i64::from(run_id), Ordering::Release);
                 if let Some(bus) = &bus {
                     live.flush_batch(&bus.publishers);
                 }
@@ -233,6 +251,7 @@ pub fn run(setup: TelemetrySetup, rt: Arc<RtShared>, mut feed: FeedReceiver, don
                 current = Some(RunInProgress::start(&setup, run_id, period_ns));
             }
             Record::Tick(t) => {
+                rt.in_fault.store(t.flags & TickFlags::FAULT != 0, Ordering::Relaxed);
                 let times = t.times(setup.realtime);
                 if setup.realtime {
                     let name = setup.scenarios.get(live.run_id as usize).map_or("?", |(n, _)| n.as_str());
@@ -249,6 +268,8 @@ pub fn run(setup: TelemetrySetup, rt: Arc<RtShared>, mut feed: FeedReceiver, don
                 }
             }
             Record::RunEnded { run_id, end } => {
+                rt.current_run.store(-1, Ordering::Release);
+                rt.in_fault.store(false, Ordering::Relaxed);
                 // The loop pushed its final counters before this record.
                 while let Ok(c) = feed.counters.pop() {
                     live.counters = c;

@@ -130,6 +130,7 @@ fn run_counted_with_applies(
                         fade_ticks: 200,
                         law: ControlLaw::new(p, reference).unwrap(),
                         applied_at: None,
+                        at_tick: None,
                     });
                     if tuner.offer(law).is_ok() {
                         offered += 1;

@@ -49,7 +49,10 @@ fn refusal(key: impl Into<String>, reason: impl Into<String>) -> Refusal {
 pub fn not_live(key: &str) -> Option<String> {
     let table = key.split('.').next().unwrap_or("");
     if !LIVE_TABLES.contains(&table) {
-        return Some(format!("not live: restart needed (only {} change while the daemon runs)", LIVE_TABLES.map(|t| format!("[{t}]")).join(" and ")));
+        return Some(format!(
+            "not live: restart needed (only {} change while the daemon runs)",
+            LIVE_TABLES.map(|t| format!("[{t}]")).join(" and ")
+        ));
     }
     NOT_LIVE_KEYS.contains(&key).then(|| "not live: restart needed (the sample rate sets the loop's period)".to_owned())
 }
@@ -98,7 +101,10 @@ impl LiveConfig {
 
     /// `KEY=VALUE` assignments, all applied together or none.
     pub fn set(&self, assignments: &[String]) -> Result<LiveConfig, Vec<Refusal>> {
-        let mut doc: DocumentMut = self.text.parse().map_err(|e| vec![Refusal { key: None, reason: format!("the configuration in effect does not parse: {e}") }])?;
+        let mut doc: DocumentMut = self
+            .text
+            .parse()
+            .map_err(|e| vec![Refusal { key: None, reason: format!("the configuration in effect does not parse: {e}") }])?;
         let mut refused = Vec::new();
         for a in assignments {
             let Some((key, value)) = a.split_once('=') else {
@@ -185,36 +191,42 @@ impl LiveConfig {
 
     /// The live keys whose values differ from `other`'s: `key: ours → theirs`, sorted.
     pub fn diff(&self, other: &LiveConfig) -> Vec<String> {
-        fn flat(text: &str) -> std::collections::BTreeMap<String, String> {
-            let mut out = std::collections::BTreeMap::new();
-            fn walk(prefix: &str, table: &Table, out: &mut std::collections::BTreeMap<String, String>) {
-                for (k, item) in table.iter() {
-                    let key = if prefix.is_empty() { k.to_owned() } else { format!("{prefix}.{k}") };
-                    match item {
-                        Item::Table(t) => walk(&key, t, out),
-                        Item::Value(v) => {
-                            out.insert(key, v.to_string().trim().to_owned());
-                        }
-                        _ => {}
-                    }
-                }
-            }
-            if let Ok(doc) = text.parse::<DocumentMut>() {
-                for t in LIVE_TABLES {
-                    if let Some(table) = doc.get(t).and_then(Item::as_table) {
-                        walk(t, table, &mut out);
-                    }
-                }
-            }
-            out
-        }
-        let (a, b) = (flat(&self.text), flat(&other.text));
-        let keys: std::collections::BTreeSet<&String> = a.keys().chain(b.keys()).collect();
-        keys.into_iter()
-            .filter(|k| a.get(*k) != b.get(*k))
-            .map(|k| format!("{k}: {} → {}", a.get(k).map_or("(unset)", String::as_str), b.get(k).map_or("(unset)", String::as_str)))
-            .collect()
+        diff_texts(&self.text, &other.text)
     }
+}
+
+/// The live keys whose values differ between two configuration (or parameter-set) texts:
+/// `key: a's → b's`, sorted; a key one of them lacks is `(unset)` there.
+pub fn diff_texts(a: &str, b: &str) -> Vec<String> {
+    fn walk(prefix: &str, table: &Table, out: &mut std::collections::BTreeMap<String, String>) {
+        for (k, item) in table.iter() {
+            let key = if prefix.is_empty() { k.to_owned() } else { format!("{prefix}.{k}") };
+            match item {
+                Item::Table(t) => walk(&key, t, out),
+                Item::Value(v) => {
+                    out.insert(key, v.to_string().trim().to_owned());
+                }
+                _ => {}
+            }
+        }
+    }
+    fn flat(text: &str) -> std::collections::BTreeMap<String, String> {
+        let mut out = std::collections::BTreeMap::new();
+        if let Ok(doc) = text.parse::<DocumentMut>() {
+            for t in LIVE_TABLES {
+                if let Some(table) = doc.get(t).and_then(Item::as_table) {
+                    walk(t, table, &mut out);
+                }
+            }
+        }
+        out
+    }
+    let (a, b) = (flat(a), flat(b));
+    let keys: std::collections::BTreeSet<&String> = a.keys().chain(b.keys()).collect();
+    keys.into_iter()
+        .filter(|k| a.get(*k) != b.get(*k))
+        .map(|k| format!("{k}: {} → {}", a.get(k).map_or("(unset)", String::as_str), b.get(k).map_or("(unset)", String::as_str)))
+        .collect()
 }
 
 #[cfg(test)]
@@ -233,7 +245,9 @@ mod tests {
         let base = lab();
         let new = base.set(&["controller.dob.bandwidth_hz=450".into(), "controller.kind=hob".into()]).unwrap();
         assert_eq!(new.config.controller.kind, galfenol_control::ControllerKind::Hob);
-        assert!(matches!(new.config.controller.dob.q, galfenol_control::QFilterKind::FourthOrder { bandwidth_hz, .. } if bandwidth_hz == 450.0));
+        assert!(
+            matches!(new.config.controller.dob.q, galfenol_control::QFilterKind::FourthOrder { bandwidth_hz, .. } if bandwidth_hz == 450.0)
+        );
         assert_eq!(base.diff(&new), vec!["controller.dob.bandwidth_hz: 600.0 → 450", "controller.kind: \"hobdob\" → \"hob\""]);
         // The third key is bad: nothing applies.
         let e = base
@@ -247,7 +261,10 @@ mod tests {
     fn refusals_name_the_key_and_say_why_in_the_files_words() {
         let base = lab();
         let e = base.set(&["daemon.priority=90".into(), "controller.sample_rate_hz=5000".into()]).unwrap_err();
-        assert_eq!(e[0].to_string(), "daemon.priority: not live: restart needed (only [controller] and [model] change while the daemon runs)");
+        assert_eq!(
+            e[0].to_string(),
+            "daemon.priority: not live: restart needed (only [controller] and [model] change while the daemon runs)"
+        );
         assert!(e[1].to_string().starts_with("controller.sample_rate_hz: not live: restart needed"), "{}", e[1]);
         let e = base.set(&["controller.dob.bandwidht_hz=450".into()]).unwrap_err();
         assert!(e[0].to_string().contains("bandwidht_hz"), "unknown key named: {}", e[0]);
@@ -262,7 +279,8 @@ mod tests {
     #[test]
     fn a_parameter_file_is_the_configurations_format() {
         let base = lab();
-        let new = base.apply(Path::new("tuned.toml"), "[controller.dob]\nbandwidth_hz = 300.0\n[model.amplifier]\ntime_constant_s = 1.6e-3\n");
+        let new =
+            base.apply(Path::new("tuned.toml"), "[controller.dob]\nbandwidth_hz = 300.0\n[model.amplifier]\ntime_constant_s = 1.6e-3\n");
         let new = new.unwrap_or_else(|e| panic!("{e:?}"));
         assert_eq!(base.diff(&new).len(), 2, "{:?}", base.diff(&new));
         let e = base.apply(Path::new("bad.toml"), "[daemon]\ncpu = 0\n").unwrap_err();

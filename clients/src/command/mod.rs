@@ -8,6 +8,7 @@ mod ipc;
 mod loadtest;
 mod model;
 mod monitor;
+mod params;
 mod plot;
 pub mod record;
 mod run;
@@ -27,6 +28,10 @@ pub fn run(cli: Cli) -> anyhow::Result<std::process::ExitCode> {
         Command::Loadtest(args) => ok(loadtest::run(args)),
         Command::ClearFault(args) => clear_fault::run(args),
         Command::IoCheck(args) => io_check::run(args),
+        Command::Params(args) => params::params(args),
+        Command::Set(args) => params::set(args),
+        Command::Apply(args) => params::apply(args),
+        Command::Switch(args) => params::switch(args),
     }
 }
 

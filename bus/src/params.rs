@@ -1,0 +1,168 @@
+//! Live tuning on the bus (DESIGN §11): a parameter request (client → daemon) and its reply
+//! (daemon → the client that asked, by request id and pid). Layouts and their services only.
+//!
+//! The text is the request's parameter set (`KEY=VALUE` lines, or a `[controller]`/`[model]`
+//! TOML file) or the reply's message, UTF-8, `len` bytes used. The daemon's non-real-time side
+//! answers; the loop never sees a request.
+
+use crate::names::ServiceNames;
+use crate::ports::{BusError, Ipc};
+use iceoryx2::prelude::*;
+use iceoryx2::service::port_factory::publish_subscribe;
+
+/// Bytes of a request's or reply's text.
+pub const PARAM_TEXT_BYTES: usize = 16 * 1024;
+
+/// Values of [`ParamRequest::op`].
+pub struct ParamOp;
+
+impl ParamOp {
+    /// The live parameter set, its generation and history.
+    pub const GET: u32 = 1;
+    /// `KEY=VALUE` lines, all or none.
+    pub const SET: u32 = 2;
+    /// A parameter-set file's text; its path in the first line, `# file: PATH`.
+    pub const APPLY: u32 = 3;
+}
+
+/// Values of [`ParamReply::status`].
+pub struct ParamStatus;
+
+impl ParamStatus {
+    /// Done: applied at `applied_at_tick` of the run in progress (or shown, for GET).
+    pub const APPLIED: u32 = 0;
+    /// Refused: the text says which key and why.
+    pub const REFUSED: u32 = 1;
+    /// Accepted with no run in progress (or the run ended first): the next runs use it.
+    pub const FOR_NEXT_RUN: u32 = 2;
+}
+
+/// No tick: "as soon as possible" (request) or "not applied to a run" (reply).
+pub const NO_TICK: u64 = u64::MAX;
+
+/// Client → daemon.
+#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[repr(C)]
+#[type_name("galfenol::bus::ParamRequest::v1")]
+pub struct ParamRequest {
+    pub protocol_version: u32,
+    /// [`ParamOp`].
+    pub op: u32,
+    /// Chosen by the client; echoed in the reply.
+    pub request_id: u64,
+    /// Who asks (for the daemon's log and the generation history).
+    pub client_pid: u32,
+    pub client_uid: u32,
+    /// Fade of the switch in ms (NaN: the daemon's default).
+    pub fade_ms: f64,
+    /// Take effect at this tick (release index) of the run in progress ([`NO_TICK`]: at once).
+    pub at_tick: u64,
+    pub len: u32,
+    pub _reserved: u32,
+    pub text: [u8; PARAM_TEXT_BYTES],
+}
+
+/// Daemon → clients (each keeps the replies to its own requests).
+#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[repr(C)]
+#[type_name("galfenol::bus::ParamReply::v1")]
+pub struct ParamReply {
+    pub protocol_version: u32,
+    /// [`ParamStatus`].
+    pub status: u32,
+    pub request_id: u64,
+    pub client_pid: u32,
+    /// The message did not fit and was cut.
+    pub truncated: u32,
+    /// The parameter generation in effect after the request.
+    pub generation: u64,
+    /// The tick the change took effect at ([`NO_TICK`]: none).
+    pub applied_at_tick: u64,
+    pub len: u32,
+    pub _reserved: u32,
+    pub text: [u8; PARAM_TEXT_BYTES],
+}
+
+/// Put `text` into a fixed text field; returns (bytes used, whether it was cut). A cut never
+/// splits a UTF-8 character.
+pub fn put_text(field: &mut [u8; PARAM_TEXT_BYTES], text: &str) -> (u32, bool) {
+    let mut n = text.len().min(PARAM_TEXT_BYTES);
+    while !text.is_char_boundary(n) {
+        n -= 1;
+    }
+    field[..n].copy_from_slice(&text.as_bytes()[..n]);
+    (n as u32, n < text.len())
+}
+
+/// The text of a field, checked: `len` within the field and valid UTF-8, else why not.
+pub fn get_text(field: &[u8; PARAM_TEXT_BYTES], len: u32) -> Result<&str, String> {
+    let bytes = field.get(..len as usize).ok_or_else(|| format!("length {len} is beyond the {PARAM_TEXT_BYTES}-byte field"))?;
+    std::str::from_utf8(bytes).map_err(|e| format!("not UTF-8 at byte {}", e.valid_up_to()))
+}
+
+/// Most clients that may tune at once.
+pub const MAX_TUNING_CLIENTS: usize = 4;
+
+/// The request and reply services.
+pub type ParamServices = (publish_subscribe::PortFactory<Ipc, ParamRequest, ()>, publish_subscribe::PortFactory<Ipc, ParamReply, ()>);
+
+/// The two services of live tuning (either side opens or creates them).
+pub fn param_services(node: &Node<Ipc>, names: &ServiceNames) -> Result<ParamServices, BusError> {
+    let err = |name: &ServiceName, e: &dyn std::fmt::Display| BusError::Service { service: name.to_string(), reason: e.to_string() };
+    let request = node
+        .service_builder(&names.params_request())
+        .publish_subscribe::<ParamRequest>()
+        .max_publishers(MAX_TUNING_CLIENTS)
+        .max_subscribers(2)
+        .subscriber_max_buffer_size(16)
+        .history_size(0)
+        .enable_safe_overflow(true)
+        .open_or_create()
+        .map_err(|e| err(&names.params_request(), &e))?;
+    let reply = node
+        .service_builder(&names.params_reply())
+        .publish_subscribe::<ParamReply>()
+        .max_publishers(1)
+        .max_subscribers(MAX_TUNING_CLIENTS + 1)
+        .subscriber_max_buffer_size(16)
+        .history_size(0)
+        .enable_safe_overflow(true)
+        .open_or_create()
+        .map_err(|e| err(&names.params_reply(), &e))?;
+    Ok((request, reply))
+}
+
+/// A client's side: open only. `Ok(None)` when no daemon created them (none is running).
+pub fn param_services_existing(node: &Node<Ipc>, names: &ServiceNames) -> Result<Option<ParamServices>, BusError> {
+    use iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenError;
+    let err = |name: ServiceName, e: &dyn std::fmt::Display| BusError::Service { service: name.to_string(), reason: e.to_string() };
+    let request = match node.service_builder(&names.params_request()).publish_subscribe::<ParamRequest>().open() {
+        Ok(f) => f,
+        Err(PublishSubscribeOpenError::DoesNotExist) => return Ok(None),
+        Err(e) => return Err(err(names.params_request(), &e)),
+    };
+    let reply = match node.service_builder(&names.params_reply()).publish_subscribe::<ParamReply>().open() {
+        Ok(f) => f,
+        Err(PublishSubscribeOpenError::DoesNotExist) => return Ok(None),
+        Err(e) => return Err(err(names.params_reply(), &e)),
+    };
+    Ok(Some((request, reply)))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn texts_are_bounded_and_checked() {
+        let mut field = [0u8; PARAM_TEXT_BYTES];
+        assert_eq!(put_text(&mut field, "a=1"), (3, false));
+        assert_eq!(get_text(&field, 3).unwrap(), "a=1");
+        let long = "é".repeat(PARAM_TEXT_BYTES);
+        let (n, cut) = put_text(&mut field, &long);
+        assert!(cut && get_text(&field, n).is_ok(), "a cut keeps whole characters");
+        assert!(get_text(&field, PARAM_TEXT_BYTES as u32 + 1).unwrap_err().contains("beyond"));
+        field[0] = 0xff;
+        assert!(get_text(&field, 1).unwrap_err().contains("not UTF-8"));
+    }
+}

@@ -1,0 +1,144 @@
+//! Live tuning from the command line (DESIGN §11): `galfenol params` (show, save, diff), `set
+//! KEY=VALUE…`, `apply FILE.toml` and `switch CONTROLLER`, each one request to the daemon's
+//! tuning thread and its reply. A refusal prints the daemon's reasons (the key and why, in the
+//! configuration file's words) and exits 2.
+
+use crate::cli::{ApplyArgs, ParamsArgs, SetArgs, SwitchArgs, TuneArgs};
+use crate::exit::BadInput;
+use anyhow::Context;
+use galfenol_bus::ServiceNames;
+use galfenol_bus::params::{
+    NO_TICK, PARAM_TEXT_BYTES, ParamOp, ParamReply, ParamRequest, ParamStatus, get_text, param_services_existing, put_text,
+};
+use std::process::ExitCode;
+use std::time::{Duration, Instant};
+
+/// Send one request and wait for its reply.
+fn request(tune: &TuneArgs, op: u32, text: &str) -> anyhow::Result<(ParamReply, String)> {
+    if !(tune.wait_s.is_finite() && tune.wait_s > 0.0) {
+        return Err(BadInput(format!("--wait-s: must be a positive number of seconds, got {}", tune.wait_s)).into());
+    }
+    if let Some(ms) = tune.fade_ms
+        && !(ms.is_finite() && ms >= 0.0)
+    {
+        return Err(BadInput(format!("--fade-ms: must be a number of ms >= 0, got {ms}")).into());
+    }
+    if text.len() > PARAM_TEXT_BYTES {
+        return Err(BadInput(format!("the parameter set is {} bytes; a request holds at most {PARAM_TEXT_BYTES}", text.len())).into());
+    }
+    let names = ServiceNames::new(&tune.instance).context("--instance")?;
+    let node = galfenol_bus::ports::node("galfenol-tune")?;
+    let not_running = || BadInput(format!("no daemon is running on instance \"{}\" (it has no tuning services)", tune.instance));
+    let (requests, replies) = param_services_existing(&node, &names)?.ok_or_else(not_running)?;
+    let publisher = requests.publisher_builder().create().map_err(|e| anyhow::anyhow!("publishing on {}: {e}", names.params_request()))?;
+    let subscriber = replies.subscriber_builder().create().map_err(|e| anyhow::anyhow!("subscribing to {}: {e}", names.params_reply()))?;
+    let pid = std::process::id();
+    let request_id = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_nanos() as u64);
+    let mut r = Box::new(ParamRequest {
+        protocol_version: galfenol_bus::PROTOCOL_VERSION,
+        op,
+        request_id,
+        client_pid: pid,
+        client_uid: galfenol_rt::system::euid(),
+        fade_ms: tune.fade_ms.unwrap_or(f64::NAN),
+        at_tick: tune.at_tick.unwrap_or(NO_TICK),
+        len: 0,
+        _reserved: 0,
+        text: [0; PARAM_TEXT_BYTES],
+    });
+    r.len = put_text(&mut r.text, text).0;
+    publisher.send_copy(*r).map_err(|e| anyhow::anyhow!("sending the request: {e}"))?;
+    let deadline = Instant::now() + Duration::from_secs_f64(tune.wait_s);
+    while Instant::now() < deadline {
+        while let Some(reply) = subscriber.receive().map_err(|e| anyhow::anyhow!("receiving the reply: {e}"))? {
+            if reply.protocol_version == galfenol_bus::PROTOCOL_VERSION && reply.request_id == request_id && reply.client_pid == pid {
+                let reply: ParamReply = *reply;
+                let text =
+                    get_text(&reply.text, reply.len).map_err(|e| anyhow::anyhow!("the daemon's reply is malformed: {e}"))?.to_owned();
+                return Ok((reply, text));
+            }
+        }
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    anyhow::bail!("no reply from the daemon on instance \"{}\" within {} s", tune.instance, tune.wait_s)
+}
+
+/// Print a reply; refused → exit 2.
+fn report(reply: &ParamReply, text: &str) -> anyhow::Result<ExitCode> {
+    match reply.status {
+        ParamStatus::REFUSED => Err(BadInput(format!("refused by the daemon:\n{text}")).into()),
+        ParamStatus::FOR_NEXT_RUN => {
+            println!("accepted as generation {}, for the next runs: {text}", reply.generation);
+            Ok(ExitCode::SUCCESS)
+        }
+        _ => {
+            match reply.applied_at_tick {
+                NO_TICK => println!("{text}"),
+                tick => println!("applied: generation {} at tick {tick}", reply.generation),
+            }
+            Ok(ExitCode::SUCCESS)
+        }
+    }
+}
+
+pub fn params(args: ParamsArgs) -> anyhow::Result<ExitCode> {
+    let (reply, text) = request(&args.tune, ParamOp::GET, "")?;
+    if reply.status == ParamStatus::REFUSED {
+        return report(&reply, &text);
+    }
+    match (&args.save, &args.diff) {
+        (Some(path), _) => {
+            std::fs::write(path, &text).map_err(|e| BadInput(format!("--save: cannot write {}: {e}", path.display())))?;
+            println!("saved generation {} to {}", reply.generation, path.display());
+        }
+        (None, Some(path)) => {
+            let file = std::fs::read_to_string(path).map_err(|e| BadInput(format!("--diff: cannot read {}: {e}", path.display())))?;
+            let changes = galfenol_settings::live::diff_texts(&text, &file);
+            if changes.is_empty() {
+                println!("{} holds the live parameter set (generation {})", path.display(), reply.generation);
+            } else {
+                println!("live (generation {}) → {}:", reply.generation, path.display());
+                for c in changes {
+                    println!("  {c}");
+                }
+            }
+        }
+        (None, None) => print!("{text}"),
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+pub fn set(args: SetArgs) -> anyhow::Result<ExitCode> {
+    if args.assignments.is_empty() {
+        return Err(BadInput("give at least one KEY=VALUE".into()).into());
+    }
+    let (reply, text) = request(&args.tune, ParamOp::SET, &args.assignments.join("\n"))?;
+    report(&reply, &text)
+}
+
+pub fn apply(args: ApplyArgs) -> anyhow::Result<ExitCode> {
+    let body = std::fs::read_to_string(&args.file).map_err(|e| BadInput(format!("cannot read {}: {e}", args.file.display())))?;
+    let (reply, text) = request(&args.tune, ParamOp::APPLY, &format!("# file: {}\n{body}", args.file.display()))?;
+    report(&reply, &text)
+}
+
+pub fn switch(args: SwitchArgs) -> anyhow::Result<ExitCode> {
+    if galfenol_control::ControllerKind::from_name(&args.controller).is_none() {
+        return Err(BadInput(format!("unknown controller \"{}\"; expected nocomp, pid, hob or hobdob", args.controller)).into());
+    }
+    let (reply, text) = request(&args.tune, ParamOp::SET, &format!("controller.kind=\"{}\"", args.controller))?;
+    report(&reply, &text)
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn a_diff_names_each_changed_key() {
+        let live = "[controller]\nkind = \"hobdob\"\n[controller.dob]\nbandwidth_hz = 600.0\n";
+        let file = "[controller]\nkind = \"hob\"\n[controller.dob]\nbandwidth_hz = 600.0\ndamping = 0.7\n";
+        assert_eq!(
+            galfenol_settings::live::diff_texts(live, file),
+            vec!["controller.dob.damping: (unset) → 0.7", "controller.kind: \"hobdob\" → \"hob\""]
+        );
+    }
+}

@@ -1,0 +1,361 @@
+//! The tuning thread (DESIGN §11): answers parameter requests from the bus, off the real-time
+//! thread. A request is checked (size, UTF-8, rate, fault), validated by the configuration's own
+//! validator (all keys or none), turned into a complete new law for the run in progress, offered
+//! to the loop through the law slot, and answered with the generation and the tick it took
+//! effect at. The next runs get the new parameters through a queue the main thread reads between
+//! runs.
+//!
+//! It may allocate, log and wait; the loop never waits for it.
+
+use crate::law_slot::{LawChange, TunerSlot};
+use crate::telemetry::RtShared;
+use galfenol_bus::ServiceNames;
+use galfenol_bus::params::{NO_TICK, ParamOp, ParamReply, ParamRequest, ParamStatus, get_text, param_services, put_text};
+use galfenol_bus::ports::Ipc;
+use galfenol_control::{ControlLaw, ControlLawParams};
+use galfenol_settings::Config;
+use galfenol_settings::live::{LiveConfig, Refusal};
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+/// Requests handled per second at most; the rest are refused (and counted).
+pub const MAX_REQUESTS_PER_S: u32 = 50;
+
+/// What the tuning thread starts from.
+pub struct TuningSetup {
+    pub names: ServiceNames,
+    /// The configuration in effect (its text, with the command line's controller applied).
+    pub live: LiveConfig,
+    /// Default fade of a switch, ms.
+    pub default_fade_ms: f64,
+}
+
+/// One applied parameter set.
+#[derive(Debug, Clone)]
+pub struct Generation {
+    pub generation: u64,
+    pub unix_ms: u64,
+    pub client_uid: u32,
+    pub client_pid: u32,
+    /// `key: old → new`.
+    pub changes: Vec<String>,
+    /// The tick of the run it took effect at, once known.
+    pub applied_at_tick: Option<u64>,
+}
+
+/// Counts of what came in.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct TuningCounters {
+    pub requests: u64,
+    pub refused: u64,
+    /// Malformed: another protocol, a length beyond the field, not UTF-8, an unknown op.
+    pub malformed: u64,
+    pub rate_limited: u64,
+}
+
+fn unix_ms() -> u64 {
+    std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_millis() as u64)
+}
+
+struct Ports {
+    _node: iceoryx2::prelude::Node<Ipc>,
+    requests: Subscriber<Ipc, ParamRequest, ()>,
+    replies: Publisher<Ipc, ParamReply, ()>,
+}
+
+fn open(names: &ServiceNames) -> Result<Ports, String> {
+    let node = galfenol_bus::ports::node("galfenold-tuning").map_err(|e| e.to_string())?;
+    let (request, reply) = param_services(&node, names).map_err(|e| e.to_string())?;
+    let requests = request.subscriber_builder().create().map_err(|e| format!("{}: {e}", names.params_request()))?;
+    let replies = reply.publisher_builder().create().map_err(|e| format!("{}: {e}", names.params_reply()))?;
+    Ok(Ports { _node: node, requests, replies })
+}
+
+/// A request waiting for the loop to take its law.
+struct Waiting {
+    request_id: u64,
+    client_pid: u32,
+    generation: u64,
+}
+
+/// The tuning state machine (separate from the ports, so that it can be tested without a bus).
+pub struct Tuner {
+    live: LiveConfig,
+    generation: u64,
+    history: Vec<Generation>,
+    default_fade_ms: f64,
+    waiting: Option<Waiting>,
+    pub counters: TuningCounters,
+    window_start: Instant,
+    in_window: u32,
+}
+
+/// What a request produced: a reply now, or a law for the loop (the reply when it is taken).
+pub enum Outcome {
+    Reply {
+        status: u32,
+        text: String,
+    },
+    Offer {
+        change: Box<LawChange>,
+        params: ControlLawParams,
+    },
+    /// Accepted; no run in progress: the next runs use `params`.
+    NextRun {
+        params: ControlLawParams,
+        text: String,
+    },
+}
+
+impl Tuner {
+    pub fn new(live: LiveConfig, default_fade_ms: f64) -> Self {
+        Self {
+            live,
+            generation: 0,
+            history: Vec::new(),
+            default_fade_ms,
+            waiting: None,
+            counters: TuningCounters::default(),
+            window_start: Instant::now(),
+            in_window: 0,
+        }
+    }
+
+    pub fn generation(&self) -> u64 {
+        self.generation
+    }
+
+    pub fn live(&self) -> &LiveConfig {
+        &self.live
+    }
+
+    /// The live set as TOML, with the generation and its history as comments (what `params` shows).
+    pub fn describe(&self) -> String {
+        let mut out = format!("# parameter generation {}\n", self.generation);
+        for g in &self.history {
+            out += &format!(
+                "# generation {} at unix ms {} by uid {} pid {}{}: {}\n",
+                g.generation,
+                g.unix_ms,
+                g.client_uid,
+                g.client_pid,
+                g.applied_at_tick.map_or(String::new(), |t| format!(", tick {t}")),
+                g.changes.join("; ")
+            );
+        }
+        out + &self.live.live_toml()
+    }
+
+    /// Handle one request. `current_run`: the run in progress (None: between runs); `in_fault`:
+    /// the loop is in fault; `config`'s scenarios give the run's reference.
+    pub fn handle(&mut self, r: &ParamRequest, current_run: Option<u32>, in_fault: bool, config: &Config) -> Outcome {
+        self.counters.requests += 1;
+        let refuse = |this: &mut Self, text: String| {
+            this.counters.refused += 1;
+            Outcome::Reply { status: ParamStatus::REFUSED, text }
+        };
+        if r.protocol_version != galfenol_bus::PROTOCOL_VERSION {
+            self.counters.malformed += 1;
+            return refuse(self, format!("protocol {} is not the daemon's {}", r.protocol_version, galfenol_bus::PROTOCOL_VERSION));
+        }
+        if self.window_start.elapsed() >= Duration::from_secs(1) {
+            self.window_start = Instant::now();
+            self.in_window = 0;
+        }
+        self.in_window += 1;
+        if self.in_window > MAX_REQUESTS_PER_S {
+            self.counters.rate_limited += 1;
+            return refuse(self, format!("more than {MAX_REQUESTS_PER_S} requests in a second: try again"));
+        }
+        let text = match get_text(&r.text, r.len) {
+            Ok(t) => t,
+            Err(why) => {
+                self.counters.malformed += 1;
+                return refuse(self, format!("malformed request: {why}"));
+            }
+        };
+        let new = match r.op {
+            ParamOp::GET => return Outcome::Reply { status: ParamStatus::APPLIED, text: self.describe() },
+            _ if self.waiting.is_some() => return refuse(self, "busy: the previous parameter set is still being applied".into()),
+            _ if in_fault => {
+                return refuse(
+                    self,
+                    "in fault: parameters change only while the controller runs (clear the fault first, or wait for the recovery)".into(),
+                );
+            }
+            ParamOp::SET => self.live.set(&text.lines().map(str::trim).filter(|l| !l.is_empty()).map(str::to_owned).collect::<Vec<_>>()),
+            ParamOp::APPLY => {
+                let (path, body) = match text.split_once('\n') {
+                    Some((first, body)) if first.starts_with("# file: ") => (first.trim_start_matches("# file: ").to_owned(), body),
+                    _ => ("parameter set".to_owned(), text),
+                };
+                self.live.apply(std::path::Path::new(&path), body)
+            }
+            other => {
+                self.counters.malformed += 1;
+                return refuse(self, format!("unknown operation {other}"));
+            }
+        };
+        let new = match new {
+            Ok(n) => n,
+            Err(refusals) => return refuse(self, refusals.iter().map(Refusal::to_string).collect::<Vec<_>>().join("\n")),
+        };
+        let changes = self.live.diff(&new);
+        if changes.is_empty() {
+            return Outcome::Reply { status: ParamStatus::APPLIED, text: "nothing changes: the set equals the one in effect".into() };
+        }
+        let params = new.config.controller;
+        let fade_ms = if r.fade_ms.is_finite() && r.fade_ms >= 0.0 { r.fade_ms } else { self.default_fade_ms };
+        let fade_ticks = (fade_ms * 1e-3 / params.sample_period_s).round() as u64;
+        let law = match current_run.and_then(|run| config.scenarios.get(run as usize).map(|s| (run, s.reference))) {
+            Some((run, reference)) => match ControlLaw::new(params, reference) {
+                Ok(law) => Some((run, law)),
+                Err(e) => return refuse(self, format!("the new law cannot be built: {e}")),
+            },
+            None => None,
+        };
+        self.generation += 1;
+        tracing::info!(
+            generation = self.generation,
+            uid = r.client_uid,
+            pid = r.client_pid,
+            "parameter set accepted: {}",
+            changes.join("; ")
+        );
+        self.history.push(Generation {
+            generation: self.generation,
+            unix_ms: unix_ms(),
+            client_uid: r.client_uid,
+            client_pid: r.client_pid,
+            changes: changes.clone(),
+            applied_at_tick: None,
+        });
+        self.live = new;
+        match law {
+            Some((run_id, law)) => {
+                self.waiting = Some(Waiting { request_id: r.request_id, client_pid: r.client_pid, generation: self.generation });
+                let at_tick = if r.at_tick == NO_TICK { None } else { Some(r.at_tick) };
+                Outcome::Offer {
+                    change: Box::new(LawChange { run_id, generation: self.generation, fade_ticks, law, applied_at: None, at_tick }),
+                    params,
+                }
+            }
+            None => Outcome::NextRun {
+                params,
+                text: format!("generation {}: no run in progress; the next runs use it:\n{}", self.generation, changes.join("\n")),
+            },
+        }
+    }
+
+    /// The loop handed a change back: the reply for its request.
+    pub fn taken(&mut self, back: &LawChange) -> Option<(u64, u32, ParamReply)> {
+        let waiting = self.waiting.take()?;
+        let applied = back.applied_at;
+        if let Some(g) = self.history.iter_mut().find(|g| g.generation == waiting.generation) {
+            g.applied_at_tick = applied;
+        }
+        let (status, text) = match applied {
+            Some(tick) => (ParamStatus::APPLIED, format!("generation {} took effect at tick {tick}", waiting.generation)),
+            None => (ParamStatus::FOR_NEXT_RUN, format!("generation {}: the run ended first; the next runs use it", waiting.generation)),
+        };
+        let mut reply = blank_reply(waiting.request_id, waiting.client_pid);
+        reply.status = status;
+        reply.generation = waiting.generation;
+        reply.applied_at_tick = applied.unwrap_or(NO_TICK);
+        let (len, cut) = put_text(&mut reply.text, &text);
+        (reply.len, reply.truncated) = (len, u32::from(cut));
+        Some((waiting.request_id, waiting.client_pid, reply))
+    }
+}
+
+fn blank_reply(request_id: u64, client_pid: u32) -> ParamReply {
+    ParamReply {
+        protocol_version: galfenol_bus::PROTOCOL_VERSION,
+        status: 0,
+        request_id,
+        client_pid,
+        truncated: 0,
+        generation: 0,
+        applied_at_tick: NO_TICK,
+        len: 0,
+        _reserved: 0,
+        text: [0; galfenol_bus::params::PARAM_TEXT_BYTES],
+    }
+}
+
+/// Run the tuning thread until `done`. `next_runs` gets each accepted parameter set for the runs
+/// that start later.
+pub fn run(
+    setup: TuningSetup,
+    config: Config,
+    rt: Arc<RtShared>,
+    mut slot: TunerSlot,
+    mut next_runs: rtrb::Producer<(u64, ControlLawParams)>,
+    done: Arc<AtomicBool>,
+) {
+    let ports = match open(&setup.names) {
+        Ok(p) => p,
+        Err(e) => {
+            tracing::error!("live tuning is not available: {e}");
+            return;
+        }
+    };
+    let mut tuner = Tuner::new(setup.live, setup.default_fade_ms);
+    let send = |reply: Box<ParamReply>| {
+        if let Err(e) = ports.replies.send_copy(*reply) {
+            tracing::warn!("sending a parameter reply: {e}");
+        }
+    };
+    while !done.load(Ordering::Acquire) {
+        if let Some(back) = slot.collect() {
+            if let Some((_, _, reply)) = tuner.taken(&back) {
+                send(Box::new(reply));
+            }
+            drop(back); // the old law, freed here
+        }
+        loop {
+            let request = match ports.requests.receive() {
+                Ok(Some(s)) => Box::new(*s),
+                Ok(None) => break,
+                Err(e) => {
+                    tracing::warn!("reading parameter requests: {e}");
+                    break;
+                }
+            };
+            let run = rt.current_run.load(Ordering::Acquire);
+            let current_run = u32::try_from(run).ok();
+            let outcome = tuner.handle(&request, current_run, rt.in_fault.load(Ordering::Relaxed), &config);
+            let mut reply = Box::new(blank_reply(request.request_id, request.client_pid));
+            reply.generation = tuner.generation();
+            match outcome {
+                Outcome::Reply { status, text } => {
+                    if status == ParamStatus::REFUSED {
+                        tracing::warn!(uid = request.client_uid, pid = request.client_pid, "parameter request refused: {text}");
+                    }
+                    reply.status = status;
+                    let (len, cut) = put_text(&mut reply.text, &text);
+                    (reply.len, reply.truncated) = (len, u32::from(cut));
+                    send(reply);
+                }
+                Outcome::NextRun { params, text } => {
+                    let _ = next_runs.push((tuner.generation(), params));
+                    reply.status = ParamStatus::FOR_NEXT_RUN;
+                    let (len, cut) = put_text(&mut reply.text, &text);
+                    (reply.len, reply.truncated) = (len, u32::from(cut));
+                    send(reply);
+                }
+                Outcome::Offer { change, params } => {
+                    let _ = next_runs.push((tuner.generation(), params));
+                    if let Err((e, _)) = slot.offer(change) {
+                        // Not expected: `handle` refuses while a change is in flight.
+                        tracing::error!("offering the new law: {e}");
+                    }
+                }
+            }
+        }
+        std::thread::sleep(Duration::from_millis(1));
+    }
+}

@@ -1,0 +1,101 @@
+//! Live tuning through the real processes (issue 13, DESIGN §11): while the daemon runs in real
+//! time, `galfenol set`, `switch` and `apply` take effect at a tick boundary and say the
+//! generation and the tick; a refused set (a key that is not live, an unknown key, a bad value,
+//! three keys with the last one bad) changes nothing and exits 2 with the key and the reason;
+//! `params` shows the history. The verdict counts generations and replies, not time.
+
+use galfenol_tests::{Proc, bin, csv_rows, repo_file, start_plant_sim, unique_instance};
+use std::process::{Command, Output, Stdio};
+use std::time::Duration;
+
+fn galfenol(instance: &str, args: &[&str]) -> Output {
+    Command::new(bin("galfenol")).args(args).args(["--instance", instance]).output().unwrap()
+}
+
+fn text(o: &Output) -> String {
+    format!("{}{}", String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr))
+}
+
+/// The generation a successful reply names ("applied: generation N at tick T" or "accepted as
+/// generation N, for the next runs").
+fn generation_of(o: &Output) -> u64 {
+    let t = text(o);
+    assert!(o.status.success(), "{t}");
+    let after = t.split("generation ").nth(1).unwrap_or_else(|| panic!("no generation in: {t}"));
+    after.split(|c: char| !c.is_ascii_digit()).next().unwrap().parse().unwrap()
+}
+
+#[test]
+fn set_switch_apply_and_refusals_on_a_running_daemon() {
+    let _serial = galfenol_tests::realtime_lock();
+    let config = repo_file("config/default.toml");
+    let instance = unique_instance("tune");
+    let dir = tempfile::tempdir().unwrap();
+    let sim = start_plant_sim(&config, &instance, &[]);
+    let daemon = Proc::spawn(
+        "galfenold --forever",
+        Command::new(bin("galfenold"))
+            .args(["--config", config.to_str().unwrap(), "--instance", &instance, "--scenario", "1hz", "--forever"])
+            .args(["--trace-dir", dir.path().to_str().unwrap()])
+            .stdout(Stdio::null())
+            .stderr(Stdio::null()),
+    );
+    // The tuning services exist once the daemon is up.
+    let mut shown = galfenol(&instance, &["params", "--wait-s", "20"]);
+    for _ in 0..200 {
+        if shown.status.success() {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(50));
+        shown = galfenol(&instance, &["params"]);
+    }
+    assert!(text(&shown).contains("# parameter generation 0") && text(&shown).contains("bandwidth_hz = 600.0"), "{}", text(&shown));
+
+    assert_eq!(generation_of(&galfenol(&instance, &["set", "controller.dob.bandwidth_hz=450"])), 1);
+    assert_eq!(generation_of(&galfenol(&instance, &["switch", "hob", "--fade-ms", "10"])), 2);
+
+    // Refusals: exit 2, the key and the reason, nothing changes.
+    for (args, says) in [
+        (vec!["set", "daemon.priority=90"], "daemon.priority: not live: restart needed"),
+        (vec!["set", "controller.sample_rate_hz=5000"], "controller.sample_rate_hz: not live: restart needed"),
+        (vec!["set", "controller.dob.bandwidht_hz=450"], "unknown field `bandwidht_hz`"),
+        (vec!["set", "controller.kind=hob", "controller.dob.bandwidth_hz=300", "controller.dob.damping=-1"], "controller.dob.damping"),
+        (vec!["switch", "fast"], "unknown controller \"fast\""),
+    ] {
+        let o = galfenol(&instance, &args);
+        assert_eq!(o.status.code(), Some(2), "{args:?}: {}", text(&o));
+        assert!(text(&o).contains(says), "{args:?}: {}", text(&o));
+    }
+    let shown = text(&galfenol(&instance, &["params"]));
+    assert!(shown.contains("# parameter generation 2"), "refusals changed nothing: {shown}");
+    assert!(
+        shown.contains("controller.dob.bandwidth_hz: 600.0 → 450") && shown.contains("controller.kind: \"hobdob\" → \"hob\""),
+        "{shown}"
+    );
+
+    // A saved set applies back (the live set returns to hob after a switch to hobdob).
+    let saved = dir.path().join("saved.toml");
+    assert!(galfenol(&instance, &["params", "--save", saved.to_str().unwrap()]).status.success());
+    assert_eq!(generation_of(&galfenol(&instance, &["switch", "hobdob"])), 3);
+    let diff = text(&galfenol(&instance, &["params", "--diff", saved.to_str().unwrap()]));
+    assert!(diff.contains("controller.kind: \"hobdob\" → \"hob\""), "{diff}");
+    assert_eq!(generation_of(&galfenol(&instance, &["apply", saved.to_str().unwrap()])), 4);
+
+    daemon.signal(libc::SIGINT);
+    assert!(daemon.wait(Duration::from_secs(30)).success());
+    sim.signal(libc::SIGTERM);
+    assert!(sim.wait(Duration::from_secs(10)).success());
+    // runs.csv: the runs saw the generations (the last run ends at generation 4).
+    let runs = csv_rows(&dir.path().join("runs.csv"));
+    let last = runs.last().unwrap();
+    assert_eq!(last["parameter_generation"], "4", "{last:?}");
+    let changes: u64 = runs.iter().map(|r| r["parameter_changes"].parse::<u64>().unwrap()).sum();
+    assert!(changes <= 4, "at most one switch per accepted set: {changes}");
+}
+
+#[test]
+fn no_daemon_is_bad_input() {
+    let o = galfenol(&unique_instance("tune-none"), &["params"]);
+    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+    assert!(text(&o).contains("no daemon is running"), "{}", text(&o));
+}
