@@ -43,6 +43,8 @@ pub struct LoopParams {
     /// Real time: yield the CPU once after each actuation is sent, so that an I/O process at this
     /// thread's priority on its CPU answers before the loop sleeps (a no-op for any other layout).
     pub yield_to_io: bool,
+    /// The parameter generation the run's law was built with (0: the configuration's).
+    pub parameter_generation: u64,
 }
 
 impl LoopParams {
@@ -68,6 +70,7 @@ impl LoopParams {
             watch_io_pid: d.watch_io_pid,
             sample_timeout_ns: d.sample_timeout_ns,
             yield_to_io: d.yield_to_io,
+            parameter_generation: 0,
         }
     }
 }
@@ -220,7 +223,7 @@ pub fn run(
         run_id: params.run_id,
         feed,
         shared: *shared,
-        c: Counters::default(),
+        c: Counters { parameter_generation: params.parameter_generation, ..Counters::default() },
         lossless,
         counters_every: (COUNTERS_EVERY_NS / params.period_ns.max(1)).max(1),
         previous_sent_ns: 0,

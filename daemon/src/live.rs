@@ -155,7 +155,10 @@ impl Live {
             interval_start_unix_ms: self.interval_start_unix_ms,
             interval_ns: now - self.interval_start_ns,
             scenario: fixed(scenario),
-            controller: fixed(&setup.controller),
+            controller: fixed(match rt.live_controller.load(Ordering::Relaxed) {
+                0 => setup.controller.as_str(),
+                i => galfenol_control::ControllerKind::ALL.get(i as usize - 1).map_or(setup.controller.as_str(), |k| k.name()),
+            }),
             family: fixed(&setup.family),
             counters: self.counters,
             interval_ticks: self.interval_ticks,

@@ -391,7 +391,8 @@ impl Daemon {
                 self.take_new_parameters()?;
                 let (run_id, law) = &mut self.laws[i];
                 law.reset();
-                let params = LoopParams::from_config(&self.config, *run_id, self.mode);
+                let params =
+                    LoopParams { parameter_generation: self.generation, ..LoopParams::from_config(&self.config, *run_id, self.mode) };
                 let shared = LoopShared {
                     stop: &self.stop,
                     heartbeat: heartbeat.as_ref().map_or(&no_heartbeat, |h| &h.heartbeat),

@@ -58,6 +58,9 @@ pub struct RtShared {
     /// tick was in fault: what the tuning thread needs to build and allow a new law.
     pub current_run: AtomicI64,
     pub in_fault: AtomicBool,
+    /// The controller the last accepted parameter set runs, as 1 + its index in
+    /// `ControllerKind::ALL` (0: the configured one). Written by the tuning thread.
+    pub live_controller: AtomicU32,
 }
 
 impl Default for RtShared {
@@ -69,6 +72,7 @@ impl Default for RtShared {
             clear_requests: AtomicU64::new(0),
             current_run: AtomicI64::new(-1),
             in_fault: AtomicBool::new(false),
+            live_controller: AtomicU32::new(0),
         }
     }
 }

@@ -286,6 +286,12 @@ fn blank_reply(request_id: u64, client_pid: u32) -> ParamReply {
     }
 }
 
+/// Tell the status snapshots which controller the live set runs.
+fn note_controller(rt: &RtShared, params: ControlLawParams) {
+    let index = galfenol_control::ControllerKind::ALL.iter().position(|k| *k == params.kind).map_or(0, |i| i as u32 + 1);
+    rt.live_controller.store(index, Ordering::Relaxed);
+}
+
 /// Run the tuning thread until `done`. `next_runs` gets each accepted parameter set for the runs
 /// that start later.
 pub fn run(
@@ -341,6 +347,7 @@ pub fn run(
                     send(reply);
                 }
                 Outcome::NextRun { params, text } => {
+                    note_controller(&rt, params);
                     let _ = next_runs.push((tuner.generation(), params));
                     reply.status = ParamStatus::FOR_NEXT_RUN;
                     let (len, cut) = put_text(&mut reply.text, &text);
@@ -348,6 +355,7 @@ pub fn run(
                     send(reply);
                 }
                 Outcome::Offer { change, params } => {
+                    note_controller(&rt, params);
                     let _ = next_runs.push((tuner.generation(), params));
                     if let Err((e, _)) = slot.offer(change) {
                         // Not expected: `handle` refuses while a change is in flight.

@@ -134,8 +134,12 @@ impl View {
         let f = s.flags;
         let fifo = if f & StatusFlags::SCHED_FIFO != 0 { format!("SCHED_FIFO {}", s.priority) } else { "normal scheduler".into() };
         let cpu = if s.cpu >= 0 { format!("CPU {}", s.cpu) } else { "any CPU".into() };
+        let generation = match s.counters.parameter_generation {
+            0 => String::new(),
+            g => format!(" (parameters: generation {g})"),
+        };
         format!(
-            "{}/{} {} {} | {fifo} on {cpu}, memory {}, kernel {}{}",
+            "{}/{} {}{generation} {} | {fifo} on {cpu}, memory {}, kernel {}{}",
             unfixed(&s.family),
             unfixed(&s.scenario),
             unfixed(&s.controller),
@@ -373,6 +377,10 @@ mod tests {
         s.cpu = 1;
         view.status.push(&s, Instant::now());
         assert_eq!(view.status_line(), "lab/1hz hobdob RUNNING | SCHED_FIFO 80 on CPU 1, memory locked, kernel PREEMPT_RT | DEGRADED");
+        let mut tuned = *view.status.last.as_ref().unwrap();
+        tuned.counters.parameter_generation = 3;
+        view.status.last = Some(tuned);
+        assert!(view.status_line().starts_with("lab/1hz hobdob (parameters: generation 3) RUNNING"), "{}", view.status_line());
         s.flags = StatusFlags::FAULT | StatusFlags::AWAITING_CLEAR;
         s.fault_cause = u32::MAX;
         view.status.push(&s, Instant::now());
