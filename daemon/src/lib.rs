@@ -14,6 +14,7 @@ pub mod io;
 pub mod io_watch;
 pub mod law_slot;
 pub mod live;
+pub mod parameter_file;
 pub mod record;
 pub mod report;
 pub mod schedule;

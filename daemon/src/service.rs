@@ -222,12 +222,25 @@ impl Daemon {
         for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
             signal_hook::flag::register(signal, Arc::clone(&stop)).map_err(DaemonError::Signal)?;
         }
+        // Live tuning: the configuration's text with the command line's controller applied, and
+        // the parameter file's set on top (a corrupt one is refused, and the daemon says so).
+        let text =
+            std::fs::read_to_string(config_path).map_err(|e| bad("--config", format!("cannot read {}: {e}", config_path.display())))?;
+        let live = LiveConfig::new(text, config.clone())
+            .set(&[format!("controller.kind=\"{}\"", kind.name())])
+            .map_err(|e| bad("--controller", e.iter().map(ToString::to_string).collect::<Vec<_>>().join("; ")))?;
+        let parameter_file = config.daemon.parameter_file.as_ref().map(|f| config_path.parent().unwrap_or(Path::new(".")).join(f));
+        let (live, generation) = match &parameter_file {
+            Some(path) => crate::parameter_file::load(path, live),
+            None => (live, 0),
+        };
+        let kind = live.config.controller.kind;
         // Every control law is built (and allocated) before the loop starts.
         let laws = runs
             .iter()
             .map(|&run_id| {
                 let scenario = &config.scenarios[run_id as usize];
-                ControlLaw::new(ControlLawParams { kind, ..config.controller }, scenario.reference).map(|law| (run_id, law))
+                ControlLaw::new(live.config.controller, scenario.reference).map(|law| (run_id, law))
             })
             .collect::<Result<Vec<_>, _>>()
             .map_err(DaemonError::Law)?;
@@ -288,14 +301,8 @@ impl Daemon {
                     .map_err(|cause| DaemonError::Spawn { thread: "I/O watcher", cause })?,
             );
         }
-        // Live tuning: the configuration's text with the command line's controller applied.
-        let text =
-            std::fs::read_to_string(config_path).map_err(|e| bad("--config", format!("cannot read {}: {e}", config_path.display())))?;
-        let live = LiveConfig::new(text, config.clone())
-            .set(&[format!("controller.kind=\"{}\"", kind.name())])
-            .map_err(|e| bad("--controller", e.iter().map(ToString::to_string).collect::<Vec<_>>().join("; ")))?;
         let (next_runs_tx, next_runs) = rtrb::RingBuffer::new(64);
-        let tuning_setup = TuningSetup { names: names.clone(), live, default_fade_ms: options.fade_ms };
+        let tuning_setup = TuningSetup { names: names.clone(), live, generation, parameter_file, default_fade_ms: options.fade_ms };
         let (tuning_config, tuning_rt, tuning_done) = (config.clone(), Arc::clone(&rt_shared), Arc::clone(&done));
         threads.tuning = Some(
             spawn_helper("tuning", &placement(None, None), TELEMETRY_STACK_BYTES, move || {
@@ -353,7 +360,7 @@ impl Daemon {
             watch,
             feed,
             next_runs,
-            generation: 0,
+            generation,
             reports,
             io,
             _node: node,

@@ -27,8 +27,12 @@ pub const MAX_REQUESTS_PER_S: u32 = 50;
 /// What the tuning thread starts from.
 pub struct TuningSetup {
     pub names: ServiceNames,
-    /// The configuration in effect (its text, with the command line's controller applied).
+    /// The configuration in effect (its text, with the command line's controller applied and the
+    /// parameter file's set on top), and its generation.
     pub live: LiveConfig,
+    pub generation: u64,
+    /// Where each accepted set is written (`daemon.parameter_file`), if anywhere.
+    pub parameter_file: Option<std::path::PathBuf>,
     /// Default fade of a switch, ms.
     pub default_fade_ms: f64,
 }
@@ -111,10 +115,10 @@ pub enum Outcome {
 }
 
 impl Tuner {
-    pub fn new(live: LiveConfig, default_fade_ms: f64) -> Self {
+    pub fn new(live: LiveConfig, generation: u64, default_fade_ms: f64) -> Self {
         Self {
             live,
-            generation: 0,
+            generation,
             history: Vec::new(),
             default_fade_ms,
             waiting: None,
@@ -309,7 +313,14 @@ pub fn run(
             return;
         }
     };
-    let mut tuner = Tuner::new(setup.live, setup.default_fade_ms);
+    let mut tuner = Tuner::new(setup.live, setup.generation, setup.default_fade_ms);
+    let persist = |tuner: &Tuner| {
+        if let Some(path) = &setup.parameter_file
+            && let Err(e) = crate::parameter_file::save(path, tuner.generation(), tuner.live())
+        {
+            tracing::error!("{e}: the new set is live but will not survive a restart");
+        }
+    };
     let send = |reply: Box<ParamReply>| {
         if let Err(e) = ports.replies.send_copy(*reply) {
             tracing::warn!("sending a parameter reply: {e}");
@@ -348,6 +359,7 @@ pub fn run(
                 }
                 Outcome::NextRun { params, text } => {
                     note_controller(&rt, params);
+                    persist(&tuner);
                     let _ = next_runs.push((tuner.generation(), params));
                     reply.status = ParamStatus::FOR_NEXT_RUN;
                     let (len, cut) = put_text(&mut reply.text, &text);
@@ -356,6 +368,7 @@ pub fn run(
                 }
                 Outcome::Offer { change, params } => {
                     note_controller(&rt, params);
+                    persist(&tuner);
                     let _ = next_runs.push((tuner.generation(), params));
                     if let Err((e, _)) = slot.offer(change) {
                         // Not expected: `handle` refuses while a change is in flight.

@@ -113,6 +113,11 @@ pub struct RawDaemon {
     /// shipped simulator runs below the daemon).
     #[serde(default)]
     pub yield_to_io: bool,
+    /// Where live tuning keeps the parameter set in effect (written atomically at each change,
+    /// loaded at start on top of this file); relative to this file's directory. Default none:
+    /// tuning lasts until the daemon stops.
+    #[serde(default)]
+    pub parameter_file: Option<String>,
 }
 
 impl Default for RawDaemon {

@@ -99,3 +99,53 @@ fn no_daemon_is_bad_input() {
     assert_eq!(o.status.code(), Some(2), "{}", text(&o));
     assert!(text(&o).contains("no daemon is running"), "{}", text(&o));
 }
+
+#[test]
+fn a_tuned_set_survives_a_restart_through_the_parameter_file() {
+    let _serial = galfenol_tests::realtime_lock();
+    let dir = tempfile::tempdir().unwrap();
+    let config = dir.path().join("galfenol.toml");
+    let variant =
+        galfenol_tests::config_variant_text("config/default.toml", &[("[daemon]\n", "[daemon]\nparameter_file = \"params.toml\"\n")]);
+    std::fs::write(&config, variant).unwrap();
+    let instance = unique_instance("tune-file");
+    let sim = start_plant_sim(&config, &instance, &[]);
+    let start = || {
+        Proc::spawn(
+            "galfenold --forever",
+            Command::new(bin("galfenold"))
+                .args(["--config", config.to_str().unwrap(), "--instance", &instance, "--scenario", "1hz", "--forever"])
+                .stdout(Stdio::null())
+                .stderr(Stdio::null()),
+        )
+    };
+    let params = || {
+        let mut o = galfenol(&instance, &["params"]);
+        for _ in 0..200 {
+            if o.status.success() {
+                break;
+            }
+            std::thread::sleep(Duration::from_millis(50));
+            o = galfenol(&instance, &["params"]);
+        }
+        text(&o)
+    };
+    let daemon = start();
+    assert!(params().contains("# parameter generation 0"));
+    assert_eq!(generation_of(&galfenol(&instance, &["set", "controller.dob.bandwidth_hz=450", "controller.kind=hob"])), 1);
+    daemon.signal(libc::SIGTERM);
+    assert!(daemon.wait(Duration::from_secs(30)).success());
+    let saved = std::fs::read_to_string(dir.path().join("params.toml")).unwrap();
+    assert!(saved.starts_with("# galfenol parameter set, written by galfenold; generation 1"), "{saved}");
+    // The restarted daemon loads it on top of the configuration.
+    let daemon = start();
+    let shown = params();
+    assert!(
+        shown.contains("# parameter generation 1") && shown.contains("bandwidth_hz = 450") && shown.contains("kind = \"hob\""),
+        "{shown}"
+    );
+    daemon.signal(libc::SIGTERM);
+    assert!(daemon.wait(Duration::from_secs(30)).success());
+    sim.signal(libc::SIGTERM);
+    assert!(sim.wait(Duration::from_secs(10)).success());
+}

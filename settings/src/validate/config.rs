@@ -102,6 +102,8 @@ pub struct DaemonConfig {
     pub cpu_dma_latency: bool,
     /// Yield once after each actuation (real time), for an I/O process at the daemon's priority.
     pub yield_to_io: bool,
+    /// Live tuning's parameter file, as written (relative paths are the loader's to resolve).
+    pub parameter_file: Option<std::path::PathBuf>,
 }
 
 /// `[plant_sim]`, validated.

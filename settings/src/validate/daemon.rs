@@ -52,7 +52,18 @@ pub(super) fn check(c: &mut Checker, key: &KeyPath, rd: &RawDaemon) -> DaemonCon
         sample_timeout_ns: rd.sample_timeout_ms as u64 * 1_000_000,
         cpu_dma_latency: rd.cpu_dma_latency,
         yield_to_io: rd.yield_to_io,
+        parameter_file: parameter_file(c, key, rd),
     }
+}
+
+/// `parameter_file`: a file name, not empty, not a directory path.
+fn parameter_file(c: &mut Checker, key: &KeyPath, rd: &RawDaemon) -> Option<std::path::PathBuf> {
+    let text = rd.parameter_file.as_deref()?;
+    if text.trim().is_empty() || text.ends_with('/') {
+        c.fail(key.key("parameter_file"), format!("must name a file, got \"{text}\""));
+        return None;
+    }
+    Some(std::path::PathBuf::from(text))
 }
 
 /// The loop's SCHED_FIFO priority and CPU, and at least one helper CPU, all in range.
