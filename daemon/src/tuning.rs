@@ -22,7 +22,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 /// Requests handled per second at most; the rest are refused (and counted).
-pub const MAX_REQUESTS_PER_S: u32 = 50;
+pub const MAX_REQUESTS_PER_S: u32 = 200;
 
 /// What the tuning thread starts from.
 pub struct TuningSetup {
@@ -378,5 +378,89 @@ pub fn run(
             }
         }
         std::thread::sleep(Duration::from_millis(1));
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use galfenol_bus::params::PARAM_TEXT_BYTES;
+
+    fn lab() -> (LiveConfig, Config) {
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/default.toml");
+        let text = std::fs::read_to_string(&path).unwrap();
+        let config = galfenol_settings::parse(&path, &text).unwrap();
+        (LiveConfig::new(text, config.clone()), config)
+    }
+
+    fn request(op: u32, text: &[u8]) -> Box<ParamRequest> {
+        let mut r = Box::new(ParamRequest {
+            protocol_version: galfenol_bus::PROTOCOL_VERSION,
+            op,
+            request_id: 1,
+            client_pid: 2,
+            client_uid: 3,
+            fade_ms: f64::NAN,
+            at_tick: NO_TICK,
+            len: text.len() as u32,
+            _reserved: 0,
+            text: [0; PARAM_TEXT_BYTES],
+        });
+        r.text[..text.len()].copy_from_slice(text);
+        r
+    }
+
+    fn refused(o: &Outcome) -> Option<&str> {
+        match o {
+            Outcome::Reply { status, text } if *status == ParamStatus::REFUSED => Some(text),
+            _ => None,
+        }
+    }
+
+    #[test]
+    fn garbage_is_refused_with_a_reason_and_counted_and_changes_nothing() {
+        let (live, config) = lab();
+        let mut t = Tuner::new(live, 0, 20.0);
+        let mut bad_len = request(ParamOp::SET, b"controller.kind=hob");
+        bad_len.len = PARAM_TEXT_BYTES as u32 + 1;
+        assert!(refused(&t.handle(&bad_len, Some(0), false, &config)).unwrap().contains("beyond"));
+        assert!(refused(&t.handle(&request(ParamOp::SET, &[0xff, 0xfe, b'=']), Some(0), false, &config)).unwrap().contains("not UTF-8"));
+        assert!(refused(&t.handle(&request(99, b""), Some(0), false, &config)).unwrap().contains("unknown operation"));
+        let mut old = request(ParamOp::SET, b"controller.kind=hob");
+        old.protocol_version -= 1;
+        assert!(refused(&t.handle(&old, Some(0), false, &config)).unwrap().contains("protocol"));
+        // Truncated: a key without its value is the file's own error.
+        assert!(refused(&t.handle(&request(ParamOp::SET, b"controller.dob.bandwidth_hz="), Some(0), false, &config)).is_some());
+        assert!(
+            refused(&t.handle(&request(ParamOp::SET, b"controller.dob.bandwidth_hz=true"), Some(0), false, &config))
+                .unwrap()
+                .contains("bandwidth_hz")
+        );
+        assert!(
+            refused(&t.handle(&request(ParamOp::SET, b"controller.kind=hob"), Some(0), true, &config)).unwrap().starts_with("in fault")
+        );
+        assert_eq!(t.generation(), 0, "nothing applied");
+        assert_eq!(t.counters.malformed, 4);
+        assert_eq!(t.counters.refused, 7);
+    }
+
+    #[test]
+    fn an_accepted_set_becomes_a_law_for_the_run_and_one_at_a_time() {
+        let (live, config) = lab();
+        let mut t = Tuner::new(live, 0, 20.0);
+        let Outcome::Offer { change, params } = t.handle(&request(ParamOp::SET, b"controller.kind=hob\n"), Some(0), false, &config) else {
+            panic!("an offer")
+        };
+        assert_eq!((change.run_id, change.generation, change.fade_ticks), (0, 1, 200));
+        assert_eq!(params.kind, galfenol_control::ControllerKind::Hob);
+        assert!(refused(&t.handle(&request(ParamOp::SET, b"controller.kind=pid"), Some(0), false, &config)).unwrap().starts_with("busy"));
+        let mut back = change;
+        back.applied_at = Some(42);
+        let (_, _, reply) = t.taken(&back).unwrap();
+        assert_eq!((reply.status, reply.generation, reply.applied_at_tick), (ParamStatus::APPLIED, 1, 42));
+        // Between runs: for the next runs.
+        assert!(matches!(t.handle(&request(ParamOp::SET, b"controller.kind=pid"), None, false, &config), Outcome::NextRun { .. }));
+        assert_eq!(t.generation(), 2);
+        assert!(t.describe().contains("# generation 1 at unix ms") && t.describe().contains("tick 42"));
     }
 }

@@ -149,3 +149,100 @@ fn a_tuned_set_survives_a_restart_through_the_parameter_file() {
     sim.signal(libc::SIGTERM);
     assert!(sim.wait(Duration::from_secs(10)).success());
 }
+
+/// One client on the bus (as `galfenol set` is), for the race below.
+fn raw_set(instance: &str, client: u64, values: Vec<f64>) -> Vec<(u32, u64, f64)> {
+    use galfenol_bus::params::{NO_TICK, PARAM_TEXT_BYTES, ParamOp, ParamRequest, param_services_existing, put_text};
+    let names = galfenol_bus::ServiceNames::new(instance).unwrap();
+    let node = galfenol_bus::ports::node("tune-race").unwrap();
+    let (requests, replies) = param_services_existing(&node, &names).unwrap().expect("the daemon's tuning services");
+    let publisher = requests.publisher_builder().create().unwrap();
+    let subscriber = replies.subscriber_builder().create().unwrap();
+    let pid = std::process::id();
+    let mut out = Vec::new();
+    for (i, value) in values.into_iter().enumerate() {
+        let request_id = (client << 32) | i as u64;
+        let mut r = Box::new(ParamRequest {
+            protocol_version: galfenol_bus::PROTOCOL_VERSION,
+            op: ParamOp::SET,
+            request_id,
+            client_pid: pid,
+            client_uid: 0,
+            fade_ms: f64::NAN,
+            at_tick: NO_TICK,
+            len: 0,
+            _reserved: 0,
+            text: [0; PARAM_TEXT_BYTES],
+        });
+        r.len = put_text(&mut r.text, &format!("controller.dob.bandwidth_hz={value}")).0;
+        publisher.send_copy(*r).unwrap();
+        let status = loop {
+            // A watchdog, not a timing assertion: the reply comes within a few ticks.
+            if let Some(reply) = subscriber.receive().unwrap()
+                && reply.request_id == request_id
+            {
+                break (reply.status, reply.generation);
+            }
+            std::thread::sleep(Duration::from_micros(200));
+        };
+        out.push((status.0, status.1, value));
+    }
+    out
+}
+
+#[test]
+fn racing_sets_from_two_clients_get_consecutive_generations() {
+    use galfenol_bus::params::ParamStatus;
+    let _serial = galfenol_tests::realtime_lock();
+    let config = repo_file("config/default.toml");
+    let instance = unique_instance("tune-race");
+    let sim = start_plant_sim(&config, &instance, &[]);
+    let daemon = Proc::spawn(
+        "galfenold --forever",
+        Command::new(bin("galfenold"))
+            .args(["--config", config.to_str().unwrap(), "--instance", &instance, "--scenario", "1hz", "--forever"])
+            .stdout(Stdio::null())
+            .stderr(Stdio::null()),
+    );
+    let mut shown = galfenol(&instance, &["params"]);
+    for _ in 0..200 {
+        if shown.status.success() {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(50));
+        shown = galfenol(&instance, &["params"]);
+    }
+    let clients: Vec<_> = (0..2)
+        .map(|c| {
+            let instance = instance.clone();
+            std::thread::spawn(move || raw_set(&instance, c, (0..500).map(|i| 300.0 + (2 * i + c) as f64 * 0.5).collect()))
+        })
+        .collect();
+    let replies: Vec<(u32, u64, f64)> = clients.into_iter().flat_map(|c| c.join().unwrap()).collect();
+    assert_eq!(replies.len(), 1000);
+    let mut accepted: Vec<(u64, f64)> =
+        replies.iter().filter(|r| r.0 == ParamStatus::APPLIED || r.0 == ParamStatus::FOR_NEXT_RUN).map(|r| (r.1, r.2)).collect();
+    assert!(replies.iter().all(|r| r.0 <= ParamStatus::FOR_NEXT_RUN), "every reply says applied or refused");
+    accepted.sort_by_key(|a| a.0);
+    let generations: Vec<u64> = accepted.iter().map(|a| a.0).collect();
+    assert_eq!(generations, (1..=accepted.len() as u64).collect::<Vec<_>>(), "consecutive generations, none twice");
+    assert!(!accepted.is_empty());
+    let (last_generation, last_value) = *accepted.last().unwrap();
+    // The race may have used up this second's requests (the rate limit): ask again until answered.
+    let mut shown = galfenol(&instance, &["params"]);
+    for _ in 0..100 {
+        if shown.status.success() {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(50));
+        shown = galfenol(&instance, &["params"]);
+    }
+    let shown = text(&shown);
+    assert!(shown.contains(&format!("# parameter generation {last_generation}\n")), "{shown}");
+    assert!(shown.contains(&format!("bandwidth_hz = {last_value}")), "the final set is the last applied one ({last_value}): {shown}");
+    eprintln!("{} of 1000 racing sets applied, {} refused (busy or rate-limited)", accepted.len(), 1000 - accepted.len());
+    daemon.signal(libc::SIGTERM);
+    assert!(daemon.wait(Duration::from_secs(30)).success());
+    sim.signal(libc::SIGTERM);
+    assert!(sim.wait(Duration::from_secs(10)).success());
+}
