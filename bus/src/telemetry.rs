@@ -150,6 +150,8 @@ pub struct TraceSample {
     pub flags: u32,
     /// Reject reason and fault cause: [`unpack_events`].
     pub events: u32,
+    /// The parameter generation the tick ran with (live tuning; 0: the configuration's).
+    pub generation: u64,
     pub signals: TickSignals,
 }
 
@@ -381,7 +383,7 @@ mod tests {
 
     #[test]
     fn sizes_are_stable() {
-        assert_eq!(std::mem::size_of::<TraceSample>(), 88);
+        assert_eq!(std::mem::size_of::<TraceSample>(), 96);
         assert!(std::mem::size_of::<StatusSnapshot>() < 32 * 1024);
     }
 }

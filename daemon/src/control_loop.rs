@@ -362,6 +362,7 @@ fn act(
         events: pack_events(tick.reject, fault),
         duplicates: tick.duplicates,
         io_lateness_ns: tick.io_lateness_ns,
+        generation: run.c.parameter_generation,
         signals: signals_of(&out, held_m, true_m),
     })
 }

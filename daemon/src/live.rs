@@ -116,6 +116,7 @@ impl Live {
             io_round_trip_ns: sat(t.io_round_trip_ns),
             flags: t.flags,
             events: t.events,
+            generation: t.generation,
             signals: t.signals,
         };
         self.batch.count += 1;

@@ -31,6 +31,8 @@ pub struct TickRecord {
     /// The I/O process's own lateness over the samples drained this tick (publish − sample
     /// instant, max), ns; 0 if none told.
     pub io_lateness_ns: u64,
+    /// The parameter generation the tick ran with.
+    pub generation: u64,
     pub signals: TickSignals,
 }
 

@@ -54,6 +54,13 @@ fn set_switch_apply_and_refusals_on_a_running_daemon() {
     assert_eq!(generation_of(&galfenol(&instance, &["set", "controller.dob.bandwidth_hz=450"])), 1);
     assert_eq!(generation_of(&galfenol(&instance, &["switch", "hob", "--fade-ms", "10"])), 2);
 
+    // The trace says which set each tick ran with (the recorder's `generation` column).
+    let rec = dir.path().join("rec");
+    let o = galfenol(&instance, &["record", "--duration-s", "0.3", "--out", rec.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", text(&o));
+    let rows = csv_rows(&rec.with_extension("csv"));
+    assert!(!rows.is_empty() && rows.iter().all(|r| r["generation"] == "2"), "{:?}", rows.first());
+
     // Refusals: exit 2, the key and the reason, nothing changes.
     for (args, says) in [
         (vec!["set", "daemon.priority=90"], "daemon.priority: not live: restart needed"),

@@ -56,6 +56,7 @@ pub const RECORD_COLUMNS: &[RecordColumn] = &[
     ("i_hat_a", |r| r.s.signals.current_estimate_a.to_string()),
     ("rejected", |r| unpack_events(r.s.events).0.map_or(String::new(), |x| x.name().to_owned())),
     ("fault", |r| unpack_events(r.s.events).1.map_or(String::new(), |f| f.name().to_owned())),
+    ("generation", |r| r.s.generation.to_string()),
 ];
 
 /// The CSV header of a recording.
