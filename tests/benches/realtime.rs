@@ -14,6 +14,8 @@
 //!
 //! 4. p99 wake lateness with 0 and with 4 attached monitors (`galfenol monitor --plain`),
 //!    alternating runs; target: < 5 % change.
+//! 5. live tuning: request → applied latency of one `set` per 10 ms, and the p99 wake lateness
+//!    with it against without, alternated (the difference against the runs' own spread).
 //!
 //! Run: `cargo bench -p galfenol-tests --bench realtime` (as root, or with CAP_SYS_NICE and
 //! CAP_IPC_LOCK; cyclictest from Debian's rt-tests). Prints figures; asserts nothing.
@@ -274,6 +276,63 @@ fn main() {
     let change = (with / without - 1.0) * 100.0;
     println!("\n4. p99 wake lateness, 3 × 5 s each, alternating: no monitor {:?} µs, 4 monitors {:?} µs", p99[0], p99[1]);
     println!("   medians {without:.1} µs vs {with:.1} µs: {change:+.1} % (target < 5 %: {})", verdict(change.abs() < 5.0));
+
+    // 5. Live tuning: one `set` every 10 ms (f_b 600 ↔ 450 Hz) against none, alternated, three
+    // 5 s runs each: request → reply latency (the reply comes once the loop took the law), and the
+    // p99 wake lateness of both against the spread of the runs without tuning.
+    let mut p99: [Vec<f64>; 2] = [Vec::new(), Vec::new()];
+    let mut latency = Histogram::<u64>::new_with_bounds(1, 60_000_000_000, 3).unwrap();
+    let mut applied = 0u64;
+    for round in 0..6 {
+        let tuning = round % 2 == 1;
+        let instance = unique_instance("bench-tuning");
+        let sim = start_plant_sim_logging_to(&five, &instance, &[], Stdio::null());
+        let daemon = start_daemon(&five, &instance, &["--scenario", "1hz", "--trace-dir", dir.path().to_str().unwrap()]);
+        std::thread::sleep(Duration::from_millis(300));
+        if tuning {
+            let mut client = galfenol_tests::TuneClient::attach(&instance, 1);
+            let start = std::time::Instant::now();
+            let mut k = 0u64;
+            // Sets for 4 s of the 5 s run, one per 10 ms.
+            while start.elapsed() < Duration::from_secs(4) {
+                let value = if k.is_multiple_of(2) { 450.0 } else { 600.0 };
+                let (status, _, tick, took) = client.set(&format!("controller.dob.bandwidth_hz={value}"));
+                if status == galfenol_bus::params::ParamStatus::APPLIED && tick != galfenol_bus::params::NO_TICK {
+                    applied += 1;
+                    let _ = latency.record(took.as_nanos() as u64);
+                }
+                k += 1;
+                let next = start + Duration::from_millis(10 * k);
+                if let Some(wait) = next.checked_duration_since(std::time::Instant::now()) {
+                    std::thread::sleep(wait);
+                }
+            }
+        }
+        assert!(daemon.wait(Duration::from_secs(300)).success());
+        stop(sim);
+        let runs = csv_rows(&dir.path().join("runs.csv"));
+        p99[usize::from(tuning)].push(runs[0]["lateness_p99_ns"].parse::<f64>().unwrap() / 1e3);
+    }
+    let spread = p99[0].iter().cloned().fold(f64::MIN, f64::max) - p99[0].iter().cloned().fold(f64::MAX, f64::min);
+    let (without, with) = (median(&p99[0]), median(&p99[1]));
+    let us = |q: f64| latency.value_at_quantile(q) as f64 / 1e3;
+    let period_us = config.sample_period_s() * 1e6;
+    println!("\n5. live tuning, one set per 10 ms for 4 s of each 5 s run, 3 runs alternated with 3 without");
+    println!(
+        "   request → reply (the loop took the law): {applied} sets, p50 {:.0} µs ({:.1} ticks), p99 {:.0} µs ({:.1} ticks), max {:.0} µs",
+        us(0.5),
+        us(0.5) / period_us,
+        us(0.99),
+        us(0.99) / period_us,
+        latency.max() as f64 / 1e3
+    );
+    println!(
+        "   p99 wake lateness: without {:?} µs, with {:?} µs; medians {without:.1} vs {with:.1} µs, a difference of {:.1} µs against the spread of the runs without, {spread:.1} µs ({})",
+        p99[0],
+        p99[1],
+        (with - without).abs(),
+        verdict((with - without).abs() <= spread)
+    );
 }
 
 fn verdict(ok: bool) -> &'static str {

@@ -287,3 +287,60 @@ pub fn assert_faults_explained(log: &str, faults: u64) -> Vec<String> {
     assert!(unexplained.is_empty(), "faults without evidence that the I/O side could not run: {unexplained:?}");
     ended
 }
+
+/// A live-tuning client on the bus, as `galfenol set` is, without a process per request (for the
+/// race test and the bench).
+pub struct TuneClient {
+    _node: iceoryx2::prelude::Node<galfenol_bus::ports::Ipc>,
+    publisher: iceoryx2::port::publisher::Publisher<galfenol_bus::ports::Ipc, galfenol_bus::params::ParamRequest, ()>,
+    subscriber: iceoryx2::port::subscriber::Subscriber<galfenol_bus::ports::Ipc, galfenol_bus::params::ParamReply, ()>,
+    client: u64,
+    next: u64,
+}
+
+/// A reply: status, generation, the tick it took effect at (`NO_TICK`: none), request → reply.
+pub type TuneReply = (u32, u64, u64, Duration);
+
+impl TuneClient {
+    /// Attach to the daemon of `instance` (it must be running); `client` tells request ids apart.
+    pub fn attach(instance: &str, client: u64) -> Self {
+        let names = galfenol_bus::ServiceNames::new(instance).unwrap();
+        let node = galfenol_bus::ports::node("tune-client").unwrap();
+        let (requests, replies) =
+            galfenol_bus::params::param_services_existing(&node, &names).unwrap().expect("the daemon's tuning services");
+        let publisher = requests.publisher_builder().create().unwrap();
+        let subscriber = replies.subscriber_builder().create().unwrap();
+        Self { _node: node, publisher, subscriber, client, next: 0 }
+    }
+
+    /// Send `KEY=VALUE` lines and wait for the reply (a watchdog of 30 s, not a timing assertion).
+    pub fn set(&mut self, text: &str) -> TuneReply {
+        use galfenol_bus::params::{NO_TICK, PARAM_TEXT_BYTES, ParamOp, ParamRequest, put_text};
+        let request_id = (self.client << 32) | self.next;
+        self.next += 1;
+        let mut r = Box::new(ParamRequest {
+            protocol_version: galfenol_bus::PROTOCOL_VERSION,
+            op: ParamOp::SET,
+            request_id,
+            client_pid: std::process::id(),
+            client_uid: 0,
+            fade_ms: f64::NAN,
+            at_tick: NO_TICK,
+            len: 0,
+            _reserved: 0,
+            text: [0; PARAM_TEXT_BYTES],
+        });
+        r.len = put_text(&mut r.text, text).0;
+        let sent = Instant::now();
+        self.publisher.send_copy(*r).unwrap();
+        loop {
+            if let Some(reply) = self.subscriber.receive().unwrap()
+                && reply.request_id == request_id
+            {
+                return (reply.status, reply.generation, reply.applied_at_tick, sent.elapsed());
+            }
+            assert!(sent.elapsed() < Duration::from_secs(30), "no reply to a parameter request in 30 s");
+            std::thread::sleep(Duration::from_micros(100));
+        }
+    }
+}

@@ -157,44 +157,10 @@ fn a_tuned_set_survives_a_restart_through_the_parameter_file() {
     assert!(sim.wait(Duration::from_secs(10)).success());
 }
 
-/// One client on the bus (as `galfenol set` is), for the race below.
+/// One client sending `values` one after the other: (status, generation, value) of each.
 fn raw_set(instance: &str, client: u64, values: Vec<f64>) -> Vec<(u32, u64, f64)> {
-    use galfenol_bus::params::{NO_TICK, PARAM_TEXT_BYTES, ParamOp, ParamRequest, param_services_existing, put_text};
-    let names = galfenol_bus::ServiceNames::new(instance).unwrap();
-    let node = galfenol_bus::ports::node("tune-race").unwrap();
-    let (requests, replies) = param_services_existing(&node, &names).unwrap().expect("the daemon's tuning services");
-    let publisher = requests.publisher_builder().create().unwrap();
-    let subscriber = replies.subscriber_builder().create().unwrap();
-    let pid = std::process::id();
-    let mut out = Vec::new();
-    for (i, value) in values.into_iter().enumerate() {
-        let request_id = (client << 32) | i as u64;
-        let mut r = Box::new(ParamRequest {
-            protocol_version: galfenol_bus::PROTOCOL_VERSION,
-            op: ParamOp::SET,
-            request_id,
-            client_pid: pid,
-            client_uid: 0,
-            fade_ms: f64::NAN,
-            at_tick: NO_TICK,
-            len: 0,
-            _reserved: 0,
-            text: [0; PARAM_TEXT_BYTES],
-        });
-        r.len = put_text(&mut r.text, &format!("controller.dob.bandwidth_hz={value}")).0;
-        publisher.send_copy(*r).unwrap();
-        let status = loop {
-            // A watchdog, not a timing assertion: the reply comes within a few ticks.
-            if let Some(reply) = subscriber.receive().unwrap()
-                && reply.request_id == request_id
-            {
-                break (reply.status, reply.generation);
-            }
-            std::thread::sleep(Duration::from_micros(200));
-        };
-        out.push((status.0, status.1, value));
-    }
-    out
+    let mut tune = galfenol_tests::TuneClient::attach(instance, client);
+    values.into_iter().map(|v| (tune.set(&format!("controller.dob.bandwidth_hz={v}")), v)).map(|((s, g, _, _), v)| (s, g, v)).collect()
 }
 
 #[test]
