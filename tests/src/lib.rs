@@ -315,6 +315,11 @@ impl TuneClient {
 
     /// Send `KEY=VALUE` lines and wait for the reply (a watchdog of 30 s, not a timing assertion).
     pub fn set(&mut self, text: &str) -> TuneReply {
+        self.try_set(text, Duration::from_secs(30)).expect("no reply to a parameter request in 30 s")
+    }
+
+    /// [`Self::set`], giving up after `wait` (the daemon may be gone).
+    pub fn try_set(&mut self, text: &str, wait: Duration) -> Option<TuneReply> {
         use galfenol_bus::params::{NO_TICK, PARAM_TEXT_BYTES, ParamOp, ParamRequest, put_text};
         let request_id = (self.client << 32) | self.next;
         self.next += 1;
@@ -334,12 +339,14 @@ impl TuneClient {
         let sent = Instant::now();
         self.publisher.send_copy(*r).unwrap();
         loop {
-            if let Some(reply) = self.subscriber.receive().unwrap()
+            if let Ok(Some(reply)) = self.subscriber.receive()
                 && reply.request_id == request_id
             {
-                return (reply.status, reply.generation, reply.applied_at_tick, sent.elapsed());
+                return Some((reply.status, reply.generation, reply.applied_at_tick, sent.elapsed()));
             }
-            assert!(sent.elapsed() < Duration::from_secs(30), "no reply to a parameter request in 30 s");
+            if sent.elapsed() >= wait {
+                return None;
+            }
             std::thread::sleep(Duration::from_micros(100));
         }
     }

@@ -219,3 +219,68 @@ fn racing_sets_from_two_clients_get_consecutive_generations() {
     sim.signal(libc::SIGTERM);
     assert!(sim.wait(Duration::from_secs(10)).success());
 }
+
+#[test]
+fn a_daemon_killed_while_tuning_leaves_the_previous_set_or_the_new_one() {
+    let _serial = galfenol_tests::realtime_lock();
+    let dir = tempfile::tempdir().unwrap();
+    let config = dir.path().join("galfenol.toml");
+    let variant =
+        galfenol_tests::config_variant_text("config/default.toml", &[("[daemon]\n", "[daemon]\nparameter_file = \"params.toml\"\n")]);
+    std::fs::write(&config, variant).unwrap();
+    let instance = unique_instance("tune-kill");
+    let sim = start_plant_sim(&config, &instance, &[]);
+    let start = || {
+        Proc::spawn(
+            "galfenold --forever",
+            Command::new(bin("galfenold"))
+                .args(["--config", config.to_str().unwrap(), "--instance", &instance, "--scenario", "1hz", "--forever"])
+                .stdout(Stdio::null())
+                .stderr(Stdio::null()),
+        )
+    };
+    let wait_up = || {
+        for _ in 0..200 {
+            if galfenol(&instance, &["params"]).status.success() {
+                return;
+            }
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        panic!("the daemon's tuning service did not come up");
+    };
+    let daemon = start();
+    wait_up();
+    // Sets one after the other; the daemon is killed (SIGKILL) after the 40th reply, while the
+    // 41st may be being written.
+    let mut client = galfenol_tests::TuneClient::attach(&instance, 7);
+    let mut last = 0;
+    for k in 0..40u64 {
+        let (status, generation, _, _) = client.set(&format!("controller.dob.bandwidth_hz={}", 400 + k));
+        assert!(status != galfenol_bus::params::ParamStatus::REFUSED, "set {k} refused");
+        last = generation;
+    }
+    let racer = {
+        let instance = instance.clone();
+        std::thread::spawn(move || {
+            let mut c = galfenol_tests::TuneClient::attach(&instance, 8);
+            let _ = c.try_set("controller.dob.bandwidth_hz=777", Duration::from_secs(2));
+        })
+    };
+    daemon.signal(libc::SIGKILL);
+    drop(daemon);
+    let _ = racer.join();
+    let file = std::fs::read_to_string(dir.path().join("params.toml")).unwrap();
+    let generation: u64 = file.lines().next().unwrap().rsplit(' ').next().unwrap().parse().unwrap();
+    assert!(generation == last || generation == last + 1, "generation {generation} after {last} applied");
+    let expected = if generation == last { format!("bandwidth_hz = {}", 400 + last - 1) } else { "bandwidth_hz = 777".to_owned() };
+    assert!(file.contains(&expected), "the file holds one whole set (generation {generation}): {file}");
+    // It loads: the restarted daemon starts from it.
+    let daemon = start();
+    wait_up();
+    let shown = text(&galfenol(&instance, &["params"]));
+    assert!(shown.contains(&format!("# parameter generation {generation}\n")) && shown.contains(&expected), "{shown}");
+    daemon.signal(libc::SIGTERM);
+    assert!(daemon.wait(Duration::from_secs(30)).success());
+    sim.signal(libc::SIGTERM);
+    assert!(sim.wait(Duration::from_secs(10)).success());
+}
