@@ -109,21 +109,12 @@ impl TunerSlot {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use galfenol_control::{ControlLawParams, ControllerKind, DobParams, NominalModel, PidParams, QFilterKind, Reference, Sine};
+    use galfenol_control::{ControlLawParams, ControllerKind};
 
+    /// A law of the lab configuration.
     fn law(kind: ControllerKind) -> ControlLaw {
-        let p = ControlLawParams {
-            kind,
-            sample_period_s: 1e-4,
-            model: NominalModel::PAPER,
-            command_limit_v: 10.0,
-            dob: DobParams { q: QFilterKind::FourthOrder { bandwidth_hz: 600.0, damping: 0.8 }, back_calculation: false },
-            pid: PidParams::DESIGN,
-            observer_anti_windup: true,
-            hob_substeps: 2,
-            slope_floor_fraction: 0.05,
-        };
-        ControlLaw::new(p, Reference::new(&[Sine { amplitude: 1e-6, frequency_hz: 1.0, phase_rad: 0.0 }], 0.1).unwrap()).unwrap()
+        let config = galfenol_settings::load(&std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/default.toml")).unwrap();
+        ControlLaw::new(ControlLawParams { kind, ..config.controller }, config.scenarios[0].reference).unwrap()
     }
 
     #[test]

@@ -5,7 +5,7 @@
 //! `params` shows the history. The verdict counts generations and replies, not time.
 
 use galfenol_tests::{Proc, bin, csv_rows, repo_file, start_plant_sim, unique_instance};
-use std::process::{Command, Output, Stdio};
+use std::process::{Command, Output};
 use std::time::Duration;
 
 fn galfenol(instance: &str, args: &[&str]) -> Output {
@@ -14,6 +14,38 @@ fn galfenol(instance: &str, args: &[&str]) -> Output {
 
 fn text(o: &Output) -> String {
     format!("{}{}", String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr))
+}
+
+/// The lab daemon running 1hz again and again on `instance` (trace into `trace_dir`, if given).
+fn forever(config: &std::path::Path, instance: &str, trace_dir: Option<&std::path::Path>) -> Proc {
+    let mut args = vec!["--scenario", "1hz", "--forever"];
+    if let Some(dir) = trace_dir {
+        args.extend(["--trace-dir", dir.to_str().unwrap()]);
+    }
+    galfenol_tests::start_daemon(config, instance, &args)
+}
+
+/// `galfenol params` once the daemon's tuning service is up (a watchdog of 10 s).
+fn params_when_up(instance: &str) -> Output {
+    let mut o = galfenol(instance, &["params"]);
+    for _ in 0..200 {
+        if o.status.success() {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(50));
+        o = galfenol(instance, &["params"]);
+    }
+    assert!(o.status.success(), "the daemon's tuning service did not come up: {}", text(&o));
+    o
+}
+
+/// The lab configuration with `daemon.parameter_file = "params.toml"`, written into `dir`.
+fn with_parameter_file(dir: &std::path::Path) -> std::path::PathBuf {
+    let config = dir.join("galfenol.toml");
+    let variant =
+        galfenol_tests::config_variant_text("config/default.toml", &[("[daemon]\n", "[daemon]\nparameter_file = \"params.toml\"\n")]);
+    std::fs::write(&config, variant).unwrap();
+    config
 }
 
 /// The generation a successful reply names ("applied: generation N at tick T" or "accepted as
@@ -32,23 +64,8 @@ fn set_switch_apply_and_refusals_on_a_running_daemon() {
     let instance = unique_instance("tune");
     let dir = tempfile::tempdir().unwrap();
     let sim = start_plant_sim(&config, &instance, &[]);
-    let daemon = Proc::spawn(
-        "galfenold --forever",
-        Command::new(bin("galfenold"))
-            .args(["--config", config.to_str().unwrap(), "--instance", &instance, "--scenario", "1hz", "--forever"])
-            .args(["--trace-dir", dir.path().to_str().unwrap()])
-            .stdout(Stdio::null())
-            .stderr(Stdio::null()),
-    );
-    // The tuning services exist once the daemon is up.
-    let mut shown = galfenol(&instance, &["params", "--wait-s", "20"]);
-    for _ in 0..200 {
-        if shown.status.success() {
-            break;
-        }
-        std::thread::sleep(Duration::from_millis(50));
-        shown = galfenol(&instance, &["params"]);
-    }
+    let daemon = forever(&config, &instance, Some(dir.path()));
+    let shown = params_when_up(&instance);
     assert!(text(&shown).contains("# parameter generation 0") && text(&shown).contains("bandwidth_hz = 600.0"), "{}", text(&shown));
 
     assert_eq!(generation_of(&galfenol(&instance, &["set", "controller.dob.bandwidth_hz=450"])), 1);
@@ -111,32 +128,11 @@ fn no_daemon_is_bad_input() {
 fn a_tuned_set_survives_a_restart_through_the_parameter_file() {
     let _serial = galfenol_tests::realtime_lock();
     let dir = tempfile::tempdir().unwrap();
-    let config = dir.path().join("galfenol.toml");
-    let variant =
-        galfenol_tests::config_variant_text("config/default.toml", &[("[daemon]\n", "[daemon]\nparameter_file = \"params.toml\"\n")]);
-    std::fs::write(&config, variant).unwrap();
+    let config = with_parameter_file(dir.path());
     let instance = unique_instance("tune-file");
     let sim = start_plant_sim(&config, &instance, &[]);
-    let start = || {
-        Proc::spawn(
-            "galfenold --forever",
-            Command::new(bin("galfenold"))
-                .args(["--config", config.to_str().unwrap(), "--instance", &instance, "--scenario", "1hz", "--forever"])
-                .stdout(Stdio::null())
-                .stderr(Stdio::null()),
-        )
-    };
-    let params = || {
-        let mut o = galfenol(&instance, &["params"]);
-        for _ in 0..200 {
-            if o.status.success() {
-                break;
-            }
-            std::thread::sleep(Duration::from_millis(50));
-            o = galfenol(&instance, &["params"]);
-        }
-        text(&o)
-    };
+    let start = || forever(&config, &instance, None);
+    let params = || text(&params_when_up(&instance));
     let daemon = start();
     assert!(params().contains("# parameter generation 0"));
     assert_eq!(generation_of(&galfenol(&instance, &["set", "controller.dob.bandwidth_hz=450", "controller.kind=hob"])), 1);
@@ -170,21 +166,8 @@ fn racing_sets_from_two_clients_get_consecutive_generations() {
     let config = repo_file("config/default.toml");
     let instance = unique_instance("tune-race");
     let sim = start_plant_sim(&config, &instance, &[]);
-    let daemon = Proc::spawn(
-        "galfenold --forever",
-        Command::new(bin("galfenold"))
-            .args(["--config", config.to_str().unwrap(), "--instance", &instance, "--scenario", "1hz", "--forever"])
-            .stdout(Stdio::null())
-            .stderr(Stdio::null()),
-    );
-    let mut shown = galfenol(&instance, &["params"]);
-    for _ in 0..200 {
-        if shown.status.success() {
-            break;
-        }
-        std::thread::sleep(Duration::from_millis(50));
-        shown = galfenol(&instance, &["params"]);
-    }
+    let daemon = forever(&config, &instance, None);
+    params_when_up(&instance);
     let clients: Vec<_> = (0..2)
         .map(|c| {
             let instance = instance.clone();
@@ -202,15 +185,7 @@ fn racing_sets_from_two_clients_get_consecutive_generations() {
     assert!(!accepted.is_empty());
     let (last_generation, last_value) = *accepted.last().unwrap();
     // The race may have used up this second's requests (the rate limit): ask again until answered.
-    let mut shown = galfenol(&instance, &["params"]);
-    for _ in 0..100 {
-        if shown.status.success() {
-            break;
-        }
-        std::thread::sleep(Duration::from_millis(50));
-        shown = galfenol(&instance, &["params"]);
-    }
-    let shown = text(&shown);
+    let shown = text(&params_when_up(&instance));
     assert!(shown.contains(&format!("# parameter generation {last_generation}\n")), "{shown}");
     assert!(shown.contains(&format!("bandwidth_hz = {last_value}")), "the final set is the last applied one ({last_value}): {shown}");
     eprintln!("{} of 1000 racing sets applied, {} refused (busy or rate-limited)", accepted.len(), 1000 - accepted.len());
@@ -224,29 +199,12 @@ fn racing_sets_from_two_clients_get_consecutive_generations() {
 fn a_daemon_killed_while_tuning_leaves_the_previous_set_or_the_new_one() {
     let _serial = galfenol_tests::realtime_lock();
     let dir = tempfile::tempdir().unwrap();
-    let config = dir.path().join("galfenol.toml");
-    let variant =
-        galfenol_tests::config_variant_text("config/default.toml", &[("[daemon]\n", "[daemon]\nparameter_file = \"params.toml\"\n")]);
-    std::fs::write(&config, variant).unwrap();
+    let config = with_parameter_file(dir.path());
     let instance = unique_instance("tune-kill");
     let sim = start_plant_sim(&config, &instance, &[]);
-    let start = || {
-        Proc::spawn(
-            "galfenold --forever",
-            Command::new(bin("galfenold"))
-                .args(["--config", config.to_str().unwrap(), "--instance", &instance, "--scenario", "1hz", "--forever"])
-                .stdout(Stdio::null())
-                .stderr(Stdio::null()),
-        )
-    };
+    let start = || forever(&config, &instance, None);
     let wait_up = || {
-        for _ in 0..200 {
-            if galfenol(&instance, &["params"]).status.success() {
-                return;
-            }
-            std::thread::sleep(Duration::from_millis(50));
-        }
-        panic!("the daemon's tuning service did not come up");
+        params_when_up(&instance);
     };
     let daemon = start();
     wait_up();
