@@ -344,6 +344,9 @@ pub struct StatusSnapshot {
     pub interval_rms_error_m: f64,
     /// Interval histograms in the order of [`HISTOGRAMS`].
     pub histograms: [EncodedHistogram; 4],
+    /// The last accepted parameter set, "generation N: key: old → new; …", NUL-padded UTF-8
+    /// (empty: none since the daemon started).
+    pub last_change: [u8; 192],
 }
 
 /// A fixed-size NUL-padded string field.

@@ -170,6 +170,7 @@ impl Live {
                 0.0
             },
             histograms: [encode(&self.interval[0]), encode(&self.interval[1]), encode(&self.interval[2]), encode(&self.interval[3])],
+            last_change: fixed(&rt.last_change.lock().map(|s| s.clone()).unwrap_or_default()),
         });
         if let Err(e) = bus.status.send_copy(*snapshot) {
             tracing::warn!("publishing a status snapshot: {e}");

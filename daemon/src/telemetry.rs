@@ -61,6 +61,9 @@ pub struct RtShared {
     /// The controller the last accepted parameter set runs, as 1 + its index in
     /// `ControllerKind::ALL` (0: the configured one). Written by the tuning thread.
     pub live_controller: AtomicU32,
+    /// The last accepted parameter set, for the snapshots (written by the tuning thread, read by
+    /// the telemetry thread; the loop never touches it).
+    pub last_change: std::sync::Mutex<String>,
 }
 
 impl Default for RtShared {
@@ -73,6 +76,7 @@ impl Default for RtShared {
             current_run: AtomicI64::new(-1),
             in_fault: AtomicBool::new(false),
             live_controller: AtomicU32::new(0),
+            last_change: std::sync::Mutex::new(String::new()),
         }
     }
 }

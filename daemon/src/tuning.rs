@@ -290,10 +290,13 @@ fn blank_reply(request_id: u64, client_pid: u32) -> ParamReply {
     }
 }
 
-/// Tell the status snapshots which controller the live set runs.
-fn note_controller(rt: &RtShared, params: ControlLawParams) {
+/// Tell the status snapshots which controller the live set runs, and what changed last.
+fn note_controller(rt: &RtShared, params: ControlLawParams, tuner: &Tuner) {
     let index = galfenol_control::ControllerKind::ALL.iter().position(|k| *k == params.kind).map_or(0, |i| i as u32 + 1);
     rt.live_controller.store(index, Ordering::Relaxed);
+    if let (Some(g), Ok(mut last)) = (tuner.history.last(), rt.last_change.lock()) {
+        *last = format!("generation {}: {}", g.generation, g.changes.join("; "));
+    }
 }
 
 /// Run the tuning thread until `done`. `next_runs` gets each accepted parameter set for the runs
@@ -358,7 +361,7 @@ pub fn run(
                     send(reply);
                 }
                 Outcome::NextRun { params, text } => {
-                    note_controller(&rt, params);
+                    note_controller(&rt, params, &tuner);
                     persist(&tuner);
                     let _ = next_runs.push((tuner.generation(), params));
                     reply.status = ParamStatus::FOR_NEXT_RUN;
@@ -367,7 +370,7 @@ pub fn run(
                     send(reply);
                 }
                 Outcome::Offer { change, params } => {
-                    note_controller(&rt, params);
+                    note_controller(&rt, params, &tuner);
                     persist(&tuner);
                     let _ = next_runs.push((tuner.generation(), params));
                     if let Err((e, _)) = slot.offer(change) {

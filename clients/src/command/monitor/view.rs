@@ -134,9 +134,11 @@ impl View {
         let f = s.flags;
         let fifo = if f & StatusFlags::SCHED_FIFO != 0 { format!("SCHED_FIFO {}", s.priority) } else { "normal scheduler".into() };
         let cpu = if s.cpu >= 0 { format!("CPU {}", s.cpu) } else { "any CPU".into() };
+        let last_change = unfixed(&s.last_change);
         let generation = match s.counters.parameter_generation {
             0 => String::new(),
-            g => format!(" (parameters: generation {g})"),
+            g if last_change.is_empty() => format!(" (parameters: generation {g})"),
+            g => format!(" (parameters: generation {g}; last change {})", last_change.split_once(": ").map_or("", |(_, c)| c)),
         };
         format!(
             "{}/{} {}{generation} {} | {fifo} on {cpu}, memory {}, kernel {}{}",
@@ -381,6 +383,14 @@ mod tests {
         tuned.counters.parameter_generation = 3;
         view.status.last = Some(tuned);
         assert!(view.status_line().starts_with("lab/1hz hobdob (parameters: generation 3) RUNNING"), "{}", view.status_line());
+        tuned.last_change = fixed("generation 3: controller.kind: \"hob\" → \"hobdob\"");
+        view.status.last = Some(tuned);
+        assert!(
+            view.status_line()
+                .starts_with("lab/1hz hobdob (parameters: generation 3; last change controller.kind: \"hob\" → \"hobdob\") RUNNING"),
+            "{}",
+            view.status_line()
+        );
         s.flags = StatusFlags::FAULT | StatusFlags::AWAITING_CLEAR;
         s.fault_cause = u32::MAX;
         view.status.push(&s, Instant::now());
