@@ -253,15 +253,20 @@ pub struct TuneArgs {
     /// Instance of the daemon.
     #[arg(long, value_name = "NAME", default_value = "galfenol")]
     pub instance: String,
-    /// Fade of the switch in ms [default: the daemon's, 20].
-    #[arg(long, value_name = "MS")]
-    pub fade_ms: Option<f64>,
-    /// Take effect at this tick of the run in progress (lockstep experiments), not at once.
-    #[arg(long, value_name = "TICK")]
-    pub at_tick: Option<u64>,
     /// How long to wait for the daemon's reply.
     #[arg(long, value_name = "S", default_value_t = 5.0)]
     pub wait_s: f64,
+}
+
+/// How a change takes effect (`set`, `apply`, `switch`).
+#[derive(Debug, clap::Args)]
+pub struct ChangeArgs {
+    /// Fade of the switch in ms [default: the daemon's, 20].
+    #[arg(long, value_name = "MS", allow_negative_numbers = true)]
+    pub fade_ms: Option<f64>,
+    /// Take effect at this tick of the run in progress, not at once.
+    #[arg(long, value_name = "TICK")]
+    pub at_tick: Option<u64>,
 }
 
 #[derive(Debug, clap::Args)]
@@ -278,6 +283,8 @@ pub struct ParamsArgs {
 
 #[derive(Debug, clap::Args)]
 pub struct SetArgs {
+    #[command(flatten)]
+    pub change: ChangeArgs,
     /// KEY=VALUE, one or more (keys of [controller] and [model]).
     #[arg(value_name = "KEY=VALUE")]
     pub assignments: Vec<String>,
@@ -287,6 +294,8 @@ pub struct SetArgs {
 
 #[derive(Debug, clap::Args)]
 pub struct ApplyArgs {
+    #[command(flatten)]
+    pub change: ChangeArgs,
     /// A TOML file with [controller] and/or [model] tables.
     #[arg(value_name = "FILE")]
     pub file: std::path::PathBuf,
@@ -296,6 +305,8 @@ pub struct ApplyArgs {
 
 #[derive(Debug, clap::Args)]
 pub struct SwitchArgs {
+    #[command(flatten)]
+    pub change: ChangeArgs,
     /// nocomp, pid, hob or hobdob.
     #[arg(value_name = "CONTROLLER")]
     pub controller: String,

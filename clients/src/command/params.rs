@@ -3,7 +3,7 @@
 //! tuning thread and its reply. A refusal prints the daemon's reasons (the key and why, in the
 //! configuration file's words) and exits 2.
 
-use crate::cli::{ApplyArgs, ParamsArgs, SetArgs, SwitchArgs, TuneArgs};
+use crate::cli::{ApplyArgs, ChangeArgs, ParamsArgs, SetArgs, SwitchArgs, TuneArgs};
 use crate::exit::BadInput;
 use anyhow::Context;
 use galfenol_bus::ServiceNames;
@@ -14,11 +14,11 @@ use std::process::ExitCode;
 use std::time::{Duration, Instant};
 
 /// Send one request and wait for its reply.
-fn request(tune: &TuneArgs, op: u32, text: &str) -> anyhow::Result<(ParamReply, String)> {
+fn request(tune: &TuneArgs, change: &ChangeArgs, op: u32, text: &str) -> anyhow::Result<(ParamReply, String)> {
     if !(tune.wait_s.is_finite() && tune.wait_s > 0.0) {
         return Err(BadInput(format!("--wait-s: must be a positive number of seconds, got {}", tune.wait_s)).into());
     }
-    if let Some(ms) = tune.fade_ms
+    if let Some(ms) = change.fade_ms
         && !(ms.is_finite() && ms >= 0.0)
     {
         return Err(BadInput(format!("--fade-ms: must be a number of ms >= 0, got {ms}")).into());
@@ -40,8 +40,8 @@ fn request(tune: &TuneArgs, op: u32, text: &str) -> anyhow::Result<(ParamReply, 
         request_id,
         client_pid: pid,
         client_uid: galfenol_rt::system::euid(),
-        fade_ms: tune.fade_ms.unwrap_or(f64::NAN),
-        at_tick: tune.at_tick.unwrap_or(NO_TICK),
+        fade_ms: change.fade_ms.unwrap_or(f64::NAN),
+        at_tick: change.at_tick.unwrap_or(NO_TICK),
         len: 0,
         _reserved: 0,
         text: [0; PARAM_TEXT_BYTES],
@@ -82,7 +82,7 @@ fn report(reply: &ParamReply, text: &str) -> anyhow::Result<ExitCode> {
 }
 
 pub fn params(args: ParamsArgs) -> anyhow::Result<ExitCode> {
-    let (reply, text) = request(&args.tune, ParamOp::GET, "")?;
+    let (reply, text) = request(&args.tune, &ChangeArgs { fade_ms: None, at_tick: None }, ParamOp::GET, "")?;
     if reply.status == ParamStatus::REFUSED {
         return report(&reply, &text);
     }
@@ -112,13 +112,13 @@ pub fn set(args: SetArgs) -> anyhow::Result<ExitCode> {
     if args.assignments.is_empty() {
         return Err(BadInput("give at least one KEY=VALUE".into()).into());
     }
-    let (reply, text) = request(&args.tune, ParamOp::SET, &args.assignments.join("\n"))?;
+    let (reply, text) = request(&args.tune, &args.change, ParamOp::SET, &args.assignments.join("\n"))?;
     report(&reply, &text)
 }
 
 pub fn apply(args: ApplyArgs) -> anyhow::Result<ExitCode> {
     let body = std::fs::read_to_string(&args.file).map_err(|e| BadInput(format!("cannot read {}: {e}", args.file.display())))?;
-    let (reply, text) = request(&args.tune, ParamOp::APPLY, &format!("# file: {}\n{body}", args.file.display()))?;
+    let (reply, text) = request(&args.tune, &args.change, ParamOp::APPLY, &format!("# file: {}\n{body}", args.file.display()))?;
     report(&reply, &text)
 }
 
@@ -126,7 +126,7 @@ pub fn switch(args: SwitchArgs) -> anyhow::Result<ExitCode> {
     if galfenol_control::ControllerKind::from_name(&args.controller).is_none() {
         return Err(BadInput(format!("unknown controller \"{}\"; expected nocomp, pid, hob or hobdob", args.controller)).into());
     }
-    let (reply, text) = request(&args.tune, ParamOp::SET, &format!("controller.kind=\"{}\"", args.controller))?;
+    let (reply, text) = request(&args.tune, &args.change, ParamOp::SET, &format!("controller.kind=\"{}\"", args.controller))?;
     report(&reply, &text)
 }
 
