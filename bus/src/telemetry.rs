@@ -255,8 +255,11 @@ pub struct Counters {
     pub last_release_ns: u64,
     /// From the first tick's start to the last actuation sent, ns (ticks per second in lockstep).
     pub elapsed_ns: u64,
-    /// The parameter generation in effect (0: the configuration's), and the switches this run.
+    /// The parameter generation in effect (0: the configuration's), the one the run started
+    /// with (the run saw every generation from that one to `parameter_generation`), and the
+    /// switches this run.
     pub parameter_generation: u64,
+    pub parameter_generation_at_start: u64,
     pub parameter_changes: u64,
 }
 
@@ -286,6 +289,7 @@ impl Default for Counters {
             last_release_ns: 0,
             elapsed_ns: 0,
             parameter_generation: 0,
+            parameter_generation_at_start: 0,
             parameter_changes: 0,
         }
     }

@@ -223,7 +223,11 @@ pub fn run(
         run_id: params.run_id,
         feed,
         shared: *shared,
-        c: Counters { parameter_generation: params.parameter_generation, ..Counters::default() },
+        c: Counters {
+            parameter_generation: params.parameter_generation,
+            parameter_generation_at_start: params.parameter_generation,
+            ..Counters::default()
+        },
         lossless,
         counters_every: (COUNTERS_EVERY_NS / params.period_ns.max(1)).max(1),
         previous_sent_ns: 0,

@@ -165,6 +165,7 @@ pub const RUNS_COLUMNS: &[RunsColumn] = &[
     ("end_to_end_max_ns", |r| n(r.end_to_end.max)),
     ("compute_p50_ns", |r| n(r.compute.p50)),
     ("compute_p99_ns", |r| n(r.compute.p99)),
+    ("parameter_generation_at_start", |r| n(r.counters.parameter_generation_at_start)),
     ("parameter_generation", |r| n(r.counters.parameter_generation)),
     ("parameter_changes", |r| n(r.counters.parameter_changes)),
     ("max_error_um", |r| r.max_error_um.to_string()),

@@ -406,7 +406,10 @@ impl Daemon {
                     watch: &self.watch,
                     clear_requests: &self.rt_shared.clear_requests,
                 };
-                let (end, _) = control_loop::run(law, &self.io, &params, &mut self.feed, &shared).map_err(|e| match e {
+                self.rt_shared.current_run.store(i64::from(*run_id), Ordering::Release);
+                let result = control_loop::run(law, &self.io, &params, &mut self.feed, &shared);
+                self.rt_shared.current_run.store(-1, Ordering::Release);
+                let (end, _) = result.map_err(|e| match e {
                     control_loop::LoopError::Bus(b) => DaemonError::Bus(b),
                 })?;
                 let scenario = &self.config.scenarios[*run_id as usize];

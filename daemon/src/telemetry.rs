@@ -54,8 +54,9 @@ pub struct RtShared {
     pub cpu: AtomicI32,
     /// Operator "clear fault" requests received (the loop compares it with its own count).
     pub clear_requests: AtomicU64,
-    /// The run in progress as the telemetry thread last saw it (−1: none), and whether its last
-    /// tick was in fault: what the tuning thread needs to build and allow a new law.
+    /// The run in progress (−1: none; written by the main thread around each run), and whether
+    /// its last tick was in fault (the telemetry thread): what the tuning thread needs to build
+    /// and allow a new law.
     pub current_run: AtomicI64,
     pub in_fault: AtomicBool,
     /// The controller the last accepted parameter set runs, as 1 + its index in
@@ -250,7 +251,6 @@ pub fn run(setup: TelemetrySetup, rt: Arc<RtShared>, mut feed: FeedReceiver, don
         };
         match record {
             Record::RunStarted { run_id, period_ns, .. } => {
-                rt.current_run.store(i64::from(run_id), Ordering::Release);
                 if let Some(bus) = &bus {
                     live.flush_batch(&bus.publishers);
                 }
@@ -276,7 +276,6 @@ pub fn run(setup: TelemetrySetup, rt: Arc<RtShared>, mut feed: FeedReceiver, don
                 }
             }
             Record::RunEnded { run_id, end } => {
-                rt.current_run.store(-1, Ordering::Release);
                 rt.in_fault.store(false, Ordering::Relaxed);
                 // The loop pushed its final counters before this record.
                 while let Ok(c) = feed.counters.pop() {

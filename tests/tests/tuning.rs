@@ -242,3 +242,72 @@ fn a_daemon_killed_while_tuning_leaves_the_previous_set_or_the_new_one() {
     sim.signal(libc::SIGTERM);
     assert!(sim.wait(Duration::from_secs(10)).success());
 }
+
+#[test]
+fn a_lockstep_switch_through_the_processes_equals_the_in_process_one() {
+    let _serial = galfenol_tests::realtime_lock();
+    let dir = tempfile::tempdir().unwrap();
+    let config_path = dir.path().join("galfenol.toml");
+    // The daemon waits for the stopped simulator's first sample (the ARM answer) for up to 60 s.
+    let config_text =
+        galfenol_tests::config_variant_text("config/default.toml", &[("sample_timeout_ms = 2000", "sample_timeout_ms = 60000")]);
+    std::fs::write(&config_path, &config_text).unwrap();
+    let instance = unique_instance("tune-lockstep");
+    let sim = start_plant_sim(&config_path, &instance, &["--seed", "7"]);
+    // Stopped: the daemon's run starts (ARM sent) and waits, so the set is in the slot before tick 0.
+    sim.signal(libc::SIGSTOP);
+    let trace_dir = dir.path().join("trace");
+    let daemon = galfenol_tests::start_daemon(
+        &config_path,
+        &instance,
+        &["--mode", "lockstep", "--scenario", "100hz", "--trace-dir", trace_dir.to_str().unwrap()],
+    );
+    // The run is in progress once the status says RUNNING.
+    let mut running = false;
+    for _ in 0..200 {
+        let o = galfenol(&instance, &["monitor", "--plain", "--lines", "1"]);
+        if text(&o).contains("RUNNING") {
+            running = true;
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    assert!(running, "the daemon's run never showed RUNNING");
+    let set = {
+        let instance = instance.clone();
+        std::thread::spawn(move || galfenol(&instance, &["set", "--at-tick", "1250", "--wait-s", "60", "controller.dob.bandwidth_hz=450"]))
+    };
+    // Accepted (and offered to the loop) once `params` shows generation 1.
+    let mut accepted = false;
+    for _ in 0..200 {
+        if text(&galfenol(&instance, &["params"])).contains("# parameter generation 1\n") {
+            accepted = true;
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    assert!(accepted, "the set was not accepted");
+    sim.signal(libc::SIGCONT);
+    assert!(daemon.wait(Duration::from_secs(120)).success());
+    let reply = set.join().unwrap();
+    assert!(text(&reply).contains("applied: generation 1 at tick 1250"), "{}", text(&reply));
+    sim.signal(libc::SIGTERM);
+    assert!(sim.wait(Duration::from_secs(10)).success());
+
+    // In-process: the same scenario, seed and switch, through the same `switch_from`.
+    let config = galfenol_settings::parse(&config_path, &config_text).unwrap();
+    let live = galfenol_settings::live::LiveConfig::new(config_text.clone(), config.clone());
+    let to = live.set(&["controller.dob.bandwidth_hz=450".into()]).unwrap().config.controller;
+    let scenario = config.scenario("100hz").unwrap();
+    let mut twin = scenario.twin.clone();
+    twin.seed = 7;
+    let switch = galfenol_experiment::Switch { tick: 1250, law: to, fade_ticks: 200 };
+    let rows = galfenol_experiment::run_lockstep_switching(config.controller, &[switch], scenario, twin, |_| {}).unwrap();
+    let expected = dir.path().join("in-process.csv");
+    galfenol_trace::write_trace(&expected, &rows).unwrap();
+    let daemon_trace = trace_dir.join("lab-100hz-hobdob.csv");
+    assert!(
+        std::fs::read(&daemon_trace).unwrap() == std::fs::read(&expected).unwrap(),
+        "the daemon's trace of the switched run differs from the in-process one"
+    );
+}
