@@ -232,7 +232,12 @@ pub fn run(
         counters_every: (COUNTERS_EVERY_NS / params.period_ns.max(1)).max(1),
         previous_sent_ns: 0,
     };
-    run.push_marker(Record::RunStarted { run_id: params.run_id, ticks: params.ticks, period_ns: params.period_ns });
+    run.push_marker(Record::RunStarted {
+        run_id: params.run_id,
+        ticks: params.ticks,
+        period_ns: params.period_ns,
+        controller: law.params().kind,
+    });
 
     let lockstep_flag = if lossless { ActuationFlags::LOCKSTEP } else { 0 };
     run.send(0, 0, 0.0, ActuationFlags::ARM | ActuationFlags::SAFE_STATE | lockstep_flag, true)?;

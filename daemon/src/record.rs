@@ -87,11 +87,13 @@ impl RunEnd {
 /// What goes through the record queue.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Record {
-    /// A run begins: its index in the configuration and its length.
+    /// A run begins: its index in the configuration, its length, and the controller it starts
+    /// with (live tuning may have changed it since the daemon started).
     RunStarted {
         run_id: u32,
         ticks: u64,
         period_ns: u64,
+        controller: galfenol_control::ControllerKind,
     },
     Tick(TickRecord),
     /// A run ended; its final counters were pushed to the counter queue just before.

@@ -106,6 +106,8 @@ fn open_bus(names: &ServiceNames) -> Result<Bus, String> {
 struct RunInProgress {
     run_id: u32,
     period_ns: u64,
+    /// The controller the run started with (its trace file and report are named after it).
+    controller: String,
     lateness: Histogram<u64>,
     compute: Histogram<u64>,
     end_to_end: Histogram<u64>,
@@ -115,15 +117,16 @@ struct RunInProgress {
 }
 
 impl RunInProgress {
-    fn start(setup: &TelemetrySetup, run_id: u32, period_ns: u64) -> Self {
+    fn start(setup: &TelemetrySetup, run_id: u32, period_ns: u64, controller: &str) -> Self {
         let (name, window) = scenario(setup, run_id);
         let trace = setup.trace_dir.as_ref().and_then(|dir| {
-            let path = dir.join(trace_file_name(&setup.family, &name, &setup.controller));
+            let path = dir.join(trace_file_name(&setup.family, &name, controller));
             TraceWriter::create(&path).map_err(|e| tracing::error!("{e}")).ok()
         });
         Self {
             run_id,
             period_ns,
+            controller: controller.to_owned(),
             lateness: latency_histogram(),
             compute: latency_histogram(),
             end_to_end: latency_histogram(),
@@ -160,7 +163,7 @@ impl RunInProgress {
             run_id: self.run_id,
             family: setup.family.clone(),
             scenario: name,
-            controller: setup.controller.clone(),
+            controller: self.controller,
             error_window_s: window,
             period_ns: self.period_ns,
             realtime: setup.realtime,
@@ -250,13 +253,13 @@ pub fn run(setup: TelemetrySetup, rt: Arc<RtShared>, mut feed: FeedReceiver, don
             }
         };
         match record {
-            Record::RunStarted { run_id, period_ns, .. } => {
+            Record::RunStarted { run_id, period_ns, controller, .. } => {
                 if let Some(bus) = &bus {
                     live.flush_batch(&bus.publishers);
                 }
                 live.start_run(run_id, period_ns);
                 fault_log = FaultLog::default();
-                current = Some(RunInProgress::start(&setup, run_id, period_ns));
+                current = Some(RunInProgress::start(&setup, run_id, period_ns, controller.name()));
             }
             Record::Tick(t) => {
                 rt.in_fault.store(t.flags & TickFlags::FAULT != 0, Ordering::Relaxed);
