@@ -348,31 +348,33 @@ pub fn run(
             let run = rt.current_run.load(Ordering::Acquire);
             let current_run = u32::try_from(run).ok();
             let outcome = tuner.handle(&request, current_run, rt.in_fault.load(Ordering::Relaxed), &config);
-            let mut reply = Box::new(blank_reply(request.request_id, request.client_pid));
-            reply.generation = tuner.generation();
+            let answer = |status: u32, text: &str, generation: u64| {
+                let mut reply = Box::new(blank_reply(request.request_id, request.client_pid));
+                reply.generation = generation;
+                reply.status = status;
+                let (len, cut) = put_text(&mut reply.text, text);
+                (reply.len, reply.truncated) = (len, u32::from(cut));
+                send(reply);
+            };
+            // An accepted set: the status snapshots, the parameter file and the next runs learn it.
+            let accepted = |tuner: &Tuner, params: ControlLawParams, next_runs: &mut rtrb::Producer<(u64, ControlLawParams)>| {
+                note_controller(&rt, params, tuner);
+                persist(tuner);
+                let _ = next_runs.push((tuner.generation(), params));
+            };
             match outcome {
                 Outcome::Reply { status, text } => {
                     if status == ParamStatus::REFUSED {
                         tracing::warn!(uid = request.client_uid, pid = request.client_pid, "parameter request refused: {text}");
                     }
-                    reply.status = status;
-                    let (len, cut) = put_text(&mut reply.text, &text);
-                    (reply.len, reply.truncated) = (len, u32::from(cut));
-                    send(reply);
+                    answer(status, &text, tuner.generation());
                 }
                 Outcome::NextRun { params, text } => {
-                    note_controller(&rt, params, &tuner);
-                    persist(&tuner);
-                    let _ = next_runs.push((tuner.generation(), params));
-                    reply.status = ParamStatus::FOR_NEXT_RUN;
-                    let (len, cut) = put_text(&mut reply.text, &text);
-                    (reply.len, reply.truncated) = (len, u32::from(cut));
-                    send(reply);
+                    accepted(&tuner, params, &mut next_runs);
+                    answer(ParamStatus::FOR_NEXT_RUN, &text, tuner.generation());
                 }
                 Outcome::Offer { change, params } => {
-                    note_controller(&rt, params, &tuner);
-                    persist(&tuner);
-                    let _ = next_runs.push((tuner.generation(), params));
+                    accepted(&tuner, params, &mut next_runs);
                     if let Err((e, _)) = slot.offer(change) {
                         // Not expected: `handle` refuses while a change is in flight.
                         tracing::error!("offering the new law: {e}");
