@@ -7,6 +7,7 @@
 //! that discretizes a filter runs once, at construction.
 
 pub mod dob;
+pub mod excitation;
 pub mod filter;
 pub mod hysteresis_observer;
 pub mod law;

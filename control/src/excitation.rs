@@ -1,0 +1,192 @@
+//! Excitation signals for identification (DESIGN §10, issue 14): a periodic multisine over a chosen
+//! band, with random phases picked for a low crest factor, an integer number of samples per period
+//! (so every excited line falls exactly on a DFT bin), scaled so that its peak is the requested
+//! amplitude. A design that would exceed the DAC range, or whose band holds no line below Nyquist,
+//! is refused before anything moves.
+//!
+//! Designed once (allocates the period's table); `value` never allocates.
+
+use rand::{Rng, SeedableRng};
+use std::f64::consts::PI;
+
+/// How the excited lines' amplitudes fall with frequency.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Spectrum {
+    /// Equal amplitude on every line.
+    Flat,
+    /// Amplitude ∝ f^−slope (slope 1: −20 dB/decade), for stages whose response falls with frequency.
+    PowerLaw { slope: f64 },
+}
+
+/// What to design.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MultisineSpec {
+    pub sample_period_s: f64,
+    /// Samples per period: the frequency resolution is 1/(N·T).
+    pub period_samples: usize,
+    /// Excited band [f_lo, f_hi], Hz: every harmonic of 1/(N·T) inside it.
+    pub band_hz: [f64; 2],
+    pub spectrum: Spectrum,
+    /// The signal's peak, V (it is scaled to exactly this).
+    pub peak_v: f64,
+    /// The DAC range, V: a peak above it is refused.
+    pub limit_v: f64,
+    /// Random-phase trials; the one with the lowest crest factor is kept.
+    pub phase_trials: u32,
+    pub seed: u64,
+}
+
+/// Why a design was refused.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ExcitationError {
+    #[error("peak {peak_v} V exceeds the DAC range ±{limit_v} V")]
+    AboveLimit { peak_v: f64, limit_v: f64 },
+    #[error("the band [{lo}, {hi}] Hz holds no harmonic of {resolution_hz} Hz below Nyquist ({nyquist_hz} Hz)")]
+    EmptyBand { lo: f64, hi: f64, resolution_hz: f64, nyquist_hz: f64 },
+    #[error("invalid design: {0}")]
+    Invalid(&'static str),
+}
+
+/// A designed multisine: one period of samples, repeated.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Multisine {
+    /// The excited DFT bins (harmonic numbers k: f = k/(N·T)).
+    pub lines: Vec<usize>,
+    /// One period, V.
+    period: Vec<f64>,
+    /// Peak / rms of the period.
+    pub crest_factor: f64,
+}
+
+impl Multisine {
+    pub fn design(spec: &MultisineSpec) -> Result<Self, ExcitationError> {
+        let n = spec.period_samples;
+        if n < 4 || !(spec.sample_period_s.is_finite() && spec.sample_period_s > 0.0) {
+            return Err(ExcitationError::Invalid("needs at least 4 samples per period and a positive sample period"));
+        }
+        if !(spec.peak_v.is_finite() && spec.peak_v > 0.0) {
+            return Err(ExcitationError::Invalid("the peak must be a positive number of volts"));
+        }
+        if spec.peak_v > spec.limit_v {
+            return Err(ExcitationError::AboveLimit { peak_v: spec.peak_v, limit_v: spec.limit_v });
+        }
+        let resolution_hz = 1.0 / (n as f64 * spec.sample_period_s);
+        let nyquist_hz = 0.5 / spec.sample_period_s;
+        let [lo, hi] = spec.band_hz;
+        let lines: Vec<usize> =
+            (1..n / 2).filter(|&k| (lo..=hi).contains(&(k as f64 * resolution_hz)) && (k as f64 * resolution_hz) < nyquist_hz).collect();
+        if lines.is_empty() {
+            return Err(ExcitationError::EmptyBand { lo, hi, resolution_hz, nyquist_hz });
+        }
+        let amplitude = |k: usize| match spec.spectrum {
+            Spectrum::Flat => 1.0,
+            Spectrum::PowerLaw { slope } => (k as f64 / lines[0] as f64).powf(-slope),
+        };
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(spec.seed);
+        let mut best: Option<(f64, Vec<f64>)> = None;
+        for _ in 0..spec.phase_trials.max(1) {
+            let phases: Vec<f64> = lines.iter().map(|_| rng.random::<f64>() * 2.0 * PI).collect();
+            let period: Vec<f64> = (0..n)
+                .map(|i| lines.iter().zip(&phases).map(|(&k, &p)| amplitude(k) * (2.0 * PI * (k * i) as f64 / n as f64 + p).cos()).sum())
+                .collect();
+            let crest = crest_factor(&period);
+            if best.as_ref().is_none_or(|(c, _)| crest < *c) {
+                best = Some((crest, period));
+            }
+        }
+        let (crest, mut period) = best.expect("at least one trial");
+        let peak = period.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+        period.iter_mut().for_each(|v| *v *= spec.peak_v / peak);
+        Ok(Self { lines, period, crest_factor: crest })
+    }
+
+    /// The command at sample `k` (the period repeats).
+    #[inline]
+    pub fn value(&self, k: u64) -> f64 {
+        self.period[(k % self.period.len() as u64) as usize]
+    }
+
+    /// Samples per period.
+    pub fn period_samples(&self) -> usize {
+        self.period.len()
+    }
+}
+
+fn crest_factor(x: &[f64]) -> f64 {
+    let peak = x.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+    let rms = (x.iter().map(|v| v * v).sum::<f64>() / x.len() as f64).sqrt();
+    if rms > 0.0 { peak / rms } else { f64::INFINITY }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn spec() -> MultisineSpec {
+        MultisineSpec {
+            sample_period_s: 1e-4,
+            period_samples: 2000,
+            band_hz: [10.0, 1000.0],
+            spectrum: Spectrum::Flat,
+            peak_v: 2.0,
+            limit_v: 10.0,
+            phase_trials: 20,
+            seed: 1,
+        }
+    }
+
+    /// |X_k| of one period by the DFT's definition (a few bins: no FFT needed here).
+    fn dft_magnitude(x: &[f64], k: usize) -> f64 {
+        let n = x.len() as f64;
+        let (re, im) = x.iter().enumerate().fold((0.0, 0.0), |(re, im), (i, v)| {
+            let w = -2.0 * PI * (k * i) as f64 / n;
+            (re + v * w.cos(), im + v * w.sin())
+        });
+        (re * re + im * im).sqrt() / n
+    }
+
+    #[test]
+    fn lines_fall_on_bins_of_an_integer_period_and_nowhere_else() {
+        let m = Multisine::design(&spec()).unwrap();
+        // 5 Hz resolution: 10..=1000 Hz is harmonics 2..=200.
+        assert_eq!((m.lines[0], *m.lines.last().unwrap(), m.lines.len()), (2, 200, 199));
+        let x: Vec<f64> = (0..2000).map(|k| m.value(k)).collect();
+        assert_eq!(m.value(12_345), m.value(12_345 % 2000), "periodic");
+        let on = dft_magnitude(&x, 50);
+        for k in [0, 1, 201, 300, 999] {
+            assert!(dft_magnitude(&x, k) < 1e-9 * on.max(1e-12), "bin {k} is not excited");
+        }
+        // Flat: every excited line carries the same amplitude.
+        for k in [2, 77, 200] {
+            assert!((dft_magnitude(&x, k) - on).abs() < 1e-9, "bin {k}");
+        }
+        assert!((x.iter().fold(0.0f64, |a, v| a.max(v.abs())) - 2.0).abs() < 1e-12, "peak is the requested one");
+    }
+
+    #[test]
+    fn the_phases_keep_the_crest_factor_low() {
+        let one = Multisine::design(&MultisineSpec { phase_trials: 1, ..spec() }).unwrap();
+        let many = Multisine::design(&spec()).unwrap();
+        assert!(many.crest_factor <= one.crest_factor);
+        // Zero phases would give √(2·199) ≈ 20; random ones stay near 3–4.
+        assert!(many.crest_factor < 5.0, "{}", many.crest_factor);
+        let shaped = Multisine::design(&MultisineSpec { spectrum: Spectrum::PowerLaw { slope: 1.0 }, ..spec() }).unwrap();
+        let x: Vec<f64> = (0..2000).map(|k| shaped.value(k)).collect();
+        let ratio = dft_magnitude(&x, 2) / dft_magnitude(&x, 20);
+        assert!((ratio - 10.0).abs() < 1e-6, "−20 dB/decade: {ratio}");
+    }
+
+    #[test]
+    fn a_design_beyond_the_dac_or_with_no_line_is_refused() {
+        assert_eq!(
+            Multisine::design(&MultisineSpec { peak_v: 12.0, ..spec() }).unwrap_err(),
+            ExcitationError::AboveLimit { peak_v: 12.0, limit_v: 10.0 }
+        );
+        assert!(matches!(
+            Multisine::design(&MultisineSpec { band_hz: [6000.0, 9000.0], ..spec() }),
+            Err(ExcitationError::EmptyBand { .. })
+        ));
+        assert!(matches!(Multisine::design(&MultisineSpec { band_hz: [1.0, 2.0], ..spec() }), Err(ExcitationError::EmptyBand { .. })));
+        assert!(matches!(Multisine::design(&MultisineSpec { peak_v: f64::NAN, ..spec() }), Err(ExcitationError::Invalid(_))));
+    }
+}
