@@ -148,17 +148,6 @@ impl DisturbanceObserver {
         }
     }
 
-    /// A new observer taking over: its filters put where they would be had they produced the old
-    /// observer's outputs — d̂ (`estimates_n`) and dd̂ (`rates_n_per_s`) — from the same inputs,
-    /// d_app (`applied_n`) and e (`errors_m`); most recent first. d̂ and its derivatives continue.
-    pub fn preset_from_history(&mut self, applied_n: &[f64], errors_m: &[f64], estimates_n: &[f64], rates_n_per_s: &[f64]) {
-        self.estimate.preset_from_history(applied_n, errors_m, estimates_n);
-        match &mut self.derivative {
-            Derivative::Exact(f) => f.preset_from_history(applied_n, errors_m, rates_n_per_s),
-            Derivative::Filtered(f) => f.preset_from_history(estimates_n, rates_n_per_s),
-        }
-    }
-
     /// Zero every filter state.
     pub fn reset(&mut self) {
         self.estimate.reset();

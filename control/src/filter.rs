@@ -139,16 +139,6 @@ impl TwoInputTdf2 {
         }
     }
 
-    /// As [`Tdf2::preset_from_history`], with the two inputs' histories `us`, `vs`.
-    pub fn preset_from_history(&mut self, us: &[f64], vs: &[f64], ys: &[f64]) {
-        let n = self.order;
-        let at = |v: &[f64], m: usize| v.get(m).copied().unwrap_or(0.0);
-        for i in 0..n {
-            self.state[i] =
-                (0..n - i).map(|m| self.b_u[i + 1 + m] * at(us, m) + self.b_v[i + 1 + m] * at(vs, m) - self.a[i + 1 + m] * at(ys, m)).sum();
-        }
-    }
-
     pub fn numerators(&self) -> (&[f64; MAX_ORDER + 1], &[f64; MAX_ORDER + 1]) {
         (&self.b_u, &self.b_v)
     }
@@ -249,25 +239,6 @@ mod tests {
         for k in 200..400 {
             let (ya, yb) = (a.step(x(k)), b.step(x(k)));
             assert!((ya - yb).abs() <= 1e-12 * ya.abs().max(1.0), "tick {k}: {ya} vs {yb}");
-        }
-        let mut c = TwoInputTdf2::new(tf.b, tf.a, tf.a, tf.order);
-        let v = |k: usize| (k as f64 * 0.05).cos();
-        let mut y2 = Vec::new();
-        for k in 0..200 {
-            let y = c.output(x(k), v(k));
-            c.commit(x(k), v(k), y);
-            y2.push(y);
-        }
-        let us: Vec<f64> = (0..tf.order).map(|m| x(199 - m)).collect();
-        let vs: Vec<f64> = (0..tf.order).map(|m| v(199 - m)).collect();
-        let yh: Vec<f64> = (0..tf.order).map(|m| y2[199 - m]).collect();
-        let mut d = TwoInputTdf2::new(tf.b, tf.a, tf.a, tf.order);
-        d.preset_from_history(&us, &vs, &yh);
-        for k in 200..300 {
-            let (yc, yd) = (c.output(x(k), v(k)), d.output(x(k), v(k)));
-            assert!((yc - yd).abs() <= 1e-12 * yc.abs().max(1.0), "tick {k}: {yc} vs {yd}");
-            c.commit(x(k), v(k), yc);
-            d.commit(x(k), v(k), yd);
         }
     }
 }

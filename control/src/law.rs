@@ -153,36 +153,27 @@ enum Offset {
 /// Steps kept for a bumpless take-over: as many as the longest filter's order.
 const HISTORY: usize = crate::tustin::MAX_ORDER;
 
-/// What the last steps produced, most recent first: what a new DOB or PID needs to continue.
+/// What the last steps produced, most recent first: what a new PID needs to continue (errors and
+/// applied commands), and the last d̂ and dd̂ a new DOB continues from.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 struct History {
     error_m: [f64; HISTORY],
     /// The command applied (after the clamp).
     command_v: [f64; HISTORY],
-    /// d_app, the disturbance force the DOB was driven with.
-    applied_n: [f64; HISTORY],
-    /// d̂ and dd̂.
-    estimate_n: [f64; HISTORY],
-    rate_n_per_s: [f64; HISTORY],
+    /// The last step's d̂ and dd̂.
+    disturbance: DobOutput,
 }
 
 impl History {
     #[inline]
-    fn push(&mut self, error_m: f64, command_v: f64, applied_n: f64, d: DobOutput) {
+    fn push(&mut self, error_m: f64, command_v: f64, d: DobOutput) {
         fn shift(a: &mut [f64; HISTORY], v: f64) {
             a.copy_within(0..HISTORY - 1, 1);
             a[0] = v;
         }
         shift(&mut self.error_m, error_m);
         shift(&mut self.command_v, command_v);
-        shift(&mut self.applied_n, applied_n);
-        shift(&mut self.estimate_n, d.force_n);
-        shift(&mut self.rate_n_per_s, d.force_rate_n_per_s);
-    }
-
-    /// The last step's d̂ and dd̂.
-    fn disturbance(&self) -> DobOutput {
-        DobOutput { force_n: self.estimate_n[0], force_rate_n_per_s: self.rate_n_per_s[0] }
+        self.disturbance = d;
     }
 }
 
@@ -285,7 +276,7 @@ impl ControlLaw {
         // The d̂ the stage has been getting: the old observer's, or a fade in progress.
         let h = &old.history;
         let old_disturbance = match (&old.dob, &old.fade) {
-            (Some(_), _) => Some(h.disturbance()),
+            (Some(_), _) => Some(h.disturbance),
             (None, Some(f)) => Some(f.output(old.params.sample_period_s)),
             (None, None) => None,
         };
@@ -396,7 +387,7 @@ impl ControlLaw {
         let requested = self.with_offset(requested);
         let command = self.clamp(requested);
         self.pid.commit(error_m, command);
-        self.history.push(error_m, command, 0.0, DobOutput::default());
+        self.history.push(error_m, command, DobOutput::default());
         StepOutput {
             reference_m,
             error_m,
@@ -417,7 +408,7 @@ impl ControlLaw {
         let requested = (current + amp.time_constant_s * current_rate) / amp.gain_a_per_v;
         let requested = self.with_offset(requested);
         let command = self.clamp(requested);
-        self.history.push(reference_m - measured_m, command, 0.0, DobOutput::default());
+        self.history.push(reference_m - measured_m, command, DobOutput::default());
         StepOutput {
             reference_m,
             error_m: reference_m - measured_m,
@@ -474,9 +465,9 @@ impl ControlLaw {
             }
         };
 
-        let applied_n = if self.dob.is_some() && self.params.dob.back_calculation { state.force_n - ff } else { dist.force_n };
         if let Some(dob) = &mut self.dob {
-            dob.commit(error_m, dist.force_n, applied_n);
+            let applied = if self.params.dob.back_calculation { state.force_n - ff } else { dist.force_n };
+            dob.commit(error_m, dist.force_n, applied);
         }
         if let Some(fade) = &mut self.fade {
             fade.ticks_left -= 1;
@@ -484,7 +475,7 @@ impl ControlLaw {
                 self.fade = None;
             }
         }
-        self.history.push(error_m, command, applied_n, dist);
+        self.history.push(error_m, command, dist);
         StepOutput {
             reference_m,
             error_m,

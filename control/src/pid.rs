@@ -62,12 +62,6 @@ impl Pid {
         self.filter.reset();
     }
 
-    /// A bumpless start (PLC bumpless transfer): the integrator initialized so that the next
-    /// command for `error_m` is `command_v`, the command the stage has now.
-    pub fn preset(&mut self, error_m: f64, command_v: f64) {
-        self.filter.preset(error_m, command_v);
-    }
-
     /// A bumpless start from what happened: the filter put where it would be had it seen the
     /// errors `errors_m` and commanded `commands_v` (most recent first), the integrator holding
     /// the command the stage has now.

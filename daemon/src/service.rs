@@ -7,7 +7,7 @@
 //! the start line and each run's report; everything real-time is in [`control_loop`].
 
 use crate::control_loop::{self, LoopParams, LoopShared};
-use crate::helpers::{HelperPlacement, TELEMETRY_FIFO_PRIORITY, TELEMETRY_STACK_BYTES, spawn_helper};
+use crate::helpers::{HelperPlacement, TELEMETRY_FIFO_PRIORITY, TELEMETRY_STACK_BYTES, TUNING_STACK_BYTES, spawn_helper};
 use crate::io::DaemonIo;
 use crate::io_watch::{self, IoWatch};
 use crate::record::{self, RunEnd};
@@ -305,7 +305,7 @@ impl Daemon {
         let tuning_setup = TuningSetup { names: names.clone(), live, generation, parameter_file, default_fade_ms: options.fade_ms };
         let (tuning_config, tuning_rt, tuning_done) = (config.clone(), Arc::clone(&rt_shared), Arc::clone(&done));
         threads.tuning = Some(
-            spawn_helper("tuning", &placement(None, None), TELEMETRY_STACK_BYTES, move || {
+            spawn_helper("tuning", &placement(None, None), TUNING_STACK_BYTES, move || {
                 tuning::run(tuning_setup, tuning_config, tuning_rt, tuner, next_runs_tx, tuning_done)
             })
             .map_err(|cause| DaemonError::Spawn { thread: "tuning", cause })?,

@@ -105,12 +105,16 @@ fn run_counted_with_applies(
     let scenario = &config.scenarios[run_id as usize];
     let mut law = ControlLaw::new(ControlLawParams { kind, ..config.controller }, scenario.reference).unwrap();
     let (mut feed, mut receiver, mut tuner) = record::feed();
+    // Set once the run is over: a tuning thread still waiting then stops (a clear failure below,
+    // never a hang). 100 switches take a few ms of a 3 s run.
+    let run_over = Arc::new(AtomicBool::new(false));
     let tuning = {
         let (controller, reference) = (config.controller, config.scenarios[run_id as usize].reference);
+        let run_over = Arc::clone(&run_over);
         std::thread::spawn(move || {
             let mut applied = 0u64;
             let mut offered = 0u64;
-            while applied < applies {
+            while applied < applies && !run_over.load(Ordering::Acquire) {
                 if let Some(back) = tuner.collect() {
                     applied += u64::from(back.applied_at.is_some());
                     drop(back); // the old law is freed here, off the loop
@@ -177,6 +181,7 @@ fn run_counted_with_applies(
     let allocations = ALLOCATIONS.with(Cell::get) - before;
     COUNTING.with(|c| c.set(false));
 
+    run_over.store(true, Ordering::Release);
     assert_eq!(end, RunEnd::Completed);
     assert_eq!(tuning.join().unwrap(), applies, "every offered law was applied");
     assert_eq!(counters.parameter_changes, applies);

@@ -73,7 +73,8 @@ fn set_switch_apply_and_refusals_on_a_running_daemon() {
 
     // The trace says which set each tick ran with (the recorder's `generation` column).
     let rec = dir.path().join("rec");
-    let o = galfenol(&instance, &["record", "--duration-s", "0.3", "--out", rec.to_str().unwrap()]);
+    // 2 s of a 10 kHz run: thousands of ticks; the check is on every row recorded, not on how many.
+    let o = galfenol(&instance, &["record", "--duration-s", "2", "--out", rec.to_str().unwrap()]);
     assert!(o.status.success(), "{}", text(&o));
     let rows = csv_rows(&rec.with_extension("csv"));
     assert!(!rows.is_empty() && rows.iter().all(|r| r["generation"] == "2"), "{:?}", rows.first());
