@@ -219,7 +219,10 @@ fn pid_loop_allocates_only_per_loan() {
 fn realtime_faults_and_recoveries_allocate_only_per_loan() {
     // 40 NaN in a row fault the loop (bad samples: 10 rejected in a row, even if some arrive late),
     // 60 missing ones (I/O lost: 20 in a row); each recovers after 100 good samples and ramps for
-    // 500 ticks; short bursts of every other kind are rejected (at least one of each on time).
+    // 500 ticks; bursts of 30 of every other kind are rejected (each burst faults too). A burst is
+    // long so that some of it is taken on time even on a late day: a sample that arrives after its
+    // tick is discarded as late, and an ahead one that arrives with the expected sample is
+    // displaced by it, neither rejected (a CI run with 5 % late ticks lost all 5 of a short burst).
     let c = run_counted(
         ControllerKind::HobDob,
         "1hz",
@@ -229,10 +232,10 @@ fn realtime_faults_and_recoveries_allocate_only_per_loan() {
             "nan@2000x40",
             "drop@20000x60",
             "duplicate@9000x5",
-            "time-backwards@10000x5",
-            "sequence-ahead@11000x5",
-            "out-of-range@12000x5",
-            "inf@13000x5",
+            "time-backwards@10000x30",
+            "sequence-ahead@11000x30",
+            "out-of-range@12000x30",
+            "inf@13000x30",
         ],
     );
     assert!(c.faults_bad_samples >= 1 && c.faults_io_lost >= 1 && c.recoveries >= 2, "{c:?}");
