@@ -18,6 +18,17 @@ pub enum Spectrum {
     PowerLaw { slope: f64 },
 }
 
+/// Which harmonics of the band are excited.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Lines {
+    /// Every harmonic of 1/(N·T) inside the band.
+    All,
+    /// A random-odd multisine: odd harmonics only, and in each group of `group` consecutive odd
+    /// ones, one chosen at random is left out. The even and the left-out odd lines then show
+    /// nonlinear distortion (even and odd order) apart from noise.
+    RandomOdd { group: usize },
+}
+
 /// What to design.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct MultisineSpec {
@@ -26,6 +37,7 @@ pub struct MultisineSpec {
     pub period_samples: usize,
     /// Excited band [f_lo, f_hi], Hz: every harmonic of 1/(N·T) inside it.
     pub band_hz: [f64; 2],
+    pub lines: Lines,
     pub spectrum: Spectrum,
     /// The signal's peak, V (it is scaled to exactly this).
     pub peak_v: f64,
@@ -41,6 +53,8 @@ pub struct MultisineSpec {
 pub enum ExcitationError {
     #[error("peak {peak_v} V exceeds the DAC range ±{limit_v} V")]
     AboveLimit { peak_v: f64, limit_v: f64 },
+    #[error("the band [{lo}, {hi}] Hz reaches Nyquist ({nyquist_hz} Hz at this sample rate): its upper edge must be below it")]
+    AboveNyquist { lo: f64, hi: f64, nyquist_hz: f64 },
     #[error("the band [{lo}, {hi}] Hz holds no harmonic of {resolution_hz} Hz below Nyquist ({nyquist_hz} Hz)")]
     EmptyBand { lo: f64, hi: f64, resolution_hz: f64, nyquist_hz: f64 },
     #[error("invalid design: {0}")]
@@ -73,8 +87,29 @@ impl Multisine {
         let resolution_hz = 1.0 / (n as f64 * spec.sample_period_s);
         let nyquist_hz = 0.5 / spec.sample_period_s;
         let [lo, hi] = spec.band_hz;
-        let lines: Vec<usize> =
-            (1..n / 2).filter(|&k| (lo..=hi).contains(&(k as f64 * resolution_hz)) && (k as f64 * resolution_hz) < nyquist_hz).collect();
+        if !(lo.is_finite() && hi.is_finite() && lo > 0.0 && lo <= hi) {
+            return Err(ExcitationError::Invalid("the band must be two positive frequencies, the lower first"));
+        }
+        if hi >= nyquist_hz {
+            return Err(ExcitationError::AboveNyquist { lo, hi, nyquist_hz });
+        }
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(spec.seed);
+        let in_band: Vec<usize> = (1..n.div_ceil(2)).filter(|&k| (lo..=hi).contains(&(k as f64 * resolution_hz))).collect();
+        let lines: Vec<usize> = match spec.lines {
+            Lines::All => in_band,
+            Lines::RandomOdd { group } => {
+                if group < 2 {
+                    return Err(ExcitationError::Invalid("a random-odd multisine needs groups of at least 2 odd lines"));
+                }
+                let odd: Vec<usize> = in_band.into_iter().filter(|k| k % 2 == 1).collect();
+                odd.chunks(group)
+                    .flat_map(|g| {
+                        let skip = if g.len() == group { Some(rng.random_range(0..group)) } else { None };
+                        g.iter().enumerate().filter(move |(i, _)| Some(*i) != skip).map(|(_, &k)| k)
+                    })
+                    .collect()
+            }
+        };
         if lines.is_empty() {
             return Err(ExcitationError::EmptyBand { lo, hi, resolution_hz, nyquist_hz });
         }
@@ -82,7 +117,6 @@ impl Multisine {
             Spectrum::Flat => 1.0,
             Spectrum::PowerLaw { slope } => (k as f64 / lines[0] as f64).powf(-slope),
         };
-        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(spec.seed);
         let mut best: Option<(f64, Vec<f64>)> = None;
         for _ in 0..spec.phase_trials.max(1) {
             let phases: Vec<f64> = lines.iter().map(|_| rng.random::<f64>() * 2.0 * PI).collect();
@@ -110,6 +144,11 @@ impl Multisine {
     pub fn period_samples(&self) -> usize {
         self.period.len()
     }
+
+    /// One period of samples, V.
+    pub fn period(&self) -> &[f64] {
+        &self.period
+    }
 }
 
 fn crest_factor(x: &[f64]) -> f64 {
@@ -127,6 +166,7 @@ mod tests {
             sample_period_s: 1e-4,
             period_samples: 2000,
             band_hz: [10.0, 1000.0],
+            lines: Lines::All,
             spectrum: Spectrum::Flat,
             peak_v: 2.0,
             limit_v: 10.0,
@@ -177,6 +217,20 @@ mod tests {
     }
 
     #[test]
+    fn a_random_odd_multisine_leaves_one_odd_line_per_group_and_every_even_line_out() {
+        let m = Multisine::design(&MultisineSpec { lines: Lines::RandomOdd { group: 4 }, ..spec() }).unwrap();
+        assert!(m.lines.iter().all(|k| k % 2 == 1));
+        // Odd harmonics 3..=199 in band: 99 of them, 24 full groups of 4 each losing one.
+        assert_eq!(m.lines.len(), 99 - 24);
+        let x: Vec<f64> = (0..2000).map(|k| m.value(k)).collect();
+        let on = dft_magnitude(&x, m.lines[0]);
+        let skipped = (3..200).step_by(2).find(|k| !m.lines.contains(k)).unwrap();
+        for k in [skipped, 4, 100, 198] {
+            assert!(dft_magnitude(&x, k) < 1e-9 * on, "bin {k} is not excited");
+        }
+    }
+
+    #[test]
     fn a_design_beyond_the_dac_or_with_no_line_is_refused() {
         assert_eq!(
             Multisine::design(&MultisineSpec { peak_v: 12.0, ..spec() }).unwrap_err(),
@@ -184,8 +238,10 @@ mod tests {
         );
         assert!(matches!(
             Multisine::design(&MultisineSpec { band_hz: [6000.0, 9000.0], ..spec() }),
-            Err(ExcitationError::EmptyBand { .. })
+            Err(ExcitationError::AboveNyquist { nyquist_hz: 5000.0, .. })
         ));
+        assert!(matches!(Multisine::design(&MultisineSpec { band_hz: [500.0, 5000.0], ..spec() }), Err(ExcitationError::AboveNyquist { .. })));
+        assert!(matches!(Multisine::design(&MultisineSpec { band_hz: [500.0, 100.0], ..spec() }), Err(ExcitationError::Invalid(_))));
         assert!(matches!(Multisine::design(&MultisineSpec { band_hz: [1.0, 2.0], ..spec() }), Err(ExcitationError::EmptyBand { .. })));
         assert!(matches!(Multisine::design(&MultisineSpec { peak_v: f64::NAN, ..spec() }), Err(ExcitationError::Invalid(_))));
     }

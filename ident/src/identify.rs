@@ -1,0 +1,148 @@
+//! The whole identification of one record (DESIGN §10): the FRFs of u → I and u → y over the
+//! multisine's measured periods, K1 and τ from u → I, then the Bouc-Wen and mechanics parameters
+//! by output error from the measured current, and the residual of the start and the fitted model
+//! on the held-out validation segment. Also maps a known truth (a twin) onto the held b0 and α, so
+//! that it can be compared with what was identified.
+//!
+//! Pure computation on a [`Record`]; no I/O.
+
+use crate::amplifier::{AmplifierError, AmplifierFit, fit_amplifier};
+use crate::frf::{Frf, FrfError, estimate};
+use crate::program::{Program, SegmentKind};
+use crate::record::Record;
+use crate::stage::{StageError, StageFit, StageModel, fit_stage, simulate};
+use galfenol_control::NominalModel;
+use galfenol_control::model::{BoucWenParams, MechanicsParams};
+
+/// What an identification found.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Identification {
+    /// The model it started from (the configured one): b0 and α are held at its values.
+    pub start: NominalModel,
+    /// The identified model.
+    pub model: NominalModel,
+    /// `None` without current samples: K1 and τ are then held at the start values.
+    pub amplifier: Option<AmplifierFit>,
+    pub stage: StageFit,
+    /// u → I and u → y over the multisine's measured periods (when the program has one).
+    pub frf_current: Option<Frf>,
+    pub frf_displacement: Option<Frf>,
+    /// rms of y − x_model on the held-out validation segment, m: (start model, identified model).
+    pub validation_rms_m: Option<(f64, f64)>,
+    /// rms of y − x_model over the fitted samples for the start model, m (the fitted one's is in
+    /// `stage`).
+    pub start_residual_rms_m: f64,
+}
+
+/// Why the identification failed.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum IdentifyError {
+    #[error("the record has {record} samples but the program {program}")]
+    Length { record: usize, program: usize },
+    #[error("the samples carry no current: this fit needs it (the output-error fit is driven by the measured current)")]
+    NoCurrent,
+    #[error("frequency response: {0}")]
+    Frf(#[from] FrfError),
+    #[error("amplifier: {0}")]
+    Amplifier(#[from] AmplifierError),
+    #[error("Bouc-Wen and mechanics: {0}")]
+    Stage(#[from] StageError),
+}
+
+/// Identify from `record`, the response to `program`, starting from `start`; the Jacobian uses up
+/// to `threads` threads.
+pub fn identify(program: &Program, record: &Record, start: NominalModel, threads: usize) -> Result<Identification, IdentifyError> {
+    if record.len() != program.command_v.len() {
+        return Err(IdentifyError::Length { record: record.len(), program: program.command_v.len() });
+    }
+    let current = record.current_a.as_deref().ok_or(IdentifyError::NoCurrent)?;
+    let t = record.sample_period_s;
+    let (mut frf_current, mut frf_displacement) = (None, None);
+    if let Some(seg) = program.multisine()
+        && let SegmentKind::Multisine { lines, period_samples, transient_periods, measured_periods, .. } = &seg.kind
+    {
+        let first = seg.start + transient_periods * period_samples;
+        frf_current = Some(estimate(&record.command_v, current, t, first, *period_samples, *measured_periods, lines)?);
+        frf_displacement = Some(estimate(&record.command_v, &record.displacement_m, t, first, *period_samples, *measured_periods, lines)?);
+    }
+    let fit_ranges: Vec<_> = program.segments.iter().filter(|s| s.for_fit()).map(|s| s.range()).collect();
+    let amplifier = fit_amplifier(&record.command_v, current, t, &fit_ranges)?;
+    let stage_start = StageModel { hysteresis: start.hysteresis, mechanics: start.mechanics };
+    let stage = fit_stage(stage_start, current, &record.displacement_m, t, &fit_ranges, threads)?;
+    let model = NominalModel {
+        amplifier: galfenol_control::AmplifierParams {
+            gain_a_per_v: amplifier.gain_a_per_v.value,
+            time_constant_s: amplifier.time_constant_s.value,
+        },
+        hysteresis: stage.model.hysteresis,
+        mechanics: stage.model.mechanics,
+    };
+    let rms_over = |m: &StageModel, ranges: &[std::ops::Range<usize>]| {
+        let mut x = vec![0.0; current.len()];
+        simulate(m, current, t, &mut x);
+        let (sum, n) = ranges.iter().flat_map(|r| r.clone()).fold((0.0, 0usize), |(s, n), k| (s + (record.displacement_m[k] - x[k]).powi(2), n + 1));
+        (sum / n.max(1) as f64).sqrt()
+    };
+    let validation: Vec<_> = program.segments.iter().filter(|s| !s.for_fit()).map(|s| s.range()).collect();
+    let validation_rms_m = (!validation.is_empty()).then(|| (rms_over(&stage_start, &validation), rms_over(&stage.model, &validation)));
+    Ok(Identification {
+        start,
+        model,
+        amplifier: Some(amplifier),
+        start_residual_rms_m: rms_over(&stage_start, &fit_ranges),
+        stage,
+        frf_current,
+        frf_displacement,
+        validation_rms_m,
+    })
+}
+
+/// A true stage written with the held b0 and α of `held` (DESIGN §10's two scale symmetries): the
+/// force scaled by b0_true/b0_held, and h by c = α_held/α_true, which maps (α, β, γ, K_h) to
+/// (c·α, c^(1−n)·β, c^(1−n)·γ, K_h/c). The result moves the stage exactly as `truth` does.
+pub fn map_to_held(truth: &NominalModel, held: &NominalModel) -> NominalModel {
+    let force_scale = truth.mechanics.b0 / held.mechanics.b0;
+    let h = truth.hysteresis;
+    let c = held.hysteresis.alpha / h.alpha;
+    let shape_scale = c.powf(1.0 - h.n);
+    NominalModel {
+        amplifier: truth.amplifier,
+        hysteresis: BoucWenParams {
+            k_l_n_per_a: h.k_l_n_per_a * force_scale,
+            k_h_n_per_a: h.k_h_n_per_a * force_scale / c,
+            alpha: held.hysteresis.alpha,
+            beta: h.beta * shape_scale,
+            gamma: h.gamma * shape_scale,
+            n: h.n,
+        },
+        mechanics: MechanicsParams { b0: held.mechanics.b0, ..truth.mechanics },
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use galfenol_twin::{Twin, TwinParams};
+
+    #[test]
+    fn a_truth_mapped_to_the_held_scales_moves_the_stage_the_same() {
+        let truth = NominalModel {
+            amplifier: galfenol_control::AmplifierParams { gain_a_per_v: 0.198, time_constant_s: 1.56e-3 },
+            hysteresis: BoucWenParams { k_l_n_per_a: 0.006969, k_h_n_per_a: 0.008585, alpha: -0.4455, beta: 0.3193, gamma: -0.1067, n: 1.13 },
+            mechanics: MechanicsParams { b0: 33.609, a1: 840.02, a0: 94743.0 },
+        };
+        let held = NominalModel { amplifier: truth.amplifier, hysteresis: BoucWenParams::TABLE_1, mechanics: MechanicsParams::PAPER };
+        let mapped = map_to_held(&truth, &held);
+        assert_eq!((mapped.hysteresis.alpha, mapped.mechanics.b0), (-0.45, 32.95));
+        let mut a = Twin::new(TwinParams::nominal(&truth, 1e-4, 10.0)).unwrap();
+        let mut b = Twin::new(TwinParams::nominal(&mapped, 1e-4, 10.0)).unwrap();
+        let mut worst = 0.0f64;
+        for k in 0..20_000 {
+            let u = 9.0 * (2.0 * std::f64::consts::PI * 1.0 * k as f64 * 1e-4).sin();
+            a.advance(u);
+            b.advance(u);
+            worst = worst.max((a.stage_displacement_m() - b.stage_displacement_m()).abs());
+        }
+        assert!(worst < 1e-15, "{worst:e}");
+    }
+}
