@@ -18,6 +18,11 @@ pub enum Command {
     /// The Fig. 6 analogue: a 10 V open-loop sine at 1 Hz and 100 Hz into the twin against the
     /// nominal model with and without amplifier dynamics.
     Model(ModelArgs),
+    /// Identify a stage (DESIGN §10): play an excitation (multisine, decaying sine loops, a
+    /// command CSV) open loop into the twin, estimate the FRFs of u → I and u → y, fit K1 and τ,
+    /// then the Bouc-Wen and mechanics parameters, and write DIR/model.toml, the record, the FRF
+    /// and the report figures (Bode with uncertainty, loops, residuals).
+    Identify(IdentifyArgs),
     /// Start the plant simulator and the real-time daemon, run the scenarios one after the other and
     /// print each run's tracking error and latencies; Ctrl-C stops both cleanly.
     Run(RunArgs),
@@ -245,6 +250,58 @@ pub struct ModelArgs {
     /// frequency, DESIGN §6).
     #[arg(long, value_name = "V", default_value_t = 10.0)]
     pub amplitude_v: f64,
+}
+
+#[derive(Debug, Args)]
+pub struct IdentifyArgs {
+    /// Configuration file: its [model] is the start of the fit (b0 and alpha are held at its
+    /// values) and controller.command_limit_v the limit no excitation may exceed.
+    #[arg(long, value_name = "FILE")]
+    pub config: PathBuf,
+    /// Twin to identify, in-process [default: the first scenario's twin].
+    #[arg(long, value_name = "NAME")]
+    pub twin: Option<String>,
+    /// Directory for model.toml, the record, the FRF and the report [default: out/<family>/identify].
+    #[arg(long, value_name = "DIR")]
+    pub out: Option<PathBuf>,
+    /// Excited band of the multisine, LO..HI in Hz.
+    #[arg(long, value_name = "LO..HI", default_value = "5..500")]
+    pub band: String,
+    /// Peak of the multisine, V [default: 60 % of the command limit].
+    #[arg(long, value_name = "V")]
+    pub amplitude_v: Option<f64>,
+    /// Length of one multisine period, s (the frequency resolution is its inverse).
+    #[arg(long, value_name = "S", default_value_t = 0.4)]
+    pub period_s: f64,
+    /// Measured multisine periods (after one transient period): the noise estimate comes from them.
+    #[arg(long, value_name = "N", default_value_t = 8)]
+    pub periods: usize,
+    /// Multisine spectrum: flat, or the amplitude falling as f^-SLOPE (e.g. "power:1").
+    #[arg(long, value_name = "SHAPE", default_value = "flat")]
+    pub spectrum: String,
+    /// Seed of the multisine's random phases.
+    #[arg(long, value_name = "N", default_value_t = 1)]
+    pub phase_seed: u64,
+    /// First (largest) peak of the decaying sine loops, V [default: 95 % of the command limit];
+    /// 0 leaves the loops out.
+    #[arg(long, value_name = "V")]
+    pub loops_v: Option<f64>,
+    /// Frequency of the loops, Hz.
+    #[arg(long, value_name = "HZ", default_value_t = 1.0)]
+    pub loops_hz: f64,
+    /// Cycles of the loops (the amplitude falls geometrically to 20 % of the limit).
+    #[arg(long, value_name = "N", default_value_t = 6)]
+    pub loops_cycles: usize,
+    /// Also play this command (CSV with a command_v column, one row per sample, optionally t_s)
+    /// and fit on it.
+    #[arg(long, value_name = "FILE")]
+    pub command_csv: Option<PathBuf>,
+    /// Seed of the twin's sensor noise, replacing the configured one.
+    #[arg(long, value_name = "N")]
+    pub seed: Option<u64>,
+    /// Threads for the fit [default: the number of CPUs].
+    #[arg(long, value_name = "N")]
+    pub threads: Option<usize>,
 }
 
 /// What every tuning command shares.

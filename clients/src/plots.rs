@@ -222,6 +222,171 @@ pub fn error_vs_latency(png: &Path, title: &str, error_label: &str, series: &[Se
     Ok(png.to_path_buf())
 }
 
+/// One panel of a Bode plot: a measured response with its uncertainty and model responses.
+pub struct BodePanel {
+    pub title: String,
+    /// Unit of the response, for the magnitude axis ("A/V", "µm/V").
+    pub unit: String,
+    /// (frequency Hz, response, standard deviation of the response).
+    pub measured: Vec<(f64, num_complex::Complex64, f64)>,
+    /// Named model responses at the same lines.
+    pub models: Vec<(String, Vec<(f64, num_complex::Complex64)>)>,
+}
+
+/// Phase in degrees, unwrapped along the list.
+fn unwrapped_deg(values: impl Iterator<Item = num_complex::Complex64>) -> Vec<f64> {
+    let mut out: Vec<f64> = Vec::new();
+    for v in values {
+        let mut p = v.arg().to_degrees();
+        if let Some(&last) = out.last() {
+            while p - last > 180.0 {
+                p -= 360.0;
+            }
+            while p - last < -180.0 {
+                p += 360.0;
+            }
+        }
+        out.push(p);
+    }
+    out
+}
+
+fn bode_panel<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>, p: &BodePanel) -> anyhow::Result<()> {
+    let e = |e: DrawingAreaErrorKind<DB::ErrorType>| anyhow::anyhow!("{e}");
+    let (top, bottom) = area.split_vertically(SIZE.1 * 3 / 5);
+    let (f_lo, f_hi) = p.measured.iter().fold((f64::INFINITY, 0.0f64), |(lo, hi), m| (lo.min(m.0), hi.max(m.0)));
+    let f_range = (f_lo / 1.1)..(f_hi * 1.1);
+    let db = |v: f64| 20.0 * v.max(1e-300).log10();
+    // Magnitude, with the ±2σ band of the measurement.
+    let upper: Vec<(f64, f64)> = p.measured.iter().map(|m| (m.0, db(m.1.norm() + 2.0 * m.2))).collect();
+    let lower: Vec<(f64, f64)> = p.measured.iter().map(|m| (m.0, db((m.1.norm() - 2.0 * m.2).max(m.1.norm() * 0.1)))).collect();
+    let mags: Vec<f64> = upper.iter().chain(&lower).map(|q| q.1).chain(p.models.iter().flat_map(|(_, c)| c.iter().map(|q| db(q.1.norm())))).collect();
+    let (m_lo, m_hi) = mags.iter().filter(|v| v.is_finite()).fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &v| (a.min(v), b.max(v)));
+    let mut chart = ChartBuilder::on(&top)
+        .caption(&p.title, ("sans-serif", 24))
+        .margin(10)
+        .x_label_area_size(40)
+        .y_label_area_size(70)
+        .build_cartesian_2d(f_range.clone().log_scale(), (m_lo - 2.0)..(m_hi + 2.0))
+        .map_err(e)?;
+    chart
+        .configure_mesh()
+        .x_desc("frequency [Hz]")
+        .y_desc(format!("|G| [dB re 1 {}]", p.unit))
+        .x_labels(6)
+        .x_label_formatter(&|v| format!("{v:.0}"))
+        .label_style(("sans-serif", 15))
+        .draw()
+        .map_err(e)?;
+    let band: Vec<(f64, f64)> = upper.iter().copied().chain(lower.iter().rev().copied()).collect();
+    chart
+        .draw_series(std::iter::once(Polygon::new(band, COLORS[0].mix(0.25).filled())))
+        .map_err(e)?
+        .label("measured ± 2σ")
+        .legend(|(x, y)| Rectangle::new([(x, y - 5), (x + 20, y + 5)], COLORS[0].mix(0.25).filled()));
+    chart
+        .draw_series(p.measured.iter().map(|m| Circle::new((m.0, db(m.1.norm())), 3, COLORS[0].filled())))
+        .map_err(e)?
+        .label("measured")
+        .legend(|(x, y)| Circle::new((x + 10, y), 4, COLORS[0].filled()));
+    for (i, (name, curve)) in p.models.iter().enumerate() {
+        let color = COLORS[(i + 1) % COLORS.len()];
+        chart
+            .draw_series(LineSeries::new(curve.iter().map(|q| (q.0, db(q.1.norm()))), color.stroke_width(2)))
+            .map_err(e)?
+            .label(name.clone())
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(3)));
+    }
+    chart
+        .configure_series_labels()
+        .position(SeriesLabelPosition::LowerLeft)
+        .label_font(("sans-serif", 16))
+        .background_style(WHITE.mix(0.8))
+        .border_style(BLACK)
+        .draw()
+        .map_err(e)?;
+    // Phase.
+    let measured_phase = unwrapped_deg(p.measured.iter().map(|m| m.1));
+    let model_phases: Vec<Vec<f64>> = p.models.iter().map(|(_, c)| unwrapped_deg(c.iter().map(|q| q.1))).collect();
+    let all = measured_phase.iter().chain(model_phases.iter().flatten());
+    let (p_lo, p_hi) = all.fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &v| (a.min(v), b.max(v)));
+    let mut chart = ChartBuilder::on(&bottom)
+        .margin(10)
+        .x_label_area_size(40)
+        .y_label_area_size(70)
+        .build_cartesian_2d(f_range.log_scale(), (p_lo - 10.0)..(p_hi + 10.0))
+        .map_err(e)?;
+    chart
+        .configure_mesh()
+        .x_desc("frequency [Hz]")
+        .y_desc("phase [°]")
+        .x_labels(6)
+        .x_label_formatter(&|v| format!("{v:.0}"))
+        .label_style(("sans-serif", 15))
+        .draw()
+        .map_err(e)?;
+    chart.draw_series(p.measured.iter().zip(&measured_phase).map(|(m, &ph)| Circle::new((m.0, ph), 3, COLORS[0].filled()))).map_err(e)?;
+    for (i, ((_, curve), phase)) in p.models.iter().zip(&model_phases).enumerate() {
+        let color = COLORS[(i + 1) % COLORS.len()];
+        chart.draw_series(LineSeries::new(curve.iter().zip(phase).map(|(q, &ph)| (q.0, ph)), color.stroke_width(2))).map_err(e)?;
+    }
+    Ok(())
+}
+
+/// Bode plots side by side (one panel per measured response), magnitude above phase, the
+/// measurement as points in its ±2σ band, the models as lines.
+pub fn bode(stem: &Path, panels: &[BodePanel]) -> anyhow::Result<Vec<PathBuf>> {
+    if panels.is_empty() || panels.iter().any(|p| p.measured.is_empty()) {
+        bail!("no frequency response to plot");
+    }
+    macro_rules! body {
+        ($root:expr) => {{
+            let areas = $root.split_evenly((1, panels.len()));
+            for (area, p) in areas.iter().zip(panels) {
+                bode_panel(area, p)?;
+            }
+            Ok(())
+        }};
+    }
+    both(stem, |root| body!(root), |root| body!(root))
+}
+
+/// Panels stacked vertically, each a set of lines (x label, y label shared per panel).
+pub fn stacked(stem: &Path, panels: &[(String, String, String, Vec<Series>)]) -> anyhow::Result<Vec<PathBuf>> {
+    if panels.iter().all(|p| p.3.iter().all(|s| s.points.is_empty())) {
+        bail!("nothing to plot in {}", stem.display());
+    }
+    macro_rules! body {
+        ($root:expr) => {{
+            let areas = $root.split_evenly((panels.len(), 1));
+            for (area, (title, x, y, series)) in areas.iter().zip(panels) {
+                let s: Vec<&Series> = series.iter().collect();
+                panel(area, title, x, y, &s)?;
+            }
+            Ok(())
+        }};
+    }
+    both(stem, |root| body!(root), |root| body!(root))
+}
+
+/// Curves side by side, each panel a set of lines.
+pub fn side_by_side(stem: &Path, panels: &[(String, String, String, Vec<Series>)]) -> anyhow::Result<Vec<PathBuf>> {
+    if panels.iter().all(|p| p.3.iter().all(|s| s.points.is_empty())) {
+        bail!("nothing to plot in {}", stem.display());
+    }
+    macro_rules! body {
+        ($root:expr) => {{
+            let areas = $root.split_evenly((1, panels.len()));
+            for (area, (title, x, y, series)) in areas.iter().zip(panels) {
+                let s: Vec<&Series> = series.iter().collect();
+                panel(area, title, x, y, &s)?;
+            }
+            Ok(())
+        }};
+    }
+    both(stem, |root| body!(root), |root| body!(root))
+}
+
 /// The percentile spectrum of a histogram (ns) as points (log10(1/(1−p)), µs).
 pub fn spectrum(h: &hdrhistogram::Histogram<u64>) -> Vec<(f64, f64)> {
     let mut points = Vec::new();

@@ -57,14 +57,7 @@ pub fn identify(program: &Program, record: &Record, start: NominalModel, threads
     }
     let current = record.current_a.as_deref().ok_or(IdentifyError::NoCurrent)?;
     let t = record.sample_period_s;
-    let (mut frf_current, mut frf_displacement) = (None, None);
-    if let Some(seg) = program.multisine()
-        && let SegmentKind::Multisine { lines, period_samples, transient_periods, measured_periods, .. } = &seg.kind
-    {
-        let first = seg.start + transient_periods * period_samples;
-        frf_current = Some(estimate(&record.command_v, current, t, first, *period_samples, *measured_periods, lines)?);
-        frf_displacement = Some(estimate(&record.command_v, &record.displacement_m, t, first, *period_samples, *measured_periods, lines)?);
-    }
+    let (frf_current, frf_displacement) = frfs(program, record)?;
     let fit_ranges: Vec<_> = program.segments.iter().filter(|s| s.for_fit()).map(|s| s.range()).collect();
     let amplifier = fit_amplifier(&record.command_v, current, t, &fit_ranges)?;
     let stage_start = StageModel { hysteresis: start.hysteresis, mechanics: start.mechanics };
@@ -95,6 +88,36 @@ pub fn identify(program: &Program, record: &Record, start: NominalModel, threads
         frf_displacement,
         validation_rms_m,
     })
+}
+
+/// u → I (when the record has the current) and u → y over the program's multisine periods.
+pub fn frfs(program: &Program, record: &Record) -> Result<(Option<Frf>, Option<Frf>), FrfError> {
+    let Some(seg) = program.multisine() else { return Ok((None, None)) };
+    let SegmentKind::Multisine { lines, period_samples, transient_periods, measured_periods, .. } = &seg.kind else { return Ok((None, None)) };
+    let first = seg.start + transient_periods * period_samples;
+    let t = record.sample_period_s;
+    let current = match &record.current_a {
+        Some(c) => Some(estimate(&record.command_v, c, t, first, *period_samples, *measured_periods, lines)?),
+        None => None,
+    };
+    let displacement = estimate(&record.command_v, &record.displacement_m, t, first, *period_samples, *measured_periods, lines)?;
+    Ok((current, Some(displacement)))
+}
+
+/// What `model` (with the transport delay `delay_s`) records for `program`, noise-free: to
+/// compare a model's FRF with the measured one by the same estimator.
+pub fn model_record(program: &Program, model: &NominalModel, delay_s: f64) -> Result<Record, galfenol_twin::TwinError> {
+    let mut twin = galfenol_twin::TwinParams::nominal(model, program.sample_period_s, program.limit_v);
+    twin.transport_delay_s = delay_s.clamp(0.0, 0.999 * program.sample_period_s);
+    crate::record::run_on_twin(program, twin)
+}
+
+/// The displacement `model` predicts from the record's measured current (what the fit compares).
+pub fn predicted_displacement_m(model: &NominalModel, record: &Record) -> Option<Vec<f64>> {
+    let current = record.current_a.as_deref()?;
+    let mut x = vec![0.0; current.len()];
+    simulate(&StageModel { hysteresis: model.hysteresis, mechanics: model.mechanics }, current, record.sample_period_s, &mut x);
+    Some(x)
 }
 
 /// A true stage written with the held b0 and α of `held` (DESIGN §10's two scale symmetries): the

@@ -9,6 +9,7 @@
 pub mod amplifier;
 pub mod frf;
 pub mod identify;
+pub mod model_file;
 pub mod program;
 pub mod record;
 pub mod stage;

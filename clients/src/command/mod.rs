@@ -3,6 +3,7 @@
 mod clear_fault;
 mod doctor;
 mod experiment;
+mod identify;
 mod io_check;
 mod ipc;
 mod loadtest;
@@ -21,6 +22,7 @@ pub fn run(cli: Cli) -> anyhow::Result<std::process::ExitCode> {
         Command::Doctor(args) => doctor::run(args),
         Command::Experiment(args) => ok(experiment::run(args)),
         Command::Model(args) => ok(model::run(args)),
+        Command::Identify(args) => ok(identify::run(args)),
         Command::Run(args) => ok(run::run(args)),
         Command::Monitor(args) => ok(monitor::run(args)),
         Command::Record(args) => ok(record::run(args)),

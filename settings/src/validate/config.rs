@@ -16,6 +16,8 @@ pub struct Config {
     pub controller: ControlLawParams,
     /// Scenarios in file order, at least one.
     pub scenarios: Vec<Scenario>,
+    /// Every `[twin.NAME]` by name, without a disturbance (a scenario adds its own).
+    pub twins: std::collections::BTreeMap<String, galfenol_twin::TwinParams>,
     /// Instance prefix of the bus services.
     pub instance: String,
     pub daemon: DaemonConfig,

@@ -45,9 +45,9 @@ pub fn validate(raw: &RawConfig) -> Result<Config, Vec<Problem>> {
     let daemon = daemon::check(&mut c, &root.key("daemon"), &raw.daemon);
     let plant_sim = plant_sim::check(&mut c, &root.key("plant_sim"), &raw.plant_sim, &daemon, controller.sample_period_s);
     c.stop_if_any()?;
-    builds(&mut c, &root, &controller, &scenarios);
+    builds(&mut c, &root, &controller, &scenarios, &twins);
     c.stop_if_any()?;
-    Ok(Config { family: raw.family.clone(), controller, scenarios, instance, daemon, plant_sim })
+    Ok(Config { family: raw.family.clone(), controller, scenarios, twins, instance, daemon, plant_sim })
 }
 
 /// `family`, not empty.
@@ -59,7 +59,13 @@ fn family(c: &mut Checker, root: &KeyPath, family: &str) {
 
 /// Last line of defence: everything validated must also construct (a filter that cannot be
 /// discretized, a twin the simulator refuses): every controller kind, every scenario's twin.
-fn builds(c: &mut Checker, root: &KeyPath, controller: &ControlLawParams, scenarios: &[Scenario]) {
+fn builds(
+    c: &mut Checker,
+    root: &KeyPath,
+    controller: &ControlLawParams,
+    scenarios: &[Scenario],
+    twins: &std::collections::BTreeMap<String, galfenol_twin::TwinParams>,
+) {
     for kind in ControllerKind::ALL {
         if let Err(e) = ControlLaw::new(ControlLawParams { kind, ..*controller }, Reference::zero()) {
             c.fail(root.key("controller"), format!("the {kind} controller cannot be built: {e}"));
@@ -68,6 +74,11 @@ fn builds(c: &mut Checker, root: &KeyPath, controller: &ControlLawParams, scenar
     for (i, s) in scenarios.iter().enumerate() {
         if let Err(e) = Twin::new(s.twin.clone()) {
             c.fail(root.key("scenario").index(i).key("twin"), e.to_string());
+        }
+    }
+    for (name, t) in twins {
+        if let Err(e) = Twin::new(t.clone()) {
+            c.fail(root.key("twin").key(name), e.to_string());
         }
     }
 }

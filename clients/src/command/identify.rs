@@ -1,0 +1,382 @@
+//! `galfenol identify`: build the excitation program from the arguments (refused before anything
+//! moves), play it into the twin, identify (`galfenol-ident`), and write DIR/model.toml, the record,
+//! the FRF table and the report figures; print the parameter table and the residuals.
+
+use crate::cli::IdentifyArgs;
+use crate::exit::BadInput;
+use crate::plots::{self, BodePanel, Series};
+use comfy_table::{Table, presets::UTF8_FULL_CONDENSED};
+use galfenol_control::NominalModel;
+use galfenol_control::excitation::Spectrum;
+use galfenol_ident::frf::Frf;
+use galfenol_ident::identify::{Identification, frfs, identify, map_to_held, model_record, predicted_displacement_m};
+use galfenol_ident::model_file::model_toml;
+use galfenol_ident::program::{LoopsSegment, MultisineSegment, Program, ProgramSpec, read_command_csv};
+use galfenol_ident::record::{Record, run_on_twin};
+use galfenol_ident::stage::PARAMETER_NAMES;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+/// `LO..HI` in Hz.
+fn parse_band(text: &str) -> Result<[f64; 2], BadInput> {
+    let bad = || BadInput(format!("--band: \"{text}\" is not LO..HI in Hz (like 5..500)"));
+    let (lo, hi) = text.split_once("..").ok_or_else(bad)?;
+    let lo: f64 = lo.trim().parse().map_err(|_| bad())?;
+    let hi: f64 = hi.trim().parse().map_err(|_| bad())?;
+    Ok([lo, hi])
+}
+
+fn parse_spectrum(text: &str) -> Result<Spectrum, BadInput> {
+    match text.split_once(':') {
+        None if text == "flat" => Ok(Spectrum::Flat),
+        Some(("power", slope)) => match slope.parse::<f64>() {
+            Ok(slope) if slope.is_finite() => Ok(Spectrum::PowerLaw { slope }),
+            _ => Err(BadInput(format!("--spectrum: slope \"{slope}\" is not a number"))),
+        },
+        _ => Err(BadInput(format!("--spectrum: \"{text}\" is neither flat nor power:SLOPE"))),
+    }
+}
+
+/// The program the arguments ask for.
+fn program_spec(args: &IdentifyArgs, sample_period_s: f64, limit_v: f64) -> Result<ProgramSpec, BadInput> {
+    if !(args.period_s.is_finite() && args.period_s > 0.0) {
+        return Err(BadInput(format!("--period-s must be a positive number of seconds, got {}", args.period_s)));
+    }
+    let period_samples = (args.period_s / sample_period_s).round() as usize;
+    let mut spec = ProgramSpec::standard(sample_period_s, limit_v);
+    spec.multisine = Some(MultisineSegment {
+        period_samples,
+        band_hz: parse_band(&args.band)?,
+        spectrum: parse_spectrum(&args.spectrum)?,
+        peak_v: args.amplitude_v.unwrap_or(0.6 * limit_v),
+        transient_periods: 1,
+        measured_periods: args.periods,
+        seed: args.phase_seed,
+    });
+    spec.loops = match args.loops_v {
+        Some(v) if v == 0.0 => None,
+        v => Some(LoopsSegment {
+            frequency_hz: args.loops_hz,
+            first_peak_v: v.unwrap_or(0.95 * limit_v),
+            last_peak_v: 0.2 * limit_v,
+            cycles: args.loops_cycles,
+        }),
+    };
+    if let Some(path) = &args.command_csv {
+        spec.user = Some(read_command_csv(path, sample_period_s).map_err(|e| BadInput(e.to_string()))?);
+    }
+    Ok(spec)
+}
+
+pub fn run(args: IdentifyArgs) -> anyhow::Result<()> {
+    let config = super::load_config(&args.config)?;
+    let threads = match args.threads {
+        Some(0) => return Err(BadInput("--threads must be at least 1".into()).into()),
+        Some(n) => n,
+        None => std::thread::available_parallelism().map_or(1, |n| n.get()),
+    };
+    let limit_v = config.controller.command_limit_v;
+    let period_s = config.controller.sample_period_s;
+    let spec = program_spec(&args, period_s, limit_v)?;
+    let program = Program::build(&spec).map_err(|e| BadInput(format!("excitation refused: {e}")))?;
+    let twin_name = args.twin.clone().unwrap_or_else(|| config.scenarios[0].twin_name.clone());
+    let mut twin = config.twins.get(&twin_name).cloned().ok_or_else(|| {
+        BadInput(format!(
+            "--twin: {} has no [twin.{twin_name}] (it has: {})",
+            args.config.display(),
+            config.twins.keys().cloned().collect::<Vec<_>>().join(", ")
+        ))
+    })?;
+    if let Some(seed) = args.seed {
+        twin.seed = seed;
+    }
+    let out_dir = args.out.clone().unwrap_or_else(|| PathBuf::from("out").join(&config.family).join("identify"));
+    super::prepare_out_dir(&out_dir)?;
+
+    eprintln!(
+        "playing {:.1} s of excitation ({}) into twin \"{twin_name}\" in-process, open loop, within ±{limit_v} V",
+        program.duration_s(),
+        program.segments.iter().map(|s| s.name).collect::<Vec<_>>().join(", ")
+    );
+    let record = run_on_twin(&program, twin.clone())?;
+    let start = config.controller.model;
+    let t0 = Instant::now();
+    let id = identify(&program, &record, start, threads)?;
+    let fit_s = t0.elapsed().as_secs_f64();
+    let truth = map_to_held(&NominalModel { amplifier: twin.amplifier, hysteresis: twin.hysteresis, mechanics: twin.mechanics }, &start);
+
+    let provenance = vec![
+        format!("{} UTC, from {} (twin \"{twin_name}\", in-process, noise seed {}).", utc_now(), args.config.display(), twin.seed),
+        format!("Command: galfenol {}", std::env::args().skip(1).collect::<Vec<_>>().join(" ")),
+        format!(
+            "Excitation: {:.1} s at {} Hz ({}); fit on {} samples, validated on the held-out segment.",
+            program.duration_s(),
+            (1.0 / period_s).round(),
+            program.segments.iter().map(|s| format!("{} {:.2} s", s.name, s.len as f64 * period_s)).collect::<Vec<_>>().join(", "),
+            id.stage.samples
+        ),
+    ];
+    let model_path = out_dir.join("model.toml");
+    std::fs::write(&model_path, model_toml(&id, &provenance)).map_err(|e| anyhow::anyhow!("cannot write {}: {e}", model_path.display()))?;
+    write_record(&out_dir.join("identify-record.csv"), &program, &record, &id)?;
+    let delay_s = id.amplifier.map_or(0.0, |a| a.delay_s.value);
+    let (fit_current, fit_displacement) = frfs(&program, &model_record(&program, &id.model, delay_s)?)?;
+    let (start_current, start_displacement) = frfs(&program, &model_record(&program, &start, 0.0)?)?;
+    write_frf(
+        &out_dir.join("identify-frf.csv"),
+        &[
+            ("u_to_current_a_per_v", id.frf_current.as_ref(), fit_current.as_ref(), start_current.as_ref()),
+            ("u_to_displacement_m_per_v", id.frf_displacement.as_ref(), fit_displacement.as_ref(), start_displacement.as_ref()),
+        ],
+    )?;
+    let mut figures = Vec::new();
+    figures.extend(bode(&out_dir.join("identify-bode"), &id, [&fit_current, &start_current], [&fit_displacement, &start_displacement])?);
+    figures.extend(loops_figure(&out_dir.join("identify-loops"), &program, &record, &id)?);
+    figures.extend(residuals_figure(&out_dir.join("identify-residuals"), &program, &record, &id)?);
+
+    print_summary(&id, Some(&truth), &record, &program, fit_s);
+    println!("wrote {} and, in {}: identify-record.csv, identify-frf.csv, {}", model_path.display(), out_dir.display(), names(&figures));
+    println!(
+        "apply it: galfenol experiment --config {} --model {}   (or live: galfenol apply {})",
+        args.config.display(),
+        model_path.display(),
+        model_path.display()
+    );
+    Ok(())
+}
+
+fn names(paths: &[PathBuf]) -> String {
+    paths.iter().filter_map(|p| p.file_name()).map(|n| n.to_string_lossy().into_owned()).collect::<Vec<_>>().join(", ")
+}
+
+/// The summary on stdout: the parameter table, residuals, distortion, timing.
+fn print_summary(id: &Identification, truth: Option<&NominalModel>, record: &Record, program: &Program, fit_s: f64) {
+    let mut table = Table::new();
+    table.load_preset(UTF8_FULL_CONDENSED);
+    let mut header = vec!["parameter", "configured (start)", "identified", "± 95 %"];
+    if truth.is_some() {
+        header.extend(["twin truth (held b0, α)", "error"]);
+    }
+    table.set_header(header);
+    let m = |model: &NominalModel| {
+        let (h, k) = (&model.hysteresis, &model.mechanics);
+        [model.amplifier.gain_a_per_v, model.amplifier.time_constant_s, h.k_l_n_per_a, h.k_h_n_per_a, h.beta, h.gamma, h.n, k.a1, k.a0]
+    };
+    let names = ["gain_a_per_v (K1)", "time_constant_s (τ)"].into_iter().chain(PARAMETER_NAMES);
+    let intervals: Vec<f64> = match &id.amplifier {
+        Some(a) => vec![a.gain_a_per_v.half_width_95, a.time_constant_s.half_width_95],
+        None => vec![f64::NAN, f64::NAN],
+    }
+    .into_iter()
+    .chain(id.stage.estimates.iter().map(|e| e.half_width_95))
+    .collect();
+    let (start, fitted) = (m(&id.start), m(&id.model));
+    let truth = truth.map(m);
+    for (i, name) in names.enumerate() {
+        let mut row = vec![name.to_owned(), format!("{:.6e}", start[i]), format!("{:.6e}", fitted[i]), format!("{:.2e}", intervals[i])];
+        if let Some(t) = &truth {
+            row.push(format!("{:.6e}", t[i]));
+            row.push(format!("{:+.2} %", (fitted[i] / t[i] - 1.0) * 100.0));
+        }
+        table.add_row(row);
+    }
+    println!("{table}");
+    println!("held: b0 = {} and alpha = {} (the configured values: force is never measured, and h has a free scale)", id.model.mechanics.b0, id.model.hysteresis.alpha);
+    if let Some(a) = &id.amplifier {
+        println!(
+            "amplifier: delay {:.2} µs ± {:.2}, equation residual {:.2e} A rms over {} samples",
+            a.delay_s.value * 1e6,
+            a.delay_s.half_width_95 * 1e6,
+            a.residual_rms_a,
+            a.samples
+        );
+    }
+    println!(
+        "output error, rms: fitted {:.3} nm (start model {:.3} nm) over {} samples; {} evaluations, {}",
+        id.stage.residual_rms_m * 1e9,
+        id.start_residual_rms_m * 1e9,
+        id.stage.samples,
+        id.stage.evaluations,
+        id.stage.termination
+    );
+    if let Some((s, f)) = id.validation_rms_m {
+        println!("held-out validation, rms: fitted {:.3} nm (start model {:.3} nm)", f * 1e9, s * 1e9);
+    }
+    let strongest = strongest_correlation(id);
+    println!("strongest correlation between estimates: {} / {} ρ = {:+.3}", strongest.0, strongest.1, strongest.2);
+    if let Some(frf) = &id.frf_displacement {
+        let d = frf.distortion();
+        println!(
+            "u → y over {} lines, {} periods: odd-line distortion {:.1} dB, even-line {:.1} dB, noise {:.1} dB (re the excited output){}",
+            frf.lines.len(),
+            frf.periods,
+            d.odd_db,
+            d.even_db,
+            d.noise_db,
+            if d.odd_db > d.noise_db + 6.0 { ": odd-order distortion well above the noise, the hysteresis" } else { "" }
+        );
+    }
+    println!(
+        "excitation {:.1} s ({} samples at {} Hz); fit {:.2} s",
+        program.duration_s(),
+        record.len(),
+        (1.0 / record.sample_period_s).round(),
+        fit_s
+    );
+}
+
+fn strongest_correlation(id: &Identification) -> (&'static str, &'static str, f64) {
+    let mut best = ("", "", 0.0f64);
+    for i in 0..PARAMETER_NAMES.len() {
+        for j in i + 1..PARAMETER_NAMES.len() {
+            let r = id.stage.correlation[i][j];
+            if r.abs() > best.2.abs() {
+                best = (PARAMETER_NAMES[i], PARAMETER_NAMES[j], r);
+            }
+        }
+    }
+    best
+}
+
+fn write_record(path: &Path, program: &Program, record: &Record, id: &Identification) -> anyhow::Result<()> {
+    let fitted = predicted_displacement_m(&id.model, record);
+    let start = predicted_displacement_m(&id.start, record);
+    let mut w = csv::Writer::from_path(path).map_err(|e| anyhow::anyhow!("cannot write {}: {e}", path.display()))?;
+    w.write_record(["t_s", "segment", "command_v", "displacement_m", "current_a", "true_displacement_m", "fitted_m", "start_model_m"])?;
+    let opt = |v: Option<&Vec<f64>>, k: usize| v.map_or(String::new(), |v| v[k].to_string());
+    for seg in &program.segments {
+        for k in seg.range() {
+            w.write_record([
+                (k as f64 * record.sample_period_s).to_string(),
+                seg.name.to_owned(),
+                record.command_v[k].to_string(),
+                record.displacement_m[k].to_string(),
+                opt(record.current_a.as_ref(), k),
+                opt(record.true_displacement_m.as_ref(), k),
+                opt(fitted.as_ref(), k),
+                opt(start.as_ref(), k),
+            ])?;
+        }
+    }
+    w.flush()?;
+    Ok(())
+}
+
+type FrfRow<'a> = (&'a str, Option<&'a Frf>, Option<&'a Frf>, Option<&'a Frf>);
+
+fn write_frf(path: &Path, rows: &[FrfRow<'_>]) -> anyhow::Result<()> {
+    let mut w = csv::Writer::from_path(path).map_err(|e| anyhow::anyhow!("cannot write {}: {e}", path.display()))?;
+    w.write_record(["response", "frequency_hz", "re", "im", "std", "fitted_re", "fitted_im", "start_model_re", "start_model_im"])?;
+    for (name, measured, fitted, start) in rows {
+        let Some(measured) = measured else { continue };
+        for (i, l) in measured.lines.iter().enumerate() {
+            let pick = |f: &Option<&Frf>| f.map_or((String::new(), String::new()), |f| (f.lines[i].response.re.to_string(), f.lines[i].response.im.to_string()));
+            let (fr, fi) = pick(fitted);
+            let (sr, si) = pick(start);
+            w.write_record([name.to_string(), l.frequency_hz.to_string(), l.response.re.to_string(), l.response.im.to_string(), l.std.to_string(), fr, fi, sr, si])?;
+        }
+    }
+    w.flush()?;
+    Ok(())
+}
+
+fn bode(stem: &Path, id: &Identification, current_models: [&Option<Frf>; 2], displacement_models: [&Option<Frf>; 2]) -> anyhow::Result<Vec<PathBuf>> {
+    let panel = |title: &str, unit: &str, scale: f64, measured: &Frf, models: [&Option<Frf>; 2]| BodePanel {
+        title: title.to_owned(),
+        unit: unit.to_owned(),
+        measured: measured.lines.iter().map(|l| (l.frequency_hz, l.response * scale, l.std * scale)).collect(),
+        models: ["identified model", "configured model"]
+            .into_iter()
+            .zip(models)
+            .filter_map(|(name, f)| f.as_ref().map(|f| (name.to_owned(), f.lines.iter().map(|l| (l.frequency_hz, l.response * scale)).collect())))
+            .collect(),
+    };
+    let mut panels = Vec::new();
+    if let Some(f) = &id.frf_current {
+        panels.push(panel("amplifier u → I", "A/V", 1.0, f, current_models));
+    }
+    if let Some(f) = &id.frf_displacement {
+        panels.push(panel("stage u → y (best linear approximation)", "µm/V", 1e6, f, displacement_models));
+    }
+    plots::bode(stem, &panels)
+}
+
+/// Measured and predicted displacement against the measured current over the loops (or, without
+/// loops, over everything fitted).
+fn loops_figure(stem: &Path, program: &Program, record: &Record, id: &Identification) -> anyhow::Result<Vec<PathBuf>> {
+    let Some(current) = &record.current_a else { return Ok(Vec::new()) };
+    let range = program.segments.iter().find(|s| s.name == "loops").or_else(|| program.segments.first()).map(|s| s.range()).unwrap_or(0..0);
+    let fitted = predicted_displacement_m(&id.model, record).unwrap_or_default();
+    let start = predicted_displacement_m(&id.start, record).unwrap_or_default();
+    let series = |name: &str, y: &[f64]| Series { name: name.to_owned(), points: range.clone().step_by(5).map(|k| (current[k], y[k] * 1e6)).collect() };
+    let error = |name: &str, y: &[f64]| Series {
+        name: name.to_owned(),
+        points: range.clone().step_by(5).map(|k| (current[k], (record.displacement_m[k] - y[k]) * 1e9)).collect(),
+    };
+    plots::side_by_side(
+        stem,
+        &[
+            (
+                "hysteresis loops: displacement vs measured current".to_owned(),
+                "current I [A]".to_owned(),
+                "displacement [µm]".to_owned(),
+                vec![series("measured y", &record.displacement_m), series("identified model", &fitted), series("configured model", &start)],
+            ),
+            (
+                "what each model misses".to_owned(),
+                "current I [A]".to_owned(),
+                "y − model [nm]".to_owned(),
+                vec![error("identified model", &fitted), error("configured model", &start)],
+            ),
+        ],
+    )
+}
+
+fn residuals_figure(stem: &Path, program: &Program, record: &Record, id: &Identification) -> anyhow::Result<Vec<PathBuf>> {
+    let (Some(fitted), Some(start)) = (predicted_displacement_m(&id.model, record), predicted_displacement_m(&id.start, record)) else {
+        return Ok(Vec::new());
+    };
+    let t = record.sample_period_s;
+    let series = |name: &str, y: &[f64]| Series {
+        name: name.to_owned(),
+        points: (0..record.len()).step_by(4).map(|k| (k as f64 * t, (record.displacement_m[k] - y[k]) * 1e9)).collect(),
+    };
+    let segments = program.segments.iter().map(|s| format!("{} from {:.2} s", s.name, s.start as f64 * t)).collect::<Vec<_>>().join(", ");
+    plots::stacked(
+        stem,
+        &[
+            (format!("residual y − model, identified ({segments})"), "t [s]".to_owned(), "[nm]".to_owned(), vec![series("identified model", &fitted)]),
+            ("residual y − model, configured".to_owned(), "t [s]".to_owned(), "[nm]".to_owned(), vec![series("configured model", &start)]),
+        ],
+    )
+}
+
+/// Now, as `YYYY-MM-DD HH:MM:SS` (UTC), from the system clock (civil-from-days, H. Hinnant).
+fn utc_now() -> String {
+    let secs = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs()) as i64;
+    let (days, rem) = (secs.div_euclid(86_400), secs.rem_euclid(86_400));
+    let z = days + 719_468;
+    let era = z.div_euclid(146_097);
+    let doe = z - era * 146_097;
+    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
+    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
+    let mp = (5 * doy + 2) / 153;
+    let d = doy - (153 * mp + 2) / 5 + 1;
+    let m = if mp < 10 { mp + 3 } else { mp - 9 };
+    let y = yoe + era * 400 + i64::from(m <= 2);
+    format!("{y:04}-{m:02}-{d:02} {:02}:{:02}:{:02}", rem / 3600, rem % 3600 / 60, rem % 60)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn bands_and_spectra_parse_or_say_why_not() {
+        assert_eq!(parse_band("5..500").unwrap(), [5.0, 500.0]);
+        assert!(parse_band("5-500").unwrap_err().0.contains("LO..HI"));
+        assert_eq!(parse_spectrum("power:1.5").unwrap(), Spectrum::PowerLaw { slope: 1.5 });
+        assert!(parse_spectrum("pink").is_err());
+        assert!(parse_spectrum("power:x").is_err());
+    }
+}
