@@ -226,6 +226,13 @@ pub struct ExperimentArgs {
     /// Worker threads [default: the number of CPUs].
     #[arg(long, value_name = "N")]
     pub threads: Option<usize>,
+    /// Use this model instead of the configuration's: a file of [model] tables, such as the
+    /// model.toml that `galfenol identify` writes.
+    #[arg(long, value_name = "FILE")]
+    pub model: Option<PathBuf>,
+    /// Run every scenario against this twin instead of its own (a [twin.NAME] of the configuration).
+    #[arg(long, value_name = "NAME")]
+    pub twin: Option<String>,
     /// Run through the real processes (galfenol-plant-sim and galfenold in lockstep over
     /// iceoryx2) instead of in-process; the results and files are the same.
     #[arg(long)]
@@ -246,6 +253,10 @@ pub struct ModelArgs {
     /// Twin to compare against [default: the first scenario's twin].
     #[arg(long, value_name = "NAME")]
     pub twin: Option<String>,
+    /// Compare this model instead of the configuration's (a file of [model] tables, such as the
+    /// model.toml that `galfenol identify` writes).
+    #[arg(long, value_name = "FILE")]
+    pub model: Option<PathBuf>,
     /// Amplitude of the open-loop sine in V (faded in and timed like the paper scenario of the same
     /// frequency, DESIGN §6).
     #[arg(long, value_name = "V", default_value_t = 10.0)]

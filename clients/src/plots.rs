@@ -260,7 +260,8 @@ fn bode_panel<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>, p: &BodePanel) 
     // Magnitude, with the ±2σ band of the measurement.
     let upper: Vec<(f64, f64)> = p.measured.iter().map(|m| (m.0, db(m.1.norm() + 2.0 * m.2))).collect();
     let lower: Vec<(f64, f64)> = p.measured.iter().map(|m| (m.0, db((m.1.norm() - 2.0 * m.2).max(m.1.norm() * 0.1)))).collect();
-    let mags: Vec<f64> = upper.iter().chain(&lower).map(|q| q.1).chain(p.models.iter().flat_map(|(_, c)| c.iter().map(|q| db(q.1.norm())))).collect();
+    let mags: Vec<f64> =
+        upper.iter().chain(&lower).map(|q| q.1).chain(p.models.iter().flat_map(|(_, c)| c.iter().map(|q| db(q.1.norm())))).collect();
     let (m_lo, m_hi) = mags.iter().filter(|v| v.is_finite()).fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &v| (a.min(v), b.max(v)));
     let mut chart = ChartBuilder::on(&top)
         .caption(&p.title, ("sans-serif", 24))

@@ -24,6 +24,7 @@ fn every_subcommand_has_help() {
         &["--help"][..],
         &["experiment", "--help"],
         &["model", "--help"],
+        &["identify", "--help"],
         &["run", "--help"],
         &["monitor", "--help"],
         &["record", "--help"],
@@ -226,4 +227,93 @@ fn doctor_reports_every_check_and_a_verdict() {
     }
     let o = galfenol(&["doctor", "--config", "config/missing.toml"]);
     assert_eq!(o.status.code(), Some(2));
+}
+
+/// `galfenol identify` on the lab twin: the files a user gets, a model that applies, and the
+/// refusals that come before anything moves (nothing is written then).
+#[test]
+fn identify_writes_a_model_that_applies_and_refuses_bad_excitations_first() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("id");
+    let o = galfenol(&["identify", "--config", "config/default.toml", "--out", out.to_str().unwrap(), "--threads", "2"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    for expected in ["k_l_n_per_a", "twin truth (held b0, α)", "held-out validation", "odd-line distortion", "model.toml"] {
+        assert!(stdout.contains(expected), "stdout lacks {expected}: {stdout}");
+    }
+    for f in [
+        "model.toml",
+        "identify-record.csv",
+        "identify-frf.csv",
+        "identify-bode.png",
+        "identify-bode.svg",
+        "identify-loops.png",
+        "identify-loops.svg",
+        "identify-residuals.png",
+        "identify-residuals.svg",
+    ] {
+        assert!(out.join(f).metadata().map(|m| m.len() > 100).unwrap_or(false), "{f} missing or empty");
+    }
+    let model = std::fs::read_to_string(out.join("model.toml")).unwrap();
+    assert!(model.contains("[model.hysteresis]") && model.contains("# Identified by `galfenol identify`"), "{model}");
+    // Apply it: the experiment runs with the identified model and HOB's true error falls.
+    let exp = dir.path().join("exp");
+    let o = galfenol(&[
+        "experiment",
+        "--config",
+        "config/default.toml",
+        "--model",
+        out.join("model.toml").to_str().unwrap(),
+        "--scenario",
+        "nonperiodic",
+        "--controller",
+        "hob",
+        "--out",
+        exp.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let summary = std::fs::read_to_string(exp.join("summary.csv")).unwrap();
+    let mut rows = csv::Reader::from_reader(summary.as_bytes());
+    let header = rows.headers().unwrap().clone();
+    let col = header.iter().position(|h| h == "max_error_true_um").expect("max_error_true_um column");
+    let row = rows.records().next().unwrap().unwrap();
+    let true_um: f64 = row[col].parse().unwrap();
+    assert!(true_um < 0.008, "HOB nonperiodic with the identified model: {true_um} µm");
+
+    // Refusals: exit 2, the reason, and no output directory.
+    let csv_nan = dir.path().join("nan.csv");
+    std::fs::write(&csv_nan, "command_v\n1.0\nNaN\n").unwrap();
+    let csv_col = dir.path().join("col.csv");
+    std::fs::write(&csv_col, "volts\n1.0\n").unwrap();
+    let refused = dir.path().join("refused");
+    for (args, reason) in [
+        (vec!["--amplitude-v", "12"], "exceeds the DAC range ±10 V"),
+        (vec!["--loops-v", "10.5"], "exceeds the command limit ±10 V"),
+        (vec!["--band", "5..6000"], "Nyquist"),
+        (vec!["--periods", "2"], "no noise estimate"),
+        (vec!["--command-csv", csv_nan.to_str().unwrap()], "line 3: command_v = NaN is not finite"),
+        (vec!["--command-csv", csv_col.to_str().unwrap()], "no `command_v` column"),
+        (vec!["--band", "5-500"], "LO..HI"),
+        (vec!["--twin", "nope"], "has no [twin.nope]"),
+    ] {
+        let mut all = vec!["identify", "--config", "config/default.toml", "--out", refused.to_str().unwrap()];
+        all.extend(args.iter().copied());
+        let o = galfenol(&all);
+        assert_eq!(o.status.code(), Some(2), "{args:?}: {}", stderr(&o));
+        assert!(stderr(&o).contains(reason), "{args:?}: {}", stderr(&o));
+        assert!(!refused.exists(), "{args:?} wrote before refusing");
+    }
+    let bad_model = dir.path().join("bad-model.toml");
+    std::fs::write(&bad_model, "[daemon]\ncpu = 1\n").unwrap();
+    let o = galfenol(&[
+        "experiment",
+        "--config",
+        "config/default.toml",
+        "--model",
+        bad_model.to_str().unwrap(),
+        "--out",
+        refused.to_str().unwrap(),
+    ]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(stderr(&o).contains("`daemon` does not belong in a model file"), "{}", stderr(&o));
 }

@@ -240,7 +240,10 @@ mod tests {
             Multisine::design(&MultisineSpec { band_hz: [6000.0, 9000.0], ..spec() }),
             Err(ExcitationError::AboveNyquist { nyquist_hz: 5000.0, .. })
         ));
-        assert!(matches!(Multisine::design(&MultisineSpec { band_hz: [500.0, 5000.0], ..spec() }), Err(ExcitationError::AboveNyquist { .. })));
+        assert!(matches!(
+            Multisine::design(&MultisineSpec { band_hz: [500.0, 5000.0], ..spec() }),
+            Err(ExcitationError::AboveNyquist { .. })
+        ));
         assert!(matches!(Multisine::design(&MultisineSpec { band_hz: [500.0, 100.0], ..spec() }), Err(ExcitationError::Invalid(_))));
         assert!(matches!(Multisine::design(&MultisineSpec { band_hz: [1.0, 2.0], ..spec() }), Err(ExcitationError::EmptyBand { .. })));
         assert!(matches!(Multisine::design(&MultisineSpec { peak_v: f64::NAN, ..spec() }), Err(ExcitationError::Invalid(_))));

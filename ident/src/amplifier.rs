@@ -44,7 +44,12 @@ fn physical(theta: &Vector3<f64>, period_s: f64) -> Vector3<f64> {
 }
 
 /// Fit on the samples in `ranges` (each range a stretch of consecutive samples).
-pub fn fit_amplifier(command_v: &[f64], current_a: &[f64], period_s: f64, ranges: &[std::ops::Range<usize>]) -> Result<AmplifierFit, AmplifierError> {
+pub fn fit_amplifier(
+    command_v: &[f64],
+    current_a: &[f64],
+    period_s: f64,
+    ranges: &[std::ops::Range<usize>],
+) -> Result<AmplifierFit, AmplifierError> {
     let rows: Vec<usize> = ranges.iter().flat_map(|r| r.start.max(1)..r.end.min(current_a.len()).saturating_sub(1)).collect();
     if rows.len() < 10 {
         return Err(AmplifierError::TooFew(rows.len()));
@@ -56,7 +61,7 @@ pub fn fit_amplifier(command_v: &[f64], current_a: &[f64], period_s: f64, ranges
     let y = DVector::from_iterator(rows.len(), rows.iter().map(|&k| current_a[k + 1]));
     let svd = x.clone().svd(true, true);
     let smallest = svd.singular_values.min();
-    if !(smallest > 1e-12 * svd.singular_values.max()) {
+    if smallest.is_nan() || smallest <= 1e-12 * svd.singular_values.max() {
         return Err(AmplifierError::Singular);
     }
     let theta = svd.solve(&y, 1e-14).map_err(|_| AmplifierError::Singular)?;
@@ -93,6 +98,7 @@ pub fn fit_amplifier(command_v: &[f64], current_a: &[f64], period_s: f64, ranges
 }
 
 #[cfg(test)]
+#[allow(clippy::single_range_in_vec_init)] // one stretch of samples, as the API takes several
 mod tests {
     use super::*;
     use rand::{Rng, SeedableRng};

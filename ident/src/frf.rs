@@ -75,15 +75,15 @@ fn average(x: &[f64], start: usize, period: usize, periods: usize) -> Averaged {
     let fft = FftPlanner::<f64>::new().plan_fft_forward(period);
     let mut spectra = Vec::with_capacity(periods);
     for p in 0..periods {
-        let mut buf: Vec<Complex64> = x[start + p * period..start + (p + 1) * period].iter().map(|&v| Complex64::new(v / period as f64, 0.0)).collect();
+        let mut buf: Vec<Complex64> =
+            x[start + p * period..start + (p + 1) * period].iter().map(|&v| Complex64::new(v / period as f64, 0.0)).collect();
         fft.process(&mut buf);
         spectra.push(buf);
     }
     let bins = period / 2 + 1;
     let mean: Vec<Complex64> = (0..bins).map(|k| spectra.iter().map(|s| s[k]).sum::<Complex64>() / periods as f64).collect();
-    let variance_of_mean = (0..bins)
-        .map(|k| spectra.iter().map(|s| (s[k] - mean[k]).norm_sqr()).sum::<f64>() / ((periods - 1) * periods) as f64)
-        .collect();
+    let variance_of_mean =
+        (0..bins).map(|k| spectra.iter().map(|s| (s[k] - mean[k]).norm_sqr()).sum::<f64>() / ((periods - 1) * periods) as f64).collect();
     Averaged { mean, variance_of_mean }
 }
 
@@ -121,7 +121,12 @@ pub fn estimate(
         .collect();
     let quiet = (first..=last)
         .filter(|k| lines.binary_search(k).is_err())
-        .map(|k| QuietLine { frequency_hz: k as f64 * resolution_hz, level: y.mean[k].norm(), noise: y.variance_of_mean[k].sqrt(), odd: k % 2 == 1 })
+        .map(|k| QuietLine {
+            frequency_hz: k as f64 * resolution_hz,
+            level: y.mean[k].norm(),
+            noise: y.variance_of_mean[k].sqrt(),
+            odd: k % 2 == 1,
+        })
         .collect();
     Ok(Frf { lines: frf_lines, quiet, periods })
 }

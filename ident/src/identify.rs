@@ -32,6 +32,32 @@ pub struct Identification {
     /// rms of y − x_model over the fitted samples for the start model, m (the fitted one's is in
     /// `stage`).
     pub start_residual_rms_m: f64,
+    /// The measurement noise, rms in m, from the spread of the multisine's repeated periods: what
+    /// a perfect model's residual would be.
+    pub noise_rms_m: Option<f64>,
+}
+
+impl Identification {
+    /// Whether the fitted residual is within `factor` times the noise (a fit that did not reach the
+    /// stage, or a structure the model lacks, leaves far more).
+    pub fn residual_at_noise(&self, factor: f64) -> Option<bool> {
+        self.noise_rms_m.map(|n| self.stage.residual_rms_m <= factor * n)
+    }
+}
+
+/// rms over the samples of a period of the spread of y across the measured periods.
+fn noise_rms(program: &Program, record: &Record) -> Option<f64> {
+    let seg = program.multisine()?;
+    let SegmentKind::Multisine { period_samples: n, transient_periods, measured_periods: p, .. } = &seg.kind else { return None };
+    let first = seg.start + transient_periods * n;
+    let y = &record.displacement_m;
+    let mut sum = 0.0;
+    for i in 0..*n {
+        let values = (0..*p).map(|j| y[first + j * n + i]);
+        let mean = values.clone().sum::<f64>() / *p as f64;
+        sum += values.map(|v| (v - mean).powi(2)).sum::<f64>() / (*p - 1) as f64;
+    }
+    Some((sum / *n as f64).sqrt())
 }
 
 /// Why the identification failed.
@@ -73,7 +99,8 @@ pub fn identify(program: &Program, record: &Record, start: NominalModel, threads
     let rms_over = |m: &StageModel, ranges: &[std::ops::Range<usize>]| {
         let mut x = vec![0.0; current.len()];
         simulate(m, current, t, &mut x);
-        let (sum, n) = ranges.iter().flat_map(|r| r.clone()).fold((0.0, 0usize), |(s, n), k| (s + (record.displacement_m[k] - x[k]).powi(2), n + 1));
+        let (sum, n) =
+            ranges.iter().flat_map(|r| r.clone()).fold((0.0, 0usize), |(s, n), k| (s + (record.displacement_m[k] - x[k]).powi(2), n + 1));
         (sum / n.max(1) as f64).sqrt()
     };
     let validation: Vec<_> = program.segments.iter().filter(|s| !s.for_fit()).map(|s| s.range()).collect();
@@ -87,13 +114,16 @@ pub fn identify(program: &Program, record: &Record, start: NominalModel, threads
         frf_current,
         frf_displacement,
         validation_rms_m,
+        noise_rms_m: noise_rms(program, record),
     })
 }
 
 /// u → I (when the record has the current) and u → y over the program's multisine periods.
 pub fn frfs(program: &Program, record: &Record) -> Result<(Option<Frf>, Option<Frf>), FrfError> {
     let Some(seg) = program.multisine() else { return Ok((None, None)) };
-    let SegmentKind::Multisine { lines, period_samples, transient_periods, measured_periods, .. } = &seg.kind else { return Ok((None, None)) };
+    let SegmentKind::Multisine { lines, period_samples, transient_periods, measured_periods, .. } = &seg.kind else {
+        return Ok((None, None));
+    };
     let first = seg.start + transient_periods * period_samples;
     let t = record.sample_period_s;
     let current = match &record.current_a {
@@ -151,7 +181,14 @@ mod tests {
     fn a_truth_mapped_to_the_held_scales_moves_the_stage_the_same() {
         let truth = NominalModel {
             amplifier: galfenol_control::AmplifierParams { gain_a_per_v: 0.198, time_constant_s: 1.56e-3 },
-            hysteresis: BoucWenParams { k_l_n_per_a: 0.006969, k_h_n_per_a: 0.008585, alpha: -0.4455, beta: 0.3193, gamma: -0.1067, n: 1.13 },
+            hysteresis: BoucWenParams {
+                k_l_n_per_a: 0.006969,
+                k_h_n_per_a: 0.008585,
+                alpha: -0.4455,
+                beta: 0.3193,
+                gamma: -0.1067,
+                n: 1.13,
+            },
             mechanics: MechanicsParams { b0: 33.609, a1: 840.02, a0: 94743.0 },
         };
         let held = NominalModel { amplifier: truth.amplifier, hysteresis: BoucWenParams::TABLE_1, mechanics: MechanicsParams::PAPER };

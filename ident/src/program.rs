@@ -90,7 +90,13 @@ impl ProgramSpec {
 #[derive(Debug, Clone, PartialEq)]
 pub enum SegmentKind {
     /// `measured_periods` periods of `period_samples` from `start + transient_periods·N`.
-    Multisine { lines: Vec<usize>, period_samples: usize, transient_periods: usize, measured_periods: usize, crest_factor: f64 },
+    Multisine {
+        lines: Vec<usize>,
+        period_samples: usize,
+        transient_periods: usize,
+        measured_periods: usize,
+        crest_factor: f64,
+    },
     Loops,
     User,
     /// Held out: the fit never sees it.
@@ -230,7 +236,11 @@ impl Program {
         }
         if let Some(l) = &spec.loops {
             if !(l.frequency_hz.is_finite() && l.frequency_hz > 0.0 && l.frequency_hz < 0.5 / t) {
-                return Err(ProgramError::Loops(format!("frequency {} Hz must be positive and below Nyquist ({} Hz)", l.frequency_hz, 0.5 / t)));
+                return Err(ProgramError::Loops(format!(
+                    "frequency {} Hz must be positive and below Nyquist ({} Hz)",
+                    l.frequency_hz,
+                    0.5 / t
+                )));
             }
             if !(l.last_peak_v.is_finite() && l.last_peak_v > 0.0 && l.first_peak_v.is_finite() && l.first_peak_v >= l.last_peak_v) {
                 return Err(ProgramError::Loops(format!(
@@ -291,7 +301,10 @@ pub fn read_command_csv(path: &Path, sample_period_s: f64) -> Result<UserCommand
     let headers = reader.headers().map_err(|e| bad(format!("cannot read the header: {e}")))?.clone();
     let column = |name: &str| headers.iter().position(|h| h == name);
     let command = column("command_v").ok_or_else(|| {
-        bad(format!("no `command_v` column (the header is \"{}\"; expected command_v and optionally t_s)", headers.iter().collect::<Vec<_>>().join(",")))
+        bad(format!(
+            "no `command_v` column (the header is \"{}\"; expected command_v and optionally t_s)",
+            headers.iter().collect::<Vec<_>>().join(",")
+        ))
     })?;
     if let Some(other) = headers.iter().find(|h| *h != "command_v" && *h != "t_s") {
         return Err(bad(format!("unknown column `{other}` (expected command_v and optionally t_s)")));
@@ -312,7 +325,9 @@ pub fn read_command_csv(path: &Path, sample_period_s: f64) -> Result<UserCommand
             let t_s = number(ti, "t_s")?;
             let expected = i as f64 * sample_period_s;
             if (t_s - expected).abs() > 0.01 * sample_period_s + 1e-12 * expected.abs() {
-                return Err(at(format!("t_s = {t_s} but sample {i} is at {expected} s (one row per sample period of {sample_period_s} s)")));
+                return Err(at(format!(
+                    "t_s = {t_s} but sample {i} is at {expected} s (one row per sample period of {sample_period_s} s)"
+                )));
             }
         }
     }
@@ -386,7 +401,11 @@ mod tests {
         let only = read_command_csv(&write("only.csv", "command_v\n1\n2\n"), 1e-4).unwrap();
         assert_eq!(only.command_v, [1.0, 2.0]);
         let err = |name: &str, text: &str| read_command_csv(&write(name, text), 1e-4).unwrap_err().to_string();
-        assert!(err("nan.csv", "command_v\n1\nNaN\n").ends_with("nan.csv, line 3: command_v = NaN is not finite"), "{}", err("nan.csv", "command_v\n1\nNaN\n"));
+        assert!(
+            err("nan.csv", "command_v\n1\nNaN\n").ends_with("nan.csv, line 3: command_v = NaN is not finite"),
+            "{}",
+            err("nan.csv", "command_v\n1\nNaN\n")
+        );
         assert!(err("col.csv", "voltage\n1\n").contains("no `command_v` column"));
         assert!(err("extra.csv", "command_v,current_a\n1,2\n").contains("unknown column `current_a`"));
         assert!(err("word.csv", "command_v\n1\nabc\n").contains("line 3: command_v = \"abc\" is not a number"));

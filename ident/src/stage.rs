@@ -284,6 +284,7 @@ pub fn fit_stage(
 }
 
 #[cfg(test)]
+#[allow(clippy::single_range_in_vec_init)] // one stretch of samples, as the API takes several
 mod tests {
     use super::*;
     use galfenol_control::NominalModel;
@@ -298,7 +299,11 @@ mod tests {
     /// when u is a ramp) and compare with the simulation.
     #[test]
     fn the_simulation_agrees_with_the_twin_on_a_smooth_current() {
-        let model = NominalModel { amplifier: AmplifierParams { gain_a_per_v: 0.2, time_constant_s: 1.5e-3 }, hysteresis: BoucWenParams::TABLE_1, mechanics: MechanicsParams::PAPER };
+        let model = NominalModel {
+            amplifier: AmplifierParams { gain_a_per_v: 0.2, time_constant_s: 1.5e-3 },
+            hysteresis: BoucWenParams::TABLE_1,
+            mechanics: MechanicsParams::PAPER,
+        };
         let mut twin = Twin::new(TwinParams::nominal(&model, 1e-4, 10.0)).unwrap();
         let n = 20_000;
         let mut current = Vec::with_capacity(n);
@@ -329,7 +334,9 @@ mod tests {
             .map(|k| {
                 let s = k as f64 * t;
                 let envelope = 1.8 * (-s / 2.0).exp();
-                envelope * (2.0 * std::f64::consts::PI * s).sin() + 0.15 * (2.0 * std::f64::consts::PI * 37.0 * s).sin() + 0.05 * (2.0 * std::f64::consts::PI * 161.0 * s).sin()
+                envelope * (2.0 * std::f64::consts::PI * s).sin()
+                    + 0.15 * (2.0 * std::f64::consts::PI * 37.0 * s).sin()
+                    + 0.05 * (2.0 * std::f64::consts::PI * 161.0 * s).sin()
             })
             .collect();
         let mut y = vec![0.0; n];

@@ -121,7 +121,7 @@ fn empty_scenario_list() {
 #[test]
 fn unknown_twin_and_disturbance() {
     let (_, msg) = broken("twin = \"stage\"", "twin = \"stag\"");
-    assert!(msg.contains("no [twin.stag] in this file (defined: nominal, stage)"), "{msg}");
+    assert!(msg.contains("no [twin.stag] in this file (defined: nominal, stage, stage_b)"), "{msg}");
     let (_, msg) = broken("disturbance = \"function_generator\"", "disturbance = \"fg\"");
     assert!(msg.contains("no [disturbance.fg]"), "{msg}");
 }

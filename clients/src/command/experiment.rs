@@ -10,7 +10,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use std::path::PathBuf;
 
 pub fn run(args: ExperimentArgs) -> anyhow::Result<()> {
-    let config = super::load_config(&args.config)?;
+    let config = super::load_config_with_model(&args.config, args.model.as_deref())?;
     let controllers = args
         .controllers
         .iter()
@@ -23,6 +23,22 @@ pub fn run(args: ExperimentArgs) -> anyhow::Result<()> {
         })
         .collect::<Result<Vec<_>, _>>()?;
     let mut plan = Plan::new(&config, &args.scenarios, &controllers).map_err(|e| BadInput(format!("--scenario: {e}")))?;
+    if let Some(name) = &args.twin {
+        let twin = config.twins.get(name).ok_or_else(|| {
+            BadInput(format!(
+                "--twin: {} has no [twin.{name}] (it has: {})",
+                args.config.display(),
+                config.twins.keys().cloned().collect::<Vec<_>>().join(", ")
+            ))
+        })?;
+        for s in &mut plan.scenarios {
+            // The scenario's disturbance stays: only the stage changes.
+            let disturbance = s.twin.disturbance_v;
+            s.twin = twin.clone();
+            s.twin.disturbance_v = disturbance;
+            s.twin_name = name.clone();
+        }
+    }
     plan.seed = args.seed;
     plan.noise_free = args.noise_free;
     let out_dir = args.out.unwrap_or_else(|| PathBuf::from("out").join(&config.family));

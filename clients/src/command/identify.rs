@@ -10,7 +10,7 @@ use galfenol_control::NominalModel;
 use galfenol_control::excitation::Spectrum;
 use galfenol_ident::frf::Frf;
 use galfenol_ident::identify::{Identification, frfs, identify, map_to_held, model_record, predicted_displacement_m};
-use galfenol_ident::model_file::model_toml;
+use galfenol_ident::model_file::{RESIDUAL_WARNING_FACTOR, model_toml};
 use galfenol_ident::program::{LoopsSegment, MultisineSegment, Program, ProgramSpec, read_command_csv};
 use galfenol_ident::record::{Record, run_on_twin};
 use galfenol_ident::stage::PARAMETER_NAMES;
@@ -54,7 +54,7 @@ fn program_spec(args: &IdentifyArgs, sample_period_s: f64, limit_v: f64) -> Resu
         seed: args.phase_seed,
     });
     spec.loops = match args.loops_v {
-        Some(v) if v == 0.0 => None,
+        Some(0.0) => None,
         v => Some(LoopsSegment {
             frequency_hz: args.loops_hz,
             first_peak_v: v.unwrap_or(0.95 * limit_v),
@@ -181,7 +181,10 @@ fn print_summary(id: &Identification, truth: Option<&NominalModel>, record: &Rec
         table.add_row(row);
     }
     println!("{table}");
-    println!("held: b0 = {} and alpha = {} (the configured values: force is never measured, and h has a free scale)", id.model.mechanics.b0, id.model.hysteresis.alpha);
+    println!(
+        "held: b0 = {} and alpha = {} (the configured values: force is never measured, and h has a free scale)",
+        id.model.mechanics.b0, id.model.hysteresis.alpha
+    );
     if let Some(a) = &id.amplifier {
         println!(
             "amplifier: delay {:.2} µs ± {:.2}, equation residual {:.2e} A rms over {} samples",
@@ -201,6 +204,15 @@ fn print_summary(id: &Identification, truth: Option<&NominalModel>, record: &Rec
     );
     if let Some((s, f)) = id.validation_rms_m {
         println!("held-out validation, rms: fitted {:.3} nm (start model {:.3} nm)", f * 1e9, s * 1e9);
+    }
+    if let Some(noise) = id.noise_rms_m {
+        println!("measurement noise from the repeated periods: {:.3} nm rms", noise * 1e9);
+        if id.residual_at_noise(RESIDUAL_WARNING_FACTOR) == Some(false) {
+            eprintln!(
+                "warning: the fitted residual is {:.0}× the noise: the fit did not reach this stage (start from a closer [model]) or the stage has structure the model lacks; check the report before applying it",
+                id.stage.residual_rms_m / noise
+            );
+        }
     }
     let strongest = strongest_correlation(id);
     println!("strongest correlation between estimates: {} / {} ρ = {:+.3}", strongest.0, strongest.1, strongest.2);
@@ -227,11 +239,10 @@ fn print_summary(id: &Identification, truth: Option<&NominalModel>, record: &Rec
 
 fn strongest_correlation(id: &Identification) -> (&'static str, &'static str, f64) {
     let mut best = ("", "", 0.0f64);
-    for i in 0..PARAMETER_NAMES.len() {
-        for j in i + 1..PARAMETER_NAMES.len() {
-            let r = id.stage.correlation[i][j];
+    for (i, (a, row)) in PARAMETER_NAMES.iter().zip(&id.stage.correlation).enumerate() {
+        for (b, &r) in PARAMETER_NAMES.iter().zip(row).skip(i + 1) {
             if r.abs() > best.2.abs() {
-                best = (PARAMETER_NAMES[i], PARAMETER_NAMES[j], r);
+                best = (a, b, r);
             }
         }
     }
@@ -270,17 +281,34 @@ fn write_frf(path: &Path, rows: &[FrfRow<'_>]) -> anyhow::Result<()> {
     for (name, measured, fitted, start) in rows {
         let Some(measured) = measured else { continue };
         for (i, l) in measured.lines.iter().enumerate() {
-            let pick = |f: &Option<&Frf>| f.map_or((String::new(), String::new()), |f| (f.lines[i].response.re.to_string(), f.lines[i].response.im.to_string()));
+            let pick = |f: &Option<&Frf>| {
+                f.map_or((String::new(), String::new()), |f| (f.lines[i].response.re.to_string(), f.lines[i].response.im.to_string()))
+            };
             let (fr, fi) = pick(fitted);
             let (sr, si) = pick(start);
-            w.write_record([name.to_string(), l.frequency_hz.to_string(), l.response.re.to_string(), l.response.im.to_string(), l.std.to_string(), fr, fi, sr, si])?;
+            w.write_record([
+                name.to_string(),
+                l.frequency_hz.to_string(),
+                l.response.re.to_string(),
+                l.response.im.to_string(),
+                l.std.to_string(),
+                fr,
+                fi,
+                sr,
+                si,
+            ])?;
         }
     }
     w.flush()?;
     Ok(())
 }
 
-fn bode(stem: &Path, id: &Identification, current_models: [&Option<Frf>; 2], displacement_models: [&Option<Frf>; 2]) -> anyhow::Result<Vec<PathBuf>> {
+fn bode(
+    stem: &Path,
+    id: &Identification,
+    current_models: [&Option<Frf>; 2],
+    displacement_models: [&Option<Frf>; 2],
+) -> anyhow::Result<Vec<PathBuf>> {
     let panel = |title: &str, unit: &str, scale: f64, measured: &Frf, models: [&Option<Frf>; 2]| BodePanel {
         title: title.to_owned(),
         unit: unit.to_owned(),
@@ -288,7 +316,9 @@ fn bode(stem: &Path, id: &Identification, current_models: [&Option<Frf>; 2], dis
         models: ["identified model", "configured model"]
             .into_iter()
             .zip(models)
-            .filter_map(|(name, f)| f.as_ref().map(|f| (name.to_owned(), f.lines.iter().map(|l| (l.frequency_hz, l.response * scale)).collect())))
+            .filter_map(|(name, f)| {
+                f.as_ref().map(|f| (name.to_owned(), f.lines.iter().map(|l| (l.frequency_hz, l.response * scale)).collect()))
+            })
             .collect(),
     };
     let mut panels = Vec::new();
@@ -308,7 +338,10 @@ fn loops_figure(stem: &Path, program: &Program, record: &Record, id: &Identifica
     let range = program.segments.iter().find(|s| s.name == "loops").or_else(|| program.segments.first()).map(|s| s.range()).unwrap_or(0..0);
     let fitted = predicted_displacement_m(&id.model, record).unwrap_or_default();
     let start = predicted_displacement_m(&id.start, record).unwrap_or_default();
-    let series = |name: &str, y: &[f64]| Series { name: name.to_owned(), points: range.clone().step_by(5).map(|k| (current[k], y[k] * 1e6)).collect() };
+    let series = |name: &str, y: &[f64]| Series {
+        name: name.to_owned(),
+        points: range.clone().step_by(5).map(|k| (current[k], y[k] * 1e6)).collect(),
+    };
     let error = |name: &str, y: &[f64]| Series {
         name: name.to_owned(),
         points: range.clone().step_by(5).map(|k| (current[k], (record.displacement_m[k] - y[k]) * 1e9)).collect(),
@@ -345,7 +378,12 @@ fn residuals_figure(stem: &Path, program: &Program, record: &Record, id: &Identi
     plots::stacked(
         stem,
         &[
-            (format!("residual y − model, identified ({segments})"), "t [s]".to_owned(), "[nm]".to_owned(), vec![series("identified model", &fitted)]),
+            (
+                format!("residual y − model, identified ({segments})"),
+                "t [s]".to_owned(),
+                "[nm]".to_owned(),
+                vec![series("identified model", &fitted)],
+            ),
             ("residual y − model, configured".to_owned(), "t [s]".to_owned(), "[nm]".to_owned(), vec![series("configured model", &start)]),
         ],
     )

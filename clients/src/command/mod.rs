@@ -42,6 +42,27 @@ pub(crate) fn load_config(path: &std::path::Path) -> anyhow::Result<galfenol_set
     Ok(galfenol_settings::load(path)?)
 }
 
+/// Load a configuration and, if `model` names one, replace its `[model]` tables with the file's
+/// (checked by the configuration's own validator: a wrong key or value names the file and key).
+pub(crate) fn load_config_with_model(path: &std::path::Path, model: Option<&std::path::Path>) -> anyhow::Result<galfenol_settings::Config> {
+    let config = load_config(path)?;
+    let Some(model) = model else { return Ok(config) };
+    let bad = |reason: String| crate::exit::BadInput(format!("--model {}: {reason}", model.display()));
+    let model_text = std::fs::read_to_string(model).map_err(|e| bad(format!("cannot read: {e}")))?;
+    let table: toml_edit::DocumentMut = model_text.parse().map_err(|e| bad(format!("not valid TOML: {e}")))?;
+    if let Some((key, _)) = table.iter().find(|(k, _)| *k != "model") {
+        return Err(bad(format!(
+            "`{key}` does not belong in a model file (only [model.amplifier], [model.hysteresis], [model.mechanics])"
+        ))
+        .into());
+    }
+    let text = std::fs::read_to_string(path).map_err(|e| anyhow::anyhow!("cannot read {}: {e}", path.display()))?;
+    let live = galfenol_settings::live::LiveConfig::new(text, config)
+        .apply(model, &model_text)
+        .map_err(|refused| bad(refused.iter().map(ToString::to_string).collect::<Vec<_>>().join("; ")))?;
+    Ok(live.config)
+}
+
 /// Create the output directory before any work starts, so a bad path fails fast.
 pub(crate) fn prepare_out_dir(dir: &std::path::Path) -> anyhow::Result<()> {
     std::fs::create_dir_all(dir).map_err(|e| crate::exit::BadInput(format!("cannot create output directory {}: {e}", dir.display())))?;

@@ -17,17 +17,18 @@ fn design_values(frequency_hz: f64) -> Option<(f64, f64)> {
 }
 
 pub fn run(args: ModelArgs) -> anyhow::Result<()> {
-    let config = super::load_config(&args.config)?;
+    let config = super::load_config_with_model(&args.config, args.model.as_deref())?;
     if !(args.amplitude_v.is_finite() && args.amplitude_v > 0.0) {
         return Err(BadInput(format!("--amplitude-v must be a positive number of volts, got {}", args.amplitude_v)).into());
     }
     let twin_name = args.twin.clone().unwrap_or_else(|| config.scenarios[0].twin_name.clone());
-    let twin = config
-        .scenarios
-        .iter()
-        .find(|s| s.twin_name == twin_name)
-        .map(|s| s.twin.clone())
-        .ok_or_else(|| BadInput(format!("--twin: no scenario of {} uses a twin named \"{twin_name}\"", args.config.display())))?;
+    let twin = config.twins.get(&twin_name).cloned().ok_or_else(|| {
+        BadInput(format!(
+            "--twin: {} has no [twin.{twin_name}] (it has: {})",
+            args.config.display(),
+            config.twins.keys().cloned().collect::<Vec<_>>().join(", ")
+        ))
+    })?;
     let out_dir = args.out.unwrap_or_else(|| PathBuf::from("out").join(&config.family));
     super::prepare_out_dir(&out_dir)?;
 
@@ -48,7 +49,10 @@ pub fn run(args: ModelArgs) -> anyhow::Result<()> {
             design,
         ]);
     }
-    println!("twin \"{twin_name}\" against the nominal model of {}:", args.config.display());
+    match &args.model {
+        Some(m) => println!("twin \"{twin_name}\" against the model of {} (DESIGN §7's values are for the configured model):", m.display()),
+        None => println!("twin \"{twin_name}\" against the nominal model of {}:", args.config.display()),
+    }
     println!("{table}");
     println!("wrote model-1hz.csv and model-100hz.csv to {}", out_dir.display());
     Ok(())
