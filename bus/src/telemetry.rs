@@ -117,6 +117,9 @@ pub struct TickSignals {
     pub hysteresis_state_a: f64,
     /// Î in A.
     pub current_estimate_a: f64,
+    /// The amplifier current the I/O side measured at t_k, in A (NaN when its samples carry none,
+    /// or the tick had no good sample): what identification fits on.
+    pub measured_current_a: f64,
 }
 
 impl TickSignals {
@@ -134,7 +137,7 @@ impl TickSignals {
 /// One tick as clients see it.
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
 #[repr(C)]
-#[type_name("galfenol::bus::TraceSample::v2")]
+#[type_name("galfenol::bus::TraceSample::v3")]
 pub struct TraceSample {
     /// k.
     pub sequence: u64,
@@ -158,7 +161,7 @@ pub struct TraceSample {
 /// A batch of consecutive ticks of one run.
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
 #[repr(C)]
-#[type_name("galfenol::bus::TraceBatch::v2")]
+#[type_name("galfenol::bus::TraceBatch::v3")]
 pub struct TraceBatch {
     pub protocol_version: u32,
     pub run_id: u32,
@@ -320,7 +323,7 @@ impl Counters {
 /// The daemon's state at a fixed rate (default 10 Hz).
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
 #[repr(C)]
-#[type_name("galfenol::bus::StatusSnapshot::v2")]
+#[type_name("galfenol::bus::StatusSnapshot::v3")]
 pub struct StatusSnapshot {
     pub protocol_version: u32,
     /// [`StatusFlags`].

@@ -313,6 +313,17 @@ pub struct IdentifyArgs {
     /// Threads for the fit [default: the number of CPUs].
     #[arg(long, value_name = "N")]
     pub threads: Option<usize>,
+    /// Play the excitation through the real processes: galfenol-plant-sim (the twin behind the
+    /// I/O contract) and galfenold running the `excite` controller, in lockstep; the record is the
+    /// daemon's trace. The way it runs against a hardware I/O process.
+    #[arg(long)]
+    pub ipc: bool,
+    /// With --ipc: in real time at the configured rate instead of lockstep.
+    #[arg(long, requires = "ipc")]
+    pub realtime: bool,
+    /// With --ipc: skip the real-time set-up of the processes.
+    #[arg(long, requires = "ipc")]
+    pub no_rt: bool,
 }
 
 /// What every tuning command shares.

@@ -125,7 +125,7 @@ fn same_seed_gives_byte_identical_files() {
     );
     assert_eq!(summary.lines().count(), 5);
     let trace = String::from_utf8(a.iter().find(|(n, _)| n == "lab-100hz-hobdob.csv").unwrap().1.clone()).unwrap();
-    assert_eq!(trace.lines().next().unwrap(), "t_s,x_d_m,y_meas_m,y_true_m,u_v,d_hat_n,h_hat_a,i_hat_a");
+    assert_eq!(trace.lines().next().unwrap(), "t_s,x_d_m,y_meas_m,y_true_m,u_v,d_hat_n,h_hat_a,i_hat_a,i_meas_a");
     assert_eq!(trace.lines().count(), 2501);
 }
 

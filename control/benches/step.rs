@@ -19,6 +19,7 @@ fn params(kind: ControllerKind) -> ControlLawParams {
         observer_anti_windup: true,
         hob_substeps: 2,
         slope_floor_fraction: 0.05,
+        excitation: galfenol_control::program::ExcitationParams::standard(1e-4, 10.0),
     }
 }
 

@@ -11,6 +11,7 @@ use crate::hysteresis_observer::{HobState, HysteresisObserver};
 use crate::model::NominalModel;
 use crate::pid::Pid;
 pub use crate::pid::PidParams;
+use crate::program::{ExcitationParams, Program, ProgramError};
 use crate::reference::{Lead, Reference, TickPhases};
 use crate::tustin::TustinError;
 
@@ -25,10 +26,16 @@ pub enum ControllerKind {
     Hob,
     /// Feedforward with the hysteresis observer plus the disturbance observer.
     HobDob,
+    /// No control: plays an excitation program open loop (identification, DESIGN §10), with the
+    /// clamp and the command ceiling of every other kind. Not among [`Self::ALL`].
+    Excite,
 }
 
 impl ControllerKind {
+    /// The closed-loop controllers (what experiments compare and the daemon may switch to).
     pub const ALL: [ControllerKind; 4] = [Self::NoComp, Self::Pid, Self::Hob, Self::HobDob];
+    /// Every kind a configuration may name.
+    pub const NAMED: [ControllerKind; 5] = [Self::NoComp, Self::Pid, Self::Hob, Self::HobDob, Self::Excite];
 
     /// The configuration and CLI name.
     pub fn name(self) -> &'static str {
@@ -37,12 +44,13 @@ impl ControllerKind {
             Self::Pid => "pid",
             Self::Hob => "hob",
             Self::HobDob => "hobdob",
+            Self::Excite => "excite",
         }
     }
 
     /// Parse a configuration or CLI name.
     pub fn from_name(name: &str) -> Option<Self> {
-        Self::ALL.into_iter().find(|k| k.name() == name)
+        Self::NAMED.into_iter().find(|k| k.name() == name)
     }
 }
 
@@ -79,6 +87,8 @@ pub struct ControlLawParams {
     pub hob_substeps: u32,
     /// Floor of K_l + K_h·f as a fraction of K_l (DESIGN: 0.05).
     pub slope_floor_fraction: f64,
+    /// What the `excite` kind plays (ignored by the others).
+    pub excitation: ExcitationParams,
 }
 
 /// What one step produced (for the actuator and for telemetry).
@@ -110,6 +120,9 @@ pub enum ControlLawError {
     /// A filter could not be discretized.
     #[error("cannot discretize a filter: {0}")]
     Tustin(#[from] TustinError),
+    /// The `excite` kind's program was refused.
+    #[error("excitation refused: {0}")]
+    Excitation(#[from] ProgramError),
 }
 
 /// The control law of DESIGN §4.
@@ -137,6 +150,8 @@ pub struct ControlLaw {
     fade: Option<Fade>,
     /// After a switch: the difference between the old law's command and this one's, fading out.
     offset: Option<Offset>,
+    /// The `excite` kind's command, one value per tick (empty for the other kinds).
+    excitation_v: Box<[f64]>,
 }
 
 /// The bumpless-transfer offset of a switch (DESIGN §11): on the switch tick the new law's
@@ -199,6 +214,20 @@ const DEVIATION_RESET_A: f64 = 1e-9;
 
 impl ControlLaw {
     pub fn new(params: ControlLawParams, reference: Reference) -> Result<Self, ControlLawError> {
+        if params.kind == ControllerKind::Excite {
+            let program = Program::build(&params.excitation.spec(params.sample_period_s, params.command_limit_v))?;
+            return Self::excite(params, reference, &program);
+        }
+        Self::build(params, reference, Box::default())
+    }
+
+    /// The `excite` kind playing `program` (which may hold a user's command), clamped at the
+    /// command limit like every law. After the program's end it commands 0 V.
+    pub fn excite(params: ControlLawParams, reference: Reference, program: &Program) -> Result<Self, ControlLawError> {
+        Self::build(ControlLawParams { kind: ControllerKind::Excite, ..params }, reference, program.command_v.clone().into_boxed_slice())
+    }
+
+    fn build(params: ControlLawParams, reference: Reference, excitation_v: Box<[f64]>) -> Result<Self, ControlLawError> {
         let t = params.sample_period_s;
         let dob = match params.kind {
             ControllerKind::HobDob => Some(DisturbanceObserver::new(params.dob.q, &params.model.mechanics, t)?),
@@ -219,6 +248,7 @@ impl ControlLaw {
             history: History::default(),
             fade: None,
             offset: None,
+            excitation_v,
             params,
         })
     }
@@ -375,6 +405,24 @@ impl ControlLaw {
             ControllerKind::Pid => self.step_pid(t_s, measured_m),
             ControllerKind::NoComp => self.step_nocomp(tick, measured_m),
             ControllerKind::Hob | ControllerKind::HobDob => self.step_observers(tick, measured_m),
+            ControllerKind::Excite => self.step_excite(tick, measured_m),
+        }
+    }
+
+    /// `excite`: the program's command for this tick, clamped; the reference is 0.
+    #[inline]
+    fn step_excite(&mut self, tick: u64, measured_m: f64) -> StepOutput {
+        let requested = usize::try_from(tick).ok().and_then(|k| self.excitation_v.get(k)).copied().unwrap_or(0.0);
+        let requested = self.with_offset(requested);
+        let command = self.clamp(requested);
+        self.history.push(-measured_m, command, DobOutput::default());
+        StepOutput {
+            reference_m: 0.0,
+            error_m: -measured_m,
+            command_v: command,
+            requested_command_v: requested,
+            clamped: command != requested,
+            ..StepOutput::default()
         }
     }
 
@@ -506,6 +554,7 @@ mod tests {
             observer_anti_windup: true,
             hob_substeps: 2,
             slope_floor_fraction: 0.05,
+            excitation: crate::program::ExcitationParams::standard(1e-4, 100.0),
         }
     }
 

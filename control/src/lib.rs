@@ -14,6 +14,7 @@ pub mod law;
 pub mod model;
 pub mod pid;
 pub mod power;
+pub mod program;
 pub mod reference;
 pub mod tustin;
 

@@ -43,7 +43,7 @@ fn step_never_allocates() {
         QFilterKind::FourthOrder { bandwidth_hz: 600.0, damping: 0.8 },
         QFilterKind::PaperSecondOrder { cutoff_hz: 500.0, damping: 0.8, derivative_cutoff_hz: 2000.0 },
     ] {
-        for kind in ControllerKind::ALL {
+        for kind in ControllerKind::NAMED {
             let params = ControlLawParams {
                 kind,
                 sample_period_s: 1e-4,
@@ -54,8 +54,14 @@ fn step_never_allocates() {
                 observer_anti_windup: true,
                 hob_substeps: 2,
                 slope_floor_fraction: 0.05,
+                // A 9.5 V excitation against a 10 V limit: the excite kind's clamp is exercised by
+                // lowering the ceiling below.
+                excitation: galfenol_control::program::ExcitationParams::standard(1e-4, 10.0),
             };
             let mut law = ControlLaw::new(params, reference).unwrap();
+            if kind == ControllerKind::Excite {
+                law.set_command_ceiling_v(2.0);
+            }
             let before = allocations();
             let mut clamped = 0;
             for k in 0..20_000u64 {

@@ -359,6 +359,7 @@ fn act(
     if !true_m.is_nan() {
         flags |= TickFlags::HAS_TRUE;
     }
+    let current_a = tick.good.map_or(f64::NAN, |s| if s.has(SampleFlags::HAS_CURRENT) { s.current_a } else { f64::NAN });
     Ok(TickRecord {
         sequence: k,
         release_ns,
@@ -372,7 +373,7 @@ fn act(
         duplicates: tick.duplicates,
         io_lateness_ns: tick.io_lateness_ns,
         generation: run.c.parameter_generation,
-        signals: signals_of(&out, held_m, true_m),
+        signals: signals_of(&out, held_m, true_m, current_a),
     })
 }
 

@@ -209,8 +209,9 @@ impl Daemon {
         };
         let kind = match options.controller.as_deref() {
             None => config.controller.kind,
-            Some(name) => ControllerKind::from_name(name)
-                .ok_or_else(|| bad("--controller", format!("unknown controller \"{name}\"; expected nocomp, pid, hob or hobdob")))?,
+            Some(name) => ControllerKind::from_name(name).ok_or_else(|| {
+                bad("--controller", format!("unknown controller \"{name}\"; expected nocomp, pid, hob, hobdob or excite"))
+            })?,
         };
         let runs = select_scenarios(&config, &options.scenarios)?;
         if let Some(dir) = &options.trace_dir {

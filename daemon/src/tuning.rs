@@ -12,6 +12,7 @@ use crate::telemetry::RtShared;
 use galfenol_bus::ServiceNames;
 use galfenol_bus::params::{NO_TICK, ParamOp, ParamReply, ParamRequest, ParamStatus, get_text, param_services, put_text};
 use galfenol_bus::ports::Ipc;
+use galfenol_control::ControllerKind;
 use galfenol_control::{ControlLaw, ControlLawParams};
 use galfenol_settings::Config;
 use galfenol_settings::live::{LiveConfig, Refusal};
@@ -212,6 +213,12 @@ impl Tuner {
             return Outcome::Reply { status: ParamStatus::APPLIED, text: "nothing changes: the set equals the one in effect".into() };
         }
         let params = new.config.controller;
+        if params.kind == ControllerKind::Excite && self.live.config.controller.kind != ControllerKind::Excite {
+            return refuse(
+                self,
+                "controller.kind: \"excite\" plays an open-loop excitation; it starts as a run of its own (galfenold --controller excite, or galfenol identify --ipc), never switched into a running loop".into(),
+            );
+        }
         let fade_ms = if r.fade_ms.is_finite() && r.fade_ms >= 0.0 { r.fade_ms } else { self.default_fade_ms };
         let fade_ticks = (fade_ms * 1e-3 / params.sample_period_s).round() as u64;
         let law = match current_run.and_then(|run| config.scenarios.get(run as usize).map(|s| (run, s.reference))) {

@@ -70,7 +70,7 @@ pub fn run_lockstep_switching(
         twin.advance(out.command_v);
         rows.push(TraceRow {
             t_s: tick as f64 * period_s,
-            signals: signals_of(&out, m.displacement_m, m.true_displacement_m),
+            signals: signals_of(&out, m.displacement_m, m.true_displacement_m, m.current_a),
             clamped: out.clamped,
         });
         if tick % 1000 == 999 {

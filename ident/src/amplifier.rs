@@ -50,7 +50,8 @@ pub fn fit_amplifier(
     period_s: f64,
     ranges: &[std::ops::Range<usize>],
 ) -> Result<AmplifierFit, AmplifierError> {
-    let rows: Vec<usize> = ranges.iter().flat_map(|r| r.start.max(1)..r.end.min(current_a.len()).saturating_sub(1)).collect();
+    // k − 1, k and k + 1 all inside the range.
+    let rows: Vec<usize> = ranges.iter().flat_map(|r| (r.start + 1)..r.end.min(current_a.len()).saturating_sub(1)).collect();
     if rows.len() < 10 {
         return Err(AmplifierError::TooFew(rows.len()));
     }
@@ -155,5 +156,6 @@ mod tests {
         let i = simulate(0.2, 1.5e-3, 0.0, 1e-4, &u);
         assert!(fit_amplifier(&u, &i, 1e-4, &[0..100]).is_err());
         assert_eq!(fit_amplifier(&u, &i, 1e-4, &[0..5]).unwrap_err(), AmplifierError::TooFew(3));
+        assert_eq!(fit_amplifier(&u, &i, 1e-4, &[10..16]).unwrap_err(), AmplifierError::TooFew(4));
     }
 }

@@ -84,7 +84,7 @@ pub fn identify(program: &Program, record: &Record, start: NominalModel, threads
     let current = record.current_a.as_deref().ok_or(IdentifyError::NoCurrent)?;
     let t = record.sample_period_s;
     let (frf_current, frf_displacement) = frfs(program, record)?;
-    let fit_ranges: Vec<_> = program.segments.iter().filter(|s| s.for_fit()).map(|s| s.range()).collect();
+    let fit_ranges = valid_stretches(program.segments.iter().filter(|s| s.for_fit()).map(|s| s.range()), &record.valid);
     let amplifier = fit_amplifier(&record.command_v, current, t, &fit_ranges)?;
     let stage_start = StageModel { hysteresis: start.hysteresis, mechanics: start.mechanics };
     let stage = fit_stage(stage_start, current, &record.displacement_m, t, &fit_ranges, threads)?;
@@ -103,7 +103,7 @@ pub fn identify(program: &Program, record: &Record, start: NominalModel, threads
             ranges.iter().flat_map(|r| r.clone()).fold((0.0, 0usize), |(s, n), k| (s + (record.displacement_m[k] - x[k]).powi(2), n + 1));
         (sum / n.max(1) as f64).sqrt()
     };
-    let validation: Vec<_> = program.segments.iter().filter(|s| !s.for_fit()).map(|s| s.range()).collect();
+    let validation = valid_stretches(program.segments.iter().filter(|s| !s.for_fit()).map(|s| s.range()), &record.valid);
     let validation_rms_m = (!validation.is_empty()).then(|| (rms_over(&stage_start, &validation), rms_over(&stage.model, &validation)));
     Ok(Identification {
         start,
@@ -116,6 +116,28 @@ pub fn identify(program: &Program, record: &Record, start: NominalModel, threads
         validation_rms_m,
         noise_rms_m: noise_rms(program, record),
     })
+}
+
+/// `ranges` split into the stretches of consecutive valid ticks.
+fn valid_stretches(ranges: impl Iterator<Item = std::ops::Range<usize>>, valid: &[bool]) -> Vec<std::ops::Range<usize>> {
+    let mut out = Vec::new();
+    for r in ranges {
+        let mut start = None;
+        for k in r.clone() {
+            match (valid.get(k).copied().unwrap_or(false), start) {
+                (true, None) => start = Some(k),
+                (false, Some(s)) => {
+                    out.push(s..k);
+                    start = None;
+                }
+                _ => {}
+            }
+        }
+        if let Some(s) = start {
+            out.push(s..r.end);
+        }
+    }
+    out
 }
 
 /// u → I (when the record has the current) and u → y over the program's multisine periods.
@@ -136,7 +158,7 @@ pub fn frfs(program: &Program, record: &Record) -> Result<(Option<Frf>, Option<F
 
 /// What `model` (with the transport delay `delay_s`) records for `program`, noise-free: to
 /// compare a model's FRF with the measured one by the same estimator.
-pub fn model_record(program: &Program, model: &NominalModel, delay_s: f64) -> Result<Record, galfenol_twin::TwinError> {
+pub fn model_record(program: &Program, model: &NominalModel, delay_s: f64) -> Result<Record, crate::record::RunError> {
     let mut twin = galfenol_twin::TwinParams::nominal(model, program.sample_period_s, program.limit_v);
     twin.transport_delay_s = delay_s.clamp(0.0, 0.999 * program.sample_period_s);
     crate::record::run_on_twin(program, twin)

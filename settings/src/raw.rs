@@ -187,6 +187,39 @@ pub struct RawController {
     pub dob: RawDob,
     #[serde(default)]
     pub pid: RawPid,
+    /// What the `excite` kind plays (default: the standard identification program).
+    pub excitation: Option<RawExcitation>,
+}
+
+/// `[controller.excitation]`: the identification program of the `excite` kind (README "Identify
+/// your stage"); every key optional, defaults as `galfenol identify`'s.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawExcitation {
+    /// The multisine's band [lo, hi] in Hz (default [5, 500]).
+    pub band_hz: Option<[f64; 2]>,
+    /// The multisine's peak in V (default 60 % of command_limit_v; 0: no multisine).
+    pub peak_v: Option<f64>,
+    /// One period in s (default 0.4).
+    pub period_s: Option<f64>,
+    /// Periods before the measured ones (default 1).
+    pub transient_periods: Option<usize>,
+    /// Measured periods (default 8, at least 4).
+    pub measured_periods: Option<usize>,
+    /// Amplitude falling as f^-slope (default 0: flat).
+    pub spectrum_slope: Option<f64>,
+    /// Seed of the random phases (default 1).
+    pub phase_seed: Option<u64>,
+    /// First loop peak in V (default 95 % of command_limit_v; 0: no loops).
+    pub loops_first_peak_v: Option<f64>,
+    /// Last loop peak in V (default 20 % of command_limit_v).
+    pub loops_last_peak_v: Option<f64>,
+    /// Loop frequency in Hz (default 1).
+    pub loops_frequency_hz: Option<f64>,
+    /// Loop cycles (default 6).
+    pub loops_cycles: Option<usize>,
+    /// Append the held-out validation segment (default true).
+    pub validation: Option<bool>,
 }
 
 /// `[controller.dob]`.

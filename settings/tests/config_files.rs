@@ -214,7 +214,7 @@ fn problems_are_listed_table_by_table_in_a_fixed_order() {
     let got: Vec<(String, String)> = err.problems().iter().map(|p| (p.key.clone().unwrap_or_default(), p.message.clone())).collect();
     let want = [
         ("family", "must not be empty"),
-        ("controller.kind", "unknown controller \"lqr\"; expected one of nocomp, pid, hob, hobdob"),
+        ("controller.kind", "unknown controller \"lqr\"; expected one of nocomp, pid, hob, hobdob, excite"),
         ("model.amplifier.gain_a_per_v", "must be a finite number > 0, got -0.2"),
         ("disturbance.function_generator.sine[0].amplitude_v", "must be a finite number, got inf"),
         ("twin.stage.transport_delay_s", "must be a finite number >= 0, got -1"),
@@ -227,4 +227,20 @@ fn problems_are_listed_table_by_table_in_a_fixed_order() {
     ];
     let want: Vec<(String, String)> = want.iter().map(|(k, m)| (k.to_string(), m.to_string())).collect();
     assert_eq!(got, want, "{err}");
+}
+
+#[test]
+fn an_excitation_beyond_the_limit_or_above_nyquist_is_refused_at_its_key() {
+    let t = text("default.toml").replacen("[controller.dob]", "[controller.excitation]\npeak_v = 12.0\n\n[controller.dob]", 1);
+    let err = parse(Path::new("x.toml"), &t).unwrap_err().to_string();
+    assert!(err.contains("key `controller.excitation.peak_v`: multisine: peak 12 V exceeds the DAC range ±10 V"), "{err}");
+    let t = text("default.toml").replacen("[controller.dob]", "[controller.excitation]\nband_hz = [5.0, 6000.0]\n\n[controller.dob]", 1);
+    let err = parse(Path::new("x.toml"), &t).unwrap_err().to_string();
+    assert!(err.contains("key `controller.excitation.band_hz`") && err.contains("Nyquist"), "{err}");
+    let t = text("default.toml").replacen("[controller.dob]", "[controller.excitation]\nmeasured_periods = 2\n\n[controller.dob]", 1);
+    let err = parse(Path::new("x.toml"), &t).unwrap_err().to_string();
+    assert!(err.contains("key `controller.excitation.measured_periods`") && err.contains("no noise estimate"), "{err}");
+    let t = text("default.toml").replacen("kind = \"hobdob\"", "kind = \"excite\"", 1);
+    let c = parse(Path::new("x.toml"), &t).unwrap();
+    assert_eq!(c.controller.kind, galfenol_control::ControllerKind::Excite);
 }

@@ -263,7 +263,7 @@ pub fn wall_clock_run(
         contract.on_actuation(&a, a.published_ns, &mut device, &mut |s| samples.push(s)).expect("actuation");
         rows.push(galfenol_trace::TraceRow {
             t_s: k as f64 * law.params().sample_period_s,
-            signals: galfenol_trace::signals_of(&out, s.displacement_m, s.true_displacement_m),
+            signals: galfenol_trace::signals_of(&out, s.displacement_m, s.true_displacement_m, s.current_a),
             clamped: out.clamped,
         });
         if samples.len() > 64 {

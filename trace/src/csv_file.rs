@@ -9,7 +9,7 @@ use galfenol_bus::telemetry::TickSignals;
 use std::path::{Path, PathBuf};
 
 /// The header of a trace CSV.
-pub const TRACE_HEADER: [&str; 8] = ["t_s", "x_d_m", "y_meas_m", "y_true_m", "u_v", "d_hat_n", "h_hat_a", "i_hat_a"];
+pub const TRACE_HEADER: [&str; 9] = ["t_s", "x_d_m", "y_meas_m", "y_true_m", "u_v", "d_hat_n", "h_hat_a", "i_hat_a", "i_meas_a"];
 
 /// Why a trace file could not be written or read.
 #[derive(Debug, thiserror::Error)]
@@ -30,7 +30,7 @@ pub fn csv_error(path: &Path) -> impl FnOnce(csv::Error) -> OutputError + '_ {
     move |source| OutputError::Csv { path: path.to_path_buf(), source }
 }
 
-fn fields(r: &TraceRow) -> [String; 8] {
+fn fields(r: &TraceRow) -> [String; 9] {
     let s = &r.signals;
     [
         r.t_s.to_string(),
@@ -41,6 +41,7 @@ fn fields(r: &TraceRow) -> [String; 8] {
         s.disturbance_estimate_n.to_string(),
         s.hysteresis_state_a.to_string(),
         s.current_estimate_a.to_string(),
+        s.measured_current_a.to_string(),
     ]
 }
 
@@ -105,6 +106,7 @@ pub fn read_trace(path: &Path) -> Result<Vec<TraceRow>, OutputError> {
                 disturbance_estimate_n: f(5)?,
                 hysteresis_state_a: f(6)?,
                 current_estimate_a: f(7)?,
+                measured_current_a: f(8)?,
             },
             clamped: false,
         });
@@ -130,6 +132,7 @@ mod tests {
                     disturbance_estimate_n: 1e300,
                     hysteresis_state_a: -0.0,
                     current_estimate_a: 0.1 + 0.2,
+                    measured_current_a: 0.25,
                 },
                 clamped: false,
             })

@@ -18,7 +18,7 @@ pub struct TraceRow {
 /// The signals of a step: what the law computed, with the measurement it used and the true
 /// position (NaN if unknown).
 #[inline]
-pub fn signals_of(out: &StepOutput, measured_m: f64, true_m: f64) -> TickSignals {
+pub fn signals_of(out: &StepOutput, measured_m: f64, true_m: f64, measured_current_a: f64) -> TickSignals {
     TickSignals {
         reference_m: out.reference_m,
         measured_m,
@@ -27,5 +27,6 @@ pub fn signals_of(out: &StepOutput, measured_m: f64, true_m: f64) -> TickSignals
         disturbance_estimate_n: out.disturbance_estimate_n,
         hysteresis_state_a: out.hysteresis_state_a,
         current_estimate_a: out.current_estimate_a,
+        measured_current_a,
     }
 }

@@ -90,15 +90,41 @@ pub fn run(args: IdentifyArgs) -> anyhow::Result<()> {
     if let Some(seed) = args.seed {
         twin.seed = seed;
     }
+    if args.ipc && args.command_csv.is_some() {
+        return Err(BadInput(
+            "--command-csv works in-process only for now: through the processes the daemon builds its program from [controller.excitation], which names no file".into(),
+        )
+        .into());
+    }
+    let ipc_config =
+        if args.ipc { Some(ipc_config_text(&args.config, &config, &spec, &twin_name, program.command_v.len())?) } else { None };
     let out_dir = args.out.clone().unwrap_or_else(|| PathBuf::from("out").join(&config.family).join("identify"));
     super::prepare_out_dir(&out_dir)?;
 
+    let path = match (&ipc_config, args.realtime) {
+        (None, _) => "in-process".to_owned(),
+        (Some(_), false) => "through galfenol-plant-sim and galfenold (lockstep over iceoryx2)".to_owned(),
+        (Some(_), true) => format!("through galfenol-plant-sim and galfenold (real time at {} Hz)", (1.0 / period_s).round()),
+    };
     eprintln!(
-        "playing {:.1} s of excitation ({}) into twin \"{twin_name}\" in-process, open loop, within ±{limit_v} V",
+        "playing {:.1} s of excitation ({}) into twin \"{twin_name}\" {path}, open loop, within ±{limit_v} V",
         program.duration_s(),
         program.segments.iter().map(|s| s.name).collect::<Vec<_>>().join(", ")
     );
-    let record = run_on_twin(&program, twin.clone())?;
+    let record = match &ipc_config {
+        None => run_on_twin(&program, twin.clone())?,
+        Some(text) => {
+            let rows = run_through_processes(text, &config.family, args.seed, args.realtime, args.no_rt)?;
+            if rows.len() != program.command_v.len() {
+                anyhow::bail!("the daemon's trace has {} ticks, the program {}", rows.len(), program.command_v.len());
+            }
+            Record::from_trace(&rows, period_s)
+        }
+    };
+    let invalid = record.valid.iter().filter(|v| !**v).count();
+    if invalid > 0 {
+        eprintln!("{invalid} tick(s) had no good sample (late or lost): the fits skip them");
+    }
     let start = config.controller.model;
     let t0 = Instant::now();
     let id = identify(&program, &record, start, threads)?;
@@ -106,7 +132,7 @@ pub fn run(args: IdentifyArgs) -> anyhow::Result<()> {
     let truth = map_to_held(&NominalModel { amplifier: twin.amplifier, hysteresis: twin.hysteresis, mechanics: twin.mechanics }, &start);
 
     let provenance = vec![
-        format!("{} UTC, from {} (twin \"{twin_name}\", in-process, noise seed {}).", utc_now(), args.config.display(), twin.seed),
+        format!("{} UTC, from {} (twin \"{twin_name}\", {path}, noise seed {}).", utc_now(), args.config.display(), twin.seed),
         format!("Command: galfenol {}", std::env::args().skip(1).collect::<Vec<_>>().join(" ")),
         format!(
             "Excitation: {:.1} s at {} Hz ({}); fit on {} samples, validated on the held-out segment.",
@@ -143,6 +169,129 @@ pub fn run(args: IdentifyArgs) -> anyhow::Result<()> {
         model_path.display()
     );
     Ok(())
+}
+
+/// Scenario the `--ipc` run plays the program in.
+const IPC_SCENARIO: &str = "identify-excitation";
+
+/// The configuration the processes run with: the user's, with `controller.kind = "excite"`, the
+/// program's signals in `[controller.excitation]`, and one scenario as long as the program on
+/// the chosen twin. Checked by the configuration's own validator before anything starts.
+fn ipc_config_text(
+    path: &Path,
+    config: &galfenol_settings::Config,
+    spec: &ProgramSpec,
+    twin: &str,
+    ticks: usize,
+) -> anyhow::Result<String> {
+    let text = std::fs::read_to_string(path).map_err(|e| BadInput(format!("cannot read {}: {e}", path.display())))?;
+    let mut keys = vec!["controller.kind=\"excite\"".to_owned(), format!("controller.excitation.validation={}", spec.validation)];
+    let e = "controller.excitation";
+    match &spec.multisine {
+        Some(m) => keys.extend([
+            format!("{e}.band_hz=[{:?}, {:?}]", m.band_hz[0], m.band_hz[1]),
+            format!("{e}.peak_v={:?}", m.peak_v),
+            format!("{e}.period_s={:?}", m.period_samples as f64 * spec.sample_period_s),
+            format!("{e}.transient_periods={}", m.transient_periods),
+            format!("{e}.measured_periods={}", m.measured_periods),
+            format!(
+                "{e}.spectrum_slope={:?}",
+                match m.spectrum {
+                    Spectrum::Flat => 0.0,
+                    Spectrum::PowerLaw { slope } => slope,
+                }
+            ),
+            format!("{e}.phase_seed={}", m.seed),
+        ]),
+        None => keys.push(format!("{e}.peak_v=0.0")),
+    }
+    match &spec.loops {
+        Some(l) => keys.extend([
+            format!("{e}.loops_first_peak_v={:?}", l.first_peak_v),
+            format!("{e}.loops_last_peak_v={:?}", l.last_peak_v),
+            format!("{e}.loops_frequency_hz={:?}", l.frequency_hz),
+            format!("{e}.loops_cycles={}", l.cycles),
+        ]),
+        None => keys.push(format!("{e}.loops_first_peak_v=0.0")),
+    }
+    let live = galfenol_settings::live::LiveConfig::new(text, config.clone()).set(&keys).map_err(|r| {
+        BadInput(format!(
+            "the excitation does not fit {}: {}",
+            path.display(),
+            r.iter().map(ToString::to_string).collect::<Vec<_>>().join("; ")
+        ))
+    })?;
+    let duration_s = ticks as f64 * spec.sample_period_s;
+    let text = format!(
+        "{}\n# Added by `galfenol identify --ipc`: the excitation's run.\n[[scenario]]\nname = \"{IPC_SCENARIO}\"\ntwin = \"{twin}\"\nfade_in_s = 0.0\nduration_s = {duration_s:?}\nerror_window_s = [0.0, {duration_s:?}]\nsine = [{{ amplitude_um = 0.0, frequency_hz = 1.0, phase_rad = 0.0 }}]\n",
+        live.text
+    );
+    let checked =
+        galfenol_settings::parse(path, &text).map_err(|e| BadInput(format!("the configuration for the processes is refused: {e}")))?;
+    let scenario = checked.scenario(IPC_SCENARIO).ok_or_else(|| anyhow::anyhow!("the added scenario is missing"))?;
+    if scenario.ticks as usize != ticks {
+        anyhow::bail!("the added scenario has {} ticks, the program {ticks}", scenario.ticks);
+    }
+    Ok(text)
+}
+
+/// Run the excitation through galfenol-plant-sim and galfenold and read back the daemon's trace.
+fn run_through_processes(
+    config_text: &str,
+    family: &str,
+    seed: Option<u64>,
+    realtime: bool,
+    no_rt: bool,
+) -> anyhow::Result<Vec<galfenol_trace::TraceRow>> {
+    use crate::launch::{Guarded, sibling, start_plant_sim};
+    let work = std::env::temp_dir().join(format!("galfenol-identify-{}", std::process::id()));
+    std::fs::create_dir_all(&work).map_err(|e| anyhow::anyhow!("creating {}: {e}", work.display()))?;
+    struct Cleanup(PathBuf);
+    impl Drop for Cleanup {
+        fn drop(&mut self) {
+            let _ = std::fs::remove_dir_all(&self.0);
+        }
+    }
+    let _cleanup = Cleanup(work.clone());
+    let config_path = work.join("config.toml");
+    std::fs::write(&config_path, config_text)?;
+    let instance = format!("identify-{}", std::process::id());
+    let mut common = vec!["--config".to_owned(), config_path.display().to_string(), "--instance".to_owned(), instance];
+    if no_rt {
+        common.push("--no-rt".into());
+    }
+    let mut sim_args = common.clone();
+    if let Some(seed) = seed {
+        sim_args.extend(["--seed".into(), seed.to_string()]);
+    }
+    let mut sim = start_plant_sim(&sim_args)?;
+    let trace_dir = work.join("trace");
+    let mut daemon_args = common;
+    daemon_args.extend(
+        [
+            "--mode",
+            if realtime { "realtime" } else { "lockstep" },
+            "--controller",
+            "excite",
+            "--trace-dir",
+            &trace_dir.display().to_string(),
+            "--scenario",
+            IPC_SCENARIO,
+        ]
+        .map(str::to_owned),
+    );
+    let daemon = Guarded::spawn(
+        "galfenold",
+        std::process::Command::new(sibling("galfenold")?).args(&daemon_args).stdout(std::process::Stdio::null()),
+    )?;
+    let status = daemon.wait(std::time::Duration::from_secs(3600))?;
+    sim.terminate();
+    sim.wait(std::time::Duration::from_secs(5))?;
+    if !status.success() {
+        anyhow::bail!("galfenold failed: {status}; its messages are above");
+    }
+    let file = trace_dir.join(galfenol_trace::trace_file_name(family, IPC_SCENARIO, "excite"));
+    Ok(galfenol_trace::read_trace(&file)?)
 }
 
 fn names(paths: &[PathBuf]) -> String {

@@ -7,7 +7,9 @@
 
 use super::checker::Checker;
 use crate::location::KeyPath;
-use crate::raw::{RawController, RawDob, RawPid};
+use crate::raw::{RawController, RawDob, RawExcitation, RawPid};
+use galfenol_control::excitation::{ExcitationError, Spectrum};
+use galfenol_control::program::{ExcitationParams, Program, ProgramError};
 use galfenol_control::{ControlLawParams, ControllerKind, DobParams, NominalModel, PidParams, QFilterKind};
 
 /// Everything the control law takes from `[controller]`.
@@ -21,6 +23,7 @@ pub(super) struct Law {
     pub(super) observer_anti_windup: bool,
     pub(super) hob_substeps: u32,
     pub(super) slope_floor_fraction: f64,
+    pub(super) excitation: ExcitationParams,
 }
 
 impl Law {
@@ -36,6 +39,7 @@ impl Law {
             observer_anti_windup: self.observer_anti_windup,
             hob_substeps: self.hob_substeps,
             slope_floor_fraction: self.slope_floor_fraction,
+            excitation: self.excitation,
         }
     }
 }
@@ -44,7 +48,7 @@ pub(super) fn check(c: &mut Checker, key: &KeyPath, rc: &RawController) -> Law {
     c.positive(key.key("sample_rate_hz"), rc.sample_rate_hz);
     let fs = rc.sample_rate_hz;
     let kind = ControllerKind::from_name(&rc.kind).unwrap_or_else(|| {
-        c.fail(key.key("kind"), format!("unknown controller \"{}\"; expected one of nocomp, pid, hob, hobdob", rc.kind));
+        c.fail(key.key("kind"), format!("unknown controller \"{}\"; expected one of nocomp, pid, hob, hobdob, excite", rc.kind));
         ControllerKind::HobDob
     });
     c.positive(key.key("command_limit_v"), rc.command_limit_v);
@@ -56,7 +60,9 @@ pub(super) fn check(c: &mut Checker, key: &KeyPath, rc: &RawController) -> Law {
     }
     let dob = dob(c, &key.key("dob"), &rc.dob, fs);
     let pid = pid(c, &key.key("pid"), &rc.pid, fs);
+    let excitation = excitation(c, &key.key("excitation"), rc.excitation.as_ref(), kind, fs, rc.command_limit_v);
     Law {
+        excitation,
         kind,
         sample_period_s: 1.0 / fs,
         command_limit_v: rc.command_limit_v,
@@ -106,4 +112,65 @@ fn pid(c: &mut Checker, key: &KeyPath, p: &RawPid, fs_hz: f64) -> PidParams {
     c.positive(key.key("rolloff_hz"), p.rolloff_hz);
     c.frequency_below_nyquist(key.key("rolloff_hz"), p.rolloff_hz, fs_hz, "the PID roll-off");
     PidParams { gain_v_per_m: p.gain_v_per_m, zero1_rad_s: p.zero1_rad_s, zero2_rad_s: p.zero2_rad_s, rolloff_hz: p.rolloff_hz }
+}
+
+/// `[controller.excitation]`: the program's signals. Built (and so checked, with the reasons of
+/// `galfenol identify`) when the table is there or the kind is `excite`.
+fn excitation(
+    c: &mut Checker,
+    key: &KeyPath,
+    raw: Option<&RawExcitation>,
+    kind: ControllerKind,
+    fs_hz: f64,
+    limit_v: f64,
+) -> ExcitationParams {
+    let t = 1.0 / fs_hz;
+    let mut params = ExcitationParams::standard(t, limit_v);
+    if let Some(r) = raw {
+        if let Some(m) = params.multisine.as_mut() {
+            if let Some(p) = r.period_s {
+                c.positive(key.key("period_s"), p);
+                m.period_samples = (p / t).round().max(0.0) as usize;
+            }
+            m.band_hz = r.band_hz.unwrap_or(m.band_hz);
+            m.peak_v = r.peak_v.unwrap_or(m.peak_v);
+            m.transient_periods = r.transient_periods.unwrap_or(m.transient_periods);
+            m.measured_periods = r.measured_periods.unwrap_or(m.measured_periods);
+            m.seed = r.phase_seed.unwrap_or(m.seed);
+            if let Some(slope) = r.spectrum_slope {
+                m.spectrum = if slope == 0.0 { Spectrum::Flat } else { Spectrum::PowerLaw { slope } };
+            }
+        }
+        if r.peak_v == Some(0.0) {
+            params.multisine = None;
+        }
+        if let Some(l) = params.loops.as_mut() {
+            l.first_peak_v = r.loops_first_peak_v.unwrap_or(l.first_peak_v);
+            l.last_peak_v = r.loops_last_peak_v.unwrap_or(l.last_peak_v);
+            l.frequency_hz = r.loops_frequency_hz.unwrap_or(l.frequency_hz);
+            l.cycles = r.loops_cycles.unwrap_or(l.cycles);
+        }
+        if r.loops_first_peak_v == Some(0.0) {
+            params.loops = None;
+        }
+        params.validation = r.validation.unwrap_or(params.validation);
+    }
+    if (raw.is_some() || kind == ControllerKind::Excite)
+        && limit_v.is_finite()
+        && limit_v > 0.0
+        && let Err(e) = Program::build(&params.spec(t, limit_v))
+    {
+        let at = match &e {
+            ProgramError::Multisine(ExcitationError::AboveLimit { .. }) => "peak_v",
+            ProgramError::Multisine(ExcitationError::AboveNyquist { .. } | ExcitationError::EmptyBand { .. }) => "band_hz",
+            ProgramError::Multisine(ExcitationError::Invalid(_)) => "band_hz",
+            ProgramError::TooFewPeriods { .. } => "measured_periods",
+            ProgramError::NoTransient => "transient_periods",
+            ProgramError::LoopsAboveLimit { .. } => "loops_first_peak_v",
+            ProgramError::Loops(_) => "loops_frequency_hz",
+            _ => "peak_v",
+        };
+        c.fail(key.key(at), e.to_string());
+    }
+    params
 }

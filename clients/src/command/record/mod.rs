@@ -54,6 +54,7 @@ pub const RECORD_COLUMNS: &[RecordColumn] = &[
     ("d_hat_n", |r| r.s.signals.disturbance_estimate_n.to_string()),
     ("h_hat_a", |r| r.s.signals.hysteresis_state_a.to_string()),
     ("i_hat_a", |r| r.s.signals.current_estimate_a.to_string()),
+    ("i_meas_a", |r| r.s.signals.measured_current_a.to_string()),
     ("rejected", |r| unpack_events(r.s.events).0.map_or(String::new(), |x| x.name().to_owned())),
     ("fault", |r| unpack_events(r.s.events).1.map_or(String::new(), |f| f.name().to_owned())),
     ("generation", |r| r.s.generation.to_string()),

@@ -1,0 +1,68 @@
+//! `galfenol identify` through the real processes (issue 14): in lockstep the record and the
+//! model are byte-identical to the in-process run on the same twin and seed; in real time the
+//! model lands within the issue's tolerances of the twin's truth, lost ticks skipped.
+
+use galfenol_tests::{bin, files};
+use std::path::Path;
+use std::process::Command;
+
+fn identify(out: &Path, extra: &[&str]) {
+    let o = Command::new(bin("galfenol"))
+        .current_dir(galfenol_tests::repo_root())
+        .args(["identify", "--config", "config/default.toml", "--seed", "5", "--threads", "2", "--out", out.to_str().unwrap()])
+        .args(extra)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+}
+
+/// The `[model]` values of a model.toml (its comment header names the path and the date).
+fn model_values(dir: &Path) -> Vec<String> {
+    let text = std::fs::read_to_string(dir.join("model.toml")).unwrap();
+    text.lines().filter(|l| !l.starts_with('#')).map(str::to_owned).collect()
+}
+
+#[test]
+fn identify_in_lockstep_through_the_processes_gives_the_in_process_model_byte_for_byte() {
+    // Lockstep without real-time set-up: the verdict does not depend on the machine's timing.
+    let dir = tempfile::tempdir().unwrap();
+    let (ipc, local) = (dir.path().join("ipc"), dir.path().join("local"));
+    identify(&ipc, &["--ipc", "--no-rt"]);
+    identify(&local, &[]);
+    assert_eq!(model_values(&ipc), model_values(&local));
+    let (a, b) = (files(&ipc), files(&local));
+    for ((na, ba), (_, bb)) in a.iter().zip(&b) {
+        if na.ends_with(".csv") {
+            assert!(ba == bb, "{na} differs between --ipc and in-process");
+        }
+    }
+}
+
+#[test]
+fn identify_in_real_time_lands_within_the_tolerances_of_the_truth() {
+    let _serial = galfenol_tests::realtime_lock();
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("rt");
+    identify(&out, &["--ipc", "--realtime"]);
+    let text = std::fs::read_to_string(out.join("model.toml")).unwrap();
+    let model: toml::Table = toml::from_str(&text).unwrap();
+    let get = |table: &str, key: &str| model["model"][table][key].as_float().unwrap();
+    // config/default.toml's twin.stage mapped to the held b0 = 32.95 and α = −0.45 (DESIGN §10).
+    let force = 33.609 / 32.95;
+    let c: f64 = -0.45 / -0.4455;
+    let shape = c.powf(1.0 - 1.13);
+    for (table, key, truth, tol) in [
+        ("amplifier", "gain_a_per_v", 0.198, 0.01),
+        ("amplifier", "time_constant_s", 1.56e-3, 0.01),
+        ("hysteresis", "k_l_n_per_a", 0.006969 * force, 0.03),
+        ("hysteresis", "k_h_n_per_a", 0.008585 * force / c, 0.03),
+        ("mechanics", "a1", 840.02, 0.03),
+        ("mechanics", "a0", 94743.0, 0.03),
+        ("hysteresis", "beta", 0.3193 * shape, 0.10),
+        ("hysteresis", "gamma", -0.1067 * shape, 0.10),
+        ("hysteresis", "n", 1.13, 0.10),
+    ] {
+        let got = get(table, key);
+        assert!((got / truth - 1.0).abs() <= tol, "{table}.{key}: {got} vs truth {truth} (tolerance {tol})");
+    }
+}
