@@ -393,7 +393,8 @@ mod tests {
 
     #[test]
     fn sizes_are_stable() {
-        assert_eq!(std::mem::size_of::<TraceSample>(), 96);
+        // v3: 104 bytes (v2 was 96, before the measured current).
+        assert_eq!(std::mem::size_of::<TraceSample>(), 104);
         assert!(std::mem::size_of::<StatusSnapshot>() < 32 * 1024);
     }
 }

@@ -699,7 +699,7 @@ mod tests {
 
     /// A recording line: run, k, end-to-end ns, flags, x_d, y_meas (generation 0).
     fn rec_line(run: u32, k: u64, e2e_ns: u64, flags: u32, x_d: f64, y: f64) -> String {
-        format!("{run},{k},{},{},1000,{e2e_ns},0,{flags},{x_d},{y},{},{y},0,0,0,0,,,0", k as f64 * T, e2e_ns / 2, x_d - y)
+        format!("{run},{k},{},{},1000,{e2e_ns},0,{flags},{x_d},{y},{},{y},0,0,0,0,0,,,0", k as f64 * T, e2e_ns / 2, x_d - y)
     }
 
     #[test]
@@ -726,7 +726,7 @@ mod tests {
         assert_eq!(r.last_run.iter().map(|t| (t.k, t.end_to_end_ns)).collect::<Vec<_>>(), [(0, 30_000), (1, 30_001), (3, 30_003)]);
         assert_eq!((r.last_run[0].reference_m, r.last_run[0].measured_m), (2e-6, 1.9e-6));
         // A line that does not parse is named by file and line.
-        std::fs::write(&path, text + "0,x,0,0,0,0,0,0,0,0,0,0,0,0,0,0,,,0\n").unwrap();
+        std::fs::write(&path, text + "0,x,0,0,0,0,0,0,0,0,0,0,0,0,0,0,0,,,0\n").unwrap();
         let e = format!("{:#}", read_recording(&path).unwrap_err());
         assert!(e.contains("idle-galfenold.csv line 10") && e.contains(" k "), "{e}");
     }
