@@ -19,7 +19,7 @@ pub enum Command {
     /// nominal model with and without amplifier dynamics.
     Model(ModelArgs),
     /// Identify a stage (DESIGN §10): play an excitation (multisine, decaying sine loops, a
-    /// command CSV) open loop into the twin, estimate the FRFs of u → I and u → y, fit K1 and τ,
+    /// command CSV) open loop into the twin, in-process or through the processes (--ipc), estimate the FRFs of u → I and u → y, fit K1 and τ,
     /// then the Bouc-Wen and mechanics parameters, and write DIR/model.toml, the record, the FRF
     /// and the report figures (Bode with uncertainty, loops, residuals).
     Identify(IdentifyArgs),
@@ -269,7 +269,8 @@ pub struct IdentifyArgs {
     /// values) and controller.command_limit_v the limit no excitation may exceed.
     #[arg(long, value_name = "FILE")]
     pub config: PathBuf,
-    /// Twin to identify, in-process [default: the first scenario's twin].
+    /// Twin to identify, in-process or, with --ipc, served by galfenol-plant-sim [default: the
+    /// first scenario's twin].
     #[arg(long, value_name = "NAME")]
     pub twin: Option<String>,
     /// Directory for model.toml, the record, the FRF and the report [default: out/<family>/identify].

@@ -55,6 +55,9 @@ pub struct Series {
 const COLORS: [RGBColor; 5] =
     [RGBColor(31, 119, 180), RGBColor(214, 39, 40), RGBColor(44, 160, 44), RGBColor(148, 103, 189), RGBColor(255, 127, 14)];
 
+/// Above this many points a series is drawn 1 px wide.
+const DENSE_POINTS: usize = 2000;
+
 fn range(series: &[&Series], axis: impl Fn(&(f64, f64)) -> f64) -> std::ops::Range<f64> {
     let (lo, hi) = series
         .iter()
@@ -84,8 +87,14 @@ fn panel<DB: DrawingBackend>(
     chart.configure_mesh().x_desc(x_label).y_desc(y_label).label_style(("sans-serif", 16)).draw().map_err(|e| anyhow::anyhow!("{e}"))?;
     for (i, s) in series.iter().enumerate() {
         let color = COLORS[i % COLORS.len()];
+        // Dense series are drawn 1 px wide: plotters' wide lines overshoot their ends on steep
+        // segments, by far more than a pixel.
+        let width = if s.points.len() > DENSE_POINTS { 1 } else { 2 };
         chart
-            .draw_series(LineSeries::new(s.points.iter().copied().filter(|p| p.0.is_finite() && p.1.is_finite()), color.stroke_width(2)))
+            .draw_series(LineSeries::new(
+                s.points.iter().copied().filter(|p| p.0.is_finite() && p.1.is_finite()),
+                color.stroke_width(width),
+            ))
             .map_err(|e| anyhow::anyhow!("{e}"))?
             .label(s.name.clone())
             .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(3)));
@@ -352,32 +361,15 @@ pub fn bode(stem: &Path, panels: &[BodePanel]) -> anyhow::Result<Vec<PathBuf>> {
     both(stem, |root| body!(root), |root| body!(root))
 }
 
-/// Panels stacked vertically, each a set of lines (x label, y label shared per panel).
-pub fn stacked(stem: &Path, panels: &[(String, String, String, Vec<Series>)]) -> anyhow::Result<Vec<PathBuf>> {
+/// Named panels of lines in a grid of `(rows, columns)`, filled row by row: (title, x label, y
+/// label, series).
+pub fn grid(stem: &Path, layout: (usize, usize), panels: &[(String, String, String, Vec<Series>)]) -> anyhow::Result<Vec<PathBuf>> {
     if panels.iter().all(|p| p.3.iter().all(|s| s.points.is_empty())) {
         bail!("nothing to plot in {}", stem.display());
     }
     macro_rules! body {
         ($root:expr) => {{
-            let areas = $root.split_evenly((panels.len(), 1));
-            for (area, (title, x, y, series)) in areas.iter().zip(panels) {
-                let s: Vec<&Series> = series.iter().collect();
-                panel(area, title, x, y, &s)?;
-            }
-            Ok(())
-        }};
-    }
-    both(stem, |root| body!(root), |root| body!(root))
-}
-
-/// Curves side by side, each panel a set of lines.
-pub fn side_by_side(stem: &Path, panels: &[(String, String, String, Vec<Series>)]) -> anyhow::Result<Vec<PathBuf>> {
-    if panels.iter().all(|p| p.3.iter().all(|s| s.points.is_empty())) {
-        bail!("nothing to plot in {}", stem.display());
-    }
-    macro_rules! body {
-        ($root:expr) => {{
-            let areas = $root.split_evenly((1, panels.len()));
+            let areas = $root.split_evenly(layout);
             for (area, (title, x, y, series)) in areas.iter().zip(panels) {
                 let s: Vec<&Series> = series.iter().collect();
                 panel(area, title, x, y, &s)?;

@@ -495,8 +495,9 @@ fn loops_figure(stem: &Path, program: &Program, record: &Record, id: &Identifica
         name: name.to_owned(),
         points: range.clone().step_by(5).map(|k| (current[k], (record.displacement_m[k] - y[k]) * 1e9)).collect(),
     };
-    plots::side_by_side(
+    plots::grid(
         stem,
+        (1, 2),
         &[
             (
                 "hysteresis loops: displacement vs measured current".to_owned(),
@@ -521,21 +522,43 @@ fn residuals_figure(stem: &Path, program: &Program, record: &Record, id: &Identi
     let t = record.sample_period_s;
     let series = |name: &str, y: &[f64]| Series {
         name: name.to_owned(),
-        points: (0..record.len()).step_by(4).map(|k| (k as f64 * t, (record.displacement_m[k] - y[k]) * 1e9)).collect(),
+        points: envelope(&(0..record.len()).map(|k| (record.displacement_m[k] - y[k]) * 1e9).collect::<Vec<_>>(), t),
     };
-    let segments = program.segments.iter().map(|s| format!("{} from {:.2} s", s.name, s.start as f64 * t)).collect::<Vec<_>>().join(", ");
-    plots::stacked(
+    let segments = program.segments.iter().map(|s| format!("{} {:.1} s", s.name, s.start as f64 * t)).collect::<Vec<_>>().join(", ");
+    plots::grid(
         stem,
+        (2, 1),
         &[
             (
-                format!("residual y − model, identified ({segments})"),
-                "t [s]".to_owned(),
+                "residual y − model, identified".to_owned(),
+                format!("t [s]; segments from: {segments}"),
                 "[nm]".to_owned(),
                 vec![series("identified model", &fitted)],
             ),
-            ("residual y − model, configured".to_owned(), "t [s]".to_owned(), "[nm]".to_owned(), vec![series("configured model", &start)]),
+            (
+                "residual y − model, configured".to_owned(),
+                format!("t [s]; segments from: {segments}"),
+                "[nm]".to_owned(),
+                vec![series("configured model", &start)],
+            ),
         ],
     )
+}
+
+/// A dense signal as its min and max per block of samples (about 1500 blocks), so that a plot
+/// shows every excursion without drawing every sample.
+fn envelope(x: &[f64], period_s: f64) -> Vec<(f64, f64)> {
+    let block = (x.len() / 1500).max(1);
+    x.chunks(block)
+        .enumerate()
+        .flat_map(|(i, c)| {
+            // Min and max half a block apart: plotters draws a thick exactly vertical segment
+            // far past its ends.
+            let t = (i * block) as f64 * period_s;
+            let (lo, hi) = c.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &v| (a.min(v), b.max(v)));
+            [(t, lo), (t + 0.5 * block as f64 * period_s, hi)]
+        })
+        .collect()
 }
 
 /// Now, as `YYYY-MM-DD HH:MM:SS` (UTC), from the system clock (civil-from-days, H. Hinnant).
