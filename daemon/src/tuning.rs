@@ -138,10 +138,16 @@ impl Tuner {
     }
 
     /// The live set as TOML, with the generation and its history as comments (what `params` shows).
+    /// It always fits one reply: the TOML is whole, and only the newest generations that fit are
+    /// listed (the daemon's log has every one).
     pub fn describe(&self) -> String {
-        let mut out = format!("# parameter generation {}\n", self.generation);
-        for g in &self.history {
-            out += &format!(
+        let toml = self.live.live_toml();
+        let header = format!("# parameter generation {}\n", self.generation);
+        // Room for the history, keeping space for the "earlier generations" line.
+        let mut room = galfenol_bus::params::PARAM_TEXT_BYTES.saturating_sub(header.len() + toml.len() + 96);
+        let mut lines = Vec::new();
+        for g in self.history.iter().rev() {
+            let line = format!(
                 "# generation {} at unix ms {} by uid {} pid {}{}: {}\n",
                 g.generation,
                 g.unix_ms,
@@ -150,8 +156,19 @@ impl Tuner {
                 g.applied_at_tick.map_or(String::new(), |t| format!(", tick {t}")),
                 g.changes.join("; ")
             );
+            if line.len() > room {
+                break;
+            }
+            room -= line.len();
+            lines.push(line);
         }
-        out + &self.live.live_toml()
+        let hidden = self.history.len() - lines.len();
+        let mut out = header;
+        if hidden > 0 {
+            out += &format!("# ({hidden} earlier generation(s) not listed: the daemon's log has each)\n");
+        }
+        lines.iter().rev().for_each(|l| out += l);
+        out + &toml
     }
 
     /// Handle one request. `current_run`: the run in progress (None: between runs); `in_fault`:
@@ -474,5 +491,21 @@ mod tests {
         assert!(matches!(t.handle(&request(ParamOp::SET, b"controller.kind=pid"), None, false, &config), Outcome::NextRun { .. }));
         assert_eq!(t.generation(), 2);
         assert!(t.describe().contains("# generation 1 at unix ms") && t.describe().contains("tick 42"));
+    }
+
+    #[test]
+    fn a_long_history_still_fits_one_reply_with_the_whole_set() {
+        let (live, config) = lab();
+        let mut t = Tuner::new(live, 0, 20.0);
+        for i in 0..400 {
+            let set = format!("controller.dob.bandwidth_hz={}", 300 + i);
+            assert!(matches!(t.handle(&request(ParamOp::SET, set.as_bytes()), None, false, &config), Outcome::NextRun { .. }));
+            t.window_start = Instant::now() - Duration::from_secs(2);
+        }
+        let d = t.describe();
+        assert!(d.len() <= PARAM_TEXT_BYTES, "{} bytes", d.len());
+        assert!(d.starts_with("# parameter generation 400\n# ("), "{d}");
+        assert!(d.contains("earlier generation(s) not listed") && d.contains("# generation 400 at unix ms"));
+        assert!(d.trim_end().ends_with(&t.live().live_toml().trim_end().to_owned()) && d.contains("bandwidth_hz = 699"));
     }
 }
