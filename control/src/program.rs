@@ -122,6 +122,8 @@ pub enum SegmentKind {
         crest_factor: f64,
     },
     Loops,
+    /// The multisine fading out, so that the next segment starts from rest (fitted on).
+    FadeOut,
     User,
     /// Held out: the fit never sees it.
     Validation,
@@ -256,7 +258,7 @@ impl Program {
             for k in 0..n {
                 command_v.push((1.0 - fade(k as f64 / n as f64)) * design.value((periods * n + k) as u64));
             }
-            segments.push(Segment { name: "multisine fade-out", kind: SegmentKind::User, start, len: n });
+            segments.push(Segment { name: "multisine fade-out", kind: SegmentKind::FadeOut, start, len: n });
         }
         if let Some(l) = &spec.loops {
             if !(l.frequency_hz.is_finite() && l.frequency_hz > 0.0 && l.frequency_hz < 0.5 / t) {

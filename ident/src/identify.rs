@@ -21,8 +21,8 @@ pub struct Identification {
     pub start: NominalModel,
     /// The identified model.
     pub model: NominalModel,
-    /// `None` without current samples: K1 and τ are then held at the start values.
-    pub amplifier: Option<AmplifierFit>,
+    /// K1, τ and the delay from u → I (the samples must carry the current).
+    pub amplifier: AmplifierFit,
     pub stage: StageFit,
     /// u → I and u → y over the multisine's measured periods (when the program has one).
     pub frf_current: Option<Frf>,
@@ -108,7 +108,7 @@ pub fn identify(program: &Program, record: &Record, start: NominalModel, threads
     Ok(Identification {
         start,
         model,
-        amplifier: Some(amplifier),
+        amplifier,
         start_residual_rms_m: rms_over(&stage_start, &fit_ranges),
         stage,
         frf_current,

@@ -18,22 +18,16 @@ pub fn model_toml(id: &Identification, provenance: &[String]) -> String {
         let _ = writeln!(s, "# {line}");
     }
     let _ = writeln!(s, "# b0 and alpha are held at the configured values (the chain's two free scales); the rest was fitted.");
-    match &id.amplifier {
-        Some(a) => {
-            let _ = writeln!(
-                s,
-                "# Amplifier from u -> I: K1 = {} ± {} A/V, tau = {} ± {} s, delay {:.1} µs (95 %).",
-                a.gain_a_per_v.value,
-                a.gain_a_per_v.half_width_95,
-                a.time_constant_s.value,
-                a.time_constant_s.half_width_95,
-                a.delay_s.value * 1e6
-            );
-        }
-        None => {
-            let _ = writeln!(s, "# Amplifier held at the configured values (the samples carried no current).");
-        }
-    }
+    let a = &id.amplifier;
+    let _ = writeln!(
+        s,
+        "# Amplifier from u -> I: K1 = {} ± {} A/V, tau = {} ± {} s, delay {:.1} µs (95 %).",
+        a.gain_a_per_v.value,
+        a.gain_a_per_v.half_width_95,
+        a.time_constant_s.value,
+        a.time_constant_s.half_width_95,
+        a.delay_s.value * 1e6
+    );
     let _ = writeln!(s, "# Output-error fit, 95 % intervals:");
     for (name, e) in PARAMETER_NAMES.iter().zip(&id.stage.estimates) {
         let _ = writeln!(s, "#   {name:12} = {:<24} ± {:.3e}", e.value, e.half_width_95);

@@ -145,7 +145,7 @@ pub fn run(args: IdentifyArgs) -> anyhow::Result<()> {
     let model_path = out_dir.join("model.toml");
     std::fs::write(&model_path, model_toml(&id, &provenance)).map_err(|e| anyhow::anyhow!("cannot write {}: {e}", model_path.display()))?;
     write_record(&out_dir.join("identify-record.csv"), &program, &record, &id)?;
-    let delay_s = id.amplifier.map_or(0.0, |a| a.delay_s.value);
+    let delay_s = id.amplifier.delay_s.value;
     let (fit_current, fit_displacement) = frfs(&program, &model_record(&program, &id.model, delay_s)?)?;
     let (start_current, start_displacement) = frfs(&program, &model_record(&program, &start, 0.0)?)?;
     write_frf(
@@ -312,13 +312,11 @@ fn print_summary(id: &Identification, truth: Option<&NominalModel>, record: &Rec
         [model.amplifier.gain_a_per_v, model.amplifier.time_constant_s, h.k_l_n_per_a, h.k_h_n_per_a, h.beta, h.gamma, h.n, k.a1, k.a0]
     };
     let names = ["gain_a_per_v (K1)", "time_constant_s (τ)"].into_iter().chain(PARAMETER_NAMES);
-    let intervals: Vec<f64> = match &id.amplifier {
-        Some(a) => vec![a.gain_a_per_v.half_width_95, a.time_constant_s.half_width_95],
-        None => vec![f64::NAN, f64::NAN],
-    }
-    .into_iter()
-    .chain(id.stage.estimates.iter().map(|e| e.half_width_95))
-    .collect();
+    let a = &id.amplifier;
+    let intervals: Vec<f64> = [a.gain_a_per_v.half_width_95, a.time_constant_s.half_width_95]
+        .into_iter()
+        .chain(id.stage.estimates.iter().map(|e| e.half_width_95))
+        .collect();
     let (start, fitted) = (m(&id.start), m(&id.model));
     let truth = truth.map(m);
     for (i, name) in names.enumerate() {
@@ -334,15 +332,13 @@ fn print_summary(id: &Identification, truth: Option<&NominalModel>, record: &Rec
         "held: b0 = {} and alpha = {} (the configured values: force is never measured, and h has a free scale)",
         id.model.mechanics.b0, id.model.hysteresis.alpha
     );
-    if let Some(a) = &id.amplifier {
-        println!(
-            "amplifier: delay {:.2} µs ± {:.2}, equation residual {:.2e} A rms over {} samples",
-            a.delay_s.value * 1e6,
-            a.delay_s.half_width_95 * 1e6,
-            a.residual_rms_a,
-            a.samples
-        );
-    }
+    println!(
+        "amplifier: delay {:.2} µs ± {:.2}, equation residual {:.2e} A rms over {} samples",
+        a.delay_s.value * 1e6,
+        a.delay_s.half_width_95 * 1e6,
+        a.residual_rms_a,
+        a.samples
+    );
     println!(
         "output error, rms: fitted {:.3} nm (start model {:.3} nm) over {} samples; {} evaluations, {}",
         id.stage.residual_rms_m * 1e9,
