@@ -25,6 +25,9 @@ fn model_values(dir: &Path) -> Vec<String> {
 #[test]
 fn identify_in_lockstep_through_the_processes_gives_the_in_process_model_byte_for_byte() {
     // Lockstep without real-time set-up: the verdict does not depend on the machine's timing.
+    // It still takes the real-time lock: its two busy processes would otherwise share the CPUs
+    // with the real-time run beside it and make that one lose ticks.
+    let _serial = galfenol_tests::realtime_lock();
     let dir = tempfile::tempdir().unwrap();
     let (ipc, local) = (dir.path().join("ipc"), dir.path().join("local"));
     identify(&ipc, &["--ipc", "--no-rt"]);
