@@ -11,7 +11,7 @@ use crate::hysteresis_observer::{HobState, HysteresisObserver};
 use crate::model::NominalModel;
 use crate::pid::Pid;
 pub use crate::pid::PidParams;
-use crate::program::{ExcitationParams, Program, ProgramError};
+use crate::program::{ExcitationParams, MultisineSegment, Program, ProgramError};
 use crate::reference::{Lead, Reference, TickPhases};
 use crate::tustin::TustinError;
 
@@ -89,6 +89,10 @@ pub struct ControlLawParams {
     pub slope_floor_fraction: f64,
     /// What the `excite` kind plays (ignored by the others).
     pub excitation: ExcitationParams,
+    /// The live FRF's probe (issue 14): a multisine added to the command of a closed-loop kind
+    /// once, from the tick the law starts (a run's start or a take-over), for its transient, measured
+    /// and fade-out periods. `None`: no probe. The `excite` kind refuses one.
+    pub probe: Option<MultisineSegment>,
 }
 
 /// What one step produced (for the actuator and for telemetry).
@@ -112,6 +116,8 @@ pub struct StepOutput {
     pub current_estimate_a: f64,
     /// F = F_ff + d̂, the commanded force in N.
     pub force_command_n: f64,
+    /// The probe's value this tick, V (0 without one): included in `requested_command_v`.
+    pub probe_v: f64,
 }
 
 /// Why a control law could not be built.
@@ -123,6 +129,12 @@ pub enum ControlLawError {
     /// The `excite` kind's program was refused.
     #[error("excitation refused: {0}")]
     Excitation(#[from] ProgramError),
+    /// The probe was refused.
+    #[error("probe refused: {0}")]
+    Probe(ProgramError),
+    /// The `excite` kind plays its own program: a probe on top of it is refused.
+    #[error("probe refused: the excite kind plays its own program (a probe adds to a closed-loop controller)")]
+    ProbeWithExcite,
 }
 
 /// The control law of DESIGN §4.
@@ -152,6 +164,10 @@ pub struct ControlLaw {
     offset: Option<Offset>,
     /// The `excite` kind's command, one value per tick (empty for the other kinds).
     excitation_v: Box<[f64]>,
+    /// The probe's command, one value per tick of its program (empty: no probe).
+    probe_v: Box<[f64]>,
+    /// The probe's next tick (`probe_v.len()`: played out or ended).
+    probe_tick: usize,
 }
 
 /// The bumpless-transfer offset of a switch (DESIGN §11): on the switch tick the new law's
@@ -229,6 +245,13 @@ impl ControlLaw {
 
     fn build(params: ControlLawParams, reference: Reference, excitation_v: Box<[f64]>) -> Result<Self, ControlLawError> {
         let t = params.sample_period_s;
+        let probe_v: Box<[f64]> = match (&params.probe, params.kind) {
+            (None, _) => Box::default(),
+            (Some(_), ControllerKind::Excite) => return Err(ControlLawError::ProbeWithExcite),
+            (Some(segment), _) => {
+                Program::probe(segment, t, params.command_limit_v).map_err(ControlLawError::Probe)?.command_v.into_boxed_slice()
+            }
+        };
         let dob = match params.kind {
             ControllerKind::HobDob => Some(DisturbanceObserver::new(params.dob.q, &params.model.mechanics, t)?),
             _ => None,
@@ -249,6 +272,8 @@ impl ControlLaw {
             fade: None,
             offset: None,
             excitation_v,
+            probe_v,
+            probe_tick: 0,
             params,
         })
     }
@@ -340,6 +365,9 @@ impl ControlLaw {
             }
         }
         self.history = old.history;
+        // The same probe goes on where it was (a set of other keys neither restarts nor repeats
+        // it); a new one starts on this tick.
+        self.probe_tick = if old.params.probe == self.params.probe { old.probe_tick.min(self.probe_v.len()) } else { 0 };
     }
 
     pub fn params(&self) -> &ControlLawParams {
@@ -350,7 +378,8 @@ impl ControlLaw {
         &self.reference
     }
 
-    /// Forget every observer and filter state (the stage is assumed at rest, unenergized).
+    /// Forget every observer and filter state (the stage is assumed at rest, unenergized); a probe
+    /// starts again from its beginning (a new run plays it once more).
     pub fn reset(&mut self) {
         if let Some(dob) = &mut self.dob {
             dob.reset();
@@ -363,6 +392,30 @@ impl ControlLaw {
         self.history = History::default();
         self.fade = None;
         self.offset = None;
+        self.probe_tick = 0;
+    }
+
+    /// End the probe now (a fault's recovery: the loop resumes without it). It plays again only
+    /// after [`Self::reset`] (a new run).
+    pub fn end_probe(&mut self) {
+        self.probe_tick = self.probe_v.len();
+    }
+
+    /// Ticks of the probe still to play (0: none, or played out).
+    pub fn probe_ticks_left(&self) -> usize {
+        self.probe_v.len() - self.probe_tick
+    }
+
+    /// The probe's value for this tick (0 V when there is none or it is over), advanced.
+    #[inline]
+    fn next_probe_v(&mut self) -> f64 {
+        match self.probe_v.get(self.probe_tick) {
+            Some(&v) => {
+                self.probe_tick += 1;
+                v
+            }
+            None => 0.0,
+        }
     }
 
     /// Lower the clamp's bound to `ceiling_v` (within 0..=`command_limit_v`): a bumpless resume
@@ -432,7 +485,8 @@ impl ControlLaw {
         let reference_m = self.reference.value(t_s);
         let error_m = reference_m - measured_m;
         let requested = self.pid.command(error_m);
-        let requested = self.with_offset(requested);
+        let probe_v = self.next_probe_v();
+        let requested = self.with_offset(requested) + probe_v;
         let command = self.clamp(requested);
         self.pid.commit(error_m, command);
         self.history.push(error_m, command, DobOutput::default());
@@ -442,6 +496,7 @@ impl ControlLaw {
             command_v: command,
             requested_command_v: requested,
             clamped: command != requested,
+            probe_v,
             ..StepOutput::default()
         }
     }
@@ -454,7 +509,8 @@ impl ControlLaw {
         let current = force / bw.k_l_n_per_a;
         let current_rate = force_rate / bw.k_l_n_per_a;
         let requested = (current + amp.time_constant_s * current_rate) / amp.gain_a_per_v;
-        let requested = self.with_offset(requested);
+        let probe_v = self.next_probe_v();
+        let requested = self.with_offset(requested) + probe_v;
         let command = self.clamp(requested);
         self.history.push(reference_m - measured_m, command, DobOutput::default());
         StepOutput {
@@ -465,6 +521,7 @@ impl ControlLaw {
             clamped: command != requested,
             current_estimate_a: current,
             force_command_n: force,
+            probe_v,
             ..StepOutput::default()
         }
     }
@@ -485,11 +542,12 @@ impl ControlLaw {
         // Eq. (7)–(9), then eq. (2) inverted: u = (Î + τ·dÎ)/K1.
         let inverse = self.hob.invert(force, force_rate);
         let inverse_v = (inverse.current_a + amp.time_constant_s * inverse.current_rate_a_per_s) / amp.gain_a_per_v;
-        let requested = self.with_offset(inverse_v);
+        let probe_v = self.next_probe_v();
+        let requested = self.with_offset(inverse_v) + probe_v;
         let command = self.clamp(requested);
 
         // DESIGN §4.7: the observer follows the current the plant will really see (a switch's
-        // offset counts like the clamp: it is not what the inverse asked for).
+        // offset and the probe count like the clamp: they are not what the inverse asked for).
         let mut applied = None;
         if self.params.observer_anti_windup {
             let excess_v = command - inverse_v;
@@ -534,6 +592,7 @@ impl ControlLaw {
             hysteresis_state_a: state.h_a,
             current_estimate_a: inverse.current_a,
             force_command_n: force,
+            probe_v,
         }
     }
 }
@@ -555,11 +614,93 @@ mod tests {
             hob_substeps: 2,
             slope_floor_fraction: 0.05,
             excitation: crate::program::ExcitationParams::standard(1e-4, 100.0),
+            probe: None,
         }
     }
 
     fn sine_100hz() -> Reference {
         Reference::new(&[Sine { amplitude: 2e-6, frequency_hz: 100.0, phase_rad: 0.0 }], 0.02).unwrap()
+    }
+
+    fn probe() -> MultisineSegment {
+        MultisineSegment {
+            period_samples: 400,
+            band_hz: [25.0, 1000.0],
+            spectrum: crate::excitation::Spectrum::Flat,
+            peak_v: 0.5,
+            transient_periods: 1,
+            measured_periods: 4,
+            seed: 7,
+        }
+    }
+
+    #[test]
+    fn a_probe_adds_its_program_once_from_the_law_start() {
+        let program = Program::probe(&probe(), 1e-4, 100.0).unwrap();
+        assert_eq!(program.command_v.len(), 6 * 400, "fade-in, 4 measured, fade-out");
+        let mut with = ControlLaw::new(ControlLawParams { probe: Some(probe()), ..params(ControllerKind::NoComp) }, sine_100hz()).unwrap();
+        let mut without = ControlLaw::new(params(ControllerKind::NoComp), sine_100hz()).unwrap();
+        // nocomp's command depends on the reference alone: the difference is the probe, exactly.
+        for k in 0..3000u64 {
+            let (a, b) = (with.step(k, 1e-7), without.step(k, 1e-7));
+            let expected = program.command_v.get(k as usize).copied().unwrap_or(0.0);
+            assert_eq!(a.probe_v, expected, "k = {k}");
+            assert_eq!(a.requested_command_v, b.requested_command_v + expected, "k = {k}");
+        }
+        assert_eq!(with.probe_ticks_left(), 0);
+        // A new run plays it again; a fault's recovery ends it.
+        with.reset();
+        assert_eq!(with.probe_ticks_left(), 2400);
+        assert_eq!(with.step(0, 0.0).probe_v, program.command_v[0]);
+        with.end_probe();
+        assert_eq!(with.step(1, 0.0).probe_v, 0.0);
+    }
+
+    #[test]
+    fn the_observers_follow_the_probed_current() {
+        // With anti-windup the hysteresis observer integrates the current the probe really
+        // drives, like a clamp's excess: its state leaves the unprobed law's.
+        let mut with = ControlLaw::new(ControlLawParams { probe: Some(probe()), ..params(ControllerKind::Hob) }, sine_100hz()).unwrap();
+        let mut without = ControlLaw::new(params(ControllerKind::Hob), sine_100hz()).unwrap();
+        let first = (with.step(0, 0.0), without.step(0, 0.0));
+        assert_eq!(first.0.requested_command_v, first.1.requested_command_v + first.0.probe_v);
+        let mut differ = 0;
+        for k in 1..2400u64 {
+            differ += (with.step(k, 0.0).hysteresis_state_a != without.step(k, 0.0).hysteresis_state_a) as u32;
+        }
+        assert!(differ > 2000, "{differ}");
+    }
+
+    #[test]
+    fn a_take_over_continues_the_same_probe_and_starts_a_new_one() {
+        let probed = ControlLawParams { probe: Some(probe()), ..params(ControllerKind::HobDob) };
+        let mut old = ControlLaw::new(probed, sine_100hz()).unwrap();
+        for k in 0..1000 {
+            old.step(k, 0.0);
+        }
+        // Another key changes (the DOB's bandwidth): the probe goes on where it was.
+        let mut other = probed;
+        other.dob.q = QFilterKind::FourthOrder { bandwidth_hz: 500.0, damping: 0.8 };
+        let mut new = ControlLaw::new(other, sine_100hz()).unwrap();
+        new.take_over(&old, 0);
+        assert_eq!(new.probe_ticks_left(), 1400);
+        // A different probe (another seed) starts from its beginning; no probe: none.
+        let mut reseeded = probed;
+        reseeded.probe = Some(MultisineSegment { seed: 8, ..probe() });
+        let mut fresh = ControlLaw::new(reseeded, sine_100hz()).unwrap();
+        fresh.take_over(&old, 0);
+        assert_eq!(fresh.probe_ticks_left(), 2400);
+        let mut off = ControlLaw::new(params(ControllerKind::HobDob), sine_100hz()).unwrap();
+        off.take_over(&old, 0);
+        assert_eq!((off.probe_ticks_left(), off.step(1000, 0.0).probe_v), (0, 0.0));
+    }
+
+    #[test]
+    fn a_probe_is_refused_on_the_excite_kind_and_beyond_the_limit() {
+        let e = ControlLaw::new(ControlLawParams { probe: Some(probe()), ..params(ControllerKind::Excite) }, Reference::zero());
+        assert_eq!(e.unwrap_err(), ControlLawError::ProbeWithExcite);
+        let loud = ControlLawParams { probe: Some(MultisineSegment { peak_v: 200.0, ..probe() }), ..params(ControllerKind::Hob) };
+        assert!(matches!(ControlLaw::new(loud, Reference::zero()), Err(ControlLawError::Probe(ProgramError::Multisine(_)))));
     }
 
     #[test]

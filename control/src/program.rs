@@ -209,6 +209,12 @@ fn fade(q: f64) -> f64 {
 }
 
 impl Program {
+    /// The live FRF's probe (issue 14): `segment` alone, with its fade-in transient and fade-out
+    /// periods and nothing else, within ±`limit_v`.
+    pub fn probe(segment: &MultisineSegment, sample_period_s: f64, limit_v: f64) -> Result<Self, ProgramError> {
+        Self::build(&ProgramSpec { sample_period_s, limit_v, multisine: Some(*segment), loops: None, user: None, validation: false })
+    }
+
     pub fn build(spec: &ProgramSpec) -> Result<Self, ProgramError> {
         let t = spec.sample_period_s;
         if !(t.is_finite() && t > 0.0 && spec.limit_v.is_finite() && spec.limit_v > 0.0) {

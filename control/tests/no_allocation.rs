@@ -57,6 +57,16 @@ fn step_never_allocates() {
                 // A 9.5 V excitation against a 10 V limit: the excite kind's clamp is exercised by
                 // lowering the ceiling below.
                 excitation: galfenol_control::program::ExcitationParams::standard(1e-4, 10.0),
+                // The closed-loop kinds play a live-FRF probe in the first 3000 ticks.
+                probe: (kind != ControllerKind::Excite).then_some(galfenol_control::program::MultisineSegment {
+                    period_samples: 500,
+                    band_hz: [20.0, 1000.0],
+                    spectrum: galfenol_control::excitation::Spectrum::Flat,
+                    peak_v: 1.0,
+                    transient_periods: 1,
+                    measured_periods: 4,
+                    seed: 3,
+                }),
             };
             let mut law = ControlLaw::new(params, reference).unwrap();
             if kind == ControllerKind::Excite {
@@ -71,6 +81,7 @@ fn step_never_allocates() {
                 clamped += law.step(k, y).clamped as u32;
             }
             let during = allocations() - before;
+            assert_eq!(law.probe_ticks_left(), 0, "{kind}: the probe played out");
             assert_eq!(during, 0, "{kind} with {q:?}: {during} allocations in 20 000 steps");
             if kind != ControllerKind::NoComp {
                 assert!(clamped > 0, "{kind}: the test must exercise the clamp");

@@ -386,8 +386,10 @@ fn transitions(d: &crate::fault_state::Decision, k: u64, law: &mut ControlLaw, c
         check.restart();
     }
     if d.recovered {
-        // Bumpless: observers and DOB start afresh, the limit ramps up from 0 V.
+        // Bumpless: observers and DOB start afresh, the limit ramps up from 0 V; a probe does
+        // not come back (the live FRF it served is void).
         law.reset();
+        law.end_probe();
         c.recoveries += 1;
     }
 }

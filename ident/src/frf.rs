@@ -64,8 +64,9 @@ pub enum FrfError {
     NoLines,
 }
 
-/// Mean and variance of the mean per bin over the periods.
+/// Per-period spectra, their mean and the variance of the mean per bin.
 struct Averaged {
+    spectra: Vec<Vec<Complex64>>,
     mean: Vec<Complex64>,
     /// var(mean) = Σ|X_p − X̄|²/((P − 1)·P).
     variance_of_mean: Vec<f64>,
@@ -78,13 +79,21 @@ fn average(x: &[f64], start: usize, period: usize, periods: usize) -> Averaged {
         let mut buf: Vec<Complex64> =
             x[start + p * period..start + (p + 1) * period].iter().map(|&v| Complex64::new(v / period as f64, 0.0)).collect();
         fft.process(&mut buf);
+        buf.truncate(period / 2 + 1);
         spectra.push(buf);
     }
     let bins = period / 2 + 1;
     let mean: Vec<Complex64> = (0..bins).map(|k| spectra.iter().map(|s| s[k]).sum::<Complex64>() / periods as f64).collect();
     let variance_of_mean =
         (0..bins).map(|k| spectra.iter().map(|s| (s[k] - mean[k]).norm_sqr()).sum::<f64>() / ((periods - 1) * periods) as f64).collect();
-    Averaged { mean, variance_of_mean }
+    Averaged { spectra, mean, variance_of_mean }
+}
+
+/// cov(Ȳ, Ū) at bin k: Σ (Y_p − Ȳ)(U_p − Ū)* / ((P − 1)·P).
+fn covariance_of_means(y: &Averaged, u: &Averaged, k: usize) -> Complex64 {
+    let p = y.spectra.len();
+    y.spectra.iter().zip(&u.spectra).map(|(ys, us)| (ys[k] - y.mean[k]) * (us[k] - u.mean[k]).conj()).sum::<Complex64>()
+        / ((p - 1) * p) as f64
 }
 
 /// Estimate from `periods` periods of `period_samples` starting at sample `start` of `input` and
@@ -114,8 +123,15 @@ pub fn estimate(
         .iter()
         .map(|&k| {
             let g = y.mean[k] / u.mean[k];
-            // First-order propagation of both noises (the input's is zero for a clean DAC record).
-            let rel = y.variance_of_mean[k] / y.mean[k].norm_sqr().max(f64::MIN_POSITIVE) + u.variance_of_mean[k] / u.mean[k].norm_sqr();
+            // First-order propagation of both noises and their correlation: var(δG/G) =
+            // σ²_Y/|Y|² + σ²_U/|U|² − 2·Re(cov(Y, U)/(Y·U*)). The input's noise is zero for a clean
+            // DAC record in open loop; in closed loop the measurement noise reaches u through the
+            // controller, correlated with y's.
+            let cross = covariance_of_means(&y, &u, k) / (y.mean[k] * u.mean[k].conj());
+            let rel = (y.variance_of_mean[k] / y.mean[k].norm_sqr().max(f64::MIN_POSITIVE)
+                + u.variance_of_mean[k] / u.mean[k].norm_sqr()
+                - 2.0 * cross.re)
+                .max(0.0);
             FrfLine { frequency_hz: k as f64 * resolution_hz, response: g, std: g.norm() * rel.sqrt(), output_level: y.mean[k].norm() }
         })
         .collect();

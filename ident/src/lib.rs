@@ -7,6 +7,7 @@
 //! the model file and the report is the caller's (`galfenol identify`).
 
 pub mod amplifier;
+pub mod closed_loop;
 pub mod frf;
 pub mod identify;
 pub mod model_file;

@@ -189,6 +189,28 @@ pub struct RawController {
     pub pid: RawPid,
     /// What the `excite` kind plays (default: the standard identification program).
     pub excitation: Option<RawExcitation>,
+    /// The live FRF's probe (`galfenol frf`; default: none).
+    pub probe: Option<RawProbe>,
+}
+
+/// `[controller.probe]`: a multisine added to a closed-loop controller's command once, for the
+/// live FRF (README "Live frequency response"). Every key optional; `amplitude_v = 0` (the
+/// default) is no probe.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawProbe {
+    /// Peak of the multisine in V (default 0: off).
+    pub amplitude_v: Option<f64>,
+    /// Excited band [lo, hi] in Hz (default [5, 500]).
+    pub band_hz: Option<[f64; 2]>,
+    /// One period in s (default 0.2: lines every 5 Hz).
+    pub period_s: Option<f64>,
+    /// Measured periods (default 8, at least 4), after one fading-in period and before one fading out.
+    pub periods: Option<usize>,
+    /// Amplitude falling as f^-slope (default 0: flat).
+    pub spectrum_slope: Option<f64>,
+    /// Seed of the random phases (default 1).
+    pub seed: Option<u64>,
 }
 
 /// `[controller.excitation]`: the identification program of the `excite` kind (README "Identify

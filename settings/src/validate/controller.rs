@@ -7,9 +7,9 @@
 
 use super::checker::Checker;
 use crate::location::KeyPath;
-use crate::raw::{RawController, RawDob, RawExcitation, RawPid};
+use crate::raw::{RawController, RawDob, RawExcitation, RawPid, RawProbe};
 use galfenol_control::excitation::{ExcitationError, Spectrum};
-use galfenol_control::program::{ExcitationParams, Program, ProgramError};
+use galfenol_control::program::{ExcitationParams, MultisineSegment, Program, ProgramError};
 use galfenol_control::{ControlLawParams, ControllerKind, DobParams, NominalModel, PidParams, QFilterKind};
 
 /// Everything the control law takes from `[controller]`.
@@ -24,6 +24,7 @@ pub(super) struct Law {
     pub(super) hob_substeps: u32,
     pub(super) slope_floor_fraction: f64,
     pub(super) excitation: ExcitationParams,
+    pub(super) probe: Option<MultisineSegment>,
 }
 
 impl Law {
@@ -40,6 +41,7 @@ impl Law {
             hob_substeps: self.hob_substeps,
             slope_floor_fraction: self.slope_floor_fraction,
             excitation: self.excitation,
+            probe: self.probe,
         }
     }
 }
@@ -61,8 +63,10 @@ pub(super) fn check(c: &mut Checker, key: &KeyPath, rc: &RawController) -> Law {
     let dob = dob(c, &key.key("dob"), &rc.dob, fs);
     let pid = pid(c, &key.key("pid"), &rc.pid, fs);
     let excitation = excitation(c, &key.key("excitation"), rc.excitation.as_ref(), kind, fs, rc.command_limit_v);
+    let probe = rc.probe.as_ref().and_then(|p| probe(c, &key.key("probe"), p, kind, fs, rc.command_limit_v));
     Law {
         excitation,
+        probe,
         kind,
         sample_period_s: 1.0 / fs,
         command_limit_v: rc.command_limit_v,
@@ -173,4 +177,60 @@ fn excitation(
         c.fail(key.key(at), e.to_string());
     }
     params
+}
+
+/// The probe's defaults (README "Live frequency response"): 5–500 Hz, 0.2 s periods (lines every
+/// 5 Hz), 8 measured periods, flat, seed 1; off until `amplitude_v` is set.
+pub const PROBE_DEFAULTS: (f64, [f64; 2], f64, usize, u64) = (0.0, [5.0, 500.0], 0.2, 8, 1);
+
+/// `[controller.probe]`: the live FRF's multisine. Built (and so checked, with the reasons of
+/// `galfenol frf`) when its amplitude is not 0; refused on the `excite` kind.
+fn probe(c: &mut Checker, key: &KeyPath, raw: &RawProbe, kind: ControllerKind, fs_hz: f64, limit_v: f64) -> Option<MultisineSegment> {
+    let (amplitude_v, band_hz, period_s, periods, seed) = PROBE_DEFAULTS;
+    let amplitude_v = raw.amplitude_v.unwrap_or(amplitude_v);
+    if !(amplitude_v.is_finite() && amplitude_v >= 0.0) {
+        c.fail(key.key("amplitude_v"), format!("must be a peak in V >= 0 (0: no probe), got {amplitude_v}"));
+        return None;
+    }
+    let period_s = raw.period_s.unwrap_or(period_s);
+    if !(period_s.is_finite() && period_s > 0.0) {
+        c.fail(key.key("period_s"), format!("must be a positive number of seconds, got {period_s}"));
+        return None;
+    }
+    if amplitude_v == 0.0 {
+        return None;
+    }
+    if kind == ControllerKind::Excite {
+        c.fail(key.key("amplitude_v"), "the excite kind plays its own program: a probe adds to a closed-loop controller (nocomp, pid, hob, hobdob)");
+        return None;
+    }
+    let t = 1.0 / fs_hz;
+    let segment = MultisineSegment {
+        period_samples: (period_s / t).round() as usize,
+        band_hz: raw.band_hz.unwrap_or(band_hz),
+        spectrum: match raw.spectrum_slope {
+            None | Some(0.0) => Spectrum::Flat,
+            Some(slope) => Spectrum::PowerLaw { slope },
+        },
+        peak_v: amplitude_v,
+        transient_periods: 1,
+        measured_periods: raw.periods.unwrap_or(periods),
+        seed: raw.seed.unwrap_or(seed),
+    };
+    if !(fs_hz.is_finite() && fs_hz > 0.0 && limit_v.is_finite() && limit_v > 0.0) {
+        return None;
+    }
+    match Program::probe(&segment, t, limit_v) {
+        Ok(_) => Some(segment),
+        Err(e) => {
+            let at = match &e {
+                ProgramError::Multisine(ExcitationError::AboveLimit { .. }) => "amplitude_v",
+                ProgramError::TooFewPeriods { .. } => "periods",
+                ProgramError::Multisine(ExcitationError::Invalid(_)) if segment.period_samples < 4 => "period_s",
+                _ => "band_hz",
+            };
+            c.fail(key.key(at), e.to_string());
+            None
+        }
+    }
 }

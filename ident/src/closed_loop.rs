@@ -1,0 +1,240 @@
+//! The live FRF (issue 14, item 5): the frequency responses of a running closed loop, from a probe
+//! multisine r added to the controller's command (`[controller.probe]`) and the trace of the ticks
+//! it played on. Over the probe's measured periods, per excited line:
+//! - the plant u → y, Ȳ/Ū (and u → I where the samples carry the current). The probe is the only
+//!   input periodic in its period, so the averaged spectra hold its response alone; the ratio of
+//!   averages is consistent in closed loop, where a plain H1 = S_yu/S_uu is biased by the noise
+//!   the controller feeds back (Pintelon & Schoukens, the errors-in-variables estimate);
+//! - the input sensitivity r → u (1 without feedback) and the process sensitivity r → y.
+//!
+//! Each with the standard deviation of the mean from the spread of the periods, and the quiet lines
+//! for distortion. Pure computation on samples (and an in-process run on a twin for tests and
+//! comparisons): it never opens a port or reads a clock.
+
+use crate::frf::{Frf, FrfError, estimate};
+use crate::record::RunError;
+use galfenol_control::program::{Program, SegmentKind};
+use galfenol_control::{ControlLaw, ControlLawParams, Reference};
+use galfenol_twin::{Twin, TwinParams};
+
+/// The ticks a probe played on, from its first tick: r, u, y (and I) sample by sample.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LoopRecord {
+    pub sample_period_s: f64,
+    /// r[k], the probe added to the command, V.
+    pub probe_v: Vec<f64>,
+    /// u_c[k], the command after the clamp, V.
+    pub command_v: Vec<f64>,
+    /// y[k], the measured displacement, m.
+    pub displacement_m: Vec<f64>,
+    /// I(t_k), A, when the samples carry it.
+    pub current_a: Option<Vec<f64>>,
+    /// Ticks whose command the clamp changed (the loop was not linear there).
+    pub clamped: Vec<bool>,
+}
+
+/// The live FRF of one probe.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LoopFrf {
+    /// u → y, m/V.
+    pub plant: Frf,
+    /// u → I, A/V, when the samples carry the current.
+    pub current: Option<Frf>,
+    /// r → u, V/V.
+    pub input_sensitivity: Frf,
+    /// r → y, m/V.
+    pub process_sensitivity: Frf,
+    /// Clamped ticks inside the measured periods.
+    pub clamped_ticks: usize,
+    /// First sample of the measured periods (after the fading-in one), from the probe's first tick.
+    pub first_measured: usize,
+    pub period_samples: usize,
+}
+
+/// The probe's measured window: (lines, period samples, first measured sample, measured periods).
+pub fn measured_window(probe: &Program) -> Option<(&[usize], usize, usize, usize)> {
+    let seg = probe.multisine()?;
+    match &seg.kind {
+        SegmentKind::Multisine { lines, period_samples, transient_periods, measured_periods, .. } => {
+            Some((lines.as_slice(), *period_samples, seg.start + transient_periods * period_samples, *measured_periods))
+        }
+        _ => None,
+    }
+}
+
+/// The responses over `probe`'s measured periods of `record`.
+pub fn loop_frf(probe: &Program, record: &LoopRecord) -> Result<LoopFrf, FrfError> {
+    let (lines, period, first, periods) = measured_window(probe).ok_or(FrfError::NoLines)?;
+    let t = record.sample_period_s;
+    let est = |input: &[f64], output: &[f64]| estimate(input, output, t, first, period, periods, lines);
+    let plant = est(&record.command_v, &record.displacement_m)?;
+    let current = record.current_a.as_deref().map(|i| est(&record.command_v, i)).transpose()?;
+    let input_sensitivity = est(&record.probe_v, &record.command_v)?;
+    let process_sensitivity = est(&record.probe_v, &record.displacement_m)?;
+    let window = first..(first + periods * period).min(record.clamped.len());
+    let clamped_ticks = record.clamped.get(window).map_or(0, |c| c.iter().filter(|&&c| c).count());
+    Ok(LoopFrf { plant, current, input_sensitivity, process_sensitivity, clamped_ticks, first_measured: first, period_samples: period })
+}
+
+/// Run `law` (whose params carry the probe) against a twin built from `twin` in lockstep, from
+/// tick 0, for the probe's whole program: the loop of `galfenol experiment`, in-process.
+pub fn probe_on_twin(law: ControlLawParams, reference: Reference, twin: TwinParams) -> Result<LoopRecord, RunError> {
+    let mut law = ControlLaw::new(law, reference)?;
+    let mut twin = Twin::new(twin)?;
+    let ticks = law.probe_ticks_left();
+    let mut r = LoopRecord {
+        sample_period_s: law.params().sample_period_s,
+        probe_v: Vec::with_capacity(ticks),
+        command_v: Vec::with_capacity(ticks),
+        displacement_m: Vec::with_capacity(ticks),
+        current_a: Some(Vec::with_capacity(ticks)),
+        clamped: Vec::with_capacity(ticks),
+    };
+    for tick in 0..ticks as u64 {
+        let m = twin.measurement();
+        let out = law.step(tick, m.displacement_m);
+        twin.advance(out.command_v);
+        r.probe_v.push(out.probe_v);
+        r.command_v.push(out.command_v);
+        r.displacement_m.push(m.displacement_m);
+        r.clamped.push(out.clamped);
+        if let Some(i) = r.current_a.as_mut() {
+            i.push(m.current_a);
+        }
+    }
+    Ok(r)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::record::run_on_twin;
+    use galfenol_control::excitation::Spectrum;
+    use galfenol_control::program::MultisineSegment;
+    use galfenol_control::{ControllerKind, DobParams, NominalModel, PidParams, QFilterKind};
+
+    const T: f64 = 1e-4;
+
+    fn segment(peak_v: f64) -> MultisineSegment {
+        MultisineSegment {
+            // 0.2 s: the stage's slow pole (122 rad/s) has decayed to e^-24 after the fading-in
+            // period.
+            period_samples: 2000,
+            band_hz: [10.0, 1000.0],
+            spectrum: Spectrum::Flat,
+            peak_v,
+            // Three settling periods: after one, the DOB loop's own transient still leaks 1e-4
+            // into the lines (the live probe keeps one: that is far below the noise).
+            transient_periods: 3,
+            measured_periods: 6,
+            seed: 2,
+        }
+    }
+
+    /// The paper's model without its hysteresis gain: a linear stage.
+    fn linear_model() -> NominalModel {
+        let mut m = NominalModel::PAPER;
+        m.hysteresis.k_h_n_per_a = 0.0;
+        m
+    }
+
+    /// `kind` with a linear model of the stage (so that, with the linear twin, the whole loop is
+    /// linear), playing `probe`.
+    fn law(kind: ControllerKind, probe: MultisineSegment) -> ControlLawParams {
+        ControlLawParams {
+            kind,
+            sample_period_s: T,
+            model: linear_model(),
+            command_limit_v: 10.0,
+            dob: DobParams { q: QFilterKind::FourthOrder { bandwidth_hz: 600.0, damping: 0.8 }, back_calculation: false },
+            pid: PidParams::DESIGN,
+            observer_anti_windup: true,
+            hob_substeps: 2,
+            slope_floor_fraction: 0.05,
+            excitation: galfenol_control::program::ExcitationParams { multisine: None, loops: None, validation: false },
+            probe: Some(probe),
+        }
+    }
+
+    /// A linear stage (no hysteresis: K_h = 0) with the lab's amplifier and mechanics, a transport
+    /// delay, and `noise_m` of sensor noise.
+    fn linear_twin(noise_m: f64) -> TwinParams {
+        let mut twin = TwinParams::nominal(&linear_model(), T, 10.0);
+        twin.transport_delay_s = 30e-6;
+        twin.sensor_noise_rms_m = noise_m;
+        twin.seed = 11;
+        twin
+    }
+
+    /// The same probe played open loop (the `excite` kind, nothing else moving).
+    fn open_loop(probe: MultisineSegment, twin: TwinParams) -> Frf {
+        let program = Program::probe(&probe, T, 10.0).unwrap();
+        let record = run_on_twin(&program, twin).unwrap();
+        let (lines, period, first, periods) = measured_window(&program).unwrap();
+        estimate(&record.command_v, &record.displacement_m, T, first, period, periods, lines).unwrap()
+    }
+
+    #[test]
+    fn on_a_linear_stage_the_closed_loop_plant_is_the_open_loop_one_exactly() {
+        // Noise-free, a linear loop: whatever the controller does with its feedback, y = G·u at
+        // the probe's lines once the loop is periodic. (Not the PID: on this stage, without the
+        // hysteresis gain and with a delay, its loop is so lightly damped that it amplifies the
+        // 0.5 V probe to a clamped 10 V command and does not settle within the fading-in period.)
+        let open = open_loop(segment(0.5), linear_twin(0.0));
+        for kind in [ControllerKind::NoComp, ControllerKind::Hob, ControllerKind::HobDob] {
+            let record = probe_on_twin(law(kind, segment(0.5)), Reference::zero(), linear_twin(0.0)).unwrap();
+            let live = loop_frf(&Program::probe(&segment(0.5), T, 10.0).unwrap(), &record).unwrap();
+            for (a, b) in live.plant.lines.iter().zip(&open.lines) {
+                let rel = (a.response - b.response).norm() / b.response.norm();
+                assert!(rel < 1e-7, "{kind} at {} Hz: closed {} vs open {} ({rel:e})", a.frequency_hz, a.response, b.response);
+            }
+            // r → y = (r → u)·(u → y), line by line.
+            for ((s, p), g) in live.input_sensitivity.lines.iter().zip(&live.process_sensitivity.lines).zip(&live.plant.lines) {
+                assert!((s.response * g.response - p.response).norm() <= 1e-9 * p.response.norm());
+            }
+        }
+    }
+
+    #[test]
+    fn without_feedback_the_input_sensitivity_is_one_and_with_the_dob_it_is_not() {
+        let program = Program::probe(&segment(0.5), T, 10.0).unwrap();
+        let nocomp = loop_frf(&program, &probe_on_twin(law(ControllerKind::NoComp, segment(0.5)), Reference::zero(), linear_twin(0.0)).unwrap())
+            .unwrap();
+        assert!(nocomp.input_sensitivity.lines.iter().all(|l| (l.response - 1.0).norm() < 1e-9));
+        let hobdob = loop_frf(&program, &probe_on_twin(law(ControllerKind::HobDob, segment(0.5)), Reference::zero(), linear_twin(0.0)).unwrap())
+            .unwrap();
+        // The DOB rejects an input disturbance well inside its 600 Hz band: |S_i| ≪ 1 at the
+        // lowest line.
+        let low = hobdob.input_sensitivity.lines[0];
+        assert!(low.frequency_hz <= 50.0 && low.response.norm() < 0.2, "{} Hz: |S_i| = {}", low.frequency_hz, low.response.norm());
+    }
+
+    #[test]
+    fn with_noise_the_closed_loop_plant_is_unbiased_within_its_uncertainty() {
+        // 2 nm of sensor noise fed back by the DOB: the live estimate and an open-loop one agree
+        // within their own standard deviations (the errors-in-variables estimate is consistent;
+        // H1 would be biased towards −1/C where the noise dominates).
+        let open = open_loop(segment(0.5), linear_twin(2e-9));
+        let record = probe_on_twin(law(ControllerKind::HobDob, segment(0.5)), Reference::zero(), linear_twin(2e-9)).unwrap();
+        let live = loop_frf(&Program::probe(&segment(0.5), T, 10.0).unwrap(), &record).unwrap();
+        let z: Vec<f64> = live
+            .plant
+            .lines
+            .iter()
+            .zip(&open.lines)
+            .map(|(a, b)| (a.response - b.response).norm() / (a.std * a.std + b.std * b.std).sqrt())
+            .collect();
+        let beyond = z.iter().filter(|&&z| z > 3.0).count();
+        assert!(beyond * 20 <= z.len(), "{beyond} of {} lines beyond 3σ: {z:?}", z.len());
+        // And the noise is there: the standard deviations are not zero.
+        assert!(live.plant.lines.iter().all(|l| l.std > 0.0));
+    }
+
+    #[test]
+    fn a_record_shorter_than_the_probe_is_refused() {
+        let program = Program::probe(&segment(0.5), T, 10.0).unwrap();
+        let mut record = probe_on_twin(law(ControllerKind::Hob, segment(0.5)), Reference::zero(), linear_twin(0.0)).unwrap();
+        record.command_v.truncate(10_000);
+        assert!(matches!(loop_frf(&program, &record), Err(FrfError::Short { .. })));
+    }
+}
