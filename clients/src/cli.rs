@@ -23,6 +23,12 @@ pub enum Command {
     /// then the Bouc-Wen and mechanics parameters, and write DIR/model.toml, the record, the FRF
     /// and the report figures (Bode with uncertainty, loops, residuals).
     Identify(IdentifyArgs),
+    /// The live frequency response of a running loop: add a multisine probe to the running
+    /// controller's command for N periods (a live parameter set, removed again on every way out),
+    /// capture the ticks it played on from the trace, and estimate the plant u → y, the input
+    /// sensitivity r → u and the process sensitivity r → y with their uncertainty; write DIR/frf.csv,
+    /// DIR/frf-record.csv and a Bode figure.
+    Frf(FrfArgs),
     /// Start the plant simulator and the real-time daemon, run the scenarios one after the other and
     /// print each run's tracking error and latencies; Ctrl-C stops both cleanly.
     Run(RunArgs),
@@ -325,6 +331,41 @@ pub struct IdentifyArgs {
     /// With --ipc: skip the real-time set-up of the processes.
     #[arg(long, requires = "ipc")]
     pub no_rt: bool,
+}
+
+#[derive(Debug, Args)]
+pub struct FrfArgs {
+    #[command(flatten)]
+    pub tune: TuneArgs,
+    /// Peak of the probe multisine, V (the daemon refuses one beyond its command limit).
+    #[arg(long, value_name = "V", allow_negative_numbers = true)]
+    pub amplitude_v: f64,
+    /// Excited band, LO..HI in Hz.
+    #[arg(long, value_name = "LO..HI", default_value = "5..500")]
+    pub band: String,
+    /// Length of one period, s (the frequency resolution is its inverse).
+    #[arg(long, value_name = "S", default_value_t = 0.1)]
+    pub period_s: f64,
+    /// Measured periods, after one fading-in period and before one fading out (at least 4: the
+    /// noise estimate comes from their spread).
+    #[arg(long, value_name = "N", default_value_t = 8)]
+    pub periods: usize,
+    /// Spectrum: flat, or the amplitude falling as f^-SLOPE (e.g. "power:1").
+    #[arg(long, value_name = "SHAPE", default_value = "flat")]
+    pub spectrum: String,
+    /// Seed of the random phases.
+    #[arg(long, value_name = "N", default_value_t = 1)]
+    pub seed: u64,
+    /// Directory for frf.csv, frf-record.csv and the figure [default: out/frf].
+    #[arg(long, value_name = "DIR")]
+    pub out: Option<PathBuf>,
+    /// Set the probe only once the run in progress has run this long (past the reference's
+    /// fade-in and the loop's start); the probe never plays from a run's start.
+    #[arg(long, value_name = "S", default_value_t = 1.0)]
+    pub settle_s: f64,
+    /// Give up (and remove the probe) if it is not captured within this many seconds.
+    #[arg(long, value_name = "S", default_value_t = 60.0)]
+    pub timeout_s: f64,
 }
 
 /// What every tuning command shares.

@@ -272,6 +272,10 @@ fn bode_panel<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>, p: &BodePanel) 
     let mags: Vec<f64> =
         upper.iter().chain(&lower).map(|q| q.1).chain(p.models.iter().flat_map(|(_, c)| c.iter().map(|q| db(q.1.norm())))).collect();
     let (m_lo, m_hi) = mags.iter().filter(|v| v.is_finite()).fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &v| (a.min(v), b.max(v)));
+    // (A range that is not finite would make plotters look for axis ticks forever.)
+    if !(m_lo.is_finite() && m_hi.is_finite() && f_lo.is_finite() && f_hi.is_finite() && f_lo > 0.0) {
+        bail!("{}: no finite response to plot", p.title);
+    }
     let mut chart = ChartBuilder::on(&top)
         .caption(&p.title, ("sans-serif", 24))
         .margin(10)
@@ -319,7 +323,10 @@ fn bode_panel<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>, p: &BodePanel) 
     let measured_phase = unwrapped_deg(p.measured.iter().map(|m| m.1));
     let model_phases: Vec<Vec<f64>> = p.models.iter().map(|(_, c)| unwrapped_deg(c.iter().map(|q| q.1))).collect();
     let all = measured_phase.iter().chain(model_phases.iter().flatten());
-    let (p_lo, p_hi) = all.fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &v| (a.min(v), b.max(v)));
+    let (p_lo, p_hi) = all.filter(|v| v.is_finite()).fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &v| (a.min(v), b.max(v)));
+    if !(p_lo.is_finite() && p_hi.is_finite()) {
+        bail!("{}: no finite phase to plot", p.title);
+    }
     let mut chart = ChartBuilder::on(&bottom)
         .margin(10)
         .x_label_area_size(40)

@@ -90,8 +90,9 @@ pub struct ControlLawParams {
     /// What the `excite` kind plays (ignored by the others).
     pub excitation: ExcitationParams,
     /// The live FRF's probe (issue 14): a multisine added to the command of a closed-loop kind
-    /// once, from the tick the law starts (a run's start or a take-over), for its transient, measured
-    /// and fade-out periods. `None`: no probe. The `excite` kind refuses one.
+    /// once, from the tick this law takes over a running loop (a live parameter set), for its
+    /// transient, measured and fade-out periods; [`ControlLaw::reset`] (a run's start, a fault's
+    /// recovery) ends it. `None`: no probe. The `excite` kind refuses one.
     pub probe: Option<MultisineSegment>,
 }
 
@@ -378,8 +379,9 @@ impl ControlLaw {
         &self.reference
     }
 
-    /// Forget every observer and filter state (the stage is assumed at rest, unenergized); a probe
-    /// starts again from its beginning (a new run plays it once more).
+    /// Forget every observer and filter state (the stage is assumed at rest, unenergized), and end
+    /// a probe: it plays only from a take-over in a running loop (`galfenol frf` sets it there,
+    /// after the run's start has settled), never from a new run's start or a fault's recovery.
     pub fn reset(&mut self) {
         if let Some(dob) = &mut self.dob {
             dob.reset();
@@ -392,12 +394,6 @@ impl ControlLaw {
         self.history = History::default();
         self.fade = None;
         self.offset = None;
-        self.probe_tick = 0;
-    }
-
-    /// End the probe now (a fault's recovery: the loop resumes without it). It plays again only
-    /// after [`Self::reset`] (a new run).
-    pub fn end_probe(&mut self) {
         self.probe_tick = self.probe_v.len();
     }
 
@@ -648,12 +644,11 @@ mod tests {
             assert_eq!(a.requested_command_v, b.requested_command_v + expected, "k = {k}");
         }
         assert_eq!(with.probe_ticks_left(), 0);
-        // A new run plays it again; a fault's recovery ends it.
-        with.reset();
-        assert_eq!(with.probe_ticks_left(), 2400);
-        assert_eq!(with.step(0, 0.0).probe_v, program.command_v[0]);
-        with.end_probe();
-        assert_eq!(with.step(1, 0.0).probe_v, 0.0);
+        // A reset (a new run, a fault's recovery) ends a probe, even one under way.
+        let mut fresh = ControlLaw::new(ControlLawParams { probe: Some(probe()), ..params(ControllerKind::Hob) }, sine_100hz()).unwrap();
+        fresh.step(0, 0.0);
+        fresh.reset();
+        assert_eq!((fresh.probe_ticks_left(), fresh.step(1, 0.0).probe_v), (0, 0.0));
     }
 
     #[test]

@@ -386,10 +386,9 @@ fn transitions(d: &crate::fault_state::Decision, k: u64, law: &mut ControlLaw, c
         check.restart();
     }
     if d.recovered {
-        // Bumpless: observers and DOB start afresh, the limit ramps up from 0 V; a probe does
-        // not come back (the live FRF it served is void).
+        // Bumpless: observers and DOB start afresh, the limit ramps up from 0 V; a probe ends
+        // (the live FRF it served is void).
         law.reset();
-        law.end_probe();
         c.recoveries += 1;
     }
 }

@@ -105,6 +105,143 @@ pub fn probe_on_twin(law: ControlLawParams, reference: Reference, twin: TwinPara
     Ok(r)
 }
 
+/// One tick of a daemon's trace, as far as a capture needs it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CaptureSample {
+    pub run_id: u32,
+    /// The tick k.
+    pub sequence: u64,
+    /// The parameter generation the tick ran with.
+    pub generation: u64,
+    /// The loop was in fault (or a fault began) on this tick.
+    pub faulted: bool,
+    /// The tick had no fresh sample (missed or stale: y is the last one held).
+    pub stale: bool,
+    pub clamped: bool,
+    pub command_v: f64,
+    pub displacement_m: f64,
+    /// NaN when the samples do not carry the current.
+    pub current_a: f64,
+}
+
+/// Why a capture ended without its window. All but a change of the parameters by somebody else
+/// call for another attempt (a new probe, set again once the loop has settled).
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum CaptureError {
+    #[error("run {run_id} ended before the probe did")]
+    RunEnded { run_id: u32 },
+    #[error("{batches} trace batch(es) were lost during the probe (this client was too slow)")]
+    BatchesLost { batches: u64 },
+    #[error("the parameters changed during the probe (generation {seen} instead of {expected}): somebody else set them")]
+    ParametersChanged { expected: u64, seen: u64 },
+    #[error("the loop went into fault at tick {tick} of run {run_id} during the probe (a recovery ends the probe)")]
+    Faulted { run_id: u32, tick: u64 },
+}
+
+impl CaptureError {
+    /// Whether a new attempt may succeed (after a fault, once the loop has recovered).
+    pub fn retry(&self) -> bool {
+        !matches!(self, Self::ParametersChanged { .. })
+    }
+}
+
+/// Collects the ticks a probe played on from a running daemon's trace: from the tick the daemon
+/// applied it at (its generation's first tick), for the probe's whole program, in one run, with
+/// no trace batch lost. Pure: fed sample by sample.
+#[derive(Debug, Clone)]
+pub struct Capture {
+    program: Vec<f64>,
+    generation: u64,
+    first_tick: u64,
+    run_id: Option<u32>,
+    record: LoopRecord,
+    stale_ticks: usize,
+}
+
+impl Capture {
+    /// Capture `probe`, which the daemon applied as `generation` at tick `first_tick`.
+    pub fn new(probe: &Program, generation: u64, first_tick: u64) -> Self {
+        let n = probe.command_v.len();
+        Self {
+            program: probe.command_v.clone(),
+            generation,
+            first_tick,
+            run_id: None,
+            record: LoopRecord {
+                sample_period_s: probe.sample_period_s,
+                probe_v: Vec::with_capacity(n),
+                command_v: Vec::with_capacity(n),
+                displacement_m: Vec::with_capacity(n),
+                current_a: Some(Vec::with_capacity(n)),
+                clamped: Vec::with_capacity(n),
+            },
+            stale_ticks: 0,
+        }
+    }
+
+    /// Ticks captured so far of the probe's total.
+    pub fn progress(&self) -> (usize, usize) {
+        (self.record.command_v.len(), self.program.len())
+    }
+
+    pub fn is_complete(&self) -> bool {
+        self.record.command_v.len() == self.program.len()
+    }
+
+    /// Feed one tick; `lost_before` trace batches were lost just before it.
+    pub fn see(&mut self, s: &CaptureSample, lost_before: u64) -> Result<(), CaptureError> {
+        if self.is_complete() {
+            return Ok(());
+        }
+        match self.run_id {
+            Some(run_id) if s.run_id != run_id => return Err(CaptureError::RunEnded { run_id }),
+            Some(_) if lost_before > 0 => return Err(CaptureError::BatchesLost { batches: lost_before }),
+            Some(_) => {}
+            None if s.sequence == self.first_tick && s.generation == self.generation => self.run_id = Some(s.run_id),
+            None => return Ok(()),
+        }
+        if s.generation != self.generation {
+            return Err(CaptureError::ParametersChanged { expected: self.generation, seen: s.generation });
+        }
+        if s.faulted {
+            return Err(CaptureError::Faulted { run_id: s.run_id, tick: s.sequence });
+        }
+        let i = self.record.command_v.len();
+        if s.sequence != self.first_tick + i as u64 {
+            // A tick missing inside batches without a gap: never expected, but never silent.
+            return Err(CaptureError::BatchesLost { batches: 0 });
+        }
+        // A rejected sample (not finite) is held like a missed one: the DFT needs every tick.
+        let held = |v: f64, record: &[f64]| if v.is_finite() { v } else { record.last().copied().unwrap_or(0.0) };
+        let (command_v, displacement_m) = (held(s.command_v, &self.record.command_v), held(s.displacement_m, &self.record.displacement_m));
+        let stale = s.stale || !(s.command_v.is_finite() && s.displacement_m.is_finite());
+        self.record.probe_v.push(self.program[i]);
+        self.record.command_v.push(command_v);
+        self.record.displacement_m.push(displacement_m);
+        self.record.clamped.push(s.clamped);
+        match self.record.current_a.as_mut() {
+            Some(c) if s.current_a.is_finite() => c.push(s.current_a),
+            _ => self.record.current_a = None,
+        }
+        self.stale_ticks += stale as usize;
+        Ok(())
+    }
+
+    /// The run and first tick of the window, once it began.
+    pub fn window(&self) -> Option<(u32, u64)> {
+        self.run_id.map(|r| (r, self.first_tick))
+    }
+
+    /// Ticks of the window without a fresh sample (missed, stale or rejected: the last value held).
+    pub fn stale_ticks(&self) -> usize {
+        self.stale_ticks
+    }
+
+    pub fn record(&self) -> &LoopRecord {
+        &self.record
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -198,11 +335,13 @@ mod tests {
     #[test]
     fn without_feedback_the_input_sensitivity_is_one_and_with_the_dob_it_is_not() {
         let program = Program::probe(&segment(0.5), T, 10.0).unwrap();
-        let nocomp = loop_frf(&program, &probe_on_twin(law(ControllerKind::NoComp, segment(0.5)), Reference::zero(), linear_twin(0.0)).unwrap())
-            .unwrap();
+        let nocomp =
+            loop_frf(&program, &probe_on_twin(law(ControllerKind::NoComp, segment(0.5)), Reference::zero(), linear_twin(0.0)).unwrap())
+                .unwrap();
         assert!(nocomp.input_sensitivity.lines.iter().all(|l| (l.response - 1.0).norm() < 1e-9));
-        let hobdob = loop_frf(&program, &probe_on_twin(law(ControllerKind::HobDob, segment(0.5)), Reference::zero(), linear_twin(0.0)).unwrap())
-            .unwrap();
+        let hobdob =
+            loop_frf(&program, &probe_on_twin(law(ControllerKind::HobDob, segment(0.5)), Reference::zero(), linear_twin(0.0)).unwrap())
+                .unwrap();
         // The DOB rejects an input disturbance well inside its 600 Hz band: |S_i| ≪ 1 at the
         // lowest line.
         let low = hobdob.input_sensitivity.lines[0];
@@ -236,5 +375,82 @@ mod tests {
         let mut record = probe_on_twin(law(ControllerKind::Hob, segment(0.5)), Reference::zero(), linear_twin(0.0)).unwrap();
         record.command_v.truncate(10_000);
         assert!(matches!(loop_frf(&program, &record), Err(FrfError::Short { .. })));
+    }
+
+    fn sample(run_id: u32, sequence: u64, generation: u64) -> CaptureSample {
+        CaptureSample {
+            run_id,
+            sequence,
+            generation,
+            faulted: false,
+            stale: false,
+            clamped: false,
+            command_v: sequence as f64,
+            displacement_m: 0.0,
+            current_a: 1.0,
+        }
+    }
+
+    fn small_probe() -> Program {
+        Program::probe(&MultisineSegment { period_samples: 100, measured_periods: 4, transient_periods: 1, ..segment(0.5) }, T, 10.0)
+            .unwrap()
+    }
+
+    #[test]
+    fn a_capture_starts_at_the_applied_tick_and_keeps_the_probe_aligned() {
+        let probe = small_probe();
+        let mut c = Capture::new(&probe, 3, 1000);
+        for k in 900..1000 {
+            c.see(&sample(7, k, 2), 0).unwrap();
+        }
+        assert_eq!((c.progress().0, c.window()), (0, None));
+        for k in 1000..2000 {
+            c.see(&sample(7, k, 3), 0).unwrap();
+        }
+        assert!(c.is_complete());
+        assert_eq!(c.window(), Some((7, 1000)));
+        assert_eq!(c.record().probe_v, probe.command_v);
+        assert_eq!(c.record().command_v[0], 1000.0);
+        // Ticks after the window change nothing.
+        c.see(&sample(8, 0, 4), 0).unwrap();
+        assert_eq!(c.record().command_v.len(), 600);
+    }
+
+    #[test]
+    fn a_run_that_ends_first_or_a_lost_batch_calls_for_another_attempt() {
+        let probe = small_probe();
+        let mut c = Capture::new(&probe, 3, 1000);
+        for k in 1000..1300 {
+            c.see(&sample(7, k, 3), 0).unwrap();
+        }
+        let e = c.see(&sample(8, 0, 3), 0).unwrap_err();
+        assert_eq!(e, CaptureError::RunEnded { run_id: 7 });
+        assert!(e.retry());
+        let mut c = Capture::new(&probe, 3, 1000);
+        c.see(&sample(7, 1000, 3), 0).unwrap();
+        let e = c.see(&sample(7, 1200, 3), 2).unwrap_err();
+        assert!(e.retry() && e == CaptureError::BatchesLost { batches: 2 });
+    }
+
+    #[test]
+    fn another_generation_ends_the_measurement_a_fault_calls_for_another_attempt() {
+        let probe = small_probe();
+        let mut c = Capture::new(&probe, 3, 0);
+        c.see(&sample(1, 0, 3), 0).unwrap();
+        let e = c.see(&sample(1, 1, 4), 0).unwrap_err();
+        assert!(!e.retry() && e == CaptureError::ParametersChanged { expected: 3, seen: 4 });
+        let mut c = Capture::new(&probe, 3, 0);
+        c.see(&sample(1, 0, 3), 0).unwrap();
+        let e = c.see(&CaptureSample { faulted: true, ..sample(1, 1, 3) }, 0).unwrap_err();
+        assert!(e.retry() && e == CaptureError::Faulted { run_id: 1, tick: 1 });
+        // A rejected sample (NaN) is held and counted.
+        let mut c = Capture::new(&probe, 3, 0);
+        c.see(&sample(1, 0, 3), 0).unwrap();
+        c.see(&CaptureSample { displacement_m: f64::NAN, ..sample(1, 1, 3) }, 0).unwrap();
+        assert_eq!((c.record().displacement_m[1], c.stale_ticks()), (0.0, 1));
+        // Ticks without the current leave the record without it; stale ticks are counted.
+        let mut c = Capture::new(&probe, 3, 0);
+        c.see(&CaptureSample { current_a: f64::NAN, stale: true, ..sample(1, 0, 3) }, 0).unwrap();
+        assert_eq!((c.record().current_a.is_none(), c.stale_ticks()), (true, 1));
     }
 }

@@ -128,8 +128,7 @@ pub fn estimate(
             // DAC record in open loop; in closed loop the measurement noise reaches u through the
             // controller, correlated with y's.
             let cross = covariance_of_means(&y, &u, k) / (y.mean[k] * u.mean[k].conj());
-            let rel = (y.variance_of_mean[k] / y.mean[k].norm_sqr().max(f64::MIN_POSITIVE)
-                + u.variance_of_mean[k] / u.mean[k].norm_sqr()
+            let rel = (y.variance_of_mean[k] / y.mean[k].norm_sqr().max(f64::MIN_POSITIVE) + u.variance_of_mean[k] / u.mean[k].norm_sqr()
                 - 2.0 * cross.re)
                 .max(0.0);
             FrfLine { frequency_hz: k as f64 * resolution_hz, response: g, std: g.norm() * rel.sqrt(), output_level: y.mean[k].norm() }

@@ -203,7 +203,7 @@ pub struct RawProbe {
     pub amplitude_v: Option<f64>,
     /// Excited band [lo, hi] in Hz (default [5, 500]).
     pub band_hz: Option<[f64; 2]>,
-    /// One period in s (default 0.2: lines every 5 Hz).
+    /// One period in s (default 0.1: lines every 10 Hz).
     pub period_s: Option<f64>,
     /// Measured periods (default 8, at least 4), after one fading-in period and before one fading out.
     pub periods: Option<usize>,

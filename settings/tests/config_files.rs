@@ -247,13 +247,17 @@ fn an_excitation_beyond_the_limit_or_above_nyquist_is_refused_at_its_key() {
 
 #[test]
 fn a_probe_is_built_when_loud_and_refused_at_its_key() {
-    let probe = |body: &str| text("default.toml").replacen("[controller.dob]", &format!("[controller.probe]\n{body}\n\n[controller.dob]"), 1);
+    let probe =
+        |body: &str| text("default.toml").replacen("[controller.dob]", &format!("[controller.probe]\n{body}\n\n[controller.dob]"), 1);
     // Absent or silent: no probe.
     assert_eq!(parse(Path::new("x.toml"), &text("default.toml")).unwrap().controller.probe, None);
     assert_eq!(parse(Path::new("x.toml"), &probe("band_hz = [10.0, 400.0]")).unwrap().controller.probe, None);
     let c = parse(Path::new("x.toml"), &probe("amplitude_v = 0.5\nperiod_s = 0.1\nperiods = 6\nseed = 4")).unwrap();
     let p = c.controller.probe.expect("a probe");
-    assert_eq!((p.peak_v, p.period_samples, p.measured_periods, p.transient_periods, p.seed, p.band_hz), (0.5, 1000, 6, 1, 4, [5.0, 500.0]));
+    assert_eq!(
+        (p.peak_v, p.period_samples, p.measured_periods, p.transient_periods, p.seed, p.band_hz),
+        (0.5, 1000, 6, 1, 4, [5.0, 500.0])
+    );
     for (body, key, says) in [
         ("amplitude_v = 12.0", "amplitude_v", "exceeds the DAC range ±10 V"),
         ("amplitude_v = -1.0", "amplitude_v", "must be a peak in V >= 0"),

@@ -18,7 +18,7 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 /// `LO..HI` in Hz.
-fn parse_band(text: &str) -> Result<[f64; 2], BadInput> {
+pub(crate) fn parse_band(text: &str) -> Result<[f64; 2], BadInput> {
     let bad = || BadInput(format!("--band: \"{text}\" is not LO..HI in Hz (like 5..500)"));
     let (lo, hi) = text.split_once("..").ok_or_else(bad)?;
     let lo: f64 = lo.trim().parse().map_err(|_| bad())?;
@@ -26,7 +26,7 @@ fn parse_band(text: &str) -> Result<[f64; 2], BadInput> {
     Ok([lo, hi])
 }
 
-fn parse_spectrum(text: &str) -> Result<Spectrum, BadInput> {
+pub(crate) fn parse_spectrum(text: &str) -> Result<Spectrum, BadInput> {
     match text.split_once(':') {
         None if text == "flat" => Ok(Spectrum::Flat),
         Some(("power", slope)) => match slope.parse::<f64>() {

@@ -3,6 +3,7 @@
 mod clear_fault;
 mod doctor;
 mod experiment;
+mod frf;
 mod identify;
 mod io_check;
 mod ipc;
@@ -23,6 +24,7 @@ pub fn run(cli: Cli) -> anyhow::Result<std::process::ExitCode> {
         Command::Experiment(args) => ok(experiment::run(args)),
         Command::Model(args) => ok(model::run(args)),
         Command::Identify(args) => ok(identify::run(args)),
+        Command::Frf(args) => ok(frf::run(args)),
         Command::Run(args) => ok(run::run(args)),
         Command::Monitor(args) => ok(monitor::run(args)),
         Command::Record(args) => ok(record::run(args)),

@@ -14,7 +14,7 @@ use std::process::ExitCode;
 use std::time::{Duration, Instant};
 
 /// Send one request and wait for its reply.
-fn request(tune: &TuneArgs, change: &ChangeArgs, op: u32, text: &str) -> anyhow::Result<(ParamReply, String)> {
+pub(crate) fn request(tune: &TuneArgs, change: &ChangeArgs, op: u32, text: &str) -> anyhow::Result<(ParamReply, String)> {
     if !(tune.wait_s.is_finite() && tune.wait_s > 0.0) {
         return Err(BadInput(format!("--wait-s: must be a positive number of seconds, got {}", tune.wait_s)).into());
     }

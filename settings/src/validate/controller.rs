@@ -179,9 +179,9 @@ fn excitation(
     params
 }
 
-/// The probe's defaults (README "Live frequency response"): 5–500 Hz, 0.2 s periods (lines every
-/// 5 Hz), 8 measured periods, flat, seed 1; off until `amplitude_v` is set.
-pub const PROBE_DEFAULTS: (f64, [f64; 2], f64, usize, u64) = (0.0, [5.0, 500.0], 0.2, 8, 1);
+/// The probe's defaults (README "Live frequency response"): 5–500 Hz, 0.1 s periods (lines every
+/// 10 Hz), 8 measured periods, flat, seed 1; off until `amplitude_v` is set.
+pub const PROBE_DEFAULTS: (f64, [f64; 2], f64, usize, u64) = (0.0, [5.0, 500.0], 0.1, 8, 1);
 
 /// `[controller.probe]`: the live FRF's multisine. Built (and so checked, with the reasons of
 /// `galfenol frf`) when its amplitude is not 0; refused on the `excite` kind.
@@ -201,7 +201,10 @@ fn probe(c: &mut Checker, key: &KeyPath, raw: &RawProbe, kind: ControllerKind, f
         return None;
     }
     if kind == ControllerKind::Excite {
-        c.fail(key.key("amplitude_v"), "the excite kind plays its own program: a probe adds to a closed-loop controller (nocomp, pid, hob, hobdob)");
+        c.fail(
+            key.key("amplitude_v"),
+            "the excite kind plays its own program: a probe adds to a closed-loop controller (nocomp, pid, hob, hobdob)",
+        );
         return None;
     }
     let t = 1.0 / fs_hz;
