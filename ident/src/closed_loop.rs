@@ -132,6 +132,8 @@ pub enum CaptureError {
     RunEnded { run_id: u32 },
     #[error("{batches} trace batch(es) were lost during the probe (this client was too slow)")]
     BatchesLost { batches: u64 },
+    #[error("tick {tick} was skipped (an overrun): the probe's ticks must all be there")]
+    TickSkipped { tick: u64 },
     #[error("the parameters changed during the probe (generation {seen} instead of {expected}): somebody else set them")]
     ParametersChanged { expected: u64, seen: u64 },
     #[error("the loop went into fault at tick {tick} of run {run_id} during the probe (a recovery ends the probe)")]
@@ -208,8 +210,9 @@ impl Capture {
         }
         let i = self.record.command_v.len();
         if s.sequence != self.first_tick + i as u64 {
-            // A tick missing inside batches without a gap: never expected, but never silent.
-            return Err(CaptureError::BatchesLost { batches: 0 });
+            // An overrun skipped a tick (`daemon.overrun_policy = "skip"`): the law did not step,
+            // so the probe no longer lines up with the tick index.
+            return Err(CaptureError::TickSkipped { tick: self.first_tick + i as u64 });
         }
         // A rejected sample (not finite) is held like a missed one: the DFT needs every tick.
         let held = |v: f64, record: &[f64]| if v.is_finite() { v } else { record.last().copied().unwrap_or(0.0) };
@@ -417,7 +420,7 @@ mod tests {
     }
 
     #[test]
-    fn a_run_that_ends_first_or_a_lost_batch_calls_for_another_attempt() {
+    fn a_run_that_ends_first_a_lost_batch_or_a_skipped_tick_calls_for_another_attempt() {
         let probe = small_probe();
         let mut c = Capture::new(&probe, 3, 1000);
         for k in 1000..1300 {
@@ -430,6 +433,11 @@ mod tests {
         c.see(&sample(7, 1000, 3), 0).unwrap();
         let e = c.see(&sample(7, 1200, 3), 2).unwrap_err();
         assert!(e.retry() && e == CaptureError::BatchesLost { batches: 2 });
+        // An overrun's skipped tick.
+        let mut c = Capture::new(&probe, 3, 1000);
+        c.see(&sample(7, 1000, 3), 0).unwrap();
+        let e = c.see(&sample(7, 1002, 3), 0).unwrap_err();
+        assert!(e.retry() && e == CaptureError::TickSkipped { tick: 1001 });
     }
 
     #[test]
