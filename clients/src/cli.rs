@@ -361,7 +361,7 @@ pub struct FrfArgs {
     pub out: Option<PathBuf>,
     /// Set the probe only once the run in progress has run this long (past the reference's
     /// fade-in and the loop's start); the probe never plays from a run's start.
-    #[arg(long, value_name = "S", default_value_t = 1.0)]
+    #[arg(long, value_name = "S", default_value_t = 1.0, allow_negative_numbers = true)]
     pub settle_s: f64,
     /// Give up (and remove the probe) if it is not captured within this many seconds.
     #[arg(long, value_name = "S", default_value_t = 60.0)]

@@ -30,6 +30,7 @@ fn every_subcommand_has_help() {
         &["record", "--help"],
         &["plot", "--help"],
         &["io-check", "--help"],
+        &["frf", "--help"],
     ] {
         let o = galfenol(sub);
         assert!(o.status.success(), "{sub:?}");
@@ -40,6 +41,22 @@ fn every_subcommand_has_help() {
     let text = String::from_utf8_lossy(&o.stdout);
     for flag in ["--config", "--out", "--scenario", "--controller", "--seed", "--noise-free"] {
         assert!(text.contains(flag), "experiment --help lacks {flag}");
+    }
+}
+
+#[test]
+fn frf_checks_its_arguments_before_looking_for_a_daemon() {
+    for (args, says) in [
+        (&["frf"][..], "--amplitude-v"),
+        (&["frf", "--amplitude-v", "0"], "--amplitude-v: must be a positive peak in V, got 0"),
+        (&["frf", "--amplitude-v", "1", "--band", "5-500"], "--band: \"5-500\" is not LO..HI in Hz"),
+        (&["frf", "--amplitude-v", "1", "--period-s", "0"], "--period-s: must be a positive number of seconds"),
+        (&["frf", "--amplitude-v", "1", "--settle-s", "-1"], "--settle-s: must be a number of seconds >= 0"),
+        (&["frf", "--amplitude-v", "1", "--spectrum", "pink"], "--spectrum: \"pink\" is neither flat nor power:SLOPE"),
+    ] {
+        let o = galfenol(&[args, &["--instance", "t-cli-frf-none"]].concat());
+        assert_eq!(o.status.code(), Some(2), "{args:?}: {}", stderr(&o));
+        assert!(stderr(&o).contains(says), "{args:?}: {}", stderr(&o));
     }
 }
 
