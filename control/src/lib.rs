@@ -11,6 +11,7 @@ pub mod excitation;
 pub mod filter;
 pub mod hysteresis_observer;
 pub mod law;
+pub mod learning;
 pub mod model;
 pub mod pid;
 pub mod power;

@@ -89,3 +89,20 @@ fn step_never_allocates() {
         }
     }
 }
+
+#[test]
+fn the_learning_update_never_allocates() {
+    use galfenol_control::learning::{Correction, Learner, LearningParams};
+    // 1 Hz at 10 kHz: the longest period the lab learns.
+    let n = 10_000;
+    let mut learner = Learner::new(n, 1e-4, LearningParams { gain: 0.3, cutoff_hz: 60.0 }).unwrap();
+    let error: Vec<f64> = (0..n).map(|k| 1e-8 * (k as f64 * 6.283e-4).sin()).collect();
+    let (mut a, mut b) = (Correction::zero(n), Correction::zero(n));
+    let before = allocations();
+    for _ in 0..3 {
+        learner.update(&error, &a, &mut b);
+        std::mem::swap(&mut a, &mut b);
+    }
+    assert_eq!(allocations() - before, 0, "the learning update allocated");
+    assert!(a.at_tick_m.iter().any(|&d| d != 0.0), "the update did something");
+}
