@@ -21,6 +21,7 @@ fn params(kind: ControllerKind) -> ControlLawParams {
         slope_floor_fraction: 0.05,
         excitation: galfenol_control::program::ExcitationParams::standard(1e-4, 10.0),
         probe: None,
+        learning: None,
     }
 }
 

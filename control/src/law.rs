@@ -8,6 +8,7 @@
 pub use crate::dob::QFilter as QFilterKind;
 use crate::dob::{DisturbanceObserver, DobOutput};
 use crate::hysteresis_observer::{HobState, HysteresisObserver};
+use crate::learning::{LearningError, LearningParams, LearningState};
 use crate::model::NominalModel;
 use crate::pid::Pid;
 pub use crate::pid::PidParams;
@@ -94,6 +95,9 @@ pub struct ControlLawParams {
     /// transient, measured and fade-out periods; [`ControlLaw::reset`] (a run's start, a fault's
     /// recovery) ends it. `None`: no probe. The `excite` kind refuses one.
     pub probe: Option<MultisineSegment>,
+    /// Learning control (DESIGN §9, issue 15): `hob` and `hobdob` learn the repeating error of an
+    /// exactly periodic reference. `None`: off.
+    pub learning: Option<LearningParams>,
 }
 
 /// What one step produced (for the actuator and for telemetry).
@@ -119,6 +123,8 @@ pub struct StepOutput {
     pub force_command_n: f64,
     /// The probe's value this tick, V (0 without one): included in `requested_command_v`.
     pub probe_v: f64,
+    /// The learned correction Δ added to the reference this tick, m (0 without learning).
+    pub learned_correction_m: f64,
 }
 
 /// Why a control law could not be built.
@@ -133,6 +139,12 @@ pub enum ControlLawError {
     /// The probe was refused.
     #[error("probe refused: {0}")]
     Probe(ProgramError),
+    /// Learning was refused (the reference is not periodic, a bad gain or cut-off).
+    #[error("learning refused: {0}")]
+    Learning(LearningError),
+    /// Learning needs the feedforward: `hob` or `hobdob`.
+    #[error("learning refused: it works with hob and hobdob, not {0}")]
+    LearningWithKind(ControllerKind),
     /// The `excite` kind plays its own program: a probe on top of it is refused.
     #[error("probe refused: the excite kind plays its own program (a probe adds to a closed-loop controller)")]
     ProbeWithExcite,
@@ -169,6 +181,8 @@ pub struct ControlLaw {
     probe_v: Box<[f64]>,
     /// The probe's next tick (`probe_v.len()`: played out or ended).
     probe_tick: usize,
+    /// Learning control's correction and the period being recorded.
+    learning: Option<LearningState>,
 }
 
 /// The bumpless-transfer offset of a switch (DESIGN §11): on the switch tick the new law's
@@ -257,6 +271,13 @@ impl ControlLaw {
             ControllerKind::HobDob => Some(DisturbanceObserver::new(params.dob.q, &params.model.mechanics, t)?),
             _ => None,
         };
+        let learning = match (params.learning, params.kind) {
+            (None, _) => None,
+            (Some(p), ControllerKind::Hob | ControllerKind::HobDob) => {
+                Some(LearningState::new(&reference, t, p).map_err(ControlLawError::Learning)?)
+            }
+            (Some(_), kind) => return Err(ControlLawError::LearningWithKind(kind)),
+        };
         let tau = params.model.amplifier.time_constant_s;
         Ok(Self {
             preview: reference.lead(0.5 * t),
@@ -275,6 +296,7 @@ impl ControlLaw {
             excitation_v,
             probe_v,
             probe_tick: 0,
+            learning,
             params,
         })
     }
@@ -395,6 +417,14 @@ impl ControlLaw {
         self.fade = None;
         self.offset = None;
         self.probe_tick = self.probe_v.len();
+        if let Some(l) = &mut self.learning {
+            l.reset();
+        }
+    }
+
+    /// Learning control's state, when it runs.
+    pub fn learning(&self) -> Option<&LearningState> {
+        self.learning.as_ref()
     }
 
     /// Ticks of the probe still to play (0: none, or played out).
@@ -428,15 +458,24 @@ impl ControlLaw {
         self.reference.value(tick as f64 * self.params.sample_period_s)
     }
 
-    /// x_d(t_k), and the feedforward G_s⁻¹ at the half-sample preview t_k + T/2 (DESIGN §4.2):
-    /// (x_d, F_ff, dF_ff/dt).
+    /// x_d(t_k), the learned correction Δ(t_k) (0 without learning), and the feedforward G_s⁻¹ of
+    /// x_d + Δ at the half-sample preview t_k + T/2 (DESIGN §4.2, §9): (x_d, Δ, F_ff, dF_ff/dt).
     #[inline]
-    fn reference_and_feedforward(&mut self, tick: u64) -> (f64, f64, f64) {
+    fn reference_and_feedforward(&mut self, tick: u64) -> (f64, f64, f64, f64) {
         let m = &self.params.model.mechanics;
         let t_s = tick as f64 * self.params.sample_period_s;
         let phases = self.phases.at(&self.reference, tick);
-        let (now, r) = self.reference.value_and_lead_derivatives_from(t_s, &self.preview, phases);
-        (now, (r.ddx + m.a1 * r.dx + m.a0 * r.x) / m.b0, (r.dddx + m.a1 * r.ddx + m.a0 * r.dx) / m.b0)
+        let (now, mut r) = self.reference.value_and_lead_derivatives_from(t_s, &self.preview, phases);
+        let mut delta_m = 0.0;
+        if let Some(l) = &self.learning {
+            let (d, [x, dx, ddx, dddx]) = l.correction(tick);
+            delta_m = d;
+            r.x += x;
+            r.dx += dx;
+            r.ddx += ddx;
+            r.dddx += dddx;
+        }
+        (now, delta_m, (r.ddx + m.a1 * r.dx + m.a0 * r.x) / m.b0, (r.dddx + m.a1 * r.ddx + m.a0 * r.dx) / m.b0)
     }
 
     /// Clip to ±U_lim. A non-finite request (which only a non-finite measurement can cause) gives
@@ -500,7 +539,7 @@ impl ControlLaw {
     /// `nocomp`: G_s⁻¹, then the linear force law and G_p⁻¹, K_h ignored.
     #[inline]
     fn step_nocomp(&mut self, tick: u64, measured_m: f64) -> StepOutput {
-        let (reference_m, force, force_rate) = self.reference_and_feedforward(tick);
+        let (reference_m, _, force, force_rate) = self.reference_and_feedforward(tick);
         let (amp, bw) = (self.params.model.amplifier, self.params.model.hysteresis);
         let current = force / bw.k_l_n_per_a;
         let current_rate = force_rate / bw.k_l_n_per_a;
@@ -525,11 +564,14 @@ impl ControlLaw {
     /// `hob` and `hobdob`: DESIGN §4.2–4.7.
     #[inline]
     fn step_observers(&mut self, tick: u64, measured_m: f64) -> StepOutput {
-        let (reference_m, ff, ff_rate) = self.reference_and_feedforward(tick);
+        let (reference_m, delta_m, ff, ff_rate) = self.reference_and_feedforward(tick);
         let error_m = reference_m - measured_m;
+        // The DOB sees the corrected reference x_d + Δ (DESIGN §9); without learning Δ is 0 and
+        // this is e.
+        let dob_error_m = if self.learning.is_some() { reference_m + delta_m - measured_m } else { error_m };
         let amp = self.params.model.amplifier;
         let dist = match (&self.dob, &self.fade) {
-            (Some(dob), _) => dob.estimate(error_m),
+            (Some(dob), _) => dob.estimate(dob_error_m),
             (None, Some(fade)) => fade.output(self.params.sample_period_s),
             (None, None) => DobOutput::default(),
         };
@@ -569,7 +611,7 @@ impl ControlLaw {
 
         if let Some(dob) = &mut self.dob {
             let applied = if self.params.dob.back_calculation { state.force_n - ff } else { dist.force_n };
-            dob.commit(error_m, dist.force_n, applied);
+            dob.commit(dob_error_m, dist.force_n, applied);
         }
         if let Some(fade) = &mut self.fade {
             fade.ticks_left -= 1;
@@ -578,6 +620,9 @@ impl ControlLaw {
             }
         }
         self.history.push(error_m, command, dist);
+        if let Some(l) = &mut self.learning {
+            l.record(tick, error_m);
+        }
         StepOutput {
             reference_m,
             error_m,
@@ -589,6 +634,7 @@ impl ControlLaw {
             current_estimate_a: inverse.current_a,
             force_command_n: force,
             probe_v,
+            learned_correction_m: delta_m,
         }
     }
 }
@@ -611,6 +657,7 @@ mod tests {
             slope_floor_fraction: 0.05,
             excitation: crate::program::ExcitationParams::standard(1e-4, 100.0),
             probe: None,
+            learning: None,
         }
     }
 

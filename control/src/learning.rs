@@ -83,6 +83,7 @@ impl Correction {
 }
 
 /// The per-period update, with its FFT plans and buffers.
+#[derive(Clone)]
 pub struct Learner {
     period: usize,
     gain: f64,
@@ -97,6 +98,12 @@ pub struct Learner {
     scratch: Box<[Complex64]>,
     spectrum: Box<[Complex64]>,
     work: Box<[Complex64]>,
+}
+
+impl PartialEq for Learner {
+    fn eq(&self, other: &Self) -> bool {
+        self.period == other.period && self.gain == other.gain && self.q == other.q && self.half_sample == other.half_sample
+    }
 }
 
 impl std::fmt::Debug for Learner {
@@ -177,6 +184,103 @@ impl Learner {
                 p[order] = w.re;
             }
         }
+    }
+}
+
+/// The learning controller's state in the law: the correction in use, the next one, and the
+/// period's error being recorded. The correction computed from period j's error takes effect at the
+/// start of period j + 2, one period later (DESIGN §9: so that a helper thread has a whole period
+/// to compute it; converges at γ ≤ 0.3). Before the first boundary after the reference's fade-in
+/// nothing is learned. Allocates at construction only.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LearningState {
+    learner: Learner,
+    /// The first tick of the first learned period.
+    start_tick: u64,
+    buffers: [Correction; 3],
+    active: usize,
+    latest: usize,
+    pending: bool,
+    error_m: Box<[f64]>,
+    /// Periods whose error was learned.
+    pub periods_learned: u64,
+}
+
+impl LearningState {
+    /// Learning `reference` (exactly periodic in samples) at `sample_period_s`.
+    pub fn new(reference: &Reference, sample_period_s: f64, params: LearningParams) -> Result<Self, LearningError> {
+        let n = period_samples(reference, sample_period_s)?;
+        let learner = Learner::new(n, sample_period_s, params)?;
+        let fade_ticks = (reference.fade_in_s() / sample_period_s).ceil() as u64;
+        Ok(Self {
+            learner,
+            start_tick: fade_ticks.div_ceil(n as u64) * n as u64,
+            buffers: [Correction::zero(n), Correction::zero(n), Correction::zero(n)],
+            active: 0,
+            latest: 0,
+            pending: false,
+            error_m: vec![0.0; n].into_boxed_slice(),
+            periods_learned: 0,
+        })
+    }
+
+    pub fn period_samples(&self) -> usize {
+        self.learner.period()
+    }
+
+    /// Δ at tick `tick`, and Δ with its first three derivatives at the tick's half-sample preview
+    /// (all zero before learning).
+    #[inline]
+    pub fn correction(&self, tick: u64) -> (f64, [f64; 4]) {
+        if tick < self.start_tick {
+            return (0.0, [0.0; 4]);
+        }
+        let n = ((tick - self.start_tick) % self.learner.period() as u64) as usize;
+        let c = &self.buffers[self.active];
+        (c.at_tick_m[n], c.preview[n])
+    }
+
+    /// Record e = x_d − y_meas of tick `tick`; at a period's last tick, the correction computed at
+    /// the previous boundary takes effect and the next one is computed (a period-long FFT).
+    pub fn record(&mut self, tick: u64, error_m: f64) {
+        if tick < self.start_tick {
+            return;
+        }
+        let period = self.learner.period();
+        let n = ((tick - self.start_tick) % period as u64) as usize;
+        self.error_m[n] = error_m;
+        if n + 1 < period {
+            return;
+        }
+        if self.pending {
+            self.active = self.latest;
+        }
+        let free = (0..3).find(|&i| i != self.active && i != self.latest).expect("three buffers");
+        let [a, b, c] = &mut self.buffers;
+        let (from, into): (&Correction, &mut Correction) = match (self.latest, free) {
+            (0, 1) => (a, b),
+            (0, 2) => (a, c),
+            (1, 0) => (b, a),
+            (1, 2) => (b, c),
+            (2, 0) => (c, a),
+            _ => (c, b),
+        };
+        self.learner.update(&self.error_m, from, into);
+        self.latest = free;
+        self.pending = true;
+        self.periods_learned += 1;
+    }
+
+    /// Forget everything learned (a new run, a fault's recovery).
+    pub fn reset(&mut self) {
+        for b in &mut self.buffers {
+            b.at_tick_m.iter_mut().for_each(|v| *v = 0.0);
+            b.preview.iter_mut().for_each(|v| *v = [0.0; 4]);
+        }
+        self.active = 0;
+        self.latest = 0;
+        self.pending = false;
+        self.periods_learned = 0;
     }
 }
 

@@ -1,5 +1,5 @@
 //! `ControlLaw::step()` never touches the heap, for every controller, through clamping and
-//! anti-windup. A counting global allocator counts this thread's allocations around the loop.
+//! anti-windup, a live-FRF probe and learning control's period updates. A counting global allocator counts this thread's allocations around the loop.
 
 use galfenol_control::{ControlLaw, ControlLawParams, ControllerKind, DobParams, NominalModel, PidParams, QFilterKind, Reference, Sine};
 use std::alloc::{GlobalAlloc, Layout, System};
@@ -67,6 +67,10 @@ fn step_never_allocates() {
                     measured_periods: 4,
                     seed: 3,
                 }),
+                // hob and hobdob learn (the reference repeats every second and learning starts at
+                // the first boundary after the fade-in: one 10 000-point update inside the loop).
+                learning: matches!(kind, ControllerKind::Hob | ControllerKind::HobDob)
+                    .then_some(galfenol_control::learning::LearningParams { gain: 0.3, cutoff_hz: 350.0 }),
             };
             let mut law = ControlLaw::new(params, reference).unwrap();
             if kind == ControllerKind::Excite {
@@ -82,6 +86,9 @@ fn step_never_allocates() {
             }
             let during = allocations() - before;
             assert_eq!(law.probe_ticks_left(), 0, "{kind}: the probe played out");
+            if let Some(l) = law.learning() {
+                assert_eq!(l.periods_learned, 1, "{kind}: one period learned");
+            }
             assert_eq!(during, 0, "{kind} with {q:?}: {during} allocations in 20 000 steps");
             if kind != ControllerKind::NoComp {
                 assert!(clamped > 0, "{kind}: the test must exercise the clamp");

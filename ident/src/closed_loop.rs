@@ -293,6 +293,7 @@ mod tests {
             slope_floor_fraction: 0.05,
             excitation: galfenol_control::program::ExcitationParams { multisine: None, loops: None, validation: false },
             probe: Some(probe),
+            learning: None,
         }
     }
 

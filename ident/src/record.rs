@@ -128,6 +128,7 @@ pub fn run_on_twin(program: &Program, twin: TwinParams) -> Result<Record, RunErr
         slope_floor_fraction: 0.05,
         excitation: galfenol_control::program::ExcitationParams { multisine: None, loops: None, validation: false },
         probe: None,
+        learning: None,
     };
     Ok(Record::from_trace(&trace_on_twin(program, law, twin)?, program.sample_period_s))
 }

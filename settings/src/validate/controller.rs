@@ -42,6 +42,7 @@ impl Law {
             slope_floor_fraction: self.slope_floor_fraction,
             excitation: self.excitation,
             probe: self.probe,
+            learning: None,
         }
     }
 }
