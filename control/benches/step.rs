@@ -89,6 +89,26 @@ fn bench(c: &mut Criterion) {
             })
         });
     }
+    // hobdob learning the repeating error (issue 15): the per-tick part (the correction's lookup
+    // and the error's record). The reference repeats every 10 000 ticks and learning starts at
+    // the first boundary after the fade-in, so no period update (a 10 000-point FFT, for a helper
+    // thread) falls inside these 15 000 ticks.
+    let learning = ControlLawParams {
+        learning: Some(galfenol_control::learning::LearningParams { gain: 0.3, cutoff_hz: 350.0 }),
+        ..params(ControllerKind::HobDob)
+    };
+    let mut law = ControlLaw::new(learning, reference).unwrap();
+    let mut tick = 0u64;
+    group.bench_function("hobdob+learning", |b| {
+        b.iter(|| {
+            tick += 1;
+            if tick == TICKS {
+                tick = 0;
+                law.reset();
+            }
+            black_box(law.step(black_box(tick), black_box(measured[tick as usize])))
+        })
+    });
     group.finish();
 
     // The Bouc-Wen power |h|^n in a dependent chain (as RK4 stages use it), `powf` against the
