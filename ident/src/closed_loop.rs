@@ -49,6 +49,8 @@ pub struct LoopFrf {
     /// First sample of the measured periods (after the fading-in one), from the probe's first tick.
     pub first_measured: usize,
     pub period_samples: usize,
+    /// The smallest and largest command of the record, V (a diagnosis when a response vanishes).
+    pub u_range_v: (f64, f64),
 }
 
 /// The probe's measured window: (lines, period samples, first measured sample, measured periods).
@@ -73,7 +75,17 @@ pub fn loop_frf(probe: &Program, record: &LoopRecord) -> Result<LoopFrf, FrfErro
     let process_sensitivity = est(&record.probe_v, &record.displacement_m)?;
     let window = first..(first + periods * period).min(record.clamped.len());
     let clamped_ticks = record.clamped.get(window).map_or(0, |c| c.iter().filter(|&&c| c).count());
-    Ok(LoopFrf { plant, current, input_sensitivity, process_sensitivity, clamped_ticks, first_measured: first, period_samples: period })
+    let u_range_v = record.command_v.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), &u| (lo.min(u), hi.max(u)));
+    Ok(LoopFrf {
+        plant,
+        current,
+        input_sensitivity,
+        process_sensitivity,
+        clamped_ticks,
+        first_measured: first,
+        period_samples: period,
+        u_range_v,
+    })
 }
 
 /// Run `law` (whose params carry the probe) against a twin built from `twin` in lockstep, from

@@ -76,6 +76,7 @@ fn a_live_frf_on_the_running_loop_matches_the_in_process_estimate_and_leaves_no_
         assert!(text(&o).contains(says), "{args:?}: {}", text(&o));
     }
     assert_eq!(generation_shown(&instance), "# parameter generation 0", "refusals changed nothing");
+    assert!(!out.exists(), "a refused probe leaves no output directory");
 
     let o = galfenol(&instance, &["frf", "--amplitude-v", "2", "--out", out_s]);
     assert!(o.status.success(), "{}", text(&o));

@@ -265,6 +265,8 @@ pub fn run(args: FrfArgs) -> anyhow::Result<()> {
     // The same program the daemon builds from the same keys (the daemon checks it against its
     // command limit; here only what needs no limit).
     let probe = Program::probe(&segment, sample_period_s, segment.peak_v).map_err(|e| BadInput(format!("probe: {e}")))?;
+    // Fail fast on a bad --out; a directory made here goes again if the daemon refuses the probe.
+    let made_out_dir = !out_dir.exists();
     crate::command::prepare_out_dir(&out_dir)?;
 
     let interrupted = Arc::new(AtomicBool::new(false));
@@ -296,8 +298,18 @@ pub fn run(args: FrfArgs) -> anyhow::Result<()> {
             client.poll(|_, _| {}, |b, _| quiet.see(b))?;
             std::thread::sleep(Duration::from_millis(5));
         }
-        let (reply, text) = request(&args.tune, &change, ParamOp::SET, &probe_assignments(&segment, period_s).join("\n"))?;
+        let (reply, text) = match request(&args.tune, &change, ParamOp::SET, &probe_assignments(&segment, period_s).join("\n")) {
+            Ok(r) => r,
+            Err(e) => {
+                // No reply: the daemon may still have taken the probe. Take it back (the guard).
+                drop(ProbeGuard { args: &args, armed: true });
+                return Err(e);
+            }
+        };
         if reply.status == ParamStatus::REFUSED {
+            if made_out_dir {
+                let _ = std::fs::remove_dir(&out_dir);
+            }
             return Err(BadInput(format!("refused by the daemon, nothing changed:\n{text}")).into());
         }
         let mut guard = ProbeGuard { args: &args, armed: true };
@@ -337,10 +349,17 @@ pub fn run(args: FrfArgs) -> anyhow::Result<()> {
     let model = live_model(&args).and_then(|m| model_plant(&m, &probe, &record.command_v));
     write_csv(&out_dir.join("frf.csv"), &frf, model.as_ref())?;
     write_record(&out_dir.join("frf-record.csv"), record, first_tick)?;
-    let figures = figure(&out_dir.join("frf"), &frf, model.as_ref())?;
     summary(&frf, model.as_ref(), run_id, first_tick, capture.stale_ticks());
+    // The numbers are in the CSV files whatever happens to the figure.
+    let figures = match figure(&out_dir.join("frf"), &frf, model.as_ref()) {
+        Ok(f) => f,
+        Err(e) => {
+            eprintln!("galfenol frf: no figure: {e:#}");
+            Vec::new()
+        }
+    };
     let names: Vec<String> = figures.iter().filter_map(|p| p.file_name().map(|n| n.to_string_lossy().into_owned())).collect();
-    println!("wrote in {}: frf.csv, frf-record.csv, {}", out_dir.display(), names.join(", "));
+    println!("wrote in {}: frf.csv, frf-record.csv{}", out_dir.display(), names.iter().map(|n| format!(", {n}")).collect::<String>());
     Ok(())
 }
 
@@ -446,6 +465,14 @@ fn summary(frf: &LoopFrf, model: Option<&Frf>, run_id: u32, first_tick: u64, sta
         table.add_row(row);
     }
     println!("{table}");
+    let not_finite = frf.plant.lines.iter().filter(|l| !l.response.is_finite()).count();
+    if not_finite > 0 {
+        let (u_min, u_max) = frf.u_range_v;
+        println!(
+            "warning: {not_finite} of {n} plant lines are not finite: u's spectrum vanished there (u in the window spans {u_min} to {u_max} V, {} ticks had no fresh sample)",
+            stale
+        );
+    }
     let d = frf.plant.distortion();
     let above = |level: f64| level > d.noise_db + 6.0;
     let verdict = match (above(d.odd_db), above(d.even_db)) {
