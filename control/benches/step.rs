@@ -75,10 +75,11 @@ fn bench(c: &mut Criterion) {
     const TICKS: u64 = 15_000;
     let measured = closed_loop_measurements(&reference, TICKS);
     let mut group = c.benchmark_group("step");
-    for kind in ControllerKind::ALL {
-        let mut law = ControlLaw::new(params(kind), reference).unwrap();
+    // One law stepped through the replayed measurements, reset at their end.
+    let mut bench_law = |name: &str, law: ControlLawParams| {
+        let mut law = ControlLaw::new(law, reference).unwrap();
         let mut tick = 0u64;
-        group.bench_function(kind.name(), |b| {
+        group.bench_function(name, |b| {
             b.iter(|| {
                 tick += 1;
                 if tick == TICKS {
@@ -88,6 +89,9 @@ fn bench(c: &mut Criterion) {
                 black_box(law.step(black_box(tick), black_box(measured[tick as usize])))
             })
         });
+    };
+    for kind in ControllerKind::ALL {
+        bench_law(kind.name(), params(kind));
     }
     // hobdob learning the repeating error (issue 15): the per-tick part (the correction's lookup
     // and the error's record). The reference repeats every 10 000 ticks and learning starts at
@@ -97,18 +101,7 @@ fn bench(c: &mut Criterion) {
         learning: Some(galfenol_control::learning::LearningParams { gain: 0.3, cutoff_hz: 350.0 }),
         ..params(ControllerKind::HobDob)
     };
-    let mut law = ControlLaw::new(learning, reference).unwrap();
-    let mut tick = 0u64;
-    group.bench_function("hobdob+learning", |b| {
-        b.iter(|| {
-            tick += 1;
-            if tick == TICKS {
-                tick = 0;
-                law.reset();
-            }
-            black_box(law.step(black_box(tick), black_box(measured[tick as usize])))
-        })
-    });
+    bench_law("hobdob+learning", learning);
     group.finish();
 
     // The Bouc-Wen power |h|^n in a dependent chain (as RK4 stages use it), `powf` against the
