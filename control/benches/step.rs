@@ -97,10 +97,8 @@ fn bench(c: &mut Criterion) {
     // and the error's record). The reference repeats every 10 000 ticks and learning starts at
     // the first boundary after the fade-in, so no period update (a 10 000-point FFT, for a helper
     // thread) falls inside these 15 000 ticks.
-    let learning = ControlLawParams {
-        learning: Some(galfenol_control::learning::LearningParams { gain: 0.3, cutoff_hz: 350.0 }),
-        ..params(ControllerKind::HobDob)
-    };
+    let learning =
+        ControlLawParams { learning: Some(galfenol_control::learning::LearningParams::new(0.3, 350.0)), ..params(ControllerKind::HobDob) };
     bench_law("hobdob+learning", learning);
     group.finish();
 

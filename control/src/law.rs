@@ -125,6 +125,8 @@ pub struct StepOutput {
     pub probe_v: f64,
     /// The learned correction Δ added to the reference this tick, m (0 without learning).
     pub learned_correction_m: f64,
+    /// What happened to learning since the previous step: [`LearningEvents`](crate::learning::LearningEvents) bits.
+    pub learning_events: u32,
 }
 
 /// Why a control law could not be built.
@@ -388,6 +390,10 @@ impl ControlLaw {
             }
         }
         self.history = old.history;
+        // A new parameter set learns afresh (DESIGN §9, issue 15): the trace says so.
+        if let Some(l) = &mut self.learning {
+            l.reset();
+        }
         // The same probe goes on where it was (a set of other keys neither restarts nor repeats
         // it); a new one starts on this tick.
         self.probe_tick = if old.params.probe == self.params.probe { old.probe_tick.min(self.probe_v.len()) } else { 0 };
@@ -425,6 +431,11 @@ impl ControlLaw {
     /// Learning control's state, when it runs.
     pub fn learning(&self) -> Option<&LearningState> {
         self.learning.as_ref()
+    }
+
+    /// Learning control's state, to move its hand-over messages (the daemon's helper thread).
+    pub fn learning_mut(&mut self) -> Option<&mut LearningState> {
+        self.learning.as_mut()
     }
 
     /// Ticks of the probe still to play (0: none, or played out).
@@ -620,8 +631,10 @@ impl ControlLaw {
             }
         }
         self.history.push(error_m, command, dist);
+        let mut learning_events = 0;
         if let Some(l) = &mut self.learning {
-            l.record(tick, error_m);
+            l.record(tick, error_m, self.ceiling_v >= self.params.command_limit_v);
+            learning_events = l.take_events();
         }
         StepOutput {
             reference_m,
@@ -635,6 +648,7 @@ impl ControlLaw {
             force_command_n: force,
             probe_v,
             learned_correction_m: delta_m,
+            learning_events,
         }
     }
 }

@@ -69,8 +69,12 @@ fn step_never_allocates() {
                 }),
                 // hob and hobdob learn (the reference repeats every second and learning starts at
                 // the first boundary after the fade-in: one 10 000-point update inside the loop).
-                learning: matches!(kind, ControllerKind::Hob | ControllerKind::HobDob)
-                    .then_some(galfenol_control::learning::LearningParams { gain: 0.3, cutoff_hz: 350.0 }),
+                learning: matches!(kind, ControllerKind::Hob | ControllerKind::HobDob).then_some(
+                    galfenol_control::learning::LearningParams {
+                        limit_m: 1e-3,
+                        ..galfenol_control::learning::LearningParams::new(0.3, 350.0)
+                    },
+                ),
             };
             let mut law = ControlLaw::new(params, reference).unwrap();
             if kind == ControllerKind::Excite {
@@ -87,7 +91,8 @@ fn step_never_allocates() {
             let during = allocations() - before;
             assert_eq!(law.probe_ticks_left(), 0, "{kind}: the probe played out");
             if let Some(l) = law.learning() {
-                assert_eq!(l.periods_learned, 1, "{kind}: one period learned");
+                let s = l.status();
+                assert_eq!((s.periods, s.phase), (1, galfenol_control::learning::LearningPhase::Learning), "{kind}: one period learned");
             }
             assert_eq!(during, 0, "{kind} with {q:?}: {during} allocations in 20 000 steps");
             if kind != ControllerKind::NoComp {
@@ -102,12 +107,12 @@ fn the_learning_update_never_allocates() {
     use galfenol_control::learning::{Correction, Learner, LearningParams};
     // 1 Hz at 10 kHz: the longest period the lab learns.
     let n = 10_000;
-    let mut learner = Learner::new(n, 1e-4, LearningParams { gain: 0.3, cutoff_hz: 60.0 }).unwrap();
+    let mut learner = Learner::new(n, 1e-4, LearningParams::new(0.3, 60.0)).unwrap();
     let error: Vec<f64> = (0..n).map(|k| 1e-8 * (k as f64 * 6.283e-4).sin()).collect();
     let (mut a, mut b) = (Correction::zero(n), Correction::zero(n));
     let before = allocations();
     for _ in 0..3 {
-        learner.update(&error, &a, &mut b);
+        learner.update(&error, &a.at_tick_m, &mut b);
         std::mem::swap(&mut a, &mut b);
     }
     assert_eq!(allocations() - before, 0, "the learning update allocated");

@@ -14,7 +14,7 @@ fn lab() -> galfenol_settings::Config {
 fn learning_law(config: &galfenol_settings::Config) -> ControlLawParams {
     let mut p = ControlLawParams { kind: ControllerKind::HobDob, ..config.controller };
     p.dob.q = QFilterKind::FourthOrder { bandwidth_hz: 200.0, damping: 0.8 };
-    p.learning = Some(LearningParams { gain: 0.3, cutoff_hz: 350.0 });
+    p.learning = Some(LearningParams::new(0.3, 350.0));
     p
 }
 
