@@ -30,6 +30,42 @@ impl TraceFlags {
     pub const IO_EXITED: u32 = 1 << 9;
     /// A new parameter set (control law) took effect on this tick.
     pub const PARAMS_APPLIED: u32 = 1 << 10;
+    /// Learning control (DESIGN §9): the learned correction was reset before this tick (a new
+    /// run, a fault's recovery, a parameter set).
+    pub const LEARNING_RESET: u32 = 1 << 11;
+    /// Learning: a new correction takes effect from the next tick.
+    pub const LEARNING_APPLIED: u32 = 1 << 12;
+    /// Learning froze on this tick (divergence, or a correction beyond the bound).
+    pub const LEARNING_FROZEN: u32 = 1 << 13;
+    /// Learning: a period ended on this tick (its figures are in the status's `learning`).
+    pub const LEARNING_PERIOD_END: u32 = 1 << 14;
+}
+
+/// Learning control's state as clients see it (DESIGN §9): in every status snapshot and run
+/// report. `phase` 0: the law does not learn; 1 waiting, 2 learning, 3 converged, 4 frozen
+/// (divergence), 5 frozen (bound) (`galfenol_control::learning::LearningPhase::code`).
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[repr(C)]
+#[type_name("galfenol::bus::LearningSummary::v1")]
+pub struct LearningSummary {
+    pub phase: u32,
+    /// The period length in ticks (0: no learning).
+    pub period_ticks: u32,
+    /// Corrections applied since the last reset: the learning iteration.
+    pub iteration: u64,
+    /// Periods completed since the last reset.
+    pub periods: u64,
+    /// The last complete period's rms and max |x_d − y_meas|, m (NaN before the first).
+    pub last_rms_error_m: f64,
+    pub last_max_error_m: f64,
+    /// max |Δ| of the correction in use, m.
+    pub correction_max_m: f64,
+    /// Resets since the law was built.
+    pub resets: u64,
+    /// Corrections the helper thread delivered after their period's end (applied a period later).
+    pub late_updates: u64,
+    /// Periods not learned from (a resume ramp in them, no free buffer).
+    pub skipped_periods: u64,
 }
 
 /// Why a sample was rejected before the controller saw it (low byte of [`TraceSample::events`]).
@@ -209,6 +245,8 @@ impl StatusFlags {
     pub const FAULT: u32 = 1 << 6;
     /// In fault with `daemon.on_recovery = "hold"`: waiting for `galfenol clear-fault`.
     pub const AWAITING_CLEAR: u32 = 1 << 7;
+    /// Learning control froze in the current run (divergence or bound): see `learning`.
+    pub const LEARNING_FROZEN: u32 = 1 << 8;
 }
 
 /// The counters of one run: produced by the loop, shipped as they are to the telemetry thread, the
@@ -323,7 +361,7 @@ impl Counters {
 /// The daemon's state at a fixed rate (default 10 Hz).
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
 #[repr(C)]
-#[type_name("galfenol::bus::StatusSnapshot::v3")]
+#[type_name("galfenol::bus::StatusSnapshot::v4")]
 pub struct StatusSnapshot {
     pub protocol_version: u32,
     /// [`StatusFlags`].
@@ -354,6 +392,8 @@ pub struct StatusSnapshot {
     /// The last accepted parameter set, "generation N: key: old → new; …", NUL-padded UTF-8
     /// (empty: none since the daemon started).
     pub last_change: [u8; 192],
+    /// Learning control in the current run (phase 0: none).
+    pub learning: LearningSummary,
 }
 
 /// A fixed-size NUL-padded string field.

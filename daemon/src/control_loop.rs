@@ -12,7 +12,7 @@ use crate::fault_state::{Action, FaultRules, FaultSupervisor, TickInput};
 use crate::intake::{Arrivals, Input, SampleCheck, SampleLimits, classify};
 use crate::io::{Accept, DaemonIo, WaitError};
 use crate::io_watch::IoWatch;
-use crate::record::{COUNTERS_EVERY_NS, Counters, Feed, Record, RunEnd, TickFlags, TickRecord};
+use crate::record::{COUNTERS_EVERY_NS, Counters, Feed, Record, RunEnd, TickFlags, TickRecord, learning_flags, learning_summary};
 use crate::schedule::Schedule;
 use galfenol_bus::ports::BusError;
 use galfenol_bus::telemetry::{FaultCause, RejectReason, pack_events};
@@ -352,6 +352,7 @@ fn act(
                 run.c.clamped += 1;
             }
             let sent = run.send(slot, release_ns, out.command_v, actuation_flags, notify)?;
+            flags |= learning_flags(out.learning_events);
             (out, sent, None)
         }
     };
@@ -374,6 +375,7 @@ fn act(
         io_lateness_ns: tick.io_lateness_ns,
         generation: run.c.parameter_generation,
         signals: signals_of(&out, held_m, true_m, current_a),
+        learning: learning_summary(law),
     })
 }
 
@@ -439,6 +441,8 @@ fn realtime(law: &mut ControlLaw, p: &LoopParams, first: Arrivals, run: &mut Run
         if d.fault_began.is_some() && io_exited {
             rec.flags |= TickFlags::IO_EXITED;
         }
+        // After the actuation: learning's period to the helper, its corrections back.
+        run.feed.learning.service(law);
         if p.yield_to_io {
             // The hand-over: a clocked I/O process at our priority was woken by the same release
             // and runs now, before this thread sleeps. On a VM the sleep's timer write is where
@@ -492,9 +496,15 @@ fn lockstep(law: &mut ControlLaw, p: &LoopParams, first: Arrivals, run: &mut Run
             run.c.note_fault(cause, k);
             return Ok(RunEnd::Faulted);
         }
+        // Learning: the correction due at this tick's end is waited for, as the inline update
+        // has it (a run over the processes equals the in-process one).
+        if law.learning().is_some_and(|l| l.awaiting(k)) {
+            run.feed.learning.wait_for_due(law, k, std::time::Duration::from_nanos(p.sample_timeout_ns), stop);
+        }
         let sample_ns = monotonic_ns();
         // Simulated time has no release grid to be clocked by: always wake the I/O process.
         let rec = act(run, law, d.action, k, k, [k * p.period_ns, wake_ns, sample_ns], &tick, held_m, true)?;
+        run.feed.learning.service(law);
         run.end_tick(Timing::OnTime, rec, tick.good.as_ref());
     }
     Ok(RunEnd::Completed)

@@ -13,6 +13,7 @@ pub mod intake;
 pub mod io;
 pub mod io_watch;
 pub mod law_slot;
+pub mod learning_helper;
 pub mod live;
 pub mod parameter_file;
 pub mod record;

@@ -40,6 +40,8 @@ pub struct Live {
     pub period_ns: u32,
     /// The fault cause of the last tick (0: none).
     fault_cause: u32,
+    /// Learning control after the last tick.
+    learning: galfenol_bus::telemetry::LearningSummary,
 }
 
 fn unix_ms() -> u64 {
@@ -72,6 +74,7 @@ impl Default for Live {
             running: false,
             period_ns: 0,
             fault_cause: 0,
+            learning: Default::default(),
         }
     }
 }
@@ -83,6 +86,7 @@ impl Live {
         self.running = true;
         self.counters = Counters::default();
         self.fault_cause = 0;
+        self.learning = Default::default();
         self.period_ns = period_ns as u32;
     }
 
@@ -94,6 +98,7 @@ impl Live {
     /// Add one tick (its times computed once by the caller).
     pub fn tick(&mut self, t: &TickRecord, times: &TickTimes, realtime: bool) {
         self.fault_cause = unpack_events(t.events).1.map_or(0, |f| f as u32);
+        self.learning = t.learning;
         if realtime {
             let _ = self.interval[0].record(times.lateness_ns.max(1));
             let _ = self.interval[2].record(times.end_to_end_ns.max(1));
@@ -147,7 +152,8 @@ impl Live {
             flags: rt_flags
                 | if self.running { StatusFlags::RUNNING } else { 0 }
                 | if self.fault_cause != 0 { StatusFlags::FAULT } else { 0 }
-                | if self.fault_cause != 0 && setup.hold_faults { StatusFlags::AWAITING_CLEAR } else { 0 },
+                | if self.fault_cause != 0 && setup.hold_faults { StatusFlags::AWAITING_CLEAR } else { 0 }
+                | if matches!(self.learning.phase, 4 | 5) { StatusFlags::LEARNING_FROZEN } else { 0 },
             snapshot_sequence: self.snapshot_sequence,
             run_id: self.run_id,
             priority: rt.priority.load(Ordering::Relaxed),
@@ -171,6 +177,7 @@ impl Live {
             },
             histograms: [encode(&self.interval[0]), encode(&self.interval[1]), encode(&self.interval[2]), encode(&self.interval[3])],
             last_change: fixed(&rt.last_change.lock().map(|s| s.clone()).unwrap_or_default()),
+            learning: self.learning,
         });
         if let Err(e) = bus.status.send_copy(*snapshot) {
             tracing::warn!("publishing a status snapshot: {e}");

@@ -5,7 +5,7 @@
 //! Tick flags are the bus's [`TraceFlags`](galfenol_bus::telemetry::TraceFlags), the signals the
 //! bus's [`TickSignals`], so the telemetry thread passes both on unchanged.
 
-pub use galfenol_bus::telemetry::{Counters, TickSignals, TraceFlags as TickFlags};
+pub use galfenol_bus::telemetry::{Counters, LearningSummary, TickSignals, TraceFlags as TickFlags};
 
 /// One tick.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
@@ -34,6 +34,8 @@ pub struct TickRecord {
     /// The parameter generation the tick ran with.
     pub generation: u64,
     pub signals: TickSignals,
+    /// Learning control after the tick (phase 0: the law does not learn).
+    pub learning: LearningSummary,
 }
 
 /// A tick's times, ns.
@@ -121,6 +123,8 @@ pub struct Feed {
     pub counters: rtrb::Producer<Counters>,
     /// New laws to switch to (live tuning), and the old ones handed back.
     pub laws: crate::law_slot::LoopSlot,
+    /// Learning control's periods to the helper thread, and corrections back.
+    pub learning: crate::learning_helper::LoopLearning,
 }
 
 /// The telemetry thread's ends.
@@ -129,11 +133,56 @@ pub struct FeedReceiver {
     pub counters: rtrb::Consumer<Counters>,
 }
 
-/// Both queues and the law slot, allocated once (before the loop runs); the slot's tuning end is
-/// the third.
-pub fn feed() -> (Feed, FeedReceiver, crate::law_slot::TunerSlot) {
+/// The loop's other ends: the law slot's tuning end, and learning's engine sender and helper end.
+pub struct FeedOthers {
+    pub tuner: crate::law_slot::TunerSlot,
+    pub engines: crate::learning_helper::EngineSender,
+    pub learning_helper: crate::learning_helper::HelperEnd,
+}
+
+/// Both queues, the law slot and learning's hand-over, allocated once (before the loop runs).
+pub fn feed() -> (Feed, FeedReceiver, FeedOthers) {
     let (records, records_rx) = rtrb::RingBuffer::new(RECORD_QUEUE_DEPTH);
     let (counters, counters_rx) = rtrb::RingBuffer::new(COUNTER_QUEUE_DEPTH);
     let (tuner, laws) = crate::law_slot::slot();
-    (Feed { records, counters, laws }, FeedReceiver { records: records_rx, counters: counters_rx }, tuner)
+    let (learning, engines, learning_helper) = crate::learning_helper::learning_link();
+    (
+        Feed { records, counters, laws, learning },
+        FeedReceiver { records: records_rx, counters: counters_rx },
+        FeedOthers { tuner, engines, learning_helper },
+    )
+}
+
+/// Learning control's state as telemetry carries it (phase 0: `law` does not learn).
+#[inline]
+pub fn learning_summary(law: &galfenol_control::ControlLaw) -> LearningSummary {
+    match law.learning() {
+        None => LearningSummary::default(),
+        Some(l) => {
+            let s = l.status();
+            LearningSummary {
+                phase: s.phase.code(),
+                period_ticks: l.period_samples() as u32,
+                iteration: s.iteration,
+                periods: s.periods,
+                last_rms_error_m: s.last_rms_error_m,
+                last_max_error_m: s.last_max_error_m,
+                correction_max_m: s.correction_max_m,
+                resets: s.resets,
+                late_updates: s.late_updates,
+                skipped_periods: s.skipped_periods,
+            }
+        }
+    }
+}
+
+/// The trace flags of a step's learning events.
+#[inline]
+pub fn learning_flags(events: u32) -> u32 {
+    use galfenol_control::learning::LearningEvents as E;
+    let bit = |e: u32, f: u32| if events & e != 0 { f } else { 0 };
+    bit(E::RESET, TickFlags::LEARNING_RESET)
+        | bit(E::APPLIED, TickFlags::LEARNING_APPLIED)
+        | bit(E::FROZEN, TickFlags::LEARNING_FROZEN)
+        | bit(E::PERIOD_END, TickFlags::LEARNING_PERIOD_END)
 }

@@ -65,6 +65,24 @@ pub struct RunReport {
     pub max_error_um: f64,
     pub max_error_true_um: f64,
     pub trace_file: Option<PathBuf>,
+    /// Learning control at the run's end (phase 0: the law did not learn).
+    pub learning: LearningReport,
+}
+
+/// Learning control over a run, as the telemetry thread saw it.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct LearningReport {
+    pub last: galfenol_bus::telemetry::LearningSummary,
+    /// max |x_d − y_true| over the last complete period, m (NaN without a true position).
+    pub last_period_true_max_m: f64,
+    /// The tick learning froze at, if it did.
+    pub frozen_at_tick: Option<u64>,
+}
+
+impl LearningReport {
+    pub fn phase_name(&self) -> &'static str {
+        galfenol_control::learning::LearningPhase::from_code(self.last.phase).map_or("off", |p| p.name())
+    }
 }
 
 impl std::fmt::Display for RunReport {
@@ -104,6 +122,28 @@ impl std::fmt::Display for RunReport {
                 "\n    samples rejected: {} non-finite, {} out of range, {} time not advancing, {} sequence ahead; {} duplicates",
                 c.rejected[0], c.rejected[1], c.rejected[2], c.rejected[3], c.duplicate_samples
             )?;
+        }
+        let l = &self.learning;
+        if l.last.phase != 0 {
+            let um = |m: f64| m * 1e6;
+            write!(
+                f,
+                "\n    learning {}: iteration {} after {} periods of {} ticks; last period max |error| {:.5} µm (true {:.5} µm), rms {:.5} µm; max |Δ| {:.5} µm; {} resets, {} late updates, {} periods skipped",
+                l.phase_name(),
+                l.last.iteration,
+                l.last.periods,
+                l.last.period_ticks,
+                um(l.last.last_max_error_m),
+                um(l.last_period_true_max_m),
+                um(l.last.last_rms_error_m),
+                um(l.last.correction_max_m),
+                l.last.resets,
+                l.last.late_updates,
+                l.last.skipped_periods
+            )?;
+            if let Some(t) = l.frozen_at_tick {
+                write!(f, "\n    LEARNING FROZE at tick {t}: the correction was withdrawn, the law ran without it from then on")?;
+            }
         }
         if c.faults > 0 {
             write!(
@@ -170,6 +210,12 @@ pub const RUNS_COLUMNS: &[RunsColumn] = &[
     ("parameter_changes", |r| n(r.counters.parameter_changes)),
     ("max_error_um", |r| r.max_error_um.to_string()),
     ("max_error_true_um", |r| r.max_error_true_um.to_string()),
+    ("learning", |r| if r.learning.last.phase == 0 { String::new() } else { r.learning.phase_name().to_owned() }),
+    ("learning_iteration", |r| n(r.learning.last.iteration)),
+    ("learning_last_max_error_um", |r| (r.learning.last.last_max_error_m * 1e6).to_string()),
+    ("learning_last_true_max_error_um", |r| (r.learning.last_period_true_max_m * 1e6).to_string()),
+    ("learning_resets", |r| n(r.learning.last.resets)),
+    ("learning_late_updates", |r| n(r.learning.last.late_updates)),
 ];
 
 /// Why `runs.csv` could not be written.
@@ -233,6 +279,7 @@ mod tests {
             max_error_um: 0.0125,
             max_error_true_um: f64::NAN,
             trace_file: None,
+            learning: LearningReport::default(),
         }
     }
 
@@ -272,5 +319,25 @@ mod tests {
         lockstep.counters = Counters::default();
         let text = lockstep.to_string();
         assert!(!text.contains("wake lateness") && !text.contains("FAULTS") && !text.contains("rejected"), "{text}");
+        assert!(!text.contains("learning"), "{text}");
+        let mut learning = report();
+        learning.learning = LearningReport {
+            last: galfenol_bus::telemetry::LearningSummary {
+                phase: 4,
+                period_ticks: 100,
+                iteration: 7,
+                periods: 12,
+                last_max_error_m: 0.0085e-6,
+                ..Default::default()
+            },
+            last_period_true_max_m: 0.002e-6,
+            frozen_at_tick: Some(1299),
+        };
+        let text = learning.to_string();
+        assert!(
+            text.contains("learning frozen (divergence): iteration 7 after 12 periods of 100 ticks; last period max |error| 0.00850 µm (true 0.00200 µm)"),
+            "{text}"
+        );
+        assert!(text.contains("LEARNING FROZE at tick 1299"), "{text}");
     }
 }

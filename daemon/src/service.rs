@@ -118,6 +118,7 @@ struct Threads {
     telemetry: Option<JoinHandle<()>>,
     tuning: Option<JoinHandle<()>>,
     watcher: Option<JoinHandle<()>>,
+    learning: Option<JoinHandle<()>>,
     supervisor: Option<Supervisor>,
 }
 
@@ -125,7 +126,7 @@ impl Threads {
     /// Set done, join every helper, then tell systemd STOPPING (the safe state went out before).
     fn shut_down(&mut self) {
         self.done.store(true, Ordering::Release);
-        for handle in [self.telemetry.take(), self.tuning.take(), self.watcher.take()].into_iter().flatten() {
+        for handle in [self.telemetry.take(), self.tuning.take(), self.watcher.take(), self.learning.take()].into_iter().flatten() {
             let _ = handle.join();
         }
         if let Some(s) = self.supervisor.take() {
@@ -147,6 +148,8 @@ pub struct Daemon {
     mode: TimingMode,
     kind: ControllerKind,
     laws: Vec<(u32, ControlLaw)>,
+    /// Where a law built here sends its learning update (the helper thread).
+    engines: crate::learning_helper::EngineSender,
     trace_dir: Option<PathBuf>,
     forever: bool,
     stop: Arc<AtomicBool>,
@@ -237,11 +240,11 @@ impl Daemon {
         };
         let kind = live.config.controller.kind;
         // Every control law is built (and allocated) before the loop starts.
-        let laws = runs
+        let mut laws = runs
             .iter()
             .map(|&run_id| {
                 let scenario = &config.scenarios[run_id as usize];
-                ControlLaw::new(live.config.controller, scenario.reference).map(|law| (run_id, law))
+                ControlLaw::new(scenario.law_params(live.config.controller), scenario.reference).map(|law| (run_id, law))
             })
             .collect::<Result<Vec<_>, _>>()
             .map_err(DaemonError::Law)?;
@@ -256,10 +259,26 @@ impl Daemon {
             nice: if no_rt { None } else { nice },
             fifo: if no_rt { None } else { fifo },
         };
-        let (feed, feed_rx, tuner) = record::feed();
+        let (feed, feed_rx, others) = record::feed();
+        let record::FeedOthers { tuner, engines, learning_helper } = others;
         let rt_shared = Arc::new(RtShared::default());
         let done = Arc::new(AtomicBool::new(false));
-        let mut threads = Threads { done: Arc::clone(&done), telemetry: None, tuning: None, watcher: None, supervisor: None };
+        let mut threads =
+            Threads { done: Arc::clone(&done), telemetry: None, tuning: None, watcher: None, learning: None, supervisor: None };
+        // Learning control's update (a period-long FFT) runs on a helper, never on the loop.
+        // (Always: a live parameter set may turn learning on.)
+        {
+            let done = Arc::clone(&done);
+            threads.learning = Some(
+                spawn_helper("learning", &placement(None, None), TUNING_STACK_BYTES, move || {
+                    crate::learning_helper::run_helper(learning_helper, done)
+                })
+                .map_err(|cause| DaemonError::Spawn { thread: "learning", cause })?,
+            );
+        }
+        for (_, law) in &mut laws {
+            engines.adopt(law);
+        }
         let setup = TelemetrySetup {
             family: config.family.clone(),
             controller: kind.name().to_owned(),
@@ -303,7 +322,14 @@ impl Daemon {
             );
         }
         let (next_runs_tx, next_runs) = rtrb::RingBuffer::new(64);
-        let tuning_setup = TuningSetup { names: names.clone(), live, generation, parameter_file, default_fade_ms: options.fade_ms };
+        let tuning_setup = TuningSetup {
+            names: names.clone(),
+            live,
+            generation,
+            parameter_file,
+            default_fade_ms: options.fade_ms,
+            engines: engines.clone(),
+        };
         let (tuning_config, tuning_rt, tuning_done) = (config.clone(), Arc::clone(&rt_shared), Arc::clone(&done));
         threads.tuning = Some(
             spawn_helper("tuning", &placement(None, None), TUNING_STACK_BYTES, move || {
@@ -353,6 +379,7 @@ impl Daemon {
             mode,
             kind,
             laws,
+            engines,
             trace_dir: options.trace_dir,
             forever: options.forever,
             stop,
@@ -461,7 +488,9 @@ impl Daemon {
             && generation != self.generation
         {
             for (run_id, law) in &mut self.laws {
-                *law = ControlLaw::new(params, self.config.scenarios[*run_id as usize].reference).map_err(DaemonError::Law)?;
+                let scenario = &self.config.scenarios[*run_id as usize];
+                *law = ControlLaw::new(scenario.law_params(params), scenario.reference).map_err(DaemonError::Law)?;
+                self.engines.adopt(law);
             }
             self.generation = generation;
             self.kind = params.kind;

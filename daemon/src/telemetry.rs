@@ -114,6 +114,9 @@ struct RunInProgress {
     metrics: MetricsAccumulator,
     trace: Option<TraceWriter>,
     records: u64,
+    learning: crate::report::LearningReport,
+    /// max |x_d − y_true| of the period in progress, m.
+    period_true_max_m: f64,
 }
 
 impl RunInProgress {
@@ -133,6 +136,8 @@ impl RunInProgress {
             metrics: MetricsAccumulator::new(window),
             trace,
             records: 0,
+            learning: crate::report::LearningReport { last_period_true_max_m: f64::NAN, ..Default::default() },
+            period_true_max_m: f64::NAN,
         }
     }
 
@@ -147,11 +152,47 @@ impl RunInProgress {
         let period_s = self.period_ns as f64 * 1e-9;
         let row = TraceRow { t_s: t.sequence as f64 * period_s, signals: t.signals, clamped: t.flags & TickFlags::CLAMPED != 0 };
         self.metrics.add(&row, None);
+        self.learn(t);
         if let Some(w) = &mut self.trace
             && let Err(e) = w.push(&row)
         {
             tracing::error!("{e}; the rest of this run's trace is not written");
             self.trace = None;
+        }
+    }
+
+    /// Learning control's figures and events: a period's true max, and a log line for a freeze
+    /// or a reset.
+    fn learn(&mut self, t: &TickRecord) {
+        if t.learning.phase == 0 {
+            return;
+        }
+        self.learning.last = t.learning;
+        let true_error = t.signals.true_error_m().abs();
+        if true_error.is_finite() {
+            // NaN.max(x) is x: a period without a true position stays NaN.
+            self.period_true_max_m = self.period_true_max_m.max(true_error);
+        }
+        if t.flags & TickFlags::LEARNING_PERIOD_END != 0 {
+            self.learning.last_period_true_max_m = self.period_true_max_m;
+            self.period_true_max_m = f64::NAN;
+        }
+        if t.flags & TickFlags::LEARNING_FROZEN != 0 {
+            self.learning.frozen_at_tick.get_or_insert(t.sequence);
+            let phase = galfenol_control::learning::LearningPhase::from_code(t.learning.phase).map_or("frozen", |p| p.name());
+            tracing::warn!(
+                tick = t.sequence,
+                iteration = t.learning.iteration,
+                last_rms_error_um = t.learning.last_rms_error_m * 1e6,
+                "learning control {phase}: the correction is withdrawn over one period and not learned further until the next run or recovery"
+            );
+        }
+        if t.flags & TickFlags::LEARNING_RESET != 0 && t.sequence > 0 {
+            tracing::info!(
+                tick = t.sequence,
+                resets = t.learning.resets,
+                "learning control reset: the learned correction starts again from zero"
+            );
         }
     }
 
@@ -180,6 +221,7 @@ impl RunInProgress {
             // Stale ticks carry no true position (NaN); the true error is over the others.
             max_error_true_um: m.max_error_true_um,
             trace_file,
+            learning: self.learning,
         }
     }
 }

@@ -36,6 +36,8 @@ pub struct TuningSetup {
     pub parameter_file: Option<std::path::PathBuf>,
     /// Default fade of a switch, ms.
     pub default_fade_ms: f64,
+    /// Where a new law's learning update goes (the helper thread), before the law is offered.
+    pub engines: crate::learning_helper::EngineSender,
 }
 
 /// One applied parameter set.
@@ -96,6 +98,8 @@ pub struct Tuner {
     pub counters: TuningCounters,
     window_start: Instant,
     in_window: u32,
+    /// Where a new law's learning update goes (None: it stays inline, as in tests without a loop).
+    engines: Option<crate::learning_helper::EngineSender>,
 }
 
 /// What a request produced: a reply now, or a law for the loop (the reply when it is taken).
@@ -126,7 +130,14 @@ impl Tuner {
             counters: TuningCounters::default(),
             window_start: Instant::now(),
             in_window: 0,
+            engines: None,
         }
+    }
+
+    /// New laws' learning updates go to `engines` (the helper thread).
+    pub fn with_engines(mut self, engines: crate::learning_helper::EngineSender) -> Self {
+        self.engines = Some(engines);
+        self
     }
 
     pub fn generation(&self) -> u64 {
@@ -238,9 +249,14 @@ impl Tuner {
         }
         let fade_ms = if r.fade_ms.is_finite() && r.fade_ms >= 0.0 { r.fade_ms } else { self.default_fade_ms };
         let fade_ticks = (fade_ms * 1e-3 / params.sample_period_s).round() as u64;
-        let law = match current_run.and_then(|run| config.scenarios.get(run as usize).map(|s| (run, s.reference))) {
-            Some((run, reference)) => match ControlLaw::new(params, reference) {
-                Ok(law) => Some((run, law)),
+        let law = match current_run.and_then(|run| config.scenarios.get(run as usize).map(|s| (run, s))) {
+            Some((run, scenario)) => match ControlLaw::new(scenario.law_params(params), scenario.reference) {
+                Ok(mut law) => {
+                    if let Some(e) = &self.engines {
+                        e.adopt(&mut law);
+                    }
+                    Some((run, law))
+                }
                 Err(e) => return refuse(self, format!("the new law cannot be built: {e}")),
             },
             None => None,
@@ -340,7 +356,7 @@ pub fn run(
             return;
         }
     };
-    let mut tuner = Tuner::new(setup.live, setup.generation, setup.default_fade_ms);
+    let mut tuner = Tuner::new(setup.live, setup.generation, setup.default_fade_ms).with_engines(setup.engines);
     let persist = |tuner: &Tuner| {
         if let Some(path) = &setup.parameter_file
             && let Err(e) = crate::parameter_file::save(path, tuner.generation(), tuner.live())

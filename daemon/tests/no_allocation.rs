@@ -59,7 +59,7 @@ unsafe impl GlobalAlloc for Counting {
 static GLOBAL: Counting = Counting;
 
 fn run_counted(kind: ControllerKind, scenario: &str, mode: TimingMode, sim_wait: WaitMode, inject: &[&str]) -> Counters {
-    run_counted_with_applies(kind, scenario, mode, sim_wait, inject, 0)
+    run_counted_with_applies(kind, scenario, mode, sim_wait, inject, 0, false).0
 }
 
 /// [`run_counted`] while `applies` new laws are offered to the running loop, one after the
@@ -72,7 +72,8 @@ fn run_counted_with_applies(
     sim_wait: WaitMode,
     inject: &[&str],
     applies: u64,
-) -> Counters {
+    learning: bool,
+) -> (Counters, Option<galfenol_control::learning::LearningStatus>) {
     // One at a time, machine-wide: a real-time run beside spinning lockstep runs would be late all the time.
     let _serial = galfenol_tests::realtime_lock();
     let config = galfenol_settings::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/default.toml")).unwrap();
@@ -103,8 +104,17 @@ fn run_counted_with_applies(
     let node = galfenol_bus::ports::node("noalloc-daemon").unwrap();
     let io = DaemonIo::new(&node, &names, WaitMode::Spin).unwrap();
     let scenario = &config.scenarios[run_id as usize];
-    let mut law = ControlLaw::new(ControlLawParams { kind, ..config.controller }, scenario.reference).unwrap();
-    let (mut feed, mut receiver, mut tuner) = record::feed();
+    // Learning (issue 15): the update runs on a helper thread, as in the daemon.
+    let learning_params = learning.then(|| galfenol_control::learning::LearningParams::new(0.3, 60.0));
+    let mut law = ControlLaw::new(ControlLawParams { kind, learning: learning_params, ..config.controller }, scenario.reference).unwrap();
+    let (mut feed, mut receiver, others) = record::feed();
+    let record::FeedOthers { mut tuner, engines, learning_helper } = others;
+    engines.adopt(&mut law);
+    let helper_done = Arc::new(AtomicBool::new(false));
+    let helper = {
+        let done = Arc::clone(&helper_done);
+        std::thread::spawn(move || galfenol_daemon::learning_helper::run_helper(learning_helper, done))
+    };
     // Set once the run is over: a tuning thread still waiting then stops (a clear failure below,
     // never a hang). 100 switches take a few ms of a 3 s run.
     let run_over = Arc::new(AtomicBool::new(false));
@@ -182,6 +192,8 @@ fn run_counted_with_applies(
     COUNTING.with(|c| c.set(false));
 
     run_over.store(true, Ordering::Release);
+    helper_done.store(true, Ordering::Relaxed);
+    helper.join().unwrap();
     assert_eq!(end, RunEnd::Completed);
     assert_eq!(tuning.join().unwrap(), applies, "every offered law was applied");
     assert_eq!(counters.parameter_changes, applies);
@@ -202,7 +214,7 @@ fn run_counted_with_applies(
         // The ARM answer, then one per release of the grid until END_OF_RUN (skipped ones too).
         TimingMode::Realtime => assert!(summary.samples >= counters.ticks, "{summary:?} {counters:?}"),
     }
-    counters
+    (counters, law.learning().map(|l| *l.status()))
 }
 
 #[test]
@@ -248,6 +260,33 @@ fn realtime_faults_and_recoveries_allocate_only_per_loan() {
 fn a_realtime_run_with_100_law_switches_allocates_only_per_loan() {
     // Live tuning's path (issue 13): 100 new laws, built on another thread, taken by the loop at
     // the start of a tick, switched to bumplessly, the old one handed back to be freed there.
-    let c = run_counted_with_applies(ControllerKind::HobDob, "1hz", TimingMode::Realtime, WaitMode::Clock, &[], 100);
+    let (c, _) = run_counted_with_applies(ControllerKind::HobDob, "1hz", TimingMode::Realtime, WaitMode::Clock, &[], 100, false);
     assert_eq!(c.parameter_changes, 100);
+}
+
+#[test]
+fn a_learning_loop_allocates_only_per_loan_with_its_update_on_the_helper() {
+    // Lab 1 Hz, 3 s: periods of 10 000 ticks from 1 s; each period's error goes to the helper
+    // thread and its correction comes back (the loop waits for it in lockstep).
+    let (_, learning) = run_counted_with_applies(ControllerKind::HobDob, "1hz", TimingMode::Lockstep, WaitMode::Spin, &[], 0, true);
+    let s = learning.expect("the law learns");
+    assert_eq!((s.periods, s.iteration, s.late_updates, s.leaked_messages), (2, 1, 0, 0), "{s:?}");
+}
+
+#[test]
+fn a_learning_realtime_run_through_faults_allocates_only_per_loan_and_resets_on_recovery() {
+    let (c, learning) = run_counted_with_applies(
+        ControllerKind::HobDob,
+        "1hz",
+        TimingMode::Realtime,
+        WaitMode::Clock,
+        &["nan@12000x40", "drop@25000x60"],
+        0,
+        true,
+    );
+    let s = learning.expect("the law learns");
+    assert!(c.recoveries >= 2, "{c:?}");
+    // One reset per recovery (the run's own start is the law's construction).
+    assert_eq!(s.resets, c.recoveries, "{s:?}");
+    assert_eq!(s.leaked_messages, 0);
 }

@@ -191,6 +191,29 @@ pub struct RawController {
     pub excitation: Option<RawExcitation>,
     /// The live FRF's probe (`galfenol frf`; default: none).
     pub probe: Option<RawProbe>,
+    /// Learning control for periodic references (DESIGN §9; default: off).
+    pub learning: Option<RawLearning>,
+}
+
+/// `[controller.learning]`: learning the repeating error of a periodic reference (README
+/// "Learning control"). Every key optional; off unless `enabled = true`.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawLearning {
+    /// Learn (default false).
+    pub enabled: Option<bool>,
+    /// γ, the learning gain (default 0.3).
+    pub gain: Option<f64>,
+    /// f_c of the zero-phase Q filter in Hz (default 350).
+    pub cutoff_hz: Option<f64>,
+    /// The DOB's bandwidth while learning, Hz (default 200; `hobdob` only).
+    pub dob_bandwidth_hz: Option<f64>,
+    /// Learning starts at the first period boundary after this time and the fade-in, s (default 0).
+    pub start_s: Option<f64>,
+    /// The bound on |Δ| in µm (default 0.2).
+    pub limit_um: Option<f64>,
+    /// Growing periods in a row that freeze learning (default 4).
+    pub divergence_periods: Option<u32>,
 }
 
 /// `[controller.probe]`: a multisine added to a closed-loop controller's command once, for the
@@ -398,6 +421,17 @@ pub struct RawScenario {
     pub error_window_s: [f64; 2],
     /// The reference's sine components.
     pub sine: Vec<RawPositionSine>,
+    /// This scenario's learning gain and filter, over `[controller.learning]`'s (used only when
+    /// learning is enabled).
+    pub learning: Option<RawScenarioLearning>,
+}
+
+/// `learning = { gain = …, cutoff_hz = … }` of a `[[scenario]]`.
+#[derive(Debug, Clone, Copy, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawScenarioLearning {
+    pub gain: Option<f64>,
+    pub cutoff_hz: Option<f64>,
 }
 
 /// One reference sine.

@@ -136,6 +136,24 @@ pub struct Scenario {
     pub error_window_s: [f64; 2],
     /// The twin, with this scenario's disturbance.
     pub twin: TwinParams,
+    /// This scenario's learning gain and cut-off (γ, f_c), where it sets them: they replace
+    /// `[controller.learning]`'s when learning is enabled.
+    pub learning_gain: Option<f64>,
+    pub learning_cutoff_hz: Option<f64>,
+}
+
+impl Scenario {
+    /// The control law's parameters for this scenario: `controller` with this scenario's learning
+    /// gain and cut-off when it learns. Every place that builds a law for a scenario goes through
+    /// here.
+    pub fn law_params(&self, controller: ControlLawParams) -> ControlLawParams {
+        let learning = controller.learning.map(|l| galfenol_control::learning::LearningParams {
+            gain: self.learning_gain.unwrap_or(l.gain),
+            cutoff_hz: self.learning_cutoff_hz.unwrap_or(l.cutoff_hz),
+            ..l
+        });
+        ControlLawParams { learning, ..controller }
+    }
 }
 
 impl Config {

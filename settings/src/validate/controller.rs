@@ -7,8 +7,9 @@
 
 use super::checker::Checker;
 use crate::location::KeyPath;
-use crate::raw::{RawController, RawDob, RawExcitation, RawPid, RawProbe};
+use crate::raw::{RawController, RawDob, RawExcitation, RawLearning, RawPid, RawProbe};
 use galfenol_control::excitation::{ExcitationError, Spectrum};
+use galfenol_control::learning::LearningParams;
 use galfenol_control::program::{ExcitationParams, MultisineSegment, Program, ProgramError};
 use galfenol_control::{ControlLawParams, ControllerKind, DobParams, NominalModel, PidParams, QFilterKind};
 
@@ -25,6 +26,7 @@ pub(super) struct Law {
     pub(super) slope_floor_fraction: f64,
     pub(super) excitation: ExcitationParams,
     pub(super) probe: Option<MultisineSegment>,
+    pub(super) learning: Option<LearningParams>,
 }
 
 impl Law {
@@ -42,7 +44,7 @@ impl Law {
             slope_floor_fraction: self.slope_floor_fraction,
             excitation: self.excitation,
             probe: self.probe,
-            learning: None,
+            learning: self.learning,
         }
     }
 }
@@ -61,13 +63,15 @@ pub(super) fn check(c: &mut Checker, key: &KeyPath, rc: &RawController) -> Law {
     if !(rc.slope_floor_fraction.is_finite() && rc.slope_floor_fraction > 0.0 && rc.slope_floor_fraction <= 1.0) {
         c.fail(key.key("slope_floor_fraction"), format!("must be in (0, 1], got {}", rc.slope_floor_fraction));
     }
-    let dob = dob(c, &key.key("dob"), &rc.dob, fs);
+    let mut dob = dob(c, &key.key("dob"), &rc.dob, fs);
+    let learning = rc.learning.as_ref().and_then(|l| learning(c, &key.key("learning"), l, kind, fs, &mut dob));
     let pid = pid(c, &key.key("pid"), &rc.pid, fs);
     let excitation = excitation(c, &key.key("excitation"), rc.excitation.as_ref(), kind, fs, rc.command_limit_v);
     let probe = rc.probe.as_ref().and_then(|p| probe(c, &key.key("probe"), p, kind, fs, rc.command_limit_v));
     Law {
         excitation,
         probe,
+        learning,
         kind,
         sample_period_s: 1.0 / fs,
         command_limit_v: rc.command_limit_v,
@@ -237,4 +241,62 @@ fn probe(c: &mut Checker, key: &KeyPath, raw: &RawProbe, kind: ControllerKind, f
             None
         }
     }
+}
+
+/// `[controller.learning]`'s defaults (README "Learning control", DESIGN §9): γ 0.3, f_c 350 Hz,
+/// the DOB at 200 Hz while learning, start after the fade-in, |Δ| ≤ 0.2 µm, freeze after 4
+/// growing periods.
+pub const LEARNING_DEFAULTS: (f64, f64, f64, f64, f64, u32) = (0.3, 350.0, 200.0, 0.0, 0.2, 4);
+
+/// `[controller.learning]`: `None` unless enabled. With `hobdob` the DOB's bandwidth becomes
+/// `dob_bandwidth_hz`. Whether each scenario's reference can be learned is checked with the
+/// scenarios ([`super::validate`]).
+fn learning(
+    c: &mut Checker,
+    key: &KeyPath,
+    raw: &RawLearning,
+    kind: ControllerKind,
+    fs_hz: f64,
+    dob: &mut DobParams,
+) -> Option<LearningParams> {
+    let (gain, cutoff_hz, dob_hz, start_s, limit_um, divergence) = LEARNING_DEFAULTS;
+    let gain = raw.gain.unwrap_or(gain);
+    if !(gain.is_finite() && gain > 0.0 && gain <= 1.0) {
+        c.fail(key.key("gain"), format!("must be in (0, 1] (DESIGN §9 converges at 0.3), got {gain}"));
+    }
+    let cutoff_hz = raw.cutoff_hz.unwrap_or(cutoff_hz);
+    c.positive(key.key("cutoff_hz"), cutoff_hz);
+    c.frequency_below_nyquist(key.key("cutoff_hz"), cutoff_hz, fs_hz, "the learning filter's cut-off");
+    let dob_hz = raw.dob_bandwidth_hz.unwrap_or(dob_hz);
+    c.positive(key.key("dob_bandwidth_hz"), dob_hz);
+    c.frequency_below_nyquist(key.key("dob_bandwidth_hz"), dob_hz, fs_hz, "the DOB bandwidth while learning");
+    let start_s = raw.start_s.unwrap_or(start_s);
+    if !(start_s.is_finite() && start_s >= 0.0) {
+        c.fail(key.key("start_s"), format!("must be a time >= 0 s, got {start_s}"));
+    }
+    let limit_um = raw.limit_um.unwrap_or(limit_um);
+    c.positive(key.key("limit_um"), limit_um);
+    let divergence_periods = raw.divergence_periods.unwrap_or(divergence);
+    if divergence_periods < 2 {
+        c.fail(key.key("divergence_periods"), format!("must be at least 2 periods, got {divergence_periods}"));
+    }
+    if raw.enabled != Some(true) {
+        return None;
+    }
+    if !matches!(kind, ControllerKind::Hob | ControllerKind::HobDob) {
+        c.fail(
+            key.key("enabled"),
+            format!("learning works with hob and hobdob (it corrects their feedforward's reference); controller.kind is \"{kind}\""),
+        );
+        return None;
+    }
+    if kind == ControllerKind::HobDob {
+        dob.q = match dob.q {
+            QFilterKind::FourthOrder { damping, .. } => QFilterKind::FourthOrder { bandwidth_hz: dob_hz, damping },
+            QFilterKind::PaperSecondOrder { damping, derivative_cutoff_hz, .. } => {
+                QFilterKind::PaperSecondOrder { cutoff_hz: dob_hz, damping, derivative_cutoff_hz }
+            }
+        };
+    }
+    Some(LearningParams { gain, cutoff_hz, start_s, limit_m: limit_um * 1e-6, divergence_periods })
 }

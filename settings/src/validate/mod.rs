@@ -67,8 +67,25 @@ fn builds(
     twins: &std::collections::BTreeMap<String, galfenol_twin::TwinParams>,
 ) {
     for kind in ControllerKind::ALL {
-        if let Err(e) = ControlLaw::new(ControlLawParams { kind, ..*controller }, Reference::zero()) {
+        if let Err(e) = ControlLaw::new(ControlLawParams { kind, learning: None, ..*controller }, Reference::zero()) {
             c.fail(root.key("controller"), format!("the {kind} controller cannot be built: {e}"));
+        }
+    }
+    // Learning needs every scenario's reference exactly periodic in samples (DESIGN §9).
+    if let Some(p) = controller.learning {
+        for (i, s) in scenarios.iter().enumerate() {
+            let key = root.key("scenario").index(i);
+            let p = s.law_params(ControlLawParams { learning: Some(p), ..*controller }).learning.expect("learning");
+            use galfenol_control::learning::{LearningError, LearningState};
+            if let Err(e) = LearningState::new(&s.reference, controller.sample_period_s, p) {
+                let at = match e {
+                    LearningError::Gain(_) if s.learning_gain.is_some() => key.key("learning").key("gain"),
+                    LearningError::Cutoff { .. } if s.learning_cutoff_hz.is_some() => key.key("learning").key("cutoff_hz"),
+                    LearningError::NotPeriodic { .. } | LearningError::Constant => key.key("sine"),
+                    _ => root.key("controller").key("learning"),
+                };
+                c.fail(at, format!("scenario \"{}\" cannot be learned ([controller.learning] enabled = true): {e}", s.name));
+            }
         }
     }
     for (i, s) in scenarios.iter().enumerate() {

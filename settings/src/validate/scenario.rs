@@ -33,6 +33,17 @@ pub(super) fn check(
         name(c, &key, &s.name, &mut names);
         timing(c, &key, s);
         let reference = reference(c, &key, s, fs_hz);
+        if let Some(l) = &s.learning {
+            if let Some(g) = l.gain
+                && !(g.is_finite() && g > 0.0 && g <= 1.0)
+            {
+                c.fail(key.key("learning").key("gain"), format!("must be in (0, 1] (DESIGN §9 converges at 0.3), got {g}"));
+            }
+            if let Some(f) = l.cutoff_hz {
+                c.positive(key.key("learning").key("cutoff_hz"), f);
+                c.frequency_below_nyquist(key.key("learning").key("cutoff_hz"), f, fs_hz, "the learning filter's cut-off");
+            }
+        }
         let Some(mut twin) = named(c, &key.key("twin"), "twin", &s.twin, twins).cloned() else { continue };
         if let Some(dn) = &s.disturbance
             && let Some(d) = named(c, &key.key("disturbance"), "disturbance", dn, disturbances)
@@ -49,6 +60,8 @@ pub(super) fn check(
             ticks: if ticks.is_finite() && ticks > 0.0 { ticks as u64 } else { 0 },
             error_window_s: s.error_window_s,
             twin,
+            learning_gain: s.learning.and_then(|l| l.gain),
+            learning_cutoff_hz: s.learning.and_then(|l| l.cutoff_hz),
         });
     }
     scenarios
