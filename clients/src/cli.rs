@@ -246,6 +246,10 @@ pub struct ExperimentArgs {
     /// With --ipc: skip the real-time set-up of the processes.
     #[arg(long, requires = "ipc")]
     pub no_rt: bool,
+    /// Run without learning control even where [controller.learning] enables it (the DOB keeps
+    /// its own bandwidth): the comparison run.
+    #[arg(long)]
+    pub no_learning: bool,
 }
 
 #[derive(Debug, Args)]

@@ -80,6 +80,17 @@ pub fn period_samples(reference: &Reference, sample_period_s: f64) -> Result<usi
     })
 }
 
+/// Where learning runs on `reference`: the period in samples and the first tick of the first
+/// learned period (the first period boundary at or after the fade-in and `params.start_s`).
+pub fn schedule(reference: &Reference, sample_period_s: f64, params: &LearningParams) -> Result<(usize, u64), LearningError> {
+    let n = period_samples(reference, sample_period_s)?;
+    if !(params.start_s.is_finite() && params.start_s >= 0.0) {
+        return Err(LearningError::Start(params.start_s));
+    }
+    let first_tick = ((reference.fade_in_s().max(params.start_s) / sample_period_s) - 1e-9).ceil().max(0.0) as u64;
+    Ok((n, first_tick.div_ceil(n as u64) * n as u64))
+}
+
 /// One period of the correction: its value at the ticks (what the next update starts from) and
 /// Δ, Δ', Δ'', Δ''' at the half-sample preview t_n + T/2 (what the feedforward and the DOB take).
 #[derive(Debug, Clone, PartialEq)]
@@ -224,8 +235,10 @@ pub enum LearningPhase {
     /// Still learning, and the period's rms error has stayed within 20 % of its lowest for five
     /// periods in a row.
     Converged,
-    /// Stopped: the rms error grew for `divergence_periods` periods in a row. The correction is
-    /// withdrawn over one period; the law is the plain one until the next reset.
+    /// Stopped: learning made the error worse than without it: the period's rms error grew for
+    /// `divergence_periods` periods in a row to above that of the last period before any
+    /// correction, or reached twice that at once. The correction is withdrawn over one period;
+    /// the law is the plain one until the next reset.
     FrozenDivergence,
     /// Stopped: an update went beyond the bound on |Δ| and was not applied. The correction is
     /// withdrawn over one period, as for a divergence.
@@ -487,6 +500,8 @@ pub struct LearningState {
     epoch: u64,
     min_rms_m: f64,
     previous_rms_m: f64,
+    /// The rms error of the last period before any correction applied (the plain law's).
+    baseline_rms_m: f64,
     growth: u32,
     near_min: u32,
     /// Withdrawal after a freeze: the correction fades to zero over one period from this tick.
@@ -508,18 +523,14 @@ impl LearningState {
     /// Learning `reference` (exactly periodic in samples) at `sample_period_s`, with its update
     /// inline. Allocates its buffers (four corrections, two error buffers) here, never later.
     pub fn new(reference: &Reference, sample_period_s: f64, params: LearningParams) -> Result<Self, LearningError> {
-        let n = period_samples(reference, sample_period_s)?;
+        let (n, start_tick) = schedule(reference, sample_period_s, &params)?;
         let learner = Learner::new(n, sample_period_s, params)?;
-        if !(params.start_s.is_finite() && params.start_s >= 0.0) {
-            return Err(LearningError::Start(params.start_s));
-        }
         if !(params.limit_m.is_finite() && params.limit_m > 0.0) {
             return Err(LearningError::Limit(params.limit_m));
         }
         if params.divergence_periods < 2 {
             return Err(LearningError::DivergencePeriods(params.divergence_periods));
         }
-        let first_tick = ((reference.fade_in_s().max(params.start_s) / sample_period_s) - 1e-9).ceil().max(0.0) as u64;
         let id = NEXT_ID.fetch_add(1, Ordering::Relaxed);
         let mut spares = Vec::with_capacity(CORRECTIONS);
         spares.extend((1..CORRECTIONS).map(|_| Correction::zero(n)));
@@ -527,7 +538,7 @@ impl LearningState {
             id,
             params,
             period: n,
-            start_tick: first_tick.div_ceil(n as u64) * n as u64,
+            start_tick,
             active: Correction::zero(n),
             active_valid: false,
             pending: None,
@@ -541,6 +552,7 @@ impl LearningState {
             epoch: 0,
             min_rms_m: f64::INFINITY,
             previous_rms_m: f64::INFINITY,
+            baseline_rms_m: f64::INFINITY,
             growth: 0,
             near_min: 0,
             withdraw_from: None,
@@ -594,7 +606,7 @@ impl LearningState {
             FromEngine::Learned(c) if c.id == self.id => {
                 if c.epoch != self.epoch || self.status.phase.is_frozen() {
                     self.retire(c.correction);
-                } else if !(c.max_abs_m <= self.params.limit_m) {
+                } else if c.max_abs_m.is_nan() || c.max_abs_m > self.params.limit_m {
                     self.retire(c.correction);
                     self.freeze(LearningPhase::FrozenBound);
                 } else if let Some(old) = self.pending.replace(c) {
@@ -722,12 +734,16 @@ impl LearningState {
         self.status.last_max_error_m = self.max_abs_m;
         self.status.periods += 1;
         self.events |= LearningEvents::PERIOD_END;
-        if !self.status.phase.is_frozen() && self.status.iteration > 0 {
-            let grew = rms_m > 1.05 * self.previous_rms_m && rms_m > 1.5 * self.min_rms_m;
+        if self.status.iteration == 0 || (self.status.iteration == 1 && self.events & LearningEvents::APPLIED != 0) {
+            // No correction acted on this period yet: the plain law's error.
+            self.baseline_rms_m = rms_m;
+        } else if !self.status.phase.is_frozen() {
+            let grew = rms_m > 1.05 * self.previous_rms_m;
             self.growth = if grew { self.growth + 1 } else { 0 };
             self.min_rms_m = self.min_rms_m.min(rms_m);
             self.near_min = if rms_m <= 1.2 * self.min_rms_m { self.near_min + 1 } else { 0 };
-            if self.growth >= self.params.divergence_periods {
+            let worse = rms_m > self.baseline_rms_m;
+            if (worse && self.growth >= self.params.divergence_periods) || rms_m > 2.0 * self.baseline_rms_m {
                 self.freeze(LearningPhase::FrozenDivergence);
             } else {
                 self.status.phase =
@@ -777,6 +793,7 @@ impl LearningState {
         self.keep = false;
         self.min_rms_m = f64::INFINITY;
         self.previous_rms_m = f64::INFINITY;
+        self.baseline_rms_m = f64::INFINITY;
         self.growth = 0;
         self.near_min = 0;
         self.status = LearningStatus {

@@ -118,7 +118,7 @@ impl LoopLearning {
 /// room for.
 pub struct Helper {
     end: HelperEnd,
-    engines: Vec<Box<LearningEngine>>,
+    engines: Vec<LearningEngine>,
     replies: Vec<FromEngine>,
     backlog: std::collections::VecDeque<FromEngine>,
 }
@@ -154,7 +154,7 @@ impl Helper {
                     if self.engines.len() == MAX_ENGINES {
                         self.engines.remove(0);
                     }
-                    self.engines.push(e);
+                    self.engines.push(*e);
                 }
             }
             match self.engines.iter_mut().find(|e| e.id() == id) {

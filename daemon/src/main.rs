@@ -24,6 +24,10 @@ struct Args {
     /// Controller: nocomp, pid, hob or hobdob [default: controller.kind of the file].
     #[arg(long, value_name = "NAME")]
     controller: Option<String>,
+    /// Run without learning control even where [controller.learning] enables it (the DOB keeps
+    /// its own bandwidth).
+    #[arg(long)]
+    no_learning: bool,
     /// Write each run's trace (experiment CSV format) and runs.csv into this directory.
     #[arg(long, value_name = "DIR")]
     trace_dir: Option<PathBuf>,
@@ -48,6 +52,7 @@ fn main() -> ExitCode {
         controller: args.controller,
         trace_dir: args.trace_dir,
         no_rt: args.no_rt,
+        no_learning: args.no_learning,
         forever: args.forever,
         test_actuation_delay_us: args.test_actuation_delay_us,
         ..Options::default()

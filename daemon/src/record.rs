@@ -87,6 +87,8 @@ impl RunEnd {
 }
 
 /// What goes through the record queue.
+// A tick is the common case, in a ring allocated once: boxing it would allocate per tick.
+#[allow(clippy::large_enum_variant)]
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Record {
     /// A run begins: its index in the configuration, its length, and the controller it starts

@@ -48,6 +48,8 @@ pub struct Options {
     pub test_actuation_delay_us: u64,
     /// Default fade of a live switch, ms (the requests may say otherwise).
     pub fade_ms: f64,
+    /// Run without learning control even where `[controller.learning]` enables it.
+    pub no_learning: bool,
 }
 
 impl Default for Options {
@@ -59,6 +61,7 @@ impl Default for Options {
             controller: None,
             trace_dir: None,
             no_rt: false,
+            no_learning: false,
             forever: false,
             test_actuation_delay_us: 0,
             fade_ms: DEFAULT_FADE_MS,
@@ -230,9 +233,14 @@ impl Daemon {
         // the parameter file's set on top (a corrupt one is refused, and the daemon says so).
         let text =
             std::fs::read_to_string(config_path).map_err(|e| bad("--config", format!("cannot read {}: {e}", config_path.display())))?;
-        let live = LiveConfig::new(text, config.clone())
-            .set(&[format!("controller.kind=\"{}\"", kind.name())])
-            .map_err(|e| bad("--controller", e.iter().map(ToString::to_string).collect::<Vec<_>>().join("; ")))?;
+        let mut sets = vec![format!("controller.kind=\"{}\"", kind.name())];
+        if options.no_learning {
+            sets.push("controller.learning.enabled=false".into());
+        }
+        let live = LiveConfig::new(text, config.clone()).set(&sets).map_err(|e| {
+            let flag = if options.no_learning { "--controller/--no-learning" } else { "--controller" };
+            bad(flag, e.iter().map(ToString::to_string).collect::<Vec<_>>().join("; "))
+        })?;
         let parameter_file = config.daemon.parameter_file.as_ref().map(|f| config_path.parent().unwrap_or(Path::new(".")).join(f));
         let (live, generation) = match &parameter_file {
             Some(path) => crate::parameter_file::load(path, live),

@@ -12,4 +12,4 @@ pub mod plan;
 
 pub use galfenol_trace::{Metrics, TraceRow, metrics};
 pub use lockstep::{Switch, run_lockstep, run_lockstep_switching};
-pub use plan::{Plan, RunResult, run_plan};
+pub use plan::{LearningRun, Plan, RunResult, run_plan};

@@ -34,6 +34,45 @@ pub fn write_summary(path: &Path, results: &[RunResult]) -> Result<(), OutputErr
     w.flush().map_err(|source| OutputError::Io { path: path.to_path_buf(), source })
 }
 
+/// The exact header of `learning.csv`: every complete learned period of every run that learned.
+pub const LEARNING_HEADER: [&str; 10] = [
+    "family",
+    "scenario",
+    "controller",
+    "period",
+    "start_s",
+    "max_error_um",
+    "rms_error_um",
+    "max_error_true_um",
+    "clamped_samples",
+    "period_samples",
+];
+
+/// Write `learning.csv` with [`LEARNING_HEADER`].
+pub fn write_learning(path: &Path, results: &[RunResult]) -> Result<(), OutputError> {
+    let mut w = csv::Writer::from_path(path).map_err(csv_error(path))?;
+    w.write_record(LEARNING_HEADER).map_err(csv_error(path))?;
+    for r in results {
+        let Some(l) = &r.learning else { continue };
+        for p in &l.periods {
+            w.write_record([
+                r.family.clone(),
+                r.scenario.clone(),
+                r.controller.name().to_owned(),
+                p.index.to_string(),
+                p.start_s.to_string(),
+                (p.max_error_m * 1e6).to_string(),
+                (p.rms_error_m * 1e6).to_string(),
+                (p.max_error_true_m * 1e6).to_string(),
+                p.clamped.to_string(),
+                l.period_samples.to_string(),
+            ])
+            .map_err(csv_error(path))?;
+        }
+    }
+    w.flush().map_err(|source| OutputError::Io { path: path.to_path_buf(), source })
+}
+
 /// Write every trace and the summary into `dir` (created if missing); returns the files written.
 pub fn write_all(dir: &Path, results: &[RunResult]) -> Result<Vec<PathBuf>, OutputError> {
     std::fs::create_dir_all(dir).map_err(|source| OutputError::Io { path: dir.to_path_buf(), source })?;
@@ -46,5 +85,10 @@ pub fn write_all(dir: &Path, results: &[RunResult]) -> Result<Vec<PathBuf>, Outp
     let summary = dir.join("summary.csv");
     write_summary(&summary, results)?;
     written.push(summary);
+    if results.iter().any(|r| r.learning.is_some()) {
+        let learning = dir.join("learning.csv");
+        write_learning(&learning, results)?;
+        written.push(learning);
+    }
     Ok(written)
 }

@@ -61,3 +61,17 @@ pub fn reference_simulation_noisy_um(family: &str, scenario: &str, controller: C
         _ => None,
     }
 }
+
+/// DESIGN §9's reference figures for learning control on the lab twin with 2 nm noise (Python,
+/// Q4 f_b 200 Hz, γ 0.3; hobdob): (measured max, true max) in µm and command noise in V rms over
+/// the scored periods, for family `lab-learning` (config/learning.toml).
+pub fn learning_reference(family: &str, scenario: &str, controller: ControllerKind) -> Option<(f64, f64, f64)> {
+    if family != "lab-learning" || controller != ControllerKind::HobDob {
+        return None;
+    }
+    match scenario {
+        "100hz" => Some((0.0085, 0.0020, 0.08)),
+        "1hz" => Some((0.0089, 0.0013, 0.40)),
+        _ => None,
+    }
+}

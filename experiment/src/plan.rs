@@ -6,7 +6,7 @@
 use crate::lockstep::{RunError, run_lockstep};
 use galfenol_control::{ControlLawParams, ControllerKind};
 use galfenol_settings::{Config, Scenario};
-use galfenol_trace::{Metrics, TraceRow, metrics};
+use galfenol_trace::{Metrics, PeriodFigures, TraceRow, metrics, per_period};
 use std::sync::Mutex;
 use std::sync::atomic::{AtomicUsize, Ordering};
 
@@ -63,6 +63,14 @@ impl Plan {
         })
     }
 
+    /// The control law's parameters of `kind` on `scenario`: learning (where configured) applies
+    /// to hob and hobdob only; the other kinds run without it.
+    pub fn law(&self, scenario: &Scenario, kind: ControllerKind) -> ControlLawParams {
+        let learns = matches!(kind, ControllerKind::Hob | ControllerKind::HobDob);
+        let controller = ControlLawParams { kind, learning: if learns { self.controller.learning } else { None }, ..self.controller };
+        scenario.law_params(controller)
+    }
+
     /// Number of runs (each noisy run also needs its clean twin run).
     pub fn runs(&self) -> usize {
         self.scenarios.len() * self.controllers.len()
@@ -88,6 +96,47 @@ pub struct RunResult {
     pub metrics: Metrics,
     /// The trace (the noisy run when there was noise).
     pub trace: Vec<TraceRow>,
+    /// Learning control's periods, when the run learned.
+    pub learning: Option<LearningRun>,
+}
+
+/// A run that learned: its schedule and every complete period's figures (from the trace).
+#[derive(Debug, Clone, PartialEq)]
+pub struct LearningRun {
+    pub period_samples: usize,
+    pub start_tick: u64,
+    pub periods: Vec<PeriodFigures>,
+    /// Periods wholly inside the scenario's error window (the scored ones, at the end).
+    pub scored_periods: usize,
+}
+
+impl LearningRun {
+    /// The learning figures of a run of `law` on `scenario` with `trace` (None: it did not learn).
+    pub fn of(law: &ControlLawParams, scenario: &Scenario, trace: &[TraceRow]) -> Option<Self> {
+        let params = law.learning?;
+        let (period_samples, start_tick) = galfenol_control::learning::schedule(&scenario.reference, law.sample_period_s, &params).ok()?;
+        let periods = per_period(trace, start_tick, period_samples);
+        let span_s = (period_samples - 1) as f64 * law.sample_period_s;
+        let [w0, w1] = scenario.error_window_s;
+        let eps = galfenol_trace::WINDOW_EPS_S;
+        let scored_periods = periods.iter().filter(|p| p.start_s >= w0 - eps && p.start_s + span_s <= w1 + eps).count();
+        Some(Self { period_samples, start_tick, periods, scored_periods })
+    }
+
+    /// The convergence figure of DESIGN §9: the first period whose true max error is within
+    /// `factor` × the final value (the worst of the last `last` periods), and how many later
+    /// periods are not (noise lifts a period above it now and then). None: no period is.
+    pub fn first_within(&self, factor: f64, last: usize) -> Option<(u64, usize)> {
+        let n = self.periods.len();
+        if n == 0 || last == 0 {
+            return None;
+        }
+        let final_m = self.periods[n.saturating_sub(last)..].iter().map(|p| p.max_error_true_m).fold(0.0, f64::max);
+        let bound = factor * final_m;
+        let first = self.periods.iter().position(|p| p.max_error_true_m <= bound)?;
+        let above = self.periods[first..].iter().filter(|p| p.max_error_true_m.is_nan() || p.max_error_true_m > bound).count();
+        Some((self.periods[first].index, above))
+    }
 }
 
 /// Run a plan on up to `threads` threads. `progress(ticks_done_delta)` may be called from any
@@ -118,7 +167,7 @@ pub fn run_plan(plan: &Plan, threads: usize, progress: &(dyn Fn(u64) + Sync)) ->
 }
 
 fn run_one(plan: &Plan, scenario: &Scenario, kind: ControllerKind, progress: &(dyn Fn(u64) + Sync)) -> Result<RunResult, RunError> {
-    let law = ControlLawParams { kind, ..plan.controller };
+    let law = plan.law(scenario, kind);
     let mut twin = scenario.twin.clone();
     if let Some(seed) = plan.seed {
         twin.seed = seed;
@@ -149,6 +198,7 @@ fn run_one(plan: &Plan, scenario: &Scenario, kind: ControllerKind, progress: &(d
         scenario: scenario.name.clone(),
         controller: kind,
         metrics: metrics(&trace, clean.as_deref(), scenario.error_window_s),
+        learning: LearningRun::of(&law, scenario, &trace),
         trace,
     })
 }

@@ -11,5 +11,5 @@ pub mod row;
 
 pub use csv_file::{OutputError, TRACE_HEADER, TraceWriter, read_trace, trace_file_name, write_trace};
 pub use galfenol_bus::telemetry::TickSignals;
-pub use metrics::{Metrics, MetricsAccumulator, WINDOW_EPS_S, in_window, metrics};
+pub use metrics::{Metrics, MetricsAccumulator, PeriodFigures, WINDOW_EPS_S, in_window, metrics, per_period};
 pub use row::{TraceRow, signals_of};

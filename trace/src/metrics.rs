@@ -133,3 +133,53 @@ mod tests {
         assert!((m.max_error_true_um - 1.0).abs() < 1e-9);
     }
 }
+
+/// One period of a run that learns (DESIGN §9): its figures over exactly one period.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PeriodFigures {
+    /// 0 for the first learned period.
+    pub index: u64,
+    /// t of its first tick, s.
+    pub start_s: f64,
+    /// max and rms |x_d − y_meas|, m.
+    pub max_error_m: f64,
+    pub rms_error_m: f64,
+    /// max |x_d − y_true|, m (NaN without a true position).
+    pub max_error_true_m: f64,
+    /// Ticks the clamp acted on.
+    pub clamped: u64,
+}
+
+/// The figures of every complete period of `period` ticks from tick `start_tick` (the learning
+/// schedule), row k being tick k.
+pub fn per_period(rows: &[TraceRow], start_tick: u64, period: usize) -> Vec<PeriodFigures> {
+    let start = usize::try_from(start_tick).unwrap_or(usize::MAX);
+    if period == 0 || start >= rows.len() {
+        return Vec::new();
+    }
+    rows[start..]
+        .chunks_exact(period)
+        .enumerate()
+        .map(|(i, chunk)| {
+            let mut f = PeriodFigures {
+                index: i as u64,
+                start_s: chunk[0].t_s,
+                max_error_m: 0.0,
+                rms_error_m: 0.0,
+                max_error_true_m: f64::NAN,
+                clamped: 0,
+            };
+            let mut sum_sq = 0.0;
+            for r in chunk {
+                let e = r.signals.error_m();
+                sum_sq += e * e;
+                f.max_error_m = f.max_error_m.max(e.abs());
+                // NaN.max(x) is x: NaN stays only if no row has a true position.
+                f.max_error_true_m = f.max_error_true_m.max(r.signals.true_error_m().abs());
+                f.clamped += u64::from(r.clamped);
+            }
+            f.rms_error_m = (sum_sq / period as f64).sqrt();
+            f
+        })
+        .collect()
+}

@@ -10,7 +10,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use std::path::PathBuf;
 
 pub fn run(args: ExperimentArgs) -> anyhow::Result<()> {
-    let config = super::load_config_with_model(&args.config, args.model.as_deref())?;
+    let config = super::load_config_with(&args.config, args.model.as_deref(), args.no_learning)?;
     let controllers = args
         .controllers
         .iter()
@@ -82,8 +82,43 @@ pub fn run(args: ExperimentArgs) -> anyhow::Result<()> {
 
     let written = output::write_all(&out_dir, &results)?;
     println!("{}", table(&results, plan.noise_free));
-    println!("wrote {} trace(s) and summary.csv to {}", written.len() - 1, out_dir.display());
+    let learned = results.iter().any(|r| r.learning.is_some());
+    if learned {
+        println!("{}", learning_table(&results));
+    }
+    let traces = written.len() - 1 - usize::from(learned);
+    println!(
+        "wrote {traces} trace(s), summary.csv{} to {}",
+        if learned { " and learning.csv (every period)" } else { "" },
+        out_dir.display()
+    );
     Ok(())
+}
+
+/// Learning control's convergence (DESIGN §9): true max error per period, µm.
+fn learning_table(results: &[galfenol_experiment::RunResult]) -> Table {
+    let mut t = Table::new();
+    t.load_preset(UTF8_FULL_CONDENSED);
+    let shown = [0usize, 1, 2, 3, 5, 10];
+    let mut header: Vec<String> = vec!["scenario".into(), "controller".into(), "periods".into()];
+    header.extend(shown.iter().map(|p| if *p == 0 { "period 0 (plain) µm".to_owned() } else { format!("{p}") }));
+    header.extend(["last µm".into(), "first ≤ 2× final (later above)".into(), "DESIGN §9 true µm".into()]);
+    t.set_header(header);
+    for r in results {
+        let Some(l) = &r.learning else { continue };
+        let at = |i: usize| l.periods.get(i).map_or_else(|| "—".to_owned(), |p| fmt(p.max_error_true_m * 1e6, 4));
+        let mut row = vec![Cell::new(&r.scenario), Cell::new(r.controller.name()), Cell::new(l.periods.len())];
+        row.extend(shown.iter().map(|&i| Cell::new(at(i)).set_alignment(CellAlignment::Right)));
+        row.push(Cell::new(l.periods.len().checked_sub(1).map_or_else(|| "—".to_owned(), at)).set_alignment(CellAlignment::Right));
+        // "Final": the scored periods' worst (at least the last 2).
+        let scored = l.scored_periods.max(2);
+        let settled = l.first_within(2.0, scored).map_or_else(|| "—".to_owned(), |(p, above)| format!("{p} ({above})"));
+        row.push(Cell::new(settled).set_alignment(CellAlignment::Right));
+        let design = paper::learning_reference(&r.family, &r.scenario, r.controller);
+        row.push(Cell::new(design.map_or_else(|| "—".to_owned(), |(_, t, _)| fmt(t, 4))).set_alignment(CellAlignment::Right));
+        t.add_row(row);
+    }
+    t
 }
 
 fn fmt(v: f64, digits: usize) -> String {

@@ -45,6 +45,10 @@ pub fn run_ipc(plan: &Plan, config_path: &Path, no_rt: bool, progress: &dyn Fn(&
                 "--trace-dir".into(),
                 dir.display().to_string(),
             ]);
+            // Learning as the in-process plan has it (only hob and hobdob learn).
+            if plan.scenarios.first().is_none_or(|s| plan.law(s, *kind).learning.is_none()) {
+                daemon_args.push("--no-learning".into());
+            }
             daemon_args.push("--scenario".into());
             daemon_args.extend(plan.scenarios.iter().map(|s| s.name.clone()));
             let daemon =
@@ -67,7 +71,15 @@ pub fn run_ipc(plan: &Plan, config_path: &Path, no_rt: bool, progress: &dyn Fn(&
             let clean = if has_noise { Some(read_trace(&work.path.join("clean").join(kind.name()).join(&file))?) } else { None };
             let mut m = metrics(&trace, clean.as_deref(), scenario.error_window_s);
             m.clamped_samples = clamped(&noisy_dir.join("runs.csv"), &scenario.name)?;
-            results.push(RunResult { family: plan.family.clone(), scenario: scenario.name.clone(), controller: *kind, metrics: m, trace });
+            let learning = galfenol_experiment::LearningRun::of(&plan.law(scenario, *kind), scenario, &trace);
+            results.push(RunResult {
+                family: plan.family.clone(),
+                scenario: scenario.name.clone(),
+                controller: *kind,
+                metrics: m,
+                trace,
+                learning,
+            });
         }
     }
     Ok(results)

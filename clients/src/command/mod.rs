@@ -47,21 +47,43 @@ pub(crate) fn load_config(path: &std::path::Path) -> anyhow::Result<galfenol_set
 /// Load a configuration and, if `model` names one, replace its `[model]` tables with the file's
 /// (checked by the configuration's own validator: a wrong key or value names the file and key).
 pub(crate) fn load_config_with_model(path: &std::path::Path, model: Option<&std::path::Path>) -> anyhow::Result<galfenol_settings::Config> {
+    load_config_with(path, model, false)
+}
+
+/// [`load_config_with_model`], and with `no_learning` `[controller.learning]` turned off and the
+/// whole re-validated, as the daemon's `--no-learning` does it (the DOB gets its own bandwidth
+/// back).
+pub(crate) fn load_config_with(
+    path: &std::path::Path,
+    model: Option<&std::path::Path>,
+    no_learning: bool,
+) -> anyhow::Result<galfenol_settings::Config> {
     let config = load_config(path)?;
-    let Some(model) = model else { return Ok(config) };
-    let bad = |reason: String| crate::exit::BadInput(format!("--model {}: {reason}", model.display()));
-    let model_text = std::fs::read_to_string(model).map_err(|e| bad(format!("cannot read: {e}")))?;
-    let table: toml_edit::DocumentMut = model_text.parse().map_err(|e| bad(format!("not valid TOML: {e}")))?;
-    if let Some((key, _)) = table.iter().find(|(k, _)| *k != "model") {
-        return Err(bad(format!(
-            "`{key}` does not belong in a model file (only [model.amplifier], [model.hysteresis], [model.mechanics])"
-        ))
-        .into());
+    let no_learning = no_learning && config.controller.learning.is_some();
+    if model.is_none() && !no_learning {
+        return Ok(config);
     }
     let text = std::fs::read_to_string(path).map_err(|e| anyhow::anyhow!("cannot read {}: {e}", path.display()))?;
-    let live = galfenol_settings::live::LiveConfig::new(text, config)
-        .apply(model, &model_text)
-        .map_err(|refused| bad(refused.iter().map(ToString::to_string).collect::<Vec<_>>().join("; ")))?;
+    let mut live = galfenol_settings::live::LiveConfig::new(text, config);
+    if let Some(model) = model {
+        let bad = |reason: String| crate::exit::BadInput(format!("--model {}: {reason}", model.display()));
+        let model_text = std::fs::read_to_string(model).map_err(|e| bad(format!("cannot read: {e}")))?;
+        let table: toml_edit::DocumentMut = model_text.parse().map_err(|e| bad(format!("not valid TOML: {e}")))?;
+        if let Some((key, _)) = table.iter().find(|(k, _)| *k != "model") {
+            return Err(bad(format!(
+                "`{key}` does not belong in a model file (only [model.amplifier], [model.hysteresis], [model.mechanics])"
+            ))
+            .into());
+        }
+        live = live
+            .apply(model, &model_text)
+            .map_err(|refused| bad(refused.iter().map(ToString::to_string).collect::<Vec<_>>().join("; ")))?;
+    }
+    if no_learning {
+        live = live.set(&["controller.learning.enabled=false".to_owned()]).map_err(|refused| {
+            crate::exit::BadInput(format!("--no-learning: {}", refused.iter().map(ToString::to_string).collect::<Vec<_>>().join("; ")))
+        })?;
+    }
     Ok(live.config)
 }
 
