@@ -1,8 +1,9 @@
 //! Figures for publication, PNG and SVG from one drawing: tracking (reference and output above,
 //! error below, as the paper's Fig. 9–11), the hysteresis loop (Fig. 8: displacement against
 //! current, and output against reference, with and without compensation), a latency
-//! percentile plot, and per-tick tracking error against latency (the load test; PNG only). Drawing only:
-//! the data comes from `command::plot` and `command::loadtest`.
+//! percentile plot, learning control's error per period (log scale), and per-tick tracking error
+//! against latency (the load test; PNG only). Drawing only: the data comes from `command::plot`
+//! and `command::loadtest`.
 //!
 //! Text needs a TrueType font, loaded once from the usual system paths (no fontconfig).
 
@@ -104,8 +105,17 @@ fn panel<DB: DrawingBackend>(
 
 /// The series labels of every figure: one style.
 fn legend<'a, DB: DrawingBackend + 'a, CT: plotters::coord::CoordTranslate>(chart: &mut ChartContext<'a, DB, CT>) -> anyhow::Result<()> {
+    legend_at(chart, SeriesLabelPosition::MiddleRight)
+}
+
+/// [`legend`] at `position`.
+fn legend_at<'a, DB: DrawingBackend + 'a, CT: plotters::coord::CoordTranslate>(
+    chart: &mut ChartContext<'a, DB, CT>,
+    position: SeriesLabelPosition,
+) -> anyhow::Result<()> {
     chart
         .configure_series_labels()
+        .position(position)
         .label_font(("sans-serif", 16))
         .background_style(WHITE.mix(0.8))
         .border_style(BLACK)
@@ -183,6 +193,98 @@ pub fn latency(stem: &Path, title: &str, spectra: &[Series]) -> anyhow::Result<V
         |root| panel(root, title, "percentile: log10(1/(1−p)), 1 = p90, 2 = p99, 3 = p99.9", "latency [µs]", &s),
         |root| panel(root, title, "percentile: log10(1/(1−p)), 1 = p90, 2 = p99, 3 = p99.9", "latency [µs]", &s),
     )
+}
+
+/// Whether `v` can be drawn on a log axis (not NaN, not infinite, above 0).
+pub fn on_log_axis(v: f64) -> bool {
+    v.is_finite() && v > 0.0
+}
+
+/// One controller's error per learned period: (period index, max |error| in µm).
+pub struct PeriodErrors {
+    pub controller: String,
+    /// max |x_d − y_true| per period.
+    pub true_max_um: Vec<(f64, f64)>,
+    /// max |x_d − y_meas| per period.
+    pub measured_max_um: Vec<(f64, f64)>,
+}
+
+/// The values m × 10ⁿ in `range` (positive), for m in `mantissas`, ascending; each the double
+/// nearest it (so that it prints as written: 0.002, not 0.0020000000000000005).
+fn log_ticks(range: &std::ops::Range<f64>, mantissas: &[f64]) -> Vec<f64> {
+    let (lo, hi) = (range.start.log10().floor() as i32, range.end.log10().ceil() as i32);
+    (lo..=hi)
+        .flat_map(|n| mantissas.iter().map(move |m| if n < 0 { m / 10f64.powi(-n) } else { m * 10f64.powi(n) }))
+        .filter(|v| range.contains(v))
+        .collect()
+}
+
+/// Learning control (DESIGN §9): max |error| per period (µm, log scale) against the period
+/// index, one colour per controller, the true error solid and the measured one dashed. Points
+/// that a log axis cannot show (NaN: no true position; 0) are left out; a figure with none is an
+/// error naming it (nothing is written).
+pub fn learning(stem: &Path, title: &str, curves: &[PeriodErrors]) -> anyhow::Result<Vec<PathBuf>> {
+    let usable = |p: &&(f64, f64)| p.0.is_finite() && on_log_axis(p.1);
+    let points = || curves.iter().flat_map(|c| c.true_max_um.iter().chain(&c.measured_max_um)).filter(usable);
+    let (x_lo, x_hi, y_lo, y_hi) = points().fold((f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY), |r, p| {
+        (r.0.min(p.0), r.1.max(p.0), r.2.min(p.1), r.3.max(p.1))
+    });
+    // (A range that is not finite would make plotters look for axis ticks forever.)
+    if !(x_lo.is_finite() && x_hi.is_finite() && y_lo.is_finite() && y_hi.is_finite()) {
+        bail!("no period with a finite, positive max error to plot in {}", stem.display());
+    }
+    // Half a period either side; a decade's tenth either side on the log axis.
+    let x_range = (x_lo - 0.5)..(x_hi + 0.5);
+    let y_range = (y_lo / 1.25)..(y_hi * 1.25);
+    // Labels at 1, 2 and 5 × 10ⁿ (every digit if that leaves fewer than two), lines at every
+    // digit: plotters' own log ticks repeat each decade's first label.
+    let ticks = |mantissas: &[f64]| log_ticks(&y_range, mantissas);
+    let mut bold = ticks(&[1.0, 2.0, 5.0]);
+    let light = ticks(&[1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0, 9.0]);
+    if bold.len() < 2 {
+        bold = light.clone();
+    }
+    macro_rules! body {
+        ($root:expr) => {{
+            let e = |e| anyhow::anyhow!("{e}");
+            let mut builder = ChartBuilder::on($root);
+            builder.caption(title, ("sans-serif", 26)).margin(12).x_label_area_size(50).y_label_area_size(80);
+            let y_axis = y_range.clone().log_scale().with_key_points(bold.clone()).with_light_points(light.clone());
+            let mut chart = builder.build_cartesian_2d(x_range.clone(), y_axis).map_err(e)?;
+            chart
+                .configure_mesh()
+                .x_desc("period")
+                .y_desc("max error per period [µm] (log scale)")
+                .x_label_formatter(&|v| format!("{v:.0}"))
+                .y_label_formatter(&|v| format!("{v}"))
+                .label_style(("sans-serif", 16))
+                .draw()
+                .map_err(e)?;
+            for (i, c) in curves.iter().enumerate() {
+                let color = COLORS[i % COLORS.len()];
+                let sorted = |points: &[(f64, f64)]| {
+                    let mut v: Vec<(f64, f64)> = points.iter().filter(usable).copied().collect();
+                    v.sort_by(|a, b| a.0.total_cmp(&b.0));
+                    v
+                };
+                chart
+                    .draw_series(LineSeries::new(sorted(&c.true_max_um), color.stroke_width(2)))
+                    .map_err(e)?
+                    .label(format!("{} true", c.controller))
+                    .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(3)));
+                chart
+                    .draw_series(DashedLineSeries::new(sorted(&c.measured_max_um), 8, 5, color.stroke_width(2)))
+                    .map_err(e)?
+                    .label(format!("{} measured", c.controller))
+                    .legend(move |(x, y)| {
+                        plotters::element::DashedPathElement::new(vec![(x, y), (x + 20, y)], 6, 3, color.stroke_width(3))
+                    });
+            }
+            // Errors fall from the upper left: the lower left is where the curves are not.
+            legend_at(&mut chart, SeriesLabelPosition::LowerLeft)
+        }};
+    }
+    both(stem, |root| body!(root), |root| body!(root))
 }
 
 /// A scatter of per-tick |tracking error| (µm, linear) against end-to-end latency (µs, log
@@ -479,6 +581,56 @@ mod tests {
         let e = error_vs_latency(&path, "t", "e", &[Series { name: "idle".into(), points: vec![(0.0, 1.0)] }]).unwrap_err();
         assert!(e.to_string().contains("empty.png"), "{e}");
         assert!(!path.exists());
+    }
+
+    #[test]
+    fn learning_figure_draws_each_controller_in_its_colour_and_skips_what_a_log_axis_cannot_show() {
+        if ensure_font().is_err() {
+            eprintln!("no font on this machine: scripts/test installs fonts-dejavu-core");
+            return;
+        }
+        let dir = tempfile::tempdir().unwrap();
+        let falling = |from_um: f64| (0..30).map(|k| (k as f64, from_um * 0.9f64.powi(k))).collect::<Vec<_>>();
+        let curves = [
+            PeriodErrors {
+                controller: "hobdob".into(),
+                // NaN (no true position) and 0 are left out, not drawn at the edge.
+                true_max_um: [falling(0.017), vec![(30.0, f64::NAN), (31.0, 0.0)]].concat(),
+                measured_max_um: falling(0.02),
+            },
+            PeriodErrors { controller: "hob".into(), true_max_um: falling(0.05), measured_max_um: vec![] },
+        ];
+        let files = learning(&dir.path().join("l"), "learning", &curves).unwrap();
+        let (w, h, colours) = inspect_png(&files[0]);
+        assert_eq!((w, h), SIZE);
+        assert!(colours > 4, "a blank figure has one or two colours, this has {colours}");
+        assert!(has_colour(&files[0], COLORS[0]) && has_colour(&files[0], COLORS[1]), "both controllers are drawn in their colours");
+        assert!(!has_colour(&files[0], COLORS[2]), "a controller's measured error shares its colour");
+        let svg = std::fs::read_to_string(&files[1]).unwrap();
+        assert!(svg.contains("hobdob measured") && svg.contains("hob true"), "legend names the series");
+    }
+
+    #[test]
+    fn log_ticks_are_round_and_inside_the_range() {
+        assert_eq!(log_ticks(&(0.0008..0.03), &[1.0, 2.0, 5.0]), [0.001, 0.002, 0.005, 0.01, 0.02]);
+        assert_eq!(log_ticks(&(3.0..25.0), &[1.0, 2.0, 5.0]), [5.0, 10.0, 20.0]);
+        assert_eq!(log_ticks(&(0.0068..0.0106), &[1.0, 2.0, 5.0]), [0.01]);
+        assert_eq!(log_ticks(&(0.0068..0.0106), &[1.0, 7.0, 8.0, 9.0]), [0.007, 0.008, 0.009, 0.01]);
+        assert_eq!(format!("{}", log_ticks(&(0.0015..0.0025), &[2.0])[0]), "0.002");
+    }
+
+    #[test]
+    fn learning_figure_refuses_a_figure_with_no_finite_point_naming_it() {
+        let dir = tempfile::tempdir().unwrap();
+        let curves = [PeriodErrors {
+            controller: "hobdob".into(),
+            true_max_um: vec![(0.0, f64::NAN), (1.0, f64::INFINITY)],
+            measured_max_um: vec![(f64::NAN, 1.0), (2.0, 0.0)],
+        }];
+        let e = learning(&dir.path().join("nothing"), "learning", &curves).unwrap_err();
+        assert!(e.to_string().contains("nothing"), "{e}");
+        assert!(!dir.path().join("nothing.png").exists() && !dir.path().join("nothing.svg").exists());
+        assert!(learning(&dir.path().join("none"), "learning", &[]).is_err());
     }
 
     #[test]

@@ -44,6 +44,12 @@ pub struct HysteresisObserver {
     state: HobState,
     /// |state.h_a|^n, kept so that each step's first RK4 stage needs no `powf`.
     state_h_pow_n: f64,
+    /// |ĥ| is kept within twice the model's saturation h_sat (the model's own h never exceeds
+    /// h_sat; RK4 over a normal step overshoots it by a little, which is left alone): an
+    /// integration step that overshoots it far (a demanded force far beyond anything physical,
+    /// e.g. a learned correction of huge derivatives) is held there, and one that is not a number
+    /// keeps the previous ĥ, so that the observer never runs away to NaN.
+    h_bound_a: f64,
 }
 
 /// RK4 over `substeps` equal steps of an autonomous, branch-switching ODE dh/dq = g(h, |h|^n, s),
@@ -68,6 +74,18 @@ fn rk4_branching(h0: f64, h0_pow_n: f64, power: &FixedPower, delta_q: f64, subst
     h
 }
 
+/// `h` within ±`bound` (NaN: `fallback`).
+#[inline]
+fn bounded(h: f64, bound: f64, fallback: f64) -> f64 {
+    if h.abs() <= bound {
+        h
+    } else if h.is_nan() {
+        fallback
+    } else {
+        bound.copysign(h)
+    }
+}
+
 impl HysteresisObserver {
     /// `substeps` RK4 substeps per sample (DESIGN: 2), `slope_floor_fraction` the floor of
     /// K_l + K_h·f as a fraction of K_l (DESIGN: 0.05).
@@ -79,6 +97,7 @@ impl HysteresisObserver {
             slope_floor_n_per_a: slope_floor_fraction * params.k_l_n_per_a,
             state: HobState::default(),
             state_h_pow_n: 0.0,
+            h_bound_a: params.h_saturation_a().map_or(f64::INFINITY, |h| 2.0 * h),
         }
     }
 
@@ -110,6 +129,7 @@ impl HysteresisObserver {
                 let f = p.shape_from_power(h_pow_n, s);
                 f / self.force_slope(f)
             });
+        let h_a = bounded(h_a, self.h_bound_a, self.state.h_a);
         let current_a = (force_n - p.k_h_n_per_a * h_a) / p.k_l_n_per_a;
         let h_pow_n = self.power.of(h_a);
         let shape = p.shape_from_power(h_pow_n, sgn(force_rate_n_per_s * h_a));
@@ -130,6 +150,7 @@ impl HysteresisObserver {
             self.substeps,
             |h_pow_n, s| p.shape_from_power(h_pow_n, s),
         );
+        let h_a = bounded(h_a, self.h_bound_a, self.state.h_a);
         HobState { h_a, force_n: p.force_n(current_a, h_a), current_a }
     }
 
@@ -231,5 +252,26 @@ mod tests {
                 hob.commit_inverse(&out, f);
             }
         }
+    }
+
+    #[test]
+    fn a_force_far_beyond_anything_physical_leaves_the_state_a_saturated_number() {
+        // A learned correction with huge derivatives once asked for this: RK4 over such a step
+        // overshoots, and an unbounded ĥ went to NaN and stayed there (the law commanded 0 V
+        // for the rest of the run).
+        let p = BoucWenParams::TABLE_1;
+        let h_sat = p.h_saturation_a().unwrap();
+        let mut hob = HysteresisObserver::new(p, 2, 0.05);
+        for (force_n, rate) in [(1e3, 1e9), (-1e6, -1e12), (f64::MAX, 0.0)] {
+            let out = hob.invert(force_n, rate);
+            assert!(out.h_a.is_finite() && out.h_a.abs() <= 2.0 * h_sat, "{force_n} N: h = {}", out.h_a);
+            hob.commit_inverse(&out, force_n);
+            let st = hob.advance_by_current(-1e9);
+            assert!(st.h_a.is_finite() && st.h_a.abs() <= 2.0 * h_sat, "h = {}", st.h_a);
+        }
+        // And it comes back: a normal force afterwards is followed again.
+        hob.set_state(HobState::default());
+        let out = hob.invert(1e-3, 0.0);
+        assert!(out.h_a.abs() < h_sat);
     }
 }

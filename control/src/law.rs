@@ -310,7 +310,9 @@ impl ControlLaw {
     /// allocate.
     pub fn switch_from(&mut self, old: &mut ControlLaw, tick: u64, measured_m: f64, fade_ticks: u64) -> StepOutput {
         self.take_over(old, fade_ticks);
-        let target_v = old.step(tick, measured_m).command_v;
+        // What the old law asks for before the clamp: the clamp then gives the command it would
+        // have applied (an identical law's offset is exactly zero, clamped or not).
+        let target_v = old.step(tick, measured_m).requested_command_v;
         self.offset = (fade_ticks > 0 && target_v.is_finite()).then_some(Offset::Pending { target_v, ticks_total: fade_ticks });
         self.step(tick, measured_m)
     }
@@ -801,21 +803,27 @@ mod tests {
     fn a_ramped_ceiling_bounds_the_command_and_reset_lifts_it() {
         let mut law = ControlLaw::new(params(ControllerKind::HobDob), sine_100hz()).unwrap();
         let ramp = 500u64;
-        let mut previous = 0.0f64;
+        let (mut previous, mut previous_clamped, mut clamped) = (0.0f64, false, 0);
         for k in 0..ramp {
             let ceiling = 100.0 * k as f64 / ramp as f64;
             law.set_command_ceiling_v(ceiling);
             let out = law.step(1000 + k, 0.0);
+            assert!(out.command_v.is_finite() && out.requested_command_v.is_finite(), "tick {k}: {out:?}");
             assert!(out.command_v.abs() <= ceiling + 1e-12, "tick {k}: {} V over {ceiling} V", out.command_v);
-            // The command can move by at most the ceiling's own step per tick while it is bounded.
-            if out.clamped {
+            // Clamped on two ticks in a row, the command moves by the ceiling's own step (or
+            // changes sign).
+            if out.clamped && previous_clamped {
+                clamped += 1;
                 assert!(
                     (out.command_v.abs() - previous.abs()).abs() <= 100.0 / ramp as f64 + 1e-9
-                        || previous.signum() != out.command_v.signum()
+                        || previous.signum() != out.command_v.signum(),
+                    "tick {k}: {previous} V → {} V",
+                    out.command_v
                 );
             }
-            previous = out.command_v;
+            (previous, previous_clamped) = (out.command_v, out.clamped);
         }
+        assert!(clamped > 100, "the ramp bounds the command: {clamped} clamped ticks in a row");
         law.set_command_ceiling_v(f64::NAN);
         assert_eq!(law.step(2000, 0.0).command_v, 0.0, "a NaN ceiling is 0 V, never unbounded");
         law.reset();

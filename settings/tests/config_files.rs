@@ -274,3 +274,69 @@ fn a_probe_is_built_when_loud_and_refused_at_its_key() {
     let err = parse(Path::new("x.toml"), &t).unwrap_err().to_string();
     assert!(err.contains("controller.probe.amplitude_v") && err.contains("excite kind plays its own program"), "{err}");
 }
+
+#[test]
+fn shipped_learning_configs_learn_with_the_dob_at_200_hz() {
+    use galfenol_control::learning::LearningParams;
+    for (file, family, limit_m, dob_hz) in
+        [("learning.toml", "lab-learning", 0.2e-6, 200.0), ("paper-learning.toml", "paper-learning", 1e-6, 200.0)]
+    {
+        let c = load(&shipped(file)).unwrap();
+        assert_eq!(c.family, family);
+        assert_eq!(c.controller.learning, Some(LearningParams { limit_m, ..LearningParams::new(0.3, 350.0) }), "{file}");
+        assert_eq!(c.controller.dob.q, galfenol_control::QFilterKind::FourthOrder { bandwidth_hz: dob_hz, damping: 0.8 }, "{file}");
+        // The 1 Hz scenario learns with its own cut-off; 30 and 200 periods after the fade-in.
+        let one = c.scenario("1hz").unwrap();
+        assert_eq!(one.law_params(c.controller).learning.map(|l| l.cutoff_hz), Some(60.0));
+        assert_eq!(one.ticks, 310_000);
+        let hundred = c.scenario("100hz").unwrap();
+        assert_eq!(hundred.law_params(c.controller).learning.map(|l| l.cutoff_hz), Some(350.0));
+        assert_eq!(hundred.ticks, 20_200);
+    }
+    // Learning off: the DOB keeps its own bandwidth, and no scenario override matters.
+    let off = parse(Path::new("x.toml"), &text("learning.toml").replace("enabled = true", "enabled = false")).unwrap();
+    assert_eq!(off.controller.learning, None);
+    assert_eq!(off.controller.dob.q, galfenol_control::QFilterKind::FourthOrder { bandwidth_hz: 600.0, damping: 0.8 });
+    assert_eq!(off.scenario("1hz").unwrap().law_params(off.controller).learning, None);
+}
+
+#[test]
+fn learning_is_refused_at_its_key_and_a_reference_that_does_not_repeat_at_its_scenario_line() {
+    let learning = |body: &str| {
+        text("default.toml").replacen("[controller.pid]", &format!("[controller.learning]\nenabled = true\n{body}\n\n[controller.pid]"), 1)
+    };
+    // The lab scenarios all repeat in whole samples (1 s at most): learning is accepted.
+    let c = parse(Path::new("x.toml"), &learning("")).unwrap();
+    assert!(c.controller.learning.is_some());
+    for (body, key, says) in [
+        ("gain = 0.0", "gain", "must be in (0, 1]"),
+        ("gain = 1.5", "gain", "must be in (0, 1]"),
+        ("cutoff_hz = 6000.0", "cutoff_hz", "below half the sample rate"),
+        ("cutoff_hz = -1.0", "cutoff_hz", "must be a finite number > 0"),
+        ("dob_bandwidth_hz = 0.0", "dob_bandwidth_hz", "must be a finite number > 0"),
+        ("start_s = -1.0", "start_s", "must be a time >= 0 s"),
+        ("limit_um = 0.0", "limit_um", "must be a finite number > 0"),
+        ("divergence_periods = 1", "divergence_periods", "at least 2 periods"),
+        ("gian = 0.3", "gian", "unknown field"),
+    ] {
+        let err = parse(Path::new("x.toml"), &learning(body)).unwrap_err().to_string();
+        assert!(err.contains(&format!("controller.learning.{key}")) && err.contains(says), "{body}: {err}");
+    }
+    // A kind without the feedforward.
+    let t = learning("").replacen("kind = \"hobdob\"", "kind = \"pid\"", 1);
+    let err = parse(Path::new("x.toml"), &t).unwrap_err().to_string();
+    assert!(err.contains("controller.learning.enabled") && err.contains("works with hob and hobdob"), "{err}");
+    // π Hz never repeats in whole samples: refused at that scenario's `sine`, with its line.
+    let t = learning("").replacen("amplitude_um = 0.2, frequency_hz = 100.0", "amplitude_um = 0.2, frequency_hz = 3.14159", 1);
+    let err = parse(Path::new("x.toml"), &t).unwrap_err().to_string();
+    let line = t.lines().position(|l| l.contains("name = \"100hz\"")).unwrap() + 1;
+    assert!(
+        err.contains("scenario[1].sine") && err.contains("\"100hz\" cannot be learned") && err.contains("not periodic in samples"),
+        "{err}"
+    );
+    assert!((line..line + 8).any(|l| err.contains(&format!(":{l}"))), "the scenario's line ({line}…): {err}");
+    // A scenario's own gain and cut-off are checked whether or not learning is on.
+    let t = text("default.toml").replacen("fade_in_s = 0.02", "fade_in_s = 0.02\nlearning = { gain = 2.0 }", 1);
+    let err = parse(Path::new("x.toml"), &t).unwrap_err().to_string();
+    assert!(err.contains("scenario[1].learning.gain") && err.contains("must be in (0, 1]"), "{err}");
+}

@@ -1,5 +1,5 @@
-//! The monitor's terminal drawing (ratatui): status line, error figures, x_d and y chart, error
-//! chart, latency percentiles per histogram, counters.
+//! The monitor's terminal drawing (ratatui): status line (and learning's, when the law learns),
+//! error figures, x_d and y chart, error chart, latency percentiles per histogram, counters.
 //!
 //! Drawing only, from the view model (`view::View`): it never reads the bus, the keyboard or the
 //! clock (the caller passes `now`), and it computes no figure the plain output does not share.
@@ -23,12 +23,24 @@ fn bounds(values: impl Iterator<Item = f64>) -> [f64; 2] {
     [lo - pad, hi + pad]
 }
 
+/// What must catch the eye: a fault, a frozen learning.
+fn warning() -> Style {
+    Style::default().fg(Color::Red).add_modifier(Modifier::BOLD)
+}
+
 /// Draw `view` as it stands at `now` into the whole frame.
 pub fn draw(f: &mut ratatui::Frame, view: &View, now: Instant) {
+    let learning = view.learning_line();
+    let header_lines = 1 + u16::from(learning.is_some());
     let [top, figures, charts, bottom] =
-        Layout::vertical([Constraint::Length(3), Constraint::Length(3), Constraint::Min(10), Constraint::Length(8)]).areas(f.area());
-    let style = if view.fault_text().is_empty() { Style::default() } else { Style::default().fg(Color::Red).add_modifier(Modifier::BOLD) };
-    f.render_widget(Paragraph::new(view.header(now)).style(style).block(Block::bordered().title(" galfenol monitor (q quits) ")), top);
+        Layout::vertical([Constraint::Length(2 + header_lines), Constraint::Length(3), Constraint::Min(10), Constraint::Length(8)])
+            .areas(f.area());
+    let status_style = if view.fault_text().is_empty() { Style::default() } else { warning() };
+    let mut header = vec![Line::styled(view.header(now), status_style)];
+    if let Some(l) = learning {
+        header.push(Line::styled(l, if view.learning_frozen() { warning() } else { Style::default() }));
+    }
+    f.render_widget(Paragraph::new(header).block(Block::bordered().title(" galfenol monitor (q quits) ")), top);
     f.render_widget(Paragraph::new(view.error_figures()).block(Block::bordered().title(" tracking error |x_d − y| ")), figures);
 
     let [left, right] = Layout::horizontal([Constraint::Percentage(50), Constraint::Percentage(50)]).areas(charts);
@@ -110,5 +122,47 @@ mod tests {
         }
         assert!(text.contains("waiting for the daemon"));
         assert!(text.contains("ticks 0   on time 0   late 0"));
+        assert!(!text.contains("learning:"), "no learning line without a snapshot");
+    }
+
+    /// The header's text and whether its first cell is drawn in the warning style, row by row.
+    fn header_rows(view: &View) -> Vec<(String, bool)> {
+        let mut terminal = Terminal::new(TestBackend::new(400, 30)).unwrap();
+        terminal.draw(|f| draw(f, view, Instant::now())).unwrap();
+        let buffer = terminal.backend().buffer();
+        (1..3)
+            .map(|y| {
+                let row: String = (1..399).map(|x| buffer[(x, y)].symbol()).collect();
+                (row.trim_end().to_owned(), buffer[(1, y)].fg == Color::Red && buffer[(1, y)].modifier.contains(Modifier::BOLD))
+            })
+            .collect()
+    }
+
+    #[test]
+    fn learning_shows_under_the_status_and_stands_out_when_frozen() {
+        use galfenol_bus::PROTOCOL_VERSION;
+        use galfenol_bus::telemetry::{StatusFlags, StatusSnapshot, fixed};
+        // SAFETY: a plain-old-data message type, for which all-zero bytes are a valid value.
+        let mut s: Box<StatusSnapshot> = Box::new(unsafe { std::mem::zeroed() });
+        s.protocol_version = PROTOCOL_VERSION;
+        s.controller = fixed("hobdob");
+        s.learning.phase = 3;
+        s.learning.period_ticks = 100;
+        let mut view = View::new(2.0);
+        view.status.push(&s, Instant::now());
+        let rows = header_rows(&view);
+        assert!(rows[1].0.starts_with("learning: converged, iteration 0 (period 100 ticks)"), "{rows:?}");
+        assert!(!rows[0].1 && !rows[1].1, "nothing to warn of: {rows:?}");
+        s.learning.phase = 4;
+        s.flags = StatusFlags::LEARNING_FROZEN;
+        view.status.push(&s, Instant::now());
+        let rows = header_rows(&view);
+        assert!(rows[1].0.starts_with("learning: FROZEN (divergence): correction withdrawn"), "{rows:?}");
+        assert!(!rows[0].1 && rows[1].1, "the learning line, only it, in the warning style: {rows:?}");
+        s.learning.phase = 0;
+        s.flags = 0;
+        view.status.push(&s, Instant::now());
+        let rows = header_rows(&view);
+        assert!(rows[1].0.starts_with('─') || rows[1].0.starts_with('└'), "the panel ends after the status line: {rows:?}");
     }
 }

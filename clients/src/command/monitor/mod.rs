@@ -1,6 +1,7 @@
 //! `galfenol monitor`: watch a running daemon. A TUI (ratatui) with the tracking error now / max /
 //! rms over a window, x_d and y and the error on charts, latency percentiles per histogram, the
-//! counters and the real-time status; or `--plain`, one line per second for logs and scripts.
+//! counters, the real-time status and learning control's state (when the law learns); or
+//! `--plain`, one line per second for logs and scripts.
 //!
 //! This module is the command: its arguments, attaching, and the loop that takes what arrived on
 //! the bus into the view model (`view`) and shows it, drawn (`draw`) or as a plain line. It never

@@ -1,12 +1,13 @@
 //! The monitor's view model: what `galfenol monitor` shows, built from the daemon's status
 //! snapshots and trace batches (the tracking error over a window, the latency histograms merged
-//! over it, the counters, the status and fault text, every line of `--plain`).
+//! over it, the counters, the status, fault and learning text, every line of `--plain`).
 //!
 //! Pure: it never reads the bus, the terminal or the clock (the caller says when a snapshot
 //! arrived and when it draws), and it never draws or prints; `draw` and the command do.
 
 use crate::telemetry::{decode, empty_histogram};
 use galfenol_bus::telemetry::{Counters, FaultCause, StatusFlags, StatusSnapshot, TraceBatch, unfixed};
+use galfenol_control::learning::LearningPhase;
 use hdrhistogram::Histogram;
 use std::collections::VecDeque;
 use std::time::{Duration, Instant};
@@ -163,6 +164,53 @@ impl View {
         format!(" | FAULT: {cause} (safe state 0 V{hold})")
     }
 
+    /// Learning control in the current run (DESIGN §9): phase, iteration, the last complete
+    /// period's errors, the correction and its counters; None when the law does not learn (phase
+    /// 0) or no snapshot has arrived. A frozen learning says so in capitals
+    /// ([`Self::learning_frozen`]).
+    pub fn learning_line(&self) -> Option<String> {
+        let s = self.status.last.as_ref()?;
+        let l = &s.learning;
+        if l.phase == 0 {
+            return None;
+        }
+        let phase = LearningPhase::from_code(l.phase);
+        let name = phase.map_or_else(|| format!("unknown phase {}", l.phase), |p| p.name().to_owned());
+        let state = if self.learning_frozen() {
+            // "frozen (divergence)" → "FROZEN (divergence)"; a flag without a frozen phase keeps the
+            // phase's name beside it.
+            let cause = name.strip_prefix("frozen").map_or_else(|| format!(" ({name})"), str::to_owned);
+            format!("FROZEN{cause}: correction withdrawn, not learned further until the next run or recovery;")
+        } else {
+            format!("{name},")
+        };
+        let um = |m: f64| m * 1e6;
+        let period = if l.last_max_error_m.is_finite() {
+            format!("last period max |error| {:.4} µm, rms {:.4} µm", um(l.last_max_error_m), um(l.last_rms_error_m))
+        } else {
+            "no period complete yet".to_owned()
+        };
+        Some(format!(
+            "learning: {state} iteration {} (period {} ticks); {period}; max |Δ| {:.4} µm; {} resets, {} late, {} skipped",
+            l.iteration,
+            l.period_ticks,
+            um(l.correction_max_m),
+            l.resets,
+            l.late_updates,
+            l.skipped_periods
+        ))
+    }
+
+    /// Whether learning froze in the current run (divergence or bound): its correction was
+    /// withdrawn, the law is the plain one.
+    pub fn learning_frozen(&self) -> bool {
+        self.status.last.as_ref().is_some_and(|s| {
+            s.learning.phase != 0
+                && (s.flags & StatusFlags::LEARNING_FROZEN != 0
+                    || LearningPhase::from_code(s.learning.phase).is_some_and(LearningPhase::is_frozen))
+        })
+    }
+
     /// How long ago, at `now`, the last snapshot arrived (None: none yet).
     pub fn stale_for(&self, now: Instant) -> Option<Duration> {
         self.status.last_received_at.map(|t| now.saturating_duration_since(t))
@@ -208,8 +256,9 @@ impl View {
                     format!("error now {now:+.4} µm, max {max:.4} µm, rms {rms:.4} µm ({} s)", self.window_s)
                 });
                 let counts = counter_fields(&s.counters, self.trace.batches_lost).map(|(label, v)| format!("{label} {v}")).join(" ");
+                let learning = self.learning_line().map_or(String::new(), |l| format!(" | {l}"));
                 format!(
-                    "{} | {err} | lateness {} | e2e {} | {counts}",
+                    "{}{learning} | {err} | lateness {} | e2e {} | {counts}",
                     self.status_line(),
                     percentiles(&self.merged(0)),
                     percentiles(&self.merged(2))
@@ -260,7 +309,7 @@ pub fn percentiles(h: &Histogram<u64>) -> String {
 mod tests {
     use super::*;
     use galfenol_bus::PROTOCOL_VERSION;
-    use galfenol_bus::telemetry::{EncodedHistogram, TRACE_BATCH, fixed};
+    use galfenol_bus::telemetry::{EncodedHistogram, LearningSummary, TRACE_BATCH, fixed};
     use hdrhistogram::serialization::{Serializer, V2Serializer};
 
     fn snapshot() -> Box<StatusSnapshot> {
@@ -396,6 +445,111 @@ mod tests {
         view.status.push(&s, Instant::now());
         assert_eq!(view.fault_text(), " | FAULT: unknown cause (safe state 0 V, held: run `galfenol clear-fault`)");
         assert!(view.status_line().ends_with(&view.fault_text()));
+    }
+
+    /// A snapshot of a law that learns: `phase` (LearningPhase code), 187 corrections on 100-tick
+    /// periods, the last period's errors 8.5 nm max and 3.1 nm rms, a correction of 17.2 nm.
+    fn learning_snapshot(phase: u32) -> Box<StatusSnapshot> {
+        let mut s = snapshot();
+        s.flags = StatusFlags::RUNNING;
+        s.learning = LearningSummary {
+            phase,
+            period_ticks: 100,
+            iteration: 187,
+            periods: 189,
+            last_rms_error_m: 3.1e-9,
+            last_max_error_m: 8.5e-9,
+            correction_max_m: 17.2e-9,
+            resets: 0,
+            late_updates: 0,
+            skipped_periods: 2,
+        };
+        s
+    }
+
+    #[test]
+    fn learning_line_shows_phase_iteration_errors_and_counters() {
+        let mut view = View::new(2.0);
+        view.status.push(&learning_snapshot(LearningPhase::Converged.code()), Instant::now());
+        assert_eq!(
+            view.learning_line().as_deref(),
+            Some(
+                "learning: converged, iteration 187 (period 100 ticks); last period max |error| 0.0085 µm, rms 0.0031 µm; \
+                 max |Δ| 0.0172 µm; 0 resets, 0 late, 2 skipped"
+            )
+        );
+        assert!(!view.learning_frozen());
+        let mut s = learning_snapshot(LearningPhase::Learning.code());
+        s.learning.resets = 1;
+        s.learning.late_updates = 3;
+        view.status.push(&s, Instant::now());
+        assert_eq!(
+            view.learning_line().as_deref(),
+            Some(
+                "learning: learning, iteration 187 (period 100 ticks); last period max |error| 0.0085 µm, rms 0.0031 µm; \
+                 max |Δ| 0.0172 µm; 1 resets, 3 late, 2 skipped"
+            )
+        );
+        // Before the first complete period the errors are NaN: said in words, not "NaN µm".
+        s.learning = LearningSummary {
+            phase: LearningPhase::Waiting.code(),
+            period_ticks: 100,
+            last_rms_error_m: f64::NAN,
+            last_max_error_m: f64::NAN,
+            ..LearningSummary::default()
+        };
+        view.status.push(&s, Instant::now());
+        assert_eq!(
+            view.learning_line().as_deref(),
+            Some(
+                "learning: waiting, iteration 0 (period 100 ticks); no period complete yet; max |Δ| 0.0000 µm; 0 resets, 0 late, 0 skipped"
+            )
+        );
+        // The plain line carries it after the status.
+        let t0 = Instant::now();
+        view.status.push(&learning_snapshot(LearningPhase::Converged.code()), t0);
+        let line = view.plain_line(t0, t0);
+        assert!(line.starts_with(&format!("{} | learning: converged, iteration 187", view.status_line())), "{line}");
+    }
+
+    #[test]
+    fn frozen_learning_says_so_and_that_the_correction_was_withdrawn() {
+        let mut view = View::new(2.0);
+        for (phase, cause) in [(LearningPhase::FrozenDivergence, "divergence"), (LearningPhase::FrozenBound, "bound")] {
+            let mut s = learning_snapshot(phase.code());
+            s.flags |= StatusFlags::LEARNING_FROZEN;
+            view.status.push(&s, Instant::now());
+            assert!(view.learning_frozen());
+            let line = view.learning_line().unwrap();
+            assert!(
+                line.starts_with(&format!(
+                    "learning: FROZEN ({cause}): correction withdrawn, not learned further until the next run or recovery; iteration 187"
+                )),
+                "{line}"
+            );
+            let t0 = Instant::now();
+            assert!(view.plain_line(t0, t0).contains(&format!(" | learning: FROZEN ({cause}): correction withdrawn")));
+        }
+        // The flag alone (a phase this monitor does not know) is enough to say FROZEN.
+        let mut s = learning_snapshot(9);
+        s.flags |= StatusFlags::LEARNING_FROZEN;
+        view.status.push(&s, Instant::now());
+        assert!(view.learning_line().unwrap().starts_with("learning: FROZEN (unknown phase 9): correction withdrawn"));
+    }
+
+    #[test]
+    fn no_learning_line_when_the_law_does_not_learn() {
+        let mut view = View::new(2.0);
+        assert_eq!(view.learning_line(), None, "no snapshot yet");
+        let mut s = learning_snapshot(0);
+        // A stray flag without a learning law changes nothing.
+        s.flags |= StatusFlags::LEARNING_FROZEN;
+        view.status.push(&s, Instant::now());
+        assert_eq!(view.learning_line(), None);
+        assert!(!view.learning_frozen());
+        let t0 = Instant::now();
+        let line = view.plain_line(t0, t0);
+        assert!(!line.contains("learning") && line.starts_with(&format!("{} | error", view.status_line())), "{line}");
     }
 
     #[test]
