@@ -185,6 +185,8 @@ pub struct ControlLaw {
     probe_tick: usize,
     /// Learning control's correction and the period being recorded.
     learning: Option<LearningState>,
+    /// The next step's period is not to be learned from ([`Self::spoil_learning_period`]).
+    learning_spoiled: bool,
 }
 
 /// The bumpless-transfer offset of a switch (DESIGN §11): on the switch tick the new law's
@@ -299,6 +301,7 @@ impl ControlLaw {
             probe_v,
             probe_tick: 0,
             learning,
+            learning_spoiled: false,
             params,
         })
     }
@@ -433,6 +436,13 @@ impl ControlLaw {
     /// Learning control's state, when it runs.
     pub fn learning(&self) -> Option<&LearningState> {
         self.learning.as_ref()
+    }
+
+    /// Learning control: the period of the next step is not to be learned from (the loop has no
+    /// fresh sample for it, or skipped releases before it). Nothing without learning.
+    #[inline]
+    pub fn spoil_learning_period(&mut self) {
+        self.learning_spoiled = true;
     }
 
     /// Learning control's state, to move its hand-over messages (the daemon's helper thread).
@@ -634,8 +644,9 @@ impl ControlLaw {
         }
         self.history.push(error_m, command, dist);
         let mut learning_events = 0;
+        let spoiled = std::mem::take(&mut self.learning_spoiled);
         if let Some(l) = &mut self.learning {
-            l.record(tick, error_m, self.ceiling_v >= self.params.command_limit_v);
+            l.record(tick, error_m, self.ceiling_v >= self.params.command_limit_v && !spoiled);
             learning_events = l.take_events();
         }
         StepOutput {
@@ -982,5 +993,25 @@ mod tests {
         let mut nan = ControlLaw::new(params(ControllerKind::HobDob), sine_100hz()).unwrap();
         let out = nan.switch_from(&mut ControlLaw::new(params(ControllerKind::Hob), sine_100hz()).unwrap(), 0, f64::NAN, 20);
         assert!(out.command_v.is_finite());
+    }
+
+    #[test]
+    fn a_spoiled_tick_keeps_its_period_out_of_learning_and_a_take_over_learns_afresh() {
+        let p = ControlLawParams { learning: Some(crate::learning::LearningParams::new(0.3, 350.0)), ..params(ControllerKind::HobDob) };
+        let mut law = ControlLaw::new(p, sine_100hz()).unwrap();
+        // 100 Hz, fade-in 0.02 s: periods of 100 ticks from tick 200.
+        for k in 0..1000u64 {
+            if k == 555 {
+                law.spoil_learning_period();
+            }
+            law.step(k, 0.97 * law.reference_at_tick_m(k));
+        }
+        let s = *law.learning().unwrap().status();
+        assert_eq!((s.periods, s.skipped_periods, s.resets), (8, 1, 0), "{s:?}");
+        assert_eq!(s.iteration, 6, "period 3 was not learned from, the others were");
+        let mut next = ControlLaw::new(p, sine_100hz()).unwrap();
+        let out = next.switch_from(&mut law, 1000, 0.0, 0);
+        assert_eq!(out.learning_events & crate::learning::LearningEvents::RESET, crate::learning::LearningEvents::RESET);
+        assert_eq!(next.learning().unwrap().status().resets, 1);
     }
 }

@@ -237,8 +237,8 @@ pub enum LearningPhase {
     Converged,
     /// Stopped: learning made the error worse than without it: the period's rms error grew for
     /// `divergence_periods` periods in a row to above that of the last period before any
-    /// correction, or reached twice that at once. The correction is withdrawn over one period;
-    /// the law is the plain one until the next reset.
+    /// correction. (One bad period, a bump or a stall, is not a divergence.) The correction is
+    /// withdrawn over one period; the law is the plain one until the next reset.
     FrozenDivergence,
     /// Stopped: an update went beyond the bound on |Δ| and was not applied. The correction is
     /// withdrawn over one period, as for a divergence.
@@ -296,7 +296,8 @@ pub struct LearningStatus {
     /// Corrections that were not ready at their period's end (real time: the helper was late);
     /// each is applied at the next period's end instead.
     pub late_updates: u64,
-    /// Periods not learned from: a resume ramp ran in them, or no error buffer was free.
+    /// Periods not learned from: a resume ramp ran in them, a tick had no fresh sample or a
+    /// release was skipped ([`LearningState::spoil_period`]), or no error buffer was free.
     pub skipped_periods: u64,
     /// Hand-over messages the loop could not queue (never expected): leaked, never freed.
     pub leaked_messages: u64,
@@ -737,20 +738,24 @@ impl LearningState {
         if self.status.iteration == 0 || (self.status.iteration == 1 && self.events & LearningEvents::APPLIED != 0) {
             // No correction acted on this period yet: the plain law's error.
             self.baseline_rms_m = rms_m;
-        } else if !self.status.phase.is_frozen() {
+        } else if !self.status.phase.is_frozen() && self.keep {
+            // (A period not learned from, a stall or a missing sample in it, says nothing about
+            // learning: it neither grows nor breaks a run of growing periods.)
             let grew = rms_m > 1.05 * self.previous_rms_m;
             self.growth = if grew { self.growth + 1 } else { 0 };
             self.min_rms_m = self.min_rms_m.min(rms_m);
             self.near_min = if rms_m <= 1.2 * self.min_rms_m { self.near_min + 1 } else { 0 };
             let worse = rms_m > self.baseline_rms_m;
-            if (worse && self.growth >= self.params.divergence_periods) || rms_m > 2.0 * self.baseline_rms_m {
+            if worse && self.growth >= self.params.divergence_periods {
                 self.freeze(LearningPhase::FrozenDivergence);
             } else {
                 self.status.phase =
                     if self.status.iteration >= 5 && self.near_min >= 5 { LearningPhase::Converged } else { LearningPhase::Learning };
             }
         }
-        self.previous_rms_m = rms_m;
+        if self.keep || self.status.iteration == 0 {
+            self.previous_rms_m = rms_m;
+        }
         // This period's error goes to the update.
         if self.keep && !self.status.phase.is_frozen() {
             let error_m = std::mem::take(&mut self.recording);
@@ -777,6 +782,13 @@ impl LearningState {
         if self.active_valid && self.withdraw_from.is_none() {
             self.withdraw_from = Some(self.last_tick + 1);
         }
+    }
+
+    /// The period in progress is not to be learned from (a tick without a fresh sample, a skipped
+    /// release: its error is not the repeating one). Its figures still count.
+    #[inline]
+    pub fn spoil_period(&mut self) {
+        self.keep = false;
     }
 
     /// Forget everything learned (a new run, a fault's recovery): the correction is zero at once,

@@ -437,6 +437,10 @@ fn realtime(law: &mut ControlLaw, p: &LoopParams, first: Arrivals, run: &mut Run
         let clear_requests = run.shared.clear_requests.load(Ordering::Acquire);
         let d = supervisor.on_tick(k, TickInput { input: tick.input, io_exited, clear_requests });
         transitions(&d, k, law, &mut check, &mut run.c);
+        // No fresh sample: the tick's error is not the stage's; learning does not learn from it.
+        if tick.input != Input::Good {
+            law.spoil_learning_period();
+        }
         let mut rec = act(run, law, d.action, k, slot, [release_ns, wake_ns, sample_ns], &tick, held_m, !io_clocked)?;
         if d.fault_began.is_some() && io_exited {
             rec.flags |= TickFlags::IO_EXITED;
@@ -463,6 +467,11 @@ fn realtime(law: &mut ControlLaw, p: &LoopParams, first: Arrivals, run: &mut Run
             run.c.skipped += advance.skipped;
         }
         rec.skipped = advance.skipped;
+        // Releases skipped after this tick: the period's error has holes; learning does not
+        // learn from it.
+        if advance.skipped > 0 {
+            law.spoil_learning_period();
+        }
         run.end_tick(timing, rec, tick.good.as_ref());
     }
     Ok(RunEnd::Completed)

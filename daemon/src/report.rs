@@ -216,6 +216,8 @@ pub const RUNS_COLUMNS: &[RunsColumn] = &[
     ("learning_last_true_max_error_um", |r| (r.learning.last_period_true_max_m * 1e6).to_string()),
     ("learning_resets", |r| n(r.learning.last.resets)),
     ("learning_late_updates", |r| n(r.learning.last.late_updates)),
+    ("learning_periods", |r| n(r.learning.last.periods)),
+    ("learning_skipped_periods", |r| n(r.learning.last.skipped_periods)),
 ];
 
 /// Why `runs.csv` could not be written.

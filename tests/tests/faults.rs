@@ -288,6 +288,66 @@ fn a_run_of_bad_samples_faults_realtime_and_the_recorder_sees_it() {
 }
 
 #[test]
+fn a_fault_and_its_recovery_reset_learning_and_the_trace_says_so() {
+    // Lab 100 Hz with learning (config/learning.toml), real time: 40 NaN samples at 0.8 s fault
+    // the loop; after the recovery the learned correction starts again from zero.
+    let _serial = serial();
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = dir.path().join("config.toml");
+    std::fs::write(&cfg, config_variant_text("config/learning.toml", &[])).unwrap();
+    let instance = unique_instance("learn-fault");
+    let sim = start_plant_sim(&cfg, &instance, &["--inject", "nan@8000x40"]);
+    let d = daemon(&cfg, &instance, dir.path(), &["--scenario", "100hz"]);
+    let prefix = dir.path().join("rec");
+    let recorder = Command::new(bin("galfenol"))
+        .args(["record", "--instance", &instance, "--out", prefix.to_str().unwrap(), "--wait-s", "10", "--duration-s", "2.5"])
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let out = d.wait_with_output(Duration::from_secs(60));
+    let (stdout, stderr) = (String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    assert!(out.status.success(), "{stdout}\n{stderr}");
+    let rec = recorder.wait_with_output().unwrap();
+    assert!(rec.status.success(), "{}", String::from_utf8_lossy(&rec.stderr));
+    sim.signal(libc::SIGTERM);
+    sim.wait(Duration::from_secs(10));
+    let r = &csv_rows(&dir.path().join("runs.csv"))[0];
+    let recoveries = num(r, "recoveries");
+    assert!(num(r, "faults_bad_samples") >= 1 && recoveries >= 1, "{r:?}");
+    // One reset for the run's start, one per recovery; learning went on afterwards.
+    assert_eq!(num(r, "learning_resets"), recoveries + 1, "{r:?}");
+    // Learning resumed after the recovery: a correction was applied since, unless host stalls
+    // spoiled nearly every period since (skipped releases; `learning_skipped_periods` counts
+    // them over the run, so this is a bound, never a timing assertion).
+    let (iteration, periods, spoiled) = (num(r, "learning_iteration"), num(r, "learning_periods"), num(r, "learning_skipped_periods"));
+    assert!(periods >= 100, "periods since the recovery: {r:?}");
+    assert!(iteration >= 1 || spoiled + 1 >= periods, "learning resumed after the recovery: {r:?}");
+    assert!(!r["learning"].is_empty() && r["learning"] != "waiting", "{r:?}");
+    assert!(stdout.contains("learning "), "the run report has its learning line: {stdout}");
+    assert!(stderr.contains("learning control reset"), "logged: {stderr}");
+    // The recording: the reset is flagged on a tick after the fault, and corrections were applied
+    // before and after it.
+    use galfenol_bus::telemetry::TraceFlags;
+    let rows = csv_rows(&prefix.with_extension("csv"));
+    let flagged = |bit: u32| -> Vec<u64> {
+        rows.iter().filter(|x| x["flags"].parse::<u32>().unwrap() & bit != 0).map(|x| x["k"].parse().unwrap()).collect()
+    };
+    let fault_ticks = flagged(TraceFlags::FAULT);
+    let resets: Vec<u64> = flagged(TraceFlags::LEARNING_RESET).into_iter().filter(|&k| k > 0).collect();
+    assert!(!fault_ticks.is_empty() && !resets.is_empty(), "faults {fault_ticks:?}, resets {resets:?}");
+    assert!(resets.iter().all(|&k| k > fault_ticks[0]), "reset after the fault: {resets:?} vs {}", fault_ticks[0]);
+    let applied = flagged(TraceFlags::LEARNING_APPLIED);
+    let since = applied.iter().filter(|&&k| k > resets[resets.len() - 1]).count() as u64;
+    // Every correction since the last reset is flagged (all of them if the recording lost
+    // nothing).
+    assert!(since <= iteration, "{since} flagged, iteration {iteration}");
+    if rows.len() as u64 == num(r, "ticks") {
+        assert_eq!(since, iteration, "{applied:?}");
+    }
+}
+
+#[test]
 fn recorder_killed_mid_run_leaves_readable_files() {
     let _serial = serial();
     let dir = tempfile::tempdir().unwrap();

@@ -45,6 +45,37 @@ fn lockstep_over_ipc_is_byte_identical_to_in_process() {
     }
 }
 
+#[test]
+fn lockstep_over_ipc_is_byte_identical_to_in_process_with_learning() {
+    // Learning's update runs on the daemon's helper thread; lockstep waits for each correction
+    // at its period's end, as the in-process law computes it inline (pid runs without learning
+    // both ways: --no-learning is passed to its daemon).
+    let _serial = serial();
+    let dir = tempfile::tempdir().unwrap();
+    let (ipc, local) = (dir.path().join("ipc"), dir.path().join("local"));
+    for (out, extra) in [(&ipc, &["--ipc", "--no-rt"][..]), (&local, &[][..])] {
+        let o = Command::new(bin("galfenol"))
+            .current_dir(galfenol_tests::repo_root())
+            .args(["experiment", "--config", "config/learning.toml", "--scenario", "100hz", "--controller", "pid,hobdob", "--seed", "7"])
+            .args(["--out", out.to_str().unwrap()])
+            .args(extra)
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    }
+    let (a, b) = (files(&ipc), files(&local));
+    let names: Vec<_> = a.iter().map(|(n, _)| n.as_str()).collect();
+    assert_eq!(names, ["lab-learning-100hz-hobdob.csv", "lab-learning-100hz-pid.csv", "learning.csv", "summary.csv"]);
+    for ((na, ba), (nb, bb)) in a.iter().zip(&b) {
+        assert_eq!(na, nb);
+        assert!(ba == bb, "{na} differs between --ipc and in-process");
+    }
+    // 200 periods of hobdob were learned (pid has none).
+    let rows = csv_rows(&local.join("learning.csv"));
+    assert_eq!(rows.len(), 200);
+    assert!(rows.iter().all(|r| r["controller"] == "hobdob"));
+}
+
 /// A 3 s real-time run of lab 1hz in the shipped layout with `replacements` made to
 /// config/default.toml; returns its runs.csv row.
 fn realtime_run(replacements: &[(&str, &str)]) -> std::collections::HashMap<String, String> {
