@@ -207,6 +207,9 @@ pub struct RunArgs {
     /// Skip the real-time set-up in both processes (runs degraded, says so).
     #[arg(long)]
     pub no_rt: bool,
+    /// Run without learning control even where [controller.learning] enables it.
+    #[arg(long)]
+    pub no_learning: bool,
 }
 
 #[derive(Debug, Args)]

@@ -29,7 +29,8 @@ pub struct LearningParams {
     pub start_s: f64,
     /// The bound on |Δ|, m: a correction beyond it is never applied (learning freezes).
     pub limit_m: f64,
-    /// Learning freezes after this many periods in a row whose rms error grew (divergence).
+    /// Learning freezes after this many learned periods in a row whose rms error is above the
+    /// plain law's (divergence).
     pub divergence_periods: u32,
 }
 
@@ -235,10 +236,11 @@ pub enum LearningPhase {
     /// Still learning, and the period's rms error has stayed within 20 % of its lowest for five
     /// periods in a row.
     Converged,
-    /// Stopped: learning made the error worse than without it: the period's rms error grew for
-    /// `divergence_periods` periods in a row to above that of the last period before any
-    /// correction. (One bad period, a bump or a stall, is not a divergence.) The correction is
-    /// withdrawn over one period; the law is the plain one until the next reset.
+    /// Stopped: learning made the error worse than without it: for `divergence_periods` learned
+    /// periods in a row the rms error was above that of the last period before any correction
+    /// (the plain law's). One bad period (a bump) is not a divergence, and a period not learned
+    /// from (a stall, a missing sample) does not count. The correction is withdrawn over one
+    /// period; the law is the plain one until the next reset.
     FrozenDivergence,
     /// Stopped: an update went beyond the bound on |Δ| and was not applied. The correction is
     /// withdrawn over one period, as for a divergence.
@@ -500,10 +502,10 @@ pub struct LearningState {
     due: Option<u64>,
     epoch: u64,
     min_rms_m: f64,
-    previous_rms_m: f64,
     /// The rms error of the last period before any correction applied (the plain law's).
     baseline_rms_m: f64,
-    growth: u32,
+    /// Learned-from periods in a row whose rms error is above the plain law's.
+    worse_periods: u32,
     near_min: u32,
     /// Withdrawal after a freeze: the correction fades to zero over one period from this tick.
     withdraw_from: Option<u64>,
@@ -552,9 +554,8 @@ impl LearningState {
             due: None,
             epoch: 0,
             min_rms_m: f64::INFINITY,
-            previous_rms_m: f64::INFINITY,
             baseline_rms_m: f64::INFINITY,
-            growth: 0,
+            worse_periods: 0,
             near_min: 0,
             withdraw_from: None,
             last_tick: 0,
@@ -736,25 +737,23 @@ impl LearningState {
         self.status.periods += 1;
         self.events |= LearningEvents::PERIOD_END;
         if self.status.iteration == 0 || (self.status.iteration == 1 && self.events & LearningEvents::APPLIED != 0) {
-            // No correction acted on this period yet: the plain law's error.
-            self.baseline_rms_m = rms_m;
+            // No correction acted on this period yet: the plain law's error (from a clean period
+            // where there is one).
+            if self.keep || self.baseline_rms_m.is_infinite() {
+                self.baseline_rms_m = rms_m;
+            }
         } else if !self.status.phase.is_frozen() && self.keep {
             // (A period not learned from, a stall or a missing sample in it, says nothing about
-            // learning: it neither grows nor breaks a run of growing periods.)
-            let grew = rms_m > 1.05 * self.previous_rms_m;
-            self.growth = if grew { self.growth + 1 } else { 0 };
+            // learning: it neither counts nor breaks a run of worse periods.)
+            self.worse_periods = if rms_m > self.baseline_rms_m { self.worse_periods + 1 } else { 0 };
             self.min_rms_m = self.min_rms_m.min(rms_m);
             self.near_min = if rms_m <= 1.2 * self.min_rms_m { self.near_min + 1 } else { 0 };
-            let worse = rms_m > self.baseline_rms_m;
-            if worse && self.growth >= self.params.divergence_periods {
+            if self.worse_periods >= self.params.divergence_periods {
                 self.freeze(LearningPhase::FrozenDivergence);
             } else {
                 self.status.phase =
                     if self.status.iteration >= 5 && self.near_min >= 5 { LearningPhase::Converged } else { LearningPhase::Learning };
             }
-        }
-        if self.keep || self.status.iteration == 0 {
-            self.previous_rms_m = rms_m;
         }
         // This period's error goes to the update.
         if self.keep && !self.status.phase.is_frozen() {
@@ -804,9 +803,8 @@ impl LearningState {
         self.in_period = false;
         self.keep = false;
         self.min_rms_m = f64::INFINITY;
-        self.previous_rms_m = f64::INFINITY;
         self.baseline_rms_m = f64::INFINITY;
-        self.growth = 0;
+        self.worse_periods = 0;
         self.near_min = 0;
         self.status = LearningStatus {
             resets: self.status.resets + 1,

@@ -128,7 +128,7 @@ impl std::fmt::Display for RunReport {
             let um = |m: f64| m * 1e6;
             write!(
                 f,
-                "\n    learning {}: iteration {} after {} periods of {} ticks; last period max |error| {:.5} µm (true {:.5} µm), rms {:.5} µm; max |Δ| {:.5} µm; {} resets, {} late updates, {} periods skipped",
+                "\n    learning ({}): iteration {} after {} periods of {} ticks; last period max |error| {:.5} µm (true {:.5} µm), rms {:.5} µm; max |Δ| {:.5} µm; {} resets, {} late updates, {} periods skipped",
                 l.phase_name(),
                 l.last.iteration,
                 l.last.periods,
@@ -337,7 +337,7 @@ mod tests {
         };
         let text = learning.to_string();
         assert!(
-            text.contains("learning frozen (divergence): iteration 7 after 12 periods of 100 ticks; last period max |error| 0.00850 µm (true 0.00200 µm)"),
+            text.contains("learning (frozen (divergence)): iteration 7 after 12 periods of 100 ticks; last period max |error| 0.00850 µm (true 0.00200 µm)"),
             "{text}"
         );
         assert!(text.contains("LEARNING FROZE at tick 1299"), "{text}");

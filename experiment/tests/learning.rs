@@ -195,13 +195,15 @@ fn a_gain_and_filter_that_make_the_error_grow_freeze_learning_and_withdraw_the_c
     let config = learning_config();
     let scenario = config.scenario("100hz").unwrap();
     let mut law = scenario.law_params(config.controller);
-    law.learning = law.learning.map(|l| LearningParams { gain: 1.0, cutoff_hz: 4500.0, ..l });
+    // (A 10 µm bound, so that the divergence check is what stops it; with the shipped 0.2 µm the
+    // bound does, one period earlier.)
+    law.learning = law.learning.map(|l| LearningParams { gain: 1.0, cutoff_hz: 4500.0, limit_m: 10e-6, ..l });
     let (v, status) = long_run(law, scenario, scenario.twin.clone(), 200 + 300 * 100);
     eprintln!(
         "γ 1, f_c 4.5 kHz: {status:?}; true max per period (every 10th), µm: {:?}",
         v.iter().step_by(10).map(|e| format!("{:.4}", e * 1e6)).collect::<Vec<_>>()
     );
-    assert!(status.phase.is_frozen(), "{status:?}");
+    assert_eq!(status.phase, galfenol_control::learning::LearningPhase::FrozenDivergence, "{status:?}");
     let worst = v.iter().fold(0.0f64, |a, &b| a.max(b));
     assert!(worst < 1e-6, "never without bound: {} µm", worst * 1e6);
     // Withdrawn: the last periods are the plain law's again.

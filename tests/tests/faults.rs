@@ -324,7 +324,7 @@ fn a_fault_and_its_recovery_reset_learning_and_the_trace_says_so() {
     assert!(periods >= 100, "periods since the recovery: {r:?}");
     assert!(iteration >= 1 || spoiled + 1 >= periods, "learning resumed after the recovery: {r:?}");
     assert!(!r["learning"].is_empty() && r["learning"] != "waiting", "{r:?}");
-    assert!(stdout.contains("learning "), "the run report has its learning line: {stdout}");
+    assert!(stdout.contains("learning ("), "the run report has its learning line: {stdout}");
     assert!(stderr.contains("learning control reset"), "logged: {stderr}");
     // The recording: the reset is flagged on a tick after the fault, and corrections were applied
     // before and after it.

@@ -31,6 +31,9 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
     if let Some(c) = &args.controller {
         daemon_args.extend(["--controller".into(), c.clone()]);
     }
+    if args.no_learning {
+        daemon_args.push("--no-learning".into());
+    }
     if !args.scenarios.is_empty() {
         daemon_args.push("--scenario".into());
         daemon_args.extend(args.scenarios.iter().cloned());
