@@ -475,6 +475,21 @@ impl ControlLaw {
         self.ceiling_v = if ceiling_v.is_nan() { 0.0 } else { ceiling_v.clamp(0.0, self.params.command_limit_v) };
     }
 
+    /// The measurement to step tick `tick` with when the loop has no sample for it: the one that
+    /// keeps the last step's error (the stage is assumed to track as it did). Holding the last
+    /// position instead reads, on a moving reference, as an error jump of the reference's whole
+    /// step since: on lab 100 Hz with learning one such tick in 97 costs +41 % of true error,
+    /// this +4 % (`experiment/tests/learning.rs`). `excite` (open loop, reference 0) gets the last
+    /// measurement.
+    #[inline]
+    pub fn predicted_measurement_m(&self, tick: u64) -> f64 {
+        let last_error_m = self.history.error_m[0];
+        match self.params.kind {
+            ControllerKind::Excite => -last_error_m,
+            _ => self.reference_at_tick_m(tick) - last_error_m,
+        }
+    }
+
     /// x_d(t_k) for tick k (no preview).
     #[inline]
     pub fn reference_at_tick_m(&self, tick: u64) -> f64 {
@@ -1013,5 +1028,18 @@ mod tests {
         let out = next.switch_from(&mut law, 1000, 0.0, 0);
         assert_eq!(out.learning_events & crate::learning::LearningEvents::RESET, crate::learning::LearningEvents::RESET);
         assert_eq!(next.learning().unwrap().status().resets, 1);
+    }
+
+    #[test]
+    fn a_tick_without_a_sample_is_predicted_with_the_last_error_kept() {
+        let mut law = ControlLaw::new(params(ControllerKind::HobDob), sine_100hz()).unwrap();
+        let out = law.step(500, 1.2e-6);
+        let predicted = law.predicted_measurement_m(501);
+        assert!((predicted - (law.reference_at_tick_m(501) - (out.reference_m - 1.2e-6))).abs() < 1e-18, "{predicted}");
+        assert_ne!(predicted, 1.2e-6, "not the held position: the reference moved");
+        // Open loop: the last measurement.
+        let mut excite = ControlLaw::new(params(ControllerKind::Excite), sine_100hz()).unwrap();
+        excite.step(500, 0.7e-6);
+        assert_eq!(excite.predicted_measurement_m(501), 0.7e-6);
     }
 }

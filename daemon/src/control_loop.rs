@@ -326,11 +326,14 @@ fn act(
             if ramping {
                 flags |= TickFlags::RAMP;
             }
+            // Without a good sample the law gets the measurement that keeps its last error, not
+            // the held position (`ControlLaw::predicted_measurement_m`).
+            let measured_m = if tick.input == Input::Good { held_m } else { law.predicted_measurement_m(slot) };
             // A new law waiting: switched to at the start of this tick's step, bumplessly, the
             // old one handed back in the same box (nothing allocated or freed here).
             let out = match run.feed.laws.take(run.run_id, slot) {
                 Some(mut change) if change.run_id == run.run_id => {
-                    let out = change.law.switch_from(law, slot, held_m, change.fade_ticks);
+                    let out = change.law.switch_from(law, slot, measured_m, change.fade_ticks);
                     std::mem::swap(law, &mut change.law);
                     change.applied_at = Some(slot);
                     run.c.parameter_generation = change.generation;
@@ -341,9 +344,9 @@ fn act(
                 }
                 Some(change) => {
                     run.feed.laws.hand_back(change);
-                    law.step(slot, held_m)
+                    law.step(slot, measured_m)
                 }
-                None => law.step(slot, held_m),
+                None => law.step(slot, measured_m),
             };
             let mut actuation_flags = if tick.input != Input::Good { ActuationFlags::STALE_INPUT } else { 0 };
             if out.clamped {

@@ -210,3 +210,40 @@ fn a_gain_and_filter_that_make_the_error_grow_freeze_learning_and_withdraw_the_c
     let last = v[v.len() - 20..].iter().fold(0.0f64, |a, &b| a.max(b));
     assert!(last <= 1.5 * v[0], "last {} µm, plain {} µm", last * 1e6, v[0] * 1e6);
 }
+
+#[test]
+fn a_tick_without_a_sample_costs_little_when_the_law_predicts_its_measurement() {
+    // One tick in 97 without a sample (as a real-time loop sees now and then): stepping it with
+    // the last position held reads as an error jump of the reference's step since, which the DOB
+    // and learning then chase; the law's prediction (the last error kept) costs next to nothing.
+    let config = learning_config();
+    let scenario = config.scenario("100hz").unwrap();
+    let run = |mode: &str| {
+        let mut law = ControlLaw::new(scenario.law_params(config.controller), scenario.reference).unwrap();
+        let mut twin = Twin::new(scenario.twin.clone()).unwrap();
+        let (mut held_m, mut worst) = (0.0, 0.0f64);
+        let window = (scenario.error_window_s[0] / 1e-4).round() as u64;
+        for k in 0..scenario.ticks {
+            let m = twin.measurement();
+            let missing = mode != "every sample" && k % 97 == 13 && k > 300;
+            let y = match (missing, mode) {
+                (false, _) => m.displacement_m,
+                (true, "held") => held_m,
+                _ => law.predicted_measurement_m(k),
+            };
+            let out = law.step(k, y);
+            if !missing {
+                held_m = m.displacement_m;
+            }
+            twin.advance(out.command_v);
+            if k >= window {
+                worst = worst.max((out.reference_m - m.true_displacement_m).abs());
+            }
+        }
+        worst
+    };
+    let (all, held, predicted) = (run("every sample"), run("held"), run("predicted"));
+    eprintln!("true max µm: every sample {:.5}, held {:.5}, predicted {:.5}", all * 1e6, held * 1e6, predicted * 1e6);
+    assert!(predicted <= 1.1 * all, "predicted {} µm vs {} µm", predicted * 1e6, all * 1e6);
+    assert!(held > 1.25 * all, "the held position costs: {} µm vs {} µm", held * 1e6, all * 1e6);
+}

@@ -290,7 +290,7 @@ fn shipped_learning_configs_learn_with_the_dob_at_200_hz() {
         assert_eq!(one.law_params(c.controller).learning.map(|l| l.cutoff_hz), Some(60.0));
         assert_eq!(one.ticks, 310_000);
         let hundred = c.scenario("100hz").unwrap();
-        assert_eq!(hundred.law_params(c.controller).learning.map(|l| l.cutoff_hz), Some(350.0));
+        assert_eq!(hundred.law_params(c.controller).learning.map(|l| l.cutoff_hz), Some(300.0));
         assert_eq!(hundred.ticks, 20_200);
     }
     // Learning off: the DOB keeps its own bandwidth, and no scenario override matters.
