@@ -11,26 +11,16 @@ fn serial() -> galfenol_tests::RealtimeLock {
     galfenol_tests::realtime_lock()
 }
 
-#[test]
-fn lockstep_over_ipc_is_byte_identical_to_in_process() {
-    let _serial = serial();
-    let dir = tempfile::tempdir().unwrap();
-    let (ipc, local) = (dir.path().join("ipc"), dir.path().join("local"));
+/// `galfenol experiment ARGS` through the processes (`--ipc --no-rt`) and in-process into two
+/// directories of `dir`; asserts both succeed and give the same files byte for byte, and returns
+/// the file names and the in-process directory.
+fn both_ways_identical(dir: &std::path::Path, args: &[&str]) -> (Vec<String>, std::path::PathBuf) {
+    let (ipc, local) = (dir.join("ipc"), dir.join("local"));
     for (out, extra) in [(&ipc, &["--ipc", "--no-rt"][..]), (&local, &[][..])] {
         let o = Command::new(bin("galfenol"))
             .current_dir(galfenol_tests::repo_root())
-            .args([
-                "experiment",
-                "--config",
-                "config/default.toml",
-                "--scenario",
-                "100hz",
-                "nonperiodic+disturbance",
-                "--controller",
-                "pid,hobdob",
-                "--seed",
-                "7",
-            ])
+            .arg("experiment")
+            .args(args)
             .args(["--out", out.to_str().unwrap()])
             .args(extra)
             .output()
@@ -38,11 +28,22 @@ fn lockstep_over_ipc_is_byte_identical_to_in_process() {
         assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     }
     let (a, b) = (files(&ipc), files(&local));
-    assert_eq!(a.len(), 5);
+    assert_eq!(a.len(), b.len());
     for ((na, ba), (nb, bb)) in a.iter().zip(&b) {
         assert_eq!(na, nb);
         assert!(ba == bb, "{na} differs between --ipc and in-process");
     }
+    (a.into_iter().map(|(n, _)| n).collect(), local)
+}
+
+#[test]
+fn lockstep_over_ipc_is_byte_identical_to_in_process() {
+    let _serial = serial();
+    let dir = tempfile::tempdir().unwrap();
+    let args =
+        ["--config", "config/default.toml", "--scenario", "100hz", "nonperiodic+disturbance", "--controller", "pid,hobdob", "--seed", "7"];
+    let (names, _) = both_ways_identical(dir.path(), &args);
+    assert_eq!(names.len(), 5);
 }
 
 #[test]
@@ -52,24 +53,9 @@ fn lockstep_over_ipc_is_byte_identical_to_in_process_with_learning() {
     // both ways: --no-learning is passed to its daemon).
     let _serial = serial();
     let dir = tempfile::tempdir().unwrap();
-    let (ipc, local) = (dir.path().join("ipc"), dir.path().join("local"));
-    for (out, extra) in [(&ipc, &["--ipc", "--no-rt"][..]), (&local, &[][..])] {
-        let o = Command::new(bin("galfenol"))
-            .current_dir(galfenol_tests::repo_root())
-            .args(["experiment", "--config", "config/learning.toml", "--scenario", "100hz", "--controller", "pid,hobdob", "--seed", "7"])
-            .args(["--out", out.to_str().unwrap()])
-            .args(extra)
-            .output()
-            .unwrap();
-        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    }
-    let (a, b) = (files(&ipc), files(&local));
-    let names: Vec<_> = a.iter().map(|(n, _)| n.as_str()).collect();
+    let args = ["--config", "config/learning.toml", "--scenario", "100hz", "--controller", "pid,hobdob", "--seed", "7"];
+    let (names, local) = both_ways_identical(dir.path(), &args);
     assert_eq!(names, ["lab-learning-100hz-hobdob.csv", "lab-learning-100hz-pid.csv", "learning.csv", "summary.csv"]);
-    for ((na, ba), (nb, bb)) in a.iter().zip(&b) {
-        assert_eq!(na, nb);
-        assert!(ba == bb, "{na} differs between --ipc and in-process");
-    }
     // 200 periods of hobdob were learned (pid has none).
     let rows = csv_rows(&local.join("learning.csv"));
     assert_eq!(rows.len(), 200);
