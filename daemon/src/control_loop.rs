@@ -356,6 +356,10 @@ fn act(
             }
             let sent = run.send(slot, release_ns, out.command_v, actuation_flags, notify)?;
             flags |= learning_flags(out.learning_events);
+            if out.learning_events != 0 {
+                // Dropped if the telemetry thread is that far behind: the next one supersedes it.
+                let _ = run.feed.learning_status.push((k, learning_summary(law)));
+            }
             (out, sent, None)
         }
     };
@@ -378,7 +382,6 @@ fn act(
         io_lateness_ns: tick.io_lateness_ns,
         generation: run.c.parameter_generation,
         signals: signals_of(&out, held_m, true_m, current_a),
-        learning: learning_summary(law),
     })
 }
 

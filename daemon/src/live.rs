@@ -90,6 +90,11 @@ impl Live {
         self.period_ns = period_ns as u32;
     }
 
+    /// Learning control's latest state (from the loop's learning status queue).
+    pub fn set_learning(&mut self, learning: galfenol_bus::telemetry::LearningSummary) {
+        self.learning = learning;
+    }
+
     /// Whether the batch is full.
     pub fn batch_full(&self) -> bool {
         self.batch.count as usize == TRACE_BATCH
@@ -98,7 +103,6 @@ impl Live {
     /// Add one tick (its times computed once by the caller).
     pub fn tick(&mut self, t: &TickRecord, times: &TickTimes, realtime: bool) {
         self.fault_cause = unpack_events(t.events).1.map_or(0, |f| f as u32);
-        self.learning = t.learning;
         if realtime {
             let _ = self.interval[0].record(times.lateness_ns.max(1));
             let _ = self.interval[2].record(times.end_to_end_ns.max(1));

@@ -34,8 +34,6 @@ pub struct TickRecord {
     /// The parameter generation the tick ran with.
     pub generation: u64,
     pub signals: TickSignals,
-    /// Learning control after the tick (phase 0: the law does not learn).
-    pub learning: LearningSummary,
 }
 
 /// A tick's times, ns.
@@ -127,13 +125,22 @@ pub struct Feed {
     pub laws: crate::law_slot::LoopSlot,
     /// Learning control's periods to the helper thread, and corrections back.
     pub learning: crate::learning_helper::LoopLearning,
+    /// Learning control's state after each tick that changed it (a period's end, a correction
+    /// applied, a reset, a freeze), with the tick: not in every record, which would cost the
+    /// record queue 70 bytes × its depth of locked memory.
+    pub learning_status: rtrb::Producer<(u64, LearningSummary)>,
 }
 
 /// The telemetry thread's ends.
 pub struct FeedReceiver {
     pub records: rtrb::Consumer<Record>,
     pub counters: rtrb::Consumer<Counters>,
+    pub learning_status: rtrb::Consumer<(u64, LearningSummary)>,
 }
+
+/// Depth of the learning status queue: a few entries per period; the telemetry thread drains it
+/// with the records.
+pub const LEARNING_STATUS_DEPTH: usize = 256;
 
 /// The loop's other ends: the law slot's tuning end, and learning's engine sender and helper end.
 pub struct FeedOthers {
@@ -148,9 +155,10 @@ pub fn feed() -> (Feed, FeedReceiver, FeedOthers) {
     let (counters, counters_rx) = rtrb::RingBuffer::new(COUNTER_QUEUE_DEPTH);
     let (tuner, laws) = crate::law_slot::slot();
     let (learning, engines, learning_helper) = crate::learning_helper::learning_link();
+    let (learning_status, learning_status_rx) = rtrb::RingBuffer::new(LEARNING_STATUS_DEPTH);
     (
-        Feed { records, counters, laws, learning },
-        FeedReceiver { records: records_rx, counters: counters_rx },
+        Feed { records, counters, laws, learning, learning_status },
+        FeedReceiver { records: records_rx, counters: counters_rx, learning_status: learning_status_rx },
         FeedOthers { tuner, engines, learning_helper },
     )
 }

@@ -7,7 +7,9 @@
 //! the start line and each run's report; everything real-time is in [`control_loop`].
 
 use crate::control_loop::{self, LoopParams, LoopShared};
-use crate::helpers::{HelperPlacement, TELEMETRY_FIFO_PRIORITY, TELEMETRY_STACK_BYTES, TUNING_STACK_BYTES, spawn_helper};
+use crate::helpers::{
+    HelperPlacement, SMALL_STACK_BYTES, TELEMETRY_FIFO_PRIORITY, TELEMETRY_STACK_BYTES, TUNING_STACK_BYTES, spawn_helper,
+};
 use crate::io::DaemonIo;
 use crate::io_watch::{self, IoWatch};
 use crate::record::{self, RunEnd};
@@ -278,7 +280,7 @@ impl Daemon {
         {
             let done = Arc::clone(&done);
             threads.learning = Some(
-                spawn_helper("learning", &placement(None, None), TUNING_STACK_BYTES, move || {
+                spawn_helper("learning", &placement(None, None), SMALL_STACK_BYTES, move || {
                     crate::learning_helper::run_helper(learning_helper, done)
                 })
                 .map_err(|cause| DaemonError::Spawn { thread: "learning", cause })?,

@@ -141,7 +141,13 @@ impl RunInProgress {
         }
     }
 
-    fn tick(&mut self, t: &TickRecord, times: &crate::record::TickTimes, realtime: bool) {
+    fn tick(
+        &mut self,
+        t: &TickRecord,
+        times: &crate::record::TickTimes,
+        realtime: bool,
+        learning: &galfenol_bus::telemetry::LearningSummary,
+    ) {
         self.records += 1;
         if realtime {
             let _ = self.lateness.record(times.lateness_ns.max(1));
@@ -152,7 +158,7 @@ impl RunInProgress {
         let period_s = self.period_ns as f64 * 1e-9;
         let row = TraceRow { t_s: t.sequence as f64 * period_s, signals: t.signals, clamped: t.flags & TickFlags::CLAMPED != 0 };
         self.metrics.add(&row, None);
-        self.learn(t);
+        self.learn(t, learning);
         if let Some(w) = &mut self.trace
             && let Err(e) = w.push(&row)
         {
@@ -163,11 +169,11 @@ impl RunInProgress {
 
     /// Learning control's figures and events: a period's true max, and a log line for a freeze
     /// or a reset.
-    fn learn(&mut self, t: &TickRecord) {
-        if t.learning.phase == 0 {
+    fn learn(&mut self, t: &TickRecord, learning: &galfenol_bus::telemetry::LearningSummary) {
+        if learning.phase == 0 {
             return;
         }
-        self.learning.last = t.learning;
+        self.learning.last = *learning;
         let true_error = t.signals.true_error_m().abs();
         if true_error.is_finite() {
             // NaN.max(x) is x: a period without a true position stays NaN.
@@ -179,18 +185,18 @@ impl RunInProgress {
         }
         if t.flags & TickFlags::LEARNING_FROZEN != 0 {
             self.learning.frozen_at_tick.get_or_insert(t.sequence);
-            let phase = galfenol_control::learning::LearningPhase::from_code(t.learning.phase).map_or("frozen", |p| p.name());
+            let phase = galfenol_control::learning::LearningPhase::from_code(learning.phase).map_or("frozen", |p| p.name());
             tracing::warn!(
                 tick = t.sequence,
-                iteration = t.learning.iteration,
-                last_rms_error_um = t.learning.last_rms_error_m * 1e6,
+                iteration = learning.iteration,
+                last_rms_error_um = learning.last_rms_error_m * 1e6,
                 "learning control {phase}: the correction is withdrawn over one period and not learned further until the next run or recovery"
             );
         }
         if t.flags & TickFlags::LEARNING_RESET != 0 && t.sequence > 0 {
             tracing::info!(
                 tick = t.sequence,
-                resets = t.learning.resets,
+                resets = learning.resets,
                 "learning control reset: the learned correction starts again from zero"
             );
         }
@@ -265,6 +271,8 @@ pub fn run(setup: TelemetrySetup, rt: Arc<RtShared>, mut feed: FeedReceiver, don
     let mut live = Live::default();
     let mut current: Option<RunInProgress> = None;
     let mut fault_log = FaultLog::default();
+    // Learning control's state as of the last record handled.
+    let mut learning = galfenol_bus::telemetry::LearningSummary::default();
     loop {
         while let Ok(c) = feed.counters.pop() {
             live.counters = c;
@@ -300,10 +308,20 @@ pub fn run(setup: TelemetrySetup, rt: Arc<RtShared>, mut feed: FeedReceiver, don
                     live.flush_batch(&bus.publishers);
                 }
                 live.start_run(run_id, period_ns);
+                learning = Default::default();
                 fault_log = FaultLog::default();
                 current = Some(RunInProgress::start(&setup, run_id, period_ns, controller.name()));
             }
             Record::Tick(t) => {
+                // The learning states the loop pushed up to this tick (it pushes before the record).
+                while let Ok(&(tick, s)) = feed.learning_status.peek() {
+                    if tick > t.sequence {
+                        break;
+                    }
+                    learning = s;
+                    let _ = feed.learning_status.pop();
+                }
+                live.set_learning(learning);
                 rt.in_fault.store(t.flags & TickFlags::FAULT != 0, Ordering::Relaxed);
                 let times = t.times(setup.realtime);
                 if setup.realtime {
@@ -317,7 +335,7 @@ pub fn run(setup: TelemetrySetup, rt: Arc<RtShared>, mut feed: FeedReceiver, don
                     }
                 }
                 if let Some(run) = current.as_mut() {
-                    run.tick(&t, &times, setup.realtime);
+                    run.tick(&t, &times, setup.realtime, &learning);
                 }
             }
             Record::RunEnded { run_id, end } => {
