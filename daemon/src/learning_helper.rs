@@ -128,6 +128,16 @@ impl Helper {
         Self { end, engines: Vec::new(), replies: Vec::with_capacity(4), backlog: std::collections::VecDeque::new() }
     }
 
+    /// Take the engines sent so far (the oldest go beyond [`MAX_ENGINES`]).
+    fn adopt_engines(&mut self) {
+        while let Ok(e) = self.end.engines.try_recv() {
+            if self.engines.len() == MAX_ENGINES {
+                self.engines.remove(0);
+            }
+            self.engines.push(*e);
+        }
+    }
+
     /// Handle everything queued; whether there was anything.
     pub fn pump(&mut self) -> bool {
         let mut worked = false;
@@ -150,12 +160,7 @@ impl Helper {
             };
             if !self.engines.iter().any(|e| e.id() == id) {
                 // Its engine was sent before its law reached the loop.
-                while let Ok(e) = self.end.engines.try_recv() {
-                    if self.engines.len() == MAX_ENGINES {
-                        self.engines.remove(0);
-                    }
-                    self.engines.push(*e);
-                }
+                self.adopt_engines();
             }
             match self.engines.iter_mut().find(|e| e.id() == id) {
                 Some(engine) => engine.handle(m, |r| self.replies.push(r)),
@@ -181,10 +186,16 @@ pub fn run_helper(end: HelperEnd, done: Arc<AtomicBool>) {
     let mut helper = Helper::new(end);
     while !done.load(Ordering::Relaxed) {
         if !helper.pump() {
-            std::thread::sleep(POLL);
+            // No law that learns yet (the usual deployment): no need to wake 4000 times a second.
+            // A law's engine arrives before the law reaches the loop, a period ahead of its first job.
+            helper.adopt_engines();
+            std::thread::sleep(if helper.engines.is_empty() { IDLE_POLL } else { POLL });
         }
     }
 }
+
+/// How often a helper that knows no engine looks for one.
+const IDLE_POLL: Duration = Duration::from_millis(5);
 
 #[cfg(test)]
 mod tests {
