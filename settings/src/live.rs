@@ -195,31 +195,37 @@ impl LiveConfig {
     }
 }
 
-/// The live keys whose values differ between two configuration (or parameter-set) texts:
-/// `key: a's → b's`, sorted; a key one of them lacks is `(unset)` there.
-pub fn diff_texts(a: &str, b: &str) -> Vec<String> {
-    fn walk(prefix: &str, table: &Table, out: &mut std::collections::BTreeMap<String, String>) {
+/// Every leaf key of the live tables of a configuration (or parameter-set) text, with its value,
+/// sorted by key (`controller.dob.bandwidth_hz` → `600.0`). A text that does not parse has none.
+pub fn flatten_live(text: &str) -> std::collections::BTreeMap<String, toml_edit::Value> {
+    fn walk(prefix: &str, table: &Table, out: &mut std::collections::BTreeMap<String, toml_edit::Value>) {
         for (k, item) in table.iter() {
             let key = if prefix.is_empty() { k.to_owned() } else { format!("{prefix}.{k}") };
             match item {
                 Item::Table(t) => walk(&key, t, out),
                 Item::Value(v) => {
-                    out.insert(key, v.to_string().trim().to_owned());
+                    out.insert(key, v.clone());
                 }
                 _ => {}
             }
         }
     }
-    fn flat(text: &str) -> std::collections::BTreeMap<String, String> {
-        let mut out = std::collections::BTreeMap::new();
-        if let Ok(doc) = text.parse::<DocumentMut>() {
-            for t in LIVE_TABLES {
-                if let Some(table) = doc.get(t).and_then(Item::as_table) {
-                    walk(t, table, &mut out);
-                }
+    let mut out = std::collections::BTreeMap::new();
+    if let Ok(doc) = text.parse::<DocumentMut>() {
+        for t in LIVE_TABLES {
+            if let Some(table) = doc.get(t).and_then(Item::as_table) {
+                walk(t, table, &mut out);
             }
         }
-        out
+    }
+    out
+}
+
+/// The live keys whose values differ between two configuration (or parameter-set) texts:
+/// `key: a's → b's`, sorted; a key one of them lacks is `(unset)` there.
+pub fn diff_texts(a: &str, b: &str) -> Vec<String> {
+    fn flat(text: &str) -> std::collections::BTreeMap<String, String> {
+        flatten_live(text).into_iter().map(|(k, v)| (k, v.to_string().trim().to_owned())).collect()
     }
     let (a, b) = (flat(a), flat(b));
     let keys: std::collections::BTreeSet<&String> = a.keys().chain(b.keys()).collect();
