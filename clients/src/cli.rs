@@ -38,6 +38,10 @@ pub enum Command {
     /// Record a running daemon's trace to CSV and its latency histograms to an HdrHistogram
     /// interval log (.hlog), gapless or with every gap reported.
     Record(RecordArgs),
+    /// Serve a running daemon's telemetry to Foxglove over the Foxglove WebSocket protocol: the
+    /// per-tick trace, status counters, RT status and latency percentiles as JSON channels, and the
+    /// live parameters (read-only unless --allow-tuning).
+    Foxglove(FoxgloveArgs),
     /// Figures (PNG and SVG): tracking and hysteresis loops from an experiment's output directory,
     /// tracking and latency percentiles from a recording.
     Plot(PlotArgs),
@@ -161,9 +165,13 @@ pub struct RecordArgs {
     /// Instance of the daemon to record.
     #[arg(long, value_name = "NAME", default_value = "galfenol")]
     pub instance: String,
-    /// Output prefix: writes PREFIX.csv and PREFIX.hlog.
+    /// Output prefix: writes PREFIX.csv and PREFIX.hlog, or PREFIX.mcap with --format mcap.
     #[arg(long, value_name = "PREFIX")]
     pub out: std::path::PathBuf,
+    /// csv (the trace as CSV, the histograms as an HdrHistogram .hlog) or mcap (one MCAP file with
+    /// the trace, status, RT, latency and histogram channels, for Foxglove and PlotJuggler).
+    #[arg(long, value_name = "FORMAT", default_value = "csv")]
+    pub format: String,
     /// Stop after this many seconds [default: until Ctrl-C, `stop` on stdin, or the trigger's window].
     #[arg(long, value_name = "S")]
     pub duration_s: Option<f64>,
@@ -182,6 +190,24 @@ pub struct RecordArgs {
     /// Wait for the daemon (up to this many seconds) instead of failing when none is running.
     #[arg(long, value_name = "S")]
     pub wait_s: Option<f64>,
+}
+
+#[derive(Debug, Args)]
+pub struct FoxgloveArgs {
+    /// Instance of the daemon to serve.
+    #[arg(long, value_name = "NAME", default_value = "galfenol")]
+    pub instance: String,
+    /// Address to listen on, HOST:PORT (port 0: any free port, printed at start). Only loopback
+    /// by default: to serve another host, name its interface and mind who can reach it.
+    #[arg(long, value_name = "HOST:PORT", default_value = "127.0.0.1:8765")]
+    pub listen: String,
+    /// Publish every n-th tick of the trace (1: all 10 000 per second).
+    #[arg(long, value_name = "N", default_value_t = 1)]
+    pub every: u64,
+    /// Let Foxglove clients change live parameters (the daemon validates each set, all keys or
+    /// none). Without it, parameters are read-only.
+    #[arg(long)]
+    pub allow_tuning: bool,
 }
 
 #[derive(Debug, Args)]

@@ -3,6 +3,7 @@
 mod clear_fault;
 mod doctor;
 mod experiment;
+mod foxglove;
 mod frf;
 mod identify;
 mod io_check;
@@ -28,6 +29,7 @@ pub fn run(cli: Cli) -> anyhow::Result<std::process::ExitCode> {
         Command::Run(args) => ok(run::run(args)),
         Command::Monitor(args) => ok(monitor::run(args)),
         Command::Record(args) => ok(record::run(args)),
+        Command::Foxglove(args) => ok(foxglove::run(args)),
         Command::Plot(args) => ok(plot::run(args)),
         Command::Loadtest(args) => ok(loadtest::run(args)),
         Command::ClearFault(args) => clear_fault::run(args),

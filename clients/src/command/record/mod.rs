@@ -16,9 +16,10 @@ use crate::exit::BadInput;
 use crate::telemetry::{Client, decode};
 use anyhow::Context;
 use galfenol_bus::telemetry::{HISTOGRAMS, StatusSnapshot, TraceBatch, TraceSample, unpack_events};
+use galfenol_viewers::mcap_file::McapRecording;
 use hdrhistogram::serialization::interval_log::{IntervalLogWriter, IntervalLogWriterBuilder, IntervalLogWriterError, Tag};
 use hdrhistogram::serialization::{Serializer, V2DeflateSerializer};
-use std::io::{BufRead, LineWriter, Write};
+use std::io::{BufRead, BufWriter, LineWriter, Write};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU8, Ordering};
@@ -74,25 +75,144 @@ fn row(run_id: u32, period_s: f64, s: &TraceSample) -> impl Iterator<Item = Stri
     RECORD_COLUMNS.iter().map(move |(_, value)| value(&input))
 }
 
+/// Where a recording goes: CSV + .hlog (the default) or one MCAP file.
+trait Sink {
+    /// One tick of run `run_id` (period `period_ns`).
+    fn tick(&mut self, run_id: u32, period_ns: u32, s: &TraceSample) -> anyhow::Result<()>;
+    /// One status snapshot (its histograms).
+    fn status(&mut self, s: &StatusSnapshot) -> anyhow::Result<()>;
+    /// Everything so far onto the disk (a recorder killed later keeps it).
+    fn flush(&mut self) -> anyhow::Result<()>;
+}
+
+/// CSV rows and .hlog intervals.
+struct CsvSink<'a, W: Write> {
+    csv: csv::Writer<std::fs::File>,
+    csv_path: &'a Path,
+    hlog: IntervalLogWriter<'a, 'a, W, V2DeflateSerializer>,
+    hlog_path: &'a Path,
+    log_start_ms: u64,
+}
+
+impl<W: Write> Sink for CsvSink<'_, W> {
+    fn tick(&mut self, run_id: u32, period_ns: u32, s: &TraceSample) -> anyhow::Result<()> {
+        self.csv.write_record(row(run_id, period_ns as f64 * 1e-9, s)).with_context(|| format!("writing {}", self.csv_path.display()))
+    }
+
+    fn status(&mut self, s: &StatusSnapshot) -> anyhow::Result<()> {
+        write_intervals(&mut self.hlog, s, self.log_start_ms).map_err(|e| anyhow::anyhow!("writing {}: {e}", self.hlog_path.display()))
+    }
+
+    fn flush(&mut self) -> anyhow::Result<()> {
+        self.csv.flush().with_context(|| format!("flushing {}", self.csv_path.display()))
+    }
+}
+
+/// One MCAP file (`--format mcap`).
+struct McapSink<'a> {
+    mcap: Option<McapRecording<BufWriter<std::fs::File>>>,
+    path: &'a Path,
+}
+
+impl Sink for McapSink<'_> {
+    fn tick(&mut self, run_id: u32, period_ns: u32, s: &TraceSample) -> anyhow::Result<()> {
+        let now = galfenol_viewers::channels::now_unix_ns();
+        self.mcap.as_mut().map_or(Ok(()), |m| m.tick(run_id, period_ns, s, now)).with_context(|| format!("writing {}", self.path.display()))
+    }
+
+    fn status(&mut self, s: &StatusSnapshot) -> anyhow::Result<()> {
+        self.mcap.as_mut().map_or(Ok(()), |m| m.status(s)).with_context(|| format!("writing {}", self.path.display()))
+    }
+
+    fn flush(&mut self) -> anyhow::Result<()> {
+        self.mcap.as_mut().map_or(Ok(()), McapRecording::flush).with_context(|| format!("flushing {}", self.path.display()))
+    }
+}
+
 pub fn run(args: RecordArgs) -> anyhow::Result<()> {
     let trigger = checked(&args)?;
+    let format = RecordFormat::parse(&args.format)?;
     let mut client = attach(&args.instance, args.wait_s)?;
-    let (csv_path, hlog_path) = output_paths(&args.out)?;
-    let mut csv = csv::Writer::from_path(&csv_path).with_context(|| format!("creating {}", csv_path.display()))?;
-    csv.write_record(record_header())?;
-    csv.flush()?;
-    let mut hlog_file = LineWriter::new(std::fs::File::create(&hlog_path).with_context(|| format!("creating {}", hlog_path.display()))?);
-    let mut serializer = V2DeflateSerializer::new();
-    let log_start = SystemTime::now();
-    let log_start_ms = log_start.duration_since(UNIX_EPOCH).map_or(0, |d| d.as_millis() as u64);
-    let mut hlog = IntervalLogWriterBuilder::new()
-        .add_comment(
-            "galfenol record: interval histograms of the daemon, values in ns; tags: wake_lateness, compute, end_to_end, io_round_trip",
-        )
-        .with_start_time(log_start)
-        .with_base_time(log_start)
-        .begin_log_with(&mut hlog_file, &mut serializer)
-        .with_context(|| format!("writing {}", hlog_path.display()))?;
+    let paths = output_paths(&args.out, format)?;
+    let (tally, files) = match format {
+        RecordFormat::Csv => {
+            let (csv_path, hlog_path) = (&paths[0], &paths[1]);
+            let mut csv = csv::Writer::from_path(csv_path).with_context(|| format!("creating {}", csv_path.display()))?;
+            csv.write_record(record_header())?;
+            csv.flush()?;
+            let mut hlog_file =
+                LineWriter::new(std::fs::File::create(hlog_path).with_context(|| format!("creating {}", hlog_path.display()))?);
+            let mut serializer = V2DeflateSerializer::new();
+            let log_start = SystemTime::now();
+            let log_start_ms = log_start.duration_since(UNIX_EPOCH).map_or(0, |d| d.as_millis() as u64);
+            let hlog = IntervalLogWriterBuilder::new()
+                .add_comment(
+                    "galfenol record: interval histograms of the daemon, values in ns; tags: wake_lateness, compute, end_to_end, io_round_trip",
+                )
+                .with_start_time(log_start)
+                .with_base_time(log_start)
+                .begin_log_with(&mut hlog_file, &mut serializer)
+                .with_context(|| format!("writing {}", hlog_path.display()))?;
+            let mut sink = CsvSink { csv, csv_path, hlog, hlog_path, log_start_ms };
+            let tally = record_loop(&args, trigger, &mut client, &mut sink);
+            let flushed = sink.flush();
+            drop(sink);
+            hlog_file.flush()?;
+            let tally = tally?;
+            flushed?;
+            (tally, format!("{} and {}", csv_path.display(), hlog_path.display()))
+        }
+        RecordFormat::Mcap => {
+            let path = &paths[0];
+            let file = std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?;
+            let metadata = std::collections::BTreeMap::from([
+                ("instance".to_owned(), args.instance.clone()),
+                ("recorder".to_owned(), format!("galfenol record {}", env!("CARGO_PKG_VERSION"))),
+            ]);
+            let mcap = McapRecording::new(BufWriter::with_capacity(1 << 16, file), &metadata)
+                .with_context(|| format!("writing {}", path.display()))?;
+            let mut sink = McapSink { mcap: Some(mcap), path };
+            let tally = record_loop(&args, trigger, &mut client, &mut sink);
+            // Finished (summary and footer) on every way out, a failed write included.
+            let finished = sink.mcap.take().map(McapRecording::finish).transpose().with_context(|| format!("finishing {}", path.display()));
+            let tally = tally?;
+            finished?;
+            (tally, path.display().to_string())
+        }
+    };
+    let (tally, fired_at) = tally;
+    println!("{}", tally.summary(&files, fired_at, client.rejected));
+    Ok(())
+}
+
+/// The recording's formats.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum RecordFormat {
+    Csv,
+    Mcap,
+}
+
+impl RecordFormat {
+    fn parse(s: &str) -> anyhow::Result<Self> {
+        match s {
+            "csv" => Ok(Self::Csv),
+            "mcap" => Ok(Self::Mcap),
+            other => Err(BadInput(format!(
+                "--format: \"{other}\" is not a recording format; expected csv (PREFIX.csv + PREFIX.hlog) or mcap (PREFIX.mcap)"
+            ))
+            .into()),
+        }
+    }
+}
+
+/// Attach, then take every tick and snapshot into `sink` until the end (Ctrl-C, `quit`, the
+/// duration, the trigger's window, or an error). Returns what was written and where the trigger fired.
+fn record_loop(
+    args: &RecordArgs,
+    trigger: Option<Trigger>,
+    client: &mut Client,
+    sink: &mut dyn Sink,
+) -> anyhow::Result<(Tally, Option<(u32, u64)>)> {
     let state = control(args.paused, trigger.is_some());
     let interrupted = Arc::new(AtomicBool::new(false));
     for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
@@ -104,7 +224,8 @@ pub fn run(args: RecordArgs) -> anyhow::Result<()> {
     let mut window = trigger.map(|t| TriggerWindow::new(t, args.pre_s, args.post_s));
     let mut tally = Tally::default();
     let mut error: Option<anyhow::Error> = None;
-    let mut hlog_error: Option<anyhow::Error> = None;
+    // Both callbacks write to the one sink (never at the same time).
+    let sink = std::cell::RefCell::new(sink);
     loop {
         if interrupted.load(Ordering::Relaxed)
             || state.load(Ordering::Relaxed) == QUIT
@@ -114,12 +235,14 @@ pub fn run(args: RecordArgs) -> anyhow::Result<()> {
         }
         let recording = state.load(Ordering::Relaxed) == RECORDING;
         let mut done = false;
+        let mut status_error = None;
+        let mut batch_error = None;
         let result = client.poll(
             |s, _| {
                 if state_recording(&state)
-                    && let Err(e) = write_intervals(&mut hlog, s, log_start_ms)
+                    && let Err(e) = sink.borrow_mut().status(s)
                 {
-                    hlog_error.get_or_insert(anyhow::anyhow!("writing {}: {e}", hlog_path.display()));
+                    status_error.get_or_insert(e);
                 }
             },
             |b, lost| {
@@ -127,34 +250,27 @@ pub fn run(args: RecordArgs) -> anyhow::Result<()> {
                     tally.batches_lost += lost;
                 }
                 tally.daemon_dropped = b.records_dropped_total;
-                if let Err(e) = write_batch(b, window.as_mut(), &state, &mut csv, &mut tally, &mut done) {
-                    error.get_or_insert(anyhow::anyhow!("writing {}: {e}", csv_path.display()));
+                if let Err(e) = write_batch(b, window.as_mut(), &state, &mut **sink.borrow_mut(), &mut tally, &mut done) {
+                    batch_error.get_or_insert(e);
                 }
             },
         );
-        if let Err(e) = result {
-            error.get_or_insert(e);
-        }
-        if let Some(e) = hlog_error.take() {
+        for e in [result.err(), status_error, batch_error].into_iter().flatten() {
             error.get_or_insert(e);
         }
         if error.is_some() || done {
             break;
         }
         if last_flush.elapsed() >= Duration::from_secs(1) {
-            csv.flush().with_context(|| format!("flushing {}", csv_path.display()))?;
+            sink.borrow_mut().flush()?;
             last_flush = Instant::now();
         }
         std::thread::sleep(Duration::from_millis(5));
     }
-    csv.flush()?;
-    drop(hlog);
-    hlog_file.flush()?;
     if let Some(e) = error {
         return Err(e);
     }
-    println!("{}", tally.summary(&csv_path, &hlog_path, window.as_ref().and_then(TriggerWindow::fired_at), client.rejected));
-    Ok(())
+    Ok((tally, window.as_ref().and_then(TriggerWindow::fired_at)))
 }
 
 /// The arguments the parser cannot check: the trigger, the windows, the duration.
@@ -190,12 +306,15 @@ fn attach(instance: &str, wait_s: Option<f64>) -> anyhow::Result<Client> {
     }
 }
 
-/// PREFIX.csv and PREFIX.hlog, their directory created.
-fn output_paths(out: &Path) -> anyhow::Result<(PathBuf, PathBuf)> {
+/// PREFIX.csv and PREFIX.hlog, or PREFIX.mcap, their directory created.
+fn output_paths(out: &Path, format: RecordFormat) -> anyhow::Result<Vec<PathBuf>> {
     if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).map_err(|e| BadInput(format!("--out: cannot create {}: {e}", dir.display())))?;
     }
-    Ok((out.with_extension("csv"), out.with_extension("hlog")))
+    Ok(match format {
+        RecordFormat::Csv => vec![out.with_extension("csv"), out.with_extension("hlog")],
+        RecordFormat::Mcap => vec![out.with_extension("mcap")],
+    })
 }
 
 /// Whether the recording runs (RECORDING), waits (PAUSED: `--paused`, or a trigger that has not
@@ -251,14 +370,14 @@ fn write_intervals<W: Write, S: Serializer>(
 /// The rows of batch `b` that the recording takes: all of them while recording, or what the
 /// trigger's `window` says (once it fires, the recording runs; `done` once it is complete). Every
 /// row is tried; the first write error is returned.
-fn write_batch<W: Write>(
+fn write_batch(
     b: &TraceBatch,
     mut window: Option<&mut TriggerWindow>,
     state: &AtomicU8,
-    csv: &mut csv::Writer<W>,
+    sink: &mut dyn Sink,
     tally: &mut Tally,
     done: &mut bool,
-) -> Result<(), csv::Error> {
+) -> anyhow::Result<()> {
     let period_s = b.period_ns as f64 * 1e-9;
     let mut first_error = Ok(());
     // `take`, not `[..count]`: a count beyond the batch never panics here (the client has
@@ -272,7 +391,7 @@ fn write_batch<W: Write>(
                 // every other row.
                 for h in held {
                     tally.written(h.run_id, h.sample.sequence);
-                    if let Err(e) = csv.write_record(row(h.run_id, h.period_s, &h.sample))
+                    if let Err(e) = sink.tick(h.run_id, (h.period_s * 1e9).round() as u32, &h.sample)
                         && first_error.is_ok()
                     {
                         first_error = Err(e);
@@ -289,7 +408,7 @@ fn write_batch<W: Write>(
             None => {}
         }
         tally.written(b.run_id, s.sequence);
-        if let Err(e) = csv.write_record(row(b.run_id, period_s, s))
+        if let Err(e) = sink.tick(b.run_id, b.period_ns, s)
             && first_error.is_ok()
         {
             first_error = Err(e);

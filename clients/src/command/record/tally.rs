@@ -5,7 +5,6 @@
 //! Counts only: it never writes a file and never decides what is recorded.
 
 use std::collections::BTreeSet;
-use std::path::Path;
 
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct Tally {
@@ -40,9 +39,9 @@ impl Tally {
         self.ticks += 1;
     }
 
-    /// The exit line: what was recorded to `csv` and `hlog`, gapless or the gaps, the daemon's
+    /// The exit line: what was recorded to `files`, gapless or the gaps, the daemon's
     /// drops, where the trigger fired, and how many messages were skipped (`rejected`).
-    pub fn summary(&self, csv: &Path, hlog: &Path, triggered_at: Option<(u32, u64)>, rejected: u64) -> String {
+    pub fn summary(&self, files: &str, triggered_at: Option<(u32, u64)>, rejected: u64) -> String {
         let gaps = if self.batches_lost == 0 && self.ticks_missing == 0 {
             "gapless".to_owned()
         } else {
@@ -52,11 +51,9 @@ impl Tally {
             )
         };
         format!(
-            "recorded {} tick(s) of {} run(s) to {} and {}: {gaps}; the daemon's own queue dropped {} record(s){}{}",
+            "recorded {} tick(s) of {} run(s) to {files}: {gaps}; the daemon's own queue dropped {} record(s){}{}",
             self.ticks,
             self.runs_seen.len().max(usize::from(self.ticks > 0)),
-            csv.display(),
-            hlog.display(),
             self.daemon_dropped,
             triggered_at.map_or(String::new(), |(run, k)| format!("; triggered at run {run} tick {k}")),
             if rejected > 0 { format!("; {rejected} message(s) of another protocol version or malformed skipped") } else { String::new() }
@@ -69,7 +66,7 @@ mod tests {
     use super::*;
 
     fn summary(t: &Tally) -> String {
-        t.summary(Path::new("r.csv"), Path::new("r.hlog"), None, 0)
+        t.summary("r.csv and r.hlog", None, 0)
     }
 
     #[test]
@@ -109,7 +106,7 @@ mod tests {
         t.written(3, 1199);
         t.written(3, 1200);
         assert_eq!(
-            t.summary(Path::new("r.csv"), Path::new("r.hlog"), Some((3, 1200)), 2),
+            t.summary("r.csv and r.hlog", Some((3, 1200)), 2),
             "recorded 2 tick(s) of 1 run(s) to r.csv and r.hlog: gapless; the daemon's own queue dropped 0 record(s); triggered at \
              run 3 tick 1200; 2 message(s) of another protocol version or malformed skipped"
         );
