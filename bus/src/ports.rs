@@ -40,17 +40,31 @@ pub const IPC_ROOT_ENV: &str = "GALFENOL_IPC_ROOT";
 
 /// The built-in iceoryx2 configuration, with the root directory from [`IPC_ROOT_ENV`] if set.
 pub fn iceoryx_config() -> Result<Config, BusError> {
-    let mut config = Config::default();
-    if let Some(root) = std::env::var_os(IPC_ROOT_ENV) {
-        let bad = |why: &str| BusError::Node { node: "(configuration)".into(), reason: format!("{IPC_ROOT_ENV}={root:?}: {why}") };
-        let text = root.to_str().ok_or_else(|| bad("not UTF-8"))?;
-        if !text.starts_with('/') {
-            return Err(bad("must be an absolute directory path"));
+    match std::env::var_os(IPC_ROOT_ENV) {
+        None => Ok(Config::default()),
+        Some(root) => {
+            let text = root
+                .to_str()
+                .ok_or_else(|| BusError::Node { node: "(configuration)".into(), reason: format!("{IPC_ROOT_ENV}={root:?}: not UTF-8") })?;
+            config_with_root(text).map_err(|e| match e {
+                BusError::Node { node, reason } => BusError::Node { node, reason: format!("{IPC_ROOT_ENV}={reason}") },
+                other => other,
+            })
         }
-        let text = if text.ends_with('/') { text.to_owned() } else { format!("{text}/") };
-        let path = iceoryx2::prelude::Path::new(text.as_bytes()).map_err(|e| bad(&format!("not a valid path ({e:?})")))?;
-        config.global.set_root_path(&path);
     }
+}
+
+/// The built-in iceoryx2 configuration with its service and node files under `root` (an
+/// absolute directory path), as [`IPC_ROOT_ENV`] sets it.
+pub fn config_with_root(root: &str) -> Result<Config, BusError> {
+    let bad = |why: &str| BusError::Node { node: "(configuration)".into(), reason: format!("{root:?}: {why}") };
+    if !root.starts_with('/') {
+        return Err(bad("must be an absolute directory path"));
+    }
+    let text = if root.ends_with('/') { root.to_owned() } else { format!("{root}/") };
+    let path = iceoryx2::prelude::Path::new(text.as_bytes()).map_err(|e| bad(&format!("not a valid path ({e:?})")))?;
+    let mut config = Config::default();
+    config.global.set_root_path(&path);
     Ok(config)
 }
 
@@ -72,15 +86,20 @@ fn root_hint(config: &Config) -> String {
 /// Create a node with the built-in iceoryx2 configuration and no iceoryx2 signal handling (the
 /// processes handle SIGINT/SIGTERM themselves).
 pub fn node(name: &str) -> Result<Node<Ipc>, BusError> {
+    node_with(name, &iceoryx_config()?)
+}
+
+/// [`node`] with an explicit iceoryx2 configuration (two roots in one process: benchmarks of
+/// what crosses between "hosts").
+pub fn node_with(name: &str, config: &Config) -> Result<Node<Ipc>, BusError> {
     let err = |reason: String| BusError::Node { node: name.to_owned(), reason };
     let node_name = NodeName::new(name).map_err(|e| err(format!("{e:?}")))?;
-    let config = iceoryx_config()?;
     NodeBuilder::new()
         .name(&node_name)
-        .config(&config)
+        .config(config)
         .signal_handling_mode(SignalHandlingMode::Disabled)
         .create::<Ipc>()
-        .map_err(|e| err(format!("{e}{}", root_hint(&config))))
+        .map_err(|e| err(format!("{e}{}", root_hint(config))))
 }
 
 /// The I/O services of one instance.

@@ -38,6 +38,11 @@ pub enum Command {
     /// Record a running daemon's trace to CSV and its latency histograms to an HdrHistogram
     /// interval log (.hlog), gapless or with every gap reported.
     Record(RecordArgs),
+    /// Carry an instance's telemetry between hosts over zenoh: `export` on the daemon's host,
+    /// `import` on the watching host, where `galfenol monitor` and `galfenol record` then work as
+    /// locally. Read-only unless both sides pass --allow-operator-requests; the I/O services are
+    /// never carried.
+    Bridge(BridgeArgs),
     /// Serve a running daemon's telemetry to Foxglove over the Foxglove WebSocket protocol: the
     /// per-tick trace, status counters, RT status and latency percentiles as JSON channels, and the
     /// live parameters (read-only unless --allow-tuning).
@@ -190,6 +195,47 @@ pub struct RecordArgs {
     /// Wait for the daemon (up to this many seconds) instead of failing when none is running.
     #[arg(long, value_name = "S")]
     pub wait_s: Option<f64>,
+}
+
+#[derive(Debug, Args)]
+pub struct BridgeArgs {
+    /// export (on the daemon's host) or import (on the watching host).
+    #[arg(value_enum)]
+    pub side: BridgeSide,
+    #[command(flatten)]
+    pub link: LinkArgs,
+    /// Print what each route carried every S seconds (on stderr).
+    #[arg(long, value_name = "S")]
+    pub report_s: Option<f64>,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum BridgeSide {
+    Export,
+    Import,
+}
+
+#[derive(Debug, Args)]
+pub struct LinkArgs {
+    /// Instance to carry (the same name on both hosts).
+    #[arg(long, value_name = "NAME", default_value = "galfenol")]
+    pub instance: String,
+    /// zenoh endpoint to listen on, e.g. tcp/0.0.0.0:7447 (repeatable).
+    #[arg(long, value_name = "ENDPOINT")]
+    pub listen: Vec<String>,
+    /// zenoh endpoint of the other side to connect to, e.g. tcp/192.168.1.20:7447 (repeatable).
+    #[arg(long, value_name = "ENDPOINT")]
+    pub connect: Vec<String>,
+    /// A zenoh configuration file (JSON5: TLS, access control); --listen/--connect replace its endpoints.
+    #[arg(long, value_name = "FILE")]
+    pub zenoh_config: Option<PathBuf>,
+    /// Also carry operator requests (clear-fault, live tuning) from the watching host to the
+    /// daemon and the replies back. Both sides must pass it. Secure the link first (README).
+    #[arg(long)]
+    pub allow_operator_requests: bool,
+    /// Keep the bridge off this CPU (the loop's; "none": anywhere).
+    #[arg(long, value_name = "CPU", default_value = "1")]
+    pub avoid_cpu: String,
 }
 
 #[derive(Debug, Args)]

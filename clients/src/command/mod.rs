@@ -1,5 +1,6 @@
 //! One module per subcommand; `run` dispatches.
 
+mod bridge;
 mod clear_fault;
 mod doctor;
 mod experiment;
@@ -30,6 +31,7 @@ pub fn run(cli: Cli) -> anyhow::Result<std::process::ExitCode> {
         Command::Monitor(args) => ok(monitor::run(args)),
         Command::Record(args) => ok(record::run(args)),
         Command::Foxglove(args) => ok(foxglove::run(args)),
+        Command::Bridge(args) => ok(bridge::run(args)),
         Command::Plot(args) => ok(plot::run(args)),
         Command::Loadtest(args) => ok(loadtest::run(args)),
         Command::ClearFault(args) => clear_fault::run(args),

@@ -1,0 +1,132 @@
+//! A bridge of one instance: its routes for one side of the link, and the loop's step.
+
+use crate::link::{LinkConfig, LinkError};
+use crate::routes::{Inbound, OpenService, Outbound, Pump, RouteError, RouteStats};
+use crate::wire::Route;
+use galfenol_bus::ServiceNames;
+use galfenol_bus::control::ControlRequest;
+use galfenol_bus::params::{ParamReply, ParamRequest, param_services, param_services_existing};
+use galfenol_bus::ports::{BusError, Ipc, TelemetryServices, control_service, control_service_existing};
+use galfenol_bus::telemetry::{StatusSnapshot, TraceBatch};
+use iceoryx2::prelude::Node;
+
+/// Which end of the link this is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Side {
+    /// On the daemon's host: its telemetry goes out, requests (opt-in) come in.
+    Export,
+    /// On a watching host: the telemetry comes in and is served there; requests (opt-in) go out.
+    Import,
+}
+
+/// Why a bridge could not start or stopped.
+#[derive(Debug, thiserror::Error)]
+pub enum BridgeError {
+    #[error(transparent)]
+    Link(#[from] LinkError),
+    #[error(transparent)]
+    Route(#[from] RouteError),
+    #[error(transparent)]
+    Bus(#[from] BusError),
+    #[error("--instance: {0}")]
+    Instance(String),
+}
+
+/// Counters of every route, in the order they were set up.
+pub type Stats = Vec<(Route, RouteStats)>;
+
+/// One side of a bridge.
+pub struct Bridge {
+    node: Node<Ipc>,
+    _session: zenoh::Session,
+    pumps: Vec<Box<dyn Pump>>,
+}
+
+fn boxed<T: iceoryx2::prelude::ZeroCopySend + std::fmt::Debug + 'static>(
+    f: impl Fn(&Node<Ipc>) -> Result<Option<iceoryx2::service::port_factory::publish_subscribe::PortFactory<Ipc, T, ()>>, BusError> + 'static,
+) -> OpenService<T> {
+    Box::new(f)
+}
+
+impl Bridge {
+    /// Set up `side` of the bridge of `instance` on `node` over `link`; with `operator_requests`,
+    /// also the opt-in routes.
+    pub fn new(side: Side, instance: &str, link: &LinkConfig, operator_requests: bool, node: Node<Ipc>) -> Result<Self, BridgeError> {
+        let names = ServiceNames::new(instance).map_err(|e| BridgeError::Instance(e.to_string()))?;
+        let session = link.open()?;
+        let mut pumps: Vec<Box<dyn Pump>> = Vec::new();
+        let n = names.clone();
+        let trace: OpenService<TraceBatch> = match side {
+            Side::Export => boxed(move |node| Ok(TelemetryServices::open_existing(node, &n)?.map(|s| s.trace))),
+            Side::Import => boxed(move |node| Ok(Some(TelemetryServices::open_or_create(node, &n)?.trace))),
+        };
+        let n = names.clone();
+        let status: OpenService<StatusSnapshot> = match side {
+            Side::Export => boxed(move |node| Ok(TelemetryServices::open_existing(node, &n)?.map(|s| s.status))),
+            Side::Import => boxed(move |node| Ok(Some(TelemetryServices::open_or_create(node, &n)?.status))),
+        };
+        match side {
+            Side::Export => {
+                pumps.push(Box::new(Outbound::new(&session, instance, Route::Trace, trace, true)?));
+                pumps.push(Box::new(Outbound::new(&session, instance, Route::Status, status, true)?));
+            }
+            Side::Import => {
+                pumps.push(Box::new(Inbound::new(&session, instance, Route::Trace, trace)?));
+                pumps.push(Box::new(Inbound::new(&session, instance, Route::Status, status)?));
+            }
+        }
+        if operator_requests {
+            let n = names.clone();
+            let control: OpenService<ControlRequest> = match side {
+                Side::Export => boxed(move |node| control_service_existing(node, &n)),
+                Side::Import => boxed(move |node| control_service(node, &n).map(Some)),
+            };
+            let n = names.clone();
+            let request: OpenService<ParamRequest> = match side {
+                Side::Export => boxed(move |node| Ok(param_services_existing(node, &n)?.map(|s| s.0))),
+                Side::Import => boxed(move |node| Ok(Some(param_services(node, &n)?.0))),
+            };
+            let n = names.clone();
+            let reply: OpenService<ParamReply> = match side {
+                Side::Export => boxed(move |node| Ok(param_services_existing(node, &n)?.map(|s| s.1))),
+                Side::Import => boxed(move |node| Ok(Some(param_services(node, &n)?.1))),
+            };
+            match side {
+                Side::Export => {
+                    pumps.push(Box::new(Inbound::new(&session, instance, Route::ControlRequest, control)?));
+                    pumps.push(Box::new(Inbound::new(&session, instance, Route::ParamRequest, request)?));
+                    pumps.push(Box::new(Outbound::new(&session, instance, Route::ParamReply, reply, true)?));
+                }
+                Side::Import => {
+                    // The request services exist on this side from the start, so a client here
+                    // finds them (its requests wait in the bridge's subscriber).
+                    pumps.push(Box::new(Outbound::new(&session, instance, Route::ControlRequest, control, false)?));
+                    pumps.push(Box::new(Outbound::new(&session, instance, Route::ParamRequest, request, false)?));
+                    pumps.push(Box::new(Inbound::new(&session, instance, Route::ParamReply, reply)?));
+                }
+            }
+        }
+        if side == Side::Import {
+            // The watching host serves its clients from the start (they attach before the first
+            // message, so a recording there has the run's first tick); the same for requests.
+            for p in &mut pumps {
+                p.prepare(&node)?;
+            }
+        }
+        Ok(Self { node, _session: session, pumps })
+    }
+
+    /// Carry everything queued on every route; returns how many messages moved.
+    pub fn step(&mut self) -> Result<usize, BridgeError> {
+        let mut n = 0;
+        for p in &mut self.pumps {
+            n += p.pump(&self.node)?;
+        }
+        Ok(n)
+    }
+
+    /// What each route carried and refused.
+    pub fn stats(&self) -> Stats {
+        self.pumps.iter().map(|p| (p.route(), p.stats())).collect()
+    }
+}

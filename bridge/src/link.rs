@@ -1,0 +1,101 @@
+//! The zenoh session of a bridge: peer mode, the endpoints it listens on and connects to, and
+//! nothing announced on the network unless a zenoh configuration file asks for it (multicast
+//! scouting off). A file (`--zenoh-config`, zenoh's own JSON5 format) adds TLS and access control.
+//!
+//! It opens the session; it never sends or receives.
+
+use std::path::PathBuf;
+use zenoh::Wait;
+
+/// How to reach the other host.
+#[derive(Debug, Clone, Default)]
+pub struct LinkConfig {
+    /// Endpoints to listen on (`tcp/127.0.0.1:7447`, `tls/0.0.0.0:7447`).
+    pub listen: Vec<String>,
+    /// Endpoints of the other side to connect to.
+    pub connect: Vec<String>,
+    /// A zenoh configuration file (JSON5), read first; `listen` and `connect` replace its endpoints.
+    pub file: Option<PathBuf>,
+}
+
+/// Why the link could not be set up.
+#[derive(Debug, thiserror::Error)]
+pub enum LinkError {
+    #[error("--zenoh-config {path}: {reason}")]
+    File { path: String, reason: String },
+    #[error("{flag} {value}: {reason}")]
+    Endpoint { flag: &'static str, value: String, reason: String },
+    #[error("give --listen or --connect (or a --zenoh-config with endpoints): a bridge needs a way to reach the other side")]
+    NoEndpoint,
+    #[error("cannot open the zenoh session: {0}")]
+    Open(String),
+}
+
+impl LinkConfig {
+    /// The zenoh configuration (checked: every endpoint parses).
+    pub fn zenoh_config(&self) -> Result<zenoh::Config, LinkError> {
+        let mut config = match &self.file {
+            Some(path) => {
+                zenoh::Config::from_file(path).map_err(|e| LinkError::File { path: path.display().to_string(), reason: e.to_string() })?
+            }
+            None => {
+                let mut c = zenoh::Config::default();
+                for (key, value) in [("mode", r#""peer""#), ("scouting/multicast/enabled", "false"), ("adminspace/enabled", "false")] {
+                    c.insert_json5(key, value).map_err(|e| LinkError::Open(format!("{key}: {e}")))?;
+                }
+                c
+            }
+        };
+        for (flag, key, endpoints) in [("--listen", "listen/endpoints", &self.listen), ("--connect", "connect/endpoints", &self.connect)] {
+            if endpoints.is_empty() && self.file.is_some() {
+                continue;
+            }
+            for e in endpoints {
+                zenoh::config::EndPoint::try_from(e.clone()).map_err(|why| LinkError::Endpoint {
+                    flag,
+                    value: e.clone(),
+                    reason: format!("{why} (expected e.g. tcp/127.0.0.1:7447)"),
+                })?;
+            }
+            let json = format!("[{}]", endpoints.iter().map(|e| format!("{e:?}")).collect::<Vec<_>>().join(","));
+            config.insert_json5(key, &json).map_err(|why| LinkError::Endpoint {
+                flag,
+                value: endpoints.join(","),
+                reason: why.to_string(),
+            })?;
+        }
+        if self.listen.is_empty() && self.connect.is_empty() && self.file.is_none() {
+            return Err(LinkError::NoEndpoint);
+        }
+        Ok(config)
+    }
+
+    /// Open the session.
+    pub fn open(&self) -> Result<zenoh::Session, LinkError> {
+        zenoh::open(self.zenoh_config()?).wait().map_err(|e| LinkError::Open(e.to_string()))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn endpoints_are_checked_and_a_link_needs_one() {
+        assert!(matches!(LinkConfig::default().zenoh_config(), Err(LinkError::NoEndpoint)));
+        let ok = LinkConfig { listen: vec!["tcp/127.0.0.1:7447".into()], ..Default::default() };
+        assert!(ok.zenoh_config().is_ok());
+        let bad = LinkConfig { connect: vec!["127.0.0.1:7447".into()], ..Default::default() };
+        let e = bad.zenoh_config().unwrap_err().to_string();
+        assert!(e.starts_with("--connect 127.0.0.1:7447:"), "{e}");
+    }
+
+    #[test]
+    fn a_broken_zenoh_file_is_named() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("z.json5");
+        std::fs::write(&path, "{ mode: \"peer\", listen: { endpoints: [ }").unwrap();
+        let e = LinkConfig { file: Some(path.clone()), ..Default::default() }.zenoh_config().unwrap_err().to_string();
+        assert!(e.contains(&path.display().to_string()), "{e}");
+    }
+}

@@ -1,0 +1,220 @@
+//! One service carried one way: [`Outbound`] takes a local service's messages and puts them on
+//! zenoh; [`Inbound`] takes them off zenoh and publishes them on the local service (created with
+//! the daemon's settings when the daemon is on the other side).
+//!
+//! Never blocks: local ports are polled, zenoh puts drop under congestion, and zenoh's side
+//! queues into a bounded ring that drops its oldest. Every loss shows as a gap in the messages'
+//! own sequence numbers, as for a slow local client.
+
+use crate::wire::{Route, bytes_of, fill, key};
+use galfenol_bus::ports::{BusError, Ipc};
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::{Node, ZeroCopySend};
+use iceoryx2::service::port_factory::publish_subscribe::PortFactory;
+use std::fmt::Debug;
+use std::time::{Duration, Instant};
+use zenoh::Wait;
+use zenoh::handlers::{RingChannel, RingChannelHandler};
+use zenoh::qos::CongestionControl;
+use zenoh::sample::Sample;
+
+/// Opens (or creates) the local service of a route; `Ok(None)`: it does not exist (yet).
+pub type OpenService<T> = Box<dyn Fn(&Node<Ipc>) -> Result<Option<PortFactory<Ipc, T, ()>>, BusError>>;
+
+/// A local service and this route's subscriber on it.
+type Subscribed<T> = (PortFactory<Ipc, T, ()>, Subscriber<Ipc, T, ()>);
+/// A local service and this route's publisher on it.
+type Publishing<T> = (PortFactory<Ipc, T, ()>, Publisher<Ipc, T, ()>);
+
+/// Why a route failed.
+#[derive(Debug, thiserror::Error)]
+pub enum RouteError {
+    #[error("{route:?}: {source}")]
+    Bus { route: Route, source: BusError },
+    #[error("{route:?}: {what}: {reason}")]
+    Port { route: Route, what: &'static str, reason: String },
+    #[error("{route:?}: zenoh: {reason}")]
+    Zenoh { route: Route, reason: String },
+}
+
+/// What a route did so far.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct RouteStats {
+    /// Messages carried (put on zenoh, or published locally).
+    pub carried: u64,
+    /// Received with the wrong size (another build): not delivered.
+    pub wrong_size: u64,
+    /// Arrived while the local service was not there (no daemon on this side): not delivered.
+    pub no_service: u64,
+    /// zenoh refused a put.
+    pub put_errors: u64,
+}
+
+/// A route being pumped.
+pub trait Pump {
+    fn route(&self) -> Route;
+    /// Carry what is queued now; returns how many messages.
+    fn pump(&mut self, node: &Node<Ipc>) -> Result<usize, RouteError>;
+    fn stats(&self) -> RouteStats;
+    /// Open the local service now if this route publishes on it (the importing side serves its
+    /// clients from the start, before the first message).
+    fn prepare(&mut self, _node: &Node<Ipc>) -> Result<(), RouteError> {
+        Ok(())
+    }
+}
+
+/// How long a daemon's service may be silent before the route looks for it again (the daemon
+/// restarted: its services are new).
+const SILENCE: Duration = Duration::from_secs(3);
+/// How often a missing service is looked for.
+const RETRY: Duration = Duration::from_millis(20);
+
+/// Local service → zenoh.
+pub struct Outbound<T: ZeroCopySend + Copy + Debug + 'static> {
+    route: Route,
+    open: OpenService<T>,
+    subscriber: Option<Subscribed<T>>,
+    publisher: zenoh::pubsub::Publisher<'static>,
+    /// The service is another process's (the daemon's): after a silence, look for it again.
+    reattach: bool,
+    last_message: Instant,
+    last_try: Option<Instant>,
+    stats: RouteStats,
+}
+
+impl<T: ZeroCopySend + Copy + Debug + 'static> Outbound<T> {
+    pub fn new(session: &zenoh::Session, instance: &str, route: Route, open: OpenService<T>, reattach: bool) -> Result<Self, RouteError> {
+        let publisher = session
+            .declare_publisher(key::<T>(instance, route))
+            .congestion_control(CongestionControl::Drop)
+            .express(true)
+            .wait()
+            .map_err(|e| RouteError::Zenoh { route, reason: e.to_string() })?;
+        Ok(Self {
+            route,
+            open,
+            subscriber: None,
+            publisher,
+            reattach,
+            last_message: Instant::now(),
+            last_try: None,
+            stats: RouteStats::default(),
+        })
+    }
+}
+
+impl<T: ZeroCopySend + Copy + Debug + 'static> Pump for Outbound<T> {
+    fn route(&self) -> Route {
+        self.route
+    }
+
+    fn pump(&mut self, node: &Node<Ipc>) -> Result<usize, RouteError> {
+        let route = self.route;
+        if self.subscriber.is_some() && self.reattach && self.last_message.elapsed() > SILENCE {
+            self.subscriber = None;
+        }
+        if self.subscriber.is_none() && self.last_try.is_none_or(|t| t.elapsed() >= RETRY) {
+            self.last_try = Some(Instant::now());
+            if let Some(factory) = (self.open)(node).map_err(|source| RouteError::Bus { route, source })? {
+                let sub = factory.subscriber_builder().create().map_err(|e| RouteError::Port {
+                    route,
+                    what: "subscribe",
+                    reason: e.to_string(),
+                })?;
+                self.subscriber = Some((factory, sub));
+                self.last_message = Instant::now();
+            }
+        }
+        let Some((_, sub)) = &self.subscriber else { return Ok(0) };
+        let mut n = 0;
+        while let Some(sample) = sub.receive().map_err(|e| RouteError::Port { route, what: "receive", reason: e.to_string() })? {
+            match self.publisher.put(bytes_of::<T>(sample.payload())).wait() {
+                Ok(()) => self.stats.carried += 1,
+                Err(_) => self.stats.put_errors += 1,
+            }
+            n += 1;
+        }
+        if n > 0 {
+            self.last_message = Instant::now();
+        }
+        Ok(n)
+    }
+
+    fn stats(&self) -> RouteStats {
+        self.stats
+    }
+}
+
+/// Messages zenoh holds for an inbound route before dropping the oldest (10 s of trace batches).
+pub const INBOUND_QUEUE: usize = 1024;
+
+/// zenoh → local service.
+pub struct Inbound<T: ZeroCopySend + Copy + Debug + 'static> {
+    route: Route,
+    open: OpenService<T>,
+    publisher: Option<Publishing<T>>,
+    subscriber: zenoh::pubsub::Subscriber<RingChannelHandler<Sample>>,
+    stats: RouteStats,
+}
+
+impl<T: ZeroCopySend + Copy + Debug + 'static> Inbound<T> {
+    pub fn new(session: &zenoh::Session, instance: &str, route: Route, open: OpenService<T>) -> Result<Self, RouteError> {
+        let subscriber = session
+            .declare_subscriber(key::<T>(instance, route))
+            .with(RingChannel::new(INBOUND_QUEUE))
+            .wait()
+            .map_err(|e| RouteError::Zenoh { route, reason: e.to_string() })?;
+        Ok(Self { route, open, publisher: None, subscriber, stats: RouteStats::default() })
+    }
+}
+
+impl<T: ZeroCopySend + Copy + Debug + 'static> Pump for Inbound<T> {
+    fn route(&self) -> Route {
+        self.route
+    }
+
+    fn pump(&mut self, node: &Node<Ipc>) -> Result<usize, RouteError> {
+        let route = self.route;
+        let mut n = 0;
+        while let Some(sample) = self.subscriber.try_recv().map_err(|e| RouteError::Zenoh { route, reason: e.to_string() })? {
+            n += 1;
+            if self.publisher.is_none() {
+                self.prepare(node)?;
+                if self.publisher.is_none() {
+                    self.stats.no_service += 1;
+                    continue;
+                }
+            }
+            let Some((_, publisher)) = &self.publisher else { continue };
+            let bytes = sample.payload().to_bytes();
+            let mut loan = publisher.loan_uninit().map_err(|e| RouteError::Port { route, what: "loan", reason: e.to_string() })?;
+            if fill(loan.payload_mut(), &bytes).is_err() {
+                self.stats.wrong_size += 1;
+                continue;
+            }
+            // SAFETY: `fill` wrote all of the payload's bytes, and every bit pattern is a valid bus
+            // message (see `wire::fill`).
+            let loan = unsafe { loan.assume_init() };
+            loan.send().map_err(|e| RouteError::Port { route, what: "send", reason: e.to_string() })?;
+            self.stats.carried += 1;
+        }
+        Ok(n)
+    }
+
+    fn stats(&self) -> RouteStats {
+        self.stats
+    }
+
+    fn prepare(&mut self, node: &Node<Ipc>) -> Result<(), RouteError> {
+        let route = self.route;
+        if self.publisher.is_none()
+            && let Some(factory) = (self.open)(node).map_err(|source| RouteError::Bus { route, source })?
+        {
+            let publisher =
+                factory.publisher_builder().create().map_err(|e| RouteError::Port { route, what: "publish", reason: e.to_string() })?;
+            self.publisher = Some((factory, publisher));
+        }
+        Ok(())
+    }
+}

@@ -1,0 +1,117 @@
+//! What crosses the link: which services (routes), in which direction, under which zenoh key, and
+//! a message's bytes. The key names the instance, the service, the payload's iceoryx2 type name
+//! and its size, so two builds with different layouts never exchange a message.
+//!
+//! Pure: it never opens a port or a session.
+
+use iceoryx2::prelude::ZeroCopySend;
+
+/// The services a bridge can carry.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Route {
+    /// Daemon → watchers: trace batches.
+    Trace,
+    /// Daemon → watchers: status snapshots.
+    Status,
+    /// Watchers → daemon: operator requests (clear a held fault). Opt-in.
+    ControlRequest,
+    /// Watchers → daemon: live tuning requests. Opt-in.
+    ParamRequest,
+    /// Daemon → watchers: live tuning replies. Opt-in.
+    ParamReply,
+}
+
+impl Route {
+    /// Carried without any opt-in.
+    pub const TELEMETRY: [Route; 2] = [Route::Trace, Route::Status];
+    /// Carried only with `--allow-operator-requests` on both sides.
+    pub const OPERATOR: [Route; 3] = [Route::ControlRequest, Route::ParamRequest, Route::ParamReply];
+
+    /// The service's name under the instance (as [`galfenol_bus::ServiceNames`] builds it).
+    pub fn service(self) -> &'static str {
+        match self {
+            Self::Trace => "telemetry/trace",
+            Self::Status => "telemetry/status",
+            Self::ControlRequest => "control/request",
+            Self::ParamRequest => "params/request",
+            Self::ParamReply => "params/reply",
+        }
+    }
+
+    /// From the daemon's host to the watching host.
+    pub fn outward(self) -> bool {
+        matches!(self, Self::Trace | Self::Status | Self::ParamReply)
+    }
+}
+
+/// The zenoh key of `route` of `instance` for payload type `T`:
+/// `galfenol/<instance>/<service>/<type name>/<size>`.
+pub fn key<T: ZeroCopySend>(instance: &str, route: Route) -> String {
+    // SAFETY: `type_name` has no preconditions; it is `unsafe` in iceoryx2's trait only so that
+    // implementing it is a promise about the layout.
+    let type_name = unsafe { <T as ZeroCopySend>::type_name() }.replace("::", ".");
+    format!("galfenol/{instance}/{}/{type_name}/{}", route.service(), size_of::<T>())
+}
+
+/// The bytes of a message as they cross the link.
+pub fn bytes_of<T: ZeroCopySend + Copy>(message: &T) -> &[u8] {
+    // SAFETY: the bus's message types are `repr(C)` plain old data (integers, floats, byte
+    // arrays) without padding (their sizes are checked in galfenol-bus); any `T` is readable as
+    // its `size_of::<T>()` bytes.
+    unsafe { std::slice::from_raw_parts((message as *const T).cast::<u8>(), size_of::<T>()) }
+}
+
+/// Why received bytes were not delivered.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("{got} bytes where a {want}-byte message was expected")]
+pub struct WrongSize {
+    pub got: usize,
+    pub want: usize,
+}
+
+/// Copy received `bytes` into `slot` (a loaned sample), checking the size. Every bit pattern is a
+/// valid bus message (integers, floats and byte arrays); the receiving client checks the
+/// contents (protocol version, counts) as it does for local messages.
+pub fn fill<T: ZeroCopySend + Copy>(slot: &mut std::mem::MaybeUninit<T>, bytes: &[u8]) -> Result<(), WrongSize> {
+    if bytes.len() != size_of::<T>() {
+        return Err(WrongSize { got: bytes.len(), want: size_of::<T>() });
+    }
+    // SAFETY: `slot` has room for exactly `size_of::<T>()` bytes, the source has that many, and
+    // they do not overlap (one is ours, the other zenoh's buffer).
+    unsafe { std::ptr::copy_nonoverlapping(bytes.as_ptr(), slot.as_mut_ptr().cast::<u8>(), bytes.len()) };
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use galfenol_bus::telemetry::{StatusSnapshot, TraceBatch};
+
+    #[test]
+    fn keys_name_the_instance_service_type_and_size() {
+        let k = key::<TraceBatch>("lab-1", Route::Trace);
+        assert_eq!(k, format!("galfenol/lab-1/telemetry/trace/galfenol.bus.TraceBatch.v3/{}", size_of::<TraceBatch>()));
+        assert!(zenoh::key_expr::KeyExpr::try_from(k).is_ok(), "a valid zenoh key");
+        assert_ne!(key::<StatusSnapshot>("a", Route::Status), key::<StatusSnapshot>("b", Route::Status));
+    }
+
+    #[test]
+    fn the_io_services_are_not_routes() {
+        for r in Route::TELEMETRY.into_iter().chain(Route::OPERATOR) {
+            assert!(!r.service().starts_with("io/"), "{r:?}");
+        }
+        assert!(Route::TELEMETRY.iter().all(|r| r.outward()));
+        assert!(!Route::ControlRequest.outward() && !Route::ParamRequest.outward() && Route::ParamReply.outward());
+    }
+
+    #[test]
+    fn a_message_crosses_as_its_bytes_and_a_wrong_size_is_refused() {
+        let r = galfenol_bus::control::ControlRequest { protocol_version: 7, kind: 1, issued_unix_ms: 123 };
+        let mut slot = std::mem::MaybeUninit::<galfenol_bus::control::ControlRequest>::uninit();
+        fill(&mut slot, bytes_of(&r)).unwrap();
+        // SAFETY: filled above.
+        assert_eq!(unsafe { slot.assume_init() }, r);
+        let mut slot = std::mem::MaybeUninit::<galfenol_bus::control::ControlRequest>::uninit();
+        assert_eq!(fill(&mut slot, &[0; 3]), Err(WrongSize { got: 3, want: 16 }));
+    }
+}

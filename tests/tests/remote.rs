@@ -1,0 +1,410 @@
+//! Watching from elsewhere (issue 16), with the real binaries and real clients written elsewhere:
+//! two "hosts" on this machine (two iceoryx2 roots, sharing no shared memory) joined by `galfenol
+//! bridge` over zenoh on 127.0.0.1; a Foxglove client (`@foxglove/ws-protocol`, Node) on
+//! `galfenol foxglove`; the PyPI `mcap` reader on `galfenol record --format mcap`.
+//!
+//! The Node and Python clients are installed by the test command (scripts/test).
+
+use galfenol_bus::ports::IPC_ROOT_ENV;
+use galfenol_tests::{Proc, bin, config_variant_text, csv_rows, repo_file, start_until_ready, unique_instance};
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::time::Duration;
+
+/// A run of `seconds` of the 1hz scenario (10 kHz), its error window the whole run.
+fn config(dir: &Path, seconds: u32) -> PathBuf {
+    let path = dir.join(format!("run{seconds}.toml"));
+    let text = config_variant_text(
+        "config/default.toml",
+        &[("duration_s = 3.0\nerror_window_s = [1.0, 3.0]", &format!("duration_s = {seconds}.0\nerror_window_s = [1.0, {seconds}.0]"))],
+    );
+    std::fs::write(&path, text).unwrap();
+    path
+}
+
+/// `galfenol ARGS…` on the "host" whose iceoryx2 root is `root`, output taken.
+fn galfenol(name: &str, root: &Path, args: &[&str]) -> Proc {
+    Proc::spawn(name, Command::new(bin("galfenol")).env(IPC_ROOT_ENV, root).args(args).stdout(Stdio::piped()).stderr(Stdio::piped()))
+}
+
+/// The plant simulator and the daemon on `root`: returns (sim, daemon).
+fn stage(root: &Path, config: &Path, instance: &str, daemon_args: &[&str]) -> (Proc, Proc) {
+    let sim = start_until_ready(
+        "galfenol-plant-sim",
+        Command::new(bin("galfenol-plant-sim"))
+            .env(IPC_ROOT_ENV, root)
+            .args(["--config", config.to_str().unwrap(), "--instance", instance])
+            .args(daemon_args.iter().filter(|a| **a == "--no-rt")),
+    );
+    (sim, daemon_on(root, config, instance, daemon_args))
+}
+
+/// The daemon on `root`, running the 1hz scenario once.
+fn daemon_on(root: &Path, config: &Path, instance: &str, daemon_args: &[&str]) -> Proc {
+    Proc::spawn(
+        "galfenold",
+        Command::new(bin("galfenold"))
+            .env(IPC_ROOT_ENV, root)
+            .args(["--config", config.to_str().unwrap(), "--instance", instance, "--scenario", "1hz"])
+            .args(daemon_args)
+            .stdout(Stdio::null())
+            .stderr(Stdio::null()),
+    )
+}
+
+/// Wait for a process's first stdout line (its "ready" line), returning it and the later lines
+/// (read on, so the process never blocks on a full pipe).
+fn first_line(p: &mut Proc) -> (String, std::sync::mpsc::Receiver<String>) {
+    use std::io::BufRead;
+    let stdout = p.child().stdout.take().unwrap();
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        for line in std::io::BufReader::new(stdout).lines().map_while(Result::ok) {
+            let _ = tx.send(line);
+        }
+    });
+    (rx.recv_timeout(Duration::from_secs(30)).expect("no first line"), rx)
+}
+
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
+}
+
+/// Rows of a recording by (run, k).
+fn by_tick(rows: &[HashMap<String, String>]) -> std::collections::BTreeMap<(u32, u64), &HashMap<String, String>> {
+    rows.iter().map(|r| ((r["run_id"].parse().unwrap(), r["k"].parse().unwrap()), r)).collect()
+}
+
+/// Whether a service named `suffix` of `instance` exists under `root`.
+fn exists_on(root: &Path, instance: &str, suffix: &str) -> bool {
+    use iceoryx2::prelude::*;
+    let config = galfenol_bus::ports::config_with_root(root.to_str().unwrap()).unwrap();
+    let name = format!("galfenol/{instance}/{suffix}");
+    let mut found = false;
+    ipc::Service::list(&config, |s| {
+        found |= s.static_details.name().to_string() == name;
+        CallbackProgression::Continue
+    })
+    .unwrap();
+    found
+}
+
+#[test]
+fn a_remote_recorder_equals_the_local_one_and_the_remote_host_reaches_nothing_else() {
+    let _serial = galfenol_tests::realtime_lock();
+    let instance = unique_instance("remote");
+    let dir = tempfile::tempdir().unwrap();
+    let (a, b) = (dir.path().join("host-a"), dir.path().join("host-b"));
+    std::fs::create_dir_all(&a).unwrap();
+    std::fs::create_dir_all(&b).unwrap();
+    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let mut export = galfenol("bridge export", &a, &["bridge", "export", "--instance", &instance, "--listen", &endpoint]);
+    let mut import = galfenol("bridge import", &b, &["bridge", "import", "--instance", &instance, "--connect", &endpoint]);
+    let (ready, export_lines) = first_line(&mut export);
+    assert!(ready.contains("exporting"), "{ready}");
+    let (ready, _) = first_line(&mut import);
+    assert!(ready.contains("importing") && ready.contains("read-only"), "{ready}");
+    let (local_prefix, remote_prefix) = (dir.path().join("local"), dir.path().join("remote"));
+    let local =
+        galfenol("local record", &a, &["record", "--instance", &instance, "--out", local_prefix.to_str().unwrap(), "--wait-s", "30"]);
+    let remote =
+        galfenol("remote record", &b, &["record", "--instance", &instance, "--out", remote_prefix.to_str().unwrap(), "--wait-s", "30"]);
+    std::thread::sleep(Duration::from_millis(500));
+
+    // Run 1: 60 000 ticks in real time, watched from host B.
+    let cfg = config(dir.path(), 6);
+    let (sim, daemon) = stage(&a, &cfg, &instance, &["--trace-dir", dir.path().to_str().unwrap()]);
+    std::thread::sleep(Duration::from_millis(1500));
+    let monitor = galfenol("remote monitor", &b, &["monitor", "--plain", "--instance", &instance, "--lines", "2"])
+        .wait_with_output(Duration::from_secs(30));
+    // Host B has the telemetry and nothing else: no I/O service, and (read-only) no request service.
+    for suffix in ["io/actuation", "io/sensor", "io/actuation-ready", "io/sensor-ready", "control/request", "params/request"] {
+        assert!(!exists_on(&b, &instance, suffix), "{suffix} must not exist on the remote host");
+    }
+    assert!(exists_on(&a, &instance, "io/actuation"), "the check would see it: it exists on host A");
+    assert!(exists_on(&b, &instance, "telemetry/trace"));
+    assert!(daemon.wait(Duration::from_secs(90)).success());
+    std::thread::sleep(Duration::from_millis(1500));
+    for r in [&local, &remote] {
+        r.signal(libc::SIGINT);
+    }
+    let (local, remote) = (local.wait_with_output(Duration::from_secs(30)), remote.wait_with_output(Duration::from_secs(30)));
+    let text = String::from_utf8_lossy(&monitor.stdout);
+    assert!(monitor.status.success() && text.contains("lab/1hz hobdob RUNNING") && text.contains("lateness p50"), "remote monitor: {text}");
+    for (name, out) in [("local", &local), ("remote", &remote)] {
+        let text = String::from_utf8_lossy(&out.stdout);
+        assert!(out.status.success() && text.contains("gapless"), "{name} recorder: {text}{}", String::from_utf8_lossy(&out.stderr));
+    }
+    let (l, r) = (csv_rows(&local_prefix.with_extension("csv")), csv_rows(&remote_prefix.with_extension("csv")));
+    let (lt, rt) = (by_tick(&l), by_tick(&r));
+    // Both attached before the run's first batch in all but a start-up race: what both hold is
+    // at least 59 000 ticks, and there the rows are equal, value for value.
+    let common: Vec<_> = lt.keys().filter(|k| rt.contains_key(k)).collect();
+    assert!(common.len() >= 59_000, "{} ticks in common ({} local, {} remote)", common.len(), l.len(), r.len());
+    for k in &common {
+        assert_eq!(lt[k], rt[k], "tick {k:?}");
+    }
+    assert_eq!(r.len(), 60_000, "the remote recording has the whole run");
+
+    // Run 2: the remote side stopped (SIGSTOP) for the whole run: the loop does not notice.
+    import.signal(libc::SIGSTOP);
+    let local2_prefix = dir.path().join("local2");
+    let local2 =
+        galfenol("local record 2", &a, &["record", "--instance", &instance, "--out", local2_prefix.to_str().unwrap(), "--wait-s", "30"]);
+    let cfg3 = config(dir.path(), 3);
+    let trace_dir2 = dir.path().join("run2");
+    let daemon2 = daemon_on(&a, &cfg3, &instance, &["--trace-dir", trace_dir2.to_str().unwrap()]);
+    assert!(daemon2.wait(Duration::from_secs(60)).success());
+    import.signal(libc::SIGCONT);
+    std::thread::sleep(Duration::from_millis(1000));
+    local2.signal(libc::SIGINT);
+    let local2 = local2.wait_with_output(Duration::from_secs(30));
+    assert!(String::from_utf8_lossy(&local2.stdout).contains("gapless"), "{}", String::from_utf8_lossy(&local2.stdout));
+    for run_dir in [dir.path().to_path_buf(), trace_dir2] {
+        let row = &csv_rows(&run_dir.join("runs.csv"))[0];
+        let n = |k: &str| row[k].parse::<u64>().unwrap();
+        assert_eq!(row["end"], "Completed");
+        assert_eq!(n("on_time") + n("late") + n("overruns"), n("ticks"));
+        assert_eq!(n("records_dropped"), 0, "{}", run_dir.display());
+    }
+    sim.signal(libc::SIGTERM);
+    sim.wait(Duration::from_secs(10));
+    for p in [&export, &import] {
+        p.signal(libc::SIGINT);
+    }
+    let (e, i) = (export.wait_with_output(Duration::from_secs(20)), import.wait_with_output(Duration::from_secs(20)));
+    assert!(e.status.success() && i.status.success(), "{}{}", String::from_utf8_lossy(&e.stderr), String::from_utf8_lossy(&i.stderr));
+    // The bridge carried both runs' batches out (run 2 while the other side was stopped).
+    let stopped: String = export_lines.try_iter().collect::<Vec<_>>().join("\n");
+    let carried: u64 =
+        stopped.split("telemetry/trace ").nth(1).and_then(|s| s.split(|c: char| !c.is_ascii_digit()).next()).unwrap().parse().unwrap();
+    assert!(carried >= 900, "{stopped}");
+}
+
+#[test]
+fn operator_requests_cross_only_when_both_sides_allow_them() {
+    let _serial = galfenol_tests::realtime_lock();
+    let instance = unique_instance("remote-ops");
+    let dir = tempfile::tempdir().unwrap();
+    let (a, b) = (dir.path().join("host-a"), dir.path().join("host-b"));
+    std::fs::create_dir_all(&a).unwrap();
+    std::fs::create_dir_all(&b).unwrap();
+    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let mut export =
+        galfenol("bridge export", &a, &["bridge", "export", "--instance", &instance, "--listen", &endpoint, "--allow-operator-requests"]);
+    let mut import =
+        galfenol("bridge import", &b, &["bridge", "import", "--instance", &instance, "--connect", &endpoint, "--allow-operator-requests"]);
+    first_line(&mut export);
+    assert!(first_line(&mut import).0.contains("params/request"));
+    // A lockstep daemon (no real time) long enough for the request.
+    let cfg = config(dir.path(), 30);
+    let (sim, daemon) = stage(&a, &cfg, &instance, &["--mode", "lockstep", "--no-rt"]);
+    std::thread::sleep(Duration::from_millis(1000));
+    assert!(exists_on(&b, &instance, "params/request") && !exists_on(&b, &instance, "io/actuation"));
+    // From host B: a refused change names its key; a good one is applied by the daemon on host A.
+    let refused =
+        galfenol("set", &b, &["set", "--instance", &instance, "controller.dob.bandwidth_hz=-5"]).wait_with_output(Duration::from_secs(30));
+    let text = String::from_utf8_lossy(&refused.stderr);
+    assert_eq!(refused.status.code(), Some(2), "{text}");
+    assert!(text.contains("controller.dob.bandwidth_hz"), "{text}");
+    let shown = galfenol("params", &b, &["params", "--instance", &instance]).wait_with_output(Duration::from_secs(30));
+    assert!(
+        shown.status.success() && String::from_utf8_lossy(&shown.stdout).contains("[controller"),
+        "{}",
+        String::from_utf8_lossy(&shown.stderr)
+    );
+    daemon.signal(libc::SIGINT);
+    daemon.wait(Duration::from_secs(30));
+    sim.signal(libc::SIGTERM);
+    sim.wait(Duration::from_secs(10));
+    for p in [&export, &import] {
+        p.signal(libc::SIGINT);
+    }
+    export.wait(Duration::from_secs(20));
+    import.wait(Duration::from_secs(20));
+}
+
+#[test]
+fn bad_bridge_arguments_are_refused_before_anything_starts() {
+    let dir = tempfile::tempdir().unwrap();
+    let broken = dir.path().join("z.json5");
+    std::fs::write(&broken, "{ mode: \"peer\", listen: { endpoints: [ }").unwrap();
+    for (args, expect) in [
+        (vec!["bridge", "export"], "give --listen or --connect"),
+        (vec!["bridge", "import", "--connect", "127.0.0.1:7447"], "--connect 127.0.0.1:7447"),
+        (vec!["bridge", "import", "--zenoh-config", broken.to_str().unwrap()], "z.json5"),
+        (vec!["bridge", "export", "--listen", "tcp/127.0.0.1:0", "--instance", "a b"], "--instance"),
+        (vec!["bridge", "export", "--listen", "tcp/127.0.0.1:0", "--avoid-cpu", "x"], "--avoid-cpu"),
+    ] {
+        let out = galfenol("bridge", dir.path(), &args).wait_with_output(Duration::from_secs(20));
+        let text = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{args:?}: {text}");
+        assert!(text.contains(expect), "{args:?}: {text}");
+    }
+}
+
+/// The trace rows of a recording as (run, k) → row, for comparing with a viewer's messages.
+fn csv_by_tick(path: &Path) -> std::collections::BTreeMap<(u32, u64), HashMap<String, String>> {
+    csv_rows(path).into_iter().map(|r| ((r["run_id"].parse().unwrap(), r["k"].parse().unwrap()), r)).collect()
+}
+
+/// A CSV value as the f64 a JSON message carries (NaN: null).
+fn csv_number(s: &str) -> Option<f64> {
+    s.parse::<f64>().ok().filter(|v| v.is_finite())
+}
+
+#[test]
+fn a_foxglove_client_decodes_the_trace_the_recorder_wrote_and_tuning_is_checked() {
+    let client = repo_file("tests/clients/foxglove/client.js");
+    assert!(
+        repo_file("tests/clients/foxglove/node_modules/@foxglove/ws-protocol").is_dir(),
+        "run scripts/test (it installs the Node client)"
+    );
+    let _serial = galfenol_tests::realtime_lock();
+    let instance = unique_instance("foxglove");
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().join("host");
+    std::fs::create_dir_all(&root).unwrap();
+    let mut server = galfenol("foxglove", &root, &["foxglove", "--instance", &instance, "--listen", "127.0.0.1:0", "--allow-tuning"]);
+    let (line, _) = first_line(&mut server);
+    let url = line.split_whitespace().find(|w| w.starts_with("ws://")).unwrap_or_else(|| panic!("{line}")).to_owned();
+    let prefix = dir.path().join("rec");
+    let recorder = galfenol("record", &root, &["record", "--instance", &instance, "--out", prefix.to_str().unwrap(), "--wait-s", "30"]);
+    let node = Proc::spawn(
+        "node client",
+        Command::new("node")
+            .args([client.to_str().unwrap(), &url, "12000", "--timeout-s", "90", "--set", "controller.dob.bandwidth_hz=-5"])
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped()),
+    );
+    std::thread::sleep(Duration::from_millis(500));
+    let cfg = config(dir.path(), 8);
+    let (sim, daemon) = stage(&root, &cfg, &instance, &["--mode", "lockstep", "--no-rt"]);
+    let out = node.wait_with_output(Duration::from_secs(120));
+    assert!(daemon.wait(Duration::from_secs(120)).success());
+    std::thread::sleep(Duration::from_millis(800));
+    recorder.signal(libc::SIGINT);
+    let rec = recorder.wait_with_output(Duration::from_secs(30));
+    sim.signal(libc::SIGTERM);
+    sim.wait(Duration::from_secs(10));
+    server.signal(libc::SIGINT);
+    server.wait(Duration::from_secs(20));
+    assert!(out.status.success(), "node client: {}", String::from_utf8_lossy(&out.stderr));
+    assert!(String::from_utf8_lossy(&rec.stdout).contains("gapless"), "{}", String::from_utf8_lossy(&rec.stdout));
+
+    let lines: Vec<serde_json::Value> = String::from_utf8_lossy(&out.stdout).lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+    let advertised: Vec<&str> = lines.iter().find(|l| l["event"] == "advertise").unwrap()["topics"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|t| t["topic"].as_str().unwrap())
+        .collect();
+    for topic in ["/trace", "/status", "/rt", "/latency"] {
+        assert!(advertised.contains(&topic), "{topic} not advertised: {advertised:?}");
+    }
+    // 12 000 trace messages (1.2 s of ticks), each equal to the recorder's row of the same tick.
+    let csv = csv_by_tick(&prefix.with_extension("csv"));
+    let trace: Vec<&serde_json::Value> = lines.iter().filter(|l| l["topic"] == "/trace").map(|l| &l["data"]).collect();
+    assert_eq!(trace.len(), 12_000);
+    for m in &trace {
+        let key = (m["run_id"].as_u64().unwrap() as u32, m["k"].as_u64().unwrap());
+        let row = csv.get(&key).unwrap_or_else(|| panic!("tick {key:?} not in the recording"));
+        for field in ["x_d_m", "y_meas_m", "error_m", "u_v", "d_hat_n", "h_hat_a", "i_hat_a", "y_true_m"] {
+            assert_eq!(m[field].as_f64(), csv_number(&row[field]), "{field} at {key:?}");
+        }
+        for field in ["lateness_ns", "compute_ns", "end_to_end_ns", "flags", "generation"] {
+            assert_eq!(m[field].as_u64().unwrap().to_string(), row[field], "{field} at {key:?}");
+        }
+    }
+    let ks: Vec<u64> = trace.iter().map(|m| m["k"].as_u64().unwrap()).collect();
+    assert!(ks.windows(2).filter(|w| w[1] == w[0] + 1).count() > 11_000, "mostly consecutive ticks");
+    assert!(lines.iter().any(|l| l["topic"] == "/status" && l["data"]["scenario"] == "1hz"));
+    assert!(lines.iter().any(|l| l["topic"] == "/latency" && l["data"]["compute"]["count"].as_u64() > Some(0)));
+    // Parameters: every live key; a refused set leaves the value and says why, naming the key.
+    let all = lines.iter().find(|l| l["id"] == "get-all").unwrap();
+    let names: Vec<&str> = all["parameters"].as_array().unwrap().iter().map(|p| p["name"].as_str().unwrap()).collect();
+    assert!(names.contains(&"controller.kind") && names.contains(&"controller.dob.bandwidth_hz"), "{names:?}");
+    let before =
+        all["parameters"].as_array().unwrap().iter().find(|p| p["name"] == "controller.dob.bandwidth_hz").unwrap()["value"].clone();
+    let set = lines.iter().find(|l| l["id"] == "set").unwrap();
+    assert_eq!(set["parameters"][0]["value"], before, "a refused set leaves the value: {set}");
+    let why = set["statuses"].as_array().unwrap().iter().map(|s| s["message"].as_str().unwrap()).collect::<Vec<_>>().join(" | ");
+    assert!(why.contains("refused") && why.contains("controller.dob.bandwidth_hz"), "{why}");
+}
+
+#[test]
+fn an_mcap_recording_reads_in_the_python_reader_and_equals_the_csv_even_when_killed() {
+    let reader = repo_file("tests/clients/mcap/read_mcap.py");
+    let _serial = galfenol_tests::realtime_lock();
+    let instance = unique_instance("mcap");
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().join("host");
+    std::fs::create_dir_all(&root).unwrap();
+    let (csv_prefix, mcap_prefix, killed_prefix) = (dir.path().join("rec"), dir.path().join("rec-mcap"), dir.path().join("killed"));
+    let rec = |name, prefix: &Path, format| {
+        galfenol(name, &root, &["record", "--instance", &instance, "--out", prefix.to_str().unwrap(), "--format", format, "--wait-s", "30"])
+    };
+    let csv = rec("csv record", &csv_prefix, "csv");
+    let mcap = rec("mcap record", &mcap_prefix, "mcap");
+    let killed = rec("mcap record (killed)", &killed_prefix, "mcap");
+    std::thread::sleep(Duration::from_millis(500));
+    // In real time (10 000 ticks a second), so "mid-run" is a time.
+    let cfg = config(dir.path(), 8);
+    let (sim, daemon) = stage(&root, &cfg, &instance, &[]);
+    // Killed once it has flushed at least twice (every second), mid-run.
+    std::thread::sleep(Duration::from_millis(3500));
+    killed.signal(libc::SIGKILL);
+    killed.wait(Duration::from_secs(10));
+    assert!(daemon.wait(Duration::from_secs(120)).success());
+    std::thread::sleep(Duration::from_millis(800));
+    for r in [&csv, &mcap] {
+        r.signal(libc::SIGINT);
+    }
+    let (csv_out, mcap_out) = (csv.wait_with_output(Duration::from_secs(30)), mcap.wait_with_output(Duration::from_secs(30)));
+    sim.signal(libc::SIGTERM);
+    sim.wait(Duration::from_secs(10));
+    for out in [&csv_out, &mcap_out] {
+        assert!(String::from_utf8_lossy(&out.stdout).contains("gapless"), "{}", String::from_utf8_lossy(&out.stdout));
+    }
+    let rows = csv_by_tick(&csv_prefix.with_extension("csv"));
+    let read = |path: PathBuf| -> serde_json::Value {
+        let out = Command::new("python3").arg(&reader).arg(&path).output().expect("python3");
+        assert!(out.status.success(), "read_mcap.py {}: {}", path.display(), String::from_utf8_lossy(&out.stderr));
+        serde_json::from_slice(&out.stdout).unwrap()
+    };
+    // (ticks equal to the CSV's, ticks in all); a tick the CSV lacks (its recorder attached a
+    // moment later) is not compared.
+    let check_trace = |m: &serde_json::Value| -> (usize, usize) {
+        let fields: Vec<&str> = m["fields"].as_array().unwrap().iter().map(|f| f.as_str().unwrap()).collect();
+        let col = |name: &str| fields.iter().position(|f| *f == name).unwrap();
+        let trace = m["trace"].as_array().unwrap();
+        let mut matched = 0;
+        for t in trace {
+            let key = (t[col("run_id")].as_u64().unwrap() as u32, t[col("k")].as_u64().unwrap());
+            let Some(row) = rows.get(&key) else { continue };
+            matched += 1;
+            for f in ["x_d_m", "y_meas_m", "u_v", "error_m", "d_hat_n"] {
+                assert_eq!(t[col(f)].as_f64(), csv_number(&row[f]), "{f} at {key:?}");
+            }
+            assert_eq!(t[col("lateness_ns")].as_u64().unwrap().to_string(), row["lateness_ns"]);
+        }
+        (matched, trace.len())
+    };
+    // The finished file: indexed, its summary's counts are what a full read finds, every trace
+    // message is the CSV's row of its tick, and it holds every tick the CSV does.
+    let full = read(mcap_prefix.with_extension("mcap"));
+    assert_eq!(full["complete"], true);
+    assert_eq!(full["summary_counts"], full["counts"]);
+    for topic in ["/status", "/rt", "/latency", "/histograms"] {
+        assert!(full["counts"][topic].as_u64() > Some(10), "{topic}: {}", full["counts"]);
+    }
+    let (matched, all) = check_trace(&full);
+    assert!(matched + 1_000 >= rows.len() && all >= 79_000, "{matched} of the CSV's {} ticks, {all} in all", rows.len());
+    // The killed file: no summary, read as a stream up to its torn end, every flushed second there.
+    let cut = read(killed_prefix.with_extension("mcap"));
+    assert_eq!(cut["complete"], false);
+    let (matched, n) = check_trace(&cut);
+    assert!(n >= 10_000 && matched + 1_000 >= n, "at least the flushed second(s): {n} ticks, {matched} compared");
+    assert!(n < 79_000, "killed mid-run: {n} ticks");
+}
