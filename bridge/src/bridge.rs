@@ -125,6 +125,29 @@ impl Bridge {
         Ok(n)
     }
 
+    /// Step until `stop` is set, resting 500 µs whenever nothing moved; `report` gets the
+    /// counters every `every`.
+    pub fn serve(
+        &mut self,
+        stop: &std::sync::atomic::AtomicBool,
+        every: Option<std::time::Duration>,
+        mut report: impl FnMut(&Stats),
+    ) -> Result<(), BridgeError> {
+        let mut last = std::time::Instant::now();
+        while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+            if self.step()? == 0 {
+                std::thread::sleep(std::time::Duration::from_micros(500));
+            }
+            if let Some(every) = every
+                && last.elapsed() >= every
+            {
+                report(&self.stats());
+                last = std::time::Instant::now();
+            }
+        }
+        Ok(())
+    }
+
     /// What each route carried and refused.
     pub fn stats(&self) -> Stats {
         self.pumps.iter().map(|p| (p.route(), p.stats())).collect()

@@ -570,3 +570,44 @@ mod tests {
         assert_eq!(st.fault_cause, "");
     }
 }
+
+#[cfg(test)]
+mod layout_tests {
+    use super::*;
+
+    /// Does `path` (`a.b.c`) name a property of `schema` (a derived JSON schema with `$defs`)?
+    fn has_path(schema: &serde_json::Value, root: &serde_json::Value, path: &[&str]) -> bool {
+        let Some((first, rest)) = path.split_first() else { return true };
+        let resolved = match schema.get("$ref").and_then(|r| r.as_str()) {
+            Some(r) => &root["$defs"][r.trim_start_matches("#/$defs/")],
+            None => schema,
+        };
+        match resolved["properties"].get(*first) {
+            Some(p) => has_path(p, root, rest),
+            None => false,
+        }
+    }
+
+    #[test]
+    fn the_shipped_foxglove_layout_plots_fields_that_exist() {
+        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../config/foxglove-layout.json");
+        let layout: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap();
+        let specs = channels(false);
+        let mut checked = 0;
+        for (id, panel) in layout["configById"].as_object().unwrap() {
+            let paths: Vec<&str> = match panel["paths"].as_array() {
+                Some(p) => p.iter().map(|p| p["value"].as_str().unwrap()).collect(),
+                None => panel["topicPath"].as_str().into_iter().collect(),
+            };
+            for p in paths {
+                let (topic, field) = p.split_once('.').map_or((p, ""), |(t, f)| (t, f));
+                let spec = specs.iter().find(|s| s.topic == topic).unwrap_or_else(|| panic!("{id}: no channel {topic}"));
+                let schema: serde_json::Value = serde_json::from_str(&spec.schema).unwrap();
+                let fields: Vec<&str> = if field.is_empty() { vec![] } else { field.split('.').collect() };
+                assert!(has_path(&schema, &schema, &fields), "{id}: {p} is not a field of {topic}");
+                checked += 1;
+            }
+        }
+        assert!(checked >= 15, "{checked} paths");
+    }
+}

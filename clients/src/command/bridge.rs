@@ -10,8 +10,8 @@ use crate::exit::BadInput;
 use galfenol_bridge::link::{LinkConfig, LinkError};
 use galfenol_bridge::{Bridge, BridgeError, Side, Stats};
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::time::{Duration, Instant};
+use std::sync::atomic::AtomicBool;
+use std::time::Duration;
 
 pub fn run(args: BridgeArgs) -> anyhow::Result<()> {
     let side = match args.side {
@@ -49,18 +49,8 @@ pub fn run(args: BridgeArgs) -> anyhow::Result<()> {
         routes(&bridge.stats()),
         if args.link.allow_operator_requests { "" } else { " (read-only: operator requests are not carried)" },
     );
-    let mut last_report = Instant::now();
-    while !interrupted.load(Ordering::Relaxed) {
-        if bridge.step()? == 0 {
-            std::thread::sleep(Duration::from_micros(500));
-        }
-        if let Some(every) = args.report_s
-            && last_report.elapsed().as_secs_f64() >= every
-        {
-            eprintln!("galfenol bridge: {}", summary(&bridge.stats()));
-            last_report = Instant::now();
-        }
-    }
+    let every = args.report_s.filter(|s| s.is_finite() && *s > 0.0).map(Duration::from_secs_f64);
+    bridge.serve(&interrupted, every, |stats| eprintln!("galfenol bridge: {}", summary(stats)))?;
     println!("galfenol bridge: stopped; {}", summary(&bridge.stats()));
     Ok(())
 }
