@@ -19,7 +19,7 @@ for (let i = 0; i < rest.length; i++) {
   else { console.error(`unknown argument ${rest[i]}`); process.exit(2); }
 }
 const out = (obj) => process.stdout.write(JSON.stringify(obj) + "\n");
-const fail = (why) => { console.error(`foxglove client: ${why}`); process.exit(1); };
+const fail = (why) => { process.stderr.write(`foxglove client: ${why}\n`, () => process.exit(1)); };
 const timer = setTimeout(() => fail(`timeout after ${timeoutS} s (${got} trace messages of ${wanted})`), timeoutS * 1000);
 
 // The foxglove SDK's servers speak the "foxglove.sdk.v1" subprotocol.
@@ -50,7 +50,9 @@ client.on("message", ({ subscriptionId, timestamp, data }) => {
   }
 });
 
-function finish() { done = true; clearTimeout(timer); client.close(); process.exit(0); }
+// Exit once stdout has taken every line: writes to a pipe are asynchronous in Node, and
+// process.exit would drop what is still queued.
+function finish() { done = true; clearTimeout(timer); client.close(); process.stdout.write("", () => process.exit(0)); }
 
 function finishTrace() {
   if (!setArg) return finish();
