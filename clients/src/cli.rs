@@ -175,8 +175,8 @@ pub struct RecordArgs {
     pub out: std::path::PathBuf,
     /// csv (the trace as CSV, the histograms as an HdrHistogram .hlog) or mcap (one MCAP file with
     /// the trace, status, RT, latency and histogram channels, for Foxglove and PlotJuggler).
-    #[arg(long, value_name = "FORMAT", default_value = "csv")]
-    pub format: String,
+    #[arg(long, value_enum, value_name = "FORMAT", default_value = "csv")]
+    pub format: RecordFormat,
     /// Stop after this many seconds [default: until Ctrl-C, `stop` on stdin, or the trigger's window].
     #[arg(long, value_name = "S")]
     pub duration_s: Option<f64>,
@@ -207,6 +207,15 @@ pub struct BridgeArgs {
     /// Print what each route carried every S seconds (on stderr).
     #[arg(long, value_name = "S")]
     pub report_s: Option<f64>,
+}
+
+/// What `galfenol record` writes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum RecordFormat {
+    /// PREFIX.csv and PREFIX.hlog.
+    Csv,
+    /// PREFIX.mcap.
+    Mcap,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]

@@ -70,24 +70,18 @@ pub struct LiveView {
 const NO_DAEMON_STATUS: &str = "galfenol-no-daemon";
 
 impl LiveView {
-    /// Listen on `host:port` (0: any free port) as `name`. With `tuning`, advertise the
-    /// Parameters capability; calls then arrive on the returned receiver. `every`: publish every
-    /// n-th tick (1: all).
-    pub fn start(
-        host: &str,
-        port: u16,
-        name: &str,
-        tuning: bool,
-        every: u64,
-    ) -> Result<(Self, Option<Receiver<ParameterCall>>), LiveViewError> {
+    /// Listen on `host:port` (0: any free port) as `name`, with the Parameters capability:
+    /// clients' parameter calls arrive on the returned receiver. `every`: publish every n-th
+    /// tick (1: all).
+    pub fn start(host: &str, port: u16, name: &str, every: u64) -> Result<(Self, Receiver<ParameterCall>), LiveViewError> {
         let ctx = Context::new();
-        let mut builder = WebSocketServer::new().name(name).bind(host, port).context(&ctx).message_backlog_size(CLIENT_BACKLOG);
-        let mut calls = None;
-        if tuning {
-            let (tx, rx) = channel();
-            builder = builder.parameter_handler(Arc::new(Handler { calls: Mutex::new(tx) }));
-            calls = Some(rx);
-        }
+        let (tx, calls) = channel();
+        let builder = WebSocketServer::new()
+            .name(name)
+            .bind(host, port)
+            .context(&ctx)
+            .message_backlog_size(CLIENT_BACKLOG)
+            .parameter_handler(Arc::new(Handler { calls: Mutex::new(tx) }));
         let server =
             builder.start_blocking().map_err(|e| LiveViewError::Listen { addr: format!("{host}:{port}"), reason: e.to_string() })?;
         let mut made = Vec::new();

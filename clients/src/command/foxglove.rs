@@ -26,8 +26,8 @@ pub fn run(args: FoxgloveArgs) -> anyhow::Result<()> {
         return Err(BadInput("--every: must be at least 1 (every n-th tick)".into()).into());
     }
     galfenol_bus::ServiceNames::new(&args.instance).map_err(|e| BadInput(format!("--instance: {e}")))?;
-    let (mut view, calls) = LiveView::start(&host, port, &format!("galfenol {}", args.instance), true, args.every)
-        .map_err(|e| BadInput(format!("--listen: {e}")))?;
+    let (mut view, calls) =
+        LiveView::start(&host, port, &format!("galfenol {}", args.instance), args.every).map_err(|e| BadInput(format!("--listen: {e}")))?;
     println!(
         "galfenol foxglove: instance \"{}\" on ws://{host}:{} (parameters {}); in Foxglove: Open connection → Foxglove WebSocket",
         args.instance,
@@ -76,10 +76,8 @@ pub fn run(args: FoxgloveArgs) -> anyhow::Result<()> {
                 client = None;
             }
         }
-        if let Some(calls) = &calls {
-            while let Ok(call) = calls.try_recv() {
-                answer(call, &tune, args.allow_tuning, &view);
-            }
+        while let Ok(call) = calls.try_recv() {
+            answer(call, &tune, args.allow_tuning, &view);
         }
         std::thread::sleep(Duration::from_millis(2));
     }

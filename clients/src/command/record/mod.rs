@@ -11,7 +11,7 @@
 mod tally;
 mod trigger;
 
-use crate::cli::RecordArgs;
+use crate::cli::{RecordArgs, RecordFormat};
 use crate::exit::BadInput;
 use crate::telemetry::{Client, decode};
 use anyhow::Context;
@@ -131,7 +131,7 @@ impl Sink for McapSink<'_> {
 
 pub fn run(args: RecordArgs) -> anyhow::Result<()> {
     let trigger = checked(&args)?;
-    let format = RecordFormat::parse(&args.format)?;
+    let format = args.format;
     let mut client = attach(&args.instance, args.wait_s)?;
     let paths = output_paths(&args.out, format)?;
     let (tally, files) = match format {
@@ -183,26 +183,6 @@ pub fn run(args: RecordArgs) -> anyhow::Result<()> {
     let (tally, fired_at) = tally;
     println!("{}", tally.summary(&files, fired_at, client.rejected));
     Ok(())
-}
-
-/// The recording's formats.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum RecordFormat {
-    Csv,
-    Mcap,
-}
-
-impl RecordFormat {
-    fn parse(s: &str) -> anyhow::Result<Self> {
-        match s {
-            "csv" => Ok(Self::Csv),
-            "mcap" => Ok(Self::Mcap),
-            other => Err(BadInput(format!(
-                "--format: \"{other}\" is not a recording format; expected csv (PREFIX.csv + PREFIX.hlog) or mcap (PREFIX.mcap)"
-            ))
-            .into()),
-        }
-    }
 }
 
 /// Attach, then take every tick and snapshot into `sink` until the end (Ctrl-C, `quit`, the
