@@ -67,6 +67,28 @@ fn first_line(p: &mut Proc) -> (String, std::sync::mpsc::Receiver<String>) {
     (rx.recv_timeout(Duration::from_secs(30)).expect("no first line"), rx)
 }
 
+/// The instance's telemetry services on `root`, opened or created now with the daemon's settings
+/// (the daemon opens them) and held until dropped; returns once `subscribers` clients are attached
+/// to the trace, so a run started afterwards is seen from its first tick however slow the
+/// machine is.
+fn telemetry_attached(
+    root: &Path,
+    instance: &str,
+    subscribers: usize,
+) -> (iceoryx2::prelude::Node<galfenol_bus::ports::Ipc>, galfenol_bus::ports::TelemetryServices) {
+    use iceoryx2::service::port_factory::PortFactory;
+    let config = galfenol_bus::ports::config_with_root(root.to_str().unwrap()).unwrap();
+    let node = galfenol_bus::ports::node_with("test-telemetry", &config).unwrap();
+    let names = galfenol_bus::ServiceNames::new(instance).unwrap();
+    let services = galfenol_bus::ports::TelemetryServices::open_or_create(&node, &names).unwrap();
+    let deadline = std::time::Instant::now() + Duration::from_secs(60);
+    while services.trace.dynamic_config().number_of_subscribers() < subscribers {
+        assert!(std::time::Instant::now() < deadline, "{subscribers} client(s) did not attach to {instance} within 60 s");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    (node, services)
+}
+
 fn free_port() -> u16 {
     std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
 }
@@ -110,7 +132,9 @@ fn a_remote_recorder_equals_the_local_one_and_the_remote_host_reaches_nothing_el
         galfenol("local record", &a, &["record", "--instance", &instance, "--out", local_prefix.to_str().unwrap(), "--wait-s", "30"]);
     let remote =
         galfenol("remote record", &b, &["record", "--instance", &instance, "--out", remote_prefix.to_str().unwrap(), "--wait-s", "30"]);
-    std::thread::sleep(Duration::from_millis(500));
+    // The exporter and the local recorder on host A, the remote recorder on host B.
+    let _host_a = telemetry_attached(&a, &instance, 2);
+    let _host_b = telemetry_attached(&b, &instance, 1);
 
     // Run 1: 60 000 ticks in real time, watched from host B.
     let cfg = config(dir.path(), 6);
@@ -279,7 +303,8 @@ fn a_foxglove_client_decodes_the_trace_the_recorder_wrote_and_tuning_is_checked(
             .stdout(Stdio::piped())
             .stderr(Stdio::piped()),
     );
-    std::thread::sleep(Duration::from_millis(500));
+    // The server and the recorder.
+    let _telemetry = telemetry_attached(&root, &instance, 2);
     let cfg = config(dir.path(), 8);
     let (sim, daemon) = stage(&root, &cfg, &instance, &["--mode", "lockstep", "--no-rt"]);
     let out = node.wait_with_output(Duration::from_secs(120));
@@ -349,7 +374,8 @@ fn an_mcap_recording_reads_in_the_python_reader_and_equals_the_csv_even_when_kil
     let csv = rec("csv record", &csv_prefix, "csv");
     let mcap = rec("mcap record", &mcap_prefix, "mcap");
     let killed = rec("mcap record (killed)", &killed_prefix, "mcap");
-    std::thread::sleep(Duration::from_millis(500));
+    // The three recorders.
+    let _telemetry = telemetry_attached(&root, &instance, 3);
     // In real time (10 000 ticks a second), so "mid-run" is a time.
     let cfg = config(dir.path(), 8);
     let (sim, daemon) = stage(&root, &cfg, &instance, &[]);
