@@ -29,6 +29,11 @@ pub enum Command {
     /// sensitivity r → u and the process sensitivity r → y with their uncertainty; write DIR/frf.csv,
     /// DIR/frf-record.csv and a Bode figure.
     Frf(FrfArgs),
+    /// The check before anything moves: for every scenario, the command the controller's model
+    /// predicts over the whole reference (feedforward with perfect tracking) and where it peaks;
+    /// refuses (exit 2) a scenario whose peak exceeds the command limit, warns when the reference
+    /// has content above the DOB bandwidth. `run`, `experiment` and the daemon run it too.
+    CheckReference(CheckReferenceArgs),
     /// Start the plant simulator and the real-time daemon, run the scenarios one after the other and
     /// print each run's tracking error and latencies; Ctrl-C stops both cleanly.
     Run(RunArgs),
@@ -291,6 +296,20 @@ pub struct RunArgs {
     /// Run without learning control even where [controller.learning] enables it.
     #[arg(long)]
     pub no_learning: bool,
+}
+
+#[derive(Debug, Args)]
+pub struct CheckReferenceArgs {
+    /// Configuration file.
+    #[arg(long, value_name = "FILE")]
+    pub config: PathBuf,
+    /// Check only these scenarios (repeatable) [default: all].
+    #[arg(long = "scenario", value_name = "NAME", num_args = 1..)]
+    pub scenarios: Vec<String>,
+    /// Controller whose DOB bandwidth the reference is compared with: nocomp, pid, hob or hobdob
+    /// [default: controller.kind of the file].
+    #[arg(long, value_name = "NAME")]
+    pub controller: Option<String>,
 }
 
 #[derive(Debug, Args)]

@@ -36,7 +36,7 @@ fn closed_loop_measurements(reference: &Reference, ticks: u64) -> Vec<f64> {
     // K1·k·b0 / ((1 + τs)(s² + a1·s + a0)), ascending powers of s.
     let plant = ContinuousTf::new(&[m.amplifier.gain_a_per_v * slope_n_per_a * m.mechanics.b0], &[a0, a1 + tau * a0, 1.0 + tau * a1, tau]);
     let mut plant = Tdf2::new(plant.tustin(1e-4).expect("the plant discretizes"));
-    let mut law = ControlLaw::new(params(ControllerKind::HobDob), *reference).unwrap();
+    let mut law = ControlLaw::new(params(ControllerKind::HobDob), reference.clone()).unwrap();
     let mut state = 0x2545_f491_4f6c_dd1d_u64;
     let mut position_m = 0.0;
     let mut worst_m: f64 = 0.0;
@@ -62,7 +62,7 @@ fn closed_loop_measurements(reference: &Reference, ticks: u64) -> Vec<f64> {
 }
 
 fn bench(c: &mut Criterion) {
-    let reference = Reference::new(
+    let reference = Reference::sines(
         &[
             Sine { amplitude: 0.24e-6, frequency_hz: 5.0, phase_rad: 0.0 },
             Sine { amplitude: 0.18e-6, frequency_hz: 23.0, phase_rad: 0.7 },
@@ -77,7 +77,7 @@ fn bench(c: &mut Criterion) {
     let mut group = c.benchmark_group("step");
     // One law stepped through the replayed measurements, reset at their end.
     let mut bench_law = |name: &str, law: ControlLawParams| {
-        let mut law = ControlLaw::new(law, reference).unwrap();
+        let mut law = ControlLaw::new(law, reference.clone()).unwrap();
         let mut tick = 0u64;
         group.bench_function(name, |b| {
             b.iter(|| {

@@ -13,7 +13,7 @@ use crate::model::NominalModel;
 use crate::pid::Pid;
 pub use crate::pid::PidParams;
 use crate::program::{ExcitationParams, MultisineSegment, Program, ProgramError};
-use crate::reference::{Lead, Reference, TickPhases};
+use crate::reference::{Reference, ReferenceCursor};
 use crate::tustin::TustinError;
 
 /// Which controller runs (DESIGN §4.8).
@@ -157,10 +157,9 @@ pub enum ControlLawError {
 pub struct ControlLaw {
     params: ControlLawParams,
     reference: Reference,
-    /// The half-sample preview of the feedforward (DESIGN §4.2).
-    preview: Lead,
-    /// The reference's phases at t_k + T/2, advanced tick by tick.
-    phases: TickPhases,
+    /// The reference's evaluation at t_k and, for the feedforward, at the half-sample preview
+    /// t_k + T/2 (DESIGN §4.2), advanced tick by tick.
+    cursor: ReferenceCursor,
     dob: Option<DisturbanceObserver>,
     hob: HysteresisObserver,
     pid: Pid,
@@ -284,8 +283,7 @@ impl ControlLaw {
         };
         let tau = params.model.amplifier.time_constant_s;
         Ok(Self {
-            preview: reference.lead(0.5 * t),
-            phases: TickPhases::new(&reference, t, 0.5 * t),
+            cursor: reference.cursor(t, 0.5 * t),
             reference,
             dob,
             hob: HysteresisObserver::new(params.model.hysteresis, params.hob_substeps, params.slope_floor_fraction),
@@ -356,7 +354,7 @@ impl ControlLaw {
         }
         self.ceiling_v = old.ceiling_v.min(self.params.command_limit_v);
         if self.reference == old.reference && self.params.sample_period_s == old.params.sample_period_s {
-            self.phases = old.phases;
+            self.cursor = old.cursor;
         }
         // The d̂ the stage has been getting: the old observer's, or a fade in progress.
         let h = &old.history;
@@ -423,7 +421,7 @@ impl ControlLaw {
         self.pid.reset();
         self.current_deviation_a = 0.0;
         self.ceiling_v = self.params.command_limit_v;
-        self.phases.reset();
+        self.cursor.reset();
         self.history = History::default();
         self.fade = None;
         self.offset = None;
@@ -501,9 +499,7 @@ impl ControlLaw {
     #[inline]
     fn reference_and_feedforward(&mut self, tick: u64) -> (f64, f64, f64, f64) {
         let m = &self.params.model.mechanics;
-        let t_s = tick as f64 * self.params.sample_period_s;
-        let phases = self.phases.at(&self.reference, tick);
-        let (now, mut r) = self.reference.value_and_lead_derivatives_from(t_s, &self.preview, phases);
+        let (now, mut r) = self.reference.at_tick(tick, &mut self.cursor);
         let mut delta_m = 0.0;
         if let Some(l) = &self.learning {
             let (d, [x, dx, ddx, dddx]) = l.correction(tick);
@@ -682,7 +678,7 @@ impl ControlLaw {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use crate::reference::Sine;
 
@@ -704,7 +700,7 @@ mod tests {
     }
 
     fn sine_100hz() -> Reference {
-        Reference::new(&[Sine { amplitude: 2e-6, frequency_hz: 100.0, phase_rad: 0.0 }], 0.02).unwrap()
+        Reference::sines(&[Sine { amplitude: 2e-6, frequency_hz: 100.0, phase_rad: 0.0 }], 0.02).unwrap()
     }
 
     fn probe() -> MultisineSegment {

@@ -7,7 +7,7 @@
 //! Allocates at construction only: [`Learner::update`] runs on preallocated buffers (a period-long
 //! FFT: it belongs on a helper thread, never on the real-time one). Pure math: no I/O, no clock.
 
-use crate::reference::Reference;
+use crate::reference::{Reference, Shape};
 use num_complex::Complex64;
 use rustfft::{Fft, FftPlanner};
 use std::f64::consts::PI;
@@ -51,6 +51,9 @@ pub enum LearningError {
     NotPeriodic { frequency_hz: f64, max: usize, max_s: f64 },
     #[error("the reference is constant: there is nothing periodic to learn")]
     Constant,
+    /// A kind of reference that does not repeat.
+    #[error("a {0} reference does not repeat: learning needs sines or a triangle whose period is whole in samples")]
+    Kind(&'static str),
     #[error("the gain must be in (0, 1], got {0}")]
     Gain(f64),
     #[error("the cut-off must be positive and below Nyquist ({nyquist_hz} Hz), got {cutoff_hz} Hz")]
@@ -63,10 +66,26 @@ pub enum LearningError {
     DivergencePeriods(u32),
 }
 
-/// The reference's period in samples: the smallest N for which every component's f_i·N·T is a
-/// whole number (to 1e-9), up to [`MAX_PERIOD_SAMPLES`].
+/// The reference's period in samples: for a sum of sines the smallest N for which every
+/// component's f_i·N·T is a whole number (to 1e-9), for a triangle 1/(f·T) when that is whole, up
+/// to [`MAX_PERIOD_SAMPLES`]. Moves, files and bursts (sines with envelopes) do not repeat.
 pub fn period_samples(reference: &Reference, sample_period_s: f64) -> Result<usize, LearningError> {
-    let sines = reference.sines();
+    let not_periodic = |frequency_hz| LearningError::NotPeriodic {
+        frequency_hz,
+        max: MAX_PERIOD_SAMPLES,
+        max_s: MAX_PERIOD_SAMPLES as f64 * sample_period_s,
+    };
+    let sines = match reference.shape() {
+        Shape::Sines(s) if s.has_envelopes() => return Err(LearningError::Kind("sines with envelopes (a burst)")),
+        Shape::Sines(s) => s.sines(),
+        Shape::Triangle(t) => {
+            if t.amplitude_m() == 0.0 {
+                return Err(LearningError::Constant);
+            }
+            return reference.period_samples(sample_period_s, MAX_PERIOD_SAMPLES).ok_or_else(|| not_periodic(t.frequency_hz()));
+        }
+        other => return Err(LearningError::Kind(other.kind())),
+    };
     if sines.iter().all(|s| s.amplitude == 0.0) {
         return Err(LearningError::Constant);
     }
@@ -77,7 +96,7 @@ pub fn period_samples(reference: &Reference, sample_period_s: f64) -> Result<usi
             .find(|s| !(1..=MAX_PERIOD_SAMPLES).any(|n| whole(s.frequency_hz * n as f64 * sample_period_s)))
             .or(sines.last())
             .map_or(0.0, |s| s.frequency_hz);
-        LearningError::NotPeriodic { frequency_hz: worst, max: MAX_PERIOD_SAMPLES, max_s: MAX_PERIOD_SAMPLES as f64 * sample_period_s }
+        not_periodic(worst)
     })
 }
 
@@ -855,7 +874,7 @@ mod tests {
 
     fn reference(sines: &[(f64, f64)]) -> Reference {
         let s: Vec<Sine> = sines.iter().map(|&(a, f)| Sine { amplitude: a, frequency_hz: f, phase_rad: 0.3 }).collect();
-        Reference::new(&s, 0.0).unwrap()
+        Reference::sines(&s, 0.0).unwrap()
     }
 
     #[test]
@@ -1055,7 +1074,7 @@ mod tests {
 
     #[test]
     fn a_start_time_and_a_fade_in_delay_learning_to_a_period_boundary() {
-        let r = Reference::new(&[Sine { amplitude: 1e-6, frequency_hz: 100.0, phase_rad: 0.0 }], 0.025).unwrap();
+        let r = Reference::sines(&[Sine { amplitude: 1e-6, frequency_hz: 100.0, phase_rad: 0.0 }], 0.025).unwrap();
         assert_eq!(LearningState::new(&r, T, LearningParams::new(0.3, 350.0)).unwrap().start_tick(), 300);
         let p = LearningParams { start_s: 0.1, ..LearningParams::new(0.3, 350.0) };
         assert_eq!(LearningState::new(&r, T, p).unwrap().start_tick(), 1000);

@@ -8,6 +8,7 @@
 
 pub mod dob;
 pub mod excitation;
+pub mod feasibility;
 pub mod filter;
 pub mod hysteresis_observer;
 pub mod law;
@@ -21,4 +22,4 @@ pub mod tustin;
 
 pub use law::{ControlLaw, ControlLawError, ControlLawParams, ControllerKind, DobParams, PidParams, QFilterKind, StepOutput};
 pub use model::{AmplifierParams, BoucWenParams, MechanicsParams, NominalModel};
-pub use reference::{MAX_SINES, Reference, ReferenceDerivatives, Sine};
+pub use reference::{MAX_SINES, Reference, ReferenceDerivatives, Shape, Sine, Sines};

@@ -34,7 +34,7 @@ fn allocations() -> u64 {
 
 #[test]
 fn step_never_allocates() {
-    let reference = Reference::new(
+    let reference = Reference::sines(
         &[Sine { amplitude: 2e-6, frequency_hz: 100.0, phase_rad: 0.0 }, Sine { amplitude: 0.5e-6, frequency_hz: 47.0, phase_rad: 1.9 }],
         0.02,
     )
@@ -76,7 +76,7 @@ fn step_never_allocates() {
                     },
                 ),
             };
-            let mut law = ControlLaw::new(params, reference).unwrap();
+            let mut law = ControlLaw::new(params, reference.clone()).unwrap();
             if kind == ControllerKind::Excite {
                 law.set_command_ceiling_v(2.0);
             }
@@ -99,6 +99,57 @@ fn step_never_allocates() {
                 assert!(clamped > 0, "{kind}: the test must exercise the clamp");
             }
         }
+    }
+}
+
+/// Every kind of reference (issue 17), each under hob+dob with a binding clamp: building may
+/// allocate, stepping never does.
+#[test]
+fn every_reference_kind_steps_without_allocating() {
+    use galfenol_control::reference::{Envelope, Move, MoveLimits, Moves, Samples, Shape, Sines, Triangle};
+    let times: Vec<f64> = (0..25_001).map(|i| i as f64 * 1e-4).collect();
+    let xs: Vec<f64> = times.iter().map(|t| 1e-6 * (2.0 * std::f64::consts::PI * 23.0 * t).sin()).collect();
+    let burst = Sines::with_envelopes(&[(
+        Sine { amplitude: 1e-6, frequency_hz: 80.0, phase_rad: 0.0 },
+        Some(Envelope { start_s: 0.3, end_s: 1.5, ramp_s: 0.1 }),
+    )])
+    .unwrap();
+    let moves: Vec<Move> = (1..=5).map(|k| Move { target_m: k as f64 * 0.5e-6, dwell_s: 0.2 }).collect();
+    let limits = MoveLimits { velocity_m_per_s: 1e-3, acceleration_m_per_s2: 2.0, jerk_m_per_s3: 5e3 };
+    let shapes = [
+        (Shape::Sines(burst), 0.0),
+        (Shape::Triangle(Triangle::new(1e-6, 10.0, 0.0, 0.1).unwrap()), 0.05),
+        (Shape::Moves(Moves::new(0.05, &moves, limits).unwrap()), 0.0),
+        (Shape::Samples(Samples::new(&times, &xs).unwrap()), 0.1),
+    ];
+    for (shape, fade_in_s) in shapes {
+        let name = shape.kind();
+        let periodic = matches!(shape, Shape::Triangle(_));
+        let reference = Reference::new(shape, fade_in_s).unwrap();
+        let params = ControlLawParams {
+            kind: ControllerKind::HobDob,
+            sample_period_s: 1e-4,
+            model: NominalModel::PAPER,
+            command_limit_v: 3.0,
+            dob: DobParams { q: QFilterKind::FourthOrder { bandwidth_hz: 600.0, damping: 0.8 }, back_calculation: false },
+            pid: PidParams::DESIGN,
+            observer_anti_windup: true,
+            hob_substeps: 2,
+            slope_floor_fraction: 0.05,
+            excitation: galfenol_control::program::ExcitationParams::standard(1e-4, 10.0),
+            probe: None,
+            learning: periodic.then(|| galfenol_control::learning::LearningParams::new(0.3, 350.0)),
+        };
+        let mut law = ControlLaw::new(params, reference).unwrap();
+        let before = allocations();
+        let mut moved = 0.0f64;
+        for k in 0..20_000u64 {
+            let y = law.reference_at_tick_m(k) * 0.95;
+            moved = moved.max(law.step(k, y).reference_m.abs());
+        }
+        let during = allocations() - before;
+        assert_eq!(during, 0, "{name}: {during} allocations in 20 000 steps");
+        assert!(moved > 0.4e-6, "{name}: the reference must move ({moved} m)");
     }
 }
 

@@ -114,7 +114,7 @@ mod tests {
     /// A law of the lab configuration.
     fn law(kind: ControllerKind) -> ControlLaw {
         let config = galfenol_settings::load(&std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/default.toml")).unwrap();
-        ControlLaw::new(ControlLawParams { kind, ..config.controller }, config.scenarios[0].reference).unwrap()
+        ControlLaw::new(ControlLawParams { kind, ..config.controller }, config.scenarios[0].reference.clone()).unwrap()
     }
 
     #[test]

@@ -207,7 +207,7 @@ mod tests {
         let config = galfenol_settings::load(&std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/default.toml")).unwrap();
         let scenario = config.scenario("100hz").unwrap();
         let params = ControlLawParams { learning: Some(LearningParams::new(0.3, 350.0)), ..config.controller };
-        ControlLaw::new(scenario.law_params(params), scenario.reference).unwrap()
+        ControlLaw::new(scenario.law_params(params), scenario.reference.clone()).unwrap()
     }
 
     #[test]

@@ -99,12 +99,16 @@ pub enum DaemonError {
     RunsCsv(#[from] RunsCsvError),
     #[error("the telemetry thread stopped before reporting run {0}")]
     TelemetryGone(String),
+    /// The check before anything moves refused a scenario (its message names the time, the
+    /// predicted volts and the limit).
+    #[error("reference check: {0}")]
+    Reference(String),
 }
 
 impl DaemonError {
     /// Bad input the user must fix (exit status 2), as opposed to a failure while running.
     pub fn is_bad_input(&self) -> bool {
-        matches!(self, Self::BadOption { .. } | Self::Config(_) | Self::Instance(_))
+        matches!(self, Self::BadOption { .. } | Self::Config(_) | Self::Instance(_) | Self::Reference(_))
     }
 }
 
@@ -249,12 +253,27 @@ impl Daemon {
             None => (live, 0),
         };
         let kind = live.config.controller.kind;
+        // The check before anything moves: every selected scenario's predicted command against
+        // the limit, refused before any thread or port exists.
+        let mut refusals = Vec::new();
+        for &run_id in &runs {
+            let check = galfenol_settings::reference_check::check_scenario(&live.config.controller, &config.scenarios[run_id as usize])
+                .map_err(DaemonError::Law)?;
+            tracing::info!(target: "galfenold::reference", "{}", check.summary());
+            for w in check.warnings() {
+                tracing::warn!(target: "galfenold::reference", "{w}");
+            }
+            refusals.extend(check.refusal());
+        }
+        if !refusals.is_empty() {
+            return Err(DaemonError::Reference(refusals.join("; ")));
+        }
         // Every control law is built (and allocated) before the loop starts.
         let mut laws = runs
             .iter()
             .map(|&run_id| {
                 let scenario = &config.scenarios[run_id as usize];
-                ControlLaw::new(scenario.law_params(live.config.controller), scenario.reference).map(|law| (run_id, law))
+                ControlLaw::new(scenario.law_params(live.config.controller), scenario.reference.clone()).map(|law| (run_id, law))
             })
             .collect::<Result<Vec<_>, _>>()
             .map_err(DaemonError::Law)?;
@@ -499,7 +518,7 @@ impl Daemon {
         {
             for (run_id, law) in &mut self.laws {
                 let scenario = &self.config.scenarios[*run_id as usize];
-                *law = ControlLaw::new(scenario.law_params(params), scenario.reference).map_err(DaemonError::Law)?;
+                *law = ControlLaw::new(scenario.law_params(params), scenario.reference.clone()).map_err(DaemonError::Law)?;
                 self.engines.adopt(law);
             }
             self.generation = generation;

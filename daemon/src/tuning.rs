@@ -247,10 +247,23 @@ impl Tuner {
                 "controller.kind: \"excite\" plays an open-loop excitation; it starts as a run of its own (galfenold --controller excite, or galfenol identify --ipc), never switched into a running loop".into(),
             );
         }
+        // The check before anything moves, for the runs to come: a set that would make a
+        // scenario need more than the limit (a lower limit, another model) is refused.
+        let old = self.live.config.controller;
+        if params.model != old.model || params.command_limit_v != old.command_limit_v || params.sample_period_s != old.sample_period_s {
+            use galfenol_settings::reference_check::check_scenario;
+            for scenario in &config.scenarios {
+                let Some(why) = check_scenario(&params, scenario).ok().and_then(|c| c.refusal()) else { continue };
+                // Only what this set causes: a scenario that was already refused does not run.
+                if check_scenario(&old, scenario).ok().and_then(|c| c.refusal()).is_none() {
+                    return refuse(self, format!("with this set, {why}"));
+                }
+            }
+        }
         let fade_ms = if r.fade_ms.is_finite() && r.fade_ms >= 0.0 { r.fade_ms } else { self.default_fade_ms };
         let fade_ticks = (fade_ms * 1e-3 / params.sample_period_s).round() as u64;
         let law = match current_run.and_then(|run| config.scenarios.get(run as usize).map(|s| (run, s))) {
-            Some((run, scenario)) => match ControlLaw::new(scenario.law_params(params), scenario.reference) {
+            Some((run, scenario)) => match ControlLaw::new(scenario.law_params(params), scenario.reference.clone()) {
                 Ok(mut law) => {
                     if let Some(e) = &self.engines {
                         e.adopt(&mut law);

@@ -106,7 +106,8 @@ fn run_counted_with_applies(
     let scenario = &config.scenarios[run_id as usize];
     // Learning (issue 15): the update runs on a helper thread, as in the daemon.
     let learning_params = learning.then(|| galfenol_control::learning::LearningParams::new(0.3, 60.0));
-    let mut law = ControlLaw::new(ControlLawParams { kind, learning: learning_params, ..config.controller }, scenario.reference).unwrap();
+    let mut law =
+        ControlLaw::new(ControlLawParams { kind, learning: learning_params, ..config.controller }, scenario.reference.clone()).unwrap();
     let (mut feed, mut receiver, others) = record::feed();
     let record::FeedOthers { mut tuner, engines, learning_helper } = others;
     engines.adopt(&mut law);
@@ -119,7 +120,7 @@ fn run_counted_with_applies(
     // never a hang). 100 switches take a few ms of a 3 s run.
     let run_over = Arc::new(AtomicBool::new(false));
     let tuning = {
-        let (controller, reference) = (config.controller, config.scenarios[run_id as usize].reference);
+        let (controller, reference) = (config.controller, config.scenarios[run_id as usize].reference.clone());
         let run_over = Arc::clone(&run_over);
         std::thread::spawn(move || {
             let mut applied = 0u64;
@@ -142,7 +143,7 @@ fn run_counted_with_applies(
                         run_id,
                         generation: offered + 1,
                         fade_ticks: 200,
-                        law: ControlLaw::new(p, reference).unwrap(),
+                        law: ControlLaw::new(p, reference.clone()).unwrap(),
                         applied_at: None,
                         at_tick: None,
                     });

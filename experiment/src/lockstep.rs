@@ -47,10 +47,10 @@ pub fn run_lockstep_switching(
     twin: TwinParams,
     mut progress: impl FnMut(u64),
 ) -> Result<Vec<TraceRow>, RunError> {
-    let mut law = ControlLaw::new(scenario.law_params(law), scenario.reference)?;
+    let mut law = ControlLaw::new(scenario.law_params(law), scenario.reference.clone())?;
     let mut pending = switches
         .iter()
-        .map(|s| Ok((s.tick, ControlLaw::new(scenario.law_params(s.law), scenario.reference)?, s.fade_ticks)))
+        .map(|s| Ok((s.tick, ControlLaw::new(scenario.law_params(s.law), scenario.reference.clone())?, s.fade_ticks)))
         .collect::<Result<Vec<_>, RunError>>()?
         .into_iter()
         .peekable();

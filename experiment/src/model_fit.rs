@@ -53,7 +53,9 @@ impl Protocol {
     /// fade-in, duration and error window: scenarios are data, DESIGN §6), or, if it has none,
     /// three periods with a one-period fade-in, measured over the last two.
     pub fn for_frequency(scenarios: &[Scenario], frequency_hz: f64) -> Self {
-        let single = scenarios.iter().find(|s| matches!(s.reference.sines(), [only] if only.frequency_hz == frequency_hz));
+        let single = scenarios
+            .iter()
+            .find(|s| matches!(s.reference.as_sines().map(|c| c.sines()), Some([only]) if only.frequency_hz == frequency_hz));
         match single {
             Some(s) => Self { frequency_hz, fade_in_s: s.reference.fade_in_s(), duration_s: s.duration_s, window_s: s.error_window_s },
             None => {
@@ -69,15 +71,16 @@ impl Protocol {
 pub fn model_fit(model: &NominalModel, twin: &TwinParams, protocol: Protocol, amplitude_v: f64) -> Result<ModelFit, TwinError> {
     let mut truth = twin.clone();
     truth.sensor_noise_rms_m = 0.0;
-    truth.disturbance_v = Reference::zero();
+    truth.disturbance_v = galfenol_control::Sines::zero();
     let t = twin.sample_period_s;
     let nominal = TwinParams::nominal(model, t, twin.dac_limit_v.max(amplitude_v));
     let mut static_amp = nominal.clone();
     static_amp.amplifier.time_constant_s = 0.0;
     truth.dac_limit_v = truth.dac_limit_v.max(amplitude_v);
     let (mut a, mut b, mut c) = (Twin::new(truth)?, Twin::new(nominal)?, Twin::new(static_amp)?);
-    let sine = Reference::new(&[Sine { amplitude: amplitude_v, frequency_hz: protocol.frequency_hz, phase_rad: 0.0 }], protocol.fade_in_s)
-        .unwrap_or_else(|_| Reference::zero());
+    let sine =
+        Reference::sines(&[Sine { amplitude: amplitude_v, frequency_hz: protocol.frequency_hz, phase_rad: 0.0 }], protocol.fade_in_s)
+            .unwrap_or_else(|_| Reference::zero());
     let ticks = (protocol.duration_s / t).round() as u64;
     let mut rows = Vec::with_capacity(ticks as usize);
     for k in 0..ticks {

@@ -23,7 +23,7 @@ fn learning_law(config: &galfenol_settings::Config) -> ControlLawParams {
 
 /// True max |error| of each period of `n` ticks over `periods` periods.
 fn per_period_true_max_m(law: ControlLawParams, reference: Reference, twin: TwinParams, n: usize, periods: usize) -> Vec<f64> {
-    let mut law = ControlLaw::new(law, reference).unwrap();
+    let mut law = ControlLaw::new(law, reference.clone()).unwrap();
     let mut twin = Twin::new(twin).unwrap();
     let mut out = vec![0.0f64; periods];
     for k in 0..(n * periods) as u64 {
@@ -39,9 +39,10 @@ fn per_period_true_max_m(law: ControlLawParams, reference: Reference, twin: Twin
 #[test]
 fn on_the_nominal_twin_the_repeating_error_is_learned_away() {
     let config = lab();
-    let reference = Reference::new(&[Sine { amplitude: 0.2e-6, frequency_hz: 100.0, phase_rad: 0.0 }], 0.02).unwrap();
+    let reference = Reference::sines(&[Sine { amplitude: 0.2e-6, frequency_hz: 100.0, phase_rad: 0.0 }], 0.02).unwrap();
     let nominal = TwinParams::nominal(&config.controller.model, 1e-4, config.controller.command_limit_v);
-    let without = per_period_true_max_m(ControlLawParams { learning: None, ..learning_law(&config) }, reference, nominal.clone(), 100, 60);
+    let without =
+        per_period_true_max_m(ControlLawParams { learning: None, ..learning_law(&config) }, reference.clone(), nominal.clone(), 100, 60);
     let with = per_period_true_max_m(learning_law(&config), reference, nominal, 100, 60);
     let last = |v: &[f64]| v[50..].iter().fold(0.0f64, |m, &e| m.max(e));
     eprintln!("per period, µm: {:?}", with.iter().map(|e| e * 1e6).collect::<Vec<_>>());
@@ -55,12 +56,12 @@ fn on_the_nominal_twin_the_repeating_error_is_learned_away() {
 #[test]
 fn a_reference_not_periodic_in_samples_or_a_feedback_only_kind_is_refused() {
     let config = lab();
-    let odd = Reference::new(&[Sine { amplitude: 0.2e-6, frequency_hz: std::f64::consts::PI, phase_rad: 0.0 }], 0.02).unwrap();
+    let odd = Reference::sines(&[Sine { amplitude: 0.2e-6, frequency_hz: std::f64::consts::PI, phase_rad: 0.0 }], 0.02).unwrap();
     let e = ControlLaw::new(learning_law(&config), odd).unwrap_err();
     assert!(matches!(e, ControlLawError::Learning(LearningError::NotPeriodic { .. })), "{e}");
     assert!(e.to_string().contains("not periodic in samples"), "{e}");
     let pid = ControlLawParams { kind: ControllerKind::Pid, ..learning_law(&config) };
-    let sine = Reference::new(&[Sine { amplitude: 0.2e-6, frequency_hz: 100.0, phase_rad: 0.0 }], 0.02).unwrap();
+    let sine = Reference::sines(&[Sine { amplitude: 0.2e-6, frequency_hz: 100.0, phase_rad: 0.0 }], 0.02).unwrap();
     assert_eq!(ControlLaw::new(pid, sine).unwrap_err(), ControlLawError::LearningWithKind(ControllerKind::Pid));
 }
 
@@ -134,7 +135,7 @@ fn long_run(
     twin: TwinParams,
     ticks: u64,
 ) -> (Vec<f64>, galfenol_control::learning::LearningStatus) {
-    let mut law = ControlLaw::new(law, scenario.reference).unwrap();
+    let mut law = ControlLaw::new(law, scenario.reference.clone()).unwrap();
     let (n, start) = {
         let l = law.learning().unwrap();
         (l.period_samples() as u64, l.start_tick())
@@ -219,7 +220,7 @@ fn a_tick_without_a_sample_costs_little_when_the_law_predicts_its_measurement() 
     let config = learning_config();
     let scenario = config.scenario("100hz").unwrap();
     let run = |mode: &str| {
-        let mut law = ControlLaw::new(scenario.law_params(config.controller), scenario.reference).unwrap();
+        let mut law = ControlLaw::new(scenario.law_params(config.controller), scenario.reference.clone()).unwrap();
         let mut twin = Twin::new(scenario.twin.clone()).unwrap();
         let (mut held_m, mut worst) = (0.0, 0.0f64);
         let window = (scenario.error_window_s[0] / 1e-4).round() as u64;

@@ -11,6 +11,8 @@ pub mod live;
 pub mod location;
 pub mod machine;
 pub mod raw;
+pub mod reference_check;
+pub mod reference_file;
 pub mod validate;
 
 pub use error::{ConfigError, Problem};
@@ -27,6 +29,27 @@ pub fn load(path: &Path) -> Result<Config, ConfigError> {
     parse(path, &read(path)?)
 }
 
+/// Every `file` reference's points, read before validation (which reads nothing); a unit or gap
+/// that is itself invalid is read with its default, and validation refuses it.
+fn read_reference_files(source_dir: &Path, raw: &raw::RawConfig) -> validate::ReferenceFiles {
+    let mut files = validate::ReferenceFiles::new();
+    for (i, s) in raw.scenario.iter().enumerate() {
+        let Some(r) = s.reference.as_ref().filter(|r| r.kind == "file") else { continue };
+        let Some(path) = &r.path else { continue };
+        let scale_m =
+            validate::POSITION_UNITS.iter().find(|(name, _)| Some(*name) == r.position_unit.as_deref()).map_or(1.0, |&(_, scale)| scale);
+        let spec = reference_file::FileSpec {
+            time_column: r.time_column.as_deref().unwrap_or("t_s"),
+            column: r.column.as_deref().unwrap_or("x_m"),
+            scale_m,
+            max_gap_s: r.max_gap_s.filter(|g| g.is_finite() && *g > 0.0).unwrap_or(validate::DEFAULT_MAX_GAP_S),
+            min_points: galfenol_control::reference::samples::MIN_POINTS,
+        };
+        files.insert(i, reference_file::read(&source_dir.join(path), &spec));
+    }
+    files
+}
+
 /// The file's text; a byte that is not UTF-8 is reported with its line and column.
 fn read(path: &Path) -> Result<String, ConfigError> {
     let bytes = std::fs::read(path).map_err(|cause| ConfigError::Read { path: path.to_path_buf(), cause })?;
@@ -40,9 +63,16 @@ fn read(path: &Path) -> Result<String, ConfigError> {
     })
 }
 
-/// Parse and validate configuration text; `path` is only used in messages.
+/// Parse and validate configuration text; `path` names it in messages, and its directory is where
+/// `file` references are found.
 pub fn parse(path: &Path, text: &str) -> Result<Config, ConfigError> {
     parse_with(path, text, |_| Vec::new())
+}
+
+/// [`parse`] with `file` references found in `source_dir` (text that is not a file's, such as a
+/// live parameter set over one).
+pub fn parse_in(source_dir: &Path, name: &Path, text: &str) -> Result<Config, ConfigError> {
+    parse_from(source_dir, name, text, |_| Vec::new())
 }
 
 /// [`load`], then `machine_check` (e.g. "does this CPU exist here?"), whose problems are reported
@@ -52,9 +82,14 @@ pub fn load_with(path: &Path, machine_check: impl Fn(&Config) -> Vec<Problem>) -
 }
 
 fn parse_with(path: &Path, text: &str, machine_check: impl Fn(&Config) -> Vec<Problem>) -> Result<Config, ConfigError> {
+    parse_from(path.parent().unwrap_or(Path::new("")), path, text, machine_check)
+}
+
+fn parse_from(source_dir: &Path, path: &Path, text: &str, machine_check: impl Fn(&Config) -> Vec<Problem>) -> Result<Config, ConfigError> {
     let map = location::SourceMap::new(text);
     let raw: raw::RawConfig = toml::from_str(text).map_err(|e| ConfigError::from_toml(path, &map, &e))?;
-    let config = validate::validate(&raw).map_err(|problems| ConfigError::invalid(path, &map, problems))?;
+    let files = read_reference_files(source_dir, &raw);
+    let config = validate::validate(&raw, &files, source_dir).map_err(|problems| ConfigError::invalid(path, &map, problems))?;
     let problems = machine_check(&config);
     if problems.is_empty() { Ok(config) } else { Err(ConfigError::invalid(path, &map, problems)) }
 }

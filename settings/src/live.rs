@@ -89,8 +89,8 @@ fn refusals(e: ConfigError) -> Vec<Refusal> {
     }
 }
 
-fn validated(text: String) -> Result<LiveConfig, Vec<Refusal>> {
-    crate::parse(Path::new("<parameter set>"), &text).map(|config| LiveConfig { text, config }).map_err(refusals)
+fn validated(source_dir: &Path, text: String) -> Result<LiveConfig, Vec<Refusal>> {
+    crate::parse_in(source_dir, Path::new("<parameter set>"), &text).map(|config| LiveConfig { text, config }).map_err(refusals)
 }
 
 impl LiveConfig {
@@ -128,7 +128,7 @@ impl LiveConfig {
         if !refused.is_empty() {
             return Err(refused);
         }
-        validated(doc.to_string())
+        validated(&self.config.source_dir, doc.to_string())
     }
 
     /// A parameter-set file (`[controller]` and/or `[model]` tables, the configuration's format):

@@ -419,11 +419,66 @@ pub struct RawScenario {
     pub duration_s: f64,
     /// [start, end] of the error window in s.
     pub error_window_s: [f64; 2],
-    /// The reference's sine components.
+    /// The `sines` reference's components (absent when `[scenario.reference]` gives another kind).
+    #[serde(default)]
     pub sine: Vec<RawPositionSine>,
+    /// Any other kind of reference: `triangle`, `moves` or `file`.
+    pub reference: Option<RawReference>,
+    /// Run even when the model predicts a command beyond the limit (the check warns instead of
+    /// refusing): for experiments about saturation.
+    #[serde(default)]
+    pub allow_clamping: bool,
     /// This scenario's learning gain and filter, over `[controller.learning]`'s (used only when
     /// learning is enabled).
     pub learning: Option<RawScenarioLearning>,
+}
+
+/// `[scenario.reference]`: a reference that is not a sum of sines. Which keys apply depends on
+/// `kind`; the validator refuses the others by name.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawReference {
+    /// `triangle`, `moves` or `file` (`sines` are the scenario's own `sine` array).
+    pub kind: String,
+    // --- triangle ---
+    /// Amplitude in µm (peaks at offset ± amplitude).
+    pub amplitude_um: Option<f64>,
+    pub frequency_hz: Option<f64>,
+    /// Offset in µm (default 0).
+    pub offset_um: Option<f64>,
+    /// Fraction of each half-period spent in the C³ turnaround, in (0, 1].
+    pub turnaround_fraction: Option<f64>,
+    // --- moves ---
+    /// When the first move starts, s (default 0).
+    pub start_s: Option<f64>,
+    pub velocity_um_per_s: Option<f64>,
+    pub acceleration_um_per_s2: Option<f64>,
+    /// Absent: no jerk limit (the acceleration limit alone shapes the ramps).
+    pub jerk_um_per_s3: Option<f64>,
+    /// `[[scenario.reference.move]]`: the targets in order.
+    #[serde(default, rename = "move")]
+    pub moves: Vec<RawMove>,
+    // --- file ---
+    /// The CSV file, relative to the configuration file's directory.
+    pub path: Option<String>,
+    /// Header of the time column in s (default `t_s`).
+    pub time_column: Option<String>,
+    /// Header of the position column (default `x_m`; a recorder's CSV: `x_d_m`).
+    pub column: Option<String>,
+    /// Unit of the position column: `m` (default), `um` or `nm`.
+    pub position_unit: Option<String>,
+    /// Largest step between two rows' times, s (default 0.01).
+    pub max_gap_s: Option<f64>,
+}
+
+/// `[[scenario.reference.move]]`.
+#[derive(Debug, Clone, Copy, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawMove {
+    /// Where to go, µm (from rest at 0 before the first move).
+    pub target_um: f64,
+    /// How long to hold it once there, s.
+    pub dwell_s: f64,
 }
 
 /// `learning = { gain = …, cutoff_hz = … }` of a `[[scenario]]`.
@@ -445,6 +500,11 @@ pub struct RawPositionSine {
     /// Phase in rad (default 0).
     #[serde(default)]
     pub phase_rad: f64,
+    /// Envelope: the component starts at `start_s` (default 0) and ends at `end_s` (default: never),
+    /// rising and falling along S over `ramp_s` (required with either).
+    pub start_s: Option<f64>,
+    pub end_s: Option<f64>,
+    pub ramp_s: Option<f64>,
 }
 
 fn default_instance() -> String {

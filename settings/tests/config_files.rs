@@ -32,7 +32,7 @@ fn shipped_paper_config_is_the_paper_family() {
     assert_eq!(c.controller.command_limit_v, 100.0);
     assert_eq!(c.controller.dob.q, galfenol_control::QFilterKind::FourthOrder { bandwidth_hz: 800.0, damping: 0.8 });
     let s = c.scenario("100hz").unwrap();
-    assert!((s.reference.sines()[0].amplitude - 2e-6).abs() < 1e-18);
+    assert!((s.reference.as_sines().unwrap().sines()[0].amplitude - 2e-6).abs() < 1e-18);
     assert_eq!(s.twin.transport_delay_s, 20e-6);
     assert_eq!(s.twin.amplifier.gain_a_per_v, 0.198);
 }
@@ -177,7 +177,7 @@ fn readme_example_scenario_parses() {
     let t = format!("{}\n{}", text("default.toml"), &readme[start..end]);
     let c = parse(Path::new("readme.toml"), &t).unwrap();
     let s = c.scenario("20hz-odd-harmonics").unwrap();
-    assert_eq!(s.reference.sines().len(), 3);
+    assert_eq!(s.reference.as_sines().unwrap().sines().len(), 3);
     assert_eq!(s.ticks, 10_000);
 }
 

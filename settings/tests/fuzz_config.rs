@@ -26,7 +26,7 @@ fn parse_checked(text: &str) -> Result<(), TestCaseError> {
         Ok(config) => {
             prop_assert!(!config.scenarios.is_empty());
             for s in &config.scenarios {
-                let law = galfenol_control::ControlLaw::new(config.controller, s.reference);
+                let law = galfenol_control::ControlLaw::new(config.controller, s.reference.clone());
                 prop_assert!(law.is_ok(), "accepted, but its control law does not build: {:?}", law.err());
                 let twin = galfenol_twin::Twin::new(s.twin.clone());
                 prop_assert!(twin.is_ok(), "accepted, but its twin does not build: {:?}", twin.err());

@@ -247,7 +247,7 @@ pub fn wall_clock_run(
     let period_ns = opts.timing.period_ns;
     let mut device = galfenol_plant_sim::TwinDevice::new(config.clone(), None, false);
     let mut contract = Contract::new(opts.timing, &[]);
-    let mut law = galfenol_control::ControlLaw::new(scenario.law_params(law), scenario.reference).expect("law");
+    let mut law = galfenol_control::ControlLaw::new(scenario.law_params(law), scenario.reference.clone()).expect("law");
     let mut samples: Vec<SensorSample> = Vec::new();
     let arm = Actuation::new(run_id, 0, 0, 0.0, ActuationFlags::ARM | ActuationFlags::SAFE_STATE);
     let first_release_ns = 1_000_000;

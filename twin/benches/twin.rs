@@ -1,7 +1,7 @@
 //! One twin period (10 kHz, the full §5 twin: mode, delay, noise, disturbance).
 use criterion::{Criterion, criterion_group, criterion_main};
 use galfenol_control::model::{AmplifierParams, BoucWenParams, MechanicsParams};
-use galfenol_control::reference::{Reference, Sine};
+use galfenol_control::reference::{Sine, Sines};
 use galfenol_twin::{StructuralMode, Twin, TwinParams};
 use std::hint::black_box;
 
@@ -15,7 +15,7 @@ fn bench(c: &mut Criterion) {
         transport_delay_s: 20e-6,
         max_substep_s: 25e-6,
         dac_limit_v: 10.0,
-        disturbance_v: Reference::new(&[Sine { amplitude: 0.4, frequency_hz: 15.0, phase_rad: 0.0 }], 0.0).unwrap(),
+        disturbance_v: Sines::new(&[Sine { amplitude: 0.4, frequency_hz: 15.0, phase_rad: 0.0 }]).unwrap(),
         sensor_noise_rms_m: 2e-9,
         seed: 1,
     };

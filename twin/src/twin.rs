@@ -11,7 +11,7 @@
 
 use galfenol_control::model::{AmplifierParams, BoucWenParams, MechanicsParams, NominalModel, sgn};
 use galfenol_control::power::FixedPower;
-use galfenol_control::reference::{MAX_SINES, Reference};
+use galfenol_control::reference::{MAX_SINES, Sines};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
@@ -42,7 +42,7 @@ pub struct TwinParams {
     /// DAC range ±limit, in V.
     pub dac_limit_v: f64,
     /// Voltage disturbance d_u(t) added after the DAC (a sum of sines, in V).
-    pub disturbance_v: Reference,
+    pub disturbance_v: Sines,
     /// Vibrometer noise, rms in m (0 for a noise-free sensor).
     pub sensor_noise_rms_m: f64,
     /// Seed of the noise generator: the same seed gives the same run.
@@ -61,7 +61,7 @@ impl TwinParams {
             transport_delay_s: 0.0,
             max_substep_s: 25e-6,
             dac_limit_v,
-            disturbance_v: Reference::zero(),
+            disturbance_v: Sines::zero(),
             sensor_noise_rms_m: 0.0,
             seed: 0,
         }
@@ -555,7 +555,7 @@ mod tests {
     #[test]
     fn disturbance_voltage_moves_the_stage() {
         let mut p = nominal();
-        p.disturbance_v = Reference::new(&[Sine { amplitude: 0.4, frequency_hz: 15.0, phase_rad: 0.0 }], 0.0).unwrap();
+        p.disturbance_v = Sines::new(&[Sine { amplitude: 0.4, frequency_hz: 15.0, phase_rad: 0.0 }]).unwrap();
         let mut twin = Twin::new(p).unwrap();
         let mut peak: f64 = 0.0;
         for _ in 0..5000 {
@@ -627,7 +627,7 @@ mod tests {
         // Two half periods with the same command are one period (the integrator is exact to
         // rounding for a constant input); the disturbance follows the span clock.
         let mut p = nominal();
-        p.disturbance_v = Reference::new(&[Sine { amplitude: 0.4, frequency_hz: 15.0, phase_rad: 0.0 }], 0.0).unwrap();
+        p.disturbance_v = Sines::new(&[Sine { amplitude: 0.4, frequency_hz: 15.0, phase_rad: 0.0 }]).unwrap();
         let (mut whole, mut halves) = (Twin::new(p.clone()).unwrap(), Twin::new(p).unwrap());
         for _ in 0..500 {
             whole.advance_span(1e-4, &[Switch { offset_s: 0.0, command_v: 2.0 }]);

@@ -39,6 +39,9 @@ pub fn run(args: ExperimentArgs) -> anyhow::Result<()> {
             s.twin_name = name.clone();
         }
     }
+    // The check before anything moves, against the DOB of hobdob when it runs.
+    let check_kind = if controllers.contains(&ControllerKind::HobDob) { ControllerKind::HobDob } else { config.controller.kind };
+    super::check_reference::before_running(&config, check_kind, &plan.scenarios.iter().map(|s| s.name.clone()).collect::<Vec<_>>())?;
     plan.seed = args.seed;
     plan.noise_free = args.noise_free;
     let out_dir = args.out.unwrap_or_else(|| PathBuf::from("out").join(&config.family));

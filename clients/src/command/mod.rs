@@ -1,6 +1,7 @@
 //! One module per subcommand; `run` dispatches.
 
 mod bridge;
+mod check_reference;
 mod clear_fault;
 mod doctor;
 mod experiment;
@@ -27,6 +28,7 @@ pub fn run(cli: Cli) -> anyhow::Result<std::process::ExitCode> {
         Command::Model(args) => ok(model::run(args)),
         Command::Identify(args) => ok(identify::run(args)),
         Command::Frf(args) => ok(frf::run(args)),
+        Command::CheckReference(args) => ok(check_reference::run(args)),
         Command::Run(args) => ok(run::run(args)),
         Command::Monitor(args) => ok(monitor::run(args)),
         Command::Record(args) => ok(record::run(args)),

@@ -22,6 +22,9 @@ pub struct Config {
     pub instance: String,
     pub daemon: DaemonConfig,
     pub plant_sim: PlantSimConfig,
+    /// The directory the file was in: `file` references are relative to it (a live parameter
+    /// set re-validates the text from here).
+    pub source_dir: std::path::PathBuf,
 }
 
 /// Timing mode of the daemon.
@@ -129,6 +132,8 @@ pub struct Scenario {
     pub disturbance_name: Option<String>,
     /// x_d(t) in m.
     pub reference: Reference,
+    /// Run even when the model predicts a command beyond the limit (the check warns).
+    pub allow_clamping: bool,
     pub duration_s: f64,
     /// Number of control ticks: round(duration · f_s).
     pub ticks: u64,

@@ -8,16 +8,16 @@ use super::checker::Checker;
 use crate::location::KeyPath;
 use crate::raw::RawDisturbance;
 use galfenol_control::reference::MAX_SINES;
-use galfenol_control::{Reference, Sine};
+use galfenol_control::{Sine, Sines};
 use std::collections::BTreeMap;
 
 /// Every disturbance of the file by name (each one present, a broken one as zero).
-pub(super) fn check(c: &mut Checker, key: &KeyPath, raw: &BTreeMap<String, RawDisturbance>) -> BTreeMap<String, Reference> {
+pub(super) fn check(c: &mut Checker, key: &KeyPath, raw: &BTreeMap<String, RawDisturbance>) -> BTreeMap<String, Sines> {
     raw.iter().map(|(name, d)| (name.clone(), disturbance(c, &key.key(name), d))).collect()
 }
 
 /// At most `MAX_SINES` sines, each with a finite amplitude (V) and phase and a frequency >= 0.
-fn disturbance(c: &mut Checker, key: &KeyPath, d: &RawDisturbance) -> Reference {
+fn disturbance(c: &mut Checker, key: &KeyPath, d: &RawDisturbance) -> Sines {
     if d.sine.len() > MAX_SINES {
         c.fail(key.key("sine"), format!("{} sines given, at most {MAX_SINES} are supported", d.sine.len()));
     }
@@ -29,5 +29,5 @@ fn disturbance(c: &mut Checker, key: &KeyPath, d: &RawDisturbance) -> Reference 
         c.finite(sk.key("phase_rad"), s.phase_rad);
         sines.push(Sine { amplitude: s.amplitude_v, frequency_hz: s.frequency_hz, phase_rad: s.phase_rad });
     }
-    Reference::new(&sines, 0.0).unwrap_or_else(|_| Reference::zero())
+    Sines::new(&sines).unwrap_or_default()
 }

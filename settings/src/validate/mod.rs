@@ -19,6 +19,8 @@ mod twin;
 
 pub use config::{Config, DaemonConfig, OverrunPolicy, PlantSimConfig, RecoveryPolicy, Scenario, TimingMode, WaitMode};
 pub use plant_sim::{PlacementProblem, placement_problems};
+pub use scenario::ReferenceFiles;
+pub(crate) use scenario::{DEFAULT_MAX_GAP_S, POSITION_UNITS};
 
 use crate::error::Problem;
 use crate::location::KeyPath;
@@ -31,7 +33,7 @@ use galfenol_twin::Twin;
 pub const MAX_CPUS: usize = 1024;
 
 /// Validate a parsed file.
-pub fn validate(raw: &RawConfig) -> Result<Config, Vec<Problem>> {
+pub fn validate(raw: &RawConfig, files: &ReferenceFiles, source_dir: &std::path::Path) -> Result<Config, Vec<Problem>> {
     let mut c = Checker::new();
     let root = KeyPath::root();
     family(&mut c, &root, &raw.family);
@@ -40,14 +42,24 @@ pub fn validate(raw: &RawConfig) -> Result<Config, Vec<Problem>> {
     let controller = law.with_model(model);
     let disturbances = disturbance::check(&mut c, &root.key("disturbance"), &raw.disturbance);
     let twins = twin::check(&mut c, &root.key("twin"), &raw.twin, &controller);
-    let scenarios = scenario::check(&mut c, &root.key("scenario"), &raw.scenario, raw.controller.sample_rate_hz, &twins, &disturbances);
+    let scenarios =
+        scenario::check(&mut c, &root.key("scenario"), &raw.scenario, raw.controller.sample_rate_hz, &twins, &disturbances, files);
     let instance = bus::check(&mut c, &root.key("bus"), &raw.bus);
     let daemon = daemon::check(&mut c, &root.key("daemon"), &raw.daemon);
     let plant_sim = plant_sim::check(&mut c, &root.key("plant_sim"), &raw.plant_sim, &daemon, controller.sample_period_s);
     c.stop_if_any()?;
     builds(&mut c, &root, &controller, &scenarios, &twins);
     c.stop_if_any()?;
-    Ok(Config { family: raw.family.clone(), controller, scenarios, twins, instance, daemon, plant_sim })
+    Ok(Config {
+        family: raw.family.clone(),
+        controller,
+        scenarios,
+        twins,
+        instance,
+        daemon,
+        plant_sim,
+        source_dir: source_dir.to_path_buf(),
+    })
 }
 
 /// `family`, not empty.

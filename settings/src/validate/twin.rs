@@ -8,7 +8,7 @@ use super::checker::Checker;
 use super::model;
 use crate::location::KeyPath;
 use crate::raw::RawTwin;
-use galfenol_control::{ControlLawParams, Reference};
+use galfenol_control::{ControlLawParams, Sines};
 use galfenol_twin::{StructuralMode, TwinParams};
 use std::collections::BTreeMap;
 
@@ -63,7 +63,7 @@ fn twin(c: &mut Checker, key: &KeyPath, t: &RawTwin, controller: &ControlLawPara
         transport_delay_s: t.transport_delay_s,
         max_substep_s: t.max_substep_s,
         dac_limit_v,
-        disturbance_v: Reference::zero(),
+        disturbance_v: Sines::zero(),
         sensor_noise_rms_m: t.sensor_noise_rms_m,
         seed: t.seed,
     }
