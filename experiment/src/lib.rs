@@ -6,6 +6,7 @@
 
 pub mod lockstep;
 pub mod model_fit;
+pub mod moves;
 pub mod output;
 pub mod paper;
 pub mod plan;

@@ -53,6 +53,36 @@ fn on_the_nominal_twin_the_repeating_error_is_learned_away() {
     assert!(last(&with) < 0.1 * last(&without));
 }
 
+/// Issue 17: a raster scan whose period is whole in samples is learned like a sine; one whose
+/// period is not, a move sequence or a burst is refused by name.
+#[test]
+fn a_triangle_scan_is_learned_and_references_that_do_not_repeat_are_refused() {
+    use galfenol_control::reference::{Envelope, Move, MoveLimits, Moves, Shape, Sines, Triangle};
+    let config = lab();
+    let scan = Reference::new(Shape::Triangle(Triangle::new(1e-6, 10.0, 0.0, 0.1).unwrap()), 0.1).unwrap();
+    let nominal = TwinParams::nominal(&config.controller.model, 1e-4, config.controller.command_limit_v);
+    let law = ControlLawParams { learning: Some(LearningParams::new(0.3, 350.0)), ..learning_law(&config) };
+    assert_eq!(ControlLaw::new(law, scan.clone()).unwrap().learning().unwrap().period_samples(), 1000);
+    let without = per_period_true_max_m(ControlLawParams { learning: None, ..law }, scan.clone(), nominal.clone(), 1000, 30);
+    let with = per_period_true_max_m(law, scan, nominal, 1000, 30);
+    let last = |v: &[f64]| v[25..].iter().fold(0.0f64, |m, &e| m.max(e));
+    eprintln!("triangle: last 5 periods {} µm with learning, {} µm without", last(&with) * 1e6, last(&without) * 1e6);
+    assert!(last(&with) < 0.1 * last(&without), "with {} µm, without {} µm", last(&with) * 1e6, last(&without) * 1e6);
+    let refused = |shape: Shape| ControlLaw::new(law, Reference::new(shape, 0.0).unwrap()).unwrap_err().to_string();
+    assert!(refused(Shape::Triangle(Triangle::new(1e-6, 30.0, 0.0, 0.1).unwrap())).contains("not periodic in samples"));
+    let limits = MoveLimits { velocity_m_per_s: 1e-4, acceleration_m_per_s2: 0.05, jerk_m_per_s3: f64::INFINITY };
+    assert!(
+        refused(Shape::Moves(Moves::new(0.0, &[Move { target_m: 1e-6, dwell_s: 0.1 }], limits).unwrap()))
+            .contains("a moves reference does not repeat")
+    );
+    let burst = Sines::with_envelopes(&[(
+        Sine { amplitude: 1e-7, frequency_hz: 50.0, phase_rad: 0.0 },
+        Some(Envelope { start_s: 0.1, end_s: 0.5, ramp_s: 0.05 }),
+    )])
+    .unwrap();
+    assert!(refused(Shape::Sines(burst)).contains("burst"));
+}
+
 #[test]
 fn a_reference_not_periodic_in_samples_or_a_feedback_only_kind_is_refused() {
     let config = lab();

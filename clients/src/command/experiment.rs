@@ -89,6 +89,9 @@ pub fn run(args: ExperimentArgs) -> anyhow::Result<()> {
     if learned {
         println!("{}", learning_table(&results));
     }
+    if let Some(t) = moves_table(&plan, &results) {
+        println!("{t}");
+    }
     let traces = written.len() - 1 - usize::from(learned);
     println!(
         "wrote {traces} trace(s), summary.csv{} to {}",
@@ -96,6 +99,43 @@ pub fn run(args: ExperimentArgs) -> anyhow::Result<()> {
         out_dir.display()
     );
     Ok(())
+}
+
+/// Point-to-point figures of the `moves` scenarios (worst over their moves, true position).
+fn moves_table(plan: &Plan, results: &[galfenol_experiment::RunResult]) -> Option<Table> {
+    use galfenol_experiment::moves::{SETTLING_BAND_FRACTION, move_figures};
+    let mut t = Table::new();
+    t.load_preset(UTF8_FULL_CONDENSED);
+    t.set_header([
+        "scenario".to_owned(),
+        "controller".into(),
+        "moves".into(),
+        "max overshoot nm".into(),
+        format!("max settling ms (±{:.0} % of the step)", 100.0 * SETTLING_BAND_FRACTION),
+        "max settled error nm (dwell's 2nd half)".into(),
+    ]);
+    let mut any = false;
+    for r in results {
+        let Some(scenario) = plan.scenarios.iter().find(|s| s.name == r.scenario) else { continue };
+        let Some(figures) = move_figures(scenario, &r.trace) else { continue };
+        any = true;
+        let overshoot = figures.iter().map(|f| f.overshoot_m).fold(0.0, f64::max);
+        let settled = figures.iter().map(|f| f.settled_error_m).fold(0.0, f64::max);
+        let settling = if figures.iter().any(|f| f.settling_s.is_none()) {
+            "not within the dwell".to_owned()
+        } else {
+            fmt(figures.iter().filter_map(|f| f.settling_s).fold(0.0, f64::max) * 1e3, 2)
+        };
+        t.add_row([
+            Cell::new(&r.scenario),
+            Cell::new(r.controller.name()),
+            Cell::new(figures.len()).set_alignment(CellAlignment::Right),
+            Cell::new(fmt(overshoot * 1e9, 2)).set_alignment(CellAlignment::Right),
+            Cell::new(settling).set_alignment(CellAlignment::Right),
+            Cell::new(fmt(settled * 1e9, 2)).set_alignment(CellAlignment::Right),
+        ]);
+    }
+    any.then_some(t)
 }
 
 /// Learning control's convergence (DESIGN §9): true max error per period, µm.
