@@ -29,7 +29,7 @@ pub struct ScenarioCheck {
 impl ScenarioCheck {
     /// Whether the predicted peak exceeds the limit.
     pub fn exceeds_limit(&self) -> bool {
-        !(self.prediction.peak_v <= self.limit_v)
+        self.prediction.peak_v.is_nan() || self.prediction.peak_v > self.limit_v
     }
 
     /// Why the run must not start, if it must not.

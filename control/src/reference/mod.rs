@@ -29,6 +29,9 @@ pub struct ReferenceDerivatives {
 }
 
 /// What g(t) is.
+// Sines are fixed-capacity on purpose (evaluated in place, never allocated, golden traces
+// bit-for-bit); a shape is built once per law, so the other variants' spare bytes cost nothing.
+#[allow(clippy::large_enum_variant)]
 #[derive(Debug, Clone, PartialEq)]
 pub enum Shape {
     Sines(Sines),

@@ -122,7 +122,7 @@ impl Moves {
                 return Err(MovesError::Limit { name, value });
             }
         }
-        if !(limits.jerk_m_per_s3 > 0.0) {
+        if limits.jerk_m_per_s3.is_nan() || limits.jerk_m_per_s3 <= 0.0 {
             return Err(MovesError::Jerk(limits.jerk_m_per_s3));
         }
         if !(start_s.is_finite() && start_s >= 0.0) {
