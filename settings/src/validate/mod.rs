@@ -93,7 +93,9 @@ fn builds(
                 let at = match e {
                     LearningError::Gain(_) if s.learning_gain.is_some() => key.key("learning").key("gain"),
                     LearningError::Cutoff { .. } if s.learning_cutoff_hz.is_some() => key.key("learning").key("cutoff_hz"),
-                    LearningError::NotPeriodic { .. } | LearningError::Constant => key.key("sine"),
+                    LearningError::NotPeriodic { .. } | LearningError::Constant | LearningError::Kind(_) => {
+                        key.key(if s.reference.as_sines().is_some() { "sine" } else { "reference" })
+                    }
                     _ => root.key("controller").key("learning"),
                 };
                 c.fail(at, format!("scenario \"{}\" cannot be learned ([controller.learning] enabled = true): {e}", s.name));
