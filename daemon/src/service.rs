@@ -254,9 +254,10 @@ impl Daemon {
         };
         let kind = live.config.controller.kind;
         // The check before anything moves: every selected scenario's predicted command against
-        // the limit, refused before any thread or port exists.
+        // the limit, refused before any thread or port exists. (`excite` plays its program and
+        // tracks no reference.)
         let mut refusals = Vec::new();
-        for &run_id in &runs {
+        for &run_id in runs.iter().filter(|_| kind != ControllerKind::Excite) {
             let check = galfenol_settings::reference_check::check_scenario(&live.config.controller, &config.scenarios[run_id as usize])
                 .map_err(DaemonError::Law)?;
             tracing::info!(target: "galfenold::reference", "{}", check.summary());
