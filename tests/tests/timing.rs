@@ -57,13 +57,21 @@ fn an_injected_actuation_delay_costs_what_the_twin_predicts() {
     let scenario = "100hz";
     let s = config.scenario(scenario).unwrap();
     let delay_us = 30;
-    // Alternate, twice each: the machine's noise drifts.
+    // Alternate, two runs each: the machine's noise drifts. A run the host stalled (more than
+    // MAX_OVERRUNS of its 2500 releases overran) measures the host, not the delay: it is set
+    // aside and repeated, up to 6 runs per arm.
+    const MAX_OVERRUNS: u64 = 200;
     let mut base = Vec::new();
     let mut delayed = Vec::new();
-    for _ in 0..2 {
-        base.push(run(scenario, 0));
-        delayed.push(run(scenario, delay_us));
+    for _ in 0..6 {
+        if base.len() < 2 {
+            base.extend(Some(run(scenario, 0)).filter(|r| r.2 <= MAX_OVERRUNS));
+        }
+        if delayed.len() < 2 {
+            delayed.extend(Some(run(scenario, delay_us)).filter(|r| r.2 <= MAX_OVERRUNS));
+        }
     }
+    assert!(base.len() == 2 && delayed.len() == 2, "the host stalled most runs: {base:?} / {delayed:?}");
     let mid = |v: &[(f64, f64, u64)], i: usize| {
         let mut x: Vec<f64> = v.iter().map(|r| if i == 0 { r.0 } else { r.1 }).collect();
         x.sort_by(f64::total_cmp);
