@@ -257,7 +257,8 @@ impl Daemon {
         // the limit, refused before any thread or port exists. (`excite` plays its program and
         // tracks no reference.)
         let mut refusals = Vec::new();
-        for &run_id in runs.iter().filter(|_| kind != ControllerKind::Excite) {
+        let checked: &[u32] = if kind == ControllerKind::Excite { &[] } else { &runs };
+        for &run_id in checked {
             let check = galfenol_settings::reference_check::check_scenario(&live.config.controller, &config.scenarios[run_id as usize])
                 .map_err(DaemonError::Law)?;
             tracing::info!(target: "galfenold::reference", "{}", check.summary());

@@ -11,11 +11,7 @@ use galfenol_settings::reference_check::{ScenarioCheck, check_scenarios};
 
 pub fn run(args: CheckReferenceArgs) -> anyhow::Result<()> {
     let config = super::load_config(&args.config)?;
-    let kind = match &args.controller {
-        None => config.controller.kind,
-        Some(name) => ControllerKind::from_name(name.trim())
-            .ok_or_else(|| BadInput(format!("--controller: unknown controller \"{name}\"; expected nocomp, pid, hob or hobdob")))?,
-    };
+    let kind = controller_kind(&config, args.controller.as_deref())?;
     let checks = checks(&config, &ControlLawParams { kind, ..config.controller }, &args.scenarios)?;
     println!(
         "reference check of {} (model feedforward, perfect tracking; command limit ±{} V):",
@@ -38,6 +34,15 @@ pub fn run(args: CheckReferenceArgs) -> anyhow::Result<()> {
         refusals.extend(c.refusal());
     }
     if refusals.is_empty() { Ok(()) } else { Err(BadInput(refusals.join("\n")).into()) }
+}
+
+/// The controller `--controller` names, or the file's; an unknown name is bad input.
+pub(crate) fn controller_kind(config: &Config, name: Option<&str>) -> Result<ControllerKind, BadInput> {
+    match name {
+        None => Ok(config.controller.kind),
+        Some(name) => ControllerKind::from_name(name.trim())
+            .ok_or_else(|| BadInput(format!("--controller: unknown controller \"{name}\"; expected nocomp, pid, hob or hobdob"))),
+    }
 }
 
 /// The checks of `names` (all when empty); an unknown name is bad input.

@@ -14,10 +14,7 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
     let config = super::load_config(&args.config)?;
     let instance = args.instance.clone().unwrap_or_else(|| config.instance.clone());
     // The check before anything moves (the daemon repeats it): nothing starts for a refused scenario.
-    let kind = match &args.controller {
-        Some(name) => galfenol_control::ControllerKind::from_name(name.trim()).unwrap_or(config.controller.kind),
-        None => config.controller.kind,
-    };
+    let kind = super::check_reference::controller_kind(&config, args.controller.as_deref())?;
     super::check_reference::before_running(&config, kind, &args.scenarios)?;
     // Ctrl-C reaches the whole process group: both children stop themselves; we only wait.
     let interrupted = Arc::new(AtomicBool::new(false));

@@ -30,7 +30,6 @@ pub struct Triangle {
     amplitude_m: f64,
     frequency_hz: f64,
     offset_m: f64,
-    turnaround_fraction: f64,
     /// Turnaround length in periods (ρ/2).
     turn: f64,
     /// Ramp speed in amplitudes per period.
@@ -54,7 +53,7 @@ impl Triangle {
         let turn = 0.5 * turnaround_fraction;
         // From trough to peak: a ramp of 1/2 − D and two half-turnarounds rise by 2 amplitudes.
         let speed = 2.0 / (0.5 - turn + 2.0 * HALF_TURN * turn);
-        Ok(Self { amplitude_m, frequency_hz, offset_m, turnaround_fraction, turn, speed })
+        Ok(Self { amplitude_m, frequency_hz, offset_m, turn, speed })
     }
 
     pub fn amplitude_m(&self) -> f64 {
@@ -70,7 +69,7 @@ impl Triangle {
     }
 
     pub fn turnaround_fraction(&self) -> f64 {
-        self.turnaround_fraction
+        2.0 * self.turn
     }
 
     /// The ramps' speed in m/s.
