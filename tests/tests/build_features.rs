@@ -2,8 +2,9 @@
 //!
 //! With resolver 2, `cargo test --workspace` turns on the dev-dependencies' features and
 //! `cargo build --workspace --bins` does not. When a dev-dependency (criterion, proptest) adds a
-//! feature to a crate the binaries use, every crate above it is compiled twice: on a cold CI
-//! run that was regex-automata -> tracing-subscriber, zenoh and the CLI, about five minutes.
+//! feature to a crate the binaries use, every crate above it is compiled twice, once for
+//! `scripts/run` and once for `scripts/test`: regex-automata -> tracing-subscriber, zenoh and the
+//! CLI cost about five minutes on 2 cores.
 //! `tests/Cargo.toml` names those features as normal dependencies; this test says which one
 //! to add when a dependency change brings the split back. It must never build anything.
 
