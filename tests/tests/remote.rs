@@ -395,8 +395,11 @@ fn an_mcap_recording_reads_in_the_python_reader_and_equals_the_csv_even_when_kil
         assert!(String::from_utf8_lossy(&out.stdout).contains("gapless"), "{}", String::from_utf8_lossy(&out.stdout));
     }
     let rows = csv_by_tick(&csv_prefix.with_extension("csv"));
+    // scripts/test's virtual environment where the system python refuses pip installs.
+    let venv = repo_file("tests/clients/mcap/.venv/bin/python3");
+    let python = if venv.exists() { venv } else { PathBuf::from("python3") };
     let read = |path: PathBuf| -> serde_json::Value {
-        let out = Command::new("python3").arg(&reader).arg(&path).output().expect("python3");
+        let out = Command::new(&python).arg(&reader).arg(&path).output().expect("python3");
         assert!(out.status.success(), "read_mcap.py {}: {}", path.display(), String::from_utf8_lossy(&out.stderr));
         serde_json::from_slice(&out.stdout).unwrap()
     };
