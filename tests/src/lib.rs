@@ -74,6 +74,15 @@ impl Proc {
         self.child.as_mut().expect("running")
     }
 
+    /// Whether it has not exited yet. It only peeks (waitid with WNOWAIT): a later [`Proc::wait`]
+    /// still gets the exit status.
+    pub fn is_running(&self) -> bool {
+        // SAFETY: waitid(2) on our own child; WNOWAIT leaves it waitable.
+        let mut info: libc::siginfo_t = unsafe { std::mem::zeroed() };
+        let r = unsafe { libc::waitid(libc::P_PID, self.pid() as libc::id_t, &mut info, libc::WEXITED | libc::WNOHANG | libc::WNOWAIT) };
+        r == 0 && unsafe { info.si_pid() } == 0
+    }
+
     pub fn signal(&self, signal: i32) {
         // SAFETY: kill(2) on our own child.
         unsafe { libc::kill(self.pid(), signal) };

@@ -343,8 +343,10 @@ fn a_foxglove_client_decodes_the_trace_the_recorder_wrote_and_tuning_is_checked(
             assert_eq!(m[field].as_u64().unwrap().to_string(), row[field], "{field} at {key:?}");
         }
     }
-    let ks: Vec<u64> = trace.iter().map(|m| m["k"].as_u64().unwrap()).collect();
-    assert!(ks.windows(2).filter(|w| w[1] == w[0] + 1).count() > 11_000, "mostly consecutive ticks");
+    // In tick order, each tick once (a client slower than the run may miss some: the server drops
+    // for it rather than make anyone wait, so how many are consecutive depends on the machine).
+    let keys: Vec<(u64, u64)> = trace.iter().map(|m| (m["run_id"].as_u64().unwrap(), m["k"].as_u64().unwrap())).collect();
+    assert!(keys.windows(2).all(|w| w[0] < w[1]), "trace messages out of tick order");
     assert!(lines.iter().any(|l| l["topic"] == "/status" && l["data"]["scenario"] == "1hz"));
     assert!(lines.iter().any(|l| l["topic"] == "/latency" && l["data"]["compute"]["count"].as_u64() > Some(0)));
     // Parameters: every live key; a refused set leaves the value and says why, naming the key.
@@ -379,8 +381,13 @@ fn an_mcap_recording_reads_in_the_python_reader_and_equals_the_csv_even_when_kil
     // In real time (10 000 ticks a second), so "mid-run" is a time.
     let cfg = config(dir.path(), 8);
     let (sim, daemon) = stage(&root, &cfg, &instance, &[]);
-    // Killed once it has flushed at least twice (every second), mid-run.
-    std::thread::sleep(Duration::from_millis(3500));
+    // Killed mid-run, once its file holds a few chunks (a chunk ends at 1 MiB or at the recorder's
+    // flush every second), however late the recorder got there.
+    let killed_path = killed_prefix.with_extension("mcap");
+    while std::fs::metadata(&killed_path).map_or(0, |m| m.len()) < 3 << 20 {
+        assert!(daemon.is_running(), "the run ended before the recorder to kill had written 3 MiB");
+        std::thread::sleep(Duration::from_millis(20));
+    }
     killed.signal(libc::SIGKILL);
     killed.wait(Duration::from_secs(10));
     assert!(daemon.wait(Duration::from_secs(120)).success());
