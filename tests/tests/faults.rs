@@ -279,10 +279,15 @@ fn a_run_of_bad_samples_faults_realtime_and_the_recorder_sees_it() {
     sim.wait(Duration::from_secs(10));
     let r = &csv_rows(&dir.path().join("runs.csv"))[0];
     assert!(num(r, "faults_bad_samples") >= 1 && num(r, "recoveries") >= 1, "{r:?}");
-    assert!(num(r, "rejected_non_finite") >= 30, "{r:?}");
+    // The loop sees at least the 10 in a row (`max_consecutive_bad_samples`) that fault it. Of the
+    // 40 sent, those meant for ticks it skipped on a stalled host are discarded as late, unread
+    // (25 of 40 seen once here, with 2405 releases skipped), so how many more depends on the host.
+    let rejected = num(r, "rejected_non_finite");
+    assert!(rejected >= 10, "{r:?}");
     // Published: the recording names each rejected sample and the fault.
     let rows = csv_rows(&prefix.with_extension("csv"));
-    assert!(rows.iter().filter(|x| x["rejected"] == "non-finite displacement").count() >= 30);
+    let recorded = rows.iter().filter(|x| x["rejected"] == "non-finite displacement").count() as u64;
+    assert!((10..=rejected).contains(&recorded), "{recorded} rejected samples recorded, {rejected} counted");
     assert!(rows.iter().any(|x| x["fault"] == "bad samples in a row"));
     assert!(rows.iter().all(|x| x["u_v"].parse::<f64>().unwrap().is_finite()));
 }
