@@ -381,11 +381,12 @@ fn an_mcap_recording_reads_in_the_python_reader_and_equals_the_csv_even_when_kil
     // In real time (10 000 ticks a second), so "mid-run" is a time.
     let cfg = config(dir.path(), 8);
     let (sim, daemon) = stage(&root, &cfg, &instance, &[]);
-    // Killed mid-run, once its file holds a few chunks (a chunk ends at 1 MiB or at the recorder's
-    // flush every second), however late the recorder got there.
+    // Killed mid-run, once its file holds 6 MiB, however late the recorder got there: whole chunks
+    // (a chunk ends at 1 MiB or at the recorder's flush every second) of at least 5 MiB, at about
+    // 380 B a tick (3 MiB held 5 490 readable ticks), over 13 000 ticks of the run's 80 000.
     let killed_path = killed_prefix.with_extension("mcap");
-    while std::fs::metadata(&killed_path).map_or(0, |m| m.len()) < 3 << 20 {
-        assert!(daemon.is_running(), "the run ended before the recorder to kill had written 3 MiB");
+    while std::fs::metadata(&killed_path).map_or(0, |m| m.len()) < 6 << 20 {
+        assert!(daemon.is_running(), "the run ended before the recorder to kill had written 6 MiB");
         std::thread::sleep(Duration::from_millis(20));
     }
     killed.signal(libc::SIGKILL);
@@ -442,6 +443,6 @@ fn an_mcap_recording_reads_in_the_python_reader_and_equals_the_csv_even_when_kil
     let cut = read(killed_prefix.with_extension("mcap"));
     assert_eq!(cut["complete"], false);
     let (matched, n) = check_trace(&cut);
-    assert!(n >= 10_000 && matched + 1_000 >= n, "at least the flushed second(s): {n} ticks, {matched} compared");
+    assert!(n >= 10_000 && matched + 1_000 >= n, "every whole chunk: {n} ticks, {matched} compared");
     assert!(n < 79_000, "killed mid-run: {n} ticks");
 }
