@@ -381,12 +381,13 @@ fn an_mcap_recording_reads_in_the_python_reader_and_equals_the_csv_even_when_kil
     // In real time (10 000 ticks a second), so "mid-run" is a time.
     let cfg = config(dir.path(), 8);
     let (sim, daemon) = stage(&root, &cfg, &instance, &[]);
-    // Killed mid-run, once its file holds 6 MiB, however late the recorder got there: whole chunks
-    // (a chunk ends at 1 MiB or at the recorder's flush every second) of at least 5 MiB, at about
-    // 380 B a tick (3 MiB held 5 490 readable ticks), over 13 000 ticks of the run's 80 000.
+    // Killed mid-run, once its file holds 8 MiB, however late the recorder got there. A chunk ends
+    // at 1 MiB or at the recorder's flush every second; at about 640 B a tick with the other
+    // channels (files killed at 3 and 6 MiB held 5 490 and 9 817 readable ticks), 8 MiB is some
+    // 13 000 ticks of the run's 80 000 (about 50 MiB).
     let killed_path = killed_prefix.with_extension("mcap");
-    while std::fs::metadata(&killed_path).map_or(0, |m| m.len()) < 6 << 20 {
-        assert!(daemon.is_running(), "the run ended before the recorder to kill had written 6 MiB");
+    while std::fs::metadata(&killed_path).map_or(0, |m| m.len()) < 8 << 20 {
+        assert!(daemon.is_running(), "the run ended before the recorder to kill had written 8 MiB");
         std::thread::sleep(Duration::from_millis(20));
     }
     killed.signal(libc::SIGKILL);
