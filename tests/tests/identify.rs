@@ -44,9 +44,11 @@ fn identify_in_lockstep_through_the_processes_gives_the_in_process_model_byte_fo
 #[test]
 fn identify_in_real_time_lands_within_the_tolerances_of_the_truth() {
     // A real-time run on this VM can be hit by host stalls (seconds of steal time: late and lost
-    // samples by the thousand), which bias the fit by more than the tolerances; the fit is judged
-    // on the first of up to three runs that the host leaves alone enough, and every attempt's
-    // misses are reported if none lands.
+    // samples by the thousand). The daemon catches up rather than skip releases, so they cost
+    // samples (skipped by the fit), not the record's time base: 8 334 bad ticks still gave every
+    // parameter within 1.3 %. A stall that leaves too little to fit can still miss, so the fit is
+    // judged on the first of up to three runs, and every attempt's misses are reported if none
+    // lands.
     let _serial = galfenol_tests::realtime_lock();
     let dir = tempfile::tempdir().unwrap();
     let mut attempts = Vec::new();

@@ -221,10 +221,18 @@ fn ipc_config_text(
             r.iter().map(ToString::to_string).collect::<Vec<_>>().join("; ")
         ))
     })?;
+    // The record must be on the stage's sample grid: the fit simulates the model from the measured
+    // current at one sample per period. Skipping releases after an overrun would drop slots from
+    // the trace (rows numbered by tick, samples taken by slot) and time-warp the record: on a
+    // stalled host, +33 % on K_l, K_h and a0. Catching up keeps tick k on slot k; the ticks whose
+    // sample was lost are marked and skipped by the fits.
+    let mut doc: toml_edit::DocumentMut =
+        live.text.parse().map_err(|e| anyhow::anyhow!("the configuration for the processes does not parse: {e}"))?;
+    doc["daemon"]["overrun_policy"] = toml_edit::value("catch_up");
     let duration_s = ticks as f64 * spec.sample_period_s;
     let text = format!(
         "{}\n# Added by `galfenol identify --ipc`: the excitation's run.\n[[scenario]]\nname = \"{IPC_SCENARIO}\"\ntwin = \"{twin}\"\nfade_in_s = 0.0\nduration_s = {duration_s:?}\nerror_window_s = [0.0, {duration_s:?}]\nsine = [{{ amplitude_um = 0.0, frequency_hz = 1.0, phase_rad = 0.0 }}]\n",
-        live.text
+        doc
     );
     let checked =
         galfenol_settings::parse(path, &text).map_err(|e| BadInput(format!("the configuration for the processes is refused: {e}")))?;
