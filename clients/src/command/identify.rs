@@ -593,4 +593,19 @@ mod tests {
         assert!(parse_spectrum("pink").is_err());
         assert!(parse_spectrum("power:x").is_err());
     }
+
+    #[test]
+    fn the_processes_catch_up_after_an_overrun_whatever_the_file_says() {
+        // config/default.toml skips releases; the identification run must not (its record would
+        // lose slots).
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/default.toml");
+        let config = galfenol_settings::load(&path).unwrap();
+        assert_eq!(config.daemon.overrun_policy, galfenol_settings::OverrunPolicy::Skip);
+        let spec = ProgramSpec::standard(config.controller.sample_period_s, config.controller.command_limit_v);
+        let ticks = Program::build(&spec).unwrap().command_v.len();
+        let text = ipc_config_text(&path, &config, &spec, "stage", ticks).unwrap();
+        let checked = galfenol_settings::parse(&path, &text).unwrap();
+        assert_eq!(checked.daemon.overrun_policy, galfenol_settings::OverrunPolicy::CatchUp);
+        assert_eq!(checked.controller.kind, galfenol_control::ControllerKind::Excite);
+    }
 }
