@@ -5,7 +5,7 @@
 //! The verdict uses the median of |x_d − y_true| over the error window (noise-free twin), which
 //! a few ticks spoiled by a machine stall cannot move, never a time.
 
-use galfenol_tests::{Proc, bin, config_variant, csv_rows, repo_file, start_plant_sim, unique_instance, wall_clock_run};
+use galfenol_tests::{Proc, bin, config_variant, csv_rows, repo_file, start_plant_sim_logging_to, unique_instance, wall_clock_run};
 use galfenol_trace::TraceRow;
 use galfenol_trace::read_trace;
 use std::process::{Command, Stdio};
@@ -21,13 +21,15 @@ fn median_error_um(rows: &[TraceRow], window_s: [f64; 2]) -> f64 {
     e[e.len() / 2]
 }
 
-/// One real-time run of `scenario` with every actuation delayed by `delay_us`; (median true
-/// error µm, end-to-end p50 µs, overruns).
-fn run(scenario: &str, delay_us: u64) -> (f64, f64, u64) {
+/// One real-time run: (median true error µm, end-to-end p50 µs, overruns, the simulator's gaps).
+type Run = (f64, f64, u64, u64);
+
+/// One real-time run of `scenario` with every actuation delayed by `delay_us`.
+fn run(scenario: &str, delay_us: u64) -> Run {
     let cfg = repo_file("config/default.toml");
     let instance = unique_instance("timing");
     let dir = tempfile::tempdir().unwrap();
-    let sim = start_plant_sim(&cfg, &instance, &["--noise-free"]);
+    let sim = start_plant_sim_logging_to(&cfg, &instance, &["--noise-free"], Stdio::piped());
     let daemon = Proc::spawn(
         "galfenold",
         Command::new(bin("galfenold"))
@@ -38,13 +40,18 @@ fn run(scenario: &str, delay_us: u64) -> (f64, f64, u64) {
     );
     assert!(daemon.wait(Duration::from_secs(120)).success());
     sim.signal(libc::SIGTERM);
-    sim.wait(Duration::from_secs(10));
+    // Its exit line counts the releases whose command it had to hold (missing when it sampled).
+    let log = String::from_utf8_lossy(&sim.wait_with_output(Duration::from_secs(10)).stderr).into_owned();
+    let gaps = log
+        .rsplit_once(" gaps=")
+        .and_then(|(_, rest)| rest.split(|c: char| !c.is_ascii_digit()).next()?.parse().ok())
+        .unwrap_or_else(|| panic!("no gaps= in the simulator's log: {log}"));
     let runs = csv_rows(&dir.path().join("runs.csv"));
     let config = config_variant("config/default.toml", &[]);
     let s = config.scenario(scenario).unwrap();
     let trace = read_trace(&dir.path().join(format!("lab-{scenario}-hobdob.csv"))).unwrap();
     let e2e_us = runs[0]["end_to_end_p50_ns"].parse::<f64>().unwrap() / 1e3;
-    (median_error_um(&trace, s.error_window_s), e2e_us, runs[0]["overruns"].parse().unwrap())
+    (median_error_um(&trace, s.error_window_s), e2e_us, runs[0]["overruns"].parse().unwrap(), gaps)
 }
 
 #[test]
@@ -57,22 +64,27 @@ fn an_injected_actuation_delay_costs_what_the_twin_predicts() {
     let scenario = "100hz";
     let s = config.scenario(scenario).unwrap();
     let delay_us = 30;
-    // Alternate, two runs each: the machine's noise drifts. A run the host stalled (more than
-    // MAX_OVERRUNS of its 2500 releases overran) measures the host, not the delay: it is set
-    // aside and repeated, up to 6 runs per arm.
+    // Alternate, two runs each: the machine's noise drifts. A run the host stalled measures the
+    // host, not the delay: more than MAX_OVERRUNS of its 2500 releases overran, or the stage held
+    // a missing command at more than MAX_GAPS of its samples (a delay the law never chose: 430 to
+    // 680 in a stalled hour here, against 9 to 20 in a quiet one). It is set aside and repeated,
+    // up to 10 runs per arm.
     const MAX_OVERRUNS: u64 = 200;
+    const MAX_GAPS: u64 = 125;
+    let quiet = |r: &Run| r.2 <= MAX_OVERRUNS && r.3 <= MAX_GAPS;
     let mut base = Vec::new();
     let mut delayed = Vec::new();
-    for _ in 0..6 {
-        if base.len() < 2 {
-            base.extend(Some(run(scenario, 0)).filter(|r| r.2 <= MAX_OVERRUNS));
-        }
-        if delayed.len() < 2 {
-            delayed.extend(Some(run(scenario, delay_us)).filter(|r| r.2 <= MAX_OVERRUNS));
+    let mut set_aside = Vec::new();
+    for _ in 0..10 {
+        for (arm, delay) in [(&mut base, 0), (&mut delayed, delay_us)] {
+            if arm.len() < 2 {
+                let r = run(scenario, delay);
+                if quiet(&r) { arm.push(r) } else { set_aside.push(r) }
+            }
         }
     }
-    assert!(base.len() == 2 && delayed.len() == 2, "the host stalled most runs: {base:?} / {delayed:?}");
-    let mid = |v: &[(f64, f64, u64)], i: usize| {
+    assert!(base.len() == 2 && delayed.len() == 2, "the host stalled most runs: {base:?} / {delayed:?}; set aside {set_aside:?}");
+    let mid = |v: &[Run], i: usize| {
         let mut x: Vec<f64> = v.iter().map(|r| if i == 0 { r.0 } else { r.1 }).collect();
         x.sort_by(f64::total_cmp);
         0.5 * (x[0] + x[1])
@@ -85,7 +97,7 @@ fn an_injected_actuation_delay_costs_what_the_twin_predicts() {
         |after_us: f64| median_error_um(&wall_clock_run(&config, s, config.controller, (after_us * 1e3) as u64), s.error_window_s);
     let (want_base, want_delayed) = (predict(e2e_us), predict(e2e_us + delay_us as f64));
     eprintln!(
-        "lab {scenario}, median |error| (true): real time {got_base:.5} → {got_delayed:.5} µm with {delay_us} µs injected (end-to-end p50 {e2e_us:.1} µs); twin predicts {want_base:.5} → {want_delayed:.5} µm; runs {base:?} / {delayed:?}"
+        "lab {scenario}, median |error| (true): real time {got_base:.5} → {got_delayed:.5} µm with {delay_us} µs injected (end-to-end p50 {e2e_us:.1} µs); twin predicts {want_base:.5} → {want_delayed:.5} µm; runs {base:?} / {delayed:?}; set aside {set_aside:?}"
     );
     let (got, want) = (got_delayed - got_base, want_delayed - want_base);
     assert!(want > 0.0);
