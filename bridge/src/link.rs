@@ -56,6 +56,13 @@ impl LinkConfig {
                     value: e.clone(),
                     reason: format!("{why} (expected e.g. tcp/127.0.0.1:7447)"),
                 })?;
+                // zenoh checks the address only when it dials, and retries a connect endpoint
+                // forever: a port that can never work would wait silently.
+                check_address(e, flag == "--listen").map_err(|reason| LinkError::Endpoint {
+                    flag,
+                    value: e.clone(),
+                    reason: reason.to_owned(),
+                })?;
             }
             let json = format!("[{}]", endpoints.iter().map(|e| format!("{e:?}")).collect::<Vec<_>>().join(","));
             config.insert_json5(key, &json).map_err(|why| LinkError::Endpoint {
@@ -76,6 +83,28 @@ impl LinkConfig {
     }
 }
 
+/// The transports the bridge's zenoh is built with.
+const PROTOCOLS: [&str; 2] = ["tcp", "tls"];
+
+/// `PROTOCOL/HOST:PORT[?…][#…]` with a protocol the bridge speaks, a host and a port (0, any
+/// free port, only to listen on).
+fn check_address(endpoint: &str, listen: bool) -> Result<(), &'static str> {
+    let (protocol, rest) = endpoint.split_once('/').ok_or("no PROTOCOL/ (expected e.g. tcp/127.0.0.1:7447)")?;
+    if !PROTOCOLS.contains(&protocol) {
+        return Err("the bridge speaks tcp and tls only (expected e.g. tcp/127.0.0.1:7447)");
+    }
+    let address = rest.split(['?', '#']).next().unwrap_or_default();
+    let (host, port) = address.rsplit_once(':').ok_or("no port (expected HOST:PORT, e.g. tcp/127.0.0.1:7447)")?;
+    if host.trim_start_matches('[').trim_end_matches(']').is_empty() {
+        return Err("no host (expected HOST:PORT, e.g. tcp/127.0.0.1:7447)");
+    }
+    match port.parse::<u16>() {
+        Ok(0) if !listen => Err("port 0 can only be listened on"),
+        Ok(_) => Ok(()),
+        Err(_) => Err("the port is not a number from 1 to 65535"),
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -88,6 +117,30 @@ mod tests {
         let bad = LinkConfig { connect: vec!["127.0.0.1:7447".into()], ..Default::default() };
         let e = bad.zenoh_config().unwrap_err().to_string();
         assert!(e.starts_with("--connect 127.0.0.1:7447:"), "{e}");
+    }
+
+    #[test]
+    fn an_address_that_can_never_work_is_refused_by_flag() {
+        let connect = |e: &str| LinkConfig { connect: vec![e.into()], ..Default::default() }.zenoh_config().map(|_| ());
+        let listen = |e: &str| LinkConfig { listen: vec![e.into()], ..Default::default() }.zenoh_config().map(|_| ());
+        for ok in ["tcp/127.0.0.1:7447", "tls/localhost:7447", "tcp/[::1]:7447", "tcp/10.0.0.2:7447#iface=eth0"] {
+            assert!(connect(ok).is_ok(), "{ok}");
+        }
+        assert!(listen("tcp/0.0.0.0:0").is_ok());
+        for (bad, why) in [
+            ("tcp/127.0.0.1:notaport", "not a number"),
+            ("tcp/127.0.0.1:99999", "not a number"),
+            ("tcp/127.0.0.1:0", "port 0"),
+            ("tcp/:7447", "no host"),
+            ("tcp/127.0.0.1", "no port"),
+            ("udp/127.0.0.1:7447", "tcp and tls only"),
+            ("quic/127.0.0.1:7447", "tcp and tls only"),
+        ] {
+            let e = connect(bad).unwrap_err().to_string();
+            assert!(e.starts_with(&format!("--connect {bad}: ")) && e.contains(why), "{bad}: {e}");
+        }
+        let e = listen("tcp/127.0.0.1:x").unwrap_err().to_string();
+        assert!(e.starts_with("--listen tcp/127.0.0.1:x: "), "{e}");
     }
 
     #[test]
