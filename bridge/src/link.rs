@@ -40,7 +40,17 @@ impl LinkConfig {
             }
             None => {
                 let mut c = zenoh::Config::default();
-                for (key, value) in [("mode", r#""peer""#), ("scouting/multicast/enabled", "false"), ("adminspace/enabled", "false")] {
+                for (key, value) in [
+                    ("mode", r#""peer""#),
+                    ("scouting/multicast/enabled", "false"),
+                    ("adminspace/enabled", "false"),
+                    // A host stall of a few ms must not drop batches: the data queue at zenoh's
+                    // largest (16 batches, not 2) and 50 ms, not 1, before a put drops (gapless
+                    // up to 1 000-2 000 batches/s before, 10 000 after, on a stalling VM). The
+                    // wait is the bridge's own thread's; the daemon never waits on it.
+                    ("transport/link/tx/queue/size/data", "16"),
+                    ("transport/link/tx/queue/congestion_control/drop/wait_before_drop", "50000"),
+                ] {
                     c.insert_json5(key, value).map_err(|e| LinkError::Open(format!("{key}: {e}")))?;
                 }
                 c
@@ -113,7 +123,10 @@ mod tests {
     fn endpoints_are_checked_and_a_link_needs_one() {
         assert!(matches!(LinkConfig::default().zenoh_config(), Err(LinkError::NoEndpoint)));
         let ok = LinkConfig { listen: vec!["tcp/127.0.0.1:7447".into()], ..Default::default() };
-        assert!(ok.zenoh_config().is_ok());
+        let config = ok.zenoh_config().unwrap();
+        // zenoh's defaults are 2 batches and 1 ms: a stall of a few ms dropped batches.
+        assert_eq!(config.get_json("transport/link/tx/queue/size/data").unwrap(), "16");
+        assert_eq!(config.get_json("transport/link/tx/queue/congestion_control/drop/wait_before_drop").unwrap(), "50000");
         let bad = LinkConfig { connect: vec!["127.0.0.1:7447".into()], ..Default::default() };
         let e = bad.zenoh_config().unwrap_err().to_string();
         assert!(e.starts_with("--connect 127.0.0.1:7447:"), "{e}");
