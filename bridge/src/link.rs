@@ -61,14 +61,14 @@ impl LinkConfig {
                 continue;
             }
             for e in endpoints {
-                zenoh::config::EndPoint::try_from(e.clone()).map_err(|why| LinkError::Endpoint {
+                let parsed = zenoh::config::EndPoint::try_from(e.clone()).map_err(|why| LinkError::Endpoint {
                     flag,
                     value: e.clone(),
                     reason: format!("{why} (expected e.g. tcp/127.0.0.1:7447)"),
                 })?;
                 // zenoh checks the address only when it dials, and retries a connect endpoint
                 // forever: a port that can never work would wait silently.
-                check_address(e, flag == "--listen").map_err(|reason| LinkError::Endpoint {
+                check_address(&parsed, flag == "--listen").map_err(|reason| LinkError::Endpoint {
                     flag,
                     value: e.clone(),
                     reason: reason.to_owned(),
@@ -96,15 +96,14 @@ impl LinkConfig {
 /// The transports the bridge's zenoh is built with.
 const PROTOCOLS: [&str; 2] = ["tcp", "tls"];
 
-/// `PROTOCOL/HOST:PORT[?…][#…]` with a protocol the bridge speaks, a host and a port (0, any
-/// free port, only to listen on).
-fn check_address(endpoint: &str, listen: bool) -> Result<(), &'static str> {
-    let (protocol, rest) = endpoint.split_once('/').ok_or("no PROTOCOL/ (expected e.g. tcp/127.0.0.1:7447)")?;
-    if !PROTOCOLS.contains(&protocol) {
+/// A protocol the bridge speaks, and an address `HOST:PORT` with a host and a port (0, any free
+/// port, only to listen on).
+fn check_address(endpoint: &zenoh::config::EndPoint, listen: bool) -> Result<(), &'static str> {
+    if !PROTOCOLS.contains(&endpoint.protocol().as_str()) {
         return Err("the bridge speaks tcp and tls only (expected e.g. tcp/127.0.0.1:7447)");
     }
-    let address = rest.split(['?', '#']).next().unwrap_or_default();
-    let (host, port) = address.rsplit_once(':').ok_or("no port (expected HOST:PORT, e.g. tcp/127.0.0.1:7447)")?;
+    let address = endpoint.address();
+    let (host, port) = address.as_str().rsplit_once(':').ok_or("no port (expected HOST:PORT, e.g. tcp/127.0.0.1:7447)")?;
     if host.trim_start_matches('[').trim_end_matches(']').is_empty() {
         return Err("no host (expected HOST:PORT, e.g. tcp/127.0.0.1:7447)");
     }

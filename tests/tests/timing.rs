@@ -6,7 +6,7 @@
 //! a few ticks spoiled by a machine stall cannot move, of each arm's least-spoiled run; never a
 //! time.
 
-use galfenol_tests::{Proc, bin, config_variant, csv_rows, repo_file, start_plant_sim_logging_to, unique_instance, wall_clock_run};
+use galfenol_tests::{Proc, bin, config_variant, csv_rows, repo_file, start_plant_sim, unique_instance, wall_clock_run};
 use galfenol_trace::TraceRow;
 use galfenol_trace::read_trace;
 use std::process::{Command, Stdio};
@@ -22,16 +22,15 @@ fn median_error_um(rows: &[TraceRow], window_s: [f64; 2]) -> f64 {
     e[e.len() / 2]
 }
 
-/// One real-time run: (median true error µm, end-to-end p50 µs, overruns, the simulator's gaps),
-/// the last two reported only.
-type Run = (f64, f64, u64, u64);
+/// One real-time run: (median true error µm, end-to-end p50 µs, overruns; reported only).
+type Run = (f64, f64, u64);
 
 /// One real-time run of `scenario` with every actuation delayed by `delay_us`.
 fn run(scenario: &str, delay_us: u64) -> Run {
     let cfg = repo_file("config/default.toml");
     let instance = unique_instance("timing");
     let dir = tempfile::tempdir().unwrap();
-    let sim = start_plant_sim_logging_to(&cfg, &instance, &["--noise-free"], Stdio::piped());
+    let sim = start_plant_sim(&cfg, &instance, &["--noise-free"]);
     let daemon = Proc::spawn(
         "galfenold",
         Command::new(bin("galfenold"))
@@ -42,18 +41,13 @@ fn run(scenario: &str, delay_us: u64) -> Run {
     );
     assert!(daemon.wait(Duration::from_secs(120)).success());
     sim.signal(libc::SIGTERM);
-    // Its exit line counts the releases whose command it had to hold (missing when it sampled).
-    let log = String::from_utf8_lossy(&sim.wait_with_output(Duration::from_secs(10)).stderr).into_owned();
-    let gaps = log
-        .rsplit_once(" gaps=")
-        .and_then(|(_, rest)| rest.split(|c: char| !c.is_ascii_digit()).next()?.parse().ok())
-        .unwrap_or_else(|| panic!("no gaps= in the simulator's log: {log}"));
+    sim.wait(Duration::from_secs(10));
     let runs = csv_rows(&dir.path().join("runs.csv"));
     let config = config_variant("config/default.toml", &[]);
     let s = config.scenario(scenario).unwrap();
     let trace = read_trace(&dir.path().join(format!("lab-{scenario}-hobdob.csv"))).unwrap();
     let e2e_us = runs[0]["end_to_end_p50_ns"].parse::<f64>().unwrap() / 1e3;
-    (median_error_um(&trace, s.error_window_s), e2e_us, runs[0]["overruns"].parse().unwrap(), gaps)
+    (median_error_um(&trace, s.error_window_s), e2e_us, runs[0]["overruns"].parse().unwrap())
 }
 
 #[test]
@@ -67,9 +61,9 @@ fn an_injected_actuation_delay_costs_what_the_twin_predicts() {
     let s = config.scenario(scenario).unwrap();
     let delay_us = 30;
     // Alternate, RUNS each: the machine's noise drifts. A host stall can only add error (late
-    // commands, commands the stage had to hold: the simulator's gaps), never remove it, and the
-    // twin is noise-free, so each arm is judged by its least-spoiled run, the one with the lowest
-    // median error. In a stalled hour here most runs had 300 to 2 000 gaps of 2 500 and errors up
+    // commands, commands the stage had to hold: the simulator's gaps, in its exit line), never
+    // remove it, and the twin is noise-free, so each arm is judged by its least-spoiled run, the
+    // one with the lowest median error. In a stalled hour here most runs had 300 to 2 000 gaps of 2 500 and errors up
     // to 16× the quiet ones; the least-spoiled run of each arm still matched the twin.
     const RUNS: usize = 5;
     let mut base = Vec::new();
@@ -90,7 +84,7 @@ fn an_injected_actuation_delay_costs_what_the_twin_predicts() {
         |after_us: f64| median_error_um(&wall_clock_run(&config, s, config.controller, (after_us * 1e3) as u64), s.error_window_s);
     let (want_base, want_delayed) = (predict(e2e_us), predict(e2e_us + delay_us as f64));
     eprintln!(
-        "lab {scenario}, median |error| (true): real time {got_base:.5} → {got_delayed:.5} µm with {delay_us} µs injected (end-to-end p50 {e2e_us:.1} µs); twin predicts {want_base:.5} → {want_delayed:.5} µm; runs (error µm, e2e p50 µs, overruns, gaps) {base:?} / {delayed:?}"
+        "lab {scenario}, median |error| (true): real time {got_base:.5} → {got_delayed:.5} µm with {delay_us} µs injected (end-to-end p50 {e2e_us:.1} µs); twin predicts {want_base:.5} → {want_delayed:.5} µm; runs (error µm, e2e p50 µs, overruns) {base:?} / {delayed:?}"
     );
     let (got, want) = (got_delayed - got_base, want_delayed - want_base);
     assert!(want > 0.0);
