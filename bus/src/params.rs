@@ -23,6 +23,10 @@ impl ParamOp {
     pub const SET: u32 = 2;
     /// A parameter-set file's text; its path in the first line, `# file: PATH`.
     pub const APPLY: u32 = 3;
+    /// Acknowledge a fault held by `daemon.on_recovery = "hold"`. The loop alone decides: it is
+    /// accepted only while the loop awaits a clear and its I/O is healthy, and refused with the
+    /// reason otherwise (never remembered for later). No text.
+    pub const CLEAR_FAULT: u32 = 4;
 }
 
 /// Values of [`ParamReply::status`].
@@ -35,7 +39,13 @@ impl ParamStatus {
     pub const REFUSED: u32 = 1;
     /// Accepted with no run in progress (or the run ended first): the next runs use it.
     pub const FOR_NEXT_RUN: u32 = 2;
+    /// Applied (or kept for the next runs), but the parameter file could not be written: the set
+    /// will not survive a restart. The text says why.
+    pub const APPLIED_NOT_PERSISTED: u32 = 3;
 }
+
+/// Bytes of a request's `via` field.
+pub const VIA_BYTES: usize = 128;
 
 /// No tick: "as soon as possible" (request) or "not applied to a run" (reply).
 pub const NO_TICK: u64 = u64::MAX;
@@ -43,22 +53,29 @@ pub const NO_TICK: u64 = u64::MAX;
 /// Client → daemon.
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
 #[repr(C)]
-#[type_name("galfenol::bus::ParamRequest::v1")]
+#[type_name("galfenol::bus::ParamRequest::v2")]
 pub struct ParamRequest {
     pub protocol_version: u32,
     /// [`ParamOp`].
     pub op: u32,
     /// Chosen by the client; echoed in the reply.
     pub request_id: u64,
-    /// Who asks (for the daemon's log and the generation history).
+    /// The client's pid, as it says: replies are addressed by it. The daemon never attributes a
+    /// change to it (it asks the kernel who published the request).
     pub client_pid: u32,
+    /// The client's uid, as it says (kept for the layout; the daemon does not trust it).
     pub client_uid: u32,
     /// Fade of the switch in ms (NaN: the daemon's default).
     pub fade_ms: f64,
     /// Take effect at this tick (release index) of the run in progress ([`NO_TICK`]: at once).
     pub at_tick: u64,
     pub len: u32,
-    pub _reserved: u32,
+    /// Bytes used in `via`.
+    pub via_len: u32,
+    /// On whose behalf a forwarding process of the deployment asks (UTF-8): `foxglove
+    /// 192.0.2.7:51234` (the WebSocket peer), `remote <zenoh id>` (the bridge); empty for a local
+    /// client asking for itself. The daemon logs it beside the publisher it identified.
+    pub via: [u8; VIA_BYTES],
     pub text: [u8; PARAM_TEXT_BYTES],
 }
 
@@ -85,8 +102,8 @@ pub struct ParamReply {
 
 /// Put `text` into a fixed text field; returns (bytes used, whether it was cut). A cut never
 /// splits a UTF-8 character.
-pub fn put_text(field: &mut [u8; PARAM_TEXT_BYTES], text: &str) -> (u32, bool) {
-    let mut n = text.len().min(PARAM_TEXT_BYTES);
+pub fn put_text<const N: usize>(field: &mut [u8; N], text: &str) -> (u32, bool) {
+    let mut n = text.len().min(N);
     while !text.is_char_boundary(n) {
         n -= 1;
     }
@@ -95,8 +112,8 @@ pub fn put_text(field: &mut [u8; PARAM_TEXT_BYTES], text: &str) -> (u32, bool) {
 }
 
 /// The text of a field, checked: `len` within the field and valid UTF-8, else why not.
-pub fn get_text(field: &[u8; PARAM_TEXT_BYTES], len: u32) -> Result<&str, String> {
-    let bytes = field.get(..len as usize).ok_or_else(|| format!("length {len} is beyond the {PARAM_TEXT_BYTES}-byte field"))?;
+pub fn get_text<const N: usize>(field: &[u8; N], len: u32) -> Result<&str, String> {
+    let bytes = field.get(..len as usize).ok_or_else(|| format!("length {len} is beyond the {N}-byte field"))?;
     std::str::from_utf8(bytes).map_err(|e| format!("not UTF-8 at byte {}", e.valid_up_to()))
 }
 

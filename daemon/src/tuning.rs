@@ -461,7 +461,8 @@ mod tests {
             fade_ms: f64::NAN,
             at_tick: NO_TICK,
             len: text.len() as u32,
-            _reserved: 0,
+            via_len: 0,
+            via: [0; galfenol_bus::params::VIA_BYTES],
             text: [0; PARAM_TEXT_BYTES],
         });
         r.text[..text.len()].copy_from_slice(text);

@@ -341,7 +341,8 @@ impl TuneClient {
             fade_ms: f64::NAN,
             at_tick: NO_TICK,
             len: 0,
-            _reserved: 0,
+            via_len: 0,
+            via: [0; galfenol_bus::params::VIA_BYTES],
             text: [0; PARAM_TEXT_BYTES],
         });
         r.len = put_text(&mut r.text, text).0;

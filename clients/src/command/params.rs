@@ -43,7 +43,8 @@ pub(crate) fn request(tune: &TuneArgs, change: &ChangeArgs, op: u32, text: &str)
         fade_ms: change.fade_ms.unwrap_or(f64::NAN),
         at_tick: change.at_tick.unwrap_or(NO_TICK),
         len: 0,
-        _reserved: 0,
+        via_len: 0,
+        via: [0; galfenol_bus::params::VIA_BYTES],
         text: [0; PARAM_TEXT_BYTES],
     });
     r.len = put_text(&mut r.text, text).0;
