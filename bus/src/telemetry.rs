@@ -108,17 +108,25 @@ pub enum FaultCause {
     IoLost = 1,
     /// `daemon.max_consecutive_bad_samples` rejected samples in a row.
     BadSamples = 2,
+    /// |x_d − y| beyond `daemon.max_tracking_error_um` (a diverging law, a stage that cannot follow).
+    FollowingError = 3,
+    /// `daemon.max_clamped_ticks` commands in a row at the command limit.
+    Clamped = 4,
 }
 
 impl FaultCause {
+    pub const ALL: [FaultCause; 4] = [Self::IoLost, Self::BadSamples, Self::FollowingError, Self::Clamped];
+
     pub fn from_code(code: u8) -> Option<Self> {
-        [Self::IoLost, Self::BadSamples].into_iter().find(|c| *c as u8 == code)
+        Self::ALL.into_iter().find(|c| *c as u8 == code)
     }
 
     pub fn name(self) -> &'static str {
         match self {
             Self::IoLost => "I/O process lost",
             Self::BadSamples => "bad samples in a row",
+            Self::FollowingError => "following error beyond the limit",
+            Self::Clamped => "command held at the limit too long",
         }
     }
 }
@@ -253,7 +261,7 @@ impl StatusFlags {
 /// run report, `runs.csv` and every client's status snapshot (one set, never rebuilt elsewhere).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("galfenol::bus::Counters::v2")]
+#[type_name("galfenol::bus::Counters::v3")]
 pub struct Counters {
     /// Ticks executed.
     pub ticks: u64,
@@ -274,9 +282,11 @@ pub struct Counters {
     pub rejected: [u64; 4],
     /// Times the loop entered fault.
     pub faults: u64,
-    /// Of those: I/O lost, bad samples.
+    /// Of those: I/O lost, bad samples, following error, clamped too long.
     pub faults_io_lost: u64,
     pub faults_bad_samples: u64,
+    pub faults_following_error: u64,
+    pub faults_clamped: u64,
     /// Ticks in fault (safe state sent, controller idle), and resumptions after one.
     pub fault_ticks: u64,
     pub recoveries: u64,
@@ -319,6 +329,8 @@ impl Default for Counters {
             faults: 0,
             faults_io_lost: 0,
             faults_bad_samples: 0,
+            faults_following_error: 0,
+            faults_clamped: 0,
             fault_ticks: 0,
             recoveries: 0,
             first_fault_tick: u64::MAX,
@@ -343,6 +355,8 @@ impl Counters {
         match cause {
             FaultCause::IoLost => self.faults_io_lost += 1,
             FaultCause::BadSamples => self.faults_bad_samples += 1,
+            FaultCause::FollowingError => self.faults_following_error += 1,
+            FaultCause::Clamped => self.faults_clamped += 1,
         }
         self.first_fault_tick = self.first_fault_tick.min(tick);
     }
@@ -361,7 +375,7 @@ impl Counters {
 /// The daemon's state at a fixed rate (default 10 Hz).
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
 #[repr(C)]
-#[type_name("galfenol::bus::StatusSnapshot::v4")]
+#[type_name("galfenol::bus::StatusSnapshot::v5")]
 pub struct StatusSnapshot {
     pub protocol_version: u32,
     /// [`StatusFlags`].
@@ -424,7 +438,7 @@ mod tests {
     #[test]
     fn events_round_trip() {
         for r in RejectReason::ALL {
-            for f in [None, Some(FaultCause::IoLost), Some(FaultCause::BadSamples)] {
+            for f in std::iter::once(None).chain(FaultCause::ALL.map(Some)) {
                 assert_eq!(unpack_events(pack_events(Some(r), f)), (Some(r), f));
             }
         }

@@ -66,8 +66,10 @@ pub enum Command {
     /// daemon's trace. Writes loadtest.csv, the .hlog files, a lateness PNG and
     /// loadtest-error-vs-latency.png (per-tick |error| against end-to-end latency).
     Loadtest(LoadtestArgs),
-    /// Acknowledge a fault that a daemon with `daemon.on_recovery = "hold"` keeps in the safe
-    /// state: it resumes (observers re-initialized, command ramped up) once its I/O is healthy.
+    /// Acknowledge a latched fault (`daemon.on_recovery = "hold"`, or a following-error or clamp
+    /// fault): accepted only while the daemon awaits it and its I/O is healthy, then it resumes
+    /// (observers re-initialized, command ramped up); otherwise refused with the reason, never
+    /// remembered for later.
     ClearFault(ClearFaultArgs),
     /// Show the daemon's live parameter set (TOML), its generation and who applied each one;
     /// or save it to a file, or compare it with one.
@@ -149,8 +151,8 @@ pub struct ClearFaultArgs {
     /// Instance of the daemon.
     #[arg(long, value_name = "NAME", default_value = "galfenol")]
     pub instance: String,
-    /// Wait up to this many seconds for the daemon to leave the fault.
-    #[arg(long, value_name = "S", default_value_t = 3.0)]
+    /// How long to wait for the daemon's answer.
+    #[arg(long, value_name = "S", default_value_t = 5.0)]
     pub wait_s: f64,
 }
 

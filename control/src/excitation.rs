@@ -78,6 +78,9 @@ impl Multisine {
         if n < 4 || !(spec.sample_period_s.is_finite() && spec.sample_period_s > 0.0) {
             return Err(ExcitationError::Invalid("needs at least 4 samples per period and a positive sample period"));
         }
+        if n > crate::program::MAX_PERIOD_SAMPLES {
+            return Err(ExcitationError::Invalid("more samples per period than a period may have (2^17)"));
+        }
         if !(spec.peak_v.is_finite() && spec.peak_v > 0.0) {
             return Err(ExcitationError::Invalid("the peak must be a positive number of volts"));
         }

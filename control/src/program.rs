@@ -16,6 +16,16 @@ use std::path::PathBuf;
 /// estimate is itself uncertain by more than 40 %).
 pub const MIN_MEASURED_PERIODS: usize = 4;
 
+/// The most samples one multisine period may have (2^17: 13.1 s at 10 kHz, lines every 0.076 Hz).
+/// A period is designed and held whole; a longer one would only refine a resolution no FRF here
+/// needs, at the cost of memory and of seconds of design in the daemon's tuning thread.
+pub const MAX_PERIOD_SAMPLES: usize = 1 << 17;
+
+/// The most samples a whole program may have (2^21: 210 s at 10 kHz, 16 MiB of commands). Every
+/// sample is built before anything moves, inside the daemon for a live probe: a size beyond this
+/// is refused before anything is allocated, whatever a request or a file says.
+pub const MAX_PROGRAM_SAMPLES: usize = 1 << 21;
+
 /// The multisine segment.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct MultisineSegment {
@@ -194,6 +204,12 @@ pub enum ProgramError {
     Empty,
     #[error("the sample period must be positive and the command limit a positive number of volts")]
     BadBasis,
+    #[error("multisine: a period of {period_samples} samples is more than the {max} a period may have ({max_s:.1} s at this rate)")]
+    PeriodTooLong { period_samples: usize, max: usize, max_s: f64 },
+    #[error(
+        "the program would be {samples} samples ({seconds:.0} s) long, more than the {max} ({max_s:.0} s at this rate) a program may have"
+    )]
+    TooLong { samples: u128, seconds: f64, max: usize, max_s: f64 },
 }
 
 /// Peaks of the validation segment's sines as fractions of the limit, with their frequencies and
@@ -215,12 +231,55 @@ impl Program {
         Self::build(&ProgramSpec { sample_period_s, limit_v, multisine: Some(*segment), loops: None, user: None, validation: false })
     }
 
+    /// How many samples `spec` builds, computed without building it (exact integer arithmetic,
+    /// so that no size in a request can overflow it), or why it is too long.
+    pub fn length_samples(spec: &ProgramSpec) -> Result<usize, ProgramError> {
+        let t = spec.sample_period_s;
+        let mut total: u128 = 0;
+        if let Some(m) = &spec.multisine {
+            if m.period_samples > MAX_PERIOD_SAMPLES {
+                return Err(ProgramError::PeriodTooLong {
+                    period_samples: m.period_samples,
+                    max: MAX_PERIOD_SAMPLES,
+                    max_s: MAX_PERIOD_SAMPLES as f64 * t,
+                });
+            }
+            // The periods played, then one fading out.
+            let periods = m.transient_periods as u128 + m.measured_periods as u128 + 1;
+            total += periods * m.period_samples as u128;
+        }
+        if let Some(l) = &spec.loops {
+            let len = l.cycles as f64 / l.frequency_hz / t;
+            // NaN and infinities (a zero frequency) are refused by the loops' own checks; a
+            // finite length beyond the bound is refused here.
+            if len.is_finite() && len > 0.0 {
+                total += len.round().min(u128::MAX as f64) as u128;
+            }
+        }
+        if let Some(u) = &spec.user {
+            total += u.command_v.len() as u128;
+        }
+        if spec.validation {
+            total += (VALIDATION_S / t).round() as u128;
+        }
+        if total > MAX_PROGRAM_SAMPLES as u128 {
+            return Err(ProgramError::TooLong {
+                samples: total,
+                seconds: total as f64 * t,
+                max: MAX_PROGRAM_SAMPLES,
+                max_s: MAX_PROGRAM_SAMPLES as f64 * t,
+            });
+        }
+        Ok(total as usize)
+    }
+
     pub fn build(spec: &ProgramSpec) -> Result<Self, ProgramError> {
         let t = spec.sample_period_s;
         if !(t.is_finite() && t > 0.0 && spec.limit_v.is_finite() && spec.limit_v > 0.0) {
             return Err(ProgramError::BadBasis);
         }
-        let mut command_v = Vec::new();
+        let samples = Self::length_samples(spec)?;
+        let mut command_v = Vec::with_capacity(samples);
         let mut segments = Vec::new();
         if let Some(m) = &spec.multisine {
             if m.measured_periods < MIN_MEASURED_PERIODS {

@@ -8,6 +8,7 @@
 //! iceoryx2's one allocation per loan), block on a client, take a lock or do I/O other than its
 //! bus ports.
 
+use crate::clear_request::ClearMailbox;
 use crate::fault_state::{Action, FaultRules, FaultSupervisor, TickInput};
 use crate::intake::{Arrivals, Input, SampleCheck, SampleLimits, classify};
 use crate::io::{Accept, DaemonIo, WaitError};
@@ -17,7 +18,7 @@ use crate::schedule::Schedule;
 use galfenol_bus::ports::BusError;
 use galfenol_bus::telemetry::{FaultCause, RejectReason, pack_events};
 use galfenol_bus::{Actuation, ActuationFlags, SampleFlags, SensorSample};
-use galfenol_control::{ControlLaw, StepOutput};
+use galfenol_control::{ControlLaw, ControllerKind, StepOutput};
 use galfenol_rt::clock::{monotonic_ns, sleep_until_ns};
 use galfenol_settings::{Config, OverrunPolicy, TimingMode};
 use galfenol_trace::signals_of;
@@ -65,6 +66,8 @@ impl LoopParams {
                 recovery_ticks: d.recovery_ticks,
                 on_recovery: d.on_recovery,
                 resume_ramp_ticks: d.resume_ramp_ns.div_ceil(period_ns),
+                max_tracking_error_m: d.max_tracking_error_m,
+                max_clamped_ticks: d.max_clamped_ticks,
             },
             limits: SampleLimits { max_abs_displacement_m: d.max_abs_displacement_m },
             watch_io_pid: d.watch_io_pid,
@@ -91,8 +94,8 @@ pub struct LoopShared<'a> {
     pub heartbeat: &'a AtomicU64,
     /// The I/O watcher's view of the I/O process.
     pub watch: &'a IoWatch,
-    /// Operator "clear fault" requests received so far (bumped by the telemetry thread).
-    pub clear_requests: &'a AtomicU64,
+    /// Operator "clear fault" requests (posted by the tuning thread), answered by the loop.
+    pub clear: &'a ClearMailbox,
 }
 
 /// One run's bookkeeping: its counters, the ports it sends on, the queues it feeds.
@@ -302,6 +305,7 @@ fn take_input(arrivals: &Arrivals, check: &mut SampleCheck, held_m: &mut f64, c:
 fn act(
     run: &mut Run<'_>,
     law: &mut ControlLaw,
+    supervisor: &mut FaultSupervisor,
     action: Action,
     k: u64,
     slot: u64,
@@ -354,13 +358,24 @@ fn act(
                 flags |= TickFlags::CLAMPED;
                 run.c.clamped += 1;
             }
-            let sent = run.send(slot, release_ns, out.command_v, actuation_flags, notify)?;
             flags |= learning_flags(out.learning_events);
             if out.learning_events != 0 {
                 // Dropped if the telemetry thread is that far behind: the next one supersedes it.
                 let _ = run.feed.learning_status.push((k, learning_summary(law)));
             }
-            (out, sent, None)
+            // The step judged before its command leaves: a following error or a command held at
+            // the clamp faults now, and the safe state goes out in place of the command.
+            let error_m = (tick.input == Input::Good && law.params().kind != ControllerKind::Excite).then(|| out.reference_m - held_m);
+            match supervisor.after_step(k, error_m, out.clamped) {
+                Some(cause) => {
+                    run.c.note_fault(cause, k);
+                    run.c.fault_ticks += 1;
+                    flags |= TickFlags::FAULT;
+                    let sent = run.send(slot, release_ns, 0.0, ActuationFlags::SAFE_STATE, true)?;
+                    (StepOutput { command_v: 0.0, ..out }, sent, Some(cause))
+                }
+                None => (out, run.send(slot, release_ns, out.command_v, actuation_flags, notify)?, None),
+            }
         }
     };
     let true_m = tick.good.map_or(f64::NAN, |s| if s.has(SampleFlags::HAS_TRUE_DISPLACEMENT) { s.true_displacement_m } else { f64::NAN });
@@ -406,6 +421,7 @@ fn realtime(law: &mut ControlLaw, p: &LoopParams, first: Arrivals, run: &mut Run
     let mut schedule = Schedule::new(monotonic_ns() + p.start_delay_ns, p.period_ns, p.overrun_policy);
     let mut check = SampleCheck::new(p.limits);
     let mut supervisor = FaultSupervisor::new(p.rules);
+    let mut clears_seen = run.shared.clear.seen_at_start();
     // Sample 0 (the ARM answer) passes the same checks; a bad one leaves 0 m held.
     let mut held_m = 0.0;
     let mut pending_first = Some(first);
@@ -440,14 +456,17 @@ fn realtime(law: &mut ControlLaw, p: &LoopParams, first: Arrivals, run: &mut Run
         }
         let io_exited = p.watch_io_pid && run.shared.watch.exited(io_pid);
         let sample_ns = monotonic_ns();
-        let clear_requests = run.shared.clear_requests.load(Ordering::Acquire);
-        let d = supervisor.on_tick(k, TickInput { input: tick.input, io_exited, clear_requests });
+        let clear = run.shared.clear.take(&mut clears_seen);
+        let d = supervisor.on_tick(k, TickInput { input: tick.input, io_exited, clear: clear.is_some() });
+        if let (Some(seq), Some(answer)) = (clear, d.clear) {
+            run.shared.clear.answer(seq, k, answer);
+        }
         transitions(&d, k, law, &mut check, &mut run.c);
         // No fresh sample: the tick's error is not the stage's; learning does not learn from it.
         if tick.input != Input::Good {
             law.spoil_learning_period();
         }
-        let mut rec = act(run, law, d.action, k, slot, [release_ns, wake_ns, sample_ns], &tick, held_m, !io_clocked)?;
+        let mut rec = act(run, law, &mut supervisor, d.action, k, slot, [release_ns, wake_ns, sample_ns], &tick, held_m, !io_clocked)?;
         if d.fault_began.is_some() && io_exited {
             rec.flags |= TickFlags::IO_EXITED;
         }
@@ -487,6 +506,7 @@ fn lockstep(law: &mut ControlLaw, p: &LoopParams, first: Arrivals, run: &mut Run
     let stop = run.shared.stop;
     let mut check = SampleCheck::new(p.limits);
     let mut supervisor = FaultSupervisor::new(p.rules);
+    let mut clears_seen = run.shared.clear.seen_at_start();
     let mut next = Some(first);
     let mut held_m = 0.0;
     for k in 0..p.ticks {
@@ -505,7 +525,11 @@ fn lockstep(law: &mut ControlLaw, p: &LoopParams, first: Arrivals, run: &mut Run
         };
         let (tick, _) = take_input(&arrivals, &mut check, &mut held_m, &mut run.c);
         // Simulated time: the I/O process is the clock; its exit shows as a timeout.
-        let d = supervisor.on_tick(k, TickInput { input: tick.input, io_exited: false, clear_requests: 0 });
+        let clear = run.shared.clear.take(&mut clears_seen);
+        let d = supervisor.on_tick(k, TickInput { input: tick.input, io_exited: false, clear: clear.is_some() });
+        if let (Some(seq), Some(answer)) = (clear, d.clear) {
+            run.shared.clear.answer(seq, k, answer);
+        }
         if let Some(cause) = d.fault_began {
             // Lockstep has no recovery: the run ends.
             run.c.note_fault(cause, k);
@@ -518,9 +542,14 @@ fn lockstep(law: &mut ControlLaw, p: &LoopParams, first: Arrivals, run: &mut Run
         }
         let sample_ns = monotonic_ns();
         // Simulated time has no release grid to be clocked by: always wake the I/O process.
-        let rec = act(run, law, d.action, k, k, [k * p.period_ns, wake_ns, sample_ns], &tick, held_m, true)?;
+        let rec = act(run, law, &mut supervisor, d.action, k, k, [k * p.period_ns, wake_ns, sample_ns], &tick, held_m, true)?;
         run.feed.learning.service(law);
+        let control_fault = rec.flags & TickFlags::FAULT != 0;
         run.end_tick(Timing::OnTime, rec, tick.good.as_ref());
+        if control_fault {
+            // A following-error or clamp fault: lockstep has no recovery, the run ends.
+            return Ok(RunEnd::Faulted);
+        }
     }
     Ok(RunEnd::Completed)
 }

@@ -18,6 +18,9 @@ pub enum Explanation {
     IoExited,
     /// The samples were there but rejected.
     BadSamples,
+    /// The control law itself: a following error beyond the limit, or a command held at the
+    /// clamp too long (the I/O was fine).
+    Control,
     /// The I/O process published its samples of the window this late (ns): it could not run.
     IoStalled(u64),
     /// The hypervisor stole this much CPU time (ns) over the window.
@@ -31,6 +34,7 @@ impl Explanation {
         match self {
             Self::IoExited => "io_exited",
             Self::BadSamples => "bad_samples",
+            Self::Control => "control",
             Self::IoStalled(_) => "io_stalled",
             Self::Steal(_) => "steal",
             Self::Unexplained => "unexplained",
@@ -84,14 +88,21 @@ impl FaultLog {
         match (self.current, fault) {
             (None, Some(cause)) => {
                 let io_exited = t.flags & TickFlags::IO_EXITED != 0;
+                let control = matches!(cause, FaultCause::FollowingError | FaultCause::Clamped);
                 tracing::warn!(
                     scenario,
                     tick = t.sequence,
                     last_good_sample_tick = self.last_good_tick,
                     io_exited,
                     reject = reject.map(|r| r.name()),
-                    "FAULT: {}; safe state (0 V) every tick (explained when it ends)",
-                    cause.name()
+                    following_error_um = t.signals.error_m() * 1e6,
+                    "FAULT: {}; safe state (0 V) every tick ({})",
+                    cause.name(),
+                    if control {
+                        "the law's output is not applied; it waits for `galfenol clear-fault`, whatever daemon.on_recovery says"
+                    } else {
+                        "explained when it ends"
+                    }
                 );
                 self.current = Some(Open { cause, since: t.sequence, io_exited });
             }
@@ -121,6 +132,8 @@ impl FaultLog {
             Explanation::IoExited
         } else if open.cause == FaultCause::BadSamples {
             Explanation::BadSamples
+        } else if matches!(open.cause, FaultCause::FollowingError | FaultCause::Clamped) {
+            Explanation::Control
         } else if self.io_lateness_ns > period_ns / 2 {
             Explanation::IoStalled(self.io_lateness_ns)
         } else if stolen_ns > 0 {

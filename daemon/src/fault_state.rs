@@ -1,7 +1,14 @@
 //! The fault supervisor of the real-time loop, as a pure state machine: fed one tick's input
-//! (what arrived, whether the I/O process exited, the operator's clear count), it says what the
-//! tick does (run the controller, under which command ceiling, or send the safe state) and which
-//! transition happened (a fault began, the run recovered).
+//! (what arrived, whether the I/O process exited, whether an operator's clear arrived), it says
+//! what the tick does (run the controller, under which command ceiling, or send the safe state),
+//! which transition happened (a fault began, the run recovered) and what the clear got. After the
+//! controller's step it judges the step's tracking error and clamping ([`FaultSupervisor::after_step`]):
+//! a following error beyond the limit, or a command held at the clamp too long, faults at once.
+//!
+//! A fault latches (STYLE "A fault latches; a reset is an edge"): a following-error or clamp fault,
+//! and every fault under `on_recovery = "hold"`, ends only with an operator's clear, and a clear is
+//! accepted only while one is awaited and the I/O is healthy, otherwise refused with the reason;
+//! it is never remembered for later.
 //!
 //! No clock, no ports, no allocation, no panics: the loop applies the decision; the rules live
 //! here and are property-tested below.
@@ -74,7 +81,7 @@ impl Recovery {
 }
 
 /// The rules of one run.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub struct FaultRules {
     /// Fault (I/O lost) after this many ticks in a row without a sample.
     pub max_consecutive_misses: u32,
@@ -86,6 +93,31 @@ pub struct FaultRules {
     pub on_recovery: RecoveryPolicy,
     /// Ticks over which the command ceiling ramps back up after a fault (0: none).
     pub resume_ramp_ticks: u64,
+    /// Fault (following error) when |x_d − y| of a good sample exceeds this, m.
+    pub max_tracking_error_m: f64,
+    /// Fault (clamped) after this many commands in a row at the command limit.
+    pub max_clamped_ticks: u32,
+}
+
+/// Whether a fault of `cause` waits for an operator's clear whatever `on_recovery` says: a
+/// following error or a command held at the clamp comes from the control law, not the I/O, and
+/// resuming by itself would only repeat it.
+pub fn latches(cause: FaultCause) -> bool {
+    matches!(cause, FaultCause::FollowingError | FaultCause::Clamped)
+}
+
+/// What an operator's clear got.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ClearAnswer {
+    /// The fault is cleared: the run resumes on this tick.
+    Accepted,
+    /// The loop is not in fault: nothing to clear.
+    NotInFault,
+    /// This fault ends by itself once the I/O is healthy (`on_recovery = "resume"`).
+    ResumesByItself,
+    /// The I/O is not healthy: the last missing or bad sample was at `last_bad_tick`, and
+    /// `recovery_ticks` good ones in a row are needed.
+    IoUnhealthy { last_bad_tick: u64 },
 }
 
 /// One tick, as the supervisor sees it.
@@ -94,8 +126,8 @@ pub struct TickInput {
     pub input: Input,
     /// The I/O watcher saw the process we hear from exit.
     pub io_exited: bool,
-    /// Operator clear requests received so far (monotonic).
-    pub clear_requests: u64,
+    /// An operator's clear arrived for this tick (it is answered on this tick, never kept).
+    pub clear: bool,
 }
 
 /// What this tick does.
@@ -116,6 +148,8 @@ pub struct Decision {
     pub fault_began: Option<FaultCause>,
     /// The run resumed on this tick (reset the law: observers and DOB start afresh).
     pub recovered: bool,
+    /// The answer to this tick's clear, if one arrived.
+    pub clear: Option<ClearAnswer>,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -125,10 +159,11 @@ enum Phase {
     Ramp {
         since: u64,
     },
-    /// Safe state every tick; `clears` is the operator's clear count when it began.
+    /// Safe state every tick; `last_bad_tick`: the newest tick without a good sample (or the
+    /// fault's first).
     Fault {
         cause: FaultCause,
-        clears: u64,
+        last_bad_tick: u64,
     },
 }
 
@@ -139,6 +174,7 @@ pub struct FaultSupervisor {
     detector: FaultDetector,
     recovery: Recovery,
     phase: Phase,
+    clamped_in_a_row: u32,
 }
 
 impl FaultSupervisor {
@@ -148,6 +184,7 @@ impl FaultSupervisor {
             detector: FaultDetector::new(rules.max_consecutive_misses, rules.max_consecutive_bad_samples),
             recovery: Recovery::new(rules.recovery_ticks),
             phase: Phase::Normal,
+            clamped_in_a_row: 0,
         }
     }
 
@@ -163,20 +200,32 @@ impl FaultSupervisor {
     pub fn on_tick(&mut self, k: u64, t: TickInput) -> Decision {
         let mut fault_began = None;
         let mut recovered = false;
+        let mut clear = t.clear.then_some(ClearAnswer::NotInFault);
         match self.phase {
             Phase::Normal | Phase::Ramp { .. } => {
                 let cause = if t.io_exited { Some(FaultCause::IoLost) } else { self.detector.observe(t.input) };
                 if let Some(cause) = cause {
-                    self.phase = Phase::Fault { cause, clears: t.clear_requests };
-                    self.recovery.reset();
+                    self.enter_fault(cause, k);
                     fault_began = Some(cause);
                 }
             }
-            Phase::Fault { clears, .. } => {
+            Phase::Fault { cause, last_bad_tick } => {
                 let healthy = self.recovery.observe(t.input) && !t.io_exited;
-                let cleared = self.rules.on_recovery == RecoveryPolicy::Resume || t.clear_requests > clears;
-                if healthy && cleared {
+                let last_bad_tick = if t.input == Input::Good && !t.io_exited { last_bad_tick } else { k };
+                self.phase = Phase::Fault { cause, last_bad_tick };
+                let awaits_clear = self.rules.on_recovery == RecoveryPolicy::Hold || latches(cause);
+                let resume = if !awaits_clear {
+                    clear = t.clear.then_some(ClearAnswer::ResumesByItself);
+                    healthy
+                } else if t.clear {
+                    clear = Some(if healthy { ClearAnswer::Accepted } else { ClearAnswer::IoUnhealthy { last_bad_tick } });
+                    healthy
+                } else {
+                    false
+                };
+                if resume {
                     self.detector.reset();
+                    self.clamped_in_a_row = 0;
                     recovered = true;
                     self.phase = if self.rules.resume_ramp_ticks > 0 { Phase::Ramp { since: k } } else { Phase::Normal };
                 }
@@ -195,7 +244,38 @@ impl FaultSupervisor {
                 }
             }
         };
-        Decision { action, fault_began, recovered }
+        Decision { action, fault_began, recovered, clear }
+    }
+
+    fn enter_fault(&mut self, cause: FaultCause, k: u64) {
+        self.phase = Phase::Fault { cause, last_bad_tick: k };
+        self.recovery.reset();
+        self.clamped_in_a_row = 0;
+    }
+
+    /// Judge tick `k`'s controller step (run under `Action::Control`): `error_m` is x_d − y of a
+    /// good sample (None: no good sample, or a kind that tracks no reference), `clamped` whether
+    /// its command was clipped. `Some(cause)`: the loop faults now and sends the safe state in
+    /// place of this step's command. Not judged while the ceiling ramps back up after a fault
+    /// (the stage is returning to the reference under a lowered limit).
+    pub fn after_step(&mut self, k: u64, error_m: Option<f64>, clamped: bool) -> Option<FaultCause> {
+        if !matches!(self.phase, Phase::Normal) {
+            self.clamped_in_a_row = 0;
+            return None;
+        }
+        self.clamped_in_a_row = if clamped { self.clamped_in_a_row.saturating_add(1) } else { 0 };
+        // A NaN error (a diverged law) is a following error too.
+        let cause = if error_m.is_some_and(|e| !(e.abs() <= self.rules.max_tracking_error_m)) {
+            Some(FaultCause::FollowingError)
+        } else if self.clamped_in_a_row >= self.rules.max_clamped_ticks.max(1) {
+            Some(FaultCause::Clamped)
+        } else {
+            None
+        };
+        if let Some(cause) = cause {
+            self.enter_fault(cause, k);
+        }
+        cause
     }
 }
 
@@ -206,11 +286,19 @@ mod tests {
     use proptest::prelude::*;
 
     fn rules(on_recovery: RecoveryPolicy) -> FaultRules {
-        FaultRules { max_consecutive_misses: 3, max_consecutive_bad_samples: 2, recovery_ticks: 4, on_recovery, resume_ramp_ticks: 5 }
+        FaultRules {
+            max_consecutive_misses: 3,
+            max_consecutive_bad_samples: 2,
+            recovery_ticks: 4,
+            on_recovery,
+            resume_ramp_ticks: 5,
+            max_tracking_error_m: 1e-6,
+            max_clamped_ticks: 3,
+        }
     }
 
     fn tick(input: Input) -> TickInput {
-        TickInput { input, io_exited: false, clear_requests: 0 }
+        TickInput { input, io_exited: false, clear: false }
     }
 
     #[test]
@@ -268,21 +356,72 @@ mod tests {
     }
 
     #[test]
-    fn hold_waits_for_a_clear_newer_than_the_fault() {
+    fn a_clear_is_an_edge_accepted_only_while_awaited_and_healthy() {
         let mut s = FaultSupervisor::new(rules(RecoveryPolicy::Hold));
-        let t = |input, clear_requests| TickInput { input, io_exited: false, clear_requests };
-        // A clear that came before the fault does not count.
-        let d = s.on_tick(0, TickInput { io_exited: true, ..t(Input::Good, 7) });
+        let t = |input, clear| TickInput { input, io_exited: false, clear };
+        assert_eq!(s.on_tick(0, t(Input::Good, true)).clear, Some(ClearAnswer::NotInFault), "nothing to clear");
+        let d = s.on_tick(1, TickInput { io_exited: true, ..t(Input::Good, false) });
         assert_eq!(d.fault_began, Some(FaultCause::IoLost), "the watcher's word faults at once");
-        for k in 1..20 {
-            assert!(!s.on_tick(k, t(Input::Good, 7)).recovered);
+        // Cleared while the I/O is unhealthy: refused, with the last bad tick, and not kept.
+        let d = s.on_tick(2, t(Input::Missing, true));
+        assert_eq!(d.clear, Some(ClearAnswer::IoUnhealthy { last_bad_tick: 2 }));
+        assert!(!d.recovered);
+        for k in 3..30 {
+            let d = s.on_tick(k, t(Input::Good, false));
+            assert!(!d.recovered, "a refused clear is never applied later (tick {k})");
+            assert_eq!(d.action, Action::SafeState { cause: FaultCause::IoLost });
         }
-        // Cleared while the I/O is unhealthy: remembered, applied once it is healthy.
-        assert!(!s.on_tick(20, t(Input::Missing, 8)).recovered);
-        for k in 21..24 {
-            assert!(!s.on_tick(k, t(Input::Good, 8)).recovered);
+        // Healthy for 27 ticks now: a new clear is accepted on its tick.
+        let d = s.on_tick(30, t(Input::Good, true));
+        assert_eq!(d.clear, Some(ClearAnswer::Accepted));
+        assert!(d.recovered);
+        assert!(matches!(d.action, Action::Control { .. }));
+    }
+
+    #[test]
+    fn under_resume_an_io_fault_needs_no_clear_and_says_so() {
+        let mut s = FaultSupervisor::new(rules(RecoveryPolicy::Resume));
+        s.on_tick(0, TickInput { input: Input::Good, io_exited: true, clear: false });
+        let d = s.on_tick(1, TickInput { input: Input::Good, io_exited: false, clear: true });
+        assert_eq!(d.clear, Some(ClearAnswer::ResumesByItself));
+        assert!(!d.recovered);
+    }
+
+    #[test]
+    fn a_following_error_faults_at_once_and_latches_even_under_resume() {
+        let mut s = FaultSupervisor::new(rules(RecoveryPolicy::Resume));
+        assert_eq!(s.on_tick(0, tick(Input::Good)).action, Action::Control { ceiling: None, ramping: false });
+        assert_eq!(s.after_step(0, Some(0.9e-6), false), None, "within the limit");
+        assert_eq!(s.after_step(0, Some(-1.1e-6), false), Some(FaultCause::FollowingError), "beyond it, either sign");
+        for k in 1..40 {
+            let d = s.on_tick(k, tick(Input::Good));
+            assert_eq!(d.action, Action::SafeState { cause: FaultCause::FollowingError }, "latched (tick {k})");
+            assert!(!d.recovered);
         }
-        assert!(s.on_tick(24, t(Input::Good, 8)).recovered);
+        let d = s.on_tick(40, TickInput { input: Input::Good, io_exited: false, clear: true });
+        assert_eq!(d.clear, Some(ClearAnswer::Accepted));
+        assert!(d.recovered);
+        // A diverged law's NaN error faults too; not while the ceiling ramps back up.
+        assert_eq!(s.after_step(40, Some(f64::NAN), true), None, "ramping: not judged");
+        let mut k = 41;
+        while matches!(s.on_tick(k, tick(Input::Good)).action, Action::Control { ramping: true, .. }) {
+            k += 1;
+        }
+        assert_eq!(s.after_step(k, Some(f64::NAN), false), Some(FaultCause::FollowingError));
+    }
+
+    #[test]
+    fn a_command_held_at_the_clamp_faults_after_the_configured_run() {
+        let mut s = FaultSupervisor::new(rules(RecoveryPolicy::Resume));
+        s.on_tick(0, tick(Input::Good));
+        assert_eq!(s.after_step(0, None, true), None);
+        assert_eq!(s.after_step(1, None, true), None);
+        assert_eq!(s.after_step(2, None, false), None, "an unclamped tick ends the run");
+        assert_eq!(s.after_step(3, None, true), None);
+        assert_eq!(s.after_step(4, Some(0.0), true), None);
+        assert_eq!(s.after_step(5, None, true), Some(FaultCause::Clamped), "three in a row");
+        assert_eq!(s.fault(), Some(FaultCause::Clamped));
+        assert!(latches(FaultCause::Clamped) && !latches(FaultCause::IoLost));
     }
 
     fn any_input() -> impl Strategy<Value = (Input, bool, bool)> {
@@ -304,8 +443,8 @@ mod tests {
 
         /// Whatever the inputs: the controller never runs in fault; a fault begins exactly when
         /// the detector's run of bad ticks reaches its limit or the process exits; a recovery
-        /// needs `recovery_ticks` good ticks in a row (and, holding, a clear newer than the
-        /// fault); the ceiling after a recovery rises strictly to 1 over `resume_ramp_ticks`.
+        /// needs `recovery_ticks` good ticks in a row (and, holding, a clear on that very tick:
+        /// a clear is an edge, never kept); the ceiling after a recovery rises strictly to 1 over `resume_ramp_ticks`.
         #[test]
         fn supervisor_invariants(
             ticks in proptest::collection::vec(any_input(), 1..400),
@@ -321,14 +460,15 @@ mod tests {
                 recovery_ticks,
                 on_recovery: if hold { RecoveryPolicy::Hold } else { RecoveryPolicy::Resume },
                 resume_ramp_ticks: ramp,
+                max_tracking_error_m: 1e-6,
+                max_clamped_ticks: 10,
             };
             let mut s = FaultSupervisor::new(rules);
             let mut reference = FaultDetector::new(max_misses, max_bad);
-            let (mut in_fault, mut good_in_a_row, mut clears, mut clears_at_fault) = (false, 0u32, 0u64, 0u64);
+            let (mut in_fault, mut good_in_a_row) = (false, 0u32);
             let mut last_ceiling: Option<f64> = None;
             for (k, &(input, exited, clear)) in ticks.iter().enumerate() {
-                clears += u64::from(clear);
-                let d = s.on_tick(k as u64, TickInput { input, io_exited: exited, clear_requests: clears });
+                let d = s.on_tick(k as u64, TickInput { input, io_exited: exited, clear });
                 if !in_fault {
                     let expected = if exited { Some(FaultCause::IoLost) } else { reference.observe(input) };
                     prop_assert_eq!(d.fault_began, expected);
@@ -336,14 +476,18 @@ mod tests {
                     if expected.is_some() {
                         in_fault = true;
                         good_in_a_row = 0;
-                        clears_at_fault = clears;
                         last_ceiling = None;
                     }
                 } else {
                     prop_assert_eq!(d.fault_began, None);
                     good_in_a_row = if input == Input::Good { good_in_a_row + 1 } else { 0 };
-                    let may = good_in_a_row >= recovery_ticks && !exited && (!hold || clears > clears_at_fault);
+                    let healthy = good_in_a_row >= recovery_ticks && !exited;
+                    let may = healthy && (!hold || clear);
                     prop_assert_eq!(d.recovered, may);
+                    // A clear is answered on its tick: accepted exactly when it resumes the run.
+                    if clear {
+                        prop_assert_eq!(d.clear == Some(ClearAnswer::Accepted), hold && healthy);
+                    }
                     if may {
                         in_fault = false;
                         reference.reset();

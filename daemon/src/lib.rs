@@ -5,6 +5,7 @@
 //! loan), never blocks on a client, takes no lock another thread holds and does no I/O beyond its
 //! bus ports. Everything else (set-up, reports, files) happens elsewhere.
 
+pub mod clear_request;
 pub mod control_loop;
 pub mod fault_log;
 pub mod fault_state;

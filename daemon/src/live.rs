@@ -156,7 +156,14 @@ impl Live {
             flags: rt_flags
                 | if self.running { StatusFlags::RUNNING } else { 0 }
                 | if self.fault_cause != 0 { StatusFlags::FAULT } else { 0 }
-                | if self.fault_cause != 0 && setup.hold_faults { StatusFlags::AWAITING_CLEAR } else { 0 }
+                | if self.fault_cause != 0
+                    && (setup.hold_faults
+                        || galfenol_bus::telemetry::FaultCause::from_code(self.fault_cause as u8).is_some_and(crate::fault_state::latches))
+                {
+                    StatusFlags::AWAITING_CLEAR
+                } else {
+                    0
+                }
                 | if matches!(self.learning.phase, 4 | 5) { StatusFlags::LEARNING_FROZEN } else { 0 },
             snapshot_sequence: self.snapshot_sequence,
             run_id: self.run_id,

@@ -148,8 +148,15 @@ impl std::fmt::Display for RunReport {
         if c.faults > 0 {
             write!(
                 f,
-                "\n    FAULTS {} ({} I/O lost, {} bad samples): first at tick {}, {} ticks in safe state (0 V), {} recoveries",
-                c.faults, c.faults_io_lost, c.faults_bad_samples, c.first_fault_tick, c.fault_ticks, c.recoveries
+                "\n    FAULTS {} ({} I/O lost, {} bad samples, {} following error, {} clamped): first at tick {}, {} ticks in safe state (0 V), {} recoveries",
+                c.faults,
+                c.faults_io_lost,
+                c.faults_bad_samples,
+                c.faults_following_error,
+                c.faults_clamped,
+                c.first_fault_tick,
+                c.fault_ticks,
+                c.recoveries
             )?;
         }
         Ok(())
@@ -184,6 +191,8 @@ pub const RUNS_COLUMNS: &[RunsColumn] = &[
     ("faults", |r| n(r.counters.faults)),
     ("faults_io_lost", |r| n(r.counters.faults_io_lost)),
     ("faults_bad_samples", |r| n(r.counters.faults_bad_samples)),
+    ("faults_following_error", |r| n(r.counters.faults_following_error)),
+    ("faults_clamped", |r| n(r.counters.faults_clamped)),
     ("fault_ticks", |r| n(r.counters.fault_ticks)),
     ("recoveries", |r| n(r.counters.recoveries)),
     ("first_fault_tick", |r| if r.counters.first_fault_tick == u64::MAX { String::new() } else { n(r.counters.first_fault_tick) }),

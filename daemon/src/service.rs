@@ -463,7 +463,7 @@ impl Daemon {
                     stop: &self.stop,
                     heartbeat: heartbeat.as_ref().map_or(&no_heartbeat, |h| &h.heartbeat),
                     watch: &self.watch,
-                    clear_requests: &self.rt_shared.clear_requests,
+                    clear: &self.rt_shared.clear,
                 };
                 self.rt_shared.current_run.store(i64::from(*run_id), Ordering::Release);
                 let result = control_loop::run(law, &self.io, &params, &mut self.feed, &shared);

@@ -12,7 +12,6 @@ use crate::live::{Live, Publishers};
 use crate::record::{Counters, FeedReceiver, Record, TickFlags, TickRecord};
 use crate::report::{Percentiles, RunReport};
 use galfenol_bus::ServiceNames;
-use galfenol_bus::control::{ControlKind, ControlRequest};
 use galfenol_bus::histogram::latency_histogram;
 use galfenol_bus::ports::{Ipc, TelemetryServices};
 use galfenol_bus::telemetry::StatusFlags;
@@ -52,13 +51,15 @@ pub struct RtShared {
     pub flags: AtomicU32,
     pub priority: AtomicU32,
     pub cpu: AtomicI32,
-    /// Operator "clear fault" requests received (the loop compares it with its own count).
-    pub clear_requests: AtomicU64,
+    /// Operator "clear fault" requests (the tuning thread posts them, the loop answers).
+    pub clear: crate::clear_request::ClearMailbox,
     /// The run in progress (−1: none; written by the main thread around each run), and whether
     /// its last tick was in fault (the telemetry thread): what the tuning thread needs to build
     /// and allow a new law.
     pub current_run: AtomicI64,
-    pub in_fault: AtomicBool,
+    /// The [`FaultCause`](galfenol_bus::telemetry::FaultCause) code of the fault in progress, as
+    /// of the last record (0: none).
+    pub fault_cause: AtomicU32,
     /// The controller the last accepted parameter set runs, as 1 + its index in
     /// `ControllerKind::ALL` (0: the configured one). Written by the tuning thread.
     pub live_controller: AtomicU32,
@@ -73,9 +74,9 @@ impl Default for RtShared {
             flags: AtomicU32::new(0),
             priority: AtomicU32::new(0),
             cpu: AtomicI32::new(0),
-            clear_requests: AtomicU64::new(0),
+            clear: crate::clear_request::ClearMailbox::default(),
             current_run: AtomicI64::new(-1),
-            in_fault: AtomicBool::new(false),
+            fault_cause: AtomicU32::new(0),
             live_controller: AtomicU32::new(0),
             last_change: std::sync::Mutex::new(String::new()),
         }
@@ -86,7 +87,6 @@ impl Default for RtShared {
 struct Bus {
     _node: iceoryx2::prelude::Node<Ipc>,
     publishers: Publishers,
-    control: Subscriber<Ipc, ControlRequest, ()>,
 }
 
 fn open_bus(names: &ServiceNames) -> Result<Bus, String> {
@@ -94,12 +94,7 @@ fn open_bus(names: &ServiceNames) -> Result<Bus, String> {
     let services = TelemetryServices::open_or_create(&node, names).map_err(|e| e.to_string())?;
     let trace = services.trace.publisher_builder().create().map_err(|e| e.to_string())?;
     let status = services.status.publisher_builder().create().map_err(|e| e.to_string())?;
-    let control = galfenol_bus::ports::control_service(&node, names)
-        .map_err(|e| e.to_string())?
-        .subscriber_builder()
-        .create()
-        .map_err(|e| e.to_string())?;
-    Ok(Bus { _node: node, publishers: Publishers { trace, status }, control })
+    Ok(Bus { _node: node, publishers: Publishers { trace, status } })
 }
 
 /// One run in progress: what its report needs, accumulated tick by tick.
@@ -237,27 +232,6 @@ fn scenario(setup: &TelemetrySetup, run_id: u32) -> (String, [f64; 2]) {
     setup.scenarios.get(run_id as usize).cloned().unwrap_or_else(|| (format!("run-{run_id}"), [0.0, f64::MAX]))
 }
 
-/// Pass operator requests on to the loop (through an atomic).
-fn take_requests(bus: &Bus, rt: &RtShared) {
-    loop {
-        match bus.control.receive() {
-            Ok(Some(request)) => {
-                if request.protocol_version == galfenol_bus::PROTOCOL_VERSION && request.kind == ControlKind::CLEAR_FAULT {
-                    rt.clear_requests.fetch_add(1, Ordering::AcqRel);
-                    tracing::warn!(issued_unix_ms = request.issued_unix_ms, "operator cleared the fault");
-                } else {
-                    tracing::warn!(kind = request.kind, version = request.protocol_version, "ignored an unknown control request");
-                }
-            }
-            Ok(None) => return,
-            Err(e) => {
-                tracing::warn!("reading control requests: {e}");
-                return;
-            }
-        }
-    }
-}
-
 /// Run the telemetry thread's loop until `done` is set and the queues are empty. `on_report`
 /// gets each finished run.
 pub fn run(setup: TelemetrySetup, rt: Arc<RtShared>, mut feed: FeedReceiver, done: Arc<AtomicBool>, mut on_report: impl FnMut(RunReport)) {
@@ -278,7 +252,6 @@ pub fn run(setup: TelemetrySetup, rt: Arc<RtShared>, mut feed: FeedReceiver, don
             live.counters = c;
         }
         if let Some(bus) = &bus {
-            take_requests(bus, &rt);
             let now = monotonic_ns();
             if live.batch_full() || now - live.last_batch_ns >= 10_000_000 {
                 live.flush_batch(&bus.publishers);
@@ -322,7 +295,8 @@ pub fn run(setup: TelemetrySetup, rt: Arc<RtShared>, mut feed: FeedReceiver, don
                     let _ = feed.learning_status.pop();
                 }
                 live.set_learning(learning);
-                rt.in_fault.store(t.flags & TickFlags::FAULT != 0, Ordering::Relaxed);
+                let cause = if t.flags & TickFlags::FAULT != 0 { galfenol_bus::telemetry::unpack_events(t.events).1 } else { None };
+                rt.fault_cause.store(cause.map_or(0, |c| c as u32), Ordering::Relaxed);
                 let times = t.times(setup.realtime);
                 if setup.realtime {
                     let name = setup.scenarios.get(live.run_id as usize).map_or("?", |(n, _)| n.as_str());
@@ -339,7 +313,7 @@ pub fn run(setup: TelemetrySetup, rt: Arc<RtShared>, mut feed: FeedReceiver, don
                 }
             }
             Record::RunEnded { run_id, end } => {
-                rt.in_fault.store(false, Ordering::Relaxed);
+                rt.fault_cause.store(0, Ordering::Relaxed);
                 // The loop pushed its final counters before this record.
                 while let Ok(c) = feed.counters.pop() {
                     live.counters = c;

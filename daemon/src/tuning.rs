@@ -12,6 +12,7 @@ use crate::telemetry::RtShared;
 use galfenol_bus::ServiceNames;
 use galfenol_bus::params::{NO_TICK, ParamOp, ParamReply, ParamRequest, ParamStatus, get_text, param_services, put_text};
 use galfenol_bus::ports::Ipc;
+use galfenol_bus::telemetry::FaultCause;
 use galfenol_control::ControllerKind;
 use galfenol_control::{ControlLaw, ControlLawParams};
 use galfenol_settings::Config;
@@ -22,8 +23,16 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
-/// Requests handled per second at most; the rest are refused (and counted).
-pub const MAX_REQUESTS_PER_S: u32 = 200;
+/// Requests handled per second from one client (one publishing node) at most; the rest of its
+/// requests are refused (and counted). Each client has its own budget, so a flood from one
+/// never starves another (the transport gives each publisher its own queue, too).
+pub const MAX_REQUESTS_PER_S: u32 = 50;
+
+/// Generations kept for `params` (older ones are in the daemon's log).
+pub const MAX_HISTORY: usize = 256;
+
+/// How long a clear-fault request waits for the loop's answer.
+pub const CLEAR_ANSWER_WAIT: Duration = Duration::from_millis(500);
 
 /// What the tuning thread starts from.
 pub struct TuningSetup {
@@ -40,13 +49,89 @@ pub struct TuningSetup {
     pub engines: crate::learning_helper::EngineSender,
 }
 
+/// Who sent a request, as the daemon identified it (never what the request says about itself).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Requester {
+    /// The publishing node (one budget each).
+    pub node: u128,
+    /// `uid 1000 pid 4242 (galfenol)`, with ` for foxglove 192.0.2.7:51234` when a forwarding
+    /// process of the deployment asked on someone's behalf.
+    pub who: String,
+}
+
+impl Requester {
+    /// The requester of a request published by node `node` whose process is `pid` (from iceoryx2's
+    /// node id of the sample), as the kernel reports it: the real uid and the command name from
+    /// `/proc/<pid>/status` and `/proc/<pid>/comm`. The request's own `client_uid`/`client_pid`
+    /// are ignored; its `via` (set by a forwarding process) is quoted, escaped.
+    pub fn identify(node: u128, pid: Option<u32>, request: &ParamRequest) -> Self {
+        let mut who = match pid {
+            None => "an unidentified publisher".to_owned(),
+            Some(pid) => {
+                let status = std::fs::read_to_string(format!("/proc/{pid}/status")).ok();
+                let uid = status.as_deref().and_then(|s| {
+                    s.lines().find_map(|l| l.strip_prefix("Uid:")).and_then(|v| v.split_whitespace().next()).map(str::to_owned)
+                });
+                let comm = std::fs::read_to_string(format!("/proc/{pid}/comm")).map(|c| c.trim().escape_default().to_string());
+                match (uid, comm) {
+                    (Some(uid), Ok(comm)) => format!("uid {uid} pid {pid} ({comm})"),
+                    _ => format!("pid {pid} (exited)"),
+                }
+            }
+        };
+        if let Ok(via) = get_text(&request.via, request.via_len)
+            && !via.is_empty()
+        {
+            who += &format!(" for {}", via.escape_default());
+        }
+        Self { node, who }
+    }
+
+    /// A requester for tests: node `node`, named `who`.
+    pub fn named(node: u128, who: &str) -> Self {
+        Self { node, who: who.to_owned() }
+    }
+}
+
+/// Each client's request budget: at most [`MAX_REQUESTS_PER_S`] in a one-second window, per
+/// publishing node; a bounded table (the least recently seen client is forgotten beyond it).
+#[derive(Debug, Default)]
+pub struct Budgets {
+    clients: Vec<(u128, Instant, u32)>,
+}
+
+impl Budgets {
+    const CLIENTS: usize = 4 * galfenol_bus::params::MAX_TUNING_CLIENTS;
+
+    /// Whether `client` may have one more request at `now`.
+    pub fn admit(&mut self, client: u128, now: Instant) -> bool {
+        let at = match self.clients.iter().position(|(c, _, _)| *c == client) {
+            Some(i) => i,
+            None => {
+                if self.clients.len() >= Self::CLIENTS {
+                    let oldest = self.clients.iter().enumerate().min_by_key(|(_, (_, t, _))| *t).map_or(0, |(i, _)| i);
+                    self.clients.swap_remove(oldest);
+                }
+                self.clients.push((client, now, 0));
+                self.clients.len() - 1
+            }
+        };
+        let (_, start, n) = &mut self.clients[at];
+        if now.saturating_duration_since(*start) >= Duration::from_secs(1) {
+            (*start, *n) = (now, 0);
+        }
+        *n += 1;
+        *n <= MAX_REQUESTS_PER_S
+    }
+}
+
 /// One applied parameter set.
 #[derive(Debug, Clone)]
 pub struct Generation {
     pub generation: u64,
     pub unix_ms: u64,
-    pub client_uid: u32,
-    pub client_pid: u32,
+    /// Who applied it ([`Requester::who`]).
+    pub by: String,
     /// `key: old → new`.
     pub changes: Vec<String>,
     /// The tick of the run it took effect at, once known.
@@ -86,18 +171,21 @@ struct Waiting {
     request_id: u64,
     client_pid: u32,
     generation: u64,
+    /// Its client already had its reply (a set accepted during a latched fault).
+    replied: bool,
 }
 
 /// The tuning state machine (separate from the ports, so that it can be tested without a bus).
 pub struct Tuner {
     live: LiveConfig,
     generation: u64,
-    history: Vec<Generation>,
+    history: std::collections::VecDeque<Generation>,
+    /// Generations dropped from `history` (beyond [`MAX_HISTORY`]).
+    forgotten: u64,
     default_fade_ms: f64,
     waiting: Option<Waiting>,
     pub counters: TuningCounters,
-    window_start: Instant,
-    in_window: u32,
+    budgets: Budgets,
     /// Where a new law's learning update goes (None: it stays inline, as in tests without a loop).
     engines: Option<crate::learning_helper::EngineSender>,
 }
@@ -111,12 +199,17 @@ pub enum Outcome {
     Offer {
         change: Box<LawChange>,
         params: ControlLawParams,
+        /// Reply at once with this (the loop is in a latched fault: the law takes effect when
+        /// the fault is cleared); None: reply when the loop takes it.
+        reply_now: Option<String>,
     },
     /// Accepted; no run in progress: the next runs use `params`.
     NextRun {
         params: ControlLawParams,
         text: String,
     },
+    /// An operator's clear-fault: for the loop to answer.
+    Clear,
 }
 
 impl Tuner {
@@ -124,12 +217,12 @@ impl Tuner {
         Self {
             live,
             generation,
-            history: Vec::new(),
+            history: std::collections::VecDeque::new(),
+            forgotten: 0,
             default_fade_ms,
             waiting: None,
             counters: TuningCounters::default(),
-            window_start: Instant::now(),
-            in_window: 0,
+            budgets: Budgets::default(),
             engines: None,
         }
     }
@@ -159,11 +252,10 @@ impl Tuner {
         let mut lines = Vec::new();
         for g in self.history.iter().rev() {
             let line = format!(
-                "# generation {} at unix ms {} by uid {} pid {}{}: {}\n",
+                "# generation {} at unix ms {} by {}{}: {}\n",
                 g.generation,
                 g.unix_ms,
-                g.client_uid,
-                g.client_pid,
+                g.by,
                 g.applied_at_tick.map_or(String::new(), |t| format!(", tick {t}")),
                 g.changes.join("; ")
             );
@@ -173,7 +265,7 @@ impl Tuner {
             room -= line.len();
             lines.push(line);
         }
-        let hidden = self.history.len() - lines.len();
+        let hidden = self.forgotten + (self.history.len() - lines.len()) as u64;
         let mut out = header;
         if hidden > 0 {
             out += &format!("# ({hidden} earlier generation(s) not listed: the daemon's log has each)\n");
@@ -182,9 +274,29 @@ impl Tuner {
         out + &toml
     }
 
-    /// Handle one request. `current_run`: the run in progress (None: between runs); `in_fault`:
-    /// the loop is in fault; `config`'s scenarios give the run's reference.
-    pub fn handle(&mut self, r: &ParamRequest, current_run: Option<u32>, in_fault: bool, config: &Config) -> Outcome {
+    /// Handle one request from `from`. `current_run`: the run in progress (None: between runs);
+    /// `fault`: the loop's fault in progress; `config`'s scenarios give the run's reference.
+    pub fn handle(
+        &mut self,
+        r: &ParamRequest,
+        from: &Requester,
+        current_run: Option<u32>,
+        fault: Option<FaultCause>,
+        config: &Config,
+    ) -> Outcome {
+        self.handle_at(r, from, current_run, fault, config, Instant::now())
+    }
+
+    /// [`Tuner::handle`] at time `now` (the budgets' clock).
+    pub fn handle_at(
+        &mut self,
+        r: &ParamRequest,
+        from: &Requester,
+        current_run: Option<u32>,
+        fault: Option<FaultCause>,
+        config: &Config,
+        now: Instant,
+    ) -> Outcome {
         self.counters.requests += 1;
         let refuse = |this: &mut Self, text: String| {
             this.counters.refused += 1;
@@ -194,14 +306,9 @@ impl Tuner {
             self.counters.malformed += 1;
             return refuse(self, format!("protocol {} is not the daemon's {}", r.protocol_version, galfenol_bus::PROTOCOL_VERSION));
         }
-        if self.window_start.elapsed() >= Duration::from_secs(1) {
-            self.window_start = Instant::now();
-            self.in_window = 0;
-        }
-        self.in_window += 1;
-        if self.in_window > MAX_REQUESTS_PER_S {
+        if !self.budgets.admit(from.node, now) {
             self.counters.rate_limited += 1;
-            return refuse(self, format!("more than {MAX_REQUESTS_PER_S} requests in a second: try again"));
+            return refuse(self, format!("more than {MAX_REQUESTS_PER_S} requests in a second from this client: try again"));
         }
         let text = match get_text(&r.text, r.len) {
             Ok(t) => t,
@@ -212,11 +319,15 @@ impl Tuner {
         };
         let new = match r.op {
             ParamOp::GET => return Outcome::Reply { status: ParamStatus::APPLIED, text: self.describe() },
+            ParamOp::CLEAR_FAULT => return Outcome::Clear,
             _ if self.waiting.is_some() => return refuse(self, "busy: the previous parameter set is still being applied".into()),
-            _ if in_fault => {
+            _ if fault.is_some_and(|c| !crate::fault_state::latches(c)) => {
                 return refuse(
                     self,
-                    "in fault: parameters change only while the controller runs (clear the fault first, or wait for the recovery)".into(),
+                    format!(
+                        "in fault ({}): parameters change only while the controller runs (wait for the recovery, or clear the fault first)",
+                        fault.map_or("", FaultCause::name)
+                    ),
                 );
             }
             ParamOp::SET => self.live.set(&text.lines().map(str::trim).filter(|l| !l.is_empty()).map(str::to_owned).collect::<Vec<_>>()),
@@ -275,29 +386,42 @@ impl Tuner {
             None => None,
         };
         self.generation += 1;
-        tracing::info!(
-            generation = self.generation,
-            uid = r.client_uid,
-            pid = r.client_pid,
-            "parameter set accepted: {}",
-            changes.join("; ")
-        );
-        self.history.push(Generation {
+        tracing::info!(generation = self.generation, by = from.who, "parameter set accepted: {}", changes.join("; "));
+        if self.history.len() >= MAX_HISTORY {
+            self.history.pop_front();
+            self.forgotten += 1;
+        }
+        self.history.push_back(Generation {
             generation: self.generation,
             unix_ms: unix_ms(),
-            client_uid: r.client_uid,
-            client_pid: r.client_pid,
+            by: from.who.clone(),
             changes: changes.clone(),
             applied_at_tick: None,
         });
         self.live = new;
         match law {
             Some((run_id, law)) => {
-                self.waiting = Some(Waiting { request_id: r.request_id, client_pid: r.client_pid, generation: self.generation });
-                let at_tick = if r.at_tick == NO_TICK { None } else { Some(r.at_tick) };
+                // In a latched fault (following error, clamped) the operator corrects the law
+                // before clearing: it is taken at the first tick the loop runs again.
+                let reply_now = fault.map(|c| {
+                    format!(
+                        "generation {} accepted: the loop is in fault ({}); the new law takes effect when the fault is cleared (galfenol clear-fault):\n{}",
+                        self.generation,
+                        c.name(),
+                        changes.join("\n")
+                    )
+                });
+                self.waiting = Some(Waiting {
+                    request_id: r.request_id,
+                    client_pid: r.client_pid,
+                    generation: self.generation,
+                    replied: reply_now.is_some(),
+                });
+                let at_tick = if r.at_tick == NO_TICK || fault.is_some() { None } else { Some(r.at_tick) };
                 Outcome::Offer {
                     change: Box::new(LawChange { run_id, generation: self.generation, fade_ticks, law, applied_at: None, at_tick }),
                     params,
+                    reply_now,
                 }
             }
             None => Outcome::NextRun {
@@ -313,6 +437,9 @@ impl Tuner {
         let applied = back.applied_at;
         if let Some(g) = self.history.iter_mut().find(|g| g.generation == waiting.generation) {
             g.applied_at_tick = applied;
+        }
+        if waiting.replied {
+            return None;
         }
         let (status, text) = match applied {
             Some(tick) => (ParamStatus::APPLIED, format!("generation {} took effect at tick {tick}", waiting.generation)),
@@ -343,11 +470,53 @@ fn blank_reply(request_id: u64, client_pid: u32) -> ParamReply {
     }
 }
 
+/// A clear-fault request waiting for the loop's answer.
+struct PendingClear {
+    request_id: u64,
+    client_pid: u32,
+    seq: u64,
+    deadline: Instant,
+    who: String,
+}
+
+/// The reply to a clear-fault: the loop's answer in words (None: it did not answer in time;
+/// `in_run`: a run was in progress).
+pub fn clear_reply(answered: Option<crate::clear_request::Answered>, in_run: bool, config: &Config) -> (u32, String) {
+    use crate::fault_state::ClearAnswer;
+    let period_s = config.sample_period_s();
+    let recovery_ticks = config.daemon.recovery_ticks;
+    match answered {
+        None if in_run => (ParamStatus::REFUSED, format!("the loop did not answer within {} ms", CLEAR_ANSWER_WAIT.as_millis())),
+        None => (ParamStatus::REFUSED, "not in fault: no run in progress, nothing to clear".into()),
+        Some(a) => match a.answer {
+            ClearAnswer::Accepted => (
+                ParamStatus::APPLIED,
+                format!("cleared at tick {}: the run resumes (observers start afresh, the command limit ramps up from 0 V)", a.tick),
+            ),
+            ClearAnswer::NotInFault => (ParamStatus::REFUSED, "not in fault: nothing to clear".into()),
+            ClearAnswer::ResumesByItself => (
+                ParamStatus::REFUSED,
+                "this fault ends by itself once the I/O is healthy (daemon.on_recovery = \"resume\"): nothing to clear".into(),
+            ),
+            ClearAnswer::IoUnhealthy { last_bad_tick } => {
+                let ago = a.tick.saturating_sub(last_bad_tick);
+                (
+                    ParamStatus::REFUSED,
+                    format!(
+                        "I/O lost since tick {last_bad_tick} (the last missing or bad sample, {ago} ticks = {:.1} ms ago): a clear is accepted once {recovery_ticks} good samples came in a row (daemon.recovery_ticks); send it again then (it is not remembered)",
+                        ago as f64 * period_s * 1e3
+                    ),
+                )
+            }
+        },
+    }
+}
+
 /// Tell the status snapshots which controller the live set runs, and what changed last.
 fn note_controller(rt: &RtShared, params: ControlLawParams, tuner: &Tuner) {
     let index = galfenol_control::ControllerKind::ALL.iter().position(|k| *k == params.kind).map_or(0, |i| i as u32 + 1);
     rt.live_controller.store(index, Ordering::Relaxed);
-    if let (Some(g), Ok(mut last)) = (tuner.history.last(), rt.last_change.lock()) {
+    if let (Some(g), Ok(mut last)) = (tuner.history.back(), rt.last_change.lock()) {
         *last = format!("generation {}: {}", g.generation, g.changes.join("; "));
     }
 }
@@ -370,6 +539,7 @@ pub fn run(
         }
     };
     let mut tuner = Tuner::new(setup.live, setup.generation, setup.default_fade_ms).with_engines(setup.engines);
+    let mut clear: Option<PendingClear> = None;
     let persist = |tuner: &Tuner| {
         if let Some(path) = &setup.parameter_file
             && let Err(e) = crate::parameter_file::save(path, tuner.generation(), tuner.live())
@@ -390,8 +560,15 @@ pub fn run(
             drop(back); // the old law, freed here
         }
         loop {
-            let request = match ports.requests.receive() {
-                Ok(Some(s)) => Box::new(*s),
+            let (request, from) = match ports.requests.receive() {
+                Ok(Some(s)) => {
+                    use iceoryx2::prelude::PayloadHeader;
+                    let node = s.header().node_id();
+                    let pid = node.pid::<Ipc>().ok().and_then(|p| u32::try_from(p.value()).ok());
+                    let request = Box::new(*s);
+                    let from = Requester::identify(node.value(), pid, &request);
+                    (request, from)
+                }
                 Ok(None) => break,
                 Err(e) => {
                     tracing::warn!("reading parameter requests: {e}");
@@ -400,7 +577,8 @@ pub fn run(
             };
             let run = rt.current_run.load(Ordering::Acquire);
             let current_run = u32::try_from(run).ok();
-            let outcome = tuner.handle(&request, current_run, rt.in_fault.load(Ordering::Relaxed), &config);
+            let fault = FaultCause::from_code(rt.fault_cause.load(Ordering::Relaxed) as u8);
+            let outcome = tuner.handle(&request, &from, current_run, fault, &config);
             let answer = |status: u32, text: &str, generation: u64| {
                 let mut reply = Box::new(blank_reply(request.request_id, request.client_pid));
                 reply.generation = generation;
@@ -418,7 +596,7 @@ pub fn run(
             match outcome {
                 Outcome::Reply { status, text } => {
                     if status == ParamStatus::REFUSED {
-                        tracing::warn!(uid = request.client_uid, pid = request.client_pid, "parameter request refused: {text}");
+                        tracing::warn!(by = from.who, "parameter request refused: {text}");
                     }
                     answer(status, &text, tuner.generation());
                 }
@@ -426,13 +604,49 @@ pub fn run(
                     accepted(&tuner, params, &mut next_runs);
                     answer(ParamStatus::FOR_NEXT_RUN, &text, tuner.generation());
                 }
-                Outcome::Offer { change, params } => {
+                Outcome::Offer { change, params, reply_now } => {
                     accepted(&tuner, params, &mut next_runs);
+                    if let Some(text) = reply_now {
+                        answer(ParamStatus::APPLIED, &text, tuner.generation());
+                    }
                     if let Err((e, _)) = slot.offer(change) {
                         // Not expected: `handle` refuses while a change is in flight.
                         tracing::error!("offering the new law: {e}");
                     }
                 }
+                Outcome::Clear if clear.is_some() => {
+                    answer(ParamStatus::REFUSED, "busy: the previous clear-fault is still being answered", tuner.generation());
+                }
+                Outcome::Clear => {
+                    tracing::warn!(by = from.who, "operator clear-fault request");
+                    clear = Some(PendingClear {
+                        request_id: request.request_id,
+                        client_pid: request.client_pid,
+                        seq: rt.clear.post(),
+                        deadline: Instant::now() + CLEAR_ANSWER_WAIT,
+                        who: from.who.clone(),
+                    });
+                }
+            }
+        }
+        if let Some(pending) = &clear {
+            let answered = rt.clear.answer_to(pending.seq);
+            if answered.is_some() || Instant::now() >= pending.deadline {
+                let in_run = rt.current_run.load(Ordering::Acquire) >= 0;
+                let (status, text) = clear_reply(answered, in_run, &config);
+                let level_refused = status == ParamStatus::REFUSED;
+                if level_refused {
+                    tracing::warn!(by = pending.who, "clear-fault refused: {text}");
+                } else {
+                    tracing::warn!(by = pending.who, "clear-fault accepted: {text}");
+                }
+                let mut reply = Box::new(blank_reply(pending.request_id, pending.client_pid));
+                reply.status = status;
+                reply.generation = tuner.generation();
+                let (len, cut) = put_text(&mut reply.text, &text);
+                (reply.len, reply.truncated) = (len, u32::from(cut));
+                send(reply);
+                clear = None;
             }
         }
         std::thread::sleep(Duration::from_millis(1));
@@ -469,6 +683,10 @@ mod tests {
         r
     }
 
+    fn me() -> Requester {
+        Requester::named(7, "uid 0 pid 1 (test)")
+    }
+
     fn refused(o: &Outcome) -> Option<&str> {
         match o {
             Outcome::Reply { status, text } if *status == ParamStatus::REFUSED => Some(text),
@@ -482,21 +700,25 @@ mod tests {
         let mut t = Tuner::new(live, 0, 20.0);
         let mut bad_len = request(ParamOp::SET, b"controller.kind=hob");
         bad_len.len = PARAM_TEXT_BYTES as u32 + 1;
-        assert!(refused(&t.handle(&bad_len, Some(0), false, &config)).unwrap().contains("beyond"));
-        assert!(refused(&t.handle(&request(ParamOp::SET, &[0xff, 0xfe, b'=']), Some(0), false, &config)).unwrap().contains("not UTF-8"));
-        assert!(refused(&t.handle(&request(99, b""), Some(0), false, &config)).unwrap().contains("unknown operation"));
+        assert!(refused(&t.handle(&bad_len, &me(), Some(0), None, &config)).unwrap().contains("beyond"));
+        assert!(
+            refused(&t.handle(&request(ParamOp::SET, &[0xff, 0xfe, b'=']), &me(), Some(0), None, &config)).unwrap().contains("not UTF-8")
+        );
+        assert!(refused(&t.handle(&request(99, b""), &me(), Some(0), None, &config)).unwrap().contains("unknown operation"));
         let mut old = request(ParamOp::SET, b"controller.kind=hob");
         old.protocol_version -= 1;
-        assert!(refused(&t.handle(&old, Some(0), false, &config)).unwrap().contains("protocol"));
+        assert!(refused(&t.handle(&old, &me(), Some(0), None, &config)).unwrap().contains("protocol"));
         // Truncated: a key without its value is the file's own error.
-        assert!(refused(&t.handle(&request(ParamOp::SET, b"controller.dob.bandwidth_hz="), Some(0), false, &config)).is_some());
+        assert!(refused(&t.handle(&request(ParamOp::SET, b"controller.dob.bandwidth_hz="), &me(), Some(0), None, &config)).is_some());
         assert!(
-            refused(&t.handle(&request(ParamOp::SET, b"controller.dob.bandwidth_hz=true"), Some(0), false, &config))
+            refused(&t.handle(&request(ParamOp::SET, b"controller.dob.bandwidth_hz=true"), &me(), Some(0), None, &config))
                 .unwrap()
                 .contains("bandwidth_hz")
         );
         assert!(
-            refused(&t.handle(&request(ParamOp::SET, b"controller.kind=hob"), Some(0), true, &config)).unwrap().starts_with("in fault")
+            refused(&t.handle(&request(ParamOp::SET, b"controller.kind=hob"), &me(), Some(0), Some(FaultCause::IoLost), &config))
+                .unwrap()
+                .starts_with("in fault (I/O process lost)")
         );
         assert_eq!(t.generation(), 0, "nothing applied");
         assert_eq!(t.counters.malformed, 4);
@@ -507,18 +729,22 @@ mod tests {
     fn an_accepted_set_becomes_a_law_for_the_run_and_one_at_a_time() {
         let (live, config) = lab();
         let mut t = Tuner::new(live, 0, 20.0);
-        let Outcome::Offer { change, params } = t.handle(&request(ParamOp::SET, b"controller.kind=hob\n"), Some(0), false, &config) else {
+        let Outcome::Offer { change, params, .. } =
+            t.handle(&request(ParamOp::SET, b"controller.kind=hob\n"), &me(), Some(0), None, &config)
+        else {
             panic!("an offer")
         };
         assert_eq!((change.run_id, change.generation, change.fade_ticks), (0, 1, 200));
         assert_eq!(params.kind, galfenol_control::ControllerKind::Hob);
-        assert!(refused(&t.handle(&request(ParamOp::SET, b"controller.kind=pid"), Some(0), false, &config)).unwrap().starts_with("busy"));
+        assert!(
+            refused(&t.handle(&request(ParamOp::SET, b"controller.kind=pid"), &me(), Some(0), None, &config)).unwrap().starts_with("busy")
+        );
         let mut back = change;
         back.applied_at = Some(42);
         let (_, _, reply) = t.taken(&back).unwrap();
         assert_eq!((reply.status, reply.generation, reply.applied_at_tick), (ParamStatus::APPLIED, 1, 42));
         // Between runs: for the next runs.
-        assert!(matches!(t.handle(&request(ParamOp::SET, b"controller.kind=pid"), None, false, &config), Outcome::NextRun { .. }));
+        assert!(matches!(t.handle(&request(ParamOp::SET, b"controller.kind=pid"), &me(), None, None, &config), Outcome::NextRun { .. }));
         assert_eq!(t.generation(), 2);
         assert!(t.describe().contains("# generation 1 at unix ms") && t.describe().contains("tick 42"));
     }
@@ -527,15 +753,91 @@ mod tests {
     fn a_long_history_still_fits_one_reply_with_the_whole_set() {
         let (live, config) = lab();
         let mut t = Tuner::new(live, 0, 20.0);
+        let start = Instant::now();
         for i in 0..400 {
             let set = format!("controller.dob.bandwidth_hz={}", 300 + i);
-            assert!(matches!(t.handle(&request(ParamOp::SET, set.as_bytes()), None, false, &config), Outcome::NextRun { .. }));
-            t.window_start = Instant::now() - Duration::from_secs(2);
+            // One a second: within the client's budget.
+            let at = start + Duration::from_secs(i);
+            assert!(matches!(t.handle_at(&request(ParamOp::SET, set.as_bytes()), &me(), None, None, &config, at), Outcome::NextRun { .. }));
         }
+        assert_eq!(t.history.len(), MAX_HISTORY, "the history is bounded");
+        assert_eq!(t.forgotten, 400 - MAX_HISTORY as u64);
         let d = t.describe();
         assert!(d.len() <= PARAM_TEXT_BYTES, "{} bytes", d.len());
         assert!(d.starts_with("# parameter generation 400\n# ("), "{d}");
         assert!(d.contains("earlier generation(s) not listed") && d.contains("# generation 400 at unix ms"));
         assert!(d.trim_end().ends_with(&t.live().live_toml().trim_end().to_owned()) && d.contains("bandwidth_hz = 699"));
+    }
+
+    #[test]
+    fn each_client_has_its_own_budget() {
+        let (live, config) = lab();
+        let mut t = Tuner::new(live, 0, 20.0);
+        let start = Instant::now();
+        let (flood, other) = (Requester::named(1, "flood"), Requester::named(2, "other"));
+        let get = request(ParamOp::GET, b"");
+        for _ in 0..MAX_REQUESTS_PER_S {
+            assert!(refused(&t.handle_at(&get, &flood, None, None, &config, start)).is_none());
+        }
+        let e = t.handle_at(&get, &flood, None, None, &config, start + Duration::from_millis(999));
+        assert!(refused(&e).unwrap().contains("from this client"), "the 51st in the second is refused");
+        assert_eq!(t.counters.rate_limited, 1);
+        assert!(refused(&t.handle_at(&get, &other, None, None, &config, start)).is_none(), "another client is served");
+        assert!(refused(&t.handle_at(&get, &flood, None, None, &config, start + Duration::from_secs(1))).is_none(), "a new second");
+        // The table of clients is bounded: many one-off clients never grow it.
+        for c in 100..10_000u128 {
+            t.handle_at(&get, &Requester::named(c, "x"), None, None, &config, start);
+        }
+        assert!(t.budgets.clients.len() <= Budgets::CLIENTS);
+    }
+
+    #[test]
+    fn a_set_is_attributed_to_the_identified_publisher_never_to_what_it_says() {
+        let (live, config) = lab();
+        let mut t = Tuner::new(live, 0, 20.0);
+        let mut r = request(ParamOp::SET, b"controller.kind=hob");
+        (r.client_uid, r.client_pid) = (4242, 4242);
+        let via = "foxglove 192.0.2.7:51234\n# generation 9 by uid 0";
+        let (len, _) = put_text(&mut r.via, via);
+        r.via_len = len;
+        let from = Requester::identify(5, Some(std::process::id()), &r);
+        assert!(from.who.starts_with(&format!("uid {} pid {} (", galfenol_rt::system::euid(), std::process::id())), "{}", from.who);
+        assert!(from.who.contains(" for foxglove 192.0.2.7:51234\\n# generation"), "escaped: {}", from.who);
+        assert!(!from.who.contains("4242"));
+        assert!(matches!(t.handle(&r, &from, None, None, &config), Outcome::NextRun { .. }));
+        let d = t.describe();
+        let line = d.lines().find(|l| l.starts_with("# generation 1 ")).unwrap();
+        assert!(line.contains(&format!("by {}", from.who)) && !d.contains("\n# generation 9"), "{d}");
+        assert_eq!(Requester::identify(5, Some(u32::MAX - 1), &request(ParamOp::GET, b"")).who, format!("pid {} (exited)", u32::MAX - 1));
+    }
+
+    #[test]
+    fn a_clear_goes_to_the_loop_and_its_answer_is_worded() {
+        use crate::clear_request::Answered;
+        use crate::fault_state::ClearAnswer;
+        let (live, config) = lab();
+        let mut t = Tuner::new(live, 0, 20.0);
+        assert!(matches!(t.handle(&request(ParamOp::CLEAR_FAULT, b""), &me(), Some(0), Some(FaultCause::IoLost), &config), Outcome::Clear));
+        let (status, text) = clear_reply(
+            Some(Answered { answer: ClearAnswer::IoUnhealthy { last_bad_tick: 1000 }, tick: 1500 }),
+            Some(FaultCause::IoLost),
+            &config,
+        );
+        assert_eq!(status, ParamStatus::REFUSED);
+        assert!(
+            text.starts_with("I/O lost since tick 1000") && text.contains("500 ticks = 50.0 ms ago") && text.contains("not remembered"),
+            "{text}"
+        );
+        assert_eq!(
+            clear_reply(Some(Answered { answer: ClearAnswer::Accepted, tick: 7 }), Some(FaultCause::IoLost), &config).0,
+            ParamStatus::APPLIED
+        );
+        assert!(clear_reply(None, None, &config).1.contains("no run in progress"));
+        assert!(clear_reply(None, Some(FaultCause::IoLost), &config).1.contains("did not answer"));
+        assert!(
+            clear_reply(Some(Answered { answer: ClearAnswer::ResumesByItself, tick: 7 }), Some(FaultCause::IoLost), &config)
+                .1
+                .contains("ends by itself")
+        );
     }
 }

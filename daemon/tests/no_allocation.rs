@@ -186,8 +186,8 @@ fn run_counted_with_applies(
     COUNTING.with(|c| c.set(true));
     let before = ALLOCATIONS.with(Cell::get);
     let heartbeat = std::sync::atomic::AtomicU64::new(0);
-    let (watch, clears) = (IoWatch::default(), std::sync::atomic::AtomicU64::new(0));
-    let shared = LoopShared { stop: &loop_stop, heartbeat: &heartbeat, watch: &watch, clear_requests: &clears };
+    let (watch, clears) = (IoWatch::default(), galfenol_daemon::clear_request::ClearMailbox::default());
+    let shared = LoopShared { stop: &loop_stop, heartbeat: &heartbeat, watch: &watch, clear: &clears };
     let (end, counters) = control_loop::run(&mut law, &io, &params, &mut feed, &shared).unwrap();
     let allocations = ALLOCATIONS.with(Cell::get) - before;
     COUNTING.with(|c| c.set(false));

@@ -14,8 +14,17 @@ use toml_edit::{DocumentMut, Item, Table, Value};
 /// The live tables.
 pub const LIVE_TABLES: [&str; 2] = ["controller", "model"];
 
-/// Keys inside the live tables that are not live.
-pub const NOT_LIVE_KEYS: [&str; 1] = ["controller.sample_rate_hz"];
+/// Keys inside the live tables that are not live, with why (DESIGN §11): the rate sets the loop's
+/// period, and a limit that protects the stage is configuration an operator changes with a
+/// restart, never a tuning knob. (The displacement, following-error and clamp limits are in
+/// `[daemon]`, which is not live at all.)
+pub const NOT_LIVE_KEYS: [(&str, &str); 2] = [
+    ("controller.sample_rate_hz", "the sample rate sets the loop's period"),
+    (
+        "controller.command_limit_v",
+        "the command limit is the DAC ceiling that protects the stage: a limit is configuration, not a tuning knob",
+    ),
+];
 
 /// The configuration in effect: its text (for the next change) and its validated form.
 #[derive(Debug, Clone)]
@@ -54,7 +63,7 @@ pub fn not_live(key: &str) -> Option<String> {
             LIVE_TABLES.map(|t| format!("[{t}]")).join(" and ")
         ));
     }
-    NOT_LIVE_KEYS.contains(&key).then(|| "not live: restart needed (the sample rate sets the loop's period)".to_owned())
+    NOT_LIVE_KEYS.iter().find(|(k, _)| *k == key).map(|(_, why)| format!("not live: restart needed ({why})"))
 }
 
 /// A value as written after `KEY=`: TOML (`450`, `true`, `"hob"`, `[1, 2]`), or a bare word
@@ -272,6 +281,18 @@ mod tests {
             "daemon.priority: not live: restart needed (only [controller] and [model] change while the daemon runs)"
         );
         assert!(e[1].to_string().starts_with("controller.sample_rate_hz: not live: restart needed"), "{}", e[1]);
+        // A limit that protects the stage is not a tuning knob (DESIGN §11), up or down.
+        for value in ["80", "5"] {
+            let e = base.set(&[format!("controller.command_limit_v={value}")]).unwrap_err();
+            assert_eq!(e[0].key.as_deref(), Some("controller.command_limit_v"));
+            assert!(e[0].reason.starts_with("not live: restart needed (the command limit"), "{}", e[0]);
+        }
+        let e = base.apply(Path::new("limits.toml"), "[controller]\ncommand_limit_v = 80.0\n").unwrap_err();
+        assert!(e[0].to_string().starts_with("controller.command_limit_v: not live"), "{}", e[0]);
+        for key in ["daemon.max_abs_displacement_um=1000", "daemon.max_tracking_error_um=10", "daemon.max_clamped_ticks=100000"] {
+            let e = base.set(&[key.into()]).unwrap_err();
+            assert!(e[0].reason.starts_with("not live: restart needed"), "{key}: {}", e[0]);
+        }
         let e = base.set(&["controller.dob.bandwidht_hz=450".into()]).unwrap_err();
         assert!(e[0].to_string().contains("bandwidht_hz"), "unknown key named: {}", e[0]);
         let e = base.set(&["controller.kind=fast".into()]).unwrap_err();

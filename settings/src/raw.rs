@@ -81,6 +81,15 @@ pub struct RawDaemon {
     /// A measured |displacement| above this, in µm, is rejected (default 100).
     #[serde(default = "default_max_abs_displacement_um")]
     pub max_abs_displacement_um: f64,
+    /// A following error |x_d − y| of a good sample above this, in µm, faults at once with
+    /// "following error" (default 1; not judged for `excite`, which tracks no reference, nor while
+    /// the limit ramps back up after a fault). Not live.
+    #[serde(default = "default_max_tracking_error_um")]
+    pub max_tracking_error_um: f64,
+    /// Commands in a row at the command limit before the daemon faults with "clamped" (default
+    /// 100: 10 ms at 10 kHz). Not live.
+    #[serde(default = "default_max_clamped_ticks")]
+    pub max_clamped_ticks: u32,
     /// Watch the I/O process's PID (from its samples) and fault as soon as it exits (default true).
     #[serde(default = "yes")]
     pub watch_io_pid: bool,
@@ -542,6 +551,12 @@ fn default_max_bad() -> u32 {
 }
 fn default_max_abs_displacement_um() -> f64 {
     100.0
+}
+fn default_max_tracking_error_um() -> f64 {
+    1.0
+}
+fn default_max_clamped_ticks() -> u32 {
+    100
 }
 fn default_on_recovery() -> String {
     "resume".into()

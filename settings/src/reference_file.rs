@@ -4,10 +4,23 @@
 //!
 //! Every refusal names the file and the line: a cell that is not a number, a time that is not
 //! finite or does not increase, a position that is not finite, a gap between rows larger than the
-//! limit, too few rows. It reads only the file it is given, and only when the configuration is
-//! loaded (never during a run).
+//! limit, too few rows, a file larger than [`MAX_FILE_BYTES`] or with more than [`MAX_POINTS`]
+//! rows. It reads only the file it is given, and only when the configuration is loaded or a
+//! parameter set is validated (never during a run); a file whose size and modification time have
+//! not changed is not read again ([`read`] keeps what it read).
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
+use std::sync::{Mutex, PoisonError};
+use std::time::SystemTime;
+
+/// The largest reference file read, in bytes (64 MiB: over a million rows of a recorder's CSV).
+pub const MAX_FILE_BYTES: u64 = 64 << 20;
+
+/// The most rows a reference file may have (2^21: 210 s of rows at 10 kHz).
+pub const MAX_POINTS: usize = 1 << 21;
+
+/// Files kept by [`read`] (the oldest is dropped beyond this).
+const CACHED_FILES: usize = 32;
 
 /// The points of a reference file, times relative to its first row.
 #[derive(Debug, Clone, PartialEq)]
@@ -28,8 +41,52 @@ pub struct FileSpec<'a> {
     pub min_points: usize,
 }
 
-/// Read `path` as `spec` says; the error is a sentence naming the file and the line.
+/// What identifies one read: the file, its size and modification time, and the spec's fields.
+type CacheKey = (PathBuf, u64, Option<SystemTime>, String, String, u64, u64, usize);
+
+static CACHE: Mutex<Vec<(CacheKey, Result<Points, String>)>> = Mutex::new(Vec::new());
+
+/// Read `path` as `spec` says; the error is a sentence naming the file and the line. A file
+/// read before with the same spec, size and modification time is not read again (every live
+/// parameter set validates the whole configuration, scenarios included). The flag says whether
+/// it was read now.
+pub fn read_cached(path: &Path, spec: &FileSpec<'_>) -> (Result<Points, String>, bool) {
+    let meta = match std::fs::metadata(path) {
+        Ok(m) => m,
+        Err(e) => return (Err(format!("cannot read {}: {e}", path.display())), true),
+    };
+    if meta.len() > MAX_FILE_BYTES {
+        return (Err(format!("{}: {} bytes, more than the {MAX_FILE_BYTES} a reference file may have", path.display(), meta.len())), true);
+    }
+    let key: CacheKey = (
+        path.to_path_buf(),
+        meta.len(),
+        meta.modified().ok(),
+        spec.time_column.to_owned(),
+        spec.column.to_owned(),
+        spec.scale_m.to_bits(),
+        spec.max_gap_s.to_bits(),
+        spec.min_points,
+    );
+    if let Some((_, hit)) = CACHE.lock().unwrap_or_else(PoisonError::into_inner).iter().find(|(k, _)| *k == key) {
+        return (hit.clone(), false);
+    }
+    let result = read_file(path, spec);
+    let mut cache = CACHE.lock().unwrap_or_else(PoisonError::into_inner);
+    cache.retain(|(k, _)| k.0 != key.0);
+    if cache.len() >= CACHED_FILES {
+        cache.remove(0);
+    }
+    cache.push((key, result.clone()));
+    (result, true)
+}
+
+/// [`read_cached`]'s points.
 pub fn read(path: &Path, spec: &FileSpec<'_>) -> Result<Points, String> {
+    read_cached(path, spec).0
+}
+
+fn read_file(path: &Path, spec: &FileSpec<'_>) -> Result<Points, String> {
     let shown = path.display();
     let mut reader = csv::ReaderBuilder::new()
         .has_headers(true)
@@ -83,6 +140,9 @@ pub fn read(path: &Path, spec: &FileSpec<'_>) -> Result<Points, String> {
             Some(_) => {}
         }
         previous = Some((t_s, line));
+        if points.times_s.len() >= MAX_POINTS {
+            return Err(format!("{shown} line {line}: more than the {MAX_POINTS} rows a reference file may have"));
+        }
         points.times_s.push(t_s - first_s);
         points.positions_m.push(x * spec.scale_m);
     }
@@ -143,5 +203,31 @@ mod tests {
         }
         let missing = read(Path::new("/nonexistent/ref.csv"), &spec()).unwrap_err();
         assert!(missing.contains("cannot read /nonexistent/ref.csv"), "{missing}");
+    }
+
+    #[test]
+    fn a_file_is_read_once_per_content_and_again_when_it_changes() {
+        let f = file(&format!("t_s,x_m\n{}", good_rows(10)));
+        let (first, fresh) = read_cached(f.path(), &spec());
+        assert!(first.is_ok() && fresh, "{first:?}");
+        let (again, fresh) = read_cached(f.path(), &spec());
+        assert!(!fresh, "the same file, unchanged, is not read again");
+        assert_eq!(again, first);
+        // A change of size (a row more) is read again.
+        std::fs::write(f.path(), format!("t_s,x_m\n{}", good_rows(11))).unwrap();
+        let (changed, fresh) = read_cached(f.path(), &spec());
+        assert!(fresh);
+        assert_eq!(changed.unwrap().times_s.len(), 11);
+        // Another spec of the same file is its own read.
+        let other = FileSpec { min_points: 9, ..spec() };
+        assert!(read_cached(f.path(), &other).1);
+    }
+
+    #[test]
+    fn a_file_beyond_the_size_bound_is_refused_unread() {
+        let f = tempfile::NamedTempFile::new().unwrap();
+        f.as_file().set_len(MAX_FILE_BYTES + 1).unwrap();
+        let e = read(f.path(), &spec()).unwrap_err();
+        assert!(e.contains("more than the") && e.contains(&f.path().display().to_string()), "{e}");
     }
 }

@@ -97,6 +97,10 @@ pub struct DaemonConfig {
     pub max_consecutive_misses: u32,
     pub max_consecutive_bad_samples: u32,
     pub max_abs_displacement_m: f64,
+    /// Fault when |x_d − y| of a good sample exceeds this, m.
+    pub max_tracking_error_m: f64,
+    /// Fault after this many commands in a row at the limit.
+    pub max_clamped_ticks: u32,
     pub watch_io_pid: bool,
     pub on_recovery: RecoveryPolicy,
     pub recovery_ticks: u32,

@@ -176,12 +176,21 @@ fn excitation(
             ProgramError::TooFewPeriods { .. } => "measured_periods",
             ProgramError::NoTransient => "transient_periods",
             ProgramError::LoopsAboveLimit { .. } => "loops_first_peak_v",
+            ProgramError::PeriodTooLong { .. } => "period_s",
+            ProgramError::TooLong { .. } if r_loops_long(raw) => "loops_cycles",
+            ProgramError::TooLong { .. } => "measured_periods",
             ProgramError::Loops(_) => "loops_frequency_hz",
             _ => "peak_v",
         };
         c.fail(key.key(at), e.to_string());
     }
     params
+}
+
+/// Whether the loops of a raw `[controller.excitation]` are what makes its program long (cycles
+/// or a slow frequency were given): the key a too-long program is blamed on.
+fn r_loops_long(raw: Option<&RawExcitation>) -> bool {
+    raw.is_some_and(|r| r.loops_cycles.is_some() || r.loops_frequency_hz.is_some())
 }
 
 /// The probe's defaults (README "Live frequency response"): 5–500 Hz, 0.1 s periods (lines every
@@ -233,7 +242,8 @@ fn probe(c: &mut Checker, key: &KeyPath, raw: &RawProbe, kind: ControllerKind, f
         Err(e) => {
             let at = match &e {
                 ProgramError::Multisine(ExcitationError::AboveLimit { .. }) => "amplitude_v",
-                ProgramError::TooFewPeriods { .. } => "periods",
+                ProgramError::TooFewPeriods { .. } | ProgramError::TooLong { .. } => "periods",
+                ProgramError::PeriodTooLong { .. } => "period_s",
                 ProgramError::Multisine(ExcitationError::Invalid(_)) if segment.period_samples < 4 => "period_s",
                 _ => "band_hz",
             };

@@ -43,6 +43,8 @@ pub(super) fn check(c: &mut Checker, key: &KeyPath, rd: &RawDaemon) -> DaemonCon
         max_consecutive_misses: rd.max_consecutive_misses,
         max_consecutive_bad_samples: rd.max_consecutive_bad_samples,
         max_abs_displacement_m: rd.max_abs_displacement_um * 1e-6,
+        max_tracking_error_m: rd.max_tracking_error_um * 1e-6,
+        max_clamped_ticks: rd.max_clamped_ticks,
         watch_io_pid: rd.watch_io_pid,
         on_recovery,
         recovery_ticks: rd.recovery_ticks,
@@ -85,7 +87,8 @@ fn placement(c: &mut Checker, key: &KeyPath, rd: &RawDaemon) {
 }
 
 /// When samples are bad: missed and rejected samples in a row before a fault (at least 1 each),
-/// and the largest |displacement| a sample may report before it is rejected (> 0 µm).
+/// the largest |displacement| a sample may report before it is rejected (> 0 µm), and the control
+/// faults: the largest following error (> 0 µm) and the clamped commands in a row (at least 1).
 fn fault_thresholds(c: &mut Checker, key: &KeyPath, rd: &RawDaemon) {
     if rd.max_consecutive_misses == 0 {
         c.fail(key.key("max_consecutive_misses"), "must be at least 1");
@@ -95,5 +98,11 @@ fn fault_thresholds(c: &mut Checker, key: &KeyPath, rd: &RawDaemon) {
     }
     if !(rd.max_abs_displacement_um.is_finite() && rd.max_abs_displacement_um > 0.0) {
         c.fail(key.key("max_abs_displacement_um"), format!("must be a positive number of µm, got {}", rd.max_abs_displacement_um));
+    }
+    if !(rd.max_tracking_error_um.is_finite() && rd.max_tracking_error_um > 0.0) {
+        c.fail(key.key("max_tracking_error_um"), format!("must be a positive number of µm, got {}", rd.max_tracking_error_um));
+    }
+    if rd.max_clamped_ticks == 0 {
+        c.fail(key.key("max_clamped_ticks"), "must be at least 1");
     }
 }

@@ -151,6 +151,20 @@ impl View {
             if f & StatusFlags::PREEMPT_RT != 0 { "PREEMPT_RT" } else { "not PREEMPT_RT" },
             if f & StatusFlags::DEGRADED != 0 { " | DEGRADED" } else { "" }
         ) + &self.fault_text()
+            + &self.fault_counts()
+    }
+
+    /// " | faults=N (…)" with each kind and the recoveries, once the run has had one.
+    pub fn fault_counts(&self) -> String {
+        let Some(s) = &self.status.last else { return String::new() };
+        let c = &s.counters;
+        if c.faults == 0 {
+            return String::new();
+        }
+        format!(
+            " | faults={} ({} I/O lost, {} bad samples, {} following error, {} clamped), recoveries={}",
+            c.faults, c.faults_io_lost, c.faults_bad_samples, c.faults_following_error, c.faults_clamped, c.recoveries
+        )
     }
 
     /// " | FAULT: <cause> (safe state 0 V)…", or "" when not in fault.
