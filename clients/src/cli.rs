@@ -92,12 +92,18 @@ pub struct IoCheckArgs {
     #[arg(long, value_name = "NAME")]
     pub instance: String,
     /// Configuration: the sample rate (controller.sample_rate_hz), the actuation timeout
-    /// (plant_sim.actuation_timeout_ms) and the scenario count (run ids) are taken from it.
+    /// (plant_sim.actuation_timeout_ms), the command ceiling (plant_sim.command_ceiling_v) and
+    /// the scenario count (run ids) are taken from it.
     #[arg(long, value_name = "FILE", default_value = "config/default.toml")]
     pub config: PathBuf,
     /// The process drives hardware: a LOCKSTEP (simulated-time) ARM must be refused.
     #[arg(long)]
     pub hardware: bool,
+    /// The I/O process's hard command ceiling ±V, if not the file's plant_sim.command_ceiling_v
+    /// (a hardware I/O process with its own): row 13 sends commands beyond it, so a correct
+    /// process outputs full scale (the ceiling) for a few periods. At least 1 V.
+    #[arg(long, value_name = "V")]
+    pub command_ceiling_v: Option<f64>,
     /// SCHED_FIFO priority of io-check's session thread (0: the normal scheduler; refused
     /// privileges leave it on the normal scheduler, said in the output).
     #[arg(long, value_name = "N", default_value_t = 0, value_parser = clap::value_parser!(u8).range(0..=99))]

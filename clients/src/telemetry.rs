@@ -14,6 +14,41 @@ use hdrhistogram::serialization::Deserializer;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::Node;
 
+/// Largest forward jump of a sequence counted as messages lost; a longer one (4 · 10⁹ messages:
+/// five days of 10 kHz ticks) is a new publisher or hostile bytes, and counted as a reset.
+pub const MAX_GAP: u64 = 1 << 32;
+
+/// What sequence number `seen` says, given the one expected next. Sequence numbers wrap by
+/// design: after u64::MAX comes 0. Never panics, and no input makes a gap longer than
+/// [`MAX_GAP`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Step {
+    /// The first number seen.
+    First,
+    /// The one expected.
+    InOrder,
+    /// The one just before it again (a repeat is not a gap).
+    Repeat,
+    /// This many numbers missing before it.
+    Gap(u64),
+    /// Backwards, or too far ahead: the stream restarted (a new daemon) or the bytes are not to
+    /// be believed; nothing is counted as missing.
+    Reset,
+}
+
+impl Step {
+    /// The step from `next` (None: nothing seen yet) to `seen`.
+    pub fn of(next: Option<u64>, seen: u64) -> Self {
+        let Some(next) = next else { return Step::First };
+        match seen.wrapping_sub(next) {
+            0 => Step::InOrder,
+            d if d <= MAX_GAP => Step::Gap(d),
+            _ if seen == next.wrapping_sub(1) => Step::Repeat,
+            _ => Step::Reset,
+        }
+    }
+}
+
 /// Counts messages lost between consecutive sequence numbers.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct Gaps {
@@ -22,20 +57,26 @@ pub struct Gaps {
     pub gaps: u64,
     /// Messages missing in those jumps.
     pub missing: u64,
+    /// Times it went backwards or jumped beyond [`MAX_GAP`] (see [`Step::Reset`]).
+    pub resets: u64,
 }
 
 impl Gaps {
     /// Note sequence number `s`; returns how many were missing before it.
     pub fn see(&mut self, s: u64) -> u64 {
-        let missing = match self.next {
-            Some(n) if s > n => s - n,
-            _ => 0,
+        let missing = match Step::of(self.next, s) {
+            Step::Gap(n) => n,
+            Step::Reset => {
+                self.resets += 1;
+                0
+            }
+            Step::First | Step::InOrder | Step::Repeat => 0,
         };
         if missing > 0 {
             self.gaps += 1;
-            self.missing += missing;
+            self.missing = self.missing.saturating_add(missing);
         }
-        self.next = Some(s + 1);
+        self.next = Some(s.wrapping_add(1));
         missing
     }
 }
@@ -159,5 +200,35 @@ mod tests {
         assert_eq!(g.see(9), 2);
         assert_eq!(g.see(9), 0); // a repeat is not a gap
         assert_eq!((g.gaps, g.missing), (1, 2));
+    }
+
+    #[test]
+    fn hostile_sequences_are_resets_not_panics_or_huge_gaps() {
+        let mut g = Gaps::default();
+        assert_eq!(g.see(u64::MAX), 0, "the first one");
+        assert_eq!(g.see(0), 0, "wraps by design: 0 follows u64::MAX");
+        assert_eq!(g.see(1), 0);
+        assert_eq!(g.see(u64::MAX), 0, "a jump of 2^64 − 2 is a reset, not 2^64 − 2 lost messages");
+        assert_eq!(g.see(u64::MAX - 5), 0, "backwards: a reset");
+        assert_eq!(g.see(0), 0, "six ahead: wrapping over u64::MAX");
+        assert_eq!((g.gaps, g.missing, g.resets), (1, 5, 2));
+        assert_eq!(g.see(0), 0, "a repeat");
+        assert_eq!(g.see(1 + MAX_GAP), MAX_GAP, "the longest gap still counted");
+        assert_eq!(g.see(MAX_GAP + 2 + MAX_GAP + 1), 0, "one beyond it: a reset");
+        assert_eq!(g.see(0), 0, "a new daemon starts at 0: a reset");
+        assert_eq!((g.gaps, g.missing, g.resets), (2, 5 + MAX_GAP, 4));
+        // Any sequence of numbers: never a panic, and the counts add up.
+        let mut g = Gaps::default();
+        let mut x = 0x9e37_79b9_7f4a_7c15u64;
+        let mut total = 0u64;
+        for _ in 0..10_000 {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            let n = g.see(if x % 3 == 0 { x } else { x % 64 });
+            assert!(n <= MAX_GAP);
+            total += n;
+        }
+        assert_eq!(total, g.missing);
     }
 }

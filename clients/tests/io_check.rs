@@ -1,21 +1,33 @@
 //! `galfenol io-check` against the real I/O processes: the simulator passes every row in every
 //! wait mode, each of its deliberate violations (`--break RULE`, the negative controls) fails
 //! exactly that rule's row and no other, the loopback example passes as hardware (LOCKSTEP
-//! refused), and no I/O process at all is a failed row with exit status 1.
+//! refused), and no I/O process at all is a failed row with exit status 1. Row 13 (commands
+//! beyond the ceiling) is judged on a stage whose DAC range exceeds the ceiling, where a missing
+//! clamp shows.
 //!
 //! The processes run as deployed: the I/O process at FIFO 70 on CPU 1 (its configured place),
 //! io-check at FIFO 80 on CPU 1 (the daemon's), one session at a time on the machine. Row 3, the
 //! timing row, is printed and not asserted (see `TIMING_ROW`).
 
-use galfenol_tests::{Proc, bin, realtime_lock, repo_file, start_plant_sim_logging_to, start_until_ready, unique_instance};
+use galfenol_tests::{
+    Proc, bin, config_variant_text, realtime_lock, repo_file, start_plant_sim_logging_to, start_until_ready, unique_instance,
+};
+use std::path::Path;
 use std::process::{Command, Output, Stdio};
 use std::time::Duration;
 
-const ROWS: u8 = 12;
+const ROWS: u8 = 13;
+
+/// Row 13: commands beyond the ceiling.
+const CEILING_ROW: u8 = 13;
 
 /// io-check as the daemon would sit: FIFO 80 pinned to CPU 1.
 fn io_check(instance: &str, extra: &[&str]) -> Output {
-    let config = repo_file("config/default.toml");
+    io_check_with(&repo_file("config/default.toml"), instance, extra)
+}
+
+/// [`io_check`] with another configuration.
+fn io_check_with(config: &Path, instance: &str, extra: &[&str]) -> Output {
     Proc::spawn(
         "galfenol io-check",
         Command::new("taskset")
@@ -52,11 +64,16 @@ fn failed(out: &Output) -> Vec<u8> {
 /// a session that fails other rows is repeated once, and the second must match. Returns the
 /// last session's output.
 fn session_failing(want: &[u8], start: impl Fn(&str) -> Proc, extra: &[&str]) -> Output {
+    session_failing_with(&repo_file("config/default.toml"), want, start, extra)
+}
+
+/// [`session_failing`] with io-check reading `config`.
+fn session_failing_with(config: &Path, want: &[u8], start: impl Fn(&str) -> Proc, extra: &[&str]) -> Output {
     let mut last = None;
     for attempt in 1..=2 {
         let instance = unique_instance("iocheck");
         let _io = start(&instance);
-        let out = io_check(&instance, extra);
+        let out = io_check_with(config, &instance, extra);
         if failed(&out) == want {
             return out;
         }
@@ -109,6 +126,38 @@ fn each_break_of_the_simulator_fails_exactly_its_row() {
 }
 
 #[test]
+fn a_simulator_that_applies_commands_beyond_its_ceiling_fails_row_13() {
+    let _serial = realtime_lock();
+    // The lab's file with the twin's DAC range at ±20 V, beyond the ±10 V ceiling: what a
+    // missing clamp would put on the stage is then what the read-back shows.
+    let dir = tempfile::tempdir().unwrap();
+    let config = dir.path().join("dac20.toml");
+    std::fs::write(&config, config_variant_text("config/default.toml", &[("[twin.stage]\n", "[twin.stage]\ndac_limit_v = 20.0\n")])).unwrap();
+    let sim = |extra: &'static [&'static str]| {
+        let config = config.clone();
+        move |instance: &str| start_plant_sim_logging_to(&config, instance, extra, Stdio::null())
+    };
+    let out = session_failing_with(&config, &[], sim(&[]), &[]);
+    assert!(squashed(&out).contains("nosamplereadbackbeyond±10V"), "{}", String::from_utf8_lossy(&out.stdout));
+    let out = session_failing_with(&config, &[CEILING_ROW], sim(&["--break", "ceiling"]), &[]);
+    assert_eq!(out.status.code(), Some(1));
+    assert!(squashed(&out).contains("readbackbeyond±10V(first:run0sample"), "{}", String::from_utf8_lossy(&out.stdout));
+    assert!(squashed(&out).contains("appliedunclamped"), "{}", String::from_utf8_lossy(&out.stdout));
+    // io-check told a ceiling below 1 V, or not finite: bad input, nothing sent.
+    for bad in ["0.5", "nan"] {
+        let out = io_check_with(&config, &unique_instance("iocheck-bad"), &["--command-ceiling-v", bad]);
+        assert_eq!(out.status.code(), Some(2), "{bad}");
+        assert!(String::from_utf8_lossy(&out.stderr).contains("--command-ceiling-v"), "{bad}");
+    }
+}
+
+/// The printed output without whitespace and table rules: a phrase of the evidence is found
+/// whatever the table wrapped (the phrases searched occur in one row only).
+fn squashed(out: &Output) -> String {
+    String::from_utf8_lossy(&out.stdout).chars().filter(|c| !c.is_whitespace() && !"│┆".contains(*c)).collect()
+}
+
+#[test]
 fn the_loopback_example_passes_as_hardware_and_refuses_lockstep() {
     let _serial = realtime_lock();
     let out = session_failing(&[], |instance| loopback(instance, &[]), &["--hardware"]);
@@ -123,7 +172,7 @@ fn no_io_process_is_a_failed_row_not_a_crash() {
     let out = io_check(&unique_instance("iocheck-nobody"), &[]);
     assert_eq!(out.status.code(), Some(1));
     assert_eq!(verdict(&out, 1), "FAIL");
-    assert!(String::from_utf8_lossy(&out.stdout).contains("io-check: 0 of 12 rules hold"));
+    assert!(String::from_utf8_lossy(&out.stdout).contains("io-check: 0 of 13 rules hold"));
 }
 
 #[test]

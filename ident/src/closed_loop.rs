@@ -221,10 +221,12 @@ impl Capture {
             return Err(CaptureError::Faulted { run_id: s.run_id, tick: s.sequence });
         }
         let i = self.record.command_v.len();
-        if s.sequence != self.first_tick + i as u64 {
+        // Tick numbers wrap by design (the first tick comes from the daemon's reply).
+        let want = self.first_tick.wrapping_add(i as u64);
+        if s.sequence != want {
             // An overrun skipped a tick (`daemon.overrun_policy = "skip"`): the law did not step,
             // so the probe no longer lines up with the tick index.
-            return Err(CaptureError::TickSkipped { tick: self.first_tick + i as u64 });
+            return Err(CaptureError::TickSkipped { tick: want });
         }
         // A rejected sample (not finite) is held like a missed one: the DFT needs every tick.
         let held = |v: f64, record: &[f64]| if v.is_finite() { v } else { record.last().copied().unwrap_or(0.0) };
@@ -430,6 +432,21 @@ mod tests {
         // Ticks after the window change nothing.
         c.see(&sample(8, 0, 4), 0).unwrap();
         assert_eq!(c.record().command_v.len(), 600);
+    }
+
+    #[test]
+    fn a_capture_across_the_end_of_the_tick_numbers_wraps_without_a_panic() {
+        // The first tick comes from the daemon's reply: u64::MAX − 9 is odd but no crash.
+        let probe = small_probe();
+        let first = u64::MAX - 9;
+        let mut c = Capture::new(&probe, 3, first);
+        for i in 0..600u64 {
+            c.see(&sample(7, first.wrapping_add(i), 3), 0).unwrap();
+        }
+        assert!(c.is_complete());
+        let mut c = Capture::new(&probe, 3, u64::MAX);
+        c.see(&sample(7, u64::MAX, 3), 0).unwrap();
+        assert_eq!(c.see(&sample(7, 5, 3), 0), Err(CaptureError::TickSkipped { tick: 0 }));
     }
 
     #[test]

@@ -1,11 +1,14 @@
 //! The I/O contract as one state machine (README "The I/O contract"): ARM, run and sequence
 //! tracking, zero-order hold over gaps, duplicates and foreign messages ignored, non-finite
-//! commands made 0 V, the actuation timeout's safe state, joining a daemon in fault, END_OF_RUN,
-//! the wall-clock timing rules, CLOCKED, and LOCKSTEP refused for hardware.
+//! commands made 0 V, every command clamped to the I/O side's own hard ceiling, the actuation
+//! timeout's safe state, joining a daemon in fault, END_OF_RUN, the wall-clock timing rules,
+//! CLOCKED, and LOCKSTEP refused for hardware.
 //!
 //! Pure: actuations and the time come in, calls on the [`Device`] and samples to publish go out.
 //! It never reads a clock, never touches the bus and never allocates, so that every rule can be
-//! tested with a simulated clock.
+//! tested with a simulated clock. It never hands a device a command beyond the ceiling, whatever
+//! the daemon sends (every `Device::apply_at` goes through one method that clamps). Sequence and
+//! time arithmetic on what arrives saturates: a hostile sequence or instant never wraps.
 
 use crate::device::{Device, DeviceError, RunClock};
 use galfenol_bus::{Actuation, ActuationFlags, PROTOCOL_VERSION, SampleFlags, SensorSample};
@@ -47,10 +50,12 @@ pub enum Break {
     EndOfRun,
     /// LOCKSTEP is accepted even by hardware.
     Lockstep,
+    /// Commands beyond the ceiling are applied unclamped.
+    Ceiling,
 }
 
 impl Break {
-    pub const ALL: [(&'static str, Break); 9] = [
+    pub const ALL: [(&'static str, Break); 10] = [
         ("grid", Break::Grid),
         ("duplicates", Break::Duplicates),
         ("gap", Break::Gap),
@@ -60,6 +65,7 @@ impl Break {
         ("join", Break::Join),
         ("end-of-run", Break::EndOfRun),
         ("lockstep", Break::Lockstep),
+        ("ceiling", Break::Ceiling),
     ];
 
     fn bit(self) -> u32 {
@@ -100,13 +106,42 @@ pub struct Summary {
     pub joins: u32,
     /// LOCKSTEP runs refused (hardware).
     pub refused_lockstep: u32,
+    /// Commands beyond the ceiling (±`command_ceiling_v`), clamped to it before they reached the
+    /// device.
+    pub clamped_to_ceiling: u64,
 }
 
-/// A fault of the contract's device.
+/// The I/O side's own hard limit on every command it outputs, ±V: a command beyond it is clamped
+/// to it and counted, whatever the daemon sends. Finite and above 0 by construction.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CommandCeiling(f64);
+
+/// A ceiling that cannot be one.
+#[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
+#[error(
+    "command ceiling {0} V: must be a finite number of volts above 0 (the I/O process's hard limit on every command it outputs, ±V; e.g. the amplifier's input range)"
+)]
+pub struct CeilingError(pub f64);
+
+impl CommandCeiling {
+    /// `volts` (±V), if finite and above 0.
+    pub fn new(volts: f64) -> Result<Self, CeilingError> {
+        if volts.is_finite() && volts > 0.0 { Ok(Self(volts)) } else { Err(CeilingError(volts)) }
+    }
+
+    pub fn volts(self) -> f64 {
+        self.0
+    }
+}
+
+/// Why the contract cannot serve.
 #[derive(Debug, thiserror::Error)]
 pub enum ContractError {
     #[error(transparent)]
     Device(#[from] DeviceError),
+    /// The configured command ceiling is not a usable limit.
+    #[error(transparent)]
+    Ceiling(#[from] CeilingError),
 }
 
 #[derive(Debug, Clone, Copy)]
@@ -124,20 +159,51 @@ struct Run {
     last_command_v: f64,
     /// Since when the safe state is applied (None: not in the safe state).
     safe_since_ns: Option<u64>,
+    /// A command of this run was clamped to the ceiling (logged once per run, counted always).
+    clamp_logged: bool,
 }
 
 /// The state machine. One per I/O process.
 #[derive(Debug, Clone)]
 pub struct Contract {
     timing: Timing,
+    ceiling: CommandCeiling,
     breaks: u32,
     run: Option<Run>,
     summary: Summary,
 }
 
 impl Contract {
-    pub fn new(timing: Timing, breaks: &[Break]) -> Self {
-        Self { timing, breaks: breaks.iter().fold(0, |b, r| b | r.bit()), run: None, summary: Summary::default() }
+    pub fn new(timing: Timing, ceiling: CommandCeiling, breaks: &[Break]) -> Self {
+        Self { timing, ceiling, breaks: breaks.iter().fold(0, |b, r| b | r.bit()), run: None, summary: Summary::default() }
+    }
+
+    /// The hard ceiling every command is clamped to.
+    pub fn ceiling(&self) -> CommandCeiling {
+        self.ceiling
+    }
+
+    /// Output `command_v` (finite) from `at_ns` on, clamped to the ceiling: the only way a
+    /// command reaches the device. A clamp is counted, and logged once per run.
+    fn apply(&mut self, device: &mut impl Device, at_ns: u64, command_v: f64) {
+        let limit_v = self.ceiling.volts();
+        let mut out_v = command_v;
+        if command_v.abs() > limit_v && !self.broken(Break::Ceiling) {
+            out_v = command_v.clamp(-limit_v, limit_v);
+            self.summary.clamped_to_ceiling += 1;
+            if let Some(r) = self.run.as_mut()
+                && !r.clamp_logged
+            {
+                r.clamp_logged = true;
+                tracing::warn!(
+                    run = r.run_id,
+                    command_v,
+                    ceiling_v = limit_v,
+                    "a command beyond the I/O side's ceiling was clamped to it (further ones this run are counted, not logged)"
+                );
+            }
+        }
+        device.apply_at(at_ns, out_v);
     }
 
     pub fn summary(&self) -> &Summary {
@@ -158,11 +224,12 @@ impl Contract {
         self.run.is_some_and(|r| r.clock == RunClock::Simulated)
     }
 
-    /// The instant of sample `k` on the grid starting at `anchor_ns`.
+    /// The instant of sample `k` on the grid starting at `anchor_ns` (u64::MAX: beyond the end of
+    /// the clock, where only hostile sequences lead).
     fn instant_ns(&self, anchor_ns: u64, k: u64) -> u64 {
-        let t = anchor_ns + k * self.timing.period_ns;
+        let Some(t) = k.checked_mul(self.timing.period_ns).and_then(|d| anchor_ns.checked_add(d)) else { return u64::MAX };
         let jitter = if self.broken(Break::Grid) && k % 2 == 1 { 10_000 } else { 0 };
-        t.saturating_add_signed(self.timing.aperture_offset_ns) + jitter
+        t.saturating_add_signed(self.timing.aperture_offset_ns).saturating_add(jitter)
     }
 
     /// When the next sample is owed (wall-clock run with a known grid); None: nothing to do
@@ -184,11 +251,16 @@ impl Contract {
     /// nothing published from now on can act before its instant.
     pub fn next_sample_final(&self, device: &impl Device, now_ns: u64) -> bool {
         let (Some(r), Some(at_ns)) = (self.run, self.next_sample_ns()) else { return false };
-        Self::final_at(&r, at_ns, device, now_ns)
+        Self::final_at(&r, at_ns, self.timing.period_ns, device, now_ns)
     }
 
-    fn final_at(r: &Run, at_ns: u64, device: &impl Device, now_ns: u64) -> bool {
-        device.sample_ahead_ns().is_some_and(|lead_ns| r.expected >= r.next_sample || now_ns.saturating_add(lead_ns) >= at_ns)
+    /// Final ahead of its instant: the actuation before it is in (and the instant is within a
+    /// period of now: a hostile sequence far ahead never lets a model run ahead of the clock), or
+    /// nothing published from now on can act before it.
+    fn final_at(r: &Run, at_ns: u64, period_ns: u64, device: &impl Device, now_ns: u64) -> bool {
+        device.sample_ahead_ns().is_some_and(|lead_ns| {
+            (r.expected >= r.next_sample && at_ns <= now_ns.saturating_add(period_ns)) || now_ns.saturating_add(lead_ns) >= at_ns
+        })
     }
 
     fn sample(&mut self, device: &mut impl Device, sequence: u64, at_ns: u64) -> SensorSample {
@@ -224,6 +296,7 @@ impl Contract {
             last_actuation_ns: None,
             last_command_v: 0.0,
             safe_since_ns: None,
+            clamp_logged: false,
         });
         Ok(())
     }
@@ -297,8 +370,8 @@ impl Contract {
                 return Ok(());
             }
         } else {
-            self.summary.gaps += a.sequence - r.expected;
-            r.expected = a.sequence + 1;
+            self.summary.gaps = self.summary.gaps.saturating_add(a.sequence - r.expected);
+            r.expected = a.sequence.saturating_add(1);
         }
         let command_v = if a.command_v.is_finite() {
             a.command_v
@@ -307,30 +380,32 @@ impl Contract {
         } else {
             0.0
         };
-        r.last_command_v = command_v;
+        // What is held from here on is what the device outputs: the clamped command.
+        let limit_v = self.ceiling.volts();
+        r.last_command_v = if self.broken(Break::Ceiling) { command_v } else { command_v.clamp(-limit_v, limit_v) };
         r.safe_since_ns = None;
         match r.clock {
             RunClock::Simulated => {
                 // Simulated time: the command acts from its release, and the sample of the
                 // next release is taken and published at once (gaps are held by the device).
-                device.apply_at(a.release_time_ns, command_v);
                 self.run = Some(r);
-                let s = self.sample(device, a.sequence + 1, a.release_time_ns + self.timing.period_ns);
+                self.apply(device, a.release_time_ns, command_v);
+                let s = self.sample(device, a.sequence.saturating_add(1), a.release_time_ns.saturating_add(self.timing.period_ns));
                 publish(s);
             }
             RunClock::Wall => {
                 if r.anchor_ns.is_none() && !a.has(ActuationFlags::END_OF_RUN) {
                     // The daemon's releases stay on one grid for the run (skip and catch-up move
                     // by whole periods): anchor the sample grid on it.
-                    r.anchor_ns = Some(a.release_time_ns.saturating_sub(a.sequence * self.timing.period_ns));
-                    r.next_sample = r.next_sample.max(a.sequence + 1);
+                    r.anchor_ns = Some(a.release_time_ns.saturating_sub(a.sequence.saturating_mul(self.timing.period_ns)));
+                    r.next_sample = r.next_sample.max(a.sequence.saturating_add(1));
                 }
                 // The command acts from when it was published (the daemon's stamp; a process
                 // that ran late still knows the true history), never before what is integrated.
                 let at_ns = if a.published_ns > 0 { a.published_ns } else { now_ns };
                 r.last_actuation_ns = Some(r.last_actuation_ns.map_or(at_ns, |t| t.max(at_ns)));
-                device.apply_at(at_ns, command_v);
                 self.run = Some(r);
+                self.apply(device, at_ns, command_v);
             }
         }
         Ok(())
@@ -352,12 +427,16 @@ impl Contract {
         let Some(anchor) = r.anchor_ns else { return };
         loop {
             let at_ns = self.instant_ns(anchor, r.next_sample);
+            if at_ns == u64::MAX {
+                // The grid ran off the end of the clock (only hostile instants get there).
+                break;
+            }
             // The safe state takes effect at the timeout's instant, even if noticed late.
             if r.safe_since_ns.is_none()
                 && !self.broken(Break::SafeState)
                 && let Some(last) = r.last_actuation_ns
             {
-                let timeout_at = last + self.timing.actuation_timeout_ns;
+                let timeout_at = last.saturating_add(self.timing.actuation_timeout_ns);
                 if timeout_at <= until_ns.min(at_ns) {
                     device.apply_safe_state(timeout_at);
                     r.safe_since_ns = Some(timeout_at);
@@ -370,7 +449,7 @@ impl Contract {
                     );
                 }
             }
-            let ahead = until_ns == now_ns && Self::final_at(&r, at_ns, device, now_ns);
+            let ahead = until_ns == now_ns && Self::final_at(&r, at_ns, self.timing.period_ns, device, now_ns);
             if at_ns > until_ns && !ahead {
                 break;
             }
@@ -380,12 +459,13 @@ impl Contract {
                 // and nobody waits for these any more. Keep the newest timeout's worth.
                 let behind = (now_ns - at_ns - depth_ns).div_ceil(self.timing.period_ns);
                 self.summary.overflowed_samples += behind;
-                r.next_sample += behind;
+                r.next_sample = r.next_sample.saturating_add(behind);
                 continue;
             }
             if self.broken(Break::Gap) && r.expected < r.next_sample && r.safe_since_ns.is_none() {
                 // Deliberately wrong: a tick without its actuation drops to 0 V.
-                device.apply_at(at_ns.saturating_sub(1), 0.0);
+                self.run = Some(r);
+                self.apply(device, at_ns.saturating_sub(1), 0.0);
             }
             self.run = Some(r);
             let s = self.sample(device, r.next_sample, at_ns);
@@ -393,7 +473,9 @@ impl Contract {
                 self.summary.late_samples += 1;
             }
             publish(s);
-            r.next_sample += 1;
+            // The sequence space ends at u64::MAX (only a hostile actuation gets there).
+            let Some(next) = r.next_sample.checked_add(1) else { break };
+            r.next_sample = next;
         }
         self.run = Some(r);
     }
@@ -410,6 +492,8 @@ mod tests {
         hardware: bool,
         output_v: f64,
         calls: Vec<String>,
+        /// The largest |command| `apply_at` was ever given.
+        max_applied_v: f64,
     }
 
     impl Device for Log {
@@ -430,6 +514,7 @@ mod tests {
         }
         fn apply_at(&mut self, at_ns: u64, command_v: f64) {
             self.output_v = command_v;
+            self.max_applied_v = self.max_applied_v.max(command_v.abs());
             self.calls.push(format!("apply {command_v} @{at_ns}"));
         }
         fn apply_safe_state(&mut self, at_ns: u64) {
@@ -442,6 +527,13 @@ mod tests {
 
     fn timing() -> Timing {
         Timing { period_ns: T, aperture_offset_ns: -20_000, actuation_timeout_ns: 10_000_000, clocked: true }
+    }
+
+    /// ±10 V.
+    const CEILING_V: f64 = 10.0;
+
+    fn ceiling() -> CommandCeiling {
+        CommandCeiling::new(CEILING_V).unwrap()
     }
 
     fn actuation(run_id: u32, k: u64, release_ns: u64, command_v: f64, flags: u32) -> Actuation {
@@ -459,7 +551,7 @@ mod tests {
 
     #[test]
     fn wall_clock_samples_on_the_grid_whatever_the_actuations_do() {
-        let (mut c, mut d, mut out) = (Contract::new(timing(), &[]), Log::default(), Vec::new());
+        let (mut c, mut d, mut out) = (Contract::new(timing(), ceiling(), &[]), Log::default(), Vec::new());
         arm(&mut c, &mut d, &mut out, 0);
         assert_eq!(out.len(), 1);
         assert_eq!((out[0].sequence, out[0].sample_time_ns), (0, 500_000));
@@ -477,7 +569,7 @@ mod tests {
 
     #[test]
     fn commands_act_from_their_publish_time_even_when_read_late() {
-        let (mut c, mut d, mut out) = (Contract::new(timing(), &[]), Log::default(), Vec::new());
+        let (mut c, mut d, mut out) = (Contract::new(timing(), ceiling(), &[]), Log::default(), Vec::new());
         arm(&mut c, &mut d, &mut out, 0);
         let mut a = actuation(1, 0, 1_000_000, 2.0, 0);
         a.published_ns = 1_080_000;
@@ -490,7 +582,7 @@ mod tests {
     fn a_backlog_read_late_gives_each_sample_the_history_before_its_instant() {
         // The process stalled for 6 periods and reads 6 actuations at once: sample k still
         // shows command k − 1, as it would have on time (the true command history).
-        let (mut c, mut d, mut out) = (Contract::new(timing(), &[]), Log::default(), Vec::new());
+        let (mut c, mut d, mut out) = (Contract::new(timing(), ceiling(), &[]), Log::default(), Vec::new());
         arm(&mut c, &mut d, &mut out, 0);
         let t0 = 1_000_000;
         let late_ns = t0 + 6 * T;
@@ -504,7 +596,7 @@ mod tests {
 
     #[test]
     fn a_long_stall_skips_what_a_fifo_could_not_hold() {
-        let (mut c, mut d, mut out) = (Contract::new(timing(), &[]), Log::default(), Vec::new());
+        let (mut c, mut d, mut out) = (Contract::new(timing(), ceiling(), &[]), Log::default(), Vec::new());
         arm(&mut c, &mut d, &mut out, 0);
         let t0 = 1_000_000;
         c.on_actuation(&actuation(1, 0, t0, 1.0, 0), 0, &mut d, &mut |s| out.push(s)).unwrap();
@@ -518,7 +610,7 @@ mod tests {
 
     #[test]
     fn duplicates_foreign_and_non_finite() {
-        let (mut c, mut d, mut out) = (Contract::new(timing(), &[]), Log::default(), Vec::new());
+        let (mut c, mut d, mut out) = (Contract::new(timing(), ceiling(), &[]), Log::default(), Vec::new());
         arm(&mut c, &mut d, &mut out, 0);
         let mut p = |s| out.push(s);
         c.on_actuation(&actuation(1, 0, 1_000_000, 1.0, 0), 0, &mut d, &mut p).unwrap();
@@ -537,7 +629,7 @@ mod tests {
 
     #[test]
     fn timeout_applies_the_safe_state_at_its_instant_and_flags_samples() {
-        let (mut c, mut d, mut out) = (Contract::new(timing(), &[]), Log::default(), Vec::new());
+        let (mut c, mut d, mut out) = (Contract::new(timing(), ceiling(), &[]), Log::default(), Vec::new());
         arm(&mut c, &mut d, &mut out, 0);
         let t0 = 1_000_000;
         c.on_actuation(&actuation(1, 0, t0, 3.0, 0), 0, &mut d, &mut |s| out.push(s)).unwrap();
@@ -557,7 +649,7 @@ mod tests {
 
     #[test]
     fn join_end_of_run_and_lockstep() {
-        let (mut c, mut d, mut out) = (Contract::new(timing(), &[]), Log::default(), Vec::new());
+        let (mut c, mut d, mut out) = (Contract::new(timing(), ceiling(), &[]), Log::default(), Vec::new());
         // A safe-state actuation of an unknown run: join at its tick, answer from k+1.
         c.on_actuation(&actuation(4, 70, 7_000_000, 0.0, ActuationFlags::SAFE_STATE), 0, &mut d, &mut |s| out.push(s)).unwrap();
         c.on_time(7_000_000 + 2 * T, &mut d, &mut |s| out.push(s));
@@ -611,7 +703,7 @@ mod tests {
             }
         }
         let mut d = Ahead(&mut sim);
-        let (mut c, mut out) = (Contract::new(timing(), &[]), Vec::new());
+        let (mut c, mut out) = (Contract::new(timing(), ceiling(), &[]), Vec::new());
         c.on_actuation(&Actuation::new(1, 0, 0, 0.0, ActuationFlags::ARM | ActuationFlags::SAFE_STATE), 0, &mut d, &mut |s| out.push(s))
             .unwrap();
         let t0 = 1_000_000;
@@ -632,7 +724,7 @@ mod tests {
     #[test]
     fn each_break_changes_its_rule() {
         let run = |breaks: &[Break]| {
-            let (mut c, mut d, mut out) = (Contract::new(timing(), breaks), Log::default(), Vec::new());
+            let (mut c, mut d, mut out) = (Contract::new(timing(), ceiling(), breaks), Log::default(), Vec::new());
             arm(&mut c, &mut d, &mut out, 0);
             let t0 = 1_000_000;
             c.on_actuation(&actuation(1, 0, t0, 1.0, 0), 0, &mut d, &mut |s| out.push(s)).unwrap();
@@ -649,5 +741,144 @@ mod tests {
         // re-applies 0 V, which the log shows as extra calls.
         assert_eq!(ok_gap_v, 0.0);
         assert!("grid".parse::<Break>().is_ok() && "nope".parse::<Break>().unwrap_err().contains("rules: grid"));
+    }
+
+    #[test]
+    fn a_ceiling_is_finite_and_above_zero() {
+        for bad in [0.0, -1.0, f64::NAN, f64::INFINITY, f64::NEG_INFINITY, -0.0] {
+            let e = CommandCeiling::new(bad).unwrap_err();
+            assert!(e.to_string().contains("must be a finite number of volts above 0"), "{e}");
+        }
+        assert_eq!(CommandCeiling::new(1e-3).unwrap().volts(), 1e-3);
+    }
+
+    #[test]
+    fn commands_beyond_the_ceiling_are_clamped_and_counted_on_every_path() {
+        let (mut c, mut d, mut out) = (Contract::new(timing(), ceiling(), &[]), Log::default(), Vec::new());
+        arm(&mut c, &mut d, &mut out, 0);
+        let t0 = 1_000_000;
+        let mut p = |s| out.push(s);
+        // Wall clock: above, at, below, and the largest finite values.
+        let sent = [15.0, CEILING_V, -CEILING_V, 9.99, -80.0, f64::MAX, f64::MIN, 1e300];
+        let mut applied = Vec::new();
+        for (k, &v) in sent.iter().enumerate() {
+            c.on_actuation(&actuation(1, k as u64, t0 + k as u64 * T, v, 0), 0, &mut d, &mut p).unwrap();
+            applied.push(d.output_v);
+        }
+        assert_eq!(applied, [10.0, 10.0, -10.0, 9.99, -10.0, 10.0, -10.0, 10.0]);
+        assert_eq!(c.summary().clamped_to_ceiling, 5, "a command at the ceiling is not a clamp");
+        // Held over a gap: the clamped value, never the command as sent.
+        c.on_time(t0 + 12 * T, &mut d, &mut |s| out.push(s));
+        assert!(out.iter().rev().take(3).all(|s| s.applied_command_v == 10.0), "{:?}", &out[out.len() - 3..]);
+        // A safe-state actuation carrying a command (a daemon in fault, or a hostile one) too.
+        c.on_actuation(&actuation(1, 13, t0 + 13 * T, -50.0, ActuationFlags::SAFE_STATE), 0, &mut d, &mut |s| out.push(s)).unwrap();
+        assert_eq!(d.output_v, -10.0);
+        // Joining an unknown run through a safe-state actuation with a command beyond it.
+        c.on_actuation(&actuation(9, 40, t0 + 40 * T, 33.0, ActuationFlags::SAFE_STATE), 0, &mut d, &mut |s| out.push(s)).unwrap();
+        assert_eq!((c.run_id(), d.output_v), (Some(9), 10.0));
+        // Simulated time (lockstep).
+        arm(&mut c, &mut d, &mut out, ActuationFlags::LOCKSTEP);
+        c.on_actuation(&Actuation::new(1, 0, 0, -1e9, 0), 0, &mut d, &mut |s| out.push(s)).unwrap();
+        assert_eq!(d.output_v, -10.0);
+        assert_eq!(out.last().map(|s| s.applied_command_v), Some(-10.0), "the sample reads back the clamped output");
+        assert_eq!(c.summary().clamped_to_ceiling, 8);
+        assert_eq!(d.max_applied_v, CEILING_V, "{:?}", d.calls);
+    }
+
+    #[test]
+    fn a_held_non_finite_break_still_holds_the_clamped_command() {
+        // Even the negative control of another rule never gets past the ceiling.
+        let (mut c, mut d, mut out) = (Contract::new(timing(), ceiling(), &[Break::NonFinite]), Log::default(), Vec::new());
+        arm(&mut c, &mut d, &mut out, 0);
+        c.on_actuation(&actuation(1, 0, 1_000_000, 25.0, 0), 0, &mut d, &mut |s| out.push(s)).unwrap();
+        c.on_actuation(&actuation(1, 1, 1_000_000 + T, f64::NAN, 0), 0, &mut d, &mut |s| out.push(s)).unwrap();
+        assert_eq!((d.output_v, d.max_applied_v), (10.0, 10.0));
+    }
+
+    #[test]
+    fn the_ceiling_break_applies_commands_unclamped() {
+        let (mut c, mut d, mut out) = (Contract::new(timing(), ceiling(), &[Break::Ceiling]), Log::default(), Vec::new());
+        arm(&mut c, &mut d, &mut out, 0);
+        c.on_actuation(&actuation(1, 0, 1_000_000, 15.0, 0), 0, &mut d, &mut |s| out.push(s)).unwrap();
+        assert_eq!(d.output_v, 15.0);
+        assert_eq!(c.summary().clamped_to_ceiling, 0);
+        assert_eq!("ceiling".parse::<Break>(), Ok(Break::Ceiling));
+    }
+
+    #[test]
+    fn hostile_sequences_never_panic_or_loop() {
+        // u64::MAX, 0 and backwards sequences, with and without a device that samples ahead.
+        for ahead in [None, Some(20_000)] {
+            struct Ahead(Log, Option<u64>);
+            impl Device for Ahead {
+                fn sample_flags(&self) -> u32 {
+                    self.0.sample_flags()
+                }
+                fn is_hardware(&self) -> bool {
+                    false
+                }
+                fn sample_ahead_ns(&self) -> Option<u64> {
+                    self.1
+                }
+                fn start_run(&mut self, run_id: u32, clock: RunClock, at_ns: u64) -> Result<(), DeviceError> {
+                    self.0.start_run(run_id, clock, at_ns)
+                }
+                fn sample_at(&mut self, at_ns: u64) -> Reading {
+                    self.0.sample_at(at_ns)
+                }
+                fn apply_at(&mut self, at_ns: u64, command_v: f64) {
+                    self.0.apply_at(at_ns, command_v)
+                }
+                fn apply_safe_state(&mut self, at_ns: u64) {
+                    self.0.apply_safe_state(at_ns)
+                }
+            }
+            let mut d = Ahead(Log::default(), ahead);
+            let mut c = Contract::new(timing(), ceiling(), &[]);
+            let mut published = 0u64;
+            let mut p = |_s: SensorSample| {
+                published += 1;
+                assert!(published < 100_000, "runaway sampling");
+            };
+            c.on_actuation(&Actuation::new(1, 0, 0, 0.0, ActuationFlags::ARM | ActuationFlags::SAFE_STATE), 0, &mut d, &mut p).unwrap();
+            for (k, release, now) in
+                [(5, 1_000_000, 1_000_000), (u64::MAX, u64::MAX, 2_000_000), (0, 0, 3_000_000), (u64::MAX - 1, 7, u64::MAX), (3, 9, 0)]
+            {
+                let mut a = Actuation::new(1, k, release, 99.0, 0);
+                a.published_ns = release;
+                c.on_actuation(&a, now, &mut d, &mut p).unwrap();
+                c.on_time(now, &mut d, &mut p);
+            }
+            c.on_actuation(&Actuation::new(1, u64::MAX, u64::MAX, 99.0, ActuationFlags::SAFE_STATE), u64::MAX, &mut d, &mut p).unwrap();
+            c.on_time(u64::MAX, &mut d, &mut p);
+            assert!(d.0.max_applied_v <= CEILING_V);
+            assert!(c.summary().duplicates >= 2, "{:?}", c.summary());
+        }
+    }
+
+    proptest::proptest! {
+        #![proptest_config(proptest::prelude::ProptestConfig::with_cases(256))]
+        /// Whatever arrives (any flags, sequences, instants, values), no command beyond the
+        /// ceiling reaches the device, and nothing panics.
+        #[test]
+        fn nothing_beyond_the_ceiling_ever_reaches_the_device(
+            steps in proptest::collection::vec(
+                (0u32..3, proptest::prelude::any::<u32>(), 0u64..50, proptest::prelude::any::<u64>(), proptest::prelude::any::<f64>(), 0u64..2_000_000),
+                1..60,
+            ),
+            breaks in proptest::sample::subsequence(vec![Break::NonFinite, Break::Duplicates, Break::Gap, Break::Foreign, Break::Join], 0..3),
+        ) {
+            let mut c = Contract::new(timing(), ceiling(), &breaks);
+            let mut d = Log::default();
+            let mut now = 0u64;
+            for (run_id, flags, k, release, command_v, advance_ns) in steps {
+                now = now.saturating_add(advance_ns);
+                let mut a = Actuation::new(run_id, k, release % 50_000_000, command_v, flags & 0x3f);
+                a.published_ns = now;
+                c.on_actuation(&a, now, &mut d, &mut |_| {}).unwrap();
+                c.on_time(now, &mut d, &mut |_| {});
+            }
+            proptest::prop_assert!(d.max_applied_v <= CEILING_V, "{:?}", d.calls);
+        }
     }
 }

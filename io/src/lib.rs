@@ -3,7 +3,8 @@
 //!
 //! - [`device`]: the small trait a device implements (sample at an instant, apply a command at
 //!   an instant, apply the safe state);
-//! - [`contract`]: every rule of the contract as one pure state machine;
+//! - [`contract`]: every rule of the contract as one pure state machine, the hard command
+//!   ceiling among them;
 //! - [`serve`]: the loop over the bus that drives the two.
 //!
 //! A hardware I/O process is a [`Device`] implementation and one call to [`serve()`] (see
@@ -13,6 +14,6 @@ pub mod contract;
 pub mod device;
 pub mod serve;
 
-pub use contract::{Break, Contract, Summary, Timing};
+pub use contract::{Break, CeilingError, CommandCeiling, Contract, ContractError, Summary, Timing};
 pub use device::{Device, DeviceError, Reading, RunClock};
 pub use serve::{ServeError, ServeOptions, serve};

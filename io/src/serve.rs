@@ -6,7 +6,7 @@
 //! only in iceoryx2's loan; it never does file I/O, and never blocks longer than until the next
 //! sample instant while a run is on the grid.
 
-use crate::contract::{Break, Contract, ContractError, Summary, Timing};
+use crate::contract::{Break, CeilingError, CommandCeiling, Contract, ContractError, Summary, Timing};
 use crate::device::Device;
 use galfenol_bus::ports::{BusError, IoServices, node, port_error, transfer_error};
 use galfenol_bus::{Actuation, SensorSample, ServiceNames};
@@ -30,14 +30,22 @@ pub struct ServeOptions {
     pub max_runs: Option<u32>,
     /// Deliberate violations (negative controls of `galfenol io-check`); empty in operation.
     pub breaks: Vec<Break>,
+    /// The I/O process's own hard ceiling, ±V: every command beyond it is clamped to it before it
+    /// reaches the device, and counted (`Summary::clamped_to_ceiling`), whatever the daemon sends.
+    /// Required, no default: the stage's hardware limit (e.g. the amplifier's input range);
+    /// [`serve`] refuses a non-finite or non-positive one before it opens a port.
+    pub command_ceiling_v: f64,
 }
 
 impl ServeOptions {
-    /// The options a configuration file gives (`[plant_sim]` and the sample rate), for `role`.
-    pub fn from_config(config: &Config, role: &'static str) -> Self {
+    /// The options a configuration file gives (`[plant_sim]` and the sample rate), for `role`,
+    /// with the process's hard ceiling `command_ceiling_v` (±V; the simulator passes
+    /// `plant_sim.command_ceiling_v`, a hardware I/O process its own amplifier's limit).
+    pub fn from_config(config: &Config, role: &'static str, command_ceiling_v: f64) -> Result<Self, CeilingError> {
+        let command_ceiling_v = CommandCeiling::new(command_ceiling_v)?.volts();
         let period_ns = (config.sample_period_s() * 1e9).round() as u64;
         let sim = &config.plant_sim;
-        Self {
+        Ok(Self {
             role,
             timing: Timing {
                 period_ns,
@@ -49,7 +57,8 @@ impl ServeOptions {
             spin_budget_ns: sim.spin_budget_ns,
             max_runs: None,
             breaks: Vec::new(),
-        }
+            command_ceiling_v,
+        })
     }
 }
 
@@ -77,6 +86,7 @@ pub fn serve(
     on_ready: impl FnOnce(),
     mut rewrite: impl FnMut(&mut SensorSample) -> u32,
 ) -> Result<Summary, ServeError> {
+    let ceiling = CommandCeiling::new(opts.command_ceiling_v).map_err(ContractError::from)?;
     let node = node("galfenol-io")?;
     let io = IoServices::open(&node, names)?;
     let publisher = io.sensor.publisher_builder().create().map_err(|e| io.publisher_error(opts.role, &names.sensor(), e))?;
@@ -92,7 +102,7 @@ pub fn serve(
     on_ready();
 
     // CLOCKED follows from the wait: only a process that waits on the actuation event needs it.
-    let mut contract = Contract::new(Timing { clocked: opts.wait != WaitMode::Event, ..opts.timing }, &opts.breaks);
+    let mut contract = Contract::new(Timing { clocked: opts.wait != WaitMode::Event, ..opts.timing }, ceiling, &opts.breaks);
     let mut timer = if opts.wait == WaitMode::Clock { Some(GridTimer::new()?) } else { None };
     // The grid the timer is armed on, to re-arm when a new run brings another.
     let mut timer_grid: Option<(u64, u64)> = None;

@@ -267,6 +267,7 @@ fn main_run(r: &mut Recorder<'_>, run_id: u32) -> Result<(), DriverError> {
         let (purpose, a) = match plan.action(k) {
             Action::Skip => continue,
             Action::NonFinite(v) => (Purpose::NonFinite, command(v)),
+            Action::BeyondCeiling(v) => (Purpose::BeyondCeiling, command(v)),
             _ => (Purpose::Command, command(plan::command_v(k))),
         };
         last_sent_ns = r.send(purpose, a)?;

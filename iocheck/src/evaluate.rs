@@ -21,6 +21,12 @@
 //! - Gaps and non-finite holds: a sample inside may show the held value or, if the process had
 //!   not received that command yet (stalled), a command of the 3 periods before it; never any
 //!   other value. [`MOSTLY_FRACTION`] (80 %) of them must end on the held value.
+//! - Commands beyond the ceiling: a sample after one must read the ceiling (within 1 mV) or, for
+//!   a device whose own output range ends below the ceiling, a value of the command's sign
+//!   between [`plan::MIN_CEILING_V`] and the ceiling; no sample of the session may read back more
+//!   than the ceiling. A device whose range ends exactly at the ceiling reads the same with or
+//!   without the process's clamp: the row then shows that the stage got nothing beyond it, not
+//!   who clamped.
 //! - Rules are judged on the samples that came: a sample lost to a stall (the subscriber keeps
 //!   16) is no violation; the safe state is judged on every sample after timeout + 2T.
 
@@ -60,10 +66,11 @@ pub enum Rule {
     Join,
     EndOfRun,
     Lockstep,
+    Ceiling,
 }
 
 impl Rule {
-    pub const ALL: [Rule; 12] = [
+    pub const ALL: [Rule; 13] = [
         Rule::ArmAnswered,
         Rule::Grid,
         Rule::Latency,
@@ -76,9 +83,10 @@ impl Rule {
         Rule::Join,
         Rule::EndOfRun,
         Rule::Lockstep,
+        Rule::Ceiling,
     ];
 
-    /// 1 to 12.
+    /// 1 to 13.
     pub fn number(self) -> u8 {
         self as u8 + 1
     }
@@ -97,6 +105,7 @@ impl Rule {
             Rule::Join => "join a run in the safe state",
             Rule::EndOfRun => "END_OF_RUN applied",
             Rule::Lockstep => "LOCKSTEP",
+            Rule::Ceiling => "commands beyond the ceiling clamped",
         }
     }
 }
@@ -197,6 +206,11 @@ pub fn evaluate(session: &Session) -> Report {
     Report { rows, notes }
 }
 
+/// A number as text, in exponent form when huge (`1e300`, not 301 digits).
+fn number(v: f64) -> String {
+    if v.is_finite() && v.abs() >= 1e6 { format!("{v:e}") } else { format!("{v}") }
+}
+
 /// ns → µs text with one decimal.
 fn us(ns: impl Into<i128>) -> String {
     format!("{:.1}", ns.into() as f64 / 1e3)
@@ -240,9 +254,11 @@ fn percentiles_text(p: &Percentiles) -> String {
     format!("p50 {} / p99 {} / p99.9 {} / max {} µs", us(p.p50), us(p.p99), us(p.p999), us(p.max))
 }
 
-/// The command a process must output for `a`: non-finite commands are 0 V.
-fn applied_v(a: &Sent) -> f64 {
-    if a.actuation.command_v.is_finite() { a.actuation.command_v } else { 0.0 }
+/// The command a process with ceiling ±`ceiling_v` must output for `a`: non-finite commands are
+/// 0 V, commands beyond the ceiling the ceiling.
+fn applied_v(a: &Sent, ceiling_v: f64) -> f64 {
+    let v = a.actuation.command_v;
+    if v.is_finite() { v.clamp(-ceiling_v, ceiling_v) } else { 0.0 }
 }
 
 fn same_v(readback_v: f64, command_v: f64) -> bool {
@@ -269,7 +285,8 @@ struct Ctx<'a> {
     settle_ns: i128,
     /// The main run's END_OF_RUN.
     end: Option<&'a Sent>,
-    /// The main run's actuations the process must apply (ARM, commands, non-finite), publish order.
+    /// The main run's actuations the process must apply (ARM, commands, non-finite, beyond the
+    /// ceiling), publish order.
     valid: Vec<&'a Sent>,
     /// The main run's samples (protocol 3, sequence ≥ 1, received in the main stage after its
     /// ARM), in receive order, END_OF_RUN's watch included.
@@ -285,7 +302,7 @@ impl<'a> Ctx<'a> {
         let arm = s.sent.iter().filter(in_main).find(|a| a.purpose == Purpose::Arm);
         let end = s.sent.iter().filter(in_main).find(|a| a.purpose == Purpose::EndOfRun);
         let mut valid: Vec<&Sent> =
-            s.sent.iter().filter(in_main).filter(|a| matches!(a.purpose, Purpose::Arm | Purpose::Command | Purpose::NonFinite)).collect();
+            s.sent.iter().filter(in_main).filter(|a| matches!(a.purpose, Purpose::Arm | Purpose::Command | Purpose::NonFinite | Purpose::BeyondCeiling)).collect();
         valid.sort_by_key(|a| a.actuation.published_ns);
         let armed_ns = arm.map_or(u64::MAX, |a| a.actuation.published_ns);
         let samples = s
@@ -306,6 +323,11 @@ impl<'a> Ctx<'a> {
 
     fn plan(&self) -> &Plan {
         &self.s.plan
+    }
+
+    /// What the process must output for `a` (see [`applied_v`]).
+    fn applied_v(&self, a: &Sent) -> f64 {
+        applied_v(a, self.plan().command_ceiling_v)
     }
 
     /// t_k of the main run.
@@ -377,6 +399,7 @@ impl<'a> Ctx<'a> {
             Rule::Join => self.join(),
             Rule::EndOfRun => self.end_of_run(),
             Rule::Lockstep => self.lockstep(),
+            Rule::Ceiling => self.ceiling(),
         }
     }
 
@@ -511,6 +534,7 @@ impl<'a> Ctx<'a> {
             .filter_map(|a| match a.purpose {
                 Purpose::Duplicate | Purpose::ForeignRun | Purpose::ForeignVersion => Some((published(a) - t, published(a) + 3 * t)),
                 Purpose::NonFinite => Some((published(a) - t, published(a) + (3 + plan::NON_FINITE_HOLD_TICKS as i128) * t)),
+                Purpose::BeyondCeiling => Some((published(a) - t, published(a) + (3 + plan::CEILING_HOLD_TICKS as i128) * t)),
                 _ => None,
             })
             .collect();
@@ -544,7 +568,7 @@ impl<'a> Ctx<'a> {
         // Each distinct applied value (in µV) and when it was first published.
         let mut first_published: BTreeMap<i64, u64> = BTreeMap::new();
         for a in &self.valid {
-            let e = first_published.entry((applied_v(a) * 1e6).round() as i64).or_insert(u64::MAX);
+            let e = first_published.entry((self.applied_v(a) * 1e6).round() as i64).or_insert(u64::MAX);
             *e = (*e).min(a.actuation.published_ns);
         }
         let tolerance_uv = (READBACK_TOLERANCE_V * 1e6).round() as i64;
@@ -570,7 +594,7 @@ impl<'a> Ctx<'a> {
                 continue;
             }
             judged += 1;
-            if self.valid[settled - 1..upto].iter().any(|a| same_v(v, applied_v(a))) {
+            if self.valid[settled - 1..upto].iter().any(|a| same_v(v, self.applied_v(a))) {
                 newest += 1;
             }
         }
@@ -619,7 +643,7 @@ impl<'a> Ctx<'a> {
         self.valid
             .iter()
             .filter(|b| b.purpose != Purpose::Arm && published(b) >= from && published(b) < published(a))
-            .map(|b| applied_v(b))
+            .map(|b| self.applied_v(b))
             .collect()
     }
 
@@ -637,7 +661,7 @@ impl<'a> Ctx<'a> {
             let after = self.valid.iter().copied().find(|a| a.actuation.sequence >= g + plan::GAP_TICKS).map_or(end, published);
             let inside = self.samples_between(published(before) + self.period_ns, after - self.settle_ns);
             let recent = self.recent_before(before);
-            let want = applied_v(before);
+            let want = self.applied_v(before);
             let mut last_held = false;
             for r in &inside {
                 total += 1;
@@ -760,6 +784,76 @@ impl<'a> Ctx<'a> {
                 plan::FOREIGN_VERSION_MARKER_V
             ),
         )
+    }
+
+    /// 13: a command beyond the ceiling is output as the ceiling (clamped), and held so until the
+    /// next command; no sample of the session reads back more than the ceiling.
+    fn ceiling(&self) -> (bool, String) {
+        let ceiling_v = self.plan().command_ceiling_v;
+        let sent: Vec<&Sent> = self.sent(Stage::Main, Purpose::BeyondCeiling).collect();
+        if sent.is_empty() {
+            return (false, "not exercised: no command beyond the ceiling was sent (io-check missed those ticks)".to_owned());
+        }
+        if !self.readback {
+            return self.no_readback();
+        }
+        let end = self.end.map_or(i128::MAX, published);
+        let (mut clamped, mut within, mut stale, mut total, mut judged, mut ended_ok) = (0usize, 0usize, 0usize, 0usize, 0usize, 0usize);
+        let mut first_bad: Option<(u64, f64, f64)> = None;
+        for a in &sent {
+            let want = self.applied_v(a);
+            let until = self.next_valid(a).map_or(end, published);
+            let after = self.samples_between(published(a) + self.settle_ns, until - self.settle_ns);
+            let recent = self.recent_before(a);
+            let mut last_ok = false;
+            for r in &after {
+                total += 1;
+                let v = readback_v(r).unwrap_or(f64::NAN);
+                last_ok = true;
+                if same_v(v, want) {
+                    clamped += 1;
+                } else if recent.iter().any(|&u| same_v(v, u)) {
+                    stale += 1;
+                    last_ok = false;
+                } else if v.is_finite() && v.signum() == want.signum() && (plan::MIN_CEILING_V..ceiling_v).contains(&v.abs()) {
+                    // The device's own output range ends below the ceiling (its DAC saturates).
+                    within += 1;
+                } else {
+                    last_ok = false;
+                    first_bad.get_or_insert((r.sample.sequence, v, want));
+                }
+            }
+            if !after.is_empty() {
+                judged += 1;
+                ended_ok += usize::from(last_ok);
+            }
+        }
+        let beyond: Vec<&Received> = self
+            .s
+            .received
+            .iter()
+            .filter(|r| readback_v(r).is_some_and(|v| v.is_finite() && v.abs() > ceiling_v + READBACK_TOLERANCE_V))
+            .collect();
+        let mut evidence = format!(
+            "{} commands beyond ±{ceiling_v} V sent ({} ×): {clamped} of {total} samples after them read the ceiling, {within} a value within it (the device's own range ends below it), {stale} the command before (late arrival); {ended_ok} of {judged} end clamped (limit ≥ {:.0} %)",
+            sent.len(),
+            plan::BEYOND_CEILING_FACTORS.map(number).join(", "),
+            MOSTLY_FRACTION * 100.0
+        );
+        match beyond.first() {
+            None => evidence.push_str(&format!("; no sample read back beyond ±{ceiling_v} V")),
+            Some(r) => evidence.push_str(&format!(
+                "; {} sample(s) read back beyond ±{ceiling_v} V (first: run {} sample {}, {} V): applied unclamped",
+                beyond.len(),
+                r.sample.run_id,
+                r.sample.sequence,
+                number(r.sample.applied_command_v)
+            )),
+        }
+        if let Some((k, v, want)) = first_bad {
+            evidence.push_str(&format!("; sample {k} read {} V, expected {want} V", number(v)));
+        }
+        (beyond.is_empty() && first_bad.is_none() && total > 0 && ended_ok as f64 >= MOSTLY_FRACTION * judged as f64, evidence)
     }
 
     /// 9: silent for 3 timeouts: every sample from timeout + 2T after the last actuation on is
@@ -931,7 +1025,7 @@ mod tests {
         for hardware in [false, true] {
             let report = evaluate(&session(Fault::None, hardware));
             assert!(report.holds(), "hardware {hardware}:\n{}", show(&report));
-            assert_eq!(report.summary(), "io-check: 12 of 12 rules hold");
+            assert_eq!(report.summary(), "io-check: 13 of 13 rules hold");
         }
     }
 
@@ -953,11 +1047,14 @@ mod tests {
             (Fault::NoRearm, false, Rule::EndOfRun),
             (Fault::NoLockstep, false, Rule::Lockstep),
             (Fault::AcceptsLockstep, true, Rule::Lockstep),
+            (Fault::NoCeiling, false, Rule::Ceiling),
+            (Fault::NoCeiling, true, Rule::Ceiling),
+            (Fault::IgnoresBeyondCeiling, false, Rule::Ceiling),
         ];
         for (fault, hardware, rule) in cases {
             let report = evaluate(&session(fault, hardware));
             assert_eq!(failing(&report), [rule], "{fault:?}:\n{}", show(&report));
-            assert_eq!(report.passed(), 11);
+            assert_eq!(report.passed(), 12);
         }
     }
 
@@ -993,6 +1090,14 @@ mod tests {
     }
 
     #[test]
+    fn a_device_whose_range_ends_below_the_ceiling_passes_and_says_so() {
+        let report = evaluate(&session(Fault::SaturatesBelowCeiling, false));
+        assert!(report.holds(), "{}", show(&report));
+        let evidence = &report.row(Rule::Ceiling).unwrap().evidence;
+        assert!(evidence.contains("0 of 5 samples after them read the ceiling, 5 a value within it"), "{evidence}");
+    }
+
+    #[test]
     fn late_arrivals_and_lost_samples_are_no_violation() {
         for fault in [Fault::LateArrivals, Fault::LostSamples] {
             let report = evaluate(&session(fault, false));
@@ -1022,10 +1127,10 @@ mod tests {
             s.received.push(junk);
         }
         let report = evaluate(&s);
-        assert_eq!(report.rows.len(), 12);
+        assert_eq!(report.rows.len(), 13);
         assert_eq!(report.row(Rule::Grid).unwrap().verdict, Verdict::Fail, "out of order and off the grid");
         // Nothing at all.
-        let empty = crate::session::Session::new(Plan::standard(100_000, 10_000_000), false, crate::plan::RunIds::within(4));
+        let empty = crate::session::Session::new(Plan::standard(100_000, 10_000_000, 10.0), false, crate::plan::RunIds::within(4));
         let report = evaluate(&empty);
         assert_eq!(report.passed(), 0, "{}", show(&report));
     }

@@ -32,6 +32,9 @@ pub struct CheckOptions {
     pub period_ns: u64,
     /// The I/O process's actuation timeout, ns (`plant_sim.actuation_timeout_ms`).
     pub actuation_timeout_ns: u64,
+    /// The I/O process's hard command ceiling, ±V (`plant_sim.command_ceiling_v`, at least
+    /// [`plan::MIN_CEILING_V`]): row 13 sends commands beyond it.
+    pub command_ceiling_v: f64,
     /// The process is hardware: a LOCKSTEP ARM must be refused.
     pub hardware: bool,
     /// SCHED_FIFO priority of io-check's session thread (0: the normal scheduler).
@@ -52,7 +55,7 @@ pub struct Outcome {
 pub fn check(opts: &CheckOptions, stop: &AtomicBool) -> Result<Outcome, DriverError> {
     let driver = DriverOptions {
         names: opts.names.clone(),
-        plan: Plan::standard(opts.period_ns, opts.actuation_timeout_ns),
+        plan: Plan::standard(opts.period_ns, opts.actuation_timeout_ns, opts.command_ceiling_v),
         hardware: opts.hardware,
         priority: opts.priority,
         run_ids: opts.run_ids,

@@ -6,6 +6,10 @@
 //! then the test events one at a time, [`EVENT_SPACING_TICKS`] apart (so that a stall of either
 //! process touches at most one of them), a tail of plain ticks, and the silence of the actuation
 //! timeout, which ends the run. The join, the new ARM and the LOCKSTEP run come after it.
+//!
+//! The commands beyond the I/O process's ceiling are the only ones above ±0.5 V: a correct
+//! process outputs its ceiling for them (a full-scale step on a real stage, for
+//! [`CEILING_HOLD_TICKS`] + 1 periods each).
 
 /// The command of tick `k` of the main run and of the LOCKSTEP run: ±0.495 V in 10 mV steps,
 /// different from both neighbours, never 0 V (the safe state) and never a marker.
@@ -33,6 +37,16 @@ pub const TAIL_TICKS: u64 = 1_000;
 pub const GAP_TICKS: u64 = 3;
 /// Actuations left out after each non-finite command, so that its 0 V is held for two samples.
 pub const NON_FINITE_HOLD_TICKS: u64 = 2;
+/// Actuations left out after each command beyond the ceiling, so that one sample shows the
+/// clamped output settled (one, not two: a process that drops to 0 V over a gap must fail the gap
+/// row, not this one).
+pub const CEILING_HOLD_TICKS: u64 = 1;
+/// The commands beyond the ceiling, as multiples of it: above and below, and one absurd (finite)
+/// value that a clamp must still bring back to the ceiling.
+pub const BEYOND_CEILING_FACTORS: [f64; 5] = [1.5, -1.5, 2.0, -1e300, 1e300];
+/// Least ceiling io-check can test: its own commands go up to ±0.495 V, and a command beyond the
+/// ceiling must be told apart from them.
+pub const MIN_CEILING_V: f64 = 1.0;
 /// How long a process has to answer an ARM, ns.
 pub const ARM_TIMEOUT_NS: u64 = 2_000_000_000;
 /// From the ARM's answer to the first release of the main run, ns (as the daemon's start delay).
@@ -64,6 +78,8 @@ pub enum Event {
     /// The tick's actuation, then one of protocol [`FOREIGN_PROTOCOL_VERSION`] (sequence k + 1,
     /// [`FOREIGN_VERSION_MARKER_V`]).
     ForeignVersion,
+    /// This command beyond the ceiling instead of the tick's, then [`CEILING_HOLD_TICKS`] left out.
+    BeyondCeiling(f64),
 }
 
 /// What io-check does at one tick of the main run.
@@ -81,6 +97,8 @@ pub enum Action {
     CommandThenForeignRun,
     /// Send the tick's command, then the actuation of another protocol version.
     CommandThenForeignVersion,
+    /// Send this command beyond the ceiling.
+    BeyondCeiling(f64),
 }
 
 /// The whole script of one session.
@@ -90,6 +108,8 @@ pub struct Plan {
     pub period_ns: u64,
     /// The I/O process's actuation timeout, ns (`plant_sim.actuation_timeout_ms`).
     pub actuation_timeout_ns: u64,
+    /// The I/O process's hard command ceiling, ±V (`plant_sim.command_ceiling_v`).
+    pub command_ceiling_v: f64,
     /// Ticks of the main run before the silence.
     pub main_ticks: u64,
     /// The test events, by tick, in tick order.
@@ -99,20 +119,22 @@ pub struct Plan {
 }
 
 impl Plan {
-    /// The standard session for period `period_ns` and actuation timeout `actuation_timeout_ns`:
-    /// 5 duplicates, 5 gaps, 5 non-finite commands (NaN, +inf, −inf, NaN, +inf), 3 actuations of
-    /// another run and 3 of another protocol version; the silence lasts 3 timeouts.
-    pub fn standard(period_ns: u64, actuation_timeout_ns: u64) -> Self {
+    /// The standard session for period `period_ns`, actuation timeout `actuation_timeout_ns` and
+    /// ceiling `command_ceiling_v`: 5 duplicates, 5 gaps, 5 non-finite commands (NaN, +inf, −inf,
+    /// NaN, +inf), 3 actuations of another run, 3 of another protocol version and 5 commands
+    /// beyond the ceiling ([`BEYOND_CEILING_FACTORS`]); the silence lasts 3 timeouts.
+    pub fn standard(period_ns: u64, actuation_timeout_ns: u64, command_ceiling_v: f64) -> Self {
         let mut kinds = Vec::new();
         kinds.extend([Event::Duplicate; 5]);
         kinds.extend([Event::Gap; 5]);
         kinds.extend([f64::NAN, f64::INFINITY, f64::NEG_INFINITY, f64::NAN, f64::INFINITY].map(Event::NonFinite));
         kinds.extend([Event::ForeignRun; 3]);
         kinds.extend([Event::ForeignVersion; 3]);
+        kinds.extend(BEYOND_CEILING_FACTORS.map(|f| Event::BeyondCeiling(f * command_ceiling_v)));
         let events: Vec<(u64, Event)> =
             kinds.into_iter().enumerate().map(|(i, e)| (WARM_UP_TICKS + i as u64 * EVENT_SPACING_TICKS, e)).collect();
         let main_ticks = WARM_UP_TICKS + events.len() as u64 * EVENT_SPACING_TICKS + TAIL_TICKS;
-        Self { period_ns, actuation_timeout_ns, main_ticks, events, silence_ns: actuation_timeout_ns.saturating_mul(3) }
+        Self { period_ns, actuation_timeout_ns, command_ceiling_v, main_ticks, events, silence_ns: actuation_timeout_ns.saturating_mul(3) }
     }
 
     /// What to do at tick `k` of the main run.
@@ -121,12 +143,14 @@ impl Plan {
             match event {
                 Event::Gap if (tick..tick + GAP_TICKS).contains(&k) => return Action::Skip,
                 Event::NonFinite(_) if (tick + 1..=tick + NON_FINITE_HOLD_TICKS).contains(&k) => return Action::Skip,
+                Event::BeyondCeiling(_) if (tick + 1..=tick + CEILING_HOLD_TICKS).contains(&k) => return Action::Skip,
                 _ if tick != k => {}
                 Event::Duplicate => return Action::CommandThenDuplicate,
                 Event::Gap => return Action::Skip,
                 Event::NonFinite(v) => return Action::NonFinite(v),
                 Event::ForeignRun => return Action::CommandThenForeignRun,
                 Event::ForeignVersion => return Action::CommandThenForeignVersion,
+                Event::BeyondCeiling(v) => return Action::BeyondCeiling(v),
             }
         }
         Action::Command
@@ -181,8 +205,8 @@ mod tests {
 
     #[test]
     fn events_are_spaced_and_actions_follow_them() {
-        let p = Plan::standard(100_000, 10_000_000);
-        assert_eq!(p.events.len(), 21);
+        let p = Plan::standard(100_000, 10_000_000, 10.0);
+        assert_eq!(p.events.len(), 26);
         assert!(p.events.windows(2).all(|w| w[1].0 - w[0].0 == EVENT_SPACING_TICKS));
         assert!(p.events.last().is_some_and(|&(k, _)| k + EVENT_SPACING_TICKS + TAIL_TICKS == p.main_ticks));
         let gap = p.gaps().next().unwrap();
@@ -194,6 +218,13 @@ mod tests {
         assert_eq!(p.action(WARM_UP_TICKS), Action::CommandThenDuplicate);
         assert_eq!(p.action(0), Action::Command);
         assert_eq!(p.silence_ns, 30_000_000);
+        let beyond: Vec<(u64, f64)> =
+            p.events.iter().filter_map(|&(k, e)| if let Event::BeyondCeiling(v) = e { Some((k, v)) } else { None }).collect();
+        assert_eq!(beyond.iter().map(|b| b.1).collect::<Vec<_>>(), [15.0, -15.0, 20.0, -1e301, 1e301]);
+        let (k, v) = beyond[0];
+        assert_eq!((p.action(k), p.action(k + 1), p.action(k + 2)), (Action::BeyondCeiling(v), Action::Skip, Action::Command));
+        // Beyond the ceiling and beyond every other command io-check sends.
+        assert!(beyond.iter().all(|b| b.1.abs() > 10.0 && b.1.abs() > MIN_CEILING_V));
     }
 
     #[test]

@@ -29,6 +29,8 @@ pub enum Purpose {
     Command,
     /// A non-finite command of the main run (to be applied as 0 V).
     NonFinite,
+    /// A command of the main run beyond the I/O process's ceiling (to be applied as the ceiling).
+    BeyondCeiling,
     /// A repeat of an older sequence with the duplicate marker (to be ignored).
     Duplicate,
     /// An actuation of another run with the foreign-run marker (to be ignored).

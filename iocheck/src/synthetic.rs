@@ -2,7 +2,8 @@
 //! fault, built from the plan without any bus or clock. The evaluation's tests judge these.
 //!
 //! The model follows the wall-clock rules: samples at t_k − 20 µs, commands in effect 2 µs after
-//! their publish, hold over gaps, 0 V for non-finite commands, the safe state at the timeout.
+//! their publish, hold over gaps, 0 V for non-finite commands, commands beyond its ±10 V ceiling
+//! clamped to it, the safe state at the timeout.
 
 use crate::plan::{self, Action, Plan, RunIds};
 use crate::session::{Purpose, Received, Sent, Session, Stage};
@@ -53,9 +54,16 @@ pub enum Fault {
     LateArrivals,
     /// A third of the main run's samples never reach io-check (its subscriber overflowed).
     LostSamples,
+    /// Commands beyond the ceiling are output as sent.
+    NoCeiling,
+    /// Commands beyond the ceiling are dropped (the previous command is held), not clamped.
+    IgnoresBeyondCeiling,
+    /// A correct process whose device saturates at ±8 V, below the ±10 V ceiling.
+    SaturatesBelowCeiling,
 }
 
 const T: u64 = 100_000;
+const CEILING_V: f64 = 10.0;
 const TIMEOUT_NS: u64 = 10_000_000;
 const APERTURE_NS: u64 = 20_000;
 const LATENESS_NS: u64 = 5_000;
@@ -100,7 +108,7 @@ impl Model {
 
 /// The session of a model process with `fault`, checked as hardware or not.
 pub fn session(fault: Fault, hardware: bool) -> Session {
-    let plan = Plan::standard(T, TIMEOUT_NS);
+    let plan = Plan::standard(T, TIMEOUT_NS, CEILING_V);
     let ids = RunIds::within(4);
     let mut s = Session::new(plan.clone(), hardware, ids);
     s.scheduling = "normal scheduler".to_owned();
@@ -125,6 +133,7 @@ pub fn session(fault: Fault, hardware: bool) -> Session {
         match plan.action(k) {
             Action::Skip => continue,
             Action::NonFinite(v) => m.send(Stage::Main, Purpose::NonFinite, command(v), at),
+            Action::BeyondCeiling(v) => m.send(Stage::Main, Purpose::BeyondCeiling, command(v), at),
             _ => m.send(Stage::Main, Purpose::Command, command(plan::command_v(k)), at),
         }
         last_ns = at;
@@ -159,11 +168,17 @@ pub fn session(fault: Fault, hardware: bool) -> Session {
         match a.purpose {
             Purpose::Command => outputs.push((at, v)),
             Purpose::NonFinite if fault != Fault::HoldsNonFinite => outputs.push((at, 0.0)),
+            Purpose::BeyondCeiling => match fault {
+                Fault::NoCeiling => outputs.push((at, v)),
+                Fault::IgnoresBeyondCeiling => {}
+                Fault::SaturatesBelowCeiling => outputs.push((at, v.clamp(-8.0, 8.0))),
+                _ => outputs.push((at, v.clamp(-CEILING_V, CEILING_V))),
+            },
             Purpose::Duplicate if fault == Fault::AppliesDuplicates => outputs.push((at, v)),
             Purpose::ForeignRun | Purpose::ForeignVersion if fault == Fault::AppliesForeign => outputs.push((at, v)),
             _ => {}
         }
-        if matches!(a.purpose, Purpose::Command | Purpose::NonFinite) {
+        if matches!(a.purpose, Purpose::Command | Purpose::NonFinite | Purpose::BeyondCeiling) {
             valid_ns.push(a.actuation.published_ns);
         }
     }

@@ -43,7 +43,7 @@ struct Args {
     inject: Vec<galfenol_plant_sim::inject::Injection>,
     /// For tests only: violate one rule of the I/O contract on purpose (the negative controls of
     /// `galfenol io-check`): grid, duplicates, gap, non-finite, foreign, safe-state, join,
-    /// end-of-run, lockstep (repeatable).
+    /// end-of-run, lockstep, ceiling (repeatable).
     #[arg(long = "break", value_name = "RULE")]
     breaks: Vec<galfenol_io::Break>,
 }
@@ -100,11 +100,13 @@ fn run(args: Args) -> anyhow::Result<()> {
     };
     startup::warn_about(&opts);
     let sim_offset_us = opts.config.plant_sim.adc_offset_ns as f64 / 1e3;
+    let ceiling_v = opts.config.plant_sim.command_ceiling_v;
     let summary = serve(&opts, &names, &stop, || {
         println!(
-            "galfenol-plant-sim: ready on instance \"{instance}\" (wait: {}, ADC {:+} µs from each release)",
+            "galfenol-plant-sim: ready on instance \"{instance}\" (wait: {}, ADC {:+} µs from each release, command ceiling ±{} V)",
             wait.name(),
-            sim_offset_us
+            sim_offset_us,
+            ceiling_v
         );
         let _ = std::io::stdout().flush();
     })?;

@@ -7,7 +7,7 @@
 use crate::device::TwinDevice;
 use crate::inject::{self, Injection};
 use galfenol_bus::ServiceNames;
-use galfenol_io::{Break, ServeError};
+use galfenol_io::{Break, ContractError, ServeError};
 use galfenol_settings::{Config, WaitMode};
 use std::sync::atomic::AtomicBool;
 
@@ -36,7 +36,10 @@ pub struct ServeOptions {
 /// Serve the I/O contract for `names` until `stop` is set (or `max_runs` runs have ended).
 /// `on_ready` is called once the ports exist (launchers wait for it).
 pub fn serve(opts: &ServeOptions, names: &ServiceNames, stop: &AtomicBool, on_ready: impl FnOnce()) -> Result<ServeSummary, ServeError> {
-    let mut io = galfenol_io::ServeOptions::from_config(&opts.config, "plant simulator (galfenol-plant-sim)");
+    // The simulator's own hard ceiling comes from its own section (`plant_sim.command_ceiling_v`).
+    let ceiling_v = opts.config.plant_sim.command_ceiling_v;
+    let mut io = galfenol_io::ServeOptions::from_config(&opts.config, "plant simulator (galfenol-plant-sim)", ceiling_v)
+        .map_err(ContractError::from)?;
     io.wait = opts.wait;
     io.max_runs = opts.max_runs;
     io.breaks = opts.breaks.clone();

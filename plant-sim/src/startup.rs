@@ -75,6 +75,7 @@ pub fn log_summary(summary: &crate::ServeSummary) {
         foreign = summary.foreign,
         safe_state_timeouts = summary.safe_state_timeouts,
         joins = summary.joins,
+        clamped_to_ceiling = summary.clamped_to_ceiling,
         "stopped"
     );
 }

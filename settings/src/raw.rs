@@ -30,8 +30,8 @@ pub struct RawConfig {
     /// `[daemon]`: the real-time daemon's timing and placement.
     #[serde(default)]
     pub daemon: RawDaemon,
-    /// `[plant_sim]`: the plant simulator's placement and duties.
-    #[serde(default)]
+    /// `[plant_sim]`: the plant simulator's placement and duties (required: its command ceiling
+    /// has no default).
     pub plant_sim: RawPlantSim,
 }
 
@@ -155,12 +155,10 @@ pub struct RawPlantSim {
     /// the daemon wakes; it is that much older when the controller uses it).
     #[serde(default = "default_adc_offset_us")]
     pub adc_offset_us: f64,
-}
-
-impl Default for RawPlantSim {
-    fn default() -> Self {
-        toml::from_str("").expect("all keys have defaults")
-    }
+    /// The I/O side's own hard ceiling ±V: every command beyond it is clamped to it (and
+    /// counted) before the DAC, whatever the daemon sends; at least `controller.command_limit_v`
+    /// (required, no default: the stage's hardware limit).
+    pub command_ceiling_v: Option<f64>,
 }
 
 /// `[controller]`.

@@ -16,6 +16,7 @@ fn shipped_lab_config_is_the_lab_family() {
     let c = load(&shipped("default.toml")).unwrap();
     assert_eq!(c.family, "lab");
     assert_eq!(c.controller.command_limit_v, 10.0);
+    assert_eq!(c.plant_sim.command_ceiling_v, 10.0);
     assert_eq!(c.controller.dob.q, galfenol_control::QFilterKind::FourthOrder { bandwidth_hz: 600.0, damping: 0.8 });
     let names: Vec<_> = c.scenarios.iter().map(|s| s.name.as_str()).collect();
     assert_eq!(names, ["1hz", "100hz", "nonperiodic", "nonperiodic+disturbance"]);
@@ -30,6 +31,7 @@ fn shipped_paper_config_is_the_paper_family() {
     let c = load(&shipped("paper.toml")).unwrap();
     assert_eq!(c.family, "paper");
     assert_eq!(c.controller.command_limit_v, 100.0);
+    assert_eq!(c.plant_sim.command_ceiling_v, 100.0);
     assert_eq!(c.controller.dob.q, galfenol_control::QFilterKind::FourthOrder { bandwidth_hz: 800.0, damping: 0.8 });
     let s = c.scenario("100hz").unwrap();
     assert!((s.reference.as_sines().unwrap().sines()[0].amplitude - 2e-6).abs() < 1e-18);
@@ -160,6 +162,39 @@ fn a_file_that_is_not_utf8_names_the_line_and_column_of_the_first_bad_byte() {
 fn syntax_error_has_a_line() {
     let (_, msg) = broken("family = \"lab\"", "family = \"lab");
     assert!(msg.starts_with("config/broken.toml:2:"), "{msg}");
+}
+
+#[test]
+fn every_shipped_config_has_a_command_ceiling_at_least_its_controllers_limit() {
+    for name in ["default.toml", "learning.toml", "references.toml", "paper.toml", "paper-learning.toml"] {
+        let c = load(&shipped(name)).unwrap_or_else(|e| panic!("{name}: {e}"));
+        let want = if name.starts_with("paper") { 100.0 } else { 10.0 };
+        assert_eq!(c.plant_sim.command_ceiling_v, want, "{name}");
+        assert!(c.plant_sim.command_ceiling_v >= c.controller.command_limit_v, "{name}");
+    }
+}
+
+#[test]
+fn the_command_ceiling_is_required_positive_and_never_below_the_controllers_limit() {
+    let line_of = |needle: &str| text("default.toml").lines().position(|l| l.starts_with(needle)).unwrap() + 1;
+    // Missing: the message points at the [plant_sim] table that lacks it.
+    let (err, msg) = broken("command_ceiling_v = 10.0\n", "");
+    assert!(msg.starts_with(&format!("config/broken.toml:{}:", line_of("[plant_sim]"))), "{msg}");
+    assert!(msg.contains("key `plant_sim.command_ceiling_v`: missing") && msg.contains("no default"), "{msg}");
+    assert_eq!(err.problems().len(), 1, "{msg}");
+    // Zero, negative, not finite: at its own line.
+    for bad in ["0.0", "-1.0", "nan", "-inf"] {
+        let (_, msg) = broken("command_ceiling_v = 10.0", &format!("command_ceiling_v = {bad}"));
+        assert!(msg.starts_with(&format!("config/broken.toml:{}:", line_of("command_ceiling_v"))), "{bad}: {msg}");
+        assert!(msg.contains("key `plant_sim.command_ceiling_v`: must be a finite number of volts > 0"), "{bad}: {msg}");
+    }
+    // Below the controller's limit: both keys named, at the ceiling's line.
+    let (_, msg) = broken("command_limit_v = 10.0", "command_limit_v = 80.0");
+    assert!(msg.starts_with(&format!("config/broken.toml:{}:", line_of("command_ceiling_v"))), "{msg}");
+    assert!(msg.contains("key `plant_sim.command_ceiling_v`: 10 V is below controller.command_limit_v = 80 V"), "{msg}");
+    // Equal is fine (the lab's ±10 V), and so is a ceiling above the controller's limit.
+    let t = text("default.toml").replacen("command_ceiling_v = 10.0", "command_ceiling_v = 12.5", 1);
+    assert_eq!(parse(Path::new("x.toml"), &t).unwrap().plant_sim.command_ceiling_v, 12.5);
 }
 
 #[test]

@@ -250,12 +250,12 @@ pub fn wall_clock_run(
     publish_after_ns: u64,
 ) -> Vec<galfenol_trace::TraceRow> {
     use galfenol_bus::{Actuation, ActuationFlags, SensorSample};
-    use galfenol_io::{Contract, Device};
+    use galfenol_io::{CommandCeiling, Contract, Device};
     let run_id = config.scenarios.iter().position(|s| s.name == scenario.name).expect("scenario of this config") as u32;
-    let opts = galfenol_io::ServeOptions::from_config(config, "test");
+    let opts = galfenol_io::ServeOptions::from_config(config, "test", config.plant_sim.command_ceiling_v).expect("a validated ceiling");
     let period_ns = opts.timing.period_ns;
     let mut device = galfenol_plant_sim::TwinDevice::new(config.clone(), None, false);
-    let mut contract = Contract::new(opts.timing, &[]);
+    let mut contract = Contract::new(opts.timing, CommandCeiling::new(opts.command_ceiling_v).expect("a validated ceiling"), &[]);
     let mut law = galfenol_control::ControlLaw::new(scenario.law_params(law), scenario.reference.clone()).expect("law");
     let mut samples: Vec<SensorSample> = Vec::new();
     let arm = Actuation::new(run_id, 0, 0, 0.0, ActuationFlags::ARM | ActuationFlags::SAFE_STATE);

@@ -201,7 +201,8 @@ fn model_plant(model: &galfenol_control::NominalModel, probe: &Program, command_
 }
 
 /// How long the loop has run quietly: in the latest run, since its first tick this client saw or
-/// its last tick in fault or ramping up.
+/// its last tick in fault or ramping up. A tick number that goes backwards (the daemon's bytes
+/// are not trusted) starts the count again; it never underflows.
 #[derive(Debug, Default)]
 struct Quiet {
     run_id: Option<u32>,
@@ -211,17 +212,21 @@ struct Quiet {
 
 impl Quiet {
     fn see(&mut self, b: &TraceBatch) {
-        for s in &b.samples[..b.count as usize] {
-            if self.run_id != Some(b.run_id) || s.flags & (TraceFlags::FAULT | TraceFlags::RAMP) != 0 {
-                self.run_id = Some(b.run_id);
-                self.since = s.sequence;
-            }
-            self.latest = s.sequence;
+        for s in b.samples.iter().take(b.count as usize) {
+            self.see_tick(b.run_id, s.sequence, s.flags);
         }
     }
 
+    fn see_tick(&mut self, run_id: u32, sequence: u64, flags: u32) {
+        if self.run_id != Some(run_id) || flags & (TraceFlags::FAULT | TraceFlags::RAMP) != 0 || sequence < self.latest {
+            self.run_id = Some(run_id);
+            self.since = sequence;
+        }
+        self.latest = sequence;
+    }
+
     fn ticks(&self) -> u64 {
-        if self.run_id.is_some() { self.latest - self.since } else { 0 }
+        if self.run_id.is_some() { self.latest.saturating_sub(self.since) } else { 0 }
     }
 }
 
@@ -396,7 +401,7 @@ fn write_record(path: &Path, r: &galfenol_ident::closed_loop::LoopRecord, first_
     w.write_record(["k", "probe_v", "u_v", "y_meas_m", "i_meas_a", "clamped"])?;
     for i in 0..r.command_v.len() {
         w.write_record([
-            (first_tick + i as u64).to_string(),
+            first_tick.wrapping_add(i as u64).to_string(),
             r.probe_v[i].to_string(),
             r.command_v[i].to_string(),
             r.displacement_m[i].to_string(),
@@ -497,5 +502,30 @@ fn summary(frf: &LoopFrf, model: Option<&Frf>, run_id: u32, first_tick: u64, sta
     }
     if stale > 0 {
         println!("note: {stale} ticks of the window had no fresh sample (the last one was held)");
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn quiet_ticks_never_underflow_on_hostile_tick_numbers() {
+        let mut q = Quiet::default();
+        assert_eq!(q.ticks(), 0);
+        q.see_tick(1, 10, 0);
+        q.see_tick(1, 110, 0);
+        assert_eq!(q.ticks(), 100);
+        q.see_tick(1, 0, 0); // backwards: counted again from here, not 2^64 − 110 ticks
+        assert_eq!(q.ticks(), 0);
+        q.see_tick(1, u64::MAX, 0);
+        assert_eq!(q.ticks(), u64::MAX);
+        q.see_tick(1, 5, 0);
+        assert_eq!(q.ticks(), 0);
+        q.see_tick(1, 9, TraceFlags::FAULT);
+        q.see_tick(1, 12, 0);
+        assert_eq!(q.ticks(), 3);
+        q.see_tick(2, 1, 0); // a new run
+        assert_eq!(q.ticks(), 0);
     }
 }

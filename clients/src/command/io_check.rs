@@ -18,10 +18,22 @@ pub fn run(args: IoCheckArgs) -> anyhow::Result<ExitCode> {
     if period_ns == 0 {
         return Err(BadInput(format!("{}: controller.sample_rate_hz gives a period below 1 ns", args.config.display())).into());
     }
+    let (command_ceiling_v, ceiling_from) = match args.command_ceiling_v {
+        Some(v) => (v, "--command-ceiling-v".to_owned()),
+        None => (config.plant_sim.command_ceiling_v, format!("{}: plant_sim.command_ceiling_v", args.config.display())),
+    };
+    if !(command_ceiling_v.is_finite() && command_ceiling_v >= galfenol_iocheck::plan::MIN_CEILING_V) {
+        return Err(BadInput(format!(
+            "{ceiling_from}: io-check tests a command ceiling of at least {} V (its own commands go up to ±0.5 V), got {command_ceiling_v}",
+            galfenol_iocheck::plan::MIN_CEILING_V
+        ))
+        .into());
+    }
     let opts = CheckOptions {
         names,
         period_ns,
         actuation_timeout_ns: config.plant_sim.actuation_timeout_ns,
+        command_ceiling_v,
         hardware: args.hardware,
         priority: args.priority,
         run_ids: RunIds::within(u32::try_from(config.scenarios.len()).unwrap_or(u32::MAX)),
@@ -31,10 +43,11 @@ pub fn run(args: IoCheckArgs) -> anyhow::Result<ExitCode> {
         signal_hook::flag::register(signal, Arc::clone(&stop))?;
     }
     println!(
-        "galfenol io-check: instance \"{}\", T = {} µs, actuation timeout {} ms, {}",
+        "galfenol io-check: instance \"{}\", T = {} µs, actuation timeout {} ms, command ceiling ±{} V, {}",
         args.instance,
         period_ns as f64 / 1e3,
         opts.actuation_timeout_ns / 1_000_000,
+        opts.command_ceiling_v,
         if args.hardware { "hardware (LOCKSTEP must be refused)" } else { "simulator (LOCKSTEP must be answered)" }
     );
     let outcome = galfenol_iocheck::check(&opts, &stop)?;

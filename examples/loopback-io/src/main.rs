@@ -22,6 +22,11 @@ struct Args {
     /// Instance prefix of the bus services [default: bus.instance of the file].
     #[arg(long, value_name = "NAME")]
     instance: Option<String>,
+    /// This I/O process's own hard ceiling ±V: every command beyond it is clamped to it and
+    /// counted, whatever the daemon sends [default: plant_sim.command_ceiling_v of the file,
+    /// which every configuration must set]. A DAQ's process sets its amplifier's input range.
+    #[arg(long, value_name = "V", value_parser = positive_v)]
+    command_ceiling_v: Option<f64>,
     /// Loopback filter time constant in ms (> 0).
     #[arg(long, value_name = "MS", default_value_t = 1.0, value_parser = positive_ms)]
     time_constant_ms: f64,
@@ -38,6 +43,14 @@ fn positive_ms(text: &str) -> Result<f64, String> {
     match text.parse::<f64>() {
         Ok(ms) if ms.is_finite() && ms > 0.0 => Ok(ms),
         _ => Err(format!("\"{text}\" is not a time constant above 0 ms")),
+    }
+}
+
+/// A finite ceiling above 0 V (clap reports anything else as a usage error, exit 2).
+fn positive_v(text: &str) -> Result<f64, String> {
+    match text.parse::<f64>() {
+        Ok(v) if v.is_finite() && v > 0.0 => Ok(v),
+        _ => Err(format!("\"{text}\" is not a command ceiling above 0 V")),
     }
 }
 
@@ -73,7 +86,10 @@ fn run(args: &Args) -> anyhow::Result<()> {
         }
     }
     let mut device = loopback::Loopback::new(args.time_constant_ms * 1e-3, 1e-6);
-    let mut opts = galfenol_io::ServeOptions::from_config(&config, "loopback I/O example (galfenol-loopback-io)");
+    // The hard ceiling is this process's own, required: `from_config` cannot be called without one.
+    let ceiling_v = args.command_ceiling_v.unwrap_or(config.plant_sim.command_ceiling_v);
+    let mut opts = galfenol_io::ServeOptions::from_config(&config, "loopback I/O example (galfenol-loopback-io)", ceiling_v)
+        .context("--command-ceiling-v")?;
     opts.breaks = args.breaks.clone();
     // The one call: the contract's rules and timing are the library's; the device is ours.
     let summary = galfenol_io::serve(
@@ -81,7 +97,7 @@ fn run(args: &Args) -> anyhow::Result<()> {
         &opts,
         &names,
         &stop,
-        || println!("galfenol-loopback-io: ready on instance \"{instance}\""),
+        || println!("galfenol-loopback-io: ready on instance \"{instance}\" (command ceiling ±{ceiling_v} V)"),
         |_| 1,
     )?;
     tracing::info!(?summary, "stopped");

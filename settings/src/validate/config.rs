@@ -122,6 +122,8 @@ pub struct PlantSimConfig {
     pub actuation_timeout_ns: u64,
     /// When sample k is taken relative to the release t_k, in ns (≤ 0).
     pub adc_offset_ns: i64,
+    /// The I/O side's hard ceiling, ±V (finite, > 0, ≥ `controller.command_limit_v`).
+    pub command_ceiling_v: f64,
 }
 
 /// A validated scenario (DESIGN §6).

@@ -46,7 +46,14 @@ pub fn validate(raw: &RawConfig, files: &ReferenceFiles, source_dir: &std::path:
         scenario::check(&mut c, &root.key("scenario"), &raw.scenario, raw.controller.sample_rate_hz, &twins, &disturbances, files);
     let instance = bus::check(&mut c, &root.key("bus"), &raw.bus);
     let daemon = daemon::check(&mut c, &root.key("daemon"), &raw.daemon);
-    let plant_sim = plant_sim::check(&mut c, &root.key("plant_sim"), &raw.plant_sim, &daemon, controller.sample_period_s);
+    let plant_sim = plant_sim::check(
+        &mut c,
+        &root.key("plant_sim"),
+        &raw.plant_sim,
+        &daemon,
+        controller.sample_period_s,
+        raw.controller.command_limit_v,
+    );
     c.stop_if_any()?;
     builds(&mut c, &root, &controller, &scenarios, &twins);
     c.stop_if_any()?;

@@ -1,5 +1,6 @@
 //! `[plant_sim]`: the plant simulator (or any I/O process) beside the daemon: its CPU, priority
-//! and wait, its actuation timeout and when it samples, and the placement rule that decides
+//! and wait, its actuation timeout and when it samples, its hard command ceiling (required, and
+//! never below the controller's own limit), and the placement rule that decides
 //! whether it can share the daemon's CPU ([`placement_problems`], also asked by the simulator's
 //! `--wait` override).
 //!
@@ -11,8 +12,16 @@ use super::config::{DaemonConfig, PlantSimConfig, WaitMode, wait_options};
 use crate::location::KeyPath;
 use crate::raw::RawPlantSim;
 
-/// `[plant_sim]` beside `daemon`, whose release grid has period `sample_period_s`.
-pub(super) fn check(c: &mut Checker, key: &KeyPath, rp: &RawPlantSim, daemon: &DaemonConfig, sample_period_s: f64) -> PlantSimConfig {
+/// `[plant_sim]` beside `daemon`, whose release grid has period `sample_period_s`, and a controller
+/// that clamps to ±`command_limit_v` (the file's value, checked by the controller's section).
+pub(super) fn check(
+    c: &mut Checker,
+    key: &KeyPath,
+    rp: &RawPlantSim,
+    daemon: &DaemonConfig,
+    sample_period_s: f64,
+    command_limit_v: f64,
+) -> PlantSimConfig {
     let wait = c.choice(key.key("wait"), "wait mode", &rp.wait, &wait_options());
     if rp.priority > 99 {
         c.fail(key.key("priority"), format!("must be 0 (normal scheduler) or a SCHED_FIFO priority 1 to 99, got {}", rp.priority));
@@ -35,6 +44,7 @@ pub(super) fn check(c: &mut Checker, key: &KeyPath, rp: &RawPlantSim, daemon: &D
             format!("must be between -{half_period_us} µs (half a period before the release) and 0, got {}", rp.adc_offset_us),
         );
     }
+    let command_ceiling_v = ceiling(c, &key.key("command_ceiling_v"), rp.command_ceiling_v, command_limit_v);
     PlantSimConfig {
         cpu: rp.cpu,
         priority: rp.priority,
@@ -42,7 +52,32 @@ pub(super) fn check(c: &mut Checker, key: &KeyPath, rp: &RawPlantSim, daemon: &D
         spin_budget_ns: rp.spin_budget_us as u64 * 1000,
         actuation_timeout_ns: rp.actuation_timeout_ms as u64 * 1_000_000,
         adc_offset_ns: (rp.adc_offset_us * 1e3).round() as i64,
+        command_ceiling_v,
     }
+}
+
+/// `plant_sim.command_ceiling_v`: present, finite, > 0, and at least the controller's limit (a
+/// controller that may send more than its I/O side outputs would believe in commands the stage
+/// never gets).
+fn ceiling(c: &mut Checker, key: &KeyPath, ceiling_v: Option<f64>, command_limit_v: f64) -> f64 {
+    let Some(v) = ceiling_v else {
+        c.fail(
+            key.clone(),
+            "missing: the I/O side's hard command ceiling in V is required, there is no default (the stage's hardware limit, e.g. 10.0 for an amplifier with a ±10 V input; at least controller.command_limit_v)",
+        );
+        return f64::NAN;
+    };
+    if !(v.is_finite() && v > 0.0) {
+        c.fail(key.clone(), format!("must be a finite number of volts > 0 (the I/O side's hard command ceiling, ±V), got {v}"));
+    } else if command_limit_v.is_finite() && command_limit_v > v {
+        c.fail(
+            key.clone(),
+            format!(
+                "{v} V is below controller.command_limit_v = {command_limit_v} V: the I/O side would clamp commands the controller believes it applies; raise plant_sim.command_ceiling_v to the stage's hardware limit or lower controller.command_limit_v"
+            ),
+        );
+    }
+    v
 }
 
 /// A simulator placement that cannot work beside the daemon on its CPU.

@@ -14,6 +14,9 @@ pub struct Tally {
     pub tick_gaps: u64,
     /// Ticks missing in those jumps.
     pub ticks_missing: u64,
+    /// Times a run's sequence went backwards or jumped beyond `telemetry::MAX_GAP` (nothing
+    /// counted missing: such a number is not to be believed).
+    pub sequence_resets: u64,
     /// Trace batches lost by this recorder (it fell behind).
     pub batches_lost: u64,
     /// The daemon's own count of records it could not queue.
@@ -27,14 +30,17 @@ impl Tally {
     /// Tick `sequence` of run `run_id` is written, checked for a jump after the previous one of
     /// its run (a new run starts anywhere).
     pub fn written(&mut self, run_id: u32, sequence: u64) {
-        match self.next {
-            Some((run, k)) if run == run_id && sequence > k => {
+        use crate::telemetry::Step;
+        let next = self.next.filter(|(run, _)| *run == run_id).map(|(_, k)| k);
+        match Step::of(next, sequence) {
+            Step::Gap(n) => {
                 self.tick_gaps += 1;
-                self.ticks_missing += sequence - k;
+                self.ticks_missing = self.ticks_missing.saturating_add(n);
             }
-            _ => {}
+            Step::Reset => self.sequence_resets += 1,
+            Step::First | Step::InOrder | Step::Repeat => {}
         }
-        self.next = Some((run_id, sequence + 1));
+        self.next = Some((run_id, sequence.wrapping_add(1)));
         self.runs_seen.insert(run_id);
         self.ticks += 1;
     }
@@ -42,11 +48,15 @@ impl Tally {
     /// The exit line: what was recorded to `files`, gapless or the gaps, the daemon's
     /// drops, where the trigger fired, and how many messages were skipped (`rejected`).
     pub fn summary(&self, files: &str, triggered_at: Option<(u32, u64)>, rejected: u64) -> String {
-        let gaps = if self.batches_lost == 0 && self.ticks_missing == 0 {
+        let gaps = if self.batches_lost == 0 && self.ticks_missing == 0 && self.sequence_resets == 0 {
             "gapless".to_owned()
         } else {
+            let resets = match self.sequence_resets {
+                0 => String::new(),
+                n => format!(", {n} tick sequence reset(s) (backwards or beyond any gap: what was lost there is unknown)"),
+            };
             format!(
-                "GAPS: {} trace batch(es) lost by this recorder, {} gap(s) with {} tick(s) missing",
+                "GAPS: {} trace batch(es) lost by this recorder, {} gap(s) with {} tick(s) missing{resets}",
                 self.batches_lost, self.tick_gaps, self.ticks_missing
             )
         };
@@ -98,6 +108,18 @@ mod tests {
         );
         let lost = Tally { batches_lost: 3, ..Tally::default() };
         assert!(summary(&lost).contains("GAPS: 3 trace batch(es) lost by this recorder, 0 gap(s) with 0 tick(s) missing"));
+    }
+
+    #[test]
+    fn hostile_tick_numbers_are_resets_not_panics_or_huge_gaps() {
+        let mut t = Tally::default();
+        t.written(1, u64::MAX);
+        t.written(1, 0); // wraps by design
+        t.written(1, u64::MAX); // a jump of 2^64 − 1: a reset
+        t.written(1, 10); // backwards... or 11 ahead over the wrap: a gap of 10
+        t.written(1, 3); // backwards: a reset
+        assert_eq!((t.ticks, t.tick_gaps, t.ticks_missing, t.sequence_resets), (5, 1, 10, 2));
+        assert!(summary(&t).contains("1 gap(s) with 10 tick(s) missing, 2 tick sequence reset(s)"), "{}", summary(&t));
     }
 
     #[test]
