@@ -1,12 +1,11 @@
 //! A bridge of one instance: its routes for one side of the link, and the loop's step.
 
-use crate::link::{LinkConfig, LinkError};
-use crate::routes::{Inbound, OpenService, Outbound, Pump, RouteError, RouteStats};
+use crate::link::{LinkConfig, LinkError, operator_requests_allowed};
+use crate::routes::{Inbound, OpenService, Outbound, Pump, RequestsIn, RequestsOut, RouteError, RouteStats};
 use crate::wire::Route;
 use galfenol_bus::ServiceNames;
-use galfenol_bus::control::ControlRequest;
 use galfenol_bus::params::{ParamReply, ParamRequest, param_services, param_services_existing};
-use galfenol_bus::ports::{BusError, Ipc, TelemetryServices, control_service, control_service_existing};
+use galfenol_bus::ports::{BusError, Ipc, TelemetryServices};
 use galfenol_bus::telemetry::{StatusSnapshot, TraceBatch};
 use iceoryx2::prelude::Node;
 
@@ -30,6 +29,10 @@ pub enum BridgeError {
     Bus(#[from] BusError),
     #[error("--instance: {0}")]
     Instance(String),
+    /// Operator requests asked for on a link that is neither loopback-only nor mutual TLS with
+    /// access control.
+    #[error("--allow-operator-requests: refused: {0} (README \"Operator requests across hosts\")")]
+    OperatorRequests(String),
 }
 
 /// Counters of every route, in the order they were set up.
@@ -38,7 +41,7 @@ pub type Stats = Vec<(Route, RouteStats)>;
 /// One side of a bridge.
 pub struct Bridge {
     node: Node<Ipc>,
-    _session: zenoh::Session,
+    session: zenoh::Session,
     pumps: Vec<Box<dyn Pump>>,
 }
 
@@ -50,9 +53,12 @@ fn boxed<T: iceoryx2::prelude::ZeroCopySend + std::fmt::Debug + 'static>(
 
 impl Bridge {
     /// Set up `side` of the bridge of `instance` on `node` over `link`; with `operator_requests`,
-    /// also the opt-in routes.
+    /// also the opt-in routes, and only on a link [`operator_requests_allowed`] accepts.
     pub fn new(side: Side, instance: &str, link: &LinkConfig, operator_requests: bool, node: Node<Ipc>) -> Result<Self, BridgeError> {
         let names = ServiceNames::new(instance).map_err(|e| BridgeError::Instance(e.to_string()))?;
+        if operator_requests {
+            operator_requests_allowed(&link.zenoh_config()?).map_err(BridgeError::OperatorRequests)?;
+        }
         let session = link.open()?;
         let mut pumps: Vec<Box<dyn Pump>> = Vec::new();
         let n = names.clone();
@@ -77,11 +83,6 @@ impl Bridge {
         }
         if operator_requests {
             let n = names.clone();
-            let control: OpenService<ControlRequest> = match side {
-                Side::Export => boxed(move |node| control_service_existing(node, &n)),
-                Side::Import => boxed(move |node| control_service(node, &n).map(Some)),
-            };
-            let n = names.clone();
             let request: OpenService<ParamRequest> = match side {
                 Side::Export => boxed(move |node| Ok(param_services_existing(node, &n)?.map(|s| s.0))),
                 Side::Import => boxed(move |node| Ok(Some(param_services(node, &n)?.0))),
@@ -93,15 +94,13 @@ impl Bridge {
             };
             match side {
                 Side::Export => {
-                    pumps.push(Box::new(Inbound::new(&session, instance, Route::ControlRequest, control)?));
-                    pumps.push(Box::new(Inbound::new(&session, instance, Route::ParamRequest, request)?));
+                    pumps.push(Box::new(RequestsIn::new(&session, instance, request)?));
                     pumps.push(Box::new(Outbound::new(&session, instance, Route::ParamReply, reply, true)?));
                 }
                 Side::Import => {
-                    // The request services exist on this side from the start, so a client here
-                    // finds them (its requests wait in the bridge's subscriber).
-                    pumps.push(Box::new(Outbound::new(&session, instance, Route::ControlRequest, control, false)?));
-                    pumps.push(Box::new(Outbound::new(&session, instance, Route::ParamRequest, request, false)?));
+                    // The request service exists on this side from the start, so a client here
+                    // finds it (its requests wait in the bridge's subscriber).
+                    pumps.push(Box::new(RequestsOut::new(&session, instance, request)?));
                     pumps.push(Box::new(Inbound::new(&session, instance, Route::ParamReply, reply)?));
                 }
             }
@@ -113,7 +112,7 @@ impl Bridge {
                 p.prepare(&node)?;
             }
         }
-        Ok(Self { node, _session: session, pumps })
+        Ok(Self { node, session, pumps })
     }
 
     /// Carry everything queued on every route; returns how many messages moved.
@@ -150,6 +149,11 @@ impl Bridge {
 
     /// What each route carried and refused.
     pub fn stats(&self) -> Stats {
-        self.pumps.iter().map(|p| (p.route(), p.stats())).collect()
+        self.pumps.iter().flat_map(|p| p.stats()).collect()
+    }
+
+    /// This side's zenoh id (the other side's bridge stamps requests from here with it).
+    pub fn zenoh_id(&self) -> String {
+        self.session.zid().to_string()
     }
 }

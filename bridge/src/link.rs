@@ -93,6 +93,81 @@ impl LinkConfig {
     }
 }
 
+/// Whether `config` may carry operator requests (parameter sets, clear-fault): either every
+/// endpoint it listens on or connects to is on loopback (127.0.0.0/8, ::1), or every endpoint is
+/// TLS with client certificates required (mutual TLS: `enable_mtls`, a root CA, this side's
+/// certificate and key) and zenoh's access control is on with `default_permission: "deny"`. In
+/// both cases multicast scouting must be off (it would connect peers found on the network).
+/// `Err`: what is missing, for the message naming `--allow-operator-requests`.
+pub fn operator_requests_allowed(config: &zenoh::Config) -> Result<(), String> {
+    let json = |key: &str| config.get_json(key).ok().filter(|v| v != "null");
+    let mode = json("mode").map_or("peer".to_owned(), |m| m.trim_matches('"').to_owned());
+    let endpoints = |key: &str| -> Vec<String> { json(key).map(|v| endpoint_strings(&v, &mode)).unwrap_or_default() };
+    let (listen, connect) = (endpoints("listen/endpoints"), endpoints("connect/endpoints"));
+    if json("scouting/multicast/enabled").as_deref() != Some("false") {
+        return Err("zenoh's multicast scouting is on (it would connect peers found on the network): set scouting.multicast.enabled to false".into());
+    }
+    let all: Vec<&String> = listen.iter().chain(&connect).collect();
+    if all.is_empty() {
+        return Err("the link has no endpoint".into());
+    }
+    let hosts: Vec<(String, Option<std::net::IpAddr>)> = all.iter().map(|e| (e.to_string(), endpoint_ip(e))).collect();
+    if hosts.iter().all(|(_, ip)| ip.is_some_and(|ip| ip.is_loopback())) {
+        return Ok(());
+    }
+    let mut missing = Vec::new();
+    let not_loopback: Vec<&str> = hosts.iter().filter(|(_, ip)| !ip.is_some_and(|ip| ip.is_loopback())).map(|(e, _)| e.as_str()).collect();
+    let plain: Vec<&str> = all.iter().filter(|e| !e.starts_with("tls/")).map(|e| e.as_str()).collect();
+    if !plain.is_empty() {
+        missing.push(format!("every endpoint tls/ ({} {} not)", plain.join(", "), if plain.len() == 1 { "is" } else { "are" }));
+    }
+    let set = |key: &str| json(key).is_some() || json(&format!("{key}_base64")).is_some();
+    if json("transport/link/tls/enable_mtls").as_deref() != Some("true") {
+        missing.push("transport.link.tls.enable_mtls = true (client certificates required)".into());
+    }
+    if !set("transport/link/tls/root_ca_certificate") {
+        missing.push("transport.link.tls.root_ca_certificate set".into());
+    }
+    for (side, list) in [("listen", &listen), ("connect", &connect)] {
+        if !list.is_empty() && !(set(&format!("transport/link/tls/{side}_certificate")) && set(&format!("transport/link/tls/{side}_private_key"))) {
+            missing.push(format!("transport.link.tls.{side}_certificate and {side}_private_key set"));
+        }
+    }
+    if json("access_control/enabled").as_deref() != Some("true") {
+        missing.push("access_control.enabled = true".into());
+    }
+    if json("access_control/default_permission").as_deref() != Some("\"deny\"") {
+        missing.push("access_control.default_permission = \"deny\"".into());
+    }
+    if missing.is_empty() {
+        return Ok(());
+    }
+    Err(format!(
+        "the link is not loopback-only ({}) and not mutual TLS with access control; it needs {}",
+        not_loopback.join(", "),
+        missing.join("; ")
+    ))
+}
+
+/// The endpoint strings of a `listen/endpoints` or `connect/endpoints` value: a list, or one
+/// list per mode (zenoh's default listens on `tcp/[::]:0` in peer mode).
+fn endpoint_strings(json: &str, mode: &str) -> Vec<String> {
+    let value: serde_json::Value = serde_json::from_str(json).unwrap_or(serde_json::Value::Null);
+    let list = match &value {
+        serde_json::Value::Object(by_mode) => by_mode.get(mode).cloned().unwrap_or(serde_json::Value::Null),
+        other => other.clone(),
+    };
+    list.as_array().map(|a| a.iter().filter_map(|e| e.as_str().map(str::to_owned)).collect()).unwrap_or_default()
+}
+
+/// The IP address of an endpoint (`tcp/127.0.0.1:7447#iface=lo` → 127.0.0.1); `None` for a name.
+fn endpoint_ip(endpoint: &str) -> Option<std::net::IpAddr> {
+    let parsed = zenoh::config::EndPoint::try_from(endpoint.to_owned()).ok()?;
+    let address = parsed.address();
+    let (host, _) = address.as_str().rsplit_once(':')?;
+    host.trim_start_matches('[').trim_end_matches(']').parse().ok()
+}
+
 /// The transports the bridge's zenoh is built with.
 const PROTOCOLS: [&str; 2] = ["tcp", "tls"];
 
@@ -153,6 +228,71 @@ mod tests {
         }
         let e = listen("tcp/127.0.0.1:x").unwrap_err().to_string();
         assert!(e.starts_with("--listen tcp/127.0.0.1:x: "), "{e}");
+    }
+
+    fn file(dir: &std::path::Path, text: &str) -> LinkConfig {
+        let path = dir.join("z.json5");
+        std::fs::write(&path, text).unwrap();
+        LinkConfig { file: Some(path), ..Default::default() }
+    }
+
+    #[test]
+    fn operator_requests_are_allowed_on_loopback_only_links() {
+        let allowed = |listen: &[&str], connect: &[&str]| {
+            let link = LinkConfig {
+                listen: listen.iter().map(|s| s.to_string()).collect(),
+                connect: connect.iter().map(|s| s.to_string()).collect(),
+                ..Default::default()
+            };
+            operator_requests_allowed(&link.zenoh_config().unwrap())
+        };
+        for (listen, connect) in [
+            (&["tcp/127.0.0.1:7447"][..], &[][..]),
+            (&[], &["tcp/127.0.0.1:7447"]),
+            (&["tcp/[::1]:7447"], &["tcp/127.5.6.7:7447#iface=lo"]),
+        ] {
+            assert_eq!(allowed(listen, connect), Ok(()), "{listen:?} {connect:?}");
+        }
+        for (listen, connect) in [
+            (&["tcp/0.0.0.0:7447"][..], &[][..]),
+            (&[], &["tcp/192.0.2.1:7447"]),
+            (&["tcp/127.0.0.1:7447"], &["tcp/192.0.2.1:7447"]),
+            (&["tcp/[::]:7447"], &[]),
+            (&[], &["tcp/localhost:7447"]),
+            (&[], &["tls/192.0.2.1:7447"]),
+        ] {
+            let e = allowed(listen, connect).unwrap_err();
+            assert!(e.contains("not loopback-only") && e.contains("enable_mtls") && e.contains("access_control"), "{e}");
+        }
+        assert!(allowed(&[], &["tcp/192.0.2.1:7447"]).unwrap_err().contains("every endpoint tls/ (tcp/192.0.2.1:7447 is not)"));
+    }
+
+    #[test]
+    fn operator_requests_off_loopback_need_mutual_tls_and_access_control() {
+        let dir = tempfile::tempdir().unwrap();
+        let tls = r#"transport: { link: { tls: { root_ca_certificate: "ca.pem", listen_certificate: "c.pem", listen_private_key: "k.pem", enable_mtls: true } } },"#;
+        let acl = r#"access_control: { enabled: true, default_permission: "deny", rules: [], subjects: [], policies: [] },"#;
+        let check = |text: String| operator_requests_allowed(&file(dir.path(), &text).zenoh_config().unwrap());
+        let base = r#"mode: "peer", scouting: { multicast: { enabled: false } }, listen: { endpoints: ["tls/0.0.0.0:7447"] },"#;
+        assert_eq!(check(format!("{{ {base} {tls} {acl} }}")), Ok(()));
+        // Each piece missing is named.
+        let e = check(format!("{{ {base} {acl} }}")).unwrap_err();
+        assert!(e.contains("enable_mtls") && e.contains("root_ca_certificate") && e.contains("listen_certificate"), "{e}");
+        let e = check(format!("{{ {base} {tls} }}")).unwrap_err();
+        assert!(e.contains("access_control.enabled") && !e.contains("enable_mtls"), "{e}");
+        let allow_all = acl.replace("\"deny\"", "\"allow\"");
+        assert!(check(format!("{{ {base} {tls} {allow_all} }}")).unwrap_err().contains("default_permission"));
+        let no_mtls = tls.replace("enable_mtls: true", "enable_mtls: false");
+        assert!(check(format!("{{ {base} {no_mtls} {acl} }}")).unwrap_err().contains("enable_mtls"));
+        // A plain tcp endpoint beside the tls one would bypass the certificates.
+        let mixed = base.replace(r#"["tls/0.0.0.0:7447"]"#, r#"["tls/0.0.0.0:7447", "tcp/0.0.0.0:7448"]"#);
+        assert!(check(format!("{{ {mixed} {tls} {acl} }}")).unwrap_err().contains("tcp/0.0.0.0:7448"));
+        // Multicast scouting (on by default in zenoh) finds and connects peers: refused even on loopback.
+        let scouting = r#"{ mode: "peer", listen: { endpoints: ["tcp/127.0.0.1:7447"] } }"#;
+        assert!(check(scouting.into()).unwrap_err().contains("multicast"));
+        // No listen endpoint in a file: zenoh's peer default, tcp/[::]:0, is not loopback.
+        let default_listen = r#"{ mode: "peer", scouting: { multicast: { enabled: false } }, connect: { endpoints: ["tcp/127.0.0.1:7447"] } }"#;
+        assert!(check(default_listen.into()).unwrap_err().contains("tcp/[::]:0"));
     }
 
     #[test]

@@ -2,11 +2,17 @@
 //! zenoh; [`Inbound`] takes them off zenoh and publishes them on the local service (created with
 //! the daemon's settings when the daemon is on the other side).
 //!
+//! Parameter requests travel apart by what they do ([`RequestsOut`], [`RequestsIn`]): reads on
+//! one zenoh key, changes on another, so zenoh's access control can tell them apart; the side that
+//! takes them off zenoh delivers a request only if its op belongs on its key, and stamps its
+//! `via` with the zenoh peer it came from, whatever the request said.
+//!
 //! Never blocks: local ports are polled, zenoh puts drop under congestion, and zenoh's side
 //! queues into a bounded ring that drops its oldest. Every loss shows as a gap in the messages'
 //! own sequence numbers, as for a slow local client.
 
 use crate::wire::{Route, bytes_of, fill, key};
+use galfenol_bus::params::{ParamRequest, VIA_BYTES, put_text};
 use galfenol_bus::ports::{BusError, Ipc};
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
@@ -49,14 +55,17 @@ pub struct RouteStats {
     pub no_service: u64,
     /// zenoh refused a put.
     pub put_errors: u64,
+    /// A request whose op does not belong on the key it came on (a change on the read key), or
+    /// an op the bridge does not carry: not delivered.
+    pub wrong_op: u64,
 }
 
-/// A route being pumped.
+/// A route (or two, sharing one local service) being pumped.
 pub trait Pump {
-    fn route(&self) -> Route;
     /// Carry what is queued now; returns how many messages.
     fn pump(&mut self, node: &Node<Ipc>) -> Result<usize, RouteError>;
-    fn stats(&self) -> RouteStats;
+    /// Each route's counters.
+    fn stats(&self) -> Vec<(Route, RouteStats)>;
     /// Open the local service now if this route publishes on it (the importing side serves its
     /// clients from the start, before the first message).
     fn prepare(&mut self, _node: &Node<Ipc>) -> Result<(), RouteError> {
@@ -105,10 +114,6 @@ impl<T: ZeroCopySend + Copy + Debug + 'static> Outbound<T> {
 }
 
 impl<T: ZeroCopySend + Copy + Debug + 'static> Pump for Outbound<T> {
-    fn route(&self) -> Route {
-        self.route
-    }
-
     fn pump(&mut self, node: &Node<Ipc>) -> Result<usize, RouteError> {
         let route = self.route;
         if self.subscriber.is_some() && self.reattach && self.last_message.elapsed() > SILENCE {
@@ -141,8 +146,8 @@ impl<T: ZeroCopySend + Copy + Debug + 'static> Pump for Outbound<T> {
         Ok(n)
     }
 
-    fn stats(&self) -> RouteStats {
-        self.stats
+    fn stats(&self) -> Vec<(Route, RouteStats)> {
+        vec![(self.route, self.stats)]
     }
 }
 
@@ -170,10 +175,6 @@ impl<T: ZeroCopySend + Copy + Debug + 'static> Inbound<T> {
 }
 
 impl<T: ZeroCopySend + Copy + Debug + 'static> Pump for Inbound<T> {
-    fn route(&self) -> Route {
-        self.route
-    }
-
     fn pump(&mut self, node: &Node<Ipc>) -> Result<usize, RouteError> {
         let route = self.route;
         let mut n = 0;
@@ -202,12 +203,188 @@ impl<T: ZeroCopySend + Copy + Debug + 'static> Pump for Inbound<T> {
         Ok(n)
     }
 
-    fn stats(&self) -> RouteStats {
-        self.stats
+    fn stats(&self) -> Vec<(Route, RouteStats)> {
+        vec![(self.route, self.stats)]
     }
 
     fn prepare(&mut self, node: &Node<Ipc>) -> Result<(), RouteError> {
         let route = self.route;
+        if self.publisher.is_none()
+            && let Some(factory) = (self.open)(node).map_err(|source| RouteError::Bus { route, source })?
+        {
+            let publisher =
+                factory.publisher_builder().create().map_err(|e| RouteError::Port { route, what: "publish", reason: e.to_string() })?;
+            self.publisher = Some((factory, publisher));
+        }
+        Ok(())
+    }
+}
+
+/// Requests that wait in zenoh's queue before the oldest is dropped (the daemon answers a few
+/// hundred per second at most).
+pub const REQUEST_QUEUE: usize = 64;
+
+/// Watching host: the local parameter-request service → zenoh, reads and changes on their own
+/// keys ([`Route::ParamGet`], [`Route::ParamSet`]).
+pub struct RequestsOut {
+    open: OpenService<ParamRequest>,
+    subscriber: Option<Subscribed<ParamRequest>>,
+    get: zenoh::pubsub::Publisher<'static>,
+    set: zenoh::pubsub::Publisher<'static>,
+    last_try: Option<Instant>,
+    stats: [RouteStats; 2],
+}
+
+impl RequestsOut {
+    pub fn new(session: &zenoh::Session, instance: &str, open: OpenService<ParamRequest>) -> Result<Self, RouteError> {
+        let publisher = |route: Route| {
+            session
+                .declare_publisher(key::<ParamRequest>(instance, route))
+                .congestion_control(CongestionControl::Drop)
+                .express(true)
+                .wait()
+                .map_err(|e| RouteError::Zenoh { route, reason: e.to_string() })
+        };
+        Ok(Self {
+            open,
+            subscriber: None,
+            get: publisher(Route::ParamGet)?,
+            set: publisher(Route::ParamSet)?,
+            last_try: None,
+            stats: Default::default(),
+        })
+    }
+}
+
+impl Pump for RequestsOut {
+    fn pump(&mut self, node: &Node<Ipc>) -> Result<usize, RouteError> {
+        let route = Route::ParamSet;
+        if self.subscriber.is_none() && self.last_try.is_none_or(|t| t.elapsed() >= RETRY) {
+            self.last_try = Some(Instant::now());
+            if let Some(factory) = (self.open)(node).map_err(|source| RouteError::Bus { route, source })? {
+                let sub = factory.subscriber_builder().create().map_err(|e| RouteError::Port { route, what: "subscribe", reason: e.to_string() })?;
+                self.subscriber = Some((factory, sub));
+            }
+        }
+        let Some((_, sub)) = &self.subscriber else { return Ok(0) };
+        let mut n = 0;
+        while let Some(sample) = sub.receive().map_err(|e| RouteError::Port { route, what: "receive", reason: e.to_string() })? {
+            n += 1;
+            let (publisher, stats) = match Route::of_request_op(sample.payload().op) {
+                Some(Route::ParamGet) => (&self.get, &mut self.stats[0]),
+                Some(_) => (&self.set, &mut self.stats[1]),
+                None => {
+                    self.stats[1].wrong_op += 1;
+                    continue;
+                }
+            };
+            match publisher.put(bytes_of::<ParamRequest>(sample.payload())).wait() {
+                Ok(()) => stats.carried += 1,
+                Err(_) => stats.put_errors += 1,
+            }
+        }
+        Ok(n)
+    }
+
+    fn stats(&self) -> Vec<(Route, RouteStats)> {
+        vec![(Route::ParamGet, self.stats[0]), (Route::ParamSet, self.stats[1])]
+    }
+}
+
+/// Daemon's host: zenoh → the daemon's parameter-request service. A request is delivered only if
+/// its op belongs on the key it came on, with `via` set here to `remote <zenoh id of the peer>`:
+/// the transport's peer as zenoh identified it at the link's handshake (with mutual TLS, the
+/// peer whose certificate the link checked), never what the request says about itself.
+pub struct RequestsIn {
+    session: zenoh::Session,
+    open: OpenService<ParamRequest>,
+    publisher: Option<Publishing<ParamRequest>>,
+    get: zenoh::pubsub::Subscriber<RingChannelHandler<Sample>>,
+    set: zenoh::pubsub::Subscriber<RingChannelHandler<Sample>>,
+    stats: [RouteStats; 2],
+}
+
+impl RequestsIn {
+    pub fn new(session: &zenoh::Session, instance: &str, open: OpenService<ParamRequest>) -> Result<Self, RouteError> {
+        let subscriber = |route: Route| {
+            session
+                .declare_subscriber(key::<ParamRequest>(instance, route))
+                .with(RingChannel::new(REQUEST_QUEUE))
+                .wait()
+                .map_err(|e| RouteError::Zenoh { route, reason: e.to_string() })
+        };
+        Ok(Self {
+            session: session.clone(),
+            open,
+            publisher: None,
+            get: subscriber(Route::ParamGet)?,
+            set: subscriber(Route::ParamSet)?,
+            stats: Default::default(),
+        })
+    }
+
+    /// `remote <zid>` of the peer the requests come from (one of them, named all, if several
+    /// are connected).
+    fn via(&self) -> String {
+        let peers: Vec<String> = self.session.info().peers_zid().wait().map(|z| z.to_string()).collect();
+        match peers.as_slice() {
+            [] => "remote (no zenoh peer connected any more)".into(),
+            [one] => format!("remote {one}"),
+            many => format!("remote one of {}", many.join(" ")),
+        }
+    }
+}
+
+/// Whether a request of `op` may arrive on `route`'s key.
+pub fn belongs(route: Route, op: u32) -> bool {
+    Route::of_request_op(op) == Some(route)
+}
+
+impl Pump for RequestsIn {
+    fn pump(&mut self, node: &Node<Ipc>) -> Result<usize, RouteError> {
+        let mut n = 0;
+        for (i, route) in [(0, Route::ParamGet), (1, Route::ParamSet)] {
+            loop {
+                let subscriber = if i == 0 { &self.get } else { &self.set };
+                let Some(sample) = subscriber.try_recv().map_err(|e| RouteError::Zenoh { route, reason: e.to_string() })? else { break };
+                n += 1;
+                if self.publisher.is_none() {
+                    self.prepare(node)?;
+                }
+                let Some((_, publisher)) = &self.publisher else {
+                    self.stats[i].no_service += 1;
+                    continue;
+                };
+                let bytes = sample.payload().to_bytes();
+                let mut loan = publisher.loan_uninit().map_err(|e| RouteError::Port { route, what: "loan", reason: e.to_string() })?;
+                if fill(loan.payload_mut(), &bytes).is_err() {
+                    self.stats[i].wrong_size += 1;
+                    continue;
+                }
+                // SAFETY: `fill` wrote all of the payload's bytes, and every bit pattern is a valid
+                // bus message (see `wire::fill`).
+                let mut loan = unsafe { loan.assume_init() };
+                if !belongs(route, loan.payload().op) {
+                    self.stats[i].wrong_op += 1;
+                    continue;
+                }
+                let via = self.via();
+                let request = loan.payload_mut();
+                request.via = [0; VIA_BYTES];
+                request.via_len = put_text(&mut request.via, &via).0;
+                loan.send().map_err(|e| RouteError::Port { route, what: "send", reason: e.to_string() })?;
+                self.stats[i].carried += 1;
+            }
+        }
+        Ok(n)
+    }
+
+    fn stats(&self) -> Vec<(Route, RouteStats)> {
+        vec![(Route::ParamGet, self.stats[0]), (Route::ParamSet, self.stats[1])]
+    }
+
+    fn prepare(&mut self, node: &Node<Ipc>) -> Result<(), RouteError> {
+        let route = Route::ParamSet;
         if self.publisher.is_none()
             && let Some(factory) = (self.open)(node).map_err(|source| RouteError::Bus { route, source })?
         {

@@ -13,11 +13,13 @@ pub enum Route {
     Trace,
     /// Daemon → watchers: status snapshots.
     Status,
-    /// Watchers → daemon: operator requests (clear a held fault). Opt-in.
-    ControlRequest,
-    /// Watchers → daemon: live tuning requests. Opt-in.
-    ParamRequest,
-    /// Daemon → watchers: live tuning replies. Opt-in.
+    /// Watchers → daemon: parameter requests that only read (`ParamOp::GET`). Opt-in.
+    ParamGet,
+    /// Watchers → daemon: parameter requests that change something (`SET`, `APPLY`,
+    /// `CLEAR_FAULT`). Opt-in. On its own key, so zenoh's access control can allow reads and
+    /// deny these.
+    ParamSet,
+    /// Daemon → watchers: parameter replies. Opt-in.
     ParamReply,
 }
 
@@ -25,16 +27,24 @@ impl Route {
     /// Carried without any opt-in.
     pub const TELEMETRY: [Route; 2] = [Route::Trace, Route::Status];
     /// Carried only with `--allow-operator-requests` on both sides.
-    pub const OPERATOR: [Route; 3] = [Route::ControlRequest, Route::ParamRequest, Route::ParamReply];
+    pub const OPERATOR: [Route; 3] = [Route::ParamGet, Route::ParamSet, Route::ParamReply];
 
-    /// The service's name under the instance (as [`galfenol_bus::ServiceNames`] builds it).
+    /// The local service's name under the instance (as [`galfenol_bus::ServiceNames`] builds it).
     pub fn service(self) -> &'static str {
         match self {
             Self::Trace => "telemetry/trace",
             Self::Status => "telemetry/status",
-            Self::ControlRequest => "control/request",
-            Self::ParamRequest => "params/request",
+            Self::ParamGet | Self::ParamSet => "params/request",
             Self::ParamReply => "params/reply",
+        }
+    }
+
+    /// The route's part of its zenoh key (what an access-control rule names).
+    pub fn key_part(self) -> &'static str {
+        match self {
+            Self::ParamGet => "params/get",
+            Self::ParamSet => "params/set",
+            other => other.service(),
         }
     }
 
@@ -42,15 +52,25 @@ impl Route {
     pub fn outward(self) -> bool {
         matches!(self, Self::Trace | Self::Status | Self::ParamReply)
     }
+
+    /// The request route of a parameter request's op; `None`: an op the bridge does not carry.
+    pub fn of_request_op(op: u32) -> Option<Route> {
+        use galfenol_bus::params::ParamOp;
+        match op {
+            ParamOp::GET => Some(Self::ParamGet),
+            ParamOp::SET | ParamOp::APPLY | ParamOp::CLEAR_FAULT => Some(Self::ParamSet),
+            _ => None,
+        }
+    }
 }
 
 /// The zenoh key of `route` of `instance` for payload type `T`:
-/// `galfenol/<instance>/<service>/<type name>/<size>`.
+/// `galfenol/<instance>/<route's key part>/<type name>/<size>`.
 pub fn key<T: ZeroCopySend>(instance: &str, route: Route) -> String {
     // SAFETY: `type_name` has no preconditions; it is `unsafe` in iceoryx2's trait only so that
     // implementing it is a promise about the layout.
     let type_name = unsafe { <T as ZeroCopySend>::type_name() }.replace("::", ".");
-    format!("galfenol/{instance}/{}/{type_name}/{}", route.service(), size_of::<T>())
+    format!("galfenol/{instance}/{}/{type_name}/{}", route.key_part(), size_of::<T>())
 }
 
 /// The bytes of a message as they cross the link.
@@ -98,10 +118,23 @@ mod tests {
     #[test]
     fn the_io_services_are_not_routes() {
         for r in Route::TELEMETRY.into_iter().chain(Route::OPERATOR) {
-            assert!(!r.service().starts_with("io/"), "{r:?}");
+            assert!(!r.service().starts_with("io/") && !r.service().starts_with("control/"), "{r:?}");
         }
         assert!(Route::TELEMETRY.iter().all(|r| r.outward()));
-        assert!(!Route::ControlRequest.outward() && !Route::ParamRequest.outward() && Route::ParamReply.outward());
+        assert!(!Route::ParamGet.outward() && !Route::ParamSet.outward() && Route::ParamReply.outward());
+    }
+
+    #[test]
+    fn reads_and_changes_travel_on_their_own_keys() {
+        use galfenol_bus::params::{ParamOp, ParamRequest};
+        let (get, set) = (key::<ParamRequest>("lab", Route::ParamGet), key::<ParamRequest>("lab", Route::ParamSet));
+        assert!(get.starts_with("galfenol/lab/params/get/") && set.starts_with("galfenol/lab/params/set/"), "{get} {set}");
+        assert_eq!(Route::of_request_op(ParamOp::GET), Some(Route::ParamGet));
+        for op in [ParamOp::SET, ParamOp::APPLY, ParamOp::CLEAR_FAULT] {
+            assert_eq!(Route::of_request_op(op), Some(Route::ParamSet), "{op}");
+        }
+        assert_eq!(Route::of_request_op(0), None);
+        assert_eq!(Route::of_request_op(99), None);
     }
 
     #[test]

@@ -50,7 +50,8 @@ pub enum Command {
     Bridge(BridgeArgs),
     /// Serve a running daemon's telemetry to Foxglove over the Foxglove WebSocket protocol: the
     /// per-tick trace, status counters, RT status and latency percentiles as JSON channels, and the
-    /// live parameters (read-only unless --allow-tuning).
+    /// live parameters (only with --allow-tuning). Every connection needs the token in the URL it
+    /// prints; browser pages only from --allow-origin.
     Foxglove(FoxgloveArgs),
     /// Figures (PNG and SVG): tracking and hysteresis loops from an experiment's output directory,
     /// tracking and latency percentiles from a recording.
@@ -264,10 +265,28 @@ pub struct FoxgloveArgs {
     /// Publish every n-th tick of the trace (1: all 10 000 per second).
     #[arg(long, value_name = "N", default_value_t = 1)]
     pub every: u64,
-    /// Let Foxglove clients change live parameters (the daemon validates each set, all keys or
-    /// none). Without it, parameters are read-only.
+    /// Serve the live parameters to Foxglove clients and let them change the live keys (the
+    /// daemon validates each set, all keys or none). Without it, parameters are not served. On
+    /// an address other than loopback only with --tls-cert/--tls-key.
     #[arg(long)]
     pub allow_tuning: bool,
+    /// Let a browser page from this Origin connect (exact match, e.g. https://app.foxglove.dev;
+    /// repeatable). Pages from any other Origin are refused; programs that send no Origin are
+    /// judged by the token alone.
+    #[arg(long, value_name = "ORIGIN")]
+    pub allow_origin: Vec<String>,
+    /// Ask no token of connecting clients (loopback only). By default each connection must
+    /// carry the token printed at start and written, readable by this user only, to
+    /// <iceoryx2 root>/galfenol-foxglove-<instance>-<port>.token (/tmp/iceoryx2/ or
+    /// $GALFENOL_IPC_ROOT).
+    #[arg(long)]
+    pub no_token: bool,
+    /// Serve wss:// with this certificate chain (PEM); with --tls-key.
+    #[arg(long, value_name = "FILE", requires = "tls_key")]
+    pub tls_cert: Option<PathBuf>,
+    /// The private key (PEM) of --tls-cert.
+    #[arg(long, value_name = "FILE", requires = "tls_cert")]
+    pub tls_key: Option<PathBuf>,
 }
 
 #[derive(Debug, Args)]

@@ -3,6 +3,11 @@
 //! bridge` over zenoh on 127.0.0.1; a Foxglove client (`@foxglove/ws-protocol`, Node) on
 //! `galfenol foxglove`; the PyPI `mcap` reader on `galfenol record --format mcap`.
 //!
+//! Who may connect (README "Who may do what"): a Foxglove client without the token, with a wrong
+//! one, or from a browser page not allowed is refused at the handshake and changes nothing; a
+//! process of another uid can neither reach the bus nor read the token; a bridge carries operator
+//! requests only over a loopback-only or mutual-TLS link and attributes each to its zenoh peer.
+//!
 //! The Node and Python clients are installed by the test command (scripts/test).
 
 use galfenol_bus::ports::IPC_ROOT_ENV;
@@ -10,6 +15,7 @@ use galfenol_tests::{Proc, bin, config_variant_text, csv_rows, repo_file, start_
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
+use std::sync::Arc;
 use std::time::Duration;
 
 /// A run of `seconds` of the 1hz scenario (10 kHz), its error window the whole run.
@@ -221,7 +227,9 @@ fn operator_requests_cross_only_when_both_sides_allow_them() {
     let mut import =
         galfenol("bridge import", &b, &["bridge", "import", "--instance", &instance, "--connect", &endpoint, "--allow-operator-requests"]);
     first_line(&mut export);
-    assert!(first_line(&mut import).0.contains("params/request"));
+    let (ready, _) = first_line(&mut import);
+    assert!(ready.contains("params/get") && ready.contains("params/set"), "{ready}");
+    let importer_zid = ready.split("zenoh id ").nth(1).and_then(|s| s.split(')').next()).unwrap_or_else(|| panic!("{ready}")).to_owned();
     // A lockstep daemon (no real time) long enough for the request.
     let cfg = config(dir.path(), 30);
     let (sim, daemon) = stage(&a, &cfg, &instance, &["--mode", "lockstep", "--no-rt"]);
@@ -239,6 +247,12 @@ fn operator_requests_cross_only_when_both_sides_allow_them() {
         "{}",
         String::from_utf8_lossy(&shown.stderr)
     );
+    // A request from host B that names itself (via "forged") reaches host A's daemon attributed
+    // to the zenoh peer it came through, and nothing else.
+    let mut watch = RequestWatch::attach(&a, &instance);
+    publish_request(&b, &instance, galfenol_bus::params::ParamOp::SET, "controller.dob.bandwidth_hz=-6", "forged by the desk");
+    let seen = watch.next(|r| r.op == galfenol_bus::params::ParamOp::SET && r.text.starts_with("controller.dob.bandwidth_hz=-6"));
+    assert_eq!(seen.via, format!("remote {importer_zid}"));
     daemon.signal(libc::SIGINT);
     daemon.wait(Duration::from_secs(30));
     sim.signal(libc::SIGTERM);
@@ -261,6 +275,14 @@ fn bad_bridge_arguments_are_refused_before_anything_starts() {
         (vec!["bridge", "import", "--zenoh-config", broken.to_str().unwrap()], "z.json5"),
         (vec!["bridge", "export", "--listen", "tcp/127.0.0.1:0", "--instance", "a b"], "--instance"),
         (vec!["bridge", "export", "--listen", "tcp/127.0.0.1:0", "--avoid-cpu", "x"], "--avoid-cpu"),
+        // Operator requests over plain TCP off loopback: refused before the session opens (192.0.2.1
+        // is never contacted, and nothing listens on 0.0.0.0).
+        (vec!["bridge", "import", "--connect", "tcp/192.0.2.1:7447", "--allow-operator-requests"], "--allow-operator-requests: refused"),
+        (vec!["bridge", "export", "--listen", "tcp/0.0.0.0:0", "--allow-operator-requests"], "--allow-operator-requests: refused"),
+        (
+            vec!["bridge", "export", "--listen", "tcp/127.0.0.1:0", "--connect", "tcp/192.0.2.1:7447", "--allow-operator-requests"],
+            "tcp/192.0.2.1:7447",
+        ),
     ] {
         let out = galfenol("bridge", dir.path(), &args).wait_with_output(Duration::from_secs(20));
         let text = String::from_utf8_lossy(&out.stderr);
@@ -446,4 +468,366 @@ fn an_mcap_recording_reads_in_the_python_reader_and_equals_the_csv_even_when_kil
     let (matched, n) = check_trace(&cut);
     assert!(n >= 10_000 && matched + 1_000 >= n, "every whole chunk: {n} ticks, {matched} compared");
     assert!(n < 79_000, "killed mid-run: {n} ticks");
+}
+
+/// A parameter request as another process sent it.
+struct SeenRequest {
+    op: u32,
+    via: String,
+    text: String,
+}
+
+/// A second subscriber on an instance's parameter-request service (the daemon is the first):
+/// what reaches the daemon, with its `via`.
+struct RequestWatch {
+    _node: iceoryx2::prelude::Node<galfenol_bus::ports::Ipc>,
+    subscriber: iceoryx2::port::subscriber::Subscriber<galfenol_bus::ports::Ipc, galfenol_bus::params::ParamRequest, ()>,
+}
+
+impl RequestWatch {
+    fn attach(root: &Path, instance: &str) -> Self {
+        let config = galfenol_bus::ports::config_with_root(root.to_str().unwrap()).unwrap();
+        let node = galfenol_bus::ports::node_with("test-request-watch", &config).unwrap();
+        let names = galfenol_bus::ServiceNames::new(instance).unwrap();
+        let (requests, _) = galfenol_bus::params::param_services(&node, &names).unwrap();
+        let subscriber = requests.subscriber_builder().create().unwrap();
+        Self { _node: node, subscriber }
+    }
+
+    /// The next request that `wanted` (a watchdog of 30 s).
+    fn next(&mut self, wanted: impl Fn(&SeenRequest) -> bool) -> SeenRequest {
+        use galfenol_bus::params::get_text;
+        let deadline = std::time::Instant::now() + Duration::from_secs(30);
+        loop {
+            while let Some(r) = self.subscriber.receive().unwrap() {
+                let seen = SeenRequest {
+                    op: r.op,
+                    via: get_text(&r.via, r.via_len).unwrap().to_owned(),
+                    text: get_text(&r.text, r.len).unwrap().to_owned(),
+                };
+                if wanted(&seen) {
+                    return seen;
+                }
+            }
+            assert!(std::time::Instant::now() < deadline, "no such parameter request within 30 s");
+            std::thread::sleep(Duration::from_millis(5));
+        }
+    }
+}
+
+/// Publish one parameter request on `root`'s instance, saying `via` about itself.
+fn publish_request(root: &Path, instance: &str, op: u32, text: &str, via: &str) {
+    use galfenol_bus::params::{NO_TICK, PARAM_TEXT_BYTES, ParamRequest, VIA_BYTES, put_text};
+    let config = galfenol_bus::ports::config_with_root(root.to_str().unwrap()).unwrap();
+    let node = galfenol_bus::ports::node_with("test-request", &config).unwrap();
+    let names = galfenol_bus::ServiceNames::new(instance).unwrap();
+    let (requests, _) = galfenol_bus::params::param_services(&node, &names).unwrap();
+    let publisher = requests.publisher_builder().create().unwrap();
+    let mut r = Box::new(ParamRequest {
+        protocol_version: galfenol_bus::PROTOCOL_VERSION,
+        op,
+        request_id: 77,
+        client_pid: 1,
+        client_uid: 0,
+        fade_ms: f64::NAN,
+        at_tick: NO_TICK,
+        len: 0,
+        via_len: 0,
+        via: [0; VIA_BYTES],
+        text: [0; PARAM_TEXT_BYTES],
+    });
+    r.len = put_text(&mut r.text, text).0;
+    r.via_len = put_text(&mut r.via, via).0;
+    publisher.send_copy(*r).unwrap();
+    // The bridge polls: keep the publisher until its subscriber has taken the sample.
+    std::thread::sleep(Duration::from_millis(500));
+}
+
+/// A Foxglove WebSocket handshake to `url` (as a browser page of `origin`, if given): the socket,
+/// or the HTTP status it was refused with.
+fn ws_connect(url: &str, origin: Option<&str>) -> Result<tungstenite::WebSocket<std::net::TcpStream>, u16> {
+    use tungstenite::client::IntoClientRequest;
+    let mut request = url.into_client_request().unwrap();
+    request.headers_mut().insert("sec-websocket-protocol", "foxglove.sdk.v1".parse().unwrap());
+    if let Some(o) = origin {
+        request.headers_mut().insert("origin", o.parse().unwrap());
+    }
+    let authority = request.uri().authority().unwrap().as_str().to_owned();
+    let stream = std::net::TcpStream::connect(authority).unwrap();
+    // A watchdog, not a timing assertion.
+    stream.set_read_timeout(Some(Duration::from_secs(30))).unwrap();
+    match tungstenite::client(request, stream) {
+        Ok((ws, _)) => Ok(ws),
+        Err(tungstenite::HandshakeError::Failure(tungstenite::Error::Http(response))) => Err(response.status().as_u16()),
+        Err(e) => panic!("handshake with {url}: {e}"),
+    }
+}
+
+/// The next JSON message from the server that `wanted`.
+fn next_json(ws: &mut tungstenite::WebSocket<std::net::TcpStream>, wanted: impl Fn(&serde_json::Value) -> bool) -> serde_json::Value {
+    loop {
+        match ws.read().expect("the server closed the connection or sent nothing for 30 s") {
+            tungstenite::Message::Text(t) => {
+                let v: serde_json::Value = serde_json::from_str(&t).unwrap();
+                if wanted(&v) {
+                    return v;
+                }
+            }
+            _ => continue,
+        }
+    }
+}
+
+fn send_json(ws: &mut tungstenite::WebSocket<std::net::TcpStream>, v: serde_json::Value) {
+    ws.send(tungstenite::Message::Text(v.to_string().into())).unwrap();
+}
+
+/// Set `name` to `value` as a Foxglove client; returns (the values answered, the error statuses
+/// that came before the answer).
+fn foxglove_set(ws: &mut tungstenite::WebSocket<std::net::TcpStream>, id: &str, name: &str, value: serde_json::Value) -> (serde_json::Value, Vec<String>) {
+    let parameter = if value.is_f64() {
+        serde_json::json!({"name": name, "value": value, "type": "float64"})
+    } else {
+        serde_json::json!({"name": name, "value": value})
+    };
+    send_json(ws, serde_json::json!({"op": "setParameters", "id": id, "parameters": [parameter]}));
+    let errors = std::cell::RefCell::new(Vec::new());
+    let answer = next_json(ws, |v| {
+        if v["op"] == "status" && v["level"] == 2 {
+            errors.borrow_mut().push(v["message"].as_str().unwrap_or_default().to_owned());
+        }
+        v["op"] == "parameterValues" && v["id"] == id
+    });
+    (answer["parameters"].clone(), errors.into_inner())
+}
+
+/// The daemon's live parameter text on `root`, as `galfenol params` prints it.
+fn live_params(root: &Path, instance: &str) -> String {
+    let out = galfenol("params", root, &["params", "--instance", instance]).wait_with_output(Duration::from_secs(30));
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    String::from_utf8_lossy(&out.stdout).into_owned()
+}
+
+/// Run `cmd` as uid and gid 65534 (nobody), with no supplementary groups.
+fn as_nobody(cmd: &mut Command) -> &mut Command {
+    use std::os::unix::process::CommandExt;
+    // SAFETY: only async-signal-safe calls between fork and exec.
+    unsafe {
+        cmd.pre_exec(|| {
+            if libc::setgroups(0, std::ptr::null()) != 0 || libc::setgid(65534) != 0 || libc::setuid(65534) != 0 {
+                return Err(std::io::Error::last_os_error());
+            }
+            Ok(())
+        })
+    }
+}
+
+#[test]
+fn foxglove_admits_only_the_token_holder_and_tunes_only_live_keys_only_when_allowed() {
+    use std::os::unix::fs::PermissionsExt;
+    let _serial = galfenol_tests::realtime_lock();
+    let instance = unique_instance("fox-access");
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().join("host");
+    std::fs::create_dir_all(&root).unwrap();
+    // Every directory on the way may be searched by anyone: only the files' own modes protect them.
+    for d in [dir.path(), root.as_path()] {
+        std::fs::set_permissions(d, std::fs::Permissions::from_mode(0o755)).unwrap();
+    }
+    let cfg = config(dir.path(), 30);
+    let (sim, daemon) = stage(&root, &cfg, &instance, &["--mode", "lockstep", "--no-rt", "--forever"]);
+    let mut tuning = galfenol(
+        "foxglove (tuning)",
+        &root,
+        &["foxglove", "--instance", &instance, "--listen", "127.0.0.1:0", "--allow-tuning", "--allow-origin", "https://app.foxglove.dev"],
+    );
+    let (line, _) = first_line(&mut tuning);
+    let url = line.split_whitespace().find(|w| w.starts_with("ws://")).unwrap_or_else(|| panic!("{line}")).to_owned();
+    let (bare, token) = url.split_once("?token=").unwrap_or_else(|| panic!("no token in the URL: {line}"));
+    assert_eq!(token.len(), 64, "{line}");
+    let token_file = PathBuf::from(line.split("token in ").nth(1).unwrap_or_else(|| panic!("{line}")));
+    assert_eq!(std::fs::read_to_string(&token_file).unwrap().trim(), token);
+    assert_eq!(std::fs::metadata(&token_file).unwrap().permissions().mode() & 0o777, 0o600);
+    // The daemon answers (lockstep, runs again and again).
+    let deadline = std::time::Instant::now() + Duration::from_secs(60);
+    let before = loop {
+        let out = galfenol("params", &root, &["params", "--instance", &instance]).wait_with_output(Duration::from_secs(30));
+        if out.status.success() {
+            break String::from_utf8_lossy(&out.stdout).into_owned();
+        }
+        assert!(std::time::Instant::now() < deadline, "the daemon did not answer within 60 s");
+        std::thread::sleep(Duration::from_millis(200));
+    };
+
+    // Refused at the handshake: no token, a wrong one, a page of a foreign Origin even with the
+    // token; a listed Origin with the token is let in.
+    assert_eq!(ws_connect(bare, None).err(), Some(401));
+    assert_eq!(ws_connect(&format!("{bare}?token={}", "0".repeat(64)), None).err(), Some(401));
+    assert_eq!(ws_connect(&url, Some("https://evil.example")).err(), Some(403));
+    assert_eq!(ws_connect(&url, Some("https://app.foxglove.dev.evil.example")).err(), Some(403));
+    drop(ws_connect(&url, Some("https://app.foxglove.dev")).expect("a listed Origin with the token"));
+
+    // Another uid: cannot reach the instance's bus, cannot read the token.
+    let set = Proc::spawn(
+        "set as nobody",
+        as_nobody(Command::new(bin("galfenol")).env(IPC_ROOT_ENV, &root))
+            .args(["set", "--instance", &instance, "--wait-s", "5", "controller.kind=pid"])
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped()),
+    )
+    .wait_with_output(Duration::from_secs(30));
+    assert!(!set.status.success(), "uid 65534 tuned the daemon: {}", String::from_utf8_lossy(&set.stdout));
+    let read = Proc::spawn("read the token as nobody", as_nobody(Command::new("cat").arg(&token_file)).stdout(Stdio::piped()).stderr(Stdio::piped()))
+        .wait_with_output(Duration::from_secs(30));
+    assert!(!read.status.success() && read.stdout.is_empty(), "uid 65534 read the token");
+    assert!(String::from_utf8_lossy(&read.stderr).contains("Permission denied"), "{}", String::from_utf8_lossy(&read.stderr));
+    assert_eq!(live_params(&root, &instance), before, "a refused client changed something");
+
+    // With the token: the Parameters capability, live keys only, a live key set and attributed
+    // to this connection, a key that is not live refused in the daemon's words.
+    let mut watch = RequestWatch::attach(&root, &instance);
+    let mut ws = ws_connect(&url, None).expect("the token lets a program in");
+    let info = next_json(&mut ws, |v| v["op"] == "serverInfo");
+    assert_eq!(info["capabilities"], serde_json::json!(["parameters"]), "{info}");
+    send_json(&mut ws, serde_json::json!({"op": "getParameters", "id": "all", "parameterNames": []}));
+    let all = next_json(&mut ws, |v| v["op"] == "parameterValues" && v["id"] == "all");
+    let names: Vec<&str> = all["parameters"].as_array().unwrap().iter().map(|p| p["name"].as_str().unwrap()).collect();
+    assert!(names.contains(&"controller.dob.bandwidth_hz"), "{names:?}");
+    assert!(names.iter().all(|n| galfenol_settings::live::not_live(n).is_none()), "a key that is not live is offered: {names:?}");
+    assert!(!names.contains(&"controller.sample_rate_hz"));
+    let (values, errors) = foxglove_set(&mut ws, "live", "controller.dob.bandwidth_hz", serde_json::json!(450.0));
+    assert!(errors.is_empty(), "{errors:?}");
+    assert_eq!(values[0]["value"], serde_json::json!(450.0), "{values}");
+    let local = ws.get_ref().local_addr().unwrap();
+    let seen = watch.next(|r| r.op == galfenol_bus::params::ParamOp::SET);
+    assert_eq!(seen.via, format!("foxglove {local}"));
+    assert_eq!(seen.text, "controller.dob.bandwidth_hz=450.0");
+    let after_set = live_params(&root, &instance);
+    assert_ne!(after_set, before);
+    let (values, errors) = foxglove_set(&mut ws, "not-live", "controller.sample_rate_hz", serde_json::json!(5000));
+    assert!(errors.iter().any(|e| e.contains("controller.sample_rate_hz: not live: restart needed")), "{errors:?}");
+    assert!(values.as_array().unwrap().is_empty(), "a key that is not live has no value here: {values}");
+    assert_eq!(live_params(&root, &instance), after_set, "a refused set changed something");
+    drop(ws);
+
+    // Without --allow-tuning: no Parameters capability, and a set is refused.
+    let mut read_only = galfenol("foxglove (read-only)", &root, &["foxglove", "--instance", &instance, "--listen", "127.0.0.1:0"]);
+    let (line, _) = first_line(&mut read_only);
+    let url = line.split_whitespace().find(|w| w.starts_with("ws://")).unwrap_or_else(|| panic!("{line}")).to_owned();
+    let mut ws = ws_connect(&url, None).unwrap();
+    let info = next_json(&mut ws, |v| v["op"] == "serverInfo");
+    assert_eq!(info["capabilities"], serde_json::json!([]), "{info}");
+    send_json(&mut ws, serde_json::json!({"op": "setParameters", "id": "x", "parameters": [{"name": "controller.kind", "value": "pid"}]}));
+    let refused = next_json(&mut ws, |v| v["op"] == "status");
+    assert!(refused["message"].as_str().unwrap().contains("--allow-tuning"), "{refused}");
+    drop(ws);
+    assert_eq!(live_params(&root, &instance), after_set, "a set without --allow-tuning changed something");
+
+    for p in [&tuning, &read_only] {
+        p.signal(libc::SIGINT);
+    }
+    let (t, r) = (tuning.wait_with_output(Duration::from_secs(20)), read_only.wait_with_output(Duration::from_secs(20)));
+    let log = String::from_utf8_lossy(&t.stderr);
+    assert!(t.status.success() && r.status.success(), "{log}");
+    // Each refusal is logged with its reason; 4 refused in all.
+    assert!(log.contains("wrong token") && log.contains("no token") && log.contains("https://evil.example"), "{log}");
+    assert!(log.contains("4 connection(s) refused"), "{log}");
+    assert!(!token_file.exists(), "the token file outlived the server");
+    daemon.signal(libc::SIGINT);
+    daemon.wait(Duration::from_secs(30));
+    sim.signal(libc::SIGTERM);
+    sim.wait(Duration::from_secs(10));
+}
+
+#[test]
+fn foxglove_refuses_set_ups_that_would_expose_tuning_before_anything_starts() {
+    let dir = tempfile::tempdir().unwrap();
+    for (args, expect) in [
+        (vec!["foxglove", "--listen", "0.0.0.0:0", "--allow-tuning"], "--allow-tuning:"),
+        (vec!["foxglove", "--listen", "192.0.2.1:8765", "--allow-tuning"], "--allow-tuning:"),
+        (vec!["foxglove", "--listen", "0.0.0.0:0", "--no-token"], "--no-token:"),
+        (vec!["foxglove", "--listen", "127.0.0.1:0", "--allow-origin", "evil.example"], "--allow-origin"),
+        (
+            vec!["foxglove", "--listen", "127.0.0.1:0", "--tls-cert", "/nonexistent/c.pem", "--tls-key", "/nonexistent/k.pem"],
+            "--tls-cert /nonexistent/c.pem",
+        ),
+    ] {
+        let out = galfenol("foxglove", dir.path(), &args).wait_with_output(Duration::from_secs(20));
+        let text = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{args:?}: {text}");
+        assert!(text.contains(expect), "{args:?}: {text}");
+        assert!(out.stdout.is_empty(), "{args:?} started: {}", String::from_utf8_lossy(&out.stdout));
+    }
+}
+
+#[test]
+fn foxglove_serves_wss_with_a_certificate_and_still_asks_the_token() {
+    use tokio_rustls::rustls;
+    use tokio_rustls::rustls::pki_types::pem::PemObject;
+    let dir = tempfile::tempdir().unwrap();
+    let (cert, key) = (dir.path().join("cert.pem"), dir.path().join("key.pem"));
+    let made = Command::new("openssl")
+        .args(["req", "-x509", "-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:prime256v1", "-nodes", "-days", "2"])
+        .args(["-subj", "/CN=galfenol-test", "-addext", "subjectAltName=IP:127.0.0.1", "-keyout"])
+        .arg(&key)
+        .arg("-out")
+        .arg(&cert)
+        .output()
+        .expect("openssl (scripts/test installs it)");
+    assert!(made.status.success(), "{}", String::from_utf8_lossy(&made.stderr));
+    let root = dir.path().join("host");
+    std::fs::create_dir_all(&root).unwrap();
+    let instance = unique_instance("fox-tls");
+    let mut server = galfenol(
+        "foxglove (TLS)",
+        &root,
+        &["foxglove", "--instance", &instance, "--listen", "127.0.0.1:0", "--allow-tuning", "--tls-cert", cert.to_str().unwrap(), "--tls-key"]
+            .into_iter()
+            .chain([key.to_str().unwrap()])
+            .collect::<Vec<_>>(),
+    );
+    let (line, _) = first_line(&mut server);
+    let url = line.split_whitespace().find(|w| w.starts_with("wss://")).unwrap_or_else(|| panic!("{line}")).to_owned();
+    let (bare, _) = url.split_once("?token=").unwrap();
+    // A client that trusts this certificate alone.
+    let mut roots = rustls::RootCertStore::empty();
+    roots.add(rustls::pki_types::CertificateDer::from_pem_file(&cert).unwrap()).unwrap();
+    #[allow(deprecated)]
+    let provider = rustls::crypto::ring::default_provider();
+    let config = Arc::new(
+        rustls::ClientConfig::builder_with_provider(Arc::new(provider))
+            .with_safe_default_protocol_versions()
+            .unwrap()
+            .with_root_certificates(roots)
+            .with_no_client_auth(),
+    );
+    let connect = |url: &str| -> Result<(), u16> {
+        use tungstenite::client::IntoClientRequest;
+        let mut request = url.into_client_request().unwrap();
+        request.headers_mut().insert("sec-websocket-protocol", "foxglove.sdk.v1".parse().unwrap());
+        let tcp = std::net::TcpStream::connect(request.uri().authority().unwrap().as_str()).unwrap();
+        tcp.set_read_timeout(Some(Duration::from_secs(30))).unwrap();
+        let name = rustls::pki_types::ServerName::try_from("127.0.0.1").unwrap();
+        let tls = rustls::StreamOwned::new(rustls::ClientConnection::new(Arc::clone(&config), name).unwrap(), tcp);
+        match tungstenite::client(request, tls) {
+            Ok((mut ws, _)) => {
+                let first = ws.read().unwrap();
+                assert!(first.to_text().unwrap().contains("serverInfo"), "{first:?}");
+                Ok(())
+            }
+            Err(tungstenite::HandshakeError::Failure(tungstenite::Error::Http(r))) => Err(r.status().as_u16()),
+            Err(e) => panic!("{url}: {e}"),
+        }
+    };
+    assert_eq!(connect(&url), Ok(()));
+    assert_eq!(connect(bare), Err(401));
+    // Plain WebSocket to the TLS port gets nothing.
+    let plain = bare.replacen("wss://", "ws://", 1);
+    let tcp = std::net::TcpStream::connect(plain.trim_start_matches("ws://").trim_end_matches('/')).unwrap();
+    tcp.set_read_timeout(Some(Duration::from_secs(30))).unwrap();
+    use tungstenite::client::IntoClientRequest;
+    assert!(tungstenite::client(plain.as_str().into_client_request().unwrap(), tcp).is_err());
+    server.signal(libc::SIGINT);
+    let out = server.wait_with_output(Duration::from_secs(20));
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
 }

@@ -8,9 +8,20 @@
 use foxglove::websocket::{Parameter, ParameterValue};
 use std::collections::BTreeMap;
 
-/// Every leaf key of `live_toml` (a `galfenol params` text) with its value, sorted by key.
+/// Every live leaf key of `live_toml` (a `galfenol params` text) with its value, sorted by key: a
+/// key the daemon would refuse as "not live" is not offered.
 pub fn parameters_of(live_toml: &str) -> Vec<Parameter> {
-    galfenol_settings::live::flatten_live(live_toml).into_iter().filter_map(|(key, value)| parameter(key, &value)).collect()
+    galfenol_settings::live::flatten_live(live_toml)
+        .into_iter()
+        .filter(|(key, _)| galfenol_settings::live::not_live(key).is_none())
+        .filter_map(|(key, value)| parameter(key, &value))
+        .collect()
+}
+
+/// The first parameter of a set that may not change while the daemon runs, with the daemon's
+/// reason (`controller.sample_rate_hz: not live: restart needed …`).
+pub fn not_live(parameters: &[Parameter]) -> Option<String> {
+    parameters.iter().find_map(|p| galfenol_settings::live::not_live(&p.name).map(|why| format!("{}: {why}", p.name)))
 }
 
 fn parameter(name: String, v: &toml_edit::Value) -> Option<Parameter> {
@@ -75,12 +86,22 @@ mod tests {
     fn each_leaf_key_is_a_parameter_with_its_type() {
         let p = parameters_of(LIVE);
         let names: Vec<&str> = p.iter().map(|p| p.name.as_str()).collect();
-        assert_eq!(names, ["controller.dob.bandwidth_hz", "controller.kind", "controller.learning.enabled", "controller.sample_rate_hz"]);
+        // controller.sample_rate_hz is in the file but not live: not offered.
+        assert_eq!(names, ["controller.dob.bandwidth_hz", "controller.kind", "controller.learning.enabled"]);
         assert_eq!(p[0].value, Some(ParameterValue::Float64(600.0)));
         assert_eq!(p[1].value, Some(ParameterValue::String("hobdob".into())));
         assert_eq!(p[2].value, Some(ParameterValue::Bool(true)));
-        assert_eq!(p[3].value, Some(ParameterValue::Integer(10000)));
         assert_eq!(select(LIVE, &["controller.kind".into(), "nope".into()]).len(), 1);
+        assert!(select(LIVE, &["controller.sample_rate_hz".into()]).is_empty());
+    }
+
+    #[test]
+    fn a_set_of_a_key_that_is_not_live_is_named_with_the_daemons_reason() {
+        let why = not_live(&[Parameter::float64("controller.dob.bandwidth_hz", 1.0), Parameter::integer("controller.sample_rate_hz", 5000)])
+            .unwrap();
+        assert!(why.starts_with("controller.sample_rate_hz: not live: restart needed"), "{why}");
+        assert_eq!(not_live(&[Parameter::string("daemon.cpu", "3")]).map(|w| w.starts_with("daemon.cpu: not live")), Some(true));
+        assert_eq!(not_live(&[Parameter::float64("controller.dob.bandwidth_hz", 1.0)]), None);
     }
 
     #[test]

@@ -2,6 +2,9 @@
 //! `galfenol-bridge`). Export on the daemon's host, import on the watching host; then `galfenol
 //! monitor` and `galfenol record` work on the watching host as they do locally.
 //!
+//! `--allow-operator-requests` is refused (exit 2, naming it) before anything starts unless the
+//! link is loopback-only or mutual TLS with access control.
+//!
 //! The bridge keeps off the loop's CPU (`--avoid-cpu`, the default layout's CPU 1) before zenoh
 //! starts its threads, so they inherit that. It never makes the daemon wait.
 
@@ -25,8 +28,12 @@ pub fn run(args: BridgeArgs) -> anyhow::Result<()> {
         return Err(BadInput(format!("--zenoh-config {}: no such file", path.display())).into());
     }
     let link = LinkConfig { listen: args.link.listen.clone(), connect: args.link.connect.clone(), file: args.link.zenoh_config.clone() };
-    // Checked before anything starts: a bad endpoint or file is bad input.
-    link.zenoh_config().map_err(|e| BadInput(e.to_string()))?;
+    // Checked before anything starts: a bad endpoint or file is bad input, and so are operator
+    // requests over a link that is neither loopback-only nor mutual TLS with access control.
+    let config = link.zenoh_config().map_err(|e| BadInput(e.to_string()))?;
+    if args.link.allow_operator_requests {
+        galfenol_bridge::link::operator_requests_allowed(&config).map_err(|why| BadInput(BridgeError::OperatorRequests(why).to_string()))?;
+    }
     let pinned = avoid_cpu(&args.link.avoid_cpu)?;
     let interrupted = Arc::new(AtomicBool::new(false));
     for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
@@ -38,7 +45,7 @@ pub fn run(args: BridgeArgs) -> anyhow::Result<()> {
         other => other.into(),
     })?;
     println!(
-        "galfenol bridge: {} instance \"{}\" (listen {:?}, connect {:?}); carrying {}{}; {pinned}",
+        "galfenol bridge: {} instance \"{}\" (listen {:?}, connect {:?}; zenoh id {}); carrying {}{}; {pinned}",
         match side {
             Side::Export => "exporting",
             Side::Import => "importing",
@@ -46,6 +53,7 @@ pub fn run(args: BridgeArgs) -> anyhow::Result<()> {
         args.link.instance,
         args.link.listen,
         args.link.connect,
+        bridge.zenoh_id(),
         routes(&bridge.stats()),
         if args.link.allow_operator_requests { "" } else { " (read-only: operator requests are not carried)" },
     );
@@ -56,17 +64,20 @@ pub fn run(args: BridgeArgs) -> anyhow::Result<()> {
 }
 
 fn routes(stats: &Stats) -> String {
-    stats.iter().map(|(r, _)| r.service()).collect::<Vec<_>>().join(", ")
+    stats.iter().map(|(r, _)| r.key_part()).collect::<Vec<_>>().join(", ")
 }
 
 fn summary(stats: &Stats) -> String {
     stats
         .iter()
         .map(|(r, s)| {
-            let mut line = format!("{} {}", r.service(), s.carried);
-            for (n, what) in
-                [(s.wrong_size, "of the wrong size"), (s.no_service, "with no service here"), (s.put_errors, "refused by zenoh")]
-            {
+            let mut line = format!("{} {}", r.key_part(), s.carried);
+            for (n, what) in [
+                (s.wrong_size, "of the wrong size"),
+                (s.no_service, "with no service here"),
+                (s.put_errors, "refused by zenoh"),
+                (s.wrong_op, "with an op that does not belong on this key"),
+            ] {
                 if n > 0 {
                     line += &format!(" ({n} {what})");
                 }

@@ -15,6 +15,11 @@ use std::time::{Duration, Instant};
 
 /// Send one request and wait for its reply.
 pub(crate) fn request(tune: &TuneArgs, change: &ChangeArgs, op: u32, text: &str) -> anyhow::Result<(ParamReply, String)> {
+    request_via(tune, change, op, text, "")
+}
+
+/// [`request`] on behalf of `via` (a forwarding process's client: `foxglove 192.0.2.7:51234`).
+pub(crate) fn request_via(tune: &TuneArgs, change: &ChangeArgs, op: u32, text: &str, via: &str) -> anyhow::Result<(ParamReply, String)> {
     if !(tune.wait_s.is_finite() && tune.wait_s > 0.0) {
         return Err(BadInput(format!("--wait-s: must be a positive number of seconds, got {}", tune.wait_s)).into());
     }
@@ -48,6 +53,7 @@ pub(crate) fn request(tune: &TuneArgs, change: &ChangeArgs, op: u32, text: &str)
         text: [0; PARAM_TEXT_BYTES],
     });
     r.len = put_text(&mut r.text, text).0;
+    r.via_len = put_text(&mut r.via, via).0;
     publisher.send_copy(*r).map_err(|e| anyhow::anyhow!("sending the request: {e}"))?;
     let deadline = Instant::now() + Duration::from_secs_f64(tune.wait_s);
     while Instant::now() < deadline {
