@@ -13,6 +13,6 @@ pub mod params;
 pub mod ports;
 pub mod telemetry;
 
-pub use messages::{Actuation, ActuationFlags, PROTOCOL_VERSION, SampleFlags, SensorSample};
+pub use messages::{Actuation, ActuationFlags, HardwareWatchdog, PROTOCOL_VERSION, SampleFlags, SensorSample};
 pub use names::{InstanceError, ServiceNames};
 pub use ports::{BusError, IoServices, Ipc, TelemetryServices};

@@ -50,6 +50,54 @@ impl SampleFlags {
     /// `applied_command_v` holds the command the DAC was outputting at the sample instant (a
     /// read-back): `galfenol io-check` needs it to see which command the I/O process applied.
     pub const HAS_APPLIED_COMMAND: u32 = 1 << 4;
+    /// Bits 16–31: the I/O process's declared [`HardwareWatchdog`] (what its output does if the
+    /// process stops), encoded by [`HardwareWatchdog::to_flags`]; 0 there: nothing declared (an
+    /// I/O process not built on `galfenol-io`). A compatible extension of protocol 3, like CLOCKED.
+    pub const HARDWARE_WATCHDOG_MASK: u32 = 0xFFFF << 16;
+}
+
+/// What an I/O process's output does by itself if the process stops (SIGKILL, a stall, a crash),
+/// as the process declares it in every sample's flags (bits 16–31). `galfenol io-check` reports
+/// it; the daemon cannot help here: a stopped I/O process no longer reads its actuations.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum HardwareWatchdog {
+    /// The hardware reaches its safe state (0 V at the amplifier) by itself within this many ms
+    /// (1 to [`HardwareWatchdog::MAX_MS`]) after the process stops writing to it: a DAQ card's
+    /// output watchdog, an amplifier's enable timeout.
+    SafeWithinMs(u16),
+    /// None: the output holds the last value written until something writes another, so a
+    /// stopped process leaves the last voltage on the amplifier.
+    HoldsLastOutput,
+    /// A model (a simulator): no hardware is driven, nothing stays energised.
+    NoHardware,
+}
+
+impl HardwareWatchdog {
+    /// The longest declarable time to the safe state, ms (65.5 s; a watchdog that slow protects
+    /// nothing).
+    pub const MAX_MS: u16 = 0xFFFD;
+    const HOLDS: u32 = 0xFFFF;
+    const NO_HARDWARE: u32 = 0xFFFE;
+
+    /// The bits of [`SampleFlags::HARDWARE_WATCHDOG_MASK`] that declare it.
+    pub fn to_flags(self) -> u32 {
+        let field = match self {
+            HardwareWatchdog::SafeWithinMs(ms) => u32::from(ms.clamp(1, Self::MAX_MS)),
+            HardwareWatchdog::HoldsLastOutput => Self::HOLDS,
+            HardwareWatchdog::NoHardware => Self::NO_HARDWARE,
+        };
+        field << 16
+    }
+
+    /// The declaration in a sample's flags (None: the sample declares nothing).
+    pub fn from_flags(flags: u32) -> Option<Self> {
+        match (flags & SampleFlags::HARDWARE_WATCHDOG_MASK) >> 16 {
+            0 => None,
+            Self::HOLDS => Some(HardwareWatchdog::HoldsLastOutput),
+            Self::NO_HARDWARE => Some(HardwareWatchdog::NoHardware),
+            ms => Some(HardwareWatchdog::SafeWithinMs(ms as u16)),
+        }
+    }
 }
 
 /// Daemon → I/O process, once per tick: the command u_c[k] to hold from t_k (zero-order hold).
@@ -152,6 +200,24 @@ mod tests {
         // when it opens the service, instead of reading a layout it does not know.
         assert_eq!(unsafe { <Actuation as ZeroCopySend>::type_name() }, "galfenol::bus::Actuation::v3");
         assert_eq!(unsafe { <SensorSample as ZeroCopySend>::type_name() }, "galfenol::bus::SensorSample::v3");
+    }
+
+    #[test]
+    fn a_hardware_watchdog_declaration_survives_the_flags_and_leaves_the_other_bits_alone() {
+        for w in [
+            HardwareWatchdog::SafeWithinMs(1),
+            HardwareWatchdog::SafeWithinMs(50),
+            HardwareWatchdog::SafeWithinMs(HardwareWatchdog::MAX_MS),
+            HardwareWatchdog::HoldsLastOutput,
+            HardwareWatchdog::NoHardware,
+        ] {
+            let flags = SampleFlags::HAS_APPLIED_COMMAND | SampleFlags::CLOCKED | w.to_flags();
+            assert_eq!(HardwareWatchdog::from_flags(flags), Some(w));
+            assert_eq!(flags & !SampleFlags::HARDWARE_WATCHDOG_MASK, SampleFlags::HAS_APPLIED_COMMAND | SampleFlags::CLOCKED);
+        }
+        assert_eq!(HardwareWatchdog::from_flags(SampleFlags::HAS_CURRENT), None, "no declaration");
+        // 0 ms would read as "nothing declared": it is declared as the shortest, 1 ms.
+        assert_eq!(HardwareWatchdog::from_flags(HardwareWatchdog::SafeWithinMs(0).to_flags()), Some(HardwareWatchdog::SafeWithinMs(1)));
     }
 
     #[test]

@@ -92,6 +92,7 @@ fn the_simulator_passes_io_check_in_every_wait_mode() {
         // Exit 0 exactly when the timing row held too.
         assert_eq!(out.status.code() == Some(0), verdict(&out, TIMING_ROW) == "pass", "{wait:?}:\n{text}");
         eprintln!("{wait:?}: row 3 {}", verdict(&out, TIMING_ROW));
+        assert!(text.contains("hardware watchdog: not applicable: a model") && !text.contains("WARNING"), "the twin declares itself a model:\n{text}");
     }
 }
 
@@ -113,6 +114,9 @@ fn the_loopback_example_passes_as_hardware_and_refuses_lockstep() {
     let _serial = realtime_lock();
     let out = session_failing(&[], |instance| loopback(instance, &[]), &["--hardware"]);
     assert_eq!(out.status.code() == Some(0), verdict(&out, TIMING_ROW) == "pass");
+    // Its model of a DAC has no watchdog, and says so: a plain warning, not a failed row.
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(text.contains("WARNING: the device declares no hardware watchdog"), "{text}");
     // Checked as a simulator, the refused LOCKSTEP ARM is the one failure.
     session_failing(&[12], |instance| loopback(instance, &[]), &[]);
 }

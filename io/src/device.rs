@@ -5,6 +5,8 @@
 //! when; a device never reads the bus, never decides a timing rule, and never sees a non-finite
 //! command (the contract has already made it 0 V).
 
+pub use galfenol_bus::HardwareWatchdog;
+
 /// One reading of the stage at a sample instant.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Reading {
@@ -49,6 +51,19 @@ pub trait Device {
 
     /// True for real hardware: simulated-time (LOCKSTEP) runs are refused.
     fn is_hardware(&self) -> bool;
+
+    /// What the output does by itself if this process stops (SIGKILL, a stall, a crash, a
+    /// wedged driver call), as every sample declares it and `galfenol io-check` reports it:
+    /// the time the hardware takes to reach its safe state unattended
+    /// ([`HardwareWatchdog::SafeWithinMs`]: a DAQ card's output watchdog, an amplifier's enable
+    /// line on a timer), [`HardwareWatchdog::HoldsLastOutput`] if it has none, or
+    /// [`HardwareWatchdog::NoHardware`] for a model. Neither the contract's actuation timeout nor
+    /// the daemon can help once this process no longer runs: without a hardware watchdog a
+    /// stopped process leaves the last voltage on the amplifier. The default assumes the worst
+    /// (none), which `io-check --hardware` warns about: declare what your hardware does.
+    fn hardware_watchdog(&self) -> HardwareWatchdog {
+        HardwareWatchdog::HoldsLastOutput
+    }
 
     /// For a model (a simulator): Some(d) if every command acts at least d ns after it was
     /// published (its transport delay). Its reading at an instant I is then final, and may be

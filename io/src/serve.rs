@@ -4,15 +4,19 @@
 //!
 //! Ports are created on the calling thread (iceoryx2 ports are not Send). The loop allocates
 //! only in iceoryx2's loan; it never does file I/O, and never blocks longer than until the next
-//! sample instant while a run is on the grid.
+//! sample instant while a run is on the grid. With a [`Health`] (a supervisor thread spawned
+//! before the real-time set-up) it beats once per pass and reports the device's output, with
+//! relaxed atomic stores only; every sample declares the device's hardware watchdog.
 
 use crate::contract::{Break, Contract, ContractError, Summary, Timing};
-use crate::device::Device;
+use crate::device::{Device, DeviceError, HardwareWatchdog, Reading, RunClock};
+use crate::notify::Health;
 use galfenol_bus::ports::{BusError, IoServices, node, port_error, transfer_error};
-use galfenol_bus::{Actuation, SensorSample, ServiceNames};
+use galfenol_bus::{Actuation, SampleFlags, SensorSample, ServiceNames};
 use galfenol_rt::clock::{GridTimer, monotonic_ns};
 use galfenol_settings::{Config, WaitMode};
 use iceoryx2::port::listener::ListenerWaitError;
+use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
@@ -21,6 +25,8 @@ use std::time::Duration;
 pub struct ServeOptions {
     /// Who this is, for the bus's error messages ("plant simulator", "DAQ I/O process").
     pub role: &'static str,
+    /// The systemd supervisor's [`Health`] (`notify::Supervisor::spawn`), or None.
+    pub health: Option<Arc<Health>>,
     pub timing: Timing,
     pub wait: WaitMode,
     /// With `WaitMode::Spin`: keep spinning this long after the last activity, then poll every
@@ -39,6 +45,7 @@ impl ServeOptions {
         let sim = &config.plant_sim;
         Self {
             role,
+            health: None,
             timing: Timing {
                 period_ns,
                 aperture_offset_ns: sim.adc_offset_ns,
@@ -77,6 +84,8 @@ pub fn serve(
     on_ready: impl FnOnce(),
     mut rewrite: impl FnMut(&mut SensorSample) -> u32,
 ) -> Result<Summary, ServeError> {
+    let health = opts.health.as_deref();
+    let device = &mut Watched { inner: device, health };
     let node = node("galfenol-io")?;
     let io = IoServices::open(&node, names)?;
     let publisher = io.sensor.publisher_builder().create().map_err(|e| io.publisher_error(opts.role, &names.sensor(), e))?;
@@ -123,7 +132,13 @@ pub fn serve(
         }
     };
 
+    // Serving ends (stop, max_runs or an error): the supervisor's pings stop for good.
+    let _ended = EndOnDrop(health);
     while !stop.load(Ordering::Relaxed) {
+        if let Some(h) = health {
+            h.beat();
+            h.set_counts(u64::from(contract.summary().runs), contract.summary().safe_state_timeouts);
+        }
         if opts.max_runs.is_some_and(|m| contract.summary().runs >= m) {
             break;
         }
@@ -213,5 +228,69 @@ pub fn serve(
             },
         }
     }
+    // Stopped (SIGTERM): leave the output at the safe state, whatever the daemon last sent.
+    device.apply_safe_state(monotonic_ns());
     Ok(contract.summary().clone())
+}
+
+/// Ends the [`Health`] when serving returns, by any path.
+struct EndOnDrop<'a>(Option<&'a Health>);
+
+impl Drop for EndOnDrop<'_> {
+    fn drop(&mut self) {
+        if let Some(h) = self.0 {
+            h.end();
+        }
+    }
+}
+
+/// The device as the loop drives it: every call passed on, what the output was told reported
+/// to the [`Health`], and the hardware-watchdog declaration added to every sample's flags.
+struct Watched<'a, D: Device> {
+    inner: &'a mut D,
+    health: Option<&'a Health>,
+}
+
+impl<D: Device> Device for Watched<'_, D> {
+    fn sample_flags(&self) -> u32 {
+        (self.inner.sample_flags() & !SampleFlags::HARDWARE_WATCHDOG_MASK) | self.inner.hardware_watchdog().to_flags()
+    }
+
+    fn is_hardware(&self) -> bool {
+        self.inner.is_hardware()
+    }
+
+    fn hardware_watchdog(&self) -> HardwareWatchdog {
+        self.inner.hardware_watchdog()
+    }
+
+    fn sample_ahead_ns(&self) -> Option<u64> {
+        self.inner.sample_ahead_ns()
+    }
+
+    fn start_run(&mut self, run_id: u32, clock: RunClock, at_ns: u64) -> Result<(), DeviceError> {
+        // A run starts at the safe state (the trait's duty), whatever the device makes of it.
+        if let Some(h) = self.health {
+            h.safe_state();
+        }
+        self.inner.start_run(run_id, clock, at_ns)
+    }
+
+    fn sample_at(&mut self, at_ns: u64) -> Reading {
+        self.inner.sample_at(at_ns)
+    }
+
+    fn apply_at(&mut self, at_ns: u64, command_v: f64) {
+        if let Some(h) = self.health {
+            h.output(command_v);
+        }
+        self.inner.apply_at(at_ns, command_v)
+    }
+
+    fn apply_safe_state(&mut self, at_ns: u64) {
+        if let Some(h) = self.health {
+            h.safe_state();
+        }
+        self.inner.apply_safe_state(at_ns)
+    }
 }

@@ -5,7 +5,9 @@
 //! - [`plan`]: the scripted session (what is sent at each tick; pure);
 //! - [`driver`]: the bus, the release grid and the record (the only module that does I/O);
 //! - [`session`]: the record, plain data;
-//! - [`evaluate`]: the rows, pass or fail with evidence (pure, tested on synthetic sessions).
+//! - [`evaluate`]: the rows, pass or fail with evidence (pure, tested on synthetic sessions);
+//! - [`watchdog`]: what the process declares its output does if it stops (reported, warned
+//!   about for hardware without one; never a verdict).
 //!
 //! This crate never decides control and never starts or stops another process.
 
@@ -13,6 +15,7 @@ pub mod driver;
 pub mod evaluate;
 pub mod plan;
 pub mod session;
+pub mod watchdog;
 #[cfg(test)]
 mod synthetic;
 
@@ -44,6 +47,8 @@ pub struct CheckOptions {
 pub struct Outcome {
     pub session: Session,
     pub report: Report,
+    /// The declared hardware watchdog, and a warning for hardware without one.
+    pub watchdog: watchdog::WatchdogReport,
 }
 
 /// Run the standard session against the I/O process of `opts.names` and judge it (a few
@@ -59,5 +64,6 @@ pub fn check(opts: &CheckOptions, stop: &AtomicBool) -> Result<Outcome, DriverEr
     };
     let session = driver::run_session(&driver, stop)?;
     let report = evaluate(&session);
-    Ok(Outcome { session, report })
+    let watchdog = watchdog::report(&session);
+    Ok(Outcome { session, report, watchdog })
 }

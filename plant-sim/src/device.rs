@@ -7,7 +7,7 @@
 //! twin); never reads a clock, never touches the bus.
 
 use galfenol_bus::SampleFlags;
-use galfenol_io::{Device, DeviceError, Reading, RunClock};
+use galfenol_io::{Device, DeviceError, HardwareWatchdog, Reading, RunClock};
 use galfenol_settings::Config;
 use galfenol_twin::{PeriodRecord, Switch, Twin, TwinParams};
 
@@ -135,6 +135,11 @@ impl Device for TwinDevice {
 
     fn is_hardware(&self) -> bool {
         false
+    }
+
+    /// A model: it drives no amplifier, so nothing stays energised when the process stops.
+    fn hardware_watchdog(&self) -> HardwareWatchdog {
+        HardwareWatchdog::NoHardware
     }
 
     /// The twin's commands act its transport delay after they are published: its reading at an

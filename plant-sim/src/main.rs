@@ -86,6 +86,13 @@ fn run(args: Args) -> anyhow::Result<()> {
     for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
         signal_hook::flag::register(signal, Arc::clone(&stop)).context("installing the signal handler")?;
     }
+    // Under systemd (Type=notify): READY once it serves, the watchdog fed by the serving
+    // loop's passes. Spawned before the real-time set-up, so that it keeps neither its CPU nor
+    // its policy.
+    let supervisor = match std::env::var_os("NOTIFY_SOCKET") {
+        Some(_) => Some(galfenol_io::Supervisor::spawn().context("spawning the systemd supervisor thread")?),
+        None => None,
+    };
     if !args.no_rt {
         startup::setup_realtime(&config);
     }
@@ -97,6 +104,7 @@ fn run(args: Args) -> anyhow::Result<()> {
         max_runs: args.max_runs,
         inject: args.inject.clone(),
         breaks: args.breaks.clone(),
+        health: supervisor.as_ref().map(|s| Arc::clone(&s.health)),
     };
     startup::warn_about(&opts);
     let sim_offset_us = opts.config.plant_sim.adc_offset_ns as f64 / 1e3;
@@ -107,7 +115,12 @@ fn run(args: Args) -> anyhow::Result<()> {
             sim_offset_us
         );
         let _ = std::io::stdout().flush();
-    })?;
+    });
+    // Serving has ended: STOPPING=1 (the pings stopped with the loop).
+    if let Some(s) = supervisor {
+        s.stop();
+    }
+    let summary = summary?;
     startup::log_summary(&summary);
     Ok(())
 }

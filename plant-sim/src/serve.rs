@@ -9,6 +9,7 @@ use crate::inject::{self, Injection};
 use galfenol_bus::ServiceNames;
 use galfenol_io::{Break, ServeError};
 use galfenol_settings::{Config, WaitMode};
+use std::sync::Arc;
 use std::sync::atomic::AtomicBool;
 
 /// What happened, for the log at exit.
@@ -31,6 +32,8 @@ pub struct ServeOptions {
     /// Contract rules to violate on purpose (`--break`, io-check's negative controls); empty in
     /// normal operation.
     pub breaks: Vec<Break>,
+    /// The systemd supervisor's health (READY, watchdog, status), when one runs.
+    pub health: Option<Arc<galfenol_io::Health>>,
 }
 
 /// Serve the I/O contract for `names` until `stop` is set (or `max_runs` runs have ended).
@@ -40,6 +43,7 @@ pub fn serve(opts: &ServeOptions, names: &ServiceNames, stop: &AtomicBool, on_re
     io.wait = opts.wait;
     io.max_runs = opts.max_runs;
     io.breaks = opts.breaks.clone();
+    io.health = opts.health.clone();
     let period_ns = io.timing.period_ns;
     let mut device = TwinDevice::new(opts.config.clone(), opts.seed, opts.noise_free);
     galfenol_io::serve(&mut device, &io, names, stop, on_ready, |sample| {

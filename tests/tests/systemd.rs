@@ -1,10 +1,13 @@
-//! The systemd units verify clean, and the daemon speaks sd_notify as a service must: READY=1,
-//! WATCHDOG=1 at half the watchdog period only while the loop ticks, STOPPING=1 after the safe
-//! state. A fake NOTIFY_SOCKET listener stands in for systemd (PID 1 is not systemd here).
+//! The systemd units verify clean and score at most 2.0 in `systemd-analyze security`, and both
+//! processes speak sd_notify as a service must: the daemon READY=1, WATCHDOG=1 at half the
+//! watchdog period only while the loop ticks, STOPPING=1 after the safe state; the simulator
+//! READY=1 once it serves, WATCHDOG=1 only while its I/O loop makes passes, STOPPING=1 when it
+//! stops. A fake NOTIFY_SOCKET listener stands in for systemd here; tests/tests/systemd_real.rs
+//! runs the units under a real one.
 
 use galfenol_bus::ports::{IoServices, node};
 use galfenol_bus::{ActuationFlags, ServiceNames};
-use galfenol_tests::{Proc, bin, config_variant_text, repo_file, start_plant_sim, unique_instance};
+use galfenol_tests::{Proc, bin, config_variant_text, repo_file, services_of, start_plant_sim, unique_instance};
 use std::os::unix::net::UnixDatagram;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
@@ -40,6 +43,37 @@ fn a_wrong_value_is_caught_by_the_output_check() {
     // systemd-analyze exits 0 on wrong values (warnings only): the output is what counts.
     let (_, output) = verify("galfenold.service", |t| t.replace("CPUSchedulingPolicy=fifo", "CPUSchedulingPolicy=fifoo"));
     assert!(!output.trim().is_empty(), "a wrong CPUSchedulingPolicy must be reported");
+}
+
+/// `systemd-analyze security --offline=true` on a unit as shipped: its overall exposure.
+fn exposure(unit: &str) -> (f64, String) {
+    let dir = tempfile::tempdir().unwrap();
+    let release = bin("galfenold").parent().unwrap().to_path_buf();
+    let text = std::fs::read_to_string(repo_file(&format!("config/systemd/{unit}")))
+        .unwrap()
+        .replace("/usr/local/bin/", &format!("{}/", release.display()));
+    std::fs::write(dir.path().join(unit), text).unwrap();
+    let out = Command::new("systemd-analyze")
+        .args(["security", "--offline=true", "--no-pager"])
+        .arg(dir.path().join(unit))
+        .output()
+        .expect("systemd-analyze (Debian package systemd; scripts/test installs it)");
+    let text = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    // "→ Overall exposure level for galfenold.service: 1.1 OK 🙂"
+    let score = text
+        .lines()
+        .find_map(|l| l.split_once(&format!("Overall exposure level for {unit}: "))?.1.split_whitespace().next()?.parse::<f64>().ok())
+        .unwrap_or_else(|| panic!("{unit}: no overall exposure level in:\n{text}"));
+    (score, text)
+}
+
+#[test]
+fn both_units_score_at_most_2_in_systemd_analyze_security() {
+    for unit in ["galfenold.service", "galfenol-plant-sim.service"] {
+        let (score, text) = exposure(unit);
+        println!("{unit}: exposure {score}");
+        assert!(score <= 2.0, "{unit}: exposure {score} > 2.0:\n{text}");
+    }
 }
 
 fn messages(socket: &UnixDatagram, until: Instant, mut on: impl FnMut(&str, Instant) -> bool) {
@@ -167,4 +201,68 @@ fn notify_ready_watchdog_and_stopping_after_the_safe_state() {
     assert!(safe_at <= stopping_at, "the safe state must go out before STOPPING=1");
     sim.signal(libc::SIGTERM);
     sim.wait(Duration::from_secs(10));
+}
+
+#[test]
+fn the_simulator_is_ready_once_it_serves_and_pings_only_while_its_loop_runs() {
+    let instance = unique_instance("sim-notify");
+    let dir = tempfile::tempdir().unwrap();
+    let socket_path = dir.path().join("notify.sock");
+    let socket = UnixDatagram::bind(&socket_path).unwrap();
+    socket.set_read_timeout(Some(Duration::from_millis(20))).unwrap();
+    let sim = Proc::spawn(
+        "galfenol-plant-sim",
+        Command::new(bin("galfenol-plant-sim"))
+            .args(["--config", repo_file("config/default.toml").to_str().unwrap(), "--instance", &instance, "--no-rt"])
+            .env("NOTIFY_SOCKET", &socket_path)
+            .env("WATCHDOG_USEC", "200000")
+            .stdout(Stdio::null())
+            .stderr(Stdio::null()),
+    );
+    let mut ready = None;
+    messages(&socket, Instant::now() + Duration::from_secs(20), |m, _| {
+        if m.contains("READY=1") {
+            ready = Some(m.to_owned());
+        }
+        ready.is_some()
+    });
+    let ready = ready.expect("READY=1 once the simulator serves");
+    assert!(ready.contains("STATUS=serving; output: "), "READY comes with what the output does: {ready}");
+    assert!(!services_of(&instance).is_empty(), "READY only once its ports exist");
+
+    // Serving (between runs its loop makes a pass every few ms): pings.
+    let mut pings = 0;
+    messages(&socket, Instant::now() + Duration::from_secs(1), |m, _| {
+        pings += m.matches("WATCHDOG=1").count();
+        false
+    });
+    assert!(pings >= 3, "{pings} watchdog pings in 1 s while the loop serves");
+
+    // A stopped loop (the whole process, as a wedged device call would stop the serving thread
+    // alone): no ping.
+    sim.signal(libc::SIGSTOP);
+    std::thread::sleep(Duration::from_millis(300));
+    while socket.recv(&mut [0u8; 256]).is_ok() {}
+    let mut stalled = 0;
+    messages(&socket, Instant::now() + Duration::from_secs(1), |m, _| {
+        stalled += m.matches("WATCHDOG=1").count();
+        false
+    });
+    assert_eq!(stalled, 0, "no watchdog ping while the loop is stopped");
+    sim.signal(libc::SIGCONT);
+    let mut resumed = 0;
+    messages(&socket, Instant::now() + Duration::from_secs(5), |m, _| {
+        resumed += m.matches("WATCHDOG=1").count();
+        resumed > 0
+    });
+    assert!(resumed > 0, "pings resume with the loop");
+
+    sim.signal(libc::SIGTERM);
+    let mut stopping = false;
+    messages(&socket, Instant::now() + Duration::from_secs(20), |m, _| {
+        stopping = m.contains("STOPPING=1");
+        stopping
+    });
+    assert!(stopping, "STOPPING=1 when it stops serving");
+    assert!(sim.wait(Duration::from_secs(20)).success());
 }

@@ -52,6 +52,10 @@ pub fn run(args: IoCheckArgs) -> anyhow::Result<ExitCode> {
     for note in &report.notes {
         println!("note: {note}");
     }
+    println!("{}", outcome.watchdog.declared);
+    if let Some(warning) = &outcome.watchdog.warning {
+        println!("WARNING: {warning}");
+    }
     println!("{}", report.summary());
     Ok(if report.holds() { ExitCode::SUCCESS } else { ExitCode::FAILURE })
 }

@@ -5,7 +5,7 @@
 //! each command's instant. No clock, no bus, no allocation.
 
 use galfenol_bus::SampleFlags;
-use galfenol_io::{Device, DeviceError, Reading, RunClock};
+use galfenol_io::{Device, DeviceError, HardwareWatchdog, Reading, RunClock};
 
 /// Commands waiting for their instant (more than one per period never happens).
 const PENDING: usize = 8;
@@ -76,6 +76,15 @@ impl Device for Loopback {
     /// A DAQ with real wires: it cannot run in simulated time.
     fn is_hardware(&self) -> bool {
         true
+    }
+
+    /// The loopback's "DAC" is this process's own model, which has no watchdog: declared as
+    /// such (`io-check --hardware` warns about it). A real card's driver declares what the card
+    /// does when nothing writes it, e.g. `HardwareWatchdog::SafeWithinMs(20)` for an output
+    /// watchdog that goes to 0 V 20 ms after the last write (README "Writing an I/O process for
+    /// your DAQ").
+    fn hardware_watchdog(&self) -> HardwareWatchdog {
+        HardwareWatchdog::HoldsLastOutput
     }
 
     /// A model of the wires, so its reading is final once the commands are known (a real card

@@ -58,6 +58,12 @@ fn run(args: &Args) -> anyhow::Result<()> {
     for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
         signal_hook::flag::register(signal, Arc::clone(&stop))?;
     }
+    // Under systemd (Type=notify, WatchdogSec=): READY once it serves, the watchdog fed by the
+    // serving loop. Spawned before the real-time set-up (it must keep neither CPU nor policy).
+    let supervisor = match std::env::var_os("NOTIFY_SOCKET") {
+        Some(_) => Some(galfenol_io::Supervisor::spawn().context("spawning the systemd supervisor thread")?),
+        None => None,
+    };
     if !args.no_rt {
         // The same placement as the simulator's ([plant_sim]); each step degrades with a message.
         use galfenol_rt::setup;
@@ -75,6 +81,7 @@ fn run(args: &Args) -> anyhow::Result<()> {
     let mut device = loopback::Loopback::new(args.time_constant_ms * 1e-3, 1e-6);
     let mut opts = galfenol_io::ServeOptions::from_config(&config, "loopback I/O example (galfenol-loopback-io)");
     opts.breaks = args.breaks.clone();
+    opts.health = supervisor.as_ref().map(|s| Arc::clone(&s.health));
     // The one call: the contract's rules and timing are the library's; the device is ours.
     let summary = galfenol_io::serve(
         &mut device,
@@ -83,7 +90,11 @@ fn run(args: &Args) -> anyhow::Result<()> {
         &stop,
         || println!("galfenol-loopback-io: ready on instance \"{instance}\""),
         |_| 1,
-    )?;
+    );
+    if let Some(s) = supervisor {
+        s.stop();
+    }
+    let summary = summary?;
     tracing::info!(?summary, "stopped");
     Ok(())
 }
