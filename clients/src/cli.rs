@@ -84,6 +84,38 @@ pub enum Command {
     /// or a lab's hardware I/O process) and check every rule: a table of pass / fail with the
     /// evidence. Exit status: 0 every rule holds, 1 one fails, 2 bad input.
     IoCheck(IoCheckArgs),
+    /// The chaos soak: start a real-time daemon and simulator and throw a seeded schedule of faults
+    /// at them (the I/O process killed and stopped, bad samples of every kind, clients killed and
+    /// stopped, a tuning flood, valid and invalid parameter sets, a recorder on a full tmpfs, CPU
+    /// hogs); judge each from the daemon's trace, log and runs.csv, and print the table per kind.
+    /// Exit status: 0 every fault survived, 1 one was not, 2 bad input.
+    Chaos(ChaosArgs),
+}
+
+#[derive(Debug, Args)]
+#[command(group(clap::ArgGroup::new("length").args(["duration_s", "faults"])))]
+pub struct ChaosArgs {
+    /// Run faults until their estimated time reaches this many seconds (each kind first once).
+    #[arg(long, value_name = "S", value_parser = clap::value_parser!(u64).range(1..=86_400))]
+    pub duration_s: Option<u64>,
+    /// Run exactly this many faults, each kind at least once (at least 15) [default: 16].
+    #[arg(long, value_name = "N", value_parser = clap::value_parser!(u64).range(1..=100_000))]
+    pub faults: Option<u64>,
+    /// Seed of the schedule: the same seed (and the same configuration bounds) gives the same faults.
+    #[arg(long, value_name = "N", default_value_t = 1)]
+    pub seed: u64,
+    /// Configuration of the daemon and the simulator (the soak adds a long scenario to a copy).
+    #[arg(long, value_name = "FILE", default_value = "config/default.toml")]
+    pub config: PathBuf,
+    /// Instance for the soak's own daemon (refused if a daemon already runs there).
+    #[arg(long, value_name = "NAME", default_value = "chaos")]
+    pub instance: String,
+    /// Directory for the logs, runs.csv, chaos.csv and chaos-summary.csv.
+    #[arg(long, value_name = "DIR", default_value = "out/chaos")]
+    pub out: PathBuf,
+    /// Keep the daemon's per-tick trace CSV (10 000 rows a second) in DIR/daemon.
+    #[arg(long)]
+    pub keep_trace: bool,
 }
 
 #[derive(Debug, Args)]

@@ -1,6 +1,7 @@
 //! `galfenol`: the user's command line. Parses arguments and dispatches; the work lives in the
 //! libraries and in one module per subcommand under `command/`.
 
+mod chaos;
 mod cli;
 mod command;
 mod exit;

@@ -361,3 +361,62 @@ impl TuneClient {
         }
     }
 }
+
+/// A field of `/proc/<pid>/status` in KiB ("VmRSS", "RssAnon", "VmLck"); None if the process or
+/// the field is gone.
+pub fn proc_status_kib(pid: i32, field: &str) -> Option<u64> {
+    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
+    let line = status.lines().find(|l| l.starts_with(&format!("{field}:")))?;
+    line.split_whitespace().nth(1)?.parse().ok()
+}
+
+/// A raw parameter request, byte for byte what another process may send (no check on this side).
+#[derive(Debug, Clone, PartialEq)]
+pub struct RawParamRequest {
+    pub protocol_version: u32,
+    pub op: u32,
+    pub fade_ms: f64,
+    pub at_tick: u64,
+    /// The `len` field as sent (it may claim more than the bytes given, or more than the field).
+    pub len: u32,
+    /// The bytes of the text field (at most `PARAM_TEXT_BYTES` are sent).
+    pub text: Vec<u8>,
+}
+
+impl TuneClient {
+    /// Send `raw` as it is and wait at most `wait` for its reply: (status, reply text).
+    pub fn try_raw(&mut self, raw: &RawParamRequest, wait: Duration) -> Option<(u32, String)> {
+        use galfenol_bus::params::{PARAM_TEXT_BYTES, ParamRequest, VIA_BYTES, get_text};
+        let request_id = (self.client << 32) | self.next;
+        self.next += 1;
+        let mut r = Box::new(ParamRequest {
+            protocol_version: raw.protocol_version,
+            op: raw.op,
+            request_id,
+            client_pid: std::process::id(),
+            client_uid: 0,
+            fade_ms: raw.fade_ms,
+            at_tick: raw.at_tick,
+            len: raw.len,
+            via_len: 0,
+            via: [0; VIA_BYTES],
+            text: [0; PARAM_TEXT_BYTES],
+        });
+        let n = raw.text.len().min(PARAM_TEXT_BYTES);
+        r.text[..n].copy_from_slice(&raw.text[..n]);
+        let sent = Instant::now();
+        self.publisher.send_copy(*r).ok()?;
+        loop {
+            if let Ok(Some(reply)) = self.subscriber.receive()
+                && reply.request_id == request_id
+            {
+                let text = get_text(&reply.text, reply.len).map_or_else(|e| format!("(reply text: {e})"), str::to_owned);
+                return Some((reply.status, text));
+            }
+            if sent.elapsed() >= wait {
+                return None;
+            }
+            std::thread::sleep(Duration::from_micros(100));
+        }
+    }
+}

@@ -1,6 +1,7 @@
 //! One module per subcommand; `run` dispatches.
 
 mod bridge;
+mod chaos;
 mod check_reference;
 mod clear_fault;
 mod doctor;
@@ -38,6 +39,7 @@ pub fn run(cli: Cli) -> anyhow::Result<std::process::ExitCode> {
         Command::Loadtest(args) => ok(loadtest::run(args)),
         Command::ClearFault(args) => clear_fault::run(args),
         Command::IoCheck(args) => io_check::run(args),
+        Command::Chaos(args) => chaos::run(args),
         Command::Params(args) => params::params(args),
         Command::Set(args) => params::set(args),
         Command::Apply(args) => params::apply(args),
