@@ -2,8 +2,11 @@
 //! and reading it back.
 //!
 //! Numbers are written with Rust's shortest round-trip formatting, so the same run gives
-//! byte-identical files whichever process wrote them. Only writes the file it is given.
+//! byte-identical files whichever process wrote them. Only writes the file it is given: a trace
+//! written whole replaces the old file only once complete ([`crate::durable::AtomicFile`]); a
+//! trace written row by row never ends in part of a row ([`crate::durable::AppendFile`]).
 
+use crate::durable::{AppendFile, FileError, csv_row, write_atomically_with};
 use crate::row::TraceRow;
 use galfenol_bus::telemetry::TickSignals;
 use std::path::{Path, PathBuf};
@@ -18,6 +21,9 @@ pub enum OutputError {
     Csv { path: PathBuf, source: csv::Error },
     #[error("cannot write {}: {source}", path.display())]
     Io { path: PathBuf, source: std::io::Error },
+    /// What was not written and what is left.
+    #[error(transparent)]
+    File(#[from] FileError),
 }
 
 /// `{family}-{scenario}-{controller}.csv`.
@@ -45,38 +51,55 @@ fn fields(r: &TraceRow) -> [String; 9] {
     ]
 }
 
-/// A trace file written row by row (buffered), for a run whose rows are not kept in memory.
+/// Rows staged before a [`TraceWriter`] hands them to its file, bytes.
+const TRACE_COMMIT_BYTES: usize = 256 * 1024;
+
+/// A trace file written row by row, for a run whose rows are not kept in memory. Rows are staged
+/// and committed whole (every 256 KiB and at the end): a failed write (a full disk) cuts the file
+/// back to its last whole row and says so.
 pub struct TraceWriter {
-    w: csv::Writer<std::fs::File>,
-    path: PathBuf,
+    file: AppendFile,
 }
 
 impl TraceWriter {
     /// Create `path` and write the header.
     pub fn create(path: &Path) -> Result<Self, OutputError> {
-        let mut w = csv::Writer::from_path(path).map_err(csv_error(path))?;
-        w.write_record(TRACE_HEADER).map_err(csv_error(path))?;
-        Ok(Self { w, path: path.to_owned() })
+        let mut file = AppendFile::create(path, "row")?;
+        file.stage_row(TRACE_HEADER);
+        file.commit()?;
+        Ok(Self { file })
     }
 
     pub fn push(&mut self, r: &TraceRow) -> Result<(), OutputError> {
-        self.w.write_record(fields(r)).map_err(csv_error(&self.path))
+        self.file.stage_row(fields(r));
+        if self.file.staged_bytes() >= TRACE_COMMIT_BYTES {
+            self.file.commit()?;
+        }
+        Ok(())
     }
 
-    /// Flush everything to the file.
+    /// Commit every row and fsync the file.
     pub fn finish(mut self) -> Result<PathBuf, OutputError> {
-        self.w.flush().map_err(|source| OutputError::Io { path: self.path.clone(), source })?;
-        Ok(self.path)
+        self.file.commit_and_sync()?;
+        Ok(self.file.path().to_owned())
     }
 }
 
-/// Write one trace.
+/// Write one trace whole: the file appears (or replaces the old one) only once complete.
 pub fn write_trace(path: &Path, rows: &[TraceRow]) -> Result<(), OutputError> {
-    let mut w = TraceWriter::create(path)?;
-    for r in rows {
-        w.push(r)?;
-    }
-    w.finish().map(|_| ())
+    let mut line = Vec::with_capacity(256);
+    write_atomically_with(path, |w| {
+        csv_row(&mut line, TRACE_HEADER);
+        for r in rows {
+            csv_row(&mut line, fields(r));
+            if line.len() >= 64 * 1024 {
+                w.write_all(&line)?;
+                line.clear();
+            }
+        }
+        w.write_all(&line)
+    })?;
+    Ok(())
 }
 
 /// Read a trace written by [`write_trace`] (the `clamped` flag is not in the file: false).

@@ -2,10 +2,12 @@
 //! experiment, the daemon's telemetry thread and the clients (plots, load test, `--ipc` runs).
 //!
 //! One row type ([`TraceRow`], built on the bus's [`TickSignals`]), one metric definition
-//! (DESIGN §6), one CSV format. Pure functions and file writers; nothing here runs on the
-//! real-time thread.
+//! (DESIGN §6), one CSV format, and [`durable`]: how every output file of the stack survives a
+//! crash or a full disk. Pure functions and file writers; nothing here runs on the real-time
+//! thread.
 
 pub mod csv_file;
+pub mod durable;
 pub mod metrics;
 pub mod row;
 
