@@ -74,11 +74,14 @@ pub enum Command {
     Params(ParamsArgs),
     /// Change live parameters while the daemon runs: KEY=VALUE… (e.g. controller.dob.bandwidth_hz=450
     /// controller.kind=hob), all applied together at a tick boundary, bumplessly, or none (exit 2
-    /// with the key and the reason).
+    /// with the key and the reason). Exit 3: applied, but the daemon could not save it to its
+    /// parameter file (the reason is printed): it will not survive a restart.
     Set(SetArgs),
     /// Apply a parameter-set file ([controller] and/or [model] tables, the configuration's format).
+    /// Exit 0 applied, 2 refused, 3 applied but not saved to the parameter file.
     Apply(ApplyArgs),
-    /// Switch the running controller (nocomp, pid, hob, hobdob) bumplessly.
+    /// Switch the running controller (nocomp, pid, hob, hobdob) bumplessly. Exit 0 applied, 2
+    /// refused, 3 applied but not saved to the parameter file.
     Switch(SwitchArgs),
     /// Play the daemon's side of the I/O contract against a running I/O process (the simulator
     /// or a lab's hardware I/O process) and check every rule: a table of pass / fail with the

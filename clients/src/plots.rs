@@ -132,18 +132,21 @@ fn both(
     ensure_font()?;
     let png = stem.with_extension("png");
     let svg = stem.with_extension("svg");
-    {
-        let root = BitMapBackend::new(&png, SIZE).into_drawing_area();
+    // Each drawn into a temporary file and renamed into place: an old figure stays whole.
+    galfenol_trace::durable::replace_with(&png, |tmp| -> anyhow::Result<()> {
+        let root = BitMapBackend::new(tmp, SIZE).into_drawing_area();
         root.fill(&WHITE).map_err(|e| anyhow::anyhow!("{e}"))?;
         f(&root)?;
-        root.present().with_context(|| format!("writing {}", png.display()))?;
-    }
-    {
-        let root = SVGBackend::new(&svg, SIZE).into_drawing_area();
+        root.present().map_err(|e| anyhow::anyhow!("{e}"))
+    })
+    .map_err(anyhow::Error::msg)?;
+    galfenol_trace::durable::replace_with(&svg, |tmp| -> anyhow::Result<()> {
+        let root = SVGBackend::new(tmp, SIZE).into_drawing_area();
         root.fill(&WHITE).map_err(|e| anyhow::anyhow!("{e}"))?;
         g(&root)?;
-        root.present().with_context(|| format!("writing {}", svg.display()))?;
-    }
+        root.present().map_err(|e| anyhow::anyhow!("{e}"))
+    })
+    .map_err(anyhow::Error::msg)?;
     Ok(vec![png, svg])
 }
 

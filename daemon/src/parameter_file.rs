@@ -3,37 +3,46 @@
 //! directory), so a crash leaves the previous set or the new one, never a mix; at start it is
 //! applied on top of the configuration like `galfenol apply`, and a file that does not parse or
 //! validate is refused with its reasons (line included) while the daemon starts from the
-//! configuration alone, saying so.
+//! configuration alone, saying so. A save that fails (a full disk, a read-only directory) removes
+//! its temporary file and leaves the previous file whole; the tuning thread then replies
+//! "applied, not persisted: <reason>". At start, [`check_writable`] refuses a directory the
+//! daemon cannot write.
 //!
 //! Off the real-time thread only (start-up and the tuning thread).
 
 use galfenol_settings::live::LiveConfig;
-use std::io::Write;
+use galfenol_trace::durable::{FileError, temp_path, write_atomically};
 use std::path::Path;
 
-/// Why the file could not be written.
+/// Why the file could not be written: the file, the OS error, and that the previous one is kept.
 #[derive(Debug, thiserror::Error)]
-#[error("cannot write the parameter file {}: {cause}", path.display())]
-pub struct SaveError {
-    pub path: std::path::PathBuf,
-    pub cause: std::io::Error,
-}
+#[error("parameter file: {0}")]
+pub struct SaveError(#[from] pub FileError);
 
 const HEADER: &str = "# galfenol parameter set, written by galfenold; generation ";
 
-/// Write `live`'s set as generation `generation`, atomically.
+/// Write `live`'s set as generation `generation`, atomically (a temporary file beside it, fsync,
+/// rename, fsync of the directory).
 pub fn save(path: &Path, generation: u64, live: &LiveConfig) -> Result<(), SaveError> {
-    let err = |cause| SaveError { path: path.to_owned(), cause };
-    let dir = path.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(Path::new("."));
-    let tmp = dir.join(format!(".{}.tmp", path.file_name().and_then(|n| n.to_str()).unwrap_or("parameters")));
     let text = format!("{HEADER}{generation}\n{}", live.live_toml());
-    let mut f = std::fs::File::create(&tmp).map_err(err)?;
-    f.write_all(text.as_bytes()).map_err(err)?;
-    f.sync_all().map_err(err)?;
-    drop(f);
-    std::fs::rename(&tmp, path).map_err(err)?;
-    std::fs::File::open(dir).and_then(|d| d.sync_all()).map_err(err)?;
-    Ok(())
+    Ok(write_atomically(path, text.as_bytes())?)
+}
+
+/// Whether the daemon can write `path`'s directory: it creates and removes the temporary file a
+/// save writes (as root, only a read-only mount or a missing directory refuses; file modes do not).
+pub fn check_writable(path: &Path) -> Result<(), String> {
+    let dir = path.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    let tmp = temp_path(path);
+    match std::fs::File::create(&tmp) {
+        Ok(_) => {
+            let _ = std::fs::remove_file(&tmp);
+            Ok(())
+        }
+        Err(e) => Err(format!(
+            "cannot write in {} ({e}): each tuned set is saved there, so that it survives a restart; make the directory writable by the daemon's user (the shipped unit's StateDirectory=), point daemon.parameter_file elsewhere, or remove the key",
+            dir.display()
+        )),
+    }
 }
 
 /// Apply the file's set on top of `base`; returns the set and its generation. A missing file is

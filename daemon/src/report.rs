@@ -1,9 +1,12 @@
 //! A finished run as the daemon reports it: the text it prints, and its row of `runs.csv`.
 //!
 //! `runs.csv` is written from one table of (column, value) pairs ([`RUNS_COLUMNS`]): the header
-//! and every row come from the same list, in the same order. Never on the real-time thread.
+//! and every row come from the same list, in the same order. The file is appended across
+//! restarts, one whole row per write, fsynced as each run ends ([`RunsCsv`]). Never on the
+//! real-time thread.
 
 use crate::record::{Counters, RunEnd};
+use galfenol_trace::durable::{AppendFile, FileError, csv_row};
 use hdrhistogram::Histogram;
 use std::path::{Path, PathBuf};
 
@@ -220,42 +223,106 @@ pub const RUNS_COLUMNS: &[RunsColumn] = &[
     ("learning_skipped_periods", |r| n(r.learning.last.skipped_periods)),
 ];
 
-/// Why `runs.csv` could not be written.
+/// Why `runs.csv` could not be opened or a row of it written (the file, the OS error, what is left).
 #[derive(Debug, thiserror::Error)]
-#[error("cannot write {}: {source}", path.display())]
-pub struct RunsCsvError {
-    pub path: PathBuf,
-    pub source: csv::Error,
+#[error(transparent)]
+pub struct RunsCsvError(#[from] pub FileError);
+
+/// `runs.csv`: one row per finished run, appended across restarts. Each row is built in memory
+/// and handed to the file in one write, then fsynced; a failed write cuts the file back to its
+/// last whole row (see [`galfenol_trace::durable::AppendFile`]). A file whose header is not
+/// [`RUNS_COLUMNS`] (another version's columns) is moved aside to `runs.<unix-time>.csv`, never
+/// mixed with this layout.
+pub struct RunsCsv {
+    file: AppendFile,
 }
 
-/// `runs.csv`: one row per finished run, flushed as each run ends.
-pub struct RunsCsv {
-    w: csv::Writer<std::fs::File>,
-    path: PathBuf,
+/// What [`RunsCsv::open`] found, for the log.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum RunsCsvOpened {
+    /// A new file (its header written).
+    New,
+    /// An existing file of these columns, appended to; `torn_bytes` of a torn last row were cut.
+    Appending { rows: u64, torn_bytes: u64 },
+    /// An existing file of other columns, moved to this path; a new file started.
+    Rotated { old: PathBuf },
+}
+
+/// The header line of `runs.csv`.
+fn header_line() -> Vec<u8> {
+    let mut line = Vec::new();
+    csv_row(&mut line, RUNS_COLUMNS.iter().map(|(name, _)| *name));
+    line
 }
 
 impl RunsCsv {
-    /// Create the file and write the header.
-    pub fn create(path: &Path) -> Result<Self, RunsCsvError> {
-        let err = |source| RunsCsvError { path: path.to_owned(), source };
-        let mut w = csv::Writer::from_path(path).map_err(err)?;
-        w.write_record(RUNS_COLUMNS.iter().map(|(name, _)| *name)).map_err(err)?;
-        w.flush().map_err(|e| err(e.into()))?;
-        Ok(Self { w, path: path.to_owned() })
+    /// Open `path` to append to it (created with its header if missing or empty; moved aside
+    /// first if its header is another layout's).
+    pub fn open(path: &Path) -> Result<(Self, RunsCsvOpened), RunsCsvError> {
+        let header = header_line();
+        let existing = match std::fs::File::open(path) {
+            Ok(f) => {
+                let mut first = Vec::new();
+                std::io::BufRead::read_until(&mut std::io::BufReader::new(f), b'\n', &mut first)
+                    .map_err(|e| FileError { path: path.to_owned(), action: "read", cause: e, left: String::new() })?;
+                Some(first)
+            }
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => None,
+            Err(e) => return Err(FileError { path: path.to_owned(), action: "read", cause: e, left: String::new() }.into()),
+        };
+        let mut opened = RunsCsvOpened::New;
+        if let Some(first) = &existing
+            && !first.is_empty()
+            && *first != header
+        {
+            let old = rotated_name(path);
+            std::fs::rename(path, &old).map_err(|e| FileError {
+                path: path.to_owned(),
+                action: "move aside (its columns differ)",
+                cause: e,
+                left: format!(" to {}", old.display()),
+            })?;
+            galfenol_trace::durable::sync_dir(path.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(Path::new(".")))?;
+            opened = RunsCsvOpened::Rotated { old };
+        }
+        let (mut file, torn_bytes) = AppendFile::open_append(path, "row")?;
+        if file.committed_bytes() == 0 {
+            file.staged().extend_from_slice(&header);
+            file.commit_and_sync()?;
+        } else if opened == RunsCsvOpened::New {
+            let rows = std::fs::read(path).map_or(0, |b| b.iter().filter(|&&c| c == b'\n').count() as u64).saturating_sub(1);
+            opened = RunsCsvOpened::Appending { rows, torn_bytes };
+        }
+        Ok((Self { file }, opened))
     }
 
-    /// Append `r`'s row and flush it.
+    /// Append `r`'s row in one write and fsync it. On failure the file ends on its last whole
+    /// row, and the error says so.
     pub fn append(&mut self, r: &RunReport) -> Result<(), RunsCsvError> {
-        let err = |source| RunsCsvError { path: self.path.clone(), source };
-        self.w.write_record(RUNS_COLUMNS.iter().map(|(_, value)| value(r))).map_err(err)?;
-        self.w.flush().map_err(|e| RunsCsvError { path: self.path.clone(), source: e.into() })
+        self.file.stage_row(RUNS_COLUMNS.iter().map(|(_, value)| value(r)));
+        Ok(self.file.commit_and_sync()?)
     }
+
+    pub fn path(&self) -> &Path {
+        self.file.path()
+    }
+}
+
+/// `runs.<unix-time>.csv` beside `path` (with a counter if that exists too).
+fn rotated_name(path: &Path) -> PathBuf {
+    let now = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs());
+    let stem = path.file_stem().map_or_else(|| "runs".into(), |s| s.to_string_lossy().into_owned());
+    (0u32..)
+        .map(|i| path.with_file_name(if i == 0 { format!("{stem}.{now}.csv") } else { format!("{stem}.{now}-{i}.csv") }))
+        .find(|p| !p.exists())
+        .expect("a free name")
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
     use galfenol_bus::histogram::latency_histogram;
+    use std::io::Write;
 
     fn report() -> RunReport {
         let mut counters =
@@ -289,7 +356,8 @@ mod tests {
     fn runs_csv_header_and_row_come_from_one_table() {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("runs.csv");
-        let mut w = RunsCsv::create(&path).unwrap();
+        let (mut w, opened) = RunsCsv::open(&path).unwrap();
+        assert_eq!(opened, RunsCsvOpened::New);
         w.append(&report()).unwrap();
         let mut r = csv::Reader::from_path(&path).unwrap();
         let header = r.headers().unwrap().clone();
@@ -306,6 +374,35 @@ mod tests {
         names.sort_unstable();
         names.dedup();
         assert_eq!(names.len(), RUNS_COLUMNS.len(), "column names are unique");
+    }
+
+    #[test]
+    fn runs_csv_is_appended_across_restarts_and_another_layout_is_moved_aside() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("runs.csv");
+        let mut odd = report();
+        odd.scenario = "a, \"quoted\"\nname".into();
+        RunsCsv::open(&path).unwrap().0.append(&report()).unwrap();
+        // A restart appends; a torn last row (a power cut in a write) is cut first.
+        std::fs::OpenOptions::new().append(true).open(&path).unwrap().write_all(b"lab,1hz,hob").unwrap();
+        let (mut w, opened) = RunsCsv::open(&path).unwrap();
+        assert_eq!(opened, RunsCsvOpened::Appending { rows: 1, torn_bytes: 11 });
+        w.append(&odd).unwrap();
+        let mut r = csv::Reader::from_path(&path).unwrap();
+        let rows: Vec<csv::StringRecord> = r.records().map(Result::unwrap).collect();
+        assert_eq!(rows.len(), 2);
+        assert!(rows.iter().all(|row| row.len() == RUNS_COLUMNS.len()), "whole rows");
+        assert_eq!(&rows[1][1], "a, \"quoted\"\nname", "a scenario's name stays one field");
+        // Another version's columns: moved aside, never mixed.
+        std::fs::write(&path, "family,scenario\nlab,1hz\n").unwrap();
+        let (mut w, opened) = RunsCsv::open(&path).unwrap();
+        let RunsCsvOpened::Rotated { old } = opened else { panic!("{opened:?}") };
+        assert_eq!(std::fs::read_to_string(&old).unwrap(), "family,scenario\nlab,1hz\n");
+        assert!(old.file_name().unwrap().to_str().unwrap().starts_with("runs.") && old != path);
+        w.append(&report()).unwrap();
+        let text = std::fs::read_to_string(&path).unwrap();
+        assert_eq!(text.lines().count(), 2);
+        assert_eq!(text.as_bytes()[..super::header_line().len()], super::header_line()[..]);
     }
 
     #[test]

@@ -13,7 +13,7 @@ use crate::helpers::{
 use crate::io::DaemonIo;
 use crate::io_watch::{self, IoWatch};
 use crate::record::{self, RunEnd};
-use crate::report::{RunReport, RunsCsv, RunsCsvError};
+use crate::report::{RunReport, RunsCsv, RunsCsvError, RunsCsvOpened};
 use crate::setup::{RtStatus, setup_realtime};
 use crate::supervisor::Supervisor;
 use crate::telemetry::{self, RtShared, TelemetrySetup};
@@ -97,6 +97,10 @@ pub enum DaemonError {
     RealTimeRequired(String),
     #[error(transparent)]
     RunsCsv(#[from] RunsCsvError),
+    /// `daemon.parameter_file` is in a directory the daemon cannot write (refused at start:
+    /// otherwise every tuned set would be lost at the next restart).
+    #[error("daemon.parameter_file = {}: {reason}", path.display())]
+    ParameterFile { path: PathBuf, reason: String },
     #[error("the telemetry thread stopped before reporting run {0}")]
     TelemetryGone(String),
     /// The check before anything moves refused a scenario (its message names the time, the
@@ -108,7 +112,7 @@ pub enum DaemonError {
 impl DaemonError {
     /// Bad input the user must fix (exit status 2), as opposed to a failure while running.
     pub fn is_bad_input(&self) -> bool {
-        matches!(self, Self::BadOption { .. } | Self::Config(_) | Self::Instance(_) | Self::Reference(_))
+        matches!(self, Self::BadOption { .. } | Self::Config(_) | Self::Instance(_) | Self::Reference(_) | Self::ParameterFile { .. })
     }
 }
 
@@ -159,7 +163,8 @@ pub struct Daemon {
     laws: Vec<(u32, ControlLaw)>,
     /// Where a law built here sends its learning update (the helper thread).
     engines: crate::learning_helper::EngineSender,
-    trace_dir: Option<PathBuf>,
+    /// `runs.csv` in the trace directory, opened at start.
+    runs_csv: Option<RunsCsv>,
     forever: bool,
     stop: Arc<AtomicBool>,
     rt: RtStatus,
@@ -229,6 +234,9 @@ impl Daemon {
         if let Some(dir) = &options.trace_dir {
             std::fs::create_dir_all(dir).map_err(|e| bad("--trace-dir", format!("cannot create {}: {e}", dir.display())))?;
         }
+        // runs.csv is opened (appended to, or moved aside) before anything starts: a directory
+        // the daemon cannot write is refused here, naming it.
+        let runs_csv = options.trace_dir.as_ref().map(|dir| open_runs_csv(&dir.join("runs.csv"))).transpose().map_err(|e| bad("--trace-dir", e.to_string()))?;
 
         // Signals first: every thread spawned later inherits the handlers' process-wide state.
         let stop = Arc::new(AtomicBool::new(false));
@@ -248,6 +256,10 @@ impl Daemon {
             bad(flag, e.iter().map(ToString::to_string).collect::<Vec<_>>().join("; "))
         })?;
         let parameter_file = config.daemon.parameter_file.as_ref().map(|f| config_path.parent().unwrap_or(Path::new(".")).join(f));
+        if let Some(path) = &parameter_file {
+            crate::parameter_file::check_writable(path)
+                .map_err(|reason| DaemonError::ParameterFile { path: path.clone(), reason })?;
+        }
         let (live, generation) = match &parameter_file {
             Some(path) => crate::parameter_file::load(path, live),
             None => (live, 0),
@@ -411,7 +423,7 @@ impl Daemon {
             kind,
             laws,
             engines,
-            trace_dir: options.trace_dir,
+            runs_csv,
             forever: options.forever,
             stop,
             rt,
@@ -444,10 +456,7 @@ impl Daemon {
     }
 
     fn run_passes(&mut self) -> Result<Outcome, DaemonError> {
-        let mut runs_csv = match &self.trace_dir {
-            Some(dir) => Some(RunsCsv::create(&dir.join("runs.csv"))?),
-            None => None,
-        };
+        let mut runs_csv = self.runs_csv.take();
         let total = self.laws.len();
         let mut pass = 0usize;
         let heartbeat = self.threads.supervisor.as_ref().map(|s| Arc::clone(&s.health));
@@ -477,11 +486,14 @@ impl Daemon {
                 let of = if self.forever { "∞".to_owned() } else { total.to_string() };
                 println!("[{}/{of}] {report}", pass * total + i + 1);
                 let _ = std::io::stdout().flush();
-                // One row per run as it ends (a service running --forever keeps appending).
+                // One row per run as it ends (a service running --forever keeps appending), fsynced.
+                // A failed write leaves the file on its last whole row; the next run tries again.
                 if let Some(w) = &mut runs_csv
                     && let Err(e) = w.append(&report)
                 {
-                    tracing::error!("{e}");
+                    tracing::error!("the row of run {} is not in runs.csv: {e}", scenario.name);
+                    println!("    RUNS.CSV ROW NOT WRITTEN: {e}");
+                    let _ = std::io::stdout().flush();
                 }
                 let why = match end {
                     RunEnd::Completed => None,
@@ -538,6 +550,29 @@ impl Daemon {
     pub fn realtime_status(&self) -> &RtStatus {
         &self.rt
     }
+}
+
+/// Open `runs.csv` to append to it, logging what was found (appended to, moved aside, a torn
+/// last row cut).
+fn open_runs_csv(path: &Path) -> Result<RunsCsv, RunsCsvError> {
+    let (w, opened) = RunsCsv::open(path)?;
+    match opened {
+        RunsCsvOpened::New => tracing::info!(file = %path.display(), "runs.csv: a new file"),
+        RunsCsvOpened::Appending { rows, torn_bytes: 0 } => {
+            tracing::info!(file = %path.display(), rows, "runs.csv: appending to the existing file")
+        }
+        RunsCsvOpened::Appending { rows, torn_bytes } => tracing::warn!(
+            file = %path.display(),
+            rows,
+            "runs.csv: its last row was torn (a crash in a write): {torn_bytes} bytes cut, appending after the last whole row"
+        ),
+        RunsCsvOpened::Rotated { old } => tracing::warn!(
+            file = %path.display(),
+            "runs.csv had other columns (another version): moved to {}, a new runs.csv starts",
+            old.display()
+        ),
+    }
+    Ok(w)
 }
 
 /// Stack pre-faulted on the loop thread once memory is locked (the loop's deepest call chain,

@@ -343,6 +343,15 @@ fn blank_reply(request_id: u64, client_pid: u32) -> ParamReply {
     }
 }
 
+/// Rewrite an accepted set's reply: applied (or kept for the next runs), but the parameter file
+/// could not be written (`reason`): "applied, not persisted: <reason>", then what it said.
+fn mark_not_persisted(reply: &mut ParamReply, reason: &str) {
+    let said = get_text(&reply.text, reply.len).unwrap_or("").to_owned();
+    reply.status = ParamStatus::APPLIED_NOT_PERSISTED;
+    let (len, cut) = put_text(&mut reply.text, &format!("applied, not persisted: {reason}\n{said}"));
+    (reply.len, reply.truncated) = (len, u32::from(cut));
+}
+
 /// Tell the status snapshots which controller the live set runs, and what changed last.
 fn note_controller(rt: &RtShared, params: ControlLawParams, tuner: &Tuner) {
     let index = galfenol_control::ControllerKind::ALL.iter().position(|k| *k == params.kind).map_or(0, |i| i as u32 + 1);
@@ -370,13 +379,16 @@ pub fn run(
         }
     };
     let mut tuner = Tuner::new(setup.live, setup.generation, setup.default_fade_ms).with_engines(setup.engines);
-    let persist = |tuner: &Tuner| {
-        if let Some(path) = &setup.parameter_file
-            && let Err(e) = crate::parameter_file::save(path, tuner.generation(), tuner.live())
-        {
-            tracing::error!("{e}: the new set is live but will not survive a restart");
-        }
+    // Save the accepted set; on failure the reason, for the reply ("applied, not persisted").
+    let persist = |tuner: &Tuner| -> Option<String> {
+        let path = setup.parameter_file.as_ref()?;
+        let e = crate::parameter_file::save(path, tuner.generation(), tuner.live()).err()?;
+        tracing::error!("{e}: generation {} is live but will not survive a restart", tuner.generation());
+        Some(e.to_string())
     };
+    // The request whose set was applied but not saved, and why: its reply (sent when the loop
+    // hands the change back) says so.
+    let mut not_persisted: Option<(u64, String)> = None;
     let send = |reply: Box<ParamReply>| {
         if let Err(e) = ports.replies.send_copy(*reply) {
             tracing::warn!("sending a parameter reply: {e}");
@@ -384,7 +396,10 @@ pub fn run(
     };
     while !done.load(Ordering::Acquire) {
         if let Some(back) = slot.collect() {
-            if let Some((_, _, reply)) = tuner.taken(&back) {
+            if let Some((request_id, _, mut reply)) = tuner.taken(&back) {
+                if let Some((_, reason)) = not_persisted.take_if(|(id, _)| *id == request_id) {
+                    mark_not_persisted(&mut reply, &reason);
+                }
                 send(Box::new(reply));
             }
             drop(back); // the old law, freed here
@@ -412,8 +427,9 @@ pub fn run(
             // An accepted set: the status snapshots, the parameter file and the next runs learn it.
             let accepted = |tuner: &Tuner, params: ControlLawParams, next_runs: &mut rtrb::Producer<(u64, ControlLawParams)>| {
                 note_controller(&rt, params, tuner);
-                persist(tuner);
+                let unsaved = persist(tuner);
                 let _ = next_runs.push((tuner.generation(), params));
+                unsaved
             };
             match outcome {
                 Outcome::Reply { status, text } => {
@@ -422,12 +438,14 @@ pub fn run(
                     }
                     answer(status, &text, tuner.generation());
                 }
-                Outcome::NextRun { params, text } => {
-                    accepted(&tuner, params, &mut next_runs);
-                    answer(ParamStatus::FOR_NEXT_RUN, &text, tuner.generation());
-                }
+                Outcome::NextRun { params, text } => match accepted(&tuner, params, &mut next_runs) {
+                    None => answer(ParamStatus::FOR_NEXT_RUN, &text, tuner.generation()),
+                    Some(reason) => {
+                        answer(ParamStatus::APPLIED_NOT_PERSISTED, &format!("applied, not persisted: {reason}\n{text}"), tuner.generation())
+                    }
+                },
                 Outcome::Offer { change, params } => {
-                    accepted(&tuner, params, &mut next_runs);
+                    not_persisted = accepted(&tuner, params, &mut next_runs).map(|reason| (request.request_id, reason));
                     if let Err((e, _)) = slot.offer(change) {
                         // Not expected: `handle` refuses while a change is in flight.
                         tracing::error!("offering the new law: {e}");

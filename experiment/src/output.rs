@@ -1,10 +1,13 @@
 //! Files an experiment writes: one CSV trace per run and `summary.csv`.
 //!
 //! Numbers are written with Rust's shortest round-trip formatting, so the same run gives
-//! byte-identical files. Only writes into the directory it is given.
+//! byte-identical files. Only writes into the directory it is given. Each file is written whole
+//! ([`galfenol_trace::durable::write_atomically_with`]): it appears, or replaces the old one, only
+//! once complete; a failure (a full disk, a read-only directory) names the file and the OS error
+//! and leaves the old file as it was, never part of a new one.
 
 use crate::plan::RunResult;
-use galfenol_trace::csv_file::csv_error;
+use galfenol_trace::durable::{csv_row, write_atomically_with};
 use std::path::{Path, PathBuf};
 
 /// The exact header of `summary.csv`.
@@ -15,23 +18,25 @@ pub use galfenol_trace::csv_file::{OutputError, TRACE_HEADER, read_trace, trace_
 
 /// Write `summary.csv` with [`SUMMARY_HEADER`].
 pub fn write_summary(path: &Path, results: &[RunResult]) -> Result<(), OutputError> {
-    let mut w = csv::Writer::from_path(path).map_err(csv_error(path))?;
-    w.write_record(SUMMARY_HEADER).map_err(csv_error(path))?;
+    let mut text = Vec::new();
+    csv_row(&mut text, SUMMARY_HEADER);
     for r in results {
         let m = &r.metrics;
-        w.write_record([
-            r.family.clone(),
-            r.scenario.clone(),
-            r.controller.name().to_owned(),
-            m.max_error_um.to_string(),
-            m.max_error_true_um.to_string(),
-            m.command_noise_v_rms.to_string(),
-            m.peak_command_v.to_string(),
-            m.clamped_samples.to_string(),
-        ])
-        .map_err(csv_error(path))?;
+        csv_row(
+            &mut text,
+            [
+                r.family.clone(),
+                r.scenario.clone(),
+                r.controller.name().to_owned(),
+                m.max_error_um.to_string(),
+                m.max_error_true_um.to_string(),
+                m.command_noise_v_rms.to_string(),
+                m.peak_command_v.to_string(),
+                m.clamped_samples.to_string(),
+            ],
+        );
     }
-    w.flush().map_err(|source| OutputError::Io { path: path.to_path_buf(), source })
+    Ok(write_atomically_with(path, |w| w.write_all(&text))?)
 }
 
 /// The exact header of `learning.csv`: every complete learned period of every run that learned.
@@ -50,27 +55,29 @@ pub const LEARNING_HEADER: [&str; 10] = [
 
 /// Write `learning.csv` with [`LEARNING_HEADER`].
 pub fn write_learning(path: &Path, results: &[RunResult]) -> Result<(), OutputError> {
-    let mut w = csv::Writer::from_path(path).map_err(csv_error(path))?;
-    w.write_record(LEARNING_HEADER).map_err(csv_error(path))?;
+    let mut text = Vec::new();
+    csv_row(&mut text, LEARNING_HEADER);
     for r in results {
         let Some(l) = &r.learning else { continue };
         for p in &l.periods {
-            w.write_record([
-                r.family.clone(),
-                r.scenario.clone(),
-                r.controller.name().to_owned(),
-                p.index.to_string(),
-                p.start_s.to_string(),
-                (p.max_error_m * 1e6).to_string(),
-                (p.rms_error_m * 1e6).to_string(),
-                (p.max_error_true_m * 1e6).to_string(),
-                p.clamped.to_string(),
-                l.period_samples.to_string(),
-            ])
-            .map_err(csv_error(path))?;
+            csv_row(
+                &mut text,
+                [
+                    r.family.clone(),
+                    r.scenario.clone(),
+                    r.controller.name().to_owned(),
+                    p.index.to_string(),
+                    p.start_s.to_string(),
+                    (p.max_error_m * 1e6).to_string(),
+                    (p.rms_error_m * 1e6).to_string(),
+                    (p.max_error_true_m * 1e6).to_string(),
+                    p.clamped.to_string(),
+                    l.period_samples.to_string(),
+                ],
+            );
         }
     }
-    w.flush().map_err(|source| OutputError::Io { path: path.to_path_buf(), source })
+    Ok(write_atomically_with(path, |w| w.write_all(&text))?)
 }
 
 /// Write every trace and the summary into `dir` (created if missing); returns the files written.

@@ -1,6 +1,9 @@
 //! `model.toml`: an identified model in the configuration's own `[model]` tables, with a comment
 //! header saying how and when it was identified, so that a user can paste it into a configuration,
 //! pass it to `galfenol experiment --model`, or apply it live (`galfenol apply`). Text only.
+//! Provenance comes from the user (the command line, paths): each line is escaped
+//! ([`galfenol_trace::durable::one_line`]), so that no newline or control character in it can
+//! end the comment and inject TOML.
 
 use crate::identify::Identification;
 use crate::stage::PARAMETER_NAMES;
@@ -15,7 +18,7 @@ pub fn model_toml(id: &Identification, provenance: &[String]) -> String {
     let mut s = String::new();
     let _ = writeln!(s, "# Identified by `galfenol identify` (DESIGN §10).");
     for line in provenance {
-        let _ = writeln!(s, "# {line}");
+        let _ = writeln!(s, "# {}", galfenol_trace::durable::one_line(line));
     }
     let _ = writeln!(s, "# b0 and alpha are held at the configured values (the chain's two free scales); the rest was fitted.");
     let a = &id.amplifier;

@@ -131,8 +131,12 @@ fn the_same_record_gives_the_same_model() {
 fn model_toml_applies_to_the_configuration_and_gives_the_identified_model_exactly() {
     let config = config();
     let id = identify_twin(&config, &config.twins["stage"]);
-    let text = galfenol_ident::model_file::model_toml(&id, &["test".to_owned()]);
+    // A command line holding a newline and a table must stay a comment (no injected key).
+    let hostile = "Command: galfenol identify --out \"x\n[model]\nx = 1\"\r\u{1b}[2J".to_owned();
+    let text = galfenol_ident::model_file::model_toml(&id, &["test".to_owned(), hostile]);
     assert!(text.starts_with("# Identified by `galfenol identify`") && text.contains("# test\n"), "{text}");
+    assert!(text.contains("# Command: galfenol identify --out \"x\\n[model]\\nx = 1\"\\r\\u{1b}[2J\n"), "{text}");
+    assert!(!text.lines().any(|l| l.starts_with("x = ")), "{text}");
     let config_text = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../config/default.toml")).unwrap();
     let live = galfenol_settings::live::LiveConfig::new(config_text, config).apply(std::path::Path::new("model.toml"), &text).unwrap();
     assert_eq!(live.config.controller.model, id.model);

@@ -4,6 +4,8 @@
 //!
 //! Test support only; never shipped.
 
+pub mod disk;
+
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus};
 use std::time::{Duration, Instant};

@@ -212,9 +212,11 @@ impl LineFile {
         result
     }
 
-    /// Commit every whole line and fsync; a line left incomplete is an error (never written).
+    /// Commit every whole line and fsync; a line never completed (after a failed write) is not
+    /// written.
     pub fn finish(mut self) -> Result<(), FileError> {
         self.commit_lines()?;
+        self.0.staged().clear();
         self.0.commit_and_sync()
     }
 }
@@ -340,10 +342,15 @@ pub struct AtomicFile {
     file: Option<io::BufWriter<File>>,
 }
 
-/// The temporary file beside `path` that [`AtomicFile`] writes first.
+/// The temporary file beside `path` that [`AtomicFile`] writes first: hidden, named after this
+/// process, with `path`'s extension (a library that picks a format by it still does).
 pub fn temp_path(path: &Path) -> PathBuf {
-    let name = path.file_name().map_or_else(|| "output".into(), |n| n.to_string_lossy().into_owned());
-    parent_of(path).join(format!(".{name}.tmp-{}", std::process::id()))
+    let stem = path.file_stem().map_or_else(|| "output".into(), |n| n.to_string_lossy().into_owned());
+    let name = match path.extension() {
+        Some(ext) => format!(".{stem}.tmp-{}.{}", std::process::id(), ext.to_string_lossy()),
+        None => format!(".{stem}.tmp-{}", std::process::id()),
+    };
+    parent_of(path).join(name)
 }
 
 impl AtomicFile {
@@ -471,96 +478,6 @@ pub fn one_line(text: &str) -> String {
     s
 }
 
-#[cfg(any(test, feature = "scratch-mounts"))]
-pub mod scratch {
-    //! Test support: a small tmpfs (full or nearly so) and a read-only directory, mounted in a
-    //! temporary directory and unmounted when dropped. Needs root (CAP_SYS_ADMIN); as root a
-    //! `chmod 0555` directory is still writable, a read-only mount is not.
-
-    use std::path::{Path, PathBuf};
-    use std::process::Command;
-
-    /// A mounted tmpfs, unmounted (and its directory removed) when dropped.
-    pub struct ScratchMount {
-        dir: PathBuf,
-    }
-
-    fn run(cmd: &mut Command) {
-        let out = cmd.output().unwrap_or_else(|e| panic!("{cmd:?}: {e}"));
-        assert!(out.status.success(), "{cmd:?}: {} (these tests mount a tmpfs: they need root)", String::from_utf8_lossy(&out.stderr));
-    }
-
-    impl ScratchMount {
-        /// A tmpfs of `size_bytes` (a multiple of 4 KiB).
-        pub fn tmpfs(size_bytes: u64) -> Self {
-            static NEXT: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
-            let dir = std::env::temp_dir().join(format!(
-                "galfenol-scratch-{}-{}",
-                std::process::id(),
-                NEXT.fetch_add(1, std::sync::atomic::Ordering::Relaxed)
-            ));
-            std::fs::create_dir_all(&dir).unwrap();
-            run(Command::new("mount").args(["-t", "tmpfs", "-o", &format!("size={size_bytes}"), "tmpfs"]).arg(&dir));
-            Self { dir }
-        }
-
-        /// A tmpfs of `size_bytes` with a filler file taking all but `free_bytes` of it.
-        pub fn nearly_full(size_bytes: u64, free_bytes: u64) -> Self {
-            let m = Self::tmpfs(size_bytes);
-            m.fill_leaving(free_bytes);
-            m
-        }
-
-        /// Grow the filler file until only `free_bytes` (rounded to pages) are left.
-        pub fn fill_leaving(&self, free_bytes: u64) {
-            use std::io::Write;
-            let mut f = std::fs::OpenOptions::new().create(true).append(true).open(self.dir.join(".filler")).unwrap();
-            let page = vec![0xa5u8; 4096];
-            while self.free_bytes() > free_bytes {
-                if f.write_all(&page).is_err() {
-                    break;
-                }
-            }
-        }
-
-        /// Remove the filler file: the space comes back.
-        pub fn unfill(&self) {
-            let _ = std::fs::remove_file(self.dir.join(".filler"));
-        }
-
-        /// Remount with another size (more space, without touching the files).
-        pub fn resize(&self, size_bytes: u64) {
-            run(Command::new("mount").args(["-o", &format!("remount,size={size_bytes}")]).arg(&self.dir));
-        }
-
-        /// Free bytes, from statvfs(2) (through `df`).
-        pub fn free_bytes(&self) -> u64 {
-            let out = Command::new("df").args(["--output=avail", "-B1"]).arg(&self.dir).output().unwrap();
-            String::from_utf8_lossy(&out.stdout).lines().nth(1).and_then(|l| l.trim().parse().ok()).expect("df avail")
-        }
-
-        /// A read-only tmpfs holding what `populate` put in it before the remount.
-        pub fn read_only(populate: impl FnOnce(&Path)) -> Self {
-            let m = Self::tmpfs(1 << 20);
-            populate(&m.dir);
-            run(Command::new("mount").args(["-o", "remount,ro"]).arg(&m.dir));
-            m
-        }
-
-        pub fn path(&self) -> &Path {
-            &self.dir
-        }
-    }
-
-    impl Drop for ScratchMount {
-        fn drop(&mut self) {
-            // Lazy: a process a failed test left behind must not keep the mount.
-            let _ = Command::new("umount").arg("-l").arg(&self.dir).status();
-            let _ = std::fs::remove_dir(&self.dir);
-        }
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -645,75 +562,5 @@ mod tests {
         assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 1, "no temporary file left");
         write_atomically(&path, b"new = 2\n").unwrap();
         assert_eq!(std::fs::read_to_string(&path).unwrap(), "new = 2\n");
-    }
-}
-
-#[cfg(test)]
-mod full_disk {
-    //! On a real full tmpfs and a read-only mount (root only).
-    use super::scratch::ScratchMount;
-    use super::*;
-
-    fn rows_of(path: &Path) -> Vec<Vec<String>> {
-        let mut r = csv::ReaderBuilder::new().has_headers(false).flexible(true).from_path(path).unwrap();
-        r.records().map(|rec| rec.unwrap().iter().map(str::to_owned).collect()).collect()
-    }
-
-    #[test]
-    fn a_full_disk_cuts_the_file_back_to_its_last_whole_row_and_space_coming_back_writes_no_row_twice() {
-        let disk = ScratchMount::tmpfs(256 * 1024);
-        let path = disk.path().join("rows.csv");
-        let mut f = AppendFile::create(&path, "row").unwrap();
-        let mut written = 0u64;
-        let error = loop {
-            for _ in 0..50 {
-                f.stage_row([written.to_string(), "0.000123456789".into(), "x".repeat(40)]);
-                written += 1;
-            }
-            if let Err(e) = f.commit() {
-                break e;
-            }
-        };
-        let message = error.to_string();
-        assert!(message.contains(&path.display().to_string()) && message.contains("No space left on device"), "{message}");
-        assert!(message.contains("cut back to its last whole row"), "{message}");
-        let rows = rows_of(&path);
-        assert!(rows.len() > 100 && rows.iter().all(|r| r.len() == 3), "every row whole");
-        assert_eq!(std::fs::metadata(&path).unwrap().len(), f.committed_bytes());
-        // Space comes back (the tmpfs grows): the next row follows the last whole one, nothing
-        // is written twice.
-        let keep = rows.len();
-        disk.resize(1 << 20);
-        f.stage_row(["next", "1", "2"]);
-        f.commit().unwrap();
-        let rows = rows_of(&path);
-        assert_eq!(rows.len(), keep + 1);
-        let numbers: Vec<u64> = rows[..keep].iter().map(|r| r[0].parse().unwrap()).collect();
-        assert_eq!(numbers, (0..keep as u64).collect::<Vec<_>>(), "consecutive rows, none twice");
-        assert_eq!(rows[keep][0], "next");
-    }
-
-    #[test]
-    fn a_read_only_directory_is_named_and_an_atomic_write_leaves_the_old_file() {
-        let disk = ScratchMount::read_only(|d| std::fs::write(d.join("model.toml"), "old = 1\n").unwrap());
-        let path = disk.path().join("model.toml");
-        let e = write_atomically(&path, b"new = 2\n").unwrap_err();
-        assert!(e.to_string().contains("model.toml") && e.to_string().contains("Read-only file system"), "{e}");
-        assert_eq!(std::fs::read_to_string(&path).unwrap(), "old = 1\n");
-        let e = AppendFile::create(&disk.path().join("runs.csv"), "row").err().unwrap();
-        assert!(e.to_string().contains("runs.csv") && e.to_string().contains("Read-only file system"), "{e}");
-    }
-
-    #[test]
-    fn an_atomic_write_on_a_full_disk_leaves_the_old_file_and_no_temporary() {
-        let disk = ScratchMount::tmpfs(256 * 1024);
-        let path = disk.path().join("summary.csv");
-        write_atomically(&path, b"a,b\n1,2\n").unwrap();
-        disk.fill_leaving(0);
-        let e = write_atomically(&path, &vec![b'x'; 64 * 1024]).unwrap_err();
-        assert!(e.to_string().contains("summary.csv") && e.to_string().contains("No space left on device"), "{e}");
-        assert_eq!(std::fs::read_to_string(&path).unwrap(), "a,b\n1,2\n");
-        let names: Vec<_> = std::fs::read_dir(disk.path()).unwrap().map(|e| e.unwrap().file_name()).collect();
-        assert_eq!(names.len(), 2, "the file and the filler, no temporary: {names:?}");
     }
 }

@@ -3,7 +3,8 @@
 //!
 //! [`McapRecording::flush`] ends the open chunk and hands it to the file, so a recorder killed
 //! mid-run leaves every message up to its last flush readable (the file then has no summary: a
-//! streaming reader reads it, see the README). It never talks to the bus.
+//! streaming reader reads it, see the README); written through a `galfenol_trace::durable::StagedFile`
+//! the file only ever ends on such a flush, a failed write included. It never talks to the bus.
 
 use crate::channels::{
     ChannelSpec, HistogramsMessage, LatencyMessage, RtMessage, StatusMessage, TickClock, TraceMessage, channels, encode, status_log_time_ns,
@@ -29,6 +30,8 @@ pub struct McapRecording<W: Write + Seek> {
     sequence: u32,
     clock: TickClock,
     buf: Vec<u8>,
+    /// Message bytes written since the last flush (the open chunk's size, about).
+    unflushed_bytes: usize,
     /// Messages written per channel, in [`channels`] order.
     pub counts: Vec<u64>,
 }
@@ -52,7 +55,7 @@ impl<W: Write + Seek> McapRecording<W> {
         writer.write_metadata(&mcap::records::Metadata { name: "galfenol".into(), metadata: metadata.clone() })?;
         writer.flush()?;
         let counts = vec![0; ids.len()];
-        Ok(Self { writer, ids, sequence: 0, clock: TickClock::default(), buf: Vec::with_capacity(1024), counts })
+        Ok(Self { writer, ids, sequence: 0, clock: TickClock::default(), buf: Vec::with_capacity(1024), unflushed_bytes: 0, counts })
     }
 
     fn write(&mut self, channel: usize, log_time: u64) -> Result<(), McapError> {
@@ -60,6 +63,7 @@ impl<W: Write + Seek> McapRecording<W> {
         let header = MessageHeader { channel_id: self.ids[channel], sequence: self.sequence, log_time, publish_time: log_time };
         self.writer.write_to_known_channel(&header, &self.buf)?;
         self.counts[channel] += 1;
+        self.unflushed_bytes += self.buf.len();
         Ok(())
     }
 
@@ -85,13 +89,24 @@ impl<W: Write + Seek> McapRecording<W> {
 
     /// End the open chunk and flush it to the file: everything written so far survives a kill.
     pub fn flush(&mut self) -> Result<(), McapError> {
+        self.unflushed_bytes = 0;
         Ok(self.writer.flush()?)
     }
 
-    /// Write the summary and the footer (the file is then indexed and complete).
-    pub fn finish(mut self) -> Result<Vec<u64>, McapError> {
-        self.writer.finish()?;
-        Ok(self.counts)
+    /// Message bytes written since the last [`McapRecording::flush`].
+    pub fn unflushed_bytes(&self) -> usize {
+        self.unflushed_bytes
+    }
+
+    /// Write the summary and the footer and flush them to the writer (the file is then indexed
+    /// and complete); returns the message counts and the writer (to fsync a file). After a failed
+    /// write the summary is not written, and what the writer holds ends where the failure left it.
+    pub fn finish(self) -> Result<(Vec<u64>, W), McapError> {
+        let Self { mut writer, counts, .. } = self;
+        writer.finish()?;
+        let mut out = writer.into_inner();
+        out.flush().map_err(mcap::McapError::Io)?;
+        Ok((counts, out))
     }
 }
 
@@ -116,7 +131,7 @@ mod tests {
         // SAFETY: a plain-old-data message type: all zeros is a valid value.
         let snap: Box<StatusSnapshot> = Box::new(unsafe { std::mem::zeroed() });
         rec.status(&snap).unwrap();
-        let counts = rec.finish().unwrap();
+        let (counts, _) = rec.finish().unwrap();
         assert_eq!(counts, vec![250, 1, 1, 1, 1]);
         let bytes = out.into_inner();
         let summary = mcap::Summary::read(&bytes).unwrap().expect("a finished file has a summary");

@@ -1,6 +1,9 @@
 //! `galfenol identify`: build the excitation program from the arguments (refused before anything
 //! moves), play it into the twin, identify (`galfenol-ident`), and write DIR/model.toml, the record,
-//! the FRF table and the report figures; print the parameter table and the residuals.
+//! the FRF table and the report figures; print the parameter table and the residuals. Every file
+//! is written whole (a temporary file renamed into place, `galfenol_trace::durable`): on a full
+//! disk or a read-only directory the error names the file and the OS error, and an older file of
+//! the same name is left as it was.
 
 use crate::cli::IdentifyArgs;
 use crate::exit::BadInput;
@@ -133,7 +136,8 @@ pub fn run(args: IdentifyArgs) -> anyhow::Result<()> {
 
     let provenance = vec![
         format!("{} UTC, from {} (twin \"{twin_name}\", {path}, noise seed {}).", utc_now(), args.config.display(), twin.seed),
-        format!("Command: galfenol {}", std::env::args().skip(1).collect::<Vec<_>>().join(" ")),
+        // As given (not UTF-8 is shown lossily); model_toml escapes what could end the comment.
+        format!("Command: galfenol {}", std::env::args_os().skip(1).map(|a| a.to_string_lossy().into_owned()).collect::<Vec<_>>().join(" ")),
         format!(
             "Excitation: {:.1} s at {} Hz ({}); fit on {} samples, validated on the held-out segment.",
             program.duration_s(),
@@ -143,7 +147,7 @@ pub fn run(args: IdentifyArgs) -> anyhow::Result<()> {
         ),
     ];
     let model_path = out_dir.join("model.toml");
-    std::fs::write(&model_path, model_toml(&id, &provenance)).map_err(|e| anyhow::anyhow!("cannot write {}: {e}", model_path.display()))?;
+    galfenol_trace::durable::write_atomically(&model_path, model_toml(&id, &provenance).as_bytes())?;
     write_record(&out_dir.join("identify-record.csv"), &program, &record, &id)?;
     let delay_s = id.amplifier.delay_s.value;
     let (fit_current, fit_displacement) = frfs(&program, &model_record(&program, &id.model, delay_s)?)?;
@@ -405,54 +409,58 @@ fn strongest_correlation(id: &Identification) -> (&'static str, &'static str, f6
 fn write_record(path: &Path, program: &Program, record: &Record, id: &Identification) -> anyhow::Result<()> {
     let fitted = predicted_displacement_m(&id.model, record);
     let start = predicted_displacement_m(&id.start, record);
-    let mut w = csv::Writer::from_path(path).map_err(|e| anyhow::anyhow!("cannot write {}: {e}", path.display()))?;
-    w.write_record(["t_s", "segment", "command_v", "displacement_m", "current_a", "true_displacement_m", "fitted_m", "start_model_m"])?;
     let opt = |v: Option<&Vec<f64>>, k: usize| v.map_or(String::new(), |v| v[k].to_string());
-    for seg in &program.segments {
-        for k in seg.range() {
-            w.write_record([
-                (k as f64 * record.sample_period_s).to_string(),
-                seg.name.to_owned(),
-                record.command_v[k].to_string(),
-                record.displacement_m[k].to_string(),
-                opt(record.current_a.as_ref(), k),
-                opt(record.true_displacement_m.as_ref(), k),
-                opt(fitted.as_ref(), k),
-                opt(start.as_ref(), k),
-            ])?;
+    galfenol_trace::durable::write_atomically_with(path, |out| {
+        let mut w = csv::Writer::from_writer(out);
+        w.write_record(["t_s", "segment", "command_v", "displacement_m", "current_a", "true_displacement_m", "fitted_m", "start_model_m"])?;
+        for seg in &program.segments {
+            for k in seg.range() {
+                w.write_record([
+                    (k as f64 * record.sample_period_s).to_string(),
+                    seg.name.to_owned(),
+                    record.command_v[k].to_string(),
+                    record.displacement_m[k].to_string(),
+                    opt(record.current_a.as_ref(), k),
+                    opt(record.true_displacement_m.as_ref(), k),
+                    opt(fitted.as_ref(), k),
+                    opt(start.as_ref(), k),
+                ])?;
+            }
         }
-    }
-    w.flush()?;
+        w.flush()
+    })?;
     Ok(())
 }
 
 type FrfRow<'a> = (&'a str, Option<&'a Frf>, Option<&'a Frf>, Option<&'a Frf>);
 
 fn write_frf(path: &Path, rows: &[FrfRow<'_>]) -> anyhow::Result<()> {
-    let mut w = csv::Writer::from_path(path).map_err(|e| anyhow::anyhow!("cannot write {}: {e}", path.display()))?;
-    w.write_record(["response", "frequency_hz", "re", "im", "std", "fitted_re", "fitted_im", "start_model_re", "start_model_im"])?;
-    for (name, measured, fitted, start) in rows {
-        let Some(measured) = measured else { continue };
-        for (i, l) in measured.lines.iter().enumerate() {
-            let pick = |f: &Option<&Frf>| {
-                f.map_or((String::new(), String::new()), |f| (f.lines[i].response.re.to_string(), f.lines[i].response.im.to_string()))
-            };
-            let (fr, fi) = pick(fitted);
-            let (sr, si) = pick(start);
-            w.write_record([
-                name.to_string(),
-                l.frequency_hz.to_string(),
-                l.response.re.to_string(),
-                l.response.im.to_string(),
-                l.std.to_string(),
-                fr,
-                fi,
-                sr,
-                si,
-            ])?;
+    galfenol_trace::durable::write_atomically_with(path, |out| {
+        let mut w = csv::Writer::from_writer(out);
+        w.write_record(["response", "frequency_hz", "re", "im", "std", "fitted_re", "fitted_im", "start_model_re", "start_model_im"])?;
+        for (name, measured, fitted, start) in rows {
+            let Some(measured) = measured else { continue };
+            for (i, l) in measured.lines.iter().enumerate() {
+                let pick = |f: &Option<&Frf>| {
+                    f.map_or((String::new(), String::new()), |f| (f.lines[i].response.re.to_string(), f.lines[i].response.im.to_string()))
+                };
+                let (fr, fi) = pick(fitted);
+                let (sr, si) = pick(start);
+                w.write_record([
+                    name.to_string(),
+                    l.frequency_hz.to_string(),
+                    l.response.re.to_string(),
+                    l.response.im.to_string(),
+                    l.std.to_string(),
+                    fr,
+                    fi,
+                    sr,
+                    si,
+                ])?;
+            }
         }
-    }
-    w.flush()?;
+        w.flush()
+    })?;
     Ok(())
 }
 

@@ -1,7 +1,8 @@
 //! Live tuning from the command line (DESIGN §11): `galfenol params` (show, save, diff), `set
 //! KEY=VALUE…`, `apply FILE.toml` and `switch CONTROLLER`, each one request to the daemon's
 //! tuning thread and its reply. A refusal prints the daemon's reasons (the key and why, in the
-//! configuration file's words) and exits 2.
+//! configuration file's words) and exits 2; a set applied but not saved to the daemon's
+//! parameter file prints "applied, not persisted: <reason>" and exits [`NOT_PERSISTED_EXIT`].
 
 use crate::cli::{ApplyArgs, ChangeArgs, ParamsArgs, SetArgs, SwitchArgs, TuneArgs};
 use crate::exit::BadInput;
@@ -64,10 +65,22 @@ pub(crate) fn request(tune: &TuneArgs, change: &ChangeArgs, op: u32, text: &str)
     anyhow::bail!("no reply from the daemon on instance \"{}\" within {} s", tune.instance, tune.wait_s)
 }
 
-/// Print a reply; refused → exit 2.
+/// Exit status of `set`, `apply` and `switch` when the set is applied but the daemon could not
+/// write its parameter file: it will not survive a restart.
+pub const NOT_PERSISTED_EXIT: u8 = 3;
+
+/// Print a reply; refused → exit 2; applied but not persisted → exit [`NOT_PERSISTED_EXIT`].
 fn report(reply: &ParamReply, text: &str) -> anyhow::Result<ExitCode> {
     match reply.status {
         ParamStatus::REFUSED => Err(BadInput(format!("refused by the daemon:\n{text}")).into()),
+        ParamStatus::APPLIED_NOT_PERSISTED => {
+            match reply.applied_at_tick {
+                NO_TICK => eprintln!("galfenol: generation {}: {text}", reply.generation),
+                tick => eprintln!("galfenol: generation {} at tick {tick}: {text}", reply.generation),
+            }
+            eprintln!("galfenol: the set is live but will NOT survive a restart of the daemon");
+            Ok(ExitCode::from(NOT_PERSISTED_EXIT))
+        }
         ParamStatus::FOR_NEXT_RUN => {
             println!("accepted as generation {}, for the next runs: {text}", reply.generation);
             Ok(ExitCode::SUCCESS)

@@ -2,7 +2,10 @@
 //! HdrHistogram interval log (.hlog, V2 deflate, one tag per histogram), readable by the
 //! HdrHistogram log processors. Gapless, or every gap counted and reported at exit; never silent.
 //! Both files are flushed every second, so a recorder killed mid-run leaves readable files up to
-//! its last flush.
+//! its last flush. Each file only ever receives whole rows (CSV), whole lines (.hlog) or whole
+//! chunks (MCAP), staged in memory and written in one write ([`galfenol_trace::durable`]): a
+//! write that fails (a full disk) cuts the file back to its last whole row, line or chunk, and
+//! the recorder stops with an error naming the file, the OS error and what is left (exit 1).
 //!
 //! This module is the command: its arguments, attaching, the output files, the stdin control and
 //! the poll loop, wiring the pure parts together: [`trigger`] says which ticks a triggered
@@ -16,10 +19,11 @@ use crate::exit::BadInput;
 use crate::telemetry::{Client, decode};
 use anyhow::Context;
 use galfenol_bus::telemetry::{HISTOGRAMS, StatusSnapshot, TraceBatch, TraceSample, unpack_events};
+use galfenol_trace::durable::{AppendFile, LineFile, StagedFile};
 use galfenol_viewers::mcap_file::McapRecording;
 use hdrhistogram::serialization::interval_log::{IntervalLogWriter, IntervalLogWriterBuilder, IntervalLogWriterError, Tag};
 use hdrhistogram::serialization::{Serializer, V2DeflateSerializer};
-use std::io::{BufRead, BufWriter, LineWriter, Write};
+use std::io::{BufRead, Write};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU8, Ordering};
@@ -70,6 +74,13 @@ const PAUSED: u8 = 0;
 const RECORDING: u8 = 1;
 const QUIT: u8 = 2;
 
+/// CSV rows staged before they are written (besides the flush every second), bytes.
+const CSV_COMMIT_BYTES: usize = 64 * 1024;
+
+/// MCAP message bytes after which a chunk ends and is written (besides the flush every second):
+/// at most this much more than a second's worth is lost to a failed write, and memory stays small.
+const MCAP_CHUNK_BYTES: usize = 256 * 1024;
+
 fn row(run_id: u32, period_s: f64, s: &TraceSample) -> impl Iterator<Item = String> + '_ {
     let input = RowIn { run_id, period_s, s };
     RECORD_COLUMNS.iter().map(move |(_, value)| value(&input))
@@ -86,38 +97,54 @@ trait Sink {
 }
 
 /// CSV rows and .hlog intervals.
-struct CsvSink<'a, W: Write> {
-    csv: csv::Writer<std::fs::File>,
-    csv_path: &'a Path,
-    hlog: IntervalLogWriter<'a, 'a, W, V2DeflateSerializer>,
+struct CsvSink<'a> {
+    csv: AppendFile,
+    hlog: IntervalLogWriter<'a, 'a, LineFile, V2DeflateSerializer>,
     hlog_path: &'a Path,
     log_start_ms: u64,
 }
 
-impl<W: Write> Sink for CsvSink<'_, W> {
+/// A .hlog write error: the file's own message (path, OS error, what is left) for an I/O error.
+fn hlog_error<E: std::fmt::Display>(path: &Path, e: IntervalLogWriterError<E>) -> anyhow::Error {
+    match e {
+        IntervalLogWriterError::IoError(e) => anyhow::anyhow!("{e}"),
+        IntervalLogWriterError::SerializeError(e) => anyhow::anyhow!("{}: serializing a histogram: {e}", path.display()),
+    }
+}
+
+impl Sink for CsvSink<'_> {
     fn tick(&mut self, run_id: u32, period_ns: u32, s: &TraceSample) -> anyhow::Result<()> {
-        self.csv.write_record(row(run_id, period_ns as f64 * 1e-9, s)).with_context(|| format!("writing {}", self.csv_path.display()))
+        self.csv.stage_row(row(run_id, period_ns as f64 * 1e-9, s));
+        if self.csv.staged_bytes() >= CSV_COMMIT_BYTES {
+            self.csv.commit()?;
+        }
+        Ok(())
     }
 
     fn status(&mut self, s: &StatusSnapshot) -> anyhow::Result<()> {
-        write_intervals(&mut self.hlog, s, self.log_start_ms).map_err(|e| anyhow::anyhow!("writing {}: {e}", self.hlog_path.display()))
+        write_intervals(&mut self.hlog, s, self.log_start_ms).map_err(|e| hlog_error(self.hlog_path, e))
     }
 
     fn flush(&mut self) -> anyhow::Result<()> {
-        self.csv.flush().with_context(|| format!("flushing {}", self.csv_path.display()))
+        Ok(self.csv.commit()?)
     }
 }
 
 /// One MCAP file (`--format mcap`).
 struct McapSink<'a> {
-    mcap: Option<McapRecording<BufWriter<std::fs::File>>>,
+    mcap: Option<McapRecording<StagedFile>>,
     path: &'a Path,
 }
 
 impl Sink for McapSink<'_> {
     fn tick(&mut self, run_id: u32, period_ns: u32, s: &TraceSample) -> anyhow::Result<()> {
         let now = galfenol_viewers::channels::now_unix_ns();
-        self.mcap.as_mut().map_or(Ok(()), |m| m.tick(run_id, period_ns, s, now)).with_context(|| format!("writing {}", self.path.display()))
+        let Some(m) = self.mcap.as_mut() else { return Ok(()) };
+        m.tick(run_id, period_ns, s, now).with_context(|| format!("writing {}", self.path.display()))?;
+        if m.unflushed_bytes() >= MCAP_CHUNK_BYTES {
+            m.flush().with_context(|| format!("writing {}", self.path.display()))?;
+        }
+        Ok(())
     }
 
     fn status(&mut self, s: &StatusSnapshot) -> anyhow::Result<()> {
@@ -129,6 +156,9 @@ impl Sink for McapSink<'_> {
     }
 }
 
+/// What a reader gets of an MCAP recording whose write failed.
+const MCAP_LEFT: &str = "the file ends on its last whole chunk (every message up to the last flush, at most a second or 256 KiB of messages before the failure), without a summary: a streaming reader reads it (`mcap cat`), `mcap recover` indexes it";
+
 pub fn run(args: RecordArgs) -> anyhow::Result<()> {
     let trigger = checked(&args)?;
     let format = args.format;
@@ -137,11 +167,10 @@ pub fn run(args: RecordArgs) -> anyhow::Result<()> {
     let (tally, files) = match format {
         RecordFormat::Csv => {
             let (csv_path, hlog_path) = (&paths[0], &paths[1]);
-            let mut csv = csv::Writer::from_path(csv_path).with_context(|| format!("creating {}", csv_path.display()))?;
-            csv.write_record(record_header())?;
-            csv.flush()?;
-            let mut hlog_file =
-                LineWriter::new(std::fs::File::create(hlog_path).with_context(|| format!("creating {}", hlog_path.display()))?);
+            let mut csv = AppendFile::create(csv_path, "row")?;
+            csv.stage_row(record_header());
+            csv.commit()?;
+            let mut hlog_file = LineFile(AppendFile::create(hlog_path, "histogram line")?);
             let mut serializer = V2DeflateSerializer::new();
             let log_start = SystemTime::now();
             let log_start_ms = log_start.duration_since(UNIX_EPOCH).map_or(0, |d| d.as_millis() as u64);
@@ -152,32 +181,42 @@ pub fn run(args: RecordArgs) -> anyhow::Result<()> {
                 .with_start_time(log_start)
                 .with_base_time(log_start)
                 .begin_log_with(&mut hlog_file, &mut serializer)
-                .with_context(|| format!("writing {}", hlog_path.display()))?;
-            let mut sink = CsvSink { csv, csv_path, hlog, hlog_path, log_start_ms };
+                .map_err(|e| hlog_error(hlog_path, e))?;
+            let mut sink = CsvSink { csv, hlog, hlog_path, log_start_ms };
             let tally = record_loop(&args, trigger, &mut client, &mut sink);
-            let flushed = sink.flush();
-            drop(sink);
-            hlog_file.flush()?;
+            // Every way out commits and fsyncs what can be written of both files; the first
+            // error is the one reported.
+            let CsvSink { mut csv, hlog, .. } = sink;
+            drop(hlog);
+            let csv_done = csv.commit_and_sync();
+            let hlog_done = hlog_file.finish();
             let tally = tally?;
-            flushed?;
+            csv_done?;
+            hlog_done?;
             (tally, format!("{} and {}", csv_path.display(), hlog_path.display()))
         }
         RecordFormat::Mcap => {
             let path = &paths[0];
-            let file = std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?;
+            let file = StagedFile::create(path)?;
             let metadata = std::collections::BTreeMap::from([
                 ("instance".to_owned(), args.instance.clone()),
                 ("recorder".to_owned(), format!("galfenol record {}", env!("CARGO_PKG_VERSION"))),
             ]);
-            let mcap = McapRecording::new(BufWriter::with_capacity(1 << 16, file), &metadata)
-                .with_context(|| format!("writing {}", path.display()))?;
+            let mcap = McapRecording::new(file, &metadata).with_context(|| format!("writing {}", path.display()))?;
             let mut sink = McapSink { mcap: Some(mcap), path };
             let tally = record_loop(&args, trigger, &mut client, &mut sink);
-            // Finished (summary and footer) on every way out, a failed write included.
-            let finished = sink.mcap.take().map(McapRecording::finish).transpose().with_context(|| format!("finishing {}", path.display()));
-            let tally = tally?;
-            finished?;
-            (tally, path.display().to_string())
+            // Finished (summary and footer) on every way out, unless a write failed: then the file
+            // ends on its last whole chunk (a summary would index a chunk that is not there).
+            let finished = sink.mcap.take().map(McapRecording::finish).transpose().map_err(anyhow::Error::from).and_then(|f| {
+                f.map(|(_, mut file)| file.commit_and_sync()).transpose()?;
+                Ok(())
+            });
+            if let Err(finishing) = finished {
+                // The first error (the failed write) is the one reported.
+                let e = tally.err().unwrap_or_else(|| finishing.context(format!("finishing {}", path.display())));
+                return Err(e.context(format!("{} is not complete: {MCAP_LEFT}", path.display())));
+            }
+            (tally?, path.display().to_string())
         }
     };
     let (tally, fired_at) = tally;
