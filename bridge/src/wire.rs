@@ -139,12 +139,27 @@ mod tests {
 
     #[test]
     fn a_message_crosses_as_its_bytes_and_a_wrong_size_is_refused() {
-        let r = galfenol_bus::control::ControlRequest { protocol_version: 7, kind: 1, issued_unix_ms: 123 };
-        let mut slot = std::mem::MaybeUninit::<galfenol_bus::control::ControlRequest>::uninit();
+        use galfenol_bus::params::{PARAM_TEXT_BYTES, ParamOp, ParamRequest, VIA_BYTES};
+        let mut r = ParamRequest {
+            protocol_version: 7,
+            op: ParamOp::GET,
+            request_id: 123,
+            client_pid: 4,
+            client_uid: 5,
+            fade_ms: 2.5,
+            at_tick: 6,
+            len: 1,
+            via_len: 0,
+            via: [0; VIA_BYTES],
+            text: [0; PARAM_TEXT_BYTES],
+        };
+        r.text[0] = b'x';
+        let mut slot = std::mem::MaybeUninit::<ParamRequest>::uninit();
         fill(&mut slot, bytes_of(&r)).unwrap();
         // SAFETY: filled above.
-        assert_eq!(unsafe { slot.assume_init() }, r);
-        let mut slot = std::mem::MaybeUninit::<galfenol_bus::control::ControlRequest>::uninit();
-        assert_eq!(fill(&mut slot, &[0; 3]), Err(WrongSize { got: 3, want: 16 }));
+        let back = unsafe { slot.assume_init() };
+        assert_eq!((back.request_id, back.fade_ms, back.text[0]), (123, 2.5, b'x'));
+        let mut slot = std::mem::MaybeUninit::<ParamRequest>::uninit();
+        assert_eq!(fill(&mut slot, &[0; 3]), Err(WrongSize { got: 3, want: size_of::<ParamRequest>() }));
     }
 }

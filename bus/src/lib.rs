@@ -5,7 +5,6 @@
 //! version; field names carry units. Service names live under an instance prefix so that several
 //! deployments (and parallel tests) never meet. This crate knows nothing of control or timing.
 
-pub mod control;
 pub mod histogram;
 pub mod messages;
 pub mod names;

@@ -62,11 +62,6 @@ impl ServiceNames {
         self.name("io/sensor-ready")
     }
 
-    /// Clients → daemon: operator requests (clear a held fault).
-    pub fn control(&self) -> ServiceName {
-        self.name("control/request")
-    }
-
     /// Clients → daemon: [`crate::params::ParamRequest`] (live tuning).
     pub fn params_request(&self) -> ServiceName {
         self.name("params/request")

@@ -255,34 +255,3 @@ impl TelemetryServices {
     }
 }
 
-/// Most clients that may hold a control publisher at once.
-pub const MAX_CONTROL_CLIENTS: usize = 4;
-
-/// The operator-request service of one instance (clients → daemon).
-pub fn control_service(
-    node: &Node<Ipc>,
-    names: &ServiceNames,
-) -> Result<publish_subscribe::PortFactory<Ipc, crate::control::ControlRequest, ()>, BusError> {
-    node.service_builder(&names.control())
-        .publish_subscribe::<crate::control::ControlRequest>()
-        .max_publishers(MAX_CONTROL_CLIENTS)
-        .max_subscribers(2)
-        .subscriber_max_buffer_size(16)
-        .history_size(0)
-        .enable_safe_overflow(true)
-        .open_or_create()
-        .map_err(|e| BusError::Service { service: names.control().to_string(), reason: e.to_string() })
-}
-
-/// A client's side of [`control_service`]: open only. `Ok(None)` when no daemon created it.
-pub fn control_service_existing(
-    node: &Node<Ipc>,
-    names: &ServiceNames,
-) -> Result<Option<publish_subscribe::PortFactory<Ipc, crate::control::ControlRequest, ()>>, BusError> {
-    use iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenError;
-    match node.service_builder(&names.control()).publish_subscribe::<crate::control::ControlRequest>().open() {
-        Ok(f) => Ok(Some(f)),
-        Err(PublishSubscribeOpenError::DoesNotExist) => Ok(None),
-        Err(e) => Err(BusError::Service { service: names.control().to_string(), reason: e.to_string() }),
-    }
-}

@@ -139,12 +139,24 @@ fn hold_policy_stays_in_fault_until_cleared_and_the_monitor_shows_it() {
     let line = String::from_utf8_lossy(&monitor.stdout);
     assert!(monitor.status.success(), "{line}{}", String::from_utf8_lossy(&monitor.stderr));
     assert!(line.contains("FAULT: I/O process lost") && line.contains("galfenol clear-fault"), "{line}");
-    let clear = Command::new(bin("galfenol")).args(["clear-fault", "--instance", &instance]).output().unwrap();
-    let said = String::from_utf8_lossy(&clear.stdout);
-    assert!(clear.status.success(), "{said}{}", String::from_utf8_lossy(&clear.stderr));
-    // Resumed at once, or (when a machine stall kept the returning I/O from its healthy ticks by
-    // then) remembered and applied once healthy: either way the fault was held until the clear.
-    assert!(said.contains("not in fault") || said.contains("the clear is remembered"), "{said}");
+    // A clear is a latch: accepted only while the I/O is healthy, refused (exit 2, with the
+    // reason) and never remembered otherwise. A machine stall may keep the returning I/O from
+    // its healthy ticks for a while: send it again until accepted, as an operator would.
+    let mut refusals = 0;
+    let said = loop {
+        let clear = Command::new(bin("galfenol")).args(["clear-fault", "--instance", &instance]).output().unwrap();
+        let said = String::from_utf8_lossy(&clear.stdout).into_owned();
+        if clear.status.success() {
+            break said;
+        }
+        let err = String::from_utf8_lossy(&clear.stderr);
+        assert_eq!(clear.status.code(), Some(2), "{said}{err}");
+        assert!(err.contains("I/O lost since tick") && err.contains("not remembered"), "{err}");
+        refusals += 1;
+        assert!(refusals < 20, "the clear was refused 20 times: {err}");
+        std::thread::sleep(Duration::from_millis(200));
+    };
+    assert!(said.contains("cleared at tick") && said.contains("the run resumes"), "{said}");
     let out = d.wait_with_output(Duration::from_secs(60));
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     sim.signal(libc::SIGTERM);

@@ -149,7 +149,7 @@ fn a_remote_recorder_equals_the_local_one_and_the_remote_host_reaches_nothing_el
     let monitor = galfenol("remote monitor", &b, &["monitor", "--plain", "--instance", &instance, "--lines", "2"])
         .wait_with_output(Duration::from_secs(30));
     // Host B has the telemetry and nothing else: no I/O service, and (read-only) no request service.
-    for suffix in ["io/actuation", "io/sensor", "io/actuation-ready", "io/sensor-ready", "control/request", "params/request"] {
+    for suffix in ["io/actuation", "io/sensor", "io/actuation-ready", "io/sensor-ready", "params/request"] {
         assert!(!exists_on(&b, &instance, suffix), "{suffix} must not exist on the remote host");
     }
     assert!(exists_on(&a, &instance, "io/actuation"), "the check would see it: it exists on host A");
