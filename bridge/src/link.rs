@@ -129,7 +129,8 @@ pub fn operator_requests_allowed(config: &zenoh::Config) -> Result<(), String> {
         missing.push("transport.link.tls.root_ca_certificate set".into());
     }
     for (side, list) in [("listen", &listen), ("connect", &connect)] {
-        if !list.is_empty() && !(set(&format!("transport/link/tls/{side}_certificate")) && set(&format!("transport/link/tls/{side}_private_key"))) {
+        let has_pair = set(&format!("transport/link/tls/{side}_certificate")) && set(&format!("transport/link/tls/{side}_private_key"));
+        if !list.is_empty() && !has_pair {
             missing.push(format!("transport.link.tls.{side}_certificate and {side}_private_key set"));
         }
     }

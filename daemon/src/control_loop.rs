@@ -365,7 +365,7 @@ fn act(
             }
             // The step judged before its command leaves: a following error or a command held at
             // the clamp faults now, and the safe state goes out in place of the command.
-            let error_m = (tick.input == Input::Good && law.params().kind != ControllerKind::Excite).then(|| out.reference_m - held_m);
+            let error_m = (tick.input == Input::Good && law.params().kind != ControllerKind::Excite).then_some(out.reference_m - held_m);
             match supervisor.after_step(k, error_m, out.clamped) {
                 Some(cause) => {
                     run.c.note_fault(cause, k);

@@ -265,7 +265,7 @@ impl FaultSupervisor {
         }
         self.clamped_in_a_row = if clamped { self.clamped_in_a_row.saturating_add(1) } else { 0 };
         // A NaN error (a diverged law) is a following error too.
-        let cause = if error_m.is_some_and(|e| !(e.abs() <= self.rules.max_tracking_error_m)) {
+        let cause = if error_m.is_some_and(|e| e.is_nan() || e.abs() > self.rules.max_tracking_error_m) {
             Some(FaultCause::FollowingError)
         } else if self.clamped_in_a_row >= self.rules.max_clamped_ticks.max(1) {
             Some(FaultCause::Clamped)

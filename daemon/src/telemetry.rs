@@ -18,11 +18,10 @@ use galfenol_bus::telemetry::StatusFlags;
 use galfenol_rt::clock::monotonic_ns;
 use galfenol_trace::{MetricsAccumulator, TraceRow, TraceWriter, trace_file_name};
 use hdrhistogram::Histogram;
-use iceoryx2::port::subscriber::Subscriber;
 use std::path::PathBuf;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::atomic::{AtomicI32, AtomicI64, AtomicU32, AtomicU64};
+use std::sync::atomic::{AtomicI32, AtomicI64, AtomicU32};
 use std::time::Duration;
 
 /// What the telemetry thread needs to know about the runs.

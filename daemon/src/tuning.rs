@@ -844,7 +844,7 @@ mod tests {
         assert!(matches!(t.handle(&request(ParamOp::CLEAR_FAULT, b""), &me(), Some(0), Some(FaultCause::IoLost), &config), Outcome::Clear));
         let (status, text) = clear_reply(
             Some(Answered { answer: ClearAnswer::IoUnhealthy { last_bad_tick: 1000 }, tick: 1500 }),
-            Some(FaultCause::IoLost),
+            true,
             &config,
         );
         assert_eq!(status, ParamStatus::REFUSED);
@@ -853,13 +853,13 @@ mod tests {
             "{text}"
         );
         assert_eq!(
-            clear_reply(Some(Answered { answer: ClearAnswer::Accepted, tick: 7 }), Some(FaultCause::IoLost), &config).0,
+            clear_reply(Some(Answered { answer: ClearAnswer::Accepted, tick: 7 }), true, &config).0,
             ParamStatus::APPLIED
         );
-        assert!(clear_reply(None, None, &config).1.contains("no run in progress"));
-        assert!(clear_reply(None, Some(FaultCause::IoLost), &config).1.contains("did not answer"));
+        assert!(clear_reply(None, false, &config).1.contains("no run in progress"));
+        assert!(clear_reply(None, true, &config).1.contains("did not answer"));
         assert!(
-            clear_reply(Some(Answered { answer: ClearAnswer::ResumesByItself, tick: 7 }), Some(FaultCause::IoLost), &config)
+            clear_reply(Some(Answered { answer: ClearAnswer::ResumesByItself, tick: 7 }), true, &config)
                 .1
                 .contains("ends by itself")
         );

@@ -75,7 +75,7 @@ pub fn read_cached(path: &Path, spec: &FileSpec<'_>) -> (Result<Points, String>,
     let mut cache = CACHE.lock().unwrap_or_else(PoisonError::into_inner);
     cache.retain(|(k, _)| k.0 != key.0);
     if cache.len() >= CACHED_FILES {
-        cache.remove(0);
+        drop(cache.remove(0));
     }
     cache.push((key, result.clone()));
     (result, true)

@@ -360,10 +360,10 @@ fn the_units_under_a_real_systemd() {
     let columns = header.trim().split(',').count();
     let after_kill = c.poll("a new row in runs.csv after the restart", |c| {
         let rows = runs_rows(c);
-        // Appended (more rows) or, where a start still truncates the file, rewritten (another
-        // first row): either way a run ended after the restart.
-        (!rows.is_empty() && (rows.len() > before_kill.len() || rows.first() != before_kill.first())).then_some(rows)
+        // Appended across the restart: the rows before the kill, then the new run's.
+        (rows.len() > before_kill.len()).then_some(rows)
     });
+    assert_eq!(after_kill[..before_kill.len()], before_kill[..], "the rows before kill -9 are kept, in order");
     assert!(after_kill.iter().all(|r| r.split(',').count() == columns), "runs.csv has a torn row:\n{after_kill:?}");
     eprintln!("runs.csv: {} row(s) before kill -9, {} after the restart", before_kill.len(), after_kill.len());
 
@@ -394,24 +394,4 @@ fn the_units_under_a_real_systemd() {
     assert_eq!(count(&settled, "safe-state timeouts"), count(&after, "safe-state timeouts"), "{after} → {settled}");
     assert_eq!(count(&after, "safe-state timeouts"), count(&before, "safe-state timeouts"), "the safe state came from END_OF_RUN: {before} → {after}");
     let _ = daemon;
-}
-
-/// runs.csv keeps its rows across a crash: the rows written before `kill -9` are still there
-/// after the restart, with the new run's row after them.
-#[test]
-#[ignore = "needs runs.csv appended across restarts (issue 27, Deliver 7: daemon/src/report.rs), which this branch does not have: RunsCsv::create truncates it at every start"]
-fn kill_9_keeps_the_rows_of_runs_csv() {
-    let _serial = realtime_lock();
-    let Some((c, _sim, daemon, _cursor)) = installed_and_started() else { return };
-    let before = c.poll("a row in /var/lib/galfenol/runs.csv", |c| {
-        let rows = runs_rows(c);
-        (!rows.is_empty()).then_some(rows)
-    });
-    c.ok(&["kill", "-9", &daemon.to_string()]);
-    c.active_pid("galfenold", Some(daemon));
-    let after = c.poll("a new row in runs.csv after the restart", |c| {
-        let rows = runs_rows(c);
-        (rows.len() > before.len()).then_some(rows)
-    });
-    assert_eq!(after[..before.len()], before[..], "the rows before kill -9 are kept, in order");
 }

@@ -10,7 +10,8 @@
 //! the budget below. A request that kills it is named in the failure, byte for byte.
 //!
 //! Seeded (`GALFENOL_FUZZ_SEED`, default 27); `PROPTEST_CASES` requests (default 300). Requests
-//! are sent one at a time, 100 a second, below the daemon's rate limit.
+//! are sent one at a time, at most 40 a second: below the daemon's per-client budget (50 a
+//! second), so that each reaches validation rather than the rate limit's refusal.
 
 use galfenol_bus::params::{PARAM_TEXT_BYTES, ParamOp};
 use galfenol_tests::{Proc, RawParamRequest, TuneClient, bin, proc_status_kib, repo_file, start_plant_sim, unique_instance};
@@ -207,7 +208,7 @@ fn random_requests_never_kill_the_daemon_and_each_gets_a_reply() {
             Some((status, _)) => *statuses.entry(status).or_default() += 1,
             None => no_reply.push(format!("request {}: {:?}", i + 1, String::from_utf8_lossy(&r.text[..r.text.len().min(200)]))),
         }
-        std::thread::sleep(Duration::from_millis(10));
+        std::thread::sleep(Duration::from_millis(25));
     }
     let rss_after = proc_status_kib(daemon.pid(), "RssAnon").unwrap();
     eprintln!("{cases} requests (seed {seed}): replies by status {statuses:?}; RssAnon {rss_before} → {rss_after} KiB");

@@ -180,7 +180,7 @@ fn read_telemetry(instance: String, shared: Arc<Shared>, attached: std::sync::mp
         );
         drop(seen);
         if let Err(e) = r {
-            tracing::warn!("chaos: reading telemetry: {e:#}");
+            eprintln!("chaos: reading telemetry: {e:#}");
         }
         std::thread::sleep(Duration::from_millis(2));
     }
@@ -470,7 +470,8 @@ impl Soak {
         std::thread::sleep(Duration::from_millis(*down_ms));
         // The injections: far enough ahead that the new process has joined, recovered and ramped
         // up; spaced so that each fault is over before the next begins.
-        let ticks = |s: f64| (s / self.period_s) as u64;
+        let period_s = self.period_s;
+        let ticks = move |s: f64| (s / period_s) as u64;
         let spacing = u64::from(self.rules.recovery_ticks) + ticks(self.config.daemon.resume_ramp_ns as f64 / 1e9) + ticks(0.3);
         let mut at = self.shared.last_sequence().unwrap_or(0) + ticks(1.0);
         let mut specs = Vec::new();
@@ -822,7 +823,7 @@ fn judge(p: Pending, r: &Referee, explanations: &[(u64, String)], rules: Rules) 
                 SampleFault::Duplicate => t.flags & (TraceFlags::REJECTED_SAMPLE | TraceFlags::STALE_SAMPLE) == 0,
                 _ => t.flags & TraceFlags::REJECTED_SAMPLE != 0 && unpack_events(t.events).0 == reason,
             };
-            let seen_as_injected = inside.iter().filter(matching).count();
+            let seen_as_injected = inside.iter().filter(|t| matching(t)).count();
             if inside.is_empty() {
                 failures.push(format!("no record of ticks {first}..{} (the injection was not seen)", first + u64::from(n)));
             } else if seen_as_injected < inside.len() {
@@ -994,7 +995,7 @@ pub fn run(opts: Options) -> anyhow::Result<Outcome> {
     let alive = soak.daemon_alive();
     // Stop: the daemon ends its run (a row in runs.csv) and exits; the reader takes the last batches.
     soak.tuner = None;
-    let mut daemon = soak.daemon.take().expect("the daemon");
+    let daemon = soak.daemon.take().expect("the daemon");
     signal(soak.daemon_pid, libc::SIGINT);
     let daemon_status = daemon.wait(WATCHDOG);
     std::thread::sleep(Duration::from_millis(300));

@@ -181,7 +181,7 @@ pub fn run(args: RecordArgs) -> anyhow::Result<()> {
                 .with_start_time(log_start)
                 .with_base_time(log_start)
                 .begin_log_with(&mut hlog_file, &mut serializer)
-                .map_err(|e| hlog_error(hlog_path, e))?;
+                .map_err(|e| anyhow::anyhow!("{e}"))?;
             let mut sink = CsvSink { csv, hlog, hlog_path, log_start_ms };
             let tally = record_loop(&args, trigger, &mut client, &mut sink);
             // Every way out commits and fsyncs what can be written of both files; the first
