@@ -105,7 +105,10 @@ pub fn operator_requests_allowed(config: &zenoh::Config) -> Result<(), String> {
     let endpoints = |key: &str| -> Vec<String> { json(key).map(|v| endpoint_strings(&v, &mode)).unwrap_or_default() };
     let (listen, connect) = (endpoints("listen/endpoints"), endpoints("connect/endpoints"));
     if json("scouting/multicast/enabled").as_deref() != Some("false") {
-        return Err("zenoh's multicast scouting is on (it would connect peers found on the network): set scouting.multicast.enabled to false".into());
+        return Err(
+            "zenoh's multicast scouting is on (it would connect peers found on the network): set scouting.multicast.enabled to false"
+                .into(),
+        );
     }
     let all: Vec<&String> = listen.iter().chain(&connect).collect();
     if all.is_empty() {
@@ -292,7 +295,8 @@ mod tests {
         let scouting = r#"{ mode: "peer", listen: { endpoints: ["tcp/127.0.0.1:7447"] } }"#;
         assert!(check(scouting.into()).unwrap_err().contains("multicast"));
         // No listen endpoint in a file: zenoh's peer default, tcp/[::]:0, is not loopback.
-        let default_listen = r#"{ mode: "peer", scouting: { multicast: { enabled: false } }, connect: { endpoints: ["tcp/127.0.0.1:7447"] } }"#;
+        let default_listen =
+            r#"{ mode: "peer", scouting: { multicast: { enabled: false } }, connect: { endpoints: ["tcp/127.0.0.1:7447"] } }"#;
         assert!(check(default_listen.into()).unwrap_err().contains("tcp/[::]:0"));
     }
 

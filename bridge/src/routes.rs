@@ -262,7 +262,11 @@ impl Pump for RequestsOut {
         if self.subscriber.is_none() && self.last_try.is_none_or(|t| t.elapsed() >= RETRY) {
             self.last_try = Some(Instant::now());
             if let Some(factory) = (self.open)(node).map_err(|source| RouteError::Bus { route, source })? {
-                let sub = factory.subscriber_builder().create().map_err(|e| RouteError::Port { route, what: "subscribe", reason: e.to_string() })?;
+                let sub = factory.subscriber_builder().create().map_err(|e| RouteError::Port {
+                    route,
+                    what: "subscribe",
+                    reason: e.to_string(),
+                })?;
                 self.subscriber = Some((factory, sub));
             }
         }

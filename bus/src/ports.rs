@@ -254,4 +254,3 @@ impl TelemetryServices {
         Ok(Some(Self { trace, status }))
     }
 }
-

@@ -225,7 +225,7 @@ mod tests {
             x ^= x << 13;
             x ^= x >> 7;
             x ^= x << 17;
-            let n = g.see(if x % 3 == 0 { x } else { x % 64 });
+            let n = g.see(if x.is_multiple_of(3) { x } else { x % 64 });
             assert!(n <= MAX_GAP);
             total += n;
         }

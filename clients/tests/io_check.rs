@@ -109,7 +109,10 @@ fn the_simulator_passes_io_check_in_every_wait_mode() {
         // Exit 0 exactly when the timing row held too.
         assert_eq!(out.status.code() == Some(0), verdict(&out, TIMING_ROW) == "pass", "{wait:?}:\n{text}");
         eprintln!("{wait:?}: row 3 {}", verdict(&out, TIMING_ROW));
-        assert!(text.contains("hardware watchdog: not applicable: a model") && !text.contains("WARNING"), "the twin declares itself a model:\n{text}");
+        assert!(
+            text.contains("hardware watchdog: not applicable: a model") && !text.contains("WARNING"),
+            "the twin declares itself a model:\n{text}"
+        );
     }
 }
 
@@ -133,7 +136,8 @@ fn a_simulator_that_applies_commands_beyond_its_ceiling_fails_row_13() {
     // missing clamp would put on the stage is then what the read-back shows.
     let dir = tempfile::tempdir().unwrap();
     let config = dir.path().join("dac20.toml");
-    std::fs::write(&config, config_variant_text("config/default.toml", &[("[twin.stage]\n", "[twin.stage]\ndac_limit_v = 20.0\n")])).unwrap();
+    std::fs::write(&config, config_variant_text("config/default.toml", &[("[twin.stage]\n", "[twin.stage]\ndac_limit_v = 20.0\n")]))
+        .unwrap();
     let sim = |extra: &'static [&'static str]| {
         let config = config.clone();
         move |instance: &str| start_plant_sim_logging_to(&config, instance, extra, Stdio::null())

@@ -272,8 +272,12 @@ impl RunsCsv {
         let existing = match std::fs::File::open(path) {
             Ok(f) => {
                 let mut first = Vec::new();
-                std::io::BufRead::read_until(&mut std::io::BufReader::new(f), b'\n', &mut first)
-                    .map_err(|e| FileError { path: path.to_owned(), action: "read", cause: e, left: String::new() })?;
+                std::io::BufRead::read_until(&mut std::io::BufReader::new(f), b'\n', &mut first).map_err(|e| FileError {
+                    path: path.to_owned(),
+                    action: "read",
+                    cause: e,
+                    left: String::new(),
+                })?;
                 Some(first)
             }
             Err(e) if e.kind() == std::io::ErrorKind::NotFound => None,

@@ -236,7 +236,12 @@ impl Daemon {
         }
         // runs.csv is opened (appended to, or moved aside) before anything starts: a directory
         // the daemon cannot write is refused here, naming it.
-        let runs_csv = options.trace_dir.as_ref().map(|dir| open_runs_csv(&dir.join("runs.csv"))).transpose().map_err(|e| bad("--trace-dir", e.to_string()))?;
+        let runs_csv = options
+            .trace_dir
+            .as_ref()
+            .map(|dir| open_runs_csv(&dir.join("runs.csv")))
+            .transpose()
+            .map_err(|e| bad("--trace-dir", e.to_string()))?;
 
         // Signals first: every thread spawned later inherits the handlers' process-wide state.
         let stop = Arc::new(AtomicBool::new(false));
@@ -257,8 +262,7 @@ impl Daemon {
         })?;
         let parameter_file = config.daemon.parameter_file.as_ref().map(|f| config_path.parent().unwrap_or(Path::new(".")).join(f));
         if let Some(path) = &parameter_file {
-            crate::parameter_file::check_writable(path)
-                .map_err(|reason| DaemonError::ParameterFile { path: path.clone(), reason })?;
+            crate::parameter_file::check_writable(path).map_err(|reason| DaemonError::ParameterFile { path: path.clone(), reason })?;
         }
         let (live, generation) = match &parameter_file {
             Some(path) => crate::parameter_file::load(path, live),

@@ -842,26 +842,16 @@ mod tests {
         let (live, config) = lab();
         let mut t = Tuner::new(live, 0, 20.0);
         assert!(matches!(t.handle(&request(ParamOp::CLEAR_FAULT, b""), &me(), Some(0), Some(FaultCause::IoLost), &config), Outcome::Clear));
-        let (status, text) = clear_reply(
-            Some(Answered { answer: ClearAnswer::IoUnhealthy { last_bad_tick: 1000 }, tick: 1500 }),
-            true,
-            &config,
-        );
+        let (status, text) =
+            clear_reply(Some(Answered { answer: ClearAnswer::IoUnhealthy { last_bad_tick: 1000 }, tick: 1500 }), true, &config);
         assert_eq!(status, ParamStatus::REFUSED);
         assert!(
             text.starts_with("I/O lost since tick 1000") && text.contains("500 ticks = 50.0 ms ago") && text.contains("not remembered"),
             "{text}"
         );
-        assert_eq!(
-            clear_reply(Some(Answered { answer: ClearAnswer::Accepted, tick: 7 }), true, &config).0,
-            ParamStatus::APPLIED
-        );
+        assert_eq!(clear_reply(Some(Answered { answer: ClearAnswer::Accepted, tick: 7 }), true, &config).0, ParamStatus::APPLIED);
         assert!(clear_reply(None, false, &config).1.contains("no run in progress"));
         assert!(clear_reply(None, true, &config).1.contains("did not answer"));
-        assert!(
-            clear_reply(Some(Answered { answer: ClearAnswer::ResumesByItself, tick: 7 }), true, &config)
-                .1
-                .contains("ends by itself")
-        );
+        assert!(clear_reply(Some(Answered { answer: ClearAnswer::ResumesByItself, tick: 7 }), true, &config).1.contains("ends by itself"));
     }
 }

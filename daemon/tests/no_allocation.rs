@@ -94,8 +94,16 @@ fn run_counted_with_applies(
                 let _ = galfenol_rt::setup::pin_current_thread(1);
                 let _ = galfenol_rt::setup::set_fifo(70);
             }
-            let opts =
-                ServeOptions { config, seed: None, noise_free: false, wait: sim_wait, max_runs: Some(1), inject, breaks: Vec::new(), health: None };
+            let opts = ServeOptions {
+                config,
+                seed: None,
+                noise_free: false,
+                wait: sim_wait,
+                max_runs: Some(1),
+                inject,
+                breaks: Vec::new(),
+                health: None,
+            };
             serve(&opts, &names, &stop, || ready_tx.send(()).unwrap()).unwrap()
         })
     };

@@ -301,8 +301,12 @@ impl<'a> Ctx<'a> {
         let in_main = |a: &&Sent| a.stage == Stage::Main && a.actuation.run_id == main && a.actuation.protocol_version == PROTOCOL_VERSION;
         let arm = s.sent.iter().filter(in_main).find(|a| a.purpose == Purpose::Arm);
         let end = s.sent.iter().filter(in_main).find(|a| a.purpose == Purpose::EndOfRun);
-        let mut valid: Vec<&Sent> =
-            s.sent.iter().filter(in_main).filter(|a| matches!(a.purpose, Purpose::Arm | Purpose::Command | Purpose::NonFinite | Purpose::BeyondCeiling)).collect();
+        let mut valid: Vec<&Sent> = s
+            .sent
+            .iter()
+            .filter(in_main)
+            .filter(|a| matches!(a.purpose, Purpose::Arm | Purpose::Command | Purpose::NonFinite | Purpose::BeyondCeiling))
+            .collect();
         valid.sort_by_key(|a| a.actuation.published_ns);
         let armed_ns = arm.map_or(u64::MAX, |a| a.actuation.published_ns);
         let samples = s

@@ -15,9 +15,9 @@ pub mod driver;
 pub mod evaluate;
 pub mod plan;
 pub mod session;
-pub mod watchdog;
 #[cfg(test)]
 mod synthetic;
+pub mod watchdog;
 
 pub use driver::{DriverError, DriverOptions};
 pub use evaluate::{Report, Row, Rule, Verdict, evaluate};

@@ -35,13 +35,18 @@ pub fn report(session: &Session) -> WatchdogReport {
         [] => WatchdogReport { declared: "hardware watchdog: not known (no sample came)".into(), warning: None },
         [one] => {
             let (declared, unsafe_when_stopped) = match one {
-                Some(HardwareWatchdog::SafeWithinMs(ms)) => {
-                    (format!("hardware watchdog: the output reaches its safe state by itself within {ms} ms if the I/O process stops (declared)"), false)
-                }
+                Some(HardwareWatchdog::SafeWithinMs(ms)) => (
+                    format!(
+                        "hardware watchdog: the output reaches its safe state by itself within {ms} ms if the I/O process stops (declared)"
+                    ),
+                    false,
+                ),
                 Some(HardwareWatchdog::HoldsLastOutput) => {
                     ("hardware watchdog: none (declared): the output holds its last value if the I/O process stops".to_owned(), true)
                 }
-                Some(HardwareWatchdog::NoHardware) => ("hardware watchdog: not applicable: a model, it drives no hardware (declared)".to_owned(), false),
+                Some(HardwareWatchdog::NoHardware) => {
+                    ("hardware watchdog: not applicable: a model, it drives no hardware (declared)".to_owned(), false)
+                }
                 None => (
                     "hardware watchdog: not declared (samples carry no declaration: an I/O process not built on galfenol-io?)".to_owned(),
                     true,

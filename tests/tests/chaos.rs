@@ -13,12 +13,8 @@ use std::time::Duration;
 
 /// Run `galfenol ARGS`, at most `watchdog`.
 fn galfenol(args: &[&str], watchdog: Duration) -> std::process::Output {
-    let child = Command::new(bin("galfenol"))
-        .args(args)
-        .stdout(std::process::Stdio::piped())
-        .stderr(std::process::Stdio::piped())
-        .spawn()
-        .unwrap();
+    let child =
+        Command::new(bin("galfenol")).args(args).stdout(std::process::Stdio::piped()).stderr(std::process::Stdio::piped()).spawn().unwrap();
     Proc::from_child("galfenol chaos", child).wait_with_output(watchdog)
 }
 
@@ -34,7 +30,19 @@ fn a_counted_chaos_schedule_is_survived_fault_by_fault() {
     let instance = unique_instance("chaos");
     let config = repo_file("config/default.toml");
     let o = galfenol(
-        &["chaos", "--faults", "16", "--seed", "27", "--instance", &instance, "--config", config.to_str().unwrap(), "--out", out.to_str().unwrap()],
+        &[
+            "chaos",
+            "--faults",
+            "16",
+            "--seed",
+            "27",
+            "--instance",
+            &instance,
+            "--config",
+            config.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+        ],
         Duration::from_secs(600),
     );
     let said = text(&o);
@@ -45,8 +53,11 @@ fn a_counted_chaos_schedule_is_survived_fault_by_fault() {
     assert_eq!(faults.len(), 16, "{said}");
     let kinds: std::collections::BTreeSet<&str> = faults.iter().filter(|f| f["injected"] == "true").map(|f| f["kind"].as_str()).collect();
     assert_eq!(kinds.len(), 15, "every kind injected at least once: {kinds:?}");
-    let not_survived: Vec<String> =
-        faults.iter().filter(|f| f["survived"] != "true").map(|f| format!("{} {}: {}", f["kind"], f["detail"], f["failures_and_notes"])).collect();
+    let not_survived: Vec<String> = faults
+        .iter()
+        .filter(|f| f["survived"] != "true")
+        .map(|f| format!("{} {}: {}", f["kind"], f["detail"], f["failures_and_notes"]))
+        .collect();
     assert!(not_survived.is_empty(), "faults not survived:\n{}", not_survived.join("\n"));
 
     let summary = &csv_rows(&out.join("chaos-summary.csv"))[0];

@@ -49,7 +49,8 @@ fn whole_mcap_records(path: &Path) -> (u64, bool) {
     let b = std::fs::read(path).unwrap();
     assert!(b.starts_with(MAGIC), "{}: no MCAP magic", path.display());
     let u64_at = |b: &[u8], i: usize| u64::from_le_bytes(b[i..i + 8].try_into().unwrap());
-    let records = |b: &[u8], mut i: usize, end: usize, mut each: Box<dyn FnMut(u8, &[u8]) + '_>| {
+    type Each<'a> = Box<dyn FnMut(u8, &[u8]) + 'a>;
+    let records = |b: &[u8], mut i: usize, end: usize, mut each: Each<'_>| {
         while i < end {
             assert!(i + 9 <= end, "{}: a record header is torn at {i}", path.display());
             let (op, len) = (b[i], u64_at(b, i + 1) as usize);
@@ -161,7 +162,7 @@ fn result(scenario: &str, ticks: usize) -> galfenol_experiment::RunResult {
         family: "lab".into(),
         scenario: scenario.into(),
         controller: galfenol_control::ControllerKind::HobDob,
-        metrics: galfenol_trace::metrics(&trace, [0.0, 1.0]),
+        metrics: galfenol_trace::metrics(&trace, None, [0.0, 1.0]),
         trace,
         learning: None,
     }
@@ -222,7 +223,10 @@ fn the_recorder_on_a_full_disk_names_the_file_exits_1_and_leaves_whole_csv_rows_
     let t = text(&out);
     assert_eq!(out.status.code(), Some(1), "{t}");
     assert!(t.contains("No space left on device"), "{t}");
-    assert!(t.contains(&prefix.with_extension("csv").display().to_string()) || t.contains(&prefix.with_extension("hlog").display().to_string()), "{t}");
+    assert!(
+        t.contains(&prefix.with_extension("csv").display().to_string()) || t.contains(&prefix.with_extension("hlog").display().to_string()),
+        "{t}"
+    );
     assert!(t.contains("cut back to its last whole"), "{t}");
     let rows = whole_csv_rows(&prefix.with_extension("csv"));
     assert!(!rows.is_empty(), "some rows fitted");
@@ -292,7 +296,8 @@ fn runs_csv_is_appended_across_restarts_and_a_full_disk_loses_one_row_never_a_pa
     let config = scratch.path().join("galfenol.toml");
     let family = long_family();
     let toml_family = family.replace('"', "\\\"").replace('\n', "\\n");
-    std::fs::write(&config, config_variant_text("config/default.toml", &[("family = \"lab\"", &format!("family = \"{toml_family}\""))])).unwrap();
+    std::fs::write(&config, config_variant_text("config/default.toml", &[("family = \"lab\"", &format!("family = \"{toml_family}\""))]))
+        .unwrap();
     let instance = unique_instance("durable-runs");
     let sim = start_plant_sim(&config, &instance, &["--no-rt"]);
     let runs = disk.path().join("runs.csv");
@@ -378,11 +383,8 @@ fn a_set_the_daemon_cannot_save_says_applied_not_persisted_exits_3_and_keeps_the
     let _serial = galfenol_tests::realtime_lock();
     let disk = ScratchMount::tmpfs(SMALL_DISK_BYTES);
     let config = disk.path().join("galfenol.toml");
-    std::fs::write(
-        &config,
-        config_variant_text("config/default.toml", &[("[daemon]\n", "[daemon]\nparameter_file = \"params.toml\"\n")]),
-    )
-    .unwrap();
+    std::fs::write(&config, config_variant_text("config/default.toml", &[("[daemon]\n", "[daemon]\nparameter_file = \"params.toml\"\n")]))
+        .unwrap();
     let params = disk.path().join("params.toml");
     let instance = unique_instance("durable-params");
     let sim = start_plant_sim(&config, &instance, &["--no-rt"]);

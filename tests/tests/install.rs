@@ -35,7 +35,10 @@ fn install_reinstall_uninstall_purge() {
     let installed = galfenol_settings::load(&config).unwrap_or_else(|e| panic!("the installed configuration does not load: {e}"));
     assert_eq!(installed.daemon.parameter_file.as_deref(), Some(std::path::Path::new("/var/lib/galfenol/parameters.toml")));
     let unit = std::fs::read_to_string(root.path().join("etc/systemd/system/galfenold.service")).unwrap();
-    assert!(unit.contains("StateDirectory=galfenol\n") && unit.contains("--trace-dir %S/galfenol"), "runs.csv and the parameter file share the state directory");
+    assert!(
+        unit.contains("StateDirectory=galfenol\n") && unit.contains("--trace-dir %S/galfenol"),
+        "runs.csv and the parameter file share the state directory"
+    );
     let rule = std::fs::read_to_string(root.path().join("etc/udev/rules.d/60-galfenol.rules")).unwrap();
     assert!(rule.contains("KERNEL==\"cpu_dma_latency\"") && rule.contains("GROUP=\"galfenol\""), "{rule}");
     std::fs::write(&config, "# edited by the lab\n").unwrap();

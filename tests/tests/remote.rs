@@ -584,7 +584,12 @@ fn send_json(ws: &mut tungstenite::WebSocket<std::net::TcpStream>, v: serde_json
 
 /// Set `name` to `value` as a Foxglove client; returns (the values answered, the error statuses
 /// that came before the answer).
-fn foxglove_set(ws: &mut tungstenite::WebSocket<std::net::TcpStream>, id: &str, name: &str, value: serde_json::Value) -> (serde_json::Value, Vec<String>) {
+fn foxglove_set(
+    ws: &mut tungstenite::WebSocket<std::net::TcpStream>,
+    id: &str,
+    name: &str,
+    value: serde_json::Value,
+) -> (serde_json::Value, Vec<String>) {
     let parameter = if value.is_f64() {
         serde_json::json!({"name": name, "value": value, "type": "float64"})
     } else {
@@ -677,8 +682,11 @@ fn foxglove_admits_only_the_token_holder_and_tunes_only_live_keys_only_when_allo
     )
     .wait_with_output(Duration::from_secs(30));
     assert!(!set.status.success(), "uid 65534 tuned the daemon: {}", String::from_utf8_lossy(&set.stdout));
-    let read = Proc::spawn("read the token as nobody", as_nobody(Command::new("cat").arg(&token_file)).stdout(Stdio::piped()).stderr(Stdio::piped()))
-        .wait_with_output(Duration::from_secs(30));
+    let read = Proc::spawn(
+        "read the token as nobody",
+        as_nobody(Command::new("cat").arg(&token_file)).stdout(Stdio::piped()).stderr(Stdio::piped()),
+    )
+    .wait_with_output(Duration::from_secs(30));
     assert!(!read.status.success() && read.stdout.is_empty(), "uid 65534 read the token");
     assert!(String::from_utf8_lossy(&read.stderr).contains("Permission denied"), "{}", String::from_utf8_lossy(&read.stderr));
     assert_eq!(live_params(&root, &instance), before, "a refused client changed something");
@@ -781,10 +789,20 @@ fn foxglove_serves_wss_with_a_certificate_and_still_asks_the_token() {
     let mut server = galfenol(
         "foxglove (TLS)",
         &root,
-        &["foxglove", "--instance", &instance, "--listen", "127.0.0.1:0", "--allow-tuning", "--tls-cert", cert.to_str().unwrap(), "--tls-key"]
-            .into_iter()
-            .chain([key.to_str().unwrap()])
-            .collect::<Vec<_>>(),
+        &[
+            "foxglove",
+            "--instance",
+            &instance,
+            "--listen",
+            "127.0.0.1:0",
+            "--allow-tuning",
+            "--tls-cert",
+            cert.to_str().unwrap(),
+            "--tls-key",
+        ]
+        .into_iter()
+        .chain([key.to_str().unwrap()])
+        .collect::<Vec<_>>(),
     );
     let (line, _) = first_line(&mut server);
     let url = line.split_whitespace().find(|w| w.starts_with("wss://")).unwrap_or_else(|| panic!("{line}")).to_owned();

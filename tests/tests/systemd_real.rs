@@ -21,7 +21,8 @@ use std::time::{Duration, Instant};
 const ROOTFS: &str = "/var/cache/galfenol-tests/bookworm-rootfs";
 /// Written last into the root file system: its presence means the build finished.
 const COMPLETE_MARK: &str = ".galfenol-rootfs-complete";
-const DEBOOTSTRAP_ARGS: [&str; 4] = ["--variant=minbase", "--include=systemd,systemd-sysv,dbus", "bookworm", "http://deb.debian.org/debian"];
+const DEBOOTSTRAP_ARGS: [&str; 4] =
+    ["--variant=minbase", "--include=systemd,systemd-sysv,dbus", "bookworm", "http://deb.debian.org/debian"];
 /// How long any state may take to come (boot, a restart, a stop): generous, never asserted.
 const DEADLINE: Duration = Duration::from_secs(120);
 
@@ -47,7 +48,11 @@ fn rootfs() -> PathBuf {
                 std::fs::remove_dir_all(dir).unwrap_or_else(|e| panic!("removing the incomplete {}: {e}", dir.display()));
             }
         }
-        eprintln!("building the test root file system: debootstrap {} {} (cached in {ROOTFS})", DEBOOTSTRAP_ARGS.join(" "), building.display());
+        eprintln!(
+            "building the test root file system: debootstrap {} {} (cached in {ROOTFS})",
+            DEBOOTSTRAP_ARGS.join(" "),
+            building.display()
+        );
         let o = Command::new("debootstrap")
             .args(&DEBOOTSTRAP_ARGS[..3])
             .arg(&building)
@@ -101,7 +106,8 @@ fn parent_of(pid: u32) -> Option<u32> {
 fn init_below(ancestor: u32) -> Option<u32> {
     std::fs::read_dir("/proc").ok()?.flatten().filter_map(|e| e.file_name().to_str()?.parse::<u32>().ok()).find(|&pid| {
         let status = std::fs::read_to_string(format!("/proc/{pid}/status")).unwrap_or_default();
-        let ns_pid_is_1 = status.lines().any(|l| l.starts_with("NSpid:") && l.split_whitespace().last() == Some("1") && l.split_whitespace().count() > 2);
+        let ns_pid_is_1 =
+            status.lines().any(|l| l.starts_with("NSpid:") && l.split_whitespace().last() == Some("1") && l.split_whitespace().count() > 2);
         let mut p = pid;
         let below = std::iter::from_fn(|| {
             p = parent_of(p)?;
@@ -225,11 +231,14 @@ impl Container {
     /// The unit's main PID once it is active (READY received for Type=notify) with a new PID
     /// (not `old`).
     fn active_pid(&self, unit: &str, old: Option<u32>) -> u32 {
-        self.poll(&format!("{unit} to be active (READY sent){}", old.map_or(String::new(), |p| format!(" with a PID other than {p}"))), |c| {
-            let state = c.property(unit, "ActiveState");
-            let pid: u32 = c.property(unit, "MainPID").parse().ok()?;
-            (state == "active" && pid != 0 && Some(pid) != old).then_some(pid)
-        })
+        self.poll(
+            &format!("{unit} to be active (READY sent){}", old.map_or(String::new(), |p| format!(" with a PID other than {p}"))),
+            |c| {
+                let state = c.property(unit, "ActiveState");
+                let pid: u32 = c.property(unit, "MainPID").parse().ok()?;
+                (state == "active" && pid != 0 && Some(pid) != old).then_some(pid)
+            },
+        )
     }
 }
 
@@ -270,7 +279,10 @@ fn threads(c: &Container, pid: u32) -> Vec<(String, u32, u32, String)> {
 
 /// kB of a /proc/PID/status line ("VmLck:    1234 kB").
 fn status_kb(status: &str, key: &str) -> u64 {
-    status.lines().find_map(|l| l.strip_prefix(key)?.split_whitespace().next()?.parse().ok()).unwrap_or_else(|| panic!("no {key} in:\n{status}"))
+    status
+        .lines()
+        .find_map(|l| l.strip_prefix(key)?.split_whitespace().next()?.parse().ok())
+        .unwrap_or_else(|| panic!("no {key} in:\n{status}"))
 }
 
 /// runs.csv's data rows (its header left out), as lines.
@@ -330,7 +342,10 @@ fn the_units_under_a_real_systemd() {
     let status = c.ok(&["cat", &format!("/proc/{daemon}/status")]);
     assert!(status_kb(&status, "VmLck:") >= status_kb(&status, "VmRSS:"), "the daemon's memory is not all locked:\n{status}");
     let sim_threads = threads(&c, sim);
-    assert!(sim_threads.iter().any(|t| t.1 == SCHED_FIFO && t.2 == 70 && t.3 == "1"), "the simulator serves SCHED_FIFO 70 on CPU 1: {sim_threads:?}");
+    assert!(
+        sim_threads.iter().any(|t| t.1 == SCHED_FIFO && t.2 == 70 && t.3 == "1"),
+        "the simulator serves SCHED_FIFO 70 on CPU 1: {sim_threads:?}"
+    );
     let sim_log = c.journal("galfenol-plant-sim", Some(&cursor));
     assert!(!sim_log.contains("degraded"), "the hardened simulator runs degraded:\n{sim_log}");
     let status = c.ok(&["cat", &format!("/proc/{sim}/status")]);
@@ -380,7 +395,11 @@ fn the_units_under_a_real_systemd() {
     // the safe state; its actuation timeout had nothing to do.
     let before = c.property("galfenol-plant-sim", "StatusText");
     let count = |status: &str, what: &str| -> u64 {
-        status.split(&format!("{what}: ")).nth(1).and_then(|t| t.split(|ch: char| !ch.is_ascii_digit()).next()?.parse().ok()).unwrap_or_else(|| panic!("no {what} in {status:?}"))
+        status
+            .split(&format!("{what}: "))
+            .nth(1)
+            .and_then(|t| t.split(|ch: char| !ch.is_ascii_digit()).next()?.parse().ok())
+            .unwrap_or_else(|| panic!("no {what} in {status:?}"))
     };
     c.ok(&["systemctl", "stop", "galfenold"]);
     assert_eq!(c.property("galfenold", "ActiveState"), "inactive");
@@ -392,6 +411,10 @@ fn the_units_under_a_real_systemd() {
     std::thread::sleep(Duration::from_millis(500));
     let settled = c.property("galfenol-plant-sim", "StatusText");
     assert_eq!(count(&settled, "safe-state timeouts"), count(&after, "safe-state timeouts"), "{after} → {settled}");
-    assert_eq!(count(&after, "safe-state timeouts"), count(&before, "safe-state timeouts"), "the safe state came from END_OF_RUN: {before} → {after}");
+    assert_eq!(
+        count(&after, "safe-state timeouts"),
+        count(&before, "safe-state timeouts"),
+        "the safe state came from END_OF_RUN: {before} → {after}"
+    );
     let _ = daemon;
 }

@@ -68,14 +68,16 @@ fn value() -> impl Strategy<Value = String> {
 
 /// One request.
 fn request(live: Vec<String>, not_live: Vec<String>) -> impl Strategy<Value = RawParamRequest> {
-    let set = |text: String| RawParamRequest {
-        protocol_version: galfenol_bus::PROTOCOL_VERSION,
-        op: ParamOp::SET,
-        fade_ms: f64::NAN,
-        at_tick: galfenol_bus::params::NO_TICK,
-        len: text.len() as u32,
-        text: text.into_bytes(),
-    };
+    fn set(text: String) -> RawParamRequest {
+        RawParamRequest {
+            protocol_version: galfenol_bus::PROTOCOL_VERSION,
+            op: ParamOp::SET,
+            fade_ms: f64::NAN,
+            at_tick: galfenol_bus::params::NO_TICK,
+            len: text.len() as u32,
+            text: text.into_bytes(),
+        }
+    }
     let live_keys: Vec<String> = live.into_iter().chain(SIZE_KEYS.iter().map(|k| (*k).to_owned())).collect();
     let size_keys: Vec<String> = SIZE_KEYS.iter().map(|k| (*k).to_owned()).collect();
     let text = prop_oneof![
@@ -185,7 +187,10 @@ fn random_requests_never_kill_the_daemon_and_each_gets_a_reply() {
     let strategy = request(live, not_live);
     let mut seed_bytes = [0u8; 32];
     seed_bytes[..8].copy_from_slice(&seed.to_le_bytes());
-    let mut runner = TestRunner::new_with_rng(Config { cases: cases as u32, ..Config::default() }, TestRng::from_seed(RngAlgorithm::ChaCha, &seed_bytes));
+    let mut runner = TestRunner::new_with_rng(
+        Config { cases: cases as u32, ..Config::default() },
+        TestRng::from_seed(RngAlgorithm::ChaCha, &seed_bytes),
+    );
     let (mut no_reply, mut statuses) = (Vec::new(), std::collections::BTreeMap::<u32, u64>::new());
     for i in 0..cases {
         let r = strategy.new_tree(&mut runner).unwrap().current();

@@ -384,8 +384,7 @@ fn tls_acceptor(files: &TlsFiles) -> Result<tokio_rustls::TlsAcceptor, LiveViewE
     use tokio_rustls::rustls;
     use tokio_rustls::rustls::pki_types::pem::PemObject;
     use tokio_rustls::rustls::pki_types::{CertificateDer, PrivateKeyDer};
-    let cert_err =
-        |reason: String| LiveViewError::Tls { flag: "--tls-cert", path: files.cert.display().to_string(), reason };
+    let cert_err = |reason: String| LiveViewError::Tls { flag: "--tls-cert", path: files.cert.display().to_string(), reason };
     let key_err = |reason: String| LiveViewError::Tls { flag: "--tls-key", path: files.key.display().to_string(), reason };
     let certs: Vec<CertificateDer<'static>> = CertificateDer::pem_file_iter(&files.cert)
         .map_err(|e| cert_err(e.to_string()))?
@@ -477,7 +476,8 @@ async fn serve<S: AsyncRead + AsyncWrite + Unpin>(shared: Arc<Shared>, stream: S
         }
     };
     let config = WebSocketConfig::default().max_message_size(Some(MAX_CLIENT_MESSAGE_BYTES)).max_frame_size(Some(MAX_CLIENT_MESSAGE_BYTES));
-    let handshake = tokio::time::timeout(HANDSHAKE_TIMEOUT, tokio_tungstenite::accept_hdr_async_with_config(stream, check, Some(config))).await;
+    let handshake =
+        tokio::time::timeout(HANDSHAKE_TIMEOUT, tokio_tungstenite::accept_hdr_async_with_config(stream, check, Some(config))).await;
     let ws = match handshake {
         Ok(Ok(ws)) => ws,
         Ok(Err(e)) => return refused(&shared, peer, &refusal.map_or_else(|| format!("handshake failed: {e}"), |r| r.to_string())),

@@ -97,8 +97,9 @@ mod tests {
 
     #[test]
     fn a_set_of_a_key_that_is_not_live_is_named_with_the_daemons_reason() {
-        let why = not_live(&[Parameter::float64("controller.dob.bandwidth_hz", 1.0), Parameter::integer("controller.sample_rate_hz", 5000)])
-            .unwrap();
+        let why =
+            not_live(&[Parameter::float64("controller.dob.bandwidth_hz", 1.0), Parameter::integer("controller.sample_rate_hz", 5000)])
+                .unwrap();
         assert!(why.starts_with("controller.sample_rate_hz: not live: restart needed"), "{why}");
         assert_eq!(not_live(&[Parameter::string("daemon.cpu", "3")]).map(|w| w.starts_with("daemon.cpu: not live")), Some(true));
         assert_eq!(not_live(&[Parameter::float64("controller.dob.bandwidth_hz", 1.0)]), None);

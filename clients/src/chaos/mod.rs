@@ -408,7 +408,9 @@ impl Soak {
 
     /// Wait until the trace reaches tick `k` (a watchdog guards a daemon that stopped publishing).
     fn wait_for_tick(&self, k: u64) -> anyhow::Result<()> {
-        let deadline = Instant::now() + WATCHDOG + Duration::from_secs_f64(k.saturating_sub(self.shared.last_sequence().unwrap_or(0)) as f64 * self.period_s);
+        let deadline = Instant::now()
+            + WATCHDOG
+            + Duration::from_secs_f64(k.saturating_sub(self.shared.last_sequence().unwrap_or(0)) as f64 * self.period_s);
         while self.shared.last_sequence().unwrap_or(0) < k {
             if Instant::now() > deadline {
                 bail!("the daemon's trace did not reach tick {k} (hang guard)");
@@ -442,7 +444,17 @@ impl Soak {
 
     fn new_pending(&self, index: usize, fault: &Fault) -> Pending {
         let from = self.shared.last_sequence().unwrap_or(0);
-        Pending { index, fault: fault.clone(), injected: true, from, to: from, injection: None, watch: None, failures: vec![], notes: vec![] }
+        Pending {
+            index,
+            fault: fault.clone(),
+            injected: true,
+            from,
+            to: from,
+            injection: None,
+            watch: None,
+            failures: vec![],
+            notes: vec![],
+        }
     }
 
     fn finish(&mut self, p: &mut Pending) {
@@ -577,7 +589,8 @@ impl Soak {
                     Ok(s) => p.notes.push(format!(
                         "galfenol {} after SIGCONT: {s}{}",
                         client.name(),
-                        said.and_then(|t| t.lines().rfind(|l| !l.trim().is_empty()).map(|l| format!(", said \"{}\"", l.trim()))).unwrap_or_default()
+                        said.and_then(|t| t.lines().rfind(|l| !l.trim().is_empty()).map(|l| format!(", said \"{}\"", l.trim())))
+                            .unwrap_or_default()
                     )),
                     Err(e) => p.failures.push(format!("galfenol {} did not stop after SIGCONT: {e:#}", client.name())),
                 }
@@ -635,7 +648,10 @@ impl Soak {
         if !answered {
             p.failures.push(format!("the tuning service did not answer within {WATCHDOG:?} after the flood"));
         }
-        p.notes.push(format!("{sent} requests sent in {:.2} s, {replies} replies ({limited} over the rate limit)", start.elapsed().as_secs_f64()));
+        p.notes.push(format!(
+            "{sent} requests sent in {:.2} s, {replies} replies ({limited} over the rate limit)",
+            start.elapsed().as_secs_f64()
+        ));
         self.finish(&mut p);
         Ok(p)
     }
@@ -661,14 +677,20 @@ impl Soak {
             match reply {
                 None => p.failures.push(format!("no reply to `{one_line}`")),
                 Some((status, text)) => {
-                    let accepted = status == ParamStatus::APPLIED || status == ParamStatus::FOR_NEXT_RUN || status == ParamStatus::APPLIED_NOT_PERSISTED;
+                    let accepted = status == ParamStatus::APPLIED
+                        || status == ParamStatus::FOR_NEXT_RUN
+                        || status == ParamStatus::APPLIED_NOT_PERSISTED;
                     if accepted {
                         applied += 1;
                     } else {
                         refused += 1;
                     }
                     if accepted != set.valid {
-                        p.failures.push(format!("`{one_line}`: {} ({})", if accepted { "accepted" } else { "refused" }, text.lines().next().unwrap_or("")));
+                        p.failures.push(format!(
+                            "`{one_line}`: {} ({})",
+                            if accepted { "accepted" } else { "refused" },
+                            text.lines().next().unwrap_or("")
+                        ));
                     }
                 }
             }
@@ -785,7 +807,8 @@ fn judge(p: Pending, r: &Referee, explanations: &[(u64, String)], rules: Rules) 
         }
     }
     let kind = p.fault.kind();
-    let no_fault_expected = matches!(kind, Kind::ClientKill | Kind::ClientStop | Kind::TuningFlood | Kind::ParamSets | Kind::FullDisk | Kind::CpuHog);
+    let no_fault_expected =
+        matches!(kind, Kind::ClientKill | Kind::ClientStop | Kind::TuningFlood | Kind::ParamSets | Kind::FullDisk | Kind::CpuHog);
     for f in &faults {
         // A fault where none was caused must be a host stall the daemon explained.
         let stall = matches!(f.explained.as_deref(), Some("io_stalled" | "steal"));
@@ -796,16 +819,12 @@ fn judge(p: Pending, r: &Referee, explanations: &[(u64, String)], rules: Rules) 
         }
     }
     match &p.fault {
-        Fault::IoKill { .. } if p.injected => {
-            if !faults.iter().any(|f| f.cause == FaultCause::IoLost.name()) {
-                failures.push("the I/O process was killed and no \"I/O lost\" fault followed".into());
-            }
+        Fault::IoKill { .. } if p.injected && !faults.iter().any(|f| f.cause == FaultCause::IoLost.name()) => {
+            failures.push("the I/O process was killed and no \"I/O lost\" fault followed".into());
         }
-        Fault::IoStop { stop_us } if p.injected && *stop_us >= 3 * u64::from(rules.max_misses) * 100 => {
-            // 3× the bound in µs at 10 kHz or slower: the missing samples alone fault it.
-            if faults.is_empty() {
-                failures.push(format!("stopped {:.1} ms and no fault", *stop_us as f64 / 1e3));
-            }
+        // 3× the bound in µs at 10 kHz or slower: the missing samples alone fault it.
+        Fault::IoStop { stop_us } if p.injected && *stop_us >= 3 * u64::from(rules.max_misses) * 100 && faults.is_empty() => {
+            failures.push(format!("stopped {:.1} ms and no fault", *stop_us as f64 / 1e3));
         }
         Fault::BadSamples { kind, count } => {
             let ticks: &[Tick] = p.watch.map_or(&[], |w| &r.watches[w].ticks);
@@ -827,7 +846,13 @@ fn judge(p: Pending, r: &Referee, explanations: &[(u64, String)], rules: Rules) 
             if inside.is_empty() {
                 failures.push(format!("no record of ticks {first}..{} (the injection was not seen)", first + u64::from(n)));
             } else if seen_as_injected < inside.len() {
-                failures.push(format!("{} of {} ticks {first}..{} show the injected {}", seen_as_injected, inside.len(), first + u64::from(n), kind.name()));
+                failures.push(format!(
+                    "{} of {} ticks {first}..{} show the injected {}",
+                    seen_as_injected,
+                    inside.len(),
+                    first + u64::from(n),
+                    kind.name()
+                ));
             }
             if *kind == SampleFault::Duplicate {
                 let flagged = ticks.iter().filter(|t| t.flags & TraceFlags::DUPLICATE_SAMPLE != 0).count();
@@ -865,7 +890,11 @@ fn judge(p: Pending, r: &Referee, explanations: &[(u64, String)], rules: Rules) 
 pub fn run(opts: Options) -> anyhow::Result<Outcome> {
     let config = galfenol_settings::load(&opts.config)?;
     if config.daemon.mode != galfenol_settings::TimingMode::Realtime {
-        return Err(BadInput(format!("{}: the chaos soak runs the daemon in real time (daemon.mode = \"realtime\")", opts.config.display())).into());
+        return Err(BadInput(format!(
+            "{}: the chaos soak runs the daemon in real time (daemon.mode = \"realtime\")",
+            opts.config.display()
+        ))
+        .into());
     }
     if config.daemon.on_recovery != galfenol_settings::RecoveryPolicy::Resume {
         return Err(BadInput(format!(
@@ -917,7 +946,8 @@ pub fn run(opts: Options) -> anyhow::Result<Outcome> {
         opts.instance,
         opts.out.display()
     );
-    let shared = Arc::new(Shared { seen: Mutex::new(Seen { referee: Some(Referee::new(rules)), ..Seen::default() }), stop: AtomicBool::new(false) });
+    let shared =
+        Arc::new(Shared { seen: Mutex::new(Seen { referee: Some(Referee::new(rules)), ..Seen::default() }), stop: AtomicBool::new(false) });
     let mut soak = Soak {
         opts: opts.clone(),
         config_path: config_path.clone(),
@@ -1079,7 +1109,12 @@ pub fn run(opts: Options) -> anyhow::Result<Outcome> {
                 }
             }
             if n("records") + n("records_dropped") != n("ticks") {
-                summary.failures.push(format!("runs.csv: records {} + dropped {} ≠ ticks {}", n("records"), n("records_dropped"), n("ticks")));
+                summary.failures.push(format!(
+                    "runs.csv: records {} + dropped {} ≠ ticks {}",
+                    n("records"),
+                    n("records_dropped"),
+                    n("ticks")
+                ));
             }
             if log_begun != n("faults") || explanations.len() as u64 != n("faults") {
                 summary.failures.push(format!(
@@ -1128,7 +1163,14 @@ pub fn render(o: &Outcome) -> String {
     );
     out += &format!(
         "ticks: {} run, {} records seen; gaps: {} skipped (overruns), {} dropped by the daemon, {} lost by this client, {} unannounced; {} host-stall fault(s) outside the injected ones ({} unexplained)\n",
-        s.ticks, s.records_seen, s.skipped_ticks, s.dropped_ticks, s.client_lost_ticks, s.unannounced_ticks, s.host_stall_faults, s.host_stall_unexplained
+        s.ticks,
+        s.records_seen,
+        s.skipped_ticks,
+        s.dropped_ticks,
+        s.client_lost_ticks,
+        s.unannounced_ticks,
+        s.host_stall_faults,
+        s.host_stall_unexplained
     );
     for r in o.results.iter().filter(|r| !r.survived()) {
         let why = if r.injected { r.failures.join("; ") } else { format!("not injected: {}", r.notes.join("; ")) };
@@ -1145,7 +1187,11 @@ pub fn render(o: &Outcome) -> String {
 pub fn read_last_run(path: &Path) -> anyhow::Result<std::collections::HashMap<String, String>> {
     let mut r = csv::Reader::from_path(path).with_context(|| format!("reading {}", path.display()))?;
     let header: Vec<String> = r.headers().with_context(|| format!("reading {}", path.display()))?.iter().map(str::to_owned).collect();
-    let last = r.records().last().with_context(|| format!("{}: no run", path.display()))?.with_context(|| format!("reading {}", path.display()))?;
+    let last = r
+        .records()
+        .last()
+        .with_context(|| format!("{}: no run", path.display()))?
+        .with_context(|| format!("reading {}", path.display()))?;
     Ok(header.into_iter().zip(last.iter().map(str::to_owned)).collect())
 }
 

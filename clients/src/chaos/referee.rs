@@ -210,23 +210,22 @@ impl Referee {
             } else if input == Input::Good {
                 (self.known, self.misses, self.bad, self.run_start) = (true, 0, 0, None);
             }
-            let due = self.known.then(|| {
-                if self.misses >= self.rules.max_misses {
-                    Some(FaultCause::IoLost)
-                } else if self.bad >= self.rules.max_bad {
-                    Some(FaultCause::BadSamples)
-                } else {
-                    None
-                }
-            });
+            let due_now = if self.misses >= self.rules.max_misses {
+                Some(FaultCause::IoLost)
+            } else if self.bad >= self.rules.max_bad {
+                Some(FaultCause::BadSamples)
+            } else {
+                None
+            };
+            let due = self.known.then_some(due_now);
             if in_fault_now {
                 let io_exited = t.flags & TraceFlags::IO_EXITED != 0;
-                let on_rule = match due {
-                    None => None,
-                    Some(d) => Some(if io_exited { cause == Some(FaultCause::IoLost) } else { d.is_some() && d == cause }),
-                };
+                let on_rule = due.map(|d| if io_exited { cause == Some(FaultCause::IoLost) } else { d.is_some() && d == cause });
                 if on_rule == Some(false) {
-                    self.violation(t.sequence, format!("fault ({cause:?}) began where the rule says none (misses {}, rejected {})", self.misses, self.bad));
+                    self.violation(
+                        t.sequence,
+                        format!("fault ({cause:?}) began where the rule says none (misses {}, rejected {})", self.misses, self.bad),
+                    );
                 }
                 let cause_start = if self.known { Some(self.run_start.unwrap_or(t.sequence)) } else { None };
                 self.faults.push(FaultSeen {
@@ -242,7 +241,10 @@ impl Referee {
                 self.in_fault = true;
                 self.good_in_fault = 0;
             } else if let Some(Some(d)) = due {
-                self.violation(t.sequence, format!("the rule says fault ({d:?}) here, the daemon did not (misses {}, rejected {})", self.misses, self.bad));
+                self.violation(
+                    t.sequence,
+                    format!("the rule says fault ({d:?}) here, the daemon did not (misses {}, rejected {})", self.misses, self.bad),
+                );
                 // Judge the next fault afresh.
                 (self.misses, self.bad, self.run_start) = (0, 0, None);
             }
@@ -256,7 +258,10 @@ impl Referee {
             // Out of fault: the recovery tick is the last of the good run.
             self.good_in_fault = if input == Input::Good { self.good_in_fault.saturating_add(1) } else { 0 };
             if self.known && self.good_in_fault < self.rules.recovery_ticks {
-                self.violation(t.sequence, format!("fault ended after {} good sample(s) in a row, not {}", self.good_in_fault, self.rules.recovery_ticks));
+                self.violation(
+                    t.sequence,
+                    format!("fault ended after {} good sample(s) in a row, not {}", self.good_in_fault, self.rules.recovery_ticks),
+                );
             }
             if let Some(f) = self.faults.last_mut() {
                 f.end = Some(t.sequence);

@@ -58,7 +58,10 @@ impl FaultResult {
             ("daemon_faults", self.faults.len().to_string()),
             ("max_time_to_safe_state_ms", ttss.map_or(String::new(), |p| format!("{:.1}", p as f64 * period_s * 1e3))),
             ("data_lost_ticks", self.data_lost_ticks.to_string()),
-            ("failures_and_notes", self.failures.iter().map(|f| format!("FAIL: {f}")).chain(self.notes.iter().cloned()).collect::<Vec<_>>().join("; ")),
+            (
+                "failures_and_notes",
+                self.failures.iter().map(|f| format!("FAIL: {f}")).chain(self.notes.iter().cloned()).collect::<Vec<_>>().join("; "),
+            ),
         ]
     }
 }

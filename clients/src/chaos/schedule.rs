@@ -388,7 +388,8 @@ mod tests {
             s.iter().filter_map(|f| if let Fault::BadSamples { kind, count } = f { Some((*kind, *count)) } else { None }).collect();
         assert!(bad.iter().any(|&(k, c)| k.rejected() && c >= LAB.max_bad) && bad.iter().any(|&(k, c)| k.rejected() && c < LAB.max_bad));
         assert!(bad.iter().any(|&(k, c)| k == SampleFault::Drop && c >= LAB.max_misses));
-        let sets: Vec<&ParamSet> = s.iter().filter_map(|f| if let Fault::ParamSets { sets } = f { Some(sets) } else { None }).flatten().collect();
+        let sets: Vec<&ParamSet> =
+            s.iter().filter_map(|f| if let Fault::ParamSets { sets } = f { Some(sets) } else { None }).flatten().collect();
         assert!(sets.iter().any(|p| p.valid) && sets.iter().any(|p| !p.valid));
         // A 600 s schedule fills about 600 s.
         let long = schedule(3, Budget::DurationS(600.0), &LAB).unwrap();

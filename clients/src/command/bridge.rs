@@ -32,7 +32,8 @@ pub fn run(args: BridgeArgs) -> anyhow::Result<()> {
     // requests over a link that is neither loopback-only nor mutual TLS with access control.
     let config = link.zenoh_config().map_err(|e| BadInput(e.to_string()))?;
     if args.link.allow_operator_requests {
-        galfenol_bridge::link::operator_requests_allowed(&config).map_err(|why| BadInput(BridgeError::OperatorRequests(why).to_string()))?;
+        galfenol_bridge::link::operator_requests_allowed(&config)
+            .map_err(|why| BadInput(BridgeError::OperatorRequests(why).to_string()))?;
     }
     let pinned = avoid_cpu(&args.link.avoid_cpu)?;
     let interrupted = Arc::new(AtomicBool::new(false));

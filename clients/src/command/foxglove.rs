@@ -78,7 +78,8 @@ fn plan(args: &FoxgloveArgs) -> Result<Plan, BadInput> {
 pub fn run(args: FoxgloveArgs) -> anyhow::Result<()> {
     let plan = plan(&args)?;
     galfenol_bus::ServiceNames::new(&args.instance).map_err(|e| BadInput(format!("--instance: {e}")))?;
-    let token = if plan.token { Some(new_token().map_err(|e| anyhow::anyhow!("cannot draw a token from /dev/urandom: {e}"))?) } else { None };
+    let token =
+        if plan.token { Some(new_token().map_err(|e| anyhow::anyhow!("cannot draw a token from /dev/urandom: {e}"))?) } else { None };
     let tls = match (&args.tls_cert, &args.tls_key) {
         (Some(cert), Some(key)) => Some(TlsFiles { cert: cert.clone(), key: key.clone() }),
         _ => None,
@@ -180,7 +181,8 @@ pub fn run(args: FoxgloveArgs) -> anyhow::Result<()> {
 fn write_token_file(instance: &str, port: u16, token: &str) -> anyhow::Result<PathBuf> {
     let root = galfenol_bus::ports::iceoryx_config()?.global.root_path().to_string();
     let path = galfenol_viewers::token_file::token_path(std::path::Path::new(&root), instance, port);
-    galfenol_viewers::token_file::write_token(&path, token).map_err(|e| anyhow::anyhow!("cannot write the token file {}: {e}", path.display()))?;
+    galfenol_viewers::token_file::write_token(&path, token)
+        .map_err(|e| anyhow::anyhow!("cannot write the token file {}: {e}", path.display()))?;
     Ok(path)
 }
 
@@ -312,7 +314,9 @@ mod tests {
 
     #[test]
     fn origins_must_be_what_a_browser_sends() {
-        assert!(plan(&args("127.0.0.1:0", &["--allow-origin", "https://app.foxglove.dev", "--allow-origin", "http://localhost:8080"])).is_ok());
+        assert!(
+            plan(&args("127.0.0.1:0", &["--allow-origin", "https://app.foxglove.dev", "--allow-origin", "http://localhost:8080"])).is_ok()
+        );
         for bad in ["app.foxglove.dev", "https://app.foxglove.dev/", "https://", "://x"] {
             let e = plan(&args("127.0.0.1:0", &["--allow-origin", bad])).unwrap_err().0;
             assert!(e.starts_with(&format!("--allow-origin \"{bad}\"")), "{e}");

@@ -137,7 +137,10 @@ pub fn run(args: IdentifyArgs) -> anyhow::Result<()> {
     let provenance = vec![
         format!("{} UTC, from {} (twin \"{twin_name}\", {path}, noise seed {}).", utc_now(), args.config.display(), twin.seed),
         // As given (not UTF-8 is shown lossily); model_toml escapes what could end the comment.
-        format!("Command: galfenol {}", std::env::args_os().skip(1).map(|a| a.to_string_lossy().into_owned()).collect::<Vec<_>>().join(" ")),
+        format!(
+            "Command: galfenol {}",
+            std::env::args_os().skip(1).map(|a| a.to_string_lossy().into_owned()).collect::<Vec<_>>().join(" ")
+        ),
         format!(
             "Excitation: {:.1} s at {} Hz ({}); fit on {} samples, validated on the held-out segment.",
             program.duration_s(),
