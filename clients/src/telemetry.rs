@@ -210,7 +210,7 @@ mod tests {
         assert_eq!(g.see(1), 0);
         assert_eq!(g.see(u64::MAX), 0, "a jump of 2^64 − 2 is a reset, not 2^64 − 2 lost messages");
         assert_eq!(g.see(u64::MAX - 5), 0, "backwards: a reset");
-        assert_eq!(g.see(0), 0, "six ahead: wrapping over u64::MAX");
+        assert_eq!(g.see(0), 5, "six ahead: wrapping over u64::MAX, five lost");
         assert_eq!((g.gaps, g.missing, g.resets), (1, 5, 2));
         assert_eq!(g.see(0), 0, "a repeat");
         assert_eq!(g.see(1 + MAX_GAP), MAX_GAP, "the longest gap still counted");

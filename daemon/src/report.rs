@@ -425,7 +425,7 @@ mod tests {
         assert!(text.contains("wake lateness p50 1.5 µs"), "{text}");
         assert!(text.contains("ticks 10: 9 on time, 1 late"), "{text}");
         assert!(text.contains("3 time not advancing"), "{text}");
-        assert!(text.contains("FAULTS 1 (1 I/O lost, 0 bad samples): first at tick 4"), "{text}");
+        assert!(text.contains("FAULTS 1 (1 I/O lost, 0 bad samples, 0 following error, 0 clamped): first at tick 4"), "{text}");
         let mut lockstep = report();
         lockstep.realtime = false;
         lockstep.counters = Counters::default();

@@ -240,7 +240,7 @@ mod tests {
         let results = [result(Kind::IoKill, &[12, 20], &[]), result(Kind::IoKill, &[3], &["no fault"]), result(Kind::CpuHog, &[], &[])];
         let text = table(&results, 1e-4, 20, 10).to_string();
         let line = text.lines().find(|l| l.contains("I/O process killed")).unwrap();
-        let cells: Vec<&str> = line.split('│').map(str::trim).filter(|c| !c.is_empty()).collect();
+        let cells: Vec<&str> = line.split(['│', '┆']).map(str::trim).filter(|c| !c.is_empty()).collect();
         assert_eq!(cells, ["I/O process killed", "2", "1", "3", "1.2", "2.0", "2.0", "2.0", "4"], "{text}");
         let hog = text.lines().find(|l| l.contains("CPU hogs")).unwrap();
         assert!(hog.contains("no fault") && hog.contains('—'), "{hog}");

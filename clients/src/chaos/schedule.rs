@@ -278,26 +278,12 @@ fn draw(kind: Kind, rng: &mut ChaCha8Rng, b: &Bounds) -> Fault {
     }
 }
 
-/// Put every bad-sample fault right after an I/O restart (the restarted process injects them):
-/// a bad-sample fault that follows anything else gets a [`Kind::IoKill`] before it.
-fn attach_bad_samples(kinds: Vec<Kind>) -> Vec<Kind> {
-    let mut out = Vec::with_capacity(kinds.len() + 4);
-    for k in kinds {
-        let follows_restart = matches!(out.last(), Some(Kind::IoKill | Kind::BadSamples(_)));
-        if matches!(k, Kind::BadSamples(_)) && !follows_restart {
-            out.push(Kind::IoKill);
-        }
-        out.push(k);
-    }
-    out
-}
-
 /// The schedule of `budget` from `seed`.
 pub fn schedule(seed: u64, budget: Budget, bounds: &Bounds) -> Result<Vec<Fault>, ScheduleError> {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let all = Kind::all();
     let pick = |rng: &mut ChaCha8Rng| all[rng.random_range(0..all.len())];
-    let kinds = match budget {
+    let kinds: Vec<Kind> = match budget {
         Budget::Faults(n) => {
             if n < all.len() {
                 return Err(ScheduleError::TooFewFaults { asked: n, kinds: all.len() });
@@ -319,18 +305,27 @@ pub fn schedule(seed: u64, budget: Budget, bounds: &Bounds) -> Result<Vec<Fault>
             rest.into_iter().zip(blocks).flat_map(|(k, block)| std::iter::once(k).chain(block)).collect()
         }
         Budget::DurationS(s) => {
-            let mut kinds = Vec::new();
-            let mut total = 0.0;
-            // Every kind once first (in a seeded order), then at random.
+            // Every kind once first (in a seeded order), then at random, each drawn as it is
+            // chosen (with the I/O restart a bad-sample fault rides on) until the faults'
+            // estimated time reaches the budget.
             let mut first = all.clone();
             shuffle(&mut first, &mut rng);
             let mut queue = first.into_iter();
+            let mut faults: Vec<Fault> = Vec::new();
+            let mut total = 0.0;
             while total < s {
                 let k = queue.next().unwrap_or_else(|| pick(&mut rng));
-                kinds.push(k);
-                total += draw(k, &mut rng.clone(), bounds).estimated_s();
+                let follows_restart = matches!(faults.last().map(Fault::kind), Some(Kind::IoKill | Kind::BadSamples(_)));
+                if matches!(k, Kind::BadSamples(_)) && !follows_restart {
+                    let restart = draw(Kind::IoKill, &mut rng, bounds);
+                    total += restart.estimated_s();
+                    faults.push(restart);
+                }
+                let f = draw(k, &mut rng, bounds);
+                total += f.estimated_s();
+                faults.push(f);
             }
-            attach_bad_samples(kinds)
+            return Ok(faults);
         }
     };
     Ok(kinds.into_iter().map(|k| draw(k, &mut rng, bounds)).collect())

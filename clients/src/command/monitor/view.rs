@@ -324,7 +324,6 @@ mod tests {
     use super::*;
     use galfenol_bus::PROTOCOL_VERSION;
     use galfenol_bus::telemetry::{EncodedHistogram, LearningSummary, TRACE_BATCH, fixed};
-    use hdrhistogram::serialization::{Serializer, V2Serializer};
 
     fn snapshot() -> Box<StatusSnapshot> {
         // SAFETY: a plain-old-data message type (integers, floats, byte arrays), for which
@@ -354,17 +353,12 @@ mod tests {
     }
 
     fn encoded(values_ns: &[u64]) -> EncodedHistogram {
-        let mut h = empty_histogram();
+        let mut h = galfenol_bus::histogram::latency_histogram();
         for &v in values_ns {
             h.record(v).unwrap();
         }
-        let mut bytes = Vec::new();
-        V2Serializer::new().serialize(&h, &mut bytes).unwrap();
-        // SAFETY: as in `snapshot`.
-        let mut e: EncodedHistogram = unsafe { std::mem::zeroed() };
-        e.len = bytes.len() as u32;
-        e.bytes[..bytes.len()].copy_from_slice(&bytes);
-        e
+        // As the daemon encodes it (V2 + deflate, within the bus's own bounds).
+        galfenol_bus::histogram::encode(&h)
     }
 
     #[test]
