@@ -88,6 +88,25 @@ impl LearningReport {
     }
 }
 
+/// What ended a lockstep run as `Faulted` (lockstep has no recovery: its one fault).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum LockstepFault {
+    FollowingError,
+    Clamped,
+    BadSamples,
+}
+
+/// The fault that ended a lockstep run, from its counters.
+pub fn lockstep_fault(c: &galfenol_bus::telemetry::Counters) -> LockstepFault {
+    if c.faults_following_error > 0 {
+        LockstepFault::FollowingError
+    } else if c.faults_clamped > 0 {
+        LockstepFault::Clamped
+    } else {
+        LockstepFault::BadSamples
+    }
+}
+
 impl std::fmt::Display for RunReport {
     /// The run's summary as galfenold prints it (several lines, no trailing newline).
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
@@ -96,7 +115,11 @@ impl std::fmt::Display for RunReport {
             RunEnd::Completed => "",
             RunEnd::Interrupted => " [INTERRUPTED]",
             RunEnd::IoTimeout => " [ABORTED: the I/O process did not answer]",
-            RunEnd::Faulted => " [ABORTED: bad samples in a row]",
+            RunEnd::Faulted => match lockstep_fault(c) {
+                LockstepFault::FollowingError => " [ABORTED: following error beyond the limit]",
+                LockstepFault::Clamped => " [ABORTED: command held at the limit]",
+                LockstepFault::BadSamples => " [ABORTED: bad samples in a row]",
+            },
         };
         write!(
             f,

@@ -507,10 +507,20 @@ impl Daemon {
                         self.config.daemon.sample_timeout_ns / 1_000_000,
                         self.instance
                     )),
-                    RunEnd::Faulted => Some(format!(
-                        "{} rejected samples in a row (lockstep has no recovery)",
-                        self.config.daemon.max_consecutive_bad_samples
-                    )),
+                    RunEnd::Faulted => Some(match crate::report::lockstep_fault(&report.counters) {
+                        crate::report::LockstepFault::FollowingError => format!(
+                            "following error beyond daemon.max_tracking_error_um = {} µm (lockstep has no recovery)",
+                            self.config.daemon.max_tracking_error_m * 1e6
+                        ),
+                        crate::report::LockstepFault::Clamped => format!(
+                            "{} commands in a row at the command limit (daemon.max_clamped_ticks; lockstep has no recovery)",
+                            self.config.daemon.max_clamped_ticks
+                        ),
+                        crate::report::LockstepFault::BadSamples => format!(
+                            "{} rejected samples in a row (lockstep has no recovery)",
+                            self.config.daemon.max_consecutive_bad_samples
+                        ),
+                    }),
                 };
                 if let Some(why) = why {
                     eprintln!("galfenold: run {} aborted: {why}; safe state (0 V) sent", scenario.name);

@@ -66,8 +66,15 @@ fn a_diverging_law_faults_within_its_bound_in_lockstep() {
     let sim = start_plant_sim(&cfg, &instance, &[]);
     let d = daemon(&cfg, &instance, dir.path(), &["--scenario", "1hz"]);
     let out = d.wait_with_output(Duration::from_secs(120));
-    let stdout = String::from_utf8_lossy(&out.stdout);
-    assert!(out.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&out.stderr));
+    let (stdout, stderr) = (String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    // The run aborted on its control fault (exit 1, the reason named), and the daemon ended cleanly.
+    assert_eq!(out.status.code(), Some(1), "{stdout}\n{stderr}");
+    assert!(
+        (stdout.contains("[ABORTED: following error beyond the limit]")
+            && stderr.contains("following error beyond daemon.max_tracking_error_um"))
+            || (stdout.contains("[ABORTED: command held at the limit]") && stderr.contains("commands in a row at the command limit")),
+        "{stdout}\n{stderr}"
+    );
     sim.signal(libc::SIGTERM);
     sim.wait(Duration::from_secs(10));
     let r = &csv_rows(&dir.path().join("runs.csv"))[0];
@@ -115,16 +122,14 @@ fn a_diverging_set_faults_latches_and_a_corrected_set_resumes_at_the_clear() {
     std::thread::sleep(Duration::from_millis(300));
     assert!(status(&instance).contains("FAULT"), "still held");
     // A clear resumes the same diverging law: it faults again.
-    let clear = galfenol(&["clear-fault", "--instance", &instance]);
-    assert!(clear.status.success(), "{}", said(&clear));
-    assert!(said(&clear).contains("cleared at tick"), "{}", said(&clear));
+    let clear = clear_until_accepted(&instance);
+    assert!(clear.contains("cleared at tick"), "{clear}");
     until("the second fault", || faults_so_far(&instance) >= 2);
     // The corrected set, during the fault: accepted for the clear.
     let fix = galfenol(&["set", "--instance", &instance, "controller.dob.bandwidth_hz=600"]);
     assert!(fix.status.success(), "{}", said(&fix));
     assert!(said(&fix).contains("takes effect when the fault is cleared"), "{}", said(&fix));
-    let clear = galfenol(&["clear-fault", "--instance", &instance]);
-    assert!(clear.status.success(), "{}", said(&clear));
+    clear_until_accepted(&instance);
     d.signal(libc::SIGINT);
     let out = d.wait_with_output(Duration::from_secs(60));
     assert!(out.status.success(), "the daemon stayed up and stopped cleanly: {}", String::from_utf8_lossy(&out.stderr));
@@ -138,6 +143,22 @@ fn a_diverging_set_faults_latches_and_a_corrected_set_resumes_at_the_clear() {
     let zeros = rows.iter().filter(|row| row["u_v"].parse::<f64>().unwrap() == 0.0).count() as u64;
     assert!(zeros >= num(r, "fault_ticks"), "{zeros} ticks at 0 V, {} in fault", num(r, "fault_ticks"));
     assert!(services_of(&instance).is_empty(), "left behind: {:?}", services_of(&instance));
+}
+
+/// `galfenol clear-fault` until accepted: a host stall of this VM may cost a sample, and a clear
+/// is refused (exit 2, "I/O lost since tick …") until the I/O is healthy again, as an operator
+/// would see. Any other refusal fails the test. Returns what the accepted clear printed.
+fn clear_until_accepted(instance: &str) -> String {
+    for _ in 0..50 {
+        let c = galfenol(&["clear-fault", "--instance", instance]);
+        if c.status.success() {
+            return said(&c);
+        }
+        assert_eq!(c.status.code(), Some(2), "{}", said(&c));
+        assert!(said(&c).contains("I/O lost since tick") && said(&c).contains("not remembered"), "{}", said(&c));
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    panic!("50 clears refused in a row");
 }
 
 /// The faults the daemon's status counts so far in the run (its `--plain` line's `faults=N`).
