@@ -175,6 +175,10 @@ pub struct FaultSupervisor {
     recovery: Recovery,
     phase: Phase,
     clamped_in_a_row: u32,
+    /// Whether the following error is judged: from the first good sample within the bound after
+    /// the start or a resume (the stage at rest, or back from the safe state, has to catch up
+    /// with a reference that moved on first; a loop that never does is at the clamp).
+    following_armed: bool,
 }
 
 impl FaultSupervisor {
@@ -185,6 +189,7 @@ impl FaultSupervisor {
             recovery: Recovery::new(rules.recovery_ticks),
             phase: Phase::Normal,
             clamped_in_a_row: 0,
+            following_armed: false,
         }
     }
 
@@ -226,6 +231,7 @@ impl FaultSupervisor {
                 if resume {
                     self.detector.reset();
                     self.clamped_in_a_row = 0;
+                    self.following_armed = false;
                     recovered = true;
                     self.phase = if self.rules.resume_ramp_ticks > 0 { Phase::Ramp { since: k } } else { Phase::Normal };
                 }
@@ -264,8 +270,12 @@ impl FaultSupervisor {
             return None;
         }
         self.clamped_in_a_row = if clamped { self.clamped_in_a_row.saturating_add(1) } else { 0 };
-        // A NaN error (a diverged law) is a following error too.
-        let cause = if error_m.is_some_and(|e| e.is_nan() || e.abs() > self.rules.max_tracking_error_m) {
+        let beyond = |e: f64| e.is_nan() || e.abs() > self.rules.max_tracking_error_m;
+        if error_m.is_some_and(|e| !beyond(e)) {
+            self.following_armed = true;
+        }
+        // A NaN error (a diverged law) is a following error too, armed or not.
+        let cause = if error_m.is_some_and(|e| e.is_nan() || (self.following_armed && beyond(e))) {
             Some(FaultCause::FollowingError)
         } else if self.clamped_in_a_row >= self.rules.max_clamped_ticks.max(1) {
             Some(FaultCause::Clamped)
@@ -408,6 +418,37 @@ mod tests {
             k += 1;
         }
         assert_eq!(s.after_step(k, Some(f64::NAN), false), Some(FaultCause::FollowingError));
+    }
+
+    #[test]
+    fn after_a_resume_the_following_error_is_judged_once_the_loop_has_caught_up() {
+        let mut s = FaultSupervisor::new(rules(RecoveryPolicy::Resume));
+        s.on_tick(0, tick(Input::Good));
+        assert_eq!(s.after_step(0, Some(0.0), false), None);
+        // Three missing samples: I/O lost; four good ones: it resumes and ramps.
+        for k in 1..=3 {
+            s.on_tick(k, tick(Input::Missing));
+        }
+        assert_eq!(s.fault(), Some(FaultCause::IoLost));
+        let mut k = 4;
+        loop {
+            let d = s.on_tick(k, tick(Input::Good));
+            k += 1;
+            if matches!(d.action, Action::Control { ramping: false, .. }) {
+                break;
+            }
+        }
+        // Back from the safe state, the stage trails the reference: not a following error yet.
+        for _ in 0..10 {
+            assert_eq!(s.after_step(k, Some(1.4e-6), false), None, "catching up (tick {k})");
+            k += 1;
+        }
+        assert_eq!(s.after_step(k, Some(0.5e-6), false), None, "caught up: armed from here");
+        assert_eq!(s.after_step(k + 1, Some(1.2e-6), false), Some(FaultCause::FollowingError));
+        // A NaN (a diverged law) faults armed or not.
+        let mut fresh = FaultSupervisor::new(rules(RecoveryPolicy::Resume));
+        fresh.on_tick(0, tick(Input::Good));
+        assert_eq!(fresh.after_step(0, Some(f64::NAN), false), Some(FaultCause::FollowingError));
     }
 
     #[test]

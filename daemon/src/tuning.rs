@@ -52,7 +52,10 @@ pub struct TuningSetup {
 /// Who sent a request, as the daemon identified it (never what the request says about itself).
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Requester {
-    /// The publishing node (one budget each).
+    /// Whose budget the request spends: the publishing process (its pid, or its node where the
+    /// pid is unknown) and the forwarded client it asks for (`via`). A process that opens a new
+    /// node per request still has one budget; each Foxglove peer or remote host behind a
+    /// forwarding process has its own.
     pub node: u128,
     /// `uid 1000 pid 4242 (galfenol)`, with ` for foxglove 192.0.2.7:51234` when a forwarding
     /// process of the deployment asked on someone's behalf.
@@ -84,6 +87,13 @@ impl Requester {
         {
             who += &format!(" for {}", via.escape_default());
         }
+        let node = {
+            use std::hash::{Hash, Hasher};
+            let mut h = std::collections::hash_map::DefaultHasher::new();
+            pid.map_or(node, u128::from).hash(&mut h);
+            get_text(&request.via, request.via_len).unwrap_or("").hash(&mut h);
+            u128::from(h.finish())
+        };
         Self { node, who }
     }
 
@@ -94,7 +104,7 @@ impl Requester {
 }
 
 /// Each client's request budget: at most [`MAX_REQUESTS_PER_S`] in a one-second window, per
-/// publishing node; a bounded table (the least recently seen client is forgotten beyond it).
+/// [`Requester::node`] (publishing process and forwarded client); a bounded table (the least recently seen client is forgotten beyond it).
 #[derive(Debug, Default)]
 pub struct Budgets {
     clients: Vec<(u128, Instant, u32)>,
@@ -833,6 +843,25 @@ mod tests {
         let line = d.lines().find(|l| l.starts_with("# generation 1 ")).unwrap();
         assert!(line.contains(&format!("by {}", from.who)) && !d.contains("\n# generation 9"), "{d}");
         assert_eq!(Requester::identify(5, Some(u32::MAX - 1), &request(ParamOp::GET, b"")).who, format!("pid {} (exited)", u32::MAX - 1));
+    }
+
+    #[test]
+    fn a_process_has_one_budget_whatever_its_nodes_and_each_forwarded_client_its_own() {
+        let me = Some(std::process::id());
+        let plain = request(ParamOp::GET, b"");
+        assert_eq!(Requester::identify(1, me, &plain).node, Requester::identify(2, me, &plain).node, "a new node per request");
+        let mut a = request(ParamOp::GET, b"");
+        a.via_len = put_text(&mut a.via, "foxglove 192.0.2.7:51234").0;
+        let mut b = request(ParamOp::GET, b"");
+        b.via_len = put_text(&mut b.via, "foxglove 192.0.2.8:40000").0;
+        let (ka, kb) = (Requester::identify(1, me, &a).node, Requester::identify(1, me, &b).node);
+        assert!(ka != kb && ka != Requester::identify(1, me, &plain).node, "one budget per forwarded client");
+        // Without a pid, the node is the client.
+        assert_ne!(Requester::identify(1, None, &plain).node, Requester::identify(2, None, &plain).node);
+        let mut budgets = Budgets::default();
+        let now = Instant::now();
+        let admitted = (0..3 * MAX_REQUESTS_PER_S).filter(|i| budgets.admit(Requester::identify(u128::from(*i), me, &plain).node, now)).count();
+        assert_eq!(admitted, MAX_REQUESTS_PER_S as usize, "new nodes do not buy a new budget");
     }
 
     #[test]

@@ -238,7 +238,8 @@ fn the_recorder_on_a_full_disk_names_the_file_exits_1_and_leaves_whole_csv_rows_
 
 #[test]
 fn the_recorder_on_a_full_disk_leaves_an_mcap_file_that_ends_on_a_whole_chunk() {
-    let disk = ScratchMount::tmpfs(SMALL_DISK_BYTES);
+    // Room for one of the recorder's 1 MiB chunks, not two (a run writes about 3 MB).
+    let disk = ScratchMount::tmpfs(1536 * 1024);
     let prefix = disk.path().join("rec");
     let out = record_a_run(&prefix, "mcap");
     let t = text(&out);

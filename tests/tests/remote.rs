@@ -650,7 +650,7 @@ fn foxglove_admits_only_the_token_holder_and_tunes_only_live_keys_only_when_allo
     let url = line.split_whitespace().find(|w| w.starts_with("ws://")).unwrap_or_else(|| panic!("{line}")).to_owned();
     let (bare, token) = url.split_once("?token=").unwrap_or_else(|| panic!("no token in the URL: {line}"));
     assert_eq!(token.len(), 64, "{line}");
-    let token_file = PathBuf::from(line.split("token in ").nth(1).unwrap_or_else(|| panic!("{line}")));
+    let token_file = PathBuf::from(line.split("token in ").nth(1).and_then(|t| t.split(')').next()).unwrap_or_else(|| panic!("{line}")));
     assert_eq!(std::fs::read_to_string(&token_file).unwrap().trim(), token);
     assert_eq!(std::fs::metadata(&token_file).unwrap().permissions().mode() & 0o777, 0o600);
     // The daemon answers (lockstep, runs again and again).
@@ -774,15 +774,19 @@ fn foxglove_serves_wss_with_a_certificate_and_still_asks_the_token() {
     use tokio_rustls::rustls::pki_types::pem::PemObject;
     let dir = tempfile::tempdir().unwrap();
     let (cert, key) = (dir.path().join("cert.pem"), dir.path().join("key.pem"));
-    let made = Command::new("openssl")
-        .args(["req", "-x509", "-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:prime256v1", "-nodes", "-days", "2"])
-        .args(["-subj", "/CN=galfenol-test", "-addext", "subjectAltName=IP:127.0.0.1", "-keyout"])
-        .arg(&key)
-        .arg("-out")
-        .arg(&cert)
-        .output()
-        .expect("openssl (scripts/test installs it)");
-    assert!(made.status.success(), "{}", String::from_utf8_lossy(&made.stderr));
+    let (ca, ca_key) = (dir.path().join("ca.pem"), dir.path().join("ca-key.pem"));
+    let openssl = |args: &[&str]| {
+        let made = Command::new("openssl").current_dir(dir.path()).args(args).output().expect("openssl (scripts/test installs it)");
+        assert!(made.status.success(), "openssl {args:?}: {}", String::from_utf8_lossy(&made.stderr));
+    };
+    // A test CA, and the server's certificate signed by it (an end entity: CA:FALSE, the
+    // loopback address as its name), as a lab's own CA would issue one.
+    let ec = ["-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:prime256v1", "-nodes"];
+    openssl(&[&["req", "-x509"][..], &ec, &["-days", "2", "-subj", "/CN=galfenol-test-ca", "-keyout", "ca-key.pem", "-out", "ca.pem"]].concat());
+    openssl(&[&["req"][..], &ec, &["-subj", "/CN=galfenol-test", "-keyout", "key.pem", "-out", "server.csr"]].concat());
+    std::fs::write(dir.path().join("ext.cnf"), "basicConstraints=critical,CA:FALSE\nsubjectAltName=IP:127.0.0.1\nkeyUsage=digitalSignature\nextendedKeyUsage=serverAuth\n").unwrap();
+    openssl(&["x509", "-req", "-in", "server.csr", "-CA", "ca.pem", "-CAkey", "ca-key.pem", "-CAcreateserial", "-days", "2", "-extfile", "ext.cnf", "-out", "cert.pem"]);
+    assert!(ca_key.exists() && key.exists());
     let root = dir.path().join("host");
     std::fs::create_dir_all(&root).unwrap();
     let instance = unique_instance("fox-tls");
@@ -807,9 +811,9 @@ fn foxglove_serves_wss_with_a_certificate_and_still_asks_the_token() {
     let (line, _) = first_line(&mut server);
     let url = line.split_whitespace().find(|w| w.starts_with("wss://")).unwrap_or_else(|| panic!("{line}")).to_owned();
     let (bare, _) = url.split_once("?token=").unwrap();
-    // A client that trusts this certificate alone.
+    // A client that trusts the test CA alone.
     let mut roots = rustls::RootCertStore::empty();
-    roots.add(rustls::pki_types::CertificateDer::from_pem_file(&cert).unwrap()).unwrap();
+    roots.add(rustls::pki_types::CertificateDer::from_pem_file(&ca).unwrap()).unwrap();
     #[allow(deprecated)]
     let provider = rustls::crypto::ring::default_provider();
     let config = Arc::new(

@@ -362,13 +362,19 @@ impl AtomicFile {
     }
 
     /// Flush, fsync, rename over the old file, fsync the directory.
+    /// On failure the temporary file is removed and the old file is untouched.
     pub fn commit(mut self) -> Result<(), FileError> {
         let unchanged = || format!("; {} is left as it was", self.path.display());
         let mut w = self.file.take().expect("committed once");
-        w.flush().map_err(|e| FileError::new(&self.path, "write", e).left(unchanged()))?;
-        let file = w.into_inner().map_err(|e| FileError::new(&self.path, "write", e.into_error()).left(unchanged()))?;
-        file.sync_all().map_err(|e| FileError::new(&self.path, "fsync", e).left(unchanged()))?;
-        drop(file);
+        let written = (|| {
+            w.flush().map_err(|e| FileError::new(&self.path, "write", e).left(unchanged()))?;
+            let file = w.into_inner().map_err(|e| FileError::new(&self.path, "write", e.into_error()).left(unchanged()))?;
+            file.sync_all().map_err(|e| FileError::new(&self.path, "fsync", e).left(unchanged()))
+        })();
+        if let Err(e) = written {
+            let _ = std::fs::remove_file(&self.tmp);
+            return Err(e);
+        }
         install(&self.tmp, &self.path)
     }
 }

@@ -14,8 +14,9 @@ pub struct Tally {
     pub tick_gaps: u64,
     /// Ticks missing in those jumps.
     pub ticks_missing: u64,
-    /// Times a run's sequence went backwards or jumped beyond `telemetry::MAX_GAP` (nothing
-    /// counted missing: such a number is not to be believed).
+    /// Times a run's sequence jumped ahead beyond `telemetry::MAX_GAP` (nothing counted
+    /// missing: such a number is not to be believed). Backwards is a new pass of the run
+    /// (`--forever` repeats a run id from tick 0), not a reset.
     pub sequence_resets: u64,
     /// Trace batches lost by this recorder (it fell behind).
     pub batches_lost: u64,
@@ -37,6 +38,8 @@ impl Tally {
                 self.tick_gaps += 1;
                 self.ticks_missing = self.ticks_missing.saturating_add(n);
             }
+            // Backwards: the next pass of a repeated run. Beyond any gap: not to be believed.
+            Step::Reset if next.is_some_and(|k| sequence < k) => {}
             Step::Reset => self.sequence_resets += 1,
             Step::First | Step::InOrder | Step::Repeat => {}
         }
@@ -53,7 +56,7 @@ impl Tally {
         } else {
             let resets = match self.sequence_resets {
                 0 => String::new(),
-                n => format!(", {n} tick sequence reset(s) (backwards or beyond any gap: what was lost there is unknown)"),
+                n => format!(", {n} tick sequence reset(s) (a jump beyond any gap: what was lost there is unknown)"),
             };
             format!(
                 "GAPS: {} trace batch(es) lost by this recorder, {} gap(s) with {} tick(s) missing{resets}",
@@ -117,9 +120,10 @@ mod tests {
         t.written(1, 0); // wraps by design
         t.written(1, u64::MAX); // a jump of 2^64 − 1: a reset
         t.written(1, 10); // backwards... or 11 ahead over the wrap: a gap of 10
-        t.written(1, 3); // backwards: a reset
-        assert_eq!((t.ticks, t.tick_gaps, t.ticks_missing, t.sequence_resets), (5, 1, 10, 2));
-        assert!(summary(&t).contains("1 gap(s) with 10 tick(s) missing, 2 tick sequence reset(s)"), "{}", summary(&t));
+        t.written(1, 3); // backwards: the run's next pass, neither a gap nor a reset
+        t.written(1, 4);
+        assert_eq!((t.ticks, t.tick_gaps, t.ticks_missing, t.sequence_resets), (6, 1, 10, 1));
+        assert!(summary(&t).contains("1 gap(s) with 10 tick(s) missing, 1 tick sequence reset(s)"), "{}", summary(&t));
     }
 
     #[test]
