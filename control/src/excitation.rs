@@ -121,11 +121,20 @@ impl Multisine {
             Spectrum::PowerLaw { slope } => (k as f64 / lines[0] as f64).powf(-slope),
         };
         let mut best: Option<(f64, Vec<f64>)> = None;
+        // x[i] = Σ_k a_k·cos(2π·k·i/N + φ_k) = Re Σ_k a_k·e^{jφ_k}·e^{j2π·k·i/N}: one inverse
+        // FFT of N points per trial (rustfft's inverse is unnormalized), O(N log N) where the sum
+        // written out is O(N·lines): a set of the largest period validates in milliseconds.
+        let ifft = rustfft::FftPlanner::<f64>::new().plan_fft_inverse(n);
+        let mut spectrum = vec![rustfft::num_complex::Complex::new(0.0, 0.0); n];
         for _ in 0..spec.phase_trials.max(1) {
             let phases: Vec<f64> = lines.iter().map(|_| rng.random::<f64>() * 2.0 * PI).collect();
-            let period: Vec<f64> = (0..n)
-                .map(|i| lines.iter().zip(&phases).map(|(&k, &p)| amplitude(k) * (2.0 * PI * (k * i) as f64 / n as f64 + p).cos()).sum())
-                .collect();
+            spectrum.iter_mut().for_each(|c| *c = rustfft::num_complex::Complex::new(0.0, 0.0));
+            for (&k, &p) in lines.iter().zip(&phases) {
+                spectrum[k] = rustfft::num_complex::Complex::from_polar(amplitude(k), p);
+            }
+            let mut time = spectrum.clone();
+            ifft.process(&mut time);
+            let period: Vec<f64> = time.iter().map(|c| c.re).collect();
             let crest = crest_factor(&period);
             if best.as_ref().is_none_or(|(c, _)| crest < *c) {
                 best = Some((crest, period));
@@ -163,6 +172,22 @@ fn crest_factor(x: &[f64]) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_fft_synthesis_equals_the_sum_of_cosines() {
+        let s = MultisineSpec { period_samples: 997, phase_trials: 1, ..spec() };
+        let m = Multisine::design(&s).unwrap();
+        // The same draw of phases, summed directly (the design scales the best trial to the peak).
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(s.seed);
+        let phases: Vec<f64> = m.lines.iter().map(|_| rng.random::<f64>() * 2.0 * PI).collect();
+        let n = s.period_samples;
+        let direct: Vec<f64> =
+            (0..n).map(|i| m.lines.iter().zip(&phases).map(|(&k, &p)| (2.0 * PI * (k * i) as f64 / n as f64 + p).cos()).sum()).collect();
+        let peak = direct.iter().fold(0.0f64, |a, v| a.max(v.abs()));
+        for (i, (&got, &want)) in m.period().iter().zip(&direct).enumerate() {
+            assert!((got - want * s.peak_v / peak).abs() < 1e-9, "sample {i}: {got} vs {}", want * s.peak_v / peak);
+        }
+    }
 
     fn spec() -> MultisineSpec {
         MultisineSpec {

@@ -860,7 +860,8 @@ mod tests {
         assert_ne!(Requester::identify(1, None, &plain).node, Requester::identify(2, None, &plain).node);
         let mut budgets = Budgets::default();
         let now = Instant::now();
-        let admitted = (0..3 * MAX_REQUESTS_PER_S).filter(|i| budgets.admit(Requester::identify(u128::from(*i), me, &plain).node, now)).count();
+        let admitted =
+            (0..3 * MAX_REQUESTS_PER_S).filter(|i| budgets.admit(Requester::identify(u128::from(*i), me, &plain).node, now)).count();
         assert_eq!(admitted, MAX_REQUESTS_PER_S as usize, "new nodes do not buy a new budget");
     }
 

@@ -40,17 +40,29 @@ pub fn lock_memory() -> Result<String, RtError> {
     })
 }
 
-/// One malloc arena for the whole process (glibc `M_ARENA_MAX` = 1). Call before any thread is
-/// spawned: with `mlockall(MCL_FUTURE)`, every per-thread arena glibc would reserve (64 MiB of
-/// address space each) would be locked too.
+/// Blocks at least this large are mapped on their own and unmapped when freed.
+pub const MMAP_THRESHOLD_BYTES: i32 = 128 * 1024;
+
+/// One malloc arena for the whole process (glibc `M_ARENA_MAX` = 1), and a fixed mmap threshold
+/// (`M_MMAP_THRESHOLD` = [`MMAP_THRESHOLD_BYTES`]). Call before any thread is spawned: with
+/// `mlockall(MCL_FUTURE)`, every per-thread arena glibc would reserve (64 MiB of address space
+/// each) would be locked too; and glibc's dynamic threshold would otherwise rise after the first
+/// large block is freed, so that a helper thread's large transient buffer (a parameter set's
+/// program under validation, up to 16 MiB) stayed in the locked heap for good instead of going
+/// back to the system. The real-time loop allocates no such block.
 pub fn single_malloc_arena() -> Result<String, RtError> {
     // SAFETY: mallopt takes two integers and changes allocator tuning only.
-    if unsafe { libc::mallopt(libc::M_ARENA_MAX, 1) } == 1 {
-        Ok("one malloc arena (M_ARENA_MAX = 1)".into())
+    let threshold = unsafe { libc::mallopt(libc::M_MMAP_THRESHOLD, MMAP_THRESHOLD_BYTES) } == 1;
+    // SAFETY: as above.
+    if unsafe { libc::mallopt(libc::M_ARENA_MAX, 1) } == 1 && threshold {
+        Ok(format!(
+            "one malloc arena (M_ARENA_MAX = 1), blocks of {} KiB or more mapped and returned when freed",
+            MMAP_THRESHOLD_BYTES / 1024
+        ))
     } else {
         Err(RtError {
             step: "malloc arenas",
-            cause: "mallopt(M_ARENA_MAX, 1) refused".into(),
+            cause: format!("mallopt(M_ARENA_MAX, 1) or mallopt(M_MMAP_THRESHOLD, {MMAP_THRESHOLD_BYTES}) refused"),
             fix: "none needed for correctness; locked memory will be larger".into(),
         })
     }

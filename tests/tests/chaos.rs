@@ -13,8 +13,13 @@ use std::time::Duration;
 
 /// Run `galfenol ARGS`, at most `watchdog`.
 fn galfenol(args: &[&str], watchdog: Duration) -> std::process::Output {
-    let child =
-        Command::new(bin("galfenol")).current_dir(galfenol_tests::repo_root()).args(args).stdout(std::process::Stdio::piped()).stderr(std::process::Stdio::piped()).spawn().unwrap();
+    let child = Command::new(bin("galfenol"))
+        .current_dir(galfenol_tests::repo_root())
+        .args(args)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
     Proc::from_child("galfenol chaos", child).wait_with_output(watchdog)
 }
 

@@ -782,10 +782,32 @@ fn foxglove_serves_wss_with_a_certificate_and_still_asks_the_token() {
     // A test CA, and the server's certificate signed by it (an end entity: CA:FALSE, the
     // loopback address as its name), as a lab's own CA would issue one.
     let ec = ["-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:prime256v1", "-nodes"];
-    openssl(&[&["req", "-x509"][..], &ec, &["-days", "2", "-subj", "/CN=galfenol-test-ca", "-keyout", "ca-key.pem", "-out", "ca.pem"]].concat());
+    openssl(
+        &[&["req", "-x509"][..], &ec, &["-days", "2", "-subj", "/CN=galfenol-test-ca", "-keyout", "ca-key.pem", "-out", "ca.pem"]].concat(),
+    );
     openssl(&[&["req"][..], &ec, &["-subj", "/CN=galfenol-test", "-keyout", "key.pem", "-out", "server.csr"]].concat());
-    std::fs::write(dir.path().join("ext.cnf"), "basicConstraints=critical,CA:FALSE\nsubjectAltName=IP:127.0.0.1\nkeyUsage=digitalSignature\nextendedKeyUsage=serverAuth\n").unwrap();
-    openssl(&["x509", "-req", "-in", "server.csr", "-CA", "ca.pem", "-CAkey", "ca-key.pem", "-CAcreateserial", "-days", "2", "-extfile", "ext.cnf", "-out", "cert.pem"]);
+    std::fs::write(
+        dir.path().join("ext.cnf"),
+        "basicConstraints=critical,CA:FALSE\nsubjectAltName=IP:127.0.0.1\nkeyUsage=digitalSignature\nextendedKeyUsage=serverAuth\n",
+    )
+    .unwrap();
+    openssl(&[
+        "x509",
+        "-req",
+        "-in",
+        "server.csr",
+        "-CA",
+        "ca.pem",
+        "-CAkey",
+        "ca-key.pem",
+        "-CAcreateserial",
+        "-days",
+        "2",
+        "-extfile",
+        "ext.cnf",
+        "-out",
+        "cert.pem",
+    ]);
     assert!(ca_key.exists() && key.exists());
     let root = dir.path().join("host");
     std::fs::create_dir_all(&root).unwrap();
