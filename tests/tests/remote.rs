@@ -498,6 +498,7 @@ impl RequestWatch {
     fn next(&mut self, wanted: impl Fn(&SeenRequest) -> bool) -> SeenRequest {
         use galfenol_bus::params::get_text;
         let deadline = std::time::Instant::now() + Duration::from_secs(30);
+        let mut others = Vec::new();
         loop {
             while let Some(r) = self.subscriber.receive().unwrap() {
                 let seen = SeenRequest {
@@ -508,8 +509,9 @@ impl RequestWatch {
                 if wanted(&seen) {
                     return seen;
                 }
+                others.push((seen.op, seen.text));
             }
-            assert!(std::time::Instant::now() < deadline, "no such parameter request within 30 s");
+            assert!(std::time::Instant::now() < deadline, "no such parameter request within 30 s; saw {others:?}");
             std::thread::sleep(Duration::from_millis(5));
         }
     }
@@ -693,7 +695,6 @@ fn foxglove_admits_only_the_token_holder_and_tunes_only_live_keys_only_when_allo
 
     // With the token: the Parameters capability, live keys only, a live key set and attributed
     // to this connection, a key that is not live refused in the daemon's words.
-    let mut watch = RequestWatch::attach(&root, &instance);
     let mut ws = ws_connect(&url, None).expect("the token lets a program in");
     let info = next_json(&mut ws, |v| v["op"] == "serverInfo");
     assert_eq!(info["capabilities"], serde_json::json!(["parameters"]), "{info}");
@@ -707,11 +708,13 @@ fn foxglove_admits_only_the_token_holder_and_tunes_only_live_keys_only_when_allo
     assert!(errors.is_empty(), "{errors:?}");
     assert_eq!(values[0]["value"], serde_json::json!(450.0), "{values}");
     let local = ws.get_ref().local_addr().unwrap();
-    let seen = watch.next(|r| r.op == galfenol_bus::params::ParamOp::SET);
-    assert_eq!(seen.via, format!("foxglove {local}"));
-    assert_eq!(seen.text, "controller.dob.bandwidth_hz=450.0");
     let after_set = live_params(&root, &instance);
     assert_ne!(after_set, before);
+    // The daemon's record of the change: the Foxglove server's process as the daemon identified
+    // it, for this connection's peer address.
+    let generation = after_set.lines().find(|l| l.starts_with("# generation 1 ")).unwrap_or_else(|| panic!("{after_set}"));
+    assert!(generation.contains(&format!("(galfenol) for foxglove {local}")), "{generation}");
+    assert!(generation.contains("controller.dob.bandwidth_hz: 600.0 → 450"), "{generation}");
     let (values, errors) = foxglove_set(&mut ws, "not-live", "controller.sample_rate_hz", serde_json::json!(5000));
     assert!(errors.iter().any(|e| e.contains("controller.sample_rate_hz: not live: restart needed")), "{errors:?}");
     assert!(values.as_array().unwrap().is_empty(), "a key that is not live has no value here: {values}");

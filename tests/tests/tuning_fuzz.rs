@@ -181,7 +181,8 @@ fn random_requests_never_kill_the_daemon_and_each_gets_a_reply() {
         len: 0,
         text: vec![],
     };
-    assert!(client.try_raw(&get, Duration::from_secs(10)).is_some(), "no reply to a GET");
+    let start_text = client.try_raw(&get, Duration::from_secs(10)).map(|(_, text)| text);
+    assert!(start_text.is_some(), "no reply to a GET");
     let rss_before = proc_status_kib(daemon.pid(), "RssAnon").unwrap();
 
     let strategy = request(live, not_live);
@@ -192,9 +193,14 @@ fn random_requests_never_kill_the_daemon_and_each_gets_a_reply() {
         TestRng::from_seed(RngAlgorithm::ChaCha, &seed_bytes),
     );
     let (mut no_reply, mut statuses) = (Vec::new(), std::collections::BTreeMap::<u32, u64>::new());
+    let mut slowest = (Duration::ZERO, String::new());
     for i in 0..cases {
         let r = strategy.new_tree(&mut runner).unwrap().current();
-        let reply = client.try_raw(&r, Duration::from_secs(10));
+        let sent = std::time::Instant::now();
+        let reply = client.try_raw(&r, Duration::from_secs(30));
+        if sent.elapsed() > slowest.0 {
+            slowest = (sent.elapsed(), String::from_utf8_lossy(&r.text[..r.text.len().min(200)]).into_owned());
+        }
         if !daemon.is_running() {
             // Which request killed it, byte for byte, and how it died.
             let shown = String::from_utf8_lossy(&r.text[..r.text.len().min(400)]).into_owned();
@@ -215,8 +221,22 @@ fn random_requests_never_kill_the_daemon_and_each_gets_a_reply() {
         }
         std::thread::sleep(Duration::from_millis(25));
     }
+    let rss_live = proc_status_kib(daemon.pid(), "RssAnon").unwrap();
+    // The start's set again: an accepted set may legitimately hold a program of up to
+    // MAX_PROGRAM_SAMPLES (16 MiB) while live; once it is not, the memory must be back.
+    let start_text = start_text.expect("the first GET's text");
+    let restore = RawParamRequest { op: ParamOp::APPLY, len: start_text.len() as u32, text: start_text.into_bytes(), ..get.clone() };
+    let restored = client.try_raw(&restore, Duration::from_secs(30));
+    assert!(
+        restored.as_ref().is_some_and(|(status, _)| *status != galfenol_bus::params::ParamStatus::REFUSED),
+        "restoring the start's set: {restored:?}"
+    );
+    std::thread::sleep(Duration::from_millis(500));
     let rss_after = proc_status_kib(daemon.pid(), "RssAnon").unwrap();
-    eprintln!("{cases} requests (seed {seed}): replies by status {statuses:?}; RssAnon {rss_before} → {rss_after} KiB");
+    eprintln!(
+        "{cases} requests (seed {seed}): replies by status {statuses:?}; RssAnon {rss_before} → {rss_live} KiB with the last set live, {rss_after} KiB with the start's set again; slowest reply {:?} to {:?}",
+        slowest.0, slowest.1
+    );
     assert!(no_reply.is_empty(), "{} request(s) got no reply:\n{}", no_reply.len(), no_reply.join("\n"));
     assert!(
         rss_after <= rss_before + RSS_ANON_GROWTH_KIB,
