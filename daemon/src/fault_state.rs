@@ -175,10 +175,14 @@ pub struct FaultSupervisor {
     recovery: Recovery,
     phase: Phase,
     clamped_in_a_row: u32,
-    /// Whether the following error is judged: from the first good sample within the bound after
-    /// the start or a resume (the stage at rest, or back from the safe state, has to catch up
-    /// with a reference that moved on first; a loop that never does is at the clamp).
+    /// Whether the following error is judged: once the loop has caught up after the start or a
+    /// resume, `recovery_ticks` good samples in a row within half the bound (a stage back from
+    /// the safe state trails a reference that moved on: measured on the lab twin, up to 1.3 µm
+    /// for 100 ms after a 0.6 s loss, crossing below the bound and above it again on the way; a
+    /// loop that never catches up is held at the clamp, which the clamp fault judges).
     following_armed: bool,
+    /// Good samples in a row within half the bound, while not armed.
+    caught_up_ticks: u32,
 }
 
 impl FaultSupervisor {
@@ -190,6 +194,7 @@ impl FaultSupervisor {
             phase: Phase::Normal,
             clamped_in_a_row: 0,
             following_armed: false,
+            caught_up_ticks: 0,
         }
     }
 
@@ -231,7 +236,7 @@ impl FaultSupervisor {
                 if resume {
                     self.detector.reset();
                     self.clamped_in_a_row = 0;
-                    self.following_armed = false;
+                    (self.following_armed, self.caught_up_ticks) = (false, 0);
                     recovered = true;
                     self.phase = if self.rules.resume_ramp_ticks > 0 { Phase::Ramp { since: k } } else { Phase::Normal };
                 }
@@ -271,8 +276,10 @@ impl FaultSupervisor {
         }
         self.clamped_in_a_row = if clamped { self.clamped_in_a_row.saturating_add(1) } else { 0 };
         let beyond = |e: f64| e.is_nan() || e.abs() > self.rules.max_tracking_error_m;
-        if error_m.is_some_and(|e| !beyond(e)) {
-            self.following_armed = true;
+        if !self.following_armed {
+            let caught_up = error_m.is_some_and(|e| e.abs() <= 0.5 * self.rules.max_tracking_error_m);
+            self.caught_up_ticks = if caught_up { self.caught_up_ticks.saturating_add(1) } else { 0 };
+            self.following_armed = self.caught_up_ticks >= self.rules.recovery_ticks.max(1);
         }
         // A NaN error (a diverged law) is a following error too, armed or not.
         let cause = if error_m.is_some_and(|e| e.is_nan() || (self.following_armed && beyond(e))) {
@@ -401,8 +408,12 @@ mod tests {
     fn a_following_error_faults_at_once_and_latches_even_under_resume() {
         let mut s = FaultSupervisor::new(rules(RecoveryPolicy::Resume));
         assert_eq!(s.on_tick(0, tick(Input::Good)).action, Action::Control { ceiling: None, ramping: false });
-        assert_eq!(s.after_step(0, Some(0.9e-6), false), None, "within the limit");
-        assert_eq!(s.after_step(0, Some(-1.1e-6), false), Some(FaultCause::FollowingError), "beyond it, either sign");
+        // Armed once caught up: recovery_ticks (4) good samples within half the bound.
+        for k in 0..4 {
+            assert_eq!(s.after_step(k, Some(0.4e-6), false), None);
+        }
+        assert_eq!(s.after_step(4, Some(0.9e-6), false), None, "within the limit");
+        assert_eq!(s.after_step(5, Some(-1.1e-6), false), Some(FaultCause::FollowingError), "beyond it, either sign");
         for k in 1..40 {
             let d = s.on_tick(k, tick(Input::Good));
             assert_eq!(d.action, Action::SafeState { cause: FaultCause::FollowingError }, "latched (tick {k})");
@@ -438,13 +449,17 @@ mod tests {
                 break;
             }
         }
-        // Back from the safe state, the stage trails the reference: not a following error yet.
-        for _ in 0..10 {
-            assert_eq!(s.after_step(k, Some(1.4e-6), false), None, "catching up (tick {k})");
+        // Back from the safe state, the stage trails the reference, crossing below the bound and
+        // above it again on the way: not a following error yet.
+        for e in [1.4e-6, 0.9e-6, 0.3e-6, 1.2e-6, 0.4e-6, 0.4e-6, 0.4e-6, 1.3e-6] {
+            assert_eq!(s.after_step(k, Some(e), false), None, "catching up (tick {k})");
             k += 1;
         }
-        assert_eq!(s.after_step(k, Some(0.5e-6), false), None, "caught up: armed from here");
-        assert_eq!(s.after_step(k + 1, Some(1.2e-6), false), Some(FaultCause::FollowingError));
+        for _ in 0..4 {
+            assert_eq!(s.after_step(k, Some(0.5e-6), false), None, "caught up: armed after four");
+            k += 1;
+        }
+        assert_eq!(s.after_step(k, Some(1.2e-6), false), Some(FaultCause::FollowingError));
         // A NaN (a diverged law) faults armed or not.
         let mut fresh = FaultSupervisor::new(rules(RecoveryPolicy::Resume));
         fresh.on_tick(0, tick(Input::Good));

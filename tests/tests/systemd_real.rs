@@ -366,7 +366,8 @@ fn the_units_under_a_real_systemd() {
     });
 
     // kill -9: restarted, the parameter file intact and loaded, runs.csv still whole.
-    c.ok(&["kill", "-9", &daemon.to_string()]);
+    // The shell's kill: minbase has no procps (/bin/kill).
+    c.ok(&["sh", "-c", &format!("kill -9 {daemon}")]);
     let daemon = c.active_pid("galfenold", Some(daemon));
     assert_eq!(c.ok(&["cat", "/var/lib/galfenol/parameters.toml"]), saved, "the parameter file survives kill -9");
     let params = galfenol(&c, &["params"]);
@@ -385,7 +386,7 @@ fn the_units_under_a_real_systemd() {
     // kill -STOP: no more watchdog pings; systemd restarts it (WatchdogSec=5).
     let restarts: u32 = c.property("galfenold", "NRestarts").parse().unwrap();
     let cursor = c.cursor();
-    c.ok(&["kill", "-STOP", &daemon.to_string()]);
+    c.ok(&["sh", "-c", &format!("kill -STOP {daemon}")]);
     let daemon = c.active_pid("galfenold", Some(daemon));
     assert!(c.property("galfenold", "NRestarts").parse::<u32>().unwrap() > restarts, "the watchdog restart is counted");
     let log = c.journal("galfenold", Some(&cursor));

@@ -226,7 +226,15 @@ fn random_requests_never_kill_the_daemon_and_each_gets_a_reply() {
     // MAX_PROGRAM_SAMPLES (16 MiB) while live; once it is not, the memory must be back.
     let start_text = start_text.expect("the first GET's text");
     let restore = RawParamRequest { op: ParamOp::APPLY, len: start_text.len() as u32, text: start_text.into_bytes(), ..get.clone() };
-    let restored = client.try_raw(&restore, Duration::from_secs(30));
+    // The last accepted set may still be on its way into the loop ("busy"): ask again until taken.
+    let mut restored = None;
+    for _ in 0..100 {
+        restored = client.try_raw(&restore, Duration::from_secs(30));
+        if !restored.as_ref().is_some_and(|(_, text)| text.starts_with("busy")) {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    }
     assert!(
         restored.as_ref().is_some_and(|(status, _)| *status != galfenol_bus::params::ParamStatus::REFUSED),
         "restoring the start's set: {restored:?}"
