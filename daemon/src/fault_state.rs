@@ -175,14 +175,17 @@ pub struct FaultSupervisor {
     recovery: Recovery,
     phase: Phase,
     clamped_in_a_row: u32,
-    /// Whether the following error is judged: once the loop has caught up after the start or a
-    /// resume, `recovery_ticks` good samples in a row within half the bound (a stage back from
-    /// the safe state trails a reference that moved on: measured on the lab twin, up to 1.3 µm
-    /// for 100 ms after a 0.6 s loss, crossing below the bound and above it again on the way; a
-    /// loop that never catches up is held at the clamp, which the clamp fault judges).
+    /// Whether the control faults (following error, clamp) are judged: once the loop has caught
+    /// up after the start or a resume (`recovery_ticks` good samples in a row within half the
+    /// following-error bound), or at the latest [`FaultSupervisor::catch_up_window`] ticks after
+    /// it. A stage back from the safe state trails a reference that moved on, at full command:
+    /// measured on the lab twin, up to 1.3 µm for 100 ms after a 0.6 s loss, crossing below the
+    /// bound and above it again on the way, and 100 commands in a row at the clamp.
     following_armed: bool,
     /// Good samples in a row within half the bound, while not armed.
     caught_up_ticks: u32,
+    /// Ticks judged since the start or the last resume (saturating).
+    since_resume: u32,
 }
 
 impl FaultSupervisor {
@@ -195,6 +198,7 @@ impl FaultSupervisor {
             clamped_in_a_row: 0,
             following_armed: false,
             caught_up_ticks: 0,
+            since_resume: 0,
         }
     }
 
@@ -236,7 +240,7 @@ impl FaultSupervisor {
                 if resume {
                     self.detector.reset();
                     self.clamped_in_a_row = 0;
-                    (self.following_armed, self.caught_up_ticks) = (false, 0);
+                    (self.following_armed, self.caught_up_ticks, self.since_resume) = (false, 0, 0);
                     recovered = true;
                     self.phase = if self.rules.resume_ramp_ticks > 0 { Phase::Ramp { since: k } } else { Phase::Normal };
                 }
@@ -264,6 +268,13 @@ impl FaultSupervisor {
         self.clamped_in_a_row = 0;
     }
 
+    /// The most ticks after the start or a resume before the control faults are judged whether
+    /// or not the loop has caught up: four resume ramps (at least four `recovery_ticks`), 200 ms
+    /// at the shipped 50 ms ramp and 10 kHz. A law that diverges after a resume faults after it.
+    pub fn catch_up_window(&self) -> u64 {
+        4 * self.rules.resume_ramp_ticks.max(u64::from(self.rules.recovery_ticks))
+    }
+
     /// Judge tick `k`'s controller step (run under `Action::Control`): `error_m` is x_d − y of a
     /// good sample (None: no good sample, or a kind that tracks no reference), `clamped` whether
     /// its command was clipped. `Some(cause)`: the loop faults now and sends the safe state in
@@ -274,13 +285,15 @@ impl FaultSupervisor {
             self.clamped_in_a_row = 0;
             return None;
         }
-        self.clamped_in_a_row = if clamped { self.clamped_in_a_row.saturating_add(1) } else { 0 };
         let beyond = |e: f64| e.is_nan() || e.abs() > self.rules.max_tracking_error_m;
+        self.since_resume = self.since_resume.saturating_add(1);
         if !self.following_armed {
             let caught_up = error_m.is_some_and(|e| e.abs() <= 0.5 * self.rules.max_tracking_error_m);
             self.caught_up_ticks = if caught_up { self.caught_up_ticks.saturating_add(1) } else { 0 };
-            self.following_armed = self.caught_up_ticks >= self.rules.recovery_ticks.max(1);
+            self.following_armed =
+                self.caught_up_ticks >= self.rules.recovery_ticks.max(1) || u64::from(self.since_resume) > self.catch_up_window();
         }
+        self.clamped_in_a_row = if clamped && self.following_armed { self.clamped_in_a_row.saturating_add(1) } else { 0 };
         // A NaN error (a diverged law) is a following error too, armed or not.
         let cause = if error_m.is_some_and(|e| e.is_nan() || (self.following_armed && beyond(e))) {
             Some(FaultCause::FollowingError)
@@ -470,14 +483,39 @@ mod tests {
     fn a_command_held_at_the_clamp_faults_after_the_configured_run() {
         let mut s = FaultSupervisor::new(rules(RecoveryPolicy::Resume));
         s.on_tick(0, tick(Input::Good));
-        assert_eq!(s.after_step(0, None, true), None);
-        assert_eq!(s.after_step(1, None, true), None);
-        assert_eq!(s.after_step(2, None, false), None, "an unclamped tick ends the run");
-        assert_eq!(s.after_step(3, None, true), None);
-        assert_eq!(s.after_step(4, Some(0.0), true), None);
-        assert_eq!(s.after_step(5, None, true), Some(FaultCause::Clamped), "three in a row");
+        // Catching up from the start: clamped commands are not counted until armed.
+        for k in 0..6 {
+            assert_eq!(s.after_step(k, Some(0.8e-6), true), None, "catching up at the clamp (tick {k})");
+        }
+        for k in 6..10 {
+            assert_eq!(s.after_step(k, Some(0.1e-6), false), None);
+        }
+        assert_eq!(s.after_step(10, None, true), None);
+        assert_eq!(s.after_step(11, None, true), None);
+        assert_eq!(s.after_step(12, None, false), None, "an unclamped tick ends the run");
+        assert_eq!(s.after_step(13, None, true), None);
+        assert_eq!(s.after_step(14, Some(0.0), true), None);
+        assert_eq!(s.after_step(15, None, true), Some(FaultCause::Clamped), "three in a row");
         assert_eq!(s.fault(), Some(FaultCause::Clamped));
         assert!(latches(FaultCause::Clamped) && !latches(FaultCause::IoLost));
+    }
+
+    #[test]
+    fn a_loop_that_never_catches_up_is_judged_after_the_catch_up_window() {
+        let mut s = FaultSupervisor::new(rules(RecoveryPolicy::Resume));
+        s.on_tick(0, tick(Input::Good));
+        let window = s.catch_up_window();
+        assert_eq!(window, 20, "four ramps of 5 ticks");
+        let mut k = 0;
+        let faulted = loop {
+            if let Some(cause) = s.after_step(k, Some(0.9e-6), true) {
+                break (k, cause);
+            }
+            k += 1;
+            assert!(k < 100, "never faulted");
+        };
+        // Armed on the window's last tick, then three clamped commands in a row.
+        assert_eq!(faulted, (window + 2, FaultCause::Clamped));
     }
 
     fn any_input() -> impl Strategy<Value = (Input, bool, bool)> {

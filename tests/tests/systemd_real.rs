@@ -390,7 +390,7 @@ fn the_units_under_a_real_systemd() {
     let daemon = c.active_pid("galfenold", Some(daemon));
     assert!(c.property("galfenold", "NRestarts").parse::<u32>().unwrap() > restarts, "the watchdog restart is counted");
     let log = c.journal("galfenold", Some(&cursor));
-    assert!(log.contains("Watchdog timeout"), "restarted by the watchdog:\n{log}");
+    assert!(log.contains("Watchdog timeout") || log.contains("Failed with result 'watchdog'"), "restarted by the watchdog:\n{log}");
 
     // systemctl stop: the daemon ends its run with END_OF_RUN, which the simulator applies as
     // the safe state; its actuation timeout had nothing to do.

@@ -233,6 +233,10 @@ fn random_requests_never_kill_the_daemon_and_each_gets_a_reply() {
         if !restored.as_ref().is_some_and(|(_, text)| text.starts_with("busy")) {
             break;
         }
+        // A random set may have made the loop diverge into a latched control fault, where the
+        // last set waits for the clear: clear it (refusals are fine), then ask again.
+        let clear = RawParamRequest { op: ParamOp::CLEAR_FAULT, ..get.clone() };
+        let _ = client.try_raw(&clear, Duration::from_secs(30));
         std::thread::sleep(Duration::from_millis(100));
     }
     assert!(

@@ -846,12 +846,15 @@ fn judge(p: Pending, r: &Referee, explanations: &[(u64, String)], rules: Rules) 
             if inside.is_empty() {
                 failures.push(format!("no record of ticks {first}..{} (the injection was not seen)", first + u64::from(n)));
             } else if seen_as_injected < inside.len() {
+                let shown: Vec<String> =
+                    inside.iter().take(3).map(|t| format!("{}: flags {:#x} events {:#x}", t.sequence, t.flags, t.events)).collect();
                 failures.push(format!(
-                    "{} of {} ticks {first}..{} show the injected {}",
+                    "{} of {} ticks {first}..{} show the injected {} (first: {})",
                     seen_as_injected,
                     inside.len(),
                     first + u64::from(n),
-                    kind.name()
+                    kind.name(),
+                    shown.join(", ")
                 ));
             }
             if *kind == SampleFault::Duplicate {
