@@ -422,3 +422,28 @@ impl TuneClient {
         }
     }
 }
+
+/// A variant of the lab configuration (`config/default.toml` with `replacements`) written to
+/// `dir/config.toml`; returns its path.
+pub fn lab_variant(dir: &Path, replacements: &[(&str, &str)]) -> PathBuf {
+    let path = dir.join("config.toml");
+    std::fs::write(&path, config_variant_text("config/default.toml", replacements)).unwrap();
+    path
+}
+
+/// `galfenold --config CONFIG --instance INSTANCE --trace-dir TRACE_DIR ARGS…`, its output piped.
+pub fn daemon_tracing(config: &Path, instance: &str, trace_dir: &Path, args: &[&str]) -> Proc {
+    Proc::spawn(
+        "galfenold",
+        Command::new(bin("galfenold"))
+            .args(["--config", config.to_str().unwrap(), "--instance", instance, "--trace-dir", trace_dir.to_str().unwrap()])
+            .args(args)
+            .stdout(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::piped()),
+    )
+}
+
+/// A whole-number column of a CSV row (`runs.csv`), or a panic naming it.
+pub fn row_u64(row: &std::collections::HashMap<String, String>, key: &str) -> u64 {
+    row[key].parse().unwrap_or_else(|_| panic!("{key} = {:?}", row[key]))
+}

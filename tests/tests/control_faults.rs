@@ -6,32 +6,12 @@
 //! latch itself: a clear sent while the I/O is absent is refused ("I/O lost since …") and never
 //! applied later.
 
-use galfenol_tests::{Proc, bin, config_variant_text, csv_rows, services_of, start_plant_sim, unique_instance};
+use galfenol_tests::{bin, csv_rows, services_of, start_plant_sim, unique_instance};
 use std::collections::HashMap;
-use std::path::{Path, PathBuf};
-use std::process::{Command, Output, Stdio};
+use std::process::{Command, Output};
 use std::time::{Duration, Instant};
 
-fn config(dir: &Path, replacements: &[(&str, &str)]) -> PathBuf {
-    let path = dir.join("config.toml");
-    std::fs::write(&path, config_variant_text("config/default.toml", replacements)).unwrap();
-    path
-}
-
-fn daemon(config: &Path, instance: &str, trace_dir: &Path, args: &[&str]) -> Proc {
-    Proc::spawn(
-        "galfenold",
-        Command::new(bin("galfenold"))
-            .args(["--config", config.to_str().unwrap(), "--instance", instance, "--trace-dir", trace_dir.to_str().unwrap()])
-            .args(args)
-            .stdout(Stdio::piped())
-            .stderr(Stdio::piped()),
-    )
-}
-
-fn num(row: &HashMap<String, String>, key: &str) -> u64 {
-    row[key].parse().unwrap_or_else(|_| panic!("{key} = {:?}", row[key]))
-}
+use galfenol_tests::{daemon_tracing as daemon, lab_variant as config, row_u64 as num};
 
 fn galfenol(args: &[&str]) -> Output {
     Command::new(bin("galfenol")).args(args).output().unwrap()

@@ -6,7 +6,7 @@
 
 use galfenol_tests::{Proc, bin, config_variant_text, csv_rows, services_of, start_plant_sim, unique_instance};
 use std::collections::HashMap;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::Duration;
 
@@ -15,27 +15,7 @@ fn serial() -> galfenol_tests::RealtimeLock {
     galfenol_tests::realtime_lock()
 }
 
-/// A variant of the lab config written into `dir`.
-fn config(dir: &Path, replacements: &[(&str, &str)]) -> PathBuf {
-    let path = dir.join("config.toml");
-    std::fs::write(&path, config_variant_text("config/default.toml", replacements)).unwrap();
-    path
-}
-
-fn daemon(config: &Path, instance: &str, trace_dir: &Path, args: &[&str]) -> Proc {
-    Proc::spawn(
-        "galfenold",
-        Command::new(bin("galfenold"))
-            .args(["--config", config.to_str().unwrap(), "--instance", instance, "--trace-dir", trace_dir.to_str().unwrap()])
-            .args(args)
-            .stdout(Stdio::piped())
-            .stderr(Stdio::piped()),
-    )
-}
-
-fn num(row: &HashMap<String, String>, key: &str) -> u64 {
-    row[key].parse().unwrap_or_else(|_| panic!("{key} = {:?}", row[key]))
-}
+use galfenol_tests::{daemon_tracing as daemon, lab_variant as config, row_u64 as num};
 
 /// (y_true, u) of every tick of a daemon trace.
 fn trace(path: &Path) -> Vec<(f64, f64)> {
