@@ -8,7 +8,7 @@ use std::path::Path;
 use std::process::Command;
 use std::time::Duration;
 
-include!("../../settings/tests/cases/bad_configs_table.rs");
+include!("../../crates/settings/tests/cases/bad_configs_table.rs");
 
 /// Run `program --config path --instance instance` with a watchdog; (exit code, stderr).
 fn run(program: &str, path: &Path, instance: &str) -> (Option<i32>, String) {
