@@ -12,54 +12,80 @@ pub struct Cli {
 
 #[derive(Debug, Subcommand)]
 pub enum Command {
+    /// Run scenarios × controllers on the twin (paper's Table 2).
+    ///
     /// Run scenarios × controllers in-process against the digital twin and print the results table
     /// (DESIGN §6–7, the paper's Table 2).
     Experiment(ExperimentArgs),
+    /// Open-loop sines into the twin vs the nominal model (Fig. 6).
+    ///
     /// The Fig. 6 analogue: a 10 V open-loop sine at 1 Hz and 100 Hz into the twin against the
     /// nominal model with and without amplifier dynamics.
     Model(ModelArgs),
+    /// Identify a stage: excite it, fit the model, write model.toml.
+    ///
     /// Identify a stage (DESIGN §10): play an excitation (multisine, decaying sine loops, a
     /// command CSV) open loop into the twin, in-process or through the processes (--ipc), estimate the FRFs of u → I and u → y, fit K1 and τ,
     /// then the Bouc-Wen and mechanics parameters, and write DIR/model.toml, the record, the FRF
     /// and the report figures (Bode with uncertainty, loops, residuals).
     Identify(IdentifyArgs),
+    /// Measure the running loop's frequency response.
+    ///
     /// The live frequency response of a running loop: add a multisine probe to the running
     /// controller's command for N periods (a live parameter set, removed again on every way out),
     /// capture the ticks it played on from the trace, and estimate the plant u → y, the input
     /// sensitivity r → u and the process sensitivity r → y with their uncertainty; write DIR/frf.csv,
     /// DIR/frf-record.csv and a Bode figure.
     Frf(FrfArgs),
+    /// Check each scenario's command against the limit.
+    ///
     /// The check before anything moves: for every scenario, the command the controller's model
     /// predicts over the whole reference (feedforward with perfect tracking) and where it peaks;
     /// refuses (exit 2) a scenario whose peak exceeds the command limit, warns when the reference
     /// has content above the DOB bandwidth. `run`, `experiment` and the daemon run it too.
     CheckReference(CheckReferenceArgs),
+    /// Start the simulator and the daemon and run the scenarios.
+    ///
     /// Start the plant simulator and the real-time daemon, run the scenarios one after the other and
     /// print each run's tracking error and latencies; Ctrl-C stops both cleanly.
     Run(RunArgs),
+    /// Watch a running daemon: error, x_d and y, latency (TUI).
+    ///
     /// Watch a running daemon: tracking error, x_d and y, latency percentiles, counters and
     /// real-time status (a TUI; --plain prints one line per second).
     Monitor(MonitorArgs),
+    /// Record a running daemon's trace and latency histograms.
+    ///
     /// Record a running daemon's trace to CSV and its latency histograms to an HdrHistogram
     /// interval log (.hlog), gapless or with every gap reported.
     Record(RecordArgs),
+    /// Carry an instance's telemetry between hosts over zenoh.
+    ///
     /// Carry an instance's telemetry between hosts over zenoh: `export` on the daemon's host,
     /// `import` on the watching host, where `galfenol monitor` and `galfenol record` then work as
     /// locally. Read-only unless both sides pass --allow-operator-requests; the I/O services are
     /// never carried.
     Bridge(BridgeArgs),
+    /// Serve a running daemon's telemetry to Foxglove.
+    ///
     /// Serve a running daemon's telemetry to Foxglove over the Foxglove WebSocket protocol: the
     /// per-tick trace, status counters, RT status and latency percentiles as JSON channels, and the
     /// live parameters (only with --allow-tuning). Every connection needs the token in the URL it
     /// prints; browser pages only from --allow-origin.
     Foxglove(FoxgloveArgs),
+    /// Draw figures (PNG, SVG) from an experiment or a recording.
+    ///
     /// Figures (PNG and SVG): tracking and hysteresis loops from an experiment's output directory,
     /// tracking and latency percentiles from a recording.
     Plot(PlotArgs),
+    /// Report this host's real-time set-up and what to change.
+    ///
     /// Report what is really in effect for real time (PREEMPT_RT, throttling, RT group scheduling,
     /// isolcpus, nohz_full, IRQ affinity, governor, cpu_dma_latency, limits, capabilities, whether
     /// SCHED_FIFO works) and what to change. Exit status: 0 ready, 1 degraded, 3 not ready.
     Doctor(DoctorArgs),
+    /// Load-test jitter on the 2-core layout against cyclictest.
+    ///
     /// Load-test the 2-core layout: galfenold (and cyclictest, same period, priority and CPU)
     /// under idle, CPU, memory/IO and scheduler-storm load. Per profile: wake lateness beside
     /// cyclictest's, overruns, late samples, and what the jitter costs in tracking: max |x_d −
@@ -67,29 +93,43 @@ pub enum Command {
     /// daemon's trace. Writes loadtest.csv, the .hlog files, a lateness PNG and
     /// loadtest-error-vs-latency.png (per-tick |error| against end-to-end latency).
     Loadtest(LoadtestArgs),
+    /// Acknowledge a latched fault so the daemon resumes.
+    ///
     /// Acknowledge a latched fault (`daemon.on_recovery = "hold"`, or a following-error or clamp
     /// fault): accepted only while the daemon awaits it and its I/O is healthy, then it resumes
     /// (observers re-initialized, command ramped up); otherwise refused with the reason, never
     /// remembered for later.
     ClearFault(ClearFaultArgs),
+    /// Show, save or compare the daemon's live parameter set.
+    ///
     /// Show the daemon's live parameter set (TOML), its generation and who applied each one;
     /// or save it to a file, or compare it with one.
     Params(ParamsArgs),
+    /// Change live parameters while the daemon runs (KEY=VALUE…).
+    ///
     /// Change live parameters while the daemon runs: KEY=VALUE… (e.g. controller.dob.bandwidth_hz=450
     /// controller.kind=hob), all applied together at a tick boundary, bumplessly, or none (exit 2
     /// with the key and the reason). Exit 3: applied, but the daemon could not save it to its
     /// parameter file (the reason is printed): it will not survive a restart.
     Set(SetArgs),
+    /// Apply a parameter-set file to the running daemon.
+    ///
     /// Apply a parameter-set file ([controller] and/or [model] tables, the configuration's format).
     /// Exit 0 applied, 2 refused, 3 applied but not saved to the parameter file.
     Apply(ApplyArgs),
+    /// Switch the running controller bumplessly.
+    ///
     /// Switch the running controller (nocomp, pid, hob, hobdob) bumplessly. Exit 0 applied, 2
     /// refused, 3 applied but not saved to the parameter file.
     Switch(SwitchArgs),
+    /// Check a running I/O process against the I/O contract.
+    ///
     /// Play the daemon's side of the I/O contract against a running I/O process (the simulator
     /// or a lab's hardware I/O process) and check every rule: a table of pass / fail with the
     /// evidence. Exit status: 0 every rule holds, 1 one fails, 2 bad input.
     IoCheck(IoCheckArgs),
+    /// Throw a seeded schedule of faults at a real-time daemon.
+    ///
     /// The chaos soak: start a real-time daemon and simulator and throw a seeded schedule of faults
     /// at them (the I/O process killed and stopped, bad samples of every kind, clients killed and
     /// stopped, a tuning flood, valid and invalid parameter sets, a recorder on a full tmpfs, CPU
@@ -602,4 +642,33 @@ pub struct SwitchArgs {
     pub controller: String,
     #[command(flatten)]
     pub tune: TuneArgs,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::Cli;
+    use clap::CommandFactory;
+
+    /// `galfenol --help` lists each command on one line of at most 80 characters, as cargo and
+    /// git do; the paragraph is in the command's own `--help`.
+    #[test]
+    fn the_command_list_is_one_short_line_per_command() {
+        let mut cli = Cli::command();
+        let help = cli.render_help().to_string();
+        for line in help.lines() {
+            assert!(line.chars().count() <= 80, "longer than 80 characters: {line:?}");
+        }
+        let mut commands = 0;
+        for sub in cli.get_subcommands().filter(|s| s.get_name() != "help") {
+            commands += 1;
+            let name = sub.get_name();
+            let listed: Vec<&str> = help.lines().filter(|l| l.trim_start().starts_with(&format!("{name} "))).collect();
+            assert_eq!(listed.len(), 1, "`{name}` is listed on {} lines of:\n{help}", listed.len());
+            let about = sub.get_about().map(ToString::to_string).unwrap_or_default();
+            assert!(!about.is_empty() && !about.contains('\n'), "`{name}` has no one-line summary: {about:?}");
+            let long = sub.get_long_about().map(ToString::to_string).unwrap_or_default();
+            assert!(long.len() > about.len(), "`{name}` has no paragraph for its own --help");
+        }
+        assert!(commands >= 20, "{commands} commands listed");
+    }
 }

@@ -1,12 +1,10 @@
 //! One module per subcommand; `run` dispatches.
 
-mod bridge;
 mod chaos;
 mod check_reference;
 mod clear_fault;
 mod doctor;
 mod experiment;
-mod foxglove;
 mod frf;
 mod identify;
 mod io_check;
@@ -14,9 +12,10 @@ mod ipc;
 mod loadtest;
 mod model;
 mod monitor;
-mod params;
+pub mod params;
 mod plot;
 pub mod record;
+mod remote;
 mod run;
 
 use crate::cli::{Cli, Command};
@@ -33,8 +32,7 @@ pub fn run(cli: Cli) -> anyhow::Result<std::process::ExitCode> {
         Command::Run(args) => ok(run::run(args)),
         Command::Monitor(args) => ok(monitor::run(args)),
         Command::Record(args) => ok(record::run(args)),
-        Command::Foxglove(args) => ok(foxglove::run(args)),
-        Command::Bridge(args) => ok(bridge::run(args)),
+        Command::Foxglove(_) | Command::Bridge(_) => remote::run(),
         Command::Plot(args) => ok(plot::run(args)),
         Command::Loadtest(args) => ok(loadtest::run(args)),
         Command::ClearFault(args) => clear_fault::run(args),

@@ -15,12 +15,12 @@ use std::process::ExitCode;
 use std::time::{Duration, Instant};
 
 /// Send one request and wait for its reply.
-pub(crate) fn request(tune: &TuneArgs, change: &ChangeArgs, op: u32, text: &str) -> anyhow::Result<(ParamReply, String)> {
+pub fn request(tune: &TuneArgs, change: &ChangeArgs, op: u32, text: &str) -> anyhow::Result<(ParamReply, String)> {
     request_via(tune, change, op, text, "")
 }
 
 /// [`request`] on behalf of `via` (a forwarding process's client: `foxglove 192.0.2.7:51234`).
-pub(crate) fn request_via(tune: &TuneArgs, change: &ChangeArgs, op: u32, text: &str, via: &str) -> anyhow::Result<(ParamReply, String)> {
+pub fn request_via(tune: &TuneArgs, change: &ChangeArgs, op: u32, text: &str, via: &str) -> anyhow::Result<(ParamReply, String)> {
     if !(tune.wait_s.is_finite() && tune.wait_s > 0.0) {
         return Err(BadInput(format!("--wait-s: must be a positive number of seconds, got {}", tune.wait_s)).into());
     }

@@ -15,9 +15,9 @@
 //! reads never become more than one daemon request per second. It never affects the loop: it is
 //! a telemetry client like `monitor`.
 
-use crate::cli::{ChangeArgs, FoxgloveArgs, TuneArgs};
-use crate::exit::BadInput;
-use crate::telemetry::Client;
+use galfenol_cli::cli::{ChangeArgs, FoxgloveArgs, TuneArgs};
+use galfenol_cli::exit::BadInput;
+use galfenol_cli::telemetry::Client;
 use galfenol_bus::params::{ParamOp, ParamStatus};
 use galfenol_viewers::access::{Access, is_loopback_host, new_token};
 use galfenol_viewers::live_view::{ClientRef, LiveView, ParameterCall, TlsFiles, ViewOptions};
@@ -226,7 +226,7 @@ impl LiveCache {
 /// The live parameter set's text, or why not (no daemon, no reply).
 fn live_text(tune: &TuneArgs) -> Result<String, String> {
     let (reply, text) =
-        super::params::request(tune, &ChangeArgs { fade_ms: None, at_tick: None }, ParamOp::GET, "").map_err(|e| e.to_string())?;
+        galfenol_cli::command::params::request(tune, &ChangeArgs { fade_ms: None, at_tick: None }, ParamOp::GET, "").map_err(|e| e.to_string())?;
     if reply.status == ParamStatus::REFUSED { Err(text) } else { Ok(text) }
 }
 
@@ -255,7 +255,7 @@ fn answer(call: ParameterCall, tune: &TuneArgs, cache: &mut LiveCache, view: &Li
                 Err(e) => return unchanged(cache, &client, format!("refused: {e}")),
             };
             let via = format!("foxglove {}", client.peer());
-            match super::params::request_via(tune, &ChangeArgs { fade_ms: None, at_tick: None }, ParamOp::SET, &lines.join("\n"), &via) {
+            match galfenol_cli::command::params::request_via(tune, &ChangeArgs { fade_ms: None, at_tick: None }, ParamOp::SET, &lines.join("\n"), &via) {
                 Ok((reply, text)) if reply.status == ParamStatus::REFUSED => {
                     unchanged(cache, &client, format!("refused by the daemon: {text}"))
                 }
@@ -282,8 +282,8 @@ mod tests {
         use clap::Parser;
         let mut argv = vec!["galfenol", "foxglove", "--listen", listen];
         argv.extend_from_slice(extra);
-        match crate::cli::Cli::try_parse_from(argv).unwrap().command {
-            crate::cli::Command::Foxglove(a) => a,
+        match galfenol_cli::cli::Cli::try_parse_from(argv).unwrap().command {
+            galfenol_cli::cli::Command::Foxglove(a) => a,
             _ => unreachable!(),
         }
     }
