@@ -1,5 +1,5 @@
 //! The monitor's terminal drawing (ratatui): status line (and learning's, when the law learns),
-//! error figures, x_d and y chart, error chart, latency percentiles per histogram, counters.
+//! error figures, x_d and y chart and error chart over the time base, latency percentiles per histogram, counters.
 //!
 //! Drawing only, from the view model (`view::View`): it never reads the bus, the keyboard or the
 //! clock (the caller passes `now`), and it computes no figure the plain output does not share.
@@ -40,17 +40,18 @@ pub fn draw(f: &mut ratatui::Frame, view: &View, now: Instant) {
     if let Some(l) = learning {
         header.push(Line::styled(l, if view.learning_frozen() { warning() } else { Style::default() }));
     }
-    f.render_widget(Paragraph::new(header).block(Block::bordered().title(" galfenol monitor (q quits) ")), top);
+    f.render_widget(Paragraph::new(header).block(Block::bordered().title(" galfenol monitor (q quits; + − 0 set the time base) ")), top);
     f.render_widget(Paragraph::new(view.error_figures()).block(Block::bordered().title(" tracking error |x_d − y| ")), figures);
 
     let [left, right] = Layout::horizontal([Constraint::Percentage(50), Constraint::Percentage(50)]).areas(charts);
-    let points = &view.trace.points;
+    let points: Vec<_> = view.chart_points().0.copied().collect();
     let xd: Vec<(f64, f64)> = points.iter().map(|p| (p.t_s, p.reference_um)).collect();
     let y: Vec<(f64, f64)> = points.iter().map(|p| (p.t_s, p.measured_um)).collect();
     let e: Vec<(f64, f64)> = points.iter().map(|p| (p.t_s, p.error_um)).collect();
     let tb = bounds(points.iter().map(|p| p.t_s));
     let pb = bounds(points.iter().flat_map(|p| [p.reference_um, p.measured_um]));
     let eb = bounds(points.iter().map(|p| p.error_um));
+    let time_base = view.time_base_text();
     let axis_labels =
         |b: [f64; 2], digits: usize| vec![Line::from(format!("{:.*}", digits, b[0])), Line::from(format!("{:.*}", digits, b[1]))];
     let position = Chart::new(vec![
@@ -62,7 +63,7 @@ pub fn draw(f: &mut ratatui::Frame, view: &View, now: Instant) {
             .data(&xd),
         Dataset::default().name("y").marker(Marker::Braille).graph_type(GraphType::Line).style(Style::default().fg(Color::Yellow)).data(&y),
     ])
-    .block(Block::bordered().title(" x_d and y (µm) "))
+    .block(Block::bordered().title(format!(" x_d and y (µm) over {time_base} ")))
     .x_axis(Axis::default().title("t s").bounds(tb).labels(axis_labels(tb, 2)))
     .y_axis(Axis::default().bounds(pb).labels(axis_labels(pb, 3)));
     f.render_widget(position, left);
@@ -74,7 +75,7 @@ pub fn draw(f: &mut ratatui::Frame, view: &View, now: Instant) {
             .style(Style::default().fg(Color::Red))
             .data(&e),
     ])
-    .block(Block::bordered().title(" error (µm) "))
+    .block(Block::bordered().title(format!(" error (µm) over {time_base} ")))
     .x_axis(Axis::default().title("t s").bounds(tb).labels(axis_labels(tb, 2)))
     .y_axis(Axis::default().bounds(eb).labels(axis_labels(eb, 4)));
     f.render_widget(error, right);
@@ -111,10 +112,10 @@ mod tests {
         terminal.draw(|f| draw(f, &view, Instant::now())).unwrap();
         let text: String = terminal.backend().buffer().content().iter().map(|c| c.symbol()).collect();
         for panel in [
-            " galfenol monitor (q quits) ",
+            " galfenol monitor (q quits; + − 0 set the time base) ",
             " tracking error |x_d − y| ",
-            " x_d and y (µm) ",
-            " error (µm) ",
+            " x_d and y (µm) over 2.0 s ",
+            " error (µm) over 2.0 s ",
             " latency over 2 s ",
             " counters ",
         ] {

@@ -63,7 +63,8 @@ fn plain(client: &mut Client, view: &mut View, stop: &AtomicBool, lines: Option<
     Ok(())
 }
 
-/// The TUI: refresh and redraw every 100 ms until `q`, Esc or a signal; the terminal is restored
+/// The TUI: refresh and redraw every 100 ms until `q`, Esc or a signal (`+` and `-` halve and
+/// double the periods of the reference on the charts, `0` goes back to 4); the terminal is restored
 /// whatever happens.
 fn tui(client: &mut Client, view: &mut View, stop: &AtomicBool) -> anyhow::Result<()> {
     let mut terminal = ratatui::init();
@@ -73,9 +74,14 @@ fn tui(client: &mut Client, view: &mut View, stop: &AtomicBool) -> anyhow::Resul
             terminal.draw(|f| draw::draw(f, view, Instant::now()))?;
             if event::poll(Duration::from_millis(100))?
                 && let Event::Key(k) = event::read()?
-                && matches!(k.code, KeyCode::Char('q') | KeyCode::Esc)
             {
-                break;
+                match k.code {
+                    KeyCode::Char('q') | KeyCode::Esc => break,
+                    KeyCode::Char('+' | '=') => view.time_base.narrow(),
+                    KeyCode::Char('-' | '_') => view.time_base.widen(),
+                    KeyCode::Char('0') => view.time_base = Default::default(),
+                    _ => {}
+                }
             }
         }
         Ok(())

@@ -64,11 +64,13 @@ pub struct TraceWindow {
     pub batches_lost: u64,
     pub trace_dropped_by_daemon: u64,
     pub run_id: Option<u32>,
+    /// The loop's period, s (from the last batch).
+    pub period_s: f64,
 }
 
 impl TraceWindow {
     fn new(window_s: f64) -> Self {
-        Self { window_s, points: VecDeque::new(), batches_lost: 0, trace_dropped_by_daemon: 0, run_id: None }
+        Self { window_s, points: VecDeque::new(), batches_lost: 0, trace_dropped_by_daemon: 0, run_id: None, period_s: 1e-4 }
     }
 
     /// Take batch `b`, with `lost` batches missing just before it. A new run clears the window.
@@ -80,6 +82,9 @@ impl TraceWindow {
             self.run_id = Some(b.run_id);
         }
         let period_s = b.period_ns as f64 * 1e-9;
+        if period_s > 0.0 {
+            self.period_s = period_s;
+        }
         // `take`, not `[..count]`: a count beyond the batch never panics here (the client has
         // already skipped such a batch).
         for s in b.samples.iter().take(b.count as usize) {
@@ -98,17 +103,108 @@ impl TraceWindow {
     }
 }
 
+/// The charts' time base, as an oscilloscope's: by default `periods` periods of the reference
+/// (its period estimated from x_d's upward crossings of its mean over the window), so that a
+/// 100 Hz sine shows as a sine and not as a solid block; the keys halve and double the number of
+/// periods. A reference without a period found in the window (constant, a ramp, a single step)
+/// spans the whole window. Never wider than the window, never narrower than 20 ticks.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TimeBase {
+    /// Periods of the reference on the charts.
+    pub periods: f64,
+}
+
+impl Default for TimeBase {
+    fn default() -> Self {
+        Self { periods: TimeBase::DEFAULT_PERIODS }
+    }
+}
+
+impl TimeBase {
+    pub const DEFAULT_PERIODS: f64 = 4.0;
+    const MIN_PERIODS: f64 = 0.25;
+    const MAX_PERIODS: f64 = 1024.0;
+
+    /// Fewer periods (`+`).
+    pub fn narrow(&mut self) {
+        self.periods = (self.periods / 2.0).max(Self::MIN_PERIODS);
+    }
+
+    /// More periods (`-`).
+    pub fn widen(&mut self) {
+        self.periods = (self.periods * 2.0).min(Self::MAX_PERIODS);
+    }
+
+    /// The reference's period over `points`, s: the mean spacing of x_d's upward crossings of its
+    /// mean; `None` below two crossings or for a flat reference.
+    pub fn reference_period_s(points: &VecDeque<ChartPoint>) -> Option<f64> {
+        let n = points.len();
+        if n < 3 {
+            return None;
+        }
+        let mean = points.iter().map(|p| p.reference_um).sum::<f64>() / n as f64;
+        let (lo, hi) = points.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), p| (lo.min(p.reference_um), hi.max(p.reference_um)));
+        // A hysteresis of 10 % of the span: noise-free references need none, a file reference's
+        // quantization does.
+        let band = (hi - lo) * 0.1;
+        if !(band > 0.0) {
+            return None;
+        }
+        let (mut first, mut last, mut crossings) = (None, 0.0, 0u64);
+        let mut armed = false;
+        for p in points {
+            if p.reference_um < mean - band {
+                armed = true;
+            } else if armed && p.reference_um >= mean {
+                armed = false;
+                crossings += 1;
+                first.get_or_insert(p.t_s);
+                last = p.t_s;
+            }
+        }
+        let first = first?;
+        (crossings >= 2 && last > first).then(|| (last - first) / (crossings - 1) as f64)
+    }
+
+    /// The span of the charts over `points` (the window's), s.
+    pub fn span_s(&self, points: &VecDeque<ChartPoint>, window_s: f64, period_s: f64) -> f64 {
+        let span = Self::reference_period_s(points).map_or(window_s, |p| p * self.periods);
+        span.clamp((20.0 * period_s).min(window_s), window_s)
+    }
+}
+
 /// What the monitor shows.
 pub struct View {
     /// Window of the error figures, charts and latency percentiles, s.
     pub window_s: f64,
     pub status: StatusWindow,
     pub trace: TraceWindow,
+    /// The charts' time base (`+`, `-`, `0` in the TUI).
+    pub time_base: TimeBase,
 }
 
 impl View {
     pub fn new(window_s: f64) -> Self {
-        Self { window_s, status: StatusWindow::new(window_s), trace: TraceWindow::new(window_s) }
+        Self { window_s, status: StatusWindow::new(window_s), trace: TraceWindow::new(window_s), time_base: TimeBase::default() }
+    }
+
+    /// The points the charts show: the last [`TimeBase::span_s`] seconds of the window, and that
+    /// span.
+    pub fn chart_points(&self) -> (impl Iterator<Item = &ChartPoint>, f64) {
+        let points = &self.trace.points;
+        let span_s = self.time_base.span_s(points, self.window_s, self.trace.period_s);
+        let from = points.back().map_or(0.0, |p| p.t_s - span_s);
+        (points.iter().filter(move |p| p.t_s >= from), span_s)
+    }
+
+    /// The charts' title suffix: the span and how many periods of the reference it holds.
+    pub fn time_base_text(&self) -> String {
+        let (_, span_s) = self.chart_points();
+        let span = if span_s < 1.0 { format!("{:.0} ms", span_s * 1e3) } else { format!("{span_s:.1} s") };
+        match TimeBase::reference_period_s(&self.trace.points) {
+            Some(p) => format!("{span}, {:.2} periods", span_s / p),
+            None => span,
+        }
     }
 
     /// (now, max, rms) of |error| over the window, µm.
@@ -375,6 +471,53 @@ mod tests {
         assert_eq!(t.len(), 3, "{t:?}");
         assert!(t[0] == 0.0 && (t[2] - 0.0002).abs() < 1e-12, "{t:?}");
         assert_eq!(view.trace.batches_lost, 2);
+    }
+
+    /// A 2 s window of a `freq_hz` sine at 10 kHz (batches of `TRACE_BATCH`).
+    fn sine_view(freq_hz: f64) -> View {
+        let mut view = View::new(2.0);
+        let mut first = 0u64;
+        while first < 20_000 {
+            let mut b = batch(1, first, TRACE_BATCH);
+            for s in b.samples.iter_mut() {
+                let t = s.sequence as f64 * 1e-4;
+                s.signals.reference_m = 5e-6 * (1.0 - (2.0 * std::f64::consts::PI * freq_hz * t).cos());
+                s.signals.measured_m = s.signals.reference_m;
+            }
+            view.trace.push(&b, 0);
+            first += TRACE_BATCH as u64;
+        }
+        view
+    }
+
+    #[test]
+    fn the_time_base_follows_the_reference_and_the_keys() {
+        // 100 Hz: 4 periods, 40 ms, not 2 s of a solid block.
+        let mut view = sine_view(100.0);
+        let period = TimeBase::reference_period_s(&view.trace.points).unwrap();
+        assert!((period - 0.01).abs() < 2e-4, "{period}");
+        let (points, span) = view.chart_points();
+        assert!((span - 0.04).abs() < 1e-3, "{span}");
+        assert!((395..=405).contains(&points.count()), "40 ms of 10 kHz ticks");
+        assert_eq!(view.time_base_text(), "40 ms, 4.00 periods");
+        view.time_base.narrow();
+        assert!((view.chart_points().1 - 0.02).abs() < 1e-3);
+        for _ in 0..20 {
+            view.time_base.narrow();
+        }
+        assert!((view.chart_points().1 - 0.0025).abs() < 1e-4, "at least a quarter period: {}", view.chart_points().1);
+        for _ in 0..20 {
+            view.time_base.widen();
+        }
+        assert_eq!(view.chart_points().1, 2.0, "never wider than the window");
+        // 1 Hz: 4 periods would be 4 s; the window (2 s) bounds it.
+        let view = sine_view(1.0);
+        assert_eq!(view.chart_points().1, 2.0);
+        // A constant reference has no period: the whole window.
+        let mut flat = View::new(2.0);
+        flat.trace.push(&batch(1, 0, TRACE_BATCH), 0);
+        assert_eq!(TimeBase::reference_period_s(&flat.trace.points), None);
+        assert_eq!(flat.time_base_text(), "2.0 s");
     }
 
     #[test]
