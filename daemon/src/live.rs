@@ -44,7 +44,9 @@ pub struct Live {
     learning: galfenol_bus::telemetry::LearningSummary,
 }
 
-fn unix_ms() -> u64 {
+/// Wall-clock time now, ms since the Unix epoch (0 before it): the stamps of the tuning history
+/// and of the snapshots.
+pub(crate) fn unix_ms() -> u64 {
     std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_millis() as u64)
 }
 

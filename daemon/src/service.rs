@@ -244,10 +244,7 @@ impl Daemon {
             .map_err(|e| bad("--trace-dir", e.to_string()))?;
 
         // Signals first: every thread spawned later inherits the handlers' process-wide state.
-        let stop = Arc::new(AtomicBool::new(false));
-        for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
-            signal_hook::flag::register(signal, Arc::clone(&stop)).map_err(DaemonError::Signal)?;
-        }
+        let stop = galfenol_edge::stop_on_signals().map_err(DaemonError::Signal)?;
         // Live tuning: the configuration's text with the command line's controller applied, and
         // the parameter file's set on top (a corrupt one is refused, and the daemon says so).
         let text =

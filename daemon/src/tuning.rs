@@ -158,9 +158,7 @@ pub struct TuningCounters {
     pub rate_limited: u64,
 }
 
-fn unix_ms() -> u64 {
-    std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_millis() as u64)
-}
+use crate::live::unix_ms;
 
 struct Ports {
     _node: iceoryx2::prelude::Node<Ipc>,

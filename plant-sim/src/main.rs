@@ -82,10 +82,7 @@ fn run(args: Args) -> anyhow::Result<()> {
     let instance = args.instance.clone().unwrap_or_else(|| config.instance.clone());
     let names = ServiceNames::new(&instance).context("--instance")?;
     let wait = startup::resolve_wait(&config, args.wait.map(WaitMode::from), args.no_rt).map_err(|e| BadInput(e.0))?;
-    let stop = Arc::new(AtomicBool::new(false));
-    for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
-        signal_hook::flag::register(signal, Arc::clone(&stop)).context("installing the signal handler")?;
-    }
+    let stop = galfenol_edge::stop_on_signals().context("installing the signal handler")?;
     // Under systemd (Type=notify): READY once it serves, the watchdog fed by the serving
     // loop's passes. Spawned before the real-time set-up, so that it keeps neither its CPU nor
     // its policy.

@@ -36,10 +36,7 @@ pub fn run(args: BridgeArgs) -> anyhow::Result<()> {
             .map_err(|why| BadInput(BridgeError::OperatorRequests(why).to_string()))?;
     }
     let pinned = avoid_cpu(&args.link.avoid_cpu)?;
-    let interrupted = Arc::new(AtomicBool::new(false));
-    for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
-        signal_hook::flag::register(signal, Arc::clone(&interrupted))?;
-    }
+    let interrupted = galfenol_edge::stop_on_signals()?;
     let node = galfenol_bus::ports::node("galfenol-bridge")?;
     let mut bridge = Bridge::new(side, &args.link.instance, &link, args.link.allow_operator_requests, node).map_err(|e| match e {
         BridgeError::Link(LinkError::Open(reason)) => anyhow::anyhow!("cannot open the zenoh session: {reason}"),

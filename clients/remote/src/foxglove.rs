@@ -117,10 +117,7 @@ pub fn run(args: FoxgloveArgs) -> anyhow::Result<()> {
         if args.allow_tuning { "read and write" } else { "not served" },
         token_file.as_ref().map_or(String::new(), |p| format!("; token in {}", p.display())),
     );
-    let interrupted = Arc::new(AtomicBool::new(false));
-    for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
-        signal_hook::flag::register(signal, Arc::clone(&interrupted))?;
-    }
+    let interrupted = galfenol_edge::stop_on_signals()?;
     let tune = TuneArgs { instance: args.instance.clone(), wait_s: 2.0 };
     let mut cache = LiveCache::default();
     let mut client: Option<Client> = None;

@@ -38,10 +38,7 @@ pub fn run(args: IoCheckArgs) -> anyhow::Result<ExitCode> {
         priority: args.priority,
         run_ids: RunIds::within(u32::try_from(config.scenarios.len()).unwrap_or(u32::MAX)),
     };
-    let stop = Arc::new(AtomicBool::new(false));
-    for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
-        signal_hook::flag::register(signal, Arc::clone(&stop))?;
-    }
+    let stop = galfenol_edge::stop_on_signals()?;
     println!(
         "galfenol io-check: instance \"{}\", T = {} µs, actuation timeout {} ms, command ceiling ±{} V, {}",
         args.instance,

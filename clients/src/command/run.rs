@@ -17,10 +17,7 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
     let kind = super::check_reference::controller_kind(&config, args.controller.as_deref())?;
     super::check_reference::before_running(&config, kind, &args.scenarios)?;
     // Ctrl-C reaches the whole process group: both children stop themselves; we only wait.
-    let interrupted = Arc::new(AtomicBool::new(false));
-    for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
-        signal_hook::flag::register(signal, Arc::clone(&interrupted))?;
-    }
+    let interrupted = galfenol_edge::stop_on_signals()?;
     let config_arg = args.config.display().to_string();
     let mut sim_args = vec!["--config".to_owned(), config_arg.clone(), "--instance".to_owned(), instance.clone()];
     let mut daemon_args = sim_args.clone();

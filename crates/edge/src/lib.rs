@@ -65,3 +65,24 @@ mod tests {
         assert_eq!(exit_code(true), ExitCode::from(2));
     }
 }
+
+/// The stop flag every process of the stack polls: set by SIGINT or SIGTERM, which then no
+/// longer terminate the process (it stops itself, cleanly, at its next poll).
+pub fn stop_on_signals() -> std::io::Result<std::sync::Arc<std::sync::atomic::AtomicBool>> {
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        signal_hook::flag::register(signal, std::sync::Arc::clone(&stop))?;
+    }
+    Ok(stop)
+}
+
+#[cfg(test)]
+mod stop_tests {
+    #[test]
+    fn sigterm_sets_the_stop_flag_and_does_not_terminate() {
+        let stop = super::stop_on_signals().unwrap();
+        assert!(!stop.load(std::sync::atomic::Ordering::SeqCst));
+        signal_hook::low_level::raise(signal_hook::consts::SIGTERM).unwrap();
+        assert!(stop.load(std::sync::atomic::Ordering::SeqCst), "SIGTERM sets the flag");
+    }
+}

@@ -67,10 +67,7 @@ fn run(args: &Args) -> anyhow::Result<()> {
     let config = galfenol_settings::load(&args.config)?;
     let instance = args.instance.clone().unwrap_or_else(|| config.instance.clone());
     let names = ServiceNames::new(&instance).context("--instance")?;
-    let stop = Arc::new(AtomicBool::new(false));
-    for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
-        signal_hook::flag::register(signal, Arc::clone(&stop))?;
-    }
+    let stop = galfenol_edge::stop_on_signals()?;
     // Under systemd (Type=notify, WatchdogSec=): READY once it serves, the watchdog fed by the
     // serving loop. Spawned before the real-time set-up (it must keep neither CPU nor policy).
     let supervisor = match std::env::var_os("NOTIFY_SOCKET") {

@@ -31,10 +31,7 @@ pub fn run(args: MonitorArgs) -> anyhow::Result<()> {
     if !(args.window_s.is_finite() && args.window_s > 0.0) {
         return Err(BadInput(format!("--window-s must be a positive number of seconds, got {}", args.window_s)).into());
     }
-    let stop = Arc::new(AtomicBool::new(false));
-    for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
-        signal_hook::flag::register(signal, Arc::clone(&stop))?;
-    }
+    let stop = galfenol_edge::stop_on_signals()?;
     let mut view = View::new(args.window_s);
     if args.plain { plain(&mut client, &mut view, &stop, args.lines) } else { tui(&mut client, &mut view, &stop) }
 }

@@ -233,10 +233,7 @@ fn record_loop(
     sink: &mut dyn Sink,
 ) -> anyhow::Result<(Tally, Option<(u32, u64)>)> {
     let state = control(args.paused, trigger.is_some());
-    let interrupted = Arc::new(AtomicBool::new(false));
-    for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
-        signal_hook::flag::register(signal, Arc::clone(&interrupted))?;
-    }
+    let interrupted = galfenol_edge::stop_on_signals()?;
 
     let started = Instant::now();
     let mut last_flush = Instant::now();
