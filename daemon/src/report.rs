@@ -10,34 +10,7 @@ use galfenol_trace::durable::{AppendFile, FileError, csv_row};
 use hdrhistogram::Histogram;
 use std::path::{Path, PathBuf};
 
-/// Percentiles of one histogram, in ns.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
-pub struct Percentiles {
-    pub p50: u64,
-    pub p99: u64,
-    pub p999: u64,
-    pub max: u64,
-    pub count: u64,
-}
-
-impl Percentiles {
-    pub fn of(h: &Histogram<u64>) -> Self {
-        Self {
-            p50: h.value_at_quantile(0.5),
-            p99: h.value_at_quantile(0.99),
-            p999: h.value_at_quantile(0.999),
-            max: h.max(),
-            count: h.len(),
-        }
-    }
-}
-
-impl std::fmt::Display for Percentiles {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        let us = |ns: u64| ns as f64 / 1000.0;
-        write!(f, "p50 {:.1} µs, p99 {:.1} µs, p99.9 {:.1} µs, max {:.1} µs", us(self.p50), us(self.p99), us(self.p999), us(self.max))
-    }
-}
+pub use galfenol_bus::histogram::Percentiles;
 
 /// One finished run as the telemetry thread saw it.
 #[derive(Debug, Clone)]

@@ -275,3 +275,56 @@ mod tests {
         }
     }
 }
+
+/// Percentiles of one histogram, ns: the figures every report of the stack gives (the daemon's
+/// run report and `runs.csv`, io-check's evidence, the Foxglove latency channel). All 0 for an
+/// empty histogram (`count` says so).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct Percentiles {
+    pub count: u64,
+    pub p50: u64,
+    pub p90: u64,
+    pub p99: u64,
+    pub p999: u64,
+    pub max: u64,
+}
+
+impl Percentiles {
+    pub fn of(h: &Histogram<u64>) -> Self {
+        Self {
+            count: h.len(),
+            p50: h.value_at_quantile(0.5),
+            p90: h.value_at_quantile(0.9),
+            p99: h.value_at_quantile(0.99),
+            p999: h.value_at_quantile(0.999),
+            max: h.max(),
+        }
+    }
+}
+
+impl std::fmt::Display for Percentiles {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let us = |ns: u64| ns as f64 / 1000.0;
+        write!(f, "p50 {:.1} µs, p99 {:.1} µs, p99.9 {:.1} µs, max {:.1} µs", us(self.p50), us(self.p99), us(self.p999), us(self.max))
+    }
+}
+
+#[cfg(test)]
+mod percentiles_tests {
+    use super::*;
+
+    #[test]
+    fn percentiles_of_a_histogram_in_ns() {
+        let mut h = latency_histogram();
+        for v in 1..=1000u64 {
+            h.record(v * 1000).unwrap();
+        }
+        let p = Percentiles::of(&h);
+        assert_eq!(p.count, 1000);
+        assert!(h.equivalent(p.p50, 500_000) && h.equivalent(p.p90, 900_000) && h.equivalent(p.p99, 990_000), "{p:?}");
+        assert!(h.equivalent(p.p999, 999_000) && h.equivalent(p.max, 1_000_000), "{p:?}");
+        assert_eq!(Percentiles::of(&latency_histogram()), Percentiles::default());
+        let shown = Percentiles { count: 1, p50: 1500, p90: 0, p99: 2000, p999: 2500, max: 3000 }.to_string();
+        assert_eq!(shown, "p50 1.5 µs, p99 2.0 µs, p99.9 2.5 µs, max 3.0 µs");
+    }
+}

@@ -32,6 +32,7 @@
 
 use crate::plan::{self, Plan};
 use crate::session::{Purpose, Received, Sent, Session, Stage};
+use galfenol_bus::histogram::Percentiles;
 use galfenol_bus::{PROTOCOL_VERSION, SampleFlags};
 use std::collections::{BTreeMap, HashMap};
 
@@ -225,29 +226,13 @@ fn percent(part: usize, whole: usize) -> f64 {
     if whole == 0 { 0.0 } else { 100.0 * part as f64 / whole as f64 }
 }
 
-/// Percentiles of a latency distribution, ns.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-struct Percentiles {
-    count: u64,
-    p50: u64,
-    p99: u64,
-    p999: u64,
-    max: u64,
-}
-
 /// Through an HdrHistogram (3 significant digits, 1 ns to 1 h; larger values count as 1 h).
 fn percentiles(values: impl Iterator<Item = u64>) -> Option<Percentiles> {
     let mut h = hdrhistogram::Histogram::<u64>::new_with_bounds(1, 3_600_000_000_000, 3).ok()?;
     for v in values {
         h.saturating_record(v.max(1));
     }
-    (!h.is_empty()).then(|| Percentiles {
-        count: h.len(),
-        p50: h.value_at_quantile(0.5),
-        p99: h.value_at_quantile(0.99),
-        p999: h.value_at_quantile(0.999),
-        max: h.max(),
-    })
+    (!h.is_empty()).then(|| Percentiles::of(&h))
 }
 
 fn percentiles_text(p: &Percentiles) -> String {

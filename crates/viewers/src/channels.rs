@@ -288,7 +288,8 @@ impl RtMessage {
     }
 }
 
-/// Percentiles of one interval histogram, ns (null for an empty interval).
+/// Percentiles of one interval histogram, ns (null for an empty interval): the JSON form of
+/// [`galfenol_bus::histogram::Percentiles`], with the interval's truncation.
 #[derive(Debug, Clone, PartialEq, Serialize, JsonSchema)]
 pub struct Percentiles {
     pub count: u64,
@@ -315,15 +316,18 @@ pub struct LatencyMessage {
 fn percentiles(h: Option<&hdrhistogram::Histogram<u64>>, truncated: bool) -> Percentiles {
     match h.filter(|h| !h.is_empty()) {
         None => Percentiles { count: 0, p50_ns: None, p90_ns: None, p99_ns: None, p99_9_ns: None, max_ns: None, truncated },
-        Some(h) => Percentiles {
-            count: h.len(),
-            p50_ns: Some(h.value_at_quantile(0.50)),
-            p90_ns: Some(h.value_at_quantile(0.90)),
-            p99_ns: Some(h.value_at_quantile(0.99)),
-            p99_9_ns: Some(h.value_at_quantile(0.999)),
-            max_ns: Some(h.max()),
-            truncated,
-        },
+        Some(h) => {
+            let p = galfenol_bus::histogram::Percentiles::of(h);
+            Percentiles {
+                count: p.count,
+                p50_ns: Some(p.p50),
+                p90_ns: Some(p.p90),
+                p99_ns: Some(p.p99),
+                p99_9_ns: Some(p.p999),
+                max_ns: Some(p.max),
+                truncated,
+            }
+        }
     }
 }
 
