@@ -9,20 +9,7 @@ use galfenol_control::{ControlLaw, ControlLawParams, ControllerKind, DobParams, 
 use std::hint::black_box;
 
 fn params(kind: ControllerKind) -> ControlLawParams {
-    ControlLawParams {
-        kind,
-        sample_period_s: 1e-4,
-        model: NominalModel::PAPER,
-        command_limit_v: 10.0,
-        dob: DobParams { q: QFilterKind::FourthOrder { bandwidth_hz: 600.0, damping: 0.8 }, back_calculation: false },
-        pid: PidParams::DESIGN,
-        observer_anti_windup: true,
-        hob_substeps: 2,
-        slope_floor_fraction: 0.05,
-        excitation: galfenol_control::program::ExcitationParams::standard(1e-4, 10.0),
-        probe: None,
-        learning: None,
-    }
+    ControlLawParams::design(kind, 1e-4)
 }
 
 /// The measurements of a closed-loop HOB+DOB run of `reference` on a simple nominal plant: the

@@ -100,6 +100,31 @@ pub struct ControlLawParams {
     pub learning: Option<LearningParams>,
 }
 
+impl ControlLawParams {
+    /// DESIGN's law of `kind` at `sample_period_s` on the paper's nominal model, for tests,
+    /// benches and tools that build a law without a configuration: a ±10 V DAC, the fourth-order
+    /// Q filter at 600 Hz (ζ 0.8) without back-calculation, DESIGN's PID, observer anti-windup,
+    /// 2 RK4 substeps, a slope floor of 5 %, the standard excitation, no probe, no learning. A
+    /// configuration's law comes from `galfenol-settings`, never from here.
+    pub fn design(kind: ControllerKind, sample_period_s: f64) -> Self {
+        let command_limit_v = 10.0;
+        Self {
+            kind,
+            sample_period_s,
+            model: NominalModel::PAPER,
+            command_limit_v,
+            dob: DobParams { q: QFilterKind::FourthOrder { bandwidth_hz: 600.0, damping: 0.8 }, back_calculation: false },
+            pid: PidParams::DESIGN,
+            observer_anti_windup: true,
+            hob_substeps: 2,
+            slope_floor_fraction: 0.05,
+            excitation: crate::program::ExcitationParams::standard(sample_period_s, command_limit_v),
+            probe: None,
+            learning: None,
+        }
+    }
+}
+
 /// What one step produced (for the actuator and for telemetry).
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct StepOutput {
@@ -684,18 +709,10 @@ pub(crate) mod tests {
 
     pub(crate) fn params(kind: ControllerKind) -> ControlLawParams {
         ControlLawParams {
-            kind,
-            sample_period_s: 1e-4,
-            model: NominalModel::PAPER,
             command_limit_v: 100.0,
             dob: DobParams { q: QFilterKind::FourthOrder { bandwidth_hz: 800.0, damping: 0.8 }, back_calculation: false },
-            pid: PidParams::DESIGN,
-            observer_anti_windup: true,
-            hob_substeps: 2,
-            slope_floor_fraction: 0.05,
             excitation: crate::program::ExcitationParams::standard(1e-4, 100.0),
-            probe: None,
-            learning: None,
+            ..ControlLawParams::design(kind, 1e-4)
         }
     }
 

@@ -44,19 +44,11 @@ fn step_never_allocates() {
         QFilterKind::PaperSecondOrder { cutoff_hz: 500.0, damping: 0.8, derivative_cutoff_hz: 2000.0 },
     ] {
         for kind in ControllerKind::NAMED {
+            // The 10 V limit binds: exercises the clamp and anti-windup paths. The standard 9.5 V
+            // excitation against it: the excite kind's clamp is exercised by lowering the ceiling
+            // below.
             let params = ControlLawParams {
-                kind,
-                sample_period_s: 1e-4,
-                model: NominalModel::PAPER,
-                command_limit_v: 10.0, // binds: exercises the clamp and anti-windup paths
                 dob: DobParams { q, back_calculation: true },
-                pid: PidParams::DESIGN,
-                observer_anti_windup: true,
-                hob_substeps: 2,
-                slope_floor_fraction: 0.05,
-                // A 9.5 V excitation against a 10 V limit: the excite kind's clamp is exercised by
-                // lowering the ceiling below.
-                excitation: galfenol_control::program::ExcitationParams::standard(1e-4, 10.0),
                 // The closed-loop kinds play a live-FRF probe in the first 3000 ticks.
                 probe: (kind != ControllerKind::Excite).then_some(galfenol_control::program::MultisineSegment {
                     period_samples: 500,
@@ -75,6 +67,7 @@ fn step_never_allocates() {
                         ..galfenol_control::learning::LearningParams::new(0.3, 350.0)
                     },
                 ),
+                ..ControlLawParams::design(kind, 1e-4)
             };
             let mut law = ControlLaw::new(params, reference.clone()).unwrap();
             if kind == ControllerKind::Excite {
@@ -127,18 +120,9 @@ fn every_reference_kind_steps_without_allocating() {
         let periodic = matches!(shape, Shape::Triangle(_));
         let reference = Reference::new(shape, fade_in_s).unwrap();
         let params = ControlLawParams {
-            kind: ControllerKind::HobDob,
-            sample_period_s: 1e-4,
-            model: NominalModel::PAPER,
             command_limit_v: 3.0,
-            dob: DobParams { q: QFilterKind::FourthOrder { bandwidth_hz: 600.0, damping: 0.8 }, back_calculation: false },
-            pid: PidParams::DESIGN,
-            observer_anti_windup: true,
-            hob_substeps: 2,
-            slope_floor_fraction: 0.05,
-            excitation: galfenol_control::program::ExcitationParams::standard(1e-4, 10.0),
-            probe: None,
             learning: periodic.then(|| galfenol_control::learning::LearningParams::new(0.3, 350.0)),
+            ..ControlLawParams::design(ControllerKind::HobDob, 1e-4)
         };
         let mut law = ControlLaw::new(params, reference).unwrap();
         let before = allocations();

@@ -296,18 +296,10 @@ mod tests {
     /// linear), playing `probe`.
     fn law(kind: ControllerKind, probe: MultisineSegment) -> ControlLawParams {
         ControlLawParams {
-            kind,
-            sample_period_s: T,
             model: linear_model(),
-            command_limit_v: 10.0,
-            dob: DobParams { q: QFilterKind::FourthOrder { bandwidth_hz: 600.0, damping: 0.8 }, back_calculation: false },
-            pid: PidParams::DESIGN,
-            observer_anti_windup: true,
-            hob_substeps: 2,
-            slope_floor_fraction: 0.05,
             excitation: galfenol_control::program::ExcitationParams { multisine: None, loops: None, validation: false },
             probe: Some(probe),
-            learning: None,
+            ..ControlLawParams::design(kind, T)
         }
     }
 

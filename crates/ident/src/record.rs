@@ -114,21 +114,10 @@ pub fn trace_on_twin(program: &Program, law: ControlLawParams, twin: TwinParams)
 /// period and limit), as a [`Record`].
 pub fn run_on_twin(program: &Program, twin: TwinParams) -> Result<Record, RunError> {
     let law = ControlLawParams {
-        kind: galfenol_control::ControllerKind::Excite,
-        sample_period_s: program.sample_period_s,
         model: galfenol_control::NominalModel { amplifier: twin.amplifier, hysteresis: twin.hysteresis, mechanics: twin.mechanics },
         command_limit_v: program.limit_v,
-        dob: galfenol_control::DobParams {
-            q: galfenol_control::QFilterKind::FourthOrder { bandwidth_hz: 600.0, damping: 0.8 },
-            back_calculation: false,
-        },
-        pid: galfenol_control::PidParams::DESIGN,
-        observer_anti_windup: true,
-        hob_substeps: 2,
-        slope_floor_fraction: 0.05,
         excitation: galfenol_control::program::ExcitationParams { multisine: None, loops: None, validation: false },
-        probe: None,
-        learning: None,
+        ..ControlLawParams::design(galfenol_control::ControllerKind::Excite, program.sample_period_s)
     };
     Ok(Record::from_trace(&trace_on_twin(program, law, twin)?, program.sample_period_s))
 }
