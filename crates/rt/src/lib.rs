@@ -8,6 +8,7 @@
 pub mod clock;
 pub mod cyclictest;
 pub mod doctor;
+pub mod irq;
 pub mod process;
 pub mod setup;
 pub mod system;
