@@ -5,7 +5,7 @@
 use criterion::{Criterion, criterion_group, criterion_main};
 use galfenol_control::filter::Tdf2;
 use galfenol_control::tustin::ContinuousTf;
-use galfenol_control::{ControlLaw, ControlLawParams, ControllerKind, DobParams, NominalModel, PidParams, QFilterKind, Reference, Sine};
+use galfenol_control::{ControlLaw, ControlLawParams, ControllerKind, NominalModel, Reference, Sine};
 use std::hint::black_box;
 
 fn params(kind: ControllerKind) -> ControlLawParams {

@@ -1,7 +1,7 @@
 //! `ControlLaw::step()` never touches the heap, for every controller, through clamping and
 //! anti-windup, a live-FRF probe and learning control's period updates. A counting global allocator counts this thread's allocations around the loop.
 
-use galfenol_control::{ControlLaw, ControlLawParams, ControllerKind, DobParams, NominalModel, PidParams, QFilterKind, Reference, Sine};
+use galfenol_control::{ControlLaw, ControlLawParams, ControllerKind, DobParams, QFilterKind, Reference, Sine};
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
 

@@ -58,17 +58,17 @@ pub enum FromEngine {
 /// helper thread (the daemon: [`LearningState::detach_engine`]). Allocates at construction only.
 #[derive(Debug, Clone)]
 pub struct LearningEngine {
-    id: u64,
-    learner: Learner,
-    epoch: u64,
-    latest_m: Box<[f64]>,
-    spares: Vec<Correction>,
+    pub(super) id: u64,
+    pub(super) learner: Learner,
+    pub(super) epoch: u64,
+    pub(super) latest_m: Box<[f64]>,
+    pub(super) spares: Vec<Correction>,
     /// Updates computed.
     pub updates: u64,
 }
 
 /// Corrections per learning state: one in use, one waiting, one being computed, one on its way back.
-const CORRECTIONS: usize = 4;
+pub(super) const CORRECTIONS: usize = 4;
 
 impl LearningEngine {
     /// The learning state whose jobs this engine computes.
@@ -105,18 +105,18 @@ impl LearningEngine {
 
 /// A fixed-capacity queue of messages from the loop (never reallocates).
 #[derive(Debug, Clone)]
-struct Outbox {
+pub(super) struct Outbox {
     items: [Option<ToEngine>; 8],
     head: usize,
     len: usize,
 }
 
 impl Outbox {
-    fn new() -> Self {
+    pub(super) fn new() -> Self {
         Self { items: Default::default(), head: 0, len: 0 }
     }
 
-    fn push(&mut self, message: ToEngine) -> Result<(), ToEngine> {
+    pub(super) fn push(&mut self, message: ToEngine) -> Result<(), ToEngine> {
         if self.len == self.items.len() {
             return Err(message);
         }
@@ -126,12 +126,10 @@ impl Outbox {
         Ok(())
     }
 
-    fn pop(&mut self) -> Option<ToEngine> {
+    pub(super) fn pop(&mut self) -> Option<ToEngine> {
         let m = self.items[self.head].take()?;
         self.head = (self.head + 1) % self.items.len();
         self.len -= 1;
         Some(m)
     }
 }
-
-static NEXT_ID: AtomicU64 = AtomicU64::new(1);

@@ -12,11 +12,6 @@
 //! [`state`].
 
 use crate::reference::{Reference, Shape};
-use num_complex::Complex64;
-use rustfft::{Fft, FftPlanner};
-use std::f64::consts::PI;
-use std::sync::Arc;
-use std::sync::atomic::{AtomicU64, Ordering};
 
 mod engine;
 mod state;

@@ -3,6 +3,10 @@
 //! construction only; called from the real-time thread.
 
 use super::*;
+use super::engine::{CORRECTIONS, Outbox};
+use std::sync::atomic::{AtomicU64, Ordering};
+
+static NEXT_ID: AtomicU64 = AtomicU64::new(1);
 
 /// Learning control's state in the law (the loop's side): the correction in use, the period's
 /// error being recorded, its figures, and the safety checks. The correction learned from period
@@ -385,7 +389,9 @@ impl LearningState {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::learning::update::tests::reference;
     use crate::reference::Sine;
+    use std::f64::consts::PI;
 
     const T: f64 = 1e-4;
 

@@ -142,13 +142,13 @@ impl Learner {
 }
 
 #[cfg(test)]
-mod tests {
+pub(super) mod tests {
     use super::*;
     use crate::reference::Sine;
 
     const T: f64 = 1e-4;
 
-    fn reference(sines: &[(f64, f64)]) -> Reference {
+    pub(in crate::learning) fn reference(sines: &[(f64, f64)]) -> Reference {
         let s: Vec<Sine> = sines.iter().map(|&(a, f)| Sine { amplitude: a, frequency_hz: f, phase_rad: 0.3 }).collect();
         Reference::sines(&s, 0.0).unwrap()
     }
