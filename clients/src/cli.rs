@@ -288,7 +288,7 @@ pub struct LinkArgs {
     #[arg(long, value_name = "FILE")]
     pub zenoh_config: Option<PathBuf>,
     /// Also carry operator requests (clear-fault, live tuning) from the watching host to the
-    /// daemon and the replies back. Both sides must pass it. Secure the link first (README).
+    /// daemon and the replies back. Both sides must pass it. Secure the link first (docs/remote.md).
     #[arg(long)]
     pub allow_operator_requests: bool,
     /// Keep the bridge off this CPU (the loop's; "none": anywhere).

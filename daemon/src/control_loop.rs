@@ -476,7 +476,7 @@ fn realtime(law: &mut ControlLaw, p: &LoopParams, first: Arrivals, run: &mut Run
             // The hand-over: a clocked I/O process at our priority was woken by the same release
             // and runs now, before this thread sleeps. On a VM the sleep's timer write is where
             // the host tends to take the vCPU away, which would leave the sample for the next
-            // release unanswered (README "Benchmarks").
+            // release unanswered (docs/benchmarks.md).
             std::thread::yield_now();
         }
         let advance = schedule.advance(rec.sent_ns);

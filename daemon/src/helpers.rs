@@ -8,7 +8,7 @@
 use std::thread::JoinHandle;
 
 /// Stack of the telemetry thread: CSV formatting, hdrhistogram's deflate encoder and tracing's
-/// formatting. Measured use: 208 KiB touched (README "Memory": smaps of a run without mlockall).
+/// formatting. Measured use: 208 KiB touched (docs/architecture.md, "Memory": smaps of a run without mlockall).
 pub const TELEMETRY_STACK_BYTES: usize = 512 * 1024;
 /// Stack of the tuning thread: TOML parsing and the configuration's whole validation per request
 /// (its measured use is not above the telemetry thread's; the same size).

@@ -209,7 +209,7 @@ fn select_scenarios(config: &Config, names: &[String]) -> Result<Vec<u32>, Daemo
 }
 
 impl Daemon {
-    /// Load `config_path`, apply `options`, and bring everything up in the README's order:
+    /// Load `config_path`, apply `options`, and bring everything up in the order docs/architecture.md gives:
     /// helper threads, then memory locking, pinning and SCHED_FIFO on this thread, then the bus.
     pub fn start(config_path: &Path, options: Options) -> Result<Self, DaemonError> {
         let available = galfenol_rt::system::available_cpus();

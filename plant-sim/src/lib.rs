@@ -1,5 +1,5 @@
-//! The plant simulator process: the digital twin behind the I/O contract (README "The I/O
-//! contract"), exactly as a hardware I/O process would sit behind it: the twin is a device of
+//! The plant simulator process: the digital twin behind the I/O contract
+//! (docs/io-contract.md), exactly as a hardware I/O process would sit behind it: the twin is a device of
 //! the `galfenol-io` crate, which keeps the contract's rules and timing.
 //!
 //! In real time it samples on the daemon's release grid whatever the daemon does, and a command

@@ -14,7 +14,7 @@ use std::sync::Arc;
 use std::sync::atomic::AtomicBool;
 
 #[derive(Debug, Parser)]
-#[command(name = "galfenol-plant-sim", version, about = "The galfenol stage's digital twin behind the I/O contract (see README)")]
+#[command(name = "galfenol-plant-sim", version, about = "The galfenol stage's digital twin behind the I/O contract (docs/io-contract.md)")]
 struct Args {
     /// Configuration file (the same file the daemon loads).
     #[arg(long, value_name = "FILE")]

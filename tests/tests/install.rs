@@ -26,6 +26,9 @@ fn install_reinstall_uninstall_purge() {
         "etc/udev/rules.d/60-galfenol.rules",
         "etc/galfenol/galfenol.toml",
         "usr/local/share/doc/galfenol/README.md",
+        "usr/local/share/doc/galfenol/CHANGELOG.md",
+        "usr/local/share/doc/galfenol/config/README.md",
+        "usr/local/share/doc/galfenol/docs/deploying.md",
     ] {
         assert!(root.path().join(f).exists(), "{f} missing");
     }

@@ -3,7 +3,7 @@
 //! bridge` over zenoh on 127.0.0.1; a Foxglove client (`@foxglove/ws-protocol`, Node) on
 //! `galfenol foxglove`; the PyPI `mcap` reader on `galfenol record --format mcap`.
 //!
-//! Who may connect (README "Who may do what"): a Foxglove client without the token, with a wrong
+//! Who may connect (docs/remote.md, "Who may do what"): a Foxglove client without the token, with a wrong
 //! one, or from a browser page not allowed is refused at the handshake and changes nothing; a
 //! process of another uid can neither reach the bus nor read the token; a bridge carries operator
 //! requests only over a loopback-only or mutual-TLS link and attributes each to its zenoh peer.

@@ -1,6 +1,6 @@
 //! Soak: the real processes in real time, scenarios repeated (`galfenold --forever`) with a
 //! recorder attached, for `GALFENOL_SOAK_PASSES` completed passes (default 4) and at least
-//! `GALFENOL_SOAK_S` seconds (default 0; the README's 10-minute soak sets 600). Every tick of every pass the recorder saw whole is recorded or counted as missing,
+//! `GALFENOL_SOAK_S` seconds (default 0; the 10-minute soak of docs/failure-behaviour.md sets 600). Every tick of every pass the recorder saw whole is recorded or counted as missing,
 //! resident memory of both processes stays flat, and no fault is unexplained: each fault the
 //! daemon logs must come with its own CPU starved at the same time (a machine stall: on this VM
 //! the hypervisor steals the CPU for milliseconds now and then; the steal time is printed).
@@ -20,7 +20,7 @@ fn rss_kib(pid: i32) -> u64 {
     status_kib(pid, "VmRSS")
 }
 
-/// The daemon's memory targets (README "Memory"), KiB: private resident memory and locked memory.
+/// The daemon's memory targets (docs/architecture.md, "Memory"), KiB: private resident memory and locked memory.
 const DAEMON_RSS_ANON_MAX_KIB: u64 = 8 * 1024;
 const DAEMON_VM_LCK_MAX_KIB: u64 = 64 * 1024;
 
@@ -37,7 +37,7 @@ fn soak_realtime_with_a_recorder() {
     let _serial = galfenol_tests::realtime_lock();
     // The verdict counts passes and ticks, never what fits in a wall-clock window: the soak runs
     // until GALFENOL_SOAK_PASSES passes (default 4) have completed, and at least GALFENOL_SOAK_S
-    // seconds (default 0; the README's 10-minute soak sets 600). A watchdog only guards a hang.
+    // seconds (default 0; the 10-minute soak of docs/failure-behaviour.md sets 600). A watchdog only guards a hang.
     let env = |k: &str| std::env::var(k).ok().and_then(|v| v.parse::<u64>().ok());
     let want_passes = env("GALFENOL_SOAK_PASSES").unwrap_or(4).max(2) as usize;
     let soak_s = env("GALFENOL_SOAK_S").unwrap_or(0);

@@ -76,7 +76,7 @@ fn stage(dir: &Path) {
         let o = Command::new("cp").arg("-a").arg(from).arg(to).output().unwrap();
         assert!(o.status.success(), "cp {} {}: {}", from.display(), to.display(), text(&o));
     };
-    for part in ["scripts", "config", "README.md"] {
+    for part in ["scripts", "config", "README.md", "CHANGELOG.md", "docs"] {
         copy(&repo_file(part), &dir.join(part));
     }
     let release = dir.join("target/release");

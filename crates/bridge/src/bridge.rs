@@ -31,7 +31,7 @@ pub enum BridgeError {
     Instance(String),
     /// Operator requests asked for on a link that is neither loopback-only nor mutual TLS with
     /// access control.
-    #[error("--allow-operator-requests: refused: {0} (README \"Operator requests across hosts\")")]
+    #[error("--allow-operator-requests: refused: {0} (docs/remote.md, \"Operator requests across hosts\")")]
     OperatorRequests(String),
 }
 

@@ -1,4 +1,4 @@
-//! Message layouts of the I/O contract (README "The I/O contract").
+//! Message layouts of the I/O contract (docs/io-contract.md).
 //!
 //! Layouts only: no behaviour beyond constructors and flag helpers.
 

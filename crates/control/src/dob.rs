@@ -262,7 +262,7 @@ mod tests {
     }
 
     /// Prints how far each 4th-order filter is from its continuous response at 1000 Hz without the
-    /// warping correction (for the README); asserts the warping is the whole difference.
+    /// warping correction (for README.md, "Deviations a user should know"); asserts the warping is the whole difference.
     #[test]
     fn warping_at_1000hz_is_the_only_difference() {
         let t = 1e-4;
@@ -278,7 +278,7 @@ mod tests {
         let warped = (hd - q.response(crate::tustin::warped_rad_s(omega, t))).norm() / hd.norm();
         println!("Q(800 Hz) at 1000 Hz: {:.2} % from continuous, {warped:e} after warping", direct * 100.0);
         assert!(warped < 1e-9);
-        assert!(direct > 5e-3, "if this fails the README's statement about warping is stale");
+        assert!(direct > 5e-3, "if this fails the statement about warping in README.md's deviations is stale");
     }
 
     fn run_loop(dob: &mut DisturbanceObserver, disturbance: impl Fn(f64) -> f64, seconds: f64) -> (f64, f64) {

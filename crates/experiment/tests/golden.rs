@@ -62,7 +62,7 @@ fn check(config: &str, twin: &str, kind: ControllerKind, file: &str, expected_ma
         );
     }
     let m = metrics(&trace, None, scenario.error_window_s);
-    // The golden file's own max error over the window (the README table rounds it).
+    // The golden file's own max error over the window (the tables of docs/reproducing-the-paper.md round it).
     let golden_max_um = (500..g.y.len()).map(|k| (g.x_d[k] - g.y[k]).abs()).fold(0.0, f64::max) * 1e6;
     assert!(
         (golden_max_um / expected_max_error_um - 1.0).abs() < 5e-3,

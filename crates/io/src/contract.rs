@@ -1,4 +1,4 @@
-//! The I/O contract as one state machine (README "The I/O contract"): ARM, run and sequence
+//! The I/O contract as one state machine (docs/io-contract.md): ARM, run and sequence
 //! tracking, zero-order hold over gaps, duplicates and foreign messages ignored, non-finite
 //! commands made 0 V, every command clamped to the I/O side's own hard ceiling, the actuation
 //! timeout's safe state, joining a daemon in fault, END_OF_RUN, the wall-clock timing rules,

@@ -1,4 +1,4 @@
-//! The I/O side of the galfenol I/O contract (README "The I/O contract"), for the plant
+//! The I/O side of the galfenol I/O contract (docs/io-contract.md), for the plant
 //! simulator and for a lab's own hardware I/O process alike.
 //!
 //! - [`device`]: the small trait a device implements (sample at an instant, apply a command at

@@ -1,4 +1,4 @@
-//! `galfenol io-check`: plays the daemon's side of the I/O contract (README "The I/O contract")
+//! `galfenol io-check`: plays the daemon's side of the I/O contract (docs/io-contract.md)
 //! against a running I/O process, the simulator or a lab's hardware I/O process, and judges
 //! every rule of the contract from what came back.
 //!

@@ -20,7 +20,7 @@ pub struct WatchdogReport {
     pub warning: Option<String>,
 }
 
-const WHY: &str = "if this I/O process is killed (SIGKILL), stalls or crashes, the DAC keeps its last output and the amplifier its last voltage: neither the daemon nor the contract's actuation timeout can act then. Use a DAQ output watchdog or an amplifier enable on a timer, and declare it (Device::hardware_watchdog; README \"Writing an I/O process for your DAQ\")";
+const WHY: &str = "if this I/O process is killed (SIGKILL), stalls or crashes, the DAC keeps its last output and the amplifier its last voltage: neither the daemon nor the contract's actuation timeout can act then. Use a DAQ output watchdog or an amplifier enable on a timer, and declare it (Device::hardware_watchdog; docs/writing-an-io-process.md, \"A real DAQ needs a hardware watchdog\")";
 
 /// The report for `session`.
 pub fn report(session: &Session) -> WatchdogReport {

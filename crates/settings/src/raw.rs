@@ -202,8 +202,8 @@ pub struct RawController {
     pub learning: Option<RawLearning>,
 }
 
-/// `[controller.learning]`: learning the repeating error of a periodic reference (README
-/// "Learning control"). Every key optional; off unless `enabled = true`.
+/// `[controller.learning]`: learning the repeating error of a periodic reference
+/// (docs/learning.md). Every key optional; off unless `enabled = true`.
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct RawLearning {
@@ -224,7 +224,7 @@ pub struct RawLearning {
 }
 
 /// `[controller.probe]`: a multisine added to a closed-loop controller's command once, for the
-/// live FRF (README "Live frequency response"). Every key optional; `amplitude_v = 0` (the
+/// live FRF (docs/identification.md, "5. Measure the running loop"). Every key optional; `amplitude_v = 0` (the
 /// default) is no probe.
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -243,8 +243,8 @@ pub struct RawProbe {
     pub seed: Option<u64>,
 }
 
-/// `[controller.excitation]`: the identification program of the `excite` kind (README "Identify
-/// your stage"); every key optional, defaults as `galfenol identify`'s.
+/// `[controller.excitation]`: the identification program of the `excite` kind
+/// (docs/identification.md); every key optional, defaults as `galfenol identify`'s.
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct RawExcitation {

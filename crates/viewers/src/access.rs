@@ -1,5 +1,5 @@
 //! Who may open the live view: the rules a WebSocket upgrade request must pass before anything
-//! is sent to it (DESIGN §11, README "Who may do what"), and the connection token.
+//! is sent to it (DESIGN §11, docs/remote.md "Who may do what", docs/foxglove.md "Who may connect"), and the connection token.
 //!
 //! - **Origin**: a browser names the page that opened the connection; one not listed with
 //!   `--allow-origin` (exact match) is refused, so a web page open on the host cannot reach the

@@ -3,7 +3,7 @@
 //!
 //! [`McapRecording::flush`] ends the open chunk and hands it to the file, so a recorder killed
 //! mid-run leaves every message up to its last flush readable (the file then has no summary: a
-//! streaming reader reads it, see the README); written through a `galfenol_trace::durable::StagedFile`
+//! streaming reader reads it, see docs/foxglove.md); written through a `galfenol_trace::durable::StagedFile`
 //! the file only ever ends on such a flush, a failed write included. It never talks to the bus.
 
 use crate::channels::{

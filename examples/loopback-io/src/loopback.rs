@@ -81,8 +81,8 @@ impl Device for Loopback {
     /// The loopback's "DAC" is this process's own model, which has no watchdog: declared as
     /// such (`io-check --hardware` warns about it). A real card's driver declares what the card
     /// does when nothing writes it, e.g. `HardwareWatchdog::SafeWithinMs(20)` for an output
-    /// watchdog that goes to 0 V 20 ms after the last write (README "Writing an I/O process for
-    /// your DAQ").
+    /// watchdog that goes to 0 V 20 ms after the last write (docs/writing-an-io-process.md, "A real DAQ
+    /// needs a hardware watchdog").
     fn hardware_watchdog(&self) -> HardwareWatchdog {
         HardwareWatchdog::HoldsLastOutput
     }

@@ -193,7 +193,7 @@ fn r_loops_long(raw: Option<&RawExcitation>) -> bool {
     raw.is_some_and(|r| r.loops_cycles.is_some() || r.loops_frequency_hz.is_some())
 }
 
-/// The probe's defaults (README "Live frequency response"): 5–500 Hz, 0.1 s periods (lines every
+/// The probe's defaults (docs/identification.md, "5. Measure the running loop"): 5–500 Hz, 0.1 s periods (lines every
 /// 10 Hz), 8 measured periods, flat, seed 1; off until `amplitude_v` is set.
 pub const PROBE_DEFAULTS: (f64, [f64; 2], f64, usize, u64) = (0.0, [5.0, 500.0], 0.1, 8, 1);
 
@@ -253,7 +253,7 @@ fn probe(c: &mut Checker, key: &KeyPath, raw: &RawProbe, kind: ControllerKind, f
     }
 }
 
-/// `[controller.learning]`'s defaults (README "Learning control", DESIGN §9): γ 0.3, f_c 350 Hz,
+/// `[controller.learning]`'s defaults (docs/learning.md, DESIGN §9): γ 0.3, f_c 350 Hz,
 /// the DOB at 200 Hz while learning, start after the fade-in, |Δ| ≤ 0.2 µm, freeze after 4
 /// growing periods.
 pub const LEARNING_DEFAULTS: (f64, f64, f64, f64, f64, u32) = (0.3, 350.0, 200.0, 0.0, 0.2, 4);
