@@ -11,7 +11,6 @@ use std::io::Write;
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::sync::Arc;
-use std::sync::atomic::AtomicBool;
 
 #[derive(Debug, Parser)]
 #[command(name = "galfenol-plant-sim", version, about = "The galfenol stage's digital twin behind the I/O contract (docs/io-contract.md)")]

@@ -8,12 +8,10 @@
 //! The bridge keeps off the loop's CPU (`--avoid-cpu`, the default layout's CPU 1) before zenoh
 //! starts its threads, so they inherit that. It never makes the daemon wait.
 
-use galfenol_cli::cli::{BridgeArgs, BridgeSide};
-use galfenol_cli::exit::BadInput;
 use galfenol_bridge::link::{LinkConfig, LinkError};
 use galfenol_bridge::{Bridge, BridgeError, Side, Stats};
-use std::sync::Arc;
-use std::sync::atomic::AtomicBool;
+use galfenol_cli::cli::{BridgeArgs, BridgeSide};
+use galfenol_cli::exit::BadInput;
 use std::time::Duration;
 
 pub fn run(args: BridgeArgs) -> anyhow::Result<()> {

@@ -15,16 +15,15 @@
 //! reads never become more than one daemon request per second. It never affects the loop: it is
 //! a telemetry client like `monitor`.
 
+use galfenol_bus::params::{ParamOp, ParamStatus};
 use galfenol_cli::cli::{ChangeArgs, FoxgloveArgs, TuneArgs};
 use galfenol_cli::exit::BadInput;
 use galfenol_cli::telemetry::Client;
-use galfenol_bus::params::{ParamOp, ParamStatus};
 use galfenol_viewers::access::{Access, is_loopback_host, new_token};
 use galfenol_viewers::live_view::{ClientRef, LiveView, ParameterCall, TlsFiles, ViewOptions};
 use galfenol_viewers::parameters::{assignments, not_live, select};
 use std::path::PathBuf;
-use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
 
 /// No trace or status for this long: the daemon went away; attach again.
@@ -222,8 +221,8 @@ impl LiveCache {
 
 /// The live parameter set's text, or why not (no daemon, no reply).
 fn live_text(tune: &TuneArgs) -> Result<String, String> {
-    let (reply, text) =
-        galfenol_cli::command::params::request(tune, &ChangeArgs { fade_ms: None, at_tick: None }, ParamOp::GET, "").map_err(|e| e.to_string())?;
+    let (reply, text) = galfenol_cli::command::params::request(tune, &ChangeArgs { fade_ms: None, at_tick: None }, ParamOp::GET, "")
+        .map_err(|e| e.to_string())?;
     if reply.status == ParamStatus::REFUSED { Err(text) } else { Ok(text) }
 }
 
@@ -252,7 +251,13 @@ fn answer(call: ParameterCall, tune: &TuneArgs, cache: &mut LiveCache, view: &Li
                 Err(e) => return unchanged(cache, &client, format!("refused: {e}")),
             };
             let via = format!("foxglove {}", client.peer());
-            match galfenol_cli::command::params::request_via(tune, &ChangeArgs { fade_ms: None, at_tick: None }, ParamOp::SET, &lines.join("\n"), &via) {
+            match galfenol_cli::command::params::request_via(
+                tune,
+                &ChangeArgs { fade_ms: None, at_tick: None },
+                ParamOp::SET,
+                &lines.join("\n"),
+                &via,
+            ) {
                 Ok((reply, text)) if reply.status == ParamStatus::REFUSED => {
                     unchanged(cache, &client, format!("refused by the daemon: {text}"))
                 }

@@ -8,8 +8,6 @@ use comfy_table::{ContentArrangement, Table, presets::UTF8_FULL_CONDENSED};
 use galfenol_bus::ServiceNames;
 use galfenol_iocheck::{CheckOptions, RunIds};
 use std::process::ExitCode;
-use std::sync::Arc;
-use std::sync::atomic::AtomicBool;
 
 pub fn run(args: IoCheckArgs) -> anyhow::Result<ExitCode> {
     let names = ServiceNames::new(&args.instance).map_err(|e| BadInput(format!("--instance: {e}")))?;

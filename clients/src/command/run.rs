@@ -5,8 +5,7 @@
 use crate::cli::RunArgs;
 use crate::launch::{Guarded, sibling, start_plant_sim};
 use std::process::Command;
-use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::Ordering;
 use std::time::Duration;
 
 pub fn run(args: RunArgs) -> anyhow::Result<()> {

@@ -265,7 +265,7 @@ mod tests {
     use crate::record::run_on_twin;
     use galfenol_control::excitation::Spectrum;
     use galfenol_control::program::MultisineSegment;
-    use galfenol_control::{ControllerKind, DobParams, NominalModel, PidParams, QFilterKind};
+    use galfenol_control::{ControllerKind, NominalModel};
 
     const T: f64 = 1e-4;
 

@@ -11,7 +11,6 @@ use clap::Parser;
 use galfenol_bus::ServiceNames;
 use std::process::ExitCode;
 use std::sync::Arc;
-use std::sync::atomic::AtomicBool;
 
 #[derive(Debug, Parser)]
 #[command(name = "galfenol-loopback-io", version, about = "Example I/O process: an analog loopback (RC low-pass) behind the I/O contract")]

@@ -311,7 +311,7 @@ mod tests {
         use galfenol_bus::telemetry::TraceFlags;
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("idle-galfenold.csv");
-        let mut text = super::super::record::record_header().join(",") + "\n";
+        let mut text = crate::command::record::record_header().join(",") + "\n";
         // A first run (k 0..4, one overrun and one stale sample), then the same scenario again.
         for k in 0..5 {
             let flags = match k {

@@ -15,7 +15,6 @@ use crate::cli::MonitorArgs;
 use crate::exit::BadInput;
 use crate::telemetry::Client;
 use ratatui::crossterm::event::{self, Event, KeyCode};
-use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 use view::View;

@@ -143,11 +143,12 @@ impl TimeBase {
             return None;
         }
         let mean = points.iter().map(|p| p.reference_um).sum::<f64>() / n as f64;
-        let (lo, hi) = points.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), p| (lo.min(p.reference_um), hi.max(p.reference_um)));
+        let (lo, hi) =
+            points.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), p| (lo.min(p.reference_um), hi.max(p.reference_um)));
         // A hysteresis of 10 % of the span: noise-free references need none, a file reference's
         // quantization does.
         let band = (hi - lo) * 0.1;
-        if !(band > 0.0) {
+        if band.is_nan() || band <= 0.0 {
             return None;
         }
         let (mut first, mut last, mut crossings) = (None, 0.0, 0u64);

@@ -26,7 +26,7 @@ use hdrhistogram::serialization::{Serializer, V2DeflateSerializer};
 use std::io::{BufRead, Write};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, AtomicU8, Ordering};
+use std::sync::atomic::{AtomicU8, Ordering};
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 use tally::Tally;
 use trigger::{Take, Trigger, TriggerWindow};

@@ -2,8 +2,8 @@
 //! the correction applied, the schedule, the safety limits (freeze and withdraw). Allocates at
 //! construction only; called from the real-time thread.
 
-use super::*;
 use super::engine::{CORRECTIONS, Outbox};
+use super::*;
 use std::sync::atomic::{AtomicU64, Ordering};
 
 static NEXT_ID: AtomicU64 = AtomicU64::new(1);
