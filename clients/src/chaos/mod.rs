@@ -790,12 +790,26 @@ pub fn log_explanations(log: &str) -> (u64, Vec<(u64, String)>) {
     (begun, ended)
 }
 
-/// Judge one fault's window from the referee's findings.
-fn judge(mut p: Pending, r: &Referee, explanations: &[(u64, String)], rules: Rules) -> FaultResult {
-    // Bad samples are planned by sample number (release index), judged by tick: releases the
-    // daemon skipped before the injection (while the I/O process restarted) put it that many
-    // ticks earlier. Shift the window by the offset seen: the first bad input at most
-    // SKIP_SLACK_TICKS before the planned tick.
+/// Each fault's window where the trace shows it ([`align`]), and each window ended where the
+/// next begins: a window shifted earlier takes its ticks from the one before, so that every daemon
+/// fault is judged in exactly one window.
+fn align_all(pending: &mut [Pending], r: &Referee) {
+    for p in pending.iter_mut() {
+        align(p, r);
+    }
+    for i in 1..pending.len() {
+        let from = pending[i].from;
+        if pending[i - 1].to >= from {
+            pending[i - 1].to = from.saturating_sub(1).max(pending[i - 1].from);
+        }
+    }
+}
+
+/// Bad samples are planned by sample number (release index), judged by tick: releases the daemon
+/// skipped before the injection (while the I/O process restarted) put it that many ticks earlier.
+/// Shift the window by the offset seen: the first bad input at most SKIP_SLACK_TICKS before the
+/// planned tick.
+fn align(p: &mut Pending, r: &Referee) {
     if let (Fault::BadSamples { kind, count }, Some((planned, _)), Some(w)) = (&p.fault, p.injection, p.watch)
         && *kind != SampleFault::Duplicate
     {
@@ -820,6 +834,11 @@ fn judge(mut p: Pending, r: &Referee, explanations: &[(u64, String)], rules: Rul
             p.injection = Some((t.sequence, p.injection.map_or(0, |i| i.1)));
         }
     }
+}
+
+/// Judge one fault's window from the referee's findings.
+/// (Call [`align_all`] on the schedule first.)
+fn judge(mut p: Pending, r: &Referee, explanations: &[(u64, String)], rules: Rules) -> FaultResult {
     let mut failures = std::mem::take(&mut p.failures);
     let mut notes = std::mem::take(&mut p.notes);
     let faults: Vec<DaemonFault> = r
@@ -1082,6 +1101,7 @@ pub fn run(opts: Options) -> anyhow::Result<Outcome> {
     let (log_begun, explanations) = log_explanations(&log);
     let seen = shared.seen.lock().expect("telemetry reader");
     let r = seen.referee.as_ref().expect("referee");
+    align_all(&mut pending, r);
     let results: Vec<FaultResult> = pending.into_iter().map(|p| judge(p, r, &explanations, rules)).collect();
 
     let mut summary = Summary {
@@ -1317,5 +1337,33 @@ mod tests {
         let mut p = pending(Fault::BadSamples { kind: SampleFault::Drop, count: 5 }, 20, 30);
         (p.injection, p.watch) = (Some((20, 5)), Some(w));
         assert!(judge(p, &r, &[], RULES).failures.iter().any(|f| f.contains("not seen")));
+    }
+
+    #[test]
+    fn a_window_shifted_earlier_ends_the_one_before_so_each_fault_is_judged_once() {
+        use galfenol_bus::telemetry::pack_events;
+        let nan = pack_events(Some(RejectReason::NonFinite), None);
+        let bad = pack_events(Some(RejectReason::NonFinite), Some(FaultCause::BadSamples));
+        let mut r = Referee::new(RULES);
+        // Planned at sample 15; three releases were skipped before it, so the trace shows it at 12.
+        let w = r.watch(15u64.saturating_sub(SKIP_SLACK_TICKS), 18);
+        for k in 0..12 {
+            r.tick(t(k, 0, 0, 1.0));
+        }
+        r.tick(t(12, TraceFlags::REJECTED_SAMPLE, nan, 1.0));
+        r.tick(t(13, TraceFlags::REJECTED_SAMPLE | TraceFlags::FAULT, bad, 0.0));
+        r.tick(t(14, TraceFlags::FAULT, bad, 0.0));
+        for k in 15..25 {
+            r.tick(t(k, 0, 0, 0.1));
+        }
+        let kill = pending(Fault::IoKill { down_ms: 10 }, 0, 13);
+        let mut samples = pending(Fault::BadSamples { kind: SampleFault::Nan, count: 2 }, 14, 20);
+        (samples.injection, samples.watch) = (Some((15, 2)), Some(w));
+        let mut schedule = vec![kill, samples];
+        align_all(&mut schedule, &r);
+        assert_eq!((schedule[0].to, schedule[1].from, schedule[1].injection), (10, 11, Some((12, 2))));
+        let judged: Vec<FaultResult> = schedule.into_iter().map(|p| judge(p, &r, &[(13, "bad_samples".into())], RULES)).collect();
+        assert_eq!((judged[0].faults.len(), judged[1].faults.len()), (0, 1), "the bad samples' fault is the bad samples' alone");
+        assert!(judged[1].survived(), "{:?}", judged[1].failures);
     }
 }
