@@ -713,7 +713,8 @@ fn foxglove_admits_only_the_token_holder_and_tunes_only_live_keys_only_when_allo
     // The daemon's record of the change: the Foxglove server's process as the daemon identified
     // it, for this connection's peer address.
     let generation = after_set.lines().find(|l| l.starts_with("# generation 1 ")).unwrap_or_else(|| panic!("{after_set}"));
-    assert!(generation.contains(&format!("(galfenol) for foxglove {local}")), "{generation}");
+    // (The view runs in galfenol-remote, which `galfenol foxglove` execs.)
+    assert!(generation.contains(&format!("(galfenol-remote) for foxglove {local}")), "{generation}");
     assert!(generation.contains("controller.dob.bandwidth_hz: 600.0 → 450"), "{generation}");
     let (values, errors) = foxglove_set(&mut ws, "not-live", "controller.sample_rate_hz", serde_json::json!(5000));
     assert!(errors.iter().any(|e| e.contains("controller.sample_rate_hz: not live: restart needed")), "{errors:?}");
