@@ -241,7 +241,8 @@ fn random_requests_never_kill_the_daemon_and_each_gets_a_reply() {
     }
     assert!(
         restored.as_ref().is_some_and(|(status, _)| *status != galfenol_bus::params::ParamStatus::REFUSED),
-        "restoring the start's set: {restored:?}"
+        "restoring the start's set: {restored:?}\nthe daemon's log's last lines:\n{}",
+        tail(&log, 30)
     );
     std::thread::sleep(Duration::from_millis(500));
     let rss_after = proc_status_kib(daemon.pid(), "RssAnon").unwrap();
