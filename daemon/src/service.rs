@@ -226,9 +226,7 @@ impl Daemon {
         };
         let kind = match options.controller.as_deref() {
             None => config.controller.kind,
-            Some(name) => ControllerKind::from_name(name).ok_or_else(|| {
-                bad("--controller", format!("unknown controller \"{name}\"; expected nocomp, pid, hob, hobdob or excite"))
-            })?,
+            Some(name) => ControllerKind::parse_among(name, &ControllerKind::NAMED).map_err(|e| bad("--controller", e.to_string()))?,
         };
         let runs = select_scenarios(&config, &options.scenarios)?;
         if let Some(dir) = &options.trace_dir {

@@ -142,7 +142,9 @@ fn a_live_frf_on_the_running_loop_matches_the_in_process_estimate_and_leaves_no_
         checked += 1;
         consistent += (distance <= 4.0 * (std * std + l.std * l.std).sqrt() + 0.05 * l.response.norm()) as usize;
         // The model column is the controller's model under the same command.
-        assert!(!row["model_re"].is_empty());
+        let (model_re, model_im): (f64, f64) = (row["model_re"].parse().unwrap(), row["model_im"].parse().unwrap());
+        let model_off = (model_re - l.response.re).hypot(model_im - l.response.im) / l.response.norm();
+        assert!(model_off.is_finite() && model_off < 0.25, "the model at {f} Hz is {model_off} of the twin's response away: {row:?}");
     }
     assert!(checked >= 8 && consistent * 10 >= checked * 8, "{consistent} of {checked} lines consistent:\n{said}");
 }

@@ -40,8 +40,7 @@ pub fn run(args: CheckReferenceArgs) -> anyhow::Result<()> {
 pub(crate) fn controller_kind(config: &Config, name: Option<&str>) -> Result<ControllerKind, BadInput> {
     match name {
         None => Ok(config.controller.kind),
-        Some(name) => ControllerKind::from_name(name.trim())
-            .ok_or_else(|| BadInput(format!("--controller: unknown controller \"{name}\"; expected nocomp, pid, hob or hobdob"))),
+        Some(name) => ControllerKind::parse_among(name.trim(), &ControllerKind::ALL).map_err(|e| BadInput(format!("--controller: {e}"))),
     }
 }
 

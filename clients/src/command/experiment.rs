@@ -15,11 +15,8 @@ pub fn run(args: ExperimentArgs) -> anyhow::Result<()> {
         .controllers
         .iter()
         .map(|name| {
-            ControllerKind::from_name(name.trim()).ok_or_else(|| {
-                BadInput(format!(
-                    "--controller: unknown controller \"{name}\"; expected a comma-separated list of nocomp, pid, hob, hobdob"
-                ))
-            })
+            ControllerKind::parse_among(name.trim(), &ControllerKind::ALL)
+                .map_err(|e| BadInput(format!("--controller: {e} (a comma-separated list)")))
         })
         .collect::<Result<Vec<_>, _>>()?;
     let mut plan = Plan::new(&config, &args.scenarios, &controllers).map_err(|e| BadInput(format!("--scenario: {e}")))?;

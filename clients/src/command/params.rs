@@ -143,8 +143,9 @@ pub fn apply(args: ApplyArgs) -> anyhow::Result<ExitCode> {
 }
 
 pub fn switch(args: SwitchArgs) -> anyhow::Result<ExitCode> {
-    if galfenol_control::ControllerKind::from_name(&args.controller).is_none() {
-        return Err(BadInput(format!("unknown controller \"{}\"; expected nocomp, pid, hob or hobdob", args.controller)).into());
+    use galfenol_control::ControllerKind;
+    if let Err(e) = ControllerKind::parse_among(&args.controller, &ControllerKind::ALL) {
+        return Err(BadInput(e.to_string()).into());
     }
     let (reply, text) = request(&args.tune, &args.change, ParamOp::SET, &format!("controller.kind=\"{}\"", args.controller))?;
     report(&reply, &text)

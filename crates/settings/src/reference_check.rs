@@ -114,3 +114,106 @@ pub fn check_scenario(controller: &ControlLawParams, scenario: &Scenario) -> Res
 pub fn check_scenarios(config: &Config, controller: &ControlLawParams, names: &[String]) -> Result<Vec<ScenarioCheck>, ControlLawError> {
     config.scenarios.iter().filter(|s| names.is_empty() || names.contains(&s.name)).map(|s| check_scenario(controller, s)).collect()
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::path::Path;
+
+    fn check(peak_v: f64, allow_clamping: bool, bandwidth_hz: Option<f64>, above_bandwidth_fraction: f64, start_m: f64) -> ScenarioCheck {
+        ScenarioCheck {
+            scenario: "s".into(),
+            prediction: Prediction { peak_v, peak_at_s: 0.0125, rms_v: 0.5 * peak_v, bandwidth_hz, above_bandwidth_fraction, start_m },
+            limit_v: 10.0,
+            allow_clamping,
+        }
+    }
+
+    #[test]
+    fn beyond_the_limit_is_refused_unless_the_scenario_allows_clamping_then_it_warns() {
+        let refused = check(12.0, false, None, 0.0, 0.0);
+        let why = refused.refusal().expect("refused");
+        assert!(why.contains("predicts 12.0 V at t = 0.0125 s, beyond the command limit ±10 V"), "{why}");
+        assert!(refused.warnings().is_empty(), "a refusal is not also a warning");
+        let clamped = check(12.0, true, None, 0.0, 0.0);
+        assert_eq!(clamped.refusal(), None);
+        let w = clamped.warnings();
+        assert_eq!(w.len(), 1, "{w:?}");
+        assert!(w[0].contains("it will clamp (allow_clamping = true)"), "{w:?}");
+        // A model that predicts NaN cannot vouch for the run.
+        assert!(check(f64::NAN, false, None, 0.0, 0.0).refusal().is_some());
+        // At the limit exactly: allowed (the clamp is ±limit inclusive).
+        assert_eq!(check(10.0, false, None, 0.0, 0.0).refusal(), None);
+    }
+
+    #[test]
+    fn little_headroom_left_for_the_dob_is_a_warning_above_ninety_percent() {
+        let w = check(9.5, false, None, 0.0, 0.0).warnings();
+        assert_eq!(w.len(), 1, "{w:?}");
+        assert!(w[0].contains("needs 9.5 V of ±10 V, leaving the DOB and the feedback 0.5 V"), "{w:?}");
+        assert!(check(0.89 * 10.0, false, None, 0.0, 0.0).warnings().is_empty());
+    }
+
+    #[test]
+    fn content_above_the_dob_bandwidth_is_a_warning_only_with_a_dob() {
+        let w = check(1.0, false, Some(600.0), 0.02, 0.0).warnings();
+        assert_eq!(w.len(), 1, "{w:?}");
+        assert!(w[0].contains("2.0 % of the reference (rms) lies above the DOB bandwidth 600 Hz"), "{w:?}");
+        assert!(check(1.0, false, Some(600.0), 0.5 * BANDWIDTH_WARNING, 0.0).warnings().is_empty());
+        assert!(check(1.0, false, None, 0.5, 0.0).warnings().is_empty(), "no DOB: no bandwidth to compare with");
+    }
+
+    #[test]
+    fn a_reference_that_starts_off_zero_warns_of_a_step() {
+        let w = check(1.0, false, None, 0.0, 1e-6).warnings();
+        assert_eq!(w.len(), 1, "{w:?}");
+        assert!(w[0].contains("x_d(0) = 1.0000 µm") && w[0].contains("set fade_in_s > 0"), "{w:?}");
+        assert!(check(1.0, false, None, 0.0, 0.1 * START_TOLERANCE_M).warnings().is_empty());
+    }
+
+    /// The lab file with its 100 Hz scenario changed by `edit` (a text replacement).
+    fn lab_with(edits: &[(&str, &str)]) -> Config {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/default.toml");
+        let mut text = std::fs::read_to_string(&path).unwrap();
+        for (from, to) in edits {
+            assert!(text.contains(from), "{from}");
+            text = text.replacen(from, to, 1);
+        }
+        crate::parse(&path, &text).unwrap()
+    }
+
+    const SINE_100HZ: &str = "{ amplitude_um = 0.2, frequency_hz = 100.0, phase_rad = 0.0 }";
+
+    #[test]
+    fn the_lab_scenarios_are_checked_in_file_order_and_a_too_fast_one_is_refused_by_the_model() {
+        let config = lab_with(&[]);
+        let all = check_scenarios(&config, &config.controller, &[]).unwrap();
+        let names: Vec<&str> = all.iter().map(|c| c.scenario.as_str()).collect();
+        assert_eq!(names, config.scenarios.iter().map(|s| s.name.as_str()).collect::<Vec<_>>());
+        for c in &all {
+            assert!(c.refusal().is_none() && c.prediction.peak_v > 0.0 && c.prediction.peak_v < c.limit_v, "{}", c.summary());
+        }
+        // Fifty times the amplitude at 100 Hz asks far more than ±10 V of the feedforward.
+        let fast = lab_with(&[(SINE_100HZ, "{ amplitude_um = 10.0, frequency_hz = 100.0, phase_rad = 0.0 }")]);
+        let c = check_scenarios(&fast, &fast.controller, &["100hz".to_owned()]).unwrap();
+        assert_eq!(c.len(), 1);
+        assert!(c[0].prediction.peak_v > 10.0, "{}", c[0].summary());
+        assert!(c[0].refusal().unwrap().starts_with("scenario \"100hz\": the model predicts"));
+        // allow_clamping turns the refusal into a warning.
+        let allowed =
+            lab_with(&[(SINE_100HZ, "{ amplitude_um = 10.0, frequency_hz = 100.0, phase_rad = 0.0 }"), ("duration_s = 0.25\n", "duration_s = 0.25\nallow_clamping = true\n")]);
+        let c = check_scenarios(&allowed, &allowed.controller, &["100hz".to_owned()]).unwrap();
+        assert!(c[0].refusal().is_none() && c[0].warnings().iter().any(|w| w.contains("it will clamp")), "{:?}", c[0].warnings());
+    }
+
+    #[test]
+    fn a_cosine_without_a_fade_in_starts_with_a_step() {
+        let config = lab_with(&[
+            (SINE_100HZ, "{ amplitude_um = 0.2, frequency_hz = 100.0, phase_rad = 1.5707963267948966 }"),
+            ("fade_in_s = 0.02\n", "fade_in_s = 0.0\n"),
+        ]);
+        let c = check_scenarios(&config, &config.controller, &["100hz".to_owned()]).unwrap();
+        assert!((c[0].prediction.start_m - 0.2e-6).abs() < 1e-12, "{:?}", c[0].prediction);
+        assert!(c[0].warnings().iter().any(|w| w.contains("x_d(0) = 0.2000 µm")), "{:?}", c[0].warnings());
+    }
+}

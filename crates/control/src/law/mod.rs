@@ -57,6 +57,24 @@ impl ControllerKind {
     pub fn from_name(name: &str) -> Option<Self> {
         Self::NAMED.into_iter().find(|k| k.name() == name)
     }
+
+    /// `name` if it is one of `kinds` ([`Self::ALL`] or [`Self::NAMED`]), or an error naming it
+    /// and listing them: the one wording of every place that takes a controller's name.
+    pub fn parse_among(name: &str, kinds: &[ControllerKind]) -> Result<Self, UnknownController> {
+        kinds.iter().copied().find(|k| k.name() == name).ok_or_else(|| UnknownController {
+            name: name.to_owned(),
+            expected: kinds.iter().map(|k| k.name()).collect::<Vec<_>>().join(", "),
+        })
+    }
+}
+
+/// A controller name that is none of the kinds a place accepts.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("unknown controller \"{name}\"; expected one of {expected}")]
+pub struct UnknownController {
+    pub name: String,
+    /// The accepted names, comma-separated.
+    pub expected: String,
 }
 
 impl std::fmt::Display for ControllerKind {
@@ -756,6 +774,12 @@ pub(crate) mod tests {
             assert_eq!(ControllerKind::from_name(k.name()), Some(k));
         }
         assert_eq!(ControllerKind::from_name("lqr"), None);
+        assert_eq!(ControllerKind::parse_among("hob", &ControllerKind::ALL), Ok(ControllerKind::Hob));
+        assert_eq!(
+            ControllerKind::parse_among("excite", &ControllerKind::ALL).unwrap_err().to_string(),
+            "unknown controller \"excite\"; expected one of nocomp, pid, hob, hobdob"
+        );
+        assert_eq!(ControllerKind::parse_among("excite", &ControllerKind::NAMED), Ok(ControllerKind::Excite));
     }
 
     #[test]

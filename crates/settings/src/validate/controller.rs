@@ -52,8 +52,8 @@ impl Law {
 pub(super) fn check(c: &mut Checker, key: &KeyPath, rc: &RawController) -> Law {
     c.positive(key.key("sample_rate_hz"), rc.sample_rate_hz);
     let fs = rc.sample_rate_hz;
-    let kind = ControllerKind::from_name(&rc.kind).unwrap_or_else(|| {
-        c.fail(key.key("kind"), format!("unknown controller \"{}\"; expected one of nocomp, pid, hob, hobdob, excite", rc.kind));
+    let kind = ControllerKind::parse_among(&rc.kind, &ControllerKind::NAMED).unwrap_or_else(|e| {
+        c.fail(key.key("kind"), e.to_string());
         ControllerKind::HobDob
     });
     c.positive(key.key("command_limit_v"), rc.command_limit_v);
