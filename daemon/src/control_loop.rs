@@ -396,6 +396,7 @@ fn act(
         duplicates: tick.duplicates,
         io_lateness_ns: tick.io_lateness_ns,
         generation: run.c.parameter_generation,
+        controller: Some(law.params().kind),
         signals: signals_of(&out, held_m, true_m, current_a),
     })
 }

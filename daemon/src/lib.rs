@@ -21,6 +21,7 @@ pub mod record;
 pub mod report;
 pub mod schedule;
 pub mod service;
+pub mod shared;
 pub mod setup;
 pub mod supervisor;
 pub mod telemetry;

@@ -5,7 +5,7 @@
 //! Runs on the telemetry thread only; it may allocate (a histogram's encoding), never the loop.
 
 use crate::record::{Counters, TickRecord, TickTimes};
-use crate::telemetry::{RtShared, TelemetrySetup};
+use crate::shared::{RtShared, TelemetrySetup};
 use galfenol_bus::histogram::{encode, latency_histogram};
 use galfenol_bus::ports::Ipc;
 use galfenol_bus::telemetry::{StatusFlags, StatusSnapshot, TRACE_BATCH, TraceBatch, TraceSample, fixed, unpack_events};
@@ -40,6 +40,8 @@ pub struct Live {
     pub period_ns: u32,
     /// The fault cause of the last tick (0: none).
     fault_cause: u32,
+    /// The controller running: the run's first, then the one the loop stepped the last tick with.
+    controller: Option<galfenol_control::ControllerKind>,
     /// Learning control after the last tick.
     learning: galfenol_bus::telemetry::LearningSummary,
 }
@@ -76,20 +78,28 @@ impl Default for Live {
             running: false,
             period_ns: 0,
             fault_cause: 0,
+            controller: None,
             learning: Default::default(),
         }
     }
 }
 
 impl Live {
-    /// A run begins.
-    pub fn start_run(&mut self, run_id: u32, period_ns: u64) {
+    /// A run begins with `controller`.
+    pub fn start_run(&mut self, run_id: u32, period_ns: u64, controller: galfenol_control::ControllerKind) {
         self.run_id = run_id;
+        self.controller = Some(controller);
         self.running = true;
         self.counters = Counters::default();
         self.fault_cause = 0;
         self.learning = Default::default();
         self.period_ns = period_ns as u32;
+    }
+
+    /// The controller the snapshots name: the one the loop stepped the last tick with (a switch
+    /// counts once the loop took it, not when the tuner accepted it), else the configured one.
+    fn controller_name<'a>(&self, configured: &'a str) -> &'a str {
+        self.controller.map_or(configured, |k| k.name())
     }
 
     /// Learning control's latest state (from the loop's learning status queue).
@@ -105,6 +115,7 @@ impl Live {
     /// Add one tick (its times computed once by the caller).
     pub fn tick(&mut self, t: &TickRecord, times: &TickTimes, realtime: bool) {
         self.fault_cause = unpack_events(t.events).1.map_or(0, |f| f as u32);
+        self.controller = t.controller.or(self.controller);
         if realtime {
             let _ = self.interval[0].record(times.lateness_ns.max(1));
             let _ = self.interval[2].record(times.end_to_end_ns.max(1));
@@ -175,10 +186,7 @@ impl Live {
             interval_start_unix_ms: self.interval_start_unix_ms,
             interval_ns: now - self.interval_start_ns,
             scenario: fixed(scenario),
-            controller: fixed(match rt.live_controller.load(Ordering::Relaxed) {
-                0 => setup.controller.as_str(),
-                i => galfenol_control::ControllerKind::ALL.get(i as usize - 1).map_or(setup.controller.as_str(), |k| k.name()),
-            }),
+            controller: fixed(self.controller_name(&setup.controller)),
             family: fixed(&setup.family),
             counters: self.counters,
             interval_ticks: self.interval_ticks,
@@ -204,5 +212,24 @@ impl Live {
         self.interval_ticks = 0;
         self.interval_max_abs_error_m = 0.0;
         self.interval_sum_sq_error_m2 = 0.0;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use galfenol_control::ControllerKind;
+
+    #[test]
+    fn the_snapshots_name_the_controller_the_loop_ran_not_the_one_accepted() {
+        let mut live = Live::default();
+        assert_eq!(live.controller_name("hobdob"), "hobdob", "before any run: the configured one");
+        live.start_run(0, 100_000, ControllerKind::Hob);
+        assert_eq!(live.controller_name("hobdob"), "hob", "the run's first");
+        let switched = TickRecord { controller: Some(ControllerKind::Pid), ..TickRecord::default() };
+        live.tick(&switched, &TickTimes::default(), false);
+        assert_eq!(live.controller_name("hobdob"), "pid", "the tick's");
+        live.tick(&TickRecord { sequence: 1, ..TickRecord::default() }, &TickTimes::default(), false);
+        assert_eq!(live.controller_name("hobdob"), "pid", "a record without one keeps the last");
     }
 }

@@ -33,6 +33,9 @@ pub struct TickRecord {
     pub io_lateness_ns: u64,
     /// The parameter generation the tick ran with.
     pub generation: u64,
+    /// The controller that stepped this tick (after a switch at this tick: the new one); None
+    /// only in records built outside the loop.
+    pub controller: Option<galfenol_control::ControllerKind>,
     pub signals: TickSignals,
 }
 

@@ -2,12 +2,13 @@
 //! trace batches and status snapshots to any number of clients without ever waiting for them
 //! ([`live`](crate::live)); builds each run's report (histograms and metrics accumulated tick
 //! by tick, nothing of the run kept in memory); streams each run's trace to CSV if asked; logs
-//! faults with their explanation ([`fault_log`](crate::fault_log)); passes operator requests
-//! to the loop through an atomic.
+//! faults with their explanation ([`fault_log`](crate::fault_log)). Operator requests do not
+//! pass here: they come in on the tuning thread ([`tuning`](crate::tuning)).
 //!
 //! It may allocate, block and write files; the loop never waits for it (in real-time mode).
 
 use crate::fault_log::FaultLog;
+pub use crate::shared::{RtShared, TelemetrySetup};
 use crate::live::{Live, Publishers};
 use crate::record::{Counters, FeedReceiver, Record, TickFlags, TickRecord};
 use crate::report::{Percentiles, RunReport};
@@ -18,69 +19,9 @@ use galfenol_bus::telemetry::StatusFlags;
 use galfenol_rt::clock::monotonic_ns;
 use galfenol_trace::{MetricsAccumulator, TraceRow, TraceWriter, trace_file_name};
 use hdrhistogram::Histogram;
-use std::path::PathBuf;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::atomic::{AtomicI32, AtomicI64, AtomicU32};
 use std::time::Duration;
-
-/// What the telemetry thread needs to know about the runs.
-#[derive(Debug, Clone)]
-pub struct TelemetrySetup {
-    pub family: String,
-    pub controller: String,
-    /// (name, error window in s) of every scenario of the configuration, by run id.
-    pub scenarios: Vec<(String, [f64; 2])>,
-    /// Write `<family>-<scenario>-<controller>.csv` here, row by row as each run goes.
-    pub trace_dir: Option<PathBuf>,
-    /// Real-time mode (lateness is meaningful).
-    pub realtime: bool,
-    /// Publish telemetry on this instance (None: reports only).
-    pub publish_on: Option<ServiceNames>,
-    /// Period of the status snapshots, ns (default 100 ms: 10 Hz).
-    pub snapshot_period_ns: u64,
-    /// `daemon.on_recovery = "hold"`: a fault waits for an operator's clear.
-    pub hold_faults: bool,
-}
-
-/// Real-time status shared with the telemetry thread (atomics: the loop thread takes no lock).
-#[derive(Debug)]
-pub struct RtShared {
-    /// [`StatusFlags`] bits DEGRADED, PREEMPT_RT, SCHED_FIFO, MEMORY_LOCKED, LOCKSTEP.
-    pub flags: AtomicU32,
-    pub priority: AtomicU32,
-    pub cpu: AtomicI32,
-    /// Operator "clear fault" requests (the tuning thread posts them, the loop answers).
-    pub clear: crate::clear_request::ClearMailbox,
-    /// The run in progress (−1: none; written by the main thread around each run), and whether
-    /// its last tick was in fault (the telemetry thread): what the tuning thread needs to build
-    /// and allow a new law.
-    pub current_run: AtomicI64,
-    /// The [`FaultCause`](galfenol_bus::telemetry::FaultCause) code of the fault in progress, as
-    /// of the last record (0: none).
-    pub fault_cause: AtomicU32,
-    /// The controller the last accepted parameter set runs, as 1 + its index in
-    /// `ControllerKind::ALL` (0: the configured one). Written by the tuning thread.
-    pub live_controller: AtomicU32,
-    /// The last accepted parameter set, for the snapshots (written by the tuning thread, read by
-    /// the telemetry thread; the loop never touches it).
-    pub last_change: std::sync::Mutex<String>,
-}
-
-impl Default for RtShared {
-    fn default() -> Self {
-        Self {
-            flags: AtomicU32::new(0),
-            priority: AtomicU32::new(0),
-            cpu: AtomicI32::new(0),
-            clear: crate::clear_request::ClearMailbox::default(),
-            current_run: AtomicI64::new(-1),
-            fault_cause: AtomicU32::new(0),
-            live_controller: AtomicU32::new(0),
-            last_change: std::sync::Mutex::new(String::new()),
-        }
-    }
-}
 
 /// Ports of the telemetry thread.
 struct Bus {
@@ -279,7 +220,7 @@ pub fn run(setup: TelemetrySetup, rt: Arc<RtShared>, mut feed: FeedReceiver, don
                 if let Some(bus) = &bus {
                     live.flush_batch(&bus.publishers);
                 }
-                live.start_run(run_id, period_ns);
+                live.start_run(run_id, period_ns, controller);
                 learning = Default::default();
                 fault_log = FaultLog::default();
                 current = Some(RunInProgress::start(&setup, run_id, period_ns, controller.name()));

@@ -529,10 +529,9 @@ fn mark_not_persisted(reply: &mut ParamReply, reason: &str) {
     (reply.len, reply.truncated) = (len, u32::from(cut));
 }
 
-/// Tell the status snapshots which controller the live set runs, and what changed last.
-fn note_controller(rt: &RtShared, params: ControlLawParams, tuner: &Tuner) {
-    let index = galfenol_control::ControllerKind::ALL.iter().position(|k| *k == params.kind).map_or(0, |i| i as u32 + 1);
-    rt.live_controller.store(index, Ordering::Relaxed);
+/// Tell the status snapshots what changed last (the controller running they take from the loop's
+/// records).
+fn note_change(rt: &RtShared, tuner: &Tuner) {
     if let (Some(g), Ok(mut last)) = (tuner.history.back(), rt.last_change.lock()) {
         *last = format!("generation {}: {}", g.generation, g.changes.join("; "));
     }
@@ -612,7 +611,7 @@ pub fn run(
             };
             // An accepted set: the status snapshots, the parameter file and the next runs learn it.
             let accepted = |tuner: &Tuner, params: ControlLawParams, next_runs: &mut rtrb::Producer<(u64, ControlLawParams)>| {
-                note_controller(&rt, params, tuner);
+                note_change(&rt, tuner);
                 let unsaved = persist(tuner);
                 let _ = next_runs.push((tuner.generation(), params));
                 unsaved
