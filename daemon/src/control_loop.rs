@@ -13,7 +13,8 @@ use crate::fault_state::{Action, FaultRules, FaultSupervisor, TickInput};
 use crate::intake::{Arrivals, Input, SampleCheck, SampleLimits, classify};
 use crate::io::{Accept, DaemonIo, WaitError};
 use crate::io_watch::IoWatch;
-use crate::record::{COUNTERS_EVERY_NS, Counters, Feed, Record, RunEnd, TickFlags, TickRecord, learning_flags, learning_summary};
+use crate::feed::{Feed, learning_flags, learning_summary};
+use crate::record::{COUNTERS_EVERY_NS, Counters, Record, RunEnd, TickRecord, TraceFlags};
 use crate::schedule::Schedule;
 use galfenol_bus::ports::BusError;
 use galfenol_bus::telemetry::{FaultCause, RejectReason, pack_events};
@@ -190,11 +191,11 @@ impl Run<'_> {
             Timing::OnTime => self.c.on_time += 1,
             Timing::Late => {
                 self.c.late += 1;
-                rec.flags |= TickFlags::LATE;
+                rec.flags |= TraceFlags::LATE;
             }
             Timing::Overrun => {
                 self.c.overruns += 1;
-                rec.flags |= TickFlags::OVERRUN;
+                rec.flags |= TraceFlags::OVERRUN;
             }
         }
         if let Some(s) = used
@@ -289,10 +290,10 @@ fn take_input(arrivals: &Arrivals, check: &mut SampleCheck, held_m: &mut f64, c:
     }
     let (flags, reject) = match input {
         Input::Good => (0, None),
-        Input::Missing => (TickFlags::STALE_SAMPLE, None),
-        Input::Rejected(r) => (TickFlags::REJECTED_SAMPLE, Some(r)),
+        Input::Missing => (TraceFlags::STALE_SAMPLE, None),
+        Input::Rejected(r) => (TraceFlags::REJECTED_SAMPLE, Some(r)),
     };
-    let flags = flags | if arrivals.duplicates > 0 { TickFlags::DUPLICATE_SAMPLE } else { 0 };
+    let flags = flags | if arrivals.duplicates > 0 { TraceFlags::DUPLICATE_SAMPLE } else { 0 };
     (TickIn { input, good, flags, reject, duplicates: arrivals.duplicates, io_lateness_ns: arrivals.io_lateness_ns }, sample)
 }
 
@@ -319,7 +320,7 @@ fn act(
     let (out, sent_ns, fault): (StepOutput, u64, Option<FaultCause>) = match action {
         Action::SafeState { cause } => {
             run.c.fault_ticks += 1;
-            flags |= TickFlags::FAULT;
+            flags |= TraceFlags::FAULT;
             let sent = run.send(slot, release_ns, 0.0, ActuationFlags::SAFE_STATE, true)?;
             (StepOutput { reference_m: law.reference_at_tick_m(slot), command_v: 0.0, ..StepOutput::default() }, sent, Some(cause))
         }
@@ -328,7 +329,7 @@ fn act(
                 law.set_command_ceiling_v(law.params().command_limit_v * fraction);
             }
             if ramping {
-                flags |= TickFlags::RAMP;
+                flags |= TraceFlags::RAMP;
             }
             // Without a good sample the law gets the measurement that keeps its last error, not
             // the held position (`ControlLaw::predicted_measurement_m`).
@@ -342,7 +343,7 @@ fn act(
                     change.applied_at = Some(slot);
                     run.c.parameter_generation = change.generation;
                     run.c.parameter_changes += 1;
-                    flags |= TickFlags::PARAMS_APPLIED;
+                    flags |= TraceFlags::PARAMS_APPLIED;
                     run.feed.laws.hand_back(change);
                     out
                 }
@@ -355,7 +356,7 @@ fn act(
             let mut actuation_flags = if tick.input != Input::Good { ActuationFlags::STALE_INPUT } else { 0 };
             if out.clamped {
                 actuation_flags |= ActuationFlags::CLAMPED;
-                flags |= TickFlags::CLAMPED;
+                flags |= TraceFlags::CLAMPED;
                 run.c.clamped += 1;
             }
             flags |= learning_flags(out.learning_events);
@@ -370,7 +371,7 @@ fn act(
                 Some(cause) => {
                     run.c.note_fault(cause, k);
                     run.c.fault_ticks += 1;
-                    flags |= TickFlags::FAULT;
+                    flags |= TraceFlags::FAULT;
                     let sent = run.send(slot, release_ns, 0.0, ActuationFlags::SAFE_STATE, true)?;
                     (StepOutput { command_v: 0.0, ..out }, sent, Some(cause))
                 }
@@ -380,7 +381,7 @@ fn act(
     };
     let true_m = tick.good.map_or(f64::NAN, |s| if s.has(SampleFlags::HAS_TRUE_DISPLACEMENT) { s.true_displacement_m } else { f64::NAN });
     if !true_m.is_nan() {
-        flags |= TickFlags::HAS_TRUE;
+        flags |= TraceFlags::HAS_TRUE;
     }
     let current_a = tick.good.map_or(f64::NAN, |s| if s.has(SampleFlags::HAS_CURRENT) { s.current_a } else { f64::NAN });
     Ok(TickRecord {
@@ -469,7 +470,7 @@ fn realtime(law: &mut ControlLaw, p: &LoopParams, first: Arrivals, run: &mut Run
         }
         let mut rec = act(run, law, &mut supervisor, d.action, k, slot, [release_ns, wake_ns, sample_ns], &tick, held_m, !io_clocked)?;
         if d.fault_began.is_some() && io_exited {
-            rec.flags |= TickFlags::IO_EXITED;
+            rec.flags |= TraceFlags::IO_EXITED;
         }
         // After the actuation: learning's period to the helper, its corrections back.
         run.feed.learning.service(law);
@@ -545,7 +546,7 @@ fn lockstep(law: &mut ControlLaw, p: &LoopParams, first: Arrivals, run: &mut Run
         // Simulated time has no release grid to be clocked by: always wake the I/O process.
         let rec = act(run, law, &mut supervisor, d.action, k, k, [k * p.period_ns, wake_ns, sample_ns], &tick, held_m, true)?;
         run.feed.learning.service(law);
-        let control_fault = rec.flags & TickFlags::FAULT != 0;
+        let control_fault = rec.flags & TraceFlags::FAULT != 0;
         run.end_tick(Timing::OnTime, rec, tick.good.as_ref());
         if control_fault {
             // A following-error or clamp fault: lockstep has no recovery, the run ends.

@@ -8,7 +8,7 @@
 //! Never on the real-time thread; reads `/proc/stat` (through the injected `steal_ns`) only when
 //! a window of bad ticks starts and when a fault ends.
 
-use crate::record::{TickFlags, TickRecord, TickTimes};
+use crate::record::{TickRecord, TickTimes, TraceFlags};
 use galfenol_bus::telemetry::{FaultCause, unpack_events};
 
 /// What explains a fault.
@@ -76,7 +76,7 @@ impl FaultLog {
         steal_ns: impl Fn() -> u64,
     ) -> Option<Explanation> {
         let (reject, fault) = unpack_events(t.events);
-        let good = t.flags & (TickFlags::STALE_SAMPLE | TickFlags::REJECTED_SAMPLE) == 0;
+        let good = t.flags & (TraceFlags::STALE_SAMPLE | TraceFlags::REJECTED_SAMPLE) == 0;
         // Evidence of this tick counts for the window it belongs to (the backlog of a stalled
         // I/O process arrives, late, once it runs again).
         self.io_lateness_ns = self.io_lateness_ns.max(t.io_lateness_ns);
@@ -87,7 +87,7 @@ impl FaultLog {
         let mut ended = None;
         match (self.current, fault) {
             (None, Some(cause)) => {
-                let io_exited = t.flags & TickFlags::IO_EXITED != 0;
+                let io_exited = t.flags & TraceFlags::IO_EXITED != 0;
                 let control = matches!(cause, FaultCause::FollowingError | FaultCause::Clamped);
                 tracing::warn!(
                     scenario,
@@ -184,7 +184,7 @@ mod tests {
     fn tick(k: u64, good: bool, fault: Option<FaultCause>, io_lateness_ns: u64) -> TickRecord {
         TickRecord {
             sequence: k,
-            flags: if good { 0 } else { TickFlags::STALE_SAMPLE },
+            flags: if good { 0 } else { TraceFlags::STALE_SAMPLE },
             events: pack_events(None, fault),
             io_lateness_ns,
             ..TickRecord::default()
@@ -231,11 +231,11 @@ mod tests {
         let times = TickTimes::default();
         let mut log = FaultLog::default();
         let mut exited = tick(0, false, Some(FaultCause::IoLost), 0);
-        exited.flags |= TickFlags::IO_EXITED;
+        exited.flags |= TraceFlags::IO_EXITED;
         assert_eq!(log.tick(&exited, &times, "s", T, steal), None);
         assert_eq!(log.end_of_run(5, "s", T, steal), Some(Explanation::IoExited));
         let mut bad = tick(0, false, Some(FaultCause::BadSamples), 0);
-        bad.flags = TickFlags::REJECTED_SAMPLE;
+        bad.flags = TraceFlags::REJECTED_SAMPLE;
         log.tick(&bad, &times, "s", T, steal);
         assert_eq!(log.tick(&tick(1, true, None, 0), &times, "s", T, steal), Some(Explanation::BadSamples));
         assert_eq!(log.end_of_run(2, "s", T, steal), None, "nothing open");

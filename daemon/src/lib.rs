@@ -9,6 +9,7 @@ pub mod clear_request;
 pub mod control_loop;
 pub mod fault_log;
 pub mod fault_state;
+pub mod feed;
 pub mod helpers;
 pub mod intake;
 pub mod io;

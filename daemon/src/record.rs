@@ -1,11 +1,12 @@
-//! What the loop hands to the telemetry thread: fixed-size, `Copy` records through a bounded
-//! lock-free queue (rtrb), and the run's counters through a second one. Layouts only, plus the
-//! one place a tick's times are derived from its stamps.
+//! What the loop hands to the telemetry thread: fixed-size, `Copy` records (a bounded lock-free
+//! queue of them, and the run's counters through a second one, are wired in
+//! [`feed`](crate::feed)). Layouts only, plus the one place a tick's times are derived from its
+//! stamps.
 //!
 //! Tick flags are the bus's [`TraceFlags`](galfenol_bus::telemetry::TraceFlags), the signals the
 //! bus's [`TickSignals`], so the telemetry thread passes both on unchanged.
 
-pub use galfenol_bus::telemetry::{Counters, LearningSummary, TickSignals, TraceFlags as TickFlags};
+pub use galfenol_bus::telemetry::{Counters, LearningSummary, TickSignals, TraceFlags};
 
 /// One tick.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
@@ -119,83 +120,3 @@ pub const COUNTER_QUEUE_DEPTH: usize = 64;
 /// The loop ships its counters this often (and at every run's end), ns of run time: the status
 /// snapshots (10 Hz) show counters at most this old.
 pub const COUNTERS_EVERY_NS: u64 = 40_000_000;
-
-/// The loop's ends of the two queues, and of the law slot.
-pub struct Feed {
-    pub records: rtrb::Producer<Record>,
-    pub counters: rtrb::Producer<Counters>,
-    /// New laws to switch to (live tuning), and the old ones handed back.
-    pub laws: crate::law_slot::LoopSlot,
-    /// Learning control's periods to the helper thread, and corrections back.
-    pub learning: crate::learning_helper::LoopLearning,
-    /// Learning control's state after each tick that changed it (a period's end, a correction
-    /// applied, a reset, a freeze), with the tick: not in every record, which would cost the
-    /// record queue 70 bytes × its depth of locked memory.
-    pub learning_status: rtrb::Producer<(u64, LearningSummary)>,
-}
-
-/// The telemetry thread's ends.
-pub struct FeedReceiver {
-    pub records: rtrb::Consumer<Record>,
-    pub counters: rtrb::Consumer<Counters>,
-    pub learning_status: rtrb::Consumer<(u64, LearningSummary)>,
-}
-
-/// Depth of the learning status queue: a few entries per period; the telemetry thread drains it
-/// with the records.
-pub const LEARNING_STATUS_DEPTH: usize = 256;
-
-/// The loop's other ends: the law slot's tuning end, and learning's engine sender and helper end.
-pub struct FeedOthers {
-    pub tuner: crate::law_slot::TunerSlot,
-    pub engines: crate::learning_helper::EngineSender,
-    pub learning_helper: crate::learning_helper::HelperEnd,
-}
-
-/// Both queues, the law slot and learning's hand-over, allocated once (before the loop runs).
-pub fn feed() -> (Feed, FeedReceiver, FeedOthers) {
-    let (records, records_rx) = rtrb::RingBuffer::new(RECORD_QUEUE_DEPTH);
-    let (counters, counters_rx) = rtrb::RingBuffer::new(COUNTER_QUEUE_DEPTH);
-    let (tuner, laws) = crate::law_slot::slot();
-    let (learning, engines, learning_helper) = crate::learning_helper::learning_link();
-    let (learning_status, learning_status_rx) = rtrb::RingBuffer::new(LEARNING_STATUS_DEPTH);
-    (
-        Feed { records, counters, laws, learning, learning_status },
-        FeedReceiver { records: records_rx, counters: counters_rx, learning_status: learning_status_rx },
-        FeedOthers { tuner, engines, learning_helper },
-    )
-}
-
-/// Learning control's state as telemetry carries it (phase 0: `law` does not learn).
-#[inline]
-pub fn learning_summary(law: &galfenol_control::ControlLaw) -> LearningSummary {
-    match law.learning() {
-        None => LearningSummary::default(),
-        Some(l) => {
-            let s = l.status();
-            LearningSummary {
-                phase: s.phase.code(),
-                period_ticks: l.period_samples() as u32,
-                iteration: s.iteration,
-                periods: s.periods,
-                last_rms_error_m: s.last_rms_error_m,
-                last_max_error_m: s.last_max_error_m,
-                correction_max_m: s.correction_max_m,
-                resets: s.resets,
-                late_updates: s.late_updates,
-                skipped_periods: s.skipped_periods,
-            }
-        }
-    }
-}
-
-/// The trace flags of a step's learning events.
-#[inline]
-pub fn learning_flags(events: u32) -> u32 {
-    use galfenol_control::learning::LearningEvents as E;
-    let bit = |e: u32, f: u32| if events & e != 0 { f } else { 0 };
-    bit(E::RESET, TickFlags::LEARNING_RESET)
-        | bit(E::APPLIED, TickFlags::LEARNING_APPLIED)
-        | bit(E::FROZEN, TickFlags::LEARNING_FROZEN)
-        | bit(E::PERIOD_END, TickFlags::LEARNING_PERIOD_END)
-}

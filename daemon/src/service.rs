@@ -170,7 +170,7 @@ pub struct Daemon {
     rt: RtStatus,
     rt_shared: Arc<RtShared>,
     watch: Arc<IoWatch>,
-    feed: record::Feed,
+    feed: crate::feed::Feed,
     /// Parameter sets accepted by the tuning thread, for the runs that start later.
     next_runs: rtrb::Consumer<(u64, ControlLawParams)>,
     /// The generation the laws of the next runs were built with.
@@ -301,8 +301,8 @@ impl Daemon {
             nice: if no_rt { None } else { nice },
             fifo: if no_rt { None } else { fifo },
         };
-        let (feed, feed_rx, others) = record::feed();
-        let record::FeedOthers { tuner, engines, learning_helper } = others;
+        let (feed, feed_rx, others) = crate::feed::feed();
+        let crate::feed::FeedOthers { tuner, engines, learning_helper } = others;
         let rt_shared = Arc::new(RtShared::default());
         let done = Arc::new(AtomicBool::new(false));
         let mut threads =

@@ -10,7 +10,8 @@
 use crate::fault_log::FaultLog;
 pub use crate::shared::{RtShared, TelemetrySetup};
 use crate::live::{Live, Publishers};
-use crate::record::{Counters, FeedReceiver, Record, TickFlags, TickRecord};
+use crate::feed::FeedReceiver;
+use crate::record::{Counters, Record, TickRecord, TraceFlags};
 use crate::report::{Percentiles, RunReport};
 use galfenol_bus::ServiceNames;
 use galfenol_bus::histogram::latency_histogram;
@@ -91,7 +92,7 @@ impl RunInProgress {
         let _ = self.compute.record(times.compute_ns.max(1));
         // t_k = k·T with T in s computed first (the experiment's rounding: identical files).
         let period_s = self.period_ns as f64 * 1e-9;
-        let row = TraceRow { t_s: t.sequence as f64 * period_s, signals: t.signals, clamped: t.flags & TickFlags::CLAMPED != 0 };
+        let row = TraceRow { t_s: t.sequence as f64 * period_s, signals: t.signals, clamped: t.flags & TraceFlags::CLAMPED != 0 };
         self.metrics.add(&row, None);
         self.learn(t, learning);
         if let Some(w) = &mut self.trace
@@ -114,11 +115,11 @@ impl RunInProgress {
             // NaN.max(x) is x: a period without a true position stays NaN.
             self.period_true_max_m = self.period_true_max_m.max(true_error);
         }
-        if t.flags & TickFlags::LEARNING_PERIOD_END != 0 {
+        if t.flags & TraceFlags::LEARNING_PERIOD_END != 0 {
             self.learning.last_period_true_max_m = self.period_true_max_m;
             self.period_true_max_m = f64::NAN;
         }
-        if t.flags & TickFlags::LEARNING_FROZEN != 0 {
+        if t.flags & TraceFlags::LEARNING_FROZEN != 0 {
             self.learning.frozen_at_tick.get_or_insert(t.sequence);
             let phase = galfenol_control::learning::LearningPhase::from_code(learning.phase).map_or("frozen", |p| p.name());
             tracing::warn!(
@@ -128,7 +129,7 @@ impl RunInProgress {
                 "learning control {phase}: the correction is withdrawn over one period and not learned further until the next run or recovery"
             );
         }
-        if t.flags & TickFlags::LEARNING_RESET != 0 && t.sequence > 0 {
+        if t.flags & TraceFlags::LEARNING_RESET != 0 && t.sequence > 0 {
             tracing::info!(
                 tick = t.sequence,
                 resets = learning.resets,
@@ -235,7 +236,7 @@ pub fn run(setup: TelemetrySetup, rt: Arc<RtShared>, mut feed: FeedReceiver, don
                     let _ = feed.learning_status.pop();
                 }
                 live.set_learning(learning);
-                let cause = if t.flags & TickFlags::FAULT != 0 { galfenol_bus::telemetry::unpack_events(t.events).1 } else { None };
+                let cause = if t.flags & TraceFlags::FAULT != 0 { galfenol_bus::telemetry::unpack_events(t.events).1 } else { None };
                 rt.fault_cause.store(cause.map_or(0, |c| c as u32), Ordering::Relaxed);
                 let times = t.times(setup.realtime);
                 if setup.realtime {

@@ -11,7 +11,7 @@ use galfenol_daemon::control_loop::{self, LoopParams, LoopShared};
 use galfenol_daemon::io::DaemonIo;
 use galfenol_daemon::io_watch::IoWatch;
 use galfenol_daemon::law_slot::LawChange;
-use galfenol_daemon::record::{self, Counters, Record, RunEnd};
+use galfenol_daemon::record::{Counters, Record, RunEnd};
 use galfenol_plant_sim::inject::Injection;
 use galfenol_plant_sim::{ServeOptions, serve};
 use galfenol_settings::{TimingMode, WaitMode};
@@ -116,8 +116,8 @@ fn run_counted_with_applies(
     let learning_params = learning.then(|| galfenol_control::learning::LearningParams::new(0.3, 60.0));
     let mut law =
         ControlLaw::new(ControlLawParams { kind, learning: learning_params, ..config.controller }, scenario.reference.clone()).unwrap();
-    let (mut feed, mut receiver, others) = record::feed();
-    let record::FeedOthers { mut tuner, engines, learning_helper } = others;
+    let (mut feed, mut receiver, others) = galfenol_daemon::feed::feed();
+    let galfenol_daemon::feed::FeedOthers { mut tuner, engines, learning_helper } = others;
     engines.adopt(&mut law);
     let helper_done = Arc::new(AtomicBool::new(false));
     let helper = {

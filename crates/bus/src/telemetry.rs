@@ -9,7 +9,7 @@ use iceoryx2::prelude::*;
 /// Records per trace batch (10 ms at 10 kHz).
 pub const TRACE_BATCH: usize = 100;
 
-/// Bits of [`TraceSample::flags`] (the loop's `TickFlags`).
+/// Bits of [`TraceSample::flags`] and of the daemon's tick records (one set of flags from the loop to every client).
 pub struct TraceFlags;
 
 impl TraceFlags {
