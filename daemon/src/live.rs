@@ -163,7 +163,7 @@ impl Live {
     pub fn snapshot(&mut self, bus: &Publishers, setup: &TelemetrySetup, rt: &RtShared) {
         let now = monotonic_ns();
         let rt_flags = rt.flags.load(Ordering::Relaxed);
-        let scenario = setup.scenarios.get(self.run_id as usize).map_or("", |(name, _)| name.as_str());
+        let (scenario, _) = setup.scenario(self.run_id);
         let snapshot = Box::new(StatusSnapshot {
             protocol_version: galfenol_bus::PROTOCOL_VERSION,
             flags: rt_flags
@@ -185,7 +185,7 @@ impl Live {
             fault_cause: self.fault_cause,
             interval_start_unix_ms: self.interval_start_unix_ms,
             interval_ns: now - self.interval_start_ns,
-            scenario: fixed(scenario),
+            scenario: fixed(&scenario),
             controller: fixed(self.controller_name(&setup.controller)),
             family: fixed(&setup.family),
             counters: self.counters,

@@ -28,6 +28,17 @@ pub struct TelemetrySetup {
     pub hold_faults: bool,
 }
 
+impl TelemetrySetup {
+    /// Run `run_id`'s scenario: its name and error window in s. An id the configuration does not
+    /// have (run ids index it, so none should come) reads "run-<id>" over the whole run.
+    pub fn scenario(&self, run_id: u32) -> (std::borrow::Cow<'_, str>, [f64; 2]) {
+        match self.scenarios.get(run_id as usize) {
+            Some((name, window)) => (name.as_str().into(), *window),
+            None => (format!("run-{run_id}").into(), [0.0, f64::MAX]),
+        }
+    }
+}
+
 /// Real-time status shared with the telemetry thread (atomics: the loop thread takes no lock).
 #[derive(Debug)]
 pub struct RtShared {

@@ -57,7 +57,7 @@ struct RunInProgress {
 
 impl RunInProgress {
     fn start(setup: &TelemetrySetup, run_id: u32, period_ns: u64, controller: &str) -> Self {
-        let (name, window) = scenario(setup, run_id);
+        let (name, window) = setup.scenario(run_id);
         let trace = setup.trace_dir.as_ref().and_then(|dir| {
             let path = dir.join(trace_file_name(&setup.family, &name, controller));
             TraceWriter::create(&path).map_err(|e| tracing::error!("{e}")).ok()
@@ -139,13 +139,13 @@ impl RunInProgress {
     }
 
     fn finish(self, setup: &TelemetrySetup, rt: &RtShared, end: crate::record::RunEnd, counters: Counters) -> RunReport {
-        let (name, window) = scenario(setup, self.run_id);
+        let (name, window) = setup.scenario(self.run_id);
         let trace_file = self.trace.and_then(|w| w.finish().map_err(|e| tracing::error!("{e}")).ok());
         let m = self.metrics.finish();
         RunReport {
             run_id: self.run_id,
             family: setup.family.clone(),
-            scenario: name,
+            scenario: name.into_owned(),
             controller: self.controller,
             error_window_s: window,
             period_ns: self.period_ns,
@@ -169,9 +169,6 @@ impl RunInProgress {
 }
 
 /// (name, error window) of run `run_id`.
-fn scenario(setup: &TelemetrySetup, run_id: u32) -> (String, [f64; 2]) {
-    setup.scenarios.get(run_id as usize).cloned().unwrap_or_else(|| (format!("run-{run_id}"), [0.0, f64::MAX]))
-}
 
 /// Run the telemetry thread's loop until `done` is set and the queues are empty. `on_report`
 /// gets each finished run.
@@ -240,8 +237,7 @@ pub fn run(setup: TelemetrySetup, rt: Arc<RtShared>, mut feed: FeedReceiver, don
                 rt.fault_cause.store(cause.map_or(0, |c| c as u32), Ordering::Relaxed);
                 let times = t.times(setup.realtime);
                 if setup.realtime {
-                    let name = setup.scenarios.get(live.run_id as usize).map_or("?", |(n, _)| n.as_str());
-                    fault_log.tick(&t, &times, name, u64::from(live.period_ns), galfenol_rt::system::steal_ns);
+                    fault_log.tick(&t, &times, &setup.scenario(live.run_id).0, u64::from(live.period_ns), galfenol_rt::system::steal_ns);
                 }
                 if let Some(bus) = &bus {
                     live.tick(&t, &times, setup.realtime);
@@ -265,8 +261,7 @@ pub fn run(setup: TelemetrySetup, rt: Arc<RtShared>, mut feed: FeedReceiver, don
                     live.snapshot(&bus.publishers, &setup, &rt);
                 }
                 if setup.realtime {
-                    let name = setup.scenarios.get(run_id as usize).map_or("?", |(n, _)| n.as_str());
-                    fault_log.end_of_run(live.counters.ticks, name, u64::from(live.period_ns), galfenol_rt::system::steal_ns);
+                    fault_log.end_of_run(live.counters.ticks, &setup.scenario(run_id).0, u64::from(live.period_ns), galfenol_rt::system::steal_ns);
                 }
                 let Some(run) = current.take().filter(|c| c.run_id == run_id) else { continue };
                 on_report(run.finish(&setup, &rt, end, live.counters));
