@@ -245,7 +245,7 @@ pub fn run(
 
     let lockstep_flag = if lossless { ActuationFlags::LOCKSTEP } else { 0 };
     run.send(0, 0, 0.0, ActuationFlags::ARM | ActuationFlags::SAFE_STATE | lockstep_flag, true)?;
-    let end = match io.wait_for(params.run_id, 0, Accept::Exactly, params.sample_timeout_ns, !lossless, shared.stop) {
+    let end = match io.wait_for(Arrivals::new(params.run_id, 0, None), Accept::Exactly, params.sample_timeout_ns, !lossless, shared.stop) {
         Err(WaitError::Bus(e)) => return Err(e.into()),
         Err(WaitError::Timeout { .. }) => RunEnd::IoTimeout,
         Err(WaitError::Stopped) => RunEnd::Interrupted,
@@ -518,7 +518,7 @@ fn lockstep(law: &mut ControlLaw, p: &LoopParams, first: Arrivals, run: &mut Run
         let wake_ns = monotonic_ns();
         let arrivals = match next.take() {
             Some(a) => a,
-            None => match run.io.wait_for(p.run_id, k, Accept::OrAhead, p.sample_timeout_ns, false, stop) {
+            None => match run.io.wait_for(Arrivals::new(p.run_id, k, check.last_accepted()), Accept::OrAhead, p.sample_timeout_ns, false, stop) {
                 Ok(a) => a,
                 Err(WaitError::Timeout { .. }) => return Ok(RunEnd::IoTimeout),
                 Err(WaitError::Stopped) => return Ok(RunEnd::Interrupted),

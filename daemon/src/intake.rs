@@ -99,6 +99,11 @@ impl Arrivals {
         Self { run_id, expected, last_accepted, candidate: None, late: 0, duplicates: 0, foreign: 0, io_lateness_ns: 0 }
     }
 
+    /// The run and the sequence expected.
+    pub fn expected(&self) -> (u32, u64) {
+        (self.run_id, self.expected)
+    }
+
     /// Sort one received sample.
     #[inline]
     pub fn sort(&mut self, s: SensorSample) {

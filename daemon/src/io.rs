@@ -111,25 +111,26 @@ impl DaemonIo {
         Ok(())
     }
 
-    /// Wait until sample (`run_id`, `sequence`) arrives (with `Accept::OrAhead`, or one claiming
-    /// a later sequence, which validation then rejects), at most `timeout_ns`: sleeping on the
+    /// Wait until the sample `expect` expects arrives (with `Accept::OrAhead`, or one claiming a
+    /// later sequence, which validation then rejects), at most `timeout_ns` (`expect` is empty,
+    /// built with the validator's last accepted sequence): sleeping on the
     /// event (lockstep, `WaitMode::Event`), spinning (`WaitMode::Spin`), or, with `poll`, sleeping
     /// 50 µs between looks (the real-time ARM handshake: a SCHED_FIFO thread must not spin on a CPU
     /// it may share with the I/O process). Returns what arrived, its candidate set.
     #[inline]
     pub fn wait_for(
         &self,
-        run_id: u32,
-        sequence: u64,
+        expect: Arrivals,
         accept: Accept,
         timeout_ns: u64,
         poll: bool,
         stop: &AtomicBool,
     ) -> Result<Arrivals, WaitError> {
         let deadline = monotonic_ns() + timeout_ns;
-        let mut all = Arrivals::new(run_id, sequence, sequence.checked_sub(1));
+        let (run_id, sequence) = expect.expected();
+        let mut all = expect;
         loop {
-            let mut arrivals = Arrivals::new(run_id, sequence, sequence.checked_sub(1));
+            let mut arrivals = expect;
             self.drain(&mut arrivals)?;
             if accept == Accept::Exactly {
                 arrivals.discard_ahead();
