@@ -230,19 +230,14 @@ pub struct PlotArgs {
 
 #[derive(Debug, Args)]
 pub struct ClearFaultArgs {
-    /// Instance of the daemon.
-    #[arg(long, value_name = "NAME", default_value = "galfenol")]
-    pub instance: String,
-    /// How long to wait for the daemon's answer.
-    #[arg(long, value_name = "S", default_value_t = 5.0)]
-    pub wait_s: f64,
+    #[command(flatten)]
+    pub tune: TuneArgs,
 }
 
 #[derive(Debug, Args)]
 pub struct MonitorArgs {
-    /// Instance of the daemon to watch.
-    #[arg(long, value_name = "NAME", default_value = "galfenol")]
-    pub instance: String,
+    #[command(flatten)]
+    pub daemon: InstanceArg,
     /// One line per second on stdout instead of the TUI.
     #[arg(long)]
     pub plain: bool,
@@ -256,9 +251,8 @@ pub struct MonitorArgs {
 
 #[derive(Debug, Args)]
 pub struct RecordArgs {
-    /// Instance of the daemon to record.
-    #[arg(long, value_name = "NAME", default_value = "galfenol")]
-    pub instance: String,
+    #[command(flatten)]
+    pub daemon: InstanceArg,
     /// Output prefix: writes PREFIX.csv and PREFIX.hlog, or PREFIX.mcap with --format mcap.
     #[arg(long, value_name = "PREFIX")]
     pub out: std::path::PathBuf,
@@ -315,9 +309,8 @@ pub enum BridgeSide {
 
 #[derive(Debug, Args)]
 pub struct LinkArgs {
-    /// Instance to carry (the same name on both hosts).
-    #[arg(long, value_name = "NAME", default_value = "galfenol")]
-    pub instance: String,
+    #[command(flatten)]
+    pub daemon: InstanceArg,
     /// zenoh endpoint to listen on, e.g. tcp/0.0.0.0:7447 (repeatable).
     #[arg(long, value_name = "ENDPOINT")]
     pub listen: Vec<String>,
@@ -338,9 +331,8 @@ pub struct LinkArgs {
 
 #[derive(Debug, Args)]
 pub struct FoxgloveArgs {
-    /// Instance of the daemon to serve.
-    #[arg(long, value_name = "NAME", default_value = "galfenol")]
-    pub instance: String,
+    #[command(flatten)]
+    pub daemon: InstanceArg,
     /// Address to listen on, HOST:PORT (port 0: any free port, printed at start). Only loopback
     /// by default: to serve another host, name its interface and mind who can reach it.
     #[arg(long, value_name = "HOST:PORT", default_value = "127.0.0.1:8765")]
@@ -374,9 +366,8 @@ pub struct FoxgloveArgs {
 
 #[derive(Debug, Args)]
 pub struct RunArgs {
-    /// Configuration file (both processes load it).
-    #[arg(long, value_name = "FILE")]
-    pub config: PathBuf,
+    #[command(flatten)]
+    pub config: ConfigArg,
     /// Instance prefix of the bus services [default: bus.instance of the file].
     #[arg(long, value_name = "NAME")]
     pub instance: Option<String>,
@@ -402,9 +393,8 @@ pub struct RunArgs {
 
 #[derive(Debug, Args)]
 pub struct CheckReferenceArgs {
-    /// Configuration file.
-    #[arg(long, value_name = "FILE")]
-    pub config: PathBuf,
+    #[command(flatten)]
+    pub config: ConfigArg,
     /// Check only these scenarios (repeatable) [default: all].
     #[arg(long = "scenario", value_name = "NAME", num_args = 1..)]
     pub scenarios: Vec<String>,
@@ -416,9 +406,8 @@ pub struct CheckReferenceArgs {
 
 #[derive(Debug, Args)]
 pub struct ExperimentArgs {
-    /// Configuration file (e.g. config/paper.toml or config/default.toml).
-    #[arg(long, value_name = "FILE")]
-    pub config: PathBuf,
+    #[command(flatten)]
+    pub config: ConfigArg,
     /// Directory for the traces and summary.csv [default: out/<family>].
     #[arg(long, value_name = "DIR")]
     pub out: Option<PathBuf>,
@@ -459,9 +448,8 @@ pub struct ExperimentArgs {
 
 #[derive(Debug, Args)]
 pub struct ModelArgs {
-    /// Configuration file holding the nominal model and the twin.
-    #[arg(long, value_name = "FILE")]
-    pub config: PathBuf,
+    #[command(flatten)]
+    pub config: ConfigArg,
     /// Directory for the traces [default: out/<family>].
     #[arg(long, value_name = "DIR")]
     pub out: Option<PathBuf>,
@@ -577,12 +565,29 @@ pub struct FrfArgs {
     pub timeout_s: f64,
 }
 
+/// The daemon a client talks to: every command that attaches to a running daemon (monitor,
+/// record, the tuning commands, clear-fault, frf, bridge, foxglove) takes it.
+#[derive(Debug, Clone, clap::Args)]
+pub struct InstanceArg {
+    /// Instance of the daemon (its configuration's bus.instance; a bridge uses the same name on
+    /// both hosts).
+    #[arg(long, value_name = "NAME", default_value = "galfenol")]
+    pub instance: String,
+}
+
+/// The configuration file of a command that needs one (run, check-reference, experiment, model).
+#[derive(Debug, Clone, clap::Args)]
+pub struct ConfigArg {
+    /// Configuration file (config/default.toml: the lab stage; config/paper.toml: the paper's).
+    #[arg(long = "config", value_name = "FILE")]
+    pub path: PathBuf,
+}
+
 /// What every tuning command shares.
 #[derive(Debug, clap::Args)]
 pub struct TuneArgs {
-    /// Instance of the daemon.
-    #[arg(long, value_name = "NAME", default_value = "galfenol")]
-    pub instance: String,
+    #[command(flatten)]
+    pub daemon: InstanceArg,
     /// How long to wait for the daemon's reply.
     #[arg(long, value_name = "S", default_value_t = 5.0)]
     pub wait_s: f64,

@@ -19,7 +19,7 @@ pub fn run(args: BridgeArgs) -> anyhow::Result<()> {
         BridgeSide::Export => Side::Export,
         BridgeSide::Import => Side::Import,
     };
-    galfenol_bus::ServiceNames::new(&args.link.instance).map_err(|e| BadInput(format!("--instance: {e}")))?;
+    galfenol_bus::ServiceNames::new(&args.link.daemon.instance).map_err(|e| BadInput(format!("--instance: {e}")))?;
     if let Some(path) = &args.link.zenoh_config
         && !path.is_file()
     {
@@ -36,7 +36,7 @@ pub fn run(args: BridgeArgs) -> anyhow::Result<()> {
     let pinned = avoid_cpu(&args.link.avoid_cpu)?;
     let interrupted = galfenol_edge::stop_on_signals()?;
     let node = galfenol_bus::ports::node("galfenol-bridge")?;
-    let mut bridge = Bridge::new(side, &args.link.instance, &link, args.link.allow_operator_requests, node).map_err(|e| match e {
+    let mut bridge = Bridge::new(side, &args.link.daemon.instance, &link, args.link.allow_operator_requests, node).map_err(|e| match e {
         BridgeError::Link(LinkError::Open(reason)) => anyhow::anyhow!("cannot open the zenoh session: {reason}"),
         other => other.into(),
     })?;
@@ -46,7 +46,7 @@ pub fn run(args: BridgeArgs) -> anyhow::Result<()> {
             Side::Export => "exporting",
             Side::Import => "importing",
         },
-        args.link.instance,
+        args.link.daemon.instance,
         args.link.listen,
         args.link.connect,
         bridge.zenoh_id(),

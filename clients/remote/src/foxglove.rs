@@ -76,7 +76,7 @@ fn plan(args: &FoxgloveArgs) -> Result<Plan, BadInput> {
 
 pub fn run(args: FoxgloveArgs) -> anyhow::Result<()> {
     let plan = plan(&args)?;
-    galfenol_bus::ServiceNames::new(&args.instance).map_err(|e| BadInput(format!("--instance: {e}")))?;
+    galfenol_bus::ServiceNames::new(&args.daemon.instance).map_err(|e| BadInput(format!("--instance: {e}")))?;
     let token =
         if plan.token { Some(new_token().map_err(|e| anyhow::anyhow!("cannot draw a token from /dev/urandom: {e}"))?) } else { None };
     let tls = match (&args.tls_cert, &args.tls_key) {
@@ -86,7 +86,7 @@ pub fn run(args: FoxgloveArgs) -> anyhow::Result<()> {
     let options = ViewOptions {
         host: plan.host.clone(),
         port: plan.port,
-        name: format!("galfenol {}", args.instance),
+        name: format!("galfenol {}", args.daemon.instance),
         every: args.every,
         access: Access { token: token.clone(), allowed_origins: args.allow_origin.clone() },
         tuning: args.allow_tuning,
@@ -94,7 +94,7 @@ pub fn run(args: FoxgloveArgs) -> anyhow::Result<()> {
     };
     let (mut view, calls) = LiveView::start(&options).map_err(|e| BadInput(e.to_string()))?;
     let token_file = match &token {
-        Some(t) => Some(write_token_file(&args.instance, view.port(), t)?),
+        Some(t) => Some(write_token_file(&args.daemon.instance, view.port(), t)?),
         None => {
             eprintln!(
                 "galfenol foxglove: WARNING --no-token: any process of any user on this host that can reach 127.0.0.1:{} may connect",
@@ -112,12 +112,12 @@ pub fn run(args: FoxgloveArgs) -> anyhow::Result<()> {
     );
     println!(
         "galfenol foxglove: instance \"{}\" on {url} (parameters {}{}); in Foxglove: Open connection → Foxglove WebSocket → that URL",
-        args.instance,
+        args.daemon.instance,
         if args.allow_tuning { "read and write" } else { "not served" },
         token_file.as_ref().map_or(String::new(), |p| format!("; token in {}", p.display())),
     );
     let interrupted = galfenol_edge::stop_on_signals()?;
-    let tune = TuneArgs { instance: args.instance.clone(), wait_s: 2.0 };
+    let tune = TuneArgs { daemon: args.daemon.clone(), wait_s: 2.0 };
     let mut cache = LiveCache::default();
     let mut client: Option<Client> = None;
     let mut last_data = Instant::now();
@@ -126,13 +126,13 @@ pub fn run(args: FoxgloveArgs) -> anyhow::Result<()> {
     while !interrupted.load(Ordering::Relaxed) {
         if client.is_none() && last_attach.elapsed() >= Duration::from_millis(200) {
             last_attach = Instant::now();
-            client = Client::attach(&args.instance, "galfenol-foxglove")?;
+            client = Client::attach(&args.daemon.instance, "galfenol-foxglove")?;
             if client.is_some() {
-                view.daemon_present(true, &args.instance);
+                view.daemon_present(true, &args.daemon.instance);
                 told_absent = false;
                 last_data = Instant::now();
             } else if !told_absent {
-                view.daemon_present(false, &args.instance);
+                view.daemon_present(false, &args.daemon.instance);
                 told_absent = true;
             }
         }

@@ -10,12 +10,12 @@ use galfenol_settings::Config;
 use galfenol_settings::reference_check::{ScenarioCheck, check_scenarios};
 
 pub fn run(args: CheckReferenceArgs) -> anyhow::Result<()> {
-    let config = super::load_config(&args.config)?;
+    let config = super::load_config(&args.config.path)?;
     let kind = controller_kind(&config, args.controller.as_deref())?;
     let checks = checks(&config, &ControlLawParams { kind, ..config.controller }, &args.scenarios)?;
     println!(
         "reference check of {} (model feedforward, perfect tracking; command limit ±{} V):",
-        args.config.display(),
+        args.config.path.display(),
         config.controller.command_limit_v
     );
     let mut refusals = Vec::new();

@@ -5,14 +5,13 @@
 //! remembered for later. Exit 0: cleared (the run resumes); 2: refused or not running.
 
 use super::params::request;
-use crate::cli::{ClearFaultArgs, TuneArgs};
+use crate::cli::ClearFaultArgs;
 use crate::exit::BadInput;
 use galfenol_bus::params::{ParamOp, ParamStatus};
 use std::process::ExitCode;
 
 pub fn run(args: ClearFaultArgs) -> anyhow::Result<ExitCode> {
-    let tune = TuneArgs { instance: args.instance, wait_s: args.wait_s };
-    let (reply, text) = request(&tune, &crate::cli::ChangeArgs { fade_ms: None, at_tick: None }, ParamOp::CLEAR_FAULT, "")?;
+    let (reply, text) = request(&args.tune, &crate::cli::ChangeArgs { fade_ms: None, at_tick: None }, ParamOp::CLEAR_FAULT, "")?;
     if reply.status == ParamStatus::REFUSED {
         return Err(BadInput(format!("refused by the daemon: {text}")).into());
     }

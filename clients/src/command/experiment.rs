@@ -10,7 +10,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use std::path::PathBuf;
 
 pub fn run(args: ExperimentArgs) -> anyhow::Result<()> {
-    let config = super::load_config_with(&args.config, args.model.as_deref(), args.no_learning)?;
+    let config = super::load_config_with(&args.config.path, args.model.as_deref(), args.no_learning)?;
     let controllers = args
         .controllers
         .iter()
@@ -24,7 +24,7 @@ pub fn run(args: ExperimentArgs) -> anyhow::Result<()> {
         let twin = config.twins.get(name).ok_or_else(|| {
             BadInput(format!(
                 "--twin: {} has no [twin.{name}] (it has: {})",
-                args.config.display(),
+                args.config.path.display(),
                 config.twins.keys().cloned().collect::<Vec<_>>().join(", ")
             ))
         })?;
@@ -53,7 +53,7 @@ pub fn run(args: ExperimentArgs) -> anyhow::Result<()> {
         "running {} run(s) of family \"{}\" from {} ({} scenario(s) × {} controller(s){}) {}",
         plan.runs(),
         config.family,
-        args.config.display(),
+        args.config.path.display(),
         plan.scenarios.len(),
         plan.controllers.len(),
         if plan.noise_free { ", noise-free" } else { "" },
@@ -66,7 +66,7 @@ pub fn run(args: ExperimentArgs) -> anyhow::Result<()> {
     let results = if args.ipc {
         let spinner = ProgressBar::new_spinner();
         spinner.enable_steady_tick(std::time::Duration::from_millis(200));
-        let results = super::ipc::run_ipc(&plan, &args.config, args.no_rt, &|msg| spinner.set_message(msg.to_owned()))?;
+        let results = super::ipc::run_ipc(&plan, &args.config.path, args.no_rt, &|msg| spinner.set_message(msg.to_owned()))?;
         spinner.finish_and_clear();
         results
     } else {

@@ -83,7 +83,7 @@ impl Drop for ProbeGuard<'_> {
                 Ok(g) => eprintln!("galfenol frf: probe removed (generation {g})"),
                 Err(e) => eprintln!(
                     "galfenol frf: could not remove the probe: {e:#}; remove it with `galfenol set controller.probe.amplitude_v=0 --instance {}`",
-                    self.args.tune.instance
+                    self.args.tune.daemon.instance
                 ),
             }
         }
@@ -263,9 +263,9 @@ fn capture_probe(client: &mut Client, mut capture: Capture, stop: &dyn Fn() -> O
 pub fn run(args: FrfArgs) -> anyhow::Result<()> {
     let (mut segment, period_s) = checked(&args)?;
     let out_dir = args.out.clone().unwrap_or_else(|| PathBuf::from("out/frf"));
-    let mut client = Client::attach(&args.tune.instance, "galfenol-frf")?
-        .ok_or_else(|| BadInput(format!("no daemon is running on instance \"{}\" (it has no telemetry services)", args.tune.instance)))?;
-    let sample_period_s = first_batch(&mut client, &args.tune.instance, args.tune.wait_s)?;
+    let mut client = Client::attach(&args.tune.daemon.instance, "galfenol-frf")?
+        .ok_or_else(|| BadInput(format!("no daemon is running on instance \"{}\" (it has no telemetry services)", args.tune.daemon.instance)))?;
+    let sample_period_s = first_batch(&mut client, &args.tune.daemon.instance, args.tune.wait_s)?;
     segment.period_samples = (period_s / sample_period_s).round() as usize;
     // The same program the daemon builds from the same keys (the daemon checks it against its
     // command limit; here only what needs no limit).

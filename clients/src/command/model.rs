@@ -17,7 +17,7 @@ fn design_values(frequency_hz: f64) -> Option<(f64, f64)> {
 }
 
 pub fn run(args: ModelArgs) -> anyhow::Result<()> {
-    let config = super::load_config_with_model(&args.config, args.model.as_deref())?;
+    let config = super::load_config_with_model(&args.config.path, args.model.as_deref())?;
     if !(args.amplitude_v.is_finite() && args.amplitude_v > 0.0) {
         return Err(BadInput(format!("--amplitude-v must be a positive number of volts, got {}", args.amplitude_v)).into());
     }
@@ -25,7 +25,7 @@ pub fn run(args: ModelArgs) -> anyhow::Result<()> {
     let twin = config.twins.get(&twin_name).cloned().ok_or_else(|| {
         BadInput(format!(
             "--twin: {} has no [twin.{twin_name}] (it has: {})",
-            args.config.display(),
+            args.config.path.display(),
             config.twins.keys().cloned().collect::<Vec<_>>().join(", ")
         ))
     })?;
@@ -51,7 +51,7 @@ pub fn run(args: ModelArgs) -> anyhow::Result<()> {
     }
     match &args.model {
         Some(m) => println!("twin \"{twin_name}\" against the model of {} (DESIGN §7's values are for the configured model):", m.display()),
-        None => println!("twin \"{twin_name}\" against the nominal model of {}:", args.config.display()),
+        None => println!("twin \"{twin_name}\" against the nominal model of {}:", args.config.path.display()),
     }
     println!("{table}");
     println!("wrote model-1hz.csv and model-100hz.csv to {}", out_dir.display());

@@ -32,9 +32,9 @@ pub fn request_via(tune: &TuneArgs, change: &ChangeArgs, op: u32, text: &str, vi
     if text.len() > PARAM_TEXT_BYTES {
         return Err(BadInput(format!("the parameter set is {} bytes; a request holds at most {PARAM_TEXT_BYTES}", text.len())).into());
     }
-    let names = ServiceNames::new(&tune.instance).context("--instance")?;
+    let names = ServiceNames::new(&tune.daemon.instance).context("--instance")?;
     let node = galfenol_bus::ports::node("galfenol-tune")?;
-    let not_running = || BadInput(format!("no daemon is running on instance \"{}\" (it has no tuning services)", tune.instance));
+    let not_running = || BadInput(format!("no daemon is running on instance \"{}\" (it has no tuning services)", tune.daemon.instance));
     let (requests, replies) = param_services_existing(&node, &names)?.ok_or_else(not_running)?;
     let publisher = requests.publisher_builder().create().map_err(|e| anyhow::anyhow!("publishing on {}: {e}", names.params_request()))?;
     let subscriber = replies.subscriber_builder().create().map_err(|e| anyhow::anyhow!("subscribing to {}: {e}", names.params_reply()))?;
@@ -68,7 +68,7 @@ pub fn request_via(tune: &TuneArgs, change: &ChangeArgs, op: u32, text: &str, vi
         }
         std::thread::sleep(Duration::from_millis(2));
     }
-    anyhow::bail!("no reply from the daemon on instance \"{}\" within {} s", tune.instance, tune.wait_s)
+    anyhow::bail!("no reply from the daemon on instance \"{}\" within {} s", tune.daemon.instance, tune.wait_s)
 }
 
 /// Exit status of `set`, `apply` and `switch` when the set is applied but the daemon could not

@@ -10,14 +10,14 @@ use std::time::Duration;
 
 pub fn run(args: RunArgs) -> anyhow::Result<()> {
     // Validate before anything starts: a broken file starts nothing.
-    let config = super::load_config(&args.config)?;
+    let config = super::load_config(&args.config.path)?;
     let instance = args.instance.clone().unwrap_or_else(|| config.instance.clone());
     // The check before anything moves (the daemon repeats it): nothing starts for a refused scenario.
     let kind = super::check_reference::controller_kind(&config, args.controller.as_deref())?;
     super::check_reference::before_running(&config, kind, &args.scenarios)?;
     // Ctrl-C reaches the whole process group: both children stop themselves; we only wait.
     let interrupted = galfenol_edge::stop_on_signals()?;
-    let config_arg = args.config.display().to_string();
+    let config_arg = args.config.path.display().to_string();
     let mut sim_args = vec!["--config".to_owned(), config_arg.clone(), "--instance".to_owned(), instance.clone()];
     let mut daemon_args = sim_args.clone();
     if args.no_rt {
@@ -40,7 +40,7 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
     if let Some(dir) = &args.trace_dir {
         daemon_args.extend(["--trace-dir".into(), dir.display().to_string()]);
     }
-    eprintln!("starting galfenol-plant-sim and galfenold on instance \"{instance}\" ({})", args.config.display());
+    eprintln!("starting galfenol-plant-sim and galfenold on instance \"{instance}\" ({})", args.config.path.display());
     let mut sim = start_plant_sim(&sim_args)?;
     let daemon = Guarded::spawn("galfenold", Command::new(sibling("galfenold")?).args(&daemon_args))?;
     let daemon_status = daemon.wait(Duration::from_secs(24 * 3600))?;

@@ -20,10 +20,10 @@ use std::time::{Duration, Instant};
 use view::View;
 
 pub fn run(args: MonitorArgs) -> anyhow::Result<()> {
-    let Some(mut client) = Client::attach(&args.instance, "galfenol-monitor")? else {
+    let Some(mut client) = Client::attach(&args.daemon.instance, "galfenol-monitor")? else {
         return Err(BadInput(format!(
             "no daemon is running for instance \"{}\" (it has no telemetry services); start one with scripts/run or galfenold --instance {}",
-            args.instance, args.instance
+            args.daemon.instance, args.daemon.instance
         ))
         .into());
     };

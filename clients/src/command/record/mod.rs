@@ -162,7 +162,7 @@ const MCAP_LEFT: &str = "the file ends on its last whole chunk (every message up
 pub fn run(args: RecordArgs) -> anyhow::Result<()> {
     let trigger = checked(&args)?;
     let format = args.format;
-    let mut client = attach(&args.instance, args.wait_s)?;
+    let mut client = attach(&args.daemon.instance, args.wait_s)?;
     let paths = output_paths(&args.out, format)?;
     let (tally, files) = match format {
         RecordFormat::Csv => {
@@ -199,7 +199,7 @@ pub fn run(args: RecordArgs) -> anyhow::Result<()> {
             let path = &paths[0];
             let file = StagedFile::create(path)?;
             let metadata = std::collections::BTreeMap::from([
-                ("instance".to_owned(), args.instance.clone()),
+                ("instance".to_owned(), args.daemon.instance.clone()),
                 ("recorder".to_owned(), format!("galfenol record {}", env!("CARGO_PKG_VERSION"))),
             ]);
             let mcap = McapRecording::new(file, &metadata).with_context(|| format!("writing {}", path.display()))?;
