@@ -15,7 +15,7 @@ use crate::record::{Counters, Record, TickRecord, TraceFlags};
 use crate::report::{Percentiles, RunReport};
 use galfenol_bus::ServiceNames;
 use galfenol_bus::histogram::latency_histogram;
-use galfenol_bus::ports::{Ipc, TelemetryServices};
+use galfenol_bus::ports::{BusError, Ipc, TelemetryServices, port_error};
 use galfenol_bus::telemetry::StatusFlags;
 use galfenol_rt::clock::monotonic_ns;
 use galfenol_trace::{MetricsAccumulator, TraceRow, TraceWriter, trace_file_name};
@@ -30,11 +30,11 @@ struct Bus {
     publishers: Publishers,
 }
 
-fn open_bus(names: &ServiceNames) -> Result<Bus, String> {
-    let node = galfenol_bus::ports::node("galfenold-telemetry").map_err(|e| e.to_string())?;
-    let services = TelemetryServices::open_or_create(&node, names).map_err(|e| e.to_string())?;
-    let trace = services.trace.publisher_builder().create().map_err(|e| e.to_string())?;
-    let status = services.status.publisher_builder().create().map_err(|e| e.to_string())?;
+fn open_bus(names: &ServiceNames) -> Result<Bus, BusError> {
+    let node = galfenol_bus::ports::node("galfenold-telemetry")?;
+    let services = TelemetryServices::open_or_create(&node, names)?;
+    let trace = services.trace.publisher_builder().create().map_err(|e| port_error(&names.trace(), e))?;
+    let status = services.status.publisher_builder().create().map_err(|e| port_error(&names.status(), e))?;
     Ok(Bus { _node: node, publishers: Publishers { trace, status } })
 }
 

@@ -11,7 +11,7 @@ use crate::law_slot::{LawChange, TunerSlot};
 use crate::telemetry::RtShared;
 use galfenol_bus::ServiceNames;
 use galfenol_bus::params::{NO_TICK, ParamOp, ParamReply, ParamRequest, ParamStatus, get_text, param_services, put_text};
-use galfenol_bus::ports::Ipc;
+use galfenol_bus::ports::{BusError, Ipc, port_error};
 use galfenol_bus::telemetry::FaultCause;
 use galfenol_control::ControllerKind;
 use galfenol_control::{ControlLaw, ControlLawParams};
@@ -166,11 +166,11 @@ struct Ports {
     replies: Publisher<Ipc, ParamReply, ()>,
 }
 
-fn open(names: &ServiceNames) -> Result<Ports, String> {
-    let node = galfenol_bus::ports::node("galfenold-tuning").map_err(|e| e.to_string())?;
-    let (request, reply) = param_services(&node, names).map_err(|e| e.to_string())?;
-    let requests = request.subscriber_builder().create().map_err(|e| format!("{}: {e}", names.params_request()))?;
-    let replies = reply.publisher_builder().create().map_err(|e| format!("{}: {e}", names.params_reply()))?;
+fn open(names: &ServiceNames) -> Result<Ports, BusError> {
+    let node = galfenol_bus::ports::node("galfenold-tuning")?;
+    let (request, reply) = param_services(&node, names)?;
+    let requests = request.subscriber_builder().create().map_err(|e| port_error(&names.params_request(), e))?;
+    let replies = reply.publisher_builder().create().map_err(|e| port_error(&names.params_reply(), e))?;
     Ok(Ports { _node: node, requests, replies })
 }
 
