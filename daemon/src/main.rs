@@ -2,7 +2,9 @@
 //! ([`galfenol_daemon::Daemon`]); the exit status says how it went (0, 1 failed, 2 bad input).
 
 use clap::Parser;
+use galfenol_control::ControllerKind;
 use galfenol_daemon::{Daemon, Options, Outcome};
+use galfenol_settings::TimingMode;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -16,14 +18,14 @@ struct Args {
     #[arg(long, value_name = "NAME")]
     instance: Option<String>,
     /// "realtime" or "lockstep" [default: daemon.mode of the file].
-    #[arg(long, value_name = "MODE")]
-    mode: Option<String>,
+    #[arg(long, value_name = "MODE", value_parser = mode)]
+    mode: Option<TimingMode>,
     /// Run only these scenarios, in this order (repeatable) [default: all, in file order].
     #[arg(long = "scenario", value_name = "NAME", num_args = 1..)]
     scenarios: Vec<String>,
-    /// Controller: nocomp, pid, hob or hobdob [default: controller.kind of the file].
-    #[arg(long, value_name = "NAME")]
-    controller: Option<String>,
+    /// Controller: nocomp, pid, hob, hobdob or excite [default: controller.kind of the file].
+    #[arg(long, value_name = "NAME", value_parser = controller)]
+    controller: Option<ControllerKind>,
     /// Run without learning control even where [controller.learning] enables it (the DOB keeps
     /// its own bandwidth).
     #[arg(long)]
@@ -40,6 +42,14 @@ struct Args {
     /// Test only: hold every actuation this many µs before publishing it (an injected delay).
     #[arg(long, value_name = "US", default_value_t = 0, hide = true)]
     test_actuation_delay_us: u64,
+}
+
+fn mode(name: &str) -> Result<TimingMode, String> {
+    TimingMode::from_name(name).ok_or_else(|| format!("unknown mode \"{name}\"; expected {}", TimingMode::choice_list()))
+}
+
+fn controller(name: &str) -> Result<ControllerKind, String> {
+    ControllerKind::parse_among(name, &ControllerKind::NAMED).map_err(|e| e.to_string())
 }
 
 fn main() -> ExitCode {

@@ -29,17 +29,19 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::thread::JoinHandle;
 
-/// How the command line changes what the configuration says.
+/// How the command line changes what the configuration says: typed, parsed once (by `main.rs`'s
+/// clap parsers); only what needs the file (scenario names, the instance's services) is checked
+/// against it in [`Daemon::start`].
 #[derive(Debug, Clone)]
 pub struct Options {
     /// Instance prefix of the bus services (default: `bus.instance`).
     pub instance: Option<String>,
-    /// "realtime" or "lockstep" (default: `daemon.mode`).
-    pub mode: Option<String>,
+    /// The timing mode (default: `daemon.mode`).
+    pub mode: Option<TimingMode>,
     /// Run only these scenarios, in this order (default: all, in file order).
     pub scenarios: Vec<String>,
-    /// Controller name (default: `controller.kind`).
-    pub controller: Option<String>,
+    /// The controller (default: `controller.kind`).
+    pub controller: Option<ControllerKind>,
     /// Write each run's trace and `runs.csv` here.
     pub trace_dir: Option<PathBuf>,
     /// Skip the real-time set-up: runs degraded, says so.
@@ -212,84 +214,15 @@ impl Daemon {
     /// Load `config_path`, apply `options`, and bring everything up in the order docs/architecture.md gives:
     /// helper threads, then memory locking, pinning and SCHED_FIFO on this thread, then the bus.
     pub fn start(config_path: &Path, options: Options) -> Result<Self, DaemonError> {
-        let available = galfenol_rt::system::available_cpus();
         let no_rt = options.no_rt;
-        let config = galfenol_settings::load_with(config_path, |c| {
-            if no_rt { Vec::new() } else { galfenol_settings::machine::daemon_cpu_problems(c, &available) }
-        })?;
-        let instance = options.instance.clone().unwrap_or_else(|| config.instance.clone());
-        let names = ServiceNames::new(&instance).map_err(DaemonError::Instance)?;
-        let mode = match options.mode.as_deref() {
-            None => config.daemon.mode,
-            Some(m) => TimingMode::from_name(m)
-                .ok_or_else(|| bad("--mode", format!("unknown mode \"{m}\"; expected {}", TimingMode::choice_list())))?,
-        };
-        let kind = match options.controller.as_deref() {
-            None => config.controller.kind,
-            Some(name) => ControllerKind::parse_among(name, &ControllerKind::NAMED).map_err(|e| bad("--controller", e.to_string()))?,
-        };
-        let runs = select_scenarios(&config, &options.scenarios)?;
-        if let Some(dir) = &options.trace_dir {
-            std::fs::create_dir_all(dir).map_err(|e| bad("--trace-dir", format!("cannot create {}: {e}", dir.display())))?;
-        }
-        // runs.csv is opened (appended to, or moved aside) before anything starts: a directory
-        // the daemon cannot write is refused here, naming it.
-        let runs_csv = options
-            .trace_dir
-            .as_ref()
-            .map(|dir| open_runs_csv(&dir.join("runs.csv")))
-            .transpose()
-            .map_err(|e| bad("--trace-dir", e.to_string()))?;
-
+        let Plan { config, instance, names, mode, runs, runs_csv } = Plan::resolve(config_path, &options)?;
         // Signals first: every thread spawned later inherits the handlers' process-wide state.
         let stop = galfenol_edge::stop_on_signals().map_err(DaemonError::Signal)?;
-        // Live tuning: the configuration's text with the command line's controller applied, and
-        // the parameter file's set on top (a corrupt one is refused, and the daemon says so).
-        let text =
-            std::fs::read_to_string(config_path).map_err(|e| bad("--config", format!("cannot read {}: {e}", config_path.display())))?;
-        let mut sets = vec![format!("controller.kind=\"{}\"", kind.name())];
-        if options.no_learning {
-            sets.push("controller.learning.enabled=false".into());
-        }
-        let live = LiveConfig::new(text, config.clone()).set(&sets).map_err(|e| {
-            let flag = if options.no_learning { "--controller/--no-learning" } else { "--controller" };
-            bad(flag, e.iter().map(ToString::to_string).collect::<Vec<_>>().join("; "))
-        })?;
-        let parameter_file = config.daemon.parameter_file.as_ref().map(|f| config_path.parent().unwrap_or(Path::new(".")).join(f));
-        if let Some(path) = &parameter_file {
-            crate::parameter_file::check_writable(path).map_err(|reason| DaemonError::ParameterFile { path: path.clone(), reason })?;
-        }
-        let (live, generation) = match &parameter_file {
-            Some(path) => crate::parameter_file::load(path, live),
-            None => (live, 0),
-        };
+        let (live, generation, parameter_file) =
+            live_set(config_path, &config, options.controller.unwrap_or(config.controller.kind), options.no_learning)?;
         let kind = live.config.controller.kind;
-        // The check before anything moves: every selected scenario's predicted command against
-        // the limit, refused before any thread or port exists. (`excite` plays its program and
-        // tracks no reference.)
-        let mut refusals = Vec::new();
-        let checked: &[u32] = if kind == ControllerKind::Excite { &[] } else { &runs };
-        for &run_id in checked {
-            let check = galfenol_settings::reference_check::check_scenario(&live.config.controller, &config.scenarios[run_id as usize])
-                .map_err(DaemonError::Law)?;
-            tracing::info!(target: "galfenold::reference", "{}", check.summary());
-            for w in check.warnings() {
-                tracing::warn!(target: "galfenold::reference", "{w}");
-            }
-            refusals.extend(check.refusal());
-        }
-        if !refusals.is_empty() {
-            return Err(DaemonError::Reference(refusals.join("; ")));
-        }
-        // Every control law is built (and allocated) before the loop starts.
-        let mut laws = runs
-            .iter()
-            .map(|&run_id| {
-                let scenario = &config.scenarios[run_id as usize];
-                ControlLaw::new(scenario.law_params(live.config.controller), scenario.reference.clone()).map(|law| (run_id, law))
-            })
-            .collect::<Result<Vec<_>, _>>()
-            .map_err(DaemonError::Law)?;
+        check_references(&config, &live, kind, &runs)?;
+        let mut laws = build_laws(&config, &live, &runs)?;
 
         // Before any thread exists: one malloc arena (every arena would be locked by mlockall).
         if !no_rt && let Err(e) = galfenol_rt::setup::single_malloc_arena() {
@@ -343,17 +276,7 @@ impl Daemon {
             })
             .map_err(|cause| DaemonError::Spawn { thread: "telemetry", cause })?,
         );
-        // What the machine offers (the same checks as `galfenol doctor`), before touching anything.
-        let checks = galfenol_rt::doctor::run_checks(config.daemon.cpu, config.daemon.priority);
-        for line in galfenol_rt::doctor::report_lines(&checks) {
-            tracing::info!(target: "galfenold::doctor", "{line}");
-        }
-        tracing::info!(target: "galfenold::doctor", "verdict: {:?}", galfenol_rt::doctor::Verdict::of(&checks));
-        if galfenol_rt::system::euid() == 0 {
-            tracing::warn!(
-                "running as root: it works, but the daemon needs only CAP_SYS_NICE and CAP_IPC_LOCK; run it as the service user (scripts/install creates `galfenol`; config/systemd/galfenold.service grants just those two)"
-            );
-        }
+        log_machine(&config);
         threads.supervisor =
             Some(Supervisor::spawn(&placement(None, None)).map_err(|cause| DaemonError::Spawn { thread: "supervisor", cause })?);
         let watch = Arc::new(IoWatch::default());
@@ -379,22 +302,8 @@ impl Daemon {
             })
             .map_err(|cause| DaemonError::Spawn { thread: "tuning", cause })?,
         );
-        let rt = setup_realtime(&config.daemon, no_rt);
-        if rt.degraded() && config.daemon.require_rt {
-            return Err(DaemonError::RealTimeRequired(rt.problems.join("\n  ")));
-        }
-        if rt.memory_locked {
-            tracing::info!(step = "stack", "{}", galfenol_rt::setup::prefault_stack(LOOP_STACK_PREFAULT_BYTES));
-        }
-        rt_shared.flags.store(rt.status_flags(mode == TimingMode::Lockstep), Ordering::Relaxed);
-        rt_shared.priority.store(rt.fifo_priority.unwrap_or(0) as u32, Ordering::Relaxed);
-        rt_shared.cpu.store(rt.cpu.map_or(-1, |c| c as i32), Ordering::Relaxed);
+        let rt = real_time(&config, no_rt, mode, &rt_shared)?;
         let status = rt.summary();
-        if rt.degraded() {
-            tracing::warn!("running degraded: {status}");
-        } else {
-            tracing::info!("real time: {status}");
-        }
 
         let node = galfenol_bus::ports::node("galfenold")?;
         let wait = if mode == TimingMode::Lockstep { config.daemon.sample_wait } else { WaitMode::Spin };
@@ -560,6 +469,139 @@ impl Daemon {
         &self.rt
     }
 }
+
+/// What the command line and the file decide before anything starts: the configuration (with the
+/// machine's CPU checks), the instance, the mode, the runs, and `runs.csv` opened.
+struct Plan {
+    config: Config,
+    instance: String,
+    names: ServiceNames,
+    mode: TimingMode,
+    runs: Vec<u32>,
+    runs_csv: Option<RunsCsv>,
+}
+
+impl Plan {
+    fn resolve(config_path: &Path, options: &Options) -> Result<Self, DaemonError> {
+        let available = galfenol_rt::system::available_cpus();
+        let no_rt = options.no_rt;
+        let config = galfenol_settings::load_with(config_path, |c| {
+            if no_rt { Vec::new() } else { galfenol_settings::machine::daemon_cpu_problems(c, &available) }
+        })?;
+        let instance = options.instance.clone().unwrap_or_else(|| config.instance.clone());
+        let names = ServiceNames::new(&instance).map_err(DaemonError::Instance)?;
+        let mode = options.mode.unwrap_or(config.daemon.mode);
+        let runs = select_scenarios(&config, &options.scenarios)?;
+        if let Some(dir) = &options.trace_dir {
+            std::fs::create_dir_all(dir).map_err(|e| bad("--trace-dir", format!("cannot create {}: {e}", dir.display())))?;
+        }
+        // runs.csv is opened (appended to, or moved aside) before anything starts: a directory
+        // the daemon cannot write is refused here, naming it.
+        let runs_csv = options
+            .trace_dir
+            .as_ref()
+            .map(|dir| open_runs_csv(&dir.join("runs.csv")))
+            .transpose()
+            .map_err(|e| bad("--trace-dir", e.to_string()))?;
+        Ok(Self { config, instance, names, mode, runs, runs_csv })
+    }
+}
+
+/// The live parameter set to start with: the configuration's text with the command line's
+/// controller (and `--no-learning`) applied, and the parameter file's set on top (a corrupt one is
+/// refused, and the daemon says so); its generation and the parameter file, checked writable.
+fn live_set(
+    config_path: &Path,
+    config: &Config,
+    kind: ControllerKind,
+    no_learning: bool,
+) -> Result<(LiveConfig, u64, Option<PathBuf>), DaemonError> {
+    let text = std::fs::read_to_string(config_path).map_err(|e| bad("--config", format!("cannot read {}: {e}", config_path.display())))?;
+    let mut sets = vec![format!("controller.kind=\"{}\"", kind.name())];
+    if no_learning {
+        sets.push("controller.learning.enabled=false".into());
+    }
+    let live = LiveConfig::new(text, config.clone()).set(&sets).map_err(|e| {
+        let flag = if no_learning { "--controller/--no-learning" } else { "--controller" };
+        bad(flag, e.iter().map(ToString::to_string).collect::<Vec<_>>().join("; "))
+    })?;
+    let parameter_file = config.daemon.parameter_file.as_ref().map(|f| config_path.parent().unwrap_or(Path::new(".")).join(f));
+    if let Some(path) = &parameter_file {
+        crate::parameter_file::check_writable(path).map_err(|reason| DaemonError::ParameterFile { path: path.clone(), reason })?;
+    }
+    let (live, generation) = match &parameter_file {
+        Some(path) => crate::parameter_file::load(path, live),
+        None => (live, 0),
+    };
+    Ok((live, generation, parameter_file))
+}
+
+/// The check before anything moves: every selected scenario's predicted command against the
+/// limit, refused before any thread or port exists. (`excite` plays its program and tracks no
+/// reference.)
+fn check_references(config: &Config, live: &LiveConfig, kind: ControllerKind, runs: &[u32]) -> Result<(), DaemonError> {
+    let mut refusals = Vec::new();
+    let checked: &[u32] = if kind == ControllerKind::Excite { &[] } else { runs };
+    for &run_id in checked {
+        let check = galfenol_settings::reference_check::check_scenario(&live.config.controller, &config.scenarios[run_id as usize])
+            .map_err(DaemonError::Law)?;
+        tracing::info!(target: "galfenold::reference", "{}", check.summary());
+        for w in check.warnings() {
+            tracing::warn!(target: "galfenold::reference", "{w}");
+        }
+        refusals.extend(check.refusal());
+    }
+    if refusals.is_empty() { Ok(()) } else { Err(DaemonError::Reference(refusals.join("; "))) }
+}
+
+/// Every run's control law, built (and allocated) before the loop starts.
+fn build_laws(config: &Config, live: &LiveConfig, runs: &[u32]) -> Result<Vec<(u32, ControlLaw)>, DaemonError> {
+    runs.iter()
+        .map(|&run_id| {
+            let scenario = &config.scenarios[run_id as usize];
+            ControlLaw::new(scenario.law_params(live.config.controller), scenario.reference.clone()).map(|law| (run_id, law))
+        })
+        .collect::<Result<Vec<_>, _>>()
+        .map_err(DaemonError::Law)
+}
+
+/// What the machine offers (the same checks as `galfenol doctor`), logged before anything is
+/// touched.
+fn log_machine(config: &Config) {
+    let checks = galfenol_rt::doctor::run_checks(config.daemon.cpu, config.daemon.priority);
+    for line in galfenol_rt::doctor::report_lines(&checks) {
+        tracing::info!(target: "galfenold::doctor", "{line}");
+    }
+    tracing::info!(target: "galfenold::doctor", "verdict: {:?}", galfenol_rt::doctor::Verdict::of(&checks));
+    if galfenol_rt::system::euid() == 0 {
+        tracing::warn!(
+            "running as root: it works, but the daemon needs only CAP_SYS_NICE and CAP_IPC_LOCK; run it as the service user (scripts/install creates `galfenol`; config/systemd/galfenold.service grants just those two)"
+        );
+    }
+}
+
+/// Memory locking, pinning and SCHED_FIFO on this thread (the loop's), refused if
+/// `daemon.require_rt` and it degraded; the status goes to the snapshots and the log.
+fn real_time(config: &Config, no_rt: bool, mode: TimingMode, rt_shared: &RtShared) -> Result<RtStatus, DaemonError> {
+    let rt = setup_realtime(&config.daemon, no_rt);
+    if rt.degraded() && config.daemon.require_rt {
+        return Err(DaemonError::RealTimeRequired(rt.problems.join("\n  ")));
+    }
+    if rt.memory_locked {
+        tracing::info!(step = "stack", "{}", galfenol_rt::setup::prefault_stack(LOOP_STACK_PREFAULT_BYTES));
+    }
+    rt_shared.flags.store(rt.status_flags(mode == TimingMode::Lockstep), Ordering::Relaxed);
+    rt_shared.priority.store(rt.fifo_priority.unwrap_or(0) as u32, Ordering::Relaxed);
+    rt_shared.cpu.store(rt.cpu.map_or(-1, |c| c as i32), Ordering::Relaxed);
+    let status = rt.summary();
+    if rt.degraded() {
+        tracing::warn!("running degraded: {status}");
+    } else {
+        tracing::info!("real time: {status}");
+    }
+    Ok(rt)
+}
+
 
 /// Open `runs.csv` to append to it, logging what was found (appended to, moved aside, a torn
 /// last row cut).
