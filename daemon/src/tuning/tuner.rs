@@ -1,26 +1,17 @@
-//! The tuning thread (DESIGN §11): answers parameter requests from the bus, off the real-time
-//! thread. A request is checked (size, UTF-8, rate, fault), validated by the configuration's own
-//! validator (all keys or none), turned into a complete new law for the run in progress, offered
-//! to the loop through the law slot, and answered with the generation and the tick it took
-//! effect at. The next runs get the new parameters through a queue the main thread reads between
-//! runs.
+//! The tuning state machine, without a bus: a request checked (protocol, rate per client, size,
+//! UTF-8, fault), validated by the configuration's own validator (all keys or none), turned into
+//! a complete new law for the run in progress (or kept for the next runs), and the reply worded;
+//! the history of accepted sets and who made them. Unit-tested here.
 //!
-//! It may allocate, log and wait; the loop never waits for it.
+//! It never touches a port, a file or the loop: the thread ([`super::run`]) does.
 
-use crate::law_slot::{LawChange, TunerSlot};
-use crate::telemetry::RtShared;
-use galfenol_bus::ServiceNames;
-use galfenol_bus::params::{NO_TICK, ParamOp, ParamReply, ParamRequest, ParamStatus, get_text, param_services, put_text};
-use galfenol_bus::ports::{BusError, Ipc, port_error};
+use crate::law_slot::LawChange;
+use crate::live::unix_ms;
+use galfenol_bus::params::{NO_TICK, ParamOp, ParamReply, ParamRequest, ParamStatus, get_text, put_text};
 use galfenol_bus::telemetry::FaultCause;
-use galfenol_control::ControllerKind;
-use galfenol_control::{ControlLaw, ControlLawParams};
+use galfenol_control::{ControlLaw, ControlLawParams, ControllerKind};
 use galfenol_settings::Config;
 use galfenol_settings::live::{LiveConfig, Refusal};
-use iceoryx2::port::publisher::Publisher;
-use iceoryx2::port::subscriber::Subscriber;
-use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 /// Requests handled per second from one client (one publishing node) at most; the rest of its
@@ -30,24 +21,6 @@ pub const MAX_REQUESTS_PER_S: u32 = 50;
 
 /// Generations kept for `params` (older ones are in the daemon's log).
 pub const MAX_HISTORY: usize = 256;
-
-/// How long a clear-fault request waits for the loop's answer.
-pub const CLEAR_ANSWER_WAIT: Duration = Duration::from_millis(500);
-
-/// What the tuning thread starts from.
-pub struct TuningSetup {
-    pub names: ServiceNames,
-    /// The configuration in effect (its text, with the command line's controller applied and the
-    /// parameter file's set on top), and its generation.
-    pub live: LiveConfig,
-    pub generation: u64,
-    /// Where each accepted set is written (`daemon.parameter_file`), if anywhere.
-    pub parameter_file: Option<std::path::PathBuf>,
-    /// Default fade of a switch, ms.
-    pub default_fade_ms: f64,
-    /// Where a new law's learning update goes (the helper thread), before the law is offered.
-    pub engines: crate::learning_helper::EngineSender,
-}
 
 /// Who sent a request, as the daemon identified it (never what the request says about itself).
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -158,21 +131,6 @@ pub struct TuningCounters {
     pub rate_limited: u64,
 }
 
-use crate::live::unix_ms;
-
-struct Ports {
-    _node: iceoryx2::prelude::Node<Ipc>,
-    requests: Subscriber<Ipc, ParamRequest, ()>,
-    replies: Publisher<Ipc, ParamReply, ()>,
-}
-
-fn open(names: &ServiceNames) -> Result<Ports, BusError> {
-    let node = galfenol_bus::ports::node("galfenold-tuning")?;
-    let (request, reply) = param_services(&node, names)?;
-    let requests = request.subscriber_builder().create().map_err(|e| port_error(&names.params_request(), e))?;
-    let replies = reply.publisher_builder().create().map_err(|e| port_error(&names.params_reply(), e))?;
-    Ok(Ports { _node: node, requests, replies })
-}
 
 /// A request waiting for the loop to take its law.
 struct Waiting {
@@ -453,38 +411,35 @@ impl Tuner {
             Some(tick) => (ParamStatus::APPLIED, format!("generation {} took effect at tick {tick}", waiting.generation)),
             None => (ParamStatus::FOR_NEXT_RUN, format!("generation {}: the run ended first; the next runs use it", waiting.generation)),
         };
-        let mut reply = blank_reply(waiting.request_id, waiting.client_pid);
-        reply.status = status;
-        reply.generation = waiting.generation;
+        let mut reply = reply(waiting.request_id, waiting.client_pid, status, waiting.generation, &text);
         reply.applied_at_tick = applied.unwrap_or(NO_TICK);
-        let (len, cut) = put_text(&mut reply.text, &text);
-        (reply.len, reply.truncated) = (len, u32::from(cut));
         Some((waiting.request_id, waiting.client_pid, reply))
+    }
+
+    /// The newest accepted set, if any.
+    pub fn newest(&self) -> Option<&Generation> {
+        self.history.back()
     }
 }
 
-fn blank_reply(request_id: u64, client_pid: u32) -> ParamReply {
-    ParamReply {
+/// The reply to request `request_id` of `client_pid`: `status`, `generation` and `text` (cut to
+/// the field, and flagged when cut). Every reply the daemon sends is built here.
+pub fn reply(request_id: u64, client_pid: u32, status: u32, generation: u64, text: &str) -> ParamReply {
+    let mut reply = ParamReply {
         protocol_version: galfenol_bus::PROTOCOL_VERSION,
-        status: 0,
+        status,
         request_id,
         client_pid,
         truncated: 0,
-        generation: 0,
+        generation,
         applied_at_tick: NO_TICK,
         len: 0,
         _reserved: 0,
         text: [0; galfenol_bus::params::PARAM_TEXT_BYTES],
-    }
-}
-
-/// A clear-fault request waiting for the loop's answer.
-struct PendingClear {
-    request_id: u64,
-    client_pid: u32,
-    seq: u64,
-    deadline: Instant,
-    who: String,
+    };
+    let (len, cut) = put_text(&mut reply.text, text);
+    (reply.len, reply.truncated) = (len, u32::from(cut));
+    reply
 }
 
 /// The reply to a clear-fault: the loop's answer in words (None: it did not answer in time;
@@ -517,170 +472,6 @@ pub fn clear_reply(answered: Option<crate::clear_request::Answered>, in_run: boo
                 )
             }
         },
-    }
-}
-
-/// Rewrite an accepted set's reply: applied (or kept for the next runs), but the parameter file
-/// could not be written (`reason`): "applied, not persisted: <reason>", then what it said.
-fn mark_not_persisted(reply: &mut ParamReply, reason: &str) {
-    let said = get_text(&reply.text, reply.len).unwrap_or("").to_owned();
-    reply.status = ParamStatus::APPLIED_NOT_PERSISTED;
-    let (len, cut) = put_text(&mut reply.text, &format!("applied, not persisted: {reason}\n{said}"));
-    (reply.len, reply.truncated) = (len, u32::from(cut));
-}
-
-/// Tell the status snapshots what changed last (the controller running they take from the loop's
-/// records).
-fn note_change(rt: &RtShared, tuner: &Tuner) {
-    if let (Some(g), Ok(mut last)) = (tuner.history.back(), rt.last_change.lock()) {
-        *last = format!("generation {}: {}", g.generation, g.changes.join("; "));
-    }
-}
-
-/// Run the tuning thread until `done`. `next_runs` gets each accepted parameter set for the runs
-/// that start later.
-pub fn run(
-    setup: TuningSetup,
-    config: Config,
-    rt: Arc<RtShared>,
-    mut slot: TunerSlot,
-    mut next_runs: rtrb::Producer<(u64, ControlLawParams)>,
-    done: Arc<AtomicBool>,
-) {
-    let ports = match open(&setup.names) {
-        Ok(p) => p,
-        Err(e) => {
-            tracing::error!("live tuning is not available: {e}");
-            return;
-        }
-    };
-    let mut tuner = Tuner::new(setup.live, setup.generation, setup.default_fade_ms).with_engines(setup.engines);
-    let mut clear: Option<PendingClear> = None;
-    // Save the accepted set; on failure the reason, for the reply ("applied, not persisted").
-    let persist = |tuner: &Tuner| -> Option<String> {
-        let path = setup.parameter_file.as_ref()?;
-        let e = crate::parameter_file::save(path, tuner.generation(), tuner.live()).err()?;
-        tracing::error!("{e}: generation {} is live but will not survive a restart", tuner.generation());
-        Some(e.to_string())
-    };
-    // The request whose set was applied but not saved, and why: its reply (sent when the loop
-    // hands the change back) says so.
-    let mut not_persisted: Option<(u64, String)> = None;
-    let send = |reply: Box<ParamReply>| {
-        if let Err(e) = ports.replies.send_copy(*reply) {
-            tracing::warn!("sending a parameter reply: {e}");
-        }
-    };
-    while !done.load(Ordering::Acquire) {
-        if let Some(back) = slot.collect() {
-            if let Some((request_id, _, mut reply)) = tuner.taken(&back) {
-                if let Some((_, reason)) = not_persisted.take_if(|(id, _)| *id == request_id) {
-                    mark_not_persisted(&mut reply, &reason);
-                }
-                send(Box::new(reply));
-            }
-            drop(back); // the old law, freed here
-        }
-        loop {
-            let (request, from) = match ports.requests.receive() {
-                Ok(Some(s)) => {
-                    use iceoryx2::prelude::PayloadHeader;
-                    let node = s.header().node_id();
-                    let pid = node.pid::<Ipc>().ok().and_then(|p| u32::try_from(p.value()).ok());
-                    let request = Box::new(*s);
-                    let from = Requester::identify(node.value(), pid, &request);
-                    (request, from)
-                }
-                Ok(None) => break,
-                Err(e) => {
-                    tracing::warn!("reading parameter requests: {e}");
-                    break;
-                }
-            };
-            let run = rt.current_run.load(Ordering::Acquire);
-            let current_run = u32::try_from(run).ok();
-            let fault = FaultCause::from_code(rt.fault_cause.load(Ordering::Relaxed) as u8);
-            let outcome = tuner.handle(&request, &from, current_run, fault, &config);
-            let answer = |status: u32, text: &str, generation: u64| {
-                let mut reply = Box::new(blank_reply(request.request_id, request.client_pid));
-                reply.generation = generation;
-                reply.status = status;
-                let (len, cut) = put_text(&mut reply.text, text);
-                (reply.len, reply.truncated) = (len, u32::from(cut));
-                send(reply);
-            };
-            // An accepted set: the status snapshots, the parameter file and the next runs learn it.
-            let accepted = |tuner: &Tuner, params: ControlLawParams, next_runs: &mut rtrb::Producer<(u64, ControlLawParams)>| {
-                note_change(&rt, tuner);
-                let unsaved = persist(tuner);
-                let _ = next_runs.push((tuner.generation(), params));
-                unsaved
-            };
-            match outcome {
-                Outcome::Reply { status, text } => {
-                    if status == ParamStatus::REFUSED {
-                        tracing::warn!(by = from.who, "parameter request refused: {text}");
-                    }
-                    answer(status, &text, tuner.generation());
-                }
-                Outcome::NextRun { params, text } => match accepted(&tuner, params, &mut next_runs) {
-                    None => answer(ParamStatus::FOR_NEXT_RUN, &text, tuner.generation()),
-                    Some(reason) => {
-                        answer(ParamStatus::APPLIED_NOT_PERSISTED, &format!("applied, not persisted: {reason}\n{text}"), tuner.generation())
-                    }
-                },
-                Outcome::Offer { change, params, reply_now } => {
-                    let unsaved = accepted(&tuner, params, &mut next_runs);
-                    match (reply_now, unsaved) {
-                        (Some(text), None) => answer(ParamStatus::APPLIED, &text, tuner.generation()),
-                        (Some(text), Some(reason)) => answer(
-                            ParamStatus::APPLIED_NOT_PERSISTED,
-                            &format!("applied, not persisted: {reason}\n{text}"),
-                            tuner.generation(),
-                        ),
-                        (None, unsaved) => not_persisted = unsaved.map(|reason| (request.request_id, reason)),
-                    }
-                    if let Err((e, _)) = slot.offer(change) {
-                        // Not expected: `handle` refuses while a change is in flight.
-                        tracing::error!("offering the new law: {e}");
-                    }
-                }
-                Outcome::Clear if clear.is_some() => {
-                    answer(ParamStatus::REFUSED, "busy: the previous clear-fault is still being answered", tuner.generation());
-                }
-                Outcome::Clear => {
-                    tracing::warn!(by = from.who, "operator clear-fault request");
-                    clear = Some(PendingClear {
-                        request_id: request.request_id,
-                        client_pid: request.client_pid,
-                        seq: rt.clear.post(),
-                        deadline: Instant::now() + CLEAR_ANSWER_WAIT,
-                        who: from.who.clone(),
-                    });
-                }
-            }
-        }
-        if let Some(pending) = &clear {
-            let answered = rt.clear.answer_to(pending.seq);
-            if answered.is_some() || Instant::now() >= pending.deadline {
-                let in_run = rt.current_run.load(Ordering::Acquire) >= 0;
-                let (status, text) = clear_reply(answered, in_run, &config);
-                let level_refused = status == ParamStatus::REFUSED;
-                if level_refused {
-                    tracing::warn!(by = pending.who, "clear-fault refused: {text}");
-                } else {
-                    tracing::warn!(by = pending.who, "clear-fault accepted: {text}");
-                }
-                let mut reply = Box::new(blank_reply(pending.request_id, pending.client_pid));
-                reply.status = status;
-                reply.generation = tuner.generation();
-                let (len, cut) = put_text(&mut reply.text, &text);
-                (reply.len, reply.truncated) = (len, u32::from(cut));
-                send(reply);
-                clear = None;
-            }
-        }
-        std::thread::sleep(Duration::from_millis(1));
     }
 }
 
