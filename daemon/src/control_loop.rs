@@ -99,13 +99,20 @@ pub struct LoopShared<'a> {
     pub clear: &'a ClearMailbox,
 }
 
-/// One run's bookkeeping: its counters, the ports it sends on, the queues it feeds.
+/// One run: its counters, the ports it sends on, the queues it feeds, and what its ticks carry
+/// from one to the next (the sample validator, the fault supervisor, the last good measurement,
+/// the clear-fault requests seen).
 struct Run<'a> {
     io: &'a DaemonIo,
     run_id: u32,
     feed: &'a mut Feed,
     shared: LoopShared<'a>,
     c: Counters,
+    check: SampleCheck,
+    supervisor: FaultSupervisor,
+    /// The last good measurement, m (0 m until a good sample came).
+    held_m: f64,
+    clears_seen: u64,
     /// Lockstep: wait for room in the queues (lossless); real time never waits.
     lossless: bool,
     /// Ship the counters every this many ticks.
@@ -182,6 +189,133 @@ impl Run<'_> {
         }
     }
 
+    /// Classify `arrivals` for the tick and derive its flags; a good sample's displacement is
+    /// held. Returns the sample that came for the tick (good or not).
+    #[inline]
+    fn take_input(&mut self, arrivals: &Arrivals) -> (TickIn, Option<SensorSample>) {
+        let (input, sample) = classify(arrivals, &mut self.check, &mut self.c);
+        let good = sample.filter(|_| input == Input::Good);
+        if let Some(s) = good {
+            self.held_m = s.displacement_m;
+        }
+        let (flags, reject) = match input {
+            Input::Good => (0, None),
+            Input::Missing => (TraceFlags::STALE_SAMPLE, None),
+            Input::Rejected(r) => (TraceFlags::REJECTED_SAMPLE, Some(r)),
+        };
+        let flags = flags | if arrivals.duplicates > 0 { TraceFlags::DUPLICATE_SAMPLE } else { 0 };
+        (TickIn { input, good, flags, reject, duplicates: arrivals.duplicates, io_lateness_ns: arrivals.io_lateness_ns }, sample)
+    }
+
+    /// The supervisor's decision for tick `k` (a clear-fault posted since the last tick is
+    /// answered here, by the loop alone).
+    #[inline]
+    fn decide(&mut self, k: u64, input: Input, io_exited: bool) -> crate::fault_state::Decision {
+        let clear = self.shared.clear.take(&mut self.clears_seen);
+        let d = self.supervisor.on_tick(k, TickInput { input, io_exited, clear: clear.is_some() });
+        if let (Some(seq), Some(answer)) = (clear, d.clear) {
+            self.shared.clear.answer(seq, k, answer);
+        }
+        d
+    }
+
+    /// Apply a decision's transitions to the law, the validator and the counters.
+    #[inline]
+    fn transitions(&mut self, d: &crate::fault_state::Decision, k: u64, law: &mut ControlLaw) {
+        if let Some(cause) = d.fault_began {
+            self.c.note_fault(cause, k);
+            // A returning I/O process starts its own clock and sequence history.
+            self.check.restart();
+        }
+        if d.recovered {
+            // Bumpless: observers and DOB start afresh, the limit ramps up from 0 V; a probe ends
+            // (the live FRF it served is void).
+            law.reset();
+            self.c.recoveries += 1;
+        }
+    }
+
+    /// Step the law at the tick's release index (or, in fault, send the safe state; always
+    /// notified: an I/O process coming back may wait by event whatever the last one did).
+    /// Returns the record of the tick, without its timing flags.
+    #[inline]
+    fn act(&mut self, law: &mut ControlLaw, action: Action, at: TickAt, tick: &TickIn, notify: bool) -> Result<TickRecord, BusError> {
+        let TickAt { k, slot, release_ns, wake_ns, sample_ns } = at;
+        let held_m = self.held_m;
+        let mut flags = tick.flags;
+        let (out, sent_ns, fault): (StepOutput, u64, Option<FaultCause>) = match action {
+            Action::SafeState { cause } => {
+                self.c.fault_ticks += 1;
+                flags |= TraceFlags::FAULT;
+                let sent = self.send(slot, release_ns, 0.0, ActuationFlags::SAFE_STATE, true)?;
+                (StepOutput { reference_m: law.reference_at_tick_m(slot), command_v: 0.0, ..StepOutput::default() }, sent, Some(cause))
+            }
+            Action::Control { ceiling, ramping } => {
+                if let Some(fraction) = ceiling {
+                    law.set_command_ceiling_v(law.params().command_limit_v * fraction);
+                }
+                if ramping {
+                    flags |= TraceFlags::RAMP;
+                }
+                // Without a good sample the law gets the measurement that keeps its last error, not
+                // the held position (`ControlLaw::predicted_measurement_m`).
+                let measured_m = if tick.input == Input::Good { held_m } else { law.predicted_measurement_m(slot) };
+                // A new law waiting is switched to at the start of this tick's step.
+                let (out, switched) = self.feed.laws.step(self.run_id, law, slot, measured_m);
+                if let Some(generation) = switched {
+                    self.c.parameter_generation = generation;
+                    self.c.parameter_changes += 1;
+                    flags |= TraceFlags::PARAMS_APPLIED;
+                }
+                let mut actuation_flags = if tick.input != Input::Good { ActuationFlags::STALE_INPUT } else { 0 };
+                if out.clamped {
+                    actuation_flags |= ActuationFlags::CLAMPED;
+                    flags |= TraceFlags::CLAMPED;
+                    self.c.clamped += 1;
+                }
+                flags |= learning_flags(out.learning_events);
+                if out.learning_events != 0 {
+                    // Dropped if the telemetry thread is that far behind: the next one supersedes it.
+                    let _ = self.feed.learning_status.push((k, learning_summary(law)));
+                }
+                // The step judged before its command leaves: a following error or a command held at
+                // the clamp faults now, and the safe state goes out in place of the command.
+                let error_m = (tick.input == Input::Good && law.params().kind != ControllerKind::Excite).then_some(out.reference_m - held_m);
+                match self.supervisor.after_step(k, error_m, out.clamped) {
+                    Some(cause) => {
+                        self.c.note_fault(cause, k);
+                        self.c.fault_ticks += 1;
+                        flags |= TraceFlags::FAULT;
+                        let sent = self.send(slot, release_ns, 0.0, ActuationFlags::SAFE_STATE, true)?;
+                        (StepOutput { command_v: 0.0, ..out }, sent, Some(cause))
+                    }
+                    None => (out, self.send(slot, release_ns, out.command_v, actuation_flags, notify)?, None),
+                }
+            }
+        };
+        let true_m = tick.good.map_or(f64::NAN, |s| if s.has(SampleFlags::HAS_TRUE_DISPLACEMENT) { s.true_displacement_m } else { f64::NAN });
+        if !true_m.is_nan() {
+            flags |= TraceFlags::HAS_TRUE;
+        }
+        let current_a = tick.good.map_or(f64::NAN, |s| if s.has(SampleFlags::HAS_CURRENT) { s.current_a } else { f64::NAN });
+        Ok(TickRecord {
+            sequence: k,
+            release_ns,
+            wake_ns,
+            sample_ns,
+            sent_ns,
+            skipped: 0,
+            io_round_trip_ns: 0,
+            flags,
+            events: pack_events(tick.reject, fault),
+            duplicates: tick.duplicates,
+            io_lateness_ns: tick.io_lateness_ns,
+            generation: self.c.parameter_generation,
+            controller: Some(law.params().kind),
+            signals: signals_of(&out, held_m, true_m, current_a),
+        })
+    }
+
     /// The end of every tick, both modes: count it, beat, record it.
     #[inline]
     fn end_tick(&mut self, timing: Timing, mut rec: TickRecord, used: Option<&SensorSample>) {
@@ -232,6 +366,10 @@ pub fn run(
             parameter_generation_at_start: params.parameter_generation,
             ..Counters::default()
         },
+        check: SampleCheck::new(params.limits),
+        supervisor: FaultSupervisor::new(params.rules),
+        held_m: 0.0,
+        clears_seen: shared.clear.seen_at_start(),
         lossless,
         counters_every: (COUNTERS_EVERY_NS / params.period_ns.max(1)).max(1),
         previous_sent_ns: 0,
@@ -279,153 +417,23 @@ struct TickIn {
     io_lateness_ns: u64,
 }
 
-/// Classify `arrivals` for the tick and derive its flags; the last good measurement is held in
-/// `held_m`.
-#[inline]
-fn take_input(arrivals: &Arrivals, check: &mut SampleCheck, held_m: &mut f64, c: &mut Counters) -> (TickIn, Option<SensorSample>) {
-    let (input, sample) = classify(arrivals, check, c);
-    let good = sample.filter(|_| input == Input::Good);
-    if let Some(s) = good {
-        *held_m = s.displacement_m;
-    }
-    let (flags, reject) = match input {
-        Input::Good => (0, None),
-        Input::Missing => (TraceFlags::STALE_SAMPLE, None),
-        Input::Rejected(r) => (TraceFlags::REJECTED_SAMPLE, Some(r)),
-    };
-    let flags = flags | if arrivals.duplicates > 0 { TraceFlags::DUPLICATE_SAMPLE } else { 0 };
-    (TickIn { input, good, flags, reject, duplicates: arrivals.duplicates, io_lateness_ns: arrivals.io_lateness_ns }, sample)
-}
-
-/// Step the law at release `slot` (the release index: the tick count plus the releases skipped
-/// so far, so that the reference follows the stage's time) or, in fault, send the safe state
-/// (always notified: an I/O process coming back may wait by event whatever the last one did).
-/// Returns the record of the tick, without its timing flags.
-#[allow(clippy::too_many_arguments)]
-#[inline]
-fn act(
-    run: &mut Run<'_>,
-    law: &mut ControlLaw,
-    supervisor: &mut FaultSupervisor,
-    action: Action,
+/// Where a tick is: its number, its release index (the tick count plus the releases skipped so
+/// far, so that the reference follows the stage's time) and its stamps, ns.
+#[derive(Clone, Copy)]
+struct TickAt {
     k: u64,
     slot: u64,
-    stamps: [u64; 3],
-    tick: &TickIn,
-    held_m: f64,
-    notify: bool,
-) -> Result<TickRecord, BusError> {
-    let [release_ns, wake_ns, sample_ns] = stamps;
-    let mut flags = tick.flags;
-    let (out, sent_ns, fault): (StepOutput, u64, Option<FaultCause>) = match action {
-        Action::SafeState { cause } => {
-            run.c.fault_ticks += 1;
-            flags |= TraceFlags::FAULT;
-            let sent = run.send(slot, release_ns, 0.0, ActuationFlags::SAFE_STATE, true)?;
-            (StepOutput { reference_m: law.reference_at_tick_m(slot), command_v: 0.0, ..StepOutput::default() }, sent, Some(cause))
-        }
-        Action::Control { ceiling, ramping } => {
-            if let Some(fraction) = ceiling {
-                law.set_command_ceiling_v(law.params().command_limit_v * fraction);
-            }
-            if ramping {
-                flags |= TraceFlags::RAMP;
-            }
-            // Without a good sample the law gets the measurement that keeps its last error, not
-            // the held position (`ControlLaw::predicted_measurement_m`).
-            let measured_m = if tick.input == Input::Good { held_m } else { law.predicted_measurement_m(slot) };
-            // A new law waiting: switched to at the start of this tick's step, bumplessly, the
-            // old one handed back in the same box (nothing allocated or freed here).
-            let out = match run.feed.laws.take(run.run_id, slot) {
-                Some(mut change) if change.run_id == run.run_id => {
-                    let out = change.law.switch_from(law, slot, measured_m, change.fade_ticks);
-                    std::mem::swap(law, &mut change.law);
-                    change.applied_at = Some(slot);
-                    run.c.parameter_generation = change.generation;
-                    run.c.parameter_changes += 1;
-                    flags |= TraceFlags::PARAMS_APPLIED;
-                    run.feed.laws.hand_back(change);
-                    out
-                }
-                Some(change) => {
-                    run.feed.laws.hand_back(change);
-                    law.step(slot, measured_m)
-                }
-                None => law.step(slot, measured_m),
-            };
-            let mut actuation_flags = if tick.input != Input::Good { ActuationFlags::STALE_INPUT } else { 0 };
-            if out.clamped {
-                actuation_flags |= ActuationFlags::CLAMPED;
-                flags |= TraceFlags::CLAMPED;
-                run.c.clamped += 1;
-            }
-            flags |= learning_flags(out.learning_events);
-            if out.learning_events != 0 {
-                // Dropped if the telemetry thread is that far behind: the next one supersedes it.
-                let _ = run.feed.learning_status.push((k, learning_summary(law)));
-            }
-            // The step judged before its command leaves: a following error or a command held at
-            // the clamp faults now, and the safe state goes out in place of the command.
-            let error_m = (tick.input == Input::Good && law.params().kind != ControllerKind::Excite).then_some(out.reference_m - held_m);
-            match supervisor.after_step(k, error_m, out.clamped) {
-                Some(cause) => {
-                    run.c.note_fault(cause, k);
-                    run.c.fault_ticks += 1;
-                    flags |= TraceFlags::FAULT;
-                    let sent = run.send(slot, release_ns, 0.0, ActuationFlags::SAFE_STATE, true)?;
-                    (StepOutput { command_v: 0.0, ..out }, sent, Some(cause))
-                }
-                None => (out, run.send(slot, release_ns, out.command_v, actuation_flags, notify)?, None),
-            }
-        }
-    };
-    let true_m = tick.good.map_or(f64::NAN, |s| if s.has(SampleFlags::HAS_TRUE_DISPLACEMENT) { s.true_displacement_m } else { f64::NAN });
-    if !true_m.is_nan() {
-        flags |= TraceFlags::HAS_TRUE;
-    }
-    let current_a = tick.good.map_or(f64::NAN, |s| if s.has(SampleFlags::HAS_CURRENT) { s.current_a } else { f64::NAN });
-    Ok(TickRecord {
-        sequence: k,
-        release_ns,
-        wake_ns,
-        sample_ns,
-        sent_ns,
-        skipped: 0,
-        io_round_trip_ns: 0,
-        flags,
-        events: pack_events(tick.reject, fault),
-        duplicates: tick.duplicates,
-        io_lateness_ns: tick.io_lateness_ns,
-        generation: run.c.parameter_generation,
-        controller: Some(law.params().kind),
-        signals: signals_of(&out, held_m, true_m, current_a),
-    })
-}
-
-/// Apply a supervisor decision's transitions to the law, the validator and the counters.
-#[inline]
-fn transitions(d: &crate::fault_state::Decision, k: u64, law: &mut ControlLaw, check: &mut SampleCheck, c: &mut Counters) {
-    if let Some(cause) = d.fault_began {
-        c.note_fault(cause, k);
-        // A returning I/O process starts its own clock and sequence history.
-        check.restart();
-    }
-    if d.recovered {
-        // Bumpless: observers and DOB start afresh, the limit ramps up from 0 V; a probe ends
-        // (the live FRF it served is void).
-        law.reset();
-        c.recoveries += 1;
-    }
+    release_ns: u64,
+    wake_ns: u64,
+    sample_ns: u64,
 }
 
 fn realtime(law: &mut ControlLaw, p: &LoopParams, first: Arrivals, run: &mut Run<'_>) -> Result<RunEnd, LoopError> {
     let stop = run.shared.stop;
     let mut schedule = Schedule::new(monotonic_ns() + p.start_delay_ns, p.period_ns, p.overrun_policy);
-    let mut check = SampleCheck::new(p.limits);
-    let mut supervisor = FaultSupervisor::new(p.rules);
-    let mut clears_seen = run.shared.clear.seen_at_start();
+    // Clears posted before the first tick (during the handshake) are not this run's.
+    run.clears_seen = run.shared.clear.seen_at_start();
     // Sample 0 (the ARM answer) passes the same checks; a bad one leaves 0 m held.
-    let mut held_m = 0.0;
     let mut pending_first = Some(first);
     let mut io_pid = 0u32;
     // Whether the I/O process runs on its own clock (no event per tick), as its last sample says.
@@ -445,12 +453,12 @@ fn realtime(law: &mut ControlLaw, p: &LoopParams, first: Arrivals, run: &mut Run
         let arrivals = match pending_first.take() {
             Some(a) => a,
             None => {
-                let mut a = Arrivals::new(p.run_id, slot, check.last_accepted());
+                let mut a = Arrivals::new(p.run_id, slot, run.check.last_accepted());
                 run.io.drain(&mut a)?;
                 a
             }
         };
-        let (tick, sample) = take_input(&arrivals, &mut check, &mut held_m, &mut run.c);
+        let (tick, sample) = run.take_input(&arrivals);
         if let Some(s) = sample {
             io_pid = s.io_pid;
             io_clocked = s.has(SampleFlags::CLOCKED);
@@ -458,17 +466,13 @@ fn realtime(law: &mut ControlLaw, p: &LoopParams, first: Arrivals, run: &mut Run
         }
         let io_exited = p.watch_io_pid && run.shared.watch.exited(io_pid);
         let sample_ns = monotonic_ns();
-        let clear = run.shared.clear.take(&mut clears_seen);
-        let d = supervisor.on_tick(k, TickInput { input: tick.input, io_exited, clear: clear.is_some() });
-        if let (Some(seq), Some(answer)) = (clear, d.clear) {
-            run.shared.clear.answer(seq, k, answer);
-        }
-        transitions(&d, k, law, &mut check, &mut run.c);
+        let d = run.decide(k, tick.input, io_exited);
+        run.transitions(&d, k, law);
         // No fresh sample: the tick's error is not the stage's; learning does not learn from it.
         if tick.input != Input::Good {
             law.spoil_learning_period();
         }
-        let mut rec = act(run, law, &mut supervisor, d.action, k, slot, [release_ns, wake_ns, sample_ns], &tick, held_m, !io_clocked)?;
+        let mut rec = run.act(law, d.action, TickAt { k, slot, release_ns, wake_ns, sample_ns }, &tick, !io_clocked)?;
         if d.fault_began.is_some() && io_exited {
             rec.flags |= TraceFlags::IO_EXITED;
         }
@@ -506,11 +510,8 @@ fn realtime(law: &mut ControlLaw, p: &LoopParams, first: Arrivals, run: &mut Run
 
 fn lockstep(law: &mut ControlLaw, p: &LoopParams, first: Arrivals, run: &mut Run<'_>) -> Result<RunEnd, LoopError> {
     let stop = run.shared.stop;
-    let mut check = SampleCheck::new(p.limits);
-    let mut supervisor = FaultSupervisor::new(p.rules);
-    let mut clears_seen = run.shared.clear.seen_at_start();
+    run.clears_seen = run.shared.clear.seen_at_start();
     let mut next = Some(first);
-    let mut held_m = 0.0;
     for k in 0..p.ticks {
         if stop.load(Ordering::Relaxed) {
             return Ok(RunEnd::Interrupted);
@@ -518,20 +519,16 @@ fn lockstep(law: &mut ControlLaw, p: &LoopParams, first: Arrivals, run: &mut Run
         let wake_ns = monotonic_ns();
         let arrivals = match next.take() {
             Some(a) => a,
-            None => match run.io.wait_for(Arrivals::new(p.run_id, k, check.last_accepted()), Accept::OrAhead, p.sample_timeout_ns, false, stop) {
+            None => match run.io.wait_for(Arrivals::new(p.run_id, k, run.check.last_accepted()), Accept::OrAhead, p.sample_timeout_ns, false, stop) {
                 Ok(a) => a,
                 Err(WaitError::Timeout { .. }) => return Ok(RunEnd::IoTimeout),
                 Err(WaitError::Stopped) => return Ok(RunEnd::Interrupted),
                 Err(WaitError::Bus(e)) => return Err(e.into()),
             },
         };
-        let (tick, _) = take_input(&arrivals, &mut check, &mut held_m, &mut run.c);
+        let (tick, _) = run.take_input(&arrivals);
         // Simulated time: the I/O process is the clock; its exit shows as a timeout.
-        let clear = run.shared.clear.take(&mut clears_seen);
-        let d = supervisor.on_tick(k, TickInput { input: tick.input, io_exited: false, clear: clear.is_some() });
-        if let (Some(seq), Some(answer)) = (clear, d.clear) {
-            run.shared.clear.answer(seq, k, answer);
-        }
+        let d = run.decide(k, tick.input, false);
         if let Some(cause) = d.fault_began {
             // Lockstep has no recovery: the run ends.
             run.c.note_fault(cause, k);
@@ -544,7 +541,7 @@ fn lockstep(law: &mut ControlLaw, p: &LoopParams, first: Arrivals, run: &mut Run
         }
         let sample_ns = monotonic_ns();
         // Simulated time has no release grid to be clocked by: always wake the I/O process.
-        let rec = act(run, law, &mut supervisor, d.action, k, k, [k * p.period_ns, wake_ns, sample_ns], &tick, held_m, true)?;
+        let rec = run.act(law, d.action, TickAt { k, slot: k, release_ns: k * p.period_ns, wake_ns, sample_ns }, &tick, true)?;
         run.feed.learning.service(law);
         let control_fault = rec.flags & TraceFlags::FAULT != 0;
         run.end_tick(Timing::OnTime, rec, tick.good.as_ref());

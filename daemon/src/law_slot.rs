@@ -6,7 +6,7 @@
 //! The loop side never allocates, frees or waits: both directions are rtrb queues allocated once,
 //! and a law offered while the previous one is still in flight is refused on the tuning side.
 
-use galfenol_control::ControlLaw;
+use galfenol_control::{ControlLaw, StepOutput};
 
 /// A law on its way to the loop, and (after the swap) the old law on its way back.
 #[derive(Debug)]
@@ -64,6 +64,29 @@ impl LoopSlot {
     pub fn take(&mut self, run_id: u32, tick: u64) -> Option<Box<LawChange>> {
         let later = self.incoming.peek().ok().is_some_and(|c| c.run_id == run_id && c.at_tick.is_some_and(|at| tick < at));
         if later { None } else { self.incoming.pop().ok() }
+    }
+
+    /// Step `law` at tick `tick` of run `run_id` with `measured_m`, switching first (bumplessly) to
+    /// a new law waiting in the slot: the old one goes back in the same box (nothing allocated or
+    /// freed here), and the generation switched to is returned. A change built for another run
+    /// goes back unused.
+    #[inline]
+    pub fn step(&mut self, run_id: u32, law: &mut ControlLaw, tick: u64, measured_m: f64) -> (StepOutput, Option<u64>) {
+        match self.take(run_id, tick) {
+            Some(mut change) if change.run_id == run_id => {
+                let out = change.law.switch_from(law, tick, measured_m, change.fade_ticks);
+                std::mem::swap(law, &mut change.law);
+                change.applied_at = Some(tick);
+                let generation = change.generation;
+                self.hand_back(change);
+                (out, Some(generation))
+            }
+            Some(change) => {
+                self.hand_back(change);
+                (law.step(tick, measured_m), None)
+            }
+            None => (law.step(tick, measured_m), None),
+        }
     }
 
     /// Hand a change back (the old law to drop, or an unused new one). Never frees on this thread:
