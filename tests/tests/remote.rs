@@ -434,8 +434,7 @@ fn an_mcap_recording_reads_in_the_python_reader_and_equals_the_csv_even_when_kil
         assert!(out.status.success(), "read_mcap.py {}: {}", path.display(), String::from_utf8_lossy(&out.stderr));
         serde_json::from_slice(&out.stdout).unwrap()
     };
-    // (ticks equal to the CSV's, ticks in all); a tick the CSV lacks (its recorder attached a
-    // moment later) is not compared.
+    // (ticks equal to the CSV's, ticks in all).
     let check_trace = |m: &serde_json::Value| -> (usize, usize) {
         let fields: Vec<&str> = m["fields"].as_array().unwrap().iter().map(|f| f.as_str().unwrap()).collect();
         let col = |name: &str| fields.iter().position(|f| *f == name).unwrap();
@@ -460,13 +459,14 @@ fn an_mcap_recording_reads_in_the_python_reader_and_equals_the_csv_even_when_kil
     for topic in ["/status", "/rt", "/latency", "/histograms"] {
         assert!(full["counts"][topic].as_u64() > Some(10), "{topic}: {}", full["counts"]);
     }
+    // Both recorders were attached before the run began and both say gapless: the same ticks.
     let (matched, all) = check_trace(&full);
-    assert!(matched + 1_000 >= rows.len() && all >= 79_000, "{matched} of the CSV's {} ticks, {all} in all", rows.len());
+    assert!(matched == rows.len() && all == rows.len() && all >= 79_000, "{matched} of the CSV's {} ticks, {all} in all", rows.len());
     // The killed file: no summary, read as a stream up to its torn end, every flushed second there.
     let cut = read(killed_prefix.with_extension("mcap"));
     assert_eq!(cut["complete"], false);
     let (matched, n) = check_trace(&cut);
-    assert!(n >= 10_000 && matched + 1_000 >= n, "every whole chunk: {n} ticks, {matched} compared");
+    assert!(n >= 10_000 && matched == n, "every whole chunk: {n} ticks, {matched} compared");
     assert!(n < 79_000, "killed mid-run: {n} ticks");
 }
 
