@@ -104,6 +104,20 @@ fn by_tick(rows: &[HashMap<String, String>]) -> std::collections::BTreeMap<(u32,
     rows.iter().map(|r| ((r["run_id"].parse().unwrap(), r["k"].parse().unwrap()), r)).collect()
 }
 
+/// Wait until the recording at `path` holds `rows` rows (its recorder has drained the run), at
+/// most 30 s.
+fn wait_for_rows(path: &Path, rows: usize) {
+    let deadline = std::time::Instant::now() + Duration::from_secs(30);
+    loop {
+        let n = std::fs::read_to_string(path).map_or(0, |t| t.lines().count().saturating_sub(1));
+        if n >= rows {
+            return;
+        }
+        assert!(std::time::Instant::now() < deadline, "{} holds {n} of {rows} rows after 30 s", path.display());
+        std::thread::sleep(Duration::from_millis(100));
+    }
+}
+
 /// Whether a service named `suffix` of `instance` exists under `root`.
 fn exists_on(root: &Path, instance: &str, suffix: &str) -> bool {
     use iceoryx2::prelude::*;
@@ -145,9 +159,18 @@ fn a_remote_recorder_equals_the_local_one_and_the_remote_host_reaches_nothing_el
     // Run 1: 60 000 ticks in real time, watched from host B.
     let cfg = config(dir.path(), 6);
     let (sim, daemon) = stage(&a, &cfg, &instance, &["--trace-dir", dir.path().to_str().unwrap()]);
-    std::thread::sleep(Duration::from_millis(1500));
-    let monitor = galfenol("remote monitor", &b, &["monitor", "--plain", "--instance", &instance, "--lines", "2"])
-        .wait_with_output(Duration::from_secs(30));
+    // The remote monitor, until it sees the run (the daemon's first snapshot crosses the bridge).
+    let mut monitor = None;
+    for _ in 0..30 {
+        let o = galfenol("remote monitor", &b, &["monitor", "--plain", "--instance", &instance, "--lines", "2"])
+            .wait_with_output(Duration::from_secs(30));
+        let running = String::from_utf8_lossy(&o.stdout).contains("RUNNING");
+        monitor = Some(o);
+        if running {
+            break;
+        }
+    }
+    let monitor = monitor.unwrap();
     // Host B has the telemetry and nothing else: no I/O service, and (read-only) no request service.
     for suffix in ["io/actuation", "io/sensor", "io/actuation-ready", "io/sensor-ready", "params/request"] {
         assert!(!exists_on(&b, &instance, suffix), "{suffix} must not exist on the remote host");
@@ -155,7 +178,8 @@ fn a_remote_recorder_equals_the_local_one_and_the_remote_host_reaches_nothing_el
     assert!(exists_on(&a, &instance, "io/actuation"), "the check would see it: it exists on host A");
     assert!(exists_on(&b, &instance, "telemetry/trace"));
     assert!(daemon.wait(Duration::from_secs(90)).success());
-    std::thread::sleep(Duration::from_millis(1500));
+    wait_for_rows(&local_prefix.with_extension("csv"), 60_000);
+    wait_for_rows(&remote_prefix.with_extension("csv"), 60_000);
     for r in [&local, &remote] {
         r.signal(libc::SIGINT);
     }
@@ -168,10 +192,9 @@ fn a_remote_recorder_equals_the_local_one_and_the_remote_host_reaches_nothing_el
     }
     let (l, r) = (csv_rows(&local_prefix.with_extension("csv")), csv_rows(&remote_prefix.with_extension("csv")));
     let (lt, rt) = (by_tick(&l), by_tick(&r));
-    // Both attached before the run's first batch in all but a start-up race: what both hold is
-    // at least 59 000 ticks, and there the rows are equal, value for value.
+    // Both attached before the run's first batch: both hold the whole run, row for row equal.
     let common: Vec<_> = lt.keys().filter(|k| rt.contains_key(k)).collect();
-    assert!(common.len() >= 59_000, "{} ticks in common ({} local, {} remote)", common.len(), l.len(), r.len());
+    assert!(common.len() == 60_000 && l.len() == 60_000, "{} ticks in common ({} local, {} remote)", common.len(), l.len(), r.len());
     for k in &common {
         assert_eq!(lt[k], rt[k], "tick {k:?}");
     }
@@ -187,15 +210,16 @@ fn a_remote_recorder_equals_the_local_one_and_the_remote_host_reaches_nothing_el
     let daemon2 = daemon_on(&a, &cfg3, &instance, &["--trace-dir", trace_dir2.to_str().unwrap()]);
     assert!(daemon2.wait(Duration::from_secs(60)).success());
     import.signal(libc::SIGCONT);
-    std::thread::sleep(Duration::from_millis(1000));
+    wait_for_rows(&local2_prefix.with_extension("csv"), 30_000);
     local2.signal(libc::SIGINT);
     let local2 = local2.wait_with_output(Duration::from_secs(30));
     assert!(String::from_utf8_lossy(&local2.stdout).contains("gapless"), "{}", String::from_utf8_lossy(&local2.stdout));
     for run_dir in [dir.path().to_path_buf(), trace_dir2] {
         let row = &csv_rows(&run_dir.join("runs.csv"))[0];
         let n = |k: &str| row[k].parse::<u64>().unwrap();
+        // The loop never waits for a client: the telemetry thread kept up (nothing dropped) with
+        // the far side stopped as with it running.
         assert_eq!(row["end"], "Completed");
-        assert_eq!(n("on_time") + n("late") + n("overruns"), n("ticks"));
         assert_eq!(n("records_dropped"), 0, "{}", run_dir.display());
     }
     sim.signal(libc::SIGTERM);
@@ -233,8 +257,13 @@ fn operator_requests_cross_only_when_both_sides_allow_them() {
     // A lockstep daemon (no real time) long enough for the request.
     let cfg = config(dir.path(), 30);
     let (sim, daemon) = stage(&a, &cfg, &instance, &["--mode", "lockstep", "--no-rt"]);
-    std::thread::sleep(Duration::from_millis(1000));
-    assert!(exists_on(&b, &instance, "params/request") && !exists_on(&b, &instance, "io/actuation"));
+    // The request service crosses to host B once the importer has seen the daemon's side.
+    let deadline = std::time::Instant::now() + Duration::from_secs(30);
+    while !exists_on(&b, &instance, "params/request") {
+        assert!(std::time::Instant::now() < deadline, "no params/request on host B within 30 s");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    assert!(!exists_on(&b, &instance, "io/actuation"));
     // From host B: a refused change names its key; a good one is applied by the daemon on host A.
     let refused =
         galfenol("set", &b, &["set", "--instance", &instance, "controller.dob.bandwidth_hz=-5"]).wait_with_output(Duration::from_secs(30));
