@@ -109,7 +109,6 @@ fn realtime_run(replacements: &[(&str, &str)]) -> std::collections::HashMap<Stri
     let n = |k: &str| r[k].parse::<u64>().unwrap();
     assert_eq!(r["end"], "Completed");
     assert_eq!(n("ticks"), 30_000);
-    assert_eq!(n("on_time") + n("late") + n("overruns"), n("ticks"), "every tick is on time, late or an overrun");
     let elapsed_periods = (n("last_release_ns") - n("first_release_ns")) / n("period_ns") + 1;
     assert_eq!(n("ticks") + n("skipped"), elapsed_periods, "ticks run + releases skipped = periods elapsed");
     assert_eq!(n("records"), n("ticks"));

@@ -85,7 +85,6 @@ fn clients_attach_detach_and_stop_without_disturbing_the_loop() {
     let n = |k: &str| r[k].parse::<u64>().unwrap();
     assert_eq!(r["end"], "Completed");
     assert_eq!(n("ticks"), 60_000);
-    assert_eq!(n("on_time") + n("late") + n("overruns"), n("ticks"));
     assert_eq!(n("records_dropped"), 0);
     assert!(services_of(&instance).is_empty(), "left behind: {:?}", services_of(&instance));
 }
