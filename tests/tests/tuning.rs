@@ -68,8 +68,16 @@ fn set_switch_apply_and_refusals_on_a_running_daemon() {
     let shown = params_when_up(&instance);
     assert!(text(&shown).contains("# parameter generation 0") && text(&shown).contains("bandwidth_hz = 600.0"), "{}", text(&shown));
 
-    assert_eq!(generation_of(&galfenol(&instance, &["set", "controller.dob.bandwidth_hz=450"])), 1);
-    assert_eq!(generation_of(&galfenol(&instance, &["switch", "hob", "--fade-ms", "10"])), 2);
+    // Each accepted set's reply says whether the loop took it mid-run ("applied: generation N at
+    // tick T") or it landed between runs (the next run's law is built with it): runs.csv counts
+    // the former.
+    let mut took_effect = 0u64;
+    let mut accepted = |o: Output| {
+        took_effect += u64::from(text(&o).contains("applied: generation "));
+        generation_of(&o)
+    };
+    assert_eq!(accepted(galfenol(&instance, &["set", "controller.dob.bandwidth_hz=450"])), 1);
+    assert_eq!(accepted(galfenol(&instance, &["switch", "hob", "--fade-ms", "10"])), 2);
 
     // The trace says which set each tick ran with (the recorder's `generation` column).
     let rec = dir.path().join("rec");
@@ -101,10 +109,13 @@ fn set_switch_apply_and_refusals_on_a_running_daemon() {
     // A saved set applies back (the live set returns to hob after a switch to hobdob).
     let saved = dir.path().join("saved.toml");
     assert!(galfenol(&instance, &["params", "--save", saved.to_str().unwrap()]).status.success());
-    assert_eq!(generation_of(&galfenol(&instance, &["switch", "hobdob"])), 3);
+    assert_eq!(accepted(galfenol(&instance, &["switch", "hobdob"])), 3);
     let diff = text(&galfenol(&instance, &["params", "--diff", saved.to_str().unwrap()]));
     assert!(diff.contains("controller.kind: \"hobdob\" → \"hob\""), "{diff}");
-    assert_eq!(generation_of(&galfenol(&instance, &["apply", saved.to_str().unwrap()])), 4);
+    assert_eq!(accepted(galfenol(&instance, &["apply", saved.to_str().unwrap()])), 4);
+    // Applied back: the live set is the saved one again.
+    let diff = text(&galfenol(&instance, &["params", "--diff", saved.to_str().unwrap()]));
+    assert!(diff.contains("holds the live parameter set (generation 4)"), "{diff}");
 
     daemon.signal(libc::SIGINT);
     assert!(daemon.wait(Duration::from_secs(30)).success());
@@ -115,7 +126,7 @@ fn set_switch_apply_and_refusals_on_a_running_daemon() {
     let last = runs.last().unwrap();
     assert_eq!(last["parameter_generation"], "4", "{last:?}");
     let changes: u64 = runs.iter().map(|r| r["parameter_changes"].parse::<u64>().unwrap()).sum();
-    assert!(changes <= 4, "at most one switch per accepted set: {changes}");
+    assert_eq!(changes, took_effect, "one switch per set the loop took mid-run");
 }
 
 #[test]
