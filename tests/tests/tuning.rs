@@ -229,13 +229,19 @@ fn a_daemon_killed_while_tuning_leaves_the_previous_set_or_the_new_one() {
         assert!(status != galfenol_bus::params::ParamStatus::REFUSED, "set {k} refused");
         last = generation;
     }
+    // The racer attaches first (a port takes milliseconds), then sends; the kill lands a few
+    // milliseconds after the send, while the daemon validates, builds or writes the 41st set.
+    let (attached_tx, attached) = std::sync::mpsc::channel();
     let racer = {
         let instance = instance.clone();
         std::thread::spawn(move || {
             let mut c = galfenol_tests::TuneClient::attach(&instance, 8);
+            attached_tx.send(()).unwrap();
             let _ = c.try_set("controller.dob.bandwidth_hz=777", Duration::from_secs(2));
         })
     };
+    attached.recv_timeout(Duration::from_secs(30)).expect("the racer attached");
+    std::thread::sleep(Duration::from_millis(3));
     daemon.signal(libc::SIGKILL);
     drop(daemon);
     let _ = racer.join();
