@@ -276,6 +276,10 @@ fn a_run_of_bad_samples_faults_realtime_and_the_recorder_sees_it() {
     // (25 of 40 seen once here, with 2405 releases skipped), so how many more depends on the host.
     let rejected = num(r, "rejected_non_finite");
     assert!(rejected >= 10, "{r:?}");
+    // The one out-of-range sample is rejected and counted, unless its release was skipped (then it
+    // was discarded unread with the other late ones).
+    let out_of_range = num(r, "rejected_out_of_range");
+    assert!(out_of_range == 1 || (out_of_range == 0 && num(r, "skipped") > 0), "{r:?}");
     // Published: the recording names each rejected sample and the fault.
     let rows = csv_rows(&prefix.with_extension("csv"));
     let recorded = rows.iter().filter(|x| x["rejected"] == "non-finite displacement").count() as u64;
