@@ -34,6 +34,8 @@ fn identify_in_lockstep_through_the_processes_gives_the_in_process_model_byte_fo
     identify(&local, &[]);
     assert_eq!(model_values(&ipc), model_values(&local));
     let (a, b) = (files(&ipc), files(&local));
+    let names_of = |files: &[(String, Vec<u8>)]| files.iter().map(|(n, _)| n.clone()).collect::<Vec<_>>();
+    assert_eq!(names_of(&a[..]), names_of(&b[..]), "the same files from both runs");
     for ((na, ba), (_, bb)) in a.iter().zip(&b) {
         if na.ends_with(".csv") {
             assert!(ba == bb, "{na} differs between --ipc and in-process");

@@ -49,6 +49,8 @@ fn every_reference_kind_is_byte_identical_over_ipc() {
             "summary.csv"
         ]
     );
+    let names_of = |files: &[(String, Vec<u8>)]| files.iter().map(|(n, _)| n.clone()).collect::<Vec<_>>();
+    assert_eq!(names_of(&a[..]), names_of(&b[..]), "the same files from both runs");
     for ((na, ba), (_, bb)) in a.iter().zip(&b) {
         assert!(ba == bb, "{na} differs between --ipc and in-process");
     }
@@ -194,6 +196,7 @@ fn a_file_sampled_from_the_nonperiodic_reference_tracks_within_ten_percent_of_it
         assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
         errors.push(csv_rows(&out.join("summary.csv")));
     }
+    assert_eq!(errors[0].len(), errors[1].len(), "the same rows from both runs");
     for (a, f) in errors[0].iter().zip(&errors[1]) {
         assert_eq!(a["controller"], f["controller"]);
         for column in ["max_error_um", "max_error_true_um"] {
