@@ -1,8 +1,8 @@
 //! Issue 17 through the real binaries: every reference kind runs byte-identical over `--ipc`, the
 //! check before anything moves refuses the paper's 2 µm / 100 Hz sine under ±10 V in
 //! `check-reference`, `experiment`, `run` and the daemon (exit 2, naming ~44 V and the time), passes
-//! every shipped scenario with a predicted peak within 5 % of what HOB commands on the nominal
-//! twin, and a file replaying the lab nonperiodic reference at 10 kHz tracks like the analytic one.
+//! every shipped scenario with a predicted peak within 5 % of what HOB commands on the scenario's
+//! own twin (not the model the prediction steps: an independent plant, with its noise), and a file replaying the lab nonperiodic reference at 10 kHz tracks like the analytic one.
 
 use galfenol_tests::{bin, csv_rows, files, repo_root};
 use std::path::Path;
@@ -110,7 +110,7 @@ fn the_papers_100_hz_sine_is_refused_under_10_volts_everywhere() {
 }
 
 #[test]
-fn every_shipped_scenario_passes_and_its_predicted_peak_is_what_hob_commands() {
+fn every_shipped_scenario_passes_and_its_predicted_peak_is_what_hob_commands_on_its_twin() {
     let dir = tempfile::tempdir().unwrap();
     for config in ["default", "paper", "learning", "paper-learning", "references"] {
         let path = format!("config/{config}.toml");
@@ -124,8 +124,6 @@ fn every_shipped_scenario_passes_and_its_predicted_peak_is_what_hob_commands() {
             &path,
             "--controller",
             "hob",
-            "--twin",
-            "nominal",
             "--no-learning",
             "--out",
             out.to_str().unwrap(),
