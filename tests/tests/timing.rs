@@ -86,6 +86,15 @@ fn an_injected_actuation_delay_costs_what_the_twin_predicts() {
     eprintln!(
         "lab {scenario}, median |error| (true): real time {got_base:.5} → {got_delayed:.5} µm with {delay_us} µs injected (end-to-end p50 {e2e_us:.1} µs); twin predicts {want_base:.5} → {want_delayed:.5} µm; runs (error µm, e2e p50 µs, overruns) {base:?} / {delayed:?}"
     );
+    // The direct evidence that the delay was there: the delayed runs' end-to-end median sits the
+    // delay above the base runs' (medians of medians: a stall moves a run's tail, not these).
+    let mut e2e_delayed: Vec<f64> = delayed.iter().map(|r| r.1).collect();
+    e2e_delayed.sort_by(f64::total_cmp);
+    let added_us = e2e_delayed[RUNS / 2] - e2e_us;
+    assert!(
+        added_us > 0.5 * delay_us as f64 && added_us < 2.0 * delay_us as f64,
+        "the injected {delay_us} µs added {added_us:.1} µs to the end-to-end median"
+    );
     let (got, want) = (got_delayed - got_base, want_delayed - want_base);
     assert!(want > 0.0);
     assert!(got > 0.5 * want && got < 2.0 * want, "the delay cost {got:.5} µm where the twin predicts {want:.5} µm");
