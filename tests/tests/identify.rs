@@ -2,7 +2,7 @@
 //! model are byte-identical to the in-process run on the same twin and seed; in real time the
 //! model lands within the tolerances of the twin's truth, lost ticks skipped.
 
-use galfenol_tests::{bin, files};
+use galfenol_tests::{bin, csv_rows, files};
 use std::path::Path;
 use std::process::Command;
 
@@ -53,10 +53,21 @@ fn identify_in_real_time_lands_within_the_tolerances_of_the_truth() {
     // lands.
     let _serial = galfenol_tests::realtime_lock();
     let dir = tempfile::tempdir().unwrap();
+    // The program as played in-process: tick k plays sample k.
+    let local = dir.path().join("local");
+    identify(&local, &[]);
+    let program: Vec<String> = csv_rows(&local.join("identify-record.csv")).into_iter().map(|r| r["command_v"].clone()).collect();
     let mut attempts = Vec::new();
     for attempt in 0..3 {
         let out = dir.path().join(format!("rt{attempt}"));
         identify(&out, &["--ipc", "--realtime"]);
+        // What the fit relies on, in every attempt: the daemon caught up instead of skipping
+        // releases, so each command it sent is the program's sample of that tick (a tick in fault
+        // sends 0 V); a skipped release would shift every later one.
+        let sent = csv_rows(&out.join("identify-record.csv"));
+        assert_eq!(sent.len(), program.len(), "attempt {attempt}: the record has the whole program");
+        let shifted = sent.iter().zip(&program).filter(|(r, p)| r["command_v"] != **p && r["command_v"].parse::<f64>() != Ok(0.0)).count();
+        assert_eq!(shifted, 0, "attempt {attempt}: {shifted} commands are not the program's sample of their tick");
         let misses = misses_against_truth(&out);
         if misses.is_empty() {
             return;
