@@ -137,9 +137,10 @@ fn a_remote_recorder_equals_the_local_one_and_the_remote_host_reaches_nothing_el
     let _serial = galfenol_tests::realtime_lock();
     let instance = unique_instance("remote");
     let dir = tempfile::tempdir().unwrap();
-    let (a, b) = (dir.path().join("host-a"), dir.path().join("host-b"));
-    std::fs::create_dir_all(&a).unwrap();
-    std::fs::create_dir_all(&b).unwrap();
+    let (a, b, c) = (dir.path().join("host-a"), dir.path().join("host-b"), dir.path().join("host-c"));
+    for host in [&a, &b, &c] {
+        std::fs::create_dir_all(host).unwrap();
+    }
     let endpoint = format!("tcp/127.0.0.1:{}", free_port());
     let mut export = galfenol("bridge export", &a, &["bridge", "export", "--instance", &instance, "--listen", &endpoint]);
     let mut import = galfenol("bridge import", &b, &["bridge", "import", "--instance", &instance, "--connect", &endpoint]);
@@ -254,9 +255,13 @@ fn operator_requests_cross_only_when_both_sides_allow_them() {
     let (ready, _) = first_line(&mut import);
     assert!(ready.contains("params/get") && ready.contains("params/set"), "{ready}");
     let importer_zid = ready.split("zenoh id ").nth(1).and_then(|s| s.split(')').next()).unwrap_or_else(|| panic!("{ready}")).to_owned();
-    // A lockstep daemon (no real time) long enough for the request.
+    // Host C imports from the same exporter without the flag: one side only.
+    let mut import_c = galfenol("bridge import (read-only)", &c, &["bridge", "import", "--instance", &instance, "--connect", &endpoint]);
+    let (ready_c, _) = first_line(&mut import_c);
+    assert!(ready_c.contains("read-only"), "{ready_c}");
+    // A lockstep daemon (no real time), run after run until stopped.
     let cfg = config(dir.path(), 30);
-    let (sim, daemon) = stage(&a, &cfg, &instance, &["--mode", "lockstep", "--no-rt"]);
+    let (sim, daemon) = stage(&a, &cfg, &instance, &["--mode", "lockstep", "--no-rt", "--forever"]);
     // The request service crosses to host B once the importer has seen the daemon's side.
     let deadline = std::time::Instant::now() + Duration::from_secs(30);
     while !exists_on(&b, &instance, "params/request") {
@@ -270,10 +275,29 @@ fn operator_requests_cross_only_when_both_sides_allow_them() {
     let text = String::from_utf8_lossy(&refused.stderr);
     assert_eq!(refused.status.code(), Some(2), "{text}");
     assert!(text.contains("controller.dob.bandwidth_hz"), "{text}");
+    // An accepted set from host B, and a clear-fault the daemon answers (it is not in fault).
+    let set = galfenol("set", &b, &["set", "--instance", &instance, "controller.dob.bandwidth_hz=450"]).wait_with_output(Duration::from_secs(30));
+    let said = String::from_utf8_lossy(&set.stdout);
+    assert!(set.status.success() && said.contains("generation 1"), "{said}{}", String::from_utf8_lossy(&set.stderr));
+    let clear = galfenol("clear-fault", &b, &["clear-fault", "--instance", &instance]).wait_with_output(Duration::from_secs(30));
+    let said = String::from_utf8_lossy(&clear.stderr);
+    assert!(clear.status.code() == Some(2) && said.contains("not in fault"), "{said}");
+    // Host C, whose importer did not allow operator requests, sees the telemetry and no request
+    // service: nothing it runs reaches the daemon.
+    let deadline = std::time::Instant::now() + Duration::from_secs(30);
+    while !exists_on(&c, &instance, "telemetry/trace") {
+        assert!(std::time::Instant::now() < deadline, "no telemetry on host C within 30 s");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    assert!(!exists_on(&c, &instance, "params/request"));
+    let set_c = galfenol("set", &c, &["set", "--instance", &instance, "controller.dob.bandwidth_hz=300"]).wait_with_output(Duration::from_secs(30));
+    assert_eq!(set_c.status.code(), Some(2), "{}", String::from_utf8_lossy(&set_c.stderr));
+    assert!(String::from_utf8_lossy(&set_c.stderr).contains("no daemon is running"), "{}", String::from_utf8_lossy(&set_c.stderr));
     let shown = galfenol("params", &b, &["params", "--instance", &instance]).wait_with_output(Duration::from_secs(30));
+    let listed = String::from_utf8_lossy(&shown.stdout);
     assert!(
-        shown.status.success() && String::from_utf8_lossy(&shown.stdout).contains("[controller"),
-        "{}",
+        shown.status.success() && listed.contains("[controller") && listed.starts_with("# parameter generation 1\n"),
+        "{listed}{}",
         String::from_utf8_lossy(&shown.stderr)
     );
     // A request from host B that names itself (via "forged") reaches host A's daemon attributed
@@ -286,11 +310,12 @@ fn operator_requests_cross_only_when_both_sides_allow_them() {
     daemon.wait(Duration::from_secs(30));
     sim.signal(libc::SIGTERM);
     sim.wait(Duration::from_secs(10));
-    for p in [&export, &import] {
+    for p in [&export, &import, &import_c] {
         p.signal(libc::SIGINT);
     }
     export.wait(Duration::from_secs(20));
     import.wait(Duration::from_secs(20));
+    import_c.wait(Duration::from_secs(20));
 }
 
 #[test]
