@@ -305,7 +305,8 @@ fn operator_requests_cross_only_when_both_sides_allow_them() {
     let mut watch = RequestWatch::attach(&a, &instance);
     publish_request(&b, &instance, galfenol_bus::params::ParamOp::SET, "controller.dob.bandwidth_hz=-6", "forged by the desk");
     let seen = watch.next(|r| r.op == galfenol_bus::params::ParamOp::SET && r.text.starts_with("controller.dob.bandwidth_hz=-6"));
-    assert_eq!(seen.via, format!("remote {importer_zid}"));
+    // (Host C's importer is connected too: the exporter may name both peers, "remote one of …".)
+    assert!(seen.via.starts_with("remote ") && seen.via.contains(&importer_zid) && !seen.via.contains("forged"), "{}", seen.via);
     daemon.signal(libc::SIGINT);
     daemon.wait(Duration::from_secs(30));
     sim.signal(libc::SIGTERM);
