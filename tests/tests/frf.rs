@@ -90,6 +90,34 @@ fn a_live_frf_on_the_running_loop_matches_the_in_process_estimate_and_leaves_no_
             .any(|l| l.starts_with(&format!("# generation {generation} ")) && l.contains("controller.probe.amplitude_v: 2.0 → 0.0")),
         "{shown}"
     );
+
+    // Taken back whatever ends the capture early. A timeout shorter than the probe (1 s): the
+    // probe goes on and comes off again, and the command fails saying why.
+    let before: u64 = generation_shown(&instance).trim_start_matches("# parameter generation ").parse().unwrap();
+    let timed_out_dir = dir.path().join("frf-timeout");
+    let t = galfenol(&instance, &["frf", "--amplitude-v", "1", "--settle-s", "0", "--timeout-s", "0.3", "--out", timed_out_dir.to_str().unwrap()]);
+    assert!(!t.status.success() && text(&t).contains("not captured within --timeout-s 0.3"), "{}", text(&t));
+    assert_probe_off(&instance, before + 2, "1.0");
+    // Ctrl-C once the probe is on.
+    let interrupted_dir = dir.path().join("frf-interrupted");
+    let mut frf = Command::new(bin("galfenol"))
+        .args(["frf", "--amplitude-v", "1.5", "--settle-s", "0", "--out", interrupted_dir.to_str().unwrap(), "--instance", &instance])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    {
+        use std::io::BufRead;
+        let mut lines = std::io::BufReader::new(frf.stdout.take().unwrap()).lines();
+        assert!(lines.any(|l| l.is_ok_and(|l| l.starts_with("probe on: generation "))), "the probe went on");
+        unsafe { libc::kill(frf.id() as i32, libc::SIGINT) };
+        for _ in lines {}
+    }
+    let interrupted = frf.wait_with_output().unwrap();
+    let said = String::from_utf8_lossy(&interrupted.stderr);
+    assert!(!interrupted.status.success() && said.contains("interrupted"), "{said}");
+    assert_probe_off(&instance, before + 4, "1.5");
+
     daemon.signal(libc::SIGINT);
     assert!(daemon.wait(Duration::from_secs(30)).success());
     sim.signal(libc::SIGTERM);
@@ -147,6 +175,17 @@ fn a_live_frf_on_the_running_loop_matches_the_in_process_estimate_and_leaves_no_
         assert!(model_off.is_finite() && model_off < 0.25, "the model at {f} Hz is {model_off} of the twin's response away: {row:?}");
     }
     assert!(checked >= 8 && consistent * 10 >= checked * 8, "{consistent} of {checked} lines consistent:\n{said}");
+}
+
+/// The live set is at `generation`, and its last change took the probe of `amplitude_v` V off.
+fn assert_probe_off(instance: &str, generation: u64, amplitude_v: &str) {
+    let shown = text(&galfenol(instance, &["params"]));
+    assert!(shown.starts_with(&format!("# parameter generation {generation}\n")), "{shown}");
+    assert!(
+        shown.lines().any(|l| l.starts_with(&format!("# generation {generation} "))
+            && l.contains(&format!("controller.probe.amplitude_v: {amplitude_v} → 0.0"))),
+        "{shown}"
+    );
 }
 
 #[test]
