@@ -97,7 +97,7 @@ fn a_live_frf_on_the_running_loop_matches_the_in_process_estimate_and_leaves_no_
     let timed_out_dir = dir.path().join("frf-timeout");
     let t = galfenol(&instance, &["frf", "--amplitude-v", "1", "--settle-s", "0", "--timeout-s", "0.3", "--out", timed_out_dir.to_str().unwrap()]);
     assert!(!t.status.success() && text(&t).contains("not captured within --timeout-s 0.3"), "{}", text(&t));
-    assert_probe_off(&instance, before + 2, "1.0");
+    let after_timeout = assert_probe_off(&instance, before + 2, "1.0");
     // Ctrl-C once the probe is on.
     let interrupted_dir = dir.path().join("frf-interrupted");
     let mut frf = Command::new(bin("galfenol"))
@@ -116,7 +116,7 @@ fn a_live_frf_on_the_running_loop_matches_the_in_process_estimate_and_leaves_no_
     let interrupted = frf.wait_with_output().unwrap();
     let said = String::from_utf8_lossy(&interrupted.stderr);
     assert!(!interrupted.status.success() && said.contains("interrupted"), "{said}");
-    assert_probe_off(&instance, before + 4, "1.5");
+    assert_probe_off(&instance, after_timeout + 2, "1.5");
 
     daemon.signal(libc::SIGINT);
     assert!(daemon.wait(Duration::from_secs(30)).success());
@@ -177,15 +177,19 @@ fn a_live_frf_on_the_running_loop_matches_the_in_process_estimate_and_leaves_no_
     assert!(checked >= 8 && consistent * 10 >= checked * 8, "{consistent} of {checked} lines consistent:\n{said}");
 }
 
-/// The live set is at `generation`, and its last change took the probe of `amplitude_v` V off.
-fn assert_probe_off(instance: &str, generation: u64, amplitude_v: &str) {
+/// The live set is at `at_least` or later (a run that ended under the probe makes the command
+/// set it again: two generations more), by an even number of changes, and its last change took
+/// the probe of `amplitude_v` V off.
+fn assert_probe_off(instance: &str, at_least: u64, amplitude_v: &str) -> u64 {
     let shown = text(&galfenol(instance, &["params"]));
-    assert!(shown.starts_with(&format!("# parameter generation {generation}\n")), "{shown}");
+    let generation: u64 = shown.lines().next().unwrap().trim_start_matches("# parameter generation ").parse().unwrap();
+    assert!(generation >= at_least && (generation - at_least).is_multiple_of(2), "{shown}");
     assert!(
         shown.lines().any(|l| l.starts_with(&format!("# generation {generation} "))
             && l.contains(&format!("controller.probe.amplitude_v: {amplitude_v} → 0.0"))),
         "{shown}"
     );
+    generation
 }
 
 #[test]
