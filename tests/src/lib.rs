@@ -331,23 +331,10 @@ impl TuneClient {
 
     /// [`Self::set`], giving up after `wait` (the daemon may be gone).
     pub fn try_set(&mut self, text: &str, wait: Duration) -> Option<TuneReply> {
-        use galfenol_bus::params::{NO_TICK, PARAM_TEXT_BYTES, ParamOp, ParamRequest, put_text};
+        use galfenol_bus::params::{ParamOp, ParamRequest};
         let request_id = (self.client << 32) | self.next;
         self.next += 1;
-        let mut r = Box::new(ParamRequest {
-            protocol_version: galfenol_bus::PROTOCOL_VERSION,
-            op: ParamOp::SET,
-            request_id,
-            client_pid: std::process::id(),
-            client_uid: 0,
-            fade_ms: f64::NAN,
-            at_tick: NO_TICK,
-            len: 0,
-            via_len: 0,
-            via: [0; galfenol_bus::params::VIA_BYTES],
-            text: [0; PARAM_TEXT_BYTES],
-        });
-        r.len = put_text(&mut r.text, text).0;
+        let r = ParamRequest::boxed(ParamOp::SET, request_id, text, "");
         let sent = Instant::now();
         self.publisher.send_copy(*r).unwrap();
         loop {

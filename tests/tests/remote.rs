@@ -574,27 +574,14 @@ impl RequestWatch {
 
 /// Publish one parameter request on `root`'s instance, saying `via` about itself.
 fn publish_request(root: &Path, instance: &str, op: u32, text: &str, via: &str) {
-    use galfenol_bus::params::{NO_TICK, PARAM_TEXT_BYTES, ParamRequest, VIA_BYTES, put_text};
+    use galfenol_bus::params::ParamRequest;
     let config = galfenol_bus::ports::config_with_root(root.to_str().unwrap()).unwrap();
     let node = galfenol_bus::ports::node_with("test-request", &config).unwrap();
     let names = galfenol_bus::ServiceNames::new(instance).unwrap();
     let (requests, _) = galfenol_bus::params::param_services(&node, &names).unwrap();
     let publisher = requests.publisher_builder().create().unwrap();
-    let mut r = Box::new(ParamRequest {
-        protocol_version: galfenol_bus::PROTOCOL_VERSION,
-        op,
-        request_id: 77,
-        client_pid: 1,
-        client_uid: 0,
-        fade_ms: f64::NAN,
-        at_tick: NO_TICK,
-        len: 0,
-        via_len: 0,
-        via: [0; VIA_BYTES],
-        text: [0; PARAM_TEXT_BYTES],
-    });
-    r.len = put_text(&mut r.text, text).0;
-    r.via_len = put_text(&mut r.via, via).0;
+    let mut r = ParamRequest::boxed(op, 77, text, via);
+    r.client_pid = 1;
     publisher.send_copy(*r).unwrap();
     // The bridge polls: keep the publisher until its subscriber has taken the sample.
     std::thread::sleep(Duration::from_millis(500));

@@ -21,7 +21,7 @@ pub mod schedule;
 use crate::exit::BadInput;
 use crate::launch::{Guarded, sibling};
 use anyhow::{Context, bail};
-use galfenol_bus::params::{NO_TICK, PARAM_TEXT_BYTES, ParamOp, ParamReply, ParamRequest, ParamStatus, VIA_BYTES, put_text};
+use galfenol_bus::params::{ParamOp, ParamReply, ParamRequest, ParamStatus};
 use galfenol_bus::ports::Ipc;
 use galfenol_bus::telemetry::{FaultCause, RejectReason, StatusFlags, TraceFlags, unpack_events};
 use iceoryx2::port::publisher::Publisher;
@@ -226,20 +226,7 @@ impl Tuner {
     fn send(&mut self, op: u32, text: &str) -> anyhow::Result<u64> {
         let id = (u64::from(std::process::id()) << 32) | self.next;
         self.next += 1;
-        let mut r = Box::new(ParamRequest {
-            protocol_version: galfenol_bus::PROTOCOL_VERSION,
-            op,
-            request_id: id,
-            client_pid: std::process::id(),
-            client_uid: 0,
-            fade_ms: f64::NAN,
-            at_tick: NO_TICK,
-            len: 0,
-            via_len: 0,
-            via: [0; VIA_BYTES],
-            text: [0; PARAM_TEXT_BYTES],
-        });
-        r.len = put_text(&mut r.text, text).0;
+        let r = ParamRequest::boxed(op, id, text, "");
         self.publisher.send_copy(*r).map_err(|e| anyhow::anyhow!("sending a tuning request: {e}"))?;
         Ok(id)
     }

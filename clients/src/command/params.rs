@@ -9,7 +9,7 @@ use crate::exit::BadInput;
 use anyhow::Context;
 use galfenol_bus::ServiceNames;
 use galfenol_bus::params::{
-    NO_TICK, PARAM_TEXT_BYTES, ParamOp, ParamReply, ParamRequest, ParamStatus, get_text, param_services_existing, put_text,
+    NO_TICK, PARAM_TEXT_BYTES, ParamOp, ParamReply, ParamRequest, ParamStatus, get_text, param_services_existing,
 };
 use std::process::ExitCode;
 use std::time::{Duration, Instant};
@@ -40,21 +40,10 @@ pub fn request_via(tune: &TuneArgs, change: &ChangeArgs, op: u32, text: &str, vi
     let subscriber = replies.subscriber_builder().create().map_err(|e| anyhow::anyhow!("subscribing to {}: {e}", names.params_reply()))?;
     let pid = std::process::id();
     let request_id = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_nanos() as u64);
-    let mut r = Box::new(ParamRequest {
-        protocol_version: galfenol_bus::PROTOCOL_VERSION,
-        op,
-        request_id,
-        client_pid: pid,
-        client_uid: galfenol_rt::system::euid(),
-        fade_ms: change.fade_ms.unwrap_or(f64::NAN),
-        at_tick: change.at_tick.unwrap_or(NO_TICK),
-        len: 0,
-        via_len: 0,
-        via: [0; galfenol_bus::params::VIA_BYTES],
-        text: [0; PARAM_TEXT_BYTES],
-    });
-    r.len = put_text(&mut r.text, text).0;
-    r.via_len = put_text(&mut r.via, via).0;
+    let mut r = ParamRequest::boxed(op, request_id, text, via);
+    r.client_uid = galfenol_rt::system::euid();
+    r.fade_ms = change.fade_ms.unwrap_or(f64::NAN);
+    r.at_tick = change.at_tick.unwrap_or(NO_TICK);
     publisher.send_copy(*r).map_err(|e| anyhow::anyhow!("sending the request: {e}"))?;
     let deadline = Instant::now() + Duration::from_secs_f64(tune.wait_s);
     while Instant::now() < deadline {

@@ -79,6 +79,30 @@ pub struct ParamRequest {
     pub text: [u8; PARAM_TEXT_BYTES],
 }
 
+impl ParamRequest {
+    /// Request `request_id` of this process (`op`, with `text` and `via` cut to their fields), at
+    /// once and with the daemon's default fade: the one place a client builds a request. Boxed:
+    /// the text field is 16 KiB.
+    pub fn boxed(op: u32, request_id: u64, text: &str, via: &str) -> Box<Self> {
+        let mut r = Box::new(Self {
+            protocol_version: crate::PROTOCOL_VERSION,
+            op,
+            request_id,
+            client_pid: std::process::id(),
+            client_uid: 0,
+            fade_ms: f64::NAN,
+            at_tick: NO_TICK,
+            len: 0,
+            via_len: 0,
+            via: [0; VIA_BYTES],
+            text: [0; PARAM_TEXT_BYTES],
+        });
+        r.len = put_text(&mut r.text, text).0;
+        r.via_len = put_text(&mut r.via, via).0;
+        r
+    }
+}
+
 /// Daemon → clients (each keeps the replies to its own requests).
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
 #[repr(C)]
