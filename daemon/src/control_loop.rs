@@ -399,6 +399,11 @@ pub fn run(
     };
     let ticks = run.c.ticks;
     run.send(ticks, 0, 0.0, ActuationFlags::END_OF_RUN | ActuationFlags::SAFE_STATE, true)?;
+    // A law still waiting for a tick of this run goes back unapplied (its client hears that the
+    // run ended first; the next runs are built with its parameters).
+    if let Some(change) = run.feed.laws.take(params.run_id, u64::MAX) {
+        run.feed.laws.hand_back(change);
+    }
     // A run that ended mid-ramp leaves the full range for whatever uses the law next.
     law.set_command_ceiling_v(law.params().command_limit_v);
     run.ship_counters(true);

@@ -339,7 +339,16 @@ impl Tuner {
         }
         let fade_ms = if r.fade_ms.is_finite() && r.fade_ms >= 0.0 { r.fade_ms } else { self.default_fade_ms };
         let fade_ticks = (fade_ms * 1e-3 / params.sample_period_s).round() as u64;
-        let law = match current_run.and_then(|run| config.scenarios.get(run as usize).map(|s| (run, s))) {
+        let scenario = current_run.and_then(|run| config.scenarios.get(run as usize).map(|s| (run, s)));
+        // A tick the run never reaches would hold the law slot, and every later set, for good
+        // (a `--forever` daemon repeats the run under the same id).
+        if let Some((_, s)) = scenario
+            && r.at_tick != NO_TICK
+            && r.at_tick >= s.ticks
+        {
+            return refuse(self, format!("at tick {}: the run in progress ends at tick {} (scenario \"{}\")", r.at_tick, s.ticks - 1, s.name));
+        }
+        let law = match scenario {
             Some((run, scenario)) => match ControlLaw::new(scenario.law_params(params), scenario.reference.clone()) {
                 Ok(mut law) => {
                     if let Some(e) = &self.engines {
@@ -569,6 +578,20 @@ mod tests {
         assert!(matches!(t.handle(&request(ParamOp::SET, b"controller.kind=pid"), &me(), None, None, &config), Outcome::NextRun { .. }));
         assert_eq!(t.generation(), 2);
         assert!(t.describe().contains("# generation 1 at unix ms") && t.describe().contains("tick 42"));
+    }
+
+    #[test]
+    fn a_set_for_a_tick_the_run_never_reaches_is_refused() {
+        let (live, config) = lab();
+        let mut t = Tuner::new(live, 0, 20.0);
+        let ticks = config.scenarios[0].ticks;
+        let mut late = request(ParamOp::SET, b"controller.kind=hob");
+        late.at_tick = ticks;
+        let why = refused(&t.handle(&late, &me(), Some(0), None, &config)).expect("refused").to_owned();
+        assert!(why.contains(&format!("ends at tick {}", ticks - 1)), "{why}");
+        assert_eq!(t.generation(), 0, "nothing applied");
+        late.at_tick = ticks - 1;
+        assert!(matches!(t.handle(&late, &me(), Some(0), None, &config), Outcome::Offer { .. }), "its last tick is fine");
     }
 
     #[test]
