@@ -10,10 +10,10 @@
 
 use crate::clear_request::ClearMailbox;
 use crate::fault_state::{Action, FaultRules, FaultSupervisor, TickInput};
+use crate::feed::{Feed, learning_flags, learning_summary};
 use crate::intake::{Arrivals, Input, SampleCheck, SampleLimits, classify};
 use crate::io::{Accept, DaemonIo, WaitError};
 use crate::io_watch::IoWatch;
-use crate::feed::{Feed, learning_flags, learning_summary};
 use crate::record::{COUNTERS_EVERY_NS, Counters, Record, RunEnd, TickRecord, TraceFlags};
 use crate::schedule::Schedule;
 use galfenol_bus::ports::BusError;
@@ -280,7 +280,8 @@ impl Run<'_> {
                 }
                 // The step judged before its command leaves: a following error or a command held at
                 // the clamp faults now, and the safe state goes out in place of the command.
-                let error_m = (tick.input == Input::Good && law.params().kind != ControllerKind::Excite).then_some(out.reference_m - held_m);
+                let error_m =
+                    (tick.input == Input::Good && law.params().kind != ControllerKind::Excite).then_some(out.reference_m - held_m);
                 match self.supervisor.after_step(k, error_m, out.clamped) {
                     Some(cause) => {
                         self.c.note_fault(cause, k);
@@ -293,7 +294,8 @@ impl Run<'_> {
                 }
             }
         };
-        let true_m = tick.good.map_or(f64::NAN, |s| if s.has(SampleFlags::HAS_TRUE_DISPLACEMENT) { s.true_displacement_m } else { f64::NAN });
+        let true_m =
+            tick.good.map_or(f64::NAN, |s| if s.has(SampleFlags::HAS_TRUE_DISPLACEMENT) { s.true_displacement_m } else { f64::NAN });
         if !true_m.is_nan() {
             flags |= TraceFlags::HAS_TRUE;
         }
@@ -524,7 +526,13 @@ fn lockstep(law: &mut ControlLaw, p: &LoopParams, first: Arrivals, run: &mut Run
         let wake_ns = monotonic_ns();
         let arrivals = match next.take() {
             Some(a) => a,
-            None => match run.io.wait_for(Arrivals::new(p.run_id, k, run.check.last_accepted()), Accept::OrAhead, p.sample_timeout_ns, false, stop) {
+            None => match run.io.wait_for(
+                Arrivals::new(p.run_id, k, run.check.last_accepted()),
+                Accept::OrAhead,
+                p.sample_timeout_ns,
+                false,
+                stop,
+            ) {
                 Ok(a) => a,
                 Err(WaitError::Timeout { .. }) => return Ok(RunEnd::IoTimeout),
                 Err(WaitError::Stopped) => return Ok(RunEnd::Interrupted),

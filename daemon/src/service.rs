@@ -602,7 +602,6 @@ fn real_time(config: &Config, no_rt: bool, mode: TimingMode, rt_shared: &RtShare
     Ok(rt)
 }
 
-
 /// Open `runs.csv` to append to it, logging what was found (appended to, moved aside, a torn
 /// last row cut).
 fn open_runs_csv(path: &Path) -> Result<RunsCsv, RunsCsvError> {

@@ -8,11 +8,11 @@
 //! It may allocate, block and write files; the loop never waits for it (in real-time mode).
 
 use crate::fault_log::FaultLog;
-pub use crate::shared::{RtShared, TelemetrySetup};
-use crate::live::{Live, Publishers};
 use crate::feed::FeedReceiver;
+use crate::live::{Live, Publishers};
 use crate::record::{Counters, Record, TickRecord, TraceFlags};
 use crate::report::{Percentiles, RunReport};
+pub use crate::shared::{RtShared, TelemetrySetup};
 use galfenol_bus::ServiceNames;
 use galfenol_bus::histogram::latency_histogram;
 use galfenol_bus::ports::{BusError, Ipc, TelemetryServices, port_error};
@@ -168,8 +168,6 @@ impl RunInProgress {
     }
 }
 
-/// (name, error window) of run `run_id`.
-
 /// Run the telemetry thread's loop until `done` is set and the queues are empty. `on_report`
 /// gets each finished run.
 pub fn run(setup: TelemetrySetup, rt: Arc<RtShared>, mut feed: FeedReceiver, done: Arc<AtomicBool>, mut on_report: impl FnMut(RunReport)) {
@@ -261,7 +259,12 @@ pub fn run(setup: TelemetrySetup, rt: Arc<RtShared>, mut feed: FeedReceiver, don
                     live.snapshot(&bus.publishers, &setup, &rt);
                 }
                 if setup.realtime {
-                    fault_log.end_of_run(live.counters.ticks, &setup.scenario(run_id).0, u64::from(live.period_ns), galfenol_rt::system::steal_ns);
+                    fault_log.end_of_run(
+                        live.counters.ticks,
+                        &setup.scenario(run_id).0,
+                        u64::from(live.period_ns),
+                        galfenol_rt::system::steal_ns,
+                    );
                 }
                 let Some(run) = current.take().filter(|c| c.run_id == run_id) else { continue };
                 on_report(run.finish(&setup, &rt, end, live.counters));

@@ -95,7 +95,10 @@ fn a_live_frf_on_the_running_loop_matches_the_in_process_estimate_and_leaves_no_
     // probe goes on and comes off again, and the command fails saying why.
     let before: u64 = generation_shown(&instance).trim_start_matches("# parameter generation ").parse().unwrap();
     let timed_out_dir = dir.path().join("frf-timeout");
-    let t = galfenol(&instance, &["frf", "--amplitude-v", "1", "--settle-s", "0", "--timeout-s", "0.3", "--out", timed_out_dir.to_str().unwrap()]);
+    let t = galfenol(
+        &instance,
+        &["frf", "--amplitude-v", "1", "--settle-s", "0", "--timeout-s", "0.3", "--out", timed_out_dir.to_str().unwrap()],
+    );
     assert!(!t.status.success() && text(&t).contains("not captured within --timeout-s 0.3"), "{}", text(&t));
     let after_timeout = assert_probe_off(&instance, before + 2, "1.0");
     // Ctrl-C once the probe is on.

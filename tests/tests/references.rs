@@ -118,16 +118,7 @@ fn every_shipped_scenario_passes_and_its_predicted_peak_is_what_hob_commands_on_
         let stdout = String::from_utf8_lossy(&check.stdout).into_owned();
         assert_eq!(check.status.code(), Some(0), "{config}: {stdout}{}", String::from_utf8_lossy(&check.stderr));
         let out = dir.path().join(config);
-        let o = galfenol(&[
-            "experiment",
-            "--config",
-            &path,
-            "--controller",
-            "hob",
-            "--no-learning",
-            "--out",
-            out.to_str().unwrap(),
-        ]);
+        let o = galfenol(&["experiment", "--config", &path, "--controller", "hob", "--no-learning", "--out", out.to_str().unwrap()]);
         assert!(o.status.success(), "{config}: {}", String::from_utf8_lossy(&o.stderr));
         let rows = csv_rows(&out.join("summary.csv"));
         assert!(!rows.is_empty());

@@ -137,10 +137,9 @@ fn a_remote_recorder_equals_the_local_one_and_the_remote_host_reaches_nothing_el
     let _serial = galfenol_tests::realtime_lock();
     let instance = unique_instance("remote");
     let dir = tempfile::tempdir().unwrap();
-    let (a, b, c) = (dir.path().join("host-a"), dir.path().join("host-b"), dir.path().join("host-c"));
-    for host in [&a, &b, &c] {
-        std::fs::create_dir_all(host).unwrap();
-    }
+    let (a, b) = (dir.path().join("host-a"), dir.path().join("host-b"));
+    std::fs::create_dir_all(&a).unwrap();
+    std::fs::create_dir_all(&b).unwrap();
     let endpoint = format!("tcp/127.0.0.1:{}", free_port());
     let mut export = galfenol("bridge export", &a, &["bridge", "export", "--instance", &instance, "--listen", &endpoint]);
     let mut import = galfenol("bridge import", &b, &["bridge", "import", "--instance", &instance, "--connect", &endpoint]);
@@ -243,9 +242,10 @@ fn operator_requests_cross_only_when_both_sides_allow_them() {
     let _serial = galfenol_tests::realtime_lock();
     let instance = unique_instance("remote-ops");
     let dir = tempfile::tempdir().unwrap();
-    let (a, b) = (dir.path().join("host-a"), dir.path().join("host-b"));
-    std::fs::create_dir_all(&a).unwrap();
-    std::fs::create_dir_all(&b).unwrap();
+    let (a, b, c) = (dir.path().join("host-a"), dir.path().join("host-b"), dir.path().join("host-c"));
+    for host in [&a, &b, &c] {
+        std::fs::create_dir_all(host).unwrap();
+    }
     let endpoint = format!("tcp/127.0.0.1:{}", free_port());
     let mut export =
         galfenol("bridge export", &a, &["bridge", "export", "--instance", &instance, "--listen", &endpoint, "--allow-operator-requests"]);
@@ -276,7 +276,8 @@ fn operator_requests_cross_only_when_both_sides_allow_them() {
     assert_eq!(refused.status.code(), Some(2), "{text}");
     assert!(text.contains("controller.dob.bandwidth_hz"), "{text}");
     // An accepted set from host B, and a clear-fault the daemon answers (it is not in fault).
-    let set = galfenol("set", &b, &["set", "--instance", &instance, "controller.dob.bandwidth_hz=450"]).wait_with_output(Duration::from_secs(30));
+    let set =
+        galfenol("set", &b, &["set", "--instance", &instance, "controller.dob.bandwidth_hz=450"]).wait_with_output(Duration::from_secs(30));
     let said = String::from_utf8_lossy(&set.stdout);
     assert!(set.status.success() && said.contains("generation 1"), "{said}{}", String::from_utf8_lossy(&set.stderr));
     let clear = galfenol("clear-fault", &b, &["clear-fault", "--instance", &instance]).wait_with_output(Duration::from_secs(30));
@@ -290,7 +291,8 @@ fn operator_requests_cross_only_when_both_sides_allow_them() {
         std::thread::sleep(Duration::from_millis(50));
     }
     assert!(!exists_on(&c, &instance, "params/request"));
-    let set_c = galfenol("set", &c, &["set", "--instance", &instance, "controller.dob.bandwidth_hz=300"]).wait_with_output(Duration::from_secs(30));
+    let set_c =
+        galfenol("set", &c, &["set", "--instance", &instance, "controller.dob.bandwidth_hz=300"]).wait_with_output(Duration::from_secs(30));
     assert_eq!(set_c.status.code(), Some(2), "{}", String::from_utf8_lossy(&set_c.stderr));
     assert!(String::from_utf8_lossy(&set_c.stderr).contains("no daemon is running"), "{}", String::from_utf8_lossy(&set_c.stderr));
     let shown = galfenol("params", &b, &["params", "--instance", &instance]).wait_with_output(Duration::from_secs(30));

@@ -36,10 +36,11 @@ pub fn run(args: BridgeArgs) -> anyhow::Result<()> {
     let pinned = avoid_cpu(&args.link.avoid_cpu)?;
     let interrupted = galfenol_edge::stop_on_signals()?;
     let node = galfenol_bus::ports::node("galfenol-bridge")?;
-    let mut bridge = Bridge::new(side, &args.link.daemon.instance, &link, args.link.allow_operator_requests, node).map_err(|e| match e {
-        BridgeError::Link(LinkError::Open(reason)) => anyhow::anyhow!("cannot open the zenoh session: {reason}"),
-        other => other.into(),
-    })?;
+    let mut bridge =
+        Bridge::new(side, &args.link.daemon.instance, &link, args.link.allow_operator_requests, node).map_err(|e| match e {
+            BridgeError::Link(LinkError::Open(reason)) => anyhow::anyhow!("cannot open the zenoh session: {reason}"),
+            other => other.into(),
+        })?;
     println!(
         "galfenol bridge: {} instance \"{}\" (listen {:?}, connect {:?}; zenoh id {}); carrying {}{}; {pinned}",
         match side {

@@ -263,8 +263,9 @@ fn capture_probe(client: &mut Client, mut capture: Capture, stop: &dyn Fn() -> O
 pub fn run(args: FrfArgs) -> anyhow::Result<()> {
     let (mut segment, period_s) = checked(&args)?;
     let out_dir = args.out.clone().unwrap_or_else(|| PathBuf::from("out/frf"));
-    let mut client = Client::attach(&args.tune.daemon.instance, "galfenol-frf")?
-        .ok_or_else(|| BadInput(format!("no daemon is running on instance \"{}\" (it has no telemetry services)", args.tune.daemon.instance)))?;
+    let mut client = Client::attach(&args.tune.daemon.instance, "galfenol-frf")?.ok_or_else(|| {
+        BadInput(format!("no daemon is running on instance \"{}\" (it has no telemetry services)", args.tune.daemon.instance))
+    })?;
     let sample_period_s = first_batch(&mut client, &args.tune.daemon.instance, args.tune.wait_s)?;
     segment.period_samples = (period_s / sample_period_s).round() as usize;
     // The same program the daemon builds from the same keys (the daemon checks it against its

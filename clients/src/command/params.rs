@@ -8,9 +8,7 @@ use crate::cli::{ApplyArgs, ChangeArgs, ParamsArgs, SetArgs, SwitchArgs, TuneArg
 use crate::exit::BadInput;
 use anyhow::Context;
 use galfenol_bus::ServiceNames;
-use galfenol_bus::params::{
-    NO_TICK, PARAM_TEXT_BYTES, ParamOp, ParamReply, ParamRequest, ParamStatus, get_text, param_services_existing,
-};
+use galfenol_bus::params::{NO_TICK, PARAM_TEXT_BYTES, ParamOp, ParamReply, ParamRequest, ParamStatus, get_text, param_services_existing};
 use std::process::ExitCode;
 use std::time::{Duration, Instant};
 

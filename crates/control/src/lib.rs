@@ -20,6 +20,8 @@ pub mod program;
 pub mod reference;
 pub mod tustin;
 
-pub use law::{ControlLaw, ControlLawError, ControlLawParams, ControllerKind, DobParams, PidParams, QFilterKind, StepOutput, UnknownController};
+pub use law::{
+    ControlLaw, ControlLawError, ControlLawParams, ControllerKind, DobParams, PidParams, QFilterKind, StepOutput, UnknownController,
+};
 pub use model::{AmplifierParams, BoucWenParams, MechanicsParams, NominalModel};
 pub use reference::{MAX_SINES, Reference, ReferenceDerivatives, Shape, Sine, Sines};

@@ -200,8 +200,10 @@ mod tests {
         assert!(c[0].prediction.peak_v > 10.0, "{}", c[0].summary());
         assert!(c[0].refusal().unwrap().starts_with("scenario \"100hz\": the model predicts"));
         // allow_clamping turns the refusal into a warning.
-        let allowed =
-            lab_with(&[(SINE_100HZ, "{ amplitude_um = 10.0, frequency_hz = 100.0, phase_rad = 0.0 }"), ("duration_s = 0.25\n", "duration_s = 0.25\nallow_clamping = true\n")]);
+        let allowed = lab_with(&[
+            (SINE_100HZ, "{ amplitude_um = 10.0, frequency_hz = 100.0, phase_rad = 0.0 }"),
+            ("duration_s = 0.25\n", "duration_s = 0.25\nallow_clamping = true\n"),
+        ]);
         let c = check_scenarios(&allowed, &allowed.controller, &["100hz".to_owned()]).unwrap();
         assert!(c[0].refusal().is_none() && c[0].warnings().iter().any(|w| w.contains("it will clamp")), "{:?}", c[0].warnings());
     }

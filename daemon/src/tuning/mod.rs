@@ -73,7 +73,13 @@ fn mark_not_persisted(reply: &mut ParamReply, reason: &str) {
     let said = get_text(&reply.text, reply.len).unwrap_or("").to_owned();
     *reply = ParamReply {
         applied_at_tick: reply.applied_at_tick,
-        ..tuner::reply(reply.request_id, reply.client_pid, ParamStatus::APPLIED_NOT_PERSISTED, reply.generation, &format!("applied, not persisted: {reason}\n{said}"))
+        ..tuner::reply(
+            reply.request_id,
+            reply.client_pid,
+            ParamStatus::APPLIED_NOT_PERSISTED,
+            reply.generation,
+            &format!("applied, not persisted: {reason}\n{said}"),
+        )
     };
 }
 

@@ -5,6 +5,7 @@
 //!
 //! It never touches a port, a file or the loop: the thread ([`super::run`]) does.
 
+use super::CLEAR_ANSWER_WAIT;
 use crate::law_slot::LawChange;
 use crate::live::unix_ms;
 use galfenol_bus::params::{NO_TICK, ParamOp, ParamReply, ParamRequest, ParamStatus, get_text, put_text};
@@ -130,7 +131,6 @@ pub struct TuningCounters {
     pub malformed: u64,
     pub rate_limited: u64,
 }
-
 
 /// A request waiting for the loop to take its law.
 struct Waiting {
@@ -346,7 +346,10 @@ impl Tuner {
             && r.at_tick != NO_TICK
             && r.at_tick >= s.ticks
         {
-            return refuse(self, format!("at tick {}: the run in progress ends at tick {} (scenario \"{}\")", r.at_tick, s.ticks - 1, s.name));
+            return refuse(
+                self,
+                format!("at tick {}: the run in progress ends at tick {} (scenario \"{}\")", r.at_tick, s.ticks - 1, s.name),
+            );
         }
         let law = match scenario {
             Some((run, scenario)) => match ControlLaw::new(scenario.law_params(params), scenario.reference.clone()) {
