@@ -114,15 +114,17 @@ mod tests {
     }
 
     #[test]
-    fn the_papers_100_hz_sine_needs_about_44_volts_near_its_peak_velocity() {
+    fn the_papers_100_hz_sine_needs_about_44_volts_near_its_displacement_peaks() {
         let r = Reference::sines(&[Sine { amplitude: 2e-6, frequency_hz: 100.0, phase_rad: 0.0 }], 0.02).unwrap();
         let p = predict(&params(), &r, 2500).unwrap();
         assert!((p.peak_v - 44.0).abs() < 3.0, "{p:?}");
-        // After the fade-in, within a tenth of a period of a velocity peak (x = A sin(ωt): |ẋ| is
-        // largest where x crosses 0, at phase 0 and one half).
+        // Within a tenth of a period of a displacement peak (phase ¼ or ¾ of x = A sin(ωt)):
+        // 100 Hz is above the stage's 49 Hz resonance (√a0), where the inverse is mass-like, −ω²x,
+        // plus the damping's and the amplifier's lead (0.08 period here). The largest is at
+        // 13.3 ms, in the fade-in's last period, where the envelope's slope adds to it.
         let phase = (p.peak_at_s * 100.0).fract();
-        let from_velocity_peak = [0.0, 0.5, 1.0].iter().map(|v| (phase - v).abs()).fold(f64::INFINITY, f64::min);
-        assert!(p.peak_at_s >= 0.02 && p.peak_at_s < 0.25 && from_velocity_peak < 0.1, "{p:?}: phase {phase}");
+        let from_displacement_peak = [0.25, 0.75].iter().map(|v| (phase - v).abs()).fold(f64::INFINITY, f64::min);
+        assert!(p.peak_at_s > 0.0 && p.peak_at_s < 0.25 && from_displacement_peak < 0.1, "{p:?}: phase {phase}");
         assert!(p.above_bandwidth_fraction < 1e-3 && p.start_m == 0.0);
         // Ten times smaller: ten times less command (the model is nearly linear at 100 Hz).
         let small = Reference::sines(&[Sine { amplitude: 0.2e-6, frequency_hz: 100.0, phase_rad: 0.0 }], 0.02).unwrap();
