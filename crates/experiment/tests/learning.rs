@@ -113,8 +113,9 @@ fn experiment(config: &galfenol_settings::Config, scenario: &str, kind: Controll
 
 /// The acceptance on one lab scenario: true max ≤ 0.0025 µm over the scored periods,
 /// command noise ≤ 0.5 V rms, nothing clamped, within 2× of the final error by period 10, and
-/// at least 4× better than the same configuration without learning.
-fn accepts(scenario: &str, periods: usize, scored: usize) {
+/// a true max `better`× below the same configuration without learning (and a command noise 3×
+/// below it).
+fn accepts(scenario: &str, periods: usize, scored: usize, better: f64) {
     let config = learning_config();
     let with = experiment(&config, scenario, ControllerKind::HobDob);
     let without = experiment(&without_learning(config), scenario, ControllerKind::HobDob);
@@ -144,17 +145,19 @@ fn accepts(scenario: &str, periods: usize, scored: usize) {
     assert!(m.max_error_um < 0.012, "{m:?}");
     let (first, _) = l.first_within(2.0, scored).expect("converges");
     assert!(first <= 10, "within 2× of the final error from period {first}");
-    assert!(w.max_error_true_um > 2.0 * m.max_error_true_um && w.command_noise_v_rms > 3.0 * m.command_noise_v_rms, "{w:?} vs {m:?}");
+    assert!(w.max_error_true_um > better * m.max_error_true_um && w.command_noise_v_rms > 3.0 * m.command_noise_v_rms, "{w:?} vs {m:?}");
 }
 
 #[test]
 fn lab_100hz_learns_to_the_acceptance_figures() {
-    accepts("100hz", 200, 20);
+    // 0.00774 → 0.00106 µm true (7.3×).
+    accepts("100hz", 200, 20, 4.0);
 }
 
 #[test]
 fn lab_1hz_learns_to_the_acceptance_figures() {
-    accepts("1hz", 30, 2);
+    // The plain law is already close at 1 Hz: 0.00270 → 0.00119 µm true (2.3×).
+    accepts("1hz", 30, 2, 2.0);
 }
 
 /// `ticks` of `law` on `scenario` against `twin`; the true max per learned period and the
@@ -200,7 +203,7 @@ fn two_thousand_periods_at_100hz_do_not_drift() {
 }
 
 #[test]
-fn a_model_five_percent_off_still_converges_or_freezes_never_grows() {
+fn a_model_five_percent_off_still_converges() {
     // The controller believes K1 5 % higher and τ 5 % shorter than its configured model.
     let config = learning_config();
     let scenario = config.scenario("100hz").unwrap();
@@ -211,11 +214,10 @@ fn a_model_five_percent_off_still_converges_or_freezes_never_grows() {
     let plain = v[0];
     let last = v[400..].iter().fold(0.0f64, |a, &b| a.max(b));
     eprintln!("model off by 5 %: before learning {:.5} µm, last 100 periods {:.5} µm; {status:?}", plain * 1e6, last * 1e6);
-    if status.phase.is_frozen() {
-        assert!(last <= 1.5 * plain, "frozen: back to the plain law");
-    } else {
-        assert!(last <= 0.003e-6, "converged: {} µm", last * 1e6);
-    }
+    // A deterministic run: it converges (0.0231 → 0.0018 µm); a freeze here would be a change of
+    // behaviour (the freezing itself is the next test's).
+    assert!(!status.phase.is_frozen(), "{status:?}");
+    assert!(last <= 0.003e-6 && last < 0.2 * plain, "converged: {} µm", last * 1e6);
 }
 
 #[test]
