@@ -262,13 +262,18 @@ fn operator_requests_cross_only_when_both_sides_allow_them() {
     // A lockstep daemon (no real time), run after run until stopped.
     let cfg = config(dir.path(), 30);
     let (sim, daemon) = stage(&a, &cfg, &instance, &["--mode", "lockstep", "--no-rt", "--forever"]);
-    // The request service crosses to host B once the importer has seen the daemon's side.
-    let deadline = std::time::Instant::now() + Duration::from_secs(30);
-    while !exists_on(&b, &instance, "params/request") {
-        assert!(std::time::Instant::now() < deadline, "no params/request on host B within 30 s");
-        std::thread::sleep(Duration::from_millis(50));
+    // The path from host B to the daemon and back is up once a read from host B is answered.
+    let mut answered = false;
+    for _ in 0..30 {
+        let o = galfenol("params", &b, &["params", "--instance", &instance, "--wait-s", "1"]).wait_with_output(Duration::from_secs(30));
+        if o.status.success() {
+            answered = true;
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(200));
     }
-    assert!(!exists_on(&b, &instance, "io/actuation"));
+    assert!(answered, "no answer to a read from host B within about 40 s");
+    assert!(exists_on(&b, &instance, "params/request") && !exists_on(&b, &instance, "io/actuation"));
     // From host B: a refused change names its key; a good one is applied by the daemon on host A.
     let refused =
         galfenol("set", &b, &["set", "--instance", &instance, "controller.dob.bandwidth_hz=-5"]).wait_with_output(Duration::from_secs(30));
