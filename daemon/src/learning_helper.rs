@@ -32,9 +32,17 @@ pub struct LoopLearning {
     pub leaked: u64,
 }
 
+/// What the side that builds laws tells the helper.
+enum Arrival {
+    /// A new law's engine.
+    Engine(Box<LearningEngine>),
+    /// The law of this learning id is gone for good: its engine goes too.
+    Retire(u64),
+}
+
 /// Where the side that builds laws sends their engines (cloneable, never used by the loop).
 #[derive(Clone)]
-pub struct EngineSender(mpsc::Sender<Box<LearningEngine>>);
+pub struct EngineSender(mpsc::Sender<Arrival>);
 
 impl EngineSender {
     /// Take `law`'s update out of it and give it to the helper (before the law reaches the loop).
@@ -42,7 +50,16 @@ impl EngineSender {
     pub fn adopt(&self, law: &mut ControlLaw) {
         if let Some(engine) = law.learning_mut().and_then(|l| l.detach_engine()) {
             // The helper outlives every law; if it is gone the daemon is shutting down.
-            let _ = self.0.send(engine);
+            let _ = self.0.send(Arrival::Engine(engine));
+        }
+    }
+
+    /// `law` is dropped for good (replaced between runs, or handed back by the loop): its engine
+    /// and buffers in the helper are freed (a learning period's can be megabytes; without this a
+    /// stream of live sets kept up to [`MAX_ENGINES`] of them).
+    pub fn retire(&self, law: &ControlLaw) {
+        if let Some(l) = law.learning() {
+            let _ = self.0.send(Arrival::Retire(l.id()));
         }
     }
 }
@@ -51,7 +68,7 @@ impl EngineSender {
 pub struct HelperEnd {
     from_loop: rtrb::Consumer<ToEngine>,
     to_loop: rtrb::Producer<FromEngine>,
-    engines: mpsc::Receiver<Box<LearningEngine>>,
+    engines: mpsc::Receiver<Arrival>,
 }
 
 /// The three ends, allocated once.
@@ -130,11 +147,16 @@ impl Helper {
 
     /// Take the engines sent so far (the oldest go beyond [`MAX_ENGINES`]).
     fn adopt_engines(&mut self) {
-        while let Ok(e) = self.end.engines.try_recv() {
-            if self.engines.len() == MAX_ENGINES {
-                self.engines.remove(0);
+        while let Ok(a) = self.end.engines.try_recv() {
+            match a {
+                Arrival::Engine(e) => {
+                    if self.engines.len() == MAX_ENGINES {
+                        self.engines.remove(0);
+                    }
+                    self.engines.push(*e);
+                }
+                Arrival::Retire(id) => self.engines.retain(|e| e.id() != id),
             }
-            self.engines.push(*e);
         }
     }
 
@@ -258,5 +280,29 @@ mod tests {
         assert!(helper.pump());
         assert_eq!(lp.to_helper.slots(), QUEUE_DEPTH);
         assert_eq!(lp.leaked, 0);
+    }
+
+    #[test]
+    fn a_retired_law_takes_its_engine_with_it() {
+        let (mut a, mut b, plain) = (
+            law(),
+            law(),
+            ControlLaw::new(
+                galfenol_control::ControlLawParams::design(galfenol_control::ControllerKind::Hob, 1e-4),
+                galfenol_control::Reference::zero(),
+            )
+            .unwrap(),
+        );
+        let (_lp, engines, helper) = learning_link();
+        engines.adopt(&mut a);
+        engines.adopt(&mut b);
+        let mut helper = Helper::new(helper);
+        helper.adopt_engines();
+        assert_eq!(helper.engines.len(), 2);
+        engines.retire(&a);
+        engines.retire(&plain); // a law that does not learn: nothing to retire
+        helper.adopt_engines();
+        let ids: Vec<u64> = helper.engines.iter().map(LearningEngine::id).collect();
+        assert_eq!(ids, vec![b.learning().unwrap().id()], "only the retired law's engine is gone");
     }
 }

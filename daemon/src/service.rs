@@ -449,6 +449,7 @@ impl Daemon {
             && generation != self.generation
         {
             for (run_id, law) in &mut self.laws {
+                self.engines.retire(law);
                 let scenario = &self.config.scenarios[*run_id as usize];
                 *law = ControlLaw::new(scenario.law_params(params), scenario.reference.clone()).map_err(DaemonError::Law)?;
                 self.engines.adopt(law);

@@ -25,9 +25,14 @@ use std::time::Duration;
 /// than an unbounded allocation asks for.
 const ADDRESS_SPACE_BYTES: u64 = 3 << 30;
 
-/// RssAnon may grow this much over the whole run, KiB (the chaos soak's budget: history of the
-/// accepted sets, the allocator's high-water mark after a large validation).
+/// RssAnon may grow this much over the second pass of the same requests, KiB (the chaos soak's
+/// budget).
 const RSS_ANON_GROWTH_KIB: u64 = 1024;
+
+/// And this much over the first pass, KiB: the allocator's high-water mark after validations that
+/// build blocks of every size below the 128 KiB mmap threshold, and the history of the accepted
+/// sets (measured +1.5 MiB after 300 requests of seed 27).
+const FIRST_PASS_GROWTH_KIB: u64 = 4096;
 
 /// Size-like keys (periods, program lengths) that are not in the shipped file.
 const SIZE_KEYS: &[&str] = &[
@@ -186,74 +191,86 @@ fn random_requests_never_kill_the_daemon_and_each_gets_a_reply() {
     let rss_before = proc_status_kib(daemon.pid(), "RssAnon").unwrap();
 
     let strategy = request(live, not_live);
-    let mut seed_bytes = [0u8; 32];
-    seed_bytes[..8].copy_from_slice(&seed.to_le_bytes());
-    let mut runner = TestRunner::new_with_rng(
-        Config { cases: cases as u32, ..Config::default() },
-        TestRng::from_seed(RngAlgorithm::ChaCha, &seed_bytes),
-    );
     let (mut no_reply, mut statuses) = (Vec::new(), std::collections::BTreeMap::<u32, u64>::new());
     let mut slowest = (Duration::ZERO, String::new());
-    for i in 0..cases {
-        let r = strategy.new_tree(&mut runner).unwrap().current();
-        let sent = std::time::Instant::now();
-        let reply = client.try_raw(&r, Duration::from_secs(30));
-        if sent.elapsed() > slowest.0 {
-            slowest = (sent.elapsed(), String::from_utf8_lossy(&r.text[..r.text.len().min(200)]).into_owned());
+    // The same requests twice (one seed): the first pass may raise the allocator's high-water
+    // mark (validations build blocks of every size); the second, identical one must not add to it.
+    // A leak grows in both.
+    let mut rss_after_pass = [0u64; 2];
+    let mut rss_live = 0;
+    for rss_after_this_pass in &mut rss_after_pass {
+        let mut seed_bytes = [0u8; 32];
+        seed_bytes[..8].copy_from_slice(&seed.to_le_bytes());
+        let mut runner = TestRunner::new_with_rng(
+            Config { cases: cases as u32, ..Config::default() },
+            TestRng::from_seed(RngAlgorithm::ChaCha, &seed_bytes),
+        );
+        for i in 0..cases {
+            let r = strategy.new_tree(&mut runner).unwrap().current();
+            let sent = std::time::Instant::now();
+            let reply = client.try_raw(&r, Duration::from_secs(30));
+            if sent.elapsed() > slowest.0 {
+                slowest = (sent.elapsed(), String::from_utf8_lossy(&r.text[..r.text.len().min(200)]).into_owned());
+            }
+            if !daemon.is_running() {
+                // Which request killed it, byte for byte, and how it died.
+                let shown = String::from_utf8_lossy(&r.text[..r.text.len().min(400)]).into_owned();
+                panic!(
+                    "the daemon exited on request {} of {cases} (seed {seed}): op {} protocol {} len {} fade_ms {} at_tick {}, text {shown:?}\nits log's last lines:\n{}",
+                    i + 1,
+                    r.op,
+                    r.protocol_version,
+                    r.len,
+                    r.fade_ms,
+                    r.at_tick,
+                    tail(&log, 6)
+                );
+            }
+            match reply {
+                Some((status, _)) => *statuses.entry(status).or_default() += 1,
+                None => no_reply.push(format!("request {}: {:?}", i + 1, String::from_utf8_lossy(&r.text[..r.text.len().min(200)]))),
+            }
+            std::thread::sleep(Duration::from_millis(25));
         }
-        if !daemon.is_running() {
-            // Which request killed it, byte for byte, and how it died.
-            let shown = String::from_utf8_lossy(&r.text[..r.text.len().min(400)]).into_owned();
-            panic!(
-                "the daemon exited on request {} of {cases} (seed {seed}): op {} protocol {} len {} fade_ms {} at_tick {}, text {shown:?}\nits log's last lines:\n{}",
-                i + 1,
-                r.op,
-                r.protocol_version,
-                r.len,
-                r.fade_ms,
-                r.at_tick,
-                tail(&log, 6)
-            );
+        rss_live = proc_status_kib(daemon.pid(), "RssAnon").unwrap();
+        // The start's set again: an accepted set may legitimately hold a program of up to
+        // MAX_PROGRAM_SAMPLES (16 MiB) while live; once it is not, the memory must be back.
+        let start_text = start_text.clone().expect("the first GET's text");
+        let restore = RawParamRequest { op: ParamOp::APPLY, len: start_text.len() as u32, text: start_text.into_bytes(), ..get.clone() };
+        // The last accepted set may still be on its way into the loop ("busy"): ask again until taken.
+        let mut restored = None;
+        for _ in 0..100 {
+            restored = client.try_raw(&restore, Duration::from_secs(30));
+            if !restored.as_ref().is_some_and(|(_, text)| text.starts_with("busy")) {
+                break;
+            }
+            // A random set may have made the loop diverge into a latched control fault, where the
+            // last set waits for the clear: clear it (refusals are fine), then ask again.
+            let clear = RawParamRequest { op: ParamOp::CLEAR_FAULT, ..get.clone() };
+            let _ = client.try_raw(&clear, Duration::from_secs(30));
+            std::thread::sleep(Duration::from_millis(100));
         }
-        match reply {
-            Some((status, _)) => *statuses.entry(status).or_default() += 1,
-            None => no_reply.push(format!("request {}: {:?}", i + 1, String::from_utf8_lossy(&r.text[..r.text.len().min(200)]))),
-        }
-        std::thread::sleep(Duration::from_millis(25));
+        assert!(
+            restored.as_ref().is_some_and(|(status, _)| *status != galfenol_bus::params::ParamStatus::REFUSED),
+            "restoring the start's set: {restored:?}\nthe daemon's log's last lines:\n{}",
+            tail(&log, 30)
+        );
+        std::thread::sleep(Duration::from_millis(500));
+        *rss_after_this_pass = proc_status_kib(daemon.pid(), "RssAnon").unwrap();
     }
-    let rss_live = proc_status_kib(daemon.pid(), "RssAnon").unwrap();
-    // The start's set again: an accepted set may legitimately hold a program of up to
-    // MAX_PROGRAM_SAMPLES (16 MiB) while live; once it is not, the memory must be back.
-    let start_text = start_text.expect("the first GET's text");
-    let restore = RawParamRequest { op: ParamOp::APPLY, len: start_text.len() as u32, text: start_text.into_bytes(), ..get.clone() };
-    // The last accepted set may still be on its way into the loop ("busy"): ask again until taken.
-    let mut restored = None;
-    for _ in 0..100 {
-        restored = client.try_raw(&restore, Duration::from_secs(30));
-        if !restored.as_ref().is_some_and(|(_, text)| text.starts_with("busy")) {
-            break;
-        }
-        // A random set may have made the loop diverge into a latched control fault, where the
-        // last set waits for the clear: clear it (refusals are fine), then ask again.
-        let clear = RawParamRequest { op: ParamOp::CLEAR_FAULT, ..get.clone() };
-        let _ = client.try_raw(&clear, Duration::from_secs(30));
-        std::thread::sleep(Duration::from_millis(100));
-    }
-    assert!(
-        restored.as_ref().is_some_and(|(status, _)| *status != galfenol_bus::params::ParamStatus::REFUSED),
-        "restoring the start's set: {restored:?}\nthe daemon's log's last lines:\n{}",
-        tail(&log, 30)
-    );
-    std::thread::sleep(Duration::from_millis(500));
-    let rss_after = proc_status_kib(daemon.pid(), "RssAnon").unwrap();
+    let [rss_after, rss_again] = rss_after_pass;
     eprintln!(
-        "{cases} requests (seed {seed}): replies by status {statuses:?}; RssAnon {rss_before} → {rss_live} KiB with the last set live, {rss_after} KiB with the start's set again; slowest reply {:?} to {:?}",
+        "{cases} requests (seed {seed}), twice: replies by status {statuses:?}; RssAnon {rss_before} → {rss_after} KiB after the first pass (the start's set again), {rss_again} KiB after the second ({rss_live} KiB with its last set live); slowest reply {:?} to {:?}",
         slowest.0, slowest.1
     );
     assert!(no_reply.is_empty(), "{} request(s) got no reply:\n{}", no_reply.len(), no_reply.join("\n"));
     assert!(
-        rss_after <= rss_before + RSS_ANON_GROWTH_KIB,
-        "RssAnon grew {rss_before} → {rss_after} KiB (budget +{RSS_ANON_GROWTH_KIB} KiB)"
+        rss_after <= rss_before + FIRST_PASS_GROWTH_KIB,
+        "RssAnon grew {rss_before} → {rss_after} KiB over the first pass (budget +{FIRST_PASS_GROWTH_KIB} KiB)"
+    );
+    assert!(
+        rss_again <= rss_after + RSS_ANON_GROWTH_KIB,
+        "RssAnon grew {rss_after} → {rss_again} KiB over the second, identical pass (budget +{RSS_ANON_GROWTH_KIB} KiB): a leak"
     );
     daemon.signal(libc::SIGTERM);
     assert!(daemon.wait(Duration::from_secs(30)).success(), "{}", tail(&log, 10));

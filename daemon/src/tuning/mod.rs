@@ -108,6 +108,7 @@ pub fn run(
             return;
         }
     };
+    let retire = setup.engines.clone();
     let mut tuner = Tuner::new(setup.live, setup.generation, setup.default_fade_ms).with_engines(setup.engines);
     let mut clear: Option<PendingClear> = None;
     // Save the accepted set; on failure the reason, for the reply ("applied, not persisted").
@@ -133,7 +134,9 @@ pub fn run(
                 }
                 send(Box::new(reply));
             }
-            drop(back); // the old law, freed here
+            // The old law (or the new one, unused), freed here with its learning engine.
+            retire.retire(&back.law);
+            drop(back);
         }
         loop {
             let (request, from) = match ports.requests.receive() {
