@@ -780,9 +780,9 @@ pub fn log_explanations(log: &str) -> (u64, Vec<(u64, String)>) {
 /// Each fault's window where the trace shows it ([`align`]), and each window ended where the
 /// next begins: a window shifted earlier takes its ticks from the one before, so that every daemon
 /// fault is judged in exactly one window.
-fn align_all(pending: &mut [Pending], r: &Referee) {
+fn align_all(pending: &mut [Pending], r: &Referee, rules: Rules) {
     for p in pending.iter_mut() {
-        align(p, r);
+        align(p, r, rules);
     }
     for i in 1..pending.len() {
         let from = pending[i].from;
@@ -795,8 +795,10 @@ fn align_all(pending: &mut [Pending], r: &Referee) {
 /// Bad samples are planned by sample number (release index), judged by tick: releases the daemon
 /// skipped before the injection (while the I/O process restarted) put it that many ticks earlier.
 /// Shift the window by the offset seen: the first bad input at most SKIP_SLACK_TICKS before the
-/// planned tick.
-fn align(p: &mut Pending, r: &Referee) {
+/// planned tick. The signature is a run of `max_bad` rejected ticks (or of the whole injection, if
+/// shorter), not of the whole injection: a host stall during it leaves ticks without a sample
+/// among the rejected ones. A run of dropped samples must be whole (a stall makes short ones).
+fn align(p: &mut Pending, r: &Referee, rules: Rules) {
     if let (Fault::BadSamples { kind, count }, Some((planned, _)), Some(w)) = (&p.fault, p.injection, p.watch)
         && *kind != SampleFault::Duplicate
     {
@@ -807,7 +809,8 @@ fn align(p: &mut Pending, r: &Referee) {
             _ => t.flags & TraceFlags::REJECTED_SAMPLE != 0,
         };
         let ticks = &r.watches[w].ticks;
-        let n = (*count as usize).min(ticks.len());
+        let run = if *kind == SampleFault::Drop { *count } else { (*count).min(rules.max_bad) };
+        let n = (run as usize).min(ticks.len());
         let start = (0..ticks.len().saturating_sub(n.saturating_sub(1))).find(|&i| {
             ticks[i].sequence + SKIP_SLACK_TICKS >= planned && ticks[i].sequence <= planned && ticks[i..i + n].iter().all(signature)
         });
@@ -1088,7 +1091,7 @@ pub fn run(opts: Options) -> anyhow::Result<Outcome> {
     let (log_begun, explanations) = log_explanations(&log);
     let seen = shared.seen.lock().expect("telemetry reader");
     let r = seen.referee.as_ref().expect("referee");
-    align_all(&mut pending, r);
+    align_all(&mut pending, r, rules);
     let results: Vec<FaultResult> = pending.into_iter().map(|p| judge(p, r, &explanations, rules)).collect();
 
     let mut summary = Summary {
@@ -1347,10 +1350,32 @@ mod tests {
         let mut samples = pending(Fault::BadSamples { kind: SampleFault::Nan, count: 2 }, 14, 20);
         (samples.injection, samples.watch) = (Some((15, 2)), Some(w));
         let mut schedule = vec![kill, samples];
-        align_all(&mut schedule, &r);
+        align_all(&mut schedule, &r, RULES);
         assert_eq!((schedule[0].to, schedule[1].from, schedule[1].injection), (10, 11, Some((12, 2))));
         let judged: Vec<FaultResult> = schedule.into_iter().map(|p| judge(p, &r, &[(13, "bad_samples".into())], RULES)).collect();
         assert_eq!((judged[0].faults.len(), judged[1].faults.len()), (0, 1), "the bad samples' fault is the bad samples' alone");
         assert!(judged[1].survived(), "{:?}", judged[1].failures);
+    }
+
+    #[test]
+    fn a_stall_inside_an_injection_does_not_hide_it() {
+        use galfenol_bus::telemetry::pack_events;
+        let nan = pack_events(Some(RejectReason::NonFinite), None);
+        let bad = pack_events(Some(RejectReason::NonFinite), Some(FaultCause::BadSamples));
+        let mut r = Referee::new(RULES);
+        // Five NaN samples planned at 15, seen from 12, with a tick without a sample among them.
+        let w = r.watch(0, 22);
+        for k in 0..12 {
+            r.tick(t(k, 0, 0, 1.0));
+        }
+        r.tick(t(12, TraceFlags::REJECTED_SAMPLE, nan, 1.0));
+        r.tick(t(13, TraceFlags::REJECTED_SAMPLE | TraceFlags::FAULT, bad, 0.0));
+        r.tick(t(14, TraceFlags::STALE_SAMPLE | TraceFlags::FAULT, bad, 0.0));
+        r.tick(t(15, TraceFlags::REJECTED_SAMPLE | TraceFlags::FAULT, bad, 0.0));
+        r.tick(t(16, TraceFlags::REJECTED_SAMPLE | TraceFlags::FAULT, bad, 0.0));
+        let mut p = pending(Fault::BadSamples { kind: SampleFault::Nan, count: 5 }, 14, 22);
+        (p.injection, p.watch) = (Some((15, 5)), Some(w));
+        align(&mut p, &r, RULES);
+        assert_eq!((p.from, p.injection), (11, Some((12, 5))), "aligned on the first {} rejected in a row", RULES.max_bad);
     }
 }
