@@ -79,10 +79,25 @@ impl Outcome {
     }
 }
 
+/// The following-error bound of the soak's copy of the configuration, µm, when the file's is
+/// tighter: the soak's valid parameter sets switch controllers and DOB bandwidths at random, also
+/// while the stage catches up after an injected I/O loss. There the lab files' 1 µm is crossed (a
+/// hob → hobdob switch 285 ms after a resume reached 1.007 µm), the fault latches until an
+/// operator clears it, and the rest of the schedule would run against a loop held at 0 V. The
+/// following-error fault is `tests/tests/control_faults.rs`'s subject, not the soak's.
+pub const SOAK_TRACKING_ERROR_UM: f64 = 5.0;
+
 /// The configuration's text with one scenario appended: the first scenario's reference and twin,
-/// long enough for the whole schedule.
+/// long enough for the whole schedule; the following error bounded at [`SOAK_TRACKING_ERROR_UM`]
+/// at least.
 pub fn soak_config_text(text: &str, duration_s: f64) -> Result<String, String> {
     let mut doc: toml_edit::DocumentMut = text.parse().map_err(|e| format!("not valid TOML: {e}"))?;
+    if let Some(daemon) = doc.get_mut("daemon").and_then(|d| d.as_table_like_mut()) {
+        let bound = daemon.get("max_tracking_error_um").and_then(|v| v.as_float()).unwrap_or(0.0);
+        if bound < SOAK_TRACKING_ERROR_UM {
+            daemon.insert("max_tracking_error_um", toml_edit::value(SOAK_TRACKING_ERROR_UM));
+        }
+    }
     let scenarios = doc.get_mut("scenario").and_then(|s| s.as_array_of_tables_mut()).ok_or("no [[scenario]] to take the reference from")?;
     if scenarios.iter().any(|s| s.get("name").and_then(|n| n.as_str()) == Some(SCENARIO)) {
         return Err(format!("it already has a scenario named \"{SCENARIO}\""));
@@ -1256,6 +1271,7 @@ mod tests {
         assert_eq!(s.duration_s, 700.0);
         assert_eq!(s.ticks, 7_000_000);
         assert_eq!(config.scenarios.len(), 5);
+        assert_eq!(config.daemon.max_tracking_error_m, SOAK_TRACKING_ERROR_UM * 1e-6, "the lab's 1 µm raised for the soak");
         let again = soak_config_text(&soak, 10.0).unwrap_err();
         assert!(again.contains("already has a scenario named \"chaos\""), "{again}");
         assert!(soak_config_text("family = \"x\"", 10.0).unwrap_err().contains("no [[scenario]]"));
