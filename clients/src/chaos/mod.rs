@@ -87,15 +87,24 @@ impl Outcome {
 /// following-error fault is `tests/tests/control_faults.rs`'s subject, not the soak's.
 pub const SOAK_TRACKING_ERROR_UM: f64 = 5.0;
 
+/// And the clamp fault's bound, ticks (100 ms at 10 kHz), for the same reason: a stage catching up
+/// after a 0.3 s stop held the command at the limit for 100 ticks 70 ms after the resume (the lab
+/// files' `max_clamped_ticks`), and the fault latched.
+pub const SOAK_MAX_CLAMPED_TICKS: i64 = 1000;
+
 /// The configuration's text with one scenario appended: the first scenario's reference and twin,
 /// long enough for the whole schedule; the following error bounded at [`SOAK_TRACKING_ERROR_UM`]
-/// at least.
+/// and the clamp at [`SOAK_MAX_CLAMPED_TICKS`] at least.
 pub fn soak_config_text(text: &str, duration_s: f64) -> Result<String, String> {
     let mut doc: toml_edit::DocumentMut = text.parse().map_err(|e| format!("not valid TOML: {e}"))?;
     if let Some(daemon) = doc.get_mut("daemon").and_then(|d| d.as_table_like_mut()) {
         let bound = daemon.get("max_tracking_error_um").and_then(|v| v.as_float()).unwrap_or(0.0);
         if bound < SOAK_TRACKING_ERROR_UM {
             daemon.insert("max_tracking_error_um", toml_edit::value(SOAK_TRACKING_ERROR_UM));
+        }
+        let clamped = daemon.get("max_clamped_ticks").and_then(|v| v.as_integer()).unwrap_or(0);
+        if clamped < SOAK_MAX_CLAMPED_TICKS {
+            daemon.insert("max_clamped_ticks", toml_edit::value(SOAK_MAX_CLAMPED_TICKS));
         }
     }
     let scenarios = doc.get_mut("scenario").and_then(|s| s.as_array_of_tables_mut()).ok_or("no [[scenario]] to take the reference from")?;
@@ -1272,6 +1281,7 @@ mod tests {
         assert_eq!(s.ticks, 7_000_000);
         assert_eq!(config.scenarios.len(), 5);
         assert_eq!(config.daemon.max_tracking_error_m, SOAK_TRACKING_ERROR_UM * 1e-6, "the lab's 1 µm raised for the soak");
+        assert_eq!(config.daemon.max_clamped_ticks as i64, SOAK_MAX_CLAMPED_TICKS);
         let again = soak_config_text(&soak, 10.0).unwrap_err();
         assert!(again.contains("already has a scenario named \"chaos\""), "{again}");
         assert!(soak_config_text("family = \"x\"", 10.0).unwrap_err().contains("no [[scenario]]"));
