@@ -44,9 +44,12 @@ pub const RSS_ANON_BUDGET_KIB: u64 = 1024;
 pub const SCENARIO: &str = "chaos";
 
 /// A hang guard: no single wait of the soak lasts longer.
-/// The most releases the daemon may skip before an injection (a restart of the I/O process
-/// costs a few dozen): its samples appear up to this many ticks earlier in the trace.
-const SKIP_SLACK_TICKS: u64 = 2000;
+/// The most releases the daemon may have skipped before an injection: its samples appear up to
+/// this many ticks earlier in the trace. Each restart of the I/O process costs a few dozen to a
+/// few hundred, and they add up over a long soak (past 2 000 in a 600 s one); the injection is the
+/// latest run of its kind before the planned tick, so the slack may exceed the spacing of two
+/// injections (3 600 ticks at 10 kHz).
+const SKIP_SLACK_TICKS: u64 = 20_000;
 
 const WATCHDOG: Duration = Duration::from_secs(30);
 
@@ -818,7 +821,7 @@ fn align_all(pending: &mut [Pending], r: &Referee, rules: Rules) {
 
 /// Bad samples are planned by sample number (release index), judged by tick: releases the daemon
 /// skipped before the injection (while the I/O process restarted) put it that many ticks earlier.
-/// Shift the window by the offset seen: the first bad input at most SKIP_SLACK_TICKS before the
+/// Shift the window by the offset seen: the start of the injection's run at most SKIP_SLACK_TICKS before the
 /// planned tick. The signature is a run of `max_bad` rejected ticks (or of the whole injection, if
 /// shorter), not of the whole injection: a host stall during it leaves ticks without a sample
 /// among the rejected ones. A run of dropped samples must be whole (a stall makes short ones).
@@ -826,8 +829,9 @@ fn align(p: &mut Pending, r: &Referee, rules: Rules) {
     if let (Fault::BadSamples { kind, count }, Some((planned, _)), Some(w)) = (&p.fault, p.injection, p.watch)
         && *kind != SampleFault::Duplicate
     {
-        // The first tick that starts a run of `count` ticks of the injected kind (a stray missing
-        // sample of a host stall is not the injection).
+        // The latest tick at or before the planned one that starts a run of the injected kind
+        // (the injections before it in the same window are earlier; a stray missing sample of a
+        // host stall is not a run).
         let signature = |t: &Tick| match kind {
             SampleFault::Drop => t.flags & TraceFlags::STALE_SAMPLE != 0,
             _ => t.flags & TraceFlags::REJECTED_SAMPLE != 0,
@@ -835,8 +839,13 @@ fn align(p: &mut Pending, r: &Referee, rules: Rules) {
         let ticks = &r.watches[w].ticks;
         let run = if *kind == SampleFault::Drop { *count } else { (*count).min(rules.max_bad) };
         let n = (run as usize).min(ticks.len());
-        let start = (0..ticks.len().saturating_sub(n.saturating_sub(1))).find(|&i| {
-            ticks[i].sequence + SKIP_SLACK_TICKS >= planned && ticks[i].sequence <= planned && ticks[i..i + n].iter().all(signature)
+        let start = (0..ticks.len().saturating_sub(n.saturating_sub(1))).rev().find(|&i| {
+            ticks[i].sequence + SKIP_SLACK_TICKS >= planned
+                && ticks[i].sequence <= planned
+                // A run starts after a good sample (a tick without one inside an injection, a host
+                // stall's, does not start a new run).
+                && (i == 0 || ticks[i - 1].flags & (TraceFlags::STALE_SAMPLE | TraceFlags::REJECTED_SAMPLE) == 0)
+                && ticks[i..i + n].iter().all(signature)
         });
         if let Some(t) = start.map(|i| ticks[i]) {
             let offset = planned - t.sequence;
@@ -848,6 +857,13 @@ fn align(p: &mut Pending, r: &Referee, rules: Rules) {
             p.injection = Some((t.sequence, p.injection.map_or(0, |i| i.1)));
         }
     }
+}
+
+/// How many of `inside` ticks of an injection must show it: all, except time-backwards: the fault
+/// it causes (at the `max_bad`-th) restarts the validator's clock, and the later samples, shifted
+/// back but increasing, are accepted from there on.
+fn expected_seen(kind: SampleFault, inside: usize, rules: Rules) -> usize {
+    if kind == SampleFault::TimeBackwards { inside.min(rules.max_bad as usize) } else { inside }
 }
 
 /// Judge one fault's window from the referee's findings.
@@ -913,7 +929,7 @@ fn judge(mut p: Pending, r: &Referee, explanations: &[(u64, String)], rules: Rul
             let seen_as_injected = inside.iter().filter(|t| matching(t)).count();
             if inside.is_empty() {
                 failures.push(format!("no record of ticks {first}..{} (the injection was not seen)", first + u64::from(n)));
-            } else if seen_as_injected < inside.len() {
+            } else if seen_as_injected < expected_seen(*kind, inside.len(), rules) {
                 let shown: Vec<String> =
                     inside.iter().take(3).map(|t| format!("{}: flags {:#x} events {:#x}", t.sequence, t.flags, t.events)).collect();
                 failures.push(format!(
@@ -1403,5 +1419,24 @@ mod tests {
         (p.injection, p.watch) = (Some((15, 5)), Some(w));
         align(&mut p, &r, RULES);
         assert_eq!((p.from, p.injection), (11, Some((12, 5))), "aligned on the first {} rejected in a row", RULES.max_bad);
+    }
+
+    #[test]
+    fn the_injection_is_the_latest_run_of_its_kind_before_the_planned_tick_and_its_start() {
+        use galfenol_bus::telemetry::pack_events;
+        let nan = pack_events(Some(RejectReason::NonFinite), None);
+        let mut r = Referee::new(RULES);
+        let w = r.watch(0, 40);
+        // An earlier injection at 5..9, this one at 20..26 (planned at 30: ten releases skipped).
+        for k in 0..40 {
+            let rejected = (5..9).contains(&k) || (20..26).contains(&k);
+            r.tick(t(k, if rejected { TraceFlags::REJECTED_SAMPLE } else { 0 }, if rejected { nan } else { 0 }, 1.0));
+        }
+        let mut p = pending(Fault::BadSamples { kind: SampleFault::Nan, count: 6 }, 29, 40);
+        (p.injection, p.watch) = (Some((30, 6)), Some(w));
+        align(&mut p, &r, RULES);
+        assert_eq!(p.injection, Some((20, 6)), "the latest run's first tick, not the earlier injection's nor a tick inside the run");
+        assert_eq!(expected_seen(SampleFault::TimeBackwards, 17, RULES), RULES.max_bad as usize);
+        assert_eq!(expected_seen(SampleFault::Nan, 17, RULES), 17);
     }
 }
