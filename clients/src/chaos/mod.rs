@@ -808,8 +808,13 @@ pub fn log_explanations(log: &str) -> (u64, Vec<(u64, String)>) {
 /// next begins: a window shifted earlier takes its ticks from the one before, so that every daemon
 /// fault is judged in exactly one window.
 fn align_all(pending: &mut [Pending], r: &Referee, rules: Rules) {
+    // Injections come in order: each is found after the one before it ended.
+    let mut after = 0;
     for p in pending.iter_mut() {
-        align(p, r, rules);
+        align(p, r, rules, after);
+        if let (Fault::BadSamples { .. }, Some((start, count))) = (&p.fault, p.injection) {
+            after = start + u64::from(count);
+        }
     }
     for i in 1..pending.len() {
         let from = pending[i].from;
@@ -825,7 +830,7 @@ fn align_all(pending: &mut [Pending], r: &Referee, rules: Rules) {
 /// planned tick. The signature is a run of `max_bad` rejected ticks (or of the whole injection, if
 /// shorter), not of the whole injection: a host stall during it leaves ticks without a sample
 /// among the rejected ones. A run of dropped samples must be whole (a stall makes short ones).
-fn align(p: &mut Pending, r: &Referee, rules: Rules) {
+fn align(p: &mut Pending, r: &Referee, rules: Rules, after: u64) {
     if let (Fault::BadSamples { kind, count }, Some((planned, _)), Some(w)) = (&p.fault, p.injection, p.watch)
         && *kind != SampleFault::Duplicate
     {
@@ -841,6 +846,7 @@ fn align(p: &mut Pending, r: &Referee, rules: Rules) {
         let n = (run as usize).min(ticks.len());
         let start = (0..ticks.len().saturating_sub(n.saturating_sub(1))).rev().find(|&i| {
             ticks[i].sequence + SKIP_SLACK_TICKS >= planned
+                && ticks[i].sequence >= after
                 && ticks[i].sequence <= planned
                 // A run starts after a good sample (a tick without one inside an injection, a host
                 // stall's, does not start a new run).
@@ -1417,7 +1423,7 @@ mod tests {
         r.tick(t(16, TraceFlags::REJECTED_SAMPLE | TraceFlags::FAULT, bad, 0.0));
         let mut p = pending(Fault::BadSamples { kind: SampleFault::Nan, count: 5 }, 14, 22);
         (p.injection, p.watch) = (Some((15, 5)), Some(w));
-        align(&mut p, &r, RULES);
+        align(&mut p, &r, RULES, 0);
         assert_eq!((p.from, p.injection), (11, Some((12, 5))), "aligned on the first {} rejected in a row", RULES.max_bad);
     }
 
@@ -1434,8 +1440,13 @@ mod tests {
         }
         let mut p = pending(Fault::BadSamples { kind: SampleFault::Nan, count: 6 }, 29, 40);
         (p.injection, p.watch) = (Some((30, 6)), Some(w));
-        align(&mut p, &r, RULES);
+        align(&mut p, &r, RULES, 0);
         assert_eq!(p.injection, Some((20, 6)), "the latest run's first tick, not the earlier injection's nor a tick inside the run");
+        // Never before the end of the injection before it.
+        let mut q = pending(Fault::BadSamples { kind: SampleFault::Nan, count: 4 }, 9, 19);
+        (q.injection, q.watch) = (Some((12, 4)), Some(w));
+        align(&mut q, &r, RULES, 9);
+        assert_eq!(q.injection, Some((12, 4)), "the earlier run (5..9) belongs to the injection before: not taken");
         assert_eq!(expected_seen(SampleFault::TimeBackwards, 17, RULES), RULES.max_bad as usize);
         assert_eq!(expected_seen(SampleFault::Nan, 17, RULES), 17);
     }
