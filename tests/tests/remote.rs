@@ -104,20 +104,6 @@ fn by_tick(rows: &[HashMap<String, String>]) -> std::collections::BTreeMap<(u32,
     rows.iter().map(|r| ((r["run_id"].parse().unwrap(), r["k"].parse().unwrap()), r)).collect()
 }
 
-/// Wait until the recording at `path` holds `rows` rows (its recorder has drained the run), at
-/// most 30 s.
-fn wait_for_rows(path: &Path, rows: usize) {
-    let deadline = std::time::Instant::now() + Duration::from_secs(30);
-    loop {
-        let n = std::fs::read_to_string(path).map_or(0, |t| t.lines().count().saturating_sub(1));
-        if n >= rows {
-            return;
-        }
-        assert!(std::time::Instant::now() < deadline, "{} holds {n} of {rows} rows after 30 s", path.display());
-        std::thread::sleep(Duration::from_millis(100));
-    }
-}
-
 /// Whether a service named `suffix` of `instance` exists under `root`.
 fn exists_on(root: &Path, instance: &str, suffix: &str) -> bool {
     use iceoryx2::prelude::*;
@@ -178,8 +164,10 @@ fn a_remote_recorder_equals_the_local_one_and_the_remote_host_reaches_nothing_el
     assert!(exists_on(&a, &instance, "io/actuation"), "the check would see it: it exists on host A");
     assert!(exists_on(&b, &instance, "telemetry/trace"));
     assert!(daemon.wait(Duration::from_secs(90)).success());
-    wait_for_rows(&local_prefix.with_extension("csv"), 60_000);
-    wait_for_rows(&remote_prefix.with_extension("csv"), 60_000);
+    // The last batches cross the bridge after the run: a drain. (The recorders stage rows and
+    // write them whole, so their files cannot be polled for the tail; what they hold is checked
+    // after they stop.)
+    std::thread::sleep(Duration::from_millis(1500));
     for r in [&local, &remote] {
         r.signal(libc::SIGINT);
     }
@@ -210,7 +198,7 @@ fn a_remote_recorder_equals_the_local_one_and_the_remote_host_reaches_nothing_el
     let daemon2 = daemon_on(&a, &cfg3, &instance, &["--trace-dir", trace_dir2.to_str().unwrap()]);
     assert!(daemon2.wait(Duration::from_secs(60)).success());
     import.signal(libc::SIGCONT);
-    wait_for_rows(&local2_prefix.with_extension("csv"), 30_000);
+    std::thread::sleep(Duration::from_millis(1000));
     local2.signal(libc::SIGINT);
     let local2 = local2.wait_with_output(Duration::from_secs(30));
     assert!(String::from_utf8_lossy(&local2.stdout).contains("gapless"), "{}", String::from_utf8_lossy(&local2.stdout));
