@@ -245,9 +245,7 @@ impl Run<'_> {
         let mut flags = tick.flags;
         let (out, sent_ns, fault): (StepOutput, u64, Option<FaultCause>) = match action {
             Action::SafeState { cause } => {
-                self.c.fault_ticks += 1;
-                flags |= TraceFlags::FAULT;
-                let sent = self.send(slot, release_ns, 0.0, ActuationFlags::SAFE_STATE, true)?;
+                let sent = self.safe_state(slot, release_ns, &mut flags)?;
                 (StepOutput { reference_m: law.reference_at_tick_m(slot), command_v: 0.0, ..StepOutput::default() }, sent, Some(cause))
             }
             Action::Control { ceiling, ramping } => {
@@ -285,9 +283,7 @@ impl Run<'_> {
                 match self.supervisor.after_step(k, error_m, out.clamped) {
                     Some(cause) => {
                         self.c.note_fault(cause, k);
-                        self.c.fault_ticks += 1;
-                        flags |= TraceFlags::FAULT;
-                        let sent = self.send(slot, release_ns, 0.0, ActuationFlags::SAFE_STATE, true)?;
+                        let sent = self.safe_state(slot, release_ns, &mut flags)?;
                         (StepOutput { command_v: 0.0, ..out }, sent, Some(cause))
                     }
                     None => (out, self.send(slot, release_ns, out.command_v, actuation_flags, notify)?, None),
@@ -316,6 +312,14 @@ impl Run<'_> {
             controller: Some(law.params().kind),
             signals: signals_of(&out, held_m, true_m, current_a),
         })
+    }
+
+    /// Send the safe state (0 V) for this tick, always notified, and count the tick in fault.
+    #[inline]
+    fn safe_state(&mut self, slot: u64, release_ns: u64, flags: &mut u32) -> Result<u64, BusError> {
+        self.c.fault_ticks += 1;
+        *flags |= TraceFlags::FAULT;
+        self.send(slot, release_ns, 0.0, ActuationFlags::SAFE_STATE, true)
     }
 
     /// The end of every tick, both modes: count it, beat, record it.
@@ -371,7 +375,8 @@ pub fn run(
         check: SampleCheck::new(params.limits),
         supervisor: FaultSupervisor::new(params.rules),
         held_m: 0.0,
-        clears_seen: shared.clear.seen_at_start(),
+        // Set once the handshake is done (clears posted during it are not this run's).
+        clears_seen: 0,
         lossless,
         counters_every: (COUNTERS_EVERY_NS / params.period_ns.max(1)).max(1),
         previous_sent_ns: 0,
@@ -390,6 +395,7 @@ pub fn run(
         Err(WaitError::Timeout { .. }) => RunEnd::IoTimeout,
         Err(WaitError::Stopped) => RunEnd::Interrupted,
         Ok(first) => {
+            run.clears_seen = run.shared.clear.seen_at_start();
             let start = monotonic_ns();
             let end = match params.mode {
                 TimingMode::Realtime => realtime(law, params, first, &mut run)?,
@@ -438,8 +444,6 @@ struct TickAt {
 fn realtime(law: &mut ControlLaw, p: &LoopParams, first: Arrivals, run: &mut Run<'_>) -> Result<RunEnd, LoopError> {
     let stop = run.shared.stop;
     let mut schedule = Schedule::new(monotonic_ns() + p.start_delay_ns, p.period_ns, p.overrun_policy);
-    // Clears posted before the first tick (during the handshake) are not this run's.
-    run.clears_seen = run.shared.clear.seen_at_start();
     // Sample 0 (the ARM answer) passes the same checks; a bad one leaves 0 m held.
     let mut pending_first = Some(first);
     let mut io_pid = 0u32;
@@ -517,7 +521,6 @@ fn realtime(law: &mut ControlLaw, p: &LoopParams, first: Arrivals, run: &mut Run
 
 fn lockstep(law: &mut ControlLaw, p: &LoopParams, first: Arrivals, run: &mut Run<'_>) -> Result<RunEnd, LoopError> {
     let stop = run.shared.stop;
-    run.clears_seen = run.shared.clear.seen_at_start();
     let mut next = Some(first);
     for k in 0..p.ticks {
         if stop.load(Ordering::Relaxed) {

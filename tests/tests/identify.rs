@@ -62,11 +62,20 @@ fn identify_in_real_time_lands_within_the_tolerances_of_the_truth() {
         let out = dir.path().join(format!("rt{attempt}"));
         identify(&out, &["--ipc", "--realtime"]);
         // What the fit relies on, in every attempt: the daemon caught up instead of skipping
-        // releases, so each command it sent is the program's sample of that tick (a tick in fault
-        // sends 0 V); a skipped release would shift every later one.
+        // releases, so each command it sent is the program's sample of that tick; a skipped
+        // release would shift every later one.
         let sent = csv_rows(&out.join("identify-record.csv"));
         assert_eq!(sent.len(), program.len(), "attempt {attempt}: the record has the whole program");
-        let shifted = sent.iter().zip(&program).filter(|(r, p)| r["command_v"] != **p && r["command_v"].parse::<f64>() != Ok(0.0)).count();
+        // (A tick in fault sends 0 V, and the resume ramp after it clamps toward 0 V: a command
+        // of the program's sign and no larger is its sample, clamped.)
+        let shifted = sent
+            .iter()
+            .zip(&program)
+            .filter(|(r, p)| {
+                let (u, want): (f64, f64) = (r["command_v"].parse().unwrap(), p.parse().unwrap());
+                !(u == want || u == 0.0 || (u.signum() == want.signum() && u.abs() < want.abs()))
+            })
+            .count();
         assert_eq!(shifted, 0, "attempt {attempt}: {shifted} commands are not the program's sample of their tick");
         let misses = misses_against_truth(&out);
         if misses.is_empty() {

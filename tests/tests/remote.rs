@@ -465,7 +465,8 @@ fn an_mcap_recording_reads_in_the_python_reader_and_equals_the_csv_even_when_kil
     killed.signal(libc::SIGKILL);
     killed.wait(Duration::from_secs(10));
     assert!(daemon.wait(Duration::from_secs(120)).success());
-    std::thread::sleep(Duration::from_millis(800));
+    // The drain: both recorders stop once the last batches reached them (as the bridge test's).
+    std::thread::sleep(Duration::from_millis(1500));
     for r in [&csv, &mcap] {
         r.signal(libc::SIGINT);
     }

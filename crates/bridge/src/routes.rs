@@ -79,6 +79,25 @@ const SILENCE: Duration = Duration::from_secs(3);
 /// How often a missing service is looked for.
 const RETRY: Duration = Duration::from_millis(20);
 
+/// Subscribe to the route's local service if not yet subscribed and the last try is [`RETRY`] ago
+/// (the service exists once its daemon runs); whether it subscribed now.
+fn subscribe<T: ZeroCopySend + Copy + Debug + 'static>(
+    slot: &mut Option<Subscribed<T>>,
+    last_try: &mut Option<Instant>,
+    open: &OpenService<T>,
+    node: &Node<Ipc>,
+    route: Route,
+) -> Result<bool, RouteError> {
+    if slot.is_some() || last_try.is_some_and(|t| t.elapsed() < RETRY) {
+        return Ok(false);
+    }
+    *last_try = Some(Instant::now());
+    let Some(factory) = open(node).map_err(|source| RouteError::Bus { route, source })? else { return Ok(false) };
+    let sub = factory.subscriber_builder().create().map_err(|e| RouteError::Port { route, what: "subscribe", reason: e.to_string() })?;
+    *slot = Some((factory, sub));
+    Ok(true)
+}
+
 /// Local service → zenoh.
 pub struct Outbound<T: ZeroCopySend + Copy + Debug + 'static> {
     route: Route,
@@ -119,17 +138,8 @@ impl<T: ZeroCopySend + Copy + Debug + 'static> Pump for Outbound<T> {
         if self.subscriber.is_some() && self.reattach && self.last_message.elapsed() > SILENCE {
             self.subscriber = None;
         }
-        if self.subscriber.is_none() && self.last_try.is_none_or(|t| t.elapsed() >= RETRY) {
-            self.last_try = Some(Instant::now());
-            if let Some(factory) = (self.open)(node).map_err(|source| RouteError::Bus { route, source })? {
-                let sub = factory.subscriber_builder().create().map_err(|e| RouteError::Port {
-                    route,
-                    what: "subscribe",
-                    reason: e.to_string(),
-                })?;
-                self.subscriber = Some((factory, sub));
-                self.last_message = Instant::now();
-            }
+        if subscribe(&mut self.subscriber, &mut self.last_try, &self.open, node, route)? {
+            self.last_message = Instant::now();
         }
         let Some((_, sub)) = &self.subscriber else { return Ok(0) };
         let mut n = 0;
@@ -259,17 +269,7 @@ impl RequestsOut {
 impl Pump for RequestsOut {
     fn pump(&mut self, node: &Node<Ipc>) -> Result<usize, RouteError> {
         let route = Route::ParamSet;
-        if self.subscriber.is_none() && self.last_try.is_none_or(|t| t.elapsed() >= RETRY) {
-            self.last_try = Some(Instant::now());
-            if let Some(factory) = (self.open)(node).map_err(|source| RouteError::Bus { route, source })? {
-                let sub = factory.subscriber_builder().create().map_err(|e| RouteError::Port {
-                    route,
-                    what: "subscribe",
-                    reason: e.to_string(),
-                })?;
-                self.subscriber = Some((factory, sub));
-            }
-        }
+        subscribe(&mut self.subscriber, &mut self.last_try, &self.open, node, route)?;
         let Some((_, sub)) = &self.subscriber else { return Ok(0) };
         let mut n = 0;
         while let Some(sample) = sub.receive().map_err(|e| RouteError::Port { route, what: "receive", reason: e.to_string() })? {
