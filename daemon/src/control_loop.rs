@@ -245,6 +245,8 @@ impl Run<'_> {
         let mut flags = tick.flags;
         let (out, sent_ns, fault): (StepOutput, u64, Option<FaultCause>) = match action {
             Action::SafeState { cause } => {
+                // The loop alone knows it is in fault: a law waiting is declined or kept here.
+                self.feed.laws.in_fault(self.run_id, cause);
                 let sent = self.safe_state(slot, release_ns, &mut flags)?;
                 (StepOutput { reference_m: law.reference_at_tick_m(slot), command_v: 0.0, ..StepOutput::default() }, sent, Some(cause))
             }

@@ -3,10 +3,19 @@
 //! at the start of a tick (never mid-step), switches to it bumplessly and hands the old law back in
 //! the same box, to be dropped off the loop.
 //!
+//! The loop alone decides whether a law can be taken while it is in fault: in a fault that ends
+//! by itself (the I/O) it hands the law back unapplied with the fault's cause; in a latched fault
+//! (the law's own: following error, clamped) it keeps the law waiting for the clear and says so
+//! through the slot's notice word.
+//!
 //! The loop side never allocates, frees or waits: both directions are rtrb queues allocated once,
-//! and a law offered while the previous one is still in flight is refused on the tuning side.
+//! the notice is one atomic, and a law offered while the previous one is still in flight is
+//! refused on the tuning side.
 
+use galfenol_bus::telemetry::FaultCause;
 use galfenol_control::{ControlLaw, StepOutput};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
 
 /// A law on its way to the loop, and (after the swap) the old law on its way back.
 #[derive(Debug)]
@@ -23,6 +32,23 @@ pub struct LawChange {
     pub applied_at: Option<u64>,
     /// Take effect at this tick of the run, not before (None: at the next tick).
     pub at_tick: Option<u64>,
+    /// Set by the loop: it handed the law back unapplied because it was in a fault of this cause
+    /// (one that ends by itself: the controller does not run, there is nothing to switch from).
+    pub declined: Option<FaultCause>,
+}
+
+impl LawChange {
+    /// A change for run `run_id` carrying `law` of `generation`, faded over `fade_ticks`, to take
+    /// effect at `at_tick` (None: the next tick the controller runs).
+    pub fn new(run_id: u32, generation: u64, fade_ticks: u64, law: ControlLaw, at_tick: Option<u64>) -> Self {
+        Self { run_id, generation, fade_ticks, law, applied_at: None, at_tick, declined: None }
+    }
+}
+
+/// The loop's notice that it keeps a law waiting in a latched fault: `generation << 8 | cause`
+/// (0: none).
+fn held_word(generation: u64, cause: FaultCause) -> u64 {
+    generation << 8 | cause as u64
 }
 
 /// The loop's end.
@@ -31,6 +57,7 @@ pub struct LoopSlot {
     outgoing: rtrb::Producer<Box<LawChange>>,
     /// Boxes that could not be handed back (never expected): leaked rather than freed here.
     pub leaked: u64,
+    held: Arc<AtomicU64>,
 }
 
 /// The tuning side's end.
@@ -38,6 +65,7 @@ pub struct TunerSlot {
     incoming: rtrb::Producer<Box<LawChange>>,
     outgoing: rtrb::Consumer<Box<LawChange>>,
     in_flight: bool,
+    held: Arc<AtomicU64>,
 }
 
 /// Why a law could not be offered.
@@ -51,9 +79,10 @@ pub enum OfferError {
 pub fn slot() -> (TunerSlot, LoopSlot) {
     let (to_loop, from_tuner) = rtrb::RingBuffer::new(1);
     let (to_tuner, from_loop) = rtrb::RingBuffer::new(1);
+    let held = Arc::new(AtomicU64::new(0));
     (
-        TunerSlot { incoming: to_loop, outgoing: from_loop, in_flight: false },
-        LoopSlot { incoming: from_tuner, outgoing: to_tuner, leaked: 0 },
+        TunerSlot { incoming: to_loop, outgoing: from_loop, in_flight: false, held: held.clone() },
+        LoopSlot { incoming: from_tuner, outgoing: to_tuner, leaked: 0, held },
     )
 }
 
@@ -86,6 +115,28 @@ impl LoopSlot {
                 (law.step(tick, measured_m), None)
             }
             None => (law.step(tick, measured_m), None),
+        }
+    }
+
+    /// The loop is in a fault of `cause` at this tick of run `run_id` (the controller does not
+    /// run): a law waiting for this run is handed back declined if the fault ends by itself, and
+    /// kept for the clear (with the notice set once) if it latches; one built for another run goes
+    /// back unused. Wait-free.
+    #[inline]
+    pub fn in_fault(&mut self, run_id: u32, cause: FaultCause) {
+        let Ok(waiting) = self.incoming.peek() else { return };
+        if waiting.run_id == run_id && crate::fault_state::latches(cause) {
+            let word = held_word(waiting.generation, cause);
+            if self.held.load(Ordering::Relaxed) != word {
+                self.held.store(word, Ordering::Release);
+            }
+            return;
+        }
+        if let Ok(mut change) = self.incoming.pop() {
+            if change.run_id == run_id {
+                change.declined = Some(cause);
+            }
+            self.hand_back(change);
         }
     }
 
@@ -127,6 +178,14 @@ impl TunerSlot {
     pub fn in_flight(&self) -> bool {
         self.in_flight
     }
+
+    /// The loop keeps the change of `generation` waiting for a clear of its latched fault of
+    /// `cause`, if it said so.
+    pub fn held(&self) -> Option<(u64, FaultCause)> {
+        let word = self.held.load(Ordering::Acquire);
+        let cause = FaultCause::from_code((word & 0xff) as u8)?;
+        Some((word >> 8, cause))
+    }
 }
 
 #[cfg(test)]
@@ -143,9 +202,7 @@ mod tests {
     #[test]
     fn one_change_in_flight_at_a_time_and_the_old_law_comes_back() {
         let (mut tuner, mut lp) = slot();
-        let change = |generation| {
-            Box::new(LawChange { run_id: 0, generation, fade_ticks: 0, law: law(ControllerKind::Hob), applied_at: None, at_tick: None })
-        };
+        let change = |generation| Box::new(LawChange::new(0, generation, 0, law(ControllerKind::Hob), None));
         tuner.offer(change(1)).unwrap();
         assert_eq!(tuner.offer(change(2)).unwrap_err().0, OfferError::Busy);
         let mut running = law(ControllerKind::HobDob);
@@ -163,5 +220,30 @@ mod tests {
         assert!(lp.take(0, 9).is_none(), "not before its tick");
         assert_eq!(lp.take(0, 10).map(|c| c.generation), Some(2));
         assert_eq!(lp.leaked, 0);
+    }
+
+    #[test]
+    fn in_fault_the_loop_declines_or_keeps_a_law_by_the_fault_it_is_in() {
+        let (mut tuner, mut lp) = slot();
+        tuner.offer(Box::new(LawChange::new(0, 1, 0, law(ControllerKind::Hob), None))).unwrap();
+        lp.in_fault(0, FaultCause::IoLost);
+        let back = tuner.collect().expect("an I/O fault hands it back");
+        assert_eq!((back.declined, back.applied_at), (Some(FaultCause::IoLost), None));
+        assert_eq!(tuner.held(), None);
+
+        tuner.offer(Box::new(LawChange::new(0, 2, 0, law(ControllerKind::Hob), None))).unwrap();
+        lp.in_fault(0, FaultCause::FollowingError);
+        lp.in_fault(0, FaultCause::FollowingError);
+        assert!(tuner.collect().is_none(), "a latched fault keeps it for the clear");
+        assert_eq!(tuner.held(), Some((2, FaultCause::FollowingError)));
+        let mut running = law(ControllerKind::HobDob);
+        let (_, switched) = lp.step(0, &mut running, 10, 0.0);
+        assert_eq!(switched, Some(2), "taken at the first tick the controller runs again");
+        assert_eq!(tuner.collect().map(|b| (b.applied_at, b.declined)), Some((Some(10), None)));
+
+        // Another run's law goes back unused, not declined.
+        tuner.offer(Box::new(LawChange::new(5, 3, 0, law(ControllerKind::Hob), None))).unwrap();
+        lp.in_fault(0, FaultCause::IoLost);
+        assert_eq!(tuner.collect().map(|b| (b.applied_at, b.declined)), Some((None, None)));
     }
 }

@@ -48,13 +48,10 @@ pub struct RtShared {
     pub cpu: AtomicI32,
     /// Operator "clear fault" requests (the tuning thread posts them, the loop answers).
     pub clear: crate::clear_request::ClearMailbox,
-    /// The run in progress (−1: none; written by the main thread around each run), and whether
-    /// its last tick was in fault (the telemetry thread): what the tuning thread needs to build
-    /// and allow a new law.
+    /// The run in progress (−1: none; written by the main thread around each run): what the
+    /// tuning thread builds a new law for. Whether the loop can take it (it may be in fault) the
+    /// loop alone says, through the law slot.
     pub current_run: AtomicI64,
-    /// The [`FaultCause`](galfenol_bus::telemetry::FaultCause) code of the fault in progress, as
-    /// of the last record (0: none).
-    pub fault_cause: AtomicU32,
     /// The last accepted parameter set, for the snapshots (written by the tuning thread, read by
     /// the telemetry thread; the loop never touches it).
     pub last_change: std::sync::Mutex<String>,
@@ -68,7 +65,6 @@ impl Default for RtShared {
             cpu: AtomicI32::new(0),
             clear: crate::clear_request::ClearMailbox::default(),
             current_run: AtomicI64::new(-1),
-            fault_cause: AtomicU32::new(0),
             last_change: std::sync::Mutex::new(String::new()),
         }
     }

@@ -231,8 +231,6 @@ pub fn run(setup: TelemetrySetup, rt: Arc<RtShared>, mut feed: FeedReceiver, don
                     let _ = feed.learning_status.pop();
                 }
                 live.set_learning(learning);
-                let cause = if t.flags & TraceFlags::FAULT != 0 { galfenol_bus::telemetry::unpack_events(t.events).1 } else { None };
-                rt.fault_cause.store(cause.map_or(0, |c| c as u32), Ordering::Relaxed);
                 let times = t.times(setup.realtime);
                 if setup.realtime {
                     fault_log.tick(&t, &times, &setup.scenario(live.run_id).0, u64::from(live.period_ns), galfenol_rt::system::steal_ns);
@@ -248,7 +246,6 @@ pub fn run(setup: TelemetrySetup, rt: Arc<RtShared>, mut feed: FeedReceiver, don
                 }
             }
             Record::RunEnded { run_id, end } => {
-                rt.fault_cause.store(0, Ordering::Relaxed);
                 // The loop pushed its final counters before this record.
                 while let Ok(c) = feed.counters.pop() {
                     live.counters = c;

@@ -147,14 +147,7 @@ fn run_counted_with_applies(
                         let bandwidth_hz = if offered.is_multiple_of(2) { 450.0 } else { 600.0 };
                         p.dob.q = galfenol_control::QFilterKind::FourthOrder { bandwidth_hz, damping };
                     }
-                    let law = Box::new(LawChange {
-                        run_id,
-                        generation: offered + 1,
-                        fade_ticks: 200,
-                        law: ControlLaw::new(p, reference.clone()).unwrap(),
-                        applied_at: None,
-                        at_tick: None,
-                    });
+                    let law = Box::new(LawChange::new(run_id, offered + 1, 200, ControlLaw::new(p, reference.clone()).unwrap(), None));
                     if tuner.offer(law).is_ok() {
                         offered += 1;
                     }

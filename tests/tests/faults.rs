@@ -119,6 +119,15 @@ fn hold_policy_stays_in_fault_until_cleared_and_the_monitor_shows_it() {
     let line = String::from_utf8_lossy(&monitor.stdout);
     assert!(monitor.status.success(), "{line}{}", String::from_utf8_lossy(&monitor.stderr));
     assert!(line.contains("FAULT: I/O process lost") && line.contains("galfenol clear-fault"), "{line}");
+    // A set in this fault: the loop (which alone knows it is in fault) hands the law back declined,
+    // and the set never became live.
+    let set = Command::new(bin("galfenol")).args(["set", "--instance", &instance, "controller.dob.bandwidth_hz=450"]).output().unwrap();
+    let err = String::from_utf8_lossy(&set.stderr);
+    assert_eq!(set.status.code(), Some(2), "{}{err}", String::from_utf8_lossy(&set.stdout));
+    assert!(err.contains("in fault (I/O process lost)") && err.contains("nothing changed"), "{err}");
+    let params = Command::new(bin("galfenol")).args(["params", "--instance", &instance]).output().unwrap();
+    let shown = String::from_utf8_lossy(&params.stdout);
+    assert!(shown.starts_with("# parameter generation 0\n") && !shown.contains("bandwidth_hz = 450"), "{shown}");
     // A clear is a latch: accepted only while the I/O is healthy, refused (exit 2, with the
     // reason) and never remembered otherwise. A machine stall may keep the returning I/O from
     // its healthy ticks for a while: send it again until accepted, as an operator would.

@@ -295,10 +295,11 @@ fn a_lockstep_switch_through_the_processes_equals_the_in_process_one() {
         let instance = instance.clone();
         std::thread::spawn(move || galfenol(&instance, &["set", "--at-tick", "1250", "--wait-s", "60", "controller.dob.bandwidth_hz=450"]))
     };
-    // Accepted (and offered to the loop) once `params` shows generation 1.
+    // Accepted and offered to the loop (not in effect before the loop takes it) once `params`
+    // shows generation 1 pending.
     let mut accepted = false;
     for _ in 0..200 {
-        if text(&galfenol(&instance, &["params"])).contains("# parameter generation 1\n") {
+        if text(&galfenol(&instance, &["params"])).contains("# generation 1 pending: offered to the loop, not in effect yet (at tick 1250)") {
             accepted = true;
             break;
         }

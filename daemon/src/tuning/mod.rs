@@ -15,7 +15,6 @@ use crate::telemetry::RtShared;
 use galfenol_bus::ServiceNames;
 use galfenol_bus::params::{ParamReply, ParamRequest, ParamStatus, get_text, param_services};
 use galfenol_bus::ports::{BusError, Ipc, port_error};
-use galfenol_bus::telemetry::FaultCause;
 use galfenol_control::ControlLawParams;
 use galfenol_settings::Config;
 use galfenol_settings::live::LiveConfig;
@@ -118,22 +117,32 @@ pub fn run(
         tracing::error!("{e}: generation {} is live but will not survive a restart", tuner.generation());
         Some(e.to_string())
     };
-    // The request whose set was applied but not saved, and why: its reply (sent when the loop
-    // hands the change back) says so.
-    let mut not_persisted: Option<(u64, String)> = None;
     let send = |reply: Box<ParamReply>| {
         if let Err(e) = ports.replies.send_copy(*reply) {
             tracing::warn!("sending a parameter reply: {e}");
         }
     };
-    while !done.load(Ordering::Acquire) {
-        if let Some(back) = slot.collect() {
-            if let Some((request_id, _, mut reply)) = tuner.taken(&back) {
-                if let Some((_, reason)) = not_persisted.take_if(|(id, _)| *id == request_id) {
-                    mark_not_persisted(&mut reply, &reason);
-                }
-                send(Box::new(reply));
+    // A set the loop settled: once live, the status snapshots, the parameter file and the next
+    // runs learn it; its reply (if its client has not had one) says whether it was saved.
+    let settle = |settled: tuner::Settled, tuner: &Tuner, next_runs: &mut rtrb::Producer<(u64, ControlLawParams)>| {
+        let unsaved = settled.committed.and_then(|params| {
+            note_change(&rt, tuner);
+            let _ = next_runs.push((tuner.generation(), params));
+            persist(tuner)
+        });
+        if let Some(mut reply) = settled.reply {
+            if let Some(reason) = unsaved {
+                mark_not_persisted(&mut reply, &reason);
             }
+            send(Box::new(reply));
+        }
+    };
+    while !done.load(Ordering::Acquire) {
+        if let Some((generation, cause)) = slot.held() {
+            settle(tuner.held(generation, cause), &tuner, &mut next_runs);
+        }
+        if let Some(back) = slot.collect() {
+            settle(tuner.taken(&back), &tuner, &mut next_runs);
             // The old law (or the new one, unused), freed here with its learning engine.
             retire.retire(&back.law);
             drop(back);
@@ -156,17 +165,9 @@ pub fn run(
             };
             let run = rt.current_run.load(Ordering::Acquire);
             let current_run = u32::try_from(run).ok();
-            let fault = FaultCause::from_code(rt.fault_cause.load(Ordering::Relaxed) as u8);
-            let outcome = tuner.handle(&request, &from, current_run, fault, &config);
+            let outcome = tuner.handle(&request, &from, current_run, &config);
             let answer = |status: u32, text: &str, generation: u64| {
                 send(Box::new(reply(request.request_id, request.client_pid, status, generation, text)));
-            };
-            // An accepted set: the status snapshots, the parameter file and the next runs learn it.
-            let accepted = |tuner: &Tuner, params: ControlLawParams, next_runs: &mut rtrb::Producer<(u64, ControlLawParams)>| {
-                note_change(&rt, tuner);
-                let unsaved = persist(tuner);
-                let _ = next_runs.push((tuner.generation(), params));
-                unsaved
             };
             match outcome {
                 Outcome::Reply { status, text } => {
@@ -175,23 +176,19 @@ pub fn run(
                     }
                     answer(status, &text, tuner.generation());
                 }
-                Outcome::NextRun { params, text } => match accepted(&tuner, params, &mut next_runs) {
-                    None => answer(ParamStatus::FOR_NEXT_RUN, &text, tuner.generation()),
-                    Some(reason) => {
-                        answer(ParamStatus::APPLIED_NOT_PERSISTED, &format!("applied, not persisted: {reason}\n{text}"), tuner.generation())
-                    }
-                },
-                Outcome::Offer { change, params, reply_now } => {
-                    let unsaved = accepted(&tuner, params, &mut next_runs);
-                    match (reply_now, unsaved) {
-                        (Some(text), None) => answer(ParamStatus::APPLIED, &text, tuner.generation()),
-                        (Some(text), Some(reason)) => answer(
+                Outcome::NextRun { text } => {
+                    note_change(&rt, &tuner);
+                    let _ = next_runs.push((tuner.generation(), tuner.live().config.controller));
+                    match persist(&tuner) {
+                        None => answer(ParamStatus::FOR_NEXT_RUN, &text, tuner.generation()),
+                        Some(reason) => answer(
                             ParamStatus::APPLIED_NOT_PERSISTED,
                             &format!("applied, not persisted: {reason}\n{text}"),
                             tuner.generation(),
                         ),
-                        (None, unsaved) => not_persisted = unsaved.map(|reason| (request.request_id, reason)),
                     }
+                }
+                Outcome::Offer { change } => {
                     if let Err((e, _)) = slot.offer(change) {
                         // Not expected: `handle` refuses while a change is in flight.
                         tracing::error!("offering the new law: {e}");

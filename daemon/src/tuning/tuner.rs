@@ -1,5 +1,5 @@
 //! The tuning state machine, without a bus: a request checked (protocol, rate per client, size,
-//! UTF-8, fault), validated by the configuration's own validator (all keys or none), turned into
+//! UTF-8), validated by the configuration's own validator (all keys or none), turned into
 //! a complete new law for the run in progress (or kept for the next runs), and the reply worded;
 //! the history of accepted sets and who made them. Unit-tested here.
 //!
@@ -139,6 +139,28 @@ struct Waiting {
     generation: u64,
     /// Its client already had its reply (a set accepted during a latched fault).
     replied: bool,
+    /// The set, until the loop takes it (or keeps it for a clear): only then does it become the
+    /// live one. The loop may hand it back declined (it was in a fault that ends by itself), and
+    /// then nothing changed.
+    pending: Option<Pending>,
+    /// The tick it was asked for (None: the next one the controller runs).
+    at_tick: Option<u64>,
+}
+
+/// An accepted set not yet in effect.
+struct Pending {
+    live: LiveConfig,
+    record: Generation,
+    params: ControlLawParams,
+}
+
+/// What the loop's answer to an offered law settles.
+#[derive(Debug, Default)]
+pub struct Settled {
+    /// The reply to send, if its client has not had one.
+    pub reply: Option<ParamReply>,
+    /// The set became the live one: save it, and the next runs use these parameters.
+    pub committed: Option<ControlLawParams>,
 }
 
 /// The tuning state machine (separate from the ports, so that it can be tested without a bus).
@@ -162,16 +184,14 @@ pub enum Outcome {
         status: u32,
         text: String,
     },
+    /// For the loop: the set becomes the live one when the loop takes the law (or keeps it for
+    /// a clear), and the reply goes then ([`Tuner::taken`], [`Tuner::held`]).
     Offer {
         change: Box<LawChange>,
-        params: ControlLawParams,
-        /// Reply at once with this (the loop is in a latched fault: the law takes effect when
-        /// the fault is cleared); None: reply when the loop takes it.
-        reply_now: Option<String>,
     },
-    /// Accepted; no run in progress: the next runs use `params`.
+    /// Accepted; no run in progress: the set is live, the next runs use it
+    /// ([`Tuner::live`]).
     NextRun {
-        params: ControlLawParams,
         text: String,
     },
     /// An operator's clear-fault: for the loop to answer.
@@ -233,6 +253,20 @@ impl Tuner {
         }
         let hidden = self.forgotten + (self.history.len() - lines.len()) as u64;
         let mut out = header;
+        // A set the loop has not taken yet: not in effect, and shown so.
+        if let Some(w) = &self.waiting
+            && let Some(p) = &w.pending
+        {
+            let line = format!(
+                "# generation {} pending: offered to the loop, not in effect yet{}: {}\n",
+                w.generation,
+                w.at_tick.map_or(String::new(), |t| format!(" (at tick {t})")),
+                p.record.changes.join("; ")
+            );
+            if line.len() <= room {
+                out += &line;
+            }
+        }
         if hidden > 0 {
             out += &format!("# ({hidden} earlier generation(s) not listed: the daemon's log has each)\n");
         }
@@ -241,28 +275,14 @@ impl Tuner {
     }
 
     /// Handle one request from `from`. `current_run`: the run in progress (None: between runs);
-    /// `fault`: the loop's fault in progress; `config`'s scenarios give the run's reference.
-    pub fn handle(
-        &mut self,
-        r: &ParamRequest,
-        from: &Requester,
-        current_run: Option<u32>,
-        fault: Option<FaultCause>,
-        config: &Config,
-    ) -> Outcome {
-        self.handle_at(r, from, current_run, fault, config, Instant::now())
+    /// `config`'s scenarios give the run's reference. Whether the loop can take a law (it may be
+    /// in fault) is the loop's to say: see [`Tuner::taken`].
+    pub fn handle(&mut self, r: &ParamRequest, from: &Requester, current_run: Option<u32>, config: &Config) -> Outcome {
+        self.handle_at(r, from, current_run, config, Instant::now())
     }
 
     /// [`Tuner::handle`] at time `now` (the budgets' clock).
-    pub fn handle_at(
-        &mut self,
-        r: &ParamRequest,
-        from: &Requester,
-        current_run: Option<u32>,
-        fault: Option<FaultCause>,
-        config: &Config,
-        now: Instant,
-    ) -> Outcome {
+    pub fn handle_at(&mut self, r: &ParamRequest, from: &Requester, current_run: Option<u32>, config: &Config, now: Instant) -> Outcome {
         self.counters.requests += 1;
         let refuse = |this: &mut Self, text: String| {
             this.counters.refused += 1;
@@ -287,15 +307,6 @@ impl Tuner {
             ParamOp::GET => return Outcome::Reply { status: ParamStatus::APPLIED, text: self.describe() },
             ParamOp::CLEAR_FAULT => return Outcome::Clear,
             _ if self.waiting.is_some() => return refuse(self, "busy: the previous parameter set is still being applied".into()),
-            _ if fault.is_some_and(|c| !crate::fault_state::latches(c)) => {
-                return refuse(
-                    self,
-                    format!(
-                        "in fault ({}): parameters change only while the controller runs (wait for the recovery, or clear the fault first)",
-                        fault.map_or("", FaultCause::name)
-                    ),
-                );
-            }
             ParamOp::SET => self.live.set(&text.lines().map(str::trim).filter(|l| !l.is_empty()).map(str::to_owned).collect::<Vec<_>>()),
             ParamOp::APPLY => {
                 let (path, body) = match text.split_once('\n') {
@@ -363,61 +374,75 @@ impl Tuner {
             },
             None => None,
         };
-        self.generation += 1;
-        tracing::info!(generation = self.generation, by = from.who, "parameter set accepted: {}", changes.join("; "));
+        let record =
+            Generation { generation: self.generation + 1, unix_ms: unix_ms(), by: from.who.clone(), changes, applied_at_tick: None };
+        let pending = Pending { live: new, record, params };
+        match law {
+            Some((run_id, law)) => {
+                let generation = self.generation + 1;
+                self.waiting = Some(Waiting {
+                    request_id: r.request_id,
+                    client_pid: r.client_pid,
+                    generation,
+                    replied: false,
+                    pending: Some(pending),
+                    at_tick: (r.at_tick != NO_TICK).then_some(r.at_tick),
+                });
+                let at_tick = (r.at_tick != NO_TICK).then_some(r.at_tick);
+                Outcome::Offer { change: Box::new(LawChange::new(run_id, generation, fade_ticks, law, at_tick)) }
+            }
+            None => {
+                let text = format!(
+                    "generation {}: no run in progress; the next runs use it:\n{}",
+                    pending.record.generation,
+                    pending.record.changes.join("\n")
+                );
+                self.commit(pending);
+                Outcome::NextRun { text }
+            }
+        }
+    }
+
+    /// Make a pending set the live one; its parameters, for the next runs.
+    fn commit(&mut self, p: Pending) -> ControlLawParams {
+        self.generation = p.record.generation;
+        tracing::info!(generation = self.generation, by = p.record.by, "parameter set accepted: {}", p.record.changes.join("; "));
         if self.history.len() >= MAX_HISTORY {
             self.history.pop_front();
             self.forgotten += 1;
         }
-        self.history.push_back(Generation {
-            generation: self.generation,
-            unix_ms: unix_ms(),
-            by: from.who.clone(),
-            changes: changes.clone(),
-            applied_at_tick: None,
-        });
-        self.live = new;
-        match law {
-            Some((run_id, law)) => {
-                // In a latched fault (following error, clamped) the operator corrects the law
-                // before clearing: it is taken at the first tick the loop runs again.
-                let reply_now = fault.map(|c| {
-                    format!(
-                        "generation {} accepted: the loop is in fault ({}); the new law takes effect when the fault is cleared (galfenol clear-fault):\n{}",
-                        self.generation,
-                        c.name(),
-                        changes.join("\n")
-                    )
-                });
-                self.waiting = Some(Waiting {
-                    request_id: r.request_id,
-                    client_pid: r.client_pid,
-                    generation: self.generation,
-                    replied: reply_now.is_some(),
-                });
-                let at_tick = if r.at_tick == NO_TICK || fault.is_some() { None } else { Some(r.at_tick) };
-                Outcome::Offer {
-                    change: Box::new(LawChange { run_id, generation: self.generation, fade_ticks, law, applied_at: None, at_tick }),
-                    params,
-                    reply_now,
-                }
-            }
-            None => Outcome::NextRun {
-                params,
-                text: format!("generation {}: no run in progress; the next runs use it:\n{}", self.generation, changes.join("\n")),
-            },
-        }
+        self.history.push_back(p.record);
+        self.live = p.live;
+        p.params
     }
 
-    /// The loop handed a change back: the reply for its request.
-    pub fn taken(&mut self, back: &LawChange) -> Option<(u64, u32, ParamReply)> {
-        let waiting = self.waiting.take()?;
+    /// The loop handed a change back: applied (the set is live), unapplied because the run ended
+    /// (the set is live for the next runs), or declined in a fault (nothing changed: the client
+    /// hears why).
+    pub fn taken(&mut self, back: &LawChange) -> Settled {
+        let Some(mut waiting) = self.waiting.take() else { return Settled::default() };
+        if let Some(cause) = back.declined
+            && let Some(pending) = waiting.pending.take()
+        {
+            self.counters.refused += 1;
+            let text = format!(
+                "in fault ({}): parameters change only while the controller runs (wait for the recovery, or clear the fault first); nothing changed: {}",
+                cause.name(),
+                pending.record.changes.join("; ")
+            );
+            tracing::warn!(by = pending.record.by, "parameter set refused by the loop: {text}");
+            return Settled {
+                reply: Some(reply(waiting.request_id, waiting.client_pid, ParamStatus::REFUSED, self.generation, &text)),
+                committed: None,
+            };
+        }
+        let committed = waiting.pending.take().map(|p| self.commit(p));
         let applied = back.applied_at;
         if let Some(g) = self.history.iter_mut().find(|g| g.generation == waiting.generation) {
             g.applied_at_tick = applied;
         }
         if waiting.replied {
-            return None;
+            return Settled { reply: None, committed };
         }
         let (status, text) = match applied {
             Some(tick) => (ParamStatus::APPLIED, format!("generation {} took effect at tick {tick}", waiting.generation)),
@@ -425,7 +450,26 @@ impl Tuner {
         };
         let mut reply = reply(waiting.request_id, waiting.client_pid, status, waiting.generation, &text);
         reply.applied_at_tick = applied.unwrap_or(NO_TICK);
-        Some((waiting.request_id, waiting.client_pid, reply))
+        Settled { reply: Some(reply), committed }
+    }
+
+    /// The loop says it keeps the law of `generation` waiting for the clear of its latched fault
+    /// (`cause`): the set is live now (the operator corrects the law before clearing), and its
+    /// client hears so at once.
+    pub fn held(&mut self, generation: u64, cause: FaultCause) -> Settled {
+        let Some(waiting) = self.waiting.as_mut().filter(|w| w.generation == generation && !w.replied) else {
+            return Settled::default();
+        };
+        waiting.replied = true;
+        let (request_id, client_pid) = (waiting.request_id, waiting.client_pid);
+        let Some(pending) = waiting.pending.take() else { return Settled::default() };
+        let changes = pending.record.changes.join("\n");
+        let committed = Some(self.commit(pending));
+        let text = format!(
+            "generation {generation} accepted: the loop is in fault ({}); the new law takes effect when the fault is cleared (galfenol clear-fault):\n{changes}",
+            cause.name()
+        );
+        Settled { reply: Some(reply(request_id, client_pid, ParamStatus::APPLIED, generation, &text)), committed }
     }
 
     /// The newest accepted set, if any.
@@ -534,53 +578,85 @@ mod tests {
         let mut t = Tuner::new(live, 0, 20.0);
         let mut bad_len = request(ParamOp::SET, b"controller.kind=hob");
         bad_len.len = PARAM_TEXT_BYTES as u32 + 1;
-        assert!(refused(&t.handle(&bad_len, &me(), Some(0), None, &config)).unwrap().contains("beyond"));
-        assert!(
-            refused(&t.handle(&request(ParamOp::SET, &[0xff, 0xfe, b'=']), &me(), Some(0), None, &config)).unwrap().contains("not UTF-8")
-        );
-        assert!(refused(&t.handle(&request(99, b""), &me(), Some(0), None, &config)).unwrap().contains("unknown operation"));
+        assert!(refused(&t.handle(&bad_len, &me(), Some(0), &config)).unwrap().contains("beyond"));
+        assert!(refused(&t.handle(&request(ParamOp::SET, &[0xff, 0xfe, b'=']), &me(), Some(0), &config)).unwrap().contains("not UTF-8"));
+        assert!(refused(&t.handle(&request(99, b""), &me(), Some(0), &config)).unwrap().contains("unknown operation"));
         let mut old = request(ParamOp::SET, b"controller.kind=hob");
         old.protocol_version -= 1;
-        assert!(refused(&t.handle(&old, &me(), Some(0), None, &config)).unwrap().contains("protocol"));
+        assert!(refused(&t.handle(&old, &me(), Some(0), &config)).unwrap().contains("protocol"));
         // Truncated: a key without its value is the file's own error.
-        assert!(refused(&t.handle(&request(ParamOp::SET, b"controller.dob.bandwidth_hz="), &me(), Some(0), None, &config)).is_some());
+        assert!(refused(&t.handle(&request(ParamOp::SET, b"controller.dob.bandwidth_hz="), &me(), Some(0), &config)).is_some());
         assert!(
-            refused(&t.handle(&request(ParamOp::SET, b"controller.dob.bandwidth_hz=true"), &me(), Some(0), None, &config))
+            refused(&t.handle(&request(ParamOp::SET, b"controller.dob.bandwidth_hz=true"), &me(), Some(0), &config))
                 .unwrap()
                 .contains("bandwidth_hz")
         );
-        assert!(
-            refused(&t.handle(&request(ParamOp::SET, b"controller.kind=hob"), &me(), Some(0), Some(FaultCause::IoLost), &config))
-                .unwrap()
-                .starts_with("in fault (I/O process lost)")
-        );
         assert_eq!(t.generation(), 0, "nothing applied");
         assert_eq!(t.counters.malformed, 4);
-        assert_eq!(t.counters.refused, 7);
+        assert_eq!(t.counters.refused, 6);
     }
 
     #[test]
     fn an_accepted_set_becomes_a_law_for_the_run_and_one_at_a_time() {
         let (live, config) = lab();
         let mut t = Tuner::new(live, 0, 20.0);
-        let Outcome::Offer { change, params, .. } =
-            t.handle(&request(ParamOp::SET, b"controller.kind=hob\n"), &me(), Some(0), None, &config)
-        else {
+        let Outcome::Offer { change } = t.handle(&request(ParamOp::SET, b"controller.kind=hob\n"), &me(), Some(0), &config) else {
             panic!("an offer")
         };
         assert_eq!((change.run_id, change.generation, change.fade_ticks), (0, 1, 200));
-        assert_eq!(params.kind, galfenol_control::ControllerKind::Hob);
-        assert!(
-            refused(&t.handle(&request(ParamOp::SET, b"controller.kind=pid"), &me(), Some(0), None, &config)).unwrap().starts_with("busy")
-        );
+        assert_eq!(change.law.params().kind, galfenol_control::ControllerKind::Hob);
+        assert!(refused(&t.handle(&request(ParamOp::SET, b"controller.kind=pid"), &me(), Some(0), &config)).unwrap().starts_with("busy"));
+        assert_eq!(t.generation(), 0, "live only once the loop takes it");
+        let shown = t.describe();
+        assert!(shown.starts_with("# parameter generation 0\n# generation 1 pending: offered to the loop"), "{shown}");
+        assert!(shown.contains("kind = \"hobdob\""), "the set in effect: {shown}");
         let mut back = change;
         back.applied_at = Some(42);
-        let (_, _, reply) = t.taken(&back).unwrap();
+        let settled = t.taken(&back);
+        let reply = settled.reply.unwrap();
         assert_eq!((reply.status, reply.generation, reply.applied_at_tick), (ParamStatus::APPLIED, 1, 42));
+        assert_eq!(settled.committed.map(|p| p.kind), Some(galfenol_control::ControllerKind::Hob));
+        assert_eq!(t.generation(), 1);
         // Between runs: for the next runs.
-        assert!(matches!(t.handle(&request(ParamOp::SET, b"controller.kind=pid"), &me(), None, None, &config), Outcome::NextRun { .. }));
+        assert!(matches!(t.handle(&request(ParamOp::SET, b"controller.kind=pid"), &me(), None, &config), Outcome::NextRun { .. }));
         assert_eq!(t.generation(), 2);
         assert!(t.describe().contains("# generation 1 at unix ms") && t.describe().contains("tick 42"));
+    }
+
+    #[test]
+    fn the_loop_decides_in_fault_and_a_declined_set_changes_nothing() {
+        let (live, config) = lab();
+        let before = live.live_toml();
+        let mut t = Tuner::new(live, 0, 20.0);
+        // An I/O fault: the loop hands the law back declined; nothing changed, the client hears why.
+        let Outcome::Offer { mut change } = t.handle(&request(ParamOp::SET, b"controller.kind=hob"), &me(), Some(0), &config) else {
+            panic!("an offer")
+        };
+        change.declined = Some(FaultCause::IoLost);
+        let settled = t.taken(&change);
+        let reply = settled.reply.expect("a reply");
+        let text = get_text(&reply.text, reply.len).unwrap();
+        assert_eq!(reply.status, ParamStatus::REFUSED);
+        assert!(text.starts_with("in fault (I/O process lost)") && text.contains("controller.kind"), "{text}");
+        assert!(settled.committed.is_none());
+        assert_eq!((t.generation(), t.live().live_toml(), t.history.len()), (0, before.clone(), 0), "rolled back");
+        assert_eq!(t.counters.refused, 1);
+        // A latched fault: the loop keeps the law for the clear; the set is live and answered now,
+        // and the later hand-back (applied at the clear) sends nothing more.
+        let Outcome::Offer { mut change } = t.handle(&request(ParamOp::SET, b"controller.kind=hob"), &me(), Some(0), &config) else {
+            panic!("the slot is free again")
+        };
+        assert!(t.held(7, FaultCause::FollowingError).reply.is_none(), "another generation's notice");
+        let settled = t.held(1, FaultCause::FollowingError);
+        let reply = settled.reply.expect("answered at once");
+        assert_eq!((reply.status, reply.generation), (ParamStatus::APPLIED, 1));
+        assert!(get_text(&reply.text, reply.len).unwrap().contains("takes effect when the fault is cleared"));
+        assert!(settled.committed.is_some() && t.generation() == 1 && t.live().live_toml() != before);
+        assert!(t.held(1, FaultCause::FollowingError).reply.is_none(), "said once");
+        change.applied_at = Some(900);
+        let settled = t.taken(&change);
+        assert!(settled.reply.is_none() && settled.committed.is_none());
+        assert!(t.describe().contains("tick 900"));
     }
 
     #[test]
@@ -590,11 +666,11 @@ mod tests {
         let ticks = config.scenarios[0].ticks;
         let mut late = request(ParamOp::SET, b"controller.kind=hob");
         late.at_tick = ticks;
-        let why = refused(&t.handle(&late, &me(), Some(0), None, &config)).expect("refused").to_owned();
+        let why = refused(&t.handle(&late, &me(), Some(0), &config)).expect("refused").to_owned();
         assert!(why.contains(&format!("ends at tick {}", ticks - 1)), "{why}");
         assert_eq!(t.generation(), 0, "nothing applied");
         late.at_tick = ticks - 1;
-        assert!(matches!(t.handle(&late, &me(), Some(0), None, &config), Outcome::Offer { .. }), "its last tick is fine");
+        assert!(matches!(t.handle(&late, &me(), Some(0), &config), Outcome::Offer { .. }), "its last tick is fine");
     }
 
     #[test]
@@ -606,7 +682,7 @@ mod tests {
             let set = format!("controller.dob.bandwidth_hz={}", 300 + i);
             // One a second: within the client's budget.
             let at = start + Duration::from_secs(i);
-            assert!(matches!(t.handle_at(&request(ParamOp::SET, set.as_bytes()), &me(), None, None, &config, at), Outcome::NextRun { .. }));
+            assert!(matches!(t.handle_at(&request(ParamOp::SET, set.as_bytes()), &me(), None, &config, at), Outcome::NextRun { .. }));
         }
         assert_eq!(t.history.len(), MAX_HISTORY, "the history is bounded");
         assert_eq!(t.forgotten, 400 - MAX_HISTORY as u64);
@@ -625,16 +701,16 @@ mod tests {
         let (flood, other) = (Requester::named(1, "flood"), Requester::named(2, "other"));
         let get = request(ParamOp::GET, b"");
         for _ in 0..MAX_REQUESTS_PER_S {
-            assert!(refused(&t.handle_at(&get, &flood, None, None, &config, start)).is_none());
+            assert!(refused(&t.handle_at(&get, &flood, None, &config, start)).is_none());
         }
-        let e = t.handle_at(&get, &flood, None, None, &config, start + Duration::from_millis(999));
+        let e = t.handle_at(&get, &flood, None, &config, start + Duration::from_millis(999));
         assert!(refused(&e).unwrap().contains("from this client"), "the 51st in the second is refused");
         assert_eq!(t.counters.rate_limited, 1);
-        assert!(refused(&t.handle_at(&get, &other, None, None, &config, start)).is_none(), "another client is served");
-        assert!(refused(&t.handle_at(&get, &flood, None, None, &config, start + Duration::from_secs(1))).is_none(), "a new second");
+        assert!(refused(&t.handle_at(&get, &other, None, &config, start)).is_none(), "another client is served");
+        assert!(refused(&t.handle_at(&get, &flood, None, &config, start + Duration::from_secs(1))).is_none(), "a new second");
         // The table of clients is bounded: many one-off clients never grow it.
         for c in 100..10_000u128 {
-            t.handle_at(&get, &Requester::named(c, "x"), None, None, &config, start);
+            t.handle_at(&get, &Requester::named(c, "x"), None, &config, start);
         }
         assert!(t.budgets.clients.len() <= Budgets::CLIENTS);
     }
@@ -652,7 +728,7 @@ mod tests {
         assert!(from.who.starts_with(&format!("uid {} pid {} (", galfenol_rt::system::euid(), std::process::id())), "{}", from.who);
         assert!(from.who.contains(" for foxglove 192.0.2.7:51234\\n# generation"), "escaped: {}", from.who);
         assert!(!from.who.contains("4242"));
-        assert!(matches!(t.handle(&r, &from, None, None, &config), Outcome::NextRun { .. }));
+        assert!(matches!(t.handle(&r, &from, None, &config), Outcome::NextRun { .. }));
         let d = t.describe();
         let line = d.lines().find(|l| l.starts_with("# generation 1 ")).unwrap();
         assert!(line.contains(&format!("by {}", from.who)) && !d.contains("\n# generation 9"), "{d}");
@@ -685,7 +761,7 @@ mod tests {
         use crate::fault_state::ClearAnswer;
         let (live, config) = lab();
         let mut t = Tuner::new(live, 0, 20.0);
-        assert!(matches!(t.handle(&request(ParamOp::CLEAR_FAULT, b""), &me(), Some(0), Some(FaultCause::IoLost), &config), Outcome::Clear));
+        assert!(matches!(t.handle(&request(ParamOp::CLEAR_FAULT, b""), &me(), Some(0), &config), Outcome::Clear));
         let (status, text) =
             clear_reply(Some(Answered { answer: ClearAnswer::IoUnhealthy { last_bad_tick: 1000 }, tick: 1500 }), true, &config);
         assert_eq!(status, ParamStatus::REFUSED);
