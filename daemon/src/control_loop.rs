@@ -9,7 +9,7 @@
 //! bus ports.
 
 use crate::clear_request::ClearMailbox;
-use crate::fault_state::{Action, FaultRules, FaultSupervisor, TickInput};
+use crate::fault_state::{Action, Decision, FaultRules, FaultSupervisor, TickInput};
 use crate::feed::{Feed, learning_flags, learning_summary};
 use crate::intake::{Arrivals, Input, SampleCheck, SampleLimits, classify};
 use crate::io::{Accept, DaemonIo, WaitError};
@@ -210,7 +210,7 @@ impl Run<'_> {
     /// The supervisor's decision for tick `k` (a clear-fault posted since the last tick is
     /// answered here, by the loop alone).
     #[inline]
-    fn decide(&mut self, k: u64, input: Input, io_exited: bool) -> crate::fault_state::Decision {
+    fn decide(&mut self, k: u64, input: Input, io_exited: bool) -> Decision {
         let clear = self.shared.clear.take(&mut self.clears_seen);
         let d = self.supervisor.on_tick(k, TickInput { input, io_exited, clear: clear.is_some() });
         if let (Some(seq), Some(answer)) = (clear, d.clear) {
@@ -221,7 +221,7 @@ impl Run<'_> {
 
     /// Apply a decision's transitions to the law, the validator and the counters.
     #[inline]
-    fn transitions(&mut self, d: &crate::fault_state::Decision, k: u64, law: &mut ControlLaw) {
+    fn transitions(&mut self, d: &Decision, k: u64, law: &mut ControlLaw) {
         if let Some(cause) = d.fault_began {
             self.c.note_fault(cause, k);
             // A returning I/O process starts its own clock and sequence history.
@@ -239,11 +239,19 @@ impl Run<'_> {
     /// notified: an I/O process coming back may wait by event whatever the last one did).
     /// Returns the record of the tick, without its timing flags.
     #[inline]
-    fn act(&mut self, law: &mut ControlLaw, action: Action, at: TickAt, tick: &TickIn, notify: bool) -> Result<TickRecord, BusError> {
+    fn act(&mut self, law: &mut ControlLaw, d: &Decision, at: TickAt, tick: &TickIn, notify: bool) -> Result<TickRecord, BusError> {
         let TickAt { k, slot, release_ns, wake_ns, sample_ns } = at;
         let held_m = self.held_m;
         let mut flags = tick.flags;
-        let (out, sent_ns, fault): (StepOutput, u64, Option<FaultCause>) = match action {
+        // The supervisor's events travel with the record: the fault log reads them, never
+        // works them out again.
+        if d.fault_began.is_some() {
+            flags |= TraceFlags::FAULT_BEGAN;
+        }
+        if d.recovered {
+            flags |= TraceFlags::RECOVERED;
+        }
+        let (out, sent_ns, fault): (StepOutput, u64, Option<FaultCause>) = match d.action {
             Action::SafeState { cause } => {
                 // The loop alone knows it is in fault: a law waiting is declined or kept here.
                 self.feed.laws.in_fault(self.run_id, cause);
@@ -285,6 +293,7 @@ impl Run<'_> {
                 match self.supervisor.after_step(k, error_m, out.clamped) {
                     Some(cause) => {
                         self.c.note_fault(cause, k);
+                        flags |= TraceFlags::FAULT_BEGAN;
                         let sent = self.safe_state(slot, release_ns, &mut flags)?;
                         (StepOutput { command_v: 0.0, ..out }, sent, Some(cause))
                     }
@@ -485,7 +494,7 @@ fn realtime(law: &mut ControlLaw, p: &LoopParams, first: Arrivals, run: &mut Run
         if tick.input != Input::Good {
             law.spoil_learning_period();
         }
-        let mut rec = run.act(law, d.action, TickAt { k, slot, release_ns, wake_ns, sample_ns }, &tick, !io_clocked)?;
+        let mut rec = run.act(law, &d, TickAt { k, slot, release_ns, wake_ns, sample_ns }, &tick, !io_clocked)?;
         if d.fault_began.is_some() && io_exited {
             rec.flags |= TraceFlags::IO_EXITED;
         }
@@ -559,7 +568,7 @@ fn lockstep(law: &mut ControlLaw, p: &LoopParams, first: Arrivals, run: &mut Run
         }
         let sample_ns = monotonic_ns();
         // Simulated time has no release grid to be clocked by: always wake the I/O process.
-        let rec = run.act(law, d.action, TickAt { k, slot: k, release_ns: k * p.period_ns, wake_ns, sample_ns }, &tick, true)?;
+        let rec = run.act(law, &d, TickAt { k, slot: k, release_ns: k * p.period_ns, wake_ns, sample_ns }, &tick, true)?;
         run.feed.learning.service(law);
         let control_fault = rec.flags & TraceFlags::FAULT != 0;
         run.end_tick(Timing::OnTime, rec, tick.good.as_ref());

@@ -5,6 +5,9 @@
 //! the window. The loop's own lateness is logged but explains nothing. A fault with no evidence
 //! is logged as unexplained (at error level) and counted.
 //!
+//! A fault opens on the record the loop flagged `FAULT_BEGAN` and closes on the one it flagged
+//! `RECOVERED` (or at the run's end): the loop's own events, never worked out again here.
+//!
 //! Never on the real-time thread; reads `/proc/stat` (through the injected `steal_ns`) only when
 //! a window of bad ticks starts and when a fault ends.
 
@@ -85,8 +88,14 @@ impl FaultLog {
             self.steal_at_window_ns = Some(steal_ns());
         }
         let mut ended = None;
-        match (self.current, fault) {
-            (None, Some(cause)) => {
+        let began = fault.filter(|_| t.flags & TraceFlags::FAULT_BEGAN != 0);
+        if let Some(open) = self.current
+            && (t.flags & TraceFlags::RECOVERED != 0 || began.is_some())
+        {
+            ended = Some(self.close(open, t.sequence, "fault over: resuming", scenario, period_ns, &steal_ns));
+        }
+        if let Some(cause) = began {
+            {
                 let io_exited = t.flags & TraceFlags::IO_EXITED != 0;
                 let control = matches!(cause, FaultCause::FollowingError | FaultCause::Clamped);
                 tracing::warn!(
@@ -106,10 +115,6 @@ impl FaultLog {
                 );
                 self.current = Some(Open { cause, since: t.sequence, io_exited });
             }
-            (Some(open), None) => {
-                ended = Some(self.close(open, t.sequence, "fault over: resuming", scenario, period_ns, &steal_ns));
-            }
-            _ => {}
         }
         if good && self.current.is_none() {
             self.last_good_tick = Some(t.sequence);
@@ -181,14 +186,25 @@ mod tests {
 
     const T: u64 = 100_000;
 
-    fn tick(k: u64, good: bool, fault: Option<FaultCause>, io_lateness_ns: u64) -> TickRecord {
+    /// Tick `k`; `fault`: in fault of that cause; `event`: the loop's FAULT_BEGAN/RECOVERED bits.
+    fn tick_with(k: u64, good: bool, fault: Option<FaultCause>, event: u32, io_lateness_ns: u64) -> TickRecord {
         TickRecord {
             sequence: k,
-            flags: if good { 0 } else { TraceFlags::STALE_SAMPLE },
+            flags: event | if good { 0 } else { TraceFlags::STALE_SAMPLE } | if fault.is_some() { TraceFlags::FAULT } else { 0 },
             events: pack_events(None, fault),
             io_lateness_ns,
             ..TickRecord::default()
         }
+    }
+
+    /// Tick `k` with the events a supervisor would give a fault of ticks 13..18.
+    fn tick(k: u64, good: bool, fault: Option<FaultCause>, io_lateness_ns: u64) -> TickRecord {
+        let event = match k {
+            13 => TraceFlags::FAULT_BEGAN,
+            18 => TraceFlags::RECOVERED,
+            _ => 0,
+        };
+        tick_with(k, good, fault, event, io_lateness_ns)
     }
 
     /// Ten good ticks, three missing ones, a fault of five ticks (the backlog of the missing
@@ -230,15 +246,34 @@ mod tests {
         let steal = || 0;
         let times = TickTimes::default();
         let mut log = FaultLog::default();
-        let mut exited = tick(0, false, Some(FaultCause::IoLost), 0);
+        let mut exited = tick_with(0, false, Some(FaultCause::IoLost), TraceFlags::FAULT_BEGAN, 0);
         exited.flags |= TraceFlags::IO_EXITED;
         assert_eq!(log.tick(&exited, &times, "s", T, steal), None);
         assert_eq!(log.end_of_run(5, "s", T, steal), Some(Explanation::IoExited));
-        let mut bad = tick(0, false, Some(FaultCause::BadSamples), 0);
-        bad.flags = TraceFlags::REJECTED_SAMPLE;
+        let mut bad = tick_with(0, false, Some(FaultCause::BadSamples), TraceFlags::FAULT_BEGAN, 0);
+        bad.flags = TraceFlags::REJECTED_SAMPLE | TraceFlags::FAULT | TraceFlags::FAULT_BEGAN;
         log.tick(&bad, &times, "s", T, steal);
-        assert_eq!(log.tick(&tick(1, true, None, 0), &times, "s", T, steal), Some(Explanation::BadSamples));
+        assert_eq!(log.tick(&tick_with(1, true, None, TraceFlags::RECOVERED, 0), &times, "s", T, steal), Some(Explanation::BadSamples));
         assert_eq!(log.end_of_run(2, "s", T, steal), None, "nothing open");
         assert_eq!(log.unexplained, 0);
+    }
+
+    #[test]
+    fn faults_open_and_close_on_the_loops_events_only() {
+        let (steal, times) = (|| 0, TickTimes::default());
+        let mut log = FaultLog::default();
+        // A held fault (on_recovery = "hold"): good samples come back long before the clear.
+        assert_eq!(log.tick(&tick_with(0, false, Some(FaultCause::IoLost), TraceFlags::FAULT_BEGAN, 0), &times, "s", T, steal), None);
+        for k in 1..50 {
+            assert_eq!(log.tick(&tick_with(k, true, Some(FaultCause::IoLost), 0, 0), &times, "s", T, steal), None, "tick {k}");
+        }
+        // A tick out of fault without the loop's RECOVERED does not end it either.
+        assert_eq!(log.tick(&tick_with(50, true, None, 0, 0), &times, "s", T, steal), None);
+        assert_eq!(log.tick(&tick_with(51, true, None, TraceFlags::RECOVERED, 0), &times, "s", T, steal), Some(Explanation::Unexplained));
+        // A control fault right after a resume: the new fault's event closes nothing twice.
+        let mut control = tick_with(60, true, Some(FaultCause::FollowingError), TraceFlags::FAULT_BEGAN, 0);
+        control.flags |= TraceFlags::FAULT;
+        assert_eq!(log.tick(&control, &times, "s", T, steal), None);
+        assert_eq!(log.end_of_run(70, "s", T, steal), Some(Explanation::Control));
     }
 }

@@ -299,7 +299,8 @@ fn a_lockstep_switch_through_the_processes_equals_the_in_process_one() {
     // shows generation 1 pending.
     let mut accepted = false;
     for _ in 0..200 {
-        if text(&galfenol(&instance, &["params"])).contains("# generation 1 pending: offered to the loop, not in effect yet (at tick 1250)") {
+        if text(&galfenol(&instance, &["params"])).contains("# generation 1 pending: offered to the loop, not in effect yet (at tick 1250)")
+        {
             accepted = true;
             break;
         }

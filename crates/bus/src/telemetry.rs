@@ -39,6 +39,10 @@ impl TraceFlags {
     pub const LEARNING_FROZEN: u32 = 1 << 13;
     /// Learning: a period ended on this tick (its figures are in the status's `learning`).
     pub const LEARNING_PERIOD_END: u32 = 1 << 14;
+    /// A fault began on this tick (its cause in [`TraceSample::events`]); the loop decided it.
+    pub const FAULT_BEGAN: u32 = 1 << 15;
+    /// The run resumed on this tick after a fault (by itself, or at an operator's clear).
+    pub const RECOVERED: u32 = 1 << 16;
 }
 
 /// Learning control's state as clients see it (DESIGN §9): in every status snapshot and run
