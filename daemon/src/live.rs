@@ -33,17 +33,26 @@ pub struct Live {
     interval_ticks: u64,
     interval_max_abs_error_m: f64,
     interval_sum_sq_error_m2: f64,
-    /// The loop's counters, as last shipped.
+    /// The loop's counters, as last shipped (the run's report takes them from here).
     pub counters: Counters,
-    pub run_id: u32,
+    /// The last run started (held here only: the run's report reads it from here).
+    pub run: RunIdentity,
     pub running: bool,
-    pub period_ns: u32,
     /// The fault cause of the last tick (0: none).
     fault_cause: u32,
     /// The controller running: the run's first, then the one the loop stepped the last tick with.
     controller: Option<galfenol_control::ControllerKind>,
     /// Learning control after the last tick.
     learning: galfenol_bus::telemetry::LearningSummary,
+}
+
+/// A run as its `RunStarted` record gave it.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct RunIdentity {
+    pub run_id: u32,
+    pub period_ns: u64,
+    /// The controller it started with (its trace file and report are named after it).
+    pub controller: Option<galfenol_control::ControllerKind>,
 }
 
 /// Wall-clock time now, ms since the Unix epoch (0 before it): the stamps of the tuning history
@@ -74,9 +83,8 @@ impl Default for Live {
             interval_max_abs_error_m: 0.0,
             interval_sum_sq_error_m2: 0.0,
             counters: Counters::default(),
-            run_id: 0,
+            run: RunIdentity::default(),
             running: false,
-            period_ns: 0,
             fault_cause: 0,
             controller: None,
             learning: Default::default(),
@@ -87,13 +95,12 @@ impl Default for Live {
 impl Live {
     /// A run begins with `controller`.
     pub fn start_run(&mut self, run_id: u32, period_ns: u64, controller: galfenol_control::ControllerKind) {
-        self.run_id = run_id;
+        self.run = RunIdentity { run_id, period_ns, controller: Some(controller) };
         self.controller = Some(controller);
         self.running = true;
         self.counters = Counters::default();
         self.fault_cause = 0;
         self.learning = Default::default();
-        self.period_ns = period_ns as u32;
     }
 
     /// The controller the snapshots name: the one the loop stepped the last tick with (a switch
@@ -149,10 +156,10 @@ impl Live {
         if self.batch.count == 0 {
             return;
         }
-        self.batch.run_id = self.run_id;
+        self.batch.run_id = self.run.run_id;
         self.batch.batch_sequence = self.batch_sequence;
         self.batch.records_dropped_total = self.counters.records_dropped;
-        self.batch.period_ns = self.period_ns;
+        self.batch.period_ns = self.run.period_ns.min(u64::from(u32::MAX)) as u32;
         if let Err(e) = bus.trace.send_copy(*self.batch) {
             tracing::warn!("publishing a trace batch: {e}");
         }
@@ -163,7 +170,7 @@ impl Live {
     pub fn snapshot(&mut self, bus: &Publishers, setup: &TelemetrySetup, rt: &RtShared) {
         let now = monotonic_ns();
         let rt_flags = rt.flags.load(Ordering::Relaxed);
-        let (scenario, _) = setup.scenario(self.run_id);
+        let (scenario, _) = setup.scenario(self.run.run_id);
         let snapshot = Box::new(StatusSnapshot {
             protocol_version: galfenol_bus::PROTOCOL_VERSION,
             flags: rt_flags
@@ -179,7 +186,7 @@ impl Live {
                 }
                 | if matches!(self.learning.phase, 4 | 5) { StatusFlags::LEARNING_FROZEN } else { 0 },
             snapshot_sequence: self.snapshot_sequence,
-            run_id: self.run_id,
+            run_id: self.run.run_id,
             priority: rt.priority.load(Ordering::Relaxed),
             cpu: rt.cpu.load(Ordering::Relaxed),
             fault_cause: self.fault_cause,

@@ -9,8 +9,8 @@
 
 use crate::fault_log::FaultLog;
 use crate::feed::FeedReceiver;
-use crate::live::{Live, Publishers};
-use crate::record::{Counters, Record, TickRecord, TraceFlags};
+use crate::live::{Live, Publishers, RunIdentity};
+use crate::record::{Record, TickRecord, TraceFlags};
 use crate::report::{Percentiles, RunReport};
 pub use crate::shared::{RtShared, TelemetrySetup};
 use galfenol_bus::ServiceNames;
@@ -38,12 +38,9 @@ fn open_bus(names: &ServiceNames) -> Result<Bus, BusError> {
     Ok(Bus { _node: node, publishers: Publishers { trace, status } })
 }
 
-/// One run in progress: what its report needs, accumulated tick by tick.
+/// One run in progress: what its report accumulates tick by tick (which run it is, and its
+/// counters, it reads from [`Live`]).
 struct RunInProgress {
-    run_id: u32,
-    period_ns: u64,
-    /// The controller the run started with (its trace file and report are named after it).
-    controller: String,
     lateness: Histogram<u64>,
     compute: Histogram<u64>,
     end_to_end: Histogram<u64>,
@@ -56,16 +53,13 @@ struct RunInProgress {
 }
 
 impl RunInProgress {
-    fn start(setup: &TelemetrySetup, run_id: u32, period_ns: u64, controller: &str) -> Self {
-        let (name, window) = setup.scenario(run_id);
+    fn start(setup: &TelemetrySetup, run: RunIdentity) -> Self {
+        let (name, window) = setup.scenario(run.run_id);
         let trace = setup.trace_dir.as_ref().and_then(|dir| {
-            let path = dir.join(trace_file_name(&setup.family, &name, controller));
+            let path = dir.join(trace_file_name(&setup.family, &name, run.controller.map_or(setup.controller.as_str(), |k| k.name())));
             TraceWriter::create(&path).map_err(|e| tracing::error!("{e}")).ok()
         });
         Self {
-            run_id,
-            period_ns,
-            controller: controller.to_owned(),
             lateness: latency_histogram(),
             compute: latency_histogram(),
             end_to_end: latency_histogram(),
@@ -81,6 +75,7 @@ impl RunInProgress {
         &mut self,
         t: &TickRecord,
         times: &crate::record::TickTimes,
+        period_ns: u64,
         realtime: bool,
         learning: &galfenol_bus::telemetry::LearningSummary,
     ) {
@@ -91,7 +86,7 @@ impl RunInProgress {
         }
         let _ = self.compute.record(times.compute_ns.max(1));
         // t_k = k·T with T in s computed first (the experiment's rounding: identical files).
-        let period_s = self.period_ns as f64 * 1e-9;
+        let period_s = period_ns as f64 * 1e-9;
         let row = TraceRow { t_s: t.sequence as f64 * period_s, signals: t.signals, clamped: t.flags & TraceFlags::CLAMPED != 0 };
         self.metrics.add(&row, None);
         self.learn(t, learning);
@@ -138,21 +133,22 @@ impl RunInProgress {
         }
     }
 
-    fn finish(self, setup: &TelemetrySetup, rt: &RtShared, end: crate::record::RunEnd, counters: Counters) -> RunReport {
-        let (name, window) = setup.scenario(self.run_id);
+    fn finish(self, setup: &TelemetrySetup, rt: &RtShared, end: crate::record::RunEnd, live: &Live) -> RunReport {
+        let run = live.run;
+        let (name, window) = setup.scenario(run.run_id);
         let trace_file = self.trace.and_then(|w| w.finish().map_err(|e| tracing::error!("{e}")).ok());
         let m = self.metrics.finish();
         RunReport {
-            run_id: self.run_id,
+            run_id: run.run_id,
             family: setup.family.clone(),
             scenario: name.into_owned(),
-            controller: self.controller,
+            controller: run.controller.map_or(setup.controller.as_str(), |k| k.name()).to_owned(),
             error_window_s: window,
-            period_ns: self.period_ns,
+            period_ns: run.period_ns,
             realtime: setup.realtime,
             degraded: rt.flags.load(Ordering::Relaxed) & StatusFlags::DEGRADED != 0,
             end,
-            counters,
+            counters: live.counters,
             records: self.records,
             wake_lateness: Percentiles::of(&self.lateness),
             compute: Percentiles::of(&self.compute),
@@ -219,7 +215,7 @@ pub fn run(setup: TelemetrySetup, rt: Arc<RtShared>, mut feed: FeedReceiver, don
                 live.start_run(run_id, period_ns, controller);
                 learning = Default::default();
                 fault_log = FaultLog::default();
-                current = Some(RunInProgress::start(&setup, run_id, period_ns, controller.name()));
+                current = Some(RunInProgress::start(&setup, live.run));
             }
             Record::Tick(t) => {
                 // The learning states the loop pushed up to this tick (it pushes before the record).
@@ -233,7 +229,7 @@ pub fn run(setup: TelemetrySetup, rt: Arc<RtShared>, mut feed: FeedReceiver, don
                 live.set_learning(learning);
                 let times = t.times(setup.realtime);
                 if setup.realtime {
-                    fault_log.tick(&t, &times, &setup.scenario(live.run_id).0, u64::from(live.period_ns), galfenol_rt::system::steal_ns);
+                    fault_log.tick(&t, &times, &setup.scenario(live.run.run_id).0, live.run.period_ns, galfenol_rt::system::steal_ns);
                 }
                 if let Some(bus) = &bus {
                     live.tick(&t, &times, setup.realtime);
@@ -242,7 +238,7 @@ pub fn run(setup: TelemetrySetup, rt: Arc<RtShared>, mut feed: FeedReceiver, don
                     }
                 }
                 if let Some(run) = current.as_mut() {
-                    run.tick(&t, &times, setup.realtime, &learning);
+                    run.tick(&t, &times, live.run.period_ns, setup.realtime, &learning);
                 }
             }
             Record::RunEnded { run_id, end } => {
@@ -256,15 +252,10 @@ pub fn run(setup: TelemetrySetup, rt: Arc<RtShared>, mut feed: FeedReceiver, don
                     live.snapshot(&bus.publishers, &setup, &rt);
                 }
                 if setup.realtime {
-                    fault_log.end_of_run(
-                        live.counters.ticks,
-                        &setup.scenario(run_id).0,
-                        u64::from(live.period_ns),
-                        galfenol_rt::system::steal_ns,
-                    );
+                    fault_log.end_of_run(live.counters.ticks, &setup.scenario(run_id).0, live.run.period_ns, galfenol_rt::system::steal_ns);
                 }
-                let Some(run) = current.take().filter(|c| c.run_id == run_id) else { continue };
-                on_report(run.finish(&setup, &rt, end, live.counters));
+                let Some(run) = current.take().filter(|_| live.run.run_id == run_id) else { continue };
+                on_report(run.finish(&setup, &rt, end, &live));
             }
         }
     }
