@@ -268,8 +268,9 @@ impl Run<'_> {
                 // Without a good sample the law gets the measurement that keeps its last error, not
                 // the held position (`ControlLaw::predicted_measurement_m`).
                 let measured_m = if tick.input == Input::Good { held_m } else { law.predicted_measurement_m(slot) };
-                // A new law waiting is switched to at the start of this tick's step.
-                let (out, switched) = self.feed.laws.step(self.run_id, law, slot, measured_m);
+                // A new law waiting is switched to at the start of this tick's step (its tick
+                // counted as the trace counts it, `k`; the law's time is the release, `slot`).
+                let (out, switched) = self.feed.laws.step(self.run_id, law, k, slot, measured_m);
                 if let Some(generation) = switched {
                     self.c.parameter_generation = generation;
                     self.c.parameter_changes += 1;

@@ -95,26 +95,28 @@ impl LoopSlot {
         if later { None } else { self.incoming.pop().ok() }
     }
 
-    /// Step `law` at tick `tick` of run `run_id` with `measured_m`, switching first (bumplessly) to
-    /// a new law waiting in the slot: the old one goes back in the same box (nothing allocated or
-    /// freed here), and the generation switched to is returned. A change built for another run
+    /// Step `law` at tick `k` of run `run_id` (release index `slot`, the law's time) with
+    /// `measured_m`, switching first (bumplessly) to a new law waiting in the slot: the old one
+    /// goes back in the same box (nothing allocated or freed here), and the generation switched to
+    /// is returned. A change's `at_tick` and `applied_at` count ticks (`k`, the trace's sequence),
+    /// not releases: they differ by the releases skipped so far. A change built for another run
     /// goes back unused.
     #[inline]
-    pub fn step(&mut self, run_id: u32, law: &mut ControlLaw, tick: u64, measured_m: f64) -> (StepOutput, Option<u64>) {
-        match self.take(run_id, tick) {
+    pub fn step(&mut self, run_id: u32, law: &mut ControlLaw, k: u64, slot: u64, measured_m: f64) -> (StepOutput, Option<u64>) {
+        match self.take(run_id, k) {
             Some(mut change) if change.run_id == run_id => {
-                let out = change.law.switch_from(law, tick, measured_m, change.fade_ticks);
+                let out = change.law.switch_from(law, slot, measured_m, change.fade_ticks);
                 std::mem::swap(law, &mut change.law);
-                change.applied_at = Some(tick);
+                change.applied_at = Some(k);
                 let generation = change.generation;
                 self.hand_back(change);
                 (out, Some(generation))
             }
             Some(change) => {
                 self.hand_back(change);
-                (law.step(tick, measured_m), None)
+                (law.step(slot, measured_m), None)
             }
-            None => (law.step(tick, measured_m), None),
+            None => (law.step(slot, measured_m), None),
         }
     }
 
@@ -237,9 +239,9 @@ mod tests {
         assert!(tuner.collect().is_none(), "a latched fault keeps it for the clear");
         assert_eq!(tuner.held(), Some((2, FaultCause::FollowingError)));
         let mut running = law(ControllerKind::HobDob);
-        let (_, switched) = lp.step(0, &mut running, 10, 0.0);
+        let (_, switched) = lp.step(0, &mut running, 10, 12, 0.0);
         assert_eq!(switched, Some(2), "taken at the first tick the controller runs again");
-        assert_eq!(tuner.collect().map(|b| (b.applied_at, b.declined)), Some((Some(10), None)));
+        assert_eq!(tuner.collect().map(|b| (b.applied_at, b.declined)), Some((Some(10), None)), "the tick, not the release");
 
         // Another run's law goes back unused, not declined.
         tuner.offer(Box::new(LawChange::new(5, 3, 0, law(ControllerKind::Hob), None))).unwrap();

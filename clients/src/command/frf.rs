@@ -8,7 +8,7 @@
 //! It never touches the loop but through the tuning service, and never waits on the daemon beyond
 //! its replies: the trace is taken as it comes (safe overflow), and a lost batch only costs a retry.
 
-use crate::cli::{ChangeArgs, FrfArgs};
+use crate::cli::{ChangeArgs, FrfArgs, TuneArgs};
 use crate::command::identify::{parse_band, parse_spectrum};
 use crate::command::params::request;
 use crate::exit::BadInput;
@@ -56,17 +56,24 @@ struct ProbeGuard<'a> {
     armed: bool,
 }
 
+/// How long waiting for the trace's first batch, and for each reply while taking the probe back,
+/// lasts at least, whatever `--wait-s` says (it is the wait for the probe's own set: a short one
+/// must not leave the probe on).
+const MIN_WAIT_S: f64 = 5.0;
+
 impl ProbeGuard<'_> {
-    /// Set the probe's amplitude back to 0. A daemon in fault takes no parameter set: wait for
-    /// its recovery (10 s at most) rather than leave the probe in the live set.
+    /// Set the probe's amplitude back to 0. A daemon in fault takes no parameter set, and one
+    /// still applying the probe's own set (its reply lost) is busy: retry (10 s at most) rather
+    /// than leave the probe in the live set.
     fn remove(&mut self) -> anyhow::Result<u64> {
         self.armed = false;
         let change = ChangeArgs { fade_ms: None, at_tick: None };
+        let tune = TuneArgs { daemon: self.args.tune.daemon.clone(), wait_s: self.args.tune.wait_s.max(MIN_WAIT_S) };
         let deadline = Instant::now() + Duration::from_secs(10);
         loop {
-            let (reply, text) = request(&self.args.tune, &change, ParamOp::SET, "controller.probe.amplitude_v=0.0")?;
+            let (reply, text) = request(&tune, &change, ParamOp::SET, "controller.probe.amplitude_v=0.0")?;
             match reply.status {
-                ParamStatus::REFUSED if text.contains("in fault") && Instant::now() < deadline => {
+                ParamStatus::REFUSED if (text.contains("in fault") || text.starts_with("busy")) && Instant::now() < deadline => {
                     std::thread::sleep(Duration::from_millis(100));
                 }
                 ParamStatus::REFUSED => anyhow::bail!("the daemon refused to remove the probe: {text}"),
@@ -266,7 +273,7 @@ pub fn run(args: FrfArgs) -> anyhow::Result<()> {
     let mut client = Client::attach(&args.tune.daemon.instance, "galfenol-frf")?.ok_or_else(|| {
         BadInput(format!("no daemon is running on instance \"{}\" (it has no telemetry services)", args.tune.daemon.instance))
     })?;
-    let sample_period_s = first_batch(&mut client, &args.tune.daemon.instance, args.tune.wait_s)?;
+    let sample_period_s = first_batch(&mut client, &args.tune.daemon.instance, args.tune.wait_s.max(MIN_WAIT_S))?;
     segment.period_samples = (period_s / sample_period_s).round() as usize;
     // The same program the daemon builds from the same keys (the daemon checks it against its
     // command limit; here only what needs no limit).
