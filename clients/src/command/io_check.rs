@@ -1,12 +1,12 @@
 //! `galfenol io-check`: check a running I/O process against every rule of the I/O contract (the
-//! session and the verdicts live in `galfenol-iocheck`); prints the table and maps it to the exit
+//! session and the verdicts live in `galfenol_io::check`); prints the table and maps it to the exit
 //! status: 0 every rule holds, 1 one fails (or the session could not run), 2 bad input.
 
 use crate::cli::IoCheckArgs;
 use crate::exit::BadInput;
 use comfy_table::{ContentArrangement, Table, presets::UTF8_FULL_CONDENSED};
 use galfenol_bus::ServiceNames;
-use galfenol_iocheck::{CheckOptions, RunIds};
+use galfenol_io::check::{CheckOptions, RunIds, plan::MIN_CEILING_V};
 use std::process::ExitCode;
 
 pub fn run(args: IoCheckArgs) -> anyhow::Result<ExitCode> {
@@ -20,10 +20,10 @@ pub fn run(args: IoCheckArgs) -> anyhow::Result<ExitCode> {
         Some(v) => (v, "--command-ceiling-v".to_owned()),
         None => (config.plant_sim.command_ceiling_v, format!("{}: plant_sim.command_ceiling_v", args.config.display())),
     };
-    if !(command_ceiling_v.is_finite() && command_ceiling_v >= galfenol_iocheck::plan::MIN_CEILING_V) {
+    if !(command_ceiling_v.is_finite() && command_ceiling_v >= MIN_CEILING_V) {
         return Err(BadInput(format!(
             "{ceiling_from}: io-check tests a command ceiling of at least {} V (its own commands go up to ±0.5 V), got {command_ceiling_v}",
-            galfenol_iocheck::plan::MIN_CEILING_V
+            MIN_CEILING_V
         ))
         .into());
     }
@@ -45,7 +45,7 @@ pub fn run(args: IoCheckArgs) -> anyhow::Result<ExitCode> {
         opts.command_ceiling_v,
         if args.hardware { "hardware (LOCKSTEP must be refused)" } else { "simulator (LOCKSTEP must be answered)" }
     );
-    let outcome = galfenol_iocheck::check(&opts, &stop)?;
+    let outcome = galfenol_io::check::check(&opts, &stop)?;
     let report = &outcome.report;
 
     let mut table = Table::new();

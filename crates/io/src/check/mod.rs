@@ -1,6 +1,6 @@
-//! `galfenol io-check`: plays the daemon's side of the I/O contract (docs/io-contract.md)
-//! against a running I/O process, the simulator or a lab's hardware I/O process, and judges
-//! every rule of the contract from what came back.
+//! io-check (`galfenol io-check`): plays the daemon's side of the I/O contract
+//! (docs/io-contract.md) against a running I/O process, the simulator or a lab's hardware I/O
+//! process, and judges every rule of the contract from what came back.
 //!
 //! - [`plan`]: the scripted session (what is sent at each tick; pure);
 //! - [`driver`]: the bus, the release grid and the record (the only module that does I/O);
@@ -9,7 +9,7 @@
 //! - [`watchdog`]: what the process declares its output does if it stops (reported, warned
 //!   about for hardware without one; never a verdict).
 //!
-//! This crate never decides control and never starts or stops another process.
+//! This module never decides control and never starts or stops another process.
 
 pub mod driver;
 pub mod evaluate;

@@ -6,7 +6,7 @@
 //!
 //! Pure: a [`Session`] in, text out; never talks to the bus, never reads a clock.
 
-use crate::session::Session;
+use crate::check::session::Session;
 use galfenol_bus::HardwareWatchdog;
 use std::collections::BTreeSet;
 
@@ -92,7 +92,7 @@ fn unkey(k: (u8, u16)) -> HardwareWatchdog {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::synthetic::{Fault, session};
+    use crate::check::synthetic::{Fault, session};
     use galfenol_bus::SampleFlags;
 
     fn declaring(hardware: bool, declaration: Option<HardwareWatchdog>) -> Session {

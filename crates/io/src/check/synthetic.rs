@@ -5,8 +5,8 @@
 //! their publish, hold over gaps, 0 V for non-finite commands, commands beyond its ±10 V ceiling
 //! clamped to it, the safe state at the timeout.
 
-use crate::plan::{self, Action, Plan, RunIds};
-use crate::session::{Purpose, Received, Sent, Session, Stage};
+use crate::check::plan::{self, Action, Plan, RunIds};
+use crate::check::session::{Purpose, Received, Sent, Session, Stage};
 use galfenol_bus::{Actuation, ActuationFlags, SampleFlags, SensorSample};
 
 /// One deliberate violation (or none).
@@ -157,7 +157,7 @@ pub fn session(fault: Fault, hardware: bool) -> Session {
     let mut outputs: Vec<(u64, f64)> = vec![(arm_ns, 0.0)];
     let mut valid_ns: Vec<u64> = vec![arm_ns];
     let first_gap = plan.gaps().next().unwrap_or(0);
-    let first_non_finite = plan.events.iter().find(|(_, e)| matches!(e, crate::plan::Event::NonFinite(_))).map_or(0, |(k, _)| *k);
+    let first_non_finite = plan.events.iter().find(|(_, e)| matches!(e, crate::check::plan::Event::NonFinite(_))).map_or(0, |(k, _)| *k);
     for a in m.s.sent.clone().iter().filter(|a| a.stage == Stage::Main) {
         let k = a.actuation.sequence;
         let late = fault == Fault::LateArrivals

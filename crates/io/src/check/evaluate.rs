@@ -30,8 +30,8 @@
 //! - Rules are judged on the samples that came: a sample lost to a stall (the subscriber keeps
 //!   16) is no violation; the safe state is judged on every sample after timeout + 2T.
 
-use crate::plan::{self, Plan};
-use crate::session::{Purpose, Received, Sent, Session, Stage};
+use crate::check::plan::{self, Plan};
+use crate::check::session::{Purpose, Received, Sent, Session, Stage};
 use galfenol_bus::histogram::Percentiles;
 use galfenol_bus::{PROTOCOL_VERSION, SampleFlags};
 use std::collections::{BTreeMap, HashMap};
@@ -999,7 +999,7 @@ impl<'a> Ctx<'a> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::synthetic::{Fault, session};
+    use crate::check::synthetic::{Fault, session};
 
     fn failing(report: &Report) -> Vec<Rule> {
         report.rows.iter().filter(|r| r.verdict == Verdict::Fail).map(|r| r.rule).collect()
@@ -1119,7 +1119,8 @@ mod tests {
         assert_eq!(report.rows.len(), 13);
         assert_eq!(report.row(Rule::Grid).unwrap().verdict, Verdict::Fail, "out of order and off the grid");
         // Nothing at all.
-        let empty = crate::session::Session::new(Plan::standard(100_000, 10_000_000, 10.0), false, crate::plan::RunIds::within(4));
+        let empty =
+            crate::check::session::Session::new(Plan::standard(100_000, 10_000_000, 10.0), false, crate::check::plan::RunIds::within(4));
         let report = evaluate(&empty);
         assert_eq!(report.passed(), 0, "{}", show(&report));
     }

@@ -1,14 +1,14 @@
 //! The daemon's side of the bus, for io-check: opens the instance's I/O services exactly as
-//! galfenold does (`daemon/src/io.rs`), runs the scripted session of [`crate::plan`] on an
+//! galfenold does (`daemon/src/io.rs`), runs the scripted session of [`crate::check::plan`] on an
 //! absolute release grid and records every actuation it sends and every sample it receives.
 //!
-//! It never judges what it records (that is [`crate::evaluate`]), and never trusts another
+//! It never judges what it records (that is [`crate::check::evaluate`]), and never trusts another
 //! process's bytes: a sample is copied out of the subscriber as plain data and only compared,
 //! never used as an index, a length or a duration. Unlike the daemon it notifies the actuation
 //! event after every actuation: it cannot know whether the process under test is clocked.
 
-use crate::plan::{self, Action, Plan, RunIds};
-use crate::session::{Purpose, Received, Sent, Session, Stage};
+use crate::check::plan::{self, Action, Plan, RunIds};
+use crate::check::session::{Purpose, Received, Sent, Session, Stage};
 use galfenol_bus::ports::{BusError, IoServices, Ipc, node, port_error, transfer_error};
 use galfenol_bus::{Actuation, ActuationFlags, PROTOCOL_VERSION, SensorSample, ServiceNames};
 use galfenol_rt::clock::monotonic_ns;

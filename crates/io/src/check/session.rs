@@ -2,7 +2,7 @@
 //! part of the session each belongs to and the times. Plain data, filled by the driver and read
 //! by the evaluation; this module never talks to the bus, never reads a clock and never judges.
 
-use crate::plan::{Plan, RunIds};
+use crate::check::plan::{Plan, RunIds};
 use galfenol_bus::{Actuation, SensorSample};
 
 /// The part of the session a message belongs to (in session order).
