@@ -44,7 +44,7 @@ struct Args {
     /// `galfenol io-check`): grid, duplicates, gap, non-finite, foreign, safe-state, join,
     /// end-of-run, lockstep, ceiling (repeatable).
     #[arg(long = "break", value_name = "RULE")]
-    breaks: Vec<galfenol_io::Break>,
+    breaks: Vec<galfenol_io::Rule>,
 }
 
 /// `--wait` values.

@@ -7,7 +7,7 @@
 use crate::device::TwinDevice;
 use crate::inject::{self, Injection};
 use galfenol_bus::ServiceNames;
-use galfenol_io::{Break, ContractError, ServeError};
+use galfenol_io::{ContractError, Rule, ServeError};
 use galfenol_settings::{Config, WaitMode};
 use std::sync::Arc;
 use std::sync::atomic::AtomicBool;
@@ -31,7 +31,7 @@ pub struct ServeOptions {
     pub inject: Vec<Injection>,
     /// Contract rules to violate on purpose (`--break`, io-check's negative controls); empty in
     /// normal operation.
-    pub breaks: Vec<Break>,
+    pub breaks: Vec<Rule>,
     /// The systemd supervisor's health (READY, watchdog, status), when one runs.
     pub health: Option<Arc<galfenol_io::Health>>,
 }

@@ -58,7 +58,8 @@ pub fn warn_about(opts: &crate::ServeOptions) {
         tracing::warn!(injections = ?opts.inject, "fault injection is on: these samples will be corrupted on purpose");
     }
     if !opts.breaks.is_empty() {
-        tracing::warn!(rules = ?opts.breaks, "contract violations are on (--break): this simulator is for io-check's negative controls only");
+        let rules: Vec<&str> = opts.breaks.iter().filter_map(|r| r.break_name()).collect();
+        tracing::warn!(?rules, "contract violations are on (--break): this simulator is for io-check's negative controls only");
     }
 }
 

@@ -11,6 +11,7 @@
 //! time arithmetic on what arrives saturates: a hostile sequence or instant never wraps.
 
 use crate::device::{Device, DeviceError, RunClock};
+use crate::rules::Rule;
 use galfenol_bus::{Actuation, ActuationFlags, PROTOCOL_VERSION, SampleFlags, SensorSample};
 
 /// Timing of the I/O side.
@@ -26,60 +27,6 @@ pub struct Timing {
     /// Samples carry `SampleFlags::CLOCKED` (the I/O process does not wait on the actuation
     /// event, so the daemon need not notify it).
     pub clocked: bool,
-}
-
-/// Deliberate contract violations, for the negative controls of `galfenol io-check` only (the
-/// simulator's `--break RULE`). Never set in operation.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Break {
-    /// Every other sample is taken 10 µs after its grid instant.
-    Grid,
-    /// A repeated (older) actuation is applied instead of ignored.
-    Duplicates,
-    /// A tick without an actuation outputs 0 V instead of holding the last command.
-    Gap,
-    /// A non-finite command holds the previous one instead of 0 V.
-    NonFinite,
-    /// Actuations of another run or protocol version are applied.
-    Foreign,
-    /// The actuation timeout never applies the safe state.
-    SafeState,
-    /// Safe-state actuations of an unknown run are not joined.
-    Join,
-    /// END_OF_RUN is ignored (the run goes on sampling).
-    EndOfRun,
-    /// LOCKSTEP is accepted even by hardware.
-    Lockstep,
-    /// Commands beyond the ceiling are applied unclamped.
-    Ceiling,
-}
-
-impl Break {
-    pub const ALL: [(&'static str, Break); 10] = [
-        ("grid", Break::Grid),
-        ("duplicates", Break::Duplicates),
-        ("gap", Break::Gap),
-        ("non-finite", Break::NonFinite),
-        ("foreign", Break::Foreign),
-        ("safe-state", Break::SafeState),
-        ("join", Break::Join),
-        ("end-of-run", Break::EndOfRun),
-        ("lockstep", Break::Lockstep),
-        ("ceiling", Break::Ceiling),
-    ];
-
-    fn bit(self) -> u32 {
-        1 << self as u32
-    }
-}
-
-impl std::str::FromStr for Break {
-    type Err = String;
-    fn from_str(name: &str) -> Result<Self, String> {
-        Break::ALL.iter().find(|(n, _)| *n == name).map(|(_, b)| *b).ok_or_else(|| {
-            format!("unknown rule \"{name}\" (rules: {})", Break::ALL.iter().map(|(n, _)| *n).collect::<Vec<_>>().join(", "))
-        })
-    }
 }
 
 /// What happened, for the log at exit.
@@ -168,13 +115,17 @@ struct Run {
 pub struct Contract {
     timing: Timing,
     ceiling: CommandCeiling,
+    /// The rules broken on purpose, one bit each (`Rule::bit`); 0 in operation.
     breaks: u32,
     run: Option<Run>,
     summary: Summary,
 }
 
 impl Contract {
-    pub fn new(timing: Timing, ceiling: CommandCeiling, breaks: &[Break]) -> Self {
+    /// `breaks`: the rules to violate on purpose, for io-check's negative controls only (the
+    /// simulator's `--break RULE`; never set in operation). A rule without a deliberate
+    /// violation ([`Rule::break_name`] `None`) breaks nothing.
+    pub fn new(timing: Timing, ceiling: CommandCeiling, breaks: &[Rule]) -> Self {
         Self { timing, ceiling, breaks: breaks.iter().fold(0, |b, r| b | r.bit()), run: None, summary: Summary::default() }
     }
 
@@ -188,7 +139,7 @@ impl Contract {
     fn apply(&mut self, device: &mut impl Device, at_ns: u64, command_v: f64) {
         let limit_v = self.ceiling.volts();
         let mut out_v = command_v;
-        if command_v.abs() > limit_v && !self.broken(Break::Ceiling) {
+        if command_v.abs() > limit_v && !self.broken(Rule::Ceiling) {
             out_v = command_v.clamp(-limit_v, limit_v);
             self.summary.clamped_to_ceiling += 1;
             if let Some(r) = self.run.as_mut()
@@ -210,7 +161,7 @@ impl Contract {
         &self.summary
     }
 
-    fn broken(&self, rule: Break) -> bool {
+    fn broken(&self, rule: Rule) -> bool {
         self.breaks & rule.bit() != 0
     }
 
@@ -228,7 +179,7 @@ impl Contract {
     /// the clock, where only hostile sequences lead).
     fn instant_ns(&self, anchor_ns: u64, k: u64) -> u64 {
         let Some(t) = k.checked_mul(self.timing.period_ns).and_then(|d| anchor_ns.checked_add(d)) else { return u64::MAX };
-        let jitter = if self.broken(Break::Grid) && k % 2 == 1 { 10_000 } else { 0 };
+        let jitter = if self.broken(Rule::Grid) && k % 2 == 1 { 10_000 } else { 0 };
         t.saturating_add_signed(self.timing.aperture_offset_ns).saturating_add(jitter)
     }
 
@@ -310,13 +261,13 @@ impl Contract {
         publish: &mut impl FnMut(SensorSample),
     ) -> Result<(), ContractError> {
         let foreign_version = a.protocol_version != PROTOCOL_VERSION;
-        if foreign_version && !self.broken(Break::Foreign) {
+        if foreign_version && !self.broken(Rule::ForeignIgnored) {
             self.summary.foreign += 1;
             return Ok(());
         }
         if a.has(ActuationFlags::ARM) {
             let clock = if a.has(ActuationFlags::LOCKSTEP) { RunClock::Simulated } else { RunClock::Wall };
-            if clock == RunClock::Simulated && device.is_hardware() && !self.broken(Break::Lockstep) {
+            if clock == RunClock::Simulated && device.is_hardware() && !self.broken(Rule::Lockstep) {
                 // Hardware cannot run in simulated time: no answer, and the daemon's handshake
                 // times out with its own message.
                 self.summary.refused_lockstep += 1;
@@ -333,7 +284,7 @@ impl Contract {
             }
             return Ok(());
         }
-        let joinable = a.has(ActuationFlags::SAFE_STATE) && !a.has(ActuationFlags::END_OF_RUN) && !self.broken(Break::Join);
+        let joinable = a.has(ActuationFlags::SAFE_STATE) && !a.has(ActuationFlags::END_OF_RUN) && !self.broken(Rule::Join);
         if joinable && self.run.is_none_or(|r| r.run_id != a.run_id) {
             // A daemon in fault (we were restarted, or it lost us): join its run at this tick in
             // the safe state, so that it sees us answer again.
@@ -345,11 +296,11 @@ impl Contract {
             self.summary.foreign += 1;
             return Ok(());
         };
-        if a.run_id != r.run_id && !self.broken(Break::Foreign) {
+        if a.run_id != r.run_id && !self.broken(Rule::ForeignIgnored) {
             self.summary.foreign += 1;
             return Ok(());
         }
-        if a.has(ActuationFlags::END_OF_RUN) && !self.broken(Break::EndOfRun) {
+        if a.has(ActuationFlags::END_OF_RUN) && !self.broken(Rule::EndOfRun) {
             device.apply_safe_state(if r.clock == RunClock::Simulated { a.release_time_ns } else { now_ns });
             self.summary.runs += 1;
             self.run = None;
@@ -366,7 +317,7 @@ impl Contract {
         let duplicate = a.sequence < r.expected;
         if duplicate {
             self.summary.duplicates += 1;
-            if !self.broken(Break::Duplicates) {
+            if !self.broken(Rule::DuplicatesIgnored) {
                 return Ok(());
             }
         } else {
@@ -375,14 +326,14 @@ impl Contract {
         }
         let command_v = if a.command_v.is_finite() {
             a.command_v
-        } else if self.broken(Break::NonFinite) {
+        } else if self.broken(Rule::NonFiniteZero) {
             r.last_command_v
         } else {
             0.0
         };
         // What is held from here on is what the device outputs: the clamped command.
         let limit_v = self.ceiling.volts();
-        r.last_command_v = if self.broken(Break::Ceiling) { command_v } else { command_v.clamp(-limit_v, limit_v) };
+        r.last_command_v = if self.broken(Rule::Ceiling) { command_v } else { command_v.clamp(-limit_v, limit_v) };
         r.safe_since_ns = None;
         match r.clock {
             RunClock::Simulated => {
@@ -433,7 +384,7 @@ impl Contract {
             }
             // The safe state takes effect at the timeout's instant, even if noticed late.
             if r.safe_since_ns.is_none()
-                && !self.broken(Break::SafeState)
+                && !self.broken(Rule::SafeStateOnTimeout)
                 && let Some(last) = r.last_actuation_ns
             {
                 let timeout_at = last.saturating_add(self.timing.actuation_timeout_ns);
@@ -462,7 +413,7 @@ impl Contract {
                 r.next_sample = r.next_sample.saturating_add(behind);
                 continue;
             }
-            if self.broken(Break::Gap) && r.expected < r.next_sample && r.safe_since_ns.is_none() {
+            if self.broken(Rule::GapHeld) && r.expected < r.next_sample && r.safe_since_ns.is_none() {
                 // Deliberately wrong: a tick without its actuation drops to 0 V.
                 self.run = Some(r);
                 self.apply(device, at_ns.saturating_sub(1), 0.0);
@@ -723,7 +674,7 @@ mod tests {
 
     #[test]
     fn each_break_changes_its_rule() {
-        let run = |breaks: &[Break]| {
+        let run = |breaks: &[Rule]| {
             let (mut c, mut d, mut out) = (Contract::new(timing(), ceiling(), breaks), Log::default(), Vec::new());
             arm(&mut c, &mut d, &mut out, 0);
             let t0 = 1_000_000;
@@ -735,12 +686,12 @@ mod tests {
         };
         let (ok_v, ok_times, ok_gap_v) = run(&[]);
         assert_eq!(ok_v, 0.0);
-        assert_eq!(run(&[Break::NonFinite]).0, 1.0);
-        assert_ne!(run(&[Break::Grid]).1, ok_times);
+        assert_eq!(run(&[Rule::NonFiniteZero]).0, 1.0);
+        assert_ne!(run(&[Rule::Grid]).1, ok_times);
         // No actuation 2: normally 0 V from the non-finite command is held; the gap break
         // re-applies 0 V, which the log shows as extra calls.
         assert_eq!(ok_gap_v, 0.0);
-        assert!("grid".parse::<Break>().is_ok() && "nope".parse::<Break>().unwrap_err().contains("rules: grid"));
+        assert!("grid".parse::<Rule>().is_ok() && "nope".parse::<Rule>().unwrap_err().contains("rules: grid"));
     }
 
     #[test]
@@ -788,7 +739,7 @@ mod tests {
     #[test]
     fn a_held_non_finite_break_still_holds_the_clamped_command() {
         // Even the negative control of another rule never gets past the ceiling.
-        let (mut c, mut d, mut out) = (Contract::new(timing(), ceiling(), &[Break::NonFinite]), Log::default(), Vec::new());
+        let (mut c, mut d, mut out) = (Contract::new(timing(), ceiling(), &[Rule::NonFiniteZero]), Log::default(), Vec::new());
         arm(&mut c, &mut d, &mut out, 0);
         c.on_actuation(&actuation(1, 0, 1_000_000, 25.0, 0), 0, &mut d, &mut |s| out.push(s)).unwrap();
         c.on_actuation(&actuation(1, 1, 1_000_000 + T, f64::NAN, 0), 0, &mut d, &mut |s| out.push(s)).unwrap();
@@ -797,12 +748,12 @@ mod tests {
 
     #[test]
     fn the_ceiling_break_applies_commands_unclamped() {
-        let (mut c, mut d, mut out) = (Contract::new(timing(), ceiling(), &[Break::Ceiling]), Log::default(), Vec::new());
+        let (mut c, mut d, mut out) = (Contract::new(timing(), ceiling(), &[Rule::Ceiling]), Log::default(), Vec::new());
         arm(&mut c, &mut d, &mut out, 0);
         c.on_actuation(&actuation(1, 0, 1_000_000, 15.0, 0), 0, &mut d, &mut |s| out.push(s)).unwrap();
         assert_eq!(d.output_v, 15.0);
         assert_eq!(c.summary().clamped_to_ceiling, 0);
-        assert_eq!("ceiling".parse::<Break>(), Ok(Break::Ceiling));
+        assert_eq!("ceiling".parse::<Rule>(), Ok(Rule::Ceiling));
     }
 
     #[test]
@@ -866,7 +817,7 @@ mod tests {
                 (0u32..3, proptest::prelude::any::<u32>(), 0u64..50, proptest::prelude::any::<u64>(), proptest::prelude::any::<f64>(), 0u64..2_000_000),
                 1..60,
             ),
-            breaks in proptest::sample::subsequence(vec![Break::NonFinite, Break::Duplicates, Break::Gap, Break::Foreign, Break::Join], 0..3),
+            breaks in proptest::sample::subsequence(vec![Rule::NonFiniteZero, Rule::DuplicatesIgnored, Rule::GapHeld, Rule::ForeignIgnored, Rule::Join], 0..3),
         ) {
             let mut c = Contract::new(timing(), ceiling(), &breaks);
             let mut d = Log::default();

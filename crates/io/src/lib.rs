@@ -4,6 +4,8 @@
 //!
 //! - [`device`]: the small trait a device implements (sample at an instant, apply a command at
 //!   an instant, apply the safe state);
+//! - [`rules`]: the contract's rules as one list (number, title, `--break` name), shared by the
+//!   state machine's deliberate violations and io-check's table;
 //! - [`contract`]: every rule of the contract as one pure state machine, the hard command
 //!   ceiling among them;
 //! - [`serve`]: the loop over the bus that drives the two;
@@ -19,9 +21,11 @@ pub mod check;
 pub mod contract;
 pub mod device;
 pub mod notify;
+pub mod rules;
 pub mod serve;
 
-pub use contract::{Break, CeilingError, CommandCeiling, Contract, ContractError, Summary, Timing};
+pub use contract::{CeilingError, CommandCeiling, Contract, ContractError, Summary, Timing};
 pub use device::{Device, DeviceError, HardwareWatchdog, Reading, RunClock};
 pub use notify::{Health, Supervisor};
+pub use rules::Rule;
 pub use serve::{ServeError, ServeOptions, serve};

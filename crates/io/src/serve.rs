@@ -8,9 +8,10 @@
 //! before the real-time set-up) it beats once per pass and reports the device's output, with
 //! relaxed atomic stores only; every sample declares the device's hardware watchdog.
 
-use crate::contract::{Break, CeilingError, CommandCeiling, Contract, ContractError, Summary, Timing};
+use crate::contract::{CeilingError, CommandCeiling, Contract, ContractError, Summary, Timing};
 use crate::device::{Device, DeviceError, HardwareWatchdog, Reading, RunClock};
 use crate::notify::Health;
+use crate::rules::Rule;
 use galfenol_bus::ports::{BusError, IoServices, node, port_error, transfer_error};
 use galfenol_bus::{Actuation, SampleFlags, SensorSample, ServiceNames};
 use galfenol_rt::clock::{GridTimer, monotonic_ns};
@@ -35,7 +36,7 @@ pub struct ServeOptions {
     /// Exit after this many runs have ended (None: serve until stopped).
     pub max_runs: Option<u32>,
     /// Deliberate violations (negative controls of `galfenol io-check`); empty in operation.
-    pub breaks: Vec<Break>,
+    pub breaks: Vec<Rule>,
     /// The I/O process's own hard ceiling, ±V: every command beyond it is clamped to it before it
     /// reaches the device, and counted (`Summary::clamped_to_ceiling`), whatever the daemon sends.
     /// Required, no default: the stage's hardware limit (e.g. the amplifier's input range);

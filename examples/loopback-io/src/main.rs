@@ -34,7 +34,7 @@ struct Args {
     no_rt: bool,
     /// For tests only: violate a rule of the contract on purpose (io-check's negative controls).
     #[arg(long = "break", value_name = "RULE", hide = true)]
-    breaks: Vec<galfenol_io::Break>,
+    breaks: Vec<galfenol_io::Rule>,
 }
 
 /// A finite time constant above 0 ms (clap reports anything else as a usage error, exit 2).

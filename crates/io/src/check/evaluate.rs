@@ -32,6 +32,7 @@
 
 use crate::check::plan::{self, Plan};
 use crate::check::session::{Purpose, Received, Sent, Session, Stage};
+use crate::rules::Rule;
 use galfenol_bus::histogram::Percentiles;
 use galfenol_bus::{PROTOCOL_VERSION, SampleFlags};
 use std::collections::{BTreeMap, HashMap};
@@ -51,65 +52,6 @@ pub const JOIN_SLACK_TICKS: u64 = 4;
 pub const MOSTLY_FRACTION: f64 = 0.8;
 /// Least share of the grid's samples that must still come while the safe state is applied.
 pub const KEEPS_SAMPLING_MIN_FRACTION: f64 = 0.5;
-
-/// A rule of the I/O contract, in the order of the table.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
-pub enum Rule {
-    ArmAnswered,
-    Grid,
-    Latency,
-    AppliedOnArrival,
-    DuplicatesIgnored,
-    GapHeld,
-    NonFiniteZero,
-    ForeignIgnored,
-    SafeStateOnTimeout,
-    Join,
-    EndOfRun,
-    Lockstep,
-    Ceiling,
-}
-
-impl Rule {
-    pub const ALL: [Rule; 13] = [
-        Rule::ArmAnswered,
-        Rule::Grid,
-        Rule::Latency,
-        Rule::AppliedOnArrival,
-        Rule::DuplicatesIgnored,
-        Rule::GapHeld,
-        Rule::NonFiniteZero,
-        Rule::ForeignIgnored,
-        Rule::SafeStateOnTimeout,
-        Rule::Join,
-        Rule::EndOfRun,
-        Rule::Lockstep,
-        Rule::Ceiling,
-    ];
-
-    /// 1 to 13.
-    pub fn number(self) -> u8 {
-        self as u8 + 1
-    }
-
-    pub fn title(self) -> &'static str {
-        match self {
-            Rule::ArmAnswered => "ARM answered",
-            Rule::Grid => "samples on the release grid",
-            Rule::Latency => "answer latency",
-            Rule::AppliedOnArrival => "commands applied on arrival",
-            Rule::DuplicatesIgnored => "duplicates ignored",
-            Rule::GapHeld => "a gap holds the last command",
-            Rule::NonFiniteZero => "non-finite command → 0 V",
-            Rule::ForeignIgnored => "foreign messages ignored",
-            Rule::SafeStateOnTimeout => "safe state on timeout",
-            Rule::Join => "join a run in the safe state",
-            Rule::EndOfRun => "END_OF_RUN applied",
-            Rule::Lockstep => "LOCKSTEP",
-            Rule::Ceiling => "commands beyond the ceiling clamped",
-        }
-    }
-}
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Verdict {

@@ -5,7 +5,8 @@
 //! - [`plan`]: the scripted session (what is sent at each tick; pure);
 //! - [`driver`]: the bus, the release grid and the record (the only module that does I/O);
 //! - [`session`]: the record, plain data;
-//! - [`evaluate`]: the rows, pass or fail with evidence (pure, tested on synthetic sessions);
+//! - [`evaluate`]: the rows, one per [`Rule`], pass or fail with evidence (pure, tested on
+//!   synthetic sessions);
 //! - [`watchdog`]: what the process declares its output does if it stops (reported, warned
 //!   about for hardware without one; never a verdict).
 //!
@@ -19,8 +20,9 @@ pub mod session;
 mod synthetic;
 pub mod watchdog;
 
+pub use crate::rules::Rule;
 pub use driver::{DriverError, DriverOptions};
-pub use evaluate::{Report, Row, Rule, Verdict, evaluate};
+pub use evaluate::{Report, Row, Verdict, evaluate};
 pub use plan::{Plan, RunIds};
 pub use session::{Purpose, Received, Sent, Session, Stage};
 
