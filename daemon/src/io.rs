@@ -6,24 +6,20 @@
 //! (`SampleFlags::CLOCKED`), one event notification (a syscall).
 
 use crate::intake::Arrivals;
-use galfenol_bus::ports::{BusError, IoServices, Ipc, port_error, transfer_error};
+use galfenol_bus::ports::{BusError, ControllerPorts, Ipc, transfer_error};
 use galfenol_bus::{Actuation, SensorSample, ServiceNames};
 use galfenol_rt::clock::monotonic_ns;
 use galfenol_settings::WaitMode;
 use iceoryx2::port::listener::{Listener, ListenerWaitError};
-use iceoryx2::port::notifier::Notifier;
-use iceoryx2::port::publisher::Publisher;
-use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::Node;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
-/// The daemon's ports.
+/// The daemon's ports, opened as io-check opens them (`ControllerPorts`), and the sample-event
+/// listener if the wait mode needs one.
 pub struct DaemonIo {
     names: ServiceNames,
-    publisher: Publisher<Ipc, Actuation, ()>,
-    subscriber: Subscriber<Ipc, SensorSample, ()>,
-    notifier: Notifier<Ipc>,
+    ports: ControllerPorts,
     listener: Option<Listener<Ipc>>,
     /// Test-only: hold every actuation this long before publishing it (an injected actuation
     /// delay, `galfenold --test-actuation-delay-us`); 0 in operation.
@@ -57,21 +53,16 @@ impl DaemonIo {
     /// Create the ports on `node`. `wait` chooses whether a sensor-event listener is created
     /// (needed only to sleep while waiting in lockstep).
     pub fn new(node: &Node<Ipc>, names: &ServiceNames, wait: WaitMode) -> Result<Self, BusError> {
-        let io = IoServices::open(node, names)?;
-        let publisher = io
-            .actuation
-            .publisher_builder()
-            .max_loaned_samples(2)
-            .create()
-            .map_err(|e| io.publisher_error("daemon (galfenold)", &names.actuation(), e))?;
-        let subscriber = io.sensor.subscriber_builder().create().map_err(|e| port_error(&names.sensor(), e))?;
-        let notifier = io.actuation_event.notifier_builder().create().map_err(|e| port_error(&names.actuation_event(), e))?;
-        let listener = match wait {
-            WaitMode::Event => Some(io.sensor_event.listener_builder().create().map_err(|e| port_error(&names.sensor_event(), e))?),
+        const ROLE: &str = "daemon (galfenold)";
+        let (ports, listener) = match wait {
+            WaitMode::Event => {
+                let (ports, listener) = ControllerPorts::open_listening(node, names, ROLE)?;
+                (ports, Some(listener))
+            }
             // The daemon's `sample_wait` is validated to event or spin; a clock has nothing to wait on here.
-            WaitMode::Spin | WaitMode::Clock => None,
+            WaitMode::Spin | WaitMode::Clock => (ControllerPorts::open(node, names, ROLE)?, None),
         };
-        Ok(Self { names: names.clone(), publisher, subscriber, notifier, listener, delay_ns: 0 })
+        Ok(Self { names: names.clone(), ports, listener, delay_ns: 0 })
     }
 
     /// Test-only: delay every actuation by `delay_ns` (busy-waited, so that the delay is exact;
@@ -92,10 +83,10 @@ impl DaemonIo {
             }
         }
         actuation.published_ns = monotonic_ns();
-        let loan = self.publisher.loan_uninit().map_err(|e| transfer_error(&self.names.actuation(), "loan a sample", e))?;
+        let loan = self.ports.publisher.loan_uninit().map_err(|e| transfer_error(&self.names.actuation(), "loan a sample", e))?;
         loan.write_payload(actuation).send().map_err(|e| transfer_error(&self.names.actuation(), "send", e))?;
         if notify {
-            self.notifier.notify().map_err(|e| transfer_error(&self.names.actuation_event(), "notify", e))?;
+            self.ports.notifier.notify().map_err(|e| transfer_error(&self.names.actuation_event(), "notify", e))?;
         }
         Ok(())
     }
@@ -103,7 +94,7 @@ impl DaemonIo {
     /// Drain every queued sample without blocking into `arrivals` (which sorts them).
     #[inline]
     pub fn drain(&self, arrivals: &mut Arrivals) -> Result<(), BusError> {
-        while let Some(sample) = self.subscriber.receive().map_err(|e| transfer_error(&self.names.sensor(), "receive", e))? {
+        while let Some(sample) = self.ports.subscriber.receive().map_err(|e| transfer_error(&self.names.sensor(), "receive", e))? {
             let s: SensorSample = *sample;
             drop(sample);
             arrivals.sort(s);

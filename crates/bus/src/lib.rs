@@ -14,4 +14,4 @@ pub mod telemetry;
 
 pub use messages::{Actuation, ActuationFlags, HardwareWatchdog, PROTOCOL_VERSION, SampleFlags, SensorSample};
 pub use names::{InstanceError, ServiceNames};
-pub use ports::{BusError, IoServices, Ipc, TelemetryServices};
+pub use ports::{BusError, ControllerPorts, IoServices, Ipc, TelemetryServices};

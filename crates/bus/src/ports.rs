@@ -1,12 +1,16 @@
-//! Opening the I/O services with the one set of QoS every process must agree on, and creating
-//! nodes with an explicit iceoryx2 configuration (never a file found by accident).
+//! Opening the I/O services with the one set of QoS every process must agree on (and the
+//! controller's ports on them, one way for the daemon and io-check), and creating nodes with an
+//! explicit iceoryx2 configuration (never a file found by accident).
 //!
 //! Ports of `ipc::Service` are neither Send nor Sync: create them on the thread that uses them.
 //! This module never sends or receives.
 
 use crate::messages::{Actuation, SensorSample};
 use crate::names::ServiceNames;
-use iceoryx2::port::publisher::PublisherCreateError;
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::{Publisher, PublisherCreateError};
+use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use iceoryx2::service::port_factory::{event, publish_subscribe};
 
@@ -162,6 +166,51 @@ impl IoServices {
     }
 }
 
+/// Loans the controller's actuation publisher may hold at once.
+pub const CONTROLLER_MAX_LOANS: usize = 2;
+
+/// The controller's ports on the I/O services of one instance (it publishes actuation, notifies
+/// the actuation event, subscribes to samples), opened the one way both controllers open them:
+/// the daemon (`daemon/src/io.rs`) and io-check, which plays its part. Its actuation publisher
+/// takes the services' only publisher slot: a second controller on the instance is refused with
+/// [`BusError::AlreadyRunning`] naming `role`.
+///
+/// Create them on the thread that uses them (ports are not Send).
+pub struct ControllerPorts {
+    pub publisher: Publisher<Ipc, Actuation, ()>,
+    pub subscriber: Subscriber<Ipc, SensorSample, ()>,
+    pub notifier: Notifier<Ipc>,
+}
+
+impl ControllerPorts {
+    /// Open the services of `names` on `node` and create the ports; `role` names the controller
+    /// in the error when another one holds the instance (e.g. "daemon (galfenold)").
+    pub fn open(node: &Node<Ipc>, names: &ServiceNames, role: &'static str) -> Result<Self, BusError> {
+        Self::create(&IoServices::open(node, names)?, role)
+    }
+
+    /// [`Self::open`], and a listener on the sample event (to sleep until a sample is published).
+    pub fn open_listening(node: &Node<Ipc>, names: &ServiceNames, role: &'static str) -> Result<(Self, Listener<Ipc>), BusError> {
+        let io = IoServices::open(node, names)?;
+        let ports = Self::create(&io, role)?;
+        let listener = io.sensor_event.listener_builder().create().map_err(|e| port_error(&names.sensor_event(), e))?;
+        Ok((ports, listener))
+    }
+
+    fn create(io: &IoServices, role: &'static str) -> Result<Self, BusError> {
+        let names = &io.names;
+        let publisher = io
+            .actuation
+            .publisher_builder()
+            .max_loaned_samples(CONTROLLER_MAX_LOANS)
+            .create()
+            .map_err(|e| io.publisher_error(role, &names.actuation(), e))?;
+        let subscriber = io.sensor.subscriber_builder().create().map_err(|e| port_error(&names.sensor(), e))?;
+        let notifier = io.actuation_event.notifier_builder().create().map_err(|e| port_error(&names.actuation_event(), e))?;
+        Ok(Self { publisher, subscriber, notifier })
+    }
+}
+
 /// A port-creation error with its service.
 pub fn port_error(service: &ServiceName, e: impl std::fmt::Display) -> BusError {
     BusError::Port { service: service.to_string(), reason: e.to_string() }
@@ -179,7 +228,7 @@ pub fn transfer_error(service: &ServiceName, operation: &'static str, e: impl st
 /// The listener's own `timed_wait` is a socket receive timeout, which the kernel rounds up to
 /// whole jiffies (milliseconds): far too coarse for a tick. Its file descriptor is polled
 /// instead, with a timeout in ns (an hrtimer).
-pub fn wait_event(listener: &iceoryx2::port::listener::Listener<Ipc>, service: &ServiceName, timeout_ns: u64) -> Result<(), BusError> {
+pub fn wait_event(listener: &Listener<Ipc>, service: &ServiceName, timeout_ns: u64) -> Result<(), BusError> {
     use rustix::event::{PollFd, PollFlags, Timespec};
     use std::os::fd::BorrowedFd;
     // SAFETY: the descriptor belongs to the listener, which outlives this borrow (the listener
@@ -252,5 +301,50 @@ impl TelemetryServices {
             Err(e) => return Err(BusError::Service { service: names.status().to_string(), reason: e.to_string() }),
         };
         Ok(Some(Self { trace, status }))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn controller_ports_carry_both_ways_and_a_second_controller_is_refused_by_its_role() {
+        let names = ServiceNames::new(&format!("bus-controller-ports-{}", std::process::id())).unwrap();
+        let node = node("bus-controller-ports-test").unwrap();
+        let (controller, listener) = ControllerPorts::open_listening(&node, &names, "daemon (first)").unwrap();
+        match ControllerPorts::open(&node, &names, "daemon (second)") {
+            Err(BusError::AlreadyRunning { role, instance, service }) => {
+                assert_eq!((role, instance.as_str(), service), ("daemon (second)", names.instance(), names.actuation().to_string()));
+            }
+            Err(other) => panic!("a second controller: {other}"),
+            Ok(_) => panic!("a second controller got the only actuation publisher"),
+        }
+
+        // The I/O side's ports on the same services.
+        let io = IoServices::open(&node, &names).unwrap();
+        let actuations = io.actuation.subscriber_builder().create().unwrap();
+        let samples = io.sensor.publisher_builder().create().unwrap();
+        let sample_event = io.sensor_event.notifier_builder().create().unwrap();
+        let actuation_event = io.actuation_event.listener_builder().create().unwrap();
+
+        let sent = Actuation::new(7, 3, 1_000, 0.25, 0);
+        controller.publisher.loan_uninit().unwrap().write_payload(sent).send().unwrap();
+        controller.notifier.notify().unwrap();
+        assert_eq!(actuations.receive().unwrap().map(|a| *a), Some(sent));
+        let mut woken = 0;
+        actuation_event.try_wait(|_| woken += 1).unwrap();
+        assert!(woken > 0, "the actuation event reached the I/O side");
+
+        let sample = SensorSample::new(7, 4, 2_000, 1e-6);
+        samples.loan_uninit().unwrap().write_payload(sample).send().unwrap();
+        sample_event.notify().unwrap();
+        // The listener wakes well before the 5 s timeout.
+        let start = std::time::Instant::now();
+        wait_event(&listener, &names.sensor_event(), 5_000_000_000).unwrap();
+        assert!(start.elapsed() < std::time::Duration::from_secs(1), "{:?}", start.elapsed());
+        // (Its NaN fields make a whole-struct comparison fail.)
+        let got = controller.subscriber.receive().unwrap().map(|s| (s.run_id, s.sequence, s.sample_time_ns, s.displacement_m));
+        assert_eq!(got, Some((7, 4, 2_000, 1e-6)));
     }
 }

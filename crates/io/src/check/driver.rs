@@ -1,6 +1,7 @@
-//! The daemon's side of the bus, for io-check: opens the instance's I/O services exactly as
-//! galfenold does (`daemon/src/io.rs`), runs the scripted session of [`crate::check::plan`] on an
-//! absolute release grid and records every actuation it sends and every sample it receives.
+//! The daemon's side of the bus, for io-check: opens the controller's ports exactly as galfenold
+//! does (both through `galfenol_bus::ports::ControllerPorts`), runs the scripted session of
+//! [`crate::check::plan`] on an absolute release grid and records every actuation it sends and
+//! every sample it receives.
 //!
 //! It never judges what it records (that is [`crate::check::evaluate`]), and never trusts another
 //! process's bytes: a sample is copied out of the subscriber as plain data and only compared,
@@ -9,13 +10,10 @@
 
 use crate::check::plan::{self, Action, Plan, RunIds};
 use crate::check::session::{Purpose, Received, Sent, Session, Stage};
-use galfenol_bus::ports::{BusError, IoServices, Ipc, node, port_error, transfer_error};
+use galfenol_bus::ports::{BusError, ControllerPorts, Ipc, node, transfer_error};
 use galfenol_bus::{Actuation, ActuationFlags, PROTOCOL_VERSION, SensorSample, ServiceNames};
 use galfenol_rt::clock::monotonic_ns;
 use iceoryx2::port::listener::Listener;
-use iceoryx2::port::notifier::Notifier;
-use iceoryx2::port::publisher::Publisher;
-use iceoryx2::port::subscriber::Subscriber;
 use std::sync::atomic::{AtomicBool, Ordering};
 
 /// What to run against which instance.
@@ -66,27 +64,15 @@ pub fn run_session(opts: &DriverOptions, stop: &AtomicBool) -> Result<Session, D
 /// The ports, created on the session's thread (iceoryx2 ports are not Send).
 struct Ports {
     names: ServiceNames,
-    publisher: Publisher<Ipc, Actuation, ()>,
-    subscriber: Subscriber<Ipc, SensorSample, ()>,
-    notifier: Notifier<Ipc>,
+    bus: ControllerPorts,
     listener: Listener<Ipc>,
 }
 
 impl Ports {
     fn open(names: &ServiceNames) -> Result<(iceoryx2::prelude::Node<Ipc>, Self), BusError> {
         let node = node("galfenol-io-check")?;
-        let io = IoServices::open(&node, names)?;
-        let publisher = io
-            .actuation
-            .publisher_builder()
-            .max_loaned_samples(2)
-            .create()
-            .map_err(|e| io.publisher_error("daemon (galfenold or galfenol io-check)", &names.actuation(), e))?;
-        let subscriber = io.sensor.subscriber_builder().create().map_err(|e| port_error(&names.sensor(), e))?;
-        let notifier = io.actuation_event.notifier_builder().create().map_err(|e| port_error(&names.actuation_event(), e))?;
-        let listener = io.sensor_event.listener_builder().create().map_err(|e| port_error(&names.sensor_event(), e))?;
-        let ports = Self { names: names.clone(), publisher, subscriber, notifier, listener };
-        Ok((node, ports))
+        let (bus, listener) = ControllerPorts::open_listening(&node, names, "daemon (galfenold or galfenol io-check)")?;
+        Ok((node, Self { names: names.clone(), bus, listener }))
     }
 }
 
@@ -104,10 +90,10 @@ impl Recorder<'_> {
     /// Publish `a` stamped with its publish time, notify, and record it.
     fn send(&mut self, purpose: Purpose, mut a: Actuation) -> Result<u64, BusError> {
         let names = &self.ports.names;
-        let loan = self.ports.publisher.loan_uninit().map_err(|e| transfer_error(&names.actuation(), "loan a sample", e))?;
+        let loan = self.ports.bus.publisher.loan_uninit().map_err(|e| transfer_error(&names.actuation(), "loan a sample", e))?;
         a.published_ns = monotonic_ns();
         loan.write_payload(a).send().map_err(|e| transfer_error(&names.actuation(), "send", e))?;
-        self.ports.notifier.notify().map_err(|e| transfer_error(&names.actuation_event(), "notify", e))?;
+        self.ports.bus.notifier.notify().map_err(|e| transfer_error(&names.actuation_event(), "notify", e))?;
         self.session.sent.push(Sent { stage: self.stage, purpose, actuation: a });
         Ok(a.published_ns)
     }
@@ -116,7 +102,9 @@ impl Recorder<'_> {
     /// satisfied `wanted` (recorded or not).
     fn drain(&mut self, wanted: &impl Fn(&SensorSample) -> bool) -> Result<bool, BusError> {
         let mut found = false;
-        while let Some(sample) = self.ports.subscriber.receive().map_err(|e| transfer_error(&self.ports.names.sensor(), "receive", e))? {
+        while let Some(sample) =
+            self.ports.bus.subscriber.receive().map_err(|e| transfer_error(&self.ports.names.sensor(), "receive", e))?
+        {
             let received_ns = monotonic_ns();
             let s: SensorSample = *sample;
             drop(sample);
