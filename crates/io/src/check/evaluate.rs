@@ -30,8 +30,9 @@
 //! - Rules are judged on the samples that came: a sample lost to a stall (the subscriber keeps
 //!   16) is no violation; the safe state is judged on every sample after timeout + 2T.
 
-use crate::plan::{self, Plan};
-use crate::session::{Purpose, Received, Sent, Session, Stage};
+use crate::check::plan::{self, Plan};
+use crate::check::session::{Purpose, Received, Sent, Session, Stage};
+use crate::rules::Rule;
 use galfenol_bus::histogram::Percentiles;
 use galfenol_bus::{PROTOCOL_VERSION, SampleFlags};
 use std::collections::{BTreeMap, HashMap};
@@ -51,65 +52,6 @@ pub const JOIN_SLACK_TICKS: u64 = 4;
 pub const MOSTLY_FRACTION: f64 = 0.8;
 /// Least share of the grid's samples that must still come while the safe state is applied.
 pub const KEEPS_SAMPLING_MIN_FRACTION: f64 = 0.5;
-
-/// A rule of the I/O contract, in the order of the table.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
-pub enum Rule {
-    ArmAnswered,
-    Grid,
-    Latency,
-    AppliedOnArrival,
-    DuplicatesIgnored,
-    GapHeld,
-    NonFiniteZero,
-    ForeignIgnored,
-    SafeStateOnTimeout,
-    Join,
-    EndOfRun,
-    Lockstep,
-    Ceiling,
-}
-
-impl Rule {
-    pub const ALL: [Rule; 13] = [
-        Rule::ArmAnswered,
-        Rule::Grid,
-        Rule::Latency,
-        Rule::AppliedOnArrival,
-        Rule::DuplicatesIgnored,
-        Rule::GapHeld,
-        Rule::NonFiniteZero,
-        Rule::ForeignIgnored,
-        Rule::SafeStateOnTimeout,
-        Rule::Join,
-        Rule::EndOfRun,
-        Rule::Lockstep,
-        Rule::Ceiling,
-    ];
-
-    /// 1 to 13.
-    pub fn number(self) -> u8 {
-        self as u8 + 1
-    }
-
-    pub fn title(self) -> &'static str {
-        match self {
-            Rule::ArmAnswered => "ARM answered",
-            Rule::Grid => "samples on the release grid",
-            Rule::Latency => "answer latency",
-            Rule::AppliedOnArrival => "commands applied on arrival",
-            Rule::DuplicatesIgnored => "duplicates ignored",
-            Rule::GapHeld => "a gap holds the last command",
-            Rule::NonFiniteZero => "non-finite command → 0 V",
-            Rule::ForeignIgnored => "foreign messages ignored",
-            Rule::SafeStateOnTimeout => "safe state on timeout",
-            Rule::Join => "join a run in the safe state",
-            Rule::EndOfRun => "END_OF_RUN applied",
-            Rule::Lockstep => "LOCKSTEP",
-            Rule::Ceiling => "commands beyond the ceiling clamped",
-        }
-    }
-}
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Verdict {
@@ -999,7 +941,7 @@ impl<'a> Ctx<'a> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::synthetic::{Fault, session};
+    use crate::check::synthetic::{Fault, session};
 
     fn failing(report: &Report) -> Vec<Rule> {
         report.rows.iter().filter(|r| r.verdict == Verdict::Fail).map(|r| r.rule).collect()
@@ -1119,7 +1061,8 @@ mod tests {
         assert_eq!(report.rows.len(), 13);
         assert_eq!(report.row(Rule::Grid).unwrap().verdict, Verdict::Fail, "out of order and off the grid");
         // Nothing at all.
-        let empty = crate::session::Session::new(Plan::standard(100_000, 10_000_000, 10.0), false, crate::plan::RunIds::within(4));
+        let empty =
+            crate::check::session::Session::new(Plan::standard(100_000, 10_000_000, 10.0), false, crate::check::plan::RunIds::within(4));
         let report = evaluate(&empty);
         assert_eq!(report.passed(), 0, "{}", show(&report));
     }
