@@ -263,6 +263,9 @@ pub struct RecordArgs {
     /// Stop after this many seconds [default: until Ctrl-C, `stop` on stdin, or the trigger's window].
     #[arg(long, value_name = "S")]
     pub duration_s: Option<f64>,
+    /// Stop once this many ticks are written (a run of N ticks recorded whole, however long it takes).
+    #[arg(long, value_name = "N")]
+    pub ticks: Option<u64>,
     /// Start paused; type `start` / `stop` / `quit` on stdin to control the recording.
     #[arg(long)]
     pub paused: bool,

@@ -134,10 +134,16 @@ fn a_remote_recorder_equals_the_local_one_and_the_remote_host_reaches_nothing_el
     let (ready, _) = first_line(&mut import);
     assert!(ready.contains("importing") && ready.contains("read-only"), "{ready}");
     let (local_prefix, remote_prefix) = (dir.path().join("local"), dir.path().join("remote"));
-    let local =
-        galfenol("local record", &a, &["record", "--instance", &instance, "--out", local_prefix.to_str().unwrap(), "--wait-s", "30"]);
-    let remote =
-        galfenol("remote record", &b, &["record", "--instance", &instance, "--out", remote_prefix.to_str().unwrap(), "--wait-s", "30"]);
+    let local = galfenol(
+        "local record",
+        &a,
+        &["record", "--instance", &instance, "--out", local_prefix.to_str().unwrap(), "--wait-s", "30", "--ticks", "60000"],
+    );
+    let remote = galfenol(
+        "remote record",
+        &b,
+        &["record", "--instance", &instance, "--out", remote_prefix.to_str().unwrap(), "--wait-s", "30", "--ticks", "60000"],
+    );
     // The exporter and the local recorder on host A, the remote recorder on host B.
     let _host_a = telemetry_attached(&a, &instance, 2);
     let _host_b = telemetry_attached(&b, &instance, 1);
@@ -164,14 +170,9 @@ fn a_remote_recorder_equals_the_local_one_and_the_remote_host_reaches_nothing_el
     assert!(exists_on(&a, &instance, "io/actuation"), "the check would see it: it exists on host A");
     assert!(exists_on(&b, &instance, "telemetry/trace"));
     assert!(daemon.wait(Duration::from_secs(90)).success());
-    // The last batches cross the bridge after the run: a drain. (The recorders stage rows and
-    // write them whole, so their files cannot be polled for the tail; what they hold is checked
-    // after they stop.)
-    std::thread::sleep(Duration::from_millis(1500));
-    for r in [&local, &remote] {
-        r.signal(libc::SIGINT);
-    }
-    let (local, remote) = (local.wait_with_output(Duration::from_secs(30)), remote.wait_with_output(Duration::from_secs(30)));
+    // The last batches cross the bridge after the run: each recorder stops by itself once it
+    // wrote the run's 60 000 ticks (a watchdog of 60 s: one that missed a tick never gets there).
+    let (local, remote) = (local.wait_with_output(Duration::from_secs(60)), remote.wait_with_output(Duration::from_secs(60)));
     let text = String::from_utf8_lossy(&monitor.stdout);
     assert!(monitor.status.success() && text.contains("lab/1hz hobdob RUNNING") && text.contains("lateness p50"), "remote monitor: {text}");
     for (name, out) in [("local", &local), ("remote", &remote)] {
@@ -191,16 +192,19 @@ fn a_remote_recorder_equals_the_local_one_and_the_remote_host_reaches_nothing_el
     // Run 2: the remote side stopped (SIGSTOP) for the whole run: the loop does not notice.
     import.signal(libc::SIGSTOP);
     let local2_prefix = dir.path().join("local2");
-    let local2 =
-        galfenol("local record 2", &a, &["record", "--instance", &instance, "--out", local2_prefix.to_str().unwrap(), "--wait-s", "30"]);
+    let local2 = galfenol(
+        "local record 2",
+        &a,
+        &["record", "--instance", &instance, "--out", local2_prefix.to_str().unwrap(), "--wait-s", "30", "--ticks", "30000"],
+    );
+    // The exporter and the new recorder, before the run.
+    let _host_a2 = telemetry_attached(&a, &instance, 2);
     let cfg3 = config(dir.path(), 3);
     let trace_dir2 = dir.path().join("run2");
     let daemon2 = daemon_on(&a, &cfg3, &instance, &["--trace-dir", trace_dir2.to_str().unwrap()]);
     assert!(daemon2.wait(Duration::from_secs(60)).success());
     import.signal(libc::SIGCONT);
-    std::thread::sleep(Duration::from_millis(1000));
-    local2.signal(libc::SIGINT);
-    let local2 = local2.wait_with_output(Duration::from_secs(30));
+    let local2 = local2.wait_with_output(Duration::from_secs(60));
     assert!(String::from_utf8_lossy(&local2.stdout).contains("gapless"), "{}", String::from_utf8_lossy(&local2.stdout));
     for run_dir in [dir.path().to_path_buf(), trace_dir2] {
         let row = &csv_rows(&run_dir.join("runs.csv"))[0];
@@ -367,7 +371,11 @@ fn a_foxglove_client_decodes_the_trace_the_recorder_wrote_and_tuning_is_checked(
     let (line, _) = first_line(&mut server);
     let url = line.split_whitespace().find(|w| w.starts_with("ws://")).unwrap_or_else(|| panic!("{line}")).to_owned();
     let prefix = dir.path().join("rec");
-    let recorder = galfenol("record", &root, &["record", "--instance", &instance, "--out", prefix.to_str().unwrap(), "--wait-s", "30"]);
+    let recorder = galfenol(
+        "record",
+        &root,
+        &["record", "--instance", &instance, "--out", prefix.to_str().unwrap(), "--wait-s", "30", "--ticks", "80000"],
+    );
     let node = Proc::spawn(
         "node client",
         Command::new("node")
@@ -381,9 +389,8 @@ fn a_foxglove_client_decodes_the_trace_the_recorder_wrote_and_tuning_is_checked(
     let (sim, daemon) = stage(&root, &cfg, &instance, &["--mode", "lockstep", "--no-rt"]);
     let out = node.wait_with_output(Duration::from_secs(120));
     assert!(daemon.wait(Duration::from_secs(120)).success());
-    std::thread::sleep(Duration::from_millis(800));
-    recorder.signal(libc::SIGINT);
-    let rec = recorder.wait_with_output(Duration::from_secs(30));
+    // The recorder stops by itself with the run's 80 000 ticks.
+    let rec = recorder.wait_with_output(Duration::from_secs(60));
     sim.signal(libc::SIGTERM);
     sim.wait(Duration::from_secs(10));
     server.signal(libc::SIGINT);
@@ -442,8 +449,22 @@ fn an_mcap_recording_reads_in_the_python_reader_and_equals_the_csv_even_when_kil
     let root = dir.path().join("host");
     std::fs::create_dir_all(&root).unwrap();
     let (csv_prefix, mcap_prefix, killed_prefix) = (dir.path().join("rec"), dir.path().join("rec-mcap"), dir.path().join("killed"));
+    // The run is 80 000 ticks: the two kept recorders stop by themselves once they hold it.
     let rec = |name, prefix: &Path, format| {
-        galfenol(name, &root, &["record", "--instance", &instance, "--out", prefix.to_str().unwrap(), "--format", format, "--wait-s", "30"])
+        let args = [
+            "record",
+            "--instance",
+            &instance,
+            "--out",
+            prefix.to_str().unwrap(),
+            "--format",
+            format,
+            "--wait-s",
+            "30",
+            "--ticks",
+            "80000",
+        ];
+        galfenol(name, &root, &args)
     };
     let csv = rec("csv record", &csv_prefix, "csv");
     let mcap = rec("mcap record", &mcap_prefix, "mcap");
@@ -465,12 +486,7 @@ fn an_mcap_recording_reads_in_the_python_reader_and_equals_the_csv_even_when_kil
     killed.signal(libc::SIGKILL);
     killed.wait(Duration::from_secs(10));
     assert!(daemon.wait(Duration::from_secs(120)).success());
-    // The drain: both recorders stop once the last batches reached them (as the bridge test's).
-    std::thread::sleep(Duration::from_millis(1500));
-    for r in [&csv, &mcap] {
-        r.signal(libc::SIGINT);
-    }
-    let (csv_out, mcap_out) = (csv.wait_with_output(Duration::from_secs(30)), mcap.wait_with_output(Duration::from_secs(30)));
+    let (csv_out, mcap_out) = (csv.wait_with_output(Duration::from_secs(60)), mcap.wait_with_output(Duration::from_secs(60)));
     sim.signal(libc::SIGTERM);
     sim.wait(Duration::from_secs(10));
     for out in [&csv_out, &mcap_out] {

@@ -266,7 +266,7 @@ fn record_loop(
                     tally.batches_lost += lost;
                 }
                 tally.daemon_dropped = b.records_dropped_total;
-                if let Err(e) = write_batch(b, window.as_mut(), &state, &mut **sink.borrow_mut(), &mut tally, &mut done) {
+                if let Err(e) = write_batch(b, window.as_mut(), &state, &mut **sink.borrow_mut(), &mut tally, args.ticks, &mut done) {
                     batch_error.get_or_insert(e);
                 }
             },
@@ -301,6 +301,9 @@ fn checked(args: &RecordArgs) -> anyhow::Result<Option<Trigger>> {
         && !(d.is_finite() && d > 0.0)
     {
         return Err(BadInput(format!("--duration-s must be a positive number of seconds, got {d}")).into());
+    }
+    if args.ticks == Some(0) {
+        return Err(BadInput("--ticks must be at least 1".into()).into());
     }
     Ok(trigger)
 }
@@ -392,13 +395,19 @@ fn write_batch(
     state: &AtomicU8,
     sink: &mut dyn Sink,
     tally: &mut Tally,
+    max_ticks: Option<u64>,
     done: &mut bool,
 ) -> anyhow::Result<()> {
     let period_s = b.period_ns as f64 * 1e-9;
     let mut first_error = Ok(());
+    let full = |tally: &Tally| max_ticks.is_some_and(|n| tally.ticks >= n);
     // `take`, not `[..count]`: a count beyond the batch never panics here (the client has
     // already skipped such a batch).
     for s in b.samples.iter().take(b.count as usize) {
+        if full(tally) {
+            *done = true;
+            break;
+        }
         match window.as_deref_mut().map(|w| w.take(b.run_id, period_s, s)) {
             Some(Take::Hold) => continue,
             Some(Take::Fired(held)) => {
@@ -406,6 +415,9 @@ fn write_batch(
                 // The pre-trigger rows are gap-checked and their write errors reported like
                 // every other row.
                 for h in held {
+                    if full(tally) {
+                        break;
+                    }
                     tally.written(h.run_id, h.sample.sequence);
                     if let Err(e) = sink.tick(h.run_id, (h.period_s * 1e9).round() as u32, &h.sample)
                         && first_error.is_ok()
@@ -430,5 +442,66 @@ fn write_batch(
             first_error = Err(e);
         }
     }
+    // The last row wanted may be a batch's last: the recording ends now, not at a next batch.
+    *done |= full(tally);
     first_error
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use galfenol_bus::telemetry::TRACE_BATCH;
+
+    /// Keeps the sequences it was given.
+    #[derive(Default)]
+    struct Rows(Vec<u64>);
+
+    impl Sink for Rows {
+        fn tick(&mut self, _: u32, _: u32, s: &TraceSample) -> anyhow::Result<()> {
+            self.0.push(s.sequence);
+            Ok(())
+        }
+        fn status(&mut self, _: &StatusSnapshot) -> anyhow::Result<()> {
+            Ok(())
+        }
+        fn flush(&mut self) -> anyhow::Result<()> {
+            Ok(())
+        }
+    }
+
+    fn batch(first: u64, count: usize) -> Box<TraceBatch> {
+        let mut b = Box::new(TraceBatch {
+            protocol_version: galfenol_bus::PROTOCOL_VERSION,
+            run_id: 0,
+            batch_sequence: 0,
+            records_dropped_total: 0,
+            count: count as u32,
+            period_ns: 100_000,
+            samples: [TraceSample::default(); TRACE_BATCH],
+        });
+        for (i, s) in b.samples.iter_mut().take(count).enumerate() {
+            s.sequence = first + i as u64;
+        }
+        b
+    }
+
+    #[test]
+    fn ticks_stops_at_exactly_that_many_rows_mid_batch() {
+        let state = AtomicU8::new(RECORDING);
+        let (mut rows, mut tally, mut done) = (Rows::default(), Tally::default(), false);
+        write_batch(&batch(0, 100), None, &state, &mut rows, &mut tally, Some(150), &mut done).unwrap();
+        assert!(!done && rows.0.len() == 100);
+        write_batch(&batch(100, 100), None, &state, &mut rows, &mut tally, Some(150), &mut done).unwrap();
+        assert!(done, "full: the recording ends");
+        assert_eq!(rows.0, (0..150).collect::<Vec<_>>());
+        assert_eq!((tally.ticks, tally.tick_gaps), (150, 0));
+        // Full on a batch's last row: done at once (no later batch may come: the run ended).
+        let (mut rows, mut tally, mut done) = (Rows::default(), Tally::default(), false);
+        write_batch(&batch(0, 100), None, &state, &mut rows, &mut tally, Some(100), &mut done).unwrap();
+        assert!(done && rows.0.len() == 100);
+        // Without a limit every row goes.
+        let (mut rows, mut tally, mut done) = (Rows::default(), Tally::default(), false);
+        write_batch(&batch(0, 100), None, &state, &mut rows, &mut tally, None, &mut done).unwrap();
+        assert!(!done && rows.0.len() == 100);
+    }
 }
