@@ -102,20 +102,9 @@ fn a_live_frf_on_the_running_loop_matches_the_in_process_estimate_and_leaves_no_
     assert!(!t.status.success() && text(&t).contains("not captured within --timeout-s 0.3"), "{}", text(&t));
     let after_timeout = assert_probe_off(&instance, before + 2, "1.0");
     // Ctrl-C once the probe is on.
-    let interrupted_dir = dir.path().join("frf-interrupted");
-    let mut frf = Command::new(bin("galfenol"))
-        .args(["frf", "--amplitude-v", "1.5", "--settle-s", "0", "--out", interrupted_dir.to_str().unwrap(), "--instance", &instance])
-        .stdout(std::process::Stdio::piped())
-        .stderr(std::process::Stdio::piped())
-        .spawn()
-        .unwrap();
-    {
-        use std::io::BufRead;
-        let mut lines = std::io::BufReader::new(frf.stdout.take().unwrap()).lines();
-        assert!(lines.any(|l| l.is_ok_and(|l| l.starts_with("probe on: generation "))), "the probe went on");
+    let (frf, _) = frf_while_probe_on(&instance, "1.5", &dir.path().join("frf-interrupted"), |frf| {
         unsafe { libc::kill(frf.id() as i32, libc::SIGINT) };
-        for _ in lines {}
-    }
+    });
     let interrupted = frf.wait_with_output().unwrap();
     let said = String::from_utf8_lossy(&interrupted.stderr);
     assert!(!interrupted.status.success() && said.contains("interrupted"), "{said}");
@@ -133,30 +122,10 @@ fn a_live_frf_on_the_running_loop_matches_the_in_process_estimate_and_leaves_no_
     let after_lost = assert_probe_off(&instance, after_interrupt + 2, "1.25");
     // A failed capture: somebody else sets a parameter during the probe; the capture cannot be
     // used (not retried), and the probe comes off.
-    let failed_dir = dir.path().join("frf-failed");
-    let failed_stdout;
-    let mut frf = Command::new(bin("galfenol"))
-        .args(["frf", "--amplitude-v", "1.75", "--settle-s", "0", "--out", failed_dir.to_str().unwrap(), "--instance", &instance])
-        .stdout(std::process::Stdio::piped())
-        .stderr(std::process::Stdio::piped())
-        .spawn()
-        .unwrap();
-    {
-        use std::io::BufRead;
-        let mut lines = std::io::BufReader::new(frf.stdout.take().unwrap()).lines();
-        let mut seen = Vec::new();
-        for l in lines.by_ref().map_while(Result::ok) {
-            seen.push(l);
-            if seen.last().is_some_and(|l| l.starts_with("probe on: generation ")) {
-                break;
-            }
-        }
-        assert!(seen.last().is_some_and(|l| l.starts_with("probe on: generation ")), "the probe went on: {seen:?}");
+    let (frf, failed_stdout) = frf_while_probe_on(&instance, "1.75", &dir.path().join("frf-failed"), |_| {
         let other = galfenol(&instance, &["set", "controller.dob.bandwidth_hz=590"]);
         assert!(other.status.success(), "{}", text(&other));
-        seen.extend(lines.map_while(Result::ok));
-        failed_stdout = seen.join("\n");
-    }
+    });
     let failed = frf.wait_with_output().unwrap();
     let said = format!("{failed_stdout}\n{}", String::from_utf8_lossy(&failed.stderr));
     assert!(!failed.status.success() && said.contains("the parameters changed during the probe") && said.contains("probe off"), "{said}");
@@ -224,6 +193,35 @@ fn a_live_frf_on_the_running_loop_matches_the_in_process_estimate_and_leaves_no_
     }
     assert!(checked >= 8 && consistent * 10 >= checked * 8, "{consistent} of {checked} lines consistent:\n{said}");
     assert!(model_close * 10 >= checked * 8, "the model is within 25 % of the twin's response at {model_close} of {checked} lines");
+}
+
+/// `galfenol frf` with a probe of `amplitude_v` V, `meanwhile` done once it printed "probe on";
+/// returns the process (stdout taken) and what it printed.
+fn frf_while_probe_on(
+    instance: &str,
+    amplitude_v: &str,
+    out: &std::path::Path,
+    meanwhile: impl FnOnce(&std::process::Child),
+) -> (std::process::Child, String) {
+    use std::io::BufRead;
+    let mut frf = Command::new(bin("galfenol"))
+        .args(["frf", "--amplitude-v", amplitude_v, "--settle-s", "0", "--out", out.to_str().unwrap(), "--instance", instance])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut lines = std::io::BufReader::new(frf.stdout.take().unwrap()).lines();
+    let mut seen = Vec::new();
+    for l in lines.by_ref().map_while(Result::ok) {
+        seen.push(l);
+        if seen.last().is_some_and(|l| l.starts_with("probe on: generation ")) {
+            break;
+        }
+    }
+    assert!(seen.last().is_some_and(|l| l.starts_with("probe on: generation ")), "the probe went on: {seen:?}");
+    meanwhile(&frf);
+    seen.extend(lines.map_while(Result::ok));
+    (frf, seen.join("\n"))
 }
 
 /// The live set is at `at_least` or later (a run that ended under the probe makes the command
