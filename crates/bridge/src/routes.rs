@@ -79,6 +79,24 @@ const SILENCE: Duration = Duration::from_secs(3);
 /// How often a missing service is looked for.
 const RETRY: Duration = Duration::from_millis(20);
 
+/// Publish on the route's local service if not yet publishing and the service exists (its daemon
+/// runs).
+fn publish<T: ZeroCopySend + Copy + Debug + 'static>(
+    slot: &mut Option<Publishing<T>>,
+    open: &OpenService<T>,
+    node: &Node<Ipc>,
+    route: Route,
+) -> Result<(), RouteError> {
+    if slot.is_none()
+        && let Some(factory) = open(node).map_err(|source| RouteError::Bus { route, source })?
+    {
+        let publisher =
+            factory.publisher_builder().create().map_err(|e| RouteError::Port { route, what: "publish", reason: e.to_string() })?;
+        *slot = Some((factory, publisher));
+    }
+    Ok(())
+}
+
 /// Subscribe to the route's local service if not yet subscribed and the last try is [`RETRY`] ago
 /// (the service exists once its daemon runs); whether it subscribed now.
 fn subscribe<T: ZeroCopySend + Copy + Debug + 'static>(
@@ -218,15 +236,7 @@ impl<T: ZeroCopySend + Copy + Debug + 'static> Pump for Inbound<T> {
     }
 
     fn prepare(&mut self, node: &Node<Ipc>) -> Result<(), RouteError> {
-        let route = self.route;
-        if self.publisher.is_none()
-            && let Some(factory) = (self.open)(node).map_err(|source| RouteError::Bus { route, source })?
-        {
-            let publisher =
-                factory.publisher_builder().create().map_err(|e| RouteError::Port { route, what: "publish", reason: e.to_string() })?;
-            self.publisher = Some((factory, publisher));
-        }
-        Ok(())
+        publish(&mut self.publisher, &self.open, node, self.route)
     }
 }
 
@@ -388,14 +398,6 @@ impl Pump for RequestsIn {
     }
 
     fn prepare(&mut self, node: &Node<Ipc>) -> Result<(), RouteError> {
-        let route = Route::ParamSet;
-        if self.publisher.is_none()
-            && let Some(factory) = (self.open)(node).map_err(|source| RouteError::Bus { route, source })?
-        {
-            let publisher =
-                factory.publisher_builder().create().map_err(|e| RouteError::Port { route, what: "publish", reason: e.to_string() })?;
-            self.publisher = Some((factory, publisher));
-        }
-        Ok(())
+        publish(&mut self.publisher, &self.open, node, Route::ParamSet)
     }
 }
