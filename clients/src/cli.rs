@@ -447,6 +447,13 @@ pub struct ExperimentArgs {
     /// its own bandwidth): the comparison run.
     #[arg(long)]
     pub no_learning: bool,
+    /// Stall the controller in every run from this time, s, or `steepest` (where the reference
+    /// moves fastest in the error window): the twin gets what the I/O side plays (DESIGN §13).
+    #[arg(long, value_name = "S|steepest", requires = "stall_ticks", conflicts_with = "ipc")]
+    pub stall_at_s: Option<String>,
+    /// With --stall-at-s: the stall's length, ticks.
+    #[arg(long, value_name = "L", requires = "stall_at_s")]
+    pub stall_ticks: Option<u64>,
 }
 
 #[derive(Debug, Args)]

@@ -574,6 +574,11 @@ fn log_machine(config: &Config) {
         tracing::info!(target: "galfenold::doctor", "{line}");
     }
     tracing::info!(target: "galfenold::doctor", "verdict: {:?}", galfenol_rt::doctor::Verdict::of(&checks));
+    if config.controller.lookahead.is_some() {
+        tracing::warn!(
+            "controller.lookahead is enabled, but the daemon does not send predicted commands yet (only `galfenol experiment --stall-at-s` plays them, in-process): in a stall its I/O process holds the last command, as without it"
+        );
+    }
     if galfenol_rt::system::euid() == 0 {
         tracing::warn!(
             "running as root: it works, but the daemon needs only CAP_SYS_NICE and CAP_IPC_LOCK; run it as the service user (scripts/install creates `galfenol`; config/systemd/galfenold.service grants just those two)"

@@ -165,6 +165,7 @@ fn result(scenario: &str, ticks: usize) -> galfenol_experiment::RunResult {
         metrics: galfenol_trace::metrics(&trace, None, [0.0, 1.0]),
         trace,
         learning: None,
+        stall: None,
     }
 }
 

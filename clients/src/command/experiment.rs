@@ -41,6 +41,7 @@ pub fn run(args: ExperimentArgs) -> anyhow::Result<()> {
     super::check_reference::before_running(&config, check_kind, &plan.scenarios.iter().map(|s| s.name.clone()).collect::<Vec<_>>())?;
     plan.seed = args.seed;
     plan.noise_free = args.noise_free;
+    plan.stall = stall_at(&args)?;
     let out_dir = args.out.unwrap_or_else(|| PathBuf::from("out").join(&config.family));
     super::prepare_out_dir(&out_dir)?;
     let threads = match args.threads {
@@ -89,6 +90,9 @@ pub fn run(args: ExperimentArgs) -> anyhow::Result<()> {
     if let Some(t) = moves_table(&plan, &results) {
         println!("{t}");
     }
+    if plan.stall.is_some() {
+        println!("{}", stall_table(&results, config.controller.lookahead.is_some()));
+    }
     let traces = written.len() - 1 - usize::from(learned);
     println!(
         "wrote {traces} trace(s), summary.csv{} to {}",
@@ -96,6 +100,51 @@ pub fn run(args: ExperimentArgs) -> anyhow::Result<()> {
         out_dir.display()
     );
     Ok(())
+}
+
+/// `--stall-at-s S|steepest` with `--stall-ticks L` (clap makes each require the other).
+fn stall_at(args: &ExperimentArgs) -> anyhow::Result<Option<galfenol_experiment::plan::StallAt>> {
+    use galfenol_experiment::plan::{StallAt, StallPoint};
+    let (Some(at), Some(ticks)) = (&args.stall_at_s, args.stall_ticks) else { return Ok(None) };
+    let at = match at.trim() {
+        "steepest" => StallPoint::Steepest,
+        s => match s.parse::<f64>() {
+            Ok(v) if v.is_finite() && v >= 0.0 => StallPoint::AtS(v),
+            _ => return Err(BadInput(format!("--stall-at-s: a time in s >= 0 or \"steepest\", got \"{s}\"")).into()),
+        },
+    };
+    if ticks == 0 {
+        return Err(BadInput("--stall-ticks must be at least 1".into()).into());
+    }
+    Ok(Some(StallAt { at, ticks }))
+}
+
+/// What each run's stall gave the stage, and its true max error.
+fn stall_table(results: &[galfenol_experiment::RunResult], lookahead: bool) -> Table {
+    let mut t = Table::new();
+    t.load_preset(UTF8_FULL_CONDENSED);
+    t.set_header([
+        "scenario".to_owned(),
+        "controller".into(),
+        format!("stall (look-ahead {})", if lookahead { "on" } else { "off: held" }),
+        "predicted".into(),
+        "held".into(),
+        "safe state".into(),
+        "max true error µm".into(),
+    ]);
+    for r in results {
+        let Some((stall, counts)) = r.stall else { continue };
+        t.add_row([
+            Cell::new(&r.scenario),
+            Cell::new(r.controller.name()),
+            Cell::new(format!("{} ticks from tick {}", stall.ticks, stall.at_tick)),
+            Cell::new(counts.predicted).set_alignment(CellAlignment::Right),
+            Cell::new(counts.held).set_alignment(CellAlignment::Right),
+            Cell::new(counts.safe_state).set_alignment(CellAlignment::Right),
+            Cell::new(format!("{:.4}", r.metrics.max_error_true_um)).set_alignment(CellAlignment::Right),
+        ]);
+    }
+    t
 }
 
 /// Point-to-point figures of the `moves` scenarios (worst over their moves, true position).

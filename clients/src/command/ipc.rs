@@ -79,6 +79,7 @@ pub fn run_ipc(plan: &Plan, config_path: &Path, no_rt: bool, progress: &dyn Fn(&
                 metrics: m,
                 trace,
                 learning,
+                stall: None,
             });
         }
     }

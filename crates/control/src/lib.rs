@@ -13,6 +13,7 @@ pub mod filter;
 pub mod hysteresis_observer;
 pub mod law;
 pub mod learning;
+pub mod lookahead;
 pub mod model;
 pub mod pid;
 pub mod power;

@@ -10,6 +10,7 @@ pub mod moves;
 pub mod output;
 pub mod paper;
 pub mod plan;
+pub mod stall;
 
 pub use galfenol_trace::{Metrics, TraceRow, metrics};
 pub use lockstep::{Switch, run_lockstep, run_lockstep_switching};

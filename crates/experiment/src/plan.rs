@@ -4,6 +4,7 @@
 //! Knows nothing of terminals or files: progress goes to a callback.
 
 use crate::lockstep::{RunError, run_lockstep};
+use crate::stall::{Stall, StallCounts, run_lockstep_stalled, steepest_tick};
 use galfenol_control::{ControlLawParams, ControllerKind};
 use galfenol_settings::{Config, Scenario};
 use galfenol_trace::{Metrics, PeriodFigures, TraceRow, metrics, per_period};
@@ -21,6 +22,31 @@ pub struct Plan {
     pub seed: Option<u64>,
     /// Run without sensor noise (then there is no command-noise figure).
     pub noise_free: bool,
+    /// Stall the controller in every run (DESIGN §13; None: no stall).
+    pub stall: Option<StallAt>,
+    /// The I/O side's actuation timeout, ticks (`plant_sim.actuation_timeout_ms`): a stall plays
+    /// the safe state past it.
+    pub actuation_timeout_ticks: u64,
+}
+
+/// The window a stall at the steepest point leaves after itself, ticks (50 ms at 10 kHz): the
+/// recovery it costs is measured.
+pub const STALL_RECOVERY_ROOM_TICKS: u64 = 500;
+
+/// Where and how long each run of a plan stalls.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StallAt {
+    pub at: StallPoint,
+    pub ticks: u64,
+}
+
+/// The stall's first tick.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum StallPoint {
+    /// At this time of the run, s.
+    AtS(f64),
+    /// Where the scenario's reference moves fastest in its error window.
+    Steepest,
 }
 
 /// Why a plan cannot be made.
@@ -60,6 +86,8 @@ impl Plan {
             controllers: controllers.to_vec(),
             seed: None,
             noise_free: false,
+            stall: None,
+            actuation_timeout_ticks: config.plant_sim.actuation_timeout_ns / config.sample_period_ns().max(1),
         })
     }
 
@@ -98,6 +126,8 @@ pub struct RunResult {
     pub trace: Vec<TraceRow>,
     /// Learning control's periods, when the run learned.
     pub learning: Option<LearningRun>,
+    /// The stall the run had and what the stage was given during it.
+    pub stall: Option<(Stall, StallCounts)>,
 }
 
 /// A run that learned: its schedule and every complete period's figures (from the trace).
@@ -175,21 +205,34 @@ fn run_one(plan: &Plan, scenario: &Scenario, kind: ControllerKind, progress: &(d
     if plan.noise_free {
         twin.sensor_noise_rms_m = 0.0;
     }
-    let mut last = 0;
-    let trace = run_lockstep(law, scenario, twin.clone(), |done| {
-        progress(done - last);
-        last = done;
-    })?;
-    progress(scenario.ticks - last);
+    let stall = plan.stall.map(|s| Stall {
+        at_tick: match s.at {
+            StallPoint::AtS(at_s) => (at_s / law.sample_period_s).round() as u64,
+            StallPoint::Steepest => steepest_tick(scenario, law.sample_period_s, s.ticks + STALL_RECOVERY_ROOM_TICKS),
+        },
+        ticks: s.ticks,
+    });
+    // One run of the plan's kind: plain, or stalled (what the stage got then, counted).
+    let run = |twin: galfenol_twin::TwinParams| -> Result<(Vec<TraceRow>, Option<StallCounts>), RunError> {
+        let result = match stall {
+            Some(stall) => run_lockstep_stalled(law, scenario, twin, stall, plan.actuation_timeout_ticks).map(|(t, c)| (t, Some(c)))?,
+            None => {
+                let mut last = 0;
+                let trace = run_lockstep(law, scenario, twin, |done| {
+                    progress(done - last);
+                    last = done;
+                })?;
+                progress(scenario.ticks - last);
+                return Ok((trace, None));
+            }
+        };
+        progress(scenario.ticks);
+        Ok(result)
+    };
+    let (trace, counts) = run(twin.clone())?;
     let clean = if plan.has_noise(scenario) {
         twin.sensor_noise_rms_m = 0.0;
-        let mut last = 0;
-        let clean = run_lockstep(law, scenario, twin, |done| {
-            progress(done - last);
-            last = done;
-        })?;
-        progress(scenario.ticks - last);
-        Some(clean)
+        Some(run(twin)?.0)
     } else {
         None
     };
@@ -199,6 +242,7 @@ fn run_one(plan: &Plan, scenario: &Scenario, kind: ControllerKind, progress: &(d
         controller: kind,
         metrics: metrics(&trace, clean.as_deref(), scenario.error_window_s),
         learning: LearningRun::of(&law, scenario, &trace),
+        stall: stall.zip(counts),
         trace,
     })
 }

@@ -120,6 +120,10 @@ pub struct ControlLawParams {
     /// Learning control (DESIGN §9, issue 15): `hob` and `hobdob` learn the repeating error of an
     /// exactly periodic reference. `None`: off.
     pub learning: Option<LearningParams>,
+    /// Riding through a stall (DESIGN §13): the commands predicted ahead of each actuation.
+    /// `None`: off (the I/O side holds the last command, as without it). The law's step ignores
+    /// it; what runs the law makes the predictions ([`crate::lookahead::predict`]).
+    pub lookahead: Option<crate::lookahead::LookaheadParams>,
 }
 
 impl ControlLawParams {
@@ -143,6 +147,7 @@ impl ControlLawParams {
             excitation: crate::program::ExcitationParams::standard(sample_period_s, command_limit_v),
             probe: None,
             learning: None,
+            lookahead: None,
         }
     }
 }

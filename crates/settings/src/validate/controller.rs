@@ -7,9 +7,10 @@
 
 use super::checker::Checker;
 use crate::location::KeyPath;
-use crate::raw::{RawController, RawDob, RawExcitation, RawLearning, RawPid, RawProbe};
+use crate::raw::{RawController, RawDob, RawExcitation, RawLearning, RawLookahead, RawPid, RawProbe};
 use galfenol_control::excitation::{ExcitationError, Spectrum};
 use galfenol_control::learning::LearningParams;
+use galfenol_control::lookahead::{LookaheadParams, MAX_HORIZON};
 use galfenol_control::program::{ExcitationParams, MultisineSegment, Program, ProgramError};
 use galfenol_control::{ControlLawParams, ControllerKind, DobParams, NominalModel, PidParams, QFilterKind};
 
@@ -27,6 +28,7 @@ pub(super) struct Law {
     pub(super) excitation: ExcitationParams,
     pub(super) probe: Option<MultisineSegment>,
     pub(super) learning: Option<LearningParams>,
+    pub(super) lookahead: Option<LookaheadParams>,
 }
 
 impl Law {
@@ -45,6 +47,7 @@ impl Law {
             excitation: self.excitation,
             probe: self.probe,
             learning: self.learning,
+            lookahead: self.lookahead,
         }
     }
 }
@@ -68,10 +71,12 @@ pub(super) fn check(c: &mut Checker, key: &KeyPath, rc: &RawController) -> Law {
     let pid = pid(c, &key.key("pid"), &rc.pid, fs);
     let excitation = excitation(c, &key.key("excitation"), rc.excitation.as_ref(), kind, fs, rc.command_limit_v);
     let probe = rc.probe.as_ref().and_then(|p| probe(c, &key.key("probe"), p, kind, fs, rc.command_limit_v));
+    let lookahead = rc.lookahead.as_ref().and_then(|l| lookahead(c, &key.key("lookahead"), l));
     Law {
         excitation,
         probe,
         learning,
+        lookahead,
         kind,
         sample_period_s: 1.0 / fs,
         command_limit_v: rc.command_limit_v,
@@ -191,6 +196,20 @@ fn excitation(
 /// or a slow frequency were given): the key a too-long program is blamed on.
 fn r_loops_long(raw: Option<&RawExcitation>) -> bool {
     raw.is_some_and(|r| r.loops_cycles.is_some() || r.loops_frequency_hz.is_some())
+}
+
+/// `[controller.lookahead]`: off unless enabled; a horizon of 1 to [`MAX_HORIZON`] ticks (default
+/// the whole), a refresh of 1 tick or more (default every tick).
+fn lookahead(c: &mut Checker, key: &KeyPath, raw: &RawLookahead) -> Option<LookaheadParams> {
+    let horizon_ticks = raw.horizon_ticks.unwrap_or(MAX_HORIZON as u32);
+    if !(1..=MAX_HORIZON as u32).contains(&horizon_ticks) {
+        c.fail(key.key("horizon_ticks"), format!("must be between 1 and {MAX_HORIZON} ticks, got {horizon_ticks}"));
+    }
+    let refresh_ticks = raw.refresh_ticks.unwrap_or(1);
+    if refresh_ticks == 0 {
+        c.fail(key.key("refresh_ticks"), "must be at least 1 tick");
+    }
+    raw.enabled.unwrap_or(false).then_some(LookaheadParams { horizon_ticks, refresh_ticks })
 }
 
 /// The probe's defaults (docs/identification.md, "5. Measure the running loop"): 5–500 Hz, 0.1 s periods (lines every
