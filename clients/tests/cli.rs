@@ -334,3 +334,53 @@ fn identify_writes_a_model_that_applies_and_refuses_bad_excitations_first() {
     assert_eq!(o.status.code(), Some(2));
     assert!(stderr(&o).contains("`daemon` does not belong in a model file"), "{}", stderr(&o));
 }
+
+/// `experiment --stall-at-s … --stall-ticks …` (DESIGN §13): the stall table says what the stage
+/// got, held without `[controller.lookahead]` and predicted with it, and costs far less with it;
+/// bad values name their flag.
+#[test]
+fn experiment_stalls_the_controller_and_the_lookahead_rides_through() {
+    let dir = tempfile::tempdir().unwrap();
+    let with = dir.path().join("lookahead.toml");
+    let text = std::fs::read_to_string(repo().join("config/default.toml")).unwrap();
+    assert!(text.contains("\n[controller.pid]\n"));
+    std::fs::write(&with, text.replacen("\n[controller.pid]\n", "\n[controller.lookahead]\nenabled = true\n\n[controller.pid]\n", 1))
+        .unwrap();
+    // (predicted, held, max true error µm) of the 100hz run.
+    let run = |config: &Path| -> (u64, u64, f64) {
+        let out = dir.path().join("out");
+        let o = galfenol(&[
+            "experiment",
+            "--config",
+            config.to_str().unwrap(),
+            "--scenario",
+            "100hz",
+            "--controller",
+            "hobdob",
+            "--stall-at-s",
+            "steepest",
+            "--stall-ticks",
+            "30",
+            "--out",
+            out.to_str().unwrap(),
+        ]);
+        let stdout = String::from_utf8_lossy(&o.stdout).into_owned();
+        assert!(o.status.success(), "{stdout}{}", stderr(&o));
+        let row = stdout.lines().find(|l| l.contains("30 ticks from tick")).unwrap_or_else(|| panic!("no stall row: {stdout}"));
+        let cells: Vec<&str> = row.split('┆').map(|c| c.trim_matches(|c: char| c.is_whitespace() || c == '│')).collect();
+        (cells[3].parse().unwrap(), cells[4].parse().unwrap(), cells[6].parse().unwrap())
+    };
+    let (predicted, held, held_um) = run(&repo().join("config/default.toml"));
+    assert_eq!((predicted, held), (0, 30));
+    let (predicted, held, ahead_um) = run(&with);
+    assert_eq!((predicted, held), (30, 0));
+    assert!(ahead_um <= 0.012 && held_um > 10.0 * ahead_um, "look-ahead {ahead_um} µm against held {held_um} µm");
+
+    let o =
+        galfenol(&["experiment", "--config", "config/default.toml", "--scenario", "1hz", "--stall-at-s", "soon", "--stall-ticks", "30"]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(stderr(&o).contains("--stall-at-s") && stderr(&o).contains("\"soon\""), "{}", stderr(&o));
+    let o = galfenol(&["experiment", "--config", "config/default.toml", "--scenario", "1hz", "--stall-ticks", "30"]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(stderr(&o).contains("--stall-at-s"), "{}", stderr(&o));
+}

@@ -18,8 +18,12 @@ pub const LIVE_TABLES: [&str; 2] = ["controller", "model"];
 /// period, and a limit that protects the stage is configuration an operator changes with a
 /// restart, never a tuning knob. (The displacement, following-error and clamp limits are in
 /// `[daemon]`, which is not live at all.)
-pub const NOT_LIVE_KEYS: [(&str, &str); 2] = [
+pub const NOT_LIVE_KEYS: [(&str, &str); 3] = [
     ("controller.sample_rate_hz", "the sample rate sets the loop's period"),
+    (
+        "controller.lookahead",
+        "the daemon does not send predicted commands yet: the look-ahead runs in-process only, in `galfenol experiment --stall-at-s`",
+    ),
     (
         "controller.command_limit_v",
         "the command limit is the DAC ceiling that protects the stage: a limit is configuration, not a tuning knob",
@@ -63,7 +67,11 @@ pub fn not_live(key: &str) -> Option<String> {
             LIVE_TABLES.map(|t| format!("[{t}]")).join(" and ")
         ));
     }
-    NOT_LIVE_KEYS.iter().find(|(k, _)| *k == key).map(|(_, why)| format!("not live: restart needed ({why})"))
+    // A key, or every key of a table (`controller.lookahead` covers `controller.lookahead.enabled`).
+    NOT_LIVE_KEYS
+        .iter()
+        .find(|(k, _)| key == *k || key.strip_prefix(k).is_some_and(|rest| rest.starts_with('.')))
+        .map(|(_, why)| format!("not live: restart needed ({why})"))
 }
 
 /// A value as written after `KEY=`: TOML (`450`, `true`, `"hob"`, `[1, 2]`), or a bare word
@@ -287,6 +295,12 @@ mod tests {
             assert_eq!(e[0].key.as_deref(), Some("controller.command_limit_v"));
             assert!(e[0].reason.starts_with("not live: restart needed (the command limit"), "{}", e[0]);
         }
+        // A table not live as a whole: each of its keys.
+        for key in ["controller.lookahead.enabled=true", "controller.lookahead.horizon_ticks=50"] {
+            let e = base.set(&[key.into()]).unwrap_err();
+            assert!(e[0].reason.contains("the daemon does not send predicted commands yet"), "{}", e[0]);
+        }
+        assert!(not_live("controller.lookaheadx").is_none(), "a prefix of a name is not the table");
         let e = base.apply(Path::new("limits.toml"), "[controller]\ncommand_limit_v = 80.0\n").unwrap_err();
         assert!(e[0].to_string().starts_with("controller.command_limit_v: not live"), "{}", e[0]);
         for key in ["daemon.max_abs_displacement_um=1000", "daemon.max_tracking_error_um=10", "daemon.max_clamped_ticks=100000"] {
