@@ -12,6 +12,6 @@ pub mod params;
 pub mod ports;
 pub mod telemetry;
 
-pub use messages::{Actuation, ActuationFlags, HardwareWatchdog, PROTOCOL_VERSION, SampleFlags, SensorSample};
+pub use messages::{Actuation, ActuationFlags, HardwareWatchdog, MAX_PREDICTED, PROTOCOL_VERSION, SampleFlags, SensorSample};
 pub use names::{InstanceError, ServiceNames};
 pub use ports::{BusError, ControllerPorts, IoServices, Ipc, TelemetryServices};

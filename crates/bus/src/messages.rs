@@ -6,7 +6,11 @@ use iceoryx2::prelude::*;
 
 /// Version of the message layouts and of the I/O contract. A receiver ignores (and counts) messages
 /// of another version.
-pub const PROTOCOL_VERSION: u32 = 3;
+pub const PROTOCOL_VERSION: u32 = 4;
+
+/// The most commands an actuation predicts ahead (DESIGN §13): 100 ticks, the default actuation
+/// timeout of 10 ms at 10 kHz.
+pub const MAX_PREDICTED: usize = 100;
 
 /// Bits of [`Actuation::flags`].
 pub struct ActuationFlags;
@@ -50,6 +54,18 @@ impl SampleFlags {
     /// `applied_command_v` holds the command the DAC was outputting at the sample instant (a
     /// read-back): `galfenol io-check` needs it to see which command the I/O process applied.
     pub const HAS_APPLIED_COMMAND: u32 = 1 << 4;
+    /// The command output at the sample instant is a prediction (DESIGN §13) its actuation
+    /// carried, not the actuation's own command; its age in ticks is in bits 8–15
+    /// ([`SampleFlags::applied_age_ticks`]).
+    pub const APPLIED_PREDICTED: u32 = 1 << 5;
+    /// The command output at the sample instant is held: nothing (neither an actuation nor a
+    /// prediction) came for the tick before the sample's.
+    pub const APPLIED_HELD: u32 = 1 << 6;
+    /// The I/O process plays the predictions actuations carry (an I/O process built on
+    /// `galfenol-io` does). Without it a late controller's ticks are held, as before protocol 4.
+    pub const PLAYS_PREDICTIONS: u32 = 1 << 7;
+    /// Bits 8–15: with `APPLIED_PREDICTED`, how many ticks before it the prediction was made.
+    pub const APPLIED_AGE_MASK: u32 = 0xFF << 8;
     /// Bits 16–31: the I/O process's declared [`HardwareWatchdog`] (what its output does if the
     /// process stops), encoded by [`HardwareWatchdog::to_flags`]; 0 there: nothing declared (an
     /// I/O process not built on `galfenol-io`). A compatible extension of protocol 3, like CLOCKED.
@@ -103,7 +119,7 @@ impl HardwareWatchdog {
 /// Daemon → I/O process, once per tick: the command u_c[k] to hold from t_k (zero-order hold).
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("galfenol::bus::Actuation::v3")]
+#[type_name("galfenol::bus::Actuation::v4")]
 pub struct Actuation {
     /// [`PROTOCOL_VERSION`].
     pub protocol_version: u32,
@@ -111,7 +127,9 @@ pub struct Actuation {
     pub flags: u32,
     /// The run (scenario) this belongs to; a new run starts with an ARM message.
     pub run_id: u32,
-    pub reserved: u32,
+    /// How many of `predicted_v` hold predictions (0 to [`MAX_PREDICTED`]; 0: none, as every
+    /// safe-state actuation).
+    pub predicted_count: u32,
     /// k, the tick; 0 for ARM, then 0, 1, 2, … within a run.
     pub sequence: u64,
     /// Scheduled release time of tick k, CLOCK_MONOTONIC in ns (simulated k·T in lockstep).
@@ -121,12 +139,16 @@ pub struct Actuation {
     /// When the daemon published this actuation, CLOCK_MONOTONIC ns: a wall-clock I/O process
     /// applies the command from this instant on (plus its own delays). Lockstep runs ignore it.
     pub published_ns: u64,
+    /// The commands the controller predicts for ticks k+1, k+2, … (DESIGN §13), V: a wall-clock I/O
+    /// process applies the one for tick j from t_j while no actuation j has come, never at or past
+    /// its actuation timeout.
+    pub predicted_v: [f64; MAX_PREDICTED],
 }
 
 /// I/O process → daemon: the measurement y[k] taken at t_k, before u[k] acts.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("galfenol::bus::SensorSample::v3")]
+#[type_name("galfenol::bus::SensorSample::v4")]
 pub struct SensorSample {
     /// [`PROTOCOL_VERSION`].
     pub protocol_version: u32,
@@ -156,11 +178,38 @@ pub struct SensorSample {
 
 impl Actuation {
     pub fn new(run_id: u32, sequence: u64, release_time_ns: u64, command_v: f64, flags: u32) -> Self {
-        Self { protocol_version: PROTOCOL_VERSION, flags, run_id, reserved: 0, sequence, release_time_ns, command_v, published_ns: 0 }
+        Self {
+            protocol_version: PROTOCOL_VERSION,
+            flags,
+            run_id,
+            predicted_count: 0,
+            sequence,
+            release_time_ns,
+            command_v,
+            published_ns: 0,
+            predicted_v: [0.0; MAX_PREDICTED],
+        }
+    }
+
+    /// The predictions it carries (at most [`MAX_PREDICTED`], whatever `predicted_count` says).
+    pub fn predicted(&self) -> &[f64] {
+        &self.predicted_v[..(self.predicted_count as usize).min(MAX_PREDICTED)]
     }
 
     pub fn has(&self, flag: u32) -> bool {
         self.flags & flag != 0
+    }
+}
+
+impl SampleFlags {
+    /// The age of a predicted command, ticks, from a sample's flags (0 unless `APPLIED_PREDICTED`).
+    pub fn applied_age_ticks(flags: u32) -> u32 {
+        if flags & Self::APPLIED_PREDICTED != 0 { (flags & Self::APPLIED_AGE_MASK) >> 8 } else { 0 }
+    }
+
+    /// The bits that report a predicted command of `age_ticks` (255 at most).
+    pub fn predicted(age_ticks: u64) -> u32 {
+        Self::APPLIED_PREDICTED | (age_ticks.min(255) as u32) << 8
     }
 }
 
@@ -193,13 +242,13 @@ mod tests {
     #[test]
     fn layouts_are_fixed() {
         // The wire layout is the contract with other I/O processes: it must not drift silently.
-        assert_eq!(std::mem::size_of::<Actuation>(), 48);
+        assert_eq!(std::mem::size_of::<Actuation>(), 48 + 8 * MAX_PREDICTED);
         assert_eq!(std::mem::size_of::<SensorSample>(), 72);
         assert_eq!(std::mem::align_of::<SensorSample>(), 8);
         // The type names carry the protocol version: a process of another version is refused
         // when it opens the service, instead of reading a layout it does not know.
-        assert_eq!(unsafe { <Actuation as ZeroCopySend>::type_name() }, "galfenol::bus::Actuation::v3");
-        assert_eq!(unsafe { <SensorSample as ZeroCopySend>::type_name() }, "galfenol::bus::SensorSample::v3");
+        assert_eq!(unsafe { <Actuation as ZeroCopySend>::type_name() }, "galfenol::bus::Actuation::v4");
+        assert_eq!(unsafe { <SensorSample as ZeroCopySend>::type_name() }, "galfenol::bus::SensorSample::v4");
     }
 
     #[test]

@@ -2,7 +2,10 @@
 //! tracking, zero-order hold over gaps, duplicates and foreign messages ignored, non-finite
 //! commands made 0 V, every command clamped to the I/O side's own hard ceiling, the actuation
 //! timeout's safe state, joining a daemon in fault, END_OF_RUN, the wall-clock timing rules,
-//! CLOCKED, and LOCKSTEP refused for hardware.
+//! CLOCKED, LOCKSTEP refused for hardware, and the predicted commands an actuation carries
+//! (DESIGN §13): while no actuation has come for a tick, the newest prediction for it is applied
+//! from the tick's release, never at or past the actuation timeout, and each sample says what was
+//! output at its instant (the actuation's command, a prediction and its age, or a held one).
 //!
 //! Pure: actuations and the time come in, calls on the [`Device`] and samples to publish go out.
 //! It never reads a clock, never touches the bus and never allocates, so that every rule can be
@@ -12,7 +15,7 @@
 
 use crate::device::{Device, DeviceError, RunClock};
 use crate::rules::Rule;
-use galfenol_bus::{Actuation, ActuationFlags, PROTOCOL_VERSION, SampleFlags, SensorSample};
+use galfenol_bus::{Actuation, ActuationFlags, MAX_PREDICTED, PROTOCOL_VERSION, SampleFlags, SensorSample};
 
 /// Timing of the I/O side.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -56,6 +59,8 @@ pub struct Summary {
     /// Commands beyond the ceiling (±`command_ceiling_v`), clamped to it before they reached the
     /// device.
     pub clamped_to_ceiling: u64,
+    /// Ticks a predicted command was applied (no actuation had come for them).
+    pub predicted_applied: u64,
 }
 
 /// The I/O side's own hard limit on every command it outputs, ±V: a command beyond it is clamped
@@ -108,6 +113,20 @@ struct Run {
     safe_since_ns: Option<u64>,
     /// A command of this run was clamped to the ceiling (logged once per run, counted always).
     clamp_logged: bool,
+    /// The tick whose command (the actuation's own, or a prediction for it) is output now, and
+    /// the age of that prediction in ticks (0: the actuation's own command).
+    output_tick: u64,
+    output_age: u64,
+}
+
+/// The newest accepted actuation's predictions: `predicted_v[i]` is for tick `from + 1 + i`.
+#[derive(Debug, Clone)]
+struct Lookahead {
+    from: u64,
+    len: usize,
+    /// Ticks up to this one had their own command or their prediction applied.
+    done_through: u64,
+    predicted_v: [f64; MAX_PREDICTED],
 }
 
 /// The state machine. One per I/O process.
@@ -118,6 +137,7 @@ pub struct Contract {
     /// The rules broken on purpose, one bit each (`Rule::bit`); 0 in operation.
     breaks: u32,
     run: Option<Run>,
+    lookahead: Lookahead,
     summary: Summary,
 }
 
@@ -126,7 +146,14 @@ impl Contract {
     /// simulator's `--break RULE`; never set in operation). A rule without a deliberate
     /// violation ([`Rule::break_name`] `None`) breaks nothing.
     pub fn new(timing: Timing, ceiling: CommandCeiling, breaks: &[Rule]) -> Self {
-        Self { timing, ceiling, breaks: breaks.iter().fold(0, |b, r| b | r.bit()), run: None, summary: Summary::default() }
+        Self {
+            timing,
+            ceiling,
+            breaks: breaks.iter().fold(0, |b, r| b | r.bit()),
+            run: None,
+            lookahead: Lookahead { from: 0, len: 0, done_through: 0, predicted_v: [0.0; MAX_PREDICTED] },
+            summary: Summary::default(),
+        }
     }
 
     /// The hard ceiling every command is clamped to.
@@ -222,7 +249,20 @@ impl Contract {
         s.true_displacement_m = reading.true_displacement_m;
         s.applied_command_v = reading.applied_command_v;
         let safe = r.safe_since_ns.is_some_and(|t| t <= at_ns);
+        // What is output at the instant: the command for the tick before this sample's (normal),
+        // a prediction for it, or an older tick's command held.
+        let applied = if safe || r.clock != RunClock::Wall || sequence == 0 {
+            0
+        } else if r.output_tick.saturating_add(1) < sequence {
+            SampleFlags::APPLIED_HELD
+        } else if r.output_age > 0 {
+            SampleFlags::predicted(r.output_age)
+        } else {
+            0
+        };
         s.flags = device.sample_flags()
+            | SampleFlags::PLAYS_PREDICTIONS
+            | applied
             | if safe { SampleFlags::SAFE_STATE_APPLIED } else { 0 }
             | if self.timing.clocked && r.clock == RunClock::Wall && r.anchor_ns.is_some() { SampleFlags::CLOCKED } else { 0 };
         self.summary.samples += 1;
@@ -248,7 +288,10 @@ impl Contract {
             last_command_v: 0.0,
             safe_since_ns: None,
             clamp_logged: false,
+            output_tick: first_sequence,
+            output_age: 0,
         });
+        self.lookahead.len = 0;
         Ok(())
     }
 
@@ -335,6 +378,19 @@ impl Contract {
         let limit_v = self.ceiling.volts();
         r.last_command_v = if self.broken(Rule::Ceiling) { command_v } else { command_v.clamp(-limit_v, limit_v) };
         r.safe_since_ns = None;
+        // The predictions it carries replace the last ones (a safe-state actuation, or one of a
+        // simulated-time run, carries none that are played).
+        self.lookahead.from = a.sequence;
+        self.lookahead.done_through = a.sequence;
+        self.lookahead.len = if a.has(ActuationFlags::SAFE_STATE) || r.clock == RunClock::Simulated {
+            0
+        } else {
+            let timeout_ticks = (self.timing.actuation_timeout_ns / self.timing.period_ns.max(1)).saturating_sub(1) as usize;
+            let n = a.predicted().len().min(timeout_ticks);
+            self.lookahead.predicted_v[..n].copy_from_slice(&a.predicted()[..n]);
+            n
+        };
+        (r.output_tick, r.output_age) = (a.sequence, 0);
         match r.clock {
             RunClock::Simulated => {
                 // Simulated time: the command acts from its release, and the sample of the
@@ -362,6 +418,40 @@ impl Contract {
         Ok(())
     }
 
+    /// Apply, in tick order, every prediction whose tick's release is at or before `until_ns`,
+    /// for ticks no actuation has come for, unless the safe state is on or the tick's release lies
+    /// at or past the actuation timeout. The run's state is `r` (the caller's copy).
+    fn play_predictions(&mut self, r: &mut Run, anchor_ns: u64, until_ns: u64, device: &mut impl Device) {
+        if r.safe_since_ns.is_some() {
+            return;
+        }
+        loop {
+            let la = &self.lookahead;
+            let tick = la.done_through.saturating_add(1);
+            let i = tick.saturating_sub(la.from).saturating_sub(1) as usize;
+            if i >= la.len || tick < r.expected {
+                return;
+            }
+            let Some(release_ns) = tick.checked_mul(self.timing.period_ns).and_then(|d| anchor_ns.checked_add(d)) else { return };
+            let timeout_at = r.last_actuation_ns.map_or(u64::MAX, |t| t.saturating_add(self.timing.actuation_timeout_ns));
+            if release_ns > until_ns || release_ns >= timeout_at {
+                return;
+            }
+            let (command_v, age) = (la.predicted_v[i], tick - la.from);
+            self.lookahead.done_through = tick;
+            let command_v = if command_v.is_finite() { command_v } else { 0.0 };
+            let limit_v = self.ceiling.volts();
+            r.last_command_v = command_v.clamp(-limit_v, limit_v);
+            (r.output_tick, r.output_age) = (tick, age);
+            self.summary.predicted_applied += 1;
+            self.run = Some(*r);
+            self.apply(device, release_ns, command_v);
+            if let Some(run) = self.run {
+                r.clamp_logged = run.clamp_logged;
+            }
+        }
+    }
+
     /// The time is `now_ns`: apply the safe state if actuation stopped, and take and publish
     /// every sample owed up to now (late ones too, as a DAQ's FIFO would deliver them).
     pub fn on_time(&mut self, now_ns: u64, device: &mut impl Device, publish: &mut impl FnMut(SensorSample)) {
@@ -382,6 +472,8 @@ impl Contract {
                 // The grid ran off the end of the clock (only hostile instants get there).
                 break;
             }
+            // The predictions due before this instant (never at or past the timeout).
+            self.play_predictions(&mut r, anchor, until_ns.min(at_ns), device);
             // The safe state takes effect at the timeout's instant, even if noticed late.
             if r.safe_since_ns.is_none()
                 && !self.broken(Rule::SafeStateOnTimeout)
@@ -402,6 +494,8 @@ impl Contract {
             }
             let ahead = until_ns == now_ns && Self::final_at(&r, at_ns, self.timing.period_ns, device, now_ns);
             if at_ns > until_ns && !ahead {
+                // The predictions due up to now, before the next sample's instant.
+                self.play_predictions(&mut r, anchor, until_ns, device);
                 break;
             }
             let depth_ns = self.timing.actuation_timeout_ns.max(self.timing.period_ns);
@@ -516,6 +610,95 @@ mod tests {
         assert_eq!(got, (1..=5).map(|k| (k, t0 + k * T - 20_000, 1.5)).collect::<Vec<_>>());
         assert!(out[1..].iter().all(|s| s.has(SampleFlags::CLOCKED)));
         assert_eq!(c.summary().late_samples, 4, "samples 1-4 were published more than T after their instant");
+    }
+
+    /// Actuation `k` of run 1 released at `t0 + k·T` with `command_v` and `predicted`.
+    fn predicting(t0: u64, k: u64, command_v: f64, predicted: &[f64], flags: u32) -> Actuation {
+        let mut a = actuation(1, k, t0 + k * T, command_v, flags);
+        a.predicted_count = predicted.len() as u32;
+        a.predicted_v[..predicted.len()].copy_from_slice(predicted);
+        a
+    }
+
+    #[test]
+    fn a_late_controllers_ticks_get_its_predictions_then_the_hold_then_the_safe_state() {
+        let (mut c, mut d, mut out) = (Contract::new(timing(), ceiling(), &[]), Log::default(), Vec::new());
+        arm(&mut c, &mut d, &mut out, 0);
+        let t0 = 1_000_000;
+        c.on_actuation(&predicting(t0, 0, 1.0, &[1.1, 1.2, 1.3], 0), t0 + 15_000, &mut d, &mut |s| out.push(s)).unwrap();
+        // The controller stalls: nothing more comes. Each tick's prediction acts from its release.
+        c.on_time(t0 + 6 * T, &mut d, &mut |s| out.push(s));
+        let applied: Vec<_> = d.calls.iter().filter(|c| c.starts_with("apply")).cloned().collect();
+        assert_eq!(
+            applied,
+            ["apply 1 @1015000", "apply 1.1 @1100000", "apply 1.2 @1200000", "apply 1.3 @1300000"],
+            "predicted commands, and only they, after the fresh one"
+        );
+        let got: Vec<_> = out[1..]
+            .iter()
+            .map(|s| (s.sequence, s.applied_command_v, s.has(SampleFlags::APPLIED_HELD), SampleFlags::applied_age_ticks(s.flags)))
+            .collect();
+        assert_eq!(
+            got,
+            [(1, 1.0, false, 0), (2, 1.1, false, 1), (3, 1.2, false, 2), (4, 1.3, false, 3), (5, 1.3, true, 0), (6, 1.3, true, 0)],
+            "each sample says what was output at its instant"
+        );
+        assert!(out.iter().all(|s| s.has(SampleFlags::PLAYS_PREDICTIONS)));
+        assert_eq!(c.summary().predicted_applied, 3);
+        // Then the actuation timeout (10 ms after the last actuation's publish): the safe state.
+        c.on_time(t0 + 15_000 + 10_000_000 + T, &mut d, &mut |s| out.push(s));
+        assert!(d.calls.contains(&"safe @11015000".to_owned()), "{:?}", &d.calls[d.calls.len() - 3..]);
+        assert_eq!(c.summary().safe_state_timeouts, 1);
+    }
+
+    #[test]
+    fn no_prediction_reaches_the_timeout_and_a_fresh_actuation_replaces_them() {
+        let (mut c, mut d, mut out) = (Contract::new(timing(), ceiling(), &[]), Log::default(), Vec::new());
+        arm(&mut c, &mut d, &mut out, 0);
+        let t0 = 1_000_000;
+        // 100 predictions, a whole timeout's worth (10 ms = 100 ticks): the 100th lies at it.
+        let ramp: Vec<f64> = (1..=MAX_PREDICTED).map(|j| j as f64 * 0.01).collect();
+        c.on_actuation(&predicting(t0, 0, 0.0, &ramp, 0), t0 + 15_000, &mut d, &mut |s| out.push(s)).unwrap();
+        c.on_time(t0 + 200 * T, &mut d, &mut |s| out.push(s));
+        assert_eq!(c.summary().predicted_applied, 99, "ticks 1 to 99; tick 100 would be past the timeout");
+        assert!(d.calls.iter().any(|c| c == "apply 0.99 @10900000") && !d.calls.iter().any(|c| c.starts_with("apply 1 @")));
+        assert_eq!(c.summary().safe_state_timeouts, 1);
+
+        // A new run: the controller is late by three ticks, then its actuation 4 comes and takes
+        // over: the older predictions for ticks 4 and on are never played.
+        let (mut c, mut d, mut out) = (Contract::new(timing(), ceiling(), &[]), Log::default(), Vec::new());
+        arm(&mut c, &mut d, &mut out, 0);
+        c.on_actuation(&predicting(t0, 0, 1.0, &[2.0, 3.0, 4.0, 5.0, 6.0], 0), t0 + 15_000, &mut d, &mut |s| out.push(s)).unwrap();
+        c.on_time(t0 + 4 * T + 10_000, &mut d, &mut |s| out.push(s));
+        c.on_actuation(&predicting(t0, 4, 9.0, &[], 0), t0 + 4 * T + 20_000, &mut d, &mut |s| out.push(s)).unwrap();
+        c.on_time(t0 + 8 * T, &mut d, &mut |s| out.push(s));
+        let applied: Vec<_> = d.calls.iter().filter(|c| c.starts_with("apply")).cloned().collect();
+        assert_eq!(
+            applied,
+            ["apply 1 @1015000", "apply 2 @1100000", "apply 3 @1200000", "apply 4 @1300000", "apply 5 @1400000", "apply 9 @1415000"]
+        );
+        assert_eq!(c.summary().gaps, 3, "actuations 1–3 never came");
+    }
+
+    #[test]
+    fn safe_state_and_simulated_time_actuations_play_no_predictions() {
+        let t0 = 1_000_000;
+        let (mut c, mut d, mut out) = (Contract::new(timing(), ceiling(), &[]), Log::default(), Vec::new());
+        arm(&mut c, &mut d, &mut out, 0);
+        c.on_actuation(&predicting(t0, 0, 0.0, &[7.0, 7.0], ActuationFlags::SAFE_STATE), t0 + 15_000, &mut d, &mut |s| out.push(s))
+            .unwrap();
+        c.on_time(t0 + 5 * T, &mut d, &mut |s| out.push(s));
+        assert_eq!(c.summary().predicted_applied, 0);
+        assert!(!d.calls.iter().any(|c| c.starts_with("apply 7")));
+        // Lockstep: the next sample comes only with the next actuation; predictions are unused.
+        let (mut c, mut d, mut out) = (Contract::new(timing(), ceiling(), &[]), Log::default(), Vec::new());
+        arm(&mut c, &mut d, &mut out, ActuationFlags::LOCKSTEP);
+        let mut a = predicting(0, 0, 1.0, &[7.0], 0);
+        a.release_time_ns = 0;
+        c.on_actuation(&a, 0, &mut d, &mut |s| out.push(s)).unwrap();
+        c.on_time(u64::MAX / 2, &mut d, &mut |s| out.push(s));
+        assert_eq!(c.summary().predicted_applied, 0);
+        assert!(out.iter().all(|s| !s.has(SampleFlags::APPLIED_PREDICTED) && !s.has(SampleFlags::APPLIED_HELD)));
     }
 
     #[test]

@@ -215,7 +215,7 @@ struct Ctx<'a> {
     /// The main run's actuations the process must apply (ARM, commands, non-finite, beyond the
     /// ceiling), publish order.
     valid: Vec<&'a Sent>,
-    /// The main run's samples (protocol 3, sequence ≥ 1, received in the main stage after its
+    /// The main run's samples (this protocol, sequence ≥ 1, received in the main stage after its
     /// ARM), in receive order, END_OF_RUN's watch included.
     samples: Vec<&'a Received>,
     /// Some sample of the session carries a read-back.
@@ -292,7 +292,7 @@ impl<'a> Ctx<'a> {
         self.s.sent.iter().filter(move |a| a.stage == stage && a.purpose == purpose)
     }
 
-    /// The answer (sample 0 of its run, protocol 3, within the ARM timeout) to an ARM of `stage`.
+    /// The answer (sample 0 of its run, this protocol, within the ARM timeout) to an ARM of `stage`.
     fn arm_answer(&self, stage: Stage, purpose: Purpose) -> (Option<&'a Sent>, Option<&'a Received>) {
         let Some(arm) = self.sent(stage, purpose).next() else { return (None, None) };
         let sent_ns = arm.actuation.published_ns;
