@@ -47,6 +47,9 @@ pub struct LoopParams {
     pub yield_to_io: bool,
     /// The parameter generation the run's law was built with (0: the configuration's).
     pub parameter_generation: u64,
+    /// Test only: (tick, releases): at that tick (real time) the loop, after its actuation,
+    /// sleeps past that many releases: an injected stall of the controller (DESIGN §13).
+    pub test_stall: Option<(u64, u64)>,
 }
 
 impl LoopParams {
@@ -75,6 +78,7 @@ impl LoopParams {
             sample_timeout_ns: d.sample_timeout_ns,
             yield_to_io: d.yield_to_io,
             parameter_generation: 0,
+            test_stall: None,
         }
     }
 }
@@ -203,7 +207,10 @@ impl Run<'_> {
             Input::Missing => (TraceFlags::STALE_SAMPLE, None),
             Input::Rejected(r) => (TraceFlags::REJECTED_SAMPLE, Some(r)),
         };
-        let flags = flags | if arrivals.duplicates > 0 { TraceFlags::DUPLICATE_SAMPLE } else { 0 };
+        let flags = flags
+            | if arrivals.duplicates > 0 { TraceFlags::DUPLICATE_SAMPLE } else { 0 }
+            | if arrivals.io_held > 0 { TraceFlags::IO_HELD } else { 0 }
+            | if arrivals.io_predicted > 0 { TraceFlags::IO_PREDICTED } else { 0 };
         (TickIn { input, good, flags, reject, duplicates: arrivals.duplicates, io_lateness_ns: arrivals.io_lateness_ns }, sample)
     }
 
@@ -508,7 +515,14 @@ fn realtime(law: &mut ControlLaw, p: &LoopParams, first: Arrivals, run: &mut Run
             // release unanswered (docs/benchmarks.md).
             std::thread::yield_now();
         }
-        let advance = schedule.advance(rec.sent_ns);
+        if let Some((at, releases)) = p.test_stall
+            && k == at
+        {
+            // The injected stall: the loop wakes half a period after the last of the `releases`
+            // releases it misses (the skip policy drops exactly those).
+            sleep_until_ns(release_ns + releases * p.period_ns + p.period_ns / 2);
+        }
+        let advance = schedule.advance(if p.test_stall.is_some_and(|(at, _)| k == at) { monotonic_ns() } else { rec.sent_ns });
         let timing = if advance.overran {
             Timing::Overrun
         } else if wake_ns.saturating_sub(release_ns) > p.period_ns / 2 {

@@ -6,7 +6,7 @@
 //! out-of-range displacement through, and never panic on any input.
 
 use galfenol_bus::telemetry::{Counters, RejectReason};
-use galfenol_bus::{PROTOCOL_VERSION, SensorSample};
+use galfenol_bus::{PROTOCOL_VERSION, SampleFlags, SensorSample};
 
 /// Limits a sample must respect.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -90,13 +90,28 @@ pub struct Arrivals {
     /// The I/O process's own lateness: the longest publish − sample instant of this run's
     /// samples drained (the evidence that it could not run), ns; 0 if none told.
     pub io_lateness_ns: u64,
+    /// Of this run's first arrivals: how many say the I/O side held an older command over the
+    /// tick before theirs, and how many say it played a prediction (DESIGN §13).
+    pub io_held: u64,
+    pub io_predicted: u64,
 }
 
 impl Arrivals {
     /// Expect sample `expected` of run `run_id`; `last_accepted` is the last sequence accepted
     /// (a sequence at or before it is a duplicate, not a late first arrival).
     pub fn new(run_id: u32, expected: u64, last_accepted: Option<u64>) -> Self {
-        Self { run_id, expected, last_accepted, candidate: None, late: 0, duplicates: 0, foreign: 0, io_lateness_ns: 0 }
+        Self {
+            run_id,
+            expected,
+            last_accepted,
+            candidate: None,
+            late: 0,
+            duplicates: 0,
+            foreign: 0,
+            io_lateness_ns: 0,
+            io_held: 0,
+            io_predicted: 0,
+        }
     }
 
     /// The run and the sequence expected.
@@ -122,13 +137,20 @@ impl Arrivals {
                     self.candidate = Some(s);
                     self.foreign += 1;
                 }
-                Some(_) => self.duplicates += 1,
+                Some(_) => {
+                    self.duplicates += 1;
+                    return;
+                }
             }
         } else if self.last_accepted.is_some_and(|last| s.sequence <= last) {
             self.duplicates += 1;
+            return;
         } else {
             self.late += 1;
         }
+        // A first arrival: what the I/O side says it output over the tick before it.
+        self.io_held += u64::from(s.has(SampleFlags::APPLIED_HELD));
+        self.io_predicted += u64::from(s.has(SampleFlags::APPLIED_PREDICTED));
     }
 
     /// Everything that was received but not used.
@@ -151,6 +173,8 @@ impl Arrivals {
         self.duplicates += later.duplicates;
         self.foreign += later.foreign;
         self.io_lateness_ns = self.io_lateness_ns.max(later.io_lateness_ns);
+        self.io_held += later.io_held;
+        self.io_predicted += later.io_predicted;
         if self.candidate.is_none() {
             self.candidate = later.candidate;
         }
@@ -162,6 +186,8 @@ impl Arrivals {
 pub fn classify(arrivals: &Arrivals, check: &mut SampleCheck, c: &mut Counters) -> (Input, Option<SensorSample>) {
     c.discarded_samples += arrivals.discarded();
     c.duplicate_samples += arrivals.duplicates;
+    c.io_held_ticks += arrivals.io_held;
+    c.io_predicted_ticks += arrivals.io_predicted;
     match arrivals.candidate {
         None => {
             c.stale_samples += 1;
@@ -190,6 +216,27 @@ mod tests {
 
     fn check() -> SampleCheck {
         SampleCheck::new(SampleLimits { max_abs_displacement_m: 100e-6 })
+    }
+
+    #[test]
+    fn what_the_io_side_says_it_output_is_counted_once_per_first_arrival() {
+        let flagged = |k: u64, flags: u32| SensorSample { flags, ..sample(k, 1000 * k, 0.0) };
+        // Expecting sample 5 after a stall: 2–4 arrive late, 5 on time; 1 again (accepted
+        // before) is a duplicate and says nothing new.
+        let mut a = Arrivals::new(0, 5, Some(1));
+        for s in [
+            flagged(2, 0),
+            flagged(3, SampleFlags::APPLIED_HELD),
+            flagged(4, SampleFlags::APPLIED_HELD),
+            flagged(5, SampleFlags::predicted(2)),
+            flagged(1, SampleFlags::APPLIED_HELD),
+        ] {
+            a.sort(s);
+        }
+        assert_eq!((a.late, a.duplicates, a.io_held, a.io_predicted), (3, 1, 2, 1));
+        let mut c = Counters::default();
+        classify(&a, &mut check(), &mut c);
+        assert_eq!((c.io_held_ticks, c.io_predicted_ticks), (2, 1));
     }
 
     #[test]

@@ -42,6 +42,13 @@ struct Args {
     /// Test only: hold every actuation this many µs before publishing it (an injected delay).
     #[arg(long, value_name = "US", default_value_t = 0, hide = true)]
     test_actuation_delay_us: u64,
+    /// Test only: at this tick of every run (real time), the loop misses `--test-stall-ticks`
+    /// releases after its actuation (an injected stall of the controller, DESIGN §13).
+    #[arg(long, value_name = "K", requires = "test_stall_ticks", hide = true)]
+    test_stall_at_tick: Option<u64>,
+    /// Test only: with --test-stall-at-tick, the releases missed.
+    #[arg(long, value_name = "L", requires = "test_stall_at_tick", hide = true)]
+    test_stall_ticks: Option<u64>,
 }
 
 fn mode(name: &str) -> Result<TimingMode, String> {
@@ -65,6 +72,7 @@ fn main() -> ExitCode {
         no_learning: args.no_learning,
         forever: args.forever,
         test_actuation_delay_us: args.test_actuation_delay_us,
+        test_stall: args.test_stall_at_tick.zip(args.test_stall_ticks),
         ..Options::default()
     };
     match Daemon::start(&args.config, options).and_then(Daemon::run) {

@@ -115,6 +115,13 @@ impl std::fmt::Display for RunReport {
             "\n    ticks {}: {} on time, {} late, {} overruns, {} releases skipped; {} stale samples, {} discarded; {} clamped; {} records dropped",
             c.ticks, c.on_time, c.late, c.overruns, c.skipped, c.stale_samples, c.discarded_samples, c.clamped, c.records_dropped
         )?;
+        if c.io_held_ticks > 0 || c.io_predicted_ticks > 0 {
+            write!(
+                f,
+                "\n    the I/O side held the last command over {} ticks and played a predicted one over {} (the controller was late)",
+                c.io_held_ticks, c.io_predicted_ticks
+            )?;
+        }
         if c.rejected_total() > 0 || c.duplicate_samples > 0 || c.faults > 0 {
             write!(
                 f,
@@ -198,6 +205,8 @@ pub const RUNS_COLUMNS: &[RunsColumn] = &[
     ("clamped", |r| n(r.counters.clamped)),
     ("records_dropped", |r| n(r.counters.records_dropped)),
     ("notifications", |r| n(r.counters.notifications)),
+    ("io_predicted_ticks", |r| n(r.counters.io_predicted_ticks)),
+    ("io_held_ticks", |r| n(r.counters.io_held_ticks)),
     ("records", |r| n(r.records)),
     ("first_release_ns", |r| n(r.counters.first_release_ns)),
     ("last_release_ns", |r| n(r.counters.last_release_ns)),

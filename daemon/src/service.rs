@@ -50,6 +50,9 @@ pub struct Options {
     pub forever: bool,
     /// Test only: hold every actuation this many µs before publishing it.
     pub test_actuation_delay_us: u64,
+    /// Test only: (tick, releases): at that tick of every real-time run the loop misses that many
+    /// releases after its actuation (an injected stall of the controller).
+    pub test_stall: Option<(u64, u64)>,
     /// Default fade of a live switch, ms (the requests may say otherwise).
     pub fade_ms: f64,
     /// Run without learning control even where `[controller.learning]` enables it.
@@ -68,6 +71,7 @@ impl Default for Options {
             no_learning: false,
             forever: false,
             test_actuation_delay_us: 0,
+            test_stall: None,
             fade_ms: DEFAULT_FADE_MS,
         }
     }
@@ -168,6 +172,8 @@ pub struct Daemon {
     /// `runs.csv` in the trace directory, opened at start.
     runs_csv: Option<RunsCsv>,
     forever: bool,
+    /// Test only: the injected stall of every real-time run.
+    test_stall: Option<(u64, u64)>,
     stop: Arc<AtomicBool>,
     rt: RtStatus,
     rt_shared: Arc<RtShared>,
@@ -308,6 +314,9 @@ impl Daemon {
         let node = galfenol_bus::ports::node("galfenold")?;
         let wait = if mode == TimingMode::Lockstep { config.daemon.sample_wait } else { WaitMode::Spin };
         let io = DaemonIo::new(&node, &names, wait)?.with_actuation_delay_ns(options.test_actuation_delay_us * 1_000);
+        if let Some((tick, releases)) = options.test_stall {
+            tracing::warn!(tick, releases, "test knob: the loop misses releases on purpose at this tick of every real-time run");
+        }
         if options.test_actuation_delay_us > 0 {
             tracing::warn!(delay_us = options.test_actuation_delay_us, "test knob: every actuation is delayed on purpose");
         }
@@ -333,6 +342,7 @@ impl Daemon {
             engines,
             runs_csv,
             forever: options.forever,
+            test_stall: options.test_stall,
             stop,
             rt,
             rt_shared,
@@ -374,8 +384,11 @@ impl Daemon {
                 self.take_new_parameters()?;
                 let (run_id, law) = &mut self.laws[i];
                 law.reset();
-                let params =
-                    LoopParams { parameter_generation: self.generation, ..LoopParams::from_config(&self.config, *run_id, self.mode) };
+                let params = LoopParams {
+                    parameter_generation: self.generation,
+                    test_stall: self.test_stall,
+                    ..LoopParams::from_config(&self.config, *run_id, self.mode)
+                };
                 let shared = LoopShared {
                     stop: &self.stop,
                     heartbeat: heartbeat.as_ref().map_or(&no_heartbeat, |h| &h.heartbeat),

@@ -77,6 +77,7 @@ pub fn log_summary(summary: &crate::ServeSummary) {
         safe_state_timeouts = summary.safe_state_timeouts,
         joins = summary.joins,
         clamped_to_ceiling = summary.clamped_to_ceiling,
+        predicted_applied = summary.predicted_applied,
         "stopped"
     );
 }

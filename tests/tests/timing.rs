@@ -99,3 +99,34 @@ fn an_injected_actuation_delay_costs_what_the_twin_predicts() {
     assert!(want > 0.0);
     assert!(got > 0.5 * want && got < 2.0 * want, "the delay cost {got:.5} µm where the twin predicts {want:.5} µm");
 }
+
+/// A stall of the controller injected in real time (`--test-stall-at-tick`, a test-only knob of
+/// the daemon, DESIGN §13): the loop misses 30 releases of a 100 Hz run. The I/O side held the
+/// last command over them (the daemon sends no predictions yet), and its samples said so: the run
+/// counts every one of them as held, none as predicted. (At least: a host stall may add its own.)
+#[test]
+fn an_injected_stall_is_held_by_the_io_side_and_counted() {
+    let _serial = galfenol_tests::realtime_lock();
+    let cfg = repo_file("config/default.toml");
+    let instance = unique_instance("stall");
+    let dir = tempfile::tempdir().unwrap();
+    let sim = start_plant_sim(&cfg, &instance, &["--noise-free"]);
+    let daemon = Proc::spawn(
+        "galfenold",
+        Command::new(bin("galfenold"))
+            .args(["--config", cfg.to_str().unwrap(), "--instance", &instance, "--scenario", "100hz"])
+            .args(["--trace-dir", dir.path().to_str().unwrap(), "--test-stall-at-tick", "1000", "--test-stall-ticks", "30"])
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped()),
+    );
+    let out = daemon.wait_with_output(Duration::from_secs(120));
+    let log = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{log}");
+    assert!(log.contains("the loop misses releases on purpose"), "the knob says it is on: {log}");
+    sim.signal(libc::SIGTERM);
+    sim.wait(Duration::from_secs(10));
+    let run = &csv_rows(&dir.path().join("runs.csv"))[0];
+    let n = |k: &str| run[k].parse::<u64>().unwrap();
+    assert!(n("skipped") >= 30, "{run:?}");
+    assert!(n("io_held_ticks") >= 30 && n("io_predicted_ticks") == 0, "{run:?}");
+}

@@ -43,6 +43,11 @@ impl TraceFlags {
     pub const FAULT_BEGAN: u32 = 1 << 15;
     /// The run resumed on this tick after a fault (by itself, or at an operator's clear).
     pub const RECOVERED: u32 = 1 << 16;
+    /// The samples this tick drained say the I/O side held an older command over a tick (nothing
+    /// came for it: the controller was late; DESIGN §13).
+    pub const IO_HELD: u32 = 1 << 17;
+    /// The samples this tick drained say the I/O side played a predicted command over a tick.
+    pub const IO_PREDICTED: u32 = 1 << 18;
 }
 
 /// Learning control's state as clients see it (DESIGN §9): in every status snapshot and run
@@ -265,7 +270,7 @@ impl StatusFlags {
 /// run report, `runs.csv` and every client's status snapshot (one set, never rebuilt elsewhere).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("galfenol::bus::Counters::v3")]
+#[type_name("galfenol::bus::Counters::v4")]
 pub struct Counters {
     /// Ticks executed.
     pub ticks: u64,
@@ -316,6 +321,10 @@ pub struct Counters {
     pub parameter_generation: u64,
     pub parameter_generation_at_start: u64,
     pub parameter_changes: u64,
+    /// Ticks the I/O side's samples say it played a predicted command over (DESIGN §13), and
+    /// held an older one over (nothing came for the tick: the controller was late).
+    pub io_predicted_ticks: u64,
+    pub io_held_ticks: u64,
 }
 
 impl Default for Counters {
@@ -348,6 +357,8 @@ impl Default for Counters {
             parameter_generation: 0,
             parameter_generation_at_start: 0,
             parameter_changes: 0,
+            io_predicted_ticks: 0,
+            io_held_ticks: 0,
         }
     }
 }

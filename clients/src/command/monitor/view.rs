@@ -380,13 +380,15 @@ impl View {
 }
 
 /// The run's counters as (label, value) in display order, for the plain line and the TUI.
-pub fn counter_fields(c: &Counters, batches_lost: u64) -> [(&'static str, u64); 13] {
+pub fn counter_fields(c: &Counters, batches_lost: u64) -> [(&'static str, u64); 15] {
     [
         ("ticks", c.ticks),
         ("on time", c.on_time),
         ("late", c.late),
         ("overruns", c.overruns),
         ("skipped", c.skipped),
+        ("io held", c.io_held_ticks),
+        ("io predicted", c.io_predicted_ticks),
         ("stale", c.stale_samples),
         ("rejected", c.rejected_total()),
         ("duplicates", c.duplicate_samples),
