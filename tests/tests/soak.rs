@@ -79,6 +79,9 @@ fn soak_realtime_with_a_recorder() {
     let locked = |pid| (status_kib(pid, "RssAnon"), status_kib(pid, "VmLck"));
     let (anon_start, lck_start) = locked(daemon.pid());
     let mut peak_locked = (anon_start, lck_start);
+    // Every reading: RssAnon and VmLck move with the run's phase (per-run buffers are freed and
+    // made again each pass), so growth compares the high-water marks of the two halves.
+    let mut locked_readings = vec![(anon_start, lck_start)];
     let soak_until = started + Duration::from_secs(soak_s);
     while completed_passes(&runs_csv) < want_passes || Instant::now() < soak_until {
         assert!(
@@ -90,10 +93,12 @@ fn soak_realtime_with_a_recorder() {
         peak = (peak.0.max(rss_kib(daemon.pid())), peak.1.max(rss_kib(sim.pid())));
         let (anon, lck) = locked(daemon.pid());
         peak_locked = (peak_locked.0.max(anon), peak_locked.1.max(lck));
+        locked_readings.push((anon, lck));
     }
     // … and at the end.
     let (daemon_end, sim_end) = (rss_kib(daemon.pid()), rss_kib(sim.pid()));
     let (anon_end, lck_end) = locked(daemon.pid());
+    locked_readings.push((anon_end, lck_end));
     let elapsed_s = started.elapsed().as_secs_f64();
     recorder.signal(libc::SIGINT);
     let rec = recorder.wait_with_output(Duration::from_secs(30));
@@ -168,9 +173,16 @@ fn soak_realtime_with_a_recorder() {
     if lck_start > 0 {
         assert!(peak_locked.0 <= DAEMON_RSS_ANON_MAX_KIB, "daemon RssAnon peaked at {} KiB", peak_locked.0);
         assert!(peak_locked.1 <= DAEMON_VM_LCK_MAX_KIB, "daemon VmLck peaked at {} KiB", peak_locked.1);
+        let high_water = |r: &[(u64, u64)]| r.iter().fold((0, 0), |m, &(a, l)| (m.0.max(a), m.1.max(l)));
+        let half = locked_readings.len() / 2;
+        let (first, second) = (high_water(&locked_readings[..half]), high_water(&locked_readings[half..]));
         assert!(
-            anon_end <= anon_start + 512 && lck_end <= lck_start + 512,
-            "locked memory grew: RssAnon {anon_start} → {anon_end}, VmLck {lck_start} → {lck_end} KiB"
+            second.0 <= first.0 + 512 && second.1 <= first.1 + 512,
+            "locked memory grew: high-water RssAnon {} → {}, VmLck {} → {} KiB (first half of the readings → second)",
+            first.0,
+            second.0,
+            first.1,
+            second.1
         );
     } else {
         assert!(std::env::var_os("CI").is_none(), "under CI the daemon must lock its memory (VmLck 0)");

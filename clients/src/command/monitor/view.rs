@@ -727,8 +727,8 @@ mod tests {
         assert_eq!(
             line,
             format!(
-                "{} | error — | lateness — | e2e — | ticks 7 on time 0 late 0 overruns 0 skipped 0 stale 0 rejected 0 duplicates 0 \
-                 faults 0 fault ticks 0 clamped 0 dropped 0 lost batches 0",
+                "{} | error — | lateness — | e2e — | ticks 7 on time 0 late 0 overruns 0 skipped 0 io held 0 io predicted 0 stale 0 \
+                 rejected 0 duplicates 0 faults 0 fault ticks 0 clamped 0 dropped 0 lost batches 0",
                 view.status_line()
             )
         );
@@ -746,6 +746,7 @@ mod tests {
         let lines: Vec<&str> = text.lines().collect();
         assert_eq!(lines.len(), 5);
         assert_eq!(lines[0], "ticks 0   on time 0   late 3");
-        assert_eq!(lines[4], "lost batches 4");
+        assert_eq!(lines[1], "overruns 0   skipped 0   io held 0");
+        assert_eq!(lines[4], "clamped 0   dropped 0   lost batches 4");
     }
 }
