@@ -72,26 +72,18 @@ pub fn run_lockstep_stalled(
             if tick == stall_end && stall.ticks > 0 && lookahead.is_some() {
                 // The resume: the law goes through the stalled ticks as its predictions did (the same
                 // assumed measurements), so that its observers hold what the stage was given.
-                let rows = &rows;
                 for k in stall.at_tick..stall_end {
-                    let assumed = period_ticks
-                        .and_then(|p| usize::try_from(k.checked_sub(p)?).ok())
-                        .and_then(|at| rows.get(at))
-                        .map(|r: &TraceRow| law.reference_at_tick_m(k) - r.signals.error_m());
-                    let y = assumed.unwrap_or_else(|| law.predicted_measurement_m(k));
+                    let y = match error_one_period_before(&rows, period_ticks, k) {
+                        Some(e) => law.reference_at_tick_m(k) - e,
+                        None => law.predicted_measurement_m(k),
+                    };
                     law.step(k, y);
                 }
             }
             let out = law.step(tick, m.displacement_m);
             if let Some(l) = lookahead {
                 if tick == 0 || tick - made_at >= u64::from(l.refresh_ticks.max(1)) {
-                    // The measured error one period before, where the prediction assumes it again.
-                    let rows = &rows;
-                    let one_period_ago = |k: u64| -> Option<f64> {
-                        let at = usize::try_from(k.checked_sub(period_ticks?)?).ok()?;
-                        rows.get(at).map(|r: &TraceRow| r.signals.error_m())
-                    };
-                    predict(&law, tick, &mut predicted, &one_period_ago);
+                    predict(&law, tick, &mut predicted, &|k| error_one_period_before(&rows, period_ticks, k));
                     made_at = tick;
                 }
                 // What of the last prediction lies ahead of this tick.
@@ -111,6 +103,13 @@ pub fn run_lockstep_stalled(
         });
     }
     Ok((rows, counts))
+}
+
+/// The measured error of tick `k − period_ticks`, where the prediction assumes it again (None: no
+/// period, or before the run's start).
+fn error_one_period_before(rows: &[TraceRow], period_ticks: Option<u64>, k: u64) -> Option<f64> {
+    let at = usize::try_from(k.checked_sub(period_ticks?)?).ok()?;
+    rows.get(at).map(|r| r.signals.error_m())
 }
 
 /// The tick of `scenario`'s window where its reference moves fastest (|x_d(k+1) − x_d(k)|
