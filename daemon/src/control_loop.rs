@@ -515,14 +515,16 @@ fn realtime(law: &mut ControlLaw, p: &LoopParams, first: Arrivals, run: &mut Run
             // release unanswered (docs/benchmarks.md).
             std::thread::yield_now();
         }
-        if let Some((at, releases)) = p.test_stall
-            && k == at
-        {
-            // The injected stall: the loop wakes half a period after the last of the `releases`
-            // releases it misses (the skip policy drops exactly those).
-            sleep_until_ns(release_ns + releases * p.period_ns + p.period_ns / 2);
-        }
-        let advance = schedule.advance(if p.test_stall.is_some_and(|(at, _)| k == at) { monotonic_ns() } else { rec.sent_ns });
+        // The injected stall (a test knob): the loop wakes half a period after the last of the
+        // releases it misses (the skip policy drops exactly those), and the tick ends then.
+        let done_ns = match p.test_stall {
+            Some((at, releases)) if k == at => {
+                sleep_until_ns(release_ns + releases * p.period_ns + p.period_ns / 2);
+                monotonic_ns()
+            }
+            _ => rec.sent_ns,
+        };
+        let advance = schedule.advance(done_ns);
         let timing = if advance.overran {
             Timing::Overrun
         } else if wake_ns.saturating_sub(release_ns) > p.period_ns / 2 {

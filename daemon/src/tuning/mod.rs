@@ -176,18 +176,7 @@ pub fn run(
                     }
                     answer(status, &text, tuner.generation());
                 }
-                Outcome::NextRun { text } => {
-                    note_change(&rt, &tuner);
-                    let _ = next_runs.push((tuner.generation(), tuner.live().config.controller));
-                    match persist(&tuner) {
-                        None => answer(ParamStatus::FOR_NEXT_RUN, &text, tuner.generation()),
-                        Some(reason) => answer(
-                            ParamStatus::APPLIED_NOT_PERSISTED,
-                            &format!("applied, not persisted: {reason}\n{text}"),
-                            tuner.generation(),
-                        ),
-                    }
-                }
+                Outcome::NextRun(settled) => settle(*settled, &tuner, &mut next_runs),
                 Outcome::Offer { change } => {
                     if let Err((e, _)) = slot.offer(change) {
                         // Not expected: `handle` refuses while a change is in flight.

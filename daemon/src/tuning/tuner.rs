@@ -189,11 +189,9 @@ pub enum Outcome {
     Offer {
         change: Box<LawChange>,
     },
-    /// Accepted; no run in progress: the set is live, the next runs use it
-    /// ([`Tuner::live`]).
-    NextRun {
-        text: String,
-    },
+    /// Accepted; no run in progress: the set is live and settled at once (its reply, and its
+    /// parameters for the next runs), as a set the loop takes is settled later.
+    NextRun(Box<Settled>),
     /// An operator's clear-fault: for the loop to answer.
     Clear,
 }
@@ -397,8 +395,9 @@ impl Tuner {
                     pending.record.generation,
                     pending.record.changes.join("\n")
                 );
-                self.commit(pending);
-                Outcome::NextRun { text }
+                let params = self.commit(pending);
+                let reply = reply(r.request_id, r.client_pid, ParamStatus::FOR_NEXT_RUN, self.generation, &text);
+                Outcome::NextRun(Box::new(Settled { reply: Some(reply), committed: Some(params) }))
             }
         }
     }
@@ -618,7 +617,7 @@ mod tests {
         assert_eq!(settled.committed.map(|p| p.kind), Some(galfenol_control::ControllerKind::Hob));
         assert_eq!(t.generation(), 1);
         // Between runs: for the next runs.
-        assert!(matches!(t.handle(&request(ParamOp::SET, b"controller.kind=pid"), &me(), None, &config), Outcome::NextRun { .. }));
+        assert!(matches!(t.handle(&request(ParamOp::SET, b"controller.kind=pid"), &me(), None, &config), Outcome::NextRun(_)));
         assert_eq!(t.generation(), 2);
         assert!(t.describe().contains("# generation 1 at unix ms") && t.describe().contains("tick 42"));
     }
@@ -682,7 +681,7 @@ mod tests {
             let set = format!("controller.dob.bandwidth_hz={}", 300 + i);
             // One a second: within the client's budget.
             let at = start + Duration::from_secs(i);
-            assert!(matches!(t.handle_at(&request(ParamOp::SET, set.as_bytes()), &me(), None, &config, at), Outcome::NextRun { .. }));
+            assert!(matches!(t.handle_at(&request(ParamOp::SET, set.as_bytes()), &me(), None, &config, at), Outcome::NextRun(_)));
         }
         assert_eq!(t.history.len(), MAX_HISTORY, "the history is bounded");
         assert_eq!(t.forgotten, 400 - MAX_HISTORY as u64);
@@ -728,7 +727,7 @@ mod tests {
         assert!(from.who.starts_with(&format!("uid {} pid {} (", galfenol_rt::system::euid(), std::process::id())), "{}", from.who);
         assert!(from.who.contains(" for foxglove 192.0.2.7:51234\\n# generation"), "escaped: {}", from.who);
         assert!(!from.who.contains("4242"));
-        assert!(matches!(t.handle(&r, &from, None, &config), Outcome::NextRun { .. }));
+        assert!(matches!(t.handle(&r, &from, None, &config), Outcome::NextRun(_)));
         let d = t.describe();
         let line = d.lines().find(|l| l.starts_with("# generation 1 ")).unwrap();
         assert!(line.contains(&format!("by {}", from.who)) && !d.contains("\n# generation 9"), "{d}");
