@@ -14,6 +14,7 @@ use crate::feed::{Feed, learning_flags, learning_summary};
 use crate::intake::{Arrivals, Input, SampleCheck, SampleLimits, classify};
 use crate::io::{Accept, DaemonIo, WaitError};
 use crate::io_watch::IoWatch;
+use crate::lookahead_helper::LawKey;
 use crate::record::{COUNTERS_EVERY_NS, Counters, Record, RunEnd, TickRecord, TraceFlags};
 use crate::schedule::Schedule;
 use galfenol_bus::ports::BusError;
@@ -24,6 +25,11 @@ use galfenol_rt::clock::{monotonic_ns, sleep_until_ns};
 use galfenol_settings::{Config, OverrunPolicy, TimingMode};
 use galfenol_trace::signals_of;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+
+/// The most releases the loop steps its law through when it comes back from a stall: the
+/// longest horizon (a longer stall ends in the safe state, and the ticks past the horizon were
+/// held). About 30 µs of steps, once, on the tick that ends the stall.
+const MAX_REPLAY_TICKS: u64 = galfenol_control::lookahead::MAX_HORIZON as u64;
 
 /// Everything one run needs besides the law and the ports.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -50,6 +56,9 @@ pub struct LoopParams {
     /// Test only: (tick, releases): at that tick (real time) the loop, after its actuation,
     /// sleeps past that many releases: an injected stall of the controller (DESIGN §13).
     pub test_stall: Option<(u64, u64)>,
+    /// The I/O side's actuation timeout in ticks: how long it plays predictions and holds before
+    /// the safe state (what the loop assumes it applied over releases it missed).
+    pub actuation_timeout_ticks: u64,
 }
 
 impl LoopParams {
@@ -79,6 +88,7 @@ impl LoopParams {
             yield_to_io: d.yield_to_io,
             parameter_generation: 0,
             test_stall: None,
+            actuation_timeout_ticks: config.plant_sim.actuation_timeout_ns.div_ceil(period_ns).max(1),
         }
     }
 }
@@ -122,6 +132,10 @@ struct Run<'a> {
     /// Ship the counters every this many ticks.
     counters_every: u64,
     previous_sent_ns: u64,
+    /// Real time: the actuations carry the predictions of a law that has them (lockstep has no
+    /// stall to ride through, and its actuations stay what the in-process run computes).
+    lookahead: bool,
+    actuation_timeout_ticks: u64,
 }
 
 /// How a tick's timing went.
@@ -136,10 +150,47 @@ impl Run<'_> {
     /// Publish one actuation; returns when it was sent.
     #[inline]
     fn send(&mut self, slot: u64, release_ns: u64, command_v: f64, flags: u32, notify: bool) -> Result<u64, BusError> {
-        self.io.send(Actuation::new(self.run_id, slot, release_ns, command_v, flags), notify)?;
+        self.feed.lookahead.sent_plain(slot, command_v);
+        self.publish(Actuation::new(self.run_id, slot, release_ns, command_v, flags), notify)
+    }
+
+    #[inline]
+    fn publish(&mut self, actuation: Actuation, notify: bool) -> Result<u64, BusError> {
+        self.io.send(actuation, notify)?;
         self.c.loans += 1;
         self.c.notifications += u64::from(notify);
         Ok(monotonic_ns())
+    }
+
+    /// Publish a law's actuation, with the freshest predictions of the ticks after it when the
+    /// law has a look-ahead (DESIGN §13).
+    #[inline]
+    fn send_command(
+        &mut self,
+        law: &ControlLaw,
+        slot: u64,
+        release_ns: u64,
+        command_v: f64,
+        flags: u32,
+        notify: bool,
+    ) -> Result<u64, BusError> {
+        match law.params().lookahead.filter(|_| self.lookahead) {
+            None => self.send(slot, release_ns, command_v, flags, notify),
+            Some(l) => {
+                // None reaches the timeout (the I/O side would not play it).
+                let horizon = (l.horizon_ticks as usize).min(self.actuation_timeout_ticks.saturating_sub(1) as usize);
+                let key = self.law_key();
+                let actuation = Actuation::new(self.run_id, slot, release_ns, command_v, flags)
+                    .with_predictions(self.feed.lookahead.for_actuation(key, slot, command_v, horizon));
+                self.publish(actuation, notify)
+            }
+        }
+    }
+
+    /// The law the loop steps, as the prediction helper knows it.
+    #[inline]
+    fn law_key(&self) -> LawKey {
+        LawKey { run_id: self.run_id, generation: self.c.parameter_generation }
     }
 
     /// Hand a tick's record to the telemetry thread (dropped and counted if the queue is full in
@@ -274,6 +325,11 @@ impl Run<'_> {
                 }
                 // Without a good sample the law gets the measurement that keeps its last error, not
                 // the held position (`ControlLaw::predicted_measurement_m`).
+                if self.lookahead && !d.recovered {
+                    // Back from a stall: first through the releases missed, with what the stage got.
+                    let key = self.law_key();
+                    self.feed.lookahead.resume(key, law, slot, self.actuation_timeout_ticks, MAX_REPLAY_TICKS);
+                }
                 let measured_m = if tick.input == Input::Good { held_m } else { law.predicted_measurement_m(slot) };
                 // A new law waiting is switched to at the start of this tick's step (its tick
                 // counted as the trace counts it, `k`; the law's time is the release, `slot`).
@@ -282,6 +338,10 @@ impl Run<'_> {
                     self.c.parameter_generation = generation;
                     self.c.parameter_changes += 1;
                     flags |= TraceFlags::PARAMS_APPLIED;
+                }
+                if self.lookahead {
+                    let key = self.law_key();
+                    self.feed.lookahead.after_step(key, law, slot, out.error_m);
                 }
                 let mut actuation_flags = if tick.input != Input::Good { ActuationFlags::STALE_INPUT } else { 0 };
                 if out.clamped {
@@ -305,7 +365,7 @@ impl Run<'_> {
                         let sent = self.safe_state(slot, release_ns, &mut flags)?;
                         (StepOutput { command_v: 0.0, ..out }, sent, Some(cause))
                     }
-                    None => (out, self.send(slot, release_ns, out.command_v, actuation_flags, notify)?, None),
+                    None => (out, self.send_command(law, slot, release_ns, out.command_v, actuation_flags, notify)?, None),
                 }
             }
         };
@@ -399,7 +459,10 @@ pub fn run(
         lossless,
         counters_every: (COUNTERS_EVERY_NS / params.period_ns.max(1)).max(1),
         previous_sent_ns: 0,
+        lookahead: params.mode == TimingMode::Realtime,
+        actuation_timeout_ticks: params.actuation_timeout_ticks,
     };
+    run.feed.lookahead.begin_run();
     run.push_marker(Record::RunStarted {
         run_id: params.run_id,
         ticks: params.ticks,

@@ -17,6 +17,7 @@ pub mod io_watch;
 pub mod law_slot;
 pub mod learning_helper;
 pub mod live;
+pub mod lookahead_helper;
 pub mod parameter_file;
 pub mod record;
 pub mod report;

@@ -138,6 +138,7 @@ struct Threads {
     tuning: Option<JoinHandle<()>>,
     watcher: Option<JoinHandle<()>>,
     learning: Option<JoinHandle<()>>,
+    lookahead: Option<JoinHandle<()>>,
     supervisor: Option<Supervisor>,
 }
 
@@ -145,7 +146,10 @@ impl Threads {
     /// Set done, join every helper, then tell systemd STOPPING (the safe state went out before).
     fn shut_down(&mut self) {
         self.done.store(true, Ordering::Release);
-        for handle in [self.telemetry.take(), self.tuning.take(), self.watcher.take(), self.learning.take()].into_iter().flatten() {
+        for handle in [self.telemetry.take(), self.tuning.take(), self.watcher.take(), self.learning.take(), self.lookahead.take()]
+            .into_iter()
+            .flatten()
+        {
             let _ = handle.join();
         }
         if let Some(s) = self.supervisor.take() {
@@ -167,8 +171,9 @@ pub struct Daemon {
     mode: TimingMode,
     kind: ControllerKind,
     laws: Vec<(u32, ControlLaw)>,
-    /// Where a law built here sends its learning update (the helper thread).
-    engines: crate::learning_helper::EngineSender,
+    /// Where a law built here sends what its helpers need (learning's update, the prediction
+    /// helper's copy).
+    engines: crate::feed::LawHelpers,
     /// `runs.csv` in the trace directory, opened at start.
     runs_csv: Option<RunsCsv>,
     forever: bool,
@@ -241,11 +246,18 @@ impl Daemon {
             fifo: if no_rt { None } else { fifo },
         };
         let (feed, feed_rx, others) = crate::feed::feed();
-        let crate::feed::FeedOthers { tuner, engines, learning_helper } = others;
+        let crate::feed::FeedOthers { tuner, law_helpers: engines, learning_helper, lookahead_helper } = others;
         let rt_shared = Arc::new(RtShared::default());
         let done = Arc::new(AtomicBool::new(false));
-        let mut threads =
-            Threads { done: Arc::clone(&done), telemetry: None, tuning: None, watcher: None, learning: None, supervisor: None };
+        let mut threads = Threads {
+            done: Arc::clone(&done),
+            telemetry: None,
+            tuning: None,
+            watcher: None,
+            learning: None,
+            lookahead: None,
+            supervisor: None,
+        };
         // Learning control's update (a period-long FFT) runs on a helper, never on the loop.
         // (Always: a live parameter set may turn learning on.)
         {
@@ -257,8 +269,19 @@ impl Daemon {
                 .map_err(|cause| DaemonError::Spawn { thread: "learning", cause })?,
             );
         }
-        for (_, law) in &mut laws {
-            engines.adopt(law);
+        // The commands predicted ahead of each actuation (riding through a stall) are computed
+        // on a helper from the loop's state, never on the loop.
+        {
+            let done = Arc::clone(&done);
+            threads.lookahead = Some(
+                spawn_helper("lookahead", &placement(None, None), SMALL_STACK_BYTES, move || {
+                    crate::lookahead_helper::run_helper(crate::lookahead_helper::Helper::new(lookahead_helper), done)
+                })
+                .map_err(|cause| DaemonError::Spawn { thread: "lookahead", cause })?,
+            );
+        }
+        for (run_id, law) in &mut laws {
+            engines.adopt(*run_id, generation, law);
         }
         let setup = TelemetrySetup {
             family: config.family.clone(),
@@ -465,7 +488,7 @@ impl Daemon {
                 self.engines.retire(law);
                 let scenario = &self.config.scenarios[*run_id as usize];
                 *law = ControlLaw::new(scenario.law_params(params), scenario.reference.clone()).map_err(DaemonError::Law)?;
-                self.engines.adopt(law);
+                self.engines.adopt(*run_id, generation, law);
             }
             self.generation = generation;
             self.kind = params.kind;
@@ -587,9 +610,14 @@ fn log_machine(config: &Config) {
         tracing::info!(target: "galfenold::doctor", "{line}");
     }
     tracing::info!(target: "galfenold::doctor", "verdict: {:?}", galfenol_rt::doctor::Verdict::of(&checks));
-    if config.controller.lookahead.is_some() {
-        tracing::warn!(
-            "controller.lookahead is enabled, but the daemon does not send predicted commands yet (only `galfenol experiment --stall-at-s` plays them, in-process): in a stall its I/O process holds the last command, as without it"
+    if let Some(l) = config.controller.lookahead {
+        let timeout_ticks = config.plant_sim.actuation_timeout_ns.div_ceil(config.sample_period_ns()).max(1);
+        tracing::info!(
+            horizon_ticks = l.horizon_ticks,
+            refresh_ticks = l.refresh_ticks,
+            "look-ahead on: each real-time actuation carries the commands predicted for the next {} ticks (made every {} ticks on the lookahead helper); the I/O process plays them if the loop stalls",
+            l.horizon_ticks.min(timeout_ticks.saturating_sub(1) as u32),
+            l.refresh_ticks
         );
     }
     if galfenol_rt::system::euid() == 0 {

@@ -3,7 +3,8 @@
 //! (`control_loop::run`, lockstep, real iceoryx2 ports) runs 30 000 ticks against the plant
 //! simulator serving on another thread; and a real-time run through faults, recoveries and the
 //! resume ramp (samples corrupted by the simulator's fault injection), against a simulator clocked
-//! by the release grid (so both the notified and the un-notified send run), allocates no more.
+//! by the release grid (so both the notified and the un-notified send run), allocates no more;
+//! nor does one whose actuations carry predictions (made on their helper thread) through a stall.
 
 use galfenol_bus::ServiceNames;
 use galfenol_control::{ControlLaw, ControlLawParams, ControllerKind};
@@ -59,7 +60,15 @@ unsafe impl GlobalAlloc for Counting {
 static GLOBAL: Counting = Counting;
 
 fn run_counted(kind: ControllerKind, scenario: &str, mode: TimingMode, sim_wait: WaitMode, inject: &[&str]) -> Counters {
-    run_counted_with_applies(kind, scenario, mode, sim_wait, inject, 0, false).0
+    run_counted_with_applies(kind, scenario, mode, sim_wait, inject, With::default()).0
+}
+
+/// What a counted run does besides the loop: new laws offered, learning, look-ahead.
+#[derive(Default, Clone, Copy)]
+struct With {
+    applies: u64,
+    learning: bool,
+    lookahead: bool,
 }
 
 /// [`run_counted`] while `applies` new laws are offered to the running loop, one after the
@@ -71,9 +80,9 @@ fn run_counted_with_applies(
     mode: TimingMode,
     sim_wait: WaitMode,
     inject: &[&str],
-    applies: u64,
-    learning: bool,
+    with: With,
 ) -> (Counters, Option<galfenol_control::learning::LearningStatus>) {
+    let With { applies, learning, lookahead } = with;
     // One at a time, machine-wide: a real-time run beside spinning lockstep runs would be late all the time.
     let _serial = galfenol_tests::realtime_lock();
     let config = galfenol_settings::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/default.toml")).unwrap();
@@ -114,15 +123,26 @@ fn run_counted_with_applies(
     let scenario = &config.scenarios[run_id as usize];
     // Learning (issue 15): the update runs on a helper thread, as in the daemon.
     let learning_params = learning.then(|| galfenol_control::learning::LearningParams::new(0.3, 60.0));
-    let mut law =
-        ControlLaw::new(ControlLawParams { kind, learning: learning_params, ..config.controller }, scenario.reference.clone()).unwrap();
+    // Riding through a stall (issue 29): the predictions come from a helper thread.
+    let lookahead_params = lookahead.then_some(galfenol_control::lookahead::LookaheadParams { horizon_ticks: 100, refresh_ticks: 10 });
+    let mut law = ControlLaw::new(
+        ControlLawParams { kind, learning: learning_params, lookahead: lookahead_params, ..config.controller },
+        scenario.reference.clone(),
+    )
+    .unwrap();
     let (mut feed, mut receiver, others) = galfenol_daemon::feed::feed();
-    let galfenol_daemon::feed::FeedOthers { mut tuner, engines, learning_helper } = others;
-    engines.adopt(&mut law);
+    let galfenol_daemon::feed::FeedOthers { mut tuner, law_helpers, learning_helper, lookahead_helper } = others;
+    law_helpers.adopt(run_id, 0, &mut law);
     let helper_done = Arc::new(AtomicBool::new(false));
     let helper = {
         let done = Arc::clone(&helper_done);
         std::thread::spawn(move || galfenol_daemon::learning_helper::run_helper(learning_helper, done))
+    };
+    let predictor = galfenol_daemon::lookahead_helper::Helper::new(lookahead_helper);
+    let predictions_made = Arc::clone(&predictor.made);
+    let predictor = {
+        let done = Arc::clone(&helper_done);
+        std::thread::spawn(move || galfenol_daemon::lookahead_helper::run_helper(predictor, done))
     };
     // Set once the run is over: a tuning thread still waiting then stops (a clear failure below,
     // never a hang). 100 switches take a few ms of a 3 s run.
@@ -176,6 +196,11 @@ fn run_counted_with_applies(
     params.start_delay_ns = 1_000_000;
     params.sample_timeout_ns = 10_000_000_000;
     params.yield_to_io = true;
+    if lookahead {
+        // 3 ms missed at 1.5 s: the actuations carried predictions, the resume steps the law
+        // through what the stage got.
+        params.test_stall = Some((15_000, 30));
+    }
     assert_eq!((params.rules.recovery_ticks, params.rules.resume_ramp_ticks), (100, 500));
     let loop_stop = AtomicBool::new(false);
     if mode == TimingMode::Realtime {
@@ -196,6 +221,13 @@ fn run_counted_with_applies(
     run_over.store(true, Ordering::Release);
     helper_done.store(true, Ordering::Relaxed);
     helper.join().unwrap();
+    predictor.join().unwrap();
+    if lookahead {
+        assert!(predictions_made.load(Ordering::Relaxed) >= counters.ticks / 20, "a prediction every 10 ticks, mostly");
+        assert!(feed.lookahead.counts.replayed_ticks >= 30, "the stall's releases were stepped: {:?}", feed.lookahead.counts);
+    } else {
+        assert_eq!(predictions_made.load(Ordering::Relaxed), 0);
+    }
     assert_eq!(end, RunEnd::Completed);
     assert_eq!(tuning.join().unwrap(), applies, "every offered law was applied");
     assert_eq!(counters.parameter_changes, applies);
@@ -262,7 +294,14 @@ fn realtime_faults_and_recoveries_allocate_only_per_loan() {
 fn a_realtime_run_with_100_law_switches_allocates_only_per_loan() {
     // Live tuning's path (issue 13): 100 new laws, built on another thread, taken by the loop at
     // the start of a tick, switched to bumplessly, the old one handed back to be freed there.
-    let (c, _) = run_counted_with_applies(ControllerKind::HobDob, "1hz", TimingMode::Realtime, WaitMode::Clock, &[], 100, false);
+    let (c, _) = run_counted_with_applies(
+        ControllerKind::HobDob,
+        "1hz",
+        TimingMode::Realtime,
+        WaitMode::Clock,
+        &[],
+        With { applies: 100, ..With::default() },
+    );
     assert_eq!(c.parameter_changes, 100);
 }
 
@@ -270,7 +309,14 @@ fn a_realtime_run_with_100_law_switches_allocates_only_per_loan() {
 fn a_learning_loop_allocates_only_per_loan_with_its_update_on_the_helper() {
     // Lab 1 Hz, 3 s: periods of 10 000 ticks from 1 s; each period's error goes to the helper
     // thread and its correction comes back (the loop waits for it in lockstep).
-    let (_, learning) = run_counted_with_applies(ControllerKind::HobDob, "1hz", TimingMode::Lockstep, WaitMode::Spin, &[], 0, true);
+    let (_, learning) = run_counted_with_applies(
+        ControllerKind::HobDob,
+        "1hz",
+        TimingMode::Lockstep,
+        WaitMode::Spin,
+        &[],
+        With { learning: true, ..With::default() },
+    );
     let s = learning.expect("the law learns");
     assert_eq!((s.periods, s.iteration, s.late_updates, s.leaked_messages), (2, 1, 0, 0), "{s:?}");
 }
@@ -283,12 +329,26 @@ fn a_learning_realtime_run_through_faults_allocates_only_per_loan_and_resets_on_
         TimingMode::Realtime,
         WaitMode::Clock,
         &["nan@12000x40", "drop@25000x60"],
-        0,
-        true,
+        With { learning: true, ..With::default() },
     );
     let s = learning.expect("the law learns");
     assert!(c.recoveries >= 2, "{c:?}");
     // One reset per recovery (the run's own start is the law's construction).
     assert_eq!(s.resets, c.recoveries, "{s:?}");
     assert_eq!(s.leaked_messages, 0);
+}
+
+#[test]
+fn a_realtime_run_with_its_predictions_on_a_helper_and_a_stall_allocates_only_per_loan() {
+    // Riding through a stall (issue 29): every actuation carries the predictions the helper made
+    // from the loop's state; after the 3 ms stall the loop steps the releases it missed.
+    let (c, _) = run_counted_with_applies(
+        ControllerKind::HobDob,
+        "1hz",
+        TimingMode::Realtime,
+        WaitMode::Clock,
+        &[],
+        With { lookahead: true, ..With::default() },
+    );
+    assert!(c.skipped >= 30, "the stall's releases were skipped: {c:?}");
 }

@@ -191,6 +191,16 @@ impl Actuation {
         }
     }
 
+    /// This actuation carrying `predicted_v` for the ticks after its own (beyond
+    /// [`MAX_PREDICTED`] ignored).
+    #[inline]
+    pub fn with_predictions(mut self, predicted_v: &[f64]) -> Self {
+        let n = predicted_v.len().min(MAX_PREDICTED);
+        self.predicted_v[..n].copy_from_slice(&predicted_v[..n]);
+        self.predicted_count = n as u32;
+        self
+    }
+
     /// The predictions it carries (at most [`MAX_PREDICTED`], whatever `predicted_count` says).
     pub fn predicted(&self) -> &[f64] {
         &self.predicted_v[..(self.predicted_count as usize).min(MAX_PREDICTED)]

@@ -6,7 +6,9 @@
 //!   reference minus the error it had one reference period before, for a reference that repeats
 //!   within [`PERIODIC_WITHIN_HORIZONS`] horizons ([`error_period_ticks`]), else minus its last
 //!   error (`ControlLaw::predicted_measurement_m`: the stage goes on tracking as it did). It
-//!   clones the law, so it runs off the real-time thread (or in-process).
+//!   clones the law, so it runs off the real-time thread (or in-process); [`predict_in_place`]
+//!   steps a copy the caller keeps (the daemon's helper, restored from the loop's
+//!   [`LawState`](crate::law::LawState)).
 //! - [`Playback`]: what the I/O side applies at each tick from the actuations it received: the
 //!   fresh command, else the newest prediction covering the tick, else the last command held, and
 //!   past the actuation timeout the safe state (0 V). No prediction ever reaches past the timeout.
@@ -54,13 +56,37 @@ pub fn predict(law: &ControlLaw, from_tick: u64, out: &mut [f64], assumed_error_
     let mut ahead = law.clone();
     for (j, u) in out.iter_mut().enumerate() {
         let tick = from_tick + 1 + j as u64;
-        let y = match assumed_error_m(tick) {
-            Some(e) => ahead.reference_at_tick_m(tick) - e,
-            None => ahead.predicted_measurement_m(tick),
-        };
-        *u = ahead.step(tick, y).command_v;
+        *u = ahead.step(tick, assumed_measurement_m(&ahead, tick, assumed_error_m(tick))).command_v;
     }
     ahead
+}
+
+/// [`predict`] on `law` itself (the daemon's prediction helper steps its own copy, restored from
+/// the loop's state, and never clones): the commands for the ticks after `from_tick` to
+/// `command_v`, the measurements assumed for them to `measured_m` (as long as `command_v`), and
+/// `law` left stepped through them. Never allocates.
+pub fn predict_in_place(
+    law: &mut ControlLaw,
+    from_tick: u64,
+    command_v: &mut [f64],
+    measured_m: &mut [f64],
+    assumed_error_m: &dyn Fn(u64) -> Option<f64>,
+) {
+    for (j, (u, y)) in command_v.iter_mut().zip(measured_m.iter_mut()).enumerate() {
+        let tick = from_tick + 1 + j as u64;
+        *y = assumed_measurement_m(law, tick, assumed_error_m(tick));
+        *u = law.step(tick, *y).command_v;
+    }
+}
+
+/// The measurement a prediction assumes at `tick`: x_d − `error_m`, or (None) the one that keeps
+/// the law's last error.
+#[inline]
+fn assumed_measurement_m(law: &ControlLaw, tick: u64, error_m: Option<f64>) -> f64 {
+    match error_m {
+        Some(e) => law.reference_at_tick_m(tick) - e,
+        None => law.predicted_measurement_m(tick),
+    }
 }
 
 /// How the command applied at a tick came about.
@@ -148,6 +174,24 @@ mod tests {
         p.receive(12, 9.0, &[9.0]);
         assert_eq!(p.command_for(16), (2.0, Applied::Fresh));
         assert_eq!(p.command_for(17), (2.0, Applied::Held), "no predictions: held, as without look-ahead");
+    }
+
+    #[test]
+    fn a_prediction_in_place_is_the_prediction_on_a_clone() {
+        let reference = crate::Reference::sines(&[crate::Sine { amplitude: 1e-6, frequency_hz: 100.0, phase_rad: 0.0 }], 0.01).unwrap();
+        let params = crate::ControlLawParams::design(crate::ControllerKind::HobDob, 1e-4);
+        let mut law = ControlLaw::new(params, reference).unwrap();
+        for k in 0..300u64 {
+            law.step(k, 0.98 * law.reference_at_tick_m(k));
+        }
+        let assumed = |k: u64| k.is_multiple_of(2).then_some(1e-9);
+        let mut by_clone = [0.0; 40];
+        let ahead = predict(&law, 299, &mut by_clone, &assumed);
+        let (mut command_v, mut measured_m) = ([0.0; 40], [0.0; 40]);
+        predict_in_place(&mut law, 299, &mut command_v, &mut measured_m, &assumed);
+        assert_eq!(command_v, by_clone);
+        assert_eq!(law.state(), ahead.state());
+        assert_eq!(measured_m[0], law.reference_at_tick_m(300) - 1e-9, "tick 300: x_d minus the assumed error");
     }
 
     #[test]

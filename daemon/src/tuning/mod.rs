@@ -40,7 +40,7 @@ pub struct TuningSetup {
     /// Default fade of a switch, ms.
     pub default_fade_ms: f64,
     /// Where a new law's learning update goes (the helper thread), before the law is offered.
-    pub engines: crate::learning_helper::EngineSender,
+    pub engines: crate::feed::LawHelpers,
 }
 
 struct Ports {

@@ -175,7 +175,7 @@ pub struct Tuner {
     pub counters: TuningCounters,
     budgets: Budgets,
     /// Where a new law's learning update goes (None: it stays inline, as in tests without a loop).
-    engines: Option<crate::learning_helper::EngineSender>,
+    engines: Option<crate::feed::LawHelpers>,
 }
 
 /// What a request produced: a reply now, or a law for the loop (the reply when it is taken).
@@ -211,8 +211,8 @@ impl Tuner {
         }
     }
 
-    /// New laws' learning updates go to `engines` (the helper thread).
-    pub fn with_engines(mut self, engines: crate::learning_helper::EngineSender) -> Self {
+    /// New laws' learning updates and prediction copies go to `engines` (the helper threads).
+    pub fn with_engines(mut self, engines: crate::feed::LawHelpers) -> Self {
         self.engines = Some(engines);
         self
     }
@@ -364,7 +364,7 @@ impl Tuner {
             Some((run, scenario)) => match ControlLaw::new(scenario.law_params(params), scenario.reference.clone()) {
                 Ok(mut law) => {
                     if let Some(e) = &self.engines {
-                        e.adopt(&mut law);
+                        e.adopt(run, self.generation + 1, &mut law);
                     }
                     Some((run, law))
                 }

@@ -18,7 +18,9 @@ use crate::reference::{Reference, ReferenceCursor};
 use crate::tustin::TustinError;
 use switch::{Fade, History, Offset};
 
+mod state;
 mod switch;
+pub use state::LawState;
 
 /// Which controller runs (DESIGN §4.8).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
@@ -238,6 +240,8 @@ pub struct ControlLaw {
     learning: Option<LearningState>,
     /// The next step's period is not to be learned from ([`Self::spoil_learning_period`]).
     learning_spoiled: bool,
+    /// The command of the next step, whatever the law asks for ([`Self::step_applied`]).
+    forced_command_v: Option<f64>,
 }
 
 /// δI below this is reset to zero (DESIGN §4.7).
@@ -297,6 +301,7 @@ impl ControlLaw {
             probe_tick: 0,
             learning,
             learning_spoiled: false,
+            forced_command_v: None,
             params,
         })
     }
@@ -415,6 +420,9 @@ impl ControlLaw {
     /// 0 V, never NaN: the DAC must always receive a number inside its range.
     #[inline]
     fn clamp(&self, requested_v: f64) -> f64 {
+        if let Some(applied_v) = self.forced_command_v {
+            return applied_v;
+        }
         if requested_v.is_finite() { requested_v.clamp(-self.ceiling_v, self.ceiling_v) } else { 0.0 }
     }
 
