@@ -42,6 +42,14 @@ struct ErrorAt {
     error_m: f64,
 }
 
+/// Ticks predicted beyond the horizon, at most: an actuation carries the horizon's worth of what
+/// lies after it of a prediction made up to `refresh_ticks` (and the helper's own delay) before.
+pub const MAX_SLACK: usize = 32;
+/// The most commands a prediction holds.
+const PREDICTED: usize = MAX_HORIZON + MAX_SLACK;
+/// The helper's expected delay, ticks, from a state's hand-over to its prediction's arrival.
+const HELPER_DELAY_TICKS: usize = 16;
+
 /// The commands predicted for releases `from_slot + 1 ..= from_slot + count`, and the measurements
 /// assumed for them (what the loop steps its law with after a stall, so that its observers hold
 /// the state that produced what the stage got).
@@ -50,8 +58,8 @@ pub struct Prediction {
     key: LawKey,
     from_slot: u64,
     count: usize,
-    command_v: [f64; MAX_HORIZON],
-    measured_m: [f64; MAX_HORIZON],
+    command_v: [f64; PREDICTED],
+    measured_m: [f64; PREDICTED],
 }
 
 impl Prediction {
@@ -59,8 +67,8 @@ impl Prediction {
         key: LawKey { run_id: u32::MAX, generation: u64::MAX },
         from_slot: 0,
         count: 0,
-        command_v: [0.0; MAX_HORIZON],
-        measured_m: [0.0; MAX_HORIZON],
+        command_v: [0.0; PREDICTED],
+        measured_m: [0.0; PREDICTED],
     };
 
     /// The predicted command and the assumed measurement of release `slot`, if this covers it.
@@ -279,6 +287,7 @@ struct LawCopy {
     key: LawKey,
     law: ControlLaw,
     period_ticks: Option<u64>,
+    /// Ticks predicted: the horizon and a slack.
     horizon: usize,
 }
 
@@ -306,7 +315,10 @@ impl Helper {
                 self.copies.remove(0);
             }
             let period_ticks = error_period_ticks(law.reference(), law.params().sample_period_s, l.horizon_ticks);
-            let horizon = (l.horizon_ticks as usize).min(MAX_HORIZON);
+            // An actuation made up to a refresh and the helper's delay after the prediction still
+            // carries a whole horizon.
+            let slack = (l.refresh_ticks as usize).saturating_add(HELPER_DELAY_TICKS).min(MAX_SLACK);
+            let horizon = (l.horizon_ticks as usize).min(MAX_HORIZON) + slack;
             self.copies.push(LawCopy { key, law: *law, period_ticks, horizon });
         }
     }
@@ -397,12 +409,13 @@ mod tests {
         }
         // The prediction from the state after slot 399, with the error one period (100 ticks at
         // 100 Hz) before assumed again, equals the law's own on a clone.
-        let mut expected = [0.0; 50];
+        // 50 ticks and the slack (a refresh and the helper's delay).
+        let mut expected = [0.0; 50 + 1 + HELPER_DELAY_TICKS];
         predict(&loop_law, 399, &mut expected, &|k| errors.get((k - 100) as usize).copied());
         let carried = lp.for_actuation(KEY, 399, 0.0, 50).to_vec();
-        assert_eq!(carried, expected.to_vec());
+        assert_eq!(carried, expected[..50].to_vec(), "the horizon's worth");
         // The next actuation carries what lies after it; another law's prediction is never used.
-        assert_eq!(lp.for_actuation(KEY, 402, 0.0, 50), &expected[3..]);
+        assert_eq!(lp.for_actuation(KEY, 402, 0.0, 50), &expected[3..53], "still a horizon's worth, from the slack");
         assert!(lp.for_actuation(LawKey { run_id: 1, generation: 1 }, 402, 0.0, 50).is_empty());
         assert_eq!(lp.counts.dropped, 0);
     }

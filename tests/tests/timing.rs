@@ -100,22 +100,25 @@ fn an_injected_actuation_delay_costs_what_the_twin_predicts() {
     assert!(got > 0.5 * want && got < 2.0 * want, "the delay cost {got:.5} µm where the twin predicts {want:.5} µm");
 }
 
-/// A stall of the controller injected in real time (`--test-stall-at-tick`, a test-only knob of
-/// the daemon, DESIGN §13): the loop misses 30 releases of a 100 Hz run. The I/O side held the
-/// last command over them (the daemon sends no predictions yet), and its samples said so: the run
-/// counts every one of them as held, none as predicted. (At least: a host stall may add its own.)
-#[test]
-fn an_injected_stall_is_held_by_the_io_side_and_counted() {
-    let _serial = galfenol_tests::realtime_lock();
-    let cfg = repo_file("config/default.toml");
-    let instance = unique_instance("stall");
+/// One real-time run of lab 100 Hz whose loop misses `stall_ticks` releases after tick
+/// `at_tick` (`--test-stall-at-tick`, a test-only knob of the daemon, DESIGN §13), with the
+/// look-ahead on (the shipped configuration) or off: its runs.csv row and the simulator's count of
+/// predicted commands it applied (its exit line).
+fn stalled_run(lookahead: bool, at_tick: u64, stall_ticks: u64) -> (std::collections::HashMap<String, String>, u64) {
     let dir = tempfile::tempdir().unwrap();
-    let sim = start_plant_sim(&cfg, &instance, &["--noise-free"]);
+    let cfg = if lookahead {
+        repo_file("config/default.toml")
+    } else {
+        galfenol_tests::lab_variant(dir.path(), &[("[controller.pid]", "[controller.lookahead]\nenabled = false\n\n[controller.pid]")])
+    };
+    let instance = unique_instance("stall");
+    let sim = galfenol_tests::start_plant_sim_logging_to(&cfg, &instance, &[], Stdio::piped());
+    let (at, ticks) = (at_tick.to_string(), stall_ticks.to_string());
     let daemon = Proc::spawn(
         "galfenold",
         Command::new(bin("galfenold"))
             .args(["--config", cfg.to_str().unwrap(), "--instance", &instance, "--scenario", "100hz"])
-            .args(["--trace-dir", dir.path().to_str().unwrap(), "--test-stall-at-tick", "1000", "--test-stall-ticks", "30"])
+            .args(["--trace-dir", dir.path().to_str().unwrap(), "--test-stall-at-tick", &at, "--test-stall-ticks", &ticks])
             .stdout(Stdio::null())
             .stderr(Stdio::piped()),
     );
@@ -123,10 +126,53 @@ fn an_injected_stall_is_held_by_the_io_side_and_counted() {
     let log = String::from_utf8_lossy(&out.stderr);
     assert!(out.status.success(), "{log}");
     assert!(log.contains("the loop misses releases on purpose"), "the knob says it is on: {log}");
+    assert_eq!(log.contains("look-ahead on"), lookahead, "the daemon says whether it predicts: {log}");
     sim.signal(libc::SIGTERM);
-    sim.wait(Duration::from_secs(10));
-    let run = &csv_rows(&dir.path().join("runs.csv"))[0];
-    let n = |k: &str| run[k].parse::<u64>().unwrap();
-    assert!(n("skipped") >= 30, "{run:?}");
-    assert!(n("io_held_ticks") >= 30 && n("io_predicted_ticks") == 0, "{run:?}");
+    let sim_log = String::from_utf8_lossy(&sim.wait_with_output(Duration::from_secs(10)).stderr).into_owned();
+    let predicted_applied = sim_log
+        .split_whitespace()
+        .find_map(|w| w.strip_prefix("predicted_applied="))
+        .unwrap_or_else(|| panic!("the simulator's exit line counts predicted commands: {sim_log}"))
+        .parse()
+        .unwrap();
+    (csv_rows(&dir.path().join("runs.csv")).remove(0), predicted_applied)
+}
+
+/// A 3 ms stall of the controller at lab 100 Hz's steepest point, in real time, with the
+/// look-ahead and without (DESIGN §13): without it the I/O side held the last command over the
+/// missed releases (its samples say so, the run counts them); with it the actuation before the
+/// stall carried predictions, the stage got them (the simulator counts them), and the true error
+/// stays within the in-process figure's reach while holding costs several times more. Each arm
+/// is judged by its least-spoiled run of three (a host stall can only add error), and the counts
+/// are lower bounds (a host stall adds its own missed releases).
+#[test]
+fn a_stall_in_real_time_is_ridden_through_with_the_predictions_and_held_without() {
+    let _serial = galfenol_tests::realtime_lock();
+    let config = galfenol_settings::load(&repo_file("config/default.toml")).unwrap();
+    let scenario = config.scenario("100hz").unwrap();
+    const L: u64 = 30;
+    let at_tick = galfenol_experiment::stall::steepest_tick(
+        scenario,
+        config.sample_period_s(),
+        L + galfenol_experiment::plan::STALL_RECOVERY_ROOM_TICKS,
+    );
+    let n = |row: &std::collections::HashMap<String, String>, k: &str| row[k].parse::<u64>().unwrap();
+    let error = |row: &std::collections::HashMap<String, String>| row["max_error_true_um"].parse::<f64>().unwrap();
+    let (mut held, mut predicted) = (Vec::new(), Vec::new());
+    for _ in 0..3 {
+        let (row, applied) = stalled_run(false, at_tick, L);
+        assert!(n(&row, "skipped") >= L && n(&row, "io_held_ticks") >= L, "{row:?}");
+        assert_eq!((n(&row, "io_predicted_ticks"), applied), (0, 0), "no look-ahead, no prediction: {row:?}");
+        held.push(error(&row));
+        let (row, applied) = stalled_run(true, at_tick, L);
+        assert!(n(&row, "skipped") >= L, "{row:?}");
+        assert!(n(&row, "io_predicted_ticks") >= L && applied >= L, "every missed release got a prediction: {row:?}, {applied} applied");
+        predicted.push(error(&row));
+    }
+    let best = |v: &[f64]| v.iter().copied().fold(f64::INFINITY, f64::min);
+    let (hold_um, lookahead_um) = (best(&held), best(&predicted));
+    eprintln!("lab 100hz, 3 ms stall at tick {at_tick}, true max error µm: hold {held:?}, look-ahead {predicted:?}");
+    // In-process (crates/experiment/tests/stall.rs): hold 0.278, look-ahead 0.0078 (target 0.012).
+    assert!(lookahead_um <= 0.02, "with the look-ahead the stall cost {lookahead_um:.4} µm (in-process 0.0078)");
+    assert!(hold_um > 3.0 * lookahead_um, "holding cost {hold_um:.4} µm, the look-ahead {lookahead_um:.4} µm");
 }

@@ -52,7 +52,9 @@ pub fn run_lockstep_stalled(
     let mut playback = Playback::new(timeout_ticks);
     let mut counts = StallCounts::default();
     // The last prediction: made after tick `made_at`, for the ticks after it.
-    let horizon = lookahead.map_or(0, |l| (l.horizon_ticks as usize).min(MAX_HORIZON));
+    // A horizon's worth for every actuation until the next prediction: the horizon and a
+    // refresh less one.
+    let horizon = lookahead.map_or(0, |l| (l.horizon_ticks as usize).min(MAX_HORIZON) + l.refresh_ticks.max(1) as usize - 1);
     let mut predicted = vec![0.0; horizon];
     let mut made_at = 0u64;
     let stall_end = stall.at_tick.saturating_add(stall.ticks);
@@ -88,7 +90,8 @@ pub fn run_lockstep_stalled(
                 }
                 // What of the last prediction lies ahead of this tick.
                 let ahead = ((tick - made_at) as usize).min(predicted.len());
-                playback.receive(tick, out.command_v, &predicted[ahead..]);
+                let carried = &predicted[ahead..];
+                playback.receive(tick, out.command_v, &carried[..carried.len().min(l.horizon_ticks as usize)]);
             } else {
                 playback.receive(tick, out.command_v, &[]);
             }

@@ -201,20 +201,20 @@ pub struct RawController {
     /// Learning control for periodic references (DESIGN §9; default: off).
     pub learning: Option<RawLearning>,
     /// Commands predicted ahead of each actuation, for a stall of the controller (DESIGN §13;
-    /// default: off).
+    /// default: on).
     pub lookahead: Option<RawLookahead>,
 }
 
 /// `[controller.lookahead]`: riding through a stall of the controller (docs/stall.md). Every key
-/// optional; off unless `enabled = true`.
-#[derive(Debug, Clone, Deserialize)]
+/// optional; on unless `enabled = false`.
+#[derive(Debug, Clone, Default, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct RawLookahead {
-    /// Predict (default false).
+    /// Predict (default true).
     pub enabled: Option<bool>,
     /// Predicted commands per actuation, ticks (default 100, at most 100).
     pub horizon_ticks: Option<u32>,
-    /// A new prediction every this many ticks (default 1).
+    /// A new prediction every this many ticks (default 10).
     pub refresh_ticks: Option<u32>,
 }
 

@@ -71,7 +71,8 @@ pub(super) fn check(c: &mut Checker, key: &KeyPath, rc: &RawController) -> Law {
     let pid = pid(c, &key.key("pid"), &rc.pid, fs);
     let excitation = excitation(c, &key.key("excitation"), rc.excitation.as_ref(), kind, fs, rc.command_limit_v);
     let probe = rc.probe.as_ref().and_then(|p| probe(c, &key.key("probe"), p, kind, fs, rc.command_limit_v));
-    let lookahead = rc.lookahead.as_ref().and_then(|l| lookahead(c, &key.key("lookahead"), l));
+    // On unless the file turns it off (a table left out is every default).
+    let lookahead = lookahead(c, &key.key("lookahead"), rc.lookahead.as_ref().unwrap_or(&RawLookahead::default()));
     Law {
         excitation,
         probe,
@@ -198,18 +199,23 @@ fn r_loops_long(raw: Option<&RawExcitation>) -> bool {
     raw.is_some_and(|r| r.loops_cycles.is_some() || r.loops_frequency_hz.is_some())
 }
 
-/// `[controller.lookahead]`: off unless enabled; a horizon of 1 to [`MAX_HORIZON`] ticks (default
-/// the whole), a refresh of 1 tick or more (default every tick).
+/// A new prediction every this many ticks unless configured: 1 ms at 10 kHz. The prediction
+/// helper then spends about 4 % of a CPU (`cargo bench -p galfenol-daemon --bench lookahead`);
+/// every tick would cost it ten times that, for no better ride through a stall (docs/stall.md).
+pub const DEFAULT_REFRESH_TICKS: u32 = 10;
+
+/// `[controller.lookahead]`: on unless `enabled = false`; a horizon of 1 to [`MAX_HORIZON`] ticks
+/// (default the whole), a refresh of 1 tick or more (default [`DEFAULT_REFRESH_TICKS`]).
 fn lookahead(c: &mut Checker, key: &KeyPath, raw: &RawLookahead) -> Option<LookaheadParams> {
     let horizon_ticks = raw.horizon_ticks.unwrap_or(MAX_HORIZON as u32);
     if !(1..=MAX_HORIZON as u32).contains(&horizon_ticks) {
         c.fail(key.key("horizon_ticks"), format!("must be between 1 and {MAX_HORIZON} ticks, got {horizon_ticks}"));
     }
-    let refresh_ticks = raw.refresh_ticks.unwrap_or(1);
+    let refresh_ticks = raw.refresh_ticks.unwrap_or(DEFAULT_REFRESH_TICKS);
     if refresh_ticks == 0 {
         c.fail(key.key("refresh_ticks"), "must be at least 1 tick");
     }
-    raw.enabled.unwrap_or(false).then_some(LookaheadParams { horizon_ticks, refresh_ticks })
+    raw.enabled.unwrap_or(true).then_some(LookaheadParams { horizon_ticks, refresh_ticks })
 }
 
 /// The probe's defaults (docs/identification.md, "5. Measure the running loop"): 5–500 Hz, 0.1 s periods (lines every
