@@ -26,10 +26,11 @@ pub struct LawKey {
     pub generation: u64,
 }
 
-/// The law's state after the loop stepped release `slot`.
+/// The law's state after the loop stepped release `slot` in run pass `pass`.
 #[derive(Clone, Copy)]
 struct StateAt {
     key: LawKey,
+    pass: u64,
     slot: u64,
     state: LawState,
 }
@@ -56,6 +57,8 @@ const HELPER_DELAY_TICKS: usize = 16;
 #[derive(Clone, Copy)]
 pub struct Prediction {
     key: LawKey,
+    /// The loop's run pass it was made in (a `--forever` daemon repeats a run under one key).
+    pass: u64,
     from_slot: u64,
     count: usize,
     command_v: [f64; PREDICTED],
@@ -65,6 +68,7 @@ pub struct Prediction {
 impl Prediction {
     const EMPTY: Prediction = Prediction {
         key: LawKey { run_id: u32::MAX, generation: u64::MAX },
+        pass: u64::MAX,
         from_slot: 0,
         count: 0,
         command_v: [0.0; PREDICTED],
@@ -108,9 +112,10 @@ pub struct LookaheadCounts {
 pub struct LoopLookahead {
     states: rtrb::Producer<StateAt>,
     errors: rtrb::Producer<ErrorAt>,
+    /// The newest prediction stays at the front of its queue, read in place (never copied).
     predictions: rtrb::Consumer<Prediction>,
-    /// The newest prediction of the law the loop runs (allocated once).
-    current: Box<Prediction>,
+    /// Run passes begun: what the predictions of an earlier pass are told apart by.
+    pass: u64,
     /// The release of the last state handed over.
     last_state_slot: Option<u64>,
     /// What the last actuation carried: its release and how many predictions.
@@ -154,7 +159,7 @@ pub fn lookahead_link() -> (LoopLookahead, LawCopies, HelperEnd) {
             states,
             errors,
             predictions,
-            current: Box::new(Prediction::EMPTY),
+            pass: 0,
             last_state_slot: None,
             sent: None,
             last_command_v: 0.0,
@@ -168,8 +173,8 @@ pub fn lookahead_link() -> (LoopLookahead, LawCopies, HelperEnd) {
 impl LoopLookahead {
     /// A run starts: nothing predicted, nothing sent.
     pub fn begin_run(&mut self) {
-        self.current.key = Prediction::EMPTY.key;
-        self.current.count = 0;
+        self.pass += 1;
+        self.discard_all_but_newest();
         (self.last_state_slot, self.sent, self.last_command_v) = (None, None, 0.0);
     }
 
@@ -184,7 +189,7 @@ impl LoopLookahead {
         }
         let due = self.last_state_slot.is_none_or(|last| slot >= last + u64::from(l.refresh_ticks.max(1)));
         if due {
-            if self.states.push(StateAt { key, slot, state: law.state() }).is_err() {
+            if self.states.push(StateAt { key, pass: self.pass, slot, state: law.state() }).is_err() {
                 self.counts.dropped += 1;
             } else {
                 self.last_state_slot = Some(slot);
@@ -197,24 +202,37 @@ impl LoopLookahead {
     /// none that reaches past `slot`). Wait-free.
     #[inline]
     pub fn for_actuation(&mut self, key: LawKey, slot: u64, command_v: f64, horizon: usize) -> &[f64] {
-        while let Ok(p) = self.predictions.pop() {
-            if p.key == key {
-                *self.current = p;
-            }
-        }
+        self.discard_all_but_newest();
         self.last_command_v = command_v;
-        let p = &*self.current;
-        let carried = if p.key == key && slot > p.from_slot {
-            let skip = (slot - p.from_slot) as usize;
-            &p.command_v[skip.min(p.count)..p.count]
-        } else if p.key == key && slot == p.from_slot {
-            &p.command_v[..p.count]
-        } else {
-            &[]
+        let (skip, count) = match self.newest(key) {
+            Some(p) if slot >= p.from_slot => {
+                let skip = ((slot - p.from_slot) as usize).min(p.count);
+                (skip, (p.count - skip).min(horizon))
+            }
+            _ => (0, 0),
         };
-        let carried = &carried[..carried.len().min(horizon)];
-        self.sent = Some((slot, carried.len()));
-        carried
+        self.sent = Some((slot, count));
+        match self.newest(key) {
+            Some(p) => &p.command_v[skip..skip + count],
+            None => &[],
+        }
+    }
+
+    /// The newest prediction, if it is of law `key` in this run pass (in place, not copied).
+    #[inline]
+    fn newest(&self, key: LawKey) -> Option<&Prediction> {
+        self.predictions.peek().ok().filter(|p| p.key == key && p.pass == self.pass)
+    }
+
+    /// Let the helper reuse the slots of every prediction but the newest.
+    #[inline]
+    fn discard_all_but_newest(&mut self) {
+        let older = self.predictions.slots().saturating_sub(1);
+        if older > 0
+            && let Ok(chunk) = self.predictions.read_chunk(older)
+        {
+            chunk.commit_all();
+        }
     }
 
     /// An actuation without predictions went out (the safe state): a stall after it is held.
@@ -237,13 +255,13 @@ impl LoopLookahead {
         if law.params().lookahead.is_none() || slot <= sent_slot + 1 {
             return 0;
         }
-        let p = &*self.current;
+        let p = self.predictions.peek().ok().filter(|p| p.key == key && p.pass == self.pass);
         let mut applied_v = self.last_command_v;
         let last = (slot - 1).min(sent_slot + max_ticks);
         for missed in sent_slot + 1..=last {
             let age = missed - sent_slot;
-            let (command_v, measured_m) = match p.at(missed) {
-                Some(predicted) if p.key == key && age <= carried as u64 && age < timeout_ticks => predicted,
+            let (command_v, measured_m) = match p.and_then(|p| p.at(missed)) {
+                Some(predicted) if age <= carried as u64 && age < timeout_ticks => predicted,
                 _ if age >= timeout_ticks => (0.0, law.predicted_measurement_m(missed)),
                 _ => (applied_v, law.predicted_measurement_m(missed)),
             };
@@ -351,7 +369,7 @@ impl Helper {
         let out = &mut *self.out;
         let h = copy.horizon;
         predict_in_place(&mut copy.law, s.slot, &mut out.command_v[..h], &mut out.measured_m[..h], &assumed);
-        (out.key, out.from_slot, out.count) = (s.key, s.slot, h);
+        (out.key, out.pass, out.from_slot, out.count) = (s.key, s.pass, s.slot, h);
         // No room: the loop has not taken the last ones (it is stalled); it takes the newest of
         // what is queued when it returns.
         let _ = self.end.predictions.push(*out);
@@ -456,7 +474,7 @@ mod tests {
         let carried: Vec<f64> = lp.for_actuation(KEY, 300, 0.0, 20).to_vec();
         assert_eq!(carried.len(), 20);
         // Releases 301..=329 missed: 20 predicted, then 9 held; the timeout (100) not reached.
-        let p = *lp.current;
+        let p = *lp.predictions.peek().unwrap();
         assert_eq!(lp.resume(KEY, &mut loop_law, 330, 100, 100), 29);
         for missed in 301..=320u64 {
             let (u, y) = p.at(missed).unwrap();
