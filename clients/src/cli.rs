@@ -125,8 +125,10 @@ pub enum Command {
     /// Check a running I/O process against the I/O contract.
     ///
     /// Play the daemon's side of the I/O contract against a running I/O process (the simulator
-    /// or a lab's hardware I/O process) and check every rule: a table of pass / fail with the
-    /// evidence. Exit status: 0 every rule holds, 1 one fails, 2 bad input.
+    /// or a lab's hardware I/O process) and check every rule, 14 rows from the ARM answer to the
+    /// predicted commands (played, then held, then the safe state at the actuation timeout): a
+    /// table of pass / fail with the evidence. Exit status: 0 every rule holds, 1 one fails, 2
+    /// bad input.
     IoCheck(IoCheckArgs),
     /// Throw a seeded schedule of faults at a real-time daemon.
     ///
@@ -170,8 +172,8 @@ pub struct IoCheckArgs {
     #[arg(long, value_name = "NAME")]
     pub instance: String,
     /// Configuration: the sample rate (controller.sample_rate_hz), the actuation timeout
-    /// (plant_sim.actuation_timeout_ms), the command ceiling (plant_sim.command_ceiling_v) and
-    /// the scenario count (run ids) are taken from it.
+    /// (plant_sim.actuation_timeout_ms: rows 9 and 14), the command ceiling
+    /// (plant_sim.command_ceiling_v) and the scenario count (run ids) are taken from it.
     #[arg(long, value_name = "FILE", default_value = "config/default.toml")]
     pub config: PathBuf,
     /// The process drives hardware: a LOCKSTEP (simulated-time) ARM must be refused.

@@ -1,9 +1,12 @@
 //! `galfenol io-check` against the real I/O processes: the simulator passes every row in every
 //! wait mode, each of its deliberate violations (`--break RULE`, the negative controls) fails
-//! exactly that rule's row and no other, the loopback example passes as hardware (LOCKSTEP
-//! refused), and no I/O process at all is a failed row with exit status 1. Row 13 (commands
-//! beyond the ceiling) is judged on a stage whose DAC range exceeds the ceiling, where a missing
-//! clamp shows.
+//! exactly that rule's row and no other (the gap and safe-state breaks also row 14, which judges
+//! the hold and the safe state after predictions), the loopback example passes as hardware
+//! (LOCKSTEP refused), and no I/O process at all is a failed row with exit status 1. Row 13
+//! (commands beyond the ceiling) is judged on a stage whose DAC range exceeds the ceiling, where
+//! a missing clamp shows. Row 14 (predicted commands) passes for both, which play predictions
+//! through `galfenol-io`'s contract; a device that does not is judged in
+//! `galfenol_io::check::evaluate`'s tests.
 //!
 //! The processes run as deployed: the I/O process at FIFO 70 on CPU 1 (its configured place),
 //! io-check at FIFO 80 on CPU 1 (the daemon's), one session at a time on the machine. Row 3, the
@@ -16,10 +19,13 @@ use std::path::Path;
 use std::process::{Command, Output, Stdio};
 use std::time::Duration;
 
-const ROWS: u8 = 13;
+const ROWS: u8 = 14;
 
 /// Row 13: commands beyond the ceiling.
 const CEILING_ROW: u8 = 13;
+
+/// Row 14: predicted commands played, then held, then the safe state.
+const PREDICTIONS_ROW: u8 = 14;
 
 /// io-check as the daemon would sit: FIFO 80 pinned to CPU 1.
 fn io_check(instance: &str, extra: &[&str]) -> Output {
@@ -119,11 +125,26 @@ fn the_simulator_passes_io_check_in_every_wait_mode() {
 #[test]
 fn each_break_of_the_simulator_fails_exactly_its_row() {
     let _serial = realtime_lock();
-    for (rule, row) in
-        [("grid", 2), ("duplicates", 5), ("gap", 6), ("non-finite", 7), ("foreign", 8), ("safe-state", 9), ("join", 10), ("end-of-run", 11)]
-    {
-        let out = session_failing(&[row], |instance| simulator(instance, &["--break", rule]), &[]);
+    // A gap dropped to 0 V drops the hold after predictions too, and a missing timeout the safe
+    // state after them: row 14 judges both.
+    for (rule, rows) in [
+        ("grid", &[2][..]),
+        ("duplicates", &[5]),
+        ("gap", &[6, PREDICTIONS_ROW]),
+        ("non-finite", &[7]),
+        ("foreign", &[8]),
+        ("safe-state", &[9, PREDICTIONS_ROW]),
+        ("join", &[10]),
+        ("end-of-run", &[11]),
+        ("predictions", &[PREDICTIONS_ROW]),
+    ] {
+        let out = session_failing(rows, |instance| simulator(instance, &["--break", rule]), &[]);
         assert_eq!(out.status.code(), Some(1), "--break {rule}");
+        if rule == "predictions" {
+            // Predictions played past the timeout are named.
+            let text = squashed(&out);
+            assert!(text.contains("showapredictionatorpastthetimeout(first:sample"), "{}", String::from_utf8_lossy(&out.stdout));
+        }
     }
     // Hardware that accepts a LOCKSTEP run: the loopback example broken on purpose.
     session_failing(&[12], |instance| loopback(instance, &["--break", "lockstep"]), &["--hardware"]);
@@ -180,7 +201,7 @@ fn no_io_process_is_a_failed_row_not_a_crash() {
     let out = io_check(&unique_instance("iocheck-nobody"), &[]);
     assert_eq!(out.status.code(), Some(1));
     assert_eq!(verdict(&out, 1), "FAIL");
-    assert!(String::from_utf8_lossy(&out.stdout).contains("io-check: 0 of 13 rules hold"));
+    assert!(String::from_utf8_lossy(&out.stdout).contains("io-check: 0 of 14 rules hold"));
 }
 
 #[test]

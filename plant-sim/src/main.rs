@@ -42,7 +42,7 @@ struct Args {
     inject: Vec<galfenol_plant_sim::inject::Injection>,
     /// For tests only: violate one rule of the I/O contract on purpose (the negative controls of
     /// `galfenol io-check`): grid, duplicates, gap, non-finite, foreign, safe-state, join,
-    /// end-of-run, lockstep, ceiling (repeatable).
+    /// end-of-run, lockstep, ceiling, predictions (repeatable).
     #[arg(long = "break", value_name = "RULE")]
     breaks: Vec<galfenol_io::Rule>,
 }

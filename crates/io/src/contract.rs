@@ -386,7 +386,10 @@ impl Contract {
             0
         } else {
             let timeout_ticks = (self.timing.actuation_timeout_ns / self.timing.period_ns.max(1)).saturating_sub(1) as usize;
-            let n = a.predicted().len().min(timeout_ticks);
+            // Deliberately wrong (`predictions`): every prediction is kept, the timeout
+            // notwithstanding.
+            let keep = if self.broken(Rule::Predictions) { MAX_PREDICTED } else { timeout_ticks };
+            let n = a.predicted().len().min(keep);
             self.lookahead.predicted_v[..n].copy_from_slice(&a.predicted()[..n]);
             n
         };
@@ -434,7 +437,8 @@ impl Contract {
             }
             let Some(release_ns) = tick.checked_mul(self.timing.period_ns).and_then(|d| anchor_ns.checked_add(d)) else { return };
             let timeout_at = r.last_actuation_ns.map_or(u64::MAX, |t| t.saturating_add(self.timing.actuation_timeout_ns));
-            if release_ns > until_ns || release_ns >= timeout_at {
+            let past_timeout_played = self.broken(Rule::Predictions);
+            if release_ns > until_ns || (release_ns >= timeout_at && !past_timeout_played) {
                 return;
             }
             let (command_v, age) = (la.predicted_v[i], tick - la.from);
@@ -444,6 +448,10 @@ impl Contract {
             r.last_command_v = command_v.clamp(-limit_v, limit_v);
             (r.output_tick, r.output_age) = (tick, age);
             self.summary.predicted_applied += 1;
+            if past_timeout_played {
+                // Deliberately wrong: the timeout counts from the last prediction played.
+                r.last_actuation_ns = Some(r.last_actuation_ns.map_or(release_ns, |t| t.max(release_ns)));
+            }
             self.run = Some(*r);
             self.apply(device, release_ns, command_v);
             if let Some(run) = self.run {
@@ -678,6 +686,21 @@ mod tests {
             ["apply 1 @1015000", "apply 2 @1100000", "apply 3 @1200000", "apply 4 @1300000", "apply 5 @1400000", "apply 9 @1415000"]
         );
         assert_eq!(c.summary().gaps, 3, "actuations 1–3 never came");
+    }
+
+    #[test]
+    fn the_predictions_break_plays_past_the_timeout_and_delays_the_safe_state() {
+        let (mut c, mut d, mut out) = (Contract::new(timing(), ceiling(), &[Rule::Predictions]), Log::default(), Vec::new());
+        arm(&mut c, &mut d, &mut out, 0);
+        let t0 = 1_000_000;
+        let ramp: Vec<f64> = (1..=MAX_PREDICTED).map(|j| j as f64 * 0.01).collect();
+        c.on_actuation(&predicting(t0, 0, 0.0, &ramp, 0), t0 + 15_000, &mut d, &mut |s| out.push(s)).unwrap();
+        c.on_time(t0 + 200 * T, &mut d, &mut |s| out.push(s));
+        assert_eq!(c.summary().predicted_applied, 100, "tick 100, at the timeout, is played too");
+        assert!(d.calls.iter().any(|c| c == "apply 1 @11000000"), "{:?}", &d.calls[d.calls.len() - 3..]);
+        // The timeout counts from the last prediction's release (t0 + 100·T), not the actuation.
+        assert!(d.calls.contains(&"safe @21000000".to_owned()), "{:?}", &d.calls[d.calls.len() - 3..]);
+        assert_eq!("predictions".parse::<Rule>(), Ok(Rule::Predictions));
     }
 
     #[test]

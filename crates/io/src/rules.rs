@@ -40,11 +40,16 @@ pub enum Rule {
     /// Commands beyond the ceiling are clamped to it. Broken (`ceiling`): they are applied
     /// unclamped.
     Ceiling,
+    /// The predicted commands an actuation carries (DESIGN §13) are played for the ticks they
+    /// cover, then the last one is held, then the safe state comes at the actuation timeout, and
+    /// no prediction at or past it is ever played. Broken (`predictions`): every prediction is
+    /// played, the timeout notwithstanding, and the timeout counts from the last one played.
+    Predictions,
 }
 
 impl Rule {
     /// Every rule, in the order of the table (rule n at index n − 1).
-    pub const ALL: [Rule; 13] = [
+    pub const ALL: [Rule; 14] = [
         Rule::ArmAnswered,
         Rule::Grid,
         Rule::Latency,
@@ -58,9 +63,10 @@ impl Rule {
         Rule::EndOfRun,
         Rule::Lockstep,
         Rule::Ceiling,
+        Rule::Predictions,
     ];
 
-    /// 1 to 13.
+    /// 1 to 14.
     pub fn number(self) -> u8 {
         self as u8 + 1
     }
@@ -81,6 +87,7 @@ impl Rule {
             Rule::EndOfRun => "END_OF_RUN applied",
             Rule::Lockstep => "LOCKSTEP",
             Rule::Ceiling => "commands beyond the ceiling clamped",
+            Rule::Predictions => "predicted commands played, then held, then the safe state",
         }
     }
 
@@ -98,6 +105,7 @@ impl Rule {
             Rule::EndOfRun => Some("end-of-run"),
             Rule::Lockstep => Some("lockstep"),
             Rule::Ceiling => Some("ceiling"),
+            Rule::Predictions => Some("predictions"),
         }
     }
 
@@ -106,7 +114,7 @@ impl Rule {
         Rule::ALL.into_iter().filter_map(|r| r.break_name().map(|n| (n, r)))
     }
 
-    /// One bit per rule (13 of a u32), for a set of broken rules that costs no allocation.
+    /// One bit per rule (14 of a u32), for a set of broken rules that costs no allocation.
     pub(crate) fn bit(self) -> u32 {
         1 << self as u32
     }
@@ -133,6 +141,7 @@ mod tests {
             assert_eq!(usize::from(rule.number()), i + 1, "{rule:?}");
         }
         assert_eq!(Rule::Ceiling.number(), 13);
+        assert_eq!(Rule::Predictions.number(), 14);
     }
 
     #[test]
@@ -141,7 +150,19 @@ mod tests {
         // The simulator's `--break` words, in the order its help and error list them.
         assert_eq!(
             names,
-            ["grid", "duplicates", "gap", "non-finite", "foreign", "safe-state", "join", "end-of-run", "lockstep", "ceiling"]
+            [
+                "grid",
+                "duplicates",
+                "gap",
+                "non-finite",
+                "foreign",
+                "safe-state",
+                "join",
+                "end-of-run",
+                "lockstep",
+                "ceiling",
+                "predictions"
+            ]
         );
         for (name, rule) in Rule::breakable() {
             assert_eq!(name.parse::<Rule>(), Ok(rule));
@@ -152,7 +173,7 @@ mod tests {
         let err = "latency".parse::<Rule>().unwrap_err();
         assert_eq!(
             err,
-            "unknown rule \"latency\" (rules: grid, duplicates, gap, non-finite, foreign, safe-state, join, end-of-run, lockstep, ceiling)"
+            "unknown rule \"latency\" (rules: grid, duplicates, gap, non-finite, foreign, safe-state, join, end-of-run, lockstep, ceiling, predictions)"
         );
     }
 
@@ -162,6 +183,6 @@ mod tests {
             assert_eq!(bits & r.bit(), 0, "{r:?}");
             bits | r.bit()
         });
-        assert_eq!(all.count_ones(), 13);
+        assert_eq!(all.count_ones(), 14);
     }
 }

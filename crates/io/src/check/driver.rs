@@ -11,7 +11,7 @@
 use crate::check::plan::{self, Action, Plan, RunIds};
 use crate::check::session::{Purpose, Received, Sent, Session, Stage};
 use galfenol_bus::ports::{BusError, ControllerPorts, Ipc, node, transfer_error};
-use galfenol_bus::{Actuation, ActuationFlags, PROTOCOL_VERSION, SensorSample, ServiceNames};
+use galfenol_bus::{Actuation, ActuationFlags, MAX_PREDICTED, PROTOCOL_VERSION, SensorSample, ServiceNames};
 use galfenol_rt::clock::monotonic_ns;
 use iceoryx2::port::listener::Listener;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -256,6 +256,14 @@ fn main_run(r: &mut Recorder<'_>, run_id: u32) -> Result<(), DriverError> {
             Action::Skip => continue,
             Action::NonFinite(v) => (Purpose::NonFinite, command(v)),
             Action::BeyondCeiling(v) => (Purpose::BeyondCeiling, command(v)),
+            Action::CommandWithPredictions(n) => {
+                let mut a = command(plan::command_v(k));
+                a.predicted_count = n.min(MAX_PREDICTED as u32);
+                for (age, p) in (1..).zip(a.predicted_v.iter_mut().take(a.predicted_count as usize)) {
+                    *p = plan::predicted_v(age);
+                }
+                (Purpose::Predicting, a)
+            }
             _ => (Purpose::Command, command(plan::command_v(k))),
         };
         last_sent_ns = r.send(purpose, a)?;

@@ -27,10 +27,22 @@
 //!   than the ceiling. A device whose range ends exactly at the ceiling reads the same with or
 //!   without the process's clamp: the row then shows that the stage got nothing beyond it, not
 //!   who clamped.
+//! - Predicted commands (row 14): a sample is judged by the tick its instant lies in (a sample
+//!   less than T/2 after a release may still show the tick before), against what the actuation
+//!   that carried the predictions and the ticks since it say: its own command, the prediction of
+//!   that age (value and reported age), or, past the horizon, the last one held (APPLIED_HELD).
+//!   As for gaps, a value expected at one of the 3 ticks before (a late DAC write) is tolerated,
+//!   and [`MOSTLY_FRACTION`] of the events must end each part on the expected value. The safe
+//!   state has row 9's margin, ±2T around the timeout (counted from the actuation's publish);
+//!   a prediction at or past the timeout (⌈timeout / T⌉ ticks ahead or more, by value or by
+//!   reported age) has no tolerance, nor has a sample from timeout + 2T on that is not the safe
+//!   state. After the actuations resume, the samples from T/2 to [`RESUME_JUDGED_TICKS`] periods
+//!   after the first must show a command sent since (the first 3 periods may still show what was
+//!   applied before). Everything counts ticks and samples, never how long io-check took.
 //! - Rules are judged on the samples that came: a sample lost to a stall (the subscriber keeps
 //!   16) is no violation; the safe state is judged on every sample after timeout + 2T.
 
-use crate::check::plan::{self, Plan};
+use crate::check::plan::{self, Event, Plan};
 use crate::check::session::{Purpose, Received, Sent, Session, Stage};
 use crate::rules::Rule;
 use galfenol_bus::histogram::Percentiles;
@@ -52,6 +64,10 @@ pub const JOIN_SLACK_TICKS: u64 = 4;
 pub const MOSTLY_FRACTION: f64 = 0.8;
 /// Least share of the grid's samples that must still come while the safe state is applied.
 pub const KEEPS_SAMPLING_MIN_FRACTION: f64 = 0.5;
+/// Row 14: periods after the actuations resume whose samples must show a fresh command.
+pub const RESUME_JUDGED_TICKS: u64 = 3;
+/// Row 14 (and the gap rows): a sample may show what was expected this many ticks before.
+pub const STALE_TICKS: i128 = 3;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Verdict {
@@ -232,7 +248,9 @@ impl<'a> Ctx<'a> {
             .sent
             .iter()
             .filter(in_main)
-            .filter(|a| matches!(a.purpose, Purpose::Arm | Purpose::Command | Purpose::NonFinite | Purpose::BeyondCeiling))
+            .filter(|a| {
+                matches!(a.purpose, Purpose::Arm | Purpose::Command | Purpose::NonFinite | Purpose::BeyondCeiling | Purpose::Predicting)
+            })
             .collect();
         valid.sort_by_key(|a| a.actuation.published_ns);
         let armed_ns = arm.map_or(u64::MAX, |a| a.actuation.published_ns);
@@ -331,6 +349,7 @@ impl<'a> Ctx<'a> {
             Rule::EndOfRun => self.end_of_run(),
             Rule::Lockstep => self.lockstep(),
             Rule::Ceiling => self.ceiling(),
+            Rule::Predictions => self.predictions(),
         }
     }
 
@@ -474,7 +493,27 @@ impl<'a> Ctx<'a> {
                 windows.push((from - t, to + 3 * t));
             }
         }
+        windows.extend(self.lookahead_windows());
         windows
+    }
+
+    /// Windows (from, to) of sample instants of the look-ahead events of the plan: from T before
+    /// each event's release to [`RESUME_JUDGED_TICKS`] periods after the next valid actuation. From
+    /// the plan, not from what was sent: if io-check missed an event's tick (it stalled), its
+    /// silence still follows, long enough for the safe state.
+    fn lookahead_windows(&self) -> Vec<(i128, i128)> {
+        let end = self.end.map_or(i128::MAX, published);
+        self.plan()
+            .events
+            .iter()
+            .filter(|(_, e)| matches!(e, Event::Lookahead { .. }))
+            .filter_map(|&(k, _)| {
+                let from = self.release(k)? - self.period_ns;
+                let resume =
+                    self.valid.iter().find(|b| b.purpose != Purpose::Arm && b.actuation.sequence > k).map_or(end, |b| published(b));
+                Some((from, resume.saturating_add(RESUME_JUDGED_TICKS as i128 * self.period_ns)))
+            })
+            .collect()
     }
 
     /// 4: the read-back is always a command published before the instant, and mostly the newest
@@ -789,7 +828,8 @@ impl<'a> Ctx<'a> {
 
     /// 9: silent for 3 timeouts: every sample from timeout + 2T after the last actuation on is
     /// flagged SAFE_STATE_APPLIED with 0 V, and samples keep coming; none is flagged before
-    /// timeout − 2T. (Judged on the samples that came: one lost to a stall changes nothing.)
+    /// timeout − 2T (outside the look-ahead events, whose own timeouts row 14 judges). (Judged on
+    /// the samples that came: one lost to a stall changes nothing.)
     fn safe_state_on_timeout(&self) -> (bool, String) {
         let (Some(end), Some(last)) = (self.end, self.last_command()) else {
             return (false, "not exercised: the main run did not reach its silence".to_owned());
@@ -801,10 +841,13 @@ impl<'a> Ctx<'a> {
         let timeout = self.plan().actuation_timeout_ns as i128;
         let limit = published(last) + timeout + 2 * t;
         let safe = |r: &Received| r.sample.has(SampleFlags::SAFE_STATE_APPLIED) && readback_v(r).is_some_and(|v| same_v(v, 0.0));
+        // The long look-ahead events apply the safe state mid-run on purpose (row 14 judges it).
+        let lookahead = self.lookahead_windows();
         let early = self
             .run_samples()
             .into_iter()
             .filter(|r| r.sample.has(SampleFlags::SAFE_STATE_APPLIED) && instant(r) < published(last) + timeout - 2 * t)
+            .filter(|r| !lookahead.iter().any(|&(from, to)| instant(r) >= from && instant(r) < to))
             .count();
         let silence = self.samples_between(published(last), published(end));
         let after_limit: Vec<&Received> = silence.iter().copied().filter(|r| instant(r) >= limit).collect();
@@ -936,6 +979,313 @@ impl<'a> Ctx<'a> {
             format!("LOCKSTEP ARM answered; {answered} of {planned} actuations answered with sample k+1, {on_time} at (k+1)·T{round_trip}"),
         )
     }
+
+    /// 14: the predictions an actuation carries are played at the ticks they cover (value and
+    /// reported age), and only they; past the horizon the last one is held (APPLIED_HELD); from
+    /// the timeout on the safe state, and never a prediction at or past it; once the actuations
+    /// resume, fresh commands. A process whose samples lack PLAYS_PREDICTIONS fails, saying so.
+    fn predictions(&self) -> (bool, String) {
+        let sent: Vec<&Sent> = self.sent(Stage::Main, Purpose::Predicting).collect();
+        if sent.is_empty() {
+            return (false, "not exercised: no actuation with predictions was sent (io-check missed those ticks)".to_owned());
+        }
+        if !self.readback {
+            return self.no_readback();
+        }
+        let samples = self.run_samples();
+        let playing = samples.iter().filter(|r| r.sample.has(SampleFlags::PLAYS_PREDICTIONS)).count();
+        if playing == 0 {
+            return (
+                false,
+                format!(
+                    "does not play predictions: none of the {} samples of the main run carries PLAYS_PREDICTIONS (the process holds the last command over a late controller's ticks, as before protocol 4; DESIGN §13's look-ahead needs the predictions played)",
+                    samples.len()
+                ),
+            );
+        }
+        if playing < samples.len() {
+            return (
+                false,
+                format!(
+                    "{playing} of {} samples of the main run carry PLAYS_PREDICTIONS and the others not: the process contradicts itself",
+                    samples.len()
+                ),
+            );
+        }
+        let Some(anchor) = self.s.main_anchor_ns.map(i128::from) else {
+            return (false, "not exercised: the main run never started".to_owned());
+        };
+        let mut tally = LookaheadTally::default();
+        for a in &sent {
+            self.judge_lookahead(a, anchor, &mut tally);
+        }
+        // And only they: no actuation outside these events carries predictions.
+        let windows = self.lookahead_windows();
+        let outside = samples
+            .iter()
+            .filter(|r| {
+                r.sample.has(SampleFlags::APPLIED_PREDICTED) && !windows.iter().any(|&(from, to)| instant(r) >= from && instant(r) < to)
+            })
+            .count();
+        let mut horizons: BTreeMap<usize, usize> = BTreeMap::new();
+        for a in &sent {
+            *horizons.entry(a.actuation.predicted().len()).or_default() += 1;
+        }
+        let horizons: Vec<String> = horizons.iter().map(|(h, n)| format!("{n} × {h}")).collect();
+        let part = |p: Part| (tally.exact[p as usize], tally.judged[p as usize]);
+        let ((pe, pt), (he, ht), (se, st), (re, rt)) = (part(Part::Predicted), part(Part::Held), part(Part::Safe), part(Part::Resumed));
+        let first_safe = match (tally.first_safe_ns.iter().min().map(|&ns| ms(ns)), tally.first_safe_ns.iter().max().map(|&ns| ms(ns))) {
+            (Some(lo), Some(hi)) if lo == hi => format!("from {lo} ms after the actuation"),
+            (Some(lo), Some(hi)) => format!("from {lo}–{hi} ms after the actuation"),
+            _ => "never reached".to_owned(),
+        };
+        // Stale samples are tolerated, not many: a process a tick late shows nothing but them.
+        let (exact, judged) = (pe + he + se + re, pt + ht + st + rt);
+        let mut evidence = format!(
+            "{} actuations with predictions ({} ticks; {} or more ahead lie at or past the timeout): {pe} of {pt} predicted ticks read back with their value and age, {he} of {ht} past the horizon held (APPLIED_HELD), {se} of {st} from timeout + 2T on the safe state ({first_safe}), {re} of {rt} after the resumption a fresh command ({:.1} % in all, limit ≥ {:.0} %); {} stale (late arrival); {} of {} events end each part as expected (limit ≥ {:.0} %)",
+            sent.len(),
+            horizons.join(", "),
+            self.plan().timeout_ticks(),
+            percent(exact, judged),
+            NEWEST_MIN_FRACTION * 100.0,
+            tally.stale,
+            tally.ended_right,
+            tally.events,
+            MOSTLY_FRACTION * 100.0
+        );
+        match &tally.first_forbidden {
+            None => evidence.push_str("; no prediction at or past the timeout applied"),
+            Some(w) => evidence.push_str(&format!("; {} sample(s) show a prediction at or past the timeout (first: {w})", tally.forbidden)),
+        }
+        if let Some(w) = &tally.first_bad {
+            evidence.push_str(&format!("; {} sample(s) not as expected (first: {w})", tally.bad));
+        }
+        if outside > 0 {
+            evidence.push_str(&format!("; {outside} sample(s) outside these events flagged APPLIED_PREDICTED"));
+        }
+        let exercised = [pt, ht, st, rt].iter().all(|&n| n > 0);
+        if !exercised {
+            evidence.push_str("; not every part exercised (predicted, held, the safe state, resumed)");
+        }
+        (
+            exercised
+                && tally.bad == 0
+                && tally.forbidden == 0
+                && outside == 0
+                && exact as f64 >= NEWEST_MIN_FRACTION * judged as f64
+                && tally.ended_right as f64 >= MOSTLY_FRACTION * tally.events as f64,
+            evidence,
+        )
+    }
+
+    /// Row 14 on one actuation with predictions, `a`, and the silence after it, up to
+    /// [`RESUME_JUDGED_TICKS`] periods after the actuations resume.
+    fn judge_lookahead(&self, a: &Sent, anchor: i128, tally: &mut LookaheadTally) {
+        let t = self.period_ns;
+        let k = i128::from(a.actuation.sequence);
+        let predicted = a.actuation.predicted();
+        let limit = self.plan().timeout_ticks();
+        // Ages 1 to `allowed` are played; the rest lie at or past the timeout.
+        let allowed = (predicted.len() as u64).min(limit.saturating_sub(1)) as usize;
+        let own_v = self.applied_v(a);
+        let held_v = if allowed > 0 { predicted[allowed - 1] } else { own_v };
+        let forbidden = &predicted[allowed..];
+        let start = published(a);
+        let timeout_at = start + self.plan().actuation_timeout_ns as i128;
+        let resume_at = self.next_valid(a).map_or_else(|| self.end.map_or(i128::MAX, published), published);
+        let recent = self.recent_before(a);
+        let expected = |age: i128| -> Option<Expected> {
+            match age {
+                ..0 => None,
+                0 => Some(Expected::Own(own_v)),
+                g if g <= allowed as i128 => Some(Expected::Predicted(predicted[g as usize - 1], g as u64)),
+                _ => Some(Expected::Held(held_v)),
+            }
+        };
+        // What a late write may still show: what was expected up to STALE_TICKS ticks before (or,
+        // before the actuation, a command of the 3 periods before it).
+        let stale = |age: i128, v: f64| {
+            (1..=STALE_TICKS).any(|d| match expected(age - d) {
+                Some(e) => same_v(v, e.value_v()),
+                None => recent.iter().any(|&u| same_v(v, u)),
+            })
+        };
+        let safe = |r: &Received| {
+            r.sample.has(SampleFlags::SAFE_STATE_APPLIED)
+                && !r.sample.has(SampleFlags::APPLIED_PREDICTED)
+                && readback_v(r).is_some_and(|v| same_v(v, 0.0))
+        };
+        let mut last_exact: [Option<bool>; PARTS] = [None; PARTS];
+        let mut first_safe: Option<i128> = None;
+        let until = resume_at.saturating_add(RESUME_JUDGED_TICKS as i128 * t);
+        for r in self.samples_between(start + self.settle_ns - 1, until) {
+            let s = instant(r);
+            let v = readback_v(r).unwrap_or(f64::NAN);
+            if r.sample.has(SampleFlags::SAFE_STATE_APPLIED) {
+                first_safe.get_or_insert(s - start);
+            }
+            let reported_age = u64::from(SampleFlags::applied_age_ticks(r.sample.flags));
+            if forbidden.iter().any(|&f| same_v(v, f)) || (r.sample.has(SampleFlags::APPLIED_PREDICTED) && reported_age >= limit) {
+                tally.forbidden += 1;
+                tally.first_forbidden.get_or_insert_with(|| format!("sample {} read {}", r.sample.sequence, shown(r)));
+                continue;
+            }
+            let (part, exact, tolerated, want) = if s >= resume_at {
+                if s < resume_at.saturating_add(self.settle_ns) {
+                    continue;
+                }
+                let fresh = self.valid.iter().any(|b| published(b) >= resume_at && published(b) <= s && same_v(v, self.applied_v(b)));
+                let exact = fresh && !r.sample.has(SampleFlags::APPLIED_PREDICTED) && !r.sample.has(SampleFlags::SAFE_STATE_APPLIED);
+                // Within STALE_TICKS periods of the resumption, what was applied just before it.
+                let age_at_resume = (resume_at - anchor).div_euclid(t) - k;
+                let before = (0..=STALE_TICKS).any(|d| expected(age_at_resume - d).is_some_and(|e| same_v(v, e.value_v())))
+                    || (resume_at >= timeout_at - 2 * t && same_v(v, 0.0));
+                let tolerated = s < resume_at.saturating_add(STALE_TICKS * t) && before;
+                (Part::Resumed, exact, tolerated, "a command sent since the actuations resumed".to_owned())
+            } else {
+                let tick = (s - anchor).div_euclid(t);
+                let age = tick - k;
+                let Some(want) = expected(age) else { continue };
+                if s >= timeout_at + 2 * t {
+                    (Part::Safe, safe(r), false, "the safe state (0 V, SAFE_STATE_APPLIED)".to_owned())
+                } else if s >= timeout_at - 2 * t {
+                    // Row 9's margin around the timeout: a prediction this far, played or held, or
+                    // the safe state.
+                    let played = !r.sample.has(SampleFlags::SAFE_STATE_APPLIED)
+                        && (0..=age.min(allowed as i128)).any(|g| expected(g).is_some_and(|e| same_v(v, e.value_v())));
+                    (Part::Timeout, safe(r) || played, false, "a prediction played or held, or the safe state".to_owned())
+                } else {
+                    // Less than T/2 after a release, the tick before may still show.
+                    let newer = s - (anchor + tick * t) < self.settle_ns;
+                    let before = if newer { expected(age - 1) } else { None };
+                    match [Some(want), before].into_iter().flatten().find(|e| e.shown_by(r)) {
+                        Some(e) => (e.part(), true, false, String::new()),
+                        None => {
+                            // A late write shows an older value; the expected value with the
+                            // wrong flags is no late write.
+                            let right_value = [Some(want), before].into_iter().flatten().any(|e| same_v(v, e.value_v()));
+                            (want.part(), false, !right_value && stale(age, v), want.describe())
+                        }
+                    }
+                }
+            };
+            tally.judged[part as usize] += 1;
+            if exact {
+                tally.exact[part as usize] += 1;
+            } else if tolerated {
+                tally.stale += 1;
+            } else {
+                tally.bad += 1;
+                tally.first_bad.get_or_insert_with(|| format!("sample {} read {}, expected {want}", r.sample.sequence, shown(r)));
+            }
+            last_exact[part as usize] = Some(exact);
+        }
+        if last_exact.iter().any(Option::is_some) {
+            tally.events += 1;
+            // Its own command and the timeout's margin are a sample or two; every other part must
+            // end as expected.
+            let ended = [Part::Predicted, Part::Held, Part::Safe, Part::Resumed].iter().all(|&p| last_exact[p as usize] != Some(false));
+            tally.ended_right += usize::from(ended);
+        }
+        tally.first_safe_ns.extend(first_safe);
+    }
+}
+
+/// What a sample of a look-ahead event must show at a tick before the timeout's margin.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Expected {
+    /// The actuation's own command (age 0).
+    Own(f64),
+    /// The prediction of this age (value, age in ticks).
+    Predicted(f64, u64),
+    /// Past the horizon: the last one applied, held.
+    Held(f64),
+}
+
+impl Expected {
+    fn value_v(self) -> f64 {
+        match self {
+            Expected::Own(v) | Expected::Predicted(v, _) | Expected::Held(v) => v,
+        }
+    }
+
+    fn part(self) -> Part {
+        match self {
+            Expected::Own(_) => Part::Own,
+            Expected::Predicted(..) => Part::Predicted,
+            Expected::Held(_) => Part::Held,
+        }
+    }
+
+    /// `r` shows it: its value, with the flags that say how it came about.
+    fn shown_by(self, r: &Received) -> bool {
+        let (predicted, held) = (r.sample.has(SampleFlags::APPLIED_PREDICTED), r.sample.has(SampleFlags::APPLIED_HELD));
+        readback_v(r).is_some_and(|v| same_v(v, self.value_v()))
+            && !r.sample.has(SampleFlags::SAFE_STATE_APPLIED)
+            && match self {
+                Expected::Own(_) => !predicted && !held,
+                Expected::Predicted(_, age) => predicted && !held && u64::from(SampleFlags::applied_age_ticks(r.sample.flags)) == age,
+                Expected::Held(_) => held && !predicted,
+            }
+    }
+
+    fn describe(self) -> String {
+        match self {
+            Expected::Own(v) => format!("{v} V (the actuation's own command)"),
+            Expected::Predicted(v, age) => format!("{v} V (predicted, age {age})"),
+            Expected::Held(v) => format!("{v} V (held)"),
+        }
+    }
+}
+
+/// The parts of a look-ahead event, in order.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Part {
+    Own,
+    Predicted,
+    Held,
+    /// Within 2T of the timeout.
+    Timeout,
+    Safe,
+    Resumed,
+}
+
+const PARTS: usize = 6;
+
+/// Row 14's counts over its events.
+#[derive(Debug, Default)]
+struct LookaheadTally {
+    /// Per [`Part`]: samples judged, and those exactly as expected.
+    judged: [usize; PARTS],
+    exact: [usize; PARTS],
+    /// Samples showing what was expected up to [`STALE_TICKS`] ticks before.
+    stale: usize,
+    bad: usize,
+    first_bad: Option<String>,
+    /// Samples showing a prediction at or past the timeout.
+    forbidden: usize,
+    first_forbidden: Option<String>,
+    /// Events with a judged sample, and those whose every part ended as expected.
+    events: usize,
+    ended_right: usize,
+    /// Per event that reached it: its first sample in the safe state, ns after the actuation.
+    first_safe_ns: Vec<i128>,
+}
+
+/// What a sample shows, for the evidence: "0.03 V (held)".
+fn shown(r: &Received) -> String {
+    let value = readback_v(r).map_or("no read-back".to_owned(), |v| format!("{} V", number(v)));
+    let mut how = Vec::new();
+    if r.sample.has(SampleFlags::APPLIED_PREDICTED) {
+        how.push(format!("predicted, age {}", SampleFlags::applied_age_ticks(r.sample.flags)));
+    }
+    if r.sample.has(SampleFlags::APPLIED_HELD) {
+        how.push("held".to_owned());
+    }
+    if r.sample.has(SampleFlags::SAFE_STATE_APPLIED) {
+        how.push("the safe state".to_owned());
+    }
+    if how.is_empty() { value } else { format!("{value} ({})", how.join(", ")) }
 }
 
 #[cfg(test)]
@@ -956,37 +1306,125 @@ mod tests {
         for hardware in [false, true] {
             let report = evaluate(&session(Fault::None, hardware));
             assert!(report.holds(), "hardware {hardware}:\n{}", show(&report));
-            assert_eq!(report.summary(), "io-check: 13 of 13 rules hold");
+            assert_eq!(report.summary(), "io-check: 14 of 14 rules hold");
         }
     }
 
     #[test]
     fn each_broken_rule_fails_just_its_row() {
-        let cases = [
-            (Fault::NoPid, false, Rule::ArmAnswered),
-            (Fault::Grid, false, Rule::Grid),
-            (Fault::SlowPublish, false, Rule::Latency),
-            (Fault::ReadsLate, false, Rule::AppliedOnArrival),
-            (Fault::AppliesDuplicates, false, Rule::DuplicatesIgnored),
-            (Fault::GapToZero, false, Rule::GapHeld),
-            (Fault::HoldsNonFinite, false, Rule::NonFiniteZero),
-            (Fault::AppliesForeign, false, Rule::ForeignIgnored),
-            (Fault::NoTimeout, false, Rule::SafeStateOnTimeout),
-            (Fault::LateTimeout, false, Rule::SafeStateOnTimeout),
-            (Fault::NoJoin, false, Rule::Join),
-            (Fault::IgnoresEnd, false, Rule::EndOfRun),
-            (Fault::NoRearm, false, Rule::EndOfRun),
-            (Fault::NoLockstep, false, Rule::Lockstep),
-            (Fault::AcceptsLockstep, true, Rule::Lockstep),
-            (Fault::NoCeiling, false, Rule::Ceiling),
-            (Fault::NoCeiling, true, Rule::Ceiling),
-            (Fault::IgnoresBeyondCeiling, false, Rule::Ceiling),
+        // Row 14 also judges the hold and the safe state after predictions: a process that drops
+        // a gap to 0 V, or has no (or a late) timeout, fails it too; and a read-back taken after
+        // the instant shows the next tick's prediction there as it shows the next command in row 4.
+        use Rule::Predictions as P14;
+        let cases: [(Fault, bool, &[Rule]); 23] = [
+            (Fault::NoPid, false, &[Rule::ArmAnswered]),
+            (Fault::Grid, false, &[Rule::Grid]),
+            (Fault::SlowPublish, false, &[Rule::Latency]),
+            (Fault::ReadsLate, false, &[Rule::AppliedOnArrival, P14]),
+            (Fault::AppliesDuplicates, false, &[Rule::DuplicatesIgnored]),
+            (Fault::GapToZero, false, &[Rule::GapHeld, P14]),
+            (Fault::HoldsNonFinite, false, &[Rule::NonFiniteZero]),
+            (Fault::AppliesForeign, false, &[Rule::ForeignIgnored]),
+            (Fault::NoTimeout, false, &[Rule::SafeStateOnTimeout, P14]),
+            (Fault::LateTimeout, false, &[Rule::SafeStateOnTimeout, P14]),
+            (Fault::NoJoin, false, &[Rule::Join]),
+            (Fault::IgnoresEnd, false, &[Rule::EndOfRun]),
+            (Fault::NoRearm, false, &[Rule::EndOfRun]),
+            (Fault::NoLockstep, false, &[Rule::Lockstep]),
+            (Fault::AcceptsLockstep, true, &[Rule::Lockstep]),
+            (Fault::NoCeiling, false, &[Rule::Ceiling]),
+            (Fault::NoCeiling, true, &[Rule::Ceiling]),
+            (Fault::IgnoresBeyondCeiling, false, &[Rule::Ceiling]),
+            (Fault::NoPredictions, false, &[P14]),
+            (Fault::PredictionsPastTimeout, false, &[P14]),
+            (Fault::PredictionsLate, false, &[P14]),
+            (Fault::WrongAge, false, &[P14]),
+            (Fault::UnflaggedHold, false, &[P14]),
         ];
-        for (fault, hardware, rule) in cases {
+        for (fault, hardware, rules) in cases {
             let report = evaluate(&session(fault, hardware));
-            assert_eq!(failing(&report), [rule], "{fault:?}:\n{}", show(&report));
-            assert_eq!(report.passed(), 12);
+            assert_eq!(failing(&report), rules, "{fault:?}:\n{}", show(&report));
+            assert_eq!(report.passed(), 14 - rules.len());
         }
+    }
+
+    #[test]
+    fn predictions_are_judged_by_value_age_hold_and_the_safe_state() {
+        let report = evaluate(&session(Fault::None, false));
+        let evidence = &report.row(Rule::Predictions).unwrap().evidence;
+        for phrase in [
+            "5 actuations with predictions (3 × 8, 2 × 100 ticks; 100 or more ahead lie at or past the timeout)",
+            "no prediction at or past the timeout applied",
+            "5 of 5 events end each part as expected",
+        ] {
+            assert!(evidence.contains(phrase), "{phrase}: {evidence}");
+        }
+        // 3 × 8 and 2 × 97 (ages 98 and 99 lie within 2T of the timeout), every one exact.
+        assert!(evidence.contains("218 of 218 predicted ticks read back with their value and age"), "{evidence}");
+        assert!(evidence.contains("0 stale"), "{evidence}");
+        let why = |fault| evaluate(&session(fault, false)).row(Rule::Predictions).unwrap().evidence.clone();
+        assert!(why(Fault::PredictionsLate).contains("218 stale (late arrival); 0 of 5 events"), "{}", why(Fault::PredictionsLate));
+        let past = why(Fault::PredictionsPastTimeout);
+        assert!(past.contains("2 sample(s) show a prediction at or past the timeout (first: sample"), "{past}");
+        assert!(past.contains("(predicted, age 100)"), "{past}");
+        assert!(why(Fault::WrongAge).contains("expected 0.01 V (predicted, age 1)"), "{}", why(Fault::WrongAge));
+        assert!(why(Fault::UnflaggedHold).contains("V (held)"), "{}", why(Fault::UnflaggedHold));
+        let none = why(Fault::NoTimeout);
+        assert!(none.contains("0 of 58 from timeout + 2T on the safe state (never reached)"), "{none}");
+        assert!(none.contains("expected the safe state (0 V, SAFE_STATE_APPLIED)"), "{none}");
+    }
+
+    #[test]
+    fn a_late_write_inside_a_lookahead_event_is_tolerated_and_counted() {
+        // The first look-ahead event's actuation takes effect 250 µs late (LateArrivals): its
+        // first two samples still show the command before it; so do the first two after a long
+        // event's resumption (tick 7250, a multiple of 29). Counted as stale, and every event
+        // still ends each part as expected.
+        let report = evaluate(&session(Fault::LateArrivals, false));
+        let evidence = &report.row(Rule::Predictions).unwrap().evidence;
+        assert_eq!(report.row(Rule::Predictions).unwrap().verdict, Verdict::Pass, "{evidence}");
+        for phrase in ["217 of 218 predicted ticks", "13 of 15 after the resumption", "4 stale (late arrival); 5 of 5 events"] {
+            assert!(evidence.contains(phrase), "{phrase}: {evidence}");
+        }
+    }
+
+    #[test]
+    fn a_lookahead_event_io_check_missed_is_no_violation() {
+        // io-check stalled at the first long event's tick: its silence still follows (the
+        // process holds, then applies the safe state mid-run), and no row counts that against it.
+        let report = evaluate(&session(Fault::MissedLookahead, false));
+        assert!(report.holds(), "{}", show(&report));
+        let evidence = &report.row(Rule::Predictions).unwrap().evidence;
+        assert!(evidence.starts_with("4 actuations with predictions (3 × 8, 1 × 100 ticks;"), "{evidence}");
+    }
+
+    #[test]
+    fn a_process_that_does_not_play_predictions_fails_row_14_and_says_so() {
+        // It holds over a late controller's ticks, as before protocol 4: every other rule holds,
+        // and row 14 fails (as the command rows do without a read-back: io-check cannot pass what
+        // it cannot see done).
+        let report = evaluate(&session(Fault::NoPredictions, false));
+        assert_eq!(failing(&report), [Rule::Predictions], "{}", show(&report));
+        let evidence = &report.row(Rule::Predictions).unwrap().evidence;
+        assert!(evidence.starts_with("does not play predictions: none of the"), "{evidence}");
+        assert!(evidence.contains("carries PLAYS_PREDICTIONS"), "{evidence}");
+        // One that says so for some samples and not for others contradicts itself.
+        let mut s = session(Fault::None, false);
+        let n = s.received.len();
+        s.received[n / 2].sample.flags &= !SampleFlags::PLAYS_PREDICTIONS;
+        let report = evaluate(&s);
+        assert_eq!(failing(&report), [Rule::Predictions]);
+        assert!(report.row(Rule::Predictions).unwrap().evidence.contains("contradicts itself"), "{}", show(&report));
+    }
+
+    #[test]
+    fn a_prediction_flagged_outside_the_events_fails_row_14() {
+        let mut s = session(Fault::None, false);
+        let r = s.received.iter_mut().find(|r| r.stage == Stage::Main && r.sample.sequence == 500).unwrap();
+        r.sample.flags |= SampleFlags::predicted(1);
+        let report = evaluate(&s);
+        assert_eq!(failing(&report), [Rule::Predictions], "{}", show(&report));
+        assert!(report.row(Rule::Predictions).unwrap().evidence.contains("1 sample(s) outside these events flagged APPLIED_PREDICTED"));
     }
 
     #[test]
@@ -1058,7 +1496,7 @@ mod tests {
             s.received.push(junk);
         }
         let report = evaluate(&s);
-        assert_eq!(report.rows.len(), 13);
+        assert_eq!(report.rows.len(), 14);
         assert_eq!(report.row(Rule::Grid).unwrap().verdict, Verdict::Fail, "out of order and off the grid");
         // Nothing at all.
         let empty =

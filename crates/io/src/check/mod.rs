@@ -35,7 +35,9 @@ pub struct CheckOptions {
     pub names: ServiceNames,
     /// T, ns (the controller's sample period).
     pub period_ns: u64,
-    /// The I/O process's actuation timeout, ns (`plant_sim.actuation_timeout_ms`).
+    /// The I/O process's actuation timeout, ns (`plant_sim.actuation_timeout_ms`): row 9 waits
+    /// for its safe state, row 14 for the safe state after predictions and for none played at or
+    /// past it.
     pub actuation_timeout_ns: u64,
     /// The I/O process's hard command ceiling, ±V (`plant_sim.command_ceiling_v`, at least
     /// [`plan::MIN_CEILING_V`]): row 13 sends commands beyond it.

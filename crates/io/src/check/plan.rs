@@ -10,11 +10,31 @@
 //! The commands beyond the I/O process's ceiling are the only ones above ±0.5 V: a correct
 //! process outputs its ceiling for them (a full-scale step on a real stage, for
 //! [`CEILING_HOLD_TICKS`] + 1 periods each).
+//!
+//! The look-ahead events (DESIGN §13) come last: an actuation carrying predictions
+//! ([`predicted_v`], distinct from every other command), then silence. Short ones carry
+//! [`SHORT_HORIZON_TICKS`] and stay silent [`SHORT_HELD_TICKS`] ticks past them (predictions, then
+//! the hold); long ones carry [`galfenol_bus::MAX_PREDICTED`], reaching the actuation timeout
+//! (at 10 ms and 10 kHz), and stay silent [`PAST_TIMEOUT_TICKS`] ticks past the timeout
+//! (predictions, the safe state, and never a prediction at or past the timeout). Each is followed
+//! by actuations again, and at least [`PLAIN_AFTER_SILENCE_TICKS`] plain ticks before the next
+//! event.
+
+use galfenol_bus::MAX_PREDICTED;
 
 /// The command of tick `k` of the main run and of the LOCKSTEP run: ±0.495 V in 10 mV steps,
 /// different from both neighbours, never 0 V (the safe state) and never a marker.
 pub fn command_v(k: u64) -> f64 {
     ((k % 100) as f64 - 49.5) * 0.01
+}
+
+/// The prediction `age_ticks` ticks ahead (1 to [`MAX_PREDICTED`]) that the look-ahead events
+/// carry: +0.01, −0.01, +0.02, −0.02, … −0.50 V, all distinct, each at least 5 mV from every
+/// [`command_v`] (odd multiples of 5 mV), never 0 V and never a marker.
+pub fn predicted_v(age_ticks: u64) -> f64 {
+    let age = age_ticks.clamp(1, MAX_PREDICTED as u64);
+    let magnitude_v = age.div_ceil(2) as f64 * 0.01;
+    if age % 2 == 1 { magnitude_v } else { -magnitude_v }
 }
 
 /// The command of the repeated (duplicate) actuations: never sent otherwise.
@@ -44,6 +64,19 @@ pub const CEILING_HOLD_TICKS: u64 = 1;
 /// The commands beyond the ceiling, as multiples of it: above and below, and one absurd (finite)
 /// value that a clamp must still bring back to the ceiling.
 pub const BEYOND_CEILING_FACTORS: [f64; 5] = [1.5, -1.5, 2.0, -1e300, 1e300];
+/// Predictions carried by each short look-ahead event: well below any actuation timeout a
+/// configuration can give (10 ms: 100 ticks at 10 kHz).
+pub const SHORT_HORIZON_TICKS: u32 = 8;
+/// Ticks a short look-ahead event stays silent past its horizon (the last prediction held).
+pub const SHORT_HELD_TICKS: u64 = 6;
+/// Short look-ahead events in the standard session.
+pub const SHORT_LOOKAHEAD_EVENTS: usize = 3;
+/// Long look-ahead events (a horizon of [`MAX_PREDICTED`], silent past the timeout).
+pub const LONG_LOOKAHEAD_EVENTS: usize = 2;
+/// Ticks a long look-ahead event stays silent past the actuation timeout (the safe state held).
+pub const PAST_TIMEOUT_TICKS: u64 = 30;
+/// Least plain ticks between the end of a look-ahead event's silence and the next event.
+pub const PLAIN_AFTER_SILENCE_TICKS: u64 = 50;
 /// Least ceiling io-check can test: its own commands go up to ±0.495 V, and a command beyond the
 /// ceiling must be told apart from them.
 pub const MIN_CEILING_V: f64 = 1.0;
@@ -80,6 +113,9 @@ pub enum Event {
     ForeignVersion,
     /// This command beyond the ceiling instead of the tick's, then [`CEILING_HOLD_TICKS`] left out.
     BeyondCeiling(f64),
+    /// The tick's command carrying `horizon_ticks` predictions ([`predicted_v`] of ages 1 to
+    /// `horizon_ticks`), then `silent_ticks` actuations left out.
+    Lookahead { horizon_ticks: u32, silent_ticks: u64 },
 }
 
 /// What io-check does at one tick of the main run.
@@ -99,6 +135,8 @@ pub enum Action {
     CommandThenForeignVersion,
     /// Send this command beyond the ceiling.
     BeyondCeiling(f64),
+    /// Send the tick's command carrying this many predictions ([`predicted_v`]).
+    CommandWithPredictions(u32),
 }
 
 /// The whole script of one session.
@@ -121,8 +159,9 @@ pub struct Plan {
 impl Plan {
     /// The standard session for period `period_ns`, actuation timeout `actuation_timeout_ns` and
     /// ceiling `command_ceiling_v`: 5 duplicates, 5 gaps, 5 non-finite commands (NaN, +inf, −inf,
-    /// NaN, +inf), 3 actuations of another run, 3 of another protocol version and 5 commands
-    /// beyond the ceiling ([`BEYOND_CEILING_FACTORS`]); the silence lasts 3 timeouts.
+    /// NaN, +inf), 3 actuations of another run, 3 of another protocol version, 5 commands beyond
+    /// the ceiling ([`BEYOND_CEILING_FACTORS`]), 3 short and 2 long look-ahead events; the
+    /// silence lasts 3 timeouts.
     pub fn standard(period_ns: u64, actuation_timeout_ns: u64, command_ceiling_v: f64) -> Self {
         let mut kinds = Vec::new();
         kinds.extend([Event::Duplicate; 5]);
@@ -131,10 +170,34 @@ impl Plan {
         kinds.extend([Event::ForeignRun; 3]);
         kinds.extend([Event::ForeignVersion; 3]);
         kinds.extend(BEYOND_CEILING_FACTORS.map(|f| Event::BeyondCeiling(f * command_ceiling_v)));
-        let events: Vec<(u64, Event)> =
-            kinds.into_iter().enumerate().map(|(i, e)| (WARM_UP_TICKS + i as u64 * EVENT_SPACING_TICKS, e)).collect();
-        let main_ticks = WARM_UP_TICKS + events.len() as u64 * EVENT_SPACING_TICKS + TAIL_TICKS;
+        let short =
+            Event::Lookahead { horizon_ticks: SHORT_HORIZON_TICKS, silent_ticks: u64::from(SHORT_HORIZON_TICKS) + SHORT_HELD_TICKS };
+        kinds.extend([short; SHORT_LOOKAHEAD_EVENTS]);
+        let timeout_ticks = actuation_timeout_ns.div_ceil(period_ns.max(1));
+        let long = Event::Lookahead { horizon_ticks: MAX_PREDICTED as u32, silent_ticks: timeout_ticks.saturating_add(PAST_TIMEOUT_TICKS) };
+        kinds.extend([long; LONG_LOOKAHEAD_EVENTS]);
+        // One event per EVENT_SPACING_TICKS; a look-ahead event whose silence and the plain ticks
+        // after it need more takes whole multiples of it.
+        let mut events = Vec::with_capacity(kinds.len());
+        let mut tick = WARM_UP_TICKS;
+        for e in kinds {
+            events.push((tick, e));
+            let span = match e {
+                Event::Lookahead { silent_ticks, .. } => {
+                    silent_ticks.saturating_add(1 + PLAIN_AFTER_SILENCE_TICKS).div_ceil(EVENT_SPACING_TICKS).max(1) * EVENT_SPACING_TICKS
+                }
+                _ => EVENT_SPACING_TICKS,
+            };
+            tick = tick.saturating_add(span);
+        }
+        let main_ticks = tick.saturating_add(TAIL_TICKS);
         Self { period_ns, actuation_timeout_ns, command_ceiling_v, main_ticks, events, silence_ns: actuation_timeout_ns.saturating_mul(3) }
+    }
+
+    /// The first age, ticks, at or past the actuation timeout (⌈timeout / T⌉): a prediction this
+    /// far ahead of its actuation, or further, must never be played (100 at 10 ms and 10 kHz).
+    pub fn timeout_ticks(&self) -> u64 {
+        self.actuation_timeout_ns.div_ceil(self.period_ns.max(1))
     }
 
     /// What to do at tick `k` of the main run.
@@ -144,6 +207,9 @@ impl Plan {
                 Event::Gap if (tick..tick + GAP_TICKS).contains(&k) => return Action::Skip,
                 Event::NonFinite(_) if (tick + 1..=tick + NON_FINITE_HOLD_TICKS).contains(&k) => return Action::Skip,
                 Event::BeyondCeiling(_) if (tick + 1..=tick + CEILING_HOLD_TICKS).contains(&k) => return Action::Skip,
+                Event::Lookahead { silent_ticks, .. } if (tick + 1..=tick.saturating_add(silent_ticks)).contains(&k) => {
+                    return Action::Skip;
+                }
                 _ if tick != k => {}
                 Event::Duplicate => return Action::CommandThenDuplicate,
                 Event::Gap => return Action::Skip,
@@ -151,6 +217,7 @@ impl Plan {
                 Event::ForeignRun => return Action::CommandThenForeignRun,
                 Event::ForeignVersion => return Action::CommandThenForeignVersion,
                 Event::BeyondCeiling(v) => return Action::BeyondCeiling(v),
+                Event::Lookahead { horizon_ticks, .. } => return Action::CommandWithPredictions(horizon_ticks),
             }
         }
         Action::Command
@@ -206,7 +273,8 @@ mod tests {
     #[test]
     fn events_are_spaced_and_actions_follow_them() {
         let p = Plan::standard(100_000, 10_000_000, 10.0);
-        assert_eq!(p.events.len(), 26);
+        assert_eq!(p.events.len(), 31);
+        // At 10 ms and 10 kHz even a long look-ahead event fits in one spacing.
         assert!(p.events.windows(2).all(|w| w[1].0 - w[0].0 == EVENT_SPACING_TICKS));
         assert!(p.events.last().is_some_and(|&(k, _)| k + EVENT_SPACING_TICKS + TAIL_TICKS == p.main_ticks));
         let gap = p.gaps().next().unwrap();
@@ -225,6 +293,51 @@ mod tests {
         assert_eq!((p.action(k), p.action(k + 1), p.action(k + 2)), (Action::BeyondCeiling(v), Action::Skip, Action::Command));
         // Beyond the ceiling and beyond every other command io-check sends.
         assert!(beyond.iter().all(|b| b.1.abs() > 10.0 && b.1.abs() > MIN_CEILING_V));
+    }
+
+    #[test]
+    fn predictions_are_distinct_and_differ_from_every_other_command() {
+        let all: Vec<f64> = (1..=MAX_PREDICTED as u64).map(predicted_v).collect();
+        for (i, &p) in all.iter().enumerate() {
+            assert!(p.abs() >= 0.0099 && p.abs() <= 0.5, "{i}: {p}");
+            assert!(all[..i].iter().all(|&q| (p - q).abs() >= 0.0099), "{i}: {p}");
+            assert!((0..100).all(|k| (p - command_v(k)).abs() >= 0.0049), "{i}: {p}");
+            for m in [DUPLICATE_MARKER_V, FOREIGN_RUN_MARKER_V, FOREIGN_VERSION_MARKER_V] {
+                assert!((p - m).abs() > 0.1);
+            }
+        }
+        assert_eq!((predicted_v(1), predicted_v(2), predicted_v(100)), (0.01, -0.01, -0.5));
+    }
+
+    #[test]
+    fn lookahead_events_come_last_and_stay_silent_past_their_horizon_or_the_timeout() {
+        let p = Plan::standard(100_000, 10_000_000, 10.0);
+        assert_eq!(p.timeout_ticks(), 100);
+        let lookahead: Vec<(u64, u32, u64)> = p
+            .events
+            .iter()
+            .filter_map(|&(k, e)| {
+                if let Event::Lookahead { horizon_ticks, silent_ticks } = e { Some((k, horizon_ticks, silent_ticks)) } else { None }
+            })
+            .collect();
+        assert_eq!(lookahead.iter().map(|l| (l.1, l.2)).collect::<Vec<_>>(), [(8, 14), (8, 14), (8, 14), (100, 130), (100, 130)]);
+        assert!(p.events[p.events.len() - 5..].iter().all(|(_, e)| matches!(e, Event::Lookahead { .. })));
+        let (k, horizon, silent) = lookahead[3];
+        assert_eq!(p.action(k), Action::CommandWithPredictions(horizon));
+        assert!((k + 1..=k + silent).all(|j| p.action(j) == Action::Skip));
+        assert_eq!(p.action(k + silent + 1), Action::Command);
+        // A long timeout: the long events take whole multiples of the spacing, with plain ticks
+        // after their silence.
+        let p = Plan::standard(100_000, 50_000_000, 10.0);
+        assert_eq!(p.timeout_ticks(), 500);
+        let n = p.events.len();
+        let (k, e) = p.events[n - 2];
+        let Event::Lookahead { silent_ticks, .. } = e else { panic!("{e:?}") };
+        assert_eq!(silent_ticks, 530);
+        assert_eq!(p.events[n - 1].0 - k, 3 * EVENT_SPACING_TICKS);
+        assert!(k + silent_ticks + PLAIN_AFTER_SILENCE_TICKS < p.events[n - 1].0);
+        // A timeout that is not a whole number of periods: the first age at or past it.
+        assert_eq!(Plan::standard(100_000, 10_050_000, 10.0).timeout_ticks(), 101);
     }
 
     #[test]

@@ -31,6 +31,9 @@ pub enum Purpose {
     NonFinite,
     /// A command of the main run beyond the I/O process's ceiling (to be applied as the ceiling).
     BeyondCeiling,
+    /// A tick's command of the main run carrying predictions for the ticks after it (DESIGN §13),
+    /// followed by silence: to be applied, then its predictions.
+    Predicting,
     /// A repeat of an older sequence with the duplicate marker (to be ignored).
     Duplicate,
     /// An actuation of another run with the foreign-run marker (to be ignored).

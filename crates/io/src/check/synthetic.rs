@@ -2,10 +2,12 @@
 //! fault, built from the plan without any bus or clock. The evaluation's tests judge these.
 //!
 //! The model follows the wall-clock rules: samples at t_k − 20 µs, commands in effect 2 µs after
-//! their publish, hold over gaps, 0 V for non-finite commands, commands beyond its ±10 V ceiling
-//! clamped to it, the safe state at the timeout.
+//! their publish, predictions from their tick's release (never at or past the timeout), hold over
+//! gaps, 0 V for non-finite commands, commands beyond its ±10 V ceiling clamped to it, the safe
+//! state at the timeout; each sample says what was output at its instant (PLAYS_PREDICTIONS,
+//! APPLIED_PREDICTED with the age, APPLIED_HELD), as the contract's.
 
-use crate::check::plan::{self, Action, Plan, RunIds};
+use crate::check::plan::{self, Action, Event, Plan, RunIds};
 use crate::check::session::{Purpose, Received, Sent, Session, Stage};
 use galfenol_bus::{Actuation, ActuationFlags, SampleFlags, SensorSample};
 
@@ -49,8 +51,9 @@ pub enum Fault {
     Stale {
         every: u64,
     },
-    /// A stalled process: the commands of every 29th tick, of the tick before the first gap and
-    /// of the first non-finite command take effect 250 µs after their publish.
+    /// A stalled process: the commands of every 29th tick, of the tick before the first gap, of
+    /// the first non-finite command and of the first look-ahead event (its predictions with it)
+    /// take effect 250 µs after their publish.
     LateArrivals,
     /// A third of the main run's samples never reach io-check (its subscriber overflowed).
     LostSamples,
@@ -60,6 +63,22 @@ pub enum Fault {
     IgnoresBeyondCeiling,
     /// A correct process whose device saturates at ±8 V, below the ±10 V ceiling.
     SaturatesBelowCeiling,
+    /// A process that does not play predictions (before protocol 4, or not built on
+    /// `galfenol-io`): it holds, and its samples carry neither PLAYS_PREDICTIONS nor what was
+    /// applied.
+    NoPredictions,
+    /// Every prediction is played, the timeout notwithstanding, and the timeout counts from the
+    /// last one played (the contract's `--break predictions`).
+    PredictionsPastTimeout,
+    /// Each prediction is played a tick late (from the release after its tick's).
+    PredictionsLate,
+    /// Predictions are played, but reported one tick older than they are.
+    WrongAge,
+    /// The hold after the predictions is not flagged APPLIED_HELD.
+    UnflaggedHold,
+    /// A correct process; io-check missed the tick of the first long look-ahead event (it
+    /// stalled), so nothing was sent then and its silence followed all the same.
+    MissedLookahead,
 }
 
 const T: u64 = 100_000;
@@ -88,7 +107,9 @@ impl Model {
         s.io_pid = if self.fault == Fault::NoPid { 0 } else { 4242 };
         s.io_published_ns = published_ns;
         s.applied_command_v = readback_v;
-        s.flags = flags | if self.fault == Fault::NoReadBack { 0 } else { SampleFlags::HAS_APPLIED_COMMAND };
+        s.flags = flags
+            | if self.fault == Fault::NoReadBack { 0 } else { SampleFlags::HAS_APPLIED_COMMAND }
+            | if self.fault == Fault::NoPredictions { 0 } else { SampleFlags::PLAYS_PREDICTIONS };
         self.s.received.push(Received { stage, received_ns: published_ns + RECEIVE_NS, sample: s });
     }
 
@@ -127,13 +148,30 @@ pub fn session(fault: Fault, hardware: bool) -> Session {
     let anchor = 5_000_000;
     m.s.main_anchor_ns = Some(anchor);
     let mut last_ns = 0;
+    let first_long = plan
+        .events
+        .iter()
+        .find(|(_, e)| matches!(e, Event::Lookahead { horizon_ticks, .. } if *horizon_ticks as usize == galfenol_bus::MAX_PREDICTED))
+        .map_or(0, |(k, _)| *k);
     for k in 0..plan.main_ticks {
+        if fault == Fault::MissedLookahead && k == first_long {
+            m.s.stalled_ticks.push(k);
+            continue;
+        }
         let at = anchor + k * T + LATENESS_NS;
         let command = |v| Actuation::new(ids.main, k, anchor + k * T, v, 0);
         match plan.action(k) {
             Action::Skip => continue,
             Action::NonFinite(v) => m.send(Stage::Main, Purpose::NonFinite, command(v), at),
             Action::BeyondCeiling(v) => m.send(Stage::Main, Purpose::BeyondCeiling, command(v), at),
+            Action::CommandWithPredictions(n) => {
+                let mut a = command(plan::command_v(k));
+                a.predicted_count = n;
+                for age in 1..=u64::from(n) {
+                    a.predicted_v[age as usize - 1] = plan::predicted_v(age);
+                }
+                m.send(Stage::Main, Purpose::Predicting, a, at);
+            }
             _ => m.send(Stage::Main, Purpose::Command, command(plan::command_v(k)), at),
         }
         last_ns = at;
@@ -153,32 +191,66 @@ pub fn session(fault: Fault, hardware: bool) -> Session {
     m.end(Stage::Main, ids.main, plan.main_ticks, end_ns);
     let watch_end_ns = end_ns + plan::END_WATCH_PERIODS * T;
 
-    // The process's output: (from, V), in time order.
-    let mut outputs: Vec<(u64, f64)> = vec![(arm_ns, 0.0)];
+    // The process's output: (from, V, the tick it is for, the age of its prediction (0: the
+    // actuation's own)), in time order.
+    let mut outputs: Vec<(u64, f64, u64, u64)> = vec![(arm_ns, 0.0, 0, 0)];
     let mut valid_ns: Vec<u64> = vec![arm_ns];
+    // When the timeout counts from, if not the last actuation's publish (PredictionsPastTimeout).
+    let mut timeout_from: Vec<(u64, u64)> = Vec::new();
+    let valid_sent: Vec<u64> =
+        m.s.sent
+            .iter()
+            .filter(|a| matches!(a.purpose, Purpose::Command | Purpose::NonFinite | Purpose::BeyondCeiling | Purpose::Predicting))
+            .map(|a| a.actuation.published_ns)
+            .collect();
     let first_gap = plan.gaps().next().unwrap_or(0);
-    let first_non_finite = plan.events.iter().find(|(_, e)| matches!(e, crate::check::plan::Event::NonFinite(_))).map_or(0, |(k, _)| *k);
+    let first_non_finite = plan.events.iter().find(|(_, e)| matches!(e, Event::NonFinite(_))).map_or(0, |(k, _)| *k);
+    let first_lookahead = plan.events.iter().find(|(_, e)| matches!(e, Event::Lookahead { .. })).map_or(0, |(k, _)| *k);
     for a in m.s.sent.clone().iter().filter(|a| a.stage == Stage::Main) {
         let k = a.actuation.sequence;
         let late = fault == Fault::LateArrivals
-            && matches!(a.purpose, Purpose::Command | Purpose::NonFinite)
-            && (k % 29 == 0 || k + 1 == first_gap || k == first_non_finite);
+            && matches!(a.purpose, Purpose::Command | Purpose::NonFinite | Purpose::Predicting)
+            && (k % 29 == 0 || k + 1 == first_gap || k == first_non_finite || k == first_lookahead);
         let at = a.actuation.published_ns + if late { 250_000 } else { DEVICE_NS };
         let v = a.actuation.command_v;
+        let mut out = |at: u64, v: f64| outputs.push((at, v, k, 0));
         match a.purpose {
-            Purpose::Command => outputs.push((at, v)),
-            Purpose::NonFinite if fault != Fault::HoldsNonFinite => outputs.push((at, 0.0)),
+            Purpose::Command | Purpose::Predicting => out(at, v),
+            Purpose::NonFinite if fault != Fault::HoldsNonFinite => out(at, 0.0),
             Purpose::BeyondCeiling => match fault {
-                Fault::NoCeiling => outputs.push((at, v)),
+                Fault::NoCeiling => out(at, v),
                 Fault::IgnoresBeyondCeiling => {}
-                Fault::SaturatesBelowCeiling => outputs.push((at, v.clamp(-8.0, 8.0))),
-                _ => outputs.push((at, v.clamp(-CEILING_V, CEILING_V))),
+                Fault::SaturatesBelowCeiling => out(at, v.clamp(-8.0, 8.0)),
+                _ => out(at, v.clamp(-CEILING_V, CEILING_V)),
             },
-            Purpose::Duplicate if fault == Fault::AppliesDuplicates => outputs.push((at, v)),
-            Purpose::ForeignRun | Purpose::ForeignVersion if fault == Fault::AppliesForeign => outputs.push((at, v)),
+            Purpose::Duplicate if fault == Fault::AppliesDuplicates => out(at, v),
+            Purpose::ForeignRun | Purpose::ForeignVersion if fault == Fault::AppliesForeign => out(at, v),
             _ => {}
         }
-        if matches!(a.purpose, Purpose::Command | Purpose::NonFinite | Purpose::BeyondCeiling) {
+        if a.purpose == Purpose::Predicting && fault != Fault::NoPredictions {
+            // Each prediction from its tick's release, until a fresh actuation comes, and (unless
+            // broken) never at or past the timeout: ages below ⌊timeout / T⌋, as the contract.
+            let published_ns = a.actuation.published_ns;
+            let next_ns = valid_sent.iter().copied().find(|&p| p > published_ns).unwrap_or(u64::MAX);
+            let mut last_release = None;
+            for (age, &p) in (1u64..).zip(a.actuation.predicted()) {
+                let release_ns = anchor + (k + age) * T;
+                let within = age < TIMEOUT_NS / T && release_ns < published_ns + TIMEOUT_NS;
+                if release_ns >= next_ns || (!within && fault != Fault::PredictionsPastTimeout) {
+                    break;
+                }
+                // Not before the actuation that carries it has come.
+                let from_ns = if fault == Fault::PredictionsLate { release_ns + T } else { release_ns }.max(at);
+                outputs.push((from_ns, p, k + age, age));
+                last_release = Some(release_ns);
+            }
+            if fault == Fault::PredictionsPastTimeout
+                && let Some(r) = last_release
+            {
+                timeout_from.push((published_ns, r));
+            }
+        }
+        if matches!(a.purpose, Purpose::Command | Purpose::NonFinite | Purpose::BeyondCeiling | Purpose::Predicting) {
             valid_ns.push(a.actuation.published_ns);
         }
     }
@@ -187,7 +259,13 @@ pub fn session(fault: Fault, hardware: bool) -> Session {
         outputs[i].0 = outputs[i].0.max(outputs[i - 1].0);
     }
     let output_at = |t: u64| outputs.iter().rev().find(|o| o.0 <= t).map_or(0.0, |o| o.1);
-    let near_event = |k: u64| plan.events.iter().any(|&(e, _)| k.abs_diff(e) <= 6);
+    let output_of = |t: u64| outputs.iter().rev().find(|o| o.0 <= t).copied();
+    let near_event = |k: u64| {
+        plan.events.iter().any(|&(e, kind)| {
+            let silent = if let Event::Lookahead { silent_ticks, .. } = kind { silent_ticks } else { 0 };
+            k + 6 >= e && k <= e + silent + 6
+        })
+    };
     for k in 1.. {
         let mut instant = anchor + k * T - APERTURE_NS;
         if fault == Fault::Grid && k % 2 == 1 {
@@ -199,9 +277,24 @@ pub fn session(fault: Fault, hardware: bool) -> Session {
         }
         let read_ns = if fault == Fault::ReadsLate { instant + 30_000 } else { instant };
         let last_valid = valid_ns.iter().copied().filter(|&p| p <= instant).max().unwrap_or(arm_ns);
-        let safe_at = last_valid + TIMEOUT_NS + if fault == Fault::LateTimeout { 5 * T } else { 0 };
+        let counts_from = timeout_from.iter().find(|f| f.0 == last_valid).map_or(last_valid, |f| f.1);
+        let safe_at = counts_from + TIMEOUT_NS + if fault == Fault::LateTimeout { 5 * T } else { 0 };
         let safe = fault != Fault::NoTimeout && instant >= safe_at;
         let mut v = if safe { 0.0 } else { output_at(read_ns) };
+        // What was output at the instant: a prediction (and its age), or held.
+        let covering = (instant - anchor) / T;
+        let applied = match output_of(read_ns) {
+            _ if safe || fault == Fault::NoPredictions => 0,
+            Some((_, _, tick, _)) if tick < covering => {
+                if fault == Fault::UnflaggedHold {
+                    0
+                } else {
+                    SampleFlags::APPLIED_HELD
+                }
+            }
+            Some((_, _, _, age)) if age > 0 => SampleFlags::predicted(if fault == Fault::WrongAge { age + 1 } else { age }),
+            _ => 0,
+        };
         if fault == Fault::GapToZero && !safe && instant > last_valid + T {
             v = 0.0;
         }
@@ -220,7 +313,7 @@ pub fn session(fault: Fault, hardware: bool) -> Session {
             Fault::SamplesAhead => instant - 60_000,
             _ => instant + PUBLISH_NS,
         };
-        m.sample(Stage::Main, ids.main, k, instant, published_ns, v, if safe { SampleFlags::SAFE_STATE_APPLIED } else { 0 });
+        m.sample(Stage::Main, ids.main, k, instant, published_ns, v, applied | if safe { SampleFlags::SAFE_STATE_APPLIED } else { 0 });
     }
 
     // Join.
