@@ -53,8 +53,9 @@ pub struct LoopParams {
     pub yield_to_io: bool,
     /// The parameter generation the run's law was built with (0: the configuration's).
     pub parameter_generation: u64,
-    /// Test only: (tick, releases): at that tick (real time) the loop, after its actuation,
-    /// sleeps past that many releases: an injected stall of the controller (DESIGN §13).
+    /// Test only: (release, releases): at the first tick at or after that release (real time) the
+    /// loop, after its actuation, sleeps past that many releases: an injected stall of the
+    /// controller (DESIGN §13).
     pub test_stall: Option<(u64, u64)>,
     /// The I/O side's actuation timeout in ticks: how long it plays predictions and holds before
     /// the safe state (what the loop assumes it applied over releases it missed).
@@ -532,6 +533,9 @@ fn realtime(law: &mut ControlLaw, p: &LoopParams, first: Arrivals, run: &mut Run
     // Whether the I/O process runs on its own clock (no event per tick), as its last sample says.
     let mut io_clocked = first.candidate.is_some_and(|s| s.has(SampleFlags::CLOCKED));
     run.c.first_release_ns = schedule.release_ns();
+    // The injected stall fires once, at the first tick at or after its release (where the
+    // reference is; releases a host stall skipped before it do not move it).
+    let mut test_stall = p.test_stall;
     for k in 0..p.ticks {
         if stop.load(Ordering::Relaxed) {
             return Ok(RunEnd::Interrupted);
@@ -580,8 +584,9 @@ fn realtime(law: &mut ControlLaw, p: &LoopParams, first: Arrivals, run: &mut Run
         }
         // The injected stall (a test knob): the loop wakes half a period after the last of the
         // releases it misses (the skip policy drops exactly those), and the tick ends then.
-        let done_ns = match p.test_stall {
-            Some((at, releases)) if k == at => {
+        let done_ns = match test_stall {
+            Some((at, releases)) if slot >= at => {
+                test_stall = None;
                 sleep_until_ns(release_ns + releases * p.period_ns + p.period_ns / 2);
                 monotonic_ns()
             }

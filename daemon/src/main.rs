@@ -42,8 +42,9 @@ struct Args {
     /// Test only: hold every actuation this many µs before publishing it (an injected delay).
     #[arg(long, value_name = "US", default_value_t = 0, hide = true)]
     test_actuation_delay_us: u64,
-    /// Test only: at this tick of every run (real time), the loop misses `--test-stall-ticks`
-    /// releases after its actuation (an injected stall of the controller, DESIGN §13).
+    /// Test only: at the first tick at or after this release of every run (real time; the tick
+    /// of the reference's time), the loop misses `--test-stall-ticks` releases after its
+    /// actuation (an injected stall of the controller, DESIGN §13).
     #[arg(long, value_name = "K", requires = "test_stall_ticks", hide = true)]
     test_stall_at_tick: Option<u64>,
     /// Test only: with --test-stall-at-tick, the releases missed.
