@@ -427,6 +427,10 @@ fn a_foxglove_client_decodes_the_trace_the_recorder_wrote_and_tuning_is_checked(
     let keys: Vec<(u64, u64)> = trace.iter().map(|m| (m["run_id"].as_u64().unwrap(), m["k"].as_u64().unwrap())).collect();
     assert!(keys.windows(2).all(|w| w[0] < w[1]), "trace messages out of tick order");
     assert!(lines.iter().any(|l| l["topic"] == "/status" && l["data"]["scenario"] == "1hz"));
+    // Every status carries the I/O side's counts of held and predicted ticks (0 in lockstep).
+    for s in lines.iter().filter(|l| l["topic"] == "/status").map(|l| &l["data"]["counters"]) {
+        assert!(s["io_held_ticks"].is_u64() && s["io_predicted_ticks"].is_u64(), "{s}");
+    }
     assert!(lines.iter().any(|l| l["topic"] == "/latency" && l["data"]["compute"]["count"].as_u64() > Some(0)));
     // Parameters: every live key; a refused set leaves the value and says why, naming the key.
     let all = lines.iter().find(|l| l["id"] == "get-all").unwrap();

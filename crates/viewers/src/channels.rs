@@ -173,6 +173,10 @@ pub struct CountersMessage {
     pub notifications: u64,
     pub parameter_generation: u64,
     pub parameter_changes: u64,
+    /// Ticks the I/O side played a predicted command over (the controller was late, DESIGN §13).
+    pub io_predicted_ticks: u64,
+    /// Ticks the I/O side held an older command over (nothing came for the tick).
+    pub io_held_ticks: u64,
 }
 
 impl CountersMessage {
@@ -203,6 +207,8 @@ impl CountersMessage {
             notifications: c.notifications,
             parameter_generation: c.parameter_generation,
             parameter_changes: c.parameter_changes,
+            io_predicted_ticks: c.io_predicted_ticks,
+            io_held_ticks: c.io_held_ticks,
         }
     }
 }
@@ -593,6 +599,30 @@ mod layout_tests {
         match resolved["properties"].get(*first) {
             Some(p) => has_path(p, root, rest),
             None => false,
+        }
+    }
+
+    #[test]
+    fn the_status_channel_carries_the_io_sides_held_and_predicted_ticks_with_their_schema() {
+        // SAFETY: a plain-old-data message type (integers, floats, byte arrays): all zeros is valid.
+        let mut s: Box<StatusSnapshot> = Box::new(unsafe { std::mem::zeroed() });
+        s.counters.skipped = 30;
+        s.counters.io_predicted_ticks = 29;
+        s.counters.io_held_ticks = 1;
+        let m = serde_json::to_value(StatusMessage::new(&s)).unwrap();
+        let c = &m["counters"];
+        assert_eq!(
+            (c["skipped"].as_u64(), c["io_predicted_ticks"].as_u64(), c["io_held_ticks"].as_u64()),
+            (Some(30), Some(29), Some(1)),
+            "{c}"
+        );
+        let spec = channels(false).into_iter().find(|s| s.topic == STATUS_TOPIC).unwrap();
+        let schema: serde_json::Value = serde_json::from_str(&spec.schema).unwrap();
+        for key in m.as_object().unwrap().keys() {
+            assert!(has_path(&schema, &schema, &[key]), "{key} missing from the status schema");
+        }
+        for key in c.as_object().unwrap().keys() {
+            assert!(has_path(&schema, &schema, &["counters", key]), "counters.{key} missing from the status schema");
         }
     }
 
