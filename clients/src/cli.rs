@@ -90,7 +90,9 @@ pub enum Command {
     /// under idle, CPU, memory/IO and scheduler-storm load. Per profile: wake lateness beside
     /// cyclictest's, overruns, late samples, and what the jitter costs in tracking: max |x_d −
     /// y_meas| ("measured") and max |x_d − y_true| ("true") over the 1hz error window, from the
-    /// daemon's trace. Writes loadtest.csv, the .hlog files, a lateness PNG and
+    /// daemon's trace, with the look-ahead enabled and without (--lookahead both, the default: two
+    /// daemon runs per profile) and the ticks the I/O side played a prediction or held the last
+    /// command over. Writes loadtest.csv, the .hlog files, a lateness PNG and
     /// loadtest-error-vs-latency.png (per-tick |error| against end-to-end latency).
     Loadtest(LoadtestArgs),
     /// Acknowledge a latched fault so the daemon resumes.
@@ -193,7 +195,8 @@ pub struct LoadtestArgs {
     /// Configuration (placement, priority and the 1hz scenario are taken from it).
     #[arg(long, value_name = "FILE", default_value = "config/default.toml")]
     pub config: PathBuf,
-    /// Seconds per profile and per tool (the daemon runs whole 3 s 1hz runs: rounded up).
+    /// Seconds per profile and per tool (the daemon runs whole 3 s 1hz runs: rounded up; with
+    /// --lookahead both it runs them twice, so a profile takes about 2 × daemon + cyclictest).
     #[arg(long, value_name = "S", default_value_t = 10)]
     pub duration_s: u64,
     /// Profiles, comma-separated: idle, cpu (stress-ng), memio (stress-ng), sched (hackbench).
@@ -202,6 +205,33 @@ pub struct LoadtestArgs {
     /// Directory for the .hlog files and the PNG/SVG.
     #[arg(long, value_name = "DIR", default_value = "out/loadtest")]
     pub out: PathBuf,
+    /// The daemon's [controller.lookahead] in each profile: both (one run with it enabled, one
+    /// without, whatever the configuration says: what riding through the load's stalls buys;
+    /// the daemon's share of the time doubles), on, or off.
+    #[arg(long, value_enum, value_name = "WHICH", default_value = "both")]
+    pub lookahead: LoadtestLookahead,
+}
+
+/// Which look-ahead `galfenol loadtest` runs the daemon with in each profile.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum LoadtestLookahead {
+    /// Twice: `[controller.lookahead] enabled = true`, then `false`.
+    Both,
+    /// Once, enabled.
+    On,
+    /// Once, disabled.
+    Off,
+}
+
+impl LoadtestLookahead {
+    /// The `enabled` value of each of the daemon's runs, in order.
+    pub fn enabled(self) -> &'static [bool] {
+        match self {
+            Self::Both => &[true, false],
+            Self::On => &[true],
+            Self::Off => &[false],
+        }
+    }
 }
 
 #[derive(Debug, Args)]

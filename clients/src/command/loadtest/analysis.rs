@@ -1,6 +1,7 @@
 //! The load test's analysis, pure: the tracking error over the scenario's window from the
-//! daemon's trace, the recording's ticks, and the pairing of each tick's error with its
-//! end-to-end latency. Reads the files it is given; starts nothing, writes nothing.
+//! daemon's trace, the recording's ticks, the I/O side's held and predicted ticks from the
+//! daemon's `runs.csv`, and the pairing of each tick's error with its end-to-end latency. Reads
+//! the files it is given; starts nothing, writes nothing.
 
 use anyhow::{Context, bail};
 use galfenol_trace::{TraceRow, WINDOW_EPS_S, in_window};
@@ -142,6 +143,37 @@ pub(super) fn read_recording(csv_path: &Path) -> anyhow::Result<Recording> {
         }
         last = Some((run_id, tick.k));
         out.last_run.push(tick);
+    }
+    Ok(out)
+}
+
+/// What the I/O side reported over a daemon's runs, from its `runs.csv`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub(super) struct IoTicks {
+    /// The runs (rows) summed.
+    pub(super) runs: usize,
+    /// Ticks it played a predicted command over (the controller was late).
+    pub(super) predicted: u64,
+    /// Ticks it held an older command over (nothing came for the tick).
+    pub(super) held: u64,
+}
+
+/// Sum `io_predicted_ticks` and `io_held_ticks` over every row of the daemon's `runs.csv`; columns
+/// are found by name and every error names the file (and the line).
+pub(super) fn read_io_ticks(path: &Path) -> anyhow::Result<IoTicks> {
+    let mut r = csv::Reader::from_path(path).with_context(|| format!("reading {}", path.display()))?;
+    let header = r.headers().with_context(|| format!("reading {}", path.display()))?.clone();
+    let column = |name: &str| header.iter().position(|h| h == name).with_context(|| format!("{}: no column {name}", path.display()));
+    let (predicted_c, held_c) = (column("io_predicted_ticks")?, column("io_held_ticks")?);
+    let mut out = IoTicks::default();
+    for (i, rec) in r.records().enumerate() {
+        let rec = rec.with_context(|| format!("reading {}", path.display()))?;
+        let count = |c: usize, name: &str| -> anyhow::Result<u64> {
+            rec.get(c).and_then(|v| v.parse().ok()).with_context(|| format!("{} line {}: {name} is not a count", path.display(), i + 2))
+        };
+        out.predicted += count(predicted_c, "io_predicted_ticks")?;
+        out.held += count(held_c, "io_held_ticks")?;
+        out.runs += 1;
     }
     Ok(out)
 }
@@ -333,6 +365,22 @@ mod tests {
         std::fs::write(&path, text + "0,x,0,0,0,0,0,0,0,0,0,0,0,0,0,0,0,,,0\n").unwrap();
         let e = format!("{:#}", read_recording(&path).unwrap_err());
         assert!(e.contains("idle-galfenold.csv line 10") && e.contains(" k "), "{e}");
+    }
+
+    #[test]
+    fn read_io_ticks_sums_every_run_and_names_a_bad_file() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("runs.csv");
+        std::fs::write(&path, "scenario,skipped,io_predicted_ticks,io_held_ticks\n1hz,30,29,1\n1hz,0,0,0\n1hz,5,0,5\n").unwrap();
+        assert_eq!(read_io_ticks(&path).unwrap(), IoTicks { runs: 3, predicted: 29, held: 6 });
+        std::fs::write(&path, "scenario,io_held_ticks\n1hz,3\n").unwrap();
+        let e = format!("{:#}", read_io_ticks(&path).unwrap_err());
+        assert!(e.contains("runs.csv") && e.contains("no column io_predicted_ticks"), "{e}");
+        std::fs::write(&path, "io_predicted_ticks,io_held_ticks\n1,2\n-1,2\n").unwrap();
+        let e = format!("{:#}", read_io_ticks(&path).unwrap_err());
+        assert!(e.contains("runs.csv line 3") && e.contains("io_predicted_ticks is not a count"), "{e}");
+        let e = format!("{:#}", read_io_ticks(&dir.path().join("none.csv")).unwrap_err());
+        assert!(e.contains("none.csv"), "{e}");
     }
 
     fn tick(k: u64, x_d: f64, y: f64, y_true: f64) -> WindowTick {
