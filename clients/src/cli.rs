@@ -47,7 +47,10 @@ pub enum Command {
     /// Start the simulator and the daemon and run the scenarios.
     ///
     /// Start the plant simulator and the real-time daemon, run the scenarios one after the other and
-    /// print each run's tracking error and latencies; Ctrl-C stops both cleanly.
+    /// print each run's tracking error and latencies; Ctrl-C stops both cleanly. With
+    /// --stall-at-s S|steepest --stall-ticks L the loop misses L releases in every run, and each
+    /// run's report says how many ticks the I/O side held the last command or played a predicted
+    /// one over.
     Run(RunArgs),
     /// Watch a running daemon: error, x_d and y, latency (TUI).
     ///
@@ -422,6 +425,15 @@ pub struct RunArgs {
     /// Run without learning control even where [controller.learning] enables it.
     #[arg(long)]
     pub no_learning: bool,
+    /// Stall the controller in every run from this time, s, or `steepest` (where the reference
+    /// moves fastest in its error window; the same tick in every run, so one scenario or
+    /// scenarios whose steepest points coincide): the loop misses --stall-ticks releases and
+    /// the I/O side plays what it has (DESIGN §13). Real time only.
+    #[arg(long, value_name = "S|steepest", requires = "stall_ticks", allow_negative_numbers = true)]
+    pub stall_at_s: Option<String>,
+    /// With --stall-at-s: the stall's length, releases missed (ticks).
+    #[arg(long, value_name = "L", requires = "stall_at_s")]
+    pub stall_ticks: Option<u64>,
 }
 
 #[derive(Debug, Args)]

@@ -335,6 +335,36 @@ fn identify_writes_a_model_that_applies_and_refuses_bad_excitations_first() {
     assert!(stderr(&o).contains("`daemon` does not belong in a model file"), "{}", stderr(&o));
 }
 
+/// `run --stall-at-s … --stall-ticks …`: bad values are refused before anything starts, naming
+/// the flag and what is wrong (no simulator, no daemon: exit 2 at once).
+#[test]
+fn run_refuses_a_bad_stall_before_starting_anything() {
+    for (args, says) in [
+        (
+            &["--scenario", "1hz", "--stall-at-s", "soon", "--stall-ticks", "30"][..],
+            "--stall-at-s: a time in s >= 0 or \"steepest\", got \"soon\"",
+        ),
+        (&["--scenario", "1hz", "--stall-at-s", "-1", "--stall-ticks", "30"], "got \"-1\""),
+        (&["--scenario", "1hz", "--stall-at-s", "0", "--stall-ticks", "30"], "before it can miss a release"),
+        (&["--scenario", "1hz", "--stall-at-s", "1", "--stall-ticks", "0"], "--stall-ticks must be at least 1"),
+        (&["--scenario", "1hz", "--stall-at-s", "2.999", "--stall-ticks", "30"], "does not end before the last tick of scenario \"1hz\""),
+        (
+            &["--scenario", "100hz", "--stall-at-s", "0.1", "--stall-ticks", "2000"],
+            "does not end before the last tick of scenario \"100hz\"",
+        ),
+        (&["--scenario", "1hz", "--scenario", "100hz", "--stall-at-s", "steepest", "--stall-ticks", "30"], "steepest ticks differ"),
+        (&["--scenario", "1hz", "--mode", "lockstep", "--stall-at-s", "1", "--stall-ticks", "30"], "real time only"),
+        (&["--scenario", "1hz", "--stall-ticks", "30"], "--stall-at-s"),
+        (&["--scenario", "1hz", "--stall-at-s", "1"], "--stall-ticks"),
+    ] {
+        let o =
+            galfenol(&[&["run", "--config", "config/default.toml", "--no-rt", "--instance", "t-cli-run-stall-none"][..], args].concat());
+        assert_eq!(o.status.code(), Some(2), "{args:?}: {}", stderr(&o));
+        assert!(stderr(&o).contains(says), "{args:?}: {}", stderr(&o));
+        assert!(!stderr(&o).contains("starting galfenol-plant-sim"), "{args:?} started the processes: {}", stderr(&o));
+    }
+}
+
 /// `experiment --stall-at-s … --stall-ticks …` (DESIGN §13): the stall table says what the stage
 /// got, held without `[controller.lookahead]` and predicted with it, and costs far less with it;
 /// bad values name their flag.

@@ -1,6 +1,7 @@
 //! The real processes over iceoryx2: lockstep equals in-process byte for byte, a real-time run
-//! accounts for every tick, a second daemon is refused, a missing I/O process is reported, and
-//! Ctrl-C stops everything leaving no shared memory. Each test uses its own instance name.
+//! accounts for every tick, a second daemon is refused, a missing I/O process is reported,
+//! Ctrl-C stops everything leaving no shared memory, and `galfenol run --stall-at-s` stalls the
+//! loop with the look-ahead riding through. Each test uses its own instance name.
 
 use galfenol_tests::{Proc, bin, csv_rows, files, repo_file, services_of, start_plant_sim, unique_instance};
 use std::process::{Command, Stdio};
@@ -226,6 +227,45 @@ fn ctrl_c_stops_both_processes_and_leaves_no_shared_memory() {
     let status = run.wait(Duration::from_secs(20));
     assert!(status.success(), "galfenol run exits cleanly after Ctrl-C: {status}");
     assert!(rest.iter().any(|l| l.contains("[INTERRUPTED]")), "{rest:?}");
+    assert!(services_of(&instance).is_empty(), "left behind: {:?}", services_of(&instance));
+}
+
+/// `galfenol run --stall-at-s steepest --stall-ticks 30` with `[controller.lookahead]` enabled
+/// (DESIGN §13): the daemon gets the stall knob, its loop misses the 30 releases, and the I/O
+/// side plays predicted commands over them; the run's report and runs.csv count them. Lower
+/// bounds only: a host stall may add skipped releases, and a prediction the helper thread made
+/// late covers fewer of them (the rest are held).
+#[test]
+fn galfenol_run_stalls_the_loop_and_the_lookahead_rides_through() {
+    let _serial = serial();
+    let dir = tempfile::tempdir().unwrap();
+    let config = dir.path().join("lookahead.toml");
+    let text = std::fs::read_to_string(repo_file("config/default.toml")).unwrap();
+    assert!(text.contains("\n[controller.pid]\n"));
+    std::fs::write(&config, text.replacen("\n[controller.pid]\n", "\n[controller.lookahead]\nenabled = true\n\n[controller.pid]\n", 1))
+        .unwrap();
+    let trace_dir = dir.path().join("trace");
+    let instance = unique_instance("run-stall");
+    let out = Proc::spawn(
+        "galfenol run",
+        Command::new(bin("galfenol"))
+            .args(["run", "--config", config.to_str().unwrap(), "--instance", &instance, "--scenario", "100hz"])
+            .args(["--stall-at-s", "steepest", "--stall-ticks", "30", "--trace-dir", trace_dir.to_str().unwrap()])
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped()),
+    )
+    .wait_with_output(Duration::from_secs(120));
+    let (stdout, stderr) = (String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    assert!(out.status.success(), "{stdout}{stderr}");
+    assert!(stderr.contains("misses 30 releases after tick") && stderr.contains("the I/O side plays the predicted commands"), "{stderr}");
+    assert!(stderr.contains("the loop misses releases on purpose"), "the daemon got the knob: {stderr}");
+    let runs = csv_rows(&trace_dir.join("runs.csv"));
+    assert_eq!(runs.len(), 1, "{runs:?}");
+    let n = |k: &str| runs[0][k].parse::<u64>().unwrap();
+    assert!(n("skipped") >= 30, "{:?}", runs[0]);
+    assert!(n("io_predicted_ticks") + n("io_held_ticks") >= 30, "every missed release was played over: {:?}", runs[0]);
+    assert!(n("io_predicted_ticks") >= 1, "the look-ahead played: {:?}", runs[0]);
+    assert!(stdout.contains("played a predicted one over"), "the run's report says so: {stdout}");
     assert!(services_of(&instance).is_empty(), "left behind: {:?}", services_of(&instance));
 }
 
