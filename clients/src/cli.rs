@@ -47,7 +47,10 @@ pub enum Command {
     /// Start the simulator and the daemon and run the scenarios.
     ///
     /// Start the plant simulator and the real-time daemon, run the scenarios one after the other and
-    /// print each run's tracking error and latencies; Ctrl-C stops both cleanly.
+    /// print each run's tracking error and latencies; Ctrl-C stops both cleanly. With
+    /// --stall-at-s S|steepest --stall-ticks L the loop misses L releases in every run, and each
+    /// run's report says how many ticks the I/O side held the last command or played a predicted
+    /// one over.
     Run(RunArgs),
     /// Watch a running daemon: error, x_d and y, latency (TUI).
     ///
@@ -90,7 +93,9 @@ pub enum Command {
     /// under idle, CPU, memory/IO and scheduler-storm load. Per profile: wake lateness beside
     /// cyclictest's, overruns, late samples, and what the jitter costs in tracking: max |x_d −
     /// y_meas| ("measured") and max |x_d − y_true| ("true") over the 1hz error window, from the
-    /// daemon's trace. Writes loadtest.csv, the .hlog files, a lateness PNG and
+    /// daemon's trace, with the look-ahead enabled and without (--lookahead both, the default: two
+    /// daemon runs per profile) and the ticks the I/O side played a prediction or held the last
+    /// command over. Writes loadtest.csv, the .hlog files, a lateness PNG and
     /// loadtest-error-vs-latency.png (per-tick |error| against end-to-end latency).
     Loadtest(LoadtestArgs),
     /// Acknowledge a latched fault so the daemon resumes.
@@ -195,7 +200,8 @@ pub struct LoadtestArgs {
     /// Configuration (placement, priority and the 1hz scenario are taken from it).
     #[arg(long, value_name = "FILE", default_value = "config/default.toml")]
     pub config: PathBuf,
-    /// Seconds per profile and per tool (the daemon runs whole 3 s 1hz runs: rounded up).
+    /// Seconds per profile and per tool (the daemon runs whole 3 s 1hz runs: rounded up; with
+    /// --lookahead both it runs them twice, so a profile takes about 2 × daemon + cyclictest).
     #[arg(long, value_name = "S", default_value_t = 10)]
     pub duration_s: u64,
     /// Profiles, comma-separated: idle, cpu (stress-ng), memio (stress-ng), sched (hackbench).
@@ -204,6 +210,33 @@ pub struct LoadtestArgs {
     /// Directory for the .hlog files and the PNG/SVG.
     #[arg(long, value_name = "DIR", default_value = "out/loadtest")]
     pub out: PathBuf,
+    /// The daemon's [controller.lookahead] in each profile: both (one run with it enabled, one
+    /// without, whatever the configuration says: what riding through the load's stalls buys;
+    /// the daemon's share of the time doubles), on, or off.
+    #[arg(long, value_enum, value_name = "WHICH", default_value = "both")]
+    pub lookahead: LoadtestLookahead,
+}
+
+/// Which look-ahead `galfenol loadtest` runs the daemon with in each profile.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum LoadtestLookahead {
+    /// Twice: `[controller.lookahead] enabled = true`, then `false`.
+    Both,
+    /// Once, enabled.
+    On,
+    /// Once, disabled.
+    Off,
+}
+
+impl LoadtestLookahead {
+    /// The `enabled` value of each of the daemon's runs, in order.
+    pub fn enabled(self) -> &'static [bool] {
+        match self {
+            Self::Both => &[true, false],
+            Self::On => &[true],
+            Self::Off => &[false],
+        }
+    }
 }
 
 #[derive(Debug, Args)]
@@ -394,6 +427,15 @@ pub struct RunArgs {
     /// Run without learning control even where [controller.learning] enables it.
     #[arg(long)]
     pub no_learning: bool,
+    /// Stall the controller in every run from this time, s, or `steepest` (where the reference
+    /// moves fastest in its error window; the same tick in every run, so one scenario or
+    /// scenarios whose steepest points coincide): the loop misses --stall-ticks releases and
+    /// the I/O side plays what it has (DESIGN §13). Real time only.
+    #[arg(long, value_name = "S|steepest", requires = "stall_ticks", allow_negative_numbers = true)]
+    pub stall_at_s: Option<String>,
+    /// With --stall-at-s: the stall's length, releases missed (ticks).
+    #[arg(long, value_name = "L", requires = "stall_at_s")]
+    pub stall_ticks: Option<u64>,
 }
 
 #[derive(Debug, Args)]
