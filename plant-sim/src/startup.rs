@@ -78,6 +78,8 @@ pub fn log_summary(summary: &crate::ServeSummary) {
         joins = summary.joins,
         clamped_to_ceiling = summary.clamped_to_ceiling,
         predicted_applied = summary.predicted_applied,
+        predicted_at_sample = summary.predicted_at_sample,
+        held_at_sample = summary.held_at_sample,
         "stopped"
     );
 }

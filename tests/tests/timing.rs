@@ -103,7 +103,7 @@ fn an_injected_actuation_delay_costs_what_the_twin_predicts() {
 /// One real-time run of lab 100 Hz whose loop misses `stall_ticks` releases after tick
 /// `at_tick` (`--test-stall-at-tick`, a test-only knob of the daemon, DESIGN §13), with the
 /// look-ahead on (the shipped configuration) or off: its runs.csv row and the simulator's count of
-/// predicted commands it applied (its exit line).
+/// samples whose instant found a predicted command output (`predicted_at_sample`, its exit line).
 fn stalled_run(lookahead: bool, at_tick: u64, stall_ticks: u64) -> (std::collections::HashMap<String, String>, u64) {
     let dir = tempfile::tempdir().unwrap();
     let cfg = if lookahead {
@@ -131,7 +131,7 @@ fn stalled_run(lookahead: bool, at_tick: u64, stall_ticks: u64) -> (std::collect
     let sim_log = String::from_utf8_lossy(&sim.wait_with_output(Duration::from_secs(10)).stderr).into_owned();
     let predicted_applied = sim_log
         .split_whitespace()
-        .find_map(|w| w.strip_prefix("predicted_applied="))
+        .find_map(|w| w.strip_prefix("predicted_at_sample="))
         .unwrap_or_else(|| panic!("the simulator's exit line counts predicted commands: {sim_log}"))
         .parse()
         .unwrap();

@@ -59,8 +59,15 @@ pub struct Summary {
     /// Commands beyond the ceiling (±`command_ceiling_v`), clamped to it before they reached the
     /// device.
     pub clamped_to_ceiling: u64,
-    /// Ticks a predicted command was applied (no actuation had come for them).
+    /// Predicted commands written to the device: one for each tick no actuation had come for by
+    /// its release. In real time that is most ticks (the actuation comes a round trip after its
+    /// sample, and replaces the prediction on arrival).
     pub predicted_applied: u64,
+    /// Samples whose instant still found a predicted command output (its actuation never came in
+    /// time: what the daemon counts as `io_predicted_ticks`), and an older command held
+    /// (`io_held_ticks`).
+    pub predicted_at_sample: u64,
+    pub held_at_sample: u64,
 }
 
 /// The I/O side's own hard limit on every command it outputs, ±V: a command beyond it is clamped
@@ -260,6 +267,8 @@ impl Contract {
         } else {
             0
         };
+        self.summary.predicted_at_sample += u64::from(applied & SampleFlags::APPLIED_PREDICTED != 0);
+        self.summary.held_at_sample += u64::from(applied & SampleFlags::APPLIED_HELD != 0);
         s.flags = device.sample_flags()
             | SampleFlags::PLAYS_PREDICTIONS
             | applied
