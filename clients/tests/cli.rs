@@ -371,10 +371,11 @@ fn run_refuses_a_bad_stall_before_starting_anything() {
 #[test]
 fn experiment_stalls_the_controller_and_the_lookahead_rides_through() {
     let dir = tempfile::tempdir().unwrap();
-    let with = dir.path().join("lookahead.toml");
+    // The shipped configuration predicts; a copy turns it off.
+    let without = dir.path().join("hold.toml");
     let text = std::fs::read_to_string(repo().join("config/default.toml")).unwrap();
     assert!(text.contains("\n[controller.pid]\n"));
-    std::fs::write(&with, text.replacen("\n[controller.pid]\n", "\n[controller.lookahead]\nenabled = true\n\n[controller.pid]\n", 1))
+    std::fs::write(&without, text.replacen("\n[controller.pid]\n", "\n[controller.lookahead]\nenabled = false\n\n[controller.pid]\n", 1))
         .unwrap();
     // (predicted, held, max true error µm) of the 100hz run.
     let run = |config: &Path| -> (u64, u64, f64) {
@@ -400,9 +401,9 @@ fn experiment_stalls_the_controller_and_the_lookahead_rides_through() {
         let cells: Vec<&str> = row.split('┆').map(|c| c.trim_matches(|c: char| c.is_whitespace() || c == '│')).collect();
         (cells[3].parse().unwrap(), cells[4].parse().unwrap(), cells[6].parse().unwrap())
     };
-    let (predicted, held, held_um) = run(&repo().join("config/default.toml"));
+    let (predicted, held, held_um) = run(&without);
     assert_eq!((predicted, held), (0, 30));
-    let (predicted, held, ahead_um) = run(&with);
+    let (predicted, held, ahead_um) = run(&repo().join("config/default.toml"));
     assert_eq!((predicted, held), (30, 0));
     assert!(ahead_um <= 0.012 && held_um > 10.0 * ahead_um, "look-ahead {ahead_um} µm against held {held_um} µm");
 

@@ -91,8 +91,10 @@ const ERROR_QUEUE_DEPTH: usize = 4096;
 const PREDICTION_QUEUE_DEPTH: usize = 4;
 /// Errors the helper keeps: the longest period a prediction repeats the error of.
 const ERROR_RING: usize = (PERIODIC_WITHIN_HORIZONS as usize * MAX_HORIZON).next_power_of_two();
-/// Law copies the helper keeps (one per scenario and generation; the oldest go first).
+/// Law copies the helper keeps (the runs' laws; the oldest go first).
 const MAX_COPIES: usize = 64;
+/// Law copies kept per run: the law the loop steps and one waiting to be switched to.
+const COPIES_PER_RUN: usize = 2;
 /// How often the helper looks for a new state when laws predict (a prediction made every
 /// `refresh_ticks` = 10 at 10 kHz is due every 1 ms).
 const POLL: Duration = Duration::from_micros(200);
@@ -329,6 +331,16 @@ impl Helper {
         while let Ok((key, law)) = self.end.copies.try_recv() {
             let Some(l) = law.params().lookahead else { continue };
             self.copies.retain(|c| c.key != key);
+            // A run's loop steps one law and has at most one more waiting (the law slot holds
+            // one): the older generations of the run go (a stream of live sets would otherwise
+            // keep up to MAX_COPIES of them).
+            while self.copies.iter().filter(|c| c.key.run_id == key.run_id).count() >= COPIES_PER_RUN {
+                let oldest = (0..self.copies.len())
+                    .filter(|&i| self.copies[i].key.run_id == key.run_id)
+                    .min_by_key(|&i| self.copies[i].key.generation)
+                    .expect("a copy of this run");
+                self.copies.remove(oldest);
+            }
             if self.copies.len() == MAX_COPIES {
                 self.copies.remove(0);
             }
@@ -490,6 +502,21 @@ mod tests {
         // Consecutive releases: nothing to step.
         lp.for_actuation(KEY, 330, 0.0, 20);
         assert_eq!(lp.resume(KEY, &mut loop_law, 331, 100, 100), 0);
+    }
+
+    #[test]
+    fn a_stream_of_live_sets_keeps_two_copies_per_run() {
+        let law = law(10);
+        let (_lp, copies, end) = lookahead_link();
+        let mut helper = Helper::new(end);
+        for generation in 0..50u64 {
+            copies.send(LawKey { run_id: 1, generation }, &law);
+            copies.send(LawKey { run_id: 2, generation: generation / 10 }, &law);
+        }
+        helper.adopt();
+        let mut keys: Vec<(u32, u64)> = helper.copies.iter().map(|c| (c.key.run_id, c.key.generation)).collect();
+        keys.sort();
+        assert_eq!(keys, vec![(1, 48), (1, 49), (2, 3), (2, 4)]);
     }
 
     #[test]

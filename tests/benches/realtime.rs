@@ -16,9 +16,13 @@
 //!    alternating runs; target: < 5 % change.
 //! 5. live tuning: request → applied latency of one `set` per 10 ms, and the p99 wake lateness
 //!    with it against without, alternated (the difference against the runs' own spread).
+//! 6. riding through a stall (DESIGN §13): runs with the look-ahead on and off, alternated; for
+//!    each, the median true max error of the runs that had skipped releases (the host's own
+//!    stalls) against the runs that had none.
 //!
 //! Run: `cargo bench -p galfenol-tests --bench realtime` (as root, or with CAP_SYS_NICE and
-//! CAP_IPC_LOCK; cyclictest from Debian's rt-tests). Prints figures; asserts nothing.
+//! CAP_IPC_LOCK; cyclictest from Debian's rt-tests); `-- lookahead` runs section 6 alone. Prints
+//! figures; asserts nothing.
 
 use galfenol_bus::ports::{IoServices, node};
 use galfenol_bus::{Actuation, ActuationFlags, SensorSample, ServiceNames};
@@ -38,6 +42,11 @@ fn main() {
         return;
     }
     let config = galfenol_settings::load(&repo_file("config/default.toml")).expect("config");
+    if args.iter().any(|a| a == "lookahead") {
+        let dir = tempfile::tempdir().unwrap();
+        lookahead_rounds(dir.path(), 16);
+        return;
+    }
     println!(
         "galfenol real-time benchmarks (placement from config/default.toml: daemon CPU {} FIFO {}, plant simulator CPU {} FIFO {}, wait \"{}\")\n",
         config.daemon.cpu,
@@ -333,6 +342,46 @@ fn main() {
         (with - without).abs(),
         verdict((with - without).abs() <= spread)
     );
+
+    lookahead_rounds(dir.path(), 16);
+}
+
+/// Section 6: `runs` real-time runs of lab 1hz (5 s), the look-ahead on and off in turn; the true
+/// max error of each, grouped by whether the host skipped releases in it.
+fn lookahead_rounds(dir: &std::path::Path, runs: usize) {
+    let five = ("duration_s = 3.0\nerror_window_s = [1.0, 3.0]", "duration_s = 5.0\nerror_window_s = [1.0, 5.0]");
+    let off = ("[controller.pid]", "[controller.lookahead]\nenabled = false\n\n[controller.pid]");
+    let on_cfg = dir.join("lookahead-on.toml");
+    let off_cfg = dir.join("lookahead-off.toml");
+    std::fs::write(&on_cfg, config_variant_text("config/default.toml", &[five])).unwrap();
+    std::fs::write(&off_cfg, config_variant_text("config/default.toml", &[five, off])).unwrap();
+    // (true max error µm, skipped releases, predicted ticks) per arm.
+    let mut arms: [Vec<(f64, u64, u64)>; 2] = [Vec::new(), Vec::new()];
+    for run in 0..runs {
+        let on = run % 2 == 0;
+        let cfg = if on { &on_cfg } else { &off_cfg };
+        let instance = unique_instance("bench-lookahead");
+        let sim = start_plant_sim_logging_to(cfg, &instance, &[], Stdio::null());
+        run_daemon(cfg, &instance, &["--scenario", "1hz"], dir);
+        stop(sim);
+        let row = &csv_rows(&dir.join("runs.csv"))[0];
+        let n = |k: &str| row[k].parse::<u64>().unwrap();
+        arms[usize::from(on)].push((row["max_error_true_um"].parse().unwrap(), n("skipped"), n("io_predicted_ticks")));
+    }
+    println!("\n6. riding through the host's own stalls: lab 1hz, 5 s runs, {runs} alternated (look-ahead on, off, …)");
+    for (label, arm) in [("look-ahead on ", &arms[1]), ("look-ahead off", &arms[0])] {
+        let stalled: Vec<f64> = arm.iter().filter(|r| r.1 > 0).map(|r| r.0).collect();
+        let clean: Vec<f64> = arm.iter().filter(|r| r.1 == 0).map(|r| r.0).collect();
+        let m = |v: &[f64]| if v.is_empty() { f64::NAN } else { median(v) };
+        println!(
+            "   {label}: {} runs with skipped releases, median true max {:.4} µm; {} without, median {:.4} µm; runs (µm, skipped, predicted) {:?}",
+            stalled.len(),
+            m(&stalled),
+            clean.len(),
+            m(&clean),
+            arm.iter().map(|r| (format!("{:.4}", r.0), r.1, r.2)).collect::<Vec<_>>()
+        );
+    }
 }
 
 fn verdict(ok: bool) -> &'static str {

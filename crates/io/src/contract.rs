@@ -4,7 +4,8 @@
 //! timeout's safe state, joining a daemon in fault, END_OF_RUN, the wall-clock timing rules,
 //! CLOCKED, LOCKSTEP refused for hardware, and the predicted commands an actuation carries
 //! (DESIGN §13): while no actuation has come for a tick, the newest prediction for it is applied
-//! from the tick's release, never at or past the actuation timeout, and each sample says what was
+//! from half a period after the tick's release (from the release itself when the tick before was
+//! predicted too), never at or past the actuation timeout, and each sample says what was
 //! output at its instant (the actuation's command, a prediction and its age, or a held one).
 //!
 //! Pure: actuations and the time come in, calls on the [`Device`] and samples to publish go out.
@@ -59,9 +60,8 @@ pub struct Summary {
     /// Commands beyond the ceiling (±`command_ceiling_v`), clamped to it before they reached the
     /// device.
     pub clamped_to_ceiling: u64,
-    /// Predicted commands written to the device: one for each tick no actuation had come for by
-    /// its release. In real time that is most ticks (the actuation comes a round trip after its
-    /// sample, and replaces the prediction on arrival).
+    /// Predicted commands written to the device: one for each tick no actuation had come for
+    /// half a period after its release (or at it, once the tick before was predicted too).
     pub predicted_applied: u64,
     /// Samples whose instant still found a predicted command output (its actuation never came in
     /// time: what the daemon counts as `io_predicted_ticks`), and an older command held
@@ -430,8 +430,9 @@ impl Contract {
         Ok(())
     }
 
-    /// Apply, in tick order, every prediction whose tick's release is at or before `until_ns`,
-    /// for ticks no actuation has come for, unless the safe state is on or the tick's release lies
+    /// Apply, in tick order, every prediction due at or before `until_ns` (half a period after
+    /// its tick's release, or at it when the tick before was predicted too), for ticks no
+    /// actuation has come for, unless the safe state is on or the tick's release lies
     /// at or past the actuation timeout. The run's state is `r` (the caller's copy).
     fn play_predictions(&mut self, r: &mut Run, anchor_ns: u64, until_ns: u64, device: &mut impl Device) {
         if r.safe_since_ns.is_some() {
@@ -447,7 +448,14 @@ impl Contract {
             let Some(release_ns) = tick.checked_mul(self.timing.period_ns).and_then(|d| anchor_ns.checked_add(d)) else { return };
             let timeout_at = r.last_actuation_ns.map_or(u64::MAX, |t| t.saturating_add(self.timing.actuation_timeout_ns));
             let past_timeout_played = self.broken(Rule::Predictions);
-            if release_ns > until_ns || (release_ns >= timeout_at && !past_timeout_played) {
+            // An actuation normally comes a round trip after its sample, inside its own tick: a
+            // prediction then would stand in for it on every tick, for that round trip. So a
+            // tick's prediction is played once the tick is half over without its actuation (the
+            // daemon's own "late"), or at its release when the tick before had to be predicted
+            // too (the controller is late already).
+            let late_already = r.output_age > 0 && r.output_tick.saturating_add(1) == tick;
+            let due_ns = if late_already { release_ns } else { release_ns.saturating_add(self.timing.period_ns / 2) };
+            if due_ns > until_ns || (release_ns >= timeout_at && !past_timeout_played) {
                 return;
             }
             let (command_v, age) = (la.predicted_v[i], tick - la.from);
@@ -462,7 +470,7 @@ impl Contract {
                 r.last_actuation_ns = Some(r.last_actuation_ns.map_or(release_ns, |t| t.max(release_ns)));
             }
             self.run = Some(*r);
-            self.apply(device, release_ns, command_v);
+            self.apply(device, due_ns, command_v);
             if let Some(run) = self.run {
                 r.clamp_logged = run.clamp_logged;
             }
@@ -638,17 +646,35 @@ mod tests {
     }
 
     #[test]
+    fn an_actuation_inside_the_first_half_of_its_tick_is_never_stood_in_for() {
+        let (mut c, mut d, mut out) = (Contract::new(timing(), ceiling(), &[]), Log::default(), Vec::new());
+        arm(&mut c, &mut d, &mut out, 0);
+        let t0 = 1_000_000;
+        // Every actuation comes 40 µs after its release (a round trip), carrying predictions:
+        // the last command is held until it comes, as without them; no prediction is written.
+        for k in 0..20u64 {
+            c.on_time(t0 + k * T + 39_000, &mut d, &mut |s| out.push(s));
+            c.on_actuation(&predicting(t0, k, k as f64 * 0.1, &[9.0, 9.0, 9.0], 0), t0 + k * T + 40_000, &mut d, &mut |s| out.push(s))
+                .unwrap();
+        }
+        assert_eq!(c.summary().predicted_applied, 0);
+        assert!(d.calls.iter().filter(|c| c.starts_with("apply")).all(|c| !c.starts_with("apply 9")), "{:?}", d.calls);
+        assert!(out.iter().all(|s| !s.has(SampleFlags::APPLIED_PREDICTED)));
+    }
+
+    #[test]
     fn a_late_controllers_ticks_get_its_predictions_then_the_hold_then_the_safe_state() {
         let (mut c, mut d, mut out) = (Contract::new(timing(), ceiling(), &[]), Log::default(), Vec::new());
         arm(&mut c, &mut d, &mut out, 0);
         let t0 = 1_000_000;
         c.on_actuation(&predicting(t0, 0, 1.0, &[1.1, 1.2, 1.3], 0), t0 + 15_000, &mut d, &mut |s| out.push(s)).unwrap();
-        // The controller stalls: nothing more comes. Each tick's prediction acts from its release.
+        // The controller stalls: nothing more comes. The first tick's prediction acts once the tick
+        // is half over without its actuation, the next ones from their releases.
         c.on_time(t0 + 6 * T, &mut d, &mut |s| out.push(s));
         let applied: Vec<_> = d.calls.iter().filter(|c| c.starts_with("apply")).cloned().collect();
         assert_eq!(
             applied,
-            ["apply 1 @1015000", "apply 1.1 @1100000", "apply 1.2 @1200000", "apply 1.3 @1300000"],
+            ["apply 1 @1015000", "apply 1.1 @1150000", "apply 1.2 @1200000", "apply 1.3 @1300000"],
             "predicted commands, and only they, after the fresh one"
         );
         let got: Vec<_> = out[1..]
@@ -692,7 +718,7 @@ mod tests {
         let applied: Vec<_> = d.calls.iter().filter(|c| c.starts_with("apply")).cloned().collect();
         assert_eq!(
             applied,
-            ["apply 1 @1015000", "apply 2 @1100000", "apply 3 @1200000", "apply 4 @1300000", "apply 5 @1400000", "apply 9 @1415000"]
+            ["apply 1 @1015000", "apply 2 @1150000", "apply 3 @1200000", "apply 4 @1300000", "apply 5 @1400000", "apply 9 @1415000"]
         );
         assert_eq!(c.summary().gaps, 3, "actuations 1–3 never came");
     }
