@@ -250,10 +250,12 @@ impl Program {
         }
         if let Some(l) = &spec.loops {
             let len = l.cycles as f64 / l.frequency_hz / t;
-            // NaN and infinities (a zero frequency) are refused by the loops' own checks; a
-            // finite length beyond the bound is refused here.
-            if len.is_finite() && len > 0.0 {
-                total += len.round().min(u128::MAX as f64) as u128;
+            // NaN and a negative length (a zero or negative frequency) are refused by the loops'
+            // own checks; a length beyond the bound is refused here, an infinite one too (a
+            // frequency so small that the division overflows: 1e-300 Hz is positive and below
+            // Nyquist, and would build forever).
+            if len > 0.0 {
+                total = total.saturating_add(if len.is_finite() { len.round().min(u128::MAX as f64) as u128 } else { u128::MAX });
             }
         }
         if let Some(u) = &spec.user {
@@ -386,6 +388,19 @@ impl Program {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn loops_at_a_frequency_too_small_to_divide_by_are_refused_as_too_long() {
+        // Found by the live-bounds fuzz: 1e-300 Hz is positive and below Nyquist; its length
+        // overflows to infinity, which the length check once skipped, and the build then pushed
+        // samples until the allocator gave up.
+        for frequency_hz in [1e-300, 1e-12, f64::MIN_POSITIVE] {
+            let mut spec = ProgramSpec::standard(1e-4, 10.0);
+            spec.loops.as_mut().unwrap().frequency_hz = frequency_hz;
+            assert!(matches!(Program::length_samples(&spec), Err(ProgramError::TooLong { .. })), "{frequency_hz} Hz");
+            assert!(matches!(Program::build(&spec), Err(ProgramError::TooLong { .. })), "{frequency_hz} Hz");
+        }
+    }
 
     #[test]
     fn the_standard_program_stays_in_the_limit_and_lasts_about_twelve_seconds() {
