@@ -246,23 +246,24 @@ impl Program {
             }
             // The periods played, then one fading out.
             let periods = m.transient_periods as u128 + m.measured_periods as u128 + 1;
-            total += periods * m.period_samples as u128;
+            total = total.saturating_add(periods.saturating_mul(m.period_samples as u128));
         }
         if let Some(l) = &spec.loops {
             let len = l.cycles as f64 / l.frequency_hz / t;
             // NaN and a negative length (a zero or negative frequency) are refused by the loops'
-            // own checks; a length beyond the bound is refused here, an infinite one too (a
-            // frequency so small that the division overflows: 1e-300 Hz is positive and below
-            // Nyquist, and would build forever).
+            // own checks; a length beyond the bound is refused here, an infinite one too. The sum
+            // saturates: 1e-300 Hz (positive, below Nyquist) gives u128::MAX samples, and the
+            // validation's added after it once wrapped the total to a few thousand, so the
+            // build pushed samples until the allocator gave up.
             if len > 0.0 {
                 total = total.saturating_add(if len.is_finite() { len.round().min(u128::MAX as f64) as u128 } else { u128::MAX });
             }
         }
         if let Some(u) = &spec.user {
-            total += u.command_v.len() as u128;
+            total = total.saturating_add(u.command_v.len() as u128);
         }
         if spec.validation {
-            total += (VALIDATION_S / t).round() as u128;
+            total = total.saturating_add((VALIDATION_S / t).round() as u128);
         }
         if total > MAX_PROGRAM_SAMPLES as u128 {
             return Err(ProgramError::TooLong {
@@ -392,8 +393,8 @@ mod tests {
     #[test]
     fn loops_at_a_frequency_too_small_to_divide_by_are_refused_as_too_long() {
         // Found by the live-bounds fuzz: 1e-300 Hz is positive and below Nyquist; its length
-        // overflows to infinity, which the length check once skipped, and the build then pushed
-        // samples until the allocator gave up.
+        // saturated the total, the validation segment's samples added to it wrapped it, and the
+        // build then pushed samples until the allocator gave up.
         for frequency_hz in [1e-300, 1e-12, f64::MIN_POSITIVE] {
             let mut spec = ProgramSpec::standard(1e-4, 10.0);
             spec.loops.as_mut().unwrap().frequency_hz = frequency_hz;
