@@ -94,8 +94,9 @@ fn main() {
         if stdout.contains("DEGRADED") {
             setup_failures.push(format!("galfenold: {}", stdout.lines().next().unwrap_or_default()));
         }
+        // runs.csv is appended across restarts: this run's row is the last.
         let runs = csv_rows(&dir.path().join("runs.csv"));
-        let n = |k: &str| runs[0][k].parse::<f64>().unwrap();
+        let n = |k: &str| runs.last().unwrap()[k].parse::<f64>().unwrap();
         locksteps.push(n("elapsed_ns") / n("ticks"));
     }
     let (in_process_ns, rtt_mean_ns, lockstep_ns) = (median(&in_process), median(&round_trips), median(&locksteps));
@@ -279,7 +280,7 @@ fn main() {
         drop(clients);
         stop(sim);
         let runs = csv_rows(&dir.path().join("runs.csv"));
-        p99[usize::from(monitors > 0)].push(runs[0]["lateness_p99_ns"].parse::<f64>().unwrap() / 1e3);
+        p99[usize::from(monitors > 0)].push(runs.last().unwrap()["lateness_p99_ns"].parse::<f64>().unwrap() / 1e3);
     }
     let (without, with) = (median(&p99[0]), median(&p99[1]));
     let change = (with / without - 1.0) * 100.0;
@@ -320,7 +321,7 @@ fn main() {
         assert!(daemon.wait(Duration::from_secs(300)).success());
         stop(sim);
         let runs = csv_rows(&dir.path().join("runs.csv"));
-        p99[usize::from(tuning)].push(runs[0]["lateness_p99_ns"].parse::<f64>().unwrap() / 1e3);
+        p99[usize::from(tuning)].push(runs.last().unwrap()["lateness_p99_ns"].parse::<f64>().unwrap() / 1e3);
     }
     let spread = p99[0].iter().cloned().fold(f64::MIN, f64::max) - p99[0].iter().cloned().fold(f64::MAX, f64::min);
     let (without, with) = (median(&p99[0]), median(&p99[1]));
@@ -364,7 +365,8 @@ fn lookahead_rounds(dir: &std::path::Path, runs: usize) {
         let sim = start_plant_sim_logging_to(cfg, &instance, &[], Stdio::null());
         run_daemon(cfg, &instance, &["--scenario", "1hz"], dir);
         stop(sim);
-        let row = &csv_rows(&dir.join("runs.csv"))[0];
+        let rows = csv_rows(&dir.join("runs.csv"));
+        let row = rows.last().unwrap();
         let n = |k: &str| row[k].parse::<u64>().unwrap();
         arms[usize::from(on)].push((row["max_error_true_um"].parse().unwrap(), n("skipped"), n("io_predicted_ticks")));
     }
@@ -524,7 +526,8 @@ fn rt_round(cfg: &std::path::Path, dir: &std::path::Path, priority: u8, cpu: usi
     let sim = start_plant_sim_logging_to(cfg, &instance, &[], Stdio::null());
     let stdout = run_daemon(cfg, &instance, &["--scenario", "1hz"], dir);
     stop(sim);
-    let runs = csv_rows(&dir.join("runs.csv"));
+    let rows = csv_rows(&dir.join("runs.csv"));
+    let runs = [rows.last().unwrap()];
     let us = |k: &str| runs[0][k].parse::<f64>().unwrap() / 1e3;
     let in_range = |k: &str| within_range_ns(runs[0][k].parse::<u64>().unwrap()) as f64 / 1e3;
     let ct = galfenol_rt::cyclictest::run(priority, cpu, 100, seconds * 10_000).map_err(|e| println!("   {e}")).ok().map(|h| {

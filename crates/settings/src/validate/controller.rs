@@ -200,7 +200,7 @@ fn r_loops_long(raw: Option<&RawExcitation>) -> bool {
 }
 
 /// A new prediction every this many ticks unless configured: 1 ms at 10 kHz. The prediction
-/// helper then spends about 4 % of a CPU (`cargo bench -p galfenol-daemon --bench lookahead`);
+/// helper then spends about 7 % of a CPU (`cargo bench -p galfenol-daemon --bench lookahead`);
 /// every tick would cost it ten times that, for no better ride through a stall (docs/stall.md).
 pub const DEFAULT_REFRESH_TICKS: u32 = 10;
 
