@@ -6,6 +6,7 @@
 //! allocate inside `step()`: time enters as a tick index, measurements as plain `f64`s. Everything
 //! that discretizes a filter runs once, at construction.
 
+pub mod coupling;
 pub mod dob;
 pub mod excitation;
 pub mod feasibility;
@@ -21,6 +22,7 @@ pub mod program;
 pub mod reference;
 pub mod tustin;
 
+pub use coupling::{Coupling, CouplingError, MAX_AXES};
 pub use law::{
     ControlLaw, ControlLawError, ControlLawParams, ControllerKind, DobParams, PidParams, QFilterKind, StepOutput, UnknownController,
 };

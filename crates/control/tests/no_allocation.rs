@@ -109,11 +109,16 @@ fn every_reference_kind_steps_without_allocating() {
     .unwrap();
     let moves: Vec<Move> = (1..=5).map(|k| Move { target_m: k as f64 * 0.5e-6, dwell_s: 0.2 }).collect();
     let limits = MoveLimits { velocity_m_per_s: 1e-3, acceleration_m_per_s2: 2.0, jerk_m_per_s3: 5e3 };
+    let scan = Reference::new(Shape::Triangle(Triangle::new(1e-6, 20.0, 0.0, 0.1).unwrap()), 0.1).unwrap();
+    let slow = Reference::sines(&[Sine { amplitude: 1.5e-6, frequency_hz: 1.0, phase_rad: 0.0 }], 0.2).unwrap();
+    // A decoupled reference r = Ĉ⁻¹·x_d (DESIGN §12).
+    let decoupled = Reference::combination(&[(1.0006, scan), (-0.02, slow)]).unwrap();
     let shapes = [
         (Shape::Sines(burst), 0.0),
         (Shape::Triangle(Triangle::new(1e-6, 10.0, 0.0, 0.1).unwrap()), 0.05),
         (Shape::Moves(Moves::new(0.05, &moves, limits).unwrap()), 0.0),
         (Shape::Samples(Samples::new(&times, &xs).unwrap()), 0.1),
+        (decoupled.shape().clone(), 0.0),
     ];
     for (shape, fade_in_s) in shapes {
         let name = shape.kind();

@@ -3,17 +3,20 @@
 //! Leibniz rule (the half-sample preview needs them).
 //!
 //! The kinds: `sines` (DESIGN §4.1, components may have envelopes), `triangle` (raster scans),
-//! `moves` (point-to-point with dwells) and `samples` (a recorded or computed trajectory, the
-//! configuration's `file`). Every kind is built once, may allocate then, and never allocates when
+//! `moves` (point-to-point with dwells), `samples` (a recorded or computed trajectory, the
+//! configuration's `file`) and `combination` (a weighted sum of references: the decoupled
+//! reference r = Ĉ⁻¹·x_d of a stage with several axes, DESIGN §12). Every kind is built once, may allocate then, and never allocates when
 //! evaluated. It knows nothing of files, ticks or clocks (except [`ReferenceCursor`], which is
 //! told the ticks): callers pass the time in seconds.
 
+pub mod combination;
 pub mod moves;
 pub mod samples;
 pub mod sines;
 pub mod smooth;
 pub mod triangle;
 
+pub use combination::Combination;
 pub use moves::{Move, MoveLimits, Moves, MovesError, Segment};
 pub use samples::{Samples, SamplesError};
 pub use sines::{Envelope, Lead, MAX_SINES, Sine, Sines, SinesError, TickPhases};
@@ -38,6 +41,8 @@ pub enum Shape {
     Triangle(Triangle),
     Moves(Moves),
     Samples(Samples),
+    /// Σ w_i·x_i: each part keeps its own fade-in ([`Reference::combination`]).
+    Combination(Combination),
 }
 
 impl Shape {
@@ -48,6 +53,7 @@ impl Shape {
             Shape::Triangle(_) => "triangle",
             Shape::Moves(_) => "moves",
             Shape::Samples(_) => "file",
+            Shape::Combination(_) => "combination",
         }
     }
 }
@@ -67,6 +73,9 @@ pub enum ReferenceError {
     /// The fade-in time is negative or not finite.
     #[error("fade-in time {0} s must be finite and >= 0")]
     BadFadeIn(f64),
+    /// A combination's weight is NaN or infinite.
+    #[error("combination part {index}: weight {weight} must be finite")]
+    BadWeight { index: usize, weight: f64 },
 }
 
 /// Per-tick evaluation state of a reference for one sample period and lead: for `sines` the
@@ -99,6 +108,22 @@ impl Reference {
         Ok(Self { shape, fade_in_s })
     }
 
+    /// Σ w_i·x_i (`parts` = (w_i, x_i)), its derivatives the weighted sums of the parts'; each
+    /// part fades in as it does alone. Parts of weight 0 are left out; what is left of a single
+    /// part of weight 1 is that part itself (so r = Ĉ⁻¹·x_d with Ĉ = I is x_d, evaluated exactly
+    /// as before), and of nothing the zero reference.
+    pub fn combination(parts: &[(f64, Reference)]) -> Result<Self, ReferenceError> {
+        if let Some((index, &(weight, _))) = parts.iter().enumerate().find(|(_, (w, _))| !w.is_finite()) {
+            return Err(ReferenceError::BadWeight { index, weight });
+        }
+        let kept: Vec<(f64, Reference)> = parts.iter().filter(|(w, _)| *w != 0.0).cloned().collect();
+        Ok(match kept.as_slice() {
+            [] => Self::zero(),
+            [(w, r)] if *w == 1.0 => r.clone(),
+            _ => Self { shape: Shape::Combination(Combination::new(kept)), fade_in_s: 0.0 },
+        })
+    }
+
     /// The zero reference.
     pub fn zero() -> Self {
         Self { shape: Shape::Sines(Sines::zero()), fade_in_s: 0.0 }
@@ -116,8 +141,12 @@ impl Reference {
         }
     }
 
+    /// The fade-in time, s: for a combination the longest of its own and its parts'.
     pub fn fade_in_s(&self) -> f64 {
-        self.fade_in_s
+        match &self.shape {
+            Shape::Combination(c) => self.fade_in_s.max(c.fade_in_s()),
+            _ => self.fade_in_s,
+        }
     }
 
     #[inline]
@@ -141,6 +170,7 @@ impl Reference {
             Shape::Triangle(t) => t.derivatives(t_s),
             Shape::Moves(m) => m.derivatives(t_s),
             Shape::Samples(s) => s.derivatives(t_s),
+            Shape::Combination(c) => c.derivatives(t_s),
         }
     }
 
@@ -153,6 +183,7 @@ impl Reference {
         }
         let g = match &self.shape {
             Shape::Sines(sines) => sines.value(t_s),
+            Shape::Combination(c) => c.value(t_s),
             _ => self.shape_derivatives(t_s)[0],
         };
         s * g
@@ -224,8 +255,9 @@ impl Reference {
     }
 
     /// The period in samples of `period_s` when g repeats exactly in whole samples of at most
-    /// `max_samples`: a sum of sines without envelopes whose every f·N·T is whole, or a triangle
-    /// whose 1/f is; None otherwise (moves, files, bursts, or too long).
+    /// `max_samples`: a sum of sines without envelopes whose every f·N·T is whole, a triangle
+    /// whose 1/f is, or a combination whose every part repeats (the common period); None
+    /// otherwise (moves, files, bursts, or too long).
     pub fn period_samples(&self, period_s: f64, max_samples: usize) -> Option<usize> {
         let whole = |x: f64| (x - x.round()).abs() < 1e-9 * x.abs().max(1.0);
         match &self.shape {
@@ -236,6 +268,7 @@ impl Reference {
                 let n = 1.0 / (t.frequency_hz() * period_s);
                 (whole(n) && n.round() >= 1.0 && n.round() <= max_samples as f64).then_some(n.round() as usize)
             }
+            Shape::Combination(c) => c.period_samples(period_s, max_samples),
             _ => None,
         }
     }
@@ -263,7 +296,7 @@ mod tests {
     fn every_kind() -> Vec<Reference> {
         let times: Vec<f64> = (0..3001).map(|i| i as f64 * 5e-4).collect();
         let xs: Vec<f64> = times.iter().map(|&t| nonperiodic().value(t)).collect();
-        vec![
+        let mut kinds = vec![
             nonperiodic(),
             Reference::new(Shape::Triangle(Triangle::new(1e-6, 10.0, 0.1e-6, 0.1).unwrap()), 0.05).unwrap(),
             Reference::new(
@@ -279,7 +312,52 @@ mod tests {
             )
             .unwrap(),
             Reference::new(Shape::Samples(Samples::new(&times, &xs).unwrap()), 0.1).unwrap(),
-        ]
+        ];
+        let parts: Vec<(f64, Reference)> = [0.7, -0.3, 0.5].into_iter().zip(kinds[..3].iter().cloned()).collect();
+        kinds.push(Reference::combination(&parts).unwrap());
+        kinds
+    }
+
+    #[test]
+    fn a_combination_is_the_weighted_sum_of_its_parts() {
+        let kinds = every_kind();
+        let weights = [0.7, -0.3, 0.5];
+        let combined = &kinds[4];
+        assert_eq!(combined.shape().kind(), "combination");
+        // Each part fades in as it does alone: the combination's fade-in is the longest.
+        assert_eq!(combined.fade_in_s(), 0.2);
+        for k in 0..3000 {
+            let t = k as f64 * 5e-4;
+            let d = combined.derivatives(t);
+            let mut sum = [0.0; 4];
+            for (w, r) in weights.iter().zip(&kinds) {
+                let p = r.derivatives(t);
+                for (s, v) in sum.iter_mut().zip([p.x, p.dx, p.ddx, p.dddx]) {
+                    *s += w * v;
+                }
+            }
+            assert_eq!([d.x, d.dx, d.ddx, d.dddx], sum, "t {t}");
+            assert_eq!(combined.value(t), sum[0]);
+        }
+    }
+
+    #[test]
+    fn a_combination_repeats_with_the_common_period_and_simplifies() {
+        let sine = |f: f64| Reference::sines(&[Sine { amplitude: 1e-6, frequency_hz: f, phase_rad: 0.0 }], 0.1).unwrap();
+        let tri = Reference::new(Shape::Triangle(Triangle::new(1e-6, 20.0, 0.0, 0.1).unwrap()), 0.2).unwrap();
+        // 20 Hz (500 samples) and 8 Hz (1250 samples): 2500 samples in common.
+        let both = Reference::combination(&[(1.0, tri.clone()), (0.03, sine(8.0))]).unwrap();
+        assert_eq!(both.period_samples(1e-4, 100_000), Some(2500));
+        assert_eq!(both.period_samples(1e-4, 2000), None);
+        let with_moves = Reference::combination(&[(1.0, tri.clone()), (0.5, every_kind()[2].clone())]).unwrap();
+        assert_eq!(with_moves.period_samples(1e-4, 100_000), None);
+        // Weight 0 parts are left out; one part of weight 1 is that part, bit for bit.
+        assert_eq!(Reference::combination(&[(1.0, tri.clone()), (0.0, sine(8.0))]).unwrap(), tri);
+        assert_eq!(Reference::combination(&[]).unwrap(), Reference::zero());
+        assert!(matches!(
+            Reference::combination(&[(1.0, tri), (f64::NAN, sine(8.0))]),
+            Err(ReferenceError::BadWeight { index: 1, weight }) if weight.is_nan()
+        ));
     }
 
     #[test]
@@ -338,7 +416,7 @@ mod tests {
 
         /// The same through the fade-in for the kinds that are not sines.
         #[test]
-        fn faded_kinds_match_finite_differences(t in 0.0f64..1.4, kind in 1usize..4) {
+        fn faded_kinds_match_finite_differences(t in 0.0f64..1.4, kind in 1usize..5) {
             let r = &every_kind()[kind];
             let h = 1e-7;
             let (p, m, d) = (r.derivatives(t + h), r.derivatives(t - h), r.derivatives(t));
