@@ -256,8 +256,20 @@ impl Twin {
 
     /// The sample of tick k, taken before u[k] acts. Calling it again returns the same sample.
     pub fn measurement(&self) -> Measurement {
-        let y = if self.p.structural_mode.is_some() { self.state[Y] } else { self.state[X] };
+        let y = self.sensed_displacement_m();
         Measurement { tick: self.tick, displacement_m: y + self.noise_m, true_displacement_m: y, current_a: self.state[I] }
+    }
+
+    /// y(t_k), what the vibrometer sees of the stage at tick k without its noise (after the
+    /// structural mode, when there is one), in m: the measurement's `true_displacement_m`.
+    pub fn sensed_displacement_m(&self) -> f64 {
+        if self.p.structural_mode.is_some() { self.state[Y] } else { self.state[X] }
+    }
+
+    /// n[k], the vibrometer noise of tick k's sample, in m (0 without noise): the measurement's
+    /// `displacement_m` is `sensed_displacement_m() + sensor_noise_m()`.
+    pub fn sensor_noise_m(&self) -> f64 {
+        self.noise_m
     }
 
     /// The I/O process lost the actuation stream: the DAC now outputs 0 V (the next period's delay
