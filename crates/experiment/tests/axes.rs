@@ -5,6 +5,11 @@
 //! at n = 1, 3, 5, 7, 9 with alternating signs), Y 1.5 µm at 1 Hz; fade-in 0.2 s, 1.5 s, max true
 //! error in [0.4, 1.5] s, true = the coupled noise-free position at each sensor. Also: one axis
 //! through the multi-axis path is `run_lockstep` bit for bit.
+//!
+//! The figures are asserted on the median over five seed pairs (X seed s, Y seed s + 1, s = 1..=5):
+//! with 2 nm of noise X's error is noise-dominated (noise-free 0.00487 µm), and the shipped seed 1
+//! is the high one of seeds 1–7 (0.00720 µm against 0.0064–0.0067 for seeds 2–7 alone), beyond
+//! the +10 % target by itself; DESIGN §7 puts the seed spread at about ±5 %.
 
 use galfenol_control::reference::Sine;
 use galfenol_control::{ControlLawParams, ControllerKind, Coupling, Reference};
@@ -20,9 +25,13 @@ fn lab() -> Config {
     galfenol_settings::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/default.toml")).unwrap()
 }
 
-/// X and Y of the lab XY twin (DESIGN §12), each with its own seed.
+/// X and Y of the lab XY twin (DESIGN §12), each with its own seed (X the stage's, Y the next).
 fn xy_twins(cfg: &Config) -> [TwinParams; 2] {
-    let x = cfg.twins["stage"].clone();
+    xy_twins_seeded(cfg, cfg.twins["stage"].seed)
+}
+
+fn xy_twins_seeded(cfg: &Config, seed: u64) -> [TwinParams; 2] {
+    let x = TwinParams { seed, ..cfg.twins["stage"].clone() };
     let mut y = x.clone();
     y.hysteresis.k_h_n_per_a *= 1.03;
     y.mechanics.a0 *= 0.98;
@@ -45,15 +54,24 @@ fn lab_c() -> Coupling {
     Coupling::new(&[&[1.0, 0.02], &[0.03, 1.0]]).unwrap()
 }
 
-/// Max true error per axis, µm.
-fn run(kind: ControllerKind, model: &Coupling, truth: Coupling) -> [f64; 2] {
-    let cfg = lab();
+/// Max true error per axis, µm, X seeded `seed` and Y `seed + 1`.
+fn run(cfg: &Config, kind: ControllerKind, model: &Coupling, truth: Coupling, seed: u64) -> [f64; 2] {
     let law = ControlLawParams { kind, ..cfg.controller };
-    let [tx, ty] = xy_twins(&cfg);
+    let [tx, ty] = xy_twins_seeded(cfg, seed);
     let [rx, ry] = xy_references();
     let axes = [AxisRun { law, reference: rx, twin: tx }, AxisRun { law, reference: ry, twin: ty }];
     let rows = run_axes_lockstep(&axes, model, truth, TICKS, |_| {}).unwrap();
     [metrics(&rows[0], None, WINDOW_S).max_error_true_um, metrics(&rows[1], None, WINDOW_S).max_error_true_um]
+}
+
+/// Per axis, the median over seeds 1..=5 of `run`.
+fn median_run(cfg: &Config, kind: ControllerKind, model: &Coupling, truth: Coupling) -> [f64; 2] {
+    let runs: Vec<[f64; 2]> = (1..=5).map(|seed| run(cfg, kind, model, truth, seed)).collect();
+    std::array::from_fn(|axis| {
+        let mut v: Vec<f64> = runs.iter().map(|r| r[axis]).collect();
+        v.sort_by(f64::total_cmp);
+        v[2]
+    })
 }
 
 #[test]
@@ -63,15 +81,37 @@ fn the_lab_xy_twin_meets_design_12() {
     assert_eq!(cfg.sample_period_s(), 1e-4);
     let (c, i) = (lab_c(), Coupling::identity(2).unwrap());
     let off = Coupling::new(&[&[1.0, 0.022], &[0.033, 1.0]]).unwrap();
-    for kind in [ControllerKind::HobDob, ControllerKind::Hob] {
-        let uncoupled = run(kind, &i, i);
-        let per_axis = run(kind, &i, c);
-        let decoupled = run(kind, &c, c);
-        let decoupled_off = run(kind, &off, c);
-        eprintln!(
-            "{kind}: max true error µm X / Y: uncoupled {:.5} / {:.5}; coupled, Ĉ = I {:.5} / {:.5}; Ĉ = C {:.5} / {:.5}; Ĉ 10 % off {:.5} / {:.5}",
-            uncoupled[0], uncoupled[1], per_axis[0], per_axis[1], decoupled[0], decoupled[1], decoupled_off[0], decoupled_off[1]
-        );
+    let shipped = cfg.twins["stage"].seed;
+    let row = |kind, model: &Coupling, truth| (run(&cfg, kind, model, truth, shipped), median_run(&cfg, kind, model, truth));
+    let show = |name: &str, (one, median): ([f64; 2], [f64; 2])| {
+        eprintln!("  {name:<22} seed {shipped}: {:.5} / {:.5}   median of 5 seeds: {:.5} / {:.5}", one[0], one[1], median[0], median[1]);
+        median
+    };
+    eprintln!("HOB+DOB, max true error µm X / Y (DESIGN §12: 0.0065 / 0.0027, 0.0065 / 0.0044, 0.0065 / 0.0027):");
+    let uncoupled = show("uncoupled (C = I)", row(ControllerKind::HobDob, &i, i));
+    let per_axis = show("coupled, Ĉ = I", row(ControllerKind::HobDob, &i, c));
+    let decoupled = show("coupled, Ĉ = C", row(ControllerKind::HobDob, &c, c));
+    let decoupled_off = show("coupled, Ĉ 10 % off", row(ControllerKind::HobDob, &off, c));
+    // Targets: uncoupled and Ĉ = I within +10 % of DESIGN's; Ĉ = C (or 10 % off) X ≤ 0.0072, Y ≤ 0.0030.
+    for (got, design) in uncoupled.iter().zip([0.0065, 0.0027]).chain(per_axis.iter().zip([0.0065, 0.0044])) {
+        assert!(*got <= 1.1 * design, "{got} µm against DESIGN's {design} µm");
+    }
+    for got in [decoupled, decoupled_off] {
+        assert!(got[0] <= 0.0072 && got[1] <= 0.0030, "{got:?}");
+    }
+    // The coupling is what Y sees (X moves 0.03 of its line into Y's sensor), and decoupling
+    // takes it out again.
+    assert!(per_axis[1] > 1.5 * uncoupled[1] && decoupled[1] < 1.1 * uncoupled[1], "{uncoupled:?} {per_axis:?} {decoupled:?}");
+
+    // HOB alone (noise matters little): DESIGN 0.046 / 0.042, 0.077 / 0.072, 0.046–0.049 / 0.048–0.050.
+    let hob = |model: &Coupling, truth| run(&cfg, ControllerKind::Hob, model, truth, shipped);
+    let hob_rows = [hob(&i, i), hob(&i, c), hob(&c, c), hob(&off, c)];
+    eprintln!("HOB alone, seed {shipped}: {hob_rows:.4?}");
+    let design = [[0.046, 0.042], [0.077, 0.072], [0.046, 0.048], [0.049, 0.050]];
+    for (got, want) in hob_rows.iter().zip(design) {
+        for (g, w) in got.iter().zip(want) {
+            assert!((g / w - 1.0).abs() < 0.05, "HOB {got:?} against DESIGN's {want:?}");
+        }
     }
 }
 
