@@ -35,10 +35,12 @@ struct StateAt {
     state: LawState,
 }
 
-/// The loop's error at release `slot` (x_d − y), for "the error one period before".
+/// The loop's error at release `slot` (x_d − y) in run pass `pass`, for "the error one period
+/// before".
 #[derive(Clone, Copy)]
 struct ErrorAt {
     run_id: u32,
+    pass: u64,
     slot: u64,
     error_m: f64,
 }
@@ -85,8 +87,10 @@ impl Prediction {
 
 /// States in flight to the helper (it takes the newest).
 const STATE_QUEUE_DEPTH: usize = 4;
-/// Errors in flight: a few milliseconds of ticks at 10 kHz, for a helper that was kept off its CPU.
-const ERROR_QUEUE_DEPTH: usize = 4096;
+/// Errors in flight: 50 ms of ticks at 10 kHz, for a helper kept off its CPU (it looks every
+/// 200 µs; one kept off longer loses errors, counted, and predicts from the last error until the
+/// ring fills again). Locked memory: 16 KiB (4096 cost the soak's RssAnon budget 96 KiB more).
+const ERROR_QUEUE_DEPTH: usize = 512;
 /// Predictions in flight back (the loop takes the newest).
 const PREDICTION_QUEUE_DEPTH: usize = 4;
 /// Errors the helper keeps: the longest period a prediction repeats the error of.
@@ -186,7 +190,7 @@ impl LoopLookahead {
     #[inline]
     pub fn after_step(&mut self, key: LawKey, law: &ControlLaw, slot: u64, error_m: f64) {
         let Some(l) = law.params().lookahead else { return };
-        if self.errors.push(ErrorAt { run_id: key.run_id, slot, error_m }).is_err() {
+        if self.errors.push(ErrorAt { run_id: key.run_id, pass: self.pass, slot, error_m }).is_err() {
             self.counts.dropped += 1;
         }
         let due = self.last_state_slot.is_none_or(|last| slot >= last + u64::from(l.refresh_ticks.max(1)));
@@ -277,21 +281,22 @@ impl LoopLookahead {
     }
 }
 
-/// The errors the helper has heard, by release.
+/// The errors the helper has heard, by release, of one run pass (a `--forever` daemon repeats a
+/// run: the last pass's errors are not this one's).
 struct ErrorRing {
-    run_id: u32,
+    run: (u32, u64),
     at: Box<[(u64, f64)]>,
 }
 
 impl ErrorRing {
     fn new() -> Self {
-        Self { run_id: u32::MAX, at: vec![(u64::MAX, 0.0); ERROR_RING].into_boxed_slice() }
+        Self { run: (u32::MAX, u64::MAX), at: vec![(u64::MAX, 0.0); ERROR_RING].into_boxed_slice() }
     }
 
     fn put(&mut self, e: ErrorAt) {
-        if e.run_id != self.run_id {
+        if (e.run_id, e.pass) != self.run {
             self.at.fill((u64::MAX, 0.0));
-            self.run_id = e.run_id;
+            self.run = (e.run_id, e.pass);
         }
         self.at[(e.slot % ERROR_RING as u64) as usize] = (e.slot, e.error_m);
     }

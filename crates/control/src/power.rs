@@ -23,10 +23,11 @@ pub struct FixedPower {
     n: f64,
     /// Binomial coefficients C(n, k), k = 0..=5.
     c: [f64; 6],
-    /// (m_i^n, 1/m_i) per bucket, m_i = 1 + i/2^BITS.
-    buckets: Box<[(f64, f64); BUCKETS]>,
+    /// (m_i^n, 1/m_i) per bucket, m_i = 1 + i/2^BITS. Shared by a law's copies (the daemon's
+    /// prediction helper keeps one per law: 17 KiB of locked memory each otherwise).
+    buckets: std::sync::Arc<[(f64, f64); BUCKETS]>,
     /// 2^(e·n) for e = E_MIN..=E_MAX.
-    scale: Box<[f64; (E_MAX - E_MIN + 1) as usize]>,
+    scale: std::sync::Arc<[f64; (E_MAX - E_MIN + 1) as usize]>,
     tabulated: bool,
 }
 
@@ -48,7 +49,7 @@ impl FixedPower {
             // powf of the exact 2^e: exp2(e·n) would carry e·n's rounding, ~30 ulp at e = −96.
             *s = 2f64.powi(E_MIN + j as i32).powf(n);
         }
-        Self { n, c, buckets, scale, tabulated: n.is_finite() && n > 0.0 && n <= N_MAX }
+        Self { n, c, buckets: buckets.into(), scale: scale.into(), tabulated: n.is_finite() && n > 0.0 && n <= N_MAX }
     }
 
     pub fn exponent(&self) -> f64 {
