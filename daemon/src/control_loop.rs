@@ -326,11 +326,14 @@ impl Run<'_> {
                 }
                 // Without a good sample the law gets the measurement that keeps its last error, not
                 // the held position (`ControlLaw::predicted_measurement_m`).
-                if self.lookahead && !d.recovered {
-                    // Back from a stall: first through the releases missed, with what the stage got.
+                // Back from a stall: first through the releases missed, with what the stage got
+                // (learning's events of those steps are this tick's to report).
+                let replayed_events = if self.lookahead && !d.recovered {
                     let key = self.law_key();
-                    self.feed.lookahead.resume(key, law, slot, self.actuation_timeout_ticks, MAX_REPLAY_TICKS);
-                }
+                    self.feed.lookahead.resume(key, law, slot, self.actuation_timeout_ticks, MAX_REPLAY_TICKS).1
+                } else {
+                    0
+                };
                 let measured_m = if tick.input == Input::Good { held_m } else { law.predicted_measurement_m(slot) };
                 // A new law waiting is switched to at the start of this tick's step (its tick
                 // counted as the trace counts it, `k`; the law's time is the release, `slot`).
@@ -350,8 +353,9 @@ impl Run<'_> {
                     flags |= TraceFlags::CLAMPED;
                     self.c.clamped += 1;
                 }
-                flags |= learning_flags(out.learning_events);
-                if out.learning_events != 0 {
+                let learning_events = out.learning_events | replayed_events;
+                flags |= learning_flags(learning_events);
+                if learning_events != 0 {
                     // Dropped if the telemetry thread is that far behind: the next one supersedes it.
                     let _ = self.feed.learning_status.push((k, learning_summary(law)));
                 }

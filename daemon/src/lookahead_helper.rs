@@ -254,13 +254,15 @@ impl LoopLookahead {
     /// command held, and 0 V from `timeout_ticks` on) and the measurement the prediction assumed
     /// (else the one that keeps the last error), so that its observers hold the state that
     /// produced what the stage got. At most `max_ticks` releases (the ones closest to the last
-    /// actuation). Returns how many were stepped. Never allocates.
+    /// actuation). Returns how many were stepped and the learning events of those steps (a
+    /// correction applied in one of them is the tick's to report). Never allocates.
     #[inline]
-    pub fn resume(&mut self, key: LawKey, law: &mut ControlLaw, slot: u64, timeout_ticks: u64, max_ticks: u64) -> u64 {
-        let Some((sent_slot, carried)) = self.sent else { return 0 };
+    pub fn resume(&mut self, key: LawKey, law: &mut ControlLaw, slot: u64, timeout_ticks: u64, max_ticks: u64) -> (u64, u32) {
+        let Some((sent_slot, carried)) = self.sent else { return (0, 0) };
         if law.params().lookahead.is_none() || slot <= sent_slot + 1 {
-            return 0;
+            return (0, 0);
         }
+        let mut learning_events = 0;
         let p = self.predictions.peek().ok().filter(|p| p.key == key && p.pass == self.pass);
         let mut applied_v = self.last_command_v;
         let last = (slot - 1).min(sent_slot + max_ticks);
@@ -271,13 +273,13 @@ impl LoopLookahead {
                 _ if age >= timeout_ticks => (0.0, law.predicted_measurement_m(missed)),
                 _ => (applied_v, law.predicted_measurement_m(missed)),
             };
-            law.step_applied(missed, measured_m, command_v);
+            learning_events |= law.step_applied(missed, measured_m, command_v).learning_events;
             applied_v = command_v;
         }
         let stepped = last - sent_slot;
         self.counts.replayed_ticks += stepped;
         self.last_command_v = applied_v;
-        stepped
+        (stepped, learning_events)
     }
 }
 
@@ -492,7 +494,7 @@ mod tests {
         assert_eq!(carried.len(), 20);
         // Releases 301..=329 missed: 20 predicted, then 9 held; the timeout (100) not reached.
         let p = *lp.predictions.peek().unwrap();
-        assert_eq!(lp.resume(KEY, &mut loop_law, 330, 100, 100), 29);
+        assert_eq!(lp.resume(KEY, &mut loop_law, 330, 100, 100).0, 29);
         for missed in 301..=320u64 {
             let (u, y) = p.at(missed).unwrap();
             assert_eq!(u, carried[(missed - 301) as usize]);
@@ -506,7 +508,7 @@ mod tests {
         assert_eq!(lp.counts.replayed_ticks, 29);
         // Consecutive releases: nothing to step.
         lp.for_actuation(KEY, 330, 0.0, 20);
-        assert_eq!(lp.resume(KEY, &mut loop_law, 331, 100, 100), 0);
+        assert_eq!(lp.resume(KEY, &mut loop_law, 331, 100, 100).0, 0);
     }
 
     #[test]
@@ -531,7 +533,7 @@ mod tests {
         a.step(0, 0.0);
         lp.sent_plain(0, 1.5);
         let mut b = a.clone();
-        assert_eq!(lp.resume(KEY, &mut a, 8, 5, 100), 7);
+        assert_eq!(lp.resume(KEY, &mut a, 8, 5, 100).0, 7);
         for missed in 1..=7u64 {
             let y = b.predicted_measurement_m(missed);
             b.step_applied(missed, y, if missed < 5 { 1.5 } else { 0.0 });
